@@ -1,0 +1,1 @@
+"""Policies with the stable-baselines3 ``predict()`` interface."""

@@ -1,0 +1,1 @@
+"""Gymnasium environments (thin: integrate, disturb, measure, reward, render)."""

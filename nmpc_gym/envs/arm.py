@@ -1,0 +1,126 @@
+"""``nmpc_gym/Arm-v0``: the 2-DOF robot arm of Section 2 tracking a periodic joint path."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from nmpc_gym.envs.base import TrackingEnv
+from nmpc_gym.envs.disturbance import DisturbanceSpec
+from nmpc_gym.models.arm import ArmModel, ArmParams, arm_plant_step, default_arm_friction
+from nmpc_gym.models.friction import friction_torque
+from nmpc_gym.references.arm import ArmPath
+
+__all__ = ["ArmEnv"]
+
+
+class ArmEnv(TrackingEnv):
+    """Two-link planar arm, eq. (5)-(6), with joint friction (17)-(18), an input
+    disturbance and encoder noise, tracking a periodic joint path.
+
+    ## Dynamics
+    ``H(q) ddq + h(q, dq) + h_f(dq) = tau + d`` with the paper's parameters
+    (:class:`~nmpc_gym.models.arm.ArmParams`), integrated by RK4 with ``substeps`` (default 5)
+    steps per sample ``dt = 0.025`` s, torque held over the sample.
+
+    ## Action
+    ``Box(-1, 1, (2,), float32)`` mapped linearly (``nmpc_gym.scaling``) to the torques
+    ``u_low = (-200, -100)`` .. ``u_high = (200, 100)`` N*m; actions outside [-1, 1] are clipped.
+
+    ## Observation (float32)
+    | index     | meaning                                                  |
+    |-----------|----------------------------------------------------------|
+    | 0, 1      | measured q1, q2 [rad] (noise std 5e-4 rad)               |
+    | 2 ...     | preview: rows for steps k .. k+P-1 of (q1_d, q2_d, dq1_d, dq2_d, ddq1_d, ddq2_d) |
+    Velocities are not measured. ``P = preview_steps`` (default 11).
+
+    ## Reward
+    ``-min(|e / 0.05 rad|^2 + 0.01 |a|^2, 10)`` with ``e = q - q_d``; a termination adds
+    ``-10 * 400``.
+
+    ## Disturbance and friction
+    ``d(t) = d0 + d1 t + w``: ``|d0| <= (5, 2)`` N*m, ``|d1| <= (0.5, 0.2)`` N*m/s,
+    ``std(w) = (0.5, 0.2)`` N*m (times ``disturbance_scale``). Friction:
+    :func:`~nmpc_gym.models.arm.default_arm_friction`.
+
+    ## Episode
+    Starts near the path at rest (``q = q_d(0) + U(-0.05, 0.05)``, ``dq = 0``); the path
+    is the default :class:`~nmpc_gym.references.arm.ArmPath` or, with
+    ``reference_randomization=True`` (default), a random variant drawn from the seed.
+    Terminates with ``info["termination"] = "joint_speed_limit"`` when ``|dq_j| > 8``
+    rad/s (``speed_limit``). Registered with ``max_episode_steps=400`` (10 s).
+
+    ## Arguments
+    ``gym.make("nmpc_gym/Arm-v0", render_mode=None, params=None, friction=True,
+    disturbance=True, measurement_noise=True, disturbance_scale=1.0, noise_scale=1.0,
+    preview_steps=11, reference_randomization=True, substeps=None)``; ``params`` is the
+    plant's :class:`ArmParams`, ``friction`` a bool or a ``LinearFrictionParams``.
+
+    ## Reset options
+    ``state`` (x0 = (q1, q2, dq1, dq2)), ``reference`` (an ``ArmPath``), ``disturbance``
+    (``{"offset": d0, "slope": d1}``).
+
+    ## Version history
+    v0: initial release.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
+    dt = 0.025
+    default_episode_steps = 400
+    default_substeps = 5
+    u_low = np.array([-200.0, -100.0])
+    u_high = np.array([200.0, 100.0])
+    measurement_std = np.array([5e-4, 5e-4])
+    disturbance_spec = DisturbanceSpec((5.0, 2.0), (0.5, 0.2), (0.5, 0.2))
+    error_scale = np.array([0.05, 0.05])
+    speed_limit = 8.0
+
+    def _make_model(self, params):
+        if params is not None and not isinstance(params, ArmParams):
+            raise TypeError(f"params must be an ArmParams, got {type(params).__name__}")
+        return ArmModel(params)
+
+    def _default_friction(self):
+        return default_arm_friction()
+
+    def _reference_class(self):
+        return ArmPath
+
+    def _new_reference(self, options):
+        if "reference" in options:
+            ref = options["reference"]
+            if not isinstance(ref, ArmPath):
+                raise ValueError(f"reset option 'reference' must be an ArmPath, got {ref!r}")
+            return ref
+        if self.reference_randomization:
+            return ArmPath.random(self.np_random)
+        return ArmPath()
+
+    def _initial_state(self, reference):
+        q0 = reference.sample(0.0)[0, :2] + self.np_random.uniform(-0.05, 0.05, size=2)
+        return np.array([q0[0], q0[1], 0.0, 0.0])
+
+    def _plant_step(self, x, u_applied):
+        return arm_plant_step(x, u_applied, self._p, self._fp, self.dt, self.substeps)
+
+    def _friction_acting(self, x, u_applied):
+        return friction_torque(np.ascontiguousarray(x[2:]), self._fp)
+
+    def _tracked(self, x):
+        return x[:2]
+
+    def _termination(self, x, u_applied, row):
+        if np.max(np.abs(x[2:])) > self.speed_limit:
+            return "joint_speed_limit"
+        return None
+
+    def _draw(self):
+        from nmpc_gym.envs.rendering import draw_arm
+
+        reach = self.params.l1 + self.params.l2
+        r = self._get_renderer((-1.1 * reach, 1.1 * reach, -1.1 * reach, 1.1 * reach), "Arm-v0")
+        row = self._reference_rows(self._k, 1)[0]
+        return draw_arm(
+            r, self.state[:2], self.params.l1, self.params.l2, q_ref=row[:2], time=self.time
+        )

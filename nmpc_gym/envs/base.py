@@ -1,0 +1,370 @@
+"""Machinery shared by the three tracking environments.
+
+A :class:`TrackingEnv` holds the true plant (its own params instance), integrates it with
+RK4 substeps over each sample ``dt`` with the input held, adds the input disturbance and
+friction, measures the outputs with noise, and tracks a reference that it previews in the
+observation. Subclasses supply the plant-specific pieces (see the abstract methods).
+
+Observation layout (float32, 1-D)::
+
+    obs = [ y_meas (ny) | reference rows for steps k, k+1, ..., k+P-1 (P x n_ref, row-major) ]
+
+``env.unwrapped.measurement_slice``, ``preview_slice``, ``preview_shape`` and
+``reference_columns`` describe it, so a policy can read the layout from the env.
+
+Reward per step: ``-min(|e / e_scale|^2 + c_u |a|^2, cost_cap)`` with ``e`` the tracking
+error after the step (``info["tracking_error"]``) and ``a`` the normalised action; on a
+termination the step also pays ``termination_penalty = cost_cap * default_episode_steps``
+(so ending an episode early never pays).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import ResetNeeded
+
+from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
+from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.scaling import action_to_input
+
+__all__ = ["TrackingEnv"]
+
+COMMON_RESET_OPTIONS = ("state", "reference", "disturbance")
+
+
+def _check_bool(name: str, value) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def _check_scale(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value}")
+    return float(value)
+
+
+def _check_count(name: str, value, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an int, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+class TrackingEnv(gym.Env):
+    """Base class; see the module docstring and each environment's docstring."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    # set by subclasses
+    dt: float
+    default_episode_steps: int
+    default_substeps: int
+    u_low: np.ndarray
+    u_high: np.ndarray
+    measurement_std: np.ndarray
+    disturbance_spec: DisturbanceSpec
+    error_scale: np.ndarray
+    effort_weight: float = 0.01
+    cost_cap: float = 10.0
+    extra_reset_options: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(
+        self,
+        *,
+        render_mode: str | None = None,
+        params=None,
+        friction: bool | LinearFrictionParams = True,
+        disturbance: bool = True,
+        measurement_noise: bool = True,
+        disturbance_scale: float = 1.0,
+        noise_scale: float = 1.0,
+        preview_steps: int = 11,
+        reference_randomization: bool = True,
+        substeps: int | None = None,
+    ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.model = self._make_model(params)
+        self.params = self.model.params
+        if isinstance(friction, LinearFrictionParams):
+            if friction.n_joints != self.model.nu:
+                raise ValueError(
+                    f"friction params must have {self.model.nu} joints, got {friction.n_joints}"
+                )
+            self.friction_params = friction
+        elif _check_bool("friction", friction):
+            self.friction_params = self._default_friction()
+        else:
+            self.friction_params = LinearFrictionParams.zero(self.model.nu)
+        self.friction_enabled = bool(friction is not False)
+        self._fp = self.friction_params.as_array()
+        self.disturbance_enabled = _check_bool("disturbance", disturbance)
+        self.measurement_noise_enabled = _check_bool("measurement_noise", measurement_noise)
+        self.disturbance_scale = _check_scale("disturbance_scale", disturbance_scale)
+        self.noise_scale = _check_scale("noise_scale", noise_scale)
+        self.preview_steps = _check_count("preview_steps", preview_steps)
+        self.reference_randomization = _check_bool(
+            "reference_randomization", reference_randomization
+        )
+        self.substeps = _check_count(
+            "substeps", self.default_substeps if substeps is None else substeps
+        )
+        self._disturbance = InputDisturbance(
+            self.disturbance_spec.scaled(self.disturbance_scale), self.disturbance_enabled
+        )
+        self._noise_std = (
+            self.noise_scale * np.asarray(self.measurement_std, dtype=np.float64)
+            if self.measurement_noise_enabled
+            else np.zeros(self.model.ny)
+        )
+        self.u_low = np.asarray(self.u_low, dtype=np.float64)
+        self.u_high = np.asarray(self.u_high, dtype=np.float64)
+        self._p = self.model.params.as_array()
+
+        self.reference_columns = tuple(self._reference_class().columns)
+        self.tracking_columns = tuple(self._reference_class().tracking_columns)
+        n_ref = len(self.reference_columns)
+        ny = self.model.ny
+        self.measurement_slice = slice(0, ny)
+        self.preview_slice = slice(ny, ny + self.preview_steps * n_ref)
+        self.preview_shape = (self.preview_steps, n_ref)
+        obs_dim = ny + self.preview_steps * n_ref
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
+        self.termination_penalty = self.cost_cap * self.default_episode_steps
+
+        self.state: np.ndarray | None = None
+        self.reference = None
+        self._ref_table: np.ndarray | None = None
+        self._k = 0
+        self._terminated = False
+        self._renderer = None
+
+    # ------------------------------------------------------------------ subclass API
+    def _make_model(self, params):
+        raise NotImplementedError
+
+    def _default_friction(self) -> LinearFrictionParams:
+        raise NotImplementedError
+
+    def _reference_class(self):
+        raise NotImplementedError
+
+    def _new_reference(self, options: dict):
+        """The episode's reference (from options, random, or the default)."""
+        raise NotImplementedError
+
+    def _initial_state(self, reference) -> np.ndarray:
+        raise NotImplementedError
+
+    def _plant_step(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _friction_acting(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _tracked(self, x: np.ndarray) -> np.ndarray:
+        """The plant's value of the tracked reference columns."""
+        raise NotImplementedError
+
+    def _termination(self, x: np.ndarray, u_applied: np.ndarray, ref_row) -> str | None:
+        raise NotImplementedError
+
+    def _check_extra_options(self, options: dict) -> None:
+        """Validate plant-specific reset options (raise ValueError)."""
+
+    def _draw(self):
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def time(self) -> float:
+        """Time since the start of the episode [s]."""
+        return self._k * self.dt
+
+    def _reference_rows(self, k: int, n: int) -> np.ndarray:
+        table = self._ref_table
+        if k + n > table.shape[0]:
+            extra = max(table.shape[0], k + n - table.shape[0])
+            t = (table.shape[0] + np.arange(extra)) * self.dt
+            self._ref_table = table = np.vstack([table, self.reference.sample(t)])
+        return table[k : k + n]
+
+    def _measure(self, x: np.ndarray) -> np.ndarray:
+        y = self.model.output(x)
+        if self.measurement_noise_enabled:
+            y = y + self._noise_std * self.np_random.standard_normal(y.shape[0])
+        return y
+
+    def _observation(self, y: np.ndarray) -> np.ndarray:
+        rows = self._reference_rows(self._k, self.preview_steps)
+        return np.concatenate([y, rows.ravel()]).astype(np.float32)
+
+    def _tracking_error(self, x: np.ndarray, row: np.ndarray) -> np.ndarray:
+        return self._tracked(x) - row[list(self.tracking_columns)]
+
+    def _check_action(self, action) -> np.ndarray:
+        try:
+            a = np.asarray(action)
+        except Exception as exc:
+            raise TypeError(f"action must be array-like: {exc}") from None
+        if a.dtype == object or a.dtype == np.bool_ or not np.issubdtype(a.dtype, np.number):
+            raise TypeError(f"action must hold real numbers, got dtype {a.dtype}")
+        if np.iscomplexobj(a):
+            raise TypeError(f"action must be real, got dtype {a.dtype}")
+        if a.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape}, got {a.shape}"
+            )
+        a = a.astype(np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a}")
+        return np.clip(a, -1.0, 1.0)
+
+    def _parse_options(self, options) -> dict:
+        if options is None:
+            return {}
+        if not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict or None, got {type(options).__name__}")
+        allowed = COMMON_RESET_OPTIONS + self.extra_reset_options
+        unknown = sorted(set(options) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; allowed: {list(allowed)}")
+        if "disturbance" in options:
+            d = options["disturbance"]
+            if not isinstance(d, dict) or set(d) - {"offset", "slope"}:
+                raise ValueError(
+                    "reset option 'disturbance' must be a dict with keys 'offset' and/or "
+                    f"'slope' (vectors of {self.model.nu} input-unit values), got {d!r}"
+                )
+            for key in ("offset", "slope"):
+                if key in d:
+                    v = np.asarray(d[key], dtype=np.float64)
+                    if v.shape != (self.model.nu,) or not np.all(np.isfinite(v)):
+                        raise ValueError(
+                            f"disturbance {key} must be {self.model.nu} finite numbers, "
+                            f"got {d[key]!r}"
+                        )
+        if "state" in options:
+            x0 = options["state"]
+            try:
+                x0 = np.asarray(x0, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"reset option 'state' must be numeric, got {x0!r}") from None
+            if x0.shape != (self.model.nx,) or not np.all(np.isfinite(x0)):
+                raise ValueError(
+                    f"reset option 'state' must be {self.model.nx} finite numbers "
+                    f"{self.model.state_names}, got {options['state']!r}"
+                )
+        self._check_extra_options(options)
+        return options
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        opts = self._parse_options(options)
+        super().reset(seed=seed)
+        reference = self._new_reference(opts)
+        if "state" in opts:
+            x0 = np.array(opts["state"], dtype=np.float64)
+        else:
+            x0 = self._initial_state(reference)
+        self.reference = reference
+        n0 = self.default_episode_steps + self.preview_steps + 1
+        self._ref_table = reference.sample(np.arange(n0) * self.dt)
+        self._k = 0
+        problem = self._termination(x0, None, self._ref_table[0])
+        if problem is not None:
+            raise ValueError(f"initial state {x0} is not admissible: {problem}")
+        d = opts.get("disturbance", {})
+        self._disturbance.reset(self.np_random, d.get("offset"), d.get("slope"))
+        self.state = x0
+        self._terminated = False
+        self._last_disturbance = np.zeros(self.model.nu)
+        self._last_input = np.zeros(self.model.nu)
+        obs = self._observation(self._measure(x0))
+        info = self._info(x0, self._ref_table[0], self._last_input, None)
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _info(self, x, row, u_applied, termination) -> dict:
+        return {
+            "state": x.copy(),
+            "reference": row.copy(),
+            "disturbance": self._last_disturbance.copy(),
+            "friction": self._friction_acting(x, u_applied),
+            "tracking_error": self._tracking_error(x, row),
+            "input": self._last_input.copy(),
+            "time": self.time,
+            "termination": termination,
+        }
+
+    def step(self, action):
+        if self.state is None:
+            raise ResetNeeded("call reset() before step()")
+        if self._terminated:
+            raise ResetNeeded("the episode has terminated; call reset() before step()")
+        a = self._check_action(action)
+        u = action_to_input(a, self.u_low, self.u_high)
+        d = self._disturbance.sample(self.time, self.np_random)
+        u_applied = u + d
+        x_next = self._plant_step(self.state, u_applied)
+        self._k += 1
+        self._last_input = u
+        self._last_disturbance = d
+        row = self._reference_rows(self._k, 1)[0]
+        if np.all(np.isfinite(x_next)):
+            reason = self._termination(x_next, u_applied, row)
+            self.state = x_next
+        else:
+            reason = "numerical_divergence"
+        terminated = reason is not None
+        self._terminated = terminated
+        x = self.state
+        e = self._tracking_error(x, row)
+        cost = float(np.sum((e / self.error_scale) ** 2) + self.effort_weight * np.dot(a, a))
+        reward = -min(cost, self.cost_cap)
+        if terminated:
+            reward -= self.termination_penalty
+        obs = self._observation(self._measure(x))
+        info = self._info(x, row, u_applied, reason)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, False, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() called without a render_mode; pass render_mode='rgb_array' or "
+                "'human' to gym.make"
+            )
+            return None
+        if self.state is None:
+            raise ResetNeeded("call reset() before render()")
+        return self._draw()
+
+    def _get_renderer(self, world_bounds, title):
+        if self._renderer is None:
+            from nmpc_gym.envs.rendering import Renderer
+
+            self._renderer = Renderer(
+                self.render_mode, world_bounds, fps=int(self.metadata["render_fps"]), title=title
+            )
+        return self._renderer
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,67 @@
+"""Input disturbance of the paper: a first-order polynomial in time plus Gaussian noise,
+reduced on the plant input ("output of the controller")::
+
+    d(t_k) = d0 + d1 * t_k + w_k,    w_k ~ N(0, diag(sigma^2)) i.i.d. per sample
+
+``d0`` and ``d1`` are drawn once per episode, uniformly in ``[-d0_max, d0_max]`` and
+``[-d1_max, d1_max]`` per input, from the environment's ``np_random``; ``w_k`` is drawn at
+every step and held over the sample (zero-order hold, like the control input).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["DisturbanceSpec", "InputDisturbance"]
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """Ranges of the input disturbance, one entry per input, in input units."""
+
+    offset_max: tuple[float, ...]
+    """d0_max: bound of the constant part."""
+    slope_max: tuple[float, ...]
+    """d1_max: bound of the rate of the linear part (per second)."""
+    noise_std: tuple[float, ...]
+    """sigma: standard deviation of the white part."""
+
+    def scaled(self, factor: float) -> DisturbanceSpec:
+        f = float(factor)
+        return DisturbanceSpec(
+            tuple(f * v for v in self.offset_max),
+            tuple(f * v for v in self.slope_max),
+            tuple(f * v for v in self.noise_std),
+        )
+
+
+class InputDisturbance:
+    """One episode's disturbance; ``enabled=False`` gives d = 0 and draws nothing."""
+
+    def __init__(self, spec: DisturbanceSpec, enabled: bool = True):
+        self.spec = spec
+        self.enabled = enabled
+        n = len(spec.offset_max)
+        self.offset = np.zeros(n)
+        self.slope = np.zeros(n)
+        self._std = np.asarray(spec.noise_std, dtype=np.float64)
+
+    def reset(self, rng: np.random.Generator, offset=None, slope=None) -> None:
+        """Draw d0 and d1 (or take the given ones)."""
+        n = self.offset.shape[0]
+        if not self.enabled:
+            self.offset = np.zeros(n)
+            self.slope = np.zeros(n)
+            return
+        d0 = np.asarray(self.spec.offset_max)
+        d1 = np.asarray(self.spec.slope_max)
+        self.offset = rng.uniform(-d0, d0) if offset is None else np.array(offset, dtype=float)
+        self.slope = rng.uniform(-d1, d1) if slope is None else np.array(slope, dtype=float)
+
+    def sample(self, t: float, rng: np.random.Generator) -> np.ndarray:
+        """d(t) for the sample starting at time ``t``."""
+        if not self.enabled:
+            return np.zeros_like(self.offset)
+        return self.offset + self.slope * t + self._std * rng.standard_normal(self._std.shape[0])

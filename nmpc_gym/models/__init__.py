@@ -1,0 +1,1 @@
+"""Plant physics shared by the simulators and the controllers."""

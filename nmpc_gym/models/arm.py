@@ -1,0 +1,288 @@
+"""Two-DOF open-chain planar robot arm of Section 2 of the paper, eq. (5)-(6).
+
+State ``x = (q1, q2, dq1, dq2)`` [rad, rad/s], input ``u = (tau1, tau2)`` [N*m], output
+``y = (q1, q2)`` (joint encoders). Joint angles are measured from the horizontal: link 1
+points along angle ``q1``, link 2 along ``q1 + q2`` (gravity acts through ``cos q1`` and
+``cos(q1 + q2)``).
+
+The rigid-body model ``H(q) ddq + h(q, dq) = tau`` reads, with ``C2 = cos q2`` etc.::
+
+    alpha1 = m1 lc1^2 + m2 (l1^2 + lc2^2) + I1 + I2      D11 = alpha1 + 2 C2 alpha2
+    alpha2 = m2 l1 lc2                                   D12 = alpha3 + C2 alpha2
+    alpha3 = m2 lc2^2 + I2                               D22 = alpha3
+    alpha4 = g (m1 lc1 + m2 l1)                          D121 = D112 = D122 = -S2 alpha2
+    alpha5 = g m2 lc2                                    D1 = C1 alpha4 + C12 alpha5
+                                                         D2 = C12 alpha5
+    h1 = 2 D121 dq1 dq2 + D122 dq2^2 + D1,   h2 = -D112 dq1^2 + D2
+
+(NOTES erratum 3: ``D121 = D112 = D122``.) The plant adds joint friction
+``h_f(dq)`` of eq. (17)-(18) and the input disturbance: ``H ddq + h + h_f = tau + d``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from nmpc_gym.models._validation import as_vector, check_positive
+from nmpc_gym.models.friction import LinearFrictionParams, friction_torque
+
+__all__ = ["ArmModel", "ArmParams", "default_arm_friction"]
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Rigid-body parameters of the arm (the paper's values, SI units)."""
+
+    m1: float = 5.0
+    """Mass of link 1 [kg]."""
+    m2: float = 5.0
+    """Mass of link 2 [kg]."""
+    I1: float = 1.0
+    """Inertia of link 1 about its centre of mass [kg*m^2]."""
+    I2: float = 1.0
+    """Inertia of link 2 about its centre of mass [kg*m^2]."""
+    l1: float = 1.0
+    """Length of link 1 [m]."""
+    l2: float = 1.0
+    """Length of link 2 [m] (kinematics and rendering only)."""
+    lc1: float = 0.5
+    """Distance from joint 1 to the centre of mass of link 1 [m]."""
+    lc2: float = 0.5
+    """Distance from joint 2 to the centre of mass of link 2 [m]."""
+    g: float = 9.81
+    """Gravitational acceleration [m/s^2]."""
+
+    def __post_init__(self):
+        check_positive(self, "m1", "m2", "I1", "I2", "l1", "l2", "lc1", "lc2", "g")
+
+    def as_array(self) -> np.ndarray:
+        """Packed for the kernels: (m1, m2, I1, I2, l1, l2, lc1, lc2, g)."""
+        return np.array(
+            [self.m1, self.m2, self.I1, self.I2, self.l1, self.l2, self.lc1, self.lc2, self.g]
+        )
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """(alpha1, ..., alpha5) of eq. (6)."""
+        return np.array(_alphas(self.as_array()))
+
+
+def default_arm_friction(smoothing_velocity: float = 0.01) -> LinearFrictionParams:
+    """Joint friction of the simulated arm (eq. 17-18; the paper gives no values).
+
+    Joint 1: F_c = 2.0 / 1.8 N*m, F_v = 1.5 / 1.3 N*m*s/rad, F_s = 1.0 / 0.8 N*m
+    (positive / negative velocity); joint 2 about half of that; Stribeck velocity
+    0.1 rad/s. Asymmetric on purpose, as eq. (17) allows.
+    """
+    return LinearFrictionParams(
+        coulomb_pos=(2.0, 1.0),
+        coulomb_neg=(1.8, 0.9),
+        viscous_pos=(1.5, 0.8),
+        viscous_neg=(1.3, 0.7),
+        stribeck_pos=(1.0, 0.5),
+        stribeck_neg=(0.8, 0.4),
+        stribeck_velocity=(0.1, 0.1),
+        smoothing_velocity=smoothing_velocity,
+    )
+
+
+@njit(cache=True)
+def _alphas(p):
+    m1, m2, I1, I2, l1, _l2, lc1, lc2, g = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
+    a1 = m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + I1 + I2
+    a2 = m2 * l1 * lc2
+    a3 = m2 * lc2 * lc2 + I2
+    a4 = g * (m1 * lc1 + m2 * l1)
+    a5 = g * m2 * lc2
+    return a1, a2, a3, a4, a5
+
+
+@njit(cache=True)
+def arm_mass_matrix(q, p):
+    """H(q) of eq. (5), shape (2, 2)."""
+    a1, a2, a3, _a4, _a5 = _alphas(p)
+    c2 = np.cos(q[1])
+    H = np.empty((2, 2))
+    H[0, 0] = a1 + 2.0 * c2 * a2
+    H[0, 1] = a3 + c2 * a2
+    H[1, 0] = H[0, 1]
+    H[1, 1] = a3
+    return H
+
+
+@njit(cache=True)
+def arm_bias(q, dq, p):
+    """h(q, dq): Coriolis, centripetal and gravity torques of eq. (5), shape (2,)."""
+    _a1, a2, _a3, a4, a5 = _alphas(p)
+    s2 = np.sin(q[1])
+    d = -s2 * a2  # D121 = D112 = D122
+    c1 = np.cos(q[0])
+    c12 = np.cos(q[0] + q[1])
+    h = np.empty(2)
+    h[0] = 2.0 * d * dq[0] * dq[1] + d * dq[1] * dq[1] + c1 * a4 + c12 * a5
+    h[1] = -d * dq[0] * dq[0] + c12 * a5
+    return h
+
+
+@njit(cache=True)
+def arm_inverse_dynamics(q, dq, ddq, p):
+    """tau = H(q) ddq + h(q, dq) (frictionless)."""
+    return arm_mass_matrix(q, p) @ ddq + arm_bias(q, dq, p)
+
+
+@njit(cache=True)
+def _solve2(H, r):
+    det = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+    out = np.empty(2)
+    out[0] = (H[1, 1] * r[0] - H[0, 1] * r[1]) / det
+    out[1] = (-H[1, 0] * r[0] + H[0, 0] * r[1]) / det
+    return out
+
+
+@njit(cache=True)
+def arm_f(x, u, p):
+    """Frictionless continuous-time dynamics dx/dt = f(x, u), shape (4,)."""
+    q = x[:2]
+    dq = x[2:]
+    ddq = _solve2(arm_mass_matrix(q, p), u - arm_bias(q, dq, p))
+    out = np.empty(4)
+    out[0] = dq[0]
+    out[1] = dq[1]
+    out[2] = ddq[0]
+    out[3] = ddq[1]
+    return out
+
+
+@njit(cache=True)
+def arm_jacobians(x, u, p):
+    """Exact (df/dx, df/du) of :func:`arm_f`, shapes (4, 4) and (4, 2), via eq. (7)."""
+    a1, a2, a3, a4, a5 = _alphas(p)
+    q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
+    s1, c1 = np.sin(q1), np.cos(q1)
+    s2, c2 = np.sin(q2), np.cos(q2)
+    s12 = np.sin(q1 + q2)
+    H = arm_mass_matrix(x[:2], p)
+    det = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+    Hinv = np.empty((2, 2))
+    Hinv[0, 0] = H[1, 1] / det
+    Hinv[0, 1] = -H[0, 1] / det
+    Hinv[1, 0] = -H[1, 0] / det
+    Hinv[1, 1] = H[0, 0] / det
+    ddq = Hinv @ (u - arm_bias(x[:2], x[2:], p))
+    # dH/dq2 (H does not depend on q1)
+    dH2 = np.empty((2, 2))
+    dH2[0, 0] = -2.0 * s2 * a2
+    dH2[0, 1] = -s2 * a2
+    dH2[1, 0] = -s2 * a2
+    dH2[1, 1] = 0.0
+    # dh/dx, columns q1, q2, dq1, dq2
+    dh = np.zeros((2, 4))
+    dh[0, 0] = -s1 * a4 - s12 * a5
+    dh[1, 0] = -s12 * a5
+    dh[0, 1] = -c2 * a2 * (2.0 * dq1 * dq2 + dq2 * dq2) - s12 * a5
+    dh[1, 1] = c2 * a2 * dq1 * dq1 - s12 * a5
+    dh[0, 2] = -2.0 * s2 * a2 * dq2
+    dh[1, 2] = 2.0 * s2 * a2 * dq1
+    dh[0, 3] = -2.0 * s2 * a2 * (dq1 + dq2)
+    dh[1, 3] = 0.0
+    A = np.zeros((4, 4))
+    A[0, 2] = 1.0
+    A[1, 3] = 1.0
+    A[2:, :] = -Hinv @ dh
+    A[2:, 1] -= Hinv @ (dH2 @ ddq)
+    B = np.zeros((4, 2))
+    B[2:, :] = Hinv
+    return A, B
+
+
+@njit(cache=True)
+def arm_plant_rhs(x, u, p, fp):
+    """Plant dynamics with joint friction: H ddq + h + h_f(dq) = u (u includes d)."""
+    return arm_f(x, u - friction_torque(x[2:], fp), p)
+
+
+@njit(cache=True)
+def arm_plant_step(x, u, p, fp, dt, n_sub):
+    """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold)."""
+    h = dt / n_sub
+    for _ in range(n_sub):
+        k1 = arm_plant_rhs(x, u, p, fp)
+        k2 = arm_plant_rhs(x + 0.5 * h * k1, u, p, fp)
+        k3 = arm_plant_rhs(x + 0.5 * h * k2, u, p, fp)
+        k4 = arm_plant_rhs(x + h * k3, u, p, fp)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+class ArmModel:
+    """The arm's physics for simulators and controllers (see the module docstring).
+
+    :param params: rigid-body parameters (the paper's values by default); a controller
+        with model mismatch holds a second, different instance.
+    """
+
+    nx = 4
+    nu = 2
+    ny = 2
+    state_names = ("q1", "q2", "dq1", "dq2")
+    input_names = ("tau1", "tau2")
+    output_names = ("q1", "q2")
+
+    def __init__(self, params: ArmParams | None = None):
+        if params is None:
+            params = ArmParams()
+        if not isinstance(params, ArmParams):
+            raise TypeError(f"params must be an ArmParams, got {type(params).__name__}")
+        self.params = params
+        self.p = params.as_array()
+
+    def f(self, x, u) -> np.ndarray:
+        """Frictionless, disturbance-free dx/dt."""
+        return arm_f(as_vector("x", x, 4), as_vector("u", u, 2), self.p)
+
+    def jacobians(self, x, u) -> tuple[np.ndarray, np.ndarray]:
+        """Exact (df/dx, df/du)."""
+        return arm_jacobians(as_vector("x", x, 4), as_vector("u", u, 2), self.p)
+
+    def output(self, x) -> np.ndarray:
+        """Measured output y = (q1, q2)."""
+        return as_vector("x", x, 4)[:2].copy()
+
+    def mass_matrix(self, q) -> np.ndarray:
+        return arm_mass_matrix(as_vector("q", q, 2), self.p)
+
+    def bias(self, q, dq) -> np.ndarray:
+        return arm_bias(as_vector("q", q, 2), as_vector("dq", dq, 2), self.p)
+
+    def inverse_dynamics(self, q, dq, ddq) -> np.ndarray:
+        """Torques that realise ``ddq`` at (q, dq) without friction."""
+        return arm_inverse_dynamics(
+            as_vector("q", q, 2), as_vector("dq", dq, 2), as_vector("ddq", ddq, 2), self.p
+        )
+
+    def gravity(self, q) -> np.ndarray:
+        """Gravity torques (the static part of h)."""
+        return self.bias(q, np.zeros(2))
+
+    def energy(self, x) -> float:
+        """Kinetic plus potential energy (zero height at the base) [J]."""
+        x = as_vector("x", x, 4)
+        P = self.params
+        H = arm_mass_matrix(x[:2], self.p)
+        kin = 0.5 * x[2:] @ H @ x[2:]
+        pot = P.g * (
+            P.m1 * P.lc1 * np.sin(x[0])
+            + P.m2 * (P.l1 * np.sin(x[0]) + P.lc2 * np.sin(x[0] + x[1]))
+        )
+        return float(kin + pot)
+
+    def joint_positions(self, q) -> np.ndarray:
+        """Elbow and end-effector positions, shape (2, 2): rows (x, y)."""
+        q = as_vector("q", q, 2)
+        P = self.params
+        elbow = P.l1 * np.array([np.cos(q[0]), np.sin(q[0])])
+        tip = elbow + P.l2 * np.array([np.cos(q[0] + q[1]), np.sin(q[0] + q[1])])
+        return np.stack([elbow, tip])

@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    friction_torque,
+    friction_torque_and_derivative,
+    regressor,
+)
+
+
+def params(eps=0.0, delta=2.0):
+    return LinearFrictionParams(
+        coulomb_pos=(2.0, 1.0), coulomb_neg=(1.5, 0.7), viscous_pos=(0.5, 0.2),
+        viscous_neg=(0.4, 0.3), stribeck_pos=(1.0, 0.4), stribeck_neg=(0.6, 0.2),
+        stribeck_velocity=(0.1, 0.2), stribeck_exponent=delta, smoothing_velocity=eps,
+    )
+
+
+def eq17(v, p: LinearFrictionParams, j: int) -> float:
+    """Eq. (17) written out directly for one joint."""
+    s = np.exp(-abs(v / p.stribeck_velocity[j]) ** p.stribeck_exponent)
+    hp = p.coulomb_pos[j] + p.viscous_pos[j] * v + p.stribeck_pos[j] * s
+    hn = -p.coulomb_neg[j] + p.viscous_neg[j] * v - p.stribeck_neg[j] * s
+    return hp if v >= 0 else hn
+
+
+@pytest.mark.parametrize("delta", [2.0, 1.0, 0.6])
+def test_kernel_matches_eq17(delta):
+    p = params(delta=delta)
+    for v1 in np.linspace(-1, 1, 41):
+        v = np.array([v1, -0.5 * v1])
+        h = friction_torque(v, p.as_array())
+        np.testing.assert_allclose(h, [eq17(v[0], p, 0), eq17(v[1], p, 1)], rtol=1e-13)
+
+
+def test_regressor_is_linear_in_theta():
+    p = params()
+    v = np.random.default_rng(0).uniform(-1, 1, size=(50, 2))
+    h_lin = (regressor(v, p) * p.theta()).sum(-1)
+    h_ker = np.array([friction_torque(vi, p.as_array()) for vi in v])
+    np.testing.assert_allclose(h_lin, h_ker, rtol=1e-13)
+
+
+def test_smoothing_regressor_matches_kernel():
+    p = params(eps=0.01)
+    v = np.random.default_rng(2).uniform(-0.05, 0.05, size=(50, 2))
+    h_lin = (regressor(v, p) * p.theta()).sum(-1)
+    h_ker = np.array([friction_torque(vi, p.as_array()) for vi in v])
+    np.testing.assert_allclose(h_lin, h_ker, rtol=1e-12)
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.01])
+@pytest.mark.parametrize("delta", [2.0, 1.5])
+def test_derivative_matches_finite_differences(eps, delta):
+    fp = params(eps=eps, delta=delta).as_array()
+    for v1 in [-0.7, -0.12, -0.03, 0.004, 0.05, 0.3, 1.2]:
+        v = np.array([v1, -v1])
+        _, dh = friction_torque_and_derivative(v, fp)
+        step = 1e-7
+        fd = (friction_torque(v + step, fp) - friction_torque(v - step, fp)) / (2 * step)
+        np.testing.assert_allclose(dh, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_friction_opposes_motion():
+    fp = params(eps=0.01).as_array()
+    for v1 in np.linspace(-2, 2, 81):
+        if v1 == 0:
+            continue
+        h = friction_torque(np.array([v1, v1]), fp)
+        assert np.all(np.sign(h) == np.sign(v1))
+
+
+def test_zero_and_scaled():
+    z = LinearFrictionParams.zero(3)
+    assert np.all(friction_torque(np.array([1.0, -1.0, 0.0]), z.as_array()) == 0)
+    p = params()
+    np.testing.assert_allclose(p.scaled(2.0).theta(), 2.0 * p.theta())
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"coulomb_pos": (-1.0, 1.0)},
+        {"stribeck_velocity": (0.0, 1.0)},
+        {"viscous_neg": (1.0,)},
+        {"smoothing_velocity": -1.0},
+        {"stribeck_exponent": 0.0},
+        {"coulomb_neg": (np.nan, 1.0)},
+    ],
+)
+def test_bad_params(kwargs):
+    base = dict(
+        coulomb_pos=(1.0, 1.0), coulomb_neg=(1.0, 1.0), viscous_pos=(1.0, 1.0),
+        viscous_neg=(1.0, 1.0), stribeck_pos=(1.0, 1.0), stribeck_neg=(1.0, 1.0),
+        stribeck_velocity=(0.1, 0.1),
+    )
+    base.update(kwargs)
+    with pytest.raises(ValueError):
+        LinearFrictionParams(**base)
+
+
+def test_regressor_shape_checked():
+    with pytest.raises(ValueError, match="last dimension"):
+        regressor(np.zeros(3), params())
