@@ -5,7 +5,9 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
+from numba import njit
 
+from nmpc_gym.envs._kernels import all_finite, begin_step, finish_step, unpack
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
 from nmpc_gym.models.arm import ArmModel, ArmParams, arm_plant_step, default_arm_friction
@@ -13,6 +15,22 @@ from nmpc_gym.models.friction import friction_torque
 from nmpc_gym.references.arm import ArmPath
 
 __all__ = ["ArmEnv"]
+
+
+@njit(cache=True)
+def arm_env_step(x, a, z, k, table, static, fp):
+    """One env step in one compiled call (see ``nmpc_gym.envs._kernels``)."""
+    cfg, dt, n_sub, preview, noise_std, limits, p = unpack(static, 2, 1)
+    ac, u, d, ua = begin_step(a, z, k * dt, cfg)
+    xn = arm_plant_step(x, ua, p, fp, dt, n_sub)
+    code = 0
+    if not all_finite(xn):
+        code = 2
+        xn = x.copy()
+    elif max(abs(xn[2]), abs(xn[3])) > limits[0]:
+        code = 1
+    fr = friction_torque(xn[2:], fp)
+    return finish_step(xn, u, d, fr, xn[:2], xn[:2], code, ac, z, k, cfg, noise_std, table, preview)
 
 
 class ArmEnv(TrackingEnv):
@@ -75,6 +93,8 @@ class ArmEnv(TrackingEnv):
     disturbance_spec = DisturbanceSpec((5.0, 2.0), (0.5, 0.2), (0.5, 0.2))
     error_scale = np.array([0.05, 0.05])
     speed_limit = 8.0
+    termination_reasons = ("joint_speed_limit", "numerical_divergence")
+    _step_kernel = staticmethod(arm_env_step)
 
     def _make_model(self, params):
         if params is not None and not isinstance(params, ArmParams):
@@ -101,8 +121,8 @@ class ArmEnv(TrackingEnv):
         q0 = reference.sample(0.0)[0, :2] + self.np_random.uniform(-0.05, 0.05, size=2)
         return np.array([q0[0], q0[1], 0.0, 0.0])
 
-    def _plant_step(self, x, u_applied):
-        return arm_plant_step(x, u_applied, self._p, self._fp, self.dt, self.substeps)
+    def _kernel_limits(self):
+        return (self.speed_limit,)
 
     def _friction_acting(self, x, u_applied):
         return friction_torque(np.ascontiguousarray(x[2:]), self._fp)

@@ -20,6 +20,7 @@ termination the step also pays ``termination_penalty = cost_cap * default_episod
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -27,13 +28,14 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
+from nmpc_gym.envs._kernels import N_CFG
 from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
 from nmpc_gym.models.friction import LinearFrictionParams
-from nmpc_gym.scaling import action_to_input
 
 __all__ = ["TrackingEnv"]
 
 COMMON_RESET_OPTIONS = ("state", "reference", "disturbance")
+_FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def _check_bool(name: str, value) -> bool:
@@ -75,6 +77,11 @@ class TrackingEnv(gym.Env):
     effort_weight: float = 0.01
     cost_cap: float = 10.0
     extra_reset_options: ClassVar[tuple[str, ...]] = ()
+    #: ``info["termination"]`` values, indexed by the step kernel's code minus one.
+    termination_reasons: ClassVar[tuple[str, ...]] = ()
+    #: The compiled step ``(x, a, z, k, table, static, fp) -> (out, obs)`` (see
+    #: ``nmpc_gym.envs._kernels``).
+    _step_kernel: ClassVar[Any] = None
 
     def __init__(
         self,
@@ -144,6 +151,22 @@ class TrackingEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         self.termination_penalty = self.cost_cap * self.default_episode_steps
+        if self.model.nu != 2 or self.tracking_columns != (0, 1):
+            raise TypeError("the compiled step assumes two inputs and tracks columns (0, 1)")
+        nx = self.model.nx
+        o = nx + 8
+        self._slices = {
+            "state": slice(0, nx), "input": slice(nx, nx + 2),
+            "disturbance": slice(nx + 2, nx + 4), "friction": slice(nx + 4, nx + 6),
+            "tracking_error": slice(nx + 6, nx + 8), "reference": slice(o, o + n_ref),
+        }
+        self._nz = 2 + ny
+        self._random_step = self.disturbance_enabled or self.measurement_noise_enabled
+        self._z0 = np.zeros(self._nz)
+        self._static = np.concatenate([
+            np.zeros(N_CFG), [self.dt, self.substeps, self.preview_steps], self._noise_std,
+            np.asarray(self._kernel_limits(), dtype=np.float64), self._p,
+        ])
 
         self.state: np.ndarray | None = None
         self.reference = None
@@ -156,6 +179,10 @@ class TrackingEnv(gym.Env):
     def _make_model(self, params):
         raise NotImplementedError
 
+    def _kernel_limits(self) -> tuple[float, ...]:
+        """Plant-specific constants the step kernel needs (termination limits)."""
+        return (0.0,)
+
     def _default_friction(self) -> LinearFrictionParams:
         raise NotImplementedError
 
@@ -167,9 +194,6 @@ class TrackingEnv(gym.Env):
         raise NotImplementedError
 
     def _initial_state(self, reference) -> np.ndarray:
-        raise NotImplementedError
-
-    def _plant_step(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
     def _friction_acting(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
@@ -197,9 +221,10 @@ class TrackingEnv(gym.Env):
     def _reference_rows(self, k: int, n: int) -> np.ndarray:
         table = self._ref_table
         if k + n > table.shape[0]:
-            extra = max(table.shape[0], k + n - table.shape[0])
+            extra = max(table.shape[0], k + n - table.shape[0], 256)
             t = (table.shape[0] + np.arange(extra)) * self.dt
-            self._ref_table = table = np.vstack([table, self.reference.sample(t)])
+            table = np.ascontiguousarray(np.vstack([table, self.reference.sample(t)]))
+            self._ref_table = table
         return table[k : k + n]
 
     def _measure(self, x: np.ndarray) -> np.ndarray:
@@ -214,6 +239,19 @@ class TrackingEnv(gym.Env):
 
     def _tracking_error(self, x: np.ndarray, row: np.ndarray) -> np.ndarray:
         return self._tracked(x) - row[list(self.tracking_columns)]
+
+    def _fast_action(self, action):
+        """The action itself when it is a finite float array of the right shape (the hot
+        path; the kernel clips), else the result of the full check."""
+        if (
+            type(action) is np.ndarray
+            and action.dtype in _FAST_DTYPES
+            and action.shape == (2,)
+            and math.isfinite(action[0])
+            and math.isfinite(action[1])
+        ):
+            return action
+        return self._check_action(action)
 
     def _check_action(self, action) -> np.ndarray:
         try:
@@ -280,21 +318,26 @@ class TrackingEnv(gym.Env):
             x0 = np.array(opts["state"], dtype=np.float64)
         else:
             x0 = self._initial_state(reference)
-        self.reference = reference
-        n0 = self.default_episode_steps + self.preview_steps + 1
-        self._ref_table = reference.sample(np.arange(n0) * self.dt)
-        self._k = 0
-        problem = self._termination(x0, None, self._ref_table[0])
+        n0 = self.preview_steps + 128  # extended on demand (cheap resets)
+        table = np.ascontiguousarray(reference.sample(np.arange(n0) * self.dt))
+        problem = self._termination(x0, None, table[0])
         if problem is not None:
             raise ValueError(f"initial state {x0} is not admissible: {problem}")
+        self.reference = reference
+        self._ref_table = table
+        self._k = 0
         d = opts.get("disturbance", {})
-        self._disturbance.reset(self.np_random, d.get("offset"), d.get("slope"))
+        dist = self._disturbance
+        dist.reset(self.np_random, d.get("offset"), d.get("slope"))
+        self._static[:N_CFG] = np.concatenate([
+            self.u_low, self.u_high, dist.offset, dist.slope,
+            dist.noise_std if dist.enabled else np.zeros(2), self.error_scale,
+            [self.effort_weight, self.cost_cap, self.termination_penalty],
+        ])
         self.state = x0
         self._terminated = False
-        self._last_disturbance = np.zeros(self.model.nu)
-        self._last_input = np.zeros(self.model.nu)
         obs = self._observation(self._measure(x0))
-        info = self._info(x0, self._ref_table[0], self._last_input, None)
+        info = self._info(x0, self._ref_table[0], np.zeros(2), None)
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -303,10 +346,10 @@ class TrackingEnv(gym.Env):
         return {
             "state": x.copy(),
             "reference": row.copy(),
-            "disturbance": self._last_disturbance.copy(),
+            "disturbance": np.zeros(2),
             "friction": self._friction_acting(x, u_applied),
             "tracking_error": self._tracking_error(x, row),
-            "input": self._last_input.copy(),
+            "input": np.zeros(2),
             "time": self.time,
             "termination": termination,
         }
@@ -316,33 +359,32 @@ class TrackingEnv(gym.Env):
             raise ResetNeeded("call reset() before step()")
         if self._terminated:
             raise ResetNeeded("the episode has terminated; call reset() before step()")
-        a = self._check_action(action)
-        u = action_to_input(a, self.u_low, self.u_high)
-        d = self._disturbance.sample(self.time, self.np_random)
-        u_applied = u + d
-        x_next = self._plant_step(self.state, u_applied)
-        self._k += 1
-        self._last_input = u
-        self._last_disturbance = d
-        row = self._reference_rows(self._k, 1)[0]
-        if np.all(np.isfinite(x_next)):
-            reason = self._termination(x_next, u_applied, row)
-            self.state = x_next
-        else:
-            reason = "numerical_divergence"
-        terminated = reason is not None
-        self._terminated = terminated
-        x = self.state
-        e = self._tracking_error(x, row)
-        cost = float(np.sum((e / self.error_scale) ** 2) + self.effort_weight * np.dot(a, a))
-        reward = -min(cost, self.cost_cap)
-        if terminated:
-            reward -= self.termination_penalty
-        obs = self._observation(self._measure(x))
-        info = self._info(x, row, u_applied, reason)
+        a = self._fast_action(action)
+        z = self.np_random.standard_normal(self._nz) if self._random_step else self._z0
+        k = self._k
+        if k + 1 + self.preview_steps > self._ref_table.shape[0]:
+            self._reference_rows(k + 1, self.preview_steps)
+        out, obs = self._step_kernel(self.state, a, z, k, self._ref_table, self._static, self._fp)
+        self._k = k + 1
+        sl = self._slices
+        x = out[sl["state"]]
+        self.state = x.copy()
+        code = int(out[-1])
+        reason = None if code == 0 else self.termination_reasons[code - 1]
+        self._terminated = terminated = code != 0
+        info = {
+            "state": x,
+            "reference": out[sl["reference"]],
+            "disturbance": out[sl["disturbance"]],
+            "friction": out[sl["friction"]],
+            "tracking_error": out[sl["tracking_error"]],
+            "input": out[sl["input"]],
+            "time": self._k * self.dt,
+            "termination": reason,
+        }
         if self.render_mode == "human":
             self.render()
-        return obs, reward, terminated, False, info
+        return obs, float(out[-2]), terminated, False, info
 
     def render(self):
         if self.render_mode is None:

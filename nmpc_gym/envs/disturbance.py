@@ -5,7 +5,9 @@ reduced on the plant input ("output of the controller")::
 
 ``d0`` and ``d1`` are drawn once per episode, uniformly in ``[-d0_max, d0_max]`` and
 ``[-d1_max, d1_max]`` per input, from the environment's ``np_random``; ``w_k`` is drawn at
-every step and held over the sample (zero-order hold, like the control input).
+every step and held over the sample (zero-order hold, like the control input); the
+compiled env step evaluates ``d`` from :attr:`InputDisturbance.offset`, ``slope`` and
+``noise_std`` (see ``nmpc_gym.envs._kernels.begin_step``).
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ class InputDisturbance:
         n = len(spec.offset_max)
         self.offset = np.zeros(n)
         self.slope = np.zeros(n)
-        self._std = np.asarray(spec.noise_std, dtype=np.float64)
+        self.noise_std = np.asarray(spec.noise_std, dtype=np.float64)
 
     def reset(self, rng: np.random.Generator, offset=None, slope=None) -> None:
         """Draw d0 and d1 (or take the given ones)."""
@@ -59,9 +61,3 @@ class InputDisturbance:
         d1 = np.asarray(self.spec.slope_max)
         self.offset = rng.uniform(-d0, d0) if offset is None else np.array(offset, dtype=float)
         self.slope = rng.uniform(-d1, d1) if slope is None else np.array(slope, dtype=float)
-
-    def sample(self, t: float, rng: np.random.Generator) -> np.ndarray:
-        """d(t) for the sample starting at time ``t``."""
-        if not self.enabled:
-            return np.zeros_like(self.offset)
-        return self.offset + self.slope * t + self._std * rng.standard_normal(self._std.shape[0])

@@ -6,7 +6,9 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
+from numba import njit
 
+from nmpc_gym.envs._kernels import all_finite, begin_step, finish_step, unpack
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
 from nmpc_gym.models.mobile_robot import (
@@ -19,6 +21,25 @@ from nmpc_gym.models.mobile_robot import (
 from nmpc_gym.references.mobile_robot import ReferenceRobot
 
 __all__ = ["MobileRobotEnv"]
+
+
+@njit(cache=True)
+def robot_env_step(x, a, z, k, table, static, fp):
+    """One env step in one compiled call (see ``nmpc_gym.envs._kernels``)."""
+    cfg, dt, n_sub, preview, noise_std, limits, p = unpack(static, 3, 1)
+    ac, u, d, ua = begin_step(a, z, k * dt, cfg)
+    xn = robot_plant_step(x, ua, p, fp, dt, n_sub)
+    code = 0
+    if not all_finite(xn):
+        code = 2
+        xn = x.copy()
+    else:
+        ex = xn[0] - table[k + 1, 0]
+        ey = xn[1] - table[k + 1, 1]
+        if ex * ex + ey * ey > limits[0] * limits[0]:
+            code = 1
+    fr = ua - robot_realised_input(ua, fp)
+    return finish_step(xn, u, d, fr, xn[:2], xn, code, ac, z, k, cfg, noise_std, table, preview)
 
 
 class MobileRobotEnv(TrackingEnv):
@@ -75,6 +96,8 @@ class MobileRobotEnv(TrackingEnv):
     disturbance_spec = DisturbanceSpec((0.05, 0.1), (0.005, 0.01), (0.01, 0.02))
     error_scale = np.array([0.05, 0.05])
     max_position_error = 1.0
+    termination_reasons = ("reference_lost", "numerical_divergence")
+    _step_kernel = staticmethod(robot_env_step)
 
     def _make_model(self, params):
         if params is not None and not isinstance(params, MobileRobotParams):
@@ -102,8 +125,8 @@ class MobileRobotEnv(TrackingEnv):
         off = self.np_random.uniform([-0.05, -0.05, -0.1], [0.05, 0.05, 0.1])
         return start + off
 
-    def _plant_step(self, x, u_applied):
-        return robot_plant_step(x, u_applied, self._p, self._fp, self.dt, self.substeps)
+    def _kernel_limits(self):
+        return (self.max_position_error,)
 
     def _friction_acting(self, x, u_applied):
         return u_applied - robot_realised_input(u_applied, self._fp)

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym.models._validation import as_vector, check_positive
-from nmpc_gym.models.friction import LinearFrictionParams, friction_torque
+from nmpc_gym.models.friction import LinearFrictionParams, friction_torque, joint_friction
 
 __all__ = ["ArmModel", "ArmParams", "default_arm_friction"]
 
@@ -161,7 +161,7 @@ def arm_jacobians(x, u, p):
     """Exact (df/dx, df/du) of :func:`arm_f`, shapes (4, 4) and (4, 2), via eq. (7)."""
     a1, a2, a3, a4, a5 = _alphas(p)
     q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
-    s1, c1 = np.sin(q1), np.cos(q1)
+    s1 = np.sin(q1)
     s2, c2 = np.sin(q2), np.cos(q2)
     s12 = np.sin(q1 + q2)
     H = arm_mass_matrix(x[:2], p)
@@ -205,16 +205,48 @@ def arm_plant_rhs(x, u, p, fp):
 
 
 @njit(cache=True)
+def _plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fp):
+    """ddq of the plant with friction, in scalars (the simulator's inner loop)."""
+    s2, c2 = np.sin(q2), np.cos(q2)
+    c1, c12 = np.cos(q1), np.cos(q1 + q2)
+    d = -s2 * a2
+    r1 = t1 - joint_friction(dq1, fp, 0)[0] - (
+        2.0 * d * dq1 * dq2 + d * dq2 * dq2 + c1 * a4 + c12 * a5
+    )
+    r2 = t2 - joint_friction(dq2, fp, 1)[0] - (-d * dq1 * dq1 + c12 * a5)
+    h11 = a1 + 2.0 * c2 * a2
+    h12 = a3 + c2 * a2
+    det = h11 * a3 - h12 * h12
+    return (a3 * r1 - h12 * r2) / det, (-h12 * r1 + h11 * r2) / det
+
+
+@njit(cache=True)
 def arm_plant_step(x, u, p, fp, dt, n_sub):
-    """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold)."""
+    """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold).
+
+    Equal to RK4 on :func:`arm_plant_rhs`, written in scalars to avoid allocations."""
+    a1, a2, a3, a4, a5 = _alphas(p)
+    t1, t2 = u[0], u[1]
+    q1, q2, w1, w2 = x[0], x[1], x[2], x[3]
     h = dt / n_sub
     for _ in range(n_sub):
-        k1 = arm_plant_rhs(x, u, p, fp)
-        k2 = arm_plant_rhs(x + 0.5 * h * k1, u, p, fp)
-        k3 = arm_plant_rhs(x + 0.5 * h * k2, u, p, fp)
-        k4 = arm_plant_rhs(x + h * k3, u, p, fp)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+        k1a, k1b = _plant_accel(q1, q2, w1, w2, t1, t2, a1, a2, a3, a4, a5, fp)
+        q1b, q2b = q1 + 0.5 * h * w1, q2 + 0.5 * h * w2
+        w1b, w2b = w1 + 0.5 * h * k1a, w2 + 0.5 * h * k1b
+        k2a, k2b = _plant_accel(q1b, q2b, w1b, w2b, t1, t2, a1, a2, a3, a4, a5, fp)
+        q1c, q2c = q1 + 0.5 * h * w1b, q2 + 0.5 * h * w2b
+        w1c, w2c = w1 + 0.5 * h * k2a, w2 + 0.5 * h * k2b
+        k3a, k3b = _plant_accel(q1c, q2c, w1c, w2c, t1, t2, a1, a2, a3, a4, a5, fp)
+        q1d, q2d = q1 + h * w1c, q2 + h * w2c
+        w1d, w2d = w1 + h * k3a, w2 + h * k3b
+        k4a, k4b = _plant_accel(q1d, q2d, w1d, w2d, t1, t2, a1, a2, a3, a4, a5, fp)
+        q1 += h / 6.0 * (w1 + 2.0 * w1b + 2.0 * w1c + w1d)
+        q2 += h / 6.0 * (w2 + 2.0 * w2b + 2.0 * w2c + w2d)
+        w1 += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+        w2 += h / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = q1, q2, w1, w2
+    return out
 
 
 class ArmModel:

@@ -35,6 +35,7 @@ from numba import njit
 
 __all__ = [
     "LinearFrictionParams",
+    "joint_friction",
     "friction_torque",
     "friction_torque_and_derivative",
     "regressor",
@@ -47,7 +48,9 @@ FRICTION_COLUMNS = ("F_c-", "F_v-", "F_s-", "F_c+", "F_v+", "F_s+", "v_s", "delt
 def _as_tuple(name: str, value) -> tuple[float, ...]:
     arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
     if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(f"{name} must be a non-empty 1-D sequence of floats, got shape {arr.shape}")
+        raise ValueError(
+            f"{name} must be a non-empty 1-D sequence of floats, got shape {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr}")
     return tuple(float(v) for v in arr)
@@ -161,29 +164,30 @@ def _switch(v, eps):
 
 
 @njit(cache=True)
+def joint_friction(v, fp, j):
+    """Friction ``h`` and ``dh/dv`` of joint ``j`` at velocity ``v`` (scalars, no allocation)."""
+    vs = fp[j, 6]
+    delta = fp[j, 7]
+    r = abs(v / vs)
+    s = np.exp(-(r**delta))
+    # d s / dv = -delta r^(delta-1) sign(v) / vs * s  (0 at v = 0 for delta > 1)
+    ds = -delta * r ** (delta - 1.0) * np.sign(v) / vs * s if r > 0.0 else 0.0
+    hn = -fp[j, 0] + fp[j, 1] * v - fp[j, 2] * s
+    hp = fp[j, 3] + fp[j, 4] * v + fp[j, 5] * s
+    dhn = fp[j, 1] - fp[j, 2] * ds
+    dhp = fp[j, 4] + fp[j, 5] * ds
+    mu, dmu = _switch(v, fp[j, 8])
+    return mu * hp + (1.0 - mu) * hn, mu * dhp + (1.0 - mu) * dhn + dmu * (hp - hn)
+
+
+@njit(cache=True)
 def friction_torque_and_derivative(v, fp):
     """Friction ``h(v)`` and ``dh/dv`` per joint; ``v`` shape (n,), ``fp`` shape (n, 9)."""
     n = v.shape[0]
     h = np.empty(n)
     dh = np.empty(n)
     for j in range(n):
-        vj = v[j]
-        vs = fp[j, 6]
-        delta = fp[j, 7]
-        r = abs(vj / vs)
-        s = np.exp(-(r**delta))
-        # d s / dv = -delta r^(delta-1) sign(v) / vs * s  (0 at v = 0 for delta > 1)
-        if r > 0.0:
-            ds = -delta * r ** (delta - 1.0) * np.sign(vj) / vs * s
-        else:
-            ds = 0.0
-        hn = -fp[j, 0] + fp[j, 1] * vj - fp[j, 2] * s
-        hp = fp[j, 3] + fp[j, 4] * vj + fp[j, 5] * s
-        dhn = fp[j, 1] - fp[j, 2] * ds
-        dhp = fp[j, 4] + fp[j, 5] * ds
-        mu, dmu = _switch(vj, fp[j, 8])
-        h[j] = mu * hp + (1.0 - mu) * hn
-        dh[j] = mu * dhp + (1.0 - mu) * dhn + dmu * (hp - hn)
+        h[j], dh[j] = joint_friction(v[j], fp, j)
     return h, dh
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym.models._validation import as_vector, check_positive
-from nmpc_gym.models.friction import LinearFrictionParams, friction_torque
+from nmpc_gym.models.friction import LinearFrictionParams, joint_friction
 
 __all__ = ["MobileRobotModel", "MobileRobotParams", "default_drive_friction"]
 
@@ -87,28 +87,44 @@ def robot_jacobians(x, u, p):
 
 
 @njit(cache=True)
+def _realised(w, fp, j):
+    h = joint_friction(w, fp, j)[0]
+    lim = abs(w)
+    return w - min(max(h, -lim), lim)
+
+
+@njit(cache=True)
 def robot_realised_input(u, fp):
     """Speeds the drives realise for commanded ``u`` (disturbance included)."""
-    h = friction_torque(u, fp)
     out = np.empty(2)
-    for j in range(2):
-        lim = abs(u[j])
-        out[j] = u[j] - min(max(h[j], -lim), lim)
+    out[0] = _realised(u[0], fp, 0)
+    out[1] = _realised(u[1], fp, 1)
     return out
 
 
 @njit(cache=True)
 def robot_plant_step(x, u, p, fp, dt, n_sub):
-    """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold)."""
-    w = robot_realised_input(u, fp)
+    """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold).
+
+    Written in scalars (no allocations); equal to RK4 on :func:`robot_f` at the
+    realised speeds."""
+    v = _realised(u[0], fp, 0)
+    w = _realised(u[1], fp, 1)
+    px, py, th = x[0], x[1], x[2]
     h = dt / n_sub
     for _ in range(n_sub):
-        k1 = robot_f(x, w, p)
-        k2 = robot_f(x + 0.5 * h * k1, w, p)
-        k3 = robot_f(x + 0.5 * h * k2, w, p)
-        k4 = robot_f(x + h * k3, w, p)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+        c1, s1 = np.cos(th), np.sin(th)
+        th2 = th + 0.5 * h * w
+        c2, s2 = np.cos(th2), np.sin(th2)
+        th4 = th + h * w
+        c4, s4 = np.cos(th4), np.sin(th4)
+        # heading does not depend on position: stages 2 and 3 share theta
+        px += h / 6.0 * v * (c1 + 4.0 * c2 + c4)
+        py += h / 6.0 * v * (s1 + 4.0 * s2 + s4)
+        th = th4
+    out = np.empty(3)
+    out[0], out[1], out[2] = px, py, th
+    return out
 
 
 class MobileRobotModel:

@@ -8,7 +8,7 @@ with a smooth speed profile, and the real robot has to follow it::
     omega_r(t) = a_w sin(w_w t + phi_w)
 
 theta_r has a closed form; (x_r, y_r) are integrals of functions of time only, computed
-by 8-point Gauss-Legendre quadrature on 10 ms panels (error far below 1e-9 m), so the
+by 8-point Gauss-Legendre quadrature on 0.1 s panels (error far below 1e-9 m), so the
 reference is exact for any practical purpose and cheap to sample at any time.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 
 __all__ = ["ReferenceRobot"]
 
-_PANEL = 0.01
+_PANEL = 0.1
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(8)
 
 

@@ -73,10 +73,10 @@ def test_jacobians_match_finite_differences(rng):
         u = rng.uniform(-150, 150, size=2)
         A, B = model.jacobians(x, u)
         np.testing.assert_allclose(
-            A, central_difference_jacobian(lambda z: model.f(z, u), x), rtol=1e-6, atol=1e-6
+            A, central_difference_jacobian(lambda z, u=u: model.f(z, u), x), rtol=1e-6, atol=1e-6
         )
         np.testing.assert_allclose(
-            B, central_difference_jacobian(lambda w: model.f(x, w), u), rtol=1e-6, atol=1e-8
+            B, central_difference_jacobian(lambda w, x=x: model.f(x, w), u), rtol=1e-6, atol=1e-8
         )
 
 
@@ -142,3 +142,23 @@ def test_bad_inputs(x, u, exc):
 def test_params_type_checked():
     with pytest.raises(TypeError, match="ArmParams"):
         ArmModel(params={"m1": 5})
+
+
+def test_scalar_plant_step_equals_rk4_on_plant_rhs():
+    """The allocation-free simulator step is RK4 on arm_plant_rhs."""
+    from nmpc_gym.models.arm import arm_plant_step
+
+    model = ArmModel()
+    fp = default_arm_friction().as_array()
+    x = np.array([0.2, -0.4, 0.8, -0.05])
+    u = np.array([60.0, 10.0])
+    dt, n = 0.025, 5
+    h = dt / n
+    xr = x.copy()
+    for _ in range(n):
+        k1 = arm_plant_rhs(xr, u, model.p, fp)
+        k2 = arm_plant_rhs(xr + 0.5 * h * k1, u, model.p, fp)
+        k3 = arm_plant_rhs(xr + 0.5 * h * k2, u, model.p, fp)
+        k4 = arm_plant_rhs(xr + h * k3, u, model.p, fp)
+        xr = xr + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    np.testing.assert_allclose(arm_plant_step(x, u, model.p, fp, dt, n), xr, rtol=1e-12, atol=1e-12)

@@ -24,8 +24,10 @@ def test_jacobians_match_finite_differences():
     for _ in range(10):
         x, u = rng.normal(size=3), rng.normal(size=2)
         A, B = m.jacobians(x, u)
-        np.testing.assert_allclose(A, central_difference_jacobian(lambda z: m.f(z, u), x), atol=1e-8)
-        np.testing.assert_allclose(B, central_difference_jacobian(lambda w: m.f(x, w), u), atol=1e-8)
+        fd_a = central_difference_jacobian(lambda z, u=u: m.f(z, u), x)
+        fd_b = central_difference_jacobian(lambda w, x=x: m.f(x, w), u)
+        np.testing.assert_allclose(A, fd_a, atol=1e-8)
+        np.testing.assert_allclose(B, fd_b, atol=1e-8)
 
 
 def test_plant_step_matches_circle():
@@ -61,3 +63,23 @@ def test_wheel_speeds():
 def test_bad_input():
     with pytest.raises(ValueError, match=r"shape \(3,\)"):
         MobileRobotModel().f(np.zeros(2), np.zeros(2))
+
+
+def test_plant_step_equals_rk4_on_f():
+    from nmpc_gym.models.mobile_robot import robot_f
+
+    m = MobileRobotModel()
+    fp = default_drive_friction().as_array()
+    x = np.array([0.3, -0.2, 1.1])
+    u = np.array([0.6, -1.3])
+    w = robot_realised_input(u, fp)
+    dt, n = 0.02, 3
+    h = dt / n
+    xr = x.copy()
+    for _ in range(n):
+        k1 = robot_f(xr, w, m.p)
+        k2 = robot_f(xr + 0.5 * h * k1, w, m.p)
+        k3 = robot_f(xr + 0.5 * h * k2, w, m.p)
+        k4 = robot_f(xr + h * k3, w, m.p)
+        xr = xr + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    np.testing.assert_allclose(robot_plant_step(x, u, m.p, fp, dt, n), xr, rtol=1e-13, atol=1e-14)

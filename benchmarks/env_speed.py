@@ -1,0 +1,121 @@
+"""Steps per second of each nmpc_gym env (made with ``gym.make``, all effects on) next to
+Gymnasium's ``Pendulum-v1`` in the same run; ratios >= 1 mean "at least as fast".
+
+    python benchmarks/env_speed.py [--steps 20000] [--repeats 3]
+
+Actions are fixed up front, so no policy runs in the timed loop. Pendulum-v1 gets uniform
+random actions. Each nmpc_gym env gets two sequences: "tracking", the actions its classical
+baseline chose in a seeded episode (replayed with the same seed, the env tracks its
+reference to the time limit, as in evaluation and late training); and "random", uniform
+random actions (episodes end early by termination, so the figure includes many resets, as
+in early training). Resets are included in the timing. The last line printed is one JSON
+object with all figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import nmpc_gym
+from nmpc_gym.agents.baselines import ComputedTorquePD, FlatnessFeedforward, ReferenceFeedforward
+
+BASELINES = {
+    "nmpc_gym/Arm-v0": ComputedTorquePD,
+    "nmpc_gym/Crane-v0": FlatnessFeedforward,
+    "nmpc_gym/MobileRobot-v0": ReferenceFeedforward,
+}
+
+
+def tracking_actions(env_id: str, seed: int) -> np.ndarray:
+    """The actions of the env's baseline over one seeded episode."""
+    env = gym.make(env_id)
+    policy = BASELINES[env_id].for_env(env)
+    obs, _ = env.reset(seed=seed)
+    actions, start = [], True
+    while True:
+        a, _ = policy.predict(obs, episode_start=np.array([start]))
+        start = False
+        actions.append(a)
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            return np.array(actions, dtype=np.float32)
+
+
+def steps_per_second(env_id: str, actions: np.ndarray, steps: int, repeats: int,
+                     seed: int = 0) -> float:
+    """Best of ``repeats`` timings of ``steps`` steps, replaying ``actions`` from a reset
+    with ``seed`` at every episode start."""
+    env = gym.make(env_id)
+    n = len(actions)
+
+    def run(count):
+        env.reset(seed=seed)
+        i = 0
+        for _ in range(count):
+            _, _, term, trunc, _ = env.step(actions[i])
+            i += 1
+            if term or trunc or i == n:
+                env.reset(seed=seed)
+                i = 0
+
+    run(300)  # warm-up: compilation, caches
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run(steps)
+        best = max(best, steps / (time.perf_counter() - t0))
+    env.close()
+    return best
+
+
+def random_actions(env_id: str, steps: int, seed: int = 0) -> np.ndarray:
+    shape = gym.make(env_id).action_space.shape
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1, 1, size=(steps,) + shape).astype(np.float32)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20000)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    pend = steps_per_second(
+        "Pendulum-v1", random_actions("Pendulum-v1", args.steps), args.steps, args.repeats
+    )
+    tracking, rand = {}, {}
+    for env_id in nmpc_gym.ENV_IDS:
+        tracking[env_id] = steps_per_second(
+            env_id, tracking_actions(env_id, 0), args.steps, args.repeats
+        )
+        rand[env_id] = steps_per_second(
+            env_id, random_actions(env_id, args.steps), args.steps, args.repeats
+        )
+    print(f"Pendulum-v1 (random actions): {pend:.0f} steps/s")
+    print(f"{'env':26s} {'tracking':>10s} {'ratio':>7s} {'random':>10s} {'ratio':>7s}")
+    for env_id in nmpc_gym.ENV_IDS:
+        print(f"{env_id:26s} {tracking[env_id]:10.0f} {tracking[env_id] / pend:7.2f} "
+              f"{rand[env_id]:10.0f} {rand[env_id] / pend:7.2f}")
+    summary = {
+        "benchmark": "env_speed",
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "python": platform.python_version(),
+        "pendulum_steps_per_second": round(pend, 1),
+        "tracking_steps_per_second": {k: round(v, 1) for k, v in tracking.items()},
+        "random_steps_per_second": {k: round(v, 1) for k, v in rand.items()},
+        "tracking_ratio_to_pendulum": {k: round(v / pend, 3) for k, v in tracking.items()},
+        "random_ratio_to_pendulum": {k: round(v / pend, 3) for k, v in rand.items()},
+    }
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

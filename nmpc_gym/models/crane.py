@@ -1,0 +1,576 @@
+"""The small 2D cable crane of Section 3 of the paper, eq. (11)-(16).
+
+Geometry (plane (x, z), z up, origin at the boom's pivot, gravity ``-g`` along z): the
+boom is a straight line at angle ``alpha`` from the vertical; point A on it at distance
+``k`` from the pivot, the boom tip P at distance ``k + l``::
+
+    A = (k sin(alpha), k cos(alpha)),   P = ((k + l) sin(alpha), (k + l) cos(alpha))
+
+A massless pulley B hangs on rope L1 (A to B, winch 1) and on rope L2 (tip P to B), which
+runs on through the pulley to the load C (length L3); winch 2 pays out L2 + L3, both
+parts carry the tension T3. Triangle A-P-B has sides l, L1, L2; the cosine theorem (12)
+gives its angles::
+
+    cos(gamma) = (l^2 - L1^2 - L2^2) / (2 L1 L2),   cos(beta) = (l^2 + L2^2 - L1^2) / (2 l L2)
+
+Force balance at the pulley makes line AB bisect the angle 2 gamma between PB and BC, so
+the rope angle is ``theta = pi - (2 gamma + (alpha - beta))`` and ``T1 = 2 cos(gamma) T3``.
+The load position is eq. (13) (with the erratum that the bare ``L`` is ``L3``)::
+
+    x = k S_alpha + L1 S_(gamma + alpha - beta) + L3 S_(2 gamma + alpha - beta)
+    z = k C_alpha + L1 C_(gamma + alpha - beta) + L3 C_(2 gamma + alpha - beta)
+
+State ``x = (L1, L2, L3, dL1, dL2, dL3)`` [m, m/s], input ``u = (u1, u2)`` winch motor
+torques [N*m] (a positive torque reels the rope in), output ``y = (L1, L2 + L3, dL1,
+dL2 + dL3)`` (the motor encoders). The dynamics are eq. (16)::
+
+    A(L) ddL = b(L, dL) - (0, u1, u2)
+
+whose rows are the load's force balance across the rope (14) and the winch equations
+(11), ``J1/rho1 ddL1 = T1 rho1 - u1`` and ``J2/rho2 (ddL2 + ddL3) = T3 rho2 - u2``.
+``A``, ``b`` and their derivatives are generated symbolically (see
+``scripts/generate_crane_model.py``); the Jacobians follow from eq. (7) of the paper::
+
+    d ddL / dL_j  = A^-1 (db/dL_j - dA/dL_j ddL)
+    d ddL / d dL  = A^-1 db/d dL
+    d ddL / du    = -A^-1 (0, I)^T
+
+The compiled kernels (``crane_*``) take plain float64 arrays: the state (6,), the input
+(2,), the parameters ``p = CraneParams.as_array()`` (9,) and, for the plant, the winch
+friction ``fp = LinearFrictionParams.as_array()`` (2, 9). :class:`CraneModel` wraps them
+with input validation.
+
+The model is only physical where both ropes pull: ``L1^2 + L2^2 < l^2`` (gamma < pi/2,
+T1 > 0), the triangle inequality ``|L1 - L2| < l < L1 + L2`` and ``T3 > 0``. The formulas
+stay finite well outside that region, so :meth:`CraneModel.check_state` must be used to
+detect it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import astuple, dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from nmpc_gym.models._crane_generated import (
+    gen_A_b,
+    gen_A_b_derivatives,
+    gen_A_b_into,
+    gen_flat_jet,
+    gen_kinematics,
+)
+from nmpc_gym.models._validation import as_vector
+from nmpc_gym.models.friction import LinearFrictionParams, friction_torque, joint_friction
+
+__all__ = [
+    "CRANE_PARAM_ORDER",
+    "CRANE_STATE_REASONS",
+    "CraneModel",
+    "CraneParams",
+    "crane_f",
+    "crane_jacobians",
+    "crane_load_position",
+    "crane_load_velocity",
+    "crane_plant_rhs",
+    "crane_plant_step",
+    "crane_rest_lengths",
+    "crane_rope_angle",
+    "crane_state_code",
+    "crane_tensions",
+    "crane_winch_velocity",
+    "default_winch_friction",
+]
+
+#: Order of :meth:`CraneParams.as_array`.
+CRANE_PARAM_ORDER = ("alpha", "k", "l", "J1", "J2", "rho1", "rho2", "m", "g")
+
+#: Reasons :meth:`CraneModel.check_state` can return, indexed by :func:`crane_state_code`
+#: minus one:
+#:
+#: - ``"geometry_infeasible"``: a non-positive rope length, or the triangle A-P-B does not
+#:   exist (``|L1 - L2| >= l`` or ``L1 + L2 <= l``), or the model is not finite there;
+#: - ``"rope_pushing"``: rope L1 would have to push, ``T1 <= 0``, i.e. ``gamma >= pi/2``,
+#:   i.e. ``L1^2 + L2^2 >= l^2``;
+#: - ``"rope_slack"``: rope L2/L3 would have to push, ``T3 <= 0`` (needs the input).
+CRANE_STATE_REASONS = ("geometry_infeasible", "rope_pushing", "rope_slack")
+
+
+@dataclass(frozen=True)
+class CraneParams:
+    """Parameters of the 2D crane (the paper's symbols, SI units).
+
+    Defaults are the paper's small (1:80) model; the paper gives no load mass and no
+    ``g``, they are chosen here.
+    """
+
+    alpha: float = 0.4454
+    """Boom angle from the vertical [rad]."""
+    k: float = 0.1662
+    """Distance from the boom's pivot to point A, where rope L1 is fixed [m]."""
+    l: float = 0.351  # noqa: E741
+    """Distance from A to the boom tip P [m]."""
+    J1: float = 1e-4
+    """Inertia of winch 1 (rope L1) [kg*m^2] (the paper's "kg/m^2" is a typo)."""
+    J2: float = 1e-4
+    """Inertia of winch 2 (rope L2 + L3) [kg*m^2]."""
+    rho1: float = 0.025
+    """Radius of winch 1 [m]."""
+    rho2: float = 0.025
+    """Radius of winch 2 [m]."""
+    m: float = 0.1
+    """Load mass [kg] (not given in the paper; plausible for the 1:80 model)."""
+    g: float = 9.81
+    """Gravitational acceleration [m/s^2]."""
+
+    def __post_init__(self):
+        for fld in fields(self):
+            value = getattr(self, fld.name)
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise TypeError(
+                    f"CraneParams.{fld.name} must be a real number, got {value!r}"
+                ) from None
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"CraneParams.{fld.name} must be finite and > 0, got {value}")
+            object.__setattr__(self, fld.name, value)
+        if not self.alpha < 0.5 * math.pi:
+            raise ValueError(
+                f"CraneParams.alpha must be < pi/2 (boom above the pivot), got {self.alpha}"
+            )
+
+    def as_array(self) -> np.ndarray:
+        """Parameters packed for the compiled kernels, shape (9,), order
+        :data:`CRANE_PARAM_ORDER`."""
+        return np.array(astuple(self), dtype=np.float64)
+
+    @property
+    def point_a(self) -> np.ndarray:
+        """Point A = (k sin(alpha), k cos(alpha)) [m]."""
+        return self.k * np.array([math.sin(self.alpha), math.cos(self.alpha)])
+
+    @property
+    def point_p(self) -> np.ndarray:
+        """Boom tip P = ((k + l) sin(alpha), (k + l) cos(alpha)) [m]."""
+        return (self.k + self.l) * np.array([math.sin(self.alpha), math.cos(self.alpha)])
+
+
+def default_winch_friction(smoothing_velocity: float = 0.02) -> LinearFrictionParams:
+    """Winch friction of the simulated crane (eq. 17-18; the paper gives no values).
+
+    In winch torque [N*m] over winch speed [rad/s] (rope speed / winch radius). Winch 1:
+    F_c = 0.4 / 0.35 mN*m, F_v = 0.05 / 0.045 mN*m*s/rad, F_s = 0.2 / 0.15 mN*m
+    (positive / negative velocity); winch 2, which carries the load, twice that; Stribeck
+    velocity 0.5 rad/s (12.5 mm/s of rope). Compare the holding torques of about 4 to
+    8 mN*m (winch 1) and 25 mN*m (winch 2) with the default 0.1 kg load.
+    """
+    return LinearFrictionParams(
+        coulomb_pos=(0.4e-3, 0.8e-3),
+        coulomb_neg=(0.35e-3, 0.7e-3),
+        viscous_pos=(0.05e-3, 0.1e-3),
+        viscous_neg=(0.045e-3, 0.09e-3),
+        stribeck_pos=(0.2e-3, 0.4e-3),
+        stribeck_neg=(0.15e-3, 0.3e-3),
+        stribeck_velocity=(0.5, 0.5),
+        smoothing_velocity=smoothing_velocity,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Compiled kernels
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _inv3(a):
+    """Inverse of a 3x3 matrix (adjugate over determinant)."""
+    inv = np.empty((3, 3))
+    inv[0, 0] = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
+    inv[0, 1] = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
+    inv[0, 2] = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
+    inv[1, 0] = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
+    inv[1, 1] = a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]
+    inv[1, 2] = a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
+    inv[2, 0] = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
+    inv[2, 1] = a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]
+    inv[2, 2] = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    det = a[0, 0] * inv[0, 0] + a[0, 1] * inv[1, 0] + a[0, 2] * inv[2, 0]
+    return inv / det
+
+
+@njit(cache=True)
+def _accelerations(a, b, u):
+    """ddL = A^-1 (b - (0, u1, u2)) and A^-1."""
+    ainv = _inv3(a)
+    r0 = b[0]
+    r1 = b[1] - u[0]
+    r2 = b[2] - u[1]
+    ddl = np.empty(3)
+    for i in range(3):
+        ddl[i] = ainv[i, 0] * r0 + ainv[i, 1] * r1 + ainv[i, 2] * r2
+    return ddl, ainv
+
+
+@njit(cache=True)
+def crane_f(x, u, p):
+    """Continuous-time dynamics ``dx/dt`` of eq. (16), shape (6,) (no friction, no
+    disturbance). ``x`` (6,), ``u`` (2,) motor torques, ``p`` (9,) packed parameters."""
+    a, b = gen_A_b(x, p)
+    ddl, _ = _accelerations(a, b, u)
+    out = np.empty(6)
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    out[3] = ddl[0]
+    out[4] = ddl[1]
+    out[5] = ddl[2]
+    return out
+
+
+@njit(cache=True)
+def crane_jacobians(x, u, p):
+    """Exact Jacobians of :func:`crane_f`: ``(dfdx (6, 6), dfdu (6, 2))`` (eq. 7)."""
+    a, b, da, db_dl, db_ddl = gen_A_b_derivatives(x, p)
+    ddl, ainv = _accelerations(a, b, u)
+    dfdx = np.zeros((6, 6))
+    dfdu = np.zeros((6, 2))
+    for i in range(3):
+        dfdx[i, 3 + i] = 1.0
+    # rhs[:, j] = db/dL_j - dA/dL_j ddL  (j < 3),  db/d dL_(j-3)  (j >= 3)
+    rhs = np.empty((3, 6))
+    for r in range(3):
+        for j in range(3):
+            acc = db_dl[r, j]
+            for c in range(3):
+                acc -= da[j, r, c] * ddl[c]
+            rhs[r, j] = acc
+            rhs[r, 3 + j] = db_ddl[r, j]
+    for i in range(3):
+        for j in range(6):
+            acc = 0.0
+            for r in range(3):
+                acc += ainv[i, r] * rhs[r, j]
+            dfdx[3 + i, j] = acc
+        dfdu[3 + i, 0] = -ainv[i, 1]
+        dfdu[3 + i, 1] = -ainv[i, 2]
+    return dfdx, dfdu
+
+
+@njit(cache=True)
+def crane_load_position(x, p):
+    """Load position (x, z) of eq. (13) [m], shape (2,)."""
+    return gen_kinematics(x, p)[0]
+
+
+@njit(cache=True)
+def crane_load_velocity(x, p):
+    """Load velocity (dx/dt, dz/dt) = d(x, z)/dL . dL [m/s], shape (2,)."""
+    jac = gen_kinematics(x, p)[1]
+    v = np.zeros(2)
+    for i in range(2):
+        for j in range(3):
+            v[i] += jac[i, j] * x[3 + j]
+    return v
+
+
+@njit(cache=True)
+def crane_rope_angle(x, p):
+    """Rope angle theta of BC from the downward vertical [rad]: ``C - B = L3 (S_theta,
+    -C_theta)``, positive when the load hangs on the +x side of the pulley."""
+    return gen_kinematics(x, p)[3][0]
+
+
+@njit(cache=True)
+def crane_tensions(x, u, p):
+    """Rope tensions ``(T1, T3)`` [N], shape (2,): ``T3 = m (-S_theta x'' + C_theta (z'' + g))``
+    with the load acceleration of eq. (15) at ``ddL = f(x, u)``, ``T1 = 2 cos(gamma) T3``."""
+    pos, jac, quad, ang = gen_kinematics(x, p)
+    a, b = gen_A_b(x, p)
+    ddl, _ = _accelerations(a, b, u)
+    xdd = quad[0]
+    zdd = quad[1]
+    for j in range(3):
+        xdd += jac[0, j] * ddl[j]
+        zdd += jac[1, j] * ddl[j]
+    theta = ang[0]
+    t3 = p[7] * (-math.sin(theta) * xdd + math.cos(theta) * (zdd + p[8]))
+    out = np.empty(2)
+    out[0] = 2.0 * ang[3] * t3
+    out[1] = t3
+    return out
+
+
+@njit(cache=True)
+def crane_winch_velocity(x, p):
+    """Winch angular velocities ``(dL1 / rho1, (dL2 + dL3) / rho2)`` [rad/s] (paying out is
+    positive), shape (2,)."""
+    w = np.empty(2)
+    w[0] = x[3] / p[5]
+    w[1] = (x[4] + x[5]) / p[6]
+    return w
+
+
+@njit(cache=True)
+def crane_plant_rhs(x, u, p, fp):
+    """Plant dynamics with winch friction: :func:`crane_f` at ``u + h(omega)``.
+
+    ``omega`` are the winch velocities (:func:`crane_winch_velocity`) and ``h`` the friction
+    torque of eq. (17) (``fp`` (2, 9)); the winch equations become
+    ``J/rho ddL = T rho - u - h(omega)``, friction opposing the rotation. ``u`` already
+    contains any input disturbance.
+    """
+    h = friction_torque(crane_winch_velocity(x, p), fp)
+    ueff = np.empty(2)
+    ueff[0] = u[0] + h[0]
+    ueff[1] = u[1] + h[1]
+    return crane_f(x, ueff, p)
+
+
+@njit(cache=True)
+def _plant_rhs_into(x, u, p, fp, A, b, out):
+    """:func:`crane_plant_rhs` written into ``out`` with the work arrays ``A``, ``b``."""
+    u1 = u[0] + joint_friction(x[3] / p[5], fp, 0)[0]
+    u2 = u[1] + joint_friction((x[4] + x[5]) / p[6], fp, 1)[0]
+    gen_A_b_into(x, p, A, b)
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    c02 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    c10 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    c12 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    c20 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    c21 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c10 + A[0, 2] * c20
+    r0 = b[0]
+    r1 = b[1] - u1
+    r2 = b[2] - u2
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    out[3] = (c00 * r0 + c01 * r1 + c02 * r2) / det
+    out[4] = (c10 * r0 + c11 * r1 + c12 * r2) / det
+    out[5] = (c20 * r0 + c21 * r1 + c22 * r2) / det
+
+
+@njit(cache=True)
+def crane_plant_step(x, u, p, fp, dt, n_sub):
+    """State after ``dt`` seconds with ``u`` held constant: classical RK4 on
+    :func:`crane_plant_rhs` with ``n_sub`` equal substeps (allocation-free inner loop)."""
+    h = dt / n_sub
+    A = np.empty((3, 3))
+    b = np.empty(3)
+    xc = x.copy()
+    xs = np.empty(6)
+    k1 = np.empty(6)
+    k2 = np.empty(6)
+    k3 = np.empty(6)
+    k4 = np.empty(6)
+    for _ in range(n_sub):
+        _plant_rhs_into(xc, u, p, fp, A, b, k1)
+        for i in range(6):
+            xs[i] = xc[i] + 0.5 * h * k1[i]
+        _plant_rhs_into(xs, u, p, fp, A, b, k2)
+        for i in range(6):
+            xs[i] = xc[i] + 0.5 * h * k2[i]
+        _plant_rhs_into(xs, u, p, fp, A, b, k3)
+        for i in range(6):
+            xs[i] = xc[i] + h * k3[i]
+        _plant_rhs_into(xs, u, p, fp, A, b, k4)
+        for i in range(6):
+            xc[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return xc
+
+
+@njit(cache=True)
+def crane_rest_lengths(load_x, load_z, p):
+    """Rope lengths (L1, L2, L3) that hold the load at rest at (load_x, load_z): the flatness
+    map (8) with zero acceleration. NaN where no such configuration exists (also where the
+    map's vertical line through the load meets the pulley below the load)."""
+    val = gen_flat_jet(load_x, load_z, 0.0, 0.0, p)[0]
+    out = np.full(6, 0.0)
+    out[0] = val[0]
+    out[1] = val[1]
+    out[2] = val[2]
+    pos = gen_kinematics(out, p)[0]
+    if not (abs(pos[0] - load_x) <= 1e-9 and abs(pos[1] - load_z) <= 1e-9):
+        out[:3] = np.nan
+    return out[:3].copy()
+
+
+@njit(cache=True)
+def crane_state_code(x, u, p, with_input):
+    """0 if ``x`` is physical, else 1 + the index of the reason in
+    :data:`CRANE_STATE_REASONS`; the slack-rope test (which needs ``u``) only runs when
+    ``with_input`` is true."""
+    l1, l2, l3 = x[0], x[1], x[2]
+    ll = p[2]
+    if not (l1 > 0.0 and l2 > 0.0 and l3 > 0.0):
+        return 1
+    if not (l1 + l2 > ll and abs(l1 - l2) < ll):
+        return 1
+    if l1 * l1 + l2 * l2 >= ll * ll:
+        return 2
+    if with_input:
+        t = crane_tensions(x, u, p)
+        if not (np.isfinite(t[0]) and np.isfinite(t[1])):
+            return 1
+        if t[1] <= 0.0:
+            return 3
+    return 0
+
+
+# --------------------------------------------------------------------------------------
+# Python wrapper
+# --------------------------------------------------------------------------------------
+def _vector(name: str, value, n: int) -> np.ndarray:
+    return as_vector(name, value, n)
+
+
+def _friction_array(friction: LinearFrictionParams | None) -> np.ndarray:
+    if friction is None:
+        return LinearFrictionParams.zero(2).as_array()
+    if not isinstance(friction, LinearFrictionParams):
+        raise TypeError(f"friction must be LinearFrictionParams or None, got {type(friction)}")
+    if friction.n_joints != 2:
+        raise ValueError(f"crane friction needs 2 joints (the winches), got {friction.n_joints}")
+    return friction.as_array()
+
+
+class CraneModel:
+    """The 2D crane model (eq. 16) with validation around the compiled kernels.
+
+    Parameters
+    ----------
+    params:
+        Crane parameters; the paper's model by default.
+    """
+
+    nx = 6
+    nu = 2
+    ny = 4
+    state_names = ("L1", "L2", "L3", "dL1", "dL2", "dL3")
+    input_names = ("u1", "u2")
+    output_names = ("L1", "L2+L3", "dL1", "dL2+dL3")
+    reasons = CRANE_STATE_REASONS
+
+    def __init__(self, params: CraneParams | None = None):
+        if params is None:
+            params = CraneParams()
+        if not isinstance(params, CraneParams):
+            raise TypeError(f"params must be a CraneParams, got {type(params).__name__}")
+        self.params = params
+        self._p = params.as_array()
+
+    @property
+    def p(self) -> np.ndarray:
+        """The packed parameters for the kernels (a copy), shape (9,)."""
+        return self._p.copy()
+
+    # dynamics ------------------------------------------------------------------------
+    def f(self, x, u) -> np.ndarray:
+        """``dx/dt`` of eq. (16), shape (6,)."""
+        return crane_f(_vector("x", x, 6), _vector("u", u, 2), self._p)
+
+    def jacobians(self, x, u) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ``(df/dx (6, 6), df/du (6, 2))``."""
+        return crane_jacobians(_vector("x", x, 6), _vector("u", u, 2), self._p)
+
+    def plant_rhs(self, x, u, friction: LinearFrictionParams | None = None) -> np.ndarray:
+        """``dx/dt`` with winch friction (see :func:`crane_plant_rhs`), shape (6,)."""
+        return crane_plant_rhs(
+            _vector("x", x, 6), _vector("u", u, 2), self._p, _friction_array(friction)
+        )
+
+    def plant_step(
+        self, x, u, dt: float, n_sub: int = 1, friction: LinearFrictionParams | None = None
+    ) -> np.ndarray:
+        """One zero-order-hold step of ``dt`` seconds (RK4, ``n_sub`` substeps)."""
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be finite and > 0, got {dt}")
+        if int(n_sub) != n_sub or n_sub < 1:
+            raise ValueError(f"n_sub must be an integer >= 1, got {n_sub}")
+        return crane_plant_step(
+            _vector("x", x, 6), _vector("u", u, 2), self._p, _friction_array(friction),
+            dt, int(n_sub),
+        )
+
+    # outputs and kinematics ----------------------------------------------------------
+    @staticmethod
+    def output_matrix() -> np.ndarray:
+        """``C`` with ``y = C x``, shape (4, 6)."""
+        c = np.zeros((4, 6))
+        c[0, 0] = 1.0
+        c[1, 1] = c[1, 2] = 1.0
+        c[2, 3] = 1.0
+        c[3, 4] = c[3, 5] = 1.0
+        return c
+
+    def output(self, x) -> np.ndarray:
+        """Measured output ``(L1, L2 + L3, dL1, dL2 + dL3)``, shape (4,)."""
+        x = _vector("x", x, 6)
+        return np.array([x[0], x[1] + x[2], x[3], x[4] + x[5]])
+
+    def load_position(self, x) -> np.ndarray:
+        """Load position (x, z) [m], shape (2,)."""
+        return crane_load_position(_vector("x", x, 6), self._p)
+
+    def load_velocity(self, x) -> np.ndarray:
+        """Load velocity [m/s], shape (2,)."""
+        return crane_load_velocity(_vector("x", x, 6), self._p)
+
+    def rope_angle(self, x) -> float:
+        """Rope angle theta [rad] (see :func:`crane_rope_angle`)."""
+        return float(crane_rope_angle(_vector("x", x, 6), self._p))
+
+    def tensions(self, x, u) -> np.ndarray:
+        """Rope tensions (T1, T3) [N], shape (2,)."""
+        return crane_tensions(_vector("x", x, 6), _vector("u", u, 2), self._p)
+
+    # rest states -----------------------------------------------------------------------
+    def rest_state(self, load_xz) -> np.ndarray:
+        """State holding the load at rest at ``load_xz = (x, z)``: rope lengths of the
+        flatness map (8) with zero acceleration, zero rates.
+
+        Raises
+        ------
+        ValueError
+            If no physical configuration holds the load there (e.g. beyond the boom tip
+            or point A horizontally, or above the pulley).
+        """
+        xz = _vector("load_xz", load_xz, 2)
+        lengths = crane_rest_lengths(xz[0], xz[1], self._p)
+        x = np.zeros(6)
+        x[:3] = lengths
+        reason = None if np.all(np.isfinite(lengths)) else "geometry_infeasible"
+        if reason is None:
+            reason = self.check_state(x, self.static_input(x))
+        if reason is not None:
+            a, tip = self.params.point_a, self.params.point_p
+            raise ValueError(
+                f"the load cannot be held at rest at (x, z) = ({xz[0]:g}, {xz[1]:g}) m: "
+                f"{reason}; x must lie strictly between point A (x = {a[0]:.4f} m) and the "
+                f"boom tip (x = {tip[0]:.4f} m) and the load below the pulley"
+            )
+        return x
+
+    def static_input(self, x) -> np.ndarray:
+        """Torques ``(T1 rho1, T3 rho2)`` of the static tensions ``T3 = m g cos(theta)``,
+        ``T1 = 2 cos(gamma) T3`` of the rope configuration in ``x`` (rates ignored). At a
+        rest state (theta = 0, zero rates) they keep the load at rest."""
+        x = _vector("x", x, 6)
+        ang = gen_kinematics(x, self._p)[3]
+        pr = self.params
+        t3 = pr.m * pr.g * math.cos(ang[0])
+        return np.array([2.0 * ang[3] * t3 * pr.rho1, t3 * pr.rho2])
+
+    def check_state(self, x, u=None) -> str | None:
+        """``None`` if ``x`` (and, when given, ``u``) is physical, else a reason from
+        :data:`CRANE_STATE_REASONS` (``"rope_slack"`` is only tested when ``u`` is given)."""
+        x = _vector("x", x, 6)
+        if u is None:
+            code = crane_state_code(x, np.zeros(2), self._p, False)
+        else:
+            code = crane_state_code(x, _vector("u", u, 2), self._p, True)
+        return None if code == 0 else CRANE_STATE_REASONS[code - 1]

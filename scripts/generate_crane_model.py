@@ -1,0 +1,369 @@
+"""Generate ``nmpc_gym/models/_crane_generated.py`` from the 2D crane equations.
+
+The crane model of Section 3 of the paper needs the load position as a function of the
+rope lengths, its first and second derivatives (eq. 15), the matrices ``A(L)`` and
+``b(L, dL)`` of eq. (16), and, for the NMPC, their derivatives once more. The flatness
+planner needs the map (8) from the load position and acceleration to the rope lengths
+and its first and second derivatives. All of this is derived here with sympy and written
+out as plain, numba-compilable scalar code after common subexpression elimination.
+
+Usage::
+
+    python scripts/generate_crane_model.py           # rewrite the generated module
+    python scripts/generate_crane_model.py --check   # exit 1 if the file is out of date
+
+The output is deterministic: the script pins ``PYTHONHASHSEED`` (sympy's internal ordering
+can depend on string hashing) and writes only data derived from the equations, so that a
+re-run with the same sympy version reproduces the file byte for byte.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET = ROOT / "nmpc_gym" / "models" / "_crane_generated.py"
+COMMAND = "python scripts/generate_crane_model.py"
+
+# Parameter symbols in the order of CraneParams.as_array().
+PARAM_NAMES = ("alpha", "k", "l", "J1", "J2", "rho1", "rho2", "m", "g")
+alpha, k, l, J1, J2, rho1, rho2, m, g = sp.symbols(PARAM_NAMES, positive=True)
+PARAMS = (alpha, k, l, J1, J2, rho1, rho2, m, g)
+
+STATE_NAMES = ("L1", "L2", "L3", "dL1", "dL2", "dL3")
+L1, L2, L3, dL1, dL2, dL3 = sp.symbols(STATE_NAMES, positive=True)
+LENGTHS = sp.Matrix([L1, L2, L3])
+RATES = sp.Matrix([dL1, dL2, dL3])
+
+
+# --------------------------------------------------------------------------------------
+# Equations
+# --------------------------------------------------------------------------------------
+def crane_geometry_expressions() -> dict[str, sp.Expr]:
+    """Load position, rope angle and triangle angles as functions of the rope lengths.
+
+    Cosine theorem (12) in triangle A-P-B (sides l, L1, L2), then (13) with the erratum
+    that the bare ``L`` is ``L3``; theta = pi - (2 gamma + (alpha - beta)).
+    """
+    cos_gamma = (l**2 - L1**2 - L2**2) / (2 * L1 * L2)
+    cos_beta = (l**2 + L2**2 - L1**2) / (2 * l * L2)
+    gamma = sp.acos(cos_gamma)
+    beta = sp.acos(cos_beta)
+    theta = sp.pi - (2 * gamma + (alpha - beta))
+    phi1 = gamma + alpha - beta  # direction of A -> B from the vertical
+    phi3 = 2 * gamma + alpha - beta  # = pi - theta
+    x = k * sp.sin(alpha) + L1 * sp.sin(phi1) + L3 * sp.sin(phi3)
+    z = k * sp.cos(alpha) + L1 * sp.cos(phi1) + L3 * sp.cos(phi3)
+    return {
+        "x": x,
+        "z": z,
+        "theta": theta,
+        "gamma": gamma,
+        "beta": beta,
+        "cos_gamma": cos_gamma,
+    }
+
+
+def crane_dynamics_expressions() -> tuple[dict[str, sp.Expr], sp.Matrix, sp.Matrix]:
+    """Geometry plus ``A(L)`` and ``b(L, dL)`` of eq. (16), ``A ddL = b - (0, u1, u2)``."""
+    geo = crane_geometry_expressions()
+    x, z, theta, cos_gamma = geo["x"], geo["z"], geo["theta"], geo["cos_gamma"]
+    dx = sp.Matrix([x]).jacobian(LENGTHS)
+    dz = sp.Matrix([z]).jacobian(LENGTHS)
+    d2x = sp.hessian(x, LENGTHS)
+    d2z = sp.hessian(z, LENGTHS)
+    ct, st = sp.cos(theta), sp.sin(theta)
+
+    def quad(mat: sp.Matrix) -> sp.Expr:
+        return (RATES.T * mat * RATES)[0, 0]
+
+    A = sp.zeros(3, 3)
+    b = sp.zeros(3, 1)
+    # Row 1: no load force across the rope, C_theta x'' + S_theta (z'' + g) = 0 (14).
+    A[0, :] = ct * dx + st * dz
+    b[0] = quad(-ct * d2x - st * d2z) - st * g
+    # Row 2: winch 1, J1/rho1 L1'' = T1 rho1 - u1 with T1 = 2 C_gamma T3 (11).
+    A[1, :] = 2 * cos_gamma * m * (st * dx - ct * dz) * rho1
+    A[1, 0] += J1 / rho1
+    b[1] = (
+        quad(2 * cos_gamma * m * (-st * d2x + ct * d2z) * rho1)
+        + 2 * cos_gamma * m * ct * g * rho1
+    )
+    # Row 3: winch 2, J2/rho2 (L2'' + L3'') = T3 rho2 - u2 (11).
+    A[2, :] = m * (st * dx - ct * dz) * rho2
+    A[2, 1] += J2 / rho2
+    A[2, 2] += J2 / rho2
+    b[2] = quad(m * (-st * d2x + ct * d2z) * rho2) + m * ct * g * rho2
+    geo.update({"dx": dx, "dz": dz, "qx": quad(d2x), "qz": quad(d2z)})
+    return geo, A, b
+
+
+def crane_flatness_expressions() -> tuple[list[sp.Expr], list[sp.Symbol]]:
+    """The flatness map (8) from (x, z, x'', z'') to (L1, L2, L3, theta, gamma, beta, d)."""
+    X, Z, Xdd, Zdd = sp.symbols("X Z Xdd Zdd", real=True)
+    sa, ca = sp.sin(alpha), sp.cos(alpha)
+    theta = sp.atan(-Xdd / (Zdd + g))
+    d = (Xdd * (Z - (k + l) * ca) - (Zdd + g) * (X - (k + l) * sa)) / ((Zdd + g) * sa - Xdd * ca)
+    beta = sp.asin((1 - d / l) * sp.sin(alpha + theta))
+    gamma = (sp.pi + beta - (alpha + theta)) / 2
+    r1 = l * sp.sin(beta) / sp.sin(gamma)
+    r2 = l * sp.sin(gamma - beta) / sp.sin(gamma)
+    x_b = (k + l) * sa - r2 * sp.sin(alpha - beta)
+    z_b = (k + l) * ca - r2 * sp.cos(alpha - beta)
+    r3 = sp.sqrt((X - x_b) ** 2 + (Z - z_b) ** 2)
+    return [r1, r2, r3, theta, gamma, beta, d], [X, Z, Xdd, Zdd]
+
+
+# --------------------------------------------------------------------------------------
+# Code emission
+# --------------------------------------------------------------------------------------
+_PRINTER = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
+
+
+def _code(expr: sp.Expr) -> str:
+    return _PRINTER.doprint(expr)
+
+
+class _Function:
+    """One generated njit function: inputs unpacked from arrays, outputs arrays/scalars."""
+
+    def __init__(
+        self,
+        name: str,
+        signature: str,
+        doc: str,
+        unpack: list[tuple[sp.Symbol, str]],
+        into: bool = False,
+    ):
+        """``into=True``: the array outputs are arguments that are overwritten (no
+        allocation; for the simulator's inner loop), and nothing is returned."""
+        self.into = into
+        self.name = name
+        self.signature = signature
+        self.doc = doc
+        self.unpack = unpack
+        self.outputs: list[tuple[str, tuple[int, ...], dict[tuple[int, ...], sp.Expr]]] = []
+        self.aliases: list[tuple[str, tuple[int, ...], tuple[int, ...]]] = []
+
+    def add(self, name: str, shape: tuple[int, ...], entries: dict[tuple[int, ...], sp.Expr]):
+        self.outputs.append((name, shape, entries))
+
+    def mirror(self, name: str, dst: tuple[int, ...], src: tuple[int, ...]):
+        self.aliases.append((name, dst, src))
+
+    def emit(self) -> str:
+        keys: list[tuple[int, tuple[int, ...]]] = []
+        exprs: list[sp.Expr] = []
+        for i, (_, _, entries) in enumerate(self.outputs):
+            for idx, e in entries.items():
+                keys.append((i, idx))
+                exprs.append(e)
+        replacements, reduced = sp.cse(
+            exprs, symbols=sp.numbered_symbols("t"), order="canonical"
+        )
+        used = set()
+        for _, e in replacements:
+            used |= e.free_symbols
+        for e in reduced:
+            used |= e.free_symbols
+        lines = [
+            "@njit(cache=True)",
+            f"def {self.name}({self.signature}):",
+            f'    """{self.doc}"""',
+        ]
+        for sym, source in self.unpack:
+            if sym in used:
+                lines.append(f"    {sym.name} = {source}")
+        for sym, e in replacements:
+            lines.append(f"    {sym.name} = {_code(e)}")
+        for name, shape, _ in self.outputs:
+            if shape:
+                init = f"{name}[:] = 0.0" if self.into else f"{name} = np.zeros({shape!r})"
+                lines.append(f"    {init}")
+        scalars: dict[str, str] = {}
+        for (i, idx), e in zip(keys, reduced, strict=True):
+            name, shape, _ = self.outputs[i]
+            if e == 0 and shape:
+                continue
+            if shape:
+                index = ", ".join(str(j) for j in idx)
+                lines.append(f"    {name}[{index}] = {_code(e)}")
+            else:
+                scalars[name] = _code(e)
+        for name, dst, src in self.aliases:
+            lines.append(
+                f"    {name}[{', '.join(map(str, dst))}] = {name}[{', '.join(map(str, src))}]"
+            )
+        if not self.into:
+            result = ", ".join(scalars.get(name, name) for name, _, _ in self.outputs)
+            lines.append(f"    return {result}")
+        return "\n".join(lines) + "\n"
+
+
+def _unpack_state_params() -> list[tuple[sp.Symbol, str]]:
+    out = [(s, f"x[{i}]") for i, s in enumerate((L1, L2, L3, dL1, dL2, dL3))]
+    out += [(s, f"p[{i}]") for i, s in enumerate(PARAMS)]
+    return out
+
+
+def _entries(mat: sp.Matrix) -> dict[tuple[int, ...], sp.Expr]:
+    return {(i, j): mat[i, j] for i in range(mat.rows) for j in range(mat.cols)}
+
+
+def build_functions() -> list[_Function]:
+    geo, A, b = crane_dynamics_expressions()
+    funcs = []
+
+    f = _Function(
+        "gen_kinematics",
+        "x, p",
+        "Load kinematics at state ``x`` (6,), params ``p`` (9,).\n\n"
+        "    Returns ``pos`` (2,) = (x, z) of eq. (13), ``jac`` (2, 3) = d(x, z)/dL,\n"
+        "    ``quad`` (2,) = dL^T D^2(x, z) dL of eq. (15), and ``ang`` (4,) =\n"
+        "    (theta, gamma, beta, cos gamma).\n    ",
+        _unpack_state_params(),
+    )
+    f.add("pos", (2,), {(0,): geo["x"], (1,): geo["z"]})
+    f.add("jac", (2, 3), _entries(sp.Matrix.vstack(geo["dx"], geo["dz"])))
+    f.add("quad", (2,), {(0,): geo["qx"], (1,): geo["qz"]})
+    f.add(
+        "ang",
+        (4,),
+        {(0,): geo["theta"], (1,): geo["gamma"], (2,): geo["beta"], (3,): geo["cos_gamma"]},
+    )
+    funcs.append(f)
+
+    f = _Function(
+        "gen_A_b",
+        "x, p",
+        "``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).\n    ",
+        _unpack_state_params(),
+    )
+    f.add("A", (3, 3), _entries(A))
+    f.add("b", (3,), {(i,): b[i] for i in range(3)})
+    funcs.append(f)
+
+    f = _Function(
+        "gen_A_b_into",
+        "x, p, A, b",
+        "Like :func:`gen_A_b`, writing into the given ``A`` (3, 3) and ``b`` (3,).\n    ",
+        _unpack_state_params(),
+        into=True,
+    )
+    f.add("A", (3, 3), _entries(A))
+    f.add("b", (3,), {(i,): b[i] for i in range(3)})
+    funcs.append(f)
+
+    f = _Function(
+        "gen_A_b_derivatives",
+        "x, p",
+        "``A``, ``b`` of eq. (16) and their derivatives at state ``x`` (6,), params ``p``.\n\n"
+        "    Returns ``A`` (3, 3), ``b`` (3,), ``dA`` (3, 3, 3) with ``dA[j] = dA/dL_j``,\n"
+        "    ``db_dL`` (3, 3) with ``db_dL[i, j] = db_i/dL_j`` and ``db_ddL`` (3, 3) with\n"
+        "    ``db_ddL[i, j] = db_i/d(dL_j)``.\n    ",
+        _unpack_state_params(),
+    )
+    f.add("A", (3, 3), _entries(A))
+    f.add("b", (3,), {(i,): b[i] for i in range(3)})
+    f.add(
+        "dA",
+        (3, 3, 3),
+        {
+            (j, r, c): sp.diff(A[r, c], LENGTHS[j])
+            for j in range(3)
+            for r in range(3)
+            for c in range(3)
+        },
+    )
+    f.add("db_dL", (3, 3), _entries(b.jacobian(LENGTHS)))
+    f.add("db_ddL", (3, 3), _entries(b.jacobian(RATES)))
+    funcs.append(f)
+
+    vals, w = crane_flatness_expressions()
+    f = _Function(
+        "gen_flat_jet",
+        "X, Z, Xdd, Zdd, p",
+        "Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``.\n\n"
+        "    Returns ``val`` (7,) = (L1, L2, L3, theta, gamma, beta, d), ``jac`` (3, 4) =\n"
+        "    d(L1, L2, L3)/d(X, Z, Xdd, Zdd) and ``hess`` (3, 4, 4), the second derivatives.\n    ",
+        [(s, s.name) for s in w] + [(s, f"p[{i}]") for i, s in enumerate(PARAMS)],
+    )
+    lengths = sp.Matrix(vals[:3])
+    f.add("val", (7,), {(i,): v for i, v in enumerate(vals)})
+    jac = lengths.jacobian(w)
+    f.add("jac", (3, 4), _entries(jac))
+    hess = {}
+    for i in range(3):
+        for a in range(4):
+            for c in range(a, 4):
+                hess[(i, a, c)] = sp.diff(jac[i, a], w[c])
+                if c != a:
+                    f.mirror("hess", (i, c, a), (i, a, c))
+    f.add("hess", (3, 4, 4), hess)
+    funcs.append(f)
+    return funcs
+
+
+HEADER = '''\
+# ruff: noqa: E501
+"""GENERATED FILE - DO NOT EDIT.
+
+Generated by ``{command}`` (sympy {sympy_version}) from the crane equations (8), (12)-(16)
+of the paper; re-run that command after changing the equations. Parameters ``p`` are
+packed as ``CraneParams.as_array()``: (alpha, k, l, J1, J2, rho1, rho2, m, g); states ``x``
+as (L1, L2, L3, dL1, dL2, dL3).
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+SYMPY_VERSION = "{sympy_version}"
+'''
+
+
+def generate() -> str:
+    """The full text of the generated module."""
+    parts = [HEADER.format(command=COMMAND, sympy_version=sp.__version__)]
+    for f in build_functions():
+        parts.append("\n\n" + f.emit())
+    return "".join(parts)
+
+
+def _ensure_hash_seed() -> None:
+    if os.environ.get("PYTHONHASHSEED") != "0":
+        env = dict(os.environ, PYTHONHASHSEED="0")
+        sys.exit(subprocess.call([sys.executable, *sys.argv], env=env))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only compare with the file")
+    parser.add_argument("--stdout", action="store_true", help="print instead of writing")
+    args = parser.parse_args(argv)
+    text = generate()
+    if args.stdout:
+        sys.stdout.write(text)
+        return 0
+    if args.check:
+        current = TARGET.read_text() if TARGET.exists() else ""
+        if current != text:
+            print(f"{TARGET.relative_to(ROOT)} is out of date; run {COMMAND}")
+            return 1
+        return 0
+    TARGET.write_text(text)
+    print(f"wrote {TARGET.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    _ensure_hash_seed()
+    sys.exit(main())

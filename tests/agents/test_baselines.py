@@ -1,0 +1,117 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.evaluation import evaluate_policy
+
+import nmpc_gym
+from nmpc_gym.agents.baselines import (
+    ComputedTorquePD,
+    EnvLayout,
+    FlatnessFeedforward,
+    ReferenceFeedforward,
+)
+
+BASELINES = {
+    "nmpc_gym/Arm-v0": ComputedTorquePD,
+    "nmpc_gym/Crane-v0": FlatnessFeedforward,
+    "nmpc_gym/MobileRobot-v0": ReferenceFeedforward,
+}
+
+
+def run_episode(env, policy, seed, options=None):
+    obs, info = env.reset(seed=seed, options=options)
+    infos, start = [info], True
+    while True:
+        action, _ = policy.predict(obs, episode_start=np.array([start]))
+        start = False
+        obs, reward, terminated, truncated, info = env.step(action)
+        infos.append(info)
+        if terminated or truncated:
+            return infos, terminated
+
+
+@pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_baseline_reaches_time_limit_with_everything_on(env_id, seed):
+    env = gym.make(env_id)
+    policy = BASELINES[env_id].for_env(env)
+    infos, terminated = run_episode(env, policy, seed)
+    assert not terminated, infos[-1]["termination"]
+    assert len(infos) - 1 == env.spec.max_episode_steps
+
+
+def test_crane_open_loop_flatness_reproduces_planned_rope_lengths():
+    """The paper's check (Section 3): the flatness torques of a straight-line move, applied
+    open loop with disturbance, friction and noise off, reproduce the planned rope lengths
+    to within 1 mm over the whole move."""
+    env = gym.make("nmpc_gym/Crane-v0", friction=False, disturbance=False,
+                   measurement_noise=False)
+    policy = FlatnessFeedforward.open_loop(env)
+    infos, terminated = run_episode(env, policy, 0,
+                                    options={"start": (0.11, -0.40), "goal": (0.18, -0.18)})
+    assert not terminated
+    x = np.array([i["state"] for i in infos])
+    ref = np.array([i["reference"] for i in infos])
+    cols = env.unwrapped.reference_columns
+    planned = ref[:, [cols.index("L1"), cols.index("L2"), cols.index("L3")]]
+    assert np.abs(x[:, :3] - planned).max() < 1e-3
+    # and the move was a real one: the ropes changed by centimetres
+    assert np.ptp(planned, axis=0).max() > 0.05
+
+
+def test_arm_computed_torque_without_effects_tracks_tightly():
+    env = gym.make("nmpc_gym/Arm-v0", disturbance=False, measurement_noise=False)
+    infos, terminated = run_episode(env, ComputedTorquePD.for_env(env), 0)
+    e = np.array([i["tracking_error"] for i in infos[40:]])
+    assert not terminated
+    assert np.sqrt(np.mean(e**2)) < 5e-3
+
+
+def test_robot_pure_feedforward_follows_reference_without_effects():
+    env = gym.make("nmpc_gym/MobileRobot-v0", friction=False, disturbance=False,
+                   measurement_noise=False)
+    start = env.unwrapped  # reference starts at the robot's pose with state option
+    obs, info = env.reset(seed=0)
+    ref0 = info["reference"][:3]
+    infos, terminated = run_episode(
+        env, ReferenceFeedforward.for_env(env, feedback=False), 0,
+        options={"state": ref0},
+    )
+    e = np.array([i["tracking_error"] for i in infos])
+    assert start.dt == 0.02 and not terminated
+    # zero-order hold of the reference speeds: the error grows only by discretisation
+    assert np.abs(e).max() < 0.05
+
+
+@pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
+def test_evaluate_policy_with_vector_env(env_id):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env(env_id, n_envs=2, seed=0)
+    policy = BASELINES[env_id].for_env(env_id)
+    mean, std = evaluate_policy(policy, venv, n_eval_episodes=2, warn=False)
+    assert np.isfinite(mean)
+
+
+def test_batched_predict_matches_single():
+    env = gym.make("nmpc_gym/Arm-v0")
+    obs, _ = env.reset(seed=0)
+    obs2 = obs + np.float32(0.01)
+    single = ComputedTorquePD.for_env(env)
+    batched = ComputedTorquePD.for_env(env)
+    a1, _ = single.predict(obs, episode_start=np.array([True]))
+    ab, _ = batched.predict(np.stack([obs, obs2]), episode_start=np.array([True, True]))
+    np.testing.assert_array_equal(ab[0], a1)
+    assert a1.shape == (2,) and ab.shape == (2, 2) and ab.dtype == np.float32
+
+
+def test_wrong_env_and_shapes_rejected():
+    with pytest.raises(ValueError, match="controls ArmEnv"):
+        ComputedTorquePD.for_env("nmpc_gym/Crane-v0")
+    policy = ComputedTorquePD.for_env("nmpc_gym/Arm-v0")
+    with pytest.raises(ValueError, match="observation must have shape"):
+        policy.predict(np.zeros(5))
+    with pytest.raises(ValueError, match="episode_start"):
+        policy.predict(np.zeros((2, policy.layout.obs_dim)), episode_start=np.array([True]))
+    with pytest.raises(TypeError, match="not an nmpc_gym env"):
+        EnvLayout.from_env(gym.make("Pendulum-v1"))

@@ -1,0 +1,314 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.error import ResetNeeded
+from gymnasium.utils.env_checker import check_env
+
+import nmpc_gym
+from nmpc_gym.scaling import action_to_input
+
+ENV_IDS = nmpc_gym.ENV_IDS
+SAMPLE_TIMES = {"nmpc_gym/Arm-v0": 0.025, "nmpc_gym/Crane-v0": 0.002,
+                "nmpc_gym/MobileRobot-v0": 0.02}
+
+# Observations are physical quantities (angles, positions, rope lengths, preview of an
+# unbounded reference) without natural bounds, so the observation Box is unbounded on
+# purpose; Gymnasium's checker warns about exactly that and nothing else is allowed.
+ALLOWED_WARNINGS = (
+    "A Box observation space minimum value is -infinity",
+    "A Box observation space maximum value is infinity",
+)
+
+
+def _unexpected(record):
+    return [str(w.message) for w in record
+            if not any(a in str(w.message) for a in ALLOWED_WARNINGS)]
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_gymnasium_check_env(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert not _unexpected(record), _unexpected(record)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_sb3_check_env(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(env_id)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        sb3_check_env(env.unwrapped, warn=True)
+    assert not _unexpected(record), _unexpected(record)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_sample_time_and_spaces(env_id):
+    env = gym.make(env_id)
+    base = env.unwrapped
+    assert base.dt == SAMPLE_TIMES[env_id]
+    assert env.action_space.low.tolist() == [-1.0] * base.model.nu
+    assert env.action_space.high.tolist() == [1.0] * base.model.nu
+    assert env.observation_space.dtype == np.float32
+    np.testing.assert_allclose(action_to_input(-np.ones(2), base.u_low, base.u_high), base.u_low)
+    np.testing.assert_allclose(action_to_input(np.ones(2), base.u_low, base.u_high), base.u_high)
+    assert env.spec.max_episode_steps == base.default_episode_steps
+
+
+def _rollout(env_id, seed, n=60, **kwargs):
+    env = gym.make(env_id, **kwargs)
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [(obs, info)]
+    for _ in range(n):
+        a = rng.uniform(-0.2, 0.2, size=env.action_space.shape).astype(np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        out.append((obs, r, term, trunc, info))
+        if term or trunc:
+            break
+    return out
+
+
+def _assert_identical(a, b):
+    assert type(a) is type(b)
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _assert_identical(a[k], b[k])
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            _assert_identical(x, y)
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        assert a.tobytes() == b.tobytes()
+    else:
+        assert a == b or (a is None and b is None)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_same_seed_same_actions_bit_identical(env_id):
+    _assert_identical(_rollout(env_id, 7), _rollout(env_id, 7))
+    other = _rollout(env_id, 8)
+    assert other[0][0].tobytes() != _rollout(env_id, 7)[0][0].tobytes()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_info_keys_and_preview(env_id):
+    env = gym.make(env_id)
+    obs, info = env.reset(seed=3)
+    base = env.unwrapped
+    for key in ("state", "reference", "disturbance", "friction", "tracking_error", "termination"):
+        assert key in info
+    for _ in range(5):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+    np.testing.assert_array_equal(info["state"], base.state)
+    t = base.time + base.dt * np.arange(base.preview_steps)
+    expected = base.reference.sample(t).astype(np.float32).ravel()
+    np.testing.assert_array_equal(obs[base.preview_slice], expected)
+    row = base.reference.sample(base.time)[0]
+    np.testing.assert_allclose(info["reference"], row, rtol=1e-12)
+    np.testing.assert_allclose(
+        info["tracking_error"], base._tracked(base.state) - row[list(base.tracking_columns)],
+        rtol=1e-12,
+    )
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_switches_turn_effects_off(env_id):
+    env = gym.make(env_id, friction=False, disturbance=False, measurement_noise=False)
+    obs, info = env.reset(seed=0)
+    base = env.unwrapped
+    for _ in range(20):
+        obs, _, term, _, info = env.step(env.action_space.sample() * 0.1)
+        assert not np.any(info["disturbance"])
+        assert not np.any(info["friction"])
+        np.testing.assert_array_equal(
+            obs[base.measurement_slice], base.model.output(base.state).astype(np.float32)
+        )
+    on = gym.make(env_id)
+    on.reset(seed=0)
+    _, _, _, _, info = on.step(on.action_space.sample() * 0.1)
+    assert np.any(info["disturbance"])
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_reset_from_given_state(env_id):
+    env = gym.make(env_id)
+    _, info = env.reset(seed=0)
+    x0 = info["state"] + 1e-3
+    _, info = env.reset(seed=1, options={"state": x0})
+    np.testing.assert_array_equal(info["state"], x0)
+    np.testing.assert_array_equal(env.unwrapped.state, x0)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(
+    "bad, exc",
+    [
+        (lambda a: a * np.nan, ValueError),
+        (lambda a: a * np.inf, ValueError),
+        (lambda a: np.zeros(3, dtype=np.float32), ValueError),
+        (lambda a: a[None, :], ValueError),
+        (lambda a: np.array(["a", "b"]), TypeError),
+        (lambda a: np.array([True, False]), TypeError),
+        (lambda a: a.astype(complex), TypeError),
+    ],
+)
+def test_bad_actions_raise_and_leave_env_usable(env_id, bad, exc):
+    ref = gym.make(env_id)
+    ref.reset(seed=5)
+    expected = ref.step(np.full(2, 0.1, dtype=np.float32))
+    env = gym.make(env_id)
+    env.reset(seed=5)
+    with pytest.raises(exc):
+        env.step(bad(np.full(2, 0.1, dtype=np.float32)))
+    _assert_identical(env.step(np.full(2, 0.1, dtype=np.float32)), expected)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_out_of_range_actions_are_clipped(env_id):
+    a = gym.make(env_id, disturbance=False, measurement_noise=False)
+    b = gym.make(env_id, disturbance=False, measurement_noise=False)
+    a.reset(seed=0)
+    b.reset(seed=0)
+    ra = a.step(np.array([5.0, -7.0]))
+    rb = b.step(np.array([1.0, -1.0]))
+    np.testing.assert_array_equal(ra[0], rb[0])
+    base = a.unwrapped
+    np.testing.assert_array_equal(ra[4]["input"], [base.u_high[0], base.u_low[1]])
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_unknown_make_keyword(env_id):
+    with pytest.raises(TypeError, match="no_such_option"):
+        gym.make(env_id, no_such_option=1)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"render_mode": "ascii"}, {"preview_steps": 0}, {"disturbance_scale": -1.0},
+     {"friction": "yes"}, {"substeps": 0}, {"noise_scale": float("nan")}],
+)
+def test_bad_make_arguments(env_id, kwargs):
+    with pytest.raises((ValueError, TypeError)):
+        gym.make(env_id, **kwargs)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"no_such_option": 1},
+        {"state": [0.0]},
+        {"state": "abc"},
+        {"disturbance": {"offset": [1.0]}},
+        {"disturbance": {"gain": [1.0, 1.0]}},
+        {"reference": "path"},
+        "not a dict",
+    ],
+)
+def test_invalid_reset_options(env_id, options):
+    # (Gymnasium's PassiveEnvChecker cannot recover from a failing *first* reset, so the
+    # wrapped env is reset once before; the bare env is also tested from scratch.)
+    for env in (gym.make(env_id), gym.make(env_id).unwrapped):
+        if not isinstance(env, gym.Wrapper):
+            with pytest.raises((ValueError, TypeError)):
+                env.reset(seed=0, options=options)
+        env.reset(seed=0)
+        with pytest.raises((ValueError, TypeError)):
+            env.reset(seed=0, options=options)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_step_before_reset(env_id):
+    env = gym.make(env_id).unwrapped
+    with pytest.raises(ResetNeeded):
+        env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(ResetNeeded):
+        gym.make(env_id).step(np.zeros(2, dtype=np.float32))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_random_rollouts_stay_finite(env_id):
+    env = gym.make(env_id)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    episodes = 0
+    for _ in range(3000):
+        a = rng.uniform(-1, 1, size=2).astype(np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        assert np.all(np.isfinite(obs)) and np.isfinite(r)
+        assert np.all(np.isfinite(info["state"]))
+        if term:
+            assert isinstance(info["termination"], str)
+        if term or trunc:
+            episodes += 1
+            env.reset(seed=int(rng.integers(1 << 30)))
+    assert episodes >= 1
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec(env_id, mode):
+    envs = gym.make_vec(env_id, num_envs=4, vectorization_mode=mode)
+    try:
+        obs, info = envs.reset(seed=0)
+        assert obs.shape == (4,) + envs.single_observation_space.shape
+        for _ in range(5):
+            obs, r, term, trunc, info = envs.step(envs.action_space.sample())
+        assert np.all(np.isfinite(obs))
+        assert len({o.tobytes() for o in obs}) == 4
+    finally:
+        envs.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_render_modes(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    env.step(env.action_space.sample())
+    assert np.any(env.render() != 255)
+    env.close()
+    human = gym.make(env_id, render_mode="human")
+    human.reset(seed=0)
+    assert human.render() is None
+    human.close()
+    human.close()
+
+
+def test_arm_speed_termination():
+    env = gym.make("nmpc_gym/Arm-v0", disturbance=False)
+    env.reset(seed=0, options={"state": [0.0, 0.0, 7.9, 0.0]})
+    reasons = set()
+    for _ in range(40):
+        _, r, term, _, info = env.step(np.array([1.0, -1.0], dtype=np.float32))
+        if term:
+            reasons.add(info["termination"])
+            assert r < -env.unwrapped.termination_penalty + 1e-9
+            break
+    assert reasons == {"joint_speed_limit"}
+
+
+def test_robot_lost_termination():
+    env = gym.make("nmpc_gym/MobileRobot-v0")
+    env.reset(seed=0)
+    for _ in range(1000):
+        _, _, term, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+        if term:
+            break
+    assert info["termination"] == "reference_lost"
+    assert np.hypot(*info["tracking_error"]) > env.unwrapped.max_position_error
+    with pytest.raises(ResetNeeded):
+        env.unwrapped.step(np.zeros(2))
