@@ -4,11 +4,12 @@ A step runs as one compiled call per env (``<plant>_env_step`` in each env modul
 :func:`begin_step` maps the action to the input and adds the disturbance, the plant
 kernel integrates, and :func:`finish_step` computes error, reward, the noisy measurement
 and the observation. To keep the call cheap the kernel takes few arguments
-``(x, a, z, k, table, static, fp)``: ``static`` packs every float constant, in order
+``(x, a, z_block, z_row, k, table, static, fp)``: ``static`` packs every float constant, in order
 ``cfg`` (:data:`CFG_FIELDS`, per episode), ``dt``, ``n_sub``, ``preview``, the measurement
 noise std (ny), the plant limits (n_limits) and the plant parameters (see
-:func:`unpack`); ``fp`` is the friction array; ``z`` holds the step's standard-normal
-draws, first the two disturbance-noise values, then one per measured output.
+:func:`unpack`); ``fp`` is the friction array; ``z = z_block[z_row]`` holds the step's
+standard-normal draws, first the two disturbance-noise values, then one per measured
+output (the env draws them in blocks of steps).
 
 The returned buffer ``out`` holds, in order: the new state (nx), the commanded input (2),
 the disturbance (2), the friction acting (2), the tracking error (2), the reference row

@@ -18,8 +18,9 @@ __all__ = ["ArmEnv"]
 
 
 @njit(cache=True)
-def arm_env_step(x, a, z, k, table, static, fp):
+def arm_env_step(x, a, z_block, z_row, k, table, static, fp):
     """One env step in one compiled call (see ``nmpc_gym.envs._kernels``)."""
+    z = z_block[z_row]
     cfg, dt, n_sub, preview, noise_std, limits, p = unpack(static, 2, 1)
     ac, u, d, ua = begin_step(a, z, k * dt, cfg)
     xn = arm_plant_step(x, ua, p, fp, dt, n_sub)

@@ -36,6 +36,9 @@ __all__ = ["TrackingEnv"]
 
 COMMON_RESET_OPTIONS = ("state", "reference", "disturbance")
 _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+#: Steps of standard-normal draws (disturbance noise, measurement noise) taken from
+#: ``np_random`` at once; each episode starts a new block.
+NOISE_BLOCK = 128
 
 
 def _check_bool(name: str, value) -> bool:
@@ -79,8 +82,8 @@ class TrackingEnv(gym.Env):
     extra_reset_options: ClassVar[tuple[str, ...]] = ()
     #: ``info["termination"]`` values, indexed by the step kernel's code minus one.
     termination_reasons: ClassVar[tuple[str, ...]] = ()
-    #: The compiled step ``(x, a, z, k, table, static, fp) -> (out, obs)`` (see
-    #: ``nmpc_gym.envs._kernels``).
+    #: The compiled step ``(x, a, z_block, z_row, k, table, static, fp) -> (out, obs)``
+    #: (see ``nmpc_gym.envs._kernels``).
     _step_kernel: ClassVar[Any] = None
 
     def __init__(
@@ -155,14 +158,14 @@ class TrackingEnv(gym.Env):
             raise TypeError("the compiled step assumes two inputs and tracks columns (0, 1)")
         nx = self.model.nx
         o = nx + 8
-        self._slices = {
-            "state": slice(0, nx), "input": slice(nx, nx + 2),
-            "disturbance": slice(nx + 2, nx + 4), "friction": slice(nx + 4, nx + 6),
-            "tracking_error": slice(nx + 6, nx + 8), "reference": slice(o, o + n_ref),
-        }
+        self._slices = (
+            slice(0, nx), slice(nx, nx + 2), slice(nx + 2, nx + 4), slice(nx + 4, nx + 6),
+            slice(nx + 6, nx + 8), slice(o, o + n_ref),
+        )
         self._nz = 2 + ny
         self._random_step = self.disturbance_enabled or self.measurement_noise_enabled
-        self._z0 = np.zeros(self._nz)
+        self._z_block = np.zeros((NOISE_BLOCK, self._nz))
+        self._z_i = NOISE_BLOCK
         self._static = np.concatenate([
             np.zeros(N_CFG), [self.dt, self.substeps, self.preview_steps], self._noise_std,
             np.asarray(self._kernel_limits(), dtype=np.float64), self._p,
@@ -336,6 +339,7 @@ class TrackingEnv(gym.Env):
         ])
         self.state = x0
         self._terminated = False
+        self._z_i = NOISE_BLOCK
         obs = self._observation(self._measure(x0))
         info = self._info(x0, self._ref_table[0], np.zeros(2), None)
         if self.render_mode == "human":
@@ -360,26 +364,34 @@ class TrackingEnv(gym.Env):
         if self._terminated:
             raise ResetNeeded("the episode has terminated; call reset() before step()")
         a = self._fast_action(action)
-        z = self.np_random.standard_normal(self._nz) if self._random_step else self._z0
+        zi = self._z_i
+        if zi == NOISE_BLOCK:
+            if self._random_step:
+                self._z_block = self.np_random.standard_normal((NOISE_BLOCK, self._nz))
+            zi = 0
+        self._z_i = zi + 1
         k = self._k
         if k + 1 + self.preview_steps > self._ref_table.shape[0]:
             self._reference_rows(k + 1, self.preview_steps)
-        out, obs = self._step_kernel(self.state, a, z, k, self._ref_table, self._static, self._fp)
-        self._k = k + 1
-        sl = self._slices
-        x = out[sl["state"]]
+        out, obs = self._step_kernel(
+            self.state, a, self._z_block, zi, k, self._ref_table, self._static, self._fp
+        )
+        self._k = k = k + 1
+        s_x, s_u, s_d, s_f, s_e, s_r = self._slices
+        x = out[s_x]
         self.state = x.copy()
         code = int(out[-1])
-        reason = None if code == 0 else self.termination_reasons[code - 1]
-        self._terminated = terminated = code != 0
+        terminated = code != 0
+        reason = self.termination_reasons[code - 1] if terminated else None
+        self._terminated = terminated
         info = {
             "state": x,
-            "reference": out[sl["reference"]],
-            "disturbance": out[sl["disturbance"]],
-            "friction": out[sl["friction"]],
-            "tracking_error": out[sl["tracking_error"]],
-            "input": out[sl["input"]],
-            "time": self._k * self.dt,
+            "reference": out[s_r],
+            "disturbance": out[s_d],
+            "friction": out[s_f],
+            "tracking_error": out[s_e],
+            "input": out[s_u],
+            "time": k * self.dt,
             "termination": reason,
         }
         if self.render_mode == "human":

@@ -17,7 +17,7 @@ from nmpc_gym.models.crane import (
     CraneModel,
     CraneParams,
     crane_load_position,
-    crane_plant_rhs,
+    crane_plant_rhs_into,
     crane_plant_step,
     crane_state_code,
     crane_winch_velocity,
@@ -33,12 +33,13 @@ DEFAULT_GOAL = (0.17, -0.20)
 
 
 @njit(cache=True)
-def crane_env_step(x, a, z, k, table, static, fp):
+def crane_env_step(x, a, z_block, z_row, k, table, static, fp):
     """One env step in one compiled call (see ``nmpc_gym.envs._kernels``).
 
     Termination codes index ``CraneEnv.termination_reasons``; where the new state has no
     crane geometry (code 1) the load position, and so the tracking error, is that of the
     last physical state."""
+    z = z_block[z_row]
     cfg, dt, n_sub, preview, noise_std, limits, p = unpack(static, 4, 4)
     ac, u, d, ua = begin_step(a, z, k * dt, cfg)
     xn = crane_plant_step(x, ua, p, fp, dt, n_sub)
@@ -49,7 +50,8 @@ def crane_env_step(x, a, z, k, table, static, fp):
         code = crane_state_code(xn, ua, p, False)
     if code == 0:
         pos, jac, quad, ang = gen_kinematics(xn, p)
-        ddl = crane_plant_rhs(xn, ua, p, fp)
+        ddl = np.empty(6)
+        crane_plant_rhs_into(xn, ua, p, fp, np.empty((3, 3)), np.empty(3), ddl)
         xdd = quad[0] + jac[0, 0] * ddl[3] + jac[0, 1] * ddl[4] + jac[0, 2] * ddl[5]
         zdd = quad[1] + jac[1, 0] * ddl[3] + jac[1, 1] * ddl[4] + jac[1, 2] * ddl[5]
         t3 = -np.sin(ang[0]) * xdd + np.cos(ang[0]) * (zdd + p[8])

@@ -74,6 +74,7 @@ __all__ = [
     "crane_load_position",
     "crane_load_velocity",
     "crane_plant_rhs",
+    "crane_plant_rhs_into",
     "crane_plant_step",
     "crane_rest_lengths",
     "crane_rope_angle",
@@ -327,7 +328,7 @@ def crane_plant_rhs(x, u, p, fp):
 
 
 @njit(cache=True)
-def _plant_rhs_into(x, u, p, fp, A, b, out):
+def crane_plant_rhs_into(x, u, p, fp, A, b, out):
     """:func:`crane_plant_rhs` written into ``out`` with the work arrays ``A``, ``b``."""
     u1 = u[0] + joint_friction(x[3] / p[5], fp, 0)[0]
     u2 = u[1] + joint_friction((x[4] + x[5]) / p[6], fp, 1)[0]
@@ -367,16 +368,16 @@ def crane_plant_step(x, u, p, fp, dt, n_sub):
     k3 = np.empty(6)
     k4 = np.empty(6)
     for _ in range(n_sub):
-        _plant_rhs_into(xc, u, p, fp, A, b, k1)
+        crane_plant_rhs_into(xc, u, p, fp, A, b, k1)
         for i in range(6):
             xs[i] = xc[i] + 0.5 * h * k1[i]
-        _plant_rhs_into(xs, u, p, fp, A, b, k2)
+        crane_plant_rhs_into(xs, u, p, fp, A, b, k2)
         for i in range(6):
             xs[i] = xc[i] + 0.5 * h * k2[i]
-        _plant_rhs_into(xs, u, p, fp, A, b, k3)
+        crane_plant_rhs_into(xs, u, p, fp, A, b, k3)
         for i in range(6):
             xs[i] = xc[i] + h * k3[i]
-        _plant_rhs_into(xs, u, p, fp, A, b, k4)
+        crane_plant_rhs_into(xs, u, p, fp, A, b, k4)
         for i in range(6):
             xc[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     return xc
