@@ -84,19 +84,22 @@ def random_actions(env_id: str, steps: int, seed: int = 0) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    pend = steps_per_second(
-        "Pendulum-v1", random_actions("Pendulum-v1", args.steps), args.steps, args.repeats
-    )
+    # Pendulum is timed again right before every nmpc_gym figure and the best of all its
+    # timings is the reference, so that a busy machine slows both sides alike.
+    pend_actions = random_actions("Pendulum-v1", args.steps)
+    pend_runs = []
     tracking, rand = {}, {}
     for env_id in nmpc_gym.ENV_IDS:
-        tracking[env_id] = steps_per_second(
-            env_id, tracking_actions(env_id, 0), args.steps, args.repeats
-        )
-        rand[env_id] = steps_per_second(
-            env_id, random_actions(env_id, args.steps), args.steps, args.repeats
-        )
+        for name, actions in (("tracking", tracking_actions(env_id, 0)),
+                              ("random", random_actions(env_id, args.steps))):
+            best_env = 0.0
+            for _ in range(args.repeats):
+                pend_runs.append(steps_per_second("Pendulum-v1", pend_actions, args.steps, 1))
+                best_env = max(best_env, steps_per_second(env_id, actions, args.steps, 1))
+            (tracking if name == "tracking" else rand)[env_id] = best_env
+    pend = max(pend_runs)
     print(f"Pendulum-v1 (random actions): {pend:.0f} steps/s")
     print(f"{'env':26s} {'tracking':>10s} {'ratio':>7s} {'random':>10s} {'ratio':>7s}")
     for env_id in nmpc_gym.ENV_IDS:

@@ -169,9 +169,13 @@ def joint_friction(v, fp, j):
     vs = fp[j, 6]
     delta = fp[j, 7]
     r = abs(v / vs)
-    s = np.exp(-(r**delta))
-    # d s / dv = -delta r^(delta-1) sign(v) / vs * s  (0 at v = 0 for delta > 1)
-    ds = -delta * r ** (delta - 1.0) * np.sign(v) / vs * s if r > 0.0 else 0.0
+    if delta == 2.0:  # the Gaussian form of eq. (17), without pow()
+        s = np.exp(-r * r)
+        ds = -2.0 * v / (vs * vs) * s
+    else:
+        s = np.exp(-(r**delta))
+        # d s / dv = -delta r^(delta-1) sign(v) / vs * s  (0 at v = 0 for delta > 1)
+        ds = -delta * r ** (delta - 1.0) * np.sign(v) / vs * s if r > 0.0 else 0.0
     hn = -fp[j, 0] + fp[j, 1] * v - fp[j, 2] * s
     hp = fp[j, 3] + fp[j, 4] * v + fp[j, 5] * s
     dhn = fp[j, 1] - fp[j, 2] * ds
