@@ -1,4 +1,5 @@
-"""Evaluate the classical baselines on every nmpc_gym env, on the same seeded episodes.
+"""Evaluate NMPC + EKF and the classical baselines on every nmpc_gym env, on the same
+seeded episodes.
 
     python -m evaluate.baselines [--episodes 3] [--seed 0] [--out reports/baselines] [--quick]
 
@@ -6,6 +7,8 @@ Each registered env runs with its defaults (friction, input disturbance and meas
 noise on, random reference) and episode ``i`` starts with ``env.reset(seed=seed + i)``, so
 every policy of an env sees the same plant, reference and disturbance draws. Policies:
 
+- every env: ``nmpc-ekf``, the paper's controller (:class:`~nmpc_gym.agents.NMPCPolicy`
+  with its default settings: Gauss-Newton solver, horizon 10);
 - ``nmpc_gym/Arm-v0``: ``computed-torque-pd`` (:class:`ComputedTorquePD`);
 - ``nmpc_gym/Crane-v0``: ``flatness-pd`` (:class:`FlatnessFeedforward`: flatness torques,
   friction feedforward, rope-length PD) and ``flatness-open-loop`` (the paper's pure
@@ -20,8 +23,8 @@ Written to ``--out``:
 - ``summary.json``: per env and policy the mean and std over episodes, plus versions,
   platform, command line and date;
 - ``summary.md``: the same as markdown tables (also printed to stdout);
-- ``arm.png``, ``crane.png``, ``mobile_robot.png``: the first episode of each env's
-  feedback baseline, drawn like Fig. 1, 3 and 4 of the paper (:mod:`evaluate.plots`).
+- ``arm.png``, ``crane.png``, ``mobile_robot.png``: the first episode of each env under
+  NMPC + EKF, drawn like Fig. 1, 3 and 4 of the paper (:mod:`evaluate.plots`).
 
 The tracking error of a step is the Euclidean norm of ``info["tracking_error"]`` after the
 step (rad for the arm, m for the crane's load and the robot); "RMS" is over the episode's
@@ -50,7 +53,12 @@ import numpy as np
 
 import nmpc_gym
 from evaluate import plots
-from nmpc_gym.agents.baselines import ComputedTorquePD, FlatnessFeedforward, ReferenceFeedforward
+from nmpc_gym.agents import (
+    ComputedTorquePD,
+    FlatnessFeedforward,
+    NMPCPolicy,
+    ReferenceFeedforward,
+)
 
 try:
     from tqdm import tqdm
@@ -70,8 +78,8 @@ class PolicySpec:
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """What the program needs to know about one env: its policies (the first one is the
-    env's feedback baseline, drawn in the figure), units and figure."""
+    """What the program needs to know about one env: its policies (the first one, NMPC +
+    EKF, is drawn in the figure), units and figure."""
 
     short_name: str
     error_unit: str
@@ -84,12 +92,16 @@ class EnvSpec:
 ENVS: dict[str, EnvSpec] = {
     "nmpc_gym/Arm-v0": EnvSpec(
         "arm", "rad", "N·m",
-        (PolicySpec("computed-torque-pd", ComputedTorquePD.for_env),),
+        (
+            PolicySpec("nmpc-ekf", NMPCPolicy.for_env),
+            PolicySpec("computed-torque-pd", ComputedTorquePD.for_env),
+        ),
         plots.plot_arm, truncate_in_quick=False,
     ),
     "nmpc_gym/Crane-v0": EnvSpec(
         "crane", "m", "N·m",
         (
+            PolicySpec("nmpc-ekf", NMPCPolicy.for_env),
             PolicySpec("flatness-pd", FlatnessFeedforward.for_env),
             PolicySpec("flatness-open-loop", FlatnessFeedforward.open_loop),
         ),
@@ -98,6 +110,7 @@ ENVS: dict[str, EnvSpec] = {
     "nmpc_gym/MobileRobot-v0": EnvSpec(
         "mobile_robot", "m", "m/s, rad/s",
         (
+            PolicySpec("nmpc-ekf", NMPCPolicy.for_env),
             PolicySpec("kanayama", ReferenceFeedforward.for_env),
             PolicySpec(
                 "reference-feedforward-open-loop",
@@ -112,7 +125,7 @@ ENVS: dict[str, EnvSpec] = {
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m evaluate.baselines",
-        description="Evaluate the classical baselines on every nmpc_gym env.",
+        description="Evaluate NMPC + EKF and the classical baselines on every nmpc_gym env.",
     )
     parser.add_argument("--episodes", type=int, default=3, help="episodes per policy")
     parser.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
@@ -332,7 +345,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                     jsonl.flush()
                     records.append(record)
                     progress.update(record)
-                    # ---- the figure: first episode of the env's feedback baseline
+                    # ---- the figure: first episode of the env's first policy (NMPC + EKF)
                     if i_policy == 0 and i_seed == 0:
                         traj = episode["trajectory"]
                         fig = spec.plot(

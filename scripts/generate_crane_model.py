@@ -241,6 +241,18 @@ def build_functions() -> list[_Function]:
     funcs.append(f)
 
     f = _Function(
+        "gen_position_into",
+        "x, p, pos, jac",
+        "Load position ``pos`` (2,) of eq. (13) and ``jac`` (2, 3) = d(x, z)/dL, written\n"
+        "    into the given arrays (no allocation; for the NMPC's inner loops).\n    ",
+        _unpack_state_params(),
+        into=True,
+    )
+    f.add("pos", (2,), {(0,): geo["x"], (1,): geo["z"]})
+    f.add("jac", (2, 3), _entries(sp.Matrix.vstack(geo["dx"], geo["dz"])))
+    funcs.append(f)
+
+    f = _Function(
         "gen_A_b",
         "x, p",
         "``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).\n    ",
@@ -269,6 +281,29 @@ def build_functions() -> list[_Function]:
         "    ``db_dL`` (3, 3) with ``db_dL[i, j] = db_i/dL_j`` and ``db_ddL`` (3, 3) with\n"
         "    ``db_ddL[i, j] = db_i/d(dL_j)``.\n    ",
         _unpack_state_params(),
+    )
+    f.add("A", (3, 3), _entries(A))
+    f.add("b", (3,), {(i,): b[i] for i in range(3)})
+    f.add(
+        "dA",
+        (3, 3, 3),
+        {
+            (j, r, c): sp.diff(A[r, c], LENGTHS[j])
+            for j in range(3)
+            for r in range(3)
+            for c in range(3)
+        },
+    )
+    f.add("db_dL", (3, 3), _entries(b.jacobian(LENGTHS)))
+    f.add("db_ddL", (3, 3), _entries(b.jacobian(RATES)))
+    funcs.append(f)
+
+    f = _Function(
+        "gen_A_b_derivatives_into",
+        "x, p, A, b, dA, db_dL, db_ddL",
+        "Like :func:`gen_A_b_derivatives`, writing into the given arrays.\n    ",
+        _unpack_state_params(),
+        into=True,
     )
     f.add("A", (3, 3), _entries(A))
     f.add("b", (3,), {(i,): b[i] for i in range(3)})

@@ -29,7 +29,13 @@ from numba import njit
 from nmpc_gym.models._validation import as_vector, check_positive
 from nmpc_gym.models.friction import LinearFrictionParams, friction_torque, joint_friction
 
-__all__ = ["ArmModel", "ArmParams", "default_arm_friction"]
+__all__ = [
+    "ArmModel",
+    "ArmParams",
+    "arm_plant_accel",
+    "arm_plant_rhs_jacobians_into",
+    "default_arm_friction",
+]
 
 
 @dataclass(frozen=True)
@@ -171,13 +177,13 @@ def arm_jacobians(x, u, p):
     Hinv[0, 1] = -H[0, 1] / det
     Hinv[1, 0] = -H[1, 0] / det
     Hinv[1, 1] = H[0, 0] / det
-    ddq = Hinv @ (u - arm_bias(x[:2], x[2:], p))
-    # dH/dq2 (H does not depend on q1)
-    dH2 = np.empty((2, 2))
-    dH2[0, 0] = -2.0 * s2 * a2
-    dH2[0, 1] = -s2 * a2
-    dH2[1, 0] = -s2 * a2
-    dH2[1, 1] = 0.0
+    bias = arm_bias(x[:2], x[2:], p)
+    r0, r1 = u[0] - bias[0], u[1] - bias[1]
+    ddq0 = Hinv[0, 0] * r0 + Hinv[0, 1] * r1
+    ddq1 = Hinv[1, 0] * r0 + Hinv[1, 1] * r1
+    # dH/dq2 @ ddq (H does not depend on q1)
+    g0 = -s2 * a2 * (2.0 * ddq0 + ddq1)
+    g1 = -s2 * a2 * ddq0
     # dh/dx, columns q1, q2, dq1, dq2
     dh = np.zeros((2, 4))
     dh[0, 0] = -s1 * a4 - s12 * a5
@@ -187,12 +193,13 @@ def arm_jacobians(x, u, p):
     dh[0, 2] = -2.0 * s2 * a2 * dq2
     dh[1, 2] = 2.0 * s2 * a2 * dq1
     dh[0, 3] = -2.0 * s2 * a2 * (dq1 + dq2)
-    dh[1, 3] = 0.0
     A = np.zeros((4, 4))
     A[0, 2] = 1.0
     A[1, 3] = 1.0
-    A[2:, :] = -Hinv @ dh
-    A[2:, 1] -= Hinv @ (dH2 @ ddq)
+    for i in range(2):
+        for j in range(4):
+            A[2 + i, j] = -(Hinv[i, 0] * dh[0, j] + Hinv[i, 1] * dh[1, j])
+        A[2 + i, 1] -= Hinv[i, 0] * g0 + Hinv[i, 1] * g1
     B = np.zeros((4, 2))
     B[2:, :] = Hinv
     return A, B
@@ -205,7 +212,7 @@ def arm_plant_rhs(x, u, p, fp):
 
 
 @njit(cache=True)
-def _plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fp):
+def arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fp):
     """ddq of the plant with friction, in scalars (the simulator's inner loop)."""
     s2, c2 = np.sin(q2), np.cos(q2)
     c1, c12 = np.cos(q1), np.cos(q1 + q2)
@@ -221,6 +228,55 @@ def _plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fp):
 
 
 @njit(cache=True)
+def arm_plant_rhs_jacobians_into(x, u, p, fp, f, Fx, Fu):
+    """Plant dynamics with friction, ``f = dx/dt`` (4,), and its exact Jacobians
+    ``Fx`` (4, 4), ``Fu`` (4, 2), written into the given arrays (no allocation)."""
+    a1, a2, a3, a4, a5 = _alphas(p)
+    q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
+    s1 = np.sin(q1)
+    s2, c2 = np.sin(q2), np.cos(q2)
+    c1 = np.cos(q1)
+    s12, c12 = np.sin(q1 + q2), np.cos(q1 + q2)
+    h11 = a1 + 2.0 * c2 * a2
+    h12 = a3 + c2 * a2
+    det = h11 * a3 - h12 * h12
+    i00, i01, i11 = a3 / det, -h12 / det, h11 / det
+    hf1, dhf1 = joint_friction(dq1, fp, 0)
+    hf2, dhf2 = joint_friction(dq2, fp, 1)
+    d = -s2 * a2
+    r0 = u[0] - hf1 - (2.0 * d * dq1 * dq2 + d * dq2 * dq2 + c1 * a4 + c12 * a5)
+    r1 = u[1] - hf2 - (-d * dq1 * dq1 + c12 * a5)
+    dd0 = i00 * r0 + i01 * r1
+    dd1 = i01 * r0 + i11 * r1
+    f[0], f[1], f[2], f[3] = dq1, dq2, dd0, dd1
+    # d(h + h_f)/dx, rows 0 and 1, columns q1, q2, dq1, dq2
+    e00 = -s1 * a4 - s12 * a5
+    e10 = -s12 * a5
+    e01 = -c2 * a2 * (2.0 * dq1 * dq2 + dq2 * dq2) - s12 * a5
+    e11 = c2 * a2 * dq1 * dq1 - s12 * a5
+    e02 = -2.0 * s2 * a2 * dq2 + dhf1
+    e12 = 2.0 * s2 * a2 * dq1
+    e03 = -2.0 * s2 * a2 * (dq1 + dq2)
+    e13 = dhf2
+    # dH/dq2 @ ddq
+    g0 = -s2 * a2 * (2.0 * dd0 + dd1)
+    g1 = -s2 * a2 * dd0
+    Fx[:] = 0.0
+    Fx[0, 2] = 1.0
+    Fx[1, 3] = 1.0
+    Fx[2, 0] = -(i00 * e00 + i01 * e10)
+    Fx[3, 0] = -(i01 * e00 + i11 * e10)
+    Fx[2, 1] = -(i00 * (e01 + g0) + i01 * (e11 + g1))
+    Fx[3, 1] = -(i01 * (e01 + g0) + i11 * (e11 + g1))
+    Fx[2, 2] = -(i00 * e02 + i01 * e12)
+    Fx[3, 2] = -(i01 * e02 + i11 * e12)
+    Fx[2, 3] = -(i00 * e03 + i01 * e13)
+    Fx[3, 3] = -(i01 * e03 + i11 * e13)
+    Fu[:] = 0.0
+    Fu[2, 0], Fu[2, 1], Fu[3, 0], Fu[3, 1] = i00, i01, i01, i11
+
+
+@njit(cache=True)
 def arm_plant_step(x, u, p, fp, dt, n_sub):
     """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold).
 
@@ -230,16 +286,16 @@ def arm_plant_step(x, u, p, fp, dt, n_sub):
     q1, q2, w1, w2 = x[0], x[1], x[2], x[3]
     h = dt / n_sub
     for _ in range(n_sub):
-        k1a, k1b = _plant_accel(q1, q2, w1, w2, t1, t2, a1, a2, a3, a4, a5, fp)
+        k1a, k1b = arm_plant_accel(q1, q2, w1, w2, t1, t2, a1, a2, a3, a4, a5, fp)
         q1b, q2b = q1 + 0.5 * h * w1, q2 + 0.5 * h * w2
         w1b, w2b = w1 + 0.5 * h * k1a, w2 + 0.5 * h * k1b
-        k2a, k2b = _plant_accel(q1b, q2b, w1b, w2b, t1, t2, a1, a2, a3, a4, a5, fp)
+        k2a, k2b = arm_plant_accel(q1b, q2b, w1b, w2b, t1, t2, a1, a2, a3, a4, a5, fp)
         q1c, q2c = q1 + 0.5 * h * w1b, q2 + 0.5 * h * w2b
         w1c, w2c = w1 + 0.5 * h * k2a, w2 + 0.5 * h * k2b
-        k3a, k3b = _plant_accel(q1c, q2c, w1c, w2c, t1, t2, a1, a2, a3, a4, a5, fp)
+        k3a, k3b = arm_plant_accel(q1c, q2c, w1c, w2c, t1, t2, a1, a2, a3, a4, a5, fp)
         q1d, q2d = q1 + h * w1c, q2 + h * w2c
         w1d, w2d = w1 + h * k3a, w2 + h * k3b
-        k4a, k4b = _plant_accel(q1d, q2d, w1d, w2d, t1, t2, a1, a2, a3, a4, a5, fp)
+        k4a, k4b = arm_plant_accel(q1d, q2d, w1d, w2d, t1, t2, a1, a2, a3, a4, a5, fp)
         q1 += h / 6.0 * (w1 + 2.0 * w1b + 2.0 * w1c + w1d)
         q2 += h / 6.0 * (w2 + 2.0 * w2b + 2.0 * w2c + w2d)
         w1 += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)

@@ -57,6 +57,7 @@ from numba import njit
 from nmpc_gym.models._crane_generated import (
     gen_A_b,
     gen_A_b_derivatives,
+    gen_A_b_derivatives_into,
     gen_A_b_into,
     gen_flat_jet,
     gen_kinematics,
@@ -75,6 +76,7 @@ __all__ = [
     "crane_load_velocity",
     "crane_plant_rhs",
     "crane_plant_rhs_into",
+    "crane_plant_rhs_jacobians_into",
     "crane_plant_step",
     "crane_rest_lengths",
     "crane_rope_angle",
@@ -352,6 +354,62 @@ def crane_plant_rhs_into(x, u, p, fp, A, b, out):
     out[3] = (c00 * r0 + c01 * r1 + c02 * r2) / det
     out[4] = (c10 * r0 + c11 * r1 + c12 * r2) / det
     out[5] = (c20 * r0 + c21 * r1 + c22 * r2) / det
+
+
+@njit(cache=True)
+def crane_plant_rhs_jacobians_into(x, u, p, fp, A, b, dA, db_dl, db_ddl, f, Fx, Fu):
+    """:func:`crane_plant_rhs` ``f`` (6,) and its exact Jacobians ``Fx`` (6, 6), ``Fu``
+    (6, 2) (eq. 7 with the friction torque's derivative), written into the given arrays;
+    ``A`` .. ``db_ddl`` are work arrays of :func:`gen_A_b_derivatives_into`'s shapes."""
+    h0, dh0 = joint_friction(x[3] / p[5], fp, 0)
+    h1, dh1 = joint_friction((x[4] + x[5]) / p[6], fp, 1)
+    gen_A_b_derivatives_into(x, p, A, b, dA, db_dl, db_ddl)
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    c02 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    c10 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    c12 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    c20 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    c21 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c10 + A[0, 2] * c20
+    i00, i01, i02 = c00 / det, c01 / det, c02 / det
+    i10, i11, i12 = c10 / det, c11 / det, c12 / det
+    i20, i21, i22 = c20 / det, c21 / det, c22 / det
+    r0 = b[0]
+    r1 = b[1] - u[0] - h0
+    r2 = b[2] - u[1] - h1
+    dd0 = i00 * r0 + i01 * r1 + i02 * r2
+    dd1 = i10 * r0 + i11 * r1 + i12 * r2
+    dd2 = i20 * r0 + i21 * r1 + i22 * r2
+    f[0], f[1], f[2] = x[3], x[4], x[5]
+    f[3], f[4], f[5] = dd0, dd1, dd2
+    Fx[:] = 0.0
+    Fx[0, 3] = 1.0
+    Fx[1, 4] = 1.0
+    Fx[2, 5] = 1.0
+    for j in range(6):
+        # d(b - (0, u_eff))/dx_j - dA/dx_j ddL
+        if j < 3:
+            t0 = db_dl[0, j] - (dA[j, 0, 0] * dd0 + dA[j, 0, 1] * dd1 + dA[j, 0, 2] * dd2)
+            t1 = db_dl[1, j] - (dA[j, 1, 0] * dd0 + dA[j, 1, 1] * dd1 + dA[j, 1, 2] * dd2)
+            t2 = db_dl[2, j] - (dA[j, 2, 0] * dd0 + dA[j, 2, 1] * dd1 + dA[j, 2, 2] * dd2)
+        else:
+            t0 = db_ddl[0, j - 3]
+            t1 = db_ddl[1, j - 3]
+            t2 = db_ddl[2, j - 3]
+            if j == 3:
+                t1 -= dh0 / p[5]
+            else:
+                t2 -= dh1 / p[6]
+        Fx[3, j] = i00 * t0 + i01 * t1 + i02 * t2
+        Fx[4, j] = i10 * t0 + i11 * t1 + i12 * t2
+        Fx[5, j] = i20 * t0 + i21 * t1 + i22 * t2
+    Fu[:] = 0.0
+    Fu[3, 0], Fu[3, 1] = -i01, -i02
+    Fu[4, 0], Fu[4, 1] = -i11, -i12
+    Fu[5, 0], Fu[5, 1] = -i21, -i22
 
 
 @njit(cache=True)

@@ -87,18 +87,29 @@ def robot_jacobians(x, u, p):
 
 
 @njit(cache=True)
-def _realised(w, fp, j):
+def robot_realised_speed(w, fp, j):
+    """Speed drive ``j`` realises for the command ``w`` (friction saturated at |w|)."""
     h = joint_friction(w, fp, j)[0]
     lim = abs(w)
     return w - min(max(h, -lim), lim)
 
 
 @njit(cache=True)
+def robot_realised_speed_and_derivative(w, fp, j):
+    """:func:`robot_realised_speed` and its derivative with respect to ``w``."""
+    h, dh = joint_friction(w, fp, j)
+    lim = abs(w)
+    if h > lim or h < -lim:
+        return 0.0, 0.0
+    return w - h, 1.0 - dh
+
+
+@njit(cache=True)
 def robot_realised_input(u, fp):
     """Speeds the drives realise for commanded ``u`` (disturbance included)."""
     out = np.empty(2)
-    out[0] = _realised(u[0], fp, 0)
-    out[1] = _realised(u[1], fp, 1)
+    out[0] = robot_realised_speed(u[0], fp, 0)
+    out[1] = robot_realised_speed(u[1], fp, 1)
     return out
 
 
@@ -108,8 +119,8 @@ def robot_plant_step(x, u, p, fp, dt, n_sub):
 
     Written in scalars (no allocations); equal to RK4 on :func:`robot_f` at the
     realised speeds."""
-    v = _realised(u[0], fp, 0)
-    w = _realised(u[1], fp, 1)
+    v = robot_realised_speed(u[0], fp, 0)
+    w = robot_realised_speed(u[1], fp, 1)
     px, py, th = x[0], x[1], x[2]
     h = dt / n_sub
     for _ in range(n_sub):

@@ -21,8 +21,11 @@ RECORD_KEYS = {
     "rms_error", "max_error", "rms_error_components", "max_error_components", "effort_rms",
     "wall_time_s",
 }
-#: Loose bounds on the RMS tracking error of the feedback baselines (rad, m, m).
+#: Loose bounds on the RMS tracking error of the feedback controllers (rad, m, m).
 FEEDBACK_BOUNDS = {
+    ("nmpc_gym/Arm-v0", "nmpc-ekf"): 0.02,
+    ("nmpc_gym/Crane-v0", "nmpc-ekf"): 0.005,
+    ("nmpc_gym/MobileRobot-v0", "nmpc-ekf"): 0.05,
     ("nmpc_gym/Arm-v0", "computed-torque-pd"): 0.1,
     ("nmpc_gym/Crane-v0", "flatness-pd"): 0.01,
     ("nmpc_gym/MobileRobot-v0", "kanayama"): 0.2,

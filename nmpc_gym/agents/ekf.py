@@ -1,0 +1,517 @@
+"""A generic discrete-time extended Kalman filter (Sections 1-4 of the paper).
+
+The paper estimates the unmeasured part of the state (joint velocities, rope lengths)
+together with the input disturbances "reduced on the system input" by an extended Kalman
+filter for the augmented state. This module holds the filter itself, independent of the
+plant; the augmented plant models are in :mod:`nmpc_gym.agents.estimation`.
+
+Model (``n`` states, ``m`` outputs)::
+
+    x_{k+1} = phi(x_k, u_k) + w_k,     w_k ~ N(0, Q)
+    y_k     = g(x_k) + v_k,            v_k ~ N(0, R)
+
+The user supplies ``transition(x, u) -> (phi(x, u), F)`` with ``F = d phi / d x`` and
+``measurement(x) -> (g(x), H)`` with ``H = d g / d x`` (exact Jacobians).
+
+Predict::
+
+    x^-  = phi(x^+, u)
+    P^-  = F P^+ F^T + Q
+
+Update with the innovation ``nu = y - g(x^-)``::
+
+    S    = H P^- H^T + R
+    K    = P^- H^T S^-1
+    NIS  = nu^T S^-1 nu
+    x^+  = x^- + K nu
+    P^+  = (I - K H) P^- (I - K H)^T + K R K^T        (Joseph form)
+
+The Joseph form equals the textbook ``(I - K H) P^-`` in exact arithmetic but keeps ``P``
+symmetric positive semi-definite under round-off; ``P`` is also symmetrised,
+``P <- (P + P^T) / 2``, after every predict and update.
+
+Robustness:
+
+- A measurement with a NaN or infinite entry is rejected (status ``"rejected_nonfinite"``)
+  and the estimate is left unchanged.
+- Innovation gate: with ``gate = p`` (default 0.9999) a measurement whose NIS exceeds
+  ``chi2.ppf(p, m)`` (the NIS is chi-square with ``m`` degrees of freedom for a consistent
+  filter) is rejected as an outlier (status ``"rejected_outlier"``), again without changing
+  the estimate. ``gate=None`` disables the gate.
+- So that a real jump of the plant (or an initial estimate far outside ``P``) is not
+  ignored forever, after ``max_rejections`` consecutive outliers (default 10) the next
+  outlier is accepted anyway: ``P^-`` is first inflated by ``alpha = NIS / threshold``
+  (so that the inflated NIS is at most the threshold) and the ordinary update follows
+  (status ``"ok"``, ``forced=True``). Any accepted update resets the count.
+- If a prediction or an update produces non-finite numbers a :class:`FloatingPointError`
+  is raised and the previous estimate is kept.
+
+The numerical core runs in small compiled kernels (Cholesky factorisation of ``S``, no
+SciPy in the hot path; the gate threshold is computed once).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike
+from scipy.stats import chi2
+
+__all__ = ["ExtendedKalmanFilter", "UpdateResult", "check_covariance"]
+
+TransitionFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+MeasurementFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+#: Relative tolerance of the symmetry and definiteness checks of the covariances.
+_COV_RTOL = 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class UpdateResult:
+    """Outcome of :meth:`ExtendedKalmanFilter.update`.
+
+    ``status`` is ``"ok"`` (measurement used), ``"rejected_nonfinite"`` (NaN/inf entry,
+    estimate unchanged) or ``"rejected_outlier"`` (NIS above the gate, estimate unchanged).
+    """
+
+    status: str
+    """``"ok"``, ``"rejected_nonfinite"`` or ``"rejected_outlier"``."""
+    nis: float
+    """Normalised innovation squared ``nu^T S^-1 nu`` (NaN for a non-finite measurement)."""
+    innovation: np.ndarray
+    """Innovation ``nu = y - g(x^-)``, shape (m,)."""
+    forced: bool = False
+    """True when an outlier was accepted after ``max_rejections`` consecutive rejections
+    (with the prior covariance inflated by ``nis / threshold``)."""
+
+    @property
+    def accepted(self) -> bool:
+        """Whether the measurement changed the estimate."""
+        return self.status == "ok"
+
+
+# --------------------------------------------------------------------------------------
+# compiled kernels
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _all_finite(a):
+    for v in a.flat:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _predict_kernel(x_next, P, F, Q):
+    """``(F P F^T + Q`` symmetrised, whether it and ``x_next`` are finite)``."""
+    Pn = F @ P @ F.T + Q
+    Pn = 0.5 * (Pn + Pn.T)
+    return Pn, _all_finite(x_next) and _all_finite(Pn)
+
+
+@njit(cache=True)
+def _cholesky(S):
+    """Lower Cholesky factor of a small SPD matrix; ``ok=False`` if not positive definite."""
+    m = S.shape[0]
+    L = np.zeros((m, m))
+    for j in range(m):
+        acc = S[j, j]
+        for k in range(j):
+            acc -= L[j, k] * L[j, k]
+        if not acc > 0.0:
+            return L, False
+        ljj = math.sqrt(acc)
+        L[j, j] = ljj
+        for i in range(j + 1, m):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / ljj
+    return L, True
+
+
+@njit(cache=True)
+def _chol_solve(L, B):
+    """``S^-1 B`` for ``S = L L^T`` (forward and back substitution), ``B`` shape (m, k)."""
+    m, k = B.shape
+    Y = B.copy()
+    for c in range(k):
+        for i in range(m):
+            acc = Y[i, c]
+            for j in range(i):
+                acc -= L[i, j] * Y[j, c]
+            Y[i, c] = acc / L[i, i]
+        for i in range(m - 1, -1, -1):
+            acc = Y[i, c]
+            for j in range(i + 1, m):
+                acc -= L[j, i] * Y[j, c]
+            Y[i, c] = acc / L[i, i]
+    return Y
+
+
+@njit(cache=True)
+def _nis(L, v):
+    """``v^T S^-1 v = |L^-1 v|^2``."""
+    m = v.shape[0]
+    w = np.empty(m)
+    out = 0.0
+    for i in range(m):
+        acc = v[i]
+        for j in range(i):
+            acc -= L[i, j] * w[j]
+        w[i] = acc / L[i, i]
+        out += w[i] * w[i]
+    return out
+
+
+@njit(cache=True)
+def _update_kernel(x, P, y, y_pred, H, R, threshold, force):
+    """Gated Joseph-form update.
+
+    Returns ``(code, nis, x_new, P_new, innovation)`` with code 0 (updated), 1 (rejected
+    outlier), 2 (outlier accepted with inflated P), 3 (S not positive definite),
+    4 (non-finite measurement), 5 (non-finite prediction g(x)) or 6 (non-finite result)."""
+    v = y - y_pred
+    if not _all_finite(y):
+        return 4, np.nan, x, P, v
+    if not _all_finite(v):
+        return 5, np.nan, x, P, v
+    PHt = P @ H.T
+    S = H @ PHt + R
+    S = 0.5 * (S + S.T)
+    L, ok = _cholesky(S)
+    if not ok:
+        return 3, np.nan, x, P, v
+    nis = _nis(L, v)
+    code = 0
+    Pp = P
+    if threshold > 0.0 and nis > threshold:
+        if not force:
+            return 1, nis, x, P, v
+        code = 2
+        alpha = nis / threshold
+        Pp = alpha * P
+        PHt = Pp @ H.T
+        S = H @ PHt + R
+        S = 0.5 * (S + S.T)
+        L, ok = _cholesky(S)
+        if not ok:
+            return 3, nis, x, P, v
+    # K = P H^T S^-1 = (S^-1 H P)^T  (S and P symmetric)
+    K = _chol_solve(L, PHt.T.copy()).T.copy()
+    xn = x + K @ v
+    n = x.shape[0]
+    IKH = np.eye(n) - K @ H
+    Pn = IKH @ Pp @ IKH.T + K @ R @ K.T
+    Pn = 0.5 * (Pn + Pn.T)
+    if not (_all_finite(xn) and _all_finite(Pn)):
+        return 6, nis, x, P, v
+    return code, nis, xn, Pn, v
+
+
+# --------------------------------------------------------------------------------------
+# input checks
+# --------------------------------------------------------------------------------------
+def _as_real_array(name: str, value: ArrayLike) -> np.ndarray:
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # ragged input
+        raise TypeError(f"{name} must be array-like of real numbers: {exc}") from None
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
+    ):
+        raise TypeError(f"{name} must hold real numbers, got dtype {arr.dtype}")
+    if np.iscomplexobj(arr):
+        raise TypeError(f"{name} must be real, got dtype {arr.dtype}")
+    return np.array(arr, dtype=np.float64)
+
+
+def _as_state(name: str, value: ArrayLike, n: int | None = None) -> np.ndarray:
+    arr = _as_real_array(name, value)
+    if arr.ndim != 1 or arr.size == 0 or (n is not None and arr.shape != (n,)):
+        want = f"({n},)" if n is not None else "(n,) with n >= 1"
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def check_covariance(name: str, value: ArrayLike, n: int, definite: bool) -> np.ndarray:
+    """``value`` as a float64 ``(n, n)`` covariance, else a clear error.
+
+    The matrix must be finite, symmetric (to a relative ``1e-9``) and positive
+    semi-definite, or positive definite with ``definite=True``; it is returned exactly
+    symmetrised, ``(C + C^T) / 2``.
+
+    Raises
+    ------
+    TypeError
+        If the entries are not real numbers.
+    ValueError
+        If the shape is not ``(n, n)``, an entry is not finite, or the matrix is not
+        symmetric or not positive (semi-)definite.
+    """
+    c = _as_real_array(name, value)
+    if c.shape != (n, n):
+        raise ValueError(f"{name} must have shape ({n}, {n}), got {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ValueError(f"{name} must be finite")
+    scale = float(np.max(np.abs(c))) if c.size else 0.0
+    if np.max(np.abs(c - c.T), initial=0.0) > _COV_RTOL * max(scale, 1e-300):
+        raise ValueError(f"{name} must be symmetric")
+    c = 0.5 * (c + c.T)
+    eig = np.linalg.eigvalsh(c)
+    tol = _COV_RTOL * max(scale, 1e-300) * n
+    if definite and not eig[0] > 0.0:
+        raise ValueError(
+            f"{name} must be positive definite, smallest eigenvalue is {eig[0]:.3g}"
+        )
+    if eig[0] < -tol:
+        raise ValueError(
+            f"{name} must be positive semi-definite, smallest eigenvalue is {eig[0]:.3g}"
+        )
+    return c
+
+
+# --------------------------------------------------------------------------------------
+# the filter
+# --------------------------------------------------------------------------------------
+class ExtendedKalmanFilter:
+    """Discrete-time extended Kalman filter with Joseph-form update and innovation gate.
+
+    See the module docstring for the equations.
+
+    Parameters
+    ----------
+    transition:
+        ``transition(x, u) -> (x_next, F)``: the discrete-time model ``phi`` and its exact
+        Jacobian ``F = d phi / d x`` (shapes ``(n,)`` and ``(n, n)``).
+    measurement:
+        ``measurement(x) -> (y, H)``: the output map ``g`` and ``H = d g / d x`` (shapes
+        ``(m,)`` and ``(m, n)``). The filter never modifies the returned arrays.
+    x0:
+        Initial estimate, shape ``(n,)``.
+    P0:
+        Initial covariance, shape ``(n, n)``, symmetric positive semi-definite.
+    Q:
+        Process noise covariance, shape ``(n, n)``, symmetric positive semi-definite.
+    R:
+        Measurement noise covariance, shape ``(m, m)``, symmetric positive definite.
+    gate:
+        Probability ``p`` in (0, 1) of the chi-square innovation gate (threshold
+        ``chi2.ppf(p, m)`` on the NIS); ``None`` disables the gate.
+    max_rejections:
+        Number of consecutive rejected outliers after which the next outlier is accepted
+        with an inflated covariance (>= 0; 0 accepts every outlier, inflating ``P``).
+
+    Raises
+    ------
+    TypeError
+        If ``transition`` or ``measurement`` is not callable, or an array holds
+        non-real entries.
+    ValueError
+        If a shape does not match, a covariance is not symmetric positive
+        (semi-)definite, ``gate`` is not in (0, 1), or the callables return arrays of
+        the wrong shape at ``x0``.
+    """
+
+    def __init__(
+        self,
+        transition: TransitionFn,
+        measurement: MeasurementFn,
+        x0: ArrayLike,
+        P0: ArrayLike,
+        Q: ArrayLike,
+        R: ArrayLike,
+        gate: float | None = 0.9999,
+        max_rejections: int = 10,
+    ):
+        if not callable(transition):
+            raise TypeError(f"transition must be callable, got {type(transition).__name__}")
+        if not callable(measurement):
+            raise TypeError(f"measurement must be callable, got {type(measurement).__name__}")
+        x0 = _as_state("x0", x0)
+        n = x0.shape[0]
+        self._n = n
+        self._transition = transition
+        self._measurement = measurement
+        y, H = self._call_measurement(x0)
+        m = y.shape[0]
+        self._m = m
+        self._Q = check_covariance("Q", Q, n, definite=False)
+        self._R = check_covariance("R", R, m, definite=True)
+        if gate is None:
+            self._gate = None
+            self._threshold = 0.0
+        else:
+            if isinstance(gate, bool) or not isinstance(gate, (int, float, np.floating)):
+                raise TypeError(f"gate must be a probability or None, got {gate!r}")
+            if not (0.0 < float(gate) < 1.0):
+                raise ValueError(f"gate must be a probability in (0, 1) or None, got {gate}")
+            self._gate = float(gate)
+            self._threshold = float(chi2.ppf(self._gate, m))
+        if isinstance(max_rejections, bool) or not isinstance(
+            max_rejections, (int, np.integer)
+        ):
+            raise TypeError(f"max_rejections must be an int, got {max_rejections!r}")
+        if max_rejections < 0:
+            raise ValueError(f"max_rejections must be >= 0, got {max_rejections}")
+        self.max_rejections = int(max_rejections)
+        self.reset(x0, P0)
+
+    # ------------------------------------------------------------------ helpers
+    def _call_measurement(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        y, H = self._measurement(x)
+        y = np.asarray(y, dtype=np.float64)
+        H = np.asarray(H, dtype=np.float64)
+        if y.ndim != 1 or y.size == 0:
+            raise ValueError(f"measurement(x) must return y of shape (m,), got {y.shape}")
+        if H.shape != (y.shape[0], x.shape[0]):
+            raise ValueError(
+                f"measurement(x) must return H of shape ({y.shape[0]}, {x.shape[0]}), "
+                f"got {H.shape}"
+            )
+        return y, H
+
+    # ------------------------------------------------------------------ state
+    @property
+    def x(self) -> np.ndarray:
+        """The current estimate (a copy), shape (n,)."""
+        return self._x.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """The current covariance (a copy), shape (n, n)."""
+        return self._P.copy()
+
+    @property
+    def Q(self) -> np.ndarray:
+        """Process noise covariance (a copy)."""
+        return self._Q.copy()
+
+    @property
+    def R(self) -> np.ndarray:
+        """Measurement noise covariance (a copy)."""
+        return self._R.copy()
+
+    @property
+    def dim_x(self) -> int:
+        """State dimension n."""
+        return self._n
+
+    @property
+    def dim_y(self) -> int:
+        """Measurement dimension m."""
+        return self._m
+
+    @property
+    def gate(self) -> float | None:
+        """Gate probability, or None when the gate is off."""
+        return self._gate
+
+    @property
+    def gate_threshold(self) -> float:
+        """NIS threshold ``chi2.ppf(gate, m)`` (``inf`` when the gate is off)."""
+        return self._threshold if self._gate is not None else math.inf
+
+    @property
+    def consecutive_rejections(self) -> int:
+        """Number of outliers rejected in a row since the last accepted measurement."""
+        return self._rejections
+
+    def reset(self, x0: ArrayLike, P0: ArrayLike) -> None:
+        """Restart from estimate ``x0`` (shape (n,)) and covariance ``P0`` (shape (n, n),
+        symmetric positive semi-definite); the outlier count is cleared."""
+        x0 = _as_state("x0", x0, self._n)
+        P0 = check_covariance("P0", P0, self._n, definite=False)
+        self._x = x0
+        self._P = P0
+        self._rejections = 0
+
+    # ------------------------------------------------------------------ filter steps
+    def predict(self, u: object) -> None:
+        """Time update with input ``u``: ``x <- phi(x, u)``, ``P <- F P F^T + Q``.
+
+        Raises
+        ------
+        FloatingPointError
+            If the prediction is not finite (the previous estimate is kept).
+        ValueError
+            If ``transition`` returns arrays of the wrong shape.
+        """
+        x_next, F = self._transition(self._x, u)
+        n = self._n
+        if type(x_next) is not np.ndarray or x_next.dtype != np.float64:
+            x_next = np.asarray(x_next, dtype=np.float64)
+        if type(F) is not np.ndarray or F.dtype != np.float64:
+            F = np.asarray(F, dtype=np.float64)
+        if x_next.shape != (n,) or F.shape != (n, n):
+            raise ValueError(
+                f"transition(x, u) must return shapes ({n},) and ({n}, {n}), got "
+                f"{x_next.shape} and {F.shape}"
+            )
+        P, finite = _predict_kernel(x_next, self._P, F, self._Q)
+        if not finite:
+            raise FloatingPointError(
+                "EKF prediction is not finite (the transition diverged or was evaluated "
+                "outside its domain); the previous estimate is kept"
+            )
+        self._x = x_next.copy()
+        self._P = P
+
+    def update(self, y: ArrayLike) -> UpdateResult:
+        """Measurement update with ``y`` (shape (m,)); see the module docstring.
+
+        Returns
+        -------
+        UpdateResult
+            Status, NIS and innovation. Rejected measurements leave the estimate unchanged.
+
+        Raises
+        ------
+        ValueError
+            If ``y`` does not have shape (m,).
+        FloatingPointError
+            If the innovation covariance is not positive definite or the update is not
+            finite (the previous estimate is kept).
+        """
+        if type(y) is not np.ndarray or y.dtype != np.float64:
+            y = _as_real_array("y", y)
+        if y.shape != (self._m,):
+            raise ValueError(f"y must have shape ({self._m},), got {y.shape}")
+        y_pred, H = self._measurement(self._x)
+        if type(y_pred) is not np.ndarray or y_pred.dtype != np.float64:
+            y_pred = np.asarray(y_pred, dtype=np.float64)
+        if type(H) is not np.ndarray or H.dtype != np.float64:
+            H = np.asarray(H, dtype=np.float64)
+        force = self._rejections >= self.max_rejections
+        code, nis, xn, Pn, v = _update_kernel(
+            self._x, self._P, y, y_pred, H, self._R, self._threshold, force
+        )
+        if code <= 2:
+            if code == 1:
+                self._rejections += 1
+                return UpdateResult("rejected_outlier", nis, v)
+            self._x = xn
+            self._P = Pn
+            self._rejections = 0
+            return UpdateResult("ok", nis, v, code == 2)
+        if code == 4:
+            return UpdateResult("rejected_nonfinite", math.nan, v)
+        if code == 5:
+            raise FloatingPointError("the predicted measurement g(x) is not finite")
+        if code == 3:
+            raise FloatingPointError(
+                "innovation covariance H P H^T + R is not positive definite; the previous "
+                "estimate is kept"
+            )
+        raise FloatingPointError("EKF update is not finite; the previous estimate is kept")
+
+    def step(self, u: object, y: ArrayLike) -> UpdateResult:
+        """``predict(u)`` followed by ``update(y)``."""
+        self.predict(u)
+        return self.update(y)

@@ -1,0 +1,182 @@
+"""NMPC + EKF closed loop on the three envs (friction, disturbance and noise on)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.evaluation import evaluate_policy
+
+import nmpc_gym
+from nmpc_gym.agents import NMPCPolicy
+from nmpc_gym.agents.baselines import ComputedTorquePD
+from nmpc_gym.agents.estimation import default_settings
+
+
+def closed_loop(env, policy, seed, options=None):
+    obs, info = env.reset(seed=seed, options=options)
+    infos, stats, start = [info], [], True
+    while True:
+        action, _ = policy.predict(obs, episode_start=np.array([start]))
+        start = False
+        stats.append(getattr(policy, "last_stats", [{}])[0])
+        obs, _, terminated, truncated, info = env.step(action)
+        infos.append(info)
+        if terminated or truncated:
+            return infos, stats, terminated
+
+
+def rms(errors):
+    return float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_arm_tracks_path_below_10_mrad_and_beats_computed_torque(seed):
+    env = gym.make("nmpc_gym/Arm-v0")
+    infos, stats, terminated = closed_loop(env, NMPCPolicy.for_env(env), seed)
+    assert not terminated
+    skip = int(round(1.0 / env.unwrapped.dt))
+    e_nmpc = rms([i["tracking_error"] for i in infos[skip:]])
+    assert e_nmpc < 0.01
+    infos_ct, _, _ = closed_loop(env, ComputedTorquePD.for_env(env), seed)
+    e_ct = rms([i["tracking_error"] for i in infos_ct[skip:]])
+    assert e_nmpc < 0.5 * e_ct, (e_nmpc, e_ct)
+    assert {s["status"] for s in stats} <= {"converged", "max-iterations"}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_crane_moves_without_overshoot_and_ends_within_2_mm(seed):
+    env = gym.make("nmpc_gym/Crane-v0")
+    infos, stats, terminated = closed_loop(env, NMPCPolicy.for_env(env), seed)
+    assert not terminated
+    ref = env.unwrapped.reference
+    start, goal = np.array(ref.start), np.array(ref.goal)
+    distance = np.linalg.norm(goal - start)
+    direction = (goal - start) / distance
+    load = np.array([i["reference"][:2] + i["tracking_error"] for i in infos])
+    progress = (load - start) @ direction
+    assert progress.max() - distance < 0.01 * distance  # overshoot below 1 %
+    assert np.linalg.norm(load[-1] - goal) < 2e-3
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mobile_robot_rms_position_error_below_2_cm(seed):
+    env = gym.make("nmpc_gym/MobileRobot-v0")
+    infos, stats, terminated = closed_loop(env, NMPCPolicy.for_env(env), seed)
+    assert not terminated
+    assert rms([i["tracking_error"] for i in infos]) < 0.02
+
+
+def test_disturbance_estimation_removes_the_steady_offset():
+    """A constant torque disturbance: with the EKF's disturbance states the NMPC
+    has no steady offset; with them switched off it has one."""
+    kwargs = dict(disturbance_scale=0.0)  # no drawn disturbance; the offset option sets it
+    options = {"disturbance": {"offset": [5.0, -2.0], "slope": [0.0, 0.0]}}
+    env = gym.make("nmpc_gym/Arm-v0", **kwargs)
+    env_off = gym.make("nmpc_gym/Arm-v0", **kwargs)
+    on = NMPCPolicy.for_env(env)
+    off_settings = default_settings("arm")
+    from dataclasses import replace
+
+    off = NMPCPolicy.for_env(env_off, estimator=replace(off_settings, disturbance_model="none"))
+    infos_on, _, _ = closed_loop(env, on, 0, options)
+    infos_off, _, _ = closed_loop(env_off, off, 0, options)
+    # the offset shows as the mean error over the second half of the episode
+    half = len(infos_on) // 2
+    bias_on = np.abs(np.mean([i["tracking_error"] for i in infos_on[half:]], axis=0)).max()
+    bias_off = np.abs(np.mean([i["tracking_error"] for i in infos_off[half:]], axis=0)).max()
+    assert bias_on < 1e-3
+    assert bias_off > 5 * bias_on
+
+
+@pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
+def test_evaluate_policy_runs_nmpc_on_a_vector_env(env_id):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env(env_id, n_envs=2, seed=0, env_kwargs={})
+    policy = NMPCPolicy.for_env(env_id)
+    rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, warn=False,
+                                       return_episode_rewards=True)
+    assert len(rewards) == 2 and np.all(np.isfinite(rewards))
+    assert len(policy.last_stats) == 2
+    for s in policy.last_stats:
+        assert {"status", "iterations", "cost", "solve_time"} <= set(s)
+        assert s["solve_time"] > 0
+
+
+def test_batch_keeps_one_estimator_and_warm_start_per_env():
+    env_a = gym.make("nmpc_gym/MobileRobot-v0")
+    env_b = gym.make("nmpc_gym/MobileRobot-v0")
+    oa, _ = env_a.reset(seed=0)
+    ob, _ = env_b.reset(seed=1)
+    batched = NMPCPolicy.for_env(env_a)
+    single_a = NMPCPolicy.for_env(env_a)
+    single_b = NMPCPolicy.for_env(env_b)
+    start = True
+    for _ in range(20):
+        acts, _ = batched.predict(np.stack([oa, ob]), episode_start=np.array([start, start]))
+        aa, _ = single_a.predict(oa, episode_start=np.array([start]))
+        ab, _ = single_b.predict(ob, episode_start=np.array([start]))
+        start = False
+        np.testing.assert_array_equal(acts[0], aa)
+        np.testing.assert_array_equal(acts[1], ab)
+        oa, *_ = env_a.step(aa)
+        ob, *_ = env_b.step(ab)
+
+
+@pytest.mark.parametrize("method", ["cg", "gradient"])
+def test_every_method_is_selectable(method):
+    env = gym.make("nmpc_gym/MobileRobot-v0", max_episode_steps=50)
+    policy = NMPCPolicy.for_env(env, method=method, max_iterations=30)
+    infos, stats, terminated = closed_loop(env, policy, 0)
+    assert not terminated
+    assert all(s["status"] in ("converged", "max-iterations") for s in stats)
+
+
+def test_time_budget_returns_best_iterate():
+    env = gym.make("nmpc_gym/Arm-v0", max_episode_steps=20)
+    policy = NMPCPolicy.for_env(env, method="cg", max_iterations=10_000, tol_grad=0.0,
+                                tol_cost=0.0, time_budget=2e-4)
+    _, stats, _ = closed_loop(env, policy, 0)
+    assert {s["status"] for s in stats[1:]} == {"time-budget"}
+    assert all(np.isfinite(s["cost"]) for s in stats)
+
+
+def test_failed_solve_never_propagates_nan():
+    env = gym.make("nmpc_gym/Arm-v0", max_episode_steps=30)
+    policy = NMPCPolicy.for_env(env)
+    obs, _ = env.reset(seed=0)
+    a0, _ = policy.predict(obs, episode_start=np.array([True]))
+    previous = policy._memory[0]["U"].copy()
+    obs, *_ = env.step(a0)
+    policy._p = np.full_like(policy._p, np.nan)  # a model that can only produce NaN
+    a1, _ = policy.predict(obs, episode_start=np.array([False]))
+    assert np.all(np.isfinite(a1))
+    assert policy.last_stats[0]["status"] == "failed"
+    np.testing.assert_array_equal(policy._memory[0]["U"][:-1], previous[1:])
+
+
+def test_bad_construction_and_inputs():
+    with pytest.raises(ValueError, match="preview"):
+        NMPCPolicy.for_env(gym.make("nmpc_gym/Arm-v0", preview_steps=5))
+    with pytest.raises(TypeError, match="unknown NMPC settings"):
+        NMPCPolicy.for_env("nmpc_gym/Arm-v0", horizen=12)
+    with pytest.raises(ValueError, match="method"):
+        NMPCPolicy.for_env("nmpc_gym/Arm-v0", method="newton")
+    with pytest.raises(TypeError, match="not an nmpc_gym env"):
+        NMPCPolicy.for_env("Pendulum-v1")
+    policy = NMPCPolicy.for_env("nmpc_gym/Arm-v0")
+    with pytest.raises(ValueError, match="observation must have shape"):
+        policy.predict(np.zeros(3))
+    with pytest.raises(TypeError, match="ArmParams"):
+        NMPCPolicy.for_env("nmpc_gym/Arm-v0", params=object())
+
+
+def test_model_mismatch_is_a_second_params_instance():
+    from nmpc_gym.models.arm import ArmParams
+
+    env = gym.make("nmpc_gym/Arm-v0", params=ArmParams(m2=6.0))
+    policy = NMPCPolicy.for_env(env)  # the controller keeps the nominal m2 = 5
+    assert policy.params == ArmParams()
+    infos, _, terminated = closed_loop(env, policy, 0)
+    assert not terminated
+    skip = int(round(1.0 / env.unwrapped.dt))
+    assert rms([i["tracking_error"] for i in infos[skip:]]) < 0.02

@@ -1,0 +1,258 @@
+"""The OCP solver: adjoint gradient, Jacobians of the prediction model, LQR optimum."""
+
+import numpy as np
+import pytest
+
+from nmpc_gym.agents import solver as S
+from nmpc_gym.models.arm import ArmModel, ArmParams, default_arm_friction
+from nmpc_gym.models.crane import CraneModel, CraneParams, default_winch_friction
+from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.models.mobile_robot import MobileRobotParams, default_drive_friction
+from nmpc_gym.references.crane import CraneMove
+from tests.helpers import central_difference_jacobian
+
+
+def arm_problem(rng, N=8, penalty=True):
+    T = 0.025
+    x0 = np.array([0.3, -0.4, 7.4, -7.3])  # fast: the speed penalty (limit 7) is active
+    U = rng.uniform(-150, 150, size=(N, 2)) * np.array([1.0, 0.5])
+    Yd = rng.uniform(-1, 1, size=(N + 1, 2))
+    Xd = np.zeros((N + 1, 4))
+    Xd[:, 2:] = rng.uniform(-1, 1, size=(N + 1, 2))
+    return dict(
+        plant=S.PLANT_ARM, x0=x0, U=U, D=rng.normal(size=(N, 2)), p=ArmParams().as_array(),
+        fp=default_arm_friction(0.05).as_array(), T=T, Yd=Yd, Xd=Xd,
+        Ur=rng.normal(size=(N, 2)), q=np.array([1e4, 1e4]), s=np.array([0, 0, 10.0, 10.0]),
+        r=np.array([1e-4, 1e-4]), qN=np.array([2e4, 2e4]), sN=np.array([0, 0, 20.0, 20.0]),
+        pen=np.array([1e3 if penalty else 0.0, 5.0]),  # active on several stages
+        lo=np.array([-200.0, -100.0]), hi=np.array([200.0, 100.0]),
+    )
+
+
+def crane_problem(rng, N=8, penalty=True):
+    P = CraneParams()
+    move = CraneMove(P, (0.18, -0.20), (0.12, -0.35), 1.0)
+    t = 0.3 + 0.002 * np.arange(N + 1)
+    ref = move.sample(t)
+    x0 = ref[0, 2:8] + rng.normal(scale=[1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2])
+    U = ref[:N, 8:10] + rng.normal(scale=2e-3, size=(N, 2))
+    return dict(
+        plant=S.PLANT_CRANE, x0=x0, U=U, D=rng.normal(scale=1e-3, size=(N, 2)), p=P.as_array(),
+        fp=default_winch_friction(0.02).as_array(), T=0.002, Yd=ref[:, :2].copy(),
+        Xd=ref[:, 2:8].copy(), Ur=ref[:N, 8:10].copy(), q=np.array([1e6, 1e6]),
+        s=np.array([1e4, 1e4, 1e4, 1e2, 1e2, 1e2]), r=np.array([1e2, 1e2]),
+        qN=np.array([1e6, 1e6]), sN=np.array([1e4, 1e4, 1e4, 1e2, 1e2, 1e2]),
+        # limit 0.5: the pushing-rope margin penalty is active at this state
+        pen=np.array([1e4 if penalty else 0.0, 0.5]),
+        lo=np.array([-0.025, -0.025]), hi=np.array([0.035, 0.075]),
+    )
+
+
+def robot_problem(rng, N=8, penalty=False):
+    T = 0.02
+    Yd = np.column_stack([0.5 * T * np.arange(N + 1), 0.01 * np.arange(N + 1)])
+    Xd = np.zeros((N + 1, 3))
+    Xd[:, 2] = 0.1
+    return dict(
+        plant=S.PLANT_MOBILE_ROBOT, x0=np.array([0.01, -0.02, 0.05]),
+        U=rng.uniform([0.2, -1.0], [0.8, 1.0], size=(N, 2)), D=rng.normal(scale=0.02, size=(N, 2)),
+        p=MobileRobotParams().as_array(), fp=default_drive_friction(0.08).as_array(), T=T,
+        Yd=Yd, Xd=Xd, Ur=np.tile([0.5, 0.0], (N, 1)), q=np.array([1e4, 1e4]),
+        s=np.array([0, 0, 1e2]), r=np.array([1.0, 1.0]), qN=np.array([1e4, 1e4]),
+        sN=np.array([0, 0, 1e2]), pen=np.zeros(2), lo=np.array([-1.0, -2.0]),
+        hi=np.array([1.0, 2.0]),
+    )
+
+
+PROBLEMS = {"arm": arm_problem, "crane": crane_problem, "mobile_robot": robot_problem}
+COST_ARGS = ("plant", "x0", "U", "D", "p", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN",
+             "sN", "pen")
+
+
+def cost_args(pr, U=None):
+    return tuple(pr[k] if (k != "U" or U is None) else U for k in COST_ARGS)
+
+
+def fd_gradient(pr, h):
+    U = pr["U"]
+    G = np.empty_like(U)
+    for i in range(U.shape[0]):
+        for k in range(U.shape[1]):
+            Up, Um = U.copy(), U.copy()
+            step = h * max(1.0, abs(U[i, k]))
+            Up[i, k] += step
+            Um[i, k] -= step
+            G[i, k] = (S.total_cost(*cost_args(pr, Up)) - S.total_cost(*cost_args(pr, Um))) / (
+                2 * step
+            )
+    return G
+
+
+@pytest.mark.parametrize("plant", sorted(PROBLEMS))
+@pytest.mark.parametrize("penalty", [False, True])
+@pytest.mark.parametrize("at_bounds", [False, True])
+def test_adjoint_gradient_matches_finite_differences(plant, penalty, at_bounds):
+    rng = np.random.default_rng(3)
+    pr = PROBLEMS[plant](rng, penalty=penalty)
+    if at_bounds:  # some controls sit on their bounds (the gradient is that of the cost)
+        pr["U"][::2, 0] = pr["lo"][0]
+        pr["U"][1::3, 1] = pr["hi"][1]
+    if penalty and plant != "mobile_robot":
+        X = S.simulate(*cost_args(pr)[:7])
+        active = [np.any(S.penalty_residuals(pr["plant"], x, pr["p"], pr["pen"])[0]) for x in X[1:]]
+        assert any(active), "the penalty must be active somewhere in this test"
+    J, G = S.cost_and_gradient(*cost_args(pr))
+    assert J == pytest.approx(S.total_cost(*cost_args(pr)), rel=1e-13)
+    h = 1e-6 if plant != "crane" else 1e-7
+    Gfd = fd_gradient(pr, h)
+    np.testing.assert_allclose(G, Gfd, rtol=2e-5, atol=2e-5 * np.abs(Gfd).max())
+    # the Gauss-Newton system carries the same gradient
+    Jg, g, H = S.gauss_newton_system(*cost_args(pr))
+    assert Jg == pytest.approx(J, rel=1e-12)
+    np.testing.assert_allclose(g, G.ravel(), rtol=1e-9, atol=1e-12 * np.abs(G).max())
+    np.testing.assert_allclose(H, H.T)
+    assert np.linalg.eigvalsh(H).min() > -1e-9 * np.abs(H).max()
+
+
+@pytest.mark.parametrize("plant", sorted(PROBLEMS))
+def test_prediction_model_jacobians_match_finite_differences(plant):
+    rng = np.random.default_rng(5)
+    pr = PROBLEMS[plant](rng)
+    x, u, d = pr["x0"], pr["U"][0], pr["D"][0]
+    args = (pr["plant"],)
+    xn, A, B = S.euler_step_jacobians(*args, x, u, d, pr["p"], pr["fp"], pr["T"])
+    np.testing.assert_array_equal(xn, S.euler_step(*args, x, u, d, pr["p"], pr["fp"], pr["T"]))
+    fx = lambda z: S.euler_step(*args, z, u, d, pr["p"], pr["fp"], pr["T"])  # noqa: E731
+    fu = lambda w: S.euler_step(*args, x, w, d, pr["p"], pr["fp"], pr["T"])  # noqa: E731
+    eps = 1e-7 if plant == "crane" else 1e-6
+    np.testing.assert_allclose(A, central_difference_jacobian(fx, x, eps), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(B, central_difference_jacobian(fu, u, eps), rtol=1e-5, atol=1e-9)
+
+
+def test_prediction_model_is_euler_on_the_plant_model():
+    """Eq. (4) on the shared plant physics: x + T f(x, u + d - h_f) for the arm."""
+    rng = np.random.default_rng(0)
+    pr = arm_problem(rng)
+    model = ArmModel()
+    fr = default_arm_friction(0.05)
+    x, u, d = pr["x0"], pr["U"][0], pr["D"][0]
+    from nmpc_gym.models.friction import friction_torque
+
+    expected = x + pr["T"] * model.f(x, u + d - friction_torque(x[2:].copy(), fr.as_array()))
+    np.testing.assert_allclose(S.euler_step(0, x, u, d, pr["p"], pr["fp"], pr["T"]), expected,
+                               rtol=1e-13)
+    crane = CraneModel()
+    prc = crane_problem(rng)
+    x, u = prc["x0"], prc["U"][0]
+    zero = LinearFrictionParams.zero(2).as_array()
+    np.testing.assert_allclose(
+        S.euler_step(1, x, u, np.zeros(2), prc["p"], zero, 0.002), x + 0.002 * crane.f(x, u),
+        rtol=1e-12,
+    )
+
+
+def lqr_problem(rng, nx=3, nu=2, N=12):
+    Ac = rng.normal(scale=0.5, size=(nx, nx))
+    Bc = rng.normal(size=(nx, nu))
+    T = 0.05
+    return Ac, Bc, T, N
+
+
+def riccati_solution(Ad, Bd, Q, R, QN, x0, N):
+    """Finite-horizon discrete LQR by the backward Riccati recursion (independent truth)."""
+    P = QN
+    K = []
+    for _ in range(N):
+        k = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+        P = Q + Ad.T @ P @ (Ad - Bd @ k)
+        K.append(k)
+    K = K[::-1]
+    x = x0.copy()
+    U = []
+    for i in range(N):
+        u = -K[i] @ x
+        U.append(u)
+        x = Ad @ x + Bd @ u
+    return np.array(U), 0.5 * x0 @ P @ x0
+
+
+@pytest.mark.parametrize("method", ["gauss-newton", "cg", "gradient"])
+def test_linear_quadratic_problem_reaches_the_lqr_solution(method):
+    rng = np.random.default_rng(11)
+    nx, nu = 3, 2
+    Ac, Bc, T, N = lqr_problem(rng, nx, nu)
+    q = rng.uniform(1, 5, size=nx)
+    r = rng.uniform(0.5, 2, size=nu)
+    qN = rng.uniform(1, 5, size=nx)
+    x0 = rng.normal(size=nx)
+    Ad, Bd = np.eye(nx) + T * Ac, T * Bc
+    U_lqr, J_lqr = riccati_solution(Ad, Bd, np.diag(q), np.diag(r), np.diag(qN), x0, N)
+    p = np.concatenate([Ac.ravel(), Bc.ravel()])
+    zeros = np.zeros
+    args = (S.PLANT_LINEAR, S.METHODS[method], x0, zeros((N, nu)), zeros((N, nu)), p,
+            LinearFrictionParams.zero(nu).as_array(), T, zeros((N + 1, nx)),
+            zeros((N + 1, nx)), zeros((N, nu)), q, zeros(nx), r, qN, zeros(nx), zeros(2),
+            np.full(nu, -1e6), np.full(nu, 1e6))
+    iters = {"gauss-newton": 20, "cg": 2000, "gradient": 20000}[method]
+    U, status, it, J, gnorm = S.solve_ocp(*args, iters, 1e-11, 0.0, 1e-12)
+    assert S.STATUS_NAMES[status] == "converged", (it, gnorm)
+    tol = 1e-8 if method == "gauss-newton" else 1e-6
+    np.testing.assert_allclose(U, U_lqr, rtol=tol, atol=tol)
+    assert J == pytest.approx(J_lqr, rel=1e-10)
+    if method == "gauss-newton":
+        assert it <= 2  # a quadratic problem: one Newton step
+
+
+def test_active_bounds_give_the_projected_optimum():
+    """With tight bounds the solution satisfies the box KKT conditions and beats every
+    feasible perturbation."""
+    rng = np.random.default_rng(2)
+    nx, nu = 3, 2
+    Ac, Bc, T, N = lqr_problem(rng, nx, nu)
+    q, r, qN = np.ones(nx) * 10, np.ones(nu) * 0.1, np.ones(nx) * 10
+    x0 = np.array([2.0, -1.0, 1.5])
+    p = np.concatenate([Ac.ravel(), Bc.ravel()])
+    lo, hi = np.array([-0.5, -0.3]), np.array([0.4, 0.3])
+    z = np.zeros
+    common = (p, LinearFrictionParams.zero(nu).as_array(), T, z((N + 1, nx)), z((N + 1, nx)),
+              z((N, nu)), q, z(nx), r, qN, z(nx), z(2))
+    U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, 2, x0, z((N, nu)), z((N, nu)),
+                                          *common, lo, hi, 50, 1e-10, 0.0, 1e-12)
+    assert S.STATUS_NAMES[status] == "converged"
+    active = (np.isclose(U, lo) | np.isclose(U, hi)).sum()
+    assert active >= 3
+    cost = lambda V: S.total_cost(S.PLANT_LINEAR, x0, V, z((N, nu)), *common)  # noqa: E731
+    for _ in range(200):
+        V = np.clip(U + rng.normal(scale=0.05, size=U.shape), lo, hi)
+        assert cost(V) >= J - 1e-12
+    _, G = S.cost_and_gradient(S.PLANT_LINEAR, x0, U, z((N, nu)), *common)
+    assert S.projected_gradient_norm(U, G, lo, hi) < 1e-8
+
+
+def test_methods_agree_on_the_arm():
+    """The paper's conjugate gradients and the default reach the same optimum on a
+    well-conditioned arm problem (both from the same start)."""
+    rng = np.random.default_rng(4)
+    pr = arm_problem(rng, N=6, penalty=False)
+    pr["q"] = np.array([10.0, 10.0])
+    pr["qN"] = pr["q"]
+    pr["r"] = np.array([1e-3, 1e-3])
+    pr["x0"] = np.array([0.3, -0.4, 0.5, -0.5])
+    args = cost_args(pr)
+    out = {}
+    for m, iters in (("gauss-newton", 50), ("cg", 5000)):
+        U, status, it, J, gnorm = S.solve_ocp(
+            pr["plant"], S.METHODS[m], *args[1:], pr["lo"], pr["hi"], iters, 1e-9, 0.0, 1e-12
+        )
+        out[m] = J
+    assert out["cg"] == pytest.approx(out["gauss-newton"], rel=1e-6)
+
+
+def test_non_finite_problem_reports_failure():
+    rng = np.random.default_rng(0)
+    pr = robot_problem(rng)
+    pr["x0"] = np.array([np.nan, 0.0, 0.0])
+    args = cost_args(pr)
+    U, status, it, J, gnorm = S.solve_ocp(pr["plant"], 2, *args[1:], pr["lo"], pr["hi"], 10,
+                                          1e-6, 1e-9, 1e-9)
+    assert S.STATUS_NAMES[status] == "failed"
