@@ -602,7 +602,9 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
     Dir = np.zeros((N, nu))
     Dprev = np.zeros((N, nu))
     gv = np.empty(n)
+    gv2 = np.empty(n)
     H = np.empty((n, n))
+    H2 = np.empty((n, n))
     Hf = np.empty((n, n))
     L = np.empty((n, n))
     bf = np.empty(n)
@@ -680,18 +682,27 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
                     for k in range(nu):
                         Dir[i, k] = -G[i, k] if free[i, k] else 0.0
             alpha0 = min(2.0 * alpha, 1e12) if alpha > 0.0 else 1.0
-        # projected backtracking line search with sufficient decrease
+        # projected backtracking line search with sufficient decrease; Gauss-Newton tries
+        # the full step first and evaluates the whole system there (reused if accepted)
         a = alpha0
         found = False
+        trial_system = False
         Jn = J
-        for _ in range(MAX_BACKTRACKS):
+        for bt in range(MAX_BACKTRACKS):
             dec = 0.0
             for i in range(N):
                 for k in range(nu):
                     Un[i, k] = min(max(U[i, k] + a * Dir[i, k], lo[k]), hi[k])
                     dec += G[i, k] * (Un[i, k] - U[i, k])
-            Jn = _total_cost(plant, x0, Un, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
-                             cw, ud, f, X, y, C, rp, Jp)
+            if gn and bt == 0:
+                Jn = _gauss_newton_system(plant, x0, Un, D, p, fp, T, Yd, Xd, Ur, q, s, r,
+                                          qN, sN, pen, cw, ud, f, Fx, Fu, X, As[0], Bs[0], y,
+                                          C, rp, Jp, Sx, Jr, res, JU, tmp, gv2, H2)
+                trial_system = True
+            else:
+                Jn = _total_cost(plant, x0, Un, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
+                                 pen, cw, ud, f, X, y, C, rp, Jp)
+                trial_system = False
             if math.isfinite(Jn) and Jn <= J + ARMIJO_SIGMA * dec:
                 found = True
                 break
@@ -709,9 +720,17 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
         U[:, :] = Un
         if gn:
             mu = max(mu / 10.0, mu0)
-        J = _evaluate(gn, plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, cw,
-                      ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Sx, Jr, res, JU, lam, tmp, gv,
-                      H, G)
+        if trial_system:
+            gv, gv2 = gv2, gv
+            H, H2 = H2, H
+            J = Jn
+            for i in range(N):
+                for k in range(nu):
+                    G[i, k] = gv[i * nu + k]
+        else:
+            J = _evaluate(gn, plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, cw,
+                          ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Sx, Jr, res, JU, lam, tmp,
+                          gv, H, G)
         gnorm = projected_gradient_norm(U, G, lo, hi)
         if decrease <= tol_cost * max(abs(J), 1e-300):
             return U, STATUS_CONVERGED, it, J, gnorm
