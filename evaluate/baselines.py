@@ -250,7 +250,7 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
 def markdown(summary: dict[str, Any]) -> str:
     """The summary as one markdown table per env (the error units differ)."""
     lines = [
-        "# Classical baselines",
+        "# NMPC + EKF and classical baselines",
         "",
         f"nmpc_gym {summary['versions']['nmpc_gym']}, {summary['date']}, "
         f"seeds {summary['seeds'][0]}..{summary['seeds'][-1]}"

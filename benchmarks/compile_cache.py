@@ -1,0 +1,73 @@
+"""First-call cost of the compiled code in a new process, with and without numba's disk
+cache: a process that finds the cache loads the machine code instead of compiling it.
+
+    python benchmarks/compile_cache.py
+
+Runs two child processes one after the other on a fresh, private cache directory
+(``NUMBA_CACHE_DIR``): the first compiles and writes the cache, the second reads it. Each
+child imports nmpc_gym, makes the three envs, steps each once and runs one NMPC + EKF
+control step per env, and reports the wall time of that first use. The last line is one
+JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+CHILD = r"""
+import json, time
+t0 = time.perf_counter()
+import gymnasium as gym
+import numpy as np
+import nmpc_gym
+from nmpc_gym.agents import NMPCPolicy
+t_import = time.perf_counter() - t0
+out = {"import_s": t_import}
+for env_id in nmpc_gym.ENV_IDS:
+    t = time.perf_counter()
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=0)
+    env.step(env.action_space.sample())
+    t_env = time.perf_counter() - t
+    t = time.perf_counter()
+    policy = NMPCPolicy.for_env(env)
+    policy.predict(obs, episode_start=np.array([True]))
+    out[env_id] = {"env_first_step_s": t_env, "nmpc_first_step_s": time.perf_counter() - t}
+out["total_s"] = time.perf_counter() - t0
+print(json.dumps(out))
+"""
+
+
+def run_child(cache_dir: str) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True,
+                          text=True, check=True)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    result["process_wall_s"] = time.perf_counter() - t
+    return result
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as cache_dir:
+        cold = run_child(cache_dir)
+        warm = run_child(cache_dir)
+    print(f"{'':28s} {'cold cache':>12s} {'warm cache':>12s}")
+    print(f"{'import nmpc_gym + agents':28s} {cold['import_s']:11.2f}s {warm['import_s']:11.2f}s")
+    for env_id in (k for k in cold if k.startswith("nmpc_gym/")):
+        for key, label in (("env_first_step_s", "first env step"),
+                           ("nmpc_first_step_s", "first NMPC step")):
+            print(f"{env_id.split('/')[1] + ' ' + label:28s} {cold[env_id][key]:11.2f}s "
+                  f"{warm[env_id][key]:11.2f}s")
+    print(f"{'whole process':28s} {cold['process_wall_s']:11.2f}s "
+          f"{warm['process_wall_s']:11.2f}s")
+    print(json.dumps({"benchmark": "compile_cache", "cold": cold, "warm": warm}))
+
+
+if __name__ == "__main__":
+    main()
