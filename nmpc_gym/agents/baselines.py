@@ -30,9 +30,10 @@ from nmpc_gym.scaling import input_to_action
 
 __all__ = ["ComputedTorquePD", "EnvLayout", "FlatnessFeedforward", "ReferenceFeedforward"]
 
-#: Nominal friction models of the baselines (the plants' defaults with the exact switch).
-NOMINAL_ARM_FRICTION = default_arm_friction(smoothing_velocity=0.0)
-NOMINAL_WINCH_FRICTION = default_winch_friction(smoothing_velocity=0.0)
+#: Nominal friction models of the baselines: the plants' documented defaults, with their
+#: smooth switch (so the feedforward is about zero when the desired velocity is zero).
+NOMINAL_ARM_FRICTION = default_arm_friction()
+NOMINAL_WINCH_FRICTION = default_winch_friction()
 
 
 @dataclass(frozen=True)
@@ -156,7 +157,7 @@ class ComputedTorquePD(_BaselinePolicy):
 
     :param params: the controller's nominal :class:`ArmParams` (paper values by default).
     :param friction: nominal friction used as feedforward at the desired velocity
-        (default: :func:`default_arm_friction`, exact switch); ``None`` for none.
+        (default: :func:`default_arm_friction`); ``None`` for none.
     :param omega_n: closed-loop natural frequency [rad/s] (Kp = omega_n^2, Kd = 2 zeta omega_n).
     :param zeta: damping ratio.
     :param velocity_filter: weight in (0, 1] of the newest finite difference in the
@@ -209,13 +210,14 @@ class ComputedTorquePD(_BaselinePolicy):
 class FlatnessFeedforward(_BaselinePolicy):
     """Flatness torques of the planned move (+ friction feedforward + rope-length PD).
 
-    ``u = u_ff + h_f(omega_d) + Kp (l - l_d) + Kd (dl - dl_d)`` with ``l = (L1, L2 + L3)``
+    ``u = u_ff - h_f(omega_d) + Kp (l - l_d) + Kd (dl - dl_d)`` with ``l = (L1, L2 + L3)``
     the measured winch coordinates (a positive torque reels in, so a too long rope
-    gets more torque).
+    gets more torque). The winch friction acts with the motor torque
+    (``J w' = T rho - u - h_f(w)``), so its feedforward is subtracted.
 
     :param params: nominal :class:`CraneParams` (for the winch radii of the friction map).
-    :param friction: nominal winch friction (default :func:`default_winch_friction`, exact
-        switch) or ``None``; ``friction_compensation=False`` also disables it.
+    :param friction: nominal winch friction (default :func:`default_winch_friction`) or
+        ``None``; ``friction_compensation=False`` also disables it.
     :param kp: rope-length gains per winch [N*m/m]; ``0`` for the open loop.
     :param kd: rope-rate gains per winch [N*m*s/m].
     """
@@ -253,7 +255,7 @@ class FlatnessFeedforward(_BaselinePolicy):
         dl_d = np.array([ref[c["dL1"]], ref[c["dL2"]] + ref[c["dL3"]]])
         if self._fp is not None:
             omega_d = dl_d / np.array([self.params.rho1, self.params.rho2])
-            u = u + friction_torque(omega_d, self._fp)
+            u = u - friction_torque(omega_d, self._fp)
         return u + self.kp * (y[:2] - l_d) + self.kd * (y[2:4] - dl_d)
 
 

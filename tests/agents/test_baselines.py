@@ -115,3 +115,19 @@ def test_wrong_env_and_shapes_rejected():
         policy.predict(np.zeros((2, policy.layout.obs_dim)), episode_start=np.array([True]))
     with pytest.raises(TypeError, match="not an nmpc_gym env"):
         EnvLayout.from_env(gym.make("Pendulum-v1"))
+
+
+def test_crane_friction_feedforward_has_the_right_sign():
+    """With winch friction on, the flatness torques plus the nominal friction feedforward
+    (no feedback) still reproduce the move; without the feedforward, or with its sign
+    flipped, the load drifts by centimetres."""
+    env = gym.make("nmpc_gym/Crane-v0", disturbance=False, measurement_noise=False)
+
+    def max_error(policy):
+        infos, terminated = run_episode(env, policy, 0)
+        return np.abs([i["tracking_error"] for i in infos]).max()
+
+    compensated = max_error(FlatnessFeedforward.for_env(env, kp=0.0, kd=0.0))
+    uncompensated = max_error(FlatnessFeedforward.open_loop(env))
+    assert compensated < 1e-3
+    assert uncompensated > 10 * compensated
