@@ -79,6 +79,9 @@ STATUS_FAILED = 3
 STATUS_NAMES = ("converged", "max-iterations", "time-budget", "failed")
 
 ARMIJO_SIGMA = 1e-4
+#: LLVM fast-math flags for the dense accumulations: reassociation and contraction (FMA)
+#: only; NaN and inf keep their IEEE meaning, so failed evaluations are still detected.
+_FAST = {"reassoc", "contract", "nsz", "arcp"}
 MAX_BACKTRACKS = 30
 
 
@@ -393,7 +396,7 @@ def cost_and_gradient(plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pe
     return c, G
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FAST)
 def _gauss_newton_system(plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
                          cw, ud, f, Fx, Fu, X, A, B, y, C, rp, Jp, Sx, Jr, res, JU, col,
                          g, H):
@@ -410,18 +413,20 @@ def _gauss_newton_system(plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
         _euler_jac_into(plant, X[i - 1], U[i - 1], D[i - 1], p, fp, T, cw, ud, f, Fx, Fu,
                         X[i], A, B)
         cols = i * nu
-        # Sx <- A Sx + [0 .. B .. 0]; only the first cols columns are non-zero
+        # Sx^T <- Sx^T A^T + [0 .. B .. 0]^T (stored transposed, rows = decision
+        # variables, so that the inner loops run over contiguous memory); only the first
+        # cols rows are non-zero
         for a_ in range(cols - nu):
             for j in range(nx):
                 acc = 0.0
                 for k in range(nx):
-                    acc += A[j, k] * Sx[k, a_]
+                    acc += A[j, k] * Sx[a_, k]
                 col[j] = acc
             for j in range(nx):
-                Sx[j, a_] = col[j]
-        for j in range(nx):
-            for k in range(nu):
-                Sx[j, cols - nu + k] = B[j, k]
+                Sx[a_, j] = col[j]
+        for k in range(nu):
+            for j in range(nx):
+                Sx[cols - nu + k, j] = B[j, k]
         x = X[i]
         wq = q if i < N else qN
         ws = s if i < N else sN
@@ -454,22 +459,22 @@ def _gauss_newton_system(plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
                     v[j] += Jp[k, j] * rp[k]
                     for l_ in range(nx):
                         W[j, l_] += Jp[k, j] * Jp[k, l_]
-        Tm = JU
-        for j in range(nx):
-            for b_ in range(cols):
+        Tm = JU  # (W Sx)^T
+        for b_ in range(cols):
+            for j in range(nx):
                 acc = 0.0
                 for l_ in range(nx):
-                    acc += W[j, l_] * Sx[l_, b_]
-                Tm[j, b_] = acc
+                    acc += W[j, l_] * Sx[b_, l_]
+                Tm[b_, j] = acc
         for a_ in range(cols):
             acc = 0.0
             for j in range(nx):
-                acc += Sx[j, a_] * v[j]
+                acc += Sx[a_, j] * v[j]
             g[a_] += acc
             for b_ in range(a_, cols):
                 acc = 0.0
                 for j in range(nx):
-                    acc += Sx[j, a_] * Tm[j, b_]
+                    acc += Sx[a_, j] * Tm[b_, j]
                 H[a_, b_] += acc
     for i in range(N):
         for k in range(nu):
@@ -498,8 +503,8 @@ def gauss_newton_system(plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, 
         plant, x0, U, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(CRANE_WORK),
         np.empty(nu), np.empty(nx), np.empty((nx, nx)), np.empty((nx, nu)),
         np.empty((N + 1, nx)), np.empty((nx, nx)), np.empty((nx, nu)), np.empty(ny),
-        np.empty((ny, nx)), np.empty(2), np.empty((2, nx)), np.empty((nx, n)),
-        np.empty((m, nx)), np.empty(m), np.empty((m, n)), np.empty(nx), g, H,
+        np.empty((ny, nx)), np.empty(2), np.empty((2, nx)), np.empty((n, nx)),
+        np.empty((m, nx)), np.empty(m), np.empty((n, nx)), np.empty(nx), g, H,
     )
     return c, g, H
 
@@ -579,7 +584,8 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
     Returns ``(U, status, iterations, cost, projected_gradient_norm)``; ``status`` is one
     of ``STATUS_*`` (``STATUS_TIME_BUDGET`` is set by the Python caller). Stops when the
     projected gradient norm is below ``tol_grad`` or the relative cost decrease of an
-    iteration is below ``tol_cost``. ``mu0`` is the initial Levenberg damping added to the
+    iteration (for Gauss-Newton also the decrease its model predicts for the next step)
+    is below ``tol_cost``. ``mu0`` is the initial Levenberg damping added to the
     Gauss-Newton Hessian relative to its largest diagonal entry (increased tenfold whenever
     a factorisation or a step fails).
     """
@@ -592,8 +598,8 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
     Fx, Fu = np.empty((nx, nx)), np.empty((nx, nu))
     X, As, Bs = np.empty((N + 1, nx)), np.empty((N, nx, nx)), np.empty((N, nx, nu))
     y, C, rp, Jp = np.empty(ny), np.empty((ny, nx)), np.empty(2), np.empty((2, nx))
-    Sx, Jr, res, JU = np.empty((nx, n)), np.empty((m_res, nx)), np.empty(m_res), \
-        np.empty((m_res, n))
+    Sx, Jr, res, JU = np.empty((n, nx)), np.empty((m_res, nx)), np.empty(m_res), \
+        np.empty((n, nx))
     lam, tmp = np.empty(nx), np.empty(nx)
     U = np.empty((N, nu))
     Un = np.empty((N, nu))
@@ -658,8 +664,18 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
                 mu = max(mu * 10.0, 1e-12)
             if not ok:
                 return U, STATUS_FAILED, it, J, gnorm
+            # decrease the Gauss-Newton model predicts for the full step: when it is below
+            # the cost tolerance the iterate is converged (no trial evaluation needed)
+            predicted = 0.0
             for a_ in range(m):
                 Dir[idx[a_] // nu, idx[a_] % nu] = step[a_]
+                predicted -= gv[idx[a_]] * step[a_]
+                acc = 0.0
+                for b_ in range(m):
+                    acc += H[idx[a_], idx[b_]] * step[b_]
+                predicted -= 0.5 * step[a_] * acc
+            if predicted <= tol_cost * max(abs(J), 1e-300):
+                return U, STATUS_CONVERGED, it, J, gnorm
             alpha0 = 1.0
         else:
             beta = 0.0
