@@ -253,16 +253,6 @@ def build_functions() -> list[_Function]:
     funcs.append(f)
 
     f = _Function(
-        "gen_A_b",
-        "x, p",
-        "``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).\n    ",
-        _unpack_state_params(),
-    )
-    f.add("A", (3, 3), _entries(A))
-    f.add("b", (3,), {(i,): b[i] for i in range(3)})
-    funcs.append(f)
-
-    f = _Function(
         "gen_A_b_into",
         "x, p, A, b",
         "Like :func:`gen_A_b`, writing into the given ``A`` (3, 3) and ``b`` (3,).\n    ",
@@ -271,31 +261,6 @@ def build_functions() -> list[_Function]:
     )
     f.add("A", (3, 3), _entries(A))
     f.add("b", (3,), {(i,): b[i] for i in range(3)})
-    funcs.append(f)
-
-    f = _Function(
-        "gen_A_b_derivatives",
-        "x, p",
-        "``A``, ``b`` of eq. (16) and their derivatives at state ``x`` (6,), params ``p``.\n\n"
-        "    Returns ``A`` (3, 3), ``b`` (3,), ``dA`` (3, 3, 3) with ``dA[j] = dA/dL_j``,\n"
-        "    ``db_dL`` (3, 3) with ``db_dL[i, j] = db_i/dL_j`` and ``db_ddL`` (3, 3) with\n"
-        "    ``db_ddL[i, j] = db_i/d(dL_j)``.\n    ",
-        _unpack_state_params(),
-    )
-    f.add("A", (3, 3), _entries(A))
-    f.add("b", (3,), {(i,): b[i] for i in range(3)})
-    f.add(
-        "dA",
-        (3, 3, 3),
-        {
-            (j, r, c): sp.diff(A[r, c], LENGTHS[j])
-            for j in range(3)
-            for r in range(3)
-            for c in range(3)
-        },
-    )
-    f.add("db_dL", (3, 3), _entries(b.jacobian(LENGTHS)))
-    f.add("db_ddL", (3, 3), _entries(b.jacobian(RATES)))
     funcs.append(f)
 
     f = _Function(
@@ -365,11 +330,43 @@ SYMPY_VERSION = "{sympy_version}"
 '''
 
 
+#: Allocating forms of the ``*_into`` functions (for tests and non-critical callers).
+WRAPPERS = '''
+
+@njit(cache=True)
+def gen_A_b(x, p):
+    """``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).
+    """
+    A = np.empty((3, 3))
+    b = np.empty(3)
+    gen_A_b_into(x, p, A, b)
+    return A, b
+
+
+@njit(cache=True)
+def gen_A_b_derivatives(x, p):
+    """``A``, ``b`` of eq. (16) and their derivatives at state ``x`` (6,), params ``p``.
+
+    Returns ``A`` (3, 3), ``b`` (3,), ``dA`` (3, 3, 3) with ``dA[j] = dA/dL_j``,
+    ``db_dL`` (3, 3) with ``db_dL[i, j] = db_i/dL_j`` and ``db_ddL`` (3, 3) with
+    ``db_ddL[i, j] = db_i/d(dL_j)``.
+    """
+    A = np.empty((3, 3))
+    b = np.empty(3)
+    dA = np.empty((3, 3, 3))
+    db_dL = np.empty((3, 3))
+    db_ddL = np.empty((3, 3))
+    gen_A_b_derivatives_into(x, p, A, b, dA, db_dL, db_ddL)
+    return A, b, dA, db_dL, db_ddL
+'''
+
+
 def generate() -> str:
     """The full text of the generated module."""
     parts = [HEADER.format(command=COMMAND, sympy_version=sp.__version__)]
     for f in build_functions():
         parts.append("\n\n" + f.emit())
+    parts.append(WRAPPERS)
     return "".join(parts)
 
 

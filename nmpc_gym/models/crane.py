@@ -185,20 +185,30 @@ def default_winch_friction(smoothing_velocity: float = 0.02) -> LinearFrictionPa
 # Compiled kernels
 # --------------------------------------------------------------------------------------
 @njit(cache=True)
+def _adjugate3(A):
+    """Adjugate entries (row-major) and determinant of a 3x3 matrix, as scalars."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    c02 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    c10 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    c12 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    c20 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    c21 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c10 + A[0, 2] * c20
+    return c00, c01, c02, c10, c11, c12, c20, c21, c22, det
+
+
+@njit(cache=True)
 def _inv3(a):
     """Inverse of a 3x3 matrix (adjugate over determinant)."""
+    c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(a)
     inv = np.empty((3, 3))
-    inv[0, 0] = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
-    inv[0, 1] = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
-    inv[0, 2] = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
-    inv[1, 0] = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
-    inv[1, 1] = a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]
-    inv[1, 2] = a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
-    inv[2, 0] = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
-    inv[2, 1] = a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]
-    inv[2, 2] = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
-    det = a[0, 0] * inv[0, 0] + a[0, 1] * inv[1, 0] + a[0, 2] * inv[2, 0]
-    return inv / det
+    inv[0, 0], inv[0, 1], inv[0, 2] = c00 / det, c01 / det, c02 / det
+    inv[1, 0], inv[1, 1], inv[1, 2] = c10 / det, c11 / det, c12 / det
+    inv[2, 0], inv[2, 1], inv[2, 2] = c20 / det, c21 / det, c22 / det
+    return inv
 
 
 @njit(cache=True)
@@ -335,16 +345,7 @@ def crane_plant_rhs_into(x, u, p, fp, A, b, out):
     u1 = u[0] + joint_friction(x[3] / p[5], fp, 0)[0]
     u2 = u[1] + joint_friction((x[4] + x[5]) / p[6], fp, 1)[0]
     gen_A_b_into(x, p, A, b)
-    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
-    c01 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
-    c02 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
-    c10 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
-    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
-    c12 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
-    c20 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
-    c21 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
-    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    det = A[0, 0] * c00 + A[0, 1] * c10 + A[0, 2] * c20
+    c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(A)
     r0 = b[0]
     r1 = b[1] - u1
     r2 = b[2] - u2
@@ -364,16 +365,7 @@ def crane_plant_rhs_jacobians_into(x, u, p, fp, A, b, dA, db_dl, db_ddl, f, Fx, 
     h0, dh0 = joint_friction(x[3] / p[5], fp, 0)
     h1, dh1 = joint_friction((x[4] + x[5]) / p[6], fp, 1)
     gen_A_b_derivatives_into(x, p, A, b, dA, db_dl, db_ddl)
-    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
-    c01 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
-    c02 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
-    c10 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
-    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
-    c12 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
-    c20 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
-    c21 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
-    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    det = A[0, 0] * c00 + A[0, 1] * c10 + A[0, 2] * c20
+    c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(A)
     i00, i01, i02 = c00 / det, c01 / det, c02 / det
     i10, i11, i12 = c10 / det, c11 / det, c12 / det
     i20, i21, i22 = c20 / det, c21 / det, c22 / det
