@@ -1,0 +1,128 @@
+"""Command line of the real-time runner; see ``python -m nmpc_gym.realtime --help``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import nmpc_gym
+from nmpc_gym.realtime.runner import RunConfig, default_log_path, run
+from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints
+
+ROLES = ("all", "plant", "controller", "logger")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m nmpc_gym.realtime``."""
+    p = argparse.ArgumentParser(
+        prog="python -m nmpc_gym.realtime",
+        description="Run an nmpc_gym env in real time: plant, controller and logger as "
+                    "separate processes exchanging ZeroMQ messages.",
+        epilog="With --role plant|controller|logger only that process runs (e.g. on "
+               "separate machines); give all of them the same --measurements, --commands "
+               "and --logger-address, each an address of its owner's machine.",
+    )
+    p.add_argument("--env", default="nmpc_gym/Arm-v0", choices=nmpc_gym.ENV_IDS)
+    p.add_argument("--policy", default="nmpc",
+                   help=f"{' | '.join(POLICIES)} | module:callable (default nmpc: NMPC + EKF)")
+    p.add_argument("--duration", type=float, default=10.0, help="wall-clock seconds (10)")
+    p.add_argument("--rate-scale", type=float, default=1.0,
+                   help="run samples this many times faster than real time (1)")
+    p.add_argument("--log", type=Path, default=None,
+                   help="log file (JSON lines; default reports/realtime/<env>_<time>.jsonl)")
+    p.add_argument("--json", action="store_true",
+                   help="print the figures as one JSON object on the last line")
+    p.add_argument("--live-plot", action="store_true",
+                   help="the logger draws the signals live (needs a display)")
+    p.add_argument("--hold-timeout", type=int, default=5,
+                   help="samples the plant holds the last command before its safe action (5)")
+    p.add_argument("--safe-mode", choices=SAFE_MODES, default="hold",
+                   help="safe action: hold (default: hold the load / brake / stop) or zero")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--extra-delay", type=float, default=0.0,
+                   help="seconds added to every predict (a deliberately slow controller)")
+    p.add_argument("--catch-up", type=int, default=5,
+                   help="late measurements the controller still passes to the policy (5)")
+    p.add_argument("--transport", choices=("ipc", "tcp"), default="ipc",
+                   help="for the default local addresses (ipc)")
+    p.add_argument("--measurements", default=None, help="the plant's PUB address")
+    p.add_argument("--commands", default=None, help="the controller's PUB address")
+    p.add_argument("--logger-address", default=None, help="the logger's PUB address")
+    p.add_argument("--no-logger", action="store_true",
+                   help="with --role plant: do not wait for a logger")
+    p.add_argument("--startup-timeout", type=float, default=180.0,
+                   help="seconds to wait for the other processes (180)")
+    p.add_argument("--role", choices=ROLES, default="all",
+                   help="run all three processes (default) or only one")
+    return p
+
+
+def _endpoints(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Endpoints | None:
+    given = [args.measurements, args.commands, args.logger_address]
+    if args.role == "all" and not any(given):
+        return None
+    if args.measurements is None or args.commands is None:
+        parser.error("--measurements and --commands are needed with explicit addresses "
+                     "or a single --role")
+    if args.logger_address is None and not (args.role == "plant" and args.no_logger):
+        if args.role in ("all", "logger", "plant"):
+            parser.error("--logger-address is needed (or, with --role plant, --no-logger)")
+    try:
+        return Endpoints(args.measurements, args.commands,
+                         None if args.no_logger else args.logger_address)
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
+    return None  # unreachable
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0: the run completed)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    endpoints = _endpoints(args, parser)
+    try:
+        config = RunConfig(
+            env_id=args.env, duration=args.duration, rate_scale=args.rate_scale,
+            policy=args.policy, log_path=args.log, endpoints=endpoints,
+            transport=args.transport, hold_timeout=args.hold_timeout,
+            safe_mode=args.safe_mode, seed=args.seed, extra_delay=args.extra_delay,
+            catch_up=args.catch_up,
+            live_plot=args.live_plot, startup_timeout=args.startup_timeout,
+        )
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
+    if args.role != "all":
+        return _single_role(args.role, config, endpoints, args.json)
+    report = run(config)
+    print(report.format())
+    if args.json:
+        print(json.dumps(report.figures()))
+    return 0 if report.ok else 1
+
+
+def _single_role(role: str, config: RunConfig, endpoints: Endpoints | None,
+                 as_json: bool) -> int:
+    from nmpc_gym.realtime.controller import run_controller
+    from nmpc_gym.realtime.logger import run_logger
+    from nmpc_gym.realtime.plant import run_plant
+
+    assert endpoints is not None
+    if role == "plant":
+        out = run_plant(config.plant_settings(), endpoints)
+    elif role == "controller":
+        out = run_controller(config.controller_settings(), endpoints)
+    else:
+        path = config.log_path or default_log_path(config.env_id)
+        out = run_logger(config.logger_settings(path), endpoints)
+    for key, value in out.items():
+        print(f"{key:24s} {value}")
+    if as_json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

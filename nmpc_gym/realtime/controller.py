@@ -1,0 +1,352 @@
+"""The controller process: answers every measurement with a command.
+
+The controller subscribes to the plant's ``hello``, ``measurement`` and ``end`` messages.
+Before it reports ready it builds the policy and calls ``predict`` a few times on a private
+copy of the env (``warmup_steps``), so compiled code is loaded and the first real sample
+is not slow. Then, for each batch of measurements that arrived, it sends a command only
+for the newest one: the older ones' deadlines have passed. The older ones are still passed
+to ``predict`` first, in order (at most ``catch_up`` of them; their commands are not sent),
+because a policy with memory needs every sample: the NMPC's EKF predicts one sample per
+call, and skipping calls while the plant moves on makes its estimate (and the closed
+loop) diverge. Older ones beyond ``catch_up`` are *skipped*, so a controller that is too
+slow falls behind by a bounded number of samples instead of queueing up. ``predict`` gets
+``episode_start=True`` on the first measurement and whenever the plant starts a new
+episode. A ``predict`` that raises is counted and sends no command (the plant then holds
+its last command and, after the timeout, goes to its safe action).
+
+Policies (``ControllerSettings.policy``): ``"nmpc"`` is :class:`~nmpc_gym.agents.NMPCPolicy`
+(NMPC + EKF with the paper's settings), ``"baseline"`` the env's classical controller
+(:data:`BASELINES`), and ``"module:callable"`` any factory ``f(env) -> policy`` whose
+policy has the stable-baselines3 ``predict(obs, state, episode_start, deterministic)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+import traceback
+from collections import Counter
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import zmq
+
+import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.agents import ComputedTorquePD, FlatnessFeedforward, NMPCPolicy, ReferenceFeedforward
+from nmpc_gym.realtime._stats import percentiles_ms
+from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
+from nmpc_gym.realtime.settings import ControllerSettings, Endpoints
+
+__all__ = ["BASELINES", "DelayedPolicy", "make_policy", "run_controller"]
+
+#: The ``"baseline"`` policy of each env.
+BASELINES: dict[str, type] = {
+    "nmpc_gym/Arm-v0": ComputedTorquePD,
+    "nmpc_gym/Crane-v0": FlatnessFeedforward,
+    "nmpc_gym/MobileRobot-v0": ReferenceFeedforward,
+}
+BEACON_INTERVAL = 0.05
+
+
+class DelayedPolicy:
+    """A policy that takes ``delay`` seconds longer than ``policy`` for every ``predict``.
+
+    The delay is a sleep after the inner ``predict`` (a slow controller, for testing the
+    deadline handling); ``last_stats`` and ``reset`` are passed through.
+
+    Parameters
+    ----------
+    policy : object
+        Any object with ``predict``.
+    delay : float
+        Seconds added to each call (>= 0).
+    """
+
+    def __init__(self, policy: Any, delay: float):
+        if not callable(getattr(policy, "predict", None)):
+            raise TypeError(f"policy must have a predict method, got {type(policy).__name__}")
+        if isinstance(delay, bool) or not isinstance(delay, (int, float)):
+            raise TypeError(f"delay must be a number, got {delay!r}")
+        if not (np.isfinite(delay) and delay >= 0):
+            raise ValueError(f"delay must be finite and >= 0, got {delay}")
+        self.policy = policy
+        self.delay = float(delay)
+
+    @property
+    def last_stats(self) -> list[dict]:
+        """The inner policy's ``last_stats`` (empty if it has none)."""
+        return getattr(self.policy, "last_stats", [])
+
+    def reset(self) -> None:
+        """Reset the inner policy (if it can be)."""
+        if callable(getattr(self.policy, "reset", None)):
+            self.policy.reset()
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """The inner policy's ``predict``, ``delay`` seconds later."""
+        out = self.policy.predict(observation, state=state, episode_start=episode_start,
+                                  deterministic=deterministic)
+        time.sleep(self.delay)
+        return out
+
+
+def make_policy(spec: str, env: gym.Env) -> Any:
+    """The policy named by ``spec`` for ``env``.
+
+    Parameters
+    ----------
+    spec : str
+        ``"nmpc"``, ``"baseline"`` or ``"module:callable"`` (see the module docstring).
+    env : gymnasium.Env
+        The env (its id picks the baseline; the policies read its layout).
+
+    Returns
+    -------
+    object
+        An object with ``predict``.
+
+    Raises
+    ------
+    ValueError
+        If ``spec`` is unknown or names no callable.
+    TypeError
+        If the factory's result has no ``predict``.
+    """
+    if not isinstance(spec, str):
+        raise TypeError(f"policy spec must be a string, got {spec!r}")
+    if spec == "nmpc":
+        return NMPCPolicy.for_env(env)
+    if spec == "baseline":
+        env_id = env.spec.id if env.spec is not None else None
+        if env_id not in BASELINES:
+            raise ValueError(f"no baseline policy for env {env_id!r}")
+        return BASELINES[env_id].for_env(env)
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"policy must be 'nmpc', 'baseline' or 'module:callable', got {spec!r}")
+    try:
+        factory = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"cannot load the policy factory {spec!r}: {exc}") from None
+    if not callable(factory):
+        raise ValueError(f"{spec!r} is not callable")
+    policy = factory(env)
+    if not callable(getattr(policy, "predict", None)):
+        raise TypeError(f"{spec!r} returned {type(policy).__name__}, which has no predict()")
+    return policy
+
+
+def _warm_up(policy: Any, env: gym.Env, steps: int) -> None:
+    """Run ``predict`` ``steps`` times in closed loop with a private env."""
+    obs, _ = env.reset(seed=2**31 - 1)
+    for i in range(steps):
+        action, _ = policy.predict(obs, episode_start=np.array([i == 0]), deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(np.asarray(action, dtype=np.float32))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    if callable(getattr(policy, "reset", None)):
+        policy.reset()
+
+
+class _Controller:
+    """State of one controller run (see :func:`run_controller`)."""
+
+    def __init__(self, settings: ControllerSettings, endpoints: Endpoints):
+        self.s = settings
+        self.env = gym.make(settings.env_id)
+        self.obs_dim = int(self.env.unwrapped.observation_space.shape[0])
+        self.nu = int(self.env.unwrapped.model.nu)
+        policy = make_policy(settings.policy, self.env)
+        _warm_up(policy, self.env, settings.warmup_steps)
+        self.policy = DelayedPolicy(policy, settings.extra_delay) if settings.extra_delay \
+            else policy
+        self.ctx = zmq.Context()
+        self.pub = self.ctx.socket(zmq.PUB)
+        self.pub.setsockopt(zmq.LINGER, 2000)
+        self.pub.bind(endpoints.commands)
+        self.sub = self.ctx.socket(zmq.SUB)
+        self.sub.setsockopt(zmq.LINGER, 0)
+        for topic in (b"hello", b"measurement", b"end"):
+            self.sub.setsockopt(zmq.SUBSCRIBE, topic)
+        self.sub.connect(endpoints.measurements)
+        self.rejected: Counter[str] = Counter()
+        self.errors = 0
+        self.first_error: str | None = None
+
+    def _send(self, kind: str, **fields: Any) -> None:
+        self.pub.send_multipart(encode(make_message(kind, "controller", **fields)))
+
+    def _receive(self) -> list[dict[str, Any]]:
+        out = []
+        while True:
+            try:
+                frames = self.sub.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return out
+            try:
+                msg = decode(frames)
+            except MessageError as exc:
+                self.rejected[str(exc)[:80]] += 1
+                continue
+            if msg["kind"] == "measurement" and len(msg["obs"]) != self.obs_dim:
+                self.rejected[f"observation of length {len(msg['obs'])}, "
+                              f"expected {self.obs_dim}"] += 1
+                continue
+            if msg["kind"] == "hello" and (msg["env_id"] != self.s.env_id
+                                           or msg["obs_dim"] != self.obs_dim):
+                self.rejected[f"hello for {msg['env_id']!r}, not {self.s.env_id!r}"] += 1
+                continue
+            out.append(msg)
+
+    def _predict(self, msg: dict[str, Any], episode_start: bool) -> tuple[np.ndarray, float] | None:
+        """The policy's action for one measurement and the call's duration, or None if
+        the policy raised (counted)."""
+        obs = np.asarray(msg["obs"], dtype=np.float32)
+        t0 = time.perf_counter()
+        try:
+            action, _ = self.policy.predict(obs, episode_start=np.array([episode_start]),
+                                            deterministic=True)
+            action = np.asarray(action, dtype=np.float64).reshape(-1)
+            if action.shape != (self.nu,) or not np.all(np.isfinite(action)):
+                raise ValueError(f"policy returned the action {action!r}")
+        except Exception:  # a failing policy must not stop the loop
+            self.errors += 1
+            if self.first_error is None:
+                self.first_error = traceback.format_exc(limit=3)
+            return None
+        return action, time.perf_counter() - t0
+
+    def run(self) -> dict[str, Any]:
+        s = self.s
+        t_start = time.monotonic()
+        hello_seen = started = ended = False
+        last_beacon = -np.inf
+        last_meas_time = t_start
+        last_seq = -1
+        received = skipped = caught_up = gaps = 0
+        episode_start_pending = True
+        compute, solve = [], []
+        stopped_by = "end"
+        while not ended:
+            now = time.monotonic()
+            if not started:
+                if now - t_start > s.startup_timeout:
+                    stopped_by = "startup_timeout"
+                    break
+                if hello_seen and now - last_beacon >= BEACON_INTERVAL:
+                    self._send("ready", env_id=s.env_id)
+                    last_beacon = now
+            elif now - last_meas_time > s.idle_timeout:
+                stopped_by = "idle_timeout"
+                break
+            if not self.sub.poll(int(BEACON_INTERVAL * 1000)):
+                continue
+            batch: list[dict[str, Any]] = []
+            for msg in self._receive():
+                kind = msg["kind"]
+                if kind == "hello":
+                    hello_seen = True
+                elif kind == "end":
+                    ended = True
+                elif kind == "measurement":
+                    received += 1
+                    if msg["seq"] <= (batch[-1]["seq"] if batch else last_seq):
+                        self.rejected["measurement out of order"] += 1
+                        continue
+                    batch.append(msg)
+            if not batch:
+                continue
+            started = True
+            last_meas_time = time.monotonic()
+            newest = batch[-1]
+            gaps += newest["seq"] - last_seq - len(batch)
+            last_seq = newest["seq"]
+            # the older ones' deadlines have passed: no command for them, but a policy
+            # with memory (the EKF) still sees up to catch_up of them, in order
+            older = batch[:-1]
+            dropped = older[: max(0, len(older) - s.catch_up)]
+            skipped += len(dropped)
+            for msg in dropped:
+                episode_start_pending |= msg["episode_start"]
+            for msg in older[len(dropped):]:
+                if self._predict(msg, episode_start_pending or msg["episode_start"]):
+                    episode_start_pending = False
+                caught_up += 1
+            result = self._predict(newest, episode_start_pending or newest["episode_start"])
+            if result is None:
+                continue
+            action, dt = result
+            episode_start_pending = False
+            stats = getattr(self.policy, "last_stats", None) or [{}]
+            first = stats[0] if isinstance(stats[0], dict) else {}
+            solve_time = first.get("solve_time")
+            status = first.get("status")
+            self._send("command", seq=newest["seq"], action=[float(a) for a in action],
+                       solve_time=None if solve_time is None else float(solve_time),
+                       compute_time=float(dt), status=None if status is None else str(status))
+            compute.append(dt)
+            if solve_time is not None:
+                solve.append(float(solve_time))
+        summary = {
+            "policy": s.policy,
+            "stopped_by": stopped_by,
+            "measurements_received": received,
+            "commands_sent": len(compute),
+            # caught up: received late, passed to the policy without sending a command;
+            # skipped: received late, not passed to the policy (more than catch_up);
+            # missing: never received (gaps in the sequence numbers)
+            "caught_up_measurements": caught_up,
+            "skipped_measurements": skipped,
+            "missing_measurements": gaps,
+            "policy_errors": self.errors,
+            "first_policy_error": self.first_error,
+            "compute_time_ms": percentiles_ms(compute),
+            "solve_time_ms": percentiles_ms(solve),
+            "rejected_messages": int(sum(self.rejected.values())),
+            "rejected_reasons": dict(self.rejected.most_common(5)),
+        }
+        self._send("end", summary=summary)
+        return summary
+
+    def close(self) -> None:
+        self.env.close()
+        self.pub.close()
+        self.sub.close()
+        self.ctx.term()
+
+
+def run_controller(settings: ControllerSettings, endpoints: Endpoints) -> dict[str, Any]:
+    """Run the controller process's loop (see the module docstring); return its figures.
+
+    Parameters
+    ----------
+    settings : ControllerSettings
+        The env, policy and timeouts.
+    endpoints : Endpoints
+        The controller binds ``endpoints.commands`` and subscribes to
+        ``endpoints.measurements``.
+
+    Returns
+    -------
+    dict
+        ``measurements_received``, ``commands_sent``, ``skipped_measurements``,
+        ``policy_errors``, ``compute_time_ms``, ``solve_time_ms``,
+        ``rejected_messages``, ``stopped_by`` (``"end"``, ``"idle_timeout"`` or
+        ``"startup_timeout"``), ... (also sent in its ``end`` message).
+
+    Raises
+    ------
+    TypeError
+        If ``settings`` or ``endpoints`` have the wrong type.
+    """
+    if not isinstance(settings, ControllerSettings):
+        raise TypeError(f"settings must be ControllerSettings, got {type(settings).__name__}")
+    if not isinstance(endpoints, Endpoints):
+        raise TypeError(f"endpoints must be Endpoints, got {type(endpoints).__name__}")
+    controller = _Controller(settings, endpoints)
+    try:
+        return controller.run()
+    finally:
+        controller.close()

@@ -1,0 +1,350 @@
+"""The plant process: steps an nmpc_gym env at wall-clock rate.
+
+Timeline of sample ``k`` (``t_k = t_0 + k * wall_dt`` on the monotonic clock, absolute
+deadlines, so a late sample does not shift the later ones):
+
+1. at ``t_k`` (``k >= 1``) the plant integrates the interval ``k-1 -> k`` with the input
+   chosen from the commands received so far (zero-order hold over the simulated ``dt``);
+2. it publishes the measurement ``k`` (the observation, with ``seq = k``) and then the
+   ``step`` record of the interval ``k-1 -> k`` (for the logger);
+3. until ``t_{k+1}`` it receives commands. The command that answers measurement ``k``
+   meets its deadline when it is in hand at ``t_{k+1}``; otherwise the sample is a
+   *deadline miss* and the command is *late* (received later) or the measurement stays
+   *unanswered* (no command for it ever arrived: the controller skipped it, or a message
+   was lost).
+
+Input choice at each step: the newest command received, if it was not applied yet; else
+the last command is held for up to ``hold_timeout`` samples; after that (and before any
+command arrived) the safe action of :mod:`nmpc_gym.realtime.safety`. The ``measurement``
+and ``step`` messages say ``safe: true`` while it is applied. An episode that terminates
+or is truncated (the env's ``max_episode_steps``) is followed at once by the next one
+(``env.reset(seed=seed + i)``, ``episode_start: true`` in its first measurement).
+
+Latency is measured by the plant alone (one clock): from just after publishing
+measurement ``k`` to receiving the command with ``seq = k``.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from collections import Counter
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import zmq
+
+import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.realtime._stats import percentiles_ms
+from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
+from nmpc_gym.realtime.safety import safe_action
+from nmpc_gym.realtime.settings import Endpoints, PlantSettings
+
+__all__ = ["PlantTimeoutError", "run_plant"]
+
+#: Seconds between ``hello`` messages while waiting for the other processes.
+BEACON_INTERVAL = 0.05
+_SNDHWM = 100_000
+
+
+class PlantTimeoutError(RuntimeError):
+    """The controller (or the logger) did not report ready within the startup timeout."""
+
+
+def _floats(a: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(a, dtype=np.float64).ravel()]
+
+
+class _Plant:
+    """State of one plant run (see :func:`run_plant`)."""
+
+    def __init__(self, settings: PlantSettings, endpoints: Endpoints):
+        self.s = settings
+        self.endpoints = endpoints
+        self.env = gym.make(settings.env_id)
+        self.base = self.env.unwrapped
+        self.dt = float(self.base.dt)
+        self.wall_dt = self.dt / settings.rate_scale
+        self.n = max(1, round(settings.duration / self.wall_dt))
+        self.nu = int(self.base.model.nu)
+        self.obs_dim = int(self.base.observation_space.shape[0])
+        self._warm_up()
+
+        self.ctx = zmq.Context()
+        self.pub = self.ctx.socket(zmq.PUB)
+        self.pub.setsockopt(zmq.SNDHWM, _SNDHWM)
+        self.pub.setsockopt(zmq.LINGER, 2000)
+        self.pub.bind(endpoints.measurements)
+        self.sub = self.ctx.socket(zmq.SUB)
+        self.sub.setsockopt(zmq.LINGER, 0)
+        self.sub.setsockopt(zmq.SUBSCRIBE, b"command")
+        self.sub.setsockopt(zmq.SUBSCRIBE, b"ready")
+        self.sub.connect(endpoints.commands)
+        if endpoints.logger is not None:
+            self.sub.connect(endpoints.logger)
+        self.poller = zmq.Poller()
+        self.poller.register(self.sub, zmq.POLLIN)
+
+        n = self.n
+        self.pub_time = np.full(n, np.nan)
+        self.recv_time = np.full(n, np.nan)
+        self.solve_time = np.full(n, np.nan)
+        self.compute_time = np.full(n, np.nan)
+        self.applied_on_time = np.zeros(n, dtype=bool)
+        self.published = -1  # seq of the newest measurement sent
+        self.latest_seq = -1  # seq of the newest command received
+        self.latest_action: np.ndarray | None = None
+        self.applied_seq = -1
+        self.ready: dict[str, bool] = {"controller": False,
+                                       "logger": endpoints.logger is None}
+        self.rejected: Counter[str] = Counter()
+        self.duplicates = 0
+        self.stale = 0
+
+    # ------------------------------------------------------------------ setup
+    def _warm_up(self) -> None:
+        """Compile (or load) the env's kernels and the safe action before the clock runs."""
+        env = gym.make(self.s.env_id)
+        env.reset(seed=self.s.seed)
+        a = safe_action(env.unwrapped, env.unwrapped.state, self.s.safe_mode)
+        env.step(a.astype(np.float32))
+        env.close()
+
+    def _send(self, kind: str, **fields: Any) -> None:
+        self.pub.send_multipart(encode(make_message(kind, "plant", **fields)))
+
+    # ------------------------------------------------------------------ receiving
+    def _handle(self, frames: list[bytes], now: float) -> None:
+        try:
+            msg = decode(frames)
+        except MessageError as exc:
+            self.rejected[str(exc)[:80]] += 1
+            return
+        kind = msg["kind"]
+        if kind == "ready":
+            if msg["env_id"] != self.s.env_id:
+                self.rejected[f"ready for {msg['env_id']!r}, not {self.s.env_id!r}"] += 1
+                return
+            self.ready[msg["source"]] = True
+            return
+        if kind != "command":
+            self.rejected[f"unexpected kind {kind!r}"] += 1
+            return
+        seq, action = msg["seq"], msg["action"]
+        if len(action) != self.nu:
+            self.rejected[f"action of length {len(action)}, expected {self.nu}"] += 1
+            return
+        if seq > self.published:
+            self.rejected["command for a measurement not yet sent"] += 1
+            return
+        if not math.isnan(self.recv_time[seq]):
+            self.duplicates += 1
+            return
+        self.recv_time[seq] = now
+        if msg["solve_time"] is not None:
+            self.solve_time[seq] = msg["solve_time"]
+        self.compute_time[seq] = msg["compute_time"]
+        if seq < self.latest_seq:
+            self.stale += 1  # an older command overtaken by a newer one: not applied
+            return
+        self.latest_seq = seq
+        self.latest_action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+
+    def _drain(self) -> None:
+        sub = self.sub
+        while True:
+            try:
+                frames = sub.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self._handle(frames, time.monotonic())
+
+    def _wait_until(self, deadline: float) -> None:
+        """Receive commands until ``deadline`` (monotonic), then return at once."""
+        spin = self.s.spin
+        while True:
+            self._drain()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return
+            ms = int((remaining - spin) * 1000.0)
+            if ms >= 1:
+                self.poller.poll(ms)
+            else:
+                time.sleep(min(remaining, 1e-4))
+
+    def _wait_for_peers(self) -> None:
+        t_end = time.monotonic() + self.s.startup_timeout
+        hello = {"env_id": self.s.env_id, "dt": self.dt, "wall_dt": self.wall_dt,
+                 "obs_dim": self.obs_dim, "nu": self.nu}
+        while not all(self.ready.values()):
+            if time.monotonic() > t_end:
+                missing = [k for k, v in self.ready.items() if not v]
+                raise PlantTimeoutError(
+                    f"no ready message from {missing} within {self.s.startup_timeout} s "
+                    f"(addresses {self.endpoints})"
+                )
+            self._send("hello", **hello)
+            self._wait_until(time.monotonic() + BEACON_INTERVAL)
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, started: Any = None) -> dict[str, Any]:
+        s, env, base = self.s, self.env, self.base
+        obs, info = env.reset(seed=s.seed)
+        self._wait_for_peers()
+        episode, episode_start = 0, True
+        terminations: Counter[str] = Counter()
+        lateness = np.zeros(self.n + 1)
+        held = safe_steps = safe_entries = 0
+        missing = 0  # consecutive steps without a new command
+        safe = False
+        sq_error = 0.0
+        gc.collect()
+        gc.freeze()
+        t0 = time.monotonic() + s.lead_time
+        if started is not None:
+            started.set()
+        for k in range(self.n + 1):
+            t_k = t0 + k * self.wall_dt
+            self._wait_until(t_k)
+            lateness[k] = time.monotonic() - t_k
+            if k > 0:
+                j = k - 1  # the interval j -> k
+                on_time = self.latest_seq == j
+                self.applied_on_time[j] = on_time
+                is_held = False
+                if self.latest_action is not None and self.latest_seq > self.applied_seq:
+                    action, missing, now_safe = self.latest_action, 0, False
+                    self.applied_seq = self.latest_seq
+                else:
+                    missing += 1
+                    now_safe = self.latest_action is None or missing > s.hold_timeout
+                    if now_safe:
+                        action = safe_action(base, base.state, s.safe_mode)
+                    else:
+                        action, is_held = self.latest_action, True
+                held += is_held
+                safe_steps += now_safe
+                safe_entries += now_safe and not safe
+                safe = now_safe
+                obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
+                err = np.asarray(info["tracking_error"], dtype=np.float64)
+                sq_error += float(err @ err)
+                ended = terminated or truncated
+                if terminated:
+                    terminations[str(info["termination"])] += 1
+                step_record = {
+                    "seq": j, "command_seq": int(self.applied_seq) if not now_safe else -1,
+                    "action": _floats(action), "input": _floats(info["input"]),
+                    "state": _floats(info["state"]), "reference": _floats(info["reference"]),
+                    "tracking_error": _floats(err), "reward": float(reward),
+                    "deadline_met": bool(on_time), "held": is_held, "safe": now_safe,
+                    "terminated": bool(terminated), "truncated": bool(truncated),
+                    "termination": info["termination"], "lateness": float(lateness[k]),
+                }
+                if ended:
+                    episode += 1
+                    obs, info = env.reset(seed=s.seed + episode)
+                    episode_start = True
+            if k < self.n:
+                self._send("measurement", seq=k, obs=_floats(obs), episode=episode,
+                           episode_start=episode_start, sim_time=k * self.dt, safe=safe)
+                self.pub_time[k] = time.monotonic()
+                self.published = k
+                episode_start = False
+            if k > 0:
+                self._send("step", **step_record)
+        # late answers to the last measurements still count as late, not lost
+        self._wait_until(time.monotonic() + s.linger)
+        gc.unfreeze()
+        summary = self._summary(lateness, held, safe_steps, safe_entries, episode,
+                                terminations, sq_error)
+        self._send("end", summary=summary)
+        return summary
+
+    def _summary(self, lateness: np.ndarray, held: int, safe_steps: int, safe_entries: int,
+                 episodes: int, terminations: Counter[str], sq_error: float) -> dict[str, Any]:
+        n = self.n
+        received = ~np.isnan(self.recv_time)
+        on_time = int(self.applied_on_time.sum())
+        late = int(received.sum()) - on_time
+        misses = n - on_time
+        latency = (self.recv_time - self.pub_time)[received]
+        late_samples = lateness[1:]
+        return {
+            "env_id": self.s.env_id,
+            "dt": self.dt,
+            "wall_dt": self.wall_dt,
+            "rate_scale": self.s.rate_scale,
+            "steps": n,
+            "sim_time": n * self.dt,
+            "episodes": episodes + 1,
+            "terminations": dict(terminations),
+            "deadline_misses": misses,
+            "deadline_miss_rate": misses / n,
+            "commands_received": int(received.sum()),
+            "late_commands": late,
+            "unanswered": n - int(received.sum()),
+            "stale_commands": self.stale,
+            "duplicate_commands": self.duplicates,
+            "latency_ms": percentiles_ms(latency),
+            "solve_time_ms": percentiles_ms(self.solve_time[received]),
+            "compute_time_ms": percentiles_ms(self.compute_time[received]),
+            "plant_lateness_ms": percentiles_ms(late_samples),
+            "plant_overruns": int(np.sum(late_samples > self.wall_dt)),
+            "held_steps": held,
+            "safe_steps": safe_steps,
+            "safe_entries": safe_entries,
+            "hold_timeout": self.s.hold_timeout,
+            "safe_mode": self.s.safe_mode,
+            "rms_tracking_error": math.sqrt(sq_error / n),
+            "rejected_messages": int(sum(self.rejected.values())),
+            "rejected_reasons": dict(self.rejected.most_common(5)),
+        }
+
+    def close(self) -> None:
+        self.env.close()
+        self.pub.close()
+        self.sub.close()
+        self.ctx.term()
+
+
+def run_plant(settings: PlantSettings, endpoints: Endpoints, started: Any = None
+              ) -> dict[str, Any]:
+    """Run the plant process's loop (see the module docstring) and return its figures.
+
+    Parameters
+    ----------
+    settings : PlantSettings
+        The env, duration, rate and safety settings.
+    endpoints : Endpoints
+        The plant binds ``endpoints.measurements`` and subscribes to
+        ``endpoints.commands`` (and ``endpoints.logger`` when set).
+    started : multiprocessing.Event, optional
+        Set when the real-time loop starts (after the peers are ready).
+
+    Returns
+    -------
+    dict
+        The run's figures (also sent in the ``end`` message): ``steps``,
+        ``deadline_misses``, ``late_commands``, ``unanswered``, ``latency_ms``,
+        ``solve_time_ms``, ``safe_steps``, ``rejected_messages``, ...
+
+    Raises
+    ------
+    TypeError, ValueError
+        If ``settings`` or ``endpoints`` have the wrong type.
+    PlantTimeoutError
+        If the controller or logger is not ready within ``settings.startup_timeout``.
+    """
+    if not isinstance(settings, PlantSettings):
+        raise TypeError(f"settings must be PlantSettings, got {type(settings).__name__}")
+    if not isinstance(endpoints, Endpoints):
+        raise TypeError(f"endpoints must be Endpoints, got {type(endpoints).__name__}")
+    plant = _Plant(settings, endpoints)
+    try:
+        return plant.run(started)
+    finally:
+        plant.close()

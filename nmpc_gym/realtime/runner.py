@@ -1,0 +1,415 @@
+"""Start the plant, controller and logger as three processes and collect their figures.
+
+:class:`RealtimeRun` starts them with ``multiprocessing`` (``spawn``: fresh interpreters,
+as on separate machines) in the order logger, controller, plant; the plant waits until
+the other two report ready, runs for the configured wall time and ends the run.
+:func:`run` does all of it and returns a :class:`RunReport`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import queue
+import shutil
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from nmpc_gym.realtime.controller import run_controller
+from nmpc_gym.realtime.logger import run_logger
+from nmpc_gym.realtime.plant import run_plant
+from nmpc_gym.realtime.settings import (
+    ControllerSettings,
+    Endpoints,
+    LoggerSettings,
+    PlantSettings,
+)
+
+__all__ = ["RealtimeRun", "RunConfig", "RunReport", "default_log_path", "run"]
+
+SHORT_NAMES = {
+    "nmpc_gym/Arm-v0": "arm",
+    "nmpc_gym/Crane-v0": "crane",
+    "nmpc_gym/MobileRobot-v0": "mobile_robot",
+}
+ROLES = ("logger", "controller", "plant")
+
+
+def default_log_path(env_id: str, directory: str | os.PathLike = "reports/realtime") -> Path:
+    """``<directory>/<env>_<local time>.jsonl``."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path(directory) / f"{SHORT_NAMES.get(env_id, 'run')}_{stamp}_{os.getpid()}.jsonl"
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One real-time run (what ``python -m nmpc_gym.realtime`` takes).
+
+    Attributes
+    ----------
+    env_id : str
+        One of ``nmpc_gym.ENV_IDS``.
+    duration : float
+        Wall-clock length of the run [s].
+    rate_scale : float
+        Samples run ``rate_scale`` times faster than real time.
+    policy : str
+        ``"nmpc"``, ``"baseline"`` or ``"module:callable"`` (see
+        :class:`~nmpc_gym.realtime.settings.ControllerSettings`).
+    log_path : Path or None
+        The log; ``None``: :func:`default_log_path`.
+    endpoints : Endpoints or None
+        The addresses; ``None``: :meth:`Endpoints.local` with ``transport``.
+    transport : {"ipc", "tcp"}
+        For the default endpoints.
+    hold_timeout, safe_mode, seed :
+        As in :class:`~nmpc_gym.realtime.settings.PlantSettings`.
+    extra_delay : float
+        Seconds added to each ``predict`` (a deliberately slow controller).
+    catch_up : int
+        As in :class:`~nmpc_gym.realtime.settings.ControllerSettings`.
+    live_plot : bool
+        The logger's live plot.
+    startup_timeout : float
+        For all three processes [s].
+    """
+
+    env_id: str
+    duration: float = 10.0
+    rate_scale: float = 1.0
+    policy: str = "nmpc"
+    log_path: Path | None = None
+    endpoints: Endpoints | None = None
+    transport: str = "ipc"
+    hold_timeout: int = 5
+    safe_mode: str = "hold"
+    seed: int = 0
+    extra_delay: float = 0.0
+    catch_up: int = 5
+    live_plot: bool = False
+    startup_timeout: float = 180.0
+
+    def __post_init__(self) -> None:
+        if self.log_path is not None:
+            if not isinstance(self.log_path, (str, os.PathLike)):
+                raise TypeError(f"RunConfig.log_path must be a path, got {self.log_path!r}")
+            object.__setattr__(self, "log_path", Path(self.log_path))
+        if self.endpoints is not None and not isinstance(self.endpoints, Endpoints):
+            raise TypeError(f"RunConfig.endpoints must be Endpoints, got {self.endpoints!r}")
+        if self.transport not in ("ipc", "tcp"):
+            raise ValueError(f"RunConfig.transport must be 'ipc' or 'tcp', "
+                             f"got {self.transport!r}")
+        # the per-process settings check everything else
+        self.plant_settings()
+        self.controller_settings()
+
+    def plant_settings(self) -> PlantSettings:
+        """The plant's settings."""
+        return PlantSettings(self.env_id, self.duration, self.rate_scale, self.hold_timeout,
+                             self.safe_mode, self.seed, self.startup_timeout)
+
+    def controller_settings(self) -> ControllerSettings:
+        """The controller's settings."""
+        return ControllerSettings(self.env_id, self.policy, self.extra_delay, self.catch_up,
+                                  startup_timeout=self.startup_timeout)
+
+    def logger_settings(self, path: Path) -> LoggerSettings:
+        """The logger's settings (writing to ``path``), with the run in the header."""
+        meta = {"duration": self.duration, "rate_scale": self.rate_scale,
+                "policy": self.policy, "hold_timeout": self.hold_timeout,
+                "safe_mode": self.safe_mode, "seed": self.seed,
+                "extra_delay": self.extra_delay, "catch_up": self.catch_up}
+        return LoggerSettings(path, self.env_id, self.live_plot,
+                              startup_timeout=self.startup_timeout, metadata=meta)
+
+
+@dataclass(frozen=True)
+class RunReport:
+    """The figures of a run.
+
+    Attributes
+    ----------
+    plant : dict or None
+        The plant's figures (:func:`~nmpc_gym.realtime.plant.run_plant`), ``None`` if it
+        failed.
+    controller : dict or None
+        The controller's (``None`` if it died or failed).
+    logger : dict or None
+        The logger's.
+    log_path : Path
+        Where the log is.
+    exit_codes : dict
+        Each process's exit code (negative: killed by that signal).
+    errors : dict
+        Tracebacks of processes that raised.
+    """
+
+    plant: dict[str, Any] | None
+    controller: dict[str, Any] | None
+    logger: dict[str, Any] | None
+    log_path: Path
+    exit_codes: dict[str, int | None]
+    errors: dict[str, str]
+
+    @property
+    def ok(self) -> bool:
+        """Whether the plant completed its run and the log was closed."""
+        return self.plant is not None and self.logger is not None and not self.errors.get(
+            "plant") and not self.errors.get("logger")
+
+    def figures(self) -> dict[str, Any]:
+        """The headline figures as one JSON-able dict (the ``--json`` line)."""
+        p = self.plant or {}
+        c = self.controller or {}
+        lg = self.logger or {}
+        steps = p.get("steps")
+        return {
+            "env_id": p.get("env_id"),
+            "policy": c.get("policy"),
+            "dt_ms": None if "dt" not in p else p["dt"] * 1e3,
+            "wall_dt_ms": None if "wall_dt" not in p else p["wall_dt"] * 1e3,
+            "rate_scale": p.get("rate_scale"),
+            "steps": steps,
+            "deadline_misses": p.get("deadline_misses"),
+            "deadline_miss_rate": p.get("deadline_miss_rate"),
+            "late_commands": p.get("late_commands"),
+            "unanswered_measurements": p.get("unanswered"),
+            "latency_ms": p.get("latency_ms"),
+            "solve_time_ms": p.get("solve_time_ms"),
+            "compute_time_ms": p.get("compute_time_ms"),
+            "plant_lateness_ms": p.get("plant_lateness_ms"),
+            "plant_overruns": p.get("plant_overruns"),
+            "held_steps": p.get("held_steps"),
+            "safe_steps": p.get("safe_steps"),
+            "safe_entries": p.get("safe_entries"),
+            "episodes": p.get("episodes"),
+            "terminations": p.get("terminations"),
+            "rms_tracking_error": p.get("rms_tracking_error"),
+            "caught_up_measurements": c.get("caught_up_measurements"),
+            "skipped_measurements": c.get("skipped_measurements"),
+            "lost_messages": {
+                "measurements_to_controller": c.get("missing_measurements"),
+                "to_logger": None if self.logger is None else sum(lg.get("lost", {}).values()),
+            },
+            "policy_errors": c.get("policy_errors"),
+            "rejected_messages": {"plant": p.get("rejected_messages"),
+                                  "controller": c.get("rejected_messages"),
+                                  "logger": lg.get("rejected")},
+            "log": str(self.log_path),
+            "log_complete": lg.get("complete"),
+            "live_plot": lg.get("live_plot"),
+            "exit_codes": self.exit_codes,
+            "errors": {k: v.strip().splitlines()[-1] for k, v in self.errors.items()},
+        }
+
+    def format(self) -> str:
+        """The figures as a few lines of text."""
+        f = self.figures()
+        if self.plant is None:
+            lines = ["real-time run FAILED"]
+            lines += [f"  {k}: {v}" for k, v in f["errors"].items()]
+            lines.append(f"log                  {f['log']}")
+            return "\n".join(lines)
+
+        def ms(d: dict[str, Any] | None, keys: tuple[str, ...] = ("p50", "p99", "max")) -> str:
+            if not d or d.get("n", 0) == 0:
+                return "n/a"
+            return "  ".join(f"{k} {d[k]:.3f}" for k in keys)
+
+        rej = f["rejected_messages"]
+        lost = f["lost_messages"]
+        lines = [
+            f"real-time run: {f['env_id']}, policy {f['policy']}, "
+            f"{f['wall_dt_ms']:.3f} ms per sample (env dt {f['dt_ms']:.3f} ms, "
+            f"rate x{f['rate_scale']:g})",
+            f"steps                {f['steps']} ({f['episodes']} episode(s), "
+            f"terminations {f['terminations'] or 'none'})",
+            f"deadline misses      {f['deadline_misses']} "
+            f"({100 * f['deadline_miss_rate']:.2f} %): late {f['late_commands']}, "
+            f"unanswered {f['unanswered_measurements']}",
+            f"latency [ms]         {ms(f['latency_ms'])}",
+            f"solve time [ms]      {ms(f['solve_time_ms'], ('p50', 'p99'))}",
+            f"compute time [ms]    {ms(f['compute_time_ms'], ('p50', 'p99'))}",
+            f"plant lateness [ms]  {ms(f['plant_lateness_ms'], ('p99', 'max'))}  "
+            f"(overruns {f['plant_overruns']})",
+            f"held / safe steps    {f['held_steps']} / {f['safe_steps']} "
+            f"({f['safe_entries']} safe entries)",
+            f"late measurements    {f['caught_up_measurements']} caught up, "
+            f"{f['skipped_measurements']} skipped (controller)",
+            f"lost messages        {lost['measurements_to_controller']} to the controller, "
+            f"{lost['to_logger']} to the logger",
+            f"rejected messages    plant {rej['plant']}, controller {rej['controller']}, "
+            f"logger {rej['logger']}",
+            f"log                  {f['log']} "
+            f"({'complete' if f['log_complete'] else 'INCOMPLETE'})",
+        ]
+        if f["live_plot"] not in (None, "off"):
+            lines.append(f"live plot            {f['live_plot']}")
+        for role, err in f["errors"].items():
+            lines.append(f"error ({role})        {err}")
+        return "\n".join(lines)
+
+
+def _child(role: str, settings: Any, endpoints: Endpoints, results: Any, started: Any) -> None:
+    """Entry point of each spawned process: run its role, put its figures on ``results``."""
+    try:
+        if role == "plant":
+            out = run_plant(settings, endpoints, started)
+        elif role == "controller":
+            out = run_controller(settings, endpoints)
+        else:
+            out = run_logger(settings, endpoints)
+        results.put((role, out, None))
+    except BaseException:  # report every failure to the parent
+        results.put((role, None, traceback.format_exc()))
+        raise SystemExit(1) from None
+
+
+class RealtimeRun:
+    """The three processes of one run.
+
+    Use :meth:`start`, optionally :meth:`wait_started` (e.g. to kill the controller in a
+    test with ``processes["controller"].kill()``), then :meth:`join`.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The run.
+    """
+
+    def __init__(self, config: RunConfig):
+        if not isinstance(config, RunConfig):
+            raise TypeError(f"config must be RunConfig, got {type(config).__name__}")
+        self.config = config
+        self._own_endpoints = config.endpoints is None
+        self.endpoints = config.endpoints or Endpoints.local(config.transport)
+        self.log_path = config.log_path or default_log_path(config.env_id)
+        self._ctx = mp.get_context("spawn")
+        self._results = self._ctx.Queue()
+        self.started = self._ctx.Event()
+        self.processes: dict[str, Any] = {}
+        self._collected: dict[str, tuple[Any, str | None]] = {}
+
+    def start(self) -> None:
+        """Start logger, controller and plant (returns at once)."""
+        if self.processes:
+            raise RuntimeError("the run was already started")
+        c = self.config
+        settings = {"logger": c.logger_settings(self.log_path),
+                    "controller": c.controller_settings(), "plant": c.plant_settings()}
+        for role in ROLES:
+            p = self._ctx.Process(
+                target=_child, name=f"nmpc_gym-realtime-{role}",
+                args=(role, settings[role], self.endpoints, self._results, self.started),
+                daemon=True,
+            )
+            p.start()
+            self.processes[role] = p
+
+    def wait_started(self, timeout: float | None = None) -> bool:
+        """Block until the plant's real-time loop runs (or ``timeout`` s); True if it does."""
+        return self.started.wait(timeout)
+
+    def _collect(self, timeout: float) -> None:
+        try:
+            role, out, err = self._results.get(timeout=timeout)
+        except queue.Empty:
+            return
+        self._collected[role] = (out, err)
+
+    def _wait(self, role: str, deadline: float) -> None:
+        p = self.processes[role]
+        while p.is_alive() and time.monotonic() < deadline:
+            self._collect(0.05)
+        # the result may still be in the queue after the process exited
+        t_end = time.monotonic() + 0.5
+        while role not in self._collected and p.exitcode == 0 and time.monotonic() < t_end:
+            self._collect(0.05)
+
+    def join(self, timeout: float | None = None) -> RunReport:
+        """Wait for the processes to end (stopping any that hang) and return the report.
+
+        Parameters
+        ----------
+        timeout : float, optional
+            Longest wait for the plant [s]; default ``startup_timeout + 2 duration + 30``.
+        """
+        if not self.processes:
+            raise RuntimeError("start() the run first")
+        c = self.config
+        if timeout is None:
+            timeout = c.startup_timeout + 2 * c.duration + 30.0
+        self._wait("plant", time.monotonic() + timeout)
+        self._wait("controller", time.monotonic() + 10.0)
+        self._wait("logger", time.monotonic() + 15.0)
+        for role in ROLES:
+            p = self.processes[role]
+            if p.is_alive():
+                p.terminate()
+                p.join(5.0)
+                if p.is_alive():
+                    p.kill()
+                    p.join(5.0)
+            self._wait(role, time.monotonic())
+        while True:  # anything still queued
+            try:
+                role, out, err = self._results.get_nowait()
+            except (queue.Empty, OSError, ValueError):
+                break
+            self._collected[role] = (out, err)
+        self._results.close()
+        self._cleanup()
+        errors = {r: e for r, (_, e) in self._collected.items() if e}
+        for role in ROLES:
+            code = self.processes[role].exitcode
+            if role not in self._collected and role not in errors:
+                errors[role] = (f"the {role} process ended with exit code {code} and no result"
+                                if code is not None else f"the {role} process did not end")
+        outputs = {r: self._collected.get(r, (None, None))[0] for r in ROLES}
+        logger = outputs["logger"]
+        return RunReport(
+            plant=outputs["plant"],
+            controller=outputs["controller"],
+            logger=logger,
+            log_path=Path(logger["path"]) if logger else self.log_path,
+            exit_codes={r: self.processes[r].exitcode for r in ROLES},
+            errors=errors,
+        )
+
+    def _cleanup(self) -> None:
+        if not self._own_endpoints:
+            return
+        paths = self.endpoints.ipc_paths()
+        for path in paths:
+            with contextlib.suppress(OSError):
+                path.unlink()
+        dirs = {p.parent for p in paths}
+        for d in dirs:
+            if d.name.startswith("nmpc_gym_rt_"):
+                shutil.rmtree(d, ignore_errors=True)
+
+
+def run(config: RunConfig, timeout: float | None = None) -> RunReport:
+    """Run the three processes of ``config`` to the end; see :class:`RealtimeRun`."""
+    r = RealtimeRun(config)
+    r.start()
+    try:
+        return r.join(timeout)
+    except BaseException:
+        for p in r.processes.values():
+            if p.is_alive():
+                p.kill()
+        raise
+
+
+def report_as_dict(report: RunReport) -> dict[str, Any]:
+    """All of a report as JSON-able dicts (figures plus each process's own)."""
+    d = asdict(report)
+    d["log_path"] = str(report.log_path)
+    return d
+

@@ -1,0 +1,320 @@
+"""Settings of the real-time runner's processes (frozen, checked on construction)."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import nmpc_gym
+
+__all__ = [
+    "POLICIES",
+    "SAFE_MODES",
+    "ControllerSettings",
+    "Endpoints",
+    "LoggerSettings",
+    "PlantSettings",
+]
+
+#: ``--policy`` names besides ``"module:callable"`` factories.
+POLICIES = ("nmpc", "baseline")
+#: What the plant applies once the commands stop (see :mod:`nmpc_gym.realtime.safety`).
+SAFE_MODES = ("hold", "zero")
+_SCHEMES = ("tcp://", "ipc://")
+
+
+def _number(owner: str, name: str, value: Any, *, minimum: float = 0.0,
+            strict: bool = True, allow_inf: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{owner}.{name} must be a number, got {value!r}")
+    value = float(value)
+    if math.isnan(value) or (math.isinf(value) and not allow_inf):
+        raise ValueError(f"{owner}.{name} must be finite, got {value}")
+    if value < minimum or (strict and value == minimum):
+        op = ">" if strict else ">="
+        raise ValueError(f"{owner}.{name} must be {op} {minimum}, got {value}")
+    return value
+
+
+def _int(owner: str, name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{owner}.{name} must be an int, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{owner}.{name} must be >= {minimum}, got {value}")
+    return value
+
+
+def _env_id(owner: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise TypeError(f"{owner}.env_id must be a string, got {value!r}")
+    if value not in nmpc_gym.ENV_IDS:
+        raise ValueError(f"{owner}.env_id must be one of {list(nmpc_gym.ENV_IDS)}, got {value!r}")
+    return value
+
+
+def _address(name: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise TypeError(f"Endpoints.{name} must be a string, got {value!r}")
+    if not value.startswith(_SCHEMES) or len(value) <= 6:
+        raise ValueError(
+            f"Endpoints.{name} must be a ZeroMQ address 'tcp://host:port' or "
+            f"'ipc:///path', got {value!r}"
+        )
+    if value.startswith("tcp://"):
+        host, sep, port = value[6:].rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ValueError(f"Endpoints.{name} must name a host and a port 1..65535, "
+                             f"got {value!r}")
+    return value
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that was free a moment ago (the OS's choice)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    """The three ZeroMQ addresses of a run.
+
+    Each address is bound by the process that owns it and connected to by the others, so
+    it must name an interface of the owner's machine (``tcp://192.168.1.10:5556`` on a
+    network, ``tcp://127.0.0.1:...`` or ``ipc://...`` on one machine).
+
+    Attributes
+    ----------
+    measurements : str
+        The plant's PUB socket: ``hello``, ``measurement``, ``step`` and ``end`` messages.
+    commands : str
+        The controller's PUB socket: ``ready``, ``command`` and ``end`` messages.
+    logger : str or None
+        The logger's PUB socket (its ``ready`` message, which the plant waits for);
+        ``None`` runs the plant without waiting for a logger.
+    """
+
+    measurements: str
+    commands: str
+    logger: str | None
+
+    def __post_init__(self) -> None:
+        _address("measurements", self.measurements)
+        _address("commands", self.commands)
+        if self.logger is not None:
+            _address("logger", self.logger)
+        used = [a for a in (self.measurements, self.commands, self.logger) if a is not None]
+        if len(set(used)) != len(used):
+            raise ValueError(f"the endpoints must be distinct, got {used}")
+
+    @classmethod
+    def local(cls, transport: str = "ipc", directory: str | os.PathLike | None = None,
+              with_logger: bool = True) -> Endpoints:
+        """Fresh addresses on this machine.
+
+        Parameters
+        ----------
+        transport : {"ipc", "tcp"}
+            ``"ipc"``: Unix domain sockets in ``directory`` (a new temporary directory by
+            default; not available on Windows, where ``"tcp"`` is used instead).
+            ``"tcp"``: free ports on 127.0.0.1.
+        directory : path-like, optional
+            Where the ipc sockets go.
+        with_logger : bool
+            Whether the run has a logger address.
+        """
+        if transport not in ("ipc", "tcp"):
+            raise ValueError(f"transport must be 'ipc' or 'tcp', got {transport!r}")
+        if transport == "ipc" and sys.platform == "win32":
+            transport = "tcp"
+        if transport == "tcp":
+            ports = []
+            while len(ports) < 3:
+                port = free_tcp_port()
+                if port not in ports:
+                    ports.append(port)
+            m, c, lg = (f"tcp://127.0.0.1:{p}" for p in ports)
+        else:
+            base = Path(directory) if directory is not None else Path(
+                tempfile.mkdtemp(prefix="nmpc_gym_rt_"))
+            m, c, lg = (f"ipc://{base / name}" for name in ("meas", "cmd", "log"))
+        return cls(m, c, lg if with_logger else None)
+
+    def ipc_paths(self) -> list[Path]:
+        """The socket files of the ipc addresses (to remove after a run)."""
+        return [Path(a[6:]) for a in (self.measurements, self.commands, self.logger)
+                if a is not None and a.startswith("ipc://")]
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """The plant process (:func:`nmpc_gym.realtime.plant.run_plant`).
+
+    Attributes
+    ----------
+    env_id : str
+        One of ``nmpc_gym.ENV_IDS``.
+    duration : float
+        Wall-clock length of the real-time loop [s]; it takes
+        ``round(duration / wall_dt)`` samples (at least one).
+    rate_scale : float
+        Wall time per sample is ``wall_dt = env.dt / rate_scale`` (2: twice as fast as
+        real time); the simulation always advances by the env's ``dt``.
+    hold_timeout : int
+        Samples the plant holds the last command when no new one arrives; the next
+        sample without a new command applies the safe action (as does every sample
+        before the first command arrives).
+    safe_mode : {"hold", "zero"}
+        The safe action (:func:`nmpc_gym.realtime.safety.safe_input`).
+    seed : int
+        Episode ``i`` of the run starts with ``env.reset(seed=seed + i)``.
+    startup_timeout : float
+        How long the plant waits for the controller (and logger) to be ready [s]
+        (covers a cold compile cache of the NMPC).
+    lead_time : float
+        Time between the last ready message and the first sample [s].
+    spin : float
+        The last part of each wait is spent in short sleeps instead of a blocking poll
+        [s] (the poll's resolution is 1 ms).
+    linger : float
+        After the last sample the plant still counts commands as late (not lost) for
+        this long [s].
+    """
+
+    env_id: str
+    duration: float
+    rate_scale: float = 1.0
+    hold_timeout: int = 5
+    safe_mode: str = "hold"
+    seed: int = 0
+    startup_timeout: float = 180.0
+    lead_time: float = 0.05
+    spin: float = 0.0005
+    linger: float = 0.1
+
+    def __post_init__(self) -> None:
+        o = "PlantSettings"
+        _env_id(o, self.env_id)
+        _number(o, "duration", self.duration)
+        _number(o, "rate_scale", self.rate_scale)
+        _int(o, "hold_timeout", self.hold_timeout, 0)
+        if self.safe_mode not in SAFE_MODES:
+            raise ValueError(f"{o}.safe_mode must be one of {list(SAFE_MODES)}, "
+                             f"got {self.safe_mode!r}")
+        _int(o, "seed", self.seed, 0)
+        _number(o, "startup_timeout", self.startup_timeout)
+        _number(o, "lead_time", self.lead_time, strict=False)
+        _number(o, "spin", self.spin, strict=False)
+        _number(o, "linger", self.linger, strict=False)
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """The controller process (:func:`nmpc_gym.realtime.controller.run_controller`).
+
+    Attributes
+    ----------
+    env_id : str
+        The env the plant runs (the policy is built for it).
+    policy : str
+        ``"nmpc"`` (NMPC + EKF, the default), ``"baseline"`` (the env's classical
+        controller: computed-torque PD, flatness feedforward with PD, Kanayama) or
+        ``"module:callable"``, a factory called with the env that returns an object with
+        ``predict``.
+    extra_delay : float
+        Seconds added to every ``predict`` (a deliberately slow controller, for tests).
+    catch_up : int
+        When several measurements wait, at most this many of the older ones are passed to
+        ``predict`` (without sending their commands) before the newest one; the rest are
+        skipped (see :mod:`nmpc_gym.realtime.controller`).
+    warmup_steps : int
+        ``predict`` calls on a private env before the controller reports ready (compiles
+        and loads the numba code, so the first real sample is not slow).
+    startup_timeout : float
+        How long to wait for the plant's ``hello`` [s].
+    idle_timeout : float
+        The controller stops when no measurement arrives for this long after the first
+        one [s].
+    """
+
+    env_id: str
+    policy: str = "nmpc"
+    extra_delay: float = 0.0
+    catch_up: int = 5
+    warmup_steps: int = 5
+    startup_timeout: float = 180.0
+    idle_timeout: float = 5.0
+
+    def __post_init__(self) -> None:
+        o = "ControllerSettings"
+        _env_id(o, self.env_id)
+        if not isinstance(self.policy, str):
+            raise TypeError(f"{o}.policy must be a string, got {self.policy!r}")
+        if self.policy not in POLICIES and ":" not in self.policy:
+            raise ValueError(f"{o}.policy must be one of {list(POLICIES)} or "
+                             f"'module:callable', got {self.policy!r}")
+        _number(o, "extra_delay", self.extra_delay, strict=False)
+        _int(o, "catch_up", self.catch_up, 0)
+        _int(o, "warmup_steps", self.warmup_steps, 0)
+        _number(o, "startup_timeout", self.startup_timeout)
+        _number(o, "idle_timeout", self.idle_timeout)
+
+
+@dataclass(frozen=True)
+class LoggerSettings:
+    """The logger process (:func:`nmpc_gym.realtime.logger.run_logger`).
+
+    Attributes
+    ----------
+    path : Path
+        The log (JSON lines); written as ``<path>.partial`` and renamed on close.
+    env_id : str
+        Expected in the plant's ``hello`` (written to the header).
+    live_plot : bool
+        Draw control, output and tracking error live with matplotlib (skipped without
+        a display).
+    fsync_interval : float
+        The file is flushed after every batch of messages and fsync'ed at most this
+        often [s] (and on close).
+    end_grace : float
+        After the plant's ``end`` the logger waits this long for the controller's [s].
+    startup_timeout : float
+        How long to wait for the plant and controller [s].
+    idle_timeout : float
+        The logger closes the file (marked incomplete) when nothing arrives for this long
+        after the first measurement [s].
+    metadata : dict
+        Extra header fields (JSON values).
+    """
+
+    path: Path
+    env_id: str
+    live_plot: bool = False
+    fsync_interval: float = 1.0
+    end_grace: float = 1.0
+    startup_timeout: float = 180.0
+    idle_timeout: float = 10.0
+    metadata: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+
+    def __post_init__(self) -> None:
+        o = "LoggerSettings"
+        if not isinstance(self.path, (str, os.PathLike)):
+            raise TypeError(f"{o}.path must be a path, got {self.path!r}")
+        object.__setattr__(self, "path", Path(self.path))
+        if self.path.name in ("", ".", ".."):
+            raise ValueError(f"{o}.path must name a file, got {str(self.path)!r}")
+        _env_id(o, self.env_id)
+        if not isinstance(self.live_plot, bool):
+            raise TypeError(f"{o}.live_plot must be True or False, got {self.live_plot!r}")
+        _number(o, "fsync_interval", self.fsync_interval, strict=False)
+        _number(o, "end_grace", self.end_grace, strict=False)
+        _number(o, "startup_timeout", self.startup_timeout)
+        _number(o, "idle_timeout", self.idle_timeout)
+        if not isinstance(self.metadata, dict):
+            raise TypeError(f"{o}.metadata must be a dict, got {self.metadata!r}")
