@@ -445,14 +445,18 @@ def _params_for(plant: str, params: object) -> ArmParams | CraneParams | MobileR
     return params
 
 
-def _friction_for(plant: str, friction: object) -> LinearFrictionParams:
+def _friction_for(plant: str, friction: object):
+    """The controller's friction model: linear (eq. 17-18) or Takagi-Sugeno."""
+    from nmpc_gym.models.friction import TakagiSugenoFriction
+
     if friction is None or friction is True:
         return _DEFAULT_FRICTION[plant]()
     if friction is False:
         return LinearFrictionParams.zero(_NU)
-    if not isinstance(friction, LinearFrictionParams):
+    if not isinstance(friction, (LinearFrictionParams, TakagiSugenoFriction)):
         raise TypeError(
-            f"friction must be LinearFrictionParams, a bool or None, got {type(friction).__name__}"
+            "friction must be LinearFrictionParams, TakagiSugenoFriction, a bool or None, "
+            f"got {type(friction).__name__}"
         )
     if friction.n_joints != _NU:
         raise ValueError(f"friction must have {_NU} joints, got {friction.n_joints}")

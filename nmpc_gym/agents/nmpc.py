@@ -116,10 +116,15 @@ class NMPCPolicy:
                 f"params must be {plant.params_cls.__name__}, got {type(self.params).__name__}"
             )
         if isinstance(friction, str):
-            if friction != "default":
-                raise ValueError(f"friction must be 'default', None or LinearFrictionParams, "
-                                 f"got {friction!r}")
-            friction = plant.default_friction(_CONTROLLER_SMOOTHING[plant.name])
+            if friction == "neuro-fuzzy" and plant.name == "arm":
+                from nmpc_gym.models.friction import load_shipped_neuro_fuzzy_friction
+
+                friction = load_shipped_neuro_fuzzy_friction(_CONTROLLER_SMOOTHING["arm"])
+            elif friction != "default":
+                raise ValueError(f"friction must be 'default', 'neuro-fuzzy' (arm only), None, "
+                                 f"LinearFrictionParams or TakagiSugenoFriction, got {friction!r}")
+            else:
+                friction = plant.default_friction(_CONTROLLER_SMOOTHING[plant.name])
         self.friction = friction
         self.estimator_settings = estimator
         N = self.settings.horizon

@@ -24,6 +24,43 @@ A simulator cannot integrate the jump of ``mu`` at ``v = 0`` with a fixed-step m
 without chattering, so the plants replace the switch by the smooth blend
 ``mu_eps(v) = (1 + tanh(v / eps)) / 2`` with a small ``smoothing_velocity`` eps; ``eps = 0``
 gives the exact switch of eq. (17). Controllers use the same functions.
+
+Kernel array
+------------
+Every compiled consumer (simulators, EKF, the NMPC solver) reads joint ``j``'s friction
+from row ``fp[j]`` of one float64 array through :func:`joint_friction`. A row holds one
+of two models:
+
+* the linear model (:meth:`LinearFrictionParams.as_array`), columns
+  :data:`FRICTION_COLUMNS` ``(F_c-, F_v-, F_s-, F_c+, F_v+, F_s+, v_s, delta, eps)``, with
+  ``v_s > 0``; columns beyond 9 (in an array widened for another row) are ignored;
+* a first-order Takagi-Sugeno (neuro-fuzzy) model with ``R`` rules
+  (:meth:`TakagiSugenoFriction.as_array`), marked by ``fp[j, 6] = -R``::
+
+      column 0..5            unused (0)
+      column 6               -R  (the marker; a linear row has v_s > 0 here)
+      column 7               eps_t: velocity scale of the tanh regressor (> 0)
+      column 8               unused (0)
+      columns 9 + 5 r + 0..4 rule r = 0..R-1: (c_r, sigma_r, a_r, b_r, g_r)
+
+  with the model (normalised Gaussian firing strengths, consequents linear in the
+  regressors ``(1, v, tanh(v / eps_t))``)::
+
+      w_r(v) = exp(-((v - c_r) / sigma_r)^2 / 2),     phi_r = w_r / sum_k w_k
+      h(v)   = sum_r phi_r(v) (a_r + b_r v + g_r tanh(v / eps_t))
+
+  The width of the array is ``9 + 5 R`` (the largest ``R`` of its rows).
+
+The kernels choose the model in two steps. At compile time, on the array's type: a
+writeable array (what :meth:`LinearFrictionParams.as_array` returns) compiles the linear
+model only (plus one comparison with the marker), so the simulators' inner loops run as
+fast as before; a read-only array (what :meth:`TakagiSugenoFriction.as_array` returns) compiles
+both models and picks one per row by the marker. (A run-time marker test alone, with
+the rule loops in the same function, made the linear model 15-75 % slower in the
+simulators' RK4 loops.) A Takagi-Sugeno row found in a *writeable* array (e.g. a copy)
+evaluates to NaN, so that such a mistake cannot pass silently as a linear model; mark
+such an array read-only (``fp.flags.writeable = False``) or use
+:meth:`TakagiSugenoFriction.from_array`.
 """
 
 from __future__ import annotations
@@ -31,10 +68,13 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 __all__ = [
     "LinearFrictionParams",
+    "TakagiSugenoFriction",
+    "load_shipped_neuro_fuzzy_friction",
     "joint_friction",
     "friction_torque",
     "friction_torque_and_derivative",
@@ -43,6 +83,9 @@ __all__ = [
 
 #: Column order of :meth:`LinearFrictionParams.as_array`.
 FRICTION_COLUMNS = ("F_c-", "F_v-", "F_s-", "F_c+", "F_v+", "F_s+", "v_s", "delta", "eps")
+#: First column of the rule block of a Takagi-Sugeno row, and the columns per rule.
+TS_RULE_OFFSET = 9
+TS_RULE_COLUMNS = ("c", "sigma", "a", "b", "g")
 
 
 def _as_tuple(name: str, value) -> tuple[float, ...]:
@@ -154,6 +197,172 @@ class LinearFrictionParams:
         )
 
 
+def _read_only(name: str, value, ndim: int) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a numeric array") from None
+    if arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"{name} must not be empty, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class TakagiSugenoFriction:
+    """A first-order Takagi-Sugeno friction model per joint, for the compiled kernels.
+
+    The model of the module docstring (``R`` rules per joint, Gaussian antecedents on the
+    joint velocity, consequents linear in ``(1, v, tanh(v / eps_t))``). It is what
+    :meth:`nmpc_gym.models.neuro_fuzzy.NeuroFuzzyFriction.export` returns; it needs no
+    torch. Like :class:`LinearFrictionParams` it has :meth:`as_array` (the kernel array)
+    and :attr:`n_joints`, so controllers and estimators take either.
+    """
+
+    centres: np.ndarray
+    """c_r: rule centres [velocity units], shape (n_joints, R)."""
+    widths: np.ndarray
+    """sigma_r: Gaussian widths (> 0), shape (n_joints, R)."""
+    consequents: np.ndarray
+    """(a_r, b_r, g_r) per rule, shape (n_joints, R, 3)."""
+    tanh_velocity: float
+    """eps_t: velocity scale of the tanh regressor (> 0)."""
+
+    def __post_init__(self):
+        c = _read_only("centres", self.centres, 2)
+        w = _read_only("widths", self.widths, 2)
+        th = _read_only("consequents", self.consequents, 3)
+        if w.shape != c.shape:
+            raise ValueError(f"widths must have the shape of centres {c.shape}, got {w.shape}")
+        if th.shape != c.shape + (3,):
+            raise ValueError(
+                f"consequents must have shape {c.shape + (3,)} (a, b, g per rule), got {th.shape}"
+            )
+        if np.any(w <= 0):
+            raise ValueError(f"widths must be > 0, got {w}")
+        eps = self.tanh_velocity
+        if isinstance(eps, bool) or not isinstance(eps, (int, float, np.floating, np.integer)):
+            raise TypeError(f"tanh_velocity must be a number, got {eps!r}")
+        if not (np.isfinite(eps) and eps > 0):
+            raise ValueError(f"tanh_velocity must be finite and > 0, got {eps}")
+        object.__setattr__(self, "centres", c)
+        object.__setattr__(self, "widths", w)
+        object.__setattr__(self, "consequents", th)
+        object.__setattr__(self, "tanh_velocity", float(eps))
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.centres.shape[0])
+
+    @property
+    def n_rules(self) -> int:
+        return int(self.centres.shape[1])
+
+    def as_array(self) -> np.ndarray:
+        """The kernel array, shape (n_joints, 9 + 5 R) (layout in the module docstring),
+        read-only: the type on which the kernels compile the Takagi-Sugeno path."""
+        n, R = self.centres.shape
+        out = np.zeros((n, TS_RULE_OFFSET + 5 * R))
+        out[:, 6] = -R
+        out[:, 7] = self.tanh_velocity
+        block = np.concatenate(
+            [self.centres[..., None], self.widths[..., None], self.consequents], axis=-1
+        )
+        out[:, TS_RULE_OFFSET:] = block.reshape(n, 5 * R)
+        out.flags.writeable = False  # the type the kernels dispatch on (module docstring)
+        return out
+
+    @classmethod
+    def from_array(cls, fp) -> TakagiSugenoFriction:
+        """The model of a kernel array written by :meth:`as_array`.
+
+        Raises
+        ------
+        ValueError
+            If ``fp`` is not such an array (wrong shape, marker or rule count).
+        """
+        fp = np.asarray(fp, dtype=np.float64)
+        if fp.ndim != 2 or fp.shape[1] < TS_RULE_OFFSET + 5:
+            raise ValueError(
+                f"a Takagi-Sugeno kernel array has shape (n_joints, 9 + 5 R), got {fp.shape}"
+            )
+        marks = fp[:, 6]
+        R = int(round(-marks[0]))
+        if R < 1 or np.any(marks != -R):
+            raise ValueError(
+                f"column 6 must hold the same marker -R (R >= 1) in every row, got {marks}"
+            )
+        if fp.shape[1] != TS_RULE_OFFSET + 5 * R:
+            raise ValueError(
+                f"{R} rules need {TS_RULE_OFFSET + 5 * R} columns, the array has {fp.shape[1]}"
+            )
+        eps = fp[:, 7]
+        if np.any(eps != eps[0]):
+            raise ValueError(f"all rows must share one tanh velocity (column 7), got {eps}")
+        block = fp[:, TS_RULE_OFFSET:].reshape(fp.shape[0], R, 5)
+        return cls(block[..., 0], block[..., 1], block[..., 2:], float(eps[0]))
+
+    def with_tanh_velocity(self, tanh_velocity: float) -> TakagiSugenoFriction:
+        """A copy with another tanh scale (a controller's smoother switch)."""
+        return TakagiSugenoFriction(self.centres, self.widths, self.consequents, tanh_velocity)
+
+    def evaluate(self, v) -> tuple[np.ndarray, np.ndarray]:
+        """``h(v)`` and ``dh/dv`` through the compiled kernel; ``v`` shape (..., n_joints)."""
+        v = np.asarray(v, dtype=np.float64)
+        if v.ndim == 0 or v.shape[-1] != self.n_joints:
+            raise ValueError(
+                f"velocity must have last dimension {self.n_joints} (one per joint), "
+                f"got shape {v.shape}"
+            )
+        if not np.all(np.isfinite(v)):
+            raise ValueError("velocity must be finite")
+        fp = self.as_array()
+        flat = np.ascontiguousarray(v.reshape(-1, self.n_joints))
+        h = np.empty_like(flat)
+        dh = np.empty_like(flat)
+        for i in range(flat.shape[0]):
+            h[i], dh[i] = friction_torque_and_derivative(flat[i], fp)
+        return h.reshape(v.shape), dh.reshape(v.shape)
+
+
+#: File names of the shipped neuro-fuzzy model of the arm's default friction.
+SHIPPED_NEURO_FUZZY = {
+    "kernel": "arm_neuro_fuzzy_kernel.npy",
+    "state_dict": "arm_neuro_fuzzy.pt",
+    "record": "arm_neuro_fuzzy.json",
+}
+
+
+def load_shipped_neuro_fuzzy_friction(tanh_velocity: float | None = None) -> TakagiSugenoFriction:
+    """The neuro-fuzzy model of the arm's default friction shipped with the package.
+
+    It was identified on ``nmpc_gym/Arm-v0`` (training record and command in
+    ``nmpc_gym/data/friction/arm_neuro_fuzzy.json``) and exported for the kernels; no
+    torch needed.
+
+    Parameters
+    ----------
+    tanh_velocity:
+        Replace the trained tanh scale ``eps_t`` (e.g. by a controller's smoothing
+        velocity); ``None`` keeps it.
+    """
+    from importlib import resources
+
+    ref = resources.files("nmpc_gym").joinpath("data", "friction", SHIPPED_NEURO_FUZZY["kernel"])
+    if not ref.is_file():
+        raise FileNotFoundError(
+            f"the shipped neuro-fuzzy friction model is missing ({SHIPPED_NEURO_FUZZY['kernel']} "
+            "in nmpc_gym/data/friction); regenerate it with train/friction.py"
+        )
+    with ref.open("rb") as fh:
+        model = TakagiSugenoFriction.from_array(np.load(fh, allow_pickle=False))
+    return model if tanh_velocity is None else model.with_tanh_velocity(tanh_velocity)
+
+
 @njit(cache=True)
 def _switch(v, eps):
     """mu(v) and d mu / dv (the exact switch has derivative 0 away from v = 0)."""
@@ -163,10 +372,58 @@ def _switch(v, eps):
     return (1.0 if v >= 0.0 else 0.0), 0.0
 
 
-@njit(cache=True)
-def joint_friction(v, fp, j):
-    """Friction ``h`` and ``dh/dv`` of joint ``j`` at velocity ``v`` (scalars, no allocation)."""
+def _ts_joint_friction_py(v, fp, j):
+    """The Takagi-Sugeno row ``fp[j]``: ``h`` and ``dh/dv`` (module docstring).
+
+    The firing strengths are computed relative to the largest one (a softmax of the
+    log-memberships), so they never underflow all together far from the centres::
+
+        dh/dv = sum_r phi_r (b_r + g_r t') + sum_r phi_r l_r' (y_r - h),
+        l_r' = -(v - c_r) / sigma_r^2
+    """
+    n_rules = int(-fp[j, 6] + 0.5)
+    eps = fp[j, 7]
+    t = np.tanh(v / eps)
+    dt = (1.0 - t * t) / eps
+    m = -np.inf
+    for r in range(n_rules):
+        b = 9 + 5 * r
+        z = (v - fp[j, b]) / fp[j, b + 1]
+        lr = -0.5 * z * z
+        if lr > m:
+            m = lr
+    s0 = 0.0
+    sy = 0.0
+    sdy = 0.0
+    sdl = 0.0
+    sydl = 0.0
+    for r in range(n_rules):
+        b = 9 + 5 * r
+        sig = fp[j, b + 1]
+        z = (v - fp[j, b]) / sig
+        w = np.exp(-0.5 * z * z - m)
+        dl = -z / sig
+        y = fp[j, b + 2] + fp[j, b + 3] * v + fp[j, b + 4] * t
+        dy = fp[j, b + 3] + fp[j, b + 4] * dt
+        s0 += w
+        sy += w * y
+        sdy += w * dy
+        sdl += w * dl
+        sydl += w * y * dl
+    h = sy / s0
+    return h, (sdy + sydl - h * sdl) / s0
+
+
+#: The Takagi-Sugeno row evaluator as an ordinary compiled function.
+_ts_joint_friction = njit(cache=True)(_ts_joint_friction_py)
+
+
+@njit(cache=True, inline="always")
+def _linear_joint_friction(v, fp, j):
+    """The linear model of row ``fp[j]`` (eq. 17-18); NaN for a Takagi-Sugeno row."""
     vs = fp[j, 6]
+    if vs < 0.0:  # a Takagi-Sugeno row in a writeable array: fail loudly (module docstring)
+        return np.nan, np.nan
     delta = fp[j, 7]
     r = abs(v / vs)
     if delta == 2.0:  # the Gaussian form of eq. (17), without pow()
@@ -184,9 +441,36 @@ def joint_friction(v, fp, j):
     return mu * hp + (1.0 - mu) * hn, mu * dhp + (1.0 - mu) * dhn + dmu * (hp - hn)
 
 
+def _row_friction(v, fp, j):
+    """Compile-time dispatch of :func:`joint_friction` on the kernel array's type."""
+    raise NotImplementedError("only callable from compiled code")
+
+
+@overload(_row_friction, inline="always")
+def _row_friction_impl(v, fp, j):
+    if isinstance(fp, types.Array) and not fp.mutable:  # read-only: Takagi-Sugeno rows
+        def impl(v, fp, j):
+            if fp[j, 6] < 0.0:
+                return _ts_joint_friction(v, fp, j)
+            return _linear_joint_friction(v, fp, j)
+
+        return impl
+    return lambda v, fp, j: _linear_joint_friction(v, fp, j)
+
+
+@njit(cache=True)
+def joint_friction(v, fp, j):
+    """Friction ``h`` and ``dh/dv`` of joint ``j`` at velocity ``v`` (scalars, no allocation).
+
+    Row ``fp[j]`` holds the linear model or, in a read-only array, possibly a
+    Takagi-Sugeno model (module docstring)."""
+    return _row_friction(v, fp, j)
+
+
 @njit(cache=True)
 def friction_torque_and_derivative(v, fp):
-    """Friction ``h(v)`` and ``dh/dv`` per joint; ``v`` shape (n,), ``fp`` shape (n, 9)."""
+    """Friction ``h(v)`` and ``dh/dv`` per joint; ``v`` shape (n,), ``fp`` a kernel array
+    with ``n`` rows (module docstring)."""
     n = v.shape[0]
     h = np.empty(n)
     dh = np.empty(n)
@@ -197,7 +481,7 @@ def friction_torque_and_derivative(v, fp):
 
 @njit(cache=True)
 def friction_torque(v, fp):
-    """Friction ``h(v)`` per joint; ``v`` shape (n,), ``fp`` shape (n, 9)."""
+    """Friction ``h(v)`` per joint; ``v`` shape (n,), ``fp`` a kernel array with ``n`` rows."""
     return friction_torque_and_derivative(v, fp)[0]
 
 
