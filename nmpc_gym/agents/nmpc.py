@@ -35,6 +35,7 @@ from nmpc_gym.agents.solver import (
     PLANT_CRANE,
     PLANT_MOBILE_ROBOT,
     STATUS_FAILED,
+    STATUS_MAX_ITERATIONS,
     STATUS_NAMES,
     STATUS_TIME_BUDGET,
     solve_ocp,
@@ -140,6 +141,8 @@ class NMPCPolicy:
         self._p = self.params.as_array()
         use_friction = self.settings.friction_compensation and friction is not None
         self._fp = (friction if use_friction else LinearFrictionParams.zero(2)).as_array()
+        # the EKF uses the same friction model as the prediction (False: none)
+        self._estimator_friction = friction if use_friction else False
         self._w = self.settings.arrays()
         self._lo = layout.u_low.copy()
         self._hi = layout.u_high.copy()
@@ -173,8 +176,8 @@ class NMPCPolicy:
     # ------------------------------------------------------------------ per env
     def _new_memory(self, y: np.ndarray, preview: np.ndarray) -> dict:
         est = make_estimator(
-            self.plant, self.layout.dt, params=self.params, friction=self.friction,
-            settings=self.estimator_settings,
+            self.plant, self.layout.dt, params=self.params,
+            friction=self._estimator_friction, settings=self.estimator_settings,
         )
         # the crane's L2 and L3 are not measured separately: start from the planned state
         guess = preview[0, self._tx].copy() if self.plant == "crane" else None
@@ -237,20 +240,31 @@ class NMPCPolicy:
                 *args, st.max_iterations, st.tol_grad, st.tol_cost, st.levenberg
             )
             return U, status, iters, cost, gnorm, time.perf_counter() - t0
+        # numba code cannot read the clock, so the budget is kept from outside: one
+        # iteration is timed, then as many as fit in the rest of the budget run in one call
+        # (so CG keeps its conjugate directions), repeated while time is left
         iters = 0
         U = U0
         status, cost, gnorm = STATUS_FAILED, np.inf, np.inf
+        chunk = 1
         while iters < st.max_iterations:
             args = args[:3] + (U,) + args[4:]
+            t_chunk = time.perf_counter()
             U, status, k, cost, gnorm = solve_ocp(
-                *args, 1, st.tol_grad, st.tol_cost, st.levenberg
+                *args, min(chunk, st.max_iterations - iters), st.tol_grad, st.tol_cost,
+                st.levenberg,
             )
             iters += k
-            if status != 1 or k == 0:  # converged or failed
+            now = time.perf_counter()
+            if status != STATUS_MAX_ITERATIONS or k == 0:  # converged, stalled or failed
                 break
-            if time.perf_counter() - t0 > st.time_budget:
-                status = STATUS_TIME_BUDGET
+            left = st.time_budget - (now - t0)
+            per_iteration = (now - t_chunk) / k
+            if left < per_iteration:
+                if iters < st.max_iterations:
+                    status = STATUS_TIME_BUDGET
                 break
+            chunk = max(1, int(left / per_iteration))
         return U, status, iters, cost, gnorm, time.perf_counter() - t0
 
     def _control(self, i: int, y: np.ndarray, preview: np.ndarray, start: bool) -> tuple:
@@ -312,7 +326,11 @@ class NMPCPolicy:
     # ------------------------------------------------------------------ SB3 API
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Actions in [-1, 1] for a batch (or a single observation), and ``state``
-        unchanged (the per-env memory lives in the policy)."""
+        unchanged (the per-env memory lives in the policy).
+
+        Pass ``episode_start`` (as ``evaluate_policy`` does) so that each env's EKF and
+        warm start restart with its episodes; without it an env's memory is only
+        initialised on its first call (call :meth:`reset` between episodes)."""
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         if single:

@@ -7,10 +7,13 @@ output-tracking form of Section 1::
     2 Phi = |g(x_N) - y_d,N|^2_QN + |x_N - x_d,N|^2_SN + penalties
 
 over ``N`` Euler steps of the sample time. The references come from the observation's
-preview (``y_d``, ``x_d`` and, for the crane, the flatness torques); ``u_r`` is the
-plant's *initial approximation* (Sections 2-4): gravity and friction compensation for the
-arm, the flatness torques plus friction compensation for the crane, the reference robot's
-``(v_r, omega_r)`` for the mobile robot, each minus the estimated disturbance.
+preview (``y_d``, ``x_d`` and, for the crane, the flatness torques). ``u_r`` is zero for
+the arm (``R |u|^2`` as in eq. 1; the small torque weight barely biases the optimum) and
+the plant's *initial approximation* (Sections 2-4) for the others: the flatness torques
+plus friction compensation for the crane, the reference robot's ``(v_r, omega_r)`` with
+friction compensation for the mobile robot, each minus the estimated disturbance. The
+initial approximation also starts every solve's first horizon (the arm's: gravity and
+friction compensation at the initial state).
 
 One settings dataclass per plant (:class:`ArmNMPCSettings`, :class:`CraneNMPCSettings`,
 :class:`MobileRobotNMPCSettings`) holds horizon, weights, penalties and solver options;
@@ -94,7 +97,11 @@ class NMPCSettings:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
-        if not isinstance(self.max_iterations, (int, np.integer)) or self.max_iterations < 1:
+        if (
+            isinstance(self.max_iterations, bool)
+            or not isinstance(self.max_iterations, (int, np.integer))
+            or self.max_iterations < 1
+        ):
             raise ValueError(f"max_iterations must be an int >= 1, got {self.max_iterations!r}")
         for name in ("tol_grad", "tol_cost", "levenberg", "penalty_weight", "penalty_limit"):
             v = getattr(self, name)
@@ -137,8 +144,8 @@ class NMPCSettings:
 @dataclass(frozen=True)
 class ArmNMPCSettings(NMPCSettings):
     """Arm: the paper's N = 10 at T = 25 ms; joint angles weighted 1e4 (rad^-2), joint
-    velocity errors 10, torques 1e-4 (relative to gravity and friction compensation);
-    joint speeds beyond 7 rad/s penalised (the env terminates at 8)."""
+    velocity errors 10, torques 1e-4 (N*m)^-2 on ``|u|^2`` (eq. 1); joint speeds beyond
+    7 rad/s penalised (the env terminates at 8)."""
 
     horizon: int = 10
     output_weight: tuple[float, ...] = (1e4, 1e4)

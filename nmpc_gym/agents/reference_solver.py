@@ -13,8 +13,8 @@ with the decision variables ``w = (u_0, x_1, u_1, x_2, ..., u_{N-1}, x_N)``, the
 stage and terminal costs (the constant state part of ``L_0`` included, so that the
 objective equals :func:`~nmpc_gym.agents.solver.total_cost`), the same output maps and the
 penalties in the same ``max(0, .)^2`` form. ``f`` is the plant's dynamics with the
-controller's friction model ``fp`` (eq. 17 with the smooth switch
-``mu = (1 + tanh(v / eps)) / 2`` when ``eps > 0``):
+controller's friction model ``fp`` (eq. 17, or its smooth form of
+:mod:`nmpc_gym.models.friction` when ``eps > 0``):
 
 - arm: ``H(q) ddq + h(q, dq) + h_f(dq) = u + d`` (eq. 5-6);
 - crane: ``A(L) ddL = b(L, dL) - u_eff``, ``u_eff = u + d + h_f(omega)``, ``omega =
@@ -283,13 +283,14 @@ def _friction(v: ca.SX, fpj: ca.SX, gaussian: bool, smooth: bool) -> ca.SX:
         s = ca.exp(-(r * r))
     else:
         s = ca.exp(-(ca.fabs(r) ** fpj[7]))
+    if smooth:  # the odd smooth form of nmpc_gym.models.friction
+        t = ca.tanh(v / fpj[8])
+        mu = 0.5 * (1.0 + t)
+        c = mu * (fpj[3] + fpj[5] * s) + (1.0 - mu) * (fpj[0] + fpj[2] * s)
+        return t * c + v * (mu * fpj[4] + (1.0 - mu) * fpj[1])
     hn = -fpj[0] + fpj[1] * v - fpj[2] * s
     hp = fpj[3] + fpj[4] * v + fpj[5] * s
-    if smooth:
-        mu = 0.5 * (1.0 + ca.tanh(v / fpj[8]))
-    else:
-        mu = ca.if_else(v >= 0.0, 1.0, 0.0)
-    return mu * hp + (1.0 - mu) * hn
+    return ca.if_else(v >= 0.0, hp, hn)
 
 
 def _solve3(A: ca.SX, r: ca.SX) -> ca.SX:

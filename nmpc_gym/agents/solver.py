@@ -27,7 +27,8 @@ Methods (``method`` argument):
 
 - ``METHOD_GRADIENT`` (0): projected steepest descent;
 - ``METHOD_CG`` (1): the paper's method, projected nonlinear conjugate gradients
-  (Polak-Ribiere+, restart when the direction is not a descent direction or after ``n_u``
+  (Polak-Ribiere+ on the free variables, restart with steepest descent when the direction
+  is not a descent direction, when its line search fails, and every ``N * n_u``
   iterations);
 - ``METHOD_GAUSS_NEWTON`` (2, default): projected Gauss-Newton (Bertsekas' projected Newton
   with the Gauss-Newton Hessian of the condensed problem): the bounds that are active with
@@ -76,7 +77,8 @@ STATUS_CONVERGED = 0
 STATUS_MAX_ITERATIONS = 1
 STATUS_TIME_BUDGET = 2
 STATUS_FAILED = 3
-STATUS_NAMES = ("converged", "max-iterations", "time-budget", "failed")
+STATUS_STALLED = 4
+STATUS_NAMES = ("converged", "max-iterations", "time-budget", "failed", "stalled")
 
 ARMIJO_SIGMA = 1e-4
 #: LLVM fast-math flags for the dense accumulations: reassociation and contraction (FMA)
@@ -582,12 +584,14 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
     """Minimise the OCP from the warm start ``U0``.
 
     Returns ``(U, status, iterations, cost, projected_gradient_norm)``; ``status`` is one
-    of ``STATUS_*`` (``STATUS_TIME_BUDGET`` is set by the Python caller). Stops when the
-    projected gradient norm is below ``tol_grad`` or the relative cost decrease of an
-    iteration (for Gauss-Newton also the decrease its model predicts for the next step)
-    is below ``tol_cost``. ``mu0`` is the initial Levenberg damping added to the
-    Gauss-Newton Hessian relative to its largest diagonal entry (increased tenfold whenever
-    a factorisation or a step fails).
+    of ``STATUS_*`` (``STATUS_TIME_BUDGET`` is set by the Python caller). Converged: the
+    projected gradient norm is below ``tol_grad``, or (Gauss-Newton only) an iteration
+    decreased the cost, or the model predicts a decrease, by less than ``tol_cost``
+    relatively. A first-order method whose steepest-descent step no longer decreases the
+    cost while the gradient is above ``tol_grad`` reports ``STATUS_STALLED`` (a conjugate
+    direction that fails is first replaced by steepest descent). ``mu0`` is the initial
+    Levenberg damping added to the Gauss-Newton Hessian relative to its largest diagonal
+    entry (increased tenfold whenever a factorisation or a step fails).
     """
     N, nu = U0.shape
     nx = x0.shape[0]
@@ -628,10 +632,12 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
     alpha = 1.0
     mu = mu0
     it = 0
+    restart = True  # the next CG direction is steepest descent
     while it < max_iter:
         if gnorm <= tol_grad:
             return U, STATUS_CONVERGED, it, J, gnorm
         it += 1
+        beta = 0.0
         # directions: zero on bounds that are active and pushed outwards
         for i in range(N):
             for k in range(nu):
@@ -678,15 +684,17 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
                 return U, STATUS_CONVERGED, it, J, gnorm
             alpha0 = 1.0
         else:
-            beta = 0.0
-            if method == METHOD_CG and it > 1 and (it - 1) % n != 0:
+            # Polak-Ribiere+ on the free components; restart every N*nu iterations
+            if method == METHOD_CG and not restart and (it - 1) % n != 0:
                 num = 0.0
                 den = 0.0
                 for i in range(N):
                     for k in range(nu):
-                        num += G[i, k] * (G[i, k] - Gprev[i, k])
-                        den += Gprev[i, k] * Gprev[i, k]
+                        if free[i, k]:
+                            num += G[i, k] * (G[i, k] - Gprev[i, k])
+                            den += Gprev[i, k] * Gprev[i, k]
                 beta = max(0.0, num / den) if den > 0.0 else 0.0
+            restart = False
             slope = 0.0
             for i in range(N):
                 for k in range(nu):
@@ -694,6 +702,7 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
                         Dir[i, k] = -G[i, k] + beta * Dprev[i, k]
                     slope += G[i, k] * Dir[i, k]
             if slope >= 0.0:  # not a descent direction: restart with steepest descent
+                beta = 0.0
                 for i in range(N):
                     for k in range(nu):
                         Dir[i, k] = -G[i, k] if free[i, k] else 0.0
@@ -727,7 +736,10 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
             if gn and mu < 1e6:
                 mu = max(mu * 10.0, 1e-8)
                 continue
-            status = STATUS_CONVERGED if gnorm <= 10.0 * tol_grad else STATUS_MAX_ITERATIONS
+            if not gn and beta > 0.0:  # a conjugate direction failed: try steepest descent
+                restart = True
+                continue
+            status = STATUS_CONVERGED if gnorm <= tol_grad else STATUS_STALLED
             return U, status, it, J, gnorm
         alpha = a
         decrease = J - Jn
@@ -749,6 +761,13 @@ def solve_ocp(plant, method, x0, U0, D, p, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, p
                           gv, H, G)
         gnorm = projected_gradient_norm(U, G, lo, hi)
         if decrease <= tol_cost * max(abs(J), 1e-300):
-            return U, STATUS_CONVERGED, it, J, gnorm
+            # Gauss-Newton: a full model step that no longer decreases the cost is the
+            # optimum; first-order methods may only have stalled
+            if gn or gnorm <= tol_grad:
+                return U, STATUS_CONVERGED, it, J, gnorm
+            if beta > 0.0:
+                restart = True
+                continue
+            return U, STATUS_STALLED, it, J, gnorm
     status = STATUS_CONVERGED if gnorm <= tol_grad else STATUS_MAX_ITERATIONS
     return U, status, it, J, gnorm

@@ -114,11 +114,13 @@ class TrackingEnv(gym.Env):
                     f"friction params must have {self.model.nu} joints, got {friction.n_joints}"
                 )
             self.friction_params = friction
+            self.friction_enabled = True
         elif _check_bool("friction", friction):
             self.friction_params = self._default_friction()
+            self.friction_enabled = True
         else:
             self.friction_params = LinearFrictionParams.zero(self.model.nu)
-        self.friction_enabled = bool(friction is not False)
+            self.friction_enabled = False
         self._fp = self.friction_params.as_array()
         self.disturbance_enabled = _check_bool("disturbance", disturbance)
         self.measurement_noise_enabled = _check_bool("measurement_noise", measurement_noise)
@@ -284,6 +286,12 @@ class TrackingEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {unknown}; allowed: {list(allowed)}")
         if "disturbance" in options:
+            if not self.disturbance_enabled:
+                raise ValueError(
+                    "reset option 'disturbance' needs an env made with disturbance=True "
+                    "(use disturbance_scale=0 for a disturbance that is only the given "
+                    "offset and slope)"
+                )
             d = options["disturbance"]
             if not isinstance(d, dict) or set(d) - {"offset", "slope"}:
                 raise ValueError(
@@ -316,6 +324,8 @@ class TrackingEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         opts = self._parse_options(options)
         super().reset(seed=seed)
+        # whatever fails below leaves no episode to step (the generator was reseeded)
+        self.state = None
         reference = self._new_reference(opts)
         if "state" in opts:
             x0 = np.array(opts["state"], dtype=np.float64)
@@ -342,6 +352,7 @@ class TrackingEnv(gym.Env):
         self._z_i = NOISE_BLOCK
         obs = self._observation(self._measure(x0))
         info = self._info(x0, self._ref_table[0], np.zeros(2), None)
+        info["disturbance"] = dist.offset.copy()  # its deterministic part at t = 0
         if self.render_mode == "human":
             self.render()
         return obs, info

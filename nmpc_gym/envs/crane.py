@@ -3,6 +3,7 @@ flatness-planned straight line."""
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import numpy as np
@@ -56,7 +57,9 @@ def crane_env_step(x, a, z_block, z_row, k, table, static, fp):
         zdd = quad[1] + jac[1, 0] * ddl[3] + jac[1, 1] * ddl[4] + jac[1, 2] * ddl[5]
         t3 = -np.sin(ang[0]) * xdd + np.cos(ang[0]) * (zdd + p[8])
         load = pos
-        if not t3 > 0.0:
+        if not math.isfinite(t3):
+            code = 5
+        elif not t3 > 0.0:
             code = 3
         elif not (limits[0] <= pos[0] <= limits[1] and limits[2] <= pos[1] <= limits[3]):
             code = 4
@@ -168,7 +171,9 @@ class CraneEnv(TrackingEnv):
         for key in ("transfer_time", "move_start"):
             if key in options:
                 v = options[key]
-                if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)):
+                if isinstance(v, (bool, np.bool_)) or not isinstance(
+                    v, (int, float, np.integer, np.floating)
+                ):
                     raise ValueError(f"reset option {key!r} must be a number of seconds, got {v!r}")
                 if not np.isfinite(v) or v < 0 or (key == "transfer_time" and v <= 0):
                     raise ValueError(f"reset option {key!r} must be finite and positive, got {v}")

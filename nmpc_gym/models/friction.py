@@ -20,10 +20,17 @@ vectors of eq. (18) are ``theta_F = (theta_N, theta_P)`` and
 another exponent gives a Stribeck shape outside that form (used to test identification
 methods on a friction law the regressors cannot represent exactly).
 
-A simulator cannot integrate the jump of ``mu`` at ``v = 0`` with a fixed-step method
-without chattering, so the plants replace the switch by the smooth blend
-``mu_eps(v) = (1 + tanh(v / eps)) / 2`` with a small ``smoothing_velocity`` eps; ``eps = 0``
-gives the exact switch of eq. (17). Controllers use the same functions.
+A simulator cannot integrate the jump at ``v = 0`` with a fixed-step method without
+chattering, so the plants use a smooth form with a small ``smoothing_velocity`` eps::
+
+    h_eps(v) = t(v) C(v) + v V(v),    t = tanh(v / eps),   mu_eps = (1 + t) / 2
+    C = mu_eps (F_c+ + F_s+ s) + (1 - mu_eps) (F_c- + F_s- s)
+    V = mu_eps F_v+ + (1 - mu_eps) F_v-
+
+which equals eq. (17) for ``|v| >> eps``, is zero at ``v = 0`` and has the sign of ``v``
+everywhere, also with asymmetric levels (linear in theta_F with the regressor
+``((1 - mu) (t, v, t s), mu (t, v, t s))``); ``eps = 0`` gives the exact switch of
+eq. (17). Controllers use the same functions.
 
 Kernel array
 ------------
@@ -363,15 +370,6 @@ def load_shipped_neuro_fuzzy_friction(tanh_velocity: float | None = None) -> Tak
     return model if tanh_velocity is None else model.with_tanh_velocity(tanh_velocity)
 
 
-@njit(cache=True)
-def _switch(v, eps):
-    """mu(v) and d mu / dv (the exact switch has derivative 0 away from v = 0)."""
-    if eps > 0.0:
-        t = np.tanh(v / eps)
-        return 0.5 * (1.0 + t), 0.5 * (1.0 - t * t) / eps
-    return (1.0 if v >= 0.0 else 0.0), 0.0
-
-
 def _ts_joint_friction_py(v, fp, j):
     """The Takagi-Sugeno row ``fp[j]``: ``h`` and ``dh/dv`` (module docstring).
 
@@ -433,12 +431,25 @@ def _linear_joint_friction(v, fp, j):
         s = np.exp(-(r**delta))
         # d s / dv = -delta r^(delta-1) sign(v) / vs * s  (0 at v = 0 for delta > 1)
         ds = -delta * r ** (delta - 1.0) * np.sign(v) / vs * s if r > 0.0 else 0.0
-    hn = -fp[j, 0] + fp[j, 1] * v - fp[j, 2] * s
-    hp = fp[j, 3] + fp[j, 4] * v + fp[j, 5] * s
-    dhn = fp[j, 1] - fp[j, 2] * ds
-    dhp = fp[j, 4] + fp[j, 5] * ds
-    mu, dmu = _switch(v, fp[j, 8])
-    return mu * hp + (1.0 - mu) * hn, mu * dhp + (1.0 - mu) * dhn + dmu * (hp - hn)
+    eps = fp[j, 8]
+    if eps > 0.0:
+        # smooth form: h = t C + v V with t = tanh(v/eps), the Coulomb + Stribeck magnitude
+        # C and the viscous slope V blended between the two regimes by mu = (1 + t) / 2;
+        # h(0) = 0 and h always has the sign of v, for asymmetric levels too
+        t = np.tanh(v / eps)
+        dt = (1.0 - t * t) / eps
+        mu = 0.5 * (1.0 + t)
+        dmu = 0.5 * dt
+        cp = fp[j, 3] + fp[j, 5] * s
+        cn = fp[j, 0] + fp[j, 2] * s
+        c = mu * cp + (1.0 - mu) * cn
+        dc = dmu * (cp - cn) + (mu * fp[j, 5] + (1.0 - mu) * fp[j, 2]) * ds
+        vv = mu * fp[j, 4] + (1.0 - mu) * fp[j, 1]
+        dvv = dmu * (fp[j, 4] - fp[j, 1])
+        return t * c + v * vv, dt * c + t * dc + vv + v * dvv
+    if v >= 0.0:
+        return fp[j, 3] + fp[j, 4] * v + fp[j, 5] * s, fp[j, 4] + fp[j, 5] * ds
+    return -fp[j, 0] + fp[j, 1] * v - fp[j, 2] * s, fp[j, 1] - fp[j, 2] * ds
 
 
 def _row_friction(v, fp, j):
@@ -497,7 +508,11 @@ def regressor(v, params: LinearFrictionParams) -> np.ndarray:
     vs = np.asarray(params.stribeck_velocity)
     s = np.exp(-np.abs(v / vs) ** params.stribeck_exponent)
     eps = params.smoothing_velocity
-    mu = 0.5 * (1.0 + np.tanh(v / eps)) if eps > 0 else (v >= 0).astype(np.float64)
-    xi_n = np.stack([-np.ones_like(v), v, -s], axis=-1)
-    xi_p = np.stack([np.ones_like(v), v, s], axis=-1)
-    return np.concatenate([(1.0 - mu)[..., None] * xi_n, mu[..., None] * xi_p], axis=-1)
+    if eps > 0:
+        t = np.tanh(v / eps)
+        mu = 0.5 * (1.0 + t)
+    else:
+        mu = (v >= 0).astype(np.float64)
+        t = 2.0 * mu - 1.0
+    xi = np.stack([t, v, t * s], axis=-1)  # = xi_P for v >= 0 and xi_N for v < 0 (exact)
+    return np.concatenate([(1.0 - mu)[..., None] * xi, mu[..., None] * xi], axis=-1)

@@ -8,7 +8,7 @@ State ``x = (x, y, theta)`` [m, m, rad], input ``u = (v, omega)`` [m/s, rad/s], 
 The plant adds the input disturbance ``d`` (constant plus linear in time, plus noise) and a
 static drive-friction map that reduces the realised speeds: with ``w = u + d``, the
 robot moves with ``w - sat(h_f(w), |w|)`` where ``h_f`` is of the eq. (17) form in
-velocity units and the saturation keeps friction from reversing the motion.
+velocity units and the saturation keeps friction from reversing or adding to the motion.
 """
 
 from __future__ import annotations
@@ -88,19 +88,21 @@ def robot_jacobians(x, u, p):
 
 @njit(cache=True)
 def robot_realised_speed(w, fp, j):
-    """Speed drive ``j`` realises for the command ``w`` (friction saturated at |w|)."""
-    h = joint_friction(w, fp, j)[0]
-    lim = abs(w)
-    return w - min(max(h, -lim), lim)
+    """Speed drive ``j`` realises for the command ``w``: friction can stop the drive but
+    never add speed (``h`` clamped to the interval between 0 and ``w``)."""
+    return robot_realised_speed_and_derivative(w, fp, j)[0]
 
 
 @njit(cache=True)
 def robot_realised_speed_and_derivative(w, fp, j):
     """:func:`robot_realised_speed` and its derivative with respect to ``w``."""
     h, dh = joint_friction(w, fp, j)
-    lim = abs(w)
-    if h > lim or h < -lim:
-        return 0.0, 0.0
+    lo = min(0.0, w)
+    hi = max(0.0, w)
+    if h >= hi:
+        return w - hi, 1.0 if hi == 0.0 else 0.0
+    if h <= lo:
+        return w - lo, 1.0 if lo == 0.0 else 0.0
     return w - h, 1.0 - dh
 
 

@@ -180,3 +180,41 @@ def test_model_mismatch_is_a_second_params_instance():
     assert not terminated
     skip = int(round(1.0 / env.unwrapped.dt))
     assert rms([i["tracking_error"] for i in infos[skip:]]) < 0.02
+
+
+def test_time_budget_keeps_conjugate_gradients():
+    """A generous budget runs the chosen method: CG with a time budget reaches the cost
+    of one uninterrupted CG solve with the same iterations (a per-iteration restart would
+    degrade it to steepest descent)."""
+    from nmpc_gym.agents import solver as S
+
+    env = gym.make("nmpc_gym/Arm-v0", max_episode_steps=10)
+    budget = NMPCPolicy.for_env(env, method="cg", max_iterations=150, tol_grad=0.0,
+                                tol_cost=0.0, time_budget=30.0)
+    budget.record_problems = True
+    closed_loop(env, budget, 0)
+    pr = budget.recorded[5]
+    keys = ("x0", "U0", "D", "p", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN",
+            "pen", "lo", "hi")
+    one_call = S.solve_ocp(pr["plant"], S.METHODS["cg"], *[pr[k] for k in keys], 150, 0.0,
+                           0.0, 1e-9)
+    gradient = S.solve_ocp(pr["plant"], S.METHODS["gradient"], *[pr[k] for k in keys], 150,
+                           0.0, 0.0, 1e-9)
+    U, status, iters, cost, gnorm, dt = budget._solve(
+        pr["x0"], pr["U0"], pr["D"], pr["Yd"], pr["Xd"], pr["Ur"]
+    )
+    assert iters == 150
+    rest = [pr[k] for k in keys[2:15]]
+    assert cost == pytest.approx(S.total_cost(pr["plant"], pr["x0"], U, *rest))
+    assert cost <= one_call[3] * (1 + 1e-3) + 1e-12
+    assert one_call[3] < gradient[3]  # CG does better than steepest descent here
+
+
+def test_friction_none_means_no_friction_model_anywhere():
+    policy = NMPCPolicy.for_env("nmpc_gym/Arm-v0", friction=None)
+    assert not np.any(policy._fp[:, :6])
+    env = gym.make("nmpc_gym/Arm-v0", max_episode_steps=3)
+    obs, _ = env.reset(seed=0)
+    policy.predict(obs, episode_start=np.array([True]))
+    est = policy._memory[0]["est"]
+    assert not np.any(est.model.friction.as_array()[:, :6])

@@ -194,10 +194,12 @@ def test_linear_quadratic_problem_reaches_the_lqr_solution(method):
             zeros((N + 1, nx)), zeros((N, nu)), q, zeros(nx), r, qN, zeros(nx), zeros(2),
             np.full(nu, -1e6), np.full(nu, 1e6))
     iters = {"gauss-newton": 20, "cg": 2000, "gradient": 20000}[method]
-    U, status, it, J, gnorm = S.solve_ocp(*args, iters, 1e-11, 0.0, 1e-12)
+    # first-order methods cannot reduce the gradient far below sqrt(machine eps) * |g0|
+    tol = 1e-11 if method == "gauss-newton" else 1e-6
+    U, status, it, J, gnorm = S.solve_ocp(*args, iters, tol, 0.0, 1e-12)
     assert S.STATUS_NAMES[status] == "converged", (it, gnorm)
-    tol = 1e-8 if method == "gauss-newton" else 1e-6
-    np.testing.assert_allclose(U, U_lqr, rtol=tol, atol=tol)
+    tol_u = 1e-8 if method == "gauss-newton" else 1e-6
+    np.testing.assert_allclose(U, U_lqr, rtol=tol_u, atol=tol_u)
     assert J == pytest.approx(J_lqr, rel=1e-10)
     if method == "gauss-newton":
         assert it <= 2  # a quadratic problem: one Newton step
@@ -256,3 +258,86 @@ def test_non_finite_problem_reports_failure():
     U, status, it, J, gnorm = S.solve_ocp(pr["plant"], 2, *args[1:], pr["lo"], pr["hi"], 10,
                                           1e-6, 1e-9, 1e-9)
     assert S.STATUS_NAMES[status] == "failed"
+
+
+def _ill_conditioned_lqr():
+    rng = np.random.default_rng(11)
+    nx, nu = 3, 2
+    Ac, Bc, T, N = lqr_problem(rng, nx, nu)
+    q = rng.uniform(1, 5, size=nx)
+    r = rng.uniform(0.5, 2, size=nu) * 1e-3
+    qN = rng.uniform(1, 5, size=nx)
+    x0 = rng.normal(size=nx)
+    Ad, Bd = np.eye(nx) + T * Ac, T * Bc
+    U_lqr, J_lqr = riccati_solution(Ad, Bd, np.diag(q), np.diag(r), np.diag(qN), x0, N)
+    z = np.zeros
+    args = (x0, z((N, nu)), z((N, nu)), np.concatenate([Ac.ravel(), Bc.ravel()]),
+            LinearFrictionParams.zero(nu).as_array(), T, z((N + 1, nx)), z((N + 1, nx)),
+            z((N, nu)), q, z(nx), r, qN, z(nx), z(2), np.full(nu, -1e6), np.full(nu, 1e6))
+    return args, J_lqr
+
+
+@pytest.mark.parametrize("method", ["gradient", "cg", "gauss-newton"])
+def test_default_stopping_rules_never_call_a_stall_converged(method):
+    """With the default tolerances (tol_grad 1e-4, tol_cost 1e-9) a solve that says
+    "converged" is at the optimum; first-order methods that stop early say "stalled" or
+    "max-iterations"."""
+    args, J_lqr = _ill_conditioned_lqr()
+    U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, S.METHODS[method], *args, 300,
+                                          1e-4, 1e-9, 1e-9)
+    name = S.STATUS_NAMES[status]
+    if method == "gauss-newton":
+        assert name == "converged"
+        assert J == pytest.approx(J_lqr, rel=1e-9)
+    if name == "converged":
+        assert gnorm <= 1e-4 or method == "gauss-newton"
+    else:
+        assert name in ("stalled", "max-iterations")
+        assert gnorm > 1e-4
+
+
+@pytest.mark.parametrize("method", ["gradient", "cg"])
+def test_first_order_methods_reach_the_box_optimum(method):
+    rng = np.random.default_rng(2)
+    nx, nu = 3, 2
+    Ac, Bc, T, N = lqr_problem(rng, nx, nu)
+    q, r, qN = np.ones(nx) * 10, np.ones(nu) * 0.1, np.ones(nx) * 10
+    x0 = np.array([2.0, -1.0, 1.5])
+    p = np.concatenate([Ac.ravel(), Bc.ravel()])
+    lo, hi = np.array([-0.5, -0.3]), np.array([0.4, 0.3])
+    z = np.zeros
+    common = (p, LinearFrictionParams.zero(nu).as_array(), T, z((N + 1, nx)), z((N + 1, nx)),
+              z((N, nu)), q, z(nx), r, qN, z(nx), z(2))
+    U_gn, _, _, J_gn, _ = S.solve_ocp(S.PLANT_LINEAR, 2, x0, z((N, nu)), z((N, nu)), *common,
+                                      lo, hi, 50, 1e-12, 0.0, 1e-12)
+    U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, S.METHODS[method], x0, z((N, nu)),
+                                          z((N, nu)), *common, lo, hi, 20000, 1e-8, 0.0,
+                                          1e-12)
+    assert S.STATUS_NAMES[status] == "converged", (it, gnorm)
+    assert J == pytest.approx(J_gn, rel=1e-9)
+    np.testing.assert_allclose(U, U_gn, atol=1e-6)
+
+
+def test_robot_friction_value_and_derivative_agree_near_zero():
+    """The realised-speed map and its derivative describe the same function, also where
+    friction stops the drive (the solver's value and Jacobian paths must agree)."""
+    from nmpc_gym.models.mobile_robot import (
+        robot_realised_speed,
+        robot_realised_speed_and_derivative,
+    )
+
+    for eps in (0.0, 0.005, 0.08):
+        fp = default_drive_friction(eps).as_array()
+        for w in np.concatenate([np.linspace(-0.1, 0.1, 201), [-1e-4, 1e-4, 0.5, -0.7]]):
+            for j in range(2):
+                v, dv = robot_realised_speed_and_derivative(w, fp, j)
+                assert v == robot_realised_speed(w, fp, j)
+                assert abs(v) <= abs(w) and v * w >= 0  # never adds or reverses speed
+                h = 1e-7
+                if abs(abs(w) - 0.0) > 1e-6:
+                    fd = (robot_realised_speed(w + h, fp, j) - robot_realised_speed(w - h, fp, j))
+                    if abs(fd / (2 * h) - dv) > 1e-4:
+                        # only at the kink where friction starts to stop the drive
+                        vp = robot_realised_speed(w + 1e-3, fp, j)
+                        vm = robot_realised_speed(w - 1e-3, fp, j)
+                        assert vp == 0.0 or vm == 0.0, (eps, w, j, fd / (2 * h), dv)

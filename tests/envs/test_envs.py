@@ -312,3 +312,27 @@ def test_robot_lost_termination():
     assert np.hypot(*info["tracking_error"]) > env.unwrapped.max_position_error
     with pytest.raises(ResetNeeded):
         env.unwrapped.step(np.zeros(2))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_disturbance_option_needs_a_disturbed_env(env_id):
+    env = gym.make(env_id, disturbance=False)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="disturbance=True"):
+        env.reset(seed=0, options={"disturbance": {"offset": [0.1, 0.1]}})
+    quiet = gym.make(env_id, disturbance_scale=0.0)
+    _, info = quiet.reset(seed=0, options={"disturbance": {"offset": [1e-3, -1e-3]}})
+    np.testing.assert_array_equal(info["disturbance"], [1e-3, -1e-3])
+    _, _, _, _, info = quiet.step(np.zeros(2, dtype=np.float32))
+    np.testing.assert_allclose(info["disturbance"], [1e-3, -1e-3])
+
+
+def test_failed_reset_leaves_no_episode_to_step():
+    env = gym.make("nmpc_gym/Crane-v0").unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError):
+        env.reset(seed=1, options={"start": (0.5, 0.5), "goal": (0.15, -0.3)})
+    with pytest.raises(ResetNeeded):
+        env.step(np.zeros(2, dtype=np.float32))
+    env.reset(seed=1)
+    env.step(np.zeros(2, dtype=np.float32))

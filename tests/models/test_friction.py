@@ -62,13 +62,27 @@ def test_derivative_matches_finite_differences(eps, delta):
         np.testing.assert_allclose(dh, fd, rtol=1e-5, atol=1e-6)
 
 
-def test_friction_opposes_motion():
-    fp = params(eps=0.01).as_array()
-    for v1 in np.linspace(-2, 2, 81):
+@pytest.mark.parametrize("eps", [0.0, 0.01])
+def test_friction_opposes_motion(eps):
+    """Asymmetric levels (F_c+ != F_c-): the smooth form still vanishes at rest and has the
+    sign of the velocity everywhere, also within the smoothing band."""
+    fp = params(eps=eps).as_array()
+    speeds = np.concatenate([np.linspace(-2, 2, 81), np.geomspace(1e-7, 0.05, 30)])
+    for v1 in np.concatenate([speeds, -speeds]):
         if v1 == 0:
             continue
         h = friction_torque(np.array([v1, v1]), fp)
-        assert np.all(np.sign(h) == np.sign(v1))
+        assert np.all(np.sign(h) == np.sign(v1)), (v1, h)
+    if eps > 0:
+        np.testing.assert_array_equal(friction_torque(np.zeros(2), fp), np.zeros(2))
+
+
+def test_smooth_form_approaches_eq17_away_from_zero():
+    p_exact, p_smooth = params(eps=0.0), params(eps=0.01)
+    for v1 in (-1.0, -0.2, 0.15, 0.8):
+        v = np.array([v1, -v1])
+        np.testing.assert_allclose(friction_torque(v, p_smooth.as_array()),
+                                   friction_torque(v, p_exact.as_array()), rtol=1e-8)
 
 
 def test_zero_and_scaled():
