@@ -1,0 +1,307 @@
+"""Figures and documents of the leaderboard: markdown, self-contained HTML and JSON.
+
+:func:`write_reports` takes the leaderboard dict built by :mod:`evaluate.leaderboard`
+(its schema is documented there) and writes ``leaderboard.md``, ``leaderboard.html``
+(every figure embedded as a base64 PNG, so the file opens anywhere on its own) and
+``leaderboard.json``. The figure functions draw with matplotlib's object API (no pyplot);
+the paper-style episode figures come from :mod:`evaluate.plots`.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from evaluate.metrics import SOLVE_TIME_BINS
+
+__all__ = [
+    "figure_png",
+    "plot_learning_curves",
+    "plot_scenario_gap",
+    "plot_solver_times",
+    "render_html",
+    "render_markdown",
+    "write_reports",
+]
+
+ALGO_COLORS = {"ppo": "C0", "sac": "C1", "td3": "C2"}
+
+
+def figure_png(fig: Figure, dpi: int = 100) -> bytes:
+    """``fig`` as PNG bytes."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+# ---------------------------------------------------------------------------- figures
+def plot_learning_curves(curves: Mapping[str, Mapping[str, Mapping[str, Sequence[float]]]]
+                         ) -> Figure:
+    """Evaluation return over training steps: ``curves[env_id][algo]`` has
+    ``timesteps``, ``mean`` and ``std`` (over the evaluation episodes)."""
+    envs = list(curves)
+    fig = Figure(figsize=(4.2 * max(len(envs), 1), 3.4), layout="constrained")
+    axes = fig.subplots(1, max(len(envs), 1), squeeze=False)[0]
+    for ax, env_id in zip(axes, envs):
+        for algo, c in curves[env_id].items():
+            t = np.asarray(c["timesteps"], dtype=float)
+            m = np.asarray(c["mean"], dtype=float)
+            s = np.asarray(c["std"], dtype=float)
+            color = ALGO_COLORS.get(algo, None)
+            ax.plot(t, m, marker="o", ms=3, color=color, label=algo.upper())
+            ax.fill_between(t, m - s, m + s, color=color, alpha=0.2)
+        ax.set_title(env_id.split("/")[-1])
+        ax.set_xlabel("training env steps")
+        ax.set_ylabel("evaluation return")
+        ax.set_xscale("log")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    fig.suptitle("RL learning curves (deterministic evaluation episodes during training)")
+    return fig
+
+
+def plot_solver_times(histograms: Mapping[str, Mapping[str, Sequence[int]]],
+                      deadlines: Mapping[str, float]) -> Figure:
+    """Histograms of NMPC solve times per env (``histograms[env_id][agent]`` over
+    :data:`SOLVE_TIME_BINS`), with the sample time as the deadline."""
+    envs = list(histograms)
+    fig = Figure(figsize=(4.2 * max(len(envs), 1), 3.2), layout="constrained")
+    axes = fig.subplots(1, max(len(envs), 1), squeeze=False)[0]
+    edges = SOLVE_TIME_BINS
+    for ax, env_id in zip(axes, envs):
+        for i, (agent, hist) in enumerate(histograms[env_id].items()):
+            h = np.asarray(hist, dtype=float)
+            ax.stairs(h / max(h.sum(), 1.0), edges, label=agent, color=f"C{i}", lw=1.5)
+        ax.axvline(deadlines[env_id], color="k", ls="--", lw=1.0,
+                   label=f"sample time {1e3 * deadlines[env_id]:g} ms")
+        ax.set_xscale("log")
+        ax.set_xlim(1e-5, 1.0)
+        ax.set_xlabel("solve time per step [s]")
+        ax.set_ylabel("fraction of steps")
+        ax.set_title(env_id.split("/")[-1])
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    fig.suptitle("NMPC solve times (all evaluated steps, every scenario)")
+    return fig
+
+
+def plot_scenario_gap(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
+                      scenarios: Sequence[str], agents: Sequence[str]) -> Figure:
+    """Tracking-RMSE IQM (with its 95 % CI) per agent and scenario, one panel per env."""
+    fig = Figure(figsize=(4.6 * max(len(env_ids), 1), 3.8), layout="constrained")
+    axes = fig.subplots(1, max(len(env_ids), 1), squeeze=False)[0]
+    by = {(e["env"], e["scenario"], e["agent"]): e for e in entries}
+    width = 0.8 / max(len(agents), 1)
+    for ax, env_id in zip(axes, env_ids):
+        x = np.arange(len(scenarios))
+        for i, agent in enumerate(agents):
+            vals, lo, hi = [], [], []
+            for s in scenarios:
+                e = by.get((env_id, s, agent))
+                v = np.nan if e is None or e["tracking_rmse"] is None else e["tracking_rmse"]
+                ci = (v, v) if e is None else e["tracking_rmse_ci"]
+                vals.append(v)
+                lo.append(v - ci[0] if ci[0] is not None else 0.0)
+                hi.append(ci[1] - v if ci[1] is not None else 0.0)
+            if np.all(np.isnan(vals)):
+                continue
+            ax.bar(x + (i - (len(agents) - 1) / 2) * width, vals, width, yerr=[lo, hi],
+                   label=agent, color=f"C{i}", capsize=2)
+        ax.set_xticks(x, scenarios, rotation=30, ha="right", fontsize="small")
+        ax.set_yscale("log")
+        unit = next((e["error_unit"] for e in entries if e["env"] == env_id), "")
+        ax.set_ylabel(f"tracking RMSE IQM [{unit}]")
+        ax.set_title(env_id.split("/")[-1])
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0].legend(fontsize="x-small", ncol=2)
+    fig.suptitle("Tracking error per scenario (IQM over episodes, 95 % bootstrap CI)")
+    return fig
+
+
+# ---------------------------------------------------------------------------- tables
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        if not np.isfinite(v):
+            return "n/a"
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _ci(v: Any, ci: Sequence[Any] | None, digits: int = 3) -> str:
+    if ci is None:
+        return _fmt(v, digits)
+    return f"{_fmt(v, digits)} [{_fmt(ci[0], digits)}, {_fmt(ci[1], digits)}]"
+
+
+TABLE_HEADER = ("rank", "agent", "tracking RMSE IQM [95% CI]", "tracking RMSE mean [95% CI]",
+                "return mean [95% CI]", "completed", "terminations", "input sat. [steps]",
+                "state limit [steps]", "solve p50 / p99 / max [ms]", "deadline misses")
+
+
+def table_rows(entries: Sequence[Mapping[str, Any]]) -> list[list[str]]:
+    """The ranked rows of one env and scenario (``entries`` already ranked)."""
+    rows = []
+    for e in entries:
+        s = e.get("solver")
+        solver = "-" if not s else (f"{1e3 * s['p50_mean']:.3g} / {1e3 * s['p99_max']:.3g} / "
+                                    f"{1e3 * s['max']:.3g}")
+        misses = "-" if not s else f"{s['deadline_misses']}/{s['steps']}"
+        reasons = ", ".join(f"{k}: {v}" for k, v in e["termination_reasons"].items())
+        rows.append([
+            str(e["rank"]), e["label"],
+            _ci(e["tracking_rmse"], e["tracking_rmse_ci"]),
+            _ci(e["tracking_rmse_mean"], e["tracking_rmse_mean_ci"]),
+            _ci(e["return_mean"], e["return_mean_ci"], 4),
+            f"{e['episodes'] - e['terminations']}/{e['episodes']}",
+            reasons or "0",
+            _fmt(e["input_saturation_steps_mean"]),
+            _fmt(e["state_steps_mean"]),
+            solver, misses,
+        ])
+    return rows
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    esc = lambda c: str(c).replace("|", "\\|")  # noqa: E731
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(esc(c) for c in r) + " |" for r in rows]
+    return out
+
+
+def _grouped(board: Mapping[str, Any]) -> list[tuple[str, str, list[Mapping[str, Any]]]]:
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for e in board["entries"]:
+        groups.setdefault((e["env"], e["scenario"]), []).append(e)
+    order = [(env, s) for env in board["envs"] for s in board["scenarios"]]
+    return [(env, s, sorted(groups[(env, s)], key=lambda e: e["rank"]))
+            for env, s in order if (env, s) in groups]
+
+
+def gap_rows(board: Mapping[str, Any]) -> list[list[str]]:
+    """Per env and scenario: NMPC's and the best RL agent's tracking RMSE and their ratio."""
+    rows = []
+    for env, scenario, entries in _grouped(board):
+        nmpc = next((e for e in entries if e["agent"] == "nmpc"), None)
+        rl = [e for e in entries if e["kind"] == "rl"]
+        if nmpc is None or not rl:
+            continue
+        best = min(rl, key=lambda e: e["rank"])
+        ratio = (best["tracking_rmse"] / nmpc["tracking_rmse"]
+                 if nmpc["tracking_rmse"] else float("nan"))
+        rows.append([env.split("/")[-1], scenario, _ci(nmpc["tracking_rmse"],
+                     nmpc["tracking_rmse_ci"]), best["label"],
+                     _ci(best["tracking_rmse"], best["tracking_rmse_ci"]),
+                     f"{best['episodes'] - best['terminations']}/{best['episodes']}",
+                     f"{ratio:.3g}x"])
+    return rows
+
+
+GAP_HEADER = ("env", "scenario", "NMPC+EKF RMSE IQM", "best RL agent", "its RMSE IQM",
+              "its completed", "RL / NMPC")
+
+
+def render_markdown(board: Mapping[str, Any]) -> str:
+    """The leaderboard as markdown (figures referenced from ``figures/``)."""
+    m = board["meta"]
+    lines = [
+        "# nmpc_gym leaderboard: NMPC + EKF, classical baselines and RL agents",
+        "",
+        f"nmpc_gym {m['versions']['nmpc_gym']} · {m['date']} · {m['machine']}",
+        "",
+        f"Command: `{m['command']}` ({m['wall_time_s']:.0f} s; {m['episodes_reused']} of "
+        f"{m['episodes_total']} episodes reused from the results file)"
+        + (" — **quick run** (few, short episodes)" if m["quick"] else ""),
+        "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in m["versions"].items()),
+        "",
+        board["method"],
+        "",
+        "## NMPC + EKF vs the best RL agent",
+        "",
+        *_md_table(GAP_HEADER, gap_rows(board)),
+        "",
+    ]
+    for env, scenario, entries in _grouped(board):
+        unit = entries[0]["error_unit"]
+        sc = board["scenario_descriptions"][scenario]
+        lines += [f"## {env} — {scenario} (errors in {unit})", "", f"Scenario: {sc}.", "",
+                  *_md_table(TABLE_HEADER, table_rows(entries)), ""]
+    lines += ["## Figures", ""]
+    for fig in board["figures"]:
+        lines += [f"### {fig['title']}", "", f"![{fig['title']}]({fig['path']})", ""]
+    lines += ["## Agents", "", *_md_table(("agent", "env", "details"), [
+        [a["agent"], a["env"].split("/")[-1], a["details"]] for a in board["agents"]]), ""]
+    return "\n".join(lines)
+
+
+def render_html(board: Mapping[str, Any], images: Mapping[str, bytes]) -> str:
+    """The leaderboard as one self-contained HTML page; ``images`` maps each figure's
+    ``path`` to its PNG bytes (embedded as base64 data URIs)."""
+    m = board["meta"]
+    e = html.escape
+
+    def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+        head = "".join(f"<th>{e(h)}</th>" for h in header)
+        body = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in rows)
+        return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<title>nmpc_gym leaderboard</title><style>",
+        "body{font-family:sans-serif;max-width:1400px;margin:1em auto;padding:0 1em}"
+        "table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:13px}"
+        "td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}"
+        "td:nth-child(2),th:nth-child(2){text-align:left}"
+        "img{max-width:100%;border:1px solid #eee}code{background:#f4f4f4}",
+        "</style></head><body>",
+        "<h1>nmpc_gym leaderboard: NMPC + EKF, classical baselines and RL agents</h1>",
+        f"<p>nmpc_gym {e(m['versions']['nmpc_gym'])} · {e(m['date'])} · {e(m['machine'])}</p>",
+        f"<p>Command: <code>{e(m['command'])}</code> ({m['wall_time_s']:.0f} s; "
+        f"{m['episodes_reused']} of {m['episodes_total']} episodes reused from the results "
+        "file)"
+        + (" — <b>quick run</b>" if m["quick"] else "") + "</p>",
+        "<p>Versions: " + e(", ".join(f"{k} {v}" for k, v in m["versions"].items())) + "</p>",
+        f"<p>{e(board['method'])}</p>",
+        "<h2>NMPC + EKF vs the best RL agent</h2>", table(GAP_HEADER, gap_rows(board)),
+    ]
+    for env, scenario, entries in _grouped(board):
+        parts += [f"<h2>{e(env)} — {e(scenario)} (errors in {e(entries[0]['error_unit'])})</h2>",
+                  f"<p>Scenario: {e(board['scenario_descriptions'][scenario])}.</p>",
+                  table(TABLE_HEADER, table_rows(entries))]
+    parts.append("<h2>Figures</h2>")
+    for fig in board["figures"]:
+        data = base64.b64encode(images[fig["path"]]).decode("ascii")
+        parts += [f"<h3>{e(fig['title'])}</h3>",
+                  f"<img class='figure' alt='{e(fig['title'])}' "
+                  f"src='data:image/png;base64,{data}'>"]
+    parts += ["<h2>Agents</h2>", table(("agent", "env", "details"), [
+        [a["agent"], a["env"].split("/")[-1], a["details"]] for a in board["agents"]])]
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_reports(board: Mapping[str, Any], images: Mapping[str, bytes], out: Path
+                  ) -> dict[str, Path]:
+    """Write the figures (under ``out``, at each figure's ``path``), ``leaderboard.md``,
+    ``leaderboard.html`` and ``leaderboard.json``; returns the paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    for rel, png in images.items():
+        p = out / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(png)
+    paths = {"md": out / "leaderboard.md", "html": out / "leaderboard.html",
+             "json": out / "leaderboard.json"}
+    paths["md"].write_text(render_markdown(board), encoding="utf-8")
+    paths["html"].write_text(render_html(board, images), encoding="utf-8")
+    paths["json"].write_text(json.dumps(board, indent=1) + "\n", encoding="utf-8")
+    return paths

@@ -1,0 +1,132 @@
+"""The leaderboard ``python -m evaluate.leaderboard --quick``: files, schema, HTML rendering."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import contextlib
+import html
+import io
+import json
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from evaluate.leaderboard import main
+from tests.train.test_rl import tiny_hyperparams
+from train.rl import main as train_main
+
+CHROMIUM = Path("/usr/bin/chromium")
+ENTRY_KEYS = {"env", "scenario", "agent", "label", "kind", "rank", "episodes", "tracking_rmse",
+              "tracking_rmse_ci", "return_mean", "return_mean_ci", "terminations", "solver"}
+
+
+@pytest.fixture(scope="module")
+def quick_board(tmp_path_factory):
+    """One quick leaderboard over NMPC, the baseline and zero on every env, and a tiny
+    PPO agent trained on the arm: (output dir, board, agent folder)."""
+    tmp = tmp_path_factory.mktemp("leaderboard")
+    out = tmp / "reports"
+    agent = tmp / "ppo"
+    train_main(["--algo", "ppo", "--env", "arm", "--out", str(agent), "--log-dir",
+                str(tmp / "logs"), "--hyperparams", str(tiny_hyperparams(tmp, "ppo")),
+                "--eval-episodes", "1", "--no-progress-bar"])
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        board = main(["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
+                      "--policy", "nmpc", "--policy", "baseline", "--policy", "zero",
+                      "--out", str(out), "--no-progress"])
+    return out, board, agent
+
+
+def test_writes_markdown_html_json_and_figures(quick_board):
+    out, board, _ = quick_board
+    for name in ("leaderboard.md", "leaderboard.html", "leaderboard.json", "leaderboard.jsonl"):
+        assert (out / name).stat().st_size > 0, name
+    for fig in board["figures"]:
+        assert (out / fig["path"]).stat().st_size > 1000, fig
+    names = {Path(f["path"]).stem for f in board["figures"]}
+    assert {"scenario_gap", "solver_times", "arm_nmpc", "crane_nmpc",
+            "mobilerobot_nmpc"} <= names
+
+
+def test_json_schema(quick_board):
+    out, board, _ = quick_board
+    on_disk = json.loads((out / "leaderboard.json").read_text())
+    assert on_disk == board
+    assert on_disk["schema_version"] == 1
+    assert {"command", "date", "machine", "versions", "wall_time_s"} <= set(on_disk["meta"])
+    entries = on_disk["entries"]
+    assert len(entries) == 3 * 3  # envs x policies, one scenario
+    for e in entries:
+        assert ENTRY_KEYS <= set(e), ENTRY_KEYS - set(e)
+        lo, hi = e["tracking_rmse_ci"]
+        assert lo <= e["tracking_rmse"] <= hi
+    for env in on_disk["envs"]:
+        ranked = sorted((e for e in entries if e["env"] == env), key=lambda e: e["rank"])
+        assert ranked[0]["agent"] == "nmpc"  # NMPC + EKF tracks best in every env
+        assert ranked[0]["solver"]["steps"] > 0
+
+
+def test_markdown_has_the_ranked_tables(quick_board):
+    out, _, _ = quick_board
+    md = (out / "leaderboard.md").read_text()
+    assert "## nmpc_gym/Arm-v0 — default" in md
+    assert "| 1 | NMPC+EKF (Gauss-Newton) |" in md
+    assert "python -m evaluate.leaderboard --quick" in md
+
+
+def test_html_is_self_contained(quick_board):
+    out, board, _ = quick_board
+    page = (out / "leaderboard.html").read_text()
+    assert page.count("src='data:image/png;base64,") == len(board["figures"])
+    assert not re.search(r"src=['\"](?!data:)", page)
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(),
+                    reason="headless Chromium not installed (/usr/bin/chromium missing; "
+                           "apt-get install -y chromium)")
+def test_html_renders_its_images_in_headless_chromium(quick_board, tmp_path):
+    out, board, _ = quick_board
+    probe = tmp_path / "probe.html"
+    script = ("<script>window.addEventListener('load', () => document.body.setAttribute("
+              "'data-rendered', JSON.stringify([...document.images].map("
+              "i => [i.complete, i.naturalWidth, i.naturalHeight]))));</script></body>")
+    probe.write_text((out / "leaderboard.html").read_text().replace("</body>", script))
+    result = subprocess.run(
+        [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
+         "--disable-dev-shm-usage", "--virtual-time-budget=5000", "--dump-dom",
+         probe.as_uri()],
+        capture_output=True, text=True, timeout=120, check=True)
+    match = re.search(r'data-rendered="([^"]*)"', result.stdout)
+    assert match, result.stdout[-2000:]
+    images = json.loads(html.unescape(match.group(1)))
+    assert len(images) == len(board["figures"])
+    for complete, width, height in images:
+        assert complete and width > 300 and height > 200
+
+
+def test_user_trained_agent_and_resume(quick_board, tmp_path):
+    """A user-trained model runs through the leaderboard on its env; a rerun resumes from
+    the results file (no new lines); on another env it is refused."""
+    _, _, agent = quick_board
+    out = tmp_path / "r"
+    argv = ["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
+            "--policy", f"ppo:{agent}", "--policy", "zero", "--out", str(out),
+            "--no-progress"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        board = main([*argv, "--env", "arm"])
+    assert {(e["env"], e["agent"]) for e in board["entries"]} == {
+        ("nmpc_gym/Arm-v0", f"ppo:{agent}"), ("nmpc_gym/Arm-v0", "zero")}
+    assert "learning_curves" in {Path(f["path"]).stem for f in board["figures"]}
+    lines = (out / "leaderboard.jsonl").read_text().splitlines()
+    with contextlib.redirect_stdout(io.StringIO()):
+        main([*argv, "--env", "arm"])
+    assert (out / "leaderboard.jsonl").read_text().splitlines() == lines
+    with pytest.raises(SystemExit, match="trained on nmpc_gym/Arm-v0, not nmpc_gym/Crane-v0"):
+        with contextlib.redirect_stdout(io.StringIO()):
+            main([*argv, "--env", "crane"])
