@@ -419,8 +419,9 @@ class LocalBackend:
 
 
 class RayBackend:
-    """Ray tasks, one per episode (``ray.init()`` on the local machine unless
-    ``address`` is given). Needs the ``ray`` package."""
+    """Ray tasks, one per episode. Connects to the cluster at ``address`` (or the
+    ``RAY_ADDRESS`` environment variable); otherwise starts a local Ray bound to
+    127.0.0.1. Needs the ``ray`` package (``pip install -e .[ray]``)."""
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
         try:
@@ -431,8 +432,12 @@ class RayBackend:
             ) from None
         self.ray = ray
         if not ray.is_initialized():
-            ray.init(address=address, num_cpus=num_cpus, include_dashboard=False,
-                     ignore_reinit_error=True)
+            address = address or os.environ.get("RAY_ADDRESS") or None
+            if address is None:  # a private local instance on the loopback interface
+                ray.init(num_cpus=num_cpus, include_dashboard=False, ignore_reinit_error=True,
+                         _node_ip_address="127.0.0.1")
+            else:
+                ray.init(address=address, include_dashboard=False, ignore_reinit_error=True)
 
     def run(self, fn: Callable[[EpisodeTask], dict[str, Any]],
             tasks: Sequence[EpisodeTask]) -> Iterator[dict[str, Any]]:
