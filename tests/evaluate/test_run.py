@@ -43,6 +43,25 @@ def by_key(records):
     return {record_key(r): seed_part(r) for r in records}
 
 
+def assert_same_metrics(a, b, rtol=1e-9):
+    """Equal records, numbers equal to ``rtol``. Across processes (pool, Ray) the same
+    seeded episode can differ in the last bits: small BLAS calls and vectorised sums
+    round differently with the memory alignment of their operands."""
+    assert type(a) is type(b) or {type(a), type(b)} <= {int, float}, (a, b)
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert_same_metrics(a[k], b[k], rtol)
+    elif isinstance(a, list):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert_same_metrics(x, y, rtol)
+    elif isinstance(a, float) or isinstance(b, float):
+        assert a == pytest.approx(b, rel=rtol, abs=1e-12), (a, b)
+    else:
+        assert a == b
+
+
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory):
     """All tasks in one uninterrupted serial run."""
@@ -93,7 +112,8 @@ def test_process_pool_gives_the_same_metrics(reference_run, tmp_path):
     records = run_tasks(tasks()[:6], tmp_path / "pool.jsonl", backend=LocalBackend(2),
                         progress=False)
     ref = by_key(reference)
-    assert {k: v for k, v in by_key(records).items()} == {k: ref[k] for k in by_key(records)}
+    got = by_key(records)
+    assert_same_metrics(got, {k: ref[k] for k in got})
 
 
 def test_ray_backend_matches_if_ray_is_installed(reference_run, tmp_path):
@@ -104,7 +124,8 @@ def test_ray_backend_matches_if_ray_is_installed(reference_run, tmp_path):
     records = run_tasks(tasks()[:4], tmp_path / "ray.jsonl", backend=RayBackend(num_cpus=2),
                         progress=False)
     ref = by_key(reference)
-    assert by_key(records) == {k: ref[k] for k in by_key(records)}
+    got = by_key(records)
+    assert_same_metrics(got, {k: ref[k] for k in got})
 
 
 def test_corrupted_line_is_reported_and_skipped(reference_run, tmp_path):
