@@ -91,7 +91,9 @@ class EnvLayout:
         return y, preview
 
 
-def _batch(observation, obs_dim: int) -> tuple[np.ndarray, bool]:
+def parse_batch(observation, episode_start, obs_dim: int) -> tuple[np.ndarray, bool, np.ndarray]:
+    """``(observations (n, obs_dim) float64, single, episode starts (n,) bool)`` of a
+    ``predict()`` call, validated; no ``episode_start`` means no env starts an episode."""
     obs = np.asarray(observation, dtype=np.float64)
     single = obs.ndim == 1
     if single:
@@ -100,7 +102,13 @@ def _batch(observation, obs_dim: int) -> tuple[np.ndarray, bool]:
         raise ValueError(
             f"observation must have shape ({obs_dim},) or (n_envs, {obs_dim}), got {obs.shape}"
         )
-    return obs, single
+    n = obs.shape[0]
+    if episode_start is None:
+        return obs, single, np.zeros(n, dtype=bool)
+    starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+    if starts.shape[0] != n:
+        raise ValueError(f"episode_start has {starts.shape[0]} entries for {n} envs")
+    return obs, single, starts
 
 
 class _BaselinePolicy:
@@ -134,14 +142,10 @@ class _BaselinePolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """SB3-style ``predict``: returns (actions in [-1, 1], state) for the batch."""
-        obs, single = _batch(observation, self.layout.obs_dim)
+        obs, single, starts = parse_batch(observation, episode_start, self.layout.obs_dim)
         n = obs.shape[0]
-        if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if starts.shape[0] != n:
-                raise ValueError(f"episode_start has {starts.shape[0]} entries for {n} envs")
-            for i in np.flatnonzero(starts):
-                self._memory.pop(int(i), None)
+        for i in np.flatnonzero(starts):
+            self._memory.pop(int(i), None)
         y, preview = self.layout.split(obs)
         actions = np.empty((n, self.layout.u_low.shape[0]), dtype=np.float32)
         for i in range(n):

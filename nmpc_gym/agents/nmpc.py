@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nmpc_gym.agents.baselines import EnvLayout
+from nmpc_gym.agents.baselines import EnvLayout, parse_batch
 from nmpc_gym.agents.estimation import EstimatorSettings, make_estimator
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for
 from nmpc_gym.agents.solver import (
@@ -331,22 +331,8 @@ class NMPCPolicy:
         Pass ``episode_start`` (as ``evaluate_policy`` does) so that each env's EKF and
         warm start restart with its episodes; without it an env's memory is only
         initialised on its first call (call :meth:`reset` between episodes)."""
-        obs = np.asarray(observation, dtype=np.float64)
-        single = obs.ndim == 1
-        if single:
-            obs = obs[None, :]
-        if obs.ndim != 2 or obs.shape[1] != self.layout.obs_dim:
-            raise ValueError(
-                f"observation must have shape ({self.layout.obs_dim},) or "
-                f"(n_envs, {self.layout.obs_dim}), got {obs.shape}"
-            )
+        obs, single, starts = parse_batch(observation, episode_start, self.layout.obs_dim)
         n = obs.shape[0]
-        if episode_start is None:
-            starts = np.zeros(n, dtype=bool)
-        else:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if starts.shape[0] != n:
-                raise ValueError(f"episode_start has {starts.shape[0]} entries for {n} envs")
         y, preview = self.layout.split(obs)
         actions = np.empty((n, 2), dtype=np.float32)
         stats = []

@@ -205,9 +205,10 @@ def test_linear_quadratic_problem_reaches_the_lqr_solution(method):
         assert it <= 2  # a quadratic problem: one Newton step
 
 
-def test_active_bounds_give_the_projected_optimum():
-    """With tight bounds the solution satisfies the box KKT conditions and beats every
-    feasible perturbation."""
+def box_problem():
+    """A linear-quadratic problem whose optimum saturates several inputs:
+    ``(x0, N, nu, lo, hi, the solver arguments from p to pen, the generator after its
+    draws)``."""
     rng = np.random.default_rng(2)
     nx, nu = 3, 2
     Ac, Bc, T, N = lqr_problem(rng, nx, nu)
@@ -218,6 +219,14 @@ def test_active_bounds_give_the_projected_optimum():
     z = np.zeros
     common = (p, LinearFrictionParams.zero(nu).as_array(), T, z((N + 1, nx)), z((N + 1, nx)),
               z((N, nu)), q, z(nx), r, qN, z(nx), z(2))
+    return x0, N, nu, lo, hi, common, rng
+
+
+def test_active_bounds_give_the_projected_optimum():
+    """With tight bounds the solution satisfies the box KKT conditions and beats every
+    feasible perturbation."""
+    x0, N, nu, lo, hi, common, rng = box_problem()
+    z = np.zeros
     U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, 2, x0, z((N, nu)), z((N, nu)),
                                           *common, lo, hi, 50, 1e-10, 0.0, 1e-12)
     assert S.STATUS_NAMES[status] == "converged"
@@ -298,16 +307,8 @@ def test_default_stopping_rules_never_call_a_stall_converged(method):
 
 @pytest.mark.parametrize("method", ["gradient", "cg"])
 def test_first_order_methods_reach_the_box_optimum(method):
-    rng = np.random.default_rng(2)
-    nx, nu = 3, 2
-    Ac, Bc, T, N = lqr_problem(rng, nx, nu)
-    q, r, qN = np.ones(nx) * 10, np.ones(nu) * 0.1, np.ones(nx) * 10
-    x0 = np.array([2.0, -1.0, 1.5])
-    p = np.concatenate([Ac.ravel(), Bc.ravel()])
-    lo, hi = np.array([-0.5, -0.3]), np.array([0.4, 0.3])
+    x0, N, nu, lo, hi, common, rng = box_problem()
     z = np.zeros
-    common = (p, LinearFrictionParams.zero(nu).as_array(), T, z((N + 1, nx)), z((N + 1, nx)),
-              z((N, nu)), q, z(nx), r, qN, z(nx), z(2))
     U_gn, _, _, J_gn, _ = S.solve_ocp(S.PLANT_LINEAR, 2, x0, z((N, nu)), z((N, nu)), *common,
                                       lo, hi, 50, 1e-12, 0.0, 1e-12)
     U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, S.METHODS[method], x0, z((N, nu)),
