@@ -4,9 +4,10 @@ Gymnasium's ``Pendulum-v1`` in the same run; ratios >= 1 mean "at least as fast"
     python benchmarks/env_speed.py [--steps 20000] [--repeats 3]
 
 Actions are fixed up front, so no policy runs in the timed loop. Pendulum-v1 gets uniform
-random actions. Each nmpc_gym env gets two sequences: "tracking", the actions its classical
-baseline chose in a seeded episode (replayed with the same seed, the env tracks its
-reference to the time limit, as in evaluation and late training); and "random", uniform
+random actions. Each nmpc_gym env gets two sequences: "tracking", the actions the classical
+baseline of its plant (``nmpc_gym.agents.baselines.baseline_for``) chose in a seeded
+episode (replayed with the same seed, the env tracks its reference to the time limit, as in
+evaluation and late training; left out for a plant without a baseline); and "random", uniform
 random actions (episodes end early by termination, so the figure includes many resets, as
 in early training). Resets are included in the timing. The last line printed is one JSON
 object with all figures.
@@ -24,19 +25,17 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym.agents.baselines import ComputedTorquePD, FlatnessFeedforward, ReferenceFeedforward
-
-BASELINES = {
-    "nmpc_gym/Arm-v0": ComputedTorquePD,
-    "nmpc_gym/Crane-v0": FlatnessFeedforward,
-    "nmpc_gym/MobileRobot-v0": ReferenceFeedforward,
-}
+from nmpc_gym.agents.baselines import baseline_for
 
 
-def tracking_actions(env_id: str, seed: int) -> np.ndarray:
-    """The actions of the env's baseline over one seeded episode."""
+def tracking_actions(env_id: str, seed: int) -> np.ndarray | None:
+    """The actions of the plant's classical baseline over one seeded episode (``None``
+    for a plant without one)."""
     env = gym.make(env_id)
-    policy = BASELINES[env_id].for_env(env)
+    entry = baseline_for(env.unwrapped.plant)
+    if entry is None:
+        return None
+    policy = entry[1](env)
     obs, _ = env.reset(seed=seed)
     actions, start = [], True
     while True:
@@ -94,6 +93,8 @@ def main() -> None:
     for env_id in nmpc_gym.ENV_IDS:
         for name, actions in (("tracking", tracking_actions(env_id, 0)),
                               ("random", random_actions(env_id, args.steps))):
+            if actions is None:
+                continue
             best_env = 0.0
             for _ in range(args.repeats):
                 pend_runs.append(steps_per_second("Pendulum-v1", pend_actions, args.steps, 1))
@@ -103,7 +104,8 @@ def main() -> None:
     print(f"Pendulum-v1 (random actions): {pend:.0f} steps/s")
     print(f"{'env':26s} {'tracking':>10s} {'ratio':>7s} {'random':>10s} {'ratio':>7s}")
     for env_id in nmpc_gym.ENV_IDS:
-        print(f"{env_id:26s} {tracking[env_id]:10.0f} {tracking[env_id] / pend:7.2f} "
+        tr = tracking.get(env_id, float("nan"))
+        print(f"{env_id:26s} {tr:10.0f} {tr / pend:7.2f} "
               f"{rand[env_id]:10.0f} {rand[env_id] / pend:7.2f}")
     summary = {
         "benchmark": "env_speed",

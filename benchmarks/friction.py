@@ -4,11 +4,12 @@
 
 1. Closed loop (friction, disturbance and encoder noise on, the env's default friction):
    NMPC + EKF with the controller's friction model (a) the true friction parameters
-   (``friction="default"``: the plant's law with the controller's smoothed switch),
-   (b) the shipped neuro-fuzzy model (``friction="neuro-fuzzy"``), (c) the linear
-   least-squares fit of eq. (17)-(18) to the same identification data, (d) none
-   (``friction=None``). Metric: RMS joint tracking error after the first second, pooled
-   over joints, steps and seeds.
+   (``friction=DEFAULT``: the plant's law with the controller's smoothed switch,
+   ``get_plant("arm").controller_friction()``), (b) the shipped neuro-fuzzy model
+   (``friction=load_shipped_neuro_fuzzy_friction(eps)`` with the controller's smoothing
+   velocity ``eps``), (c) the linear least-squares fit of eq. (17)-(18) to the same
+   identification data, (d) none (``friction=None``). Metric: RMS joint tracking error
+   after the first second, pooled over joints, steps and seeds.
 2. Identification on held-out data: models identified from the experiment of
    ``nmpc_gym.identification`` (seed 0) are compared with the simulation's true friction
    on a second experiment (seed 1000) whose velocity levels lie between the training
@@ -34,11 +35,12 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym.agents.nmpc import _CONTROLLER_SMOOTHING, NMPCPolicy
+from nmpc_gym.agents.nmpc import NMPCPolicy
 from nmpc_gym.identification import DEFAULT_LEVELS, ExperimentSettings, run_experiment
 from nmpc_gym.models.arm import default_arm_friction
-from nmpc_gym.models.friction import friction_torque, load_shipped_neuro_fuzzy_friction
+from nmpc_gym.models.friction import load_shipped_neuro_fuzzy_friction
 from nmpc_gym.models.friction_fit import fit_linear_friction
+from nmpc_gym.models.spec import DEFAULT, get_plant
 
 
 def closed_loop_rms(friction, seeds, steps: int) -> float:
@@ -63,14 +65,14 @@ def closed_loop_rms(friction, seeds, steps: int) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
-def _evaluate(fp: np.ndarray, data) -> list[float]:
-    """Per joint: RMSE of the kernel model against the truth, relative to the peak."""
+def _evaluate(model, data) -> list[float]:
+    """Per joint: RMSE of the friction model against the truth, relative to the peak."""
     out = []
     for j in range(2):
         tv, tf = data.joint_data(j, truth=True)
         V = np.zeros((tv.size, 2))
         V[:, j] = tv
-        h = np.array([friction_torque(v, fp)[j] for v in V])
+        h = np.array([model.torque(v)[j] for v in V])
         out.append(float(np.sqrt(np.mean((h - tf) ** 2)) / np.max(np.abs(tf))))
     return out
 
@@ -92,8 +94,8 @@ def identification(stribeck_exponent: float, nf_exported=None) -> dict:
     fit = fit_linear_friction(*tr.per_joint())
     return {
         "stribeck_exponent": stribeck_exponent,
-        "nf": _evaluate(nf_exported.as_array(), test_data),
-        "linear": _evaluate(fit.params.as_array(), test_data),
+        "nf": _evaluate(nf_exported, test_data),
+        "linear": _evaluate(fit.params, test_data),
         "linear_fit": fit,
     }
 
@@ -108,15 +110,17 @@ def main() -> None:
     ident_17 = identification(2.0, load_shipped_neuro_fuzzy_friction())
     ident_other = identification(1.0)
     linear = dataclasses.replace(
-        ident_17["linear_fit"].params, smoothing_velocity=_CONTROLLER_SMOOTHING["arm"]
+        ident_17["linear_fit"].params,
+        smoothing_velocity=get_plant("arm").controller_friction().smoothing_velocity,
     )
     variants = {
-        "(a) true params": "default",
-        "(b) neuro-fuzzy": "neuro-fuzzy",
+        "(a) true params": DEFAULT,
+        "(b) neuro-fuzzy": load_shipped_neuro_fuzzy_friction(
+            get_plant("arm").controller_friction().smoothing_velocity),
         "(c) linear LS fit": linear,
         "(d) no friction model": None,
     }
-    closed_loop_rms("default", args.seeds[:1], 60)  # compile outside the comparison
+    closed_loop_rms(DEFAULT, args.seeds[:1], 60)  # compile outside the comparison
     rms = {name: closed_loop_rms(fr, args.seeds, args.steps) for name, fr in variants.items()}
 
     a, b, d = rms["(a) true params"], rms["(b) neuro-fuzzy"], rms["(d) no friction model"]

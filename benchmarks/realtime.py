@@ -1,19 +1,21 @@
 """Deadline misses and latency of the real-time runner per env and sample rate.
 
     python benchmarks/realtime.py [--duration 3] [--rates 1 2 4] [--policy nmpc]
-                                  [--env ENV_ID ...] [--logs DIR]
+                                  [--env ENV ...] [--import MODULE ...] [--logs DIR]
 
-For each env and each rate scale, one run of ``--duration`` wall seconds of
-``python -m nmpc_gym.realtime`` (plant, controller and logger as three processes, ipc
-transport, NMPC + EKF by default): rate 1 is the paper's sample time (arm 25 ms, crane
-2 ms, robot 20 ms), rate 2 and 4 run the samples 2x and 4x faster (the simulation still
-advances by the env's dt). Per run the table gives the wall time per sample, the samples,
-the deadline misses (command not at the plant when it takes the next step) split into
-late commands and unanswered measurements, the latency from the plant's measurement to
-the command's receipt at the plant (p50 / p99 / max), the NMPC solve time (p50 / p99),
-the plant's own overruns (woken more than one sample late), the safe-action samples and
-the env terminations. The figures depend on the machine and its load; the header line
-says how many CPUs it has. Logs go to a temporary directory unless ``--logs`` is given.
+For each env and each rate scale, one run of ``--duration`` wall seconds of ``python -m
+nmpc_gym.realtime`` (plant, controller and logger as three processes, ipc transport, NMPC
++ EKF by default) on the shipped envs or the ``--env`` ones (ids or short names; any
+registered nmpc_gym tracking env, a user plant after ``--import MODULE``): rate 1 is the
+env's sample time (arm 25 ms, crane 2 ms, robot 20 ms), rate 2 and 4 run the samples 2x
+and 4x faster (the simulation still advances by the env's dt). Per run the table gives the
+wall time per sample, the samples, the deadline misses (command not at the plant when it
+takes the next step) split into late commands and unanswered measurements, the latency
+from the plant's measurement to the command's receipt at the plant (p50 / p99 / max), the
+NMPC solve time (p50 / p99), the plant's own overruns (woken more than one sample late),
+the safe-action samples and the env terminations. The figures depend on the machine and
+its load; the header line says how many CPUs it has. Logs go to a temporary directory
+unless ``--logs`` is given.
 The last line printed is all figures as one JSON object.
 """
 
@@ -30,10 +32,8 @@ from pathlib import Path
 from typing import Any
 
 import nmpc_gym
+from nmpc_gym.envs.registry import env_slug, resolve_env_id
 from nmpc_gym.realtime import RunConfig, run
-
-SHORT = {"nmpc_gym/Arm-v0": "arm", "nmpc_gym/Crane-v0": "crane",
-         "nmpc_gym/MobileRobot-v0": "mobile_robot"}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -44,11 +44,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="rate scales (1 2 4)")
     p.add_argument("--policy", default="nmpc", help="nmpc | baseline | module:callable")
     p.add_argument("--env", dest="envs", nargs="+", default=list(nmpc_gym.ENV_IDS),
-                   choices=nmpc_gym.ENV_IDS)
+                   help="env ids or short names (default: the shipped envs)")
+    p.add_argument("--import", dest="imports", action="append", default=[],
+                   metavar="MODULE", help="import MODULE first in every process (repeatable)")
     p.add_argument("--logs", type=Path, default=None, help="keep the logs in this directory")
     args = p.parse_args(argv)
     if args.duration <= 0 or any(r <= 0 for r in args.rates):
         p.error("--duration and --rates must be > 0")
+    try:
+        args.envs = [resolve_env_id(e, args.imports) for e in args.envs]
+    except ValueError as exc:
+        p.error(str(exc))
     return args
 
 
@@ -64,7 +70,7 @@ def row(env_id: str, figures: dict[str, Any]) -> str:
     lat, sol = f["latency_ms"], f["solve_time_ms"]
     terms = sum((f["terminations"] or {}).values())
     return (
-        f"| {SHORT[env_id]} | x{f['rate_scale']:g} | {f['wall_dt_ms']:.2f} | {f['steps']} "
+        f"| {env_slug(env_id)} | x{f['rate_scale']:g} | {f['wall_dt_ms']:.2f} | {f['steps']} "
         f"| {f['deadline_misses']} ({100 * f['deadline_miss_rate']:.1f} %) "
         f"| {f['late_commands']} / {f['unanswered_measurements']} "
         f"| {_ms(lat, 'p50')} / {_ms(lat, 'p99')} / {_ms(lat, 'max')} "
@@ -91,13 +97,14 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for env_id in args.envs:
         for rate in args.rates:
-            path = log_dir / f"{SHORT[env_id]}_x{rate:g}.jsonl"
+            path = log_dir / f"{env_slug(env_id)}_x{rate:g}.jsonl"
             report = run(RunConfig(env_id, duration=args.duration, rate_scale=rate,
-                                   policy=args.policy, log_path=path))
+                                   policy=args.policy, log_path=path,
+                                   imports=tuple(args.imports)))
             figures = report.figures()
             results.append(figures)
             if report.plant is None:
-                print(f"| {SHORT[env_id]} | x{rate:g} | FAILED: {figures['errors']} |",
+                print(f"| {env_slug(env_id)} | x{rate:g} | FAILED: {figures['errors']} |",
                       flush=True)
             else:
                 print(row(env_id, figures), flush=True)

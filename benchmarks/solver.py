@@ -14,9 +14,12 @@ again from the same warm start by
 - IPOPT on the multiple-shooting form of the same problem
   (:func:`nmpc_gym.agents.reference_solver.solve_ipopt`, exact Hessian, ``tol`` 1e-10).
 
-Our solvers are timed around the ``solve_ocp`` call (compiled beforehand): each problem is
-solved ``--repeats`` times and the fastest is its time (timer and scheduler noise removed;
-the p99 of the first timed run is in the JSON as ``p99_first_ms``). IPOPT is timed by its
+Our solvers are timed around the call of ``solve_ocp``'s compiled specialisation for the
+env's plant (``nmpc_gym._numba.bind``, compiled beforehand, as ``NMPCPolicy`` calls it), so
+numba's type dispatch on the plant argument (tens of microseconds, more than a solve) is
+not timed: each problem is solved ``--repeats`` times and the fastest is its time (timer and
+scheduler noise removed; the p99 of the first timed run is in the JSON as
+``p99_first_ms``). IPOPT is timed by its
 own ``t_wall_total`` and, around the call, by the wall clock (the NLP is built and cached
 before, so neither includes construction). Costs of all three are evaluated by
 ``total_cost`` on each method's ``U``; the relative difference ``(J - J_ipopt) / |J_ipopt|``
@@ -44,25 +47,26 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
+from nmpc_gym._numba import bind
 from nmpc_gym.agents.nmpc import NMPCPolicy
 from nmpc_gym.agents.reference_solver import solve_ipopt
-from nmpc_gym.agents.solver import METHODS, STATUS_NAMES, solve_ocp, total_cost
+from nmpc_gym.agents.solver import METHODS, STATUS_NAMES, ocp_plant, solve_ocp, total_cost
 
-PLANT_OF_ENV = {
-    "nmpc_gym/Arm-v0": "arm",
-    "nmpc_gym/Crane-v0": "crane",
-    "nmpc_gym/MobileRobot-v0": "mobile_robot",
-}
 OUR_METHODS = ("gauss-newton", "cg")
 CG_MAX_ITER = 200
 IPOPT_TOL = 1e-10
-COST_KEYS = ("D", "p", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN", "pen")
+COST_KEYS = ("D", "p", "fk", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN", "pen")
+#: Array entries of a recorded problem (``NMPCPolicy.problem_data``).
+ARRAY_KEYS = ("x0", "U0", "D", "p", "fp", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN", "pen",
+              "lo", "hi")
 
 
-def record_episode(env_id: str, seed: int, steps: int | None) -> tuple[list[dict], Any, dict]:
+def record_episode(env_id: str, seed: int,
+                   steps: int | None) -> tuple[list[dict], Any, dict, str]:
     """Run one seeded closed-loop episode (at most ``steps`` steps) and return the recorded
-    problems, the policy's settings and a summary of the episode."""
+    problems, the policy's settings, a summary of the episode and the plant's name."""
     env = gym.make(env_id)
+    plant = env.unwrapped.plant
     policy = NMPCPolicy.for_env(env, method="gauss-newton")
     policy.record_problems = True
     obs, _ = env.reset(seed=seed)
@@ -78,28 +82,53 @@ def record_episode(env_id: str, seed: int, steps: int | None) -> tuple[list[dict
     env.close()
     summary = {"steps": n, "terminated": bool(terminated), "return": reward,
                "dt": float(policy.layout.dt), "horizon": int(policy.settings.horizon)}
-    return policy.recorded, policy.settings, summary
+    return policy.recorded, policy.settings, summary, plant
 
 
-def _args(problem: dict, method: str, U0: np.ndarray | None = None) -> tuple:
+def _prepared(problem: dict) -> dict:
+    """The problem with fresh, writable, C-contiguous float64 arrays: the exact argument
+    types the bound solver was compiled for (it does not check them)."""
+    out = dict(problem)
+    for k in ARRAY_KEYS:
+        out[k] = np.ascontiguousarray(np.array(problem[k], dtype=np.float64))
+    out["T"] = float(problem["T"])
+    return out
+
+
+def _args(problem: dict, method: str) -> tuple:
     p = problem
-    return (p["plant"], METHODS[method], p["x0"], p["U0"] if U0 is None else U0, p["D"],
-            p["p"], p["fp"], p["T"], p["Yd"], p["Xd"], p["Ur"], p["q"], p["s"], p["r"],
-            p["qN"], p["sN"], p["pen"], p["lo"], p["hi"])
+    return (ocp_plant(p["plant"]), METHODS[method], p["x0"], p["U0"], p["D"], p["p"], p["fk"],
+            p["fp"], p["T"], p["Yd"], p["Xd"], p["Ur"], p["q"], p["s"], p["r"], p["qN"],
+            p["sN"], p["pen"], p["lo"], p["hi"])
+
+
+_BOUND: dict[tuple, Any] = {}
+
+
+def bound_solver(args: tuple) -> Any:
+    """``solve_ocp``'s dispatch-free entry point for the types of ``args`` (compiled, or
+    loaded from numba's cache, on the first call per type signature)."""
+    sig = tuple(solve_ocp.typeof_pyval(a) for a in args)
+    fn = _BOUND.get(sig)
+    if fn is None:
+        fn = _BOUND[sig] = bind(solve_ocp, *args)
+    return fn
 
 
 def _cost(problem: dict, U: np.ndarray) -> float:
-    return float(total_cost(problem["plant"], problem["x0"], np.ascontiguousarray(U),
-                            *(problem[k] for k in COST_KEYS)))
+    return float(total_cost(ocp_plant(problem["plant"]), problem["x0"],
+                            np.ascontiguousarray(U), *(problem[k] for k in COST_KEYS)))
 
 
 def time_ours(problem: dict, method: str, options: tuple, repeats: int) -> dict:
-    """Solve with our ``method``; the fastest of ``repeats`` timed calls."""
-    args = _args(problem, method)
+    """Solve with our ``method``; the fastest of ``repeats`` timed calls of the bound
+    (dispatch-free) solver."""
+    args = (*_args(problem, method), *options)
+    solve = bound_solver(args)
     best, first = np.inf, np.nan
     for k in range(repeats):
         t0 = time.perf_counter()
-        U, status, iters, _, gnorm = solve_ocp(*args, *options)
+        U, status, iters, _, gnorm = solve(*args)
         dt = time.perf_counter() - t0
         best = min(best, dt)
         if k == 0:
@@ -136,13 +165,13 @@ def summarise(rows: list[dict], ipopt_rows: list[dict], time_key: str = "time") 
 
 def benchmark_env(env_id: str, seed: int, steps: int | None, max_problems: int,
                   repeats: int) -> dict:
-    recorded, settings, episode = record_episode(env_id, seed, steps)
+    recorded, settings, episode, plant = record_episode(env_id, seed, steps)
     n_all = len(recorded)
     if max_problems and n_all > max_problems:
         idx = np.unique(np.linspace(0, n_all - 1, max_problems).round().astype(int))
     else:
         idx = np.arange(n_all)
-    problems = [recorded[i] for i in idx]
+    problems = [_prepared(recorded[i]) for i in idx]
     options = {
         "gauss-newton": (settings.max_iterations, settings.tol_grad, settings.tol_cost,
                          settings.levenberg),
@@ -150,7 +179,8 @@ def benchmark_env(env_id: str, seed: int, steps: int | None, max_problems: int,
     }
     # compile our solvers and build IPOPT's NLP outside the timings
     for m in OUR_METHODS:
-        solve_ocp(*_args(problems[0], m), *options[m])
+        args = (*_args(problems[0], m), *options[m])
+        bound_solver(args)(*args)
     built = solve_ipopt(problems[0], tol=IPOPT_TOL)
     ipopt_rows = []
     for prob in problems:
@@ -175,7 +205,7 @@ def benchmark_env(env_id: str, seed: int, steps: int | None, max_problems: int,
     worst = int(np.argmax([(r["cost"] - i["cost"]) / abs(i["cost"])
                            for r, i in zip(gn, ipopt_rows)]))
     return {
-        "env_id": env_id, "plant": PLANT_OF_ENV[env_id], "episode": episode,
+        "env_id": env_id, "plant": plant, "episode": episode,
         "problems_recorded": n_all, "problems_solved": len(problems),
         "settings": {"horizon": settings.horizon, "max_iterations": settings.max_iterations,
                      "tol_grad": settings.tol_grad, "tol_cost": settings.tol_cost},

@@ -1,16 +1,19 @@
 """The leaderboard: every policy on every env and scenario, ranked, with figures.
 
     python -m evaluate.leaderboard [--episodes 16] [--workers 2] [--out reports]
-        [--env ID ...] [--scenario NAME ...] [--policy SPEC ...] [--backend local|ray]
-        [--results PATH] [--fresh] [--quick]
+        [--env ID ...] [--import MODULE ...] [--scenario NAME ...] [--policy SPEC ...]
+        [--backend local|ray] [--results PATH] [--fresh] [--quick]
 
 Runs :mod:`evaluate.run` (seeded episodes, resumable JSON lines in ``--results``:
 ``runs/leaderboard.jsonl`` by default, not versioned, so a fresh clone computes every
 episode; ``<out>/leaderboard.jsonl`` with ``--out``; ``--fresh`` discards it first, which
 is needed after changing a policy, since finished episodes are never rerun) for the
-policies ``nmpc``, ``nmpc-cg``, ``baseline``, the shipped ``ppo``, ``sac`` and ``td3``
-agents (those present in ``agents_zoo/``), ``random`` and ``zero`` on the three envs and
-the scenarios of :mod:`evaluate.scenarios`, then writes (:mod:`evaluate.report`):
+policies ``nmpc``, ``nmpc-cg``, ``baseline`` (for the plants that have a classical
+baseline), the shipped ``ppo``, ``sac`` and ``td3`` agents (those present in
+``agents_zoo/`` for the env), ``random`` and ``zero`` on the three shipped envs (or the
+``--env`` ones: any registered nmpc_gym tracking env, a user plant after ``--import
+MODULE``) and the scenarios of :mod:`evaluate.scenarios`, then writes
+(:mod:`evaluate.report`):
 
 - ``<out>/leaderboard.md`` and ``<out>/leaderboard.html`` (self-contained: figures as
   base64 PNG): per env and scenario the agents ranked, the NMPC-vs-best-RL gap, figures,
@@ -20,9 +23,13 @@ the scenarios of :mod:`evaluate.scenarios`, then writes (:mod:`evaluate.report`)
   the best RL agent per env (default scenario, first seed), tracking error per scenario,
   RL learning curves, NMPC solve-time histograms.
 
-``--quick`` (CI): 2 episodes, episodes cut to 200 (arm) / 300 (crane, robot) steps, the
-``default`` and ``mismatch`` scenarios, 500 bootstrap samples, output in
-``out/leaderboard_quick`` unless ``--out`` is given.
+``--quick`` (CI): 2 episodes, episodes cut to half the env's registered episode length,
+at most 300 steps (:func:`quick_steps`: arm 200, crane and robot 300), the ``default`` and
+``mismatch`` scenarios, 500 bootstrap samples, output in ``out/leaderboard_quick`` unless
+``--out`` is given.
+
+Figures are drawn per plant by :func:`evaluate.plots.plot_episode` (the paper's figures
+for its plants, a generic tracking figure for any other).
 
 Ranking, per env and scenario: by the fraction of episodes that ended early
 (terminations; fewer first), then by the tracking-RMSE IQM (lower first) -- an agent that
@@ -34,7 +41,7 @@ JSON schema (``leaderboard.json``)::
       "schema_version": 1,
       "meta": {"command", "date", "machine", "versions": {...}, "wall_time_s", "quick",
                "episodes", "seed", "bootstrap_reps", "results_file", "episodes_total",
-               "episodes_reused", "workers", "backend"},
+               "episodes_reused", "workers", "backend", "imports"},
       "method": str,                       # how the numbers are computed
       "envs": [env_id, ...], "scenarios": [name, ...],
       "scenario_descriptions": {name: str},
@@ -68,6 +75,7 @@ import shlex
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -77,43 +85,62 @@ import numpy as np
 
 import nmpc_gym
 from evaluate import plots, report
-from evaluate.metrics import STATE_CONSTRAINTS, aggregate
-from evaluate.run import (
+from evaluate.backends import make_backend
+from evaluate.episodes import EpisodeTask, make_env, run_episode
+from evaluate.metrics import aggregate
+from evaluate.policies import (
     AGENTS_ZOO,
     RL_ALGOS,
-    ResultsFile,
     build_policy,
-    make_backend,
-    make_env,
-    make_tasks,
     parse_policy_spec,
-    record_key,
-    run_episode,
-    run_tasks,
+    policy_unavailable,
 )
+from evaluate.records import ResultsFile, jsonable, record_key
+from evaluate.run import make_tasks, run_tasks
 from evaluate.scenarios import SCENARIOS, get_scenario
+from nmpc_gym.envs.registry import (
+    env_slug,
+    import_modules,
+    plant_of,
+    resolve_env_id,
+    short_name,
+)
 
-__all__ = ["build_board", "default_policies", "main"]
+__all__ = ["build_board", "default_policies", "main", "method_text", "quick_steps"]
 
 DEFAULT_EPISODES = 16
-QUICK_STEPS = {"nmpc_gym/Arm-v0": 200, "nmpc_gym/Crane-v0": 300,
-               "nmpc_gym/MobileRobot-v0": 300}
-PLOTS = {"nmpc_gym/Arm-v0": plots.plot_arm, "nmpc_gym/Crane-v0": plots.plot_crane,
-         "nmpc_gym/MobileRobot-v0": plots.plot_mobile_robot}
+#: Longest episode of a ``--quick`` run [steps].
+QUICK_MAX_STEPS = 300
 METHOD = (
     "Every agent runs the same seeded episodes (episode i: env.reset(seed=seed + i)). "
     "Tracking RMSE: RMS over an episode of the Euclidean norm of info['tracking_error'] "
-    "(rad for the arm, m for the crane's load and the robot); the table gives its "
+    "(in the unit of the plant's tracked outputs); the table gives its "
     "interquartile mean (IQM) and mean over episodes with 95 % percentile confidence "
     "intervals from a stratified bootstrap (resampling episodes within each training "
     "seed). Ranked by terminations, then tracking-RMSE IQM. Controllers keep their "
     "nominal models in every scenario; RL agents were trained on the default plant. "
-    "Input saturation: steps with an action component at the bound; state limit: arm "
-    "joint speed > 7 rad/s, crane pushing-rope margin (L1^2+L2^2)/l^2 >= 0.98, robot "
-    "position error > 0.5 m. Solve times: per-step NMPC solve (p50 averaged over "
-    "episodes, worst p99 and max); deadline misses: solves longer than the sample time "
-    "(timings depend on the machine and its load)."
+    "Input saturation: steps with an action component at the bound; state limit: the "
+    "plant's state constraint ({constraints}). Solve times: per-step NMPC solve (p50 "
+    "averaged over episodes, worst p99 and max); deadline misses: solves longer than the "
+    "sample time (timings depend on the machine and its load)."
 )
+
+
+def method_text(env_ids: Sequence[str]) -> str:
+    """:data:`METHOD` with the state constraint of each env's plant."""
+    parts = []
+    for env_id in env_ids:
+        spec = plant_of(env_id)
+        desc = spec.constraint[2] if spec.constraint_excess is not None else "none"
+        parts.append(f"{short_name(env_id)}: {desc}")
+    return METHOD.format(constraints="; ".join(parts))
+
+
+def quick_steps(env_id: str) -> int:
+    """Episode cut of a ``--quick`` run: half the env's registered episode length, at
+    most :data:`QUICK_MAX_STEPS` (arm 200, crane 300, robot 300)."""
+    limit = gym.registry[env_id].max_episode_steps
+    return QUICK_MAX_STEPS if not limit else max(1, min(int(limit) // 2, QUICK_MAX_STEPS))
 
 
 def _kind(spec: str) -> str:
@@ -125,25 +152,40 @@ def _kind(spec: str) -> str:
     return "classical" if kind == "baseline" else "reference"
 
 
-def default_policies(env_ids: Sequence[str]) -> list[str]:
-    """nmpc, nmpc-cg, baseline, the RL algorithms shipped for every env, random, zero."""
-    rl = [a for a in RL_ALGOS
-          if all((AGENTS_ZOO / a / e.split("/")[-1] / "model.zip").is_file() for e in env_ids)]
-    missing = sorted(set(RL_ALGOS) - set(rl))
-    if missing:
-        print(f"note: no shipped agents for {missing} on every env; left out", file=sys.stderr)
-    return ["nmpc", "nmpc-cg", "baseline", *rl, "random", "zero"]
+def default_policies(env_ids: Sequence[str]) -> dict[str, list[str]]:
+    """Per env: nmpc, nmpc-cg, baseline (if its plant has one), the RL algorithms shipped
+    for it, random, zero. What is left out is said on stderr."""
+    out = {}
+    for env_id in env_ids:
+        plant = plant_of(env_id)
+        policies = ["nmpc", "nmpc-cg"]
+        why = policy_unavailable(parse_policy_spec("baseline"), plant)
+        if why is None:
+            policies.append("baseline")
+        else:
+            print(f"note: {env_id}: {why}; no baseline", file=sys.stderr)
+        rl = [a for a in RL_ALGOS
+              if (AGENTS_ZOO / a / short_name(env_id) / "model.zip").is_file()]
+        missing = sorted(set(RL_ALGOS) - set(rl))
+        if missing:
+            print(f"note: no shipped agents for {missing} on {env_id}; left out",
+                  file=sys.stderr)
+        out[env_id] = [*policies, *rl, "random", "zero"]
+    return out
 
 
 def _versions() -> dict[str, str]:
     import scipy
-    import stable_baselines3
-    import torch
 
-    return {"nmpc_gym": nmpc_gym.__version__, "python": platform.python_version(),
-            "numpy": np.__version__, "scipy": scipy.__version__,
-            "gymnasium": gym.__version__, "stable_baselines3": stable_baselines3.__version__,
-            "torch": torch.__version__}
+    versions = {"nmpc_gym": nmpc_gym.__version__, "python": platform.python_version(),
+                "numpy": np.__version__, "scipy": scipy.__version__,
+                "gymnasium": gym.__version__}
+    for name in ("stable_baselines3", "torch"):  # the rl extra, when installed
+        try:
+            versions[name] = __import__(name).__version__
+        except ImportError:
+            pass
+    return versions
 
 
 def _learning_curves(policies: Sequence[str], env_ids: Sequence[str]
@@ -185,8 +227,6 @@ def build_board(records: Sequence[dict[str, Any]], env_ids: Sequence[str],
         groups.setdefault((r["env_id"], r["scenario"], r["agent"]), []).append(r)
     entries = []
     for env_id in env_ids:
-        env_name = {"nmpc_gym/Arm-v0": "ArmEnv", "nmpc_gym/Crane-v0": "CraneEnv",
-                    "nmpc_gym/MobileRobot-v0": "MobileRobotEnv"}[env_id]
         for scenario in scenarios:
             rows = []
             for agent in policies:
@@ -209,7 +249,7 @@ def build_board(records: Sequence[dict[str, Any]], env_ids: Sequence[str],
                         "input_saturation_episodes", "input_saturation_max_excess",
                         "state_steps_mean", "state_episodes", "state_max_excess",
                         "steps_mean", "train_seeds", "solver")},
-                    "state_constraint": STATE_CONSTRAINTS[env_name][2],
+                    "state_constraint": recs[0]["constraints"]["state"]["limit"],
                 })
             rows.sort(key=lambda e: (e["terminations"] / e["episodes"], e["tracking_rmse"]))
             for i, e in enumerate(rows, 1):
@@ -225,11 +265,13 @@ def _episode_figure(env_id: str, policy: str, seed: int, max_steps: int | None) 
         pol, _ = build_policy(parse_policy_spec(policy), env, env_id)
         ep = run_episode(env, pol, seed, record_trajectory=True)
         t = ep["trajectory"]
-        fig = PLOTS[env_id](t["time"], t["state"], t["reference"], t["input"],
-                            t["tracking_error"], env.unwrapped.reference_columns,
-                            title=f"{env_id}: {parse_policy_spec(policy).label(env_id)}, "
-                                  f"default scenario, seed {seed}, RMS error "
-                                  f"{ep['rms_error']:.3g}")
+        spec = env.unwrapped.plant_spec
+        label = parse_policy_spec(policy).label(spec.name)
+        fig = plots.plot_episode(
+            spec, t["time"], t["state"], t["reference"], t["input"], t["tracking_error"],
+            env.unwrapped.reference_columns,
+            title=f"{env_id}: {label}, default scenario, seed {seed}, RMS error "
+                  f"{ep['rms_error']:.3g} {spec.tracked_units[0]}")
         return report.figure_png(fig, dpi=90)
     finally:
         env.close()
@@ -245,7 +287,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--out", type=Path, default=None, help="output dir (default reports)")
     p.add_argument("--env", action="append", default=None,
-                   help="env id or short name (repeatable; default: all)")
+                   help="env id (any registered nmpc_gym tracking env) or short name of a "
+                        "shipped env (repeatable; default: the shipped envs)")
+    p.add_argument("--import", dest="imports", action="append", default=[],
+                   metavar="MODULE",
+                   help="import MODULE before resolving the env ids, here and in every "
+                        "worker, e.g. a user plant that registers its env id (repeatable)")
     p.add_argument("--scenario", action="append", default=None)
     p.add_argument("--policy", action="append", default=None)
     p.add_argument("--results", type=Path, default=None,
@@ -257,9 +304,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="CI smoke run (see the docstring)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     args = p.parse_args(argv)
-    from train.rl import resolve_env_id
-
     try:
+        import_modules(args.imports)
         args.env = [resolve_env_id(e) for e in args.env] if args.env else None
         for s in args.scenario or []:
             get_scenario(s)
@@ -284,15 +330,37 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return args
 
 
-def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    """Run everything; returns the leaderboard dict (also written to ``--out``)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = parse_args(argv)
-    start = time.perf_counter()
+@dataclass(frozen=True)
+class _Plan:
+    """What a leaderboard run evaluates: envs, their policies, episode cuts and tasks."""
+
+    env_ids: list[str]
+    per_env: dict[str, list[str]]
+    policies: list[str]
+    max_steps: dict[str, int] | None
+    tasks: list[EpisodeTask]
+
+
+def _plan(args: argparse.Namespace) -> _Plan:
+    """The envs, policies (per env and all of them, in order) and episode tasks."""
     env_ids = args.env or list(nmpc_gym.ENV_IDS)
-    policies = args.policy or default_policies(env_ids)
-    max_steps = QUICK_STEPS if args.quick else None
-    tasks = make_tasks(env_ids, args.scenario, policies, args.episodes, args.seed, max_steps)
+    per_env = ({e: list(args.policy) for e in env_ids} if args.policy
+               else default_policies(env_ids))
+    policies = list(dict.fromkeys(p for e in env_ids for p in per_env[e]))
+    max_steps = {e: quick_steps(e) for e in env_ids} if args.quick else None
+    try:
+        tasks = [t for e in env_ids for t in make_tasks(
+            [e], args.scenario, per_env[e], args.episodes, args.seed, max_steps,
+            imports=args.imports)]
+    except ValueError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    return _Plan(env_ids, per_env, policies, max_steps, tasks)
+
+
+def _run_evaluations(args: argparse.Namespace, tasks: Sequence[EpisodeTask]
+                     ) -> tuple[list[dict[str, Any]], int]:
+    """Run the tasks not yet in the results file; the records of all tasks and how many
+    of them were there before."""
     results_file: Path = args.results
     if args.fresh and results_file.is_file():
         results_file.unlink()
@@ -303,54 +371,87 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                             progress=args.progress)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
-    entries = build_board(records, env_ids, args.scenario, policies, args.bootstrap_reps)
+    return records, reused
 
-    # ---- figures
-    images: dict[str, bytes] = {}
-    figures: list[dict[str, str]] = []
 
-    def add(name: str, title: str, png: bytes) -> None:
+class _Figures:
+    """The figures of the reports: PNG bytes by path (``figures/<name>.png``) and the
+    ``figures`` list of the board, in the order added."""
+
+    def __init__(self) -> None:
+        self.images: dict[str, bytes] = {}
+        self.figures: list[dict[str, str]] = []
+
+    def add(self, name: str, title: str, png: bytes) -> None:
         path = f"figures/{name}.png"
-        images[path] = png
-        figures.append({"path": path, "title": title})
+        self.images[path] = png
+        self.figures.append({"path": path, "title": title})
 
-    if "default" in args.scenario:
-        add("scenario_gap", "Tracking error per agent and scenario",
-            report.figure_png(report.plot_scenario_gap(
-                entries, env_ids, args.scenario,
-                [p for p in policies if p not in ("random", "zero")]), dpi=90))
-    for env_id in env_ids:
-        short = env_id.split("/")[-1].split("-")[0].lower()
-        steps = None if max_steps is None else max_steps[env_id]
+
+def _add_episode_figures(out: _Figures, plan: _Plan, entries: Sequence[dict[str, Any]],
+                         seed: int) -> None:
+    """Per env: an episode of NMPC + EKF and of the best RL agent (default scenario)."""
+    for env_id in plan.env_ids:
+        short = env_slug(env_id)
+        plant = plant_of(env_id).name
+        steps = None if plan.max_steps is None else plan.max_steps[env_id]
         default = [e for e in entries if e["env"] == env_id and e["scenario"] == "default"]
-        shown = [p for p in ("nmpc",) if p in policies]
+        shown = [p for p in ("nmpc",) if p in plan.per_env[env_id]]
         rl = sorted((e for e in default if e["kind"] == "rl"), key=lambda e: e["rank"])
         if rl:
             shown.append(rl[0]["agent"])
         for pol in shown:
             spec = parse_policy_spec(pol)
-            label = spec.label(env_id)
-            add(f"{short}_{spec.kind}" + ("_user" if spec.path else ""),
-                f"{env_id}: {label} (default scenario, seed {args.seed})",
-                _episode_figure(env_id, pol, args.seed, steps))
-    curves, agents = _learning_curves(policies, env_ids)
-    if curves:
-        add("learning_curves", "RL learning curves", report.figure_png(
-            report.plot_learning_curves(curves), dpi=90))
+            label = spec.label(plant)
+            out.add(f"{short}_{spec.kind}" + ("_user" if spec.path else ""),
+                    f"{env_id}: {label} (default scenario, seed {seed})",
+                    _episode_figure(env_id, pol, seed, steps))
+
+
+def _solver_histograms(env_ids: Sequence[str], policies: Sequence[str],
+                       entries: Sequence[dict[str, Any]]
+                       ) -> tuple[dict[str, dict[str, list[int]]], dict[str, float]]:
+    """Per env and policy label, the solve-time histogram summed over scenarios, and per
+    env the solver deadline."""
     hist: dict[str, dict[str, list[int]]] = {}
     deadlines: dict[str, float] = {}
     for env_id in env_ids:
+        plant = plant_of(env_id).name
         for pol in policies:
             merged = [e["solver"] for e in entries
                       if e["env"] == env_id and e["agent"] == pol and e["solver"]]
             if merged:
-                hist.setdefault(env_id, {})[parse_policy_spec(pol).label(env_id)] = list(
+                hist.setdefault(env_id, {})[parse_policy_spec(pol).label(plant)] = list(
                     np.sum([s["histogram"] for s in merged], axis=0))
                 deadlines[env_id] = merged[0]["deadline_s"]
-    if hist:
-        add("solver_times", "NMPC solve times", report.figure_png(
-            report.plot_solver_times(hist, deadlines), dpi=90))
+    return hist, deadlines
 
+
+def _draw_figures(args: argparse.Namespace, plan: _Plan, entries: Sequence[dict[str, Any]]
+                  ) -> tuple[_Figures, dict[str, Any], list[dict[str, str]]]:
+    """All figures, the RL learning curves and the RL agents' descriptions."""
+    out = _Figures()
+    if "default" in args.scenario:
+        out.add("scenario_gap", "Tracking error per agent and scenario",
+                report.figure_png(report.plot_scenario_gap(
+                    entries, plan.env_ids, args.scenario,
+                    [p for p in plan.policies if p not in ("random", "zero")]), dpi=90))
+    _add_episode_figures(out, plan, entries, args.seed)
+    curves, agents = _learning_curves(plan.policies, plan.env_ids)
+    if curves:
+        out.add("learning_curves", "RL learning curves", report.figure_png(
+            report.plot_learning_curves(curves), dpi=90))
+    hist, deadlines = _solver_histograms(plan.env_ids, plan.policies, entries)
+    if hist:
+        out.add("solver_times", "NMPC solve times", report.figure_png(
+            report.plot_solver_times(hist, deadlines), dpi=90))
+    return out, curves, agents
+
+
+def _board(args: argparse.Namespace, argv: Sequence[str], plan: _Plan,
+           entries: list[dict[str, Any]], figures: _Figures, curves: dict[str, Any],
+           agents: list[dict[str, str]], reused: int, start: float) -> dict[str, Any]:
+    """The leaderboard dict (the schema of the module docstring), JSON values only."""
     command = shlex.join(["python", "-m", "evaluate.leaderboard", *argv])
     board = {
         "schema_version": 1,
@@ -364,27 +465,45 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "episodes": args.episodes,
             "seed": args.seed,
             "bootstrap_reps": args.bootstrap_reps,
-            "results_file": results_file.as_posix(),
-            "episodes_total": len(tasks),
+            "results_file": args.results.as_posix(),
+            "episodes_total": len(plan.tasks),
             "episodes_reused": reused,
             "workers": args.workers,
             "backend": args.backend,
+            "imports": list(args.imports),
         },
-        "method": METHOD,
-        "envs": env_ids,
+        "method": method_text(plan.env_ids),
+        "envs": plan.env_ids,
         "scenarios": list(args.scenario),
         "scenario_descriptions": {s: get_scenario(s).description for s in args.scenario},
         "entries": entries,
-        "figures": figures,
+        "figures": figures.figures,
         "agents": agents,
         "learning_curves": curves,
     }
-    from evaluate.run import jsonable
+    return jsonable(board)
 
-    board = jsonable(board)
-    paths = report.write_reports(board, images, args.out)
+
+def _write_reports(board: dict[str, Any], images: dict[str, bytes], out: Path) -> None:
+    """Write the Markdown, HTML and JSON reports and the figures; print the tables and
+    the paths written."""
+    paths = report.write_reports(board, images, out)
     print(report.render_markdown(board).split("## Figures")[0])
     print(json.dumps({k: str(v) for k, v in paths.items()}), flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """Run everything; returns the leaderboard dict (also written to ``--out``)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parse_args(argv)
+    start = time.perf_counter()
+    plan = _plan(args)
+    records, reused = _run_evaluations(args, plan.tasks)
+    entries = build_board(records, plan.env_ids, args.scenario, plan.policies,
+                          args.bootstrap_reps)
+    figures, curves, agents = _draw_figures(args, plan, entries)
+    board = _board(args, argv, plan, entries, figures, curves, agents, reused, start)
+    _write_reports(board, figures.images, args.out)
     return board
 
 

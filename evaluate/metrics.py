@@ -4,21 +4,26 @@ Episode metrics (:func:`episode_metrics`), from the samples after each step:
 
 - ``return``: the sum of the env's rewards;
 - ``rms_error`` / ``max_error`` / ``final_error``: Euclidean norm of
-  ``info["tracking_error"]`` (rad for the arm, m for the crane's load and the robot), RMS,
-  maximum and last value over the episode; ``rms_error_components`` per tracked output;
+  ``info["tracking_error"]`` (in the unit of the plant's tracked outputs,
+  ``plant_spec.tracked_units[0]``: rad for the arm, m for the crane's load and the robot),
+  RMS, maximum and last value over the episode; ``rms_error_components`` per tracked
+  output;
 - ``effort_rms``: RMS of each physical input; ``action_rms``: RMS of the normalised
   action (all inputs, the env's effort term);
-- ``constraints``: violations of the plant's limits (see :data:`STATE_CONSTRAINTS`), each
-  with ``steps`` (count), ``duration_s`` (steps times dt) and ``max_excess``:
+- ``constraints``: violations of the plant's limits, each with ``steps`` (count),
+  ``duration_s`` (steps times dt) and ``max_excess``:
 
   * ``input_saturation``: steps with some requested action component at or beyond the
     input bound (``|a| >= 0.999``, i.e. the physical input saturated); ``max_excess`` is
     the largest ``|a| - 1`` the policy requested (the env clips it);
-  * ``state``: the plant's state limit -- arm: a joint speed above 7 rad/s (the NMPC's
-    penalty limit; the env terminates at 8 rad/s), excess in rad/s; crane: the
-    pushing-rope margin ``(L1^2 + L2^2) / l^2 >= 0.98`` (the NMPC's penalty limit; the
-    rope pushes at 1), excess dimensionless; robot: a position error above 0.5 m (half the
-    ``reference_lost`` distance), excess in m;
+  * ``state``: the state constraint of the plant's description (``PlantSpec.constraint``
+    names it, ``PlantSpec.constraint_excess`` gives the per-step excess, > 0 violated)
+    -- arm: a joint speed above 7 rad/s (the NMPC's penalty limit; the env terminates at
+    8 rad/s), excess in rad/s; crane: the pushing-rope margin
+    ``(L1^2 + L2^2) / l^2 >= 0.98`` (the NMPC's penalty limit; the rope pushes at 1),
+    excess dimensionless; robot: a position error above 0.5 m (half the
+    ``reference_lost`` distance), excess in m. A plant without one has ``name: None``
+    and no violations;
 
 - ``terminated`` / ``termination``: whether and why the episode ended early;
 - ``solver`` (policies with ``last_stats``, i.e. NMPC): solve-time ``p50``, ``p99``,
@@ -43,7 +48,6 @@ from scipy import stats
 
 __all__ = [
     "SOLVE_TIME_BINS",
-    "STATE_CONSTRAINTS",
     "aggregate",
     "episode_metrics",
     "iqm",
@@ -54,24 +58,19 @@ __all__ = [
 SOLVE_TIME_BINS = np.logspace(-6, 1, 71)
 SATURATION_THRESHOLD = 0.999
 
-#: The state constraint checked per env: (name, unit, description).
-STATE_CONSTRAINTS: dict[str, tuple[str, str, str]] = {
-    "ArmEnv": ("joint_speed", "rad/s", "|dq_j| > 7 rad/s (env terminates at 8)"),
-    "CraneEnv": ("pushing_rope_margin", "-", "(L1^2 + L2^2) / l^2 >= 0.98 (pushes at 1)"),
-    "MobileRobotEnv": ("position_error", "m", "position error > 0.5 m (lost at 1 m)"),
-}
-
-
-def _state_excess(env_name: str, states: np.ndarray, errors: np.ndarray,
-                  params: Any) -> np.ndarray:
-    """Per-step excess over the env's state limit (<= 0: satisfied)."""
-    if env_name == "ArmEnv":
-        return np.max(np.abs(states[:, 2:4]), axis=1) - 7.0
-    if env_name == "CraneEnv":
-        return (states[:, 0] ** 2 + states[:, 1] ** 2) / params.l**2 - 0.98
-    if env_name == "MobileRobotEnv":
-        return np.linalg.norm(errors, axis=1) - 0.5
-    raise ValueError(f"no state constraint defined for {env_name}")
+def state_excess(spec: Any, params: Any, states: np.ndarray, errors: np.ndarray
+                 ) -> np.ndarray:
+    """Per-step excess over the plant's state constraint (<= 0: satisfied; zeros for a
+    plant without one), from its description ``spec`` and the true ``params``."""
+    states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+    if spec.constraint_excess is None:
+        return np.zeros(states.shape[0])
+    errors = np.atleast_2d(np.asarray(errors, dtype=np.float64))
+    excess = np.asarray(spec.constraint_excess(params, states, errors), dtype=np.float64)
+    if excess.shape != (states.shape[0],):
+        raise ValueError(f"the {spec.name} plant's constraint_excess returned shape "
+                         f"{excess.shape} for {states.shape[0]} steps")
+    return excess
 
 
 def _violation(excess: np.ndarray, dt: float) -> dict[str, float | int]:
@@ -85,11 +84,9 @@ def _violation(excess: np.ndarray, dt: float) -> dict[str, float | int]:
 
 def episode_metrics(
     *,
-    env_name: str,
+    spec: Any,
     dt: float,
     params: Any,
-    tracked_names: Sequence[str],
-    input_names: Sequence[str],
     rewards: np.ndarray,
     actions: np.ndarray,
     inputs: np.ndarray,
@@ -103,6 +100,9 @@ def episode_metrics(
 ) -> dict[str, Any]:
     """The metrics of one episode from its per-step arrays (one row per step, after it).
 
+    :param spec: the plant's description (``env.unwrapped.plant_spec``): the names of the
+        tracked outputs and inputs, and the state constraint.
+    :param params: the plant's true params (``env.unwrapped.params``), for the constraint.
     :param actions: the actions the policy requested, before the env's clipping.
     :param inputs: the physical inputs applied (``info["input"]``).
     :param states: true plant states after each step (``info["state"]``).
@@ -117,8 +117,8 @@ def episode_metrics(
     sat_excess = np.max(np.abs(a), axis=1) - SATURATION_THRESHOLD
     sat = _violation(sat_excess, dt)
     sat["max_excess"] = float(max(np.max(np.abs(a)) - 1.0, 0.0))
-    cname, cunit, cdesc = STATE_CONSTRAINTS[env_name]
-    state = _violation(_state_excess(env_name, np.atleast_2d(states), e, params), dt)
+    cname, cunit, cdesc = spec.constraint if spec.constraint_excess is not None else ("",) * 3
+    state = _violation(state_excess(spec, params, states, e), dt)
     record: dict[str, Any] = {
         "steps": steps,
         "sim_time_s": steps * dt,
@@ -130,13 +130,13 @@ def episode_metrics(
         "max_error": float(np.max(norm)),
         "final_error": float(norm[-1]),
         "rms_error_components": {n: float(v) for n, v in
-                                 zip(tracked_names, np.sqrt(np.mean(e**2, axis=0)))},
+                                 zip(spec.tracked_names, np.sqrt(np.mean(e**2, axis=0)))},
         "effort_rms": {n: float(v) for n, v in
-                       zip(input_names, np.sqrt(np.mean(u**2, axis=0)))},
+                       zip(spec.input_names, np.sqrt(np.mean(u**2, axis=0)))},
         "action_rms": float(np.sqrt(np.mean(a**2))),
         "constraints": {
             "input_saturation": sat,
-            "state": {"name": cname, "unit": cunit, "limit": cdesc, **state},
+            "state": {"name": cname or None, "unit": cunit, "limit": cdesc, **state},
         },
         "solver": None,
     }

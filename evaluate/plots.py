@@ -9,25 +9,47 @@ NMPC or RL) can reuse them:
   (``env.unwrapped.reference_columns``);
 - ``inputs`` (m, nu) with m = n or n - 1: the physical inputs, input k held over
   ``[time[k], time[k + 1])``;
-- ``tracking_error`` (n, 2): ``info["tracking_error"]`` at ``time`` (tracked output minus
-  its reference).
+- ``tracking_error`` (n, n_tracked): ``info["tracking_error"]`` at ``time`` (tracked
+  output minus its reference).
+
+The paper's plants have their own figures (:func:`plot_arm`, :func:`plot_crane`,
+:func:`plot_mobile_robot`, registered by plant name in :data:`PLANT_PLOTS`); any other
+plant gets :func:`plot_tracking`, drawn from its plant description: each tracked output
+against its reference, the tracking error and each input over time.
+:func:`plot_episode` picks the figure for a plant.
 
 They return a :class:`matplotlib.figure.Figure` made without pyplot (no GUI, no global
-state, nothing to close); :func:`save_figure` writes it.
+state, nothing to close); :func:`save_figure` writes it. matplotlib is imported when a
+figure is drawn (``pip install 'nmpc_gym[report]'``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 
-__all__ = ["plot_arm", "plot_crane", "plot_mobile_robot", "save_figure"]
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+__all__ = ["PLANT_PLOTS", "plot_arm", "plot_crane", "plot_episode", "plot_mobile_robot",
+           "plot_tracking", "save_figure"]
 
 COLORS = ("C0", "C1", "C2")
+
+
+def figure_class() -> type:
+    """matplotlib's ``Figure``, or an ``ImportError`` naming the extra to install."""
+    try:
+        from matplotlib.figure import Figure
+    except ImportError:
+        raise ImportError(
+            "the figures need matplotlib: pip install 'nmpc_gym[report]'"
+        ) from None
+    return Figure
 
 
 def _column(reference_columns: Sequence[str], name: str) -> int:
@@ -65,7 +87,7 @@ def _steps(ax: Axes, t: np.ndarray, u: np.ndarray, **kwargs) -> None:
 
 
 def _new_figure(nrows: int, ncols: int, size: tuple[float, float], title: str) -> Figure:
-    fig = Figure(figsize=size, layout="constrained")
+    fig = figure_class()(figsize=size, layout="constrained")
     if title:
         fig.suptitle(title)
     fig.subplots(nrows, ncols)
@@ -80,8 +102,10 @@ def plot_arm(
     tracking_error: np.ndarray,
     reference_columns: Sequence[str],
     title: str = "",
+    params: Any = None,
 ) -> Figure:
-    """Robot arm (cf. Fig. 1): joint angles vs reference, joint errors and torques."""
+    """Robot arm (cf. Fig. 1): joint angles vs reference, joint errors and torques
+    (``params`` is not used; the figures share one signature)."""
     t, x, r, u, e = _check(time, states, references, inputs, tracking_error)
     fig = _new_figure(3, 2, (10.0, 7.5), title)
     axes = np.asarray(fig.axes).reshape(3, 2)
@@ -116,10 +140,19 @@ def plot_crane(
     tracking_error: np.ndarray,
     reference_columns: Sequence[str],
     title: str = "",
+    params: Any = None,
 ) -> Figure:
     """Cable crane (cf. Fig. 3): rope lengths vs planned, load path in the (x, z) plane vs
-    the planned straight line, winch torques vs the flatness feedforward, load error."""
+    the planned straight line, winch torques vs the flatness feedforward, load error.
+
+    The feedforward torques are computed from the planned reference rows with ``params``
+    (:func:`nmpc_gym.models.crane.crane_feedforward`; default: the nominal
+    :class:`~nmpc_gym.models.crane.CraneParams`, the controllers' model)."""
+    from nmpc_gym.models.crane import CraneParams, crane_feedforward
+
     t, x, r, u, e = _check(time, states, references, inputs, tracking_error)
+    u_ff = crane_feedforward(CraneParams() if params is None else params, r,
+                             tuple(reference_columns))
     ix, iz = _column(reference_columns, "x"), _column(reference_columns, "z")
     fig = _new_figure(2, 2, (10.0, 7.5), title)
     ax_l, ax_p, ax_u, ax_e = fig.axes
@@ -146,9 +179,8 @@ def plot_crane(
     ax_p.legend(loc="best", fontsize="small")
 
     for j in range(2):
-        name = f"u{j + 1}"
         _steps(ax_u, t, 1e3 * u[:, j], color=COLORS[j], label=f"$u_{j + 1}$")
-        ax_u.plot(t, 1e3 * r[:, _column(reference_columns, name)], "--", color=COLORS[j],
+        ax_u.plot(t, 1e3 * u_ff[:, j], "--", color=COLORS[j],
                   lw=1.0, alpha=0.8, label=f"$u_{{{j + 1},ff}}$ (flatness)")
     ax_u.set_xlabel("time [s]")
     ax_u.set_ylabel(r"winch torque [mN$\cdot$m]")
@@ -179,8 +211,10 @@ def plot_mobile_robot(
     tracking_error: np.ndarray,
     reference_columns: Sequence[str],
     title: str = "",
+    params: Any = None,
 ) -> Figure:
-    """Mobile robot (cf. Fig. 4): path vs reference path, tracking error, v and omega."""
+    """Mobile robot (cf. Fig. 4): path vs reference path, tracking error, v and omega
+    (``params`` is not used)."""
     t, x, r, u, e = _check(time, states, references, inputs, tracking_error)
     ix, iy = _column(reference_columns, "x"), _column(reference_columns, "y")
     fig = _new_figure(2, 2, (10.0, 7.5), title)
@@ -222,6 +256,90 @@ def plot_mobile_robot(
     for ax in (ax_e, ax_v, ax_w):
         ax.set_xlim(t[0], t[-1])
     return fig
+
+
+def plot_tracking(
+    time: np.ndarray,
+    states: np.ndarray,
+    references: np.ndarray,
+    inputs: np.ndarray,
+    tracking_error: np.ndarray,
+    reference_columns: Sequence[str],
+    title: str = "",
+    params: Any = None,
+    *,
+    spec: Any,
+) -> Figure:
+    """Any plant, from its description ``spec`` (a ``PlantSpec``): one column per
+    tracked output and input; rows: the tracked output (reference plus tracking error)
+    against its reference, the tracking error, and the held input."""
+    t, x, r, u, e = _check(time, states, references, inputs, tracking_error)
+    nt, nu = spec.n_tracked, spec.nu
+    if e.shape[1] != nt or u.shape[1] != nu:
+        raise ValueError(f"the {spec.name} plant has {nt} tracked outputs and {nu} inputs; "
+                         f"got tracking_error with {e.shape[1]} and inputs with {u.shape[1]} "
+                         "columns")
+    cols = [_column(reference_columns, name) for name in spec.tracked_names]
+    ncols = max(nt, nu, 1)
+    fig = _new_figure(3, ncols, (4.0 * ncols + 1.0, 7.5), title)
+    axes = np.asarray(fig.axes).reshape(3, ncols)
+    for j, (name, unit) in enumerate(zip(spec.tracked_names, spec.tracked_units)):
+        c = COLORS[j % len(COLORS)]
+        ax = axes[0, j]
+        ax.plot(t, r[:, cols[j]] + e[:, j], color=c, label=name)
+        ax.plot(t, r[:, cols[j]], "k--", lw=1.0, label=f"{name} (reference)")
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.set_title(f"tracked output {name}")
+        ax.legend(loc="best", fontsize="small")
+        ax = axes[1, j]
+        ax.plot(t, e[:, j], color=c)
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_ylabel(f"{name} error [{unit}]")
+    for j, (name, unit) in enumerate(zip(spec.input_names, spec.input_units)):
+        ax = axes[2, j]
+        _steps(ax, t, u[:, j], color=COLORS[j % len(COLORS)], label=name)
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.set_title(f"input {name}")
+        ax.set_xlabel("time [s]")
+    for i in range(3):
+        used = nt if i < 2 else nu
+        for j in range(ncols):
+            ax = axes[i, j]
+            if j >= used:
+                ax.set_axis_off()
+                continue
+            ax.grid(True, alpha=0.3)
+            ax.set_xlim(t[0], t[-1])
+    return fig
+
+
+#: The paper's figures by plant name (a plant without an entry gets :func:`plot_tracking`).
+PLANT_PLOTS: dict[str, Callable[..., Figure]] = {
+    "arm": plot_arm,
+    "crane": plot_crane,
+    "mobile_robot": plot_mobile_robot,
+}
+
+
+def plot_episode(
+    spec: Any,
+    time: np.ndarray,
+    states: np.ndarray,
+    references: np.ndarray,
+    inputs: np.ndarray,
+    tracking_error: np.ndarray,
+    reference_columns: Sequence[str],
+    title: str = "",
+    params: Any = None,
+) -> Figure:
+    """The figure of one episode of the plant ``spec`` (a ``PlantSpec``): its entry of
+    :data:`PLANT_PLOTS`, else :func:`plot_tracking`. ``params``: the model params of
+    derived curves (the crane's feedforward torques; default the nominal ones)."""
+    fn = PLANT_PLOTS.get(spec.name)
+    args = (time, states, references, inputs, tracking_error, reference_columns, title, params)
+    if fn is None:
+        return plot_tracking(*args, spec=spec)
+    return fn(*args)
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:

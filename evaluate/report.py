@@ -4,7 +4,8 @@
 (its schema is documented there) and writes ``leaderboard.md``, ``leaderboard.html``
 (every figure embedded as a base64 PNG, so the file opens anywhere on its own) and
 ``leaderboard.json``. The figure functions draw with matplotlib's object API (no pyplot);
-the paper-style episode figures come from :mod:`evaluate.plots`.
+the paper-style episode figures come from :mod:`evaluate.plots`. matplotlib is imported
+when a figure is drawn (``pip install 'nmpc_gym[report]'``); the documents need nothing.
 """
 
 from __future__ import annotations
@@ -15,12 +16,15 @@ import io
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from evaluate.metrics import SOLVE_TIME_BINS
+from evaluate.plots import figure_class
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "figure_png",
@@ -48,7 +52,7 @@ def plot_learning_curves(curves: Mapping[str, Mapping[str, Mapping[str, Sequence
     """Evaluation return over training steps: ``curves[env_id][algo]`` has
     ``timesteps``, ``mean`` and ``std`` (over the evaluation episodes)."""
     envs = list(curves)
-    fig = Figure(figsize=(4.2 * max(len(envs), 1), 3.4), layout="constrained")
+    fig = figure_class()(figsize=(4.2 * max(len(envs), 1), 3.4), layout="constrained")
     axes = fig.subplots(1, max(len(envs), 1), squeeze=False)[0]
     for ax, env_id in zip(axes, envs):
         for algo, c in curves[env_id].items():
@@ -73,7 +77,7 @@ def plot_solver_times(histograms: Mapping[str, Mapping[str, Sequence[int]]],
     """Histograms of NMPC solve times per env (``histograms[env_id][agent]`` over
     :data:`SOLVE_TIME_BINS`), with the sample time as the deadline."""
     envs = list(histograms)
-    fig = Figure(figsize=(4.2 * max(len(envs), 1), 3.2), layout="constrained")
+    fig = figure_class()(figsize=(4.2 * max(len(envs), 1), 3.2), layout="constrained")
     axes = fig.subplots(1, max(len(envs), 1), squeeze=False)[0]
     edges = SOLVE_TIME_BINS
     for ax, env_id in zip(axes, envs):
@@ -96,7 +100,7 @@ def plot_solver_times(histograms: Mapping[str, Mapping[str, Sequence[int]]],
 def plot_scenario_gap(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
                       scenarios: Sequence[str], agents: Sequence[str]) -> Figure:
     """Tracking-RMSE IQM (with its 95 % CI) per agent and scenario, one panel per env."""
-    fig = Figure(figsize=(4.6 * max(len(env_ids), 1), 3.8), layout="constrained")
+    fig = figure_class()(figsize=(4.6 * max(len(env_ids), 1), 3.8), layout="constrained")
     axes = fig.subplots(1, max(len(env_ids), 1), squeeze=False)[0]
     by = {(e["env"], e["scenario"], e["agent"]): e for e in entries}
     width = 0.8 / max(len(agents), 1)

@@ -1,6 +1,7 @@
 """Named evaluation scenarios: how the plant of each env differs from its defaults.
 
-Every scenario is a set of ``gym.make`` keyword arguments per env. The controllers never
+Every scenario is a set of ``gym.make`` keyword arguments per env, built from the env's
+plant description (``PlantSpec``). The controllers never
 see them: NMPC + EKF and the classical baselines keep their nominal (the paper's) model
 parameters and documented friction models, and the RL agents were trained on the default
 plant, so every scenario except ``default`` tests robustness.
@@ -12,9 +13,14 @@ On top of the env defaults (friction, input disturbance and measurement noise on
   disturbance doubled); ``disturbance_x4``: ``disturbance_scale=4``;
 - ``noise_x3``: ``noise_scale=3`` (measurement-noise std tripled);
 - ``mismatch``: plant-parameter mismatch -- the plant's friction levels x1.5 on every
-  env, and arm ``m2`` +20 % (6 kg instead of 5 kg), crane load mass ``m = 0.13`` kg
-  (instead of 0.1 kg); the robot's ``MobileRobotParams`` (axle length, wheel radius) do
-  not enter its kinematics, so its mismatch is the friction alone.
+  env (``spec.plant_friction().scaled(1.5)``), and the parameter changes of
+  :data:`MISMATCH_PARAMS` for the paper's plants: arm ``m2`` +20 % (6 kg instead of
+  5 kg), crane load mass ``m = 0.13`` kg (instead of 0.1 kg); the robot's
+  ``MobileRobotParams`` (axle length, wheel radius) do not enter its kinematics, so its
+  mismatch is the friction alone. **Any other plant** (e.g. a user plant) gets only the
+  friction change, or no change at all when its default plant friction is ``None`` or
+  has no ``scaled()`` (a Takagi-Sugeno model); add an entry to :data:`MISMATCH_PARAMS`
+  (keyed by the plant's registered name) to vary its parameters too.
 
 :func:`get_scenario` raises ``ValueError`` naming the known scenarios for a bad name.
 """
@@ -22,17 +28,23 @@ On top of the env defaults (friction, input disturbance and measurement noise on
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
-from nmpc_gym.models.arm import ArmParams, default_arm_friction
-from nmpc_gym.models.crane import CraneParams, default_winch_friction
-from nmpc_gym.models.mobile_robot import default_drive_friction
+from nmpc_gym.envs.registry import plant_of
 
-__all__ = ["SCENARIOS", "Scenario", "get_scenario", "scenario_names"]
+__all__ = ["MISMATCH_PARAMS", "SCENARIOS", "Scenario", "get_scenario", "scenario_names"]
 
 #: Friction factor of the ``mismatch`` scenario.
 MISMATCH_FRICTION_FACTOR = 1.5
+
+#: The ``mismatch`` scenario's changes of the plant params, by plant name: a function of
+#: the default params (``spec.params_cls()``) giving the plant's. A plant without an
+#: entry keeps its default params (its mismatch is the friction alone).
+MISMATCH_PARAMS: dict[str, Callable[[Any], Any]] = {
+    "arm": lambda p: replace(p, m2=1.2 * p.m2),  # 6 kg instead of 5 kg
+    "crane": lambda p: replace(p, m=0.13),  # load 0.13 kg instead of 0.1 kg
+}
 
 
 @dataclass(frozen=True)
@@ -59,15 +71,15 @@ def _constant(**kwargs: Any) -> Callable[[str], dict[str, Any]]:
 
 
 def _mismatch(env_id: str) -> dict[str, Any]:
-    f = MISMATCH_FRICTION_FACTOR
-    if env_id == "nmpc_gym/Arm-v0":
-        return {"params": ArmParams(m2=1.2 * ArmParams().m2),
-                "friction": default_arm_friction().scaled(f)}
-    if env_id == "nmpc_gym/Crane-v0":
-        return {"params": CraneParams(m=0.13), "friction": default_winch_friction().scaled(f)}
-    if env_id == "nmpc_gym/MobileRobot-v0":
-        return {"friction": default_drive_friction().scaled(f)}
-    raise ValueError(f"scenario 'mismatch' has no plant variation for {env_id}")
+    spec = plant_of(env_id)
+    kwargs: dict[str, Any] = {}
+    friction = spec.plant_friction()
+    if friction is not None and callable(getattr(friction, "scaled", None)):
+        kwargs["friction"] = friction.scaled(MISMATCH_FRICTION_FACTOR)
+    change = MISMATCH_PARAMS.get(spec.name)
+    if change is not None:
+        kwargs["params"] = change(spec.params_cls())
+    return kwargs
 
 
 SCENARIOS: dict[str, Scenario] = {

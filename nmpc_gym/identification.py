@@ -61,6 +61,7 @@ from scipy.signal import savgol_filter
 import nmpc_gym
 from nmpc_gym.models.arm import ArmModel
 from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.models.spec import DEFAULT
 from nmpc_gym.scaling import input_to_action
 
 __all__ = ["ExperimentSettings", "FORMAT_VERSION", "FrictionData", "run_experiment"]
@@ -116,8 +117,10 @@ class ExperimentSettings:
     """Savitzky-Golay polynomial order (>= 2 for an acceleration)."""
     noise_scale: float = 1.0
     """The env's encoder noise scale (1: the lab default)."""
-    friction: LinearFrictionParams | None = None
-    """The simulated plant's friction law (None: the env's default friction)."""
+    friction: LinearFrictionParams | None = DEFAULT
+    """The simulated plant's friction law: ``DEFAULT`` (the env's documented friction), a
+    :class:`~nmpc_gym.models.friction.LinearFrictionParams`, or ``None`` (no friction: a
+    null experiment)."""
 
     def __post_init__(self):
         vel = tuple(float(v) for v in np.atleast_1d(np.asarray(self.velocities, dtype=float)))
@@ -148,29 +151,47 @@ class ExperimentSettings:
                 raise ValueError(f"{name} must be odd and >= 5, got {w}")
         if not 2 <= self.polyorder < self.window:
             raise ValueError(f"polyorder must be in [2, window), got {self.polyorder}")
-        if self.friction is not None and not isinstance(self.friction, LinearFrictionParams):
+        if not (self.friction is DEFAULT or self.friction is None
+                or isinstance(self.friction, LinearFrictionParams)):
             raise TypeError(
-                f"friction must be LinearFrictionParams or None, got {type(self.friction).__name__}"
+                "friction must be DEFAULT (the env's friction), LinearFrictionParams or None "
+                f"(no friction), got {type(self.friction).__name__}"
             )
 
     def episode_steps(self, dt: float) -> int:
         return int(round((self.ramp_time + self.hold_time) / dt))
 
     def to_dict(self) -> dict:
+        """JSON-ready settings; ``friction`` is ``"default"``, ``"none"`` or the linear
+        model's fields."""
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "friction"}
         d["velocities"] = list(self.velocities)
         d["joints"] = list(self.joints)
         d["hold_position"] = list(self.hold_position)
-        d["friction"] = None if self.friction is None else {
-            k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.friction).items()
-        }
+        if self.friction is DEFAULT:
+            d["friction"] = "default"
+        elif self.friction is None:
+            d["friction"] = "none"
+        else:
+            d["friction"] = {k: (list(v) if isinstance(v, tuple) else v)
+                             for k, v in asdict(self.friction).items()}
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> ExperimentSettings:
+        """The settings of :meth:`to_dict` (a missing or null ``friction``, as records
+        written before ``"default"``/``"none"`` have it, is the env's default)."""
         d = dict(d)
         fr = d.pop("friction", None)
-        return cls(**d, friction=None if fr is None else LinearFrictionParams(**fr))
+        if fr is None or fr == "default":
+            friction = DEFAULT
+        elif fr == "none":
+            friction = None
+        elif isinstance(fr, dict):
+            friction = LinearFrictionParams(**fr)
+        else:
+            raise ValueError(f"friction must be 'default', 'none' or a dict, got {fr!r}")
+        return cls(**d, friction=friction)
 
 
 @dataclass(frozen=True, eq=False)
@@ -474,8 +495,11 @@ def run_experiment(
     for key in ("friction", "disturbance", "measurement_noise", "noise_scale"):
         if key in kwargs:
             raise ValueError(f"env_kwargs must not set {key!r}: the experiment fixes it")
+    # the env's friction argument: True (its documented friction), False or a model
+    env_friction = True if s.friction is DEFAULT else (False if s.friction is None
+                                                       else s.friction)
     env = gym.make(
-        ENV_ID, friction=True if s.friction is None else s.friction, disturbance=False,
+        ENV_ID, friction=env_friction, disturbance=False,
         measurement_noise=True, noise_scale=s.noise_scale, **kwargs,
     )
     model = ArmModel()  # the known rigid-body model (the paper's parameters)

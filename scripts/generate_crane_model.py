@@ -4,8 +4,10 @@ The crane model of Section 3 of the paper needs the load position as a function 
 rope lengths, its first and second derivatives (eq. 15), the matrices ``A(L)`` and
 ``b(L, dL)`` of eq. (16), and, for the NMPC, their derivatives once more. The flatness
 planner needs the map (8) from the load position and acceleration to the rope lengths
-and its first and second derivatives. All of this is derived here with sympy and written
-out as plain, numba-compilable scalar code after common subexpression elimination.
+and its first and second derivatives. The equations are the sympy expressions of
+:mod:`nmpc_gym.models._crane_symbolic` (which the CasADi reference solver converts too);
+this script differentiates them and writes them out as plain, numba-compilable scalar code
+after common subexpression elimination.
 
 Usage::
 
@@ -29,96 +31,17 @@ import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
 ROOT = Path(__file__).resolve().parents[1]
+# the equations of the source tree this script writes into (installed or not)
+sys.path.insert(0, str(ROOT))
+
+from nmpc_gym.models._crane_symbolic import (  # noqa: E402  (the equations, in the package)
+    crane_dynamics_expressions,
+    crane_flatness_expressions,
+    crane_symbols,
+)
+
 TARGET = ROOT / "nmpc_gym" / "models" / "_crane_generated.py"
 COMMAND = "python scripts/generate_crane_model.py"
-
-# Parameter symbols in the order of CraneParams.as_array().
-PARAM_NAMES = ("alpha", "k", "l", "J1", "J2", "rho1", "rho2", "m", "g")
-alpha, k, l, J1, J2, rho1, rho2, m, g = sp.symbols(PARAM_NAMES, positive=True)
-PARAMS = (alpha, k, l, J1, J2, rho1, rho2, m, g)
-
-STATE_NAMES = ("L1", "L2", "L3", "dL1", "dL2", "dL3")
-L1, L2, L3, dL1, dL2, dL3 = sp.symbols(STATE_NAMES, positive=True)
-LENGTHS = sp.Matrix([L1, L2, L3])
-RATES = sp.Matrix([dL1, dL2, dL3])
-
-
-# --------------------------------------------------------------------------------------
-# Equations
-# --------------------------------------------------------------------------------------
-def crane_geometry_expressions() -> dict[str, sp.Expr]:
-    """Load position, rope angle and triangle angles as functions of the rope lengths.
-
-    Cosine theorem (12) in triangle A-P-B (sides l, L1, L2), then (13) with the erratum
-    that the bare ``L`` is ``L3``; theta = pi - (2 gamma + (alpha - beta)).
-    """
-    cos_gamma = (l**2 - L1**2 - L2**2) / (2 * L1 * L2)
-    cos_beta = (l**2 + L2**2 - L1**2) / (2 * l * L2)
-    gamma = sp.acos(cos_gamma)
-    beta = sp.acos(cos_beta)
-    theta = sp.pi - (2 * gamma + (alpha - beta))
-    phi1 = gamma + alpha - beta  # direction of A -> B from the vertical
-    phi3 = 2 * gamma + alpha - beta  # = pi - theta
-    x = k * sp.sin(alpha) + L1 * sp.sin(phi1) + L3 * sp.sin(phi3)
-    z = k * sp.cos(alpha) + L1 * sp.cos(phi1) + L3 * sp.cos(phi3)
-    return {
-        "x": x,
-        "z": z,
-        "theta": theta,
-        "gamma": gamma,
-        "beta": beta,
-        "cos_gamma": cos_gamma,
-    }
-
-
-def crane_dynamics_expressions() -> tuple[dict[str, sp.Expr], sp.Matrix, sp.Matrix]:
-    """Geometry plus ``A(L)`` and ``b(L, dL)`` of eq. (16), ``A ddL = b - (0, u1, u2)``."""
-    geo = crane_geometry_expressions()
-    x, z, theta, cos_gamma = geo["x"], geo["z"], geo["theta"], geo["cos_gamma"]
-    dx = sp.Matrix([x]).jacobian(LENGTHS)
-    dz = sp.Matrix([z]).jacobian(LENGTHS)
-    d2x = sp.hessian(x, LENGTHS)
-    d2z = sp.hessian(z, LENGTHS)
-    ct, st = sp.cos(theta), sp.sin(theta)
-
-    def quad(mat: sp.Matrix) -> sp.Expr:
-        return (RATES.T * mat * RATES)[0, 0]
-
-    A = sp.zeros(3, 3)
-    b = sp.zeros(3, 1)
-    # Row 1: no load force across the rope, C_theta x'' + S_theta (z'' + g) = 0 (14).
-    A[0, :] = ct * dx + st * dz
-    b[0] = quad(-ct * d2x - st * d2z) - st * g
-    # Row 2: winch 1, J1/rho1 L1'' = T1 rho1 - u1 with T1 = 2 C_gamma T3 (11).
-    A[1, :] = 2 * cos_gamma * m * (st * dx - ct * dz) * rho1
-    A[1, 0] += J1 / rho1
-    b[1] = (
-        quad(2 * cos_gamma * m * (-st * d2x + ct * d2z) * rho1)
-        + 2 * cos_gamma * m * ct * g * rho1
-    )
-    # Row 3: winch 2, J2/rho2 (L2'' + L3'') = T3 rho2 - u2 (11).
-    A[2, :] = m * (st * dx - ct * dz) * rho2
-    A[2, 1] += J2 / rho2
-    A[2, 2] += J2 / rho2
-    b[2] = quad(m * (-st * d2x + ct * d2z) * rho2) + m * ct * g * rho2
-    geo.update({"dx": dx, "dz": dz, "qx": quad(d2x), "qz": quad(d2z)})
-    return geo, A, b
-
-
-def crane_flatness_expressions() -> tuple[list[sp.Expr], list[sp.Symbol]]:
-    """The flatness map (8) from (x, z, x'', z'') to (L1, L2, L3, theta, gamma, beta, d)."""
-    X, Z, Xdd, Zdd = sp.symbols("X Z Xdd Zdd", real=True)
-    sa, ca = sp.sin(alpha), sp.cos(alpha)
-    theta = sp.atan(-Xdd / (Zdd + g))
-    d = (Xdd * (Z - (k + l) * ca) - (Zdd + g) * (X - (k + l) * sa)) / ((Zdd + g) * sa - Xdd * ca)
-    beta = sp.asin((1 - d / l) * sp.sin(alpha + theta))
-    gamma = (sp.pi + beta - (alpha + theta)) / 2
-    r1 = l * sp.sin(beta) / sp.sin(gamma)
-    r2 = l * sp.sin(gamma - beta) / sp.sin(gamma)
-    x_b = (k + l) * sa - r2 * sp.sin(alpha - beta)
-    z_b = (k + l) * ca - r2 * sp.cos(alpha - beta)
-    r3 = sp.sqrt((X - x_b) ** 2 + (Z - z_b) ** 2)
-    return [r1, r2, r3, theta, gamma, beta, d], [X, Z, Xdd, Zdd]
 
 
 # --------------------------------------------------------------------------------------
@@ -208,8 +131,9 @@ class _Function:
 
 
 def _unpack_state_params() -> list[tuple[sp.Symbol, str]]:
-    out = [(s, f"x[{i}]") for i, s in enumerate((L1, L2, L3, dL1, dL2, dL3))]
-    out += [(s, f"p[{i}]") for i, s in enumerate(PARAMS)]
+    s = crane_symbols()
+    out = [(sym, f"x[{i}]") for i, sym in enumerate(s.states)]
+    out += [(sym, f"p[{i}]") for i, sym in enumerate(s.params)]
     return out
 
 
@@ -218,6 +142,8 @@ def _entries(mat: sp.Matrix) -> dict[tuple[int, ...], sp.Expr]:
 
 
 def build_functions() -> list[_Function]:
+    s = crane_symbols()
+    LENGTHS, RATES, PARAMS = s.lengths, s.rates, s.params
     geo, A, b = crane_dynamics_expressions()
     funcs = []
 
@@ -293,7 +219,7 @@ def build_functions() -> list[_Function]:
         "Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``.\n\n"
         "    Returns ``val`` (7,) = (L1, L2, L3, theta, gamma, beta, d), ``jac`` (3, 4) =\n"
         "    d(L1, L2, L3)/d(X, Z, Xdd, Zdd) and ``hess`` (3, 4, 4), the second derivatives.\n    ",
-        [(s, s.name) for s in w] + [(s, f"p[{i}]") for i, s in enumerate(PARAMS)],
+        [(sym, sym.name) for sym in w] + [(sym, f"p[{i}]") for i, sym in enumerate(PARAMS)],
     )
     lengths = sp.Matrix(vals[:3])
     f.add("val", (7,), {(i,): v for i, v in enumerate(vals)})

@@ -15,3 +15,36 @@ def central_difference_jacobian(fun, x, eps=1e-6):
         xm[j] -= h
         J[:, j] = (np.asarray(fun(xp)) - np.asarray(fun(xm))) / (2 * h)
     return J
+
+
+def takagi_sugeno_torque(model, v):
+    """Friction of a :class:`~nmpc_gym.models.friction.TakagiSugenoFriction` per joint at
+    the velocities ``v`` (n_joints,), written out from the model's definition in numpy
+    (normalised Gaussian firing strengths, consequents ``a + b v + g tanh(v / eps_t)``),
+    independent of the compiled kernel::
+
+        w_r = exp(-((v - c_r) / sigma_r)^2 / 2),   h = sum_r w_r y_r / sum_r w_r
+    """
+    v = np.asarray(v, dtype=np.float64)
+    c = np.asarray(model.centres)
+    s = np.asarray(model.widths)
+    th = np.asarray(model.consequents)
+    w = np.exp(-0.5 * ((v[:, None] - c) / s) ** 2)
+    vv = v[:, None]
+    y = th[..., 0] + th[..., 1] * vv + th[..., 2] * np.tanh(vv / model.tanh_velocity)
+    return (w * y).sum(1) / w.sum(1)
+
+
+def random_takagi_sugeno(seed=0, n_joints=2, n_rules=4, scale=1.0, eps=0.05, odd=False):
+    """A Takagi-Sugeno friction model with random rules (centres in [-1, 1]); ``odd``:
+    consequents without offset (``a = 0``, ``b, g >= 0``), so the friction has the sign of
+    the velocity."""
+    from nmpc_gym.models.friction import TakagiSugenoFriction
+
+    rng = np.random.default_rng(seed)
+    c = np.sort(rng.uniform(-1, 1, size=(n_joints, n_rules)), axis=1)
+    w = rng.uniform(0.2, 1.0, size=(n_joints, n_rules))
+    th = scale * np.abs(rng.normal(size=(n_joints, n_rules, 3)))
+    if odd:
+        th[..., 0] = 0.0
+    return TakagiSugenoFriction(c, w, th, eps)

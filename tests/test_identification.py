@@ -145,3 +145,34 @@ def test_training_script_writes_model_and_record(data, tmp_path):
     V[:, 0] = v
     err = kernel.evaluate(V)[0][:, 0] - h_true
     assert np.sqrt(np.mean(err**2)) < 0.1 * np.abs(h_true).max()
+
+
+def test_friction_setting_vocabulary_and_round_trip():
+    """``DEFAULT`` is the env's documented friction, ``None`` no friction, a model that
+    model; each survives the JSON round trip, and a record written with ``null`` (before
+    the vocabulary) reads as the default."""
+    from nmpc_gym.models.arm import default_arm_friction
+    from nmpc_gym.models.spec import DEFAULT
+
+    assert ExperimentSettings().friction is DEFAULT
+    for fr in (DEFAULT, None, default_arm_friction().scaled(0.5)):
+        s = ExperimentSettings(velocities=(0.1,), friction=fr)
+        d = json.loads(json.dumps(s.to_dict()))
+        assert ExperimentSettings.from_dict(d) == s
+    legacy = dict(ExperimentSettings().to_dict(), friction=None)
+    assert ExperimentSettings.from_dict(legacy).friction is DEFAULT
+    with pytest.raises(TypeError, match="friction must be DEFAULT"):
+        ExperimentSettings(friction=True)
+    with pytest.raises(ValueError, match="friction must be"):
+        ExperimentSettings.from_dict(dict(ExperimentSettings().to_dict(), friction="linear"))
+
+
+def test_experiment_without_friction_measures_none():
+    """The null experiment (``friction=None``): no friction acts, and the measured torque
+    balance finds none (within the measurement noise of the plateaus)."""
+    s = ExperimentSettings(velocities=(0.5,), joints=(0,), friction=None)
+    data = run_experiment(s, seed=0)
+    np.testing.assert_array_equal(data.true_friction, 0.0)
+    for p in range(len(data.plateau_velocity)):
+        sel = data.plateau == p
+        assert abs(data.torque[sel].mean()) < 0.08

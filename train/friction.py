@@ -34,7 +34,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
+
+try:
+    import torch
+except ImportError as _exc:  # pragma: no cover - depends on the installed extras
+    raise ImportError(
+        f"train/friction.py needs torch: pip install 'nmpc_gym[rl]' ({_exc})"
+    ) from _exc
 
 import nmpc_gym
 from nmpc_gym.identification import ExperimentSettings, FrictionData, run_experiment

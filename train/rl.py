@@ -2,6 +2,13 @@
 
     python -m train.rl --algo ppo --env nmpc_gym/Arm-v0 [--seed 0] [--n-timesteps N]
         [--out agents_zoo/ppo/Arm-v0] [--log-dir runs/ppo/Arm-v0] [--resume CHECKPOINT.zip]
+        [--import MODULE ...]
+
+``--env`` is any registered id of an nmpc_gym tracking env (a user plant registers its
+id when ``--import MODULE`` imports it; give it a ``--hyperparams`` file with an entry
+for that id) or a short name of a shipped env (``arm``, ``Crane-v0``, ``mobile_robot``).
+Needs the rl extra: ``pip install 'nmpc_gym[rl]'`` (torch, stable-baselines3, pyyaml;
+TensorBoard logs when tensorboard is installed; the progress bar needs tqdm and rich).
 
 The structure follows CleanRL's single-file scripts: :class:`Args` (the command line),
 :func:`make_env` (the env factory), :func:`make_agent` (the SB3 agent from the
@@ -58,18 +65,29 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import stable_baselines3
-import torch
-import yaml
-from stable_baselines3 import PPO, SAC, TD3
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
-from stable_baselines3.common.logger import configure
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.noise import NormalActionNoise
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+
+try:
+    import stable_baselines3
+    import torch
+    import yaml
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.callbacks import (
+        CallbackList,
+        CheckpointCallback,
+        EvalCallback,
+    )
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+except ImportError as _exc:  # pragma: no cover - depends on the installed extras
+    raise ImportError(
+        f"train.rl needs the rl extra: pip install 'nmpc_gym[rl]' ({_exc})"
+    ) from _exc
 
 import nmpc_gym
+from nmpc_gym.envs.registry import import_modules, resolve_env_id, short_name
 
 __all__ = [
     "ALGOS",
@@ -128,13 +146,21 @@ class Args:
     """torch device."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra ``gym.make`` keyword arguments (JSON on the command line)."""
+    imports: list[str] = field(default_factory=list)
+    """Modules imported before the env id is resolved (a user plant registering its id)."""
 
 
 def parse_args(argv: Sequence[str] | None = None) -> Args:
     """Parse the command line into :class:`Args`."""
     p = argparse.ArgumentParser(prog="python -m train.rl", description=__doc__.splitlines()[0])
     p.add_argument("--algo", required=True, choices=sorted(ALGOS))
-    p.add_argument("--env", required=True, help="env id or short name (Arm-v0, crane, ...)")
+    p.add_argument("--env", required=True,
+                   help="env id (any registered nmpc_gym tracking env) or short name "
+                        "(Arm-v0, crane, ...)")
+    p.add_argument("--import", dest="imports", action="append", default=[],
+                   metavar="MODULE",
+                   help="import MODULE first, e.g. a user plant that registers its env id "
+                        "(repeatable)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-timesteps", type=int, default=None, help="budget in env steps")
     p.add_argument("--hyperparams", type=Path, default=None, help="rl-zoo style YAML file")
@@ -152,7 +178,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
     ns = p.parse_args(argv)
     args = Args(**vars(ns))
     try:
-        args.env = resolve_env_id(args.env)
+        args.env = resolve_env_id(args.env, args.imports)
     except ValueError as exc:
         p.error(str(exc))
     if args.n_timesteps is not None and args.n_timesteps < 1:
@@ -165,22 +191,9 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
 
 
 # ---------------------------------------------------------------------------- env ids
-def resolve_env_id(name: str) -> str:
-    """The registered env id for ``name`` (an id, ``Arm-v0``, ``arm``, ``mobile_robot``)."""
-    if name in nmpc_gym.ENV_IDS:
-        return name
-    key = re.sub(r"[^a-z0-9]", "", name.lower())
-    for env_id in nmpc_gym.ENV_IDS:
-        short = env_id.split("/")[-1]
-        if key in (re.sub(r"[^a-z0-9]", "", short.lower()),
-                   re.sub(r"[^a-z0-9]", "", short.split("-")[0].lower())):
-            return env_id
-    raise ValueError(f"unknown env {name!r}; known: {list(nmpc_gym.ENV_IDS)}")
-
-
 def env_short_name(env_id: str) -> str:
     """``nmpc_gym/Arm-v0`` -> ``Arm-v0`` (the folder name under ``agents_zoo/<algo>/``)."""
-    return env_id.split("/")[-1]
+    return short_name(env_id)
 
 
 # ---------------------------------------------------------------------- hyperparameters
@@ -299,7 +312,7 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Train, evaluate periodically, checkpoint and save; returns the config JSON."""
     start = time.perf_counter()
     torch.set_num_threads(args.threads)
-    env_id = resolve_env_id(args.env)
+    env_id = resolve_env_id(args.env, args.imports)
     name = env_short_name(env_id)
     hp = load_hyperparams(args.algo, env_id, args.hyperparams)
     budget = int(args.n_timesteps or hp["n_timesteps"])
@@ -377,6 +390,7 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
         "algorithm": args.algo,
         "env_id": env_id,
         "env_kwargs": args.env_kwargs,
+        "imports": list(args.imports),
         "seed": args.seed,
         "n_timesteps": budget,
         "num_timesteps_done": int(agent.num_timesteps),
@@ -453,6 +467,8 @@ def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | N
     model = ALGOS[algo].load(str(path), device=device)
     if env is not None:
         made = isinstance(env, str)
+        if made:  # a user plant's module registers its id
+            import_modules(config.get("imports") or ())
         e = gym.make(env) if made else env
         try:
             env_id = e.spec.id if e.spec is not None else None

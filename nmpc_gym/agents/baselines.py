@@ -1,13 +1,15 @@
 """Classical controllers with the stable-baselines3 ``predict()`` interface.
 
-They read nothing but the observation and the env's public attributes (``dt``,
-``u_low``, ``u_high``, ``measurement_slice``, ``preview_slice``, ``preview_shape``,
-``reference_columns``), and they hold their own nominal model parameters, so a
-plant-model mismatch is simply a different params instance in the env.
+They read nothing but the observation and the env's public layout
+(:class:`~nmpc_gym.agents.layout.EnvLayout`), and they hold their own nominal model
+parameters and friction models, so a plant-model mismatch is simply a different params
+instance in the env: the crane's feedforward torques, for one, are computed from the
+controller's own load mass and winch inertias.
 
 - :class:`ComputedTorquePD` for the arm: inverse dynamics plus PD on the joint errors,
   velocities estimated from the measured angles.
-- :class:`FlatnessFeedforward` for the crane: the flatness torques of the planned move,
+- :class:`FlatnessFeedforward` for the crane: the flatness torques of the planned move
+  (from its own params),
   optional friction feedforward and PD feedback on the measured rope lengths
   (``kp = kd = 0`` and ``friction_compensation=False``: the paper's pure open loop).
 - :class:`ReferenceFeedforward` for the mobile robot: the reference robot's (v_r, omega_r),
@@ -19,108 +21,30 @@ per-env memory is reset where ``episode_start`` is true.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from nmpc_gym.models.arm import ArmParams, arm_bias, arm_mass_matrix, default_arm_friction
-from nmpc_gym.models.crane import CraneParams, default_winch_friction
-from nmpc_gym.models.friction import LinearFrictionParams, friction_torque
+from nmpc_gym.agents.layout import EnvLayout, parse_batch
+from nmpc_gym.models.arm import ArmParams, arm_bias, arm_mass_matrix
+from nmpc_gym.models.crane import CraneParams, crane_feedforward
+from nmpc_gym.models.spec import DEFAULT, get_plant
 from nmpc_gym.scaling import input_to_action
 
-__all__ = ["ComputedTorquePD", "EnvLayout", "FlatnessFeedforward", "ReferenceFeedforward"]
-
-#: Nominal friction models of the baselines: the plants' documented defaults, with their
-#: smooth switch (so the feedforward is about zero when the desired velocity is zero).
-NOMINAL_ARM_FRICTION = default_arm_friction()
-NOMINAL_WINCH_FRICTION = default_winch_friction()
-
-
-@dataclass(frozen=True)
-class EnvLayout:
-    """What a policy needs to know about an env, read from its public attributes."""
-
-    env_name: str
-    dt: float
-    u_low: np.ndarray
-    u_high: np.ndarray
-    measurement_slice: slice
-    preview_slice: slice
-    preview_shape: tuple[int, int]
-    reference_columns: tuple[str, ...]
-    obs_dim: int
-
-    @classmethod
-    def from_env(cls, env) -> EnvLayout:
-        """Read the layout from an env instance (wrapped or not) or an env id."""
-        if isinstance(env, str):
-            import gymnasium as gym
-
-            made = gym.make(env)
-            try:
-                return cls.from_env(made)
-            finally:
-                made.close()
-        base = getattr(env, "unwrapped", env)
-        needed = ("dt", "u_low", "u_high", "measurement_slice", "preview_slice",
-                  "preview_shape", "reference_columns", "observation_space")
-        missing = [n for n in needed if not hasattr(base, n)]
-        if missing:
-            raise TypeError(
-                f"{type(base).__name__} is not an nmpc_gym env (missing attributes {missing})"
-            )
-        return cls(
-            env_name=type(base).__name__,
-            dt=float(base.dt),
-            u_low=np.asarray(base.u_low, dtype=np.float64).copy(),
-            u_high=np.asarray(base.u_high, dtype=np.float64).copy(),
-            measurement_slice=base.measurement_slice,
-            preview_slice=base.preview_slice,
-            preview_shape=tuple(base.preview_shape),
-            reference_columns=tuple(base.reference_columns),
-            obs_dim=int(base.observation_space.shape[0]),
-        )
-
-    def column(self, name: str) -> int:
-        return self.reference_columns.index(name)
-
-    def split(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(measurements (n, ny), preview (n, P, n_ref)) of a batch of observations."""
-        y = obs[:, self.measurement_slice]
-        preview = obs[:, self.preview_slice].reshape((obs.shape[0],) + self.preview_shape)
-        return y, preview
-
-
-def parse_batch(observation, episode_start, obs_dim: int) -> tuple[np.ndarray, bool, np.ndarray]:
-    """``(observations (n, obs_dim) float64, single, episode starts (n,) bool)`` of a
-    ``predict()`` call, validated; no ``episode_start`` means no env starts an episode."""
-    obs = np.asarray(observation, dtype=np.float64)
-    single = obs.ndim == 1
-    if single:
-        obs = obs[None, :]
-    if obs.ndim != 2 or obs.shape[1] != obs_dim:
-        raise ValueError(
-            f"observation must have shape ({obs_dim},) or (n_envs, {obs_dim}), got {obs.shape}"
-        )
-    n = obs.shape[0]
-    if episode_start is None:
-        return obs, single, np.zeros(n, dtype=bool)
-    starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-    if starts.shape[0] != n:
-        raise ValueError(f"episode_start has {starts.shape[0]} entries for {n} envs")
-    return obs, single, starts
+__all__ = ["BASELINES", "ComputedTorquePD", "FlatnessFeedforward", "ReferenceFeedforward",
+           "baseline_for", "register_baseline"]
 
 
 class _BaselinePolicy:
     """Common batching and per-env memory for the classical policies."""
 
-    expected_env: str = ""
+    plant: str = ""
     required_columns: tuple[str, ...] = ()
 
     def __init__(self, layout: EnvLayout):
-        if self.expected_env and layout.env_name != self.expected_env:
+        if not isinstance(layout, EnvLayout):
+            raise TypeError(f"layout must be an EnvLayout, got {type(layout).__name__}")
+        if self.plant and layout.plant != self.plant:
             raise ValueError(
-                f"{type(self).__name__} controls {self.expected_env}, not {layout.env_name}"
+                f"{type(self).__name__} controls the {self.plant} plant, not {layout.plant!r}"
             )
         missing = [c for c in self.required_columns if c not in layout.reference_columns]
         if missing:
@@ -130,7 +54,7 @@ class _BaselinePolicy:
 
     @classmethod
     def for_env(cls, env, **options):
-        """A policy for ``env`` (an env instance or an env id); options as keywords."""
+        """A policy for the env instance ``env``; options as keywords."""
         return cls(EnvLayout.from_env(env), **options)
 
     def reset(self) -> None:
@@ -161,7 +85,7 @@ class ComputedTorquePD(_BaselinePolicy):
 
     :param params: the controller's nominal :class:`ArmParams` (paper values by default).
     :param friction: nominal friction used as feedforward at the desired velocity
-        (default: :func:`default_arm_friction`); ``None`` for none.
+        (``DEFAULT``: the plant's documented friction); ``None`` for none.
     :param omega_n: closed-loop natural frequency [rad/s] (Kp = omega_n^2, Kd = 2 zeta omega_n).
     :param zeta: damping ratio.
     :param velocity_filter: weight in (0, 1] of the newest finite difference in the
@@ -169,22 +93,23 @@ class ComputedTorquePD(_BaselinePolicy):
         backward difference, best here with the default encoder noise).
     """
 
-    expected_env = "ArmEnv"
+    plant = "arm"
     required_columns = ("q1", "q2", "dq1", "dq2", "ddq1", "ddq2")
 
     def __init__(
         self,
         layout: EnvLayout,
         params: ArmParams | None = None,
-        friction: LinearFrictionParams | None = NOMINAL_ARM_FRICTION,
+        friction=DEFAULT,
         omega_n: float = 10.0,
         zeta: float = 1.0,
         velocity_filter: float = 1.0,
     ):
         super().__init__(layout)
-        self.params = ArmParams() if params is None else params
+        spec = get_plant("arm")
+        self.params = spec.check_params(params)
         self._p = self.params.as_array()
-        self._fp = None if friction is None else friction.as_array()
+        self.friction = spec.friction_for(friction, role="plant")
         if not (omega_n > 0 and zeta > 0 and 0 < velocity_filter <= 1):
             raise ValueError("need omega_n > 0, zeta > 0 and 0 < velocity_filter <= 1")
         self.kp = omega_n**2
@@ -206,8 +131,8 @@ class ComputedTorquePD(_BaselinePolicy):
         memory["q"], memory["dq"] = q.copy(), dq
         v = ref[self._iddq] + self.kd * (ref[self._idq] - dq) + self.kp * (ref[self._iq] - q)
         tau = arm_mass_matrix(q, self._p) @ v + arm_bias(q, dq, self._p)
-        if self._fp is not None:
-            tau = tau + friction_torque(np.ascontiguousarray(ref[self._idq]), self._fp)
+        if self.friction is not None:
+            tau = tau + self.friction.torque(ref[self._idq])
         return tau
 
 
@@ -219,28 +144,32 @@ class FlatnessFeedforward(_BaselinePolicy):
     gets more torque). The winch friction acts with the motor torque
     (``J w' = T rho - u - h_f(w)``), so its feedforward is subtracted.
 
-    :param params: nominal :class:`CraneParams` (for the winch radii of the friction map).
-    :param friction: nominal winch friction (default :func:`default_winch_friction`) or
-        ``None``; ``friction_compensation=False`` also disables it.
+    :param params: nominal :class:`CraneParams`: the load mass and winch inertias of the
+        feedforward torques and the winch radii of the friction map.
+    :param friction: nominal winch friction (``DEFAULT``: the plant's documented friction)
+        or ``None``; ``friction_compensation=False`` also disables it.
     :param kp: rope-length gains per winch [N*m/m]; ``0`` for the open loop.
     :param kd: rope-rate gains per winch [N*m*s/m].
     """
 
-    expected_env = "CraneEnv"
-    required_columns = ("L1", "L2", "L3", "dL1", "dL2", "dL3", "u1", "u2")
+    plant = "crane"
+    required_columns = ("L1", "L2", "L3", "dL1", "dL2", "dL3", "ddL1", "ddL2", "ddL3",
+                        "ddx", "ddz")
 
     def __init__(
         self,
         layout: EnvLayout,
         params: CraneParams | None = None,
-        friction: LinearFrictionParams | None = NOMINAL_WINCH_FRICTION,
+        friction=DEFAULT,
         friction_compensation: bool = True,
         kp=(2.5, 2.5),
         kd=(0.25, 0.25),
     ):
         super().__init__(layout)
-        self.params = CraneParams() if params is None else params
-        self._fp = friction.as_array() if (friction is not None and friction_compensation) else None
+        spec = get_plant("crane")
+        self.params = spec.check_params(params)
+        model = spec.friction_for(friction, role="plant")
+        self.friction = model if friction_compensation else None
         self.kp = np.broadcast_to(np.asarray(kp, dtype=np.float64), (2,)).copy()
         self.kd = np.broadcast_to(np.asarray(kd, dtype=np.float64), (2,)).copy()
         c = layout.column
@@ -254,12 +183,12 @@ class FlatnessFeedforward(_BaselinePolicy):
     def _control(self, i, y, preview, memory):
         ref = preview[0]
         c = self._cols
-        u = np.array([ref[c["u1"]], ref[c["u2"]]])
+        u = crane_feedforward(self.params, ref[None, :], self.layout.reference_columns)[0]
         l_d = np.array([ref[c["L1"]], ref[c["L2"]] + ref[c["L3"]]])
         dl_d = np.array([ref[c["dL1"]], ref[c["dL2"]] + ref[c["dL3"]]])
-        if self._fp is not None:
+        if self.friction is not None:
             omega_d = dl_d / np.array([self.params.rho1, self.params.rho2])
-            u = u - friction_torque(omega_d, self._fp)
+            u = u - self.friction.torque(omega_d)
         return u + self.kp * (y[:2] - l_d) + self.kd * (y[2:4] - dl_d)
 
 
@@ -274,7 +203,7 @@ class ReferenceFeedforward(_BaselinePolicy):
     :param feedback: ``False`` for the pure reference-input feedforward.
     """
 
-    expected_env = "MobileRobotEnv"
+    plant = "mobile_robot"
     required_columns = ("x", "y", "theta", "v", "omega")
 
     def __init__(
@@ -305,3 +234,25 @@ class ReferenceFeedforward(_BaselinePolicy):
         v = v_r * np.cos(e_th) + self.k_x * e_x
         w = w_r + v_r * (self.k_y * e_y + self.k_theta * np.sin(e_th))
         return np.array([v, w])
+
+
+#: The classical baseline of each plant: a factory ``f(env) -> policy`` and its name in
+#: reports (a plant without an entry has no classical baseline).
+BASELINES: dict[str, tuple[str, object]] = {
+    "arm": ("computed-torque-pd", ComputedTorquePD.for_env),
+    "crane": ("flatness-pd", FlatnessFeedforward.for_env),
+    "mobile_robot": ("kanayama", ReferenceFeedforward.for_env),
+}
+
+
+def register_baseline(plant: str, name: str, factory) -> None:
+    """Make ``factory(env) -> policy`` the classical baseline of ``plant`` (reports call
+    it ``name``)."""
+    if not callable(factory):
+        raise TypeError("factory must be callable: factory(env) -> policy")
+    BASELINES[plant] = (str(name), factory)
+
+
+def baseline_for(plant: str):
+    """``(name, factory)`` of ``plant``'s classical baseline, or ``None``."""
+    return BASELINES.get(plant)

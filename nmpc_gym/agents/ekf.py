@@ -61,6 +61,8 @@ from numba import njit
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
+from nmpc_gym.validation import check_int, check_number
+
 __all__ = ["ExtendedKalmanFilter", "UpdateResult", "check_covariance"]
 
 TransitionFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -348,19 +350,10 @@ class ExtendedKalmanFilter:
             self._gate = None
             self._threshold = 0.0
         else:
-            if isinstance(gate, bool) or not isinstance(gate, (int, float, np.floating)):
-                raise TypeError(f"gate must be a probability or None, got {gate!r}")
-            if not (0.0 < float(gate) < 1.0):
-                raise ValueError(f"gate must be a probability in (0, 1) or None, got {gate}")
-            self._gate = float(gate)
+            self._gate = check_number("gate", gate, minimum=0.0, exclusive_minimum=True,
+                                      maximum=math.nextafter(1.0, 0.0))
             self._threshold = float(chi2.ppf(self._gate, m))
-        if isinstance(max_rejections, bool) or not isinstance(
-            max_rejections, (int, np.integer)
-        ):
-            raise TypeError(f"max_rejections must be an int, got {max_rejections!r}")
-        if max_rejections < 0:
-            raise ValueError(f"max_rejections must be >= 0, got {max_rejections}")
-        self.max_rejections = int(max_rejections)
+        self.max_rejections = check_int("max_rejections", max_rejections, minimum=0)
         self.reset(x0, P0)
 
     # ------------------------------------------------------------------ helpers

@@ -26,29 +26,18 @@ sample (eq. 4 of the paper)::
 map. Process noise ``Q = T diag(q^2)`` from white-noise densities ``q`` (standard
 deviations per square-root second), measurement noise ``R = diag(r^2)``.
 
-How friction ``h_f`` (eq. 17-18, with its derivative from
-:func:`~nmpc_gym.models.friction.joint_friction`) and the disturbance enter each plant,
-exactly as in the environments:
-
-- arm, ``x = (q1, q2, dq1, dq2)``: ``H(q) ddq + h(q, dq) + h_f(dq) = u + d``, i.e.
-  ``f = arm_f(x, u + d - h_f(dq))``, ``A_x = A - B diag(h_f'(dq)) [0 I]``, ``B_d = B``
-  (``A``, ``B`` from ``arm_jacobians`` at ``u + d - h_f``); output ``y = (q1, q2)``.
-- crane, ``x = (L1, L2, L3, dL1, dL2, dL3)``: ``f = crane_f(x, u + d + h_f(omega))`` with
-  the winch speeds ``omega = (dL1 / rho1, (dL2 + dL3) / rho2)``,
-  ``A_x = A + B diag(h_f'(omega)) d omega / dx``, ``B_d = B``; output
-  ``y = (L1, L2 + L3, dL1, dL2 + dL3)``.
-- mobile robot, ``x = (x, y, theta)``: ``f = robot_f(x, s(w))``, ``s(w) = w - sat(h_f(w),
-  |w|)``, ``w = u + d``; ``B_d = B diag(s'(w))`` with ``s' = 1 - h_f'(w)`` where the
-  friction is below ``|w|`` and ``s' = 1 -+ sign(w)`` where it saturates (``s = 0`` for
-  speeds inside the friction's dead band: there the disturbance is not observable); output
-  ``y = x`` (headings are not wrapped, as in the env).
+The plant part ``f``, ``A_x = df/dx`` and ``B_d = df/dd`` (which equals ``df/du``, as
+the disturbance acts on the input) come from the plant description's ``rhs_jac`` kernel
+(:mod:`nmpc_gym.models.spec`), so friction enters exactly as in the environments and the
+prediction model of the NMPC, with its derivative; the output ``y = h(x)`` and its
+Jacobian come from its ``measure`` kernel.
 
 The models are built from the controller's own parameters and friction model, which may
 differ from the plant's (model mismatch).
 
 Use, once per sample (``u_k`` the input applied over the sample that just ended)::
 
-    est = make_estimator("arm", env.dt, params=my_params, friction=my_friction)
+    est = make_estimator("arm", env.dt, params=my_params, friction=my_friction)  # or a spec
     est.reset_from_measurement(y_0)
     ...
     est.predict(u_k)
@@ -58,34 +47,25 @@ Use, once per sample (``u_k`` the input applied over the sample that just ended)
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
-
 import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
-from scipy.optimize import brentq
 
+from nmpc_gym._numba import bind
 from nmpc_gym.agents.ekf import ExtendedKalmanFilter
-from nmpc_gym.models.arm import ArmParams, arm_f, arm_jacobians, default_arm_friction
-from nmpc_gym.models.crane import (
-    CraneParams,
-    crane_f,
-    crane_jacobians,
-    crane_rope_angle,
-    default_winch_friction,
+from nmpc_gym.agents.estimator_settings import (
+    DISTURBANCE_MODELS,
+    EstimatorSettings,
+    _spec,
+    default_settings,
 )
-from nmpc_gym.models.friction import LinearFrictionParams, joint_friction
-from nmpc_gym.models.mobile_robot import (
-    MobileRobotParams,
-    default_drive_friction,
-    robot_f,
-    robot_jacobians,
-)
+from nmpc_gym.models.crane import crane_rest_split
+from nmpc_gym.models.friction import friction_arrays, no_friction
+from nmpc_gym.models.spec import DEFAULT, PlantSpec
+from nmpc_gym.validation import check_number
 
 __all__ = [
     "DISTURBANCE_MODELS",
-    "PLANTS",
     "AugmentedModel",
     "EstimatorSettings",
     "PlantEstimator",
@@ -97,318 +77,42 @@ __all__ = [
     "split_estimate",
 ]
 
-#: Plant names accepted by :func:`make_estimator`.
-PLANTS = ("arm", "crane", "mobile_robot")
-#: Disturbance models (see the module docstring).
-DISTURBANCE_MODELS = ("constant", "constant_plus_linear", "none")
 
-_PLANT_CODE = {"arm": 0, "crane": 1, "mobile_robot": 2}
 _ORDER = {"none": 0, "constant": 1, "constant_plus_linear": 2}
-_NX = {"arm": 4, "crane": 6, "mobile_robot": 3}
-_NY = {"arm": 2, "crane": 4, "mobile_robot": 3}
-_NU = 2
-_STATE_NAMES = {
-    "arm": ("q1", "q2", "dq1", "dq2"),
-    "crane": ("L1", "L2", "L3", "dL1", "dL2", "dL3"),
-    "mobile_robot": ("x", "y", "theta"),
-}
-_PARAMS = {"arm": ArmParams, "crane": CraneParams, "mobile_robot": MobileRobotParams}
-_DEFAULT_FRICTION = {
-    "arm": default_arm_friction,
-    "crane": default_winch_friction,
-    "mobile_robot": default_drive_friction,
-}
-
-
-# --------------------------------------------------------------------------------------
-# settings
-# --------------------------------------------------------------------------------------
-def _float_tuple(name: str, value: object, positive: bool) -> tuple[float, ...]:
-    if isinstance(value, (str, bytes)):
-        raise TypeError(f"EstimatorSettings.{name} must be a sequence of numbers, got {value!r}")
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(
-            f"EstimatorSettings.{name} must be a sequence of numbers, got {value!r}"
-        ) from None
-    if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(
-            f"EstimatorSettings.{name} must be a non-empty 1-D sequence, got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"EstimatorSettings.{name} must be finite, got {value!r}")
-    if positive and not np.all(arr > 0):
-        raise ValueError(f"EstimatorSettings.{name} must be > 0, got {value!r}")
-    if not np.all(arr >= 0):
-        raise ValueError(f"EstimatorSettings.{name} must be >= 0 (standard deviations), "
-                         f"got {value!r}")
-    return tuple(float(v) for v in arr)
-
-
-@dataclass(frozen=True)
-class EstimatorSettings:
-    """Noise model and discretisation of an augmented-state EKF (SI units).
-
-    All noise values are standard deviations. The process noise is a white-noise density
-    (per square-root second): ``Q = T diag(q^2)`` for the sample time ``T``, with
-    ``q = (q_state, q_disturbance, q_disturbance_rate)`` as far as the disturbance model
-    has those states. ``R = diag(r^2)``, ``P0 = diag(p0^2)``.
-
-    :func:`default_settings` gives the documented defaults of each plant; change single
-    fields with :func:`dataclasses.replace`. Lengths are checked against the plant by
-    :func:`make_estimator`.
-    """
-
-    q_state: tuple[float, ...]
-    """Process noise density of the plant states [state unit / sqrt(s)], one per state."""
-    q_disturbance: tuple[float, ...]
-    """Density of the disturbance random walk [input unit / sqrt(s)], one per input."""
-    q_disturbance_rate: tuple[float, ...]
-    """Density of the disturbance-rate random walk [input unit / s / sqrt(s)] (used by
-    ``"constant_plus_linear"`` only)."""
-    r: tuple[float, ...]
-    """Measurement noise std per output [output unit] (> 0)."""
-    p0_state: tuple[float, ...]
-    """Initial std of the plant states."""
-    p0_disturbance: tuple[float, ...]
-    """Initial std of the disturbance [input unit]."""
-    p0_disturbance_rate: tuple[float, ...]
-    """Initial std of the disturbance rate [input unit / s]."""
-    n_sub: int = 1
-    """Explicit Euler substeps per sample (>= 1)."""
-    gate_probability: float | None = 0.9999
-    """Probability of the chi-square innovation gate, or None for no gate."""
-    max_rejections: int = 10
-    """Consecutive outliers after which the next one is accepted (see the EKF)."""
-    disturbance_model: str = "constant"
-    """``"constant"``, ``"constant_plus_linear"`` or ``"none"``."""
-
-    def __post_init__(self):
-        for fld in fields(self):
-            if fld.name in ("n_sub", "gate_probability", "max_rejections", "disturbance_model"):
-                continue
-            object.__setattr__(
-                self, fld.name, _float_tuple(fld.name, getattr(self, fld.name), fld.name == "r")
-            )
-        for name in ("n_sub", "max_rejections"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                raise TypeError(f"EstimatorSettings.{name} must be an int, got {v!r}")
-            lo = 1 if name == "n_sub" else 0
-            if v < lo:
-                raise ValueError(f"EstimatorSettings.{name} must be >= {lo}, got {v}")
-            object.__setattr__(self, name, int(v))
-        g = self.gate_probability
-        if g is not None:
-            if isinstance(g, bool) or not isinstance(g, (int, float, np.floating)):
-                raise TypeError(f"EstimatorSettings.gate_probability must be a float or None, "
-                                f"got {g!r}")
-            if not 0.0 < float(g) < 1.0:
-                raise ValueError(
-                    f"EstimatorSettings.gate_probability must be in (0, 1) or None, got {g}"
-                )
-            object.__setattr__(self, "gate_probability", float(g))
-        if self.disturbance_model not in DISTURBANCE_MODELS:
-            raise ValueError(
-                f"EstimatorSettings.disturbance_model must be one of {DISTURBANCE_MODELS}, "
-                f"got {self.disturbance_model!r}"
-            )
-        for name in ("q_disturbance", "q_disturbance_rate", "p0_disturbance",
-                     "p0_disturbance_rate"):
-            if len(getattr(self, name)) != _NU:
-                raise ValueError(
-                    f"EstimatorSettings.{name} needs {_NU} entries (one per input), "
-                    f"got {len(getattr(self, name))}"
-                )
-        if len(self.q_state) != len(self.p0_state):
-            raise ValueError(
-                f"EstimatorSettings.q_state and p0_state need one entry per state, got "
-                f"{len(self.q_state)} and {len(self.p0_state)}"
-            )
-
-
-def _check_plant(plant: object) -> str:
-    if not isinstance(plant, str):
-        raise TypeError(f"plant must be a string, one of {PLANTS}, got {plant!r}")
-    if plant not in PLANTS:
-        raise ValueError(f"unknown plant {plant!r}; expected one of {PLANTS}")
-    return plant
-
-
-def default_settings(plant: str) -> EstimatorSettings:
-    """The documented default settings of ``plant`` (for the env's sample time).
-
-    ``r`` is the env's measurement noise std and ``p0_disturbance`` /
-    ``p0_disturbance_rate`` the env's bounds of the constant part and the slope. The
-    densities were tuned on the envs under their classical baselines (everything on):
-    small disturbance densities give the best estimates; a constant disturbance is still
-    picked up from the initial covariance within about 0.3-0.8 s (to 20 %), with an
-    estimate noise of 2-4 % of the env's disturbance range. The state densities cover the
-    white part of the env's disturbance (it acts like velocity noise) and the Euler
-    discretisation error. Euler's error shows up as a bias of the disturbance estimate
-    during fast motion: on the arm about 3 % of d0 with ``n_sub = 5``, under 2 % with 10
-    (the default) and under 1 % with 20; ``n_sub = 1`` is clearly worse. Values (SI
-    units):
-
-    ``arm`` (T = 0.025 s, ``n_sub = 10``, ``"constant"``)
-        q_state = (1e-4, 1e-4, 0.05, 0.05), q_disturbance = (1, 0.5),
-        q_disturbance_rate = (0.5, 0.2), r = (5e-4, 5e-4),
-        p0_state = (0.01, 0.01, 0.5, 0.5), p0_disturbance = (5, 2),
-        p0_disturbance_rate = (0.5, 0.2).
-    ``crane`` (T = 0.002 s, ``n_sub = 1``, ``"constant_plus_linear"``)
-        q_state = (1e-5, 1e-4, 1e-4, 1e-3, 3e-4, 3e-4),
-        q_disturbance = (1e-4, 1e-4), q_disturbance_rate = (3e-4, 3e-4),
-        r = (1e-4, 1e-4, 2e-3, 2e-3), p0_state = (1e-3, 5e-3, 5e-3, 0.01, 0.01, 0.01),
-        p0_disturbance = (1e-3, 1.5e-3), p0_disturbance_rate = (2e-4, 3e-4).
-    ``mobile_robot`` (T = 0.02 s, ``n_sub = 1``, ``"constant_plus_linear"``)
-        q_state = (2e-3, 2e-3, 3e-3), q_disturbance = (0.005, 0.01),
-        q_disturbance_rate = (0.002, 0.004), r = (5e-3, 5e-3, 5e-3),
-        p0_state = (0.05, 0.05, 0.1), p0_disturbance = (0.05, 0.1),
-        p0_disturbance_rate = (0.005, 0.01).
-
-    Raises
-    ------
-    ValueError
-        For an unknown plant.
-    """
-    plant = _check_plant(plant)
-    if plant == "arm":
-        return EstimatorSettings(
-            q_state=(1e-4, 1e-4, 0.05, 0.05),
-            q_disturbance=(1.0, 0.5),
-            q_disturbance_rate=(0.5, 0.2),
-            r=(5e-4, 5e-4),
-            p0_state=(0.01, 0.01, 0.5, 0.5),
-            p0_disturbance=(5.0, 2.0),
-            p0_disturbance_rate=(0.5, 0.2),
-            n_sub=10,
-            disturbance_model="constant",
-        )
-    if plant == "crane":
-        return EstimatorSettings(
-            q_state=(1e-5, 1e-4, 1e-4, 1e-3, 3e-4, 3e-4),
-            q_disturbance=(1e-4, 1e-4),
-            q_disturbance_rate=(3e-4, 3e-4),
-            r=(1e-4, 1e-4, 2e-3, 2e-3),
-            p0_state=(1e-3, 5e-3, 5e-3, 0.01, 0.01, 0.01),
-            p0_disturbance=(1e-3, 1.5e-3),
-            p0_disturbance_rate=(2e-4, 3e-4),
-            n_sub=1,
-            disturbance_model="constant_plus_linear",
-        )
-    return EstimatorSettings(
-        q_state=(2e-3, 2e-3, 3e-3),
-        q_disturbance=(0.005, 0.01),
-        q_disturbance_rate=(0.002, 0.004),
-        r=(5e-3, 5e-3, 5e-3),
-        p0_state=(0.05, 0.05, 0.1),
-        p0_disturbance=(0.05, 0.1),
-        p0_disturbance_rate=(0.005, 0.01),
-        n_sub=1,
-        disturbance_model="constant_plus_linear",
-    )
 
 
 # --------------------------------------------------------------------------------------
 # compiled models
 # --------------------------------------------------------------------------------------
 @njit(cache=True)
-def _arm_rhs(x, u, d, p, fp):
-    """Arm: f = arm_f(x, u + d - h_f(dq)), A_x, B_d."""
-    h0, dh0 = joint_friction(x[2], fp, 0)
-    h1, dh1 = joint_friction(x[3], fp, 1)
-    ue = np.empty(2)
-    ue[0] = u[0] + d[0] - h0
-    ue[1] = u[1] + d[1] - h1
-    f = arm_f(x, ue, p)
-    A, B = arm_jacobians(x, ue, p)
-    for i in range(4):
-        A[i, 2] -= B[i, 0] * dh0
-        A[i, 3] -= B[i, 1] * dh1
-    return f, A, B
-
-
-@njit(cache=True)
-def _crane_rhs(x, u, d, p, fp):
-    """Crane: f = crane_f(x, u + d + h_f(omega)), A_x, B_d."""
-    h0, dh0 = joint_friction(x[3] / p[5], fp, 0)
-    h1, dh1 = joint_friction((x[4] + x[5]) / p[6], fp, 1)
-    ue = np.empty(2)
-    ue[0] = u[0] + d[0] + h0
-    ue[1] = u[1] + d[1] + h1
-    f = crane_f(x, ue, p)
-    A, B = crane_jacobians(x, ue, p)
-    g0 = dh0 / p[5]
-    g1 = dh1 / p[6]
-    for i in range(6):
-        A[i, 3] += B[i, 0] * g0
-        A[i, 4] += B[i, 1] * g1
-        A[i, 5] += B[i, 1] * g1
-    return f, A, B
-
-
-@njit(cache=True)
-def _robot_rhs(x, u, d, p, fp):
-    """Robot: f = robot_f(x, w - sat(h_f(w), |w|)), w = u + d; A_x, B_d."""
-    r = np.empty(2)
-    dr = np.empty(2)
-    for j in range(2):
-        w = u[j] + d[j]
-        h, dh = joint_friction(w, fp, j)
-        lim = abs(w)
-        if h > lim:  # friction saturated: r = w - |w|
-            r[j] = w - lim
-            dr[j] = 1.0 - np.sign(w)
-        elif h < -lim:  # r = w + |w|
-            r[j] = w + lim
-            dr[j] = 1.0 + np.sign(w)
-        else:
-            r[j] = w - h
-            dr[j] = 1.0 - dh
-    f = robot_f(x, r, p)
-    A, B = robot_jacobians(x, r, p)
-    for i in range(3):
-        B[i, 0] *= dr[0]
-        B[i, 1] *= dr[1]
-    return f, A, B
-
-
-@njit(cache=True)
-def _plant_rhs(plant, x, u, d, p, fp):
-    if plant == 0:
-        return _arm_rhs(x, u, d, p, fp)
-    if plant == 1:
-        return _crane_rhs(x, u, d, p, fp)
-    return _robot_rhs(x, u, d, p, fp)
-
-
-@njit(cache=True)
-def _augmented_rhs(plant, z, u, p, fp, nx, order):
+def _augmented_rhs(rhs_jac, z, u, p, fk, fp, nx, order, w):
     """Continuous-time ``(dz/dt, A_a)`` of the augmented model."""
     n = z.shape[0]
+    nu = u.shape[0]
     x = z[:nx].copy()
-    d = np.zeros(2)
+    ud = u.copy()
     if order >= 1:
-        d[0] = z[nx]
-        d[1] = z[nx + 1]
-    f, A, Bd = _plant_rhs(plant, x, u, d, p, fp)
+        for j in range(nu):
+            ud[j] += z[nx + j]
+    f = np.empty(nx)
+    A = np.empty((nx, nx))
+    Bd = np.empty((nx, nu))
+    rhs_jac(x, ud, p, fk, fp, w, f, A, Bd)
     dz = np.zeros(n)
     Aa = np.zeros((n, n))
     dz[:nx] = f
     Aa[:nx, :nx] = A
     if order >= 1:
-        Aa[:nx, nx : nx + 2] = Bd
+        Aa[:nx, nx : nx + nu] = Bd
     if order == 2:
-        dz[nx] = z[nx + 2]
-        dz[nx + 1] = z[nx + 3]
-        Aa[nx, nx + 2] = 1.0
-        Aa[nx + 1, nx + 3] = 1.0
+        for j in range(nu):
+            dz[nx + j] = z[nx + nu + j]
+            Aa[nx + j, nx + nu + j] = 1.0
     return dz, Aa
 
 
 @njit(cache=True)
-def _augmented_step(plant, z, u, p, fp, dt, n_sub, nx, order):
+def _augmented_step(rhs_jac, z, u, p, fk, fp, dt, n_sub, nx, order, w):
     """Explicit Euler over ``n_sub`` substeps and the exact Jacobian of the map."""
     n = z.shape[0]
     h = dt / n_sub
@@ -416,7 +120,7 @@ def _augmented_step(plant, z, u, p, fp, dt, n_sub, nx, order):
     F = np.eye(n)
     Fn = np.empty((n, n))
     for _ in range(n_sub):
-        dz, Aa = _augmented_rhs(plant, zc, u, p, fp, nx, order)
+        dz, Aa = _augmented_rhs(rhs_jac, zc, u, p, fk, fp, nx, order, w)
         # F <- (I + h A_a) F, written out (small matrices: cheaper than a BLAS call)
         for i in range(n):
             for j in range(n):
@@ -433,43 +137,8 @@ def _augmented_step(plant, z, u, p, fp, dt, n_sub, nx, order):
 # --------------------------------------------------------------------------------------
 # the augmented model
 # --------------------------------------------------------------------------------------
-def _params_for(plant: str, params: object) -> ArmParams | CraneParams | MobileRobotParams:
-    cls = _PARAMS[plant]
-    if params is None:
-        return cls()
-    if not isinstance(params, cls):
-        raise TypeError(
-            f"params for plant {plant!r} must be a {cls.__name__} or None, "
-            f"got {type(params).__name__}"
-        )
-    return params
-
-
-def _friction_for(plant: str, friction: object):
-    """The controller's friction model: linear (eq. 17-18) or Takagi-Sugeno."""
-    from nmpc_gym.models.friction import TakagiSugenoFriction
-
-    if friction is None or friction is True:
-        return _DEFAULT_FRICTION[plant]()
-    if friction is False:
-        return LinearFrictionParams.zero(_NU)
-    if not isinstance(friction, (LinearFrictionParams, TakagiSugenoFriction)):
-        raise TypeError(
-            "friction must be LinearFrictionParams, TakagiSugenoFriction, a bool or None, "
-            f"got {type(friction).__name__}"
-        )
-    if friction.n_joints != _NU:
-        raise ValueError(f"friction must have {_NU} joints, got {friction.n_joints}")
-    return friction
-
-
 def _check_dt(dt: object) -> float:
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
-        raise TypeError(f"dt must be a number of seconds, got {dt!r}")
-    dt = float(dt)
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be finite and > 0, got {dt}")
-    return dt
+    return check_number("dt", dt, minimum=0.0, exclusive_minimum=True)
 
 
 class AugmentedModel:
@@ -480,56 +149,48 @@ class AugmentedModel:
 
     Attributes
     ----------
+    spec:
+        The plant description.
     plant, dt, n_sub, disturbance_model:
-        As given.
-    nx, nd, nz, ny:
-        Plant states, disturbance-related states (0, 2 or 4), augmented states, outputs.
+        The plant's name and the arguments.
+    nx, nu, nd, nz, ny:
+        Plant states, inputs, disturbance-related states (0, nu or 2 nu), augmented
+        states, outputs.
     state_names:
         Names of the entries of ``z``.
     params, friction:
-        The controller's model parameters and friction model.
+        The controller's model parameters and friction model (``None``: none).
     """
 
-    def __init__(
-        self,
-        plant: str,
-        dt: float,
-        params: ArmParams | CraneParams | MobileRobotParams,
-        friction: LinearFrictionParams,
-        n_sub: int,
-        disturbance_model: str,
-    ):
-        self.plant = plant
+    def __init__(self, spec: PlantSpec, dt: float, params, friction, n_sub: int,
+                 disturbance_model: str):
+        self.spec = spec
+        self.plant = spec.name
         self.dt = dt
         self.n_sub = n_sub
         self.disturbance_model = disturbance_model
         self.params = params
         self.friction = friction
-        self._code = _PLANT_CODE[plant]
         self._order = _ORDER[disturbance_model]
-        self.nx = _NX[plant]
-        self.ny = _NY[plant]
-        self.nd = 2 * self._order
+        self.nx, self.nu, self.ny = spec.nx, spec.nu, spec.ny
+        self.nd = self.nu * self._order
         self.nz = self.nx + self.nd
-        names = _STATE_NAMES[plant]
+        names = spec.state_names
         if self._order >= 1:
-            names = names + ("d1", "d2")
+            names = names + tuple(f"d_{n}" for n in spec.input_names)
         if self._order == 2:
-            names = names + ("dd1", "dd2")
+            names = names + tuple(f"dd_{n}" for n in spec.input_names)
         self.state_names = names
         self._p = params.as_array()
-        self._fp = friction.as_array()
-        C = np.zeros((self.ny, self.nz))
-        if plant == "crane":
-            C[0, 0] = 1.0
-            C[1, 1] = C[1, 2] = 1.0
-            C[2, 3] = 1.0
-            C[3, 4] = C[3, 5] = 1.0
-        else:
-            for i in range(self.ny):
-                C[i, i] = 1.0
-        C.setflags(write=False)
-        self._C = C
+        self._fk, self._fp = no_friction(self.nu) if friction is None else friction_arrays(
+            friction)
+        self._rhs_jac = spec.kernels.rhs_jac
+        self._measure = spec.kernels.measure
+        self._w = np.zeros(max(spec.work_size, 1))
+        self._y = np.empty(self.ny)
+        self._Hx = np.empty((self.ny, self.nx))
+        self._H = np.zeros((self.ny, self.nz))
+        self._step_fn = None
 
     def _z(self, z: ArrayLike) -> np.ndarray:
         if type(z) is not np.ndarray or z.dtype != np.float64 or z.shape != (self.nz,):
@@ -541,50 +202,59 @@ class AugmentedModel:
     def _u(self, u: ArrayLike) -> np.ndarray:
         if type(u) is not np.ndarray or u.dtype != np.float64:
             u = np.asarray(u, dtype=np.float64)
-        if u.shape != (_NU,):
-            raise ValueError(f"u must have shape ({_NU},), got {u.shape}")
+        if u.shape != (self.nu,):
+            raise ValueError(f"u must have shape ({self.nu},), got {u.shape}")
         return u
 
     def transition(self, z: ArrayLike, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(z_next, F)``: Euler map over one sample and its exact Jacobian."""
-        return _augmented_step(
-            self._code, self._z(z), self._u(u), self._p, self._fp, self.dt, self.n_sub,
-            self.nx, self._order,
-        )
+        args = (self._rhs_jac, np.ascontiguousarray(self._z(z)), np.ascontiguousarray(
+            self._u(u)), self._p, self._fk, self._fp, self.dt, self.n_sub, self.nx,
+            self._order, self._w)
+        if self._step_fn is None:  # specialised to the plant, without per-call dispatch
+            self._step_fn = bind(_augmented_step, *args)
+        return self._step_fn(*args)
 
     def measurement(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(y, H)`` with the constant output matrix ``H`` (read-only)."""
-        return self._C @ z, self._C
+        """``(y, H)``: the measured output of the plant part and its Jacobian."""
+        z = self._z(z)
+        self._measure(z[: self.nx].copy(), self._p, self._y, self._Hx)
+        H = self._H.copy()
+        H[:, : self.nx] = self._Hx
+        return self._y.copy(), H
 
     def rhs(self, z: ArrayLike, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time ``(dz/dt, A_a)`` of the augmented model."""
         return _augmented_rhs(
-            self._code, self._z(z), self._u(u), self._p, self._fp, self.nx, self._order
+            self._rhs_jac, self._z(z), self._u(u), self._p, self._fk, self._fp, self.nx,
+            self._order, self._w,
         )
 
     def split(self, z: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(x_hat, d_hat, d_rate_hat)`` of an augmented vector (zeros for the parts the
         disturbance model does not have)."""
-        z = self._z(z)
-        nx = self.nx
-        d = z[nx : nx + 2].copy() if self._order >= 1 else np.zeros(2)
-        r = z[nx + 2 : nx + 4].copy() if self._order == 2 else np.zeros(2)
-        return z[:nx].copy(), d, r
+        return _split(self._z(z), self.nx, self.nu, self._order)
 
     def initial_state(self, y: ArrayLike, x_guess: ArrayLike | None = None) -> np.ndarray:
         """``z0`` from a first measurement (disturbance states zero), see
         :func:`initial_estimate`."""
-        x0 = _initial_plant_state(self.plant, y, self.params, x_guess)
+        x0 = _initial_plant_state(self.spec, y, self.params, x_guess)
         z0 = np.zeros(self.nz)
         z0[: self.nx] = x0
         return z0
 
 
+def _split(z: np.ndarray, nx: int, nu: int, order: int):
+    d = z[nx : nx + nu].copy() if order >= 1 else np.zeros(nu)
+    r = z[nx + nu : nx + 2 * nu].copy() if order == 2 else np.zeros(nu)
+    return z[:nx].copy(), d, r
+
+
 def make_augmented_model(
-    plant: str,
+    plant,
     dt: float,
-    params: ArmParams | CraneParams | MobileRobotParams | None = None,
-    friction: LinearFrictionParams | bool | None = None,
+    params=None,
+    friction=DEFAULT,
     settings: EstimatorSettings | None = None,
 ) -> AugmentedModel:
     """The augmented model of ``plant`` with the controller's ``params`` and ``friction``.
@@ -592,138 +262,77 @@ def make_augmented_model(
     Parameters
     ----------
     plant:
-        ``"arm"``, ``"crane"`` or ``"mobile_robot"``.
+        A registered plant name (``"arm"``, ``"crane"``, ``"mobile_robot"``, ...) or a
+        :class:`~nmpc_gym.models.spec.PlantSpec`.
     dt:
         Sample time T [s].
     params:
-        The controller's :class:`ArmParams`, :class:`CraneParams` or
-        :class:`MobileRobotParams` (defaults when None).
+        The controller's params instance (the spec's defaults when None).
     friction:
-        The controller's friction model; ``None`` or ``True``: the plant's default friction
-        (smooth switch, as simulated); ``False``: no friction.
+        The controller's friction model; ``DEFAULT``: the spec's controller friction;
+        ``None``: no friction model.
     settings:
         Only ``n_sub`` and ``disturbance_model`` are used; :func:`default_settings` when
         None.
     """
-    plant = _check_plant(plant)
+    spec = _spec(plant)
     dt = _check_dt(dt)
-    params = _params_for(plant, params)
-    fr = _friction_for(plant, friction)
+    params = spec.check_params(params)
+    fr = spec.friction_for(friction)
     if settings is None:
-        settings = default_settings(plant)
+        settings = default_settings(spec)
     if not isinstance(settings, EstimatorSettings):
         raise TypeError(f"settings must be EstimatorSettings or None, got {type(settings)}")
-    return AugmentedModel(plant, dt, params, fr, settings.n_sub, settings.disturbance_model)
+    return AugmentedModel(spec, dt, params, fr, settings.n_sub, settings.disturbance_model)
 
 
 # --------------------------------------------------------------------------------------
 # initial estimates
 # --------------------------------------------------------------------------------------
-def _measurement_vector(plant: str, y: ArrayLike) -> np.ndarray:
+def _measurement_vector(spec: PlantSpec, y: ArrayLike) -> np.ndarray:
     try:
         arr = np.asarray(y, dtype=np.float64)
     except (TypeError, ValueError):
         raise TypeError(f"y must be array-like of numbers, got {y!r}") from None
-    ny = _NY[plant]
-    if arr.shape != (ny,):
-        raise ValueError(f"y for plant {plant!r} must have shape ({ny},), got {arr.shape}")
+    if arr.shape != (spec.ny,):
+        raise ValueError(f"y for plant {spec.name!r} must have shape ({spec.ny},), got "
+                         f"{arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"y must be finite to initialise the estimate, got {arr}")
     return arr
 
 
-def crane_rest_split(L1: float, total: float, params: CraneParams | None = None) -> float:
-    """Rope length ``L2`` of the rest geometry for a given ``L1`` (``L3 = total - L2``).
-
-    At rest the rope BC hangs vertically, ``theta(L1, L2) = 0`` (theta from the cosine
-    theorem (12), ``theta = pi - (2 gamma + alpha - beta)``), which fixes ``L2`` for a
-    given ``L1`` whatever the load. Solved by Brent's method on
-    ``l - L1 < L2 < sqrt(l^2 - L1^2)`` (triangle A-P-B exists, rope L1 pulls).
-
-    Raises
-    ------
-    ValueError
-        If no rest geometry exists for ``L1`` or the resulting ``L3 = total - L2 <= 0``.
-    """
-    params = CraneParams() if params is None else params
-    p = params.as_array()
-    ll = params.l
-    lo = ll - L1 if L1 < ll else 0.0
-    hi_sq = ll * ll - L1 * L1
-    if not (L1 > 0 and hi_sq > 0):
-        raise ValueError(f"no crane rest geometry for L1 = {L1:g} m (need 0 < L1 < l = {ll})")
-    hi = math.sqrt(hi_sq)
-    eps = 1e-9 * ll
-    x = np.zeros(6)
-    x[0] = L1
-
-    def theta(L2: float) -> float:
-        x[1] = L2
-        x[2] = 1.0
-        return float(crane_rope_angle(x, p))
-
-    a, b = lo + eps, hi - eps
-    if not (a < b) or not (theta(a) > 0.0 > theta(b)):
-        raise ValueError(f"no crane rest geometry for L1 = {L1:g} m")
-    L2 = brentq(theta, a, b, xtol=1e-13, rtol=1e-12)
-    if not total - L2 > 0:
-        raise ValueError(
-            f"measured L2 + L3 = {total:g} m is shorter than the rest L2 = {L2:g} m"
-        )
-    return float(L2)
-
-
-def _initial_plant_state(
-    plant: str, y: ArrayLike, params: object, x_guess: ArrayLike | None
-) -> np.ndarray:
-    y = _measurement_vector(plant, y)
-    nx = _NX[plant]
+def _initial_plant_state(spec: PlantSpec, y: ArrayLike, params, x_guess) -> np.ndarray:
+    y = _measurement_vector(spec, y)
     guess = None
     if x_guess is not None:
         guess = np.asarray(x_guess, dtype=np.float64)
-        if guess.shape != (nx,) or not np.all(np.isfinite(guess)):
+        if guess.shape != (spec.nx,) or not np.all(np.isfinite(guess)):
             raise ValueError(
-                f"x_guess for plant {plant!r} must be {nx} finite numbers "
-                f"{_STATE_NAMES[plant]}, got {x_guess!r}"
+                f"x_guess for plant {spec.name!r} must be {spec.nx} finite numbers "
+                f"{spec.state_names}, got {x_guess!r}"
             )
-    if plant == "arm":
-        x = np.zeros(4)
-        x[:2] = y
-        if guess is not None:
-            x[2:] = guess[2:]
-        return x
-    if plant == "mobile_robot":
-        return y.copy()
-    x = np.zeros(6)
-    x[0] = y[0]
-    x[3] = y[2]
-    if guess is not None:
-        x[1] = guess[1]
-        x[4] = guess[4]
-    else:
-        x[1] = crane_rest_split(y[0], y[1], _params_for("crane", params))
-    x[2] = y[1] - x[1]
-    x[5] = y[3] - x[4]
-    if not x[2] > 0:
-        raise ValueError(f"x_guess gives L3 = {x[2]:g} m <= 0 for the measured L2 + L3")
+    x = np.asarray(spec.estimate_state(spec.check_params(params), y, guess), dtype=np.float64)
+    if x.shape != (spec.nx,):
+        raise ValueError(f"{spec.name}: estimate_state returned shape {x.shape}")
     return x
 
 
 def initial_estimate(
-    plant: str,
+    plant,
     y: ArrayLike,
-    params: ArmParams | CraneParams | MobileRobotParams | None = None,
+    params=None,
     disturbance_model: str = "constant",
     x_guess: ArrayLike | None = None,
 ) -> np.ndarray:
     """The augmented ``z0`` from a first measurement ``y``, disturbance states zero.
 
-    - arm: ``q = y``, ``dq = 0`` (or the rates of ``x_guess``);
-    - crane: ``L1``, ``dL1`` from ``y``; ``L2`` and ``dL2`` are not measured separately:
-      taken from ``x_guess`` (e.g. the reference's planned lengths) when given, else
-      ``L2`` from the rest geometry (:func:`crane_rest_split`) and ``dL2 = 0``;
-      ``L3 = (L2 + L3)_meas - L2``, ``dL3 = (dL2 + dL3)_meas - dL2``;
-    - mobile robot: the pose ``y``.
+    The plant part is the spec's ``estimate_state``: for the arm ``q = y``, ``dq = 0``
+    (or the rates of ``x_guess``); for the crane ``L1``, ``dL1`` from ``y`` and ``L2``,
+    ``dL2`` (not measured separately) from ``x_guess`` (e.g. the reference's planned
+    lengths) when given, else ``L2`` from the rest geometry
+    (:func:`~nmpc_gym.models.crane.crane_rest_split`) and ``dL2 = 0``; for the mobile
+    robot the pose ``y``.
 
     Raises
     ------
@@ -731,20 +340,19 @@ def initial_estimate(
         For an unknown plant or disturbance model, a measurement or guess of the wrong
         shape or non-finite, or a crane measurement without a rest geometry.
     """
-    plant = _check_plant(plant)
+    spec = _spec(plant)
     if disturbance_model not in DISTURBANCE_MODELS:
         raise ValueError(
             f"disturbance_model must be one of {DISTURBANCE_MODELS}, got {disturbance_model!r}"
         )
-    x0 = _initial_plant_state(plant, y, params, x_guess)
-    nz = _NX[plant] + 2 * _ORDER[disturbance_model]
-    z0 = np.zeros(nz)
-    z0[: x0.shape[0]] = x0
+    x0 = _initial_plant_state(spec, y, params, x_guess)
+    z0 = np.zeros(spec.nx + spec.nu * _ORDER[disturbance_model])
+    z0[: spec.nx] = x0
     return z0
 
 
 def split_estimate(
-    plant: str, z: ArrayLike, disturbance_model: str = "constant"
+    plant, z: ArrayLike, disturbance_model: str = "constant"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x_hat, d_hat, d_rate_hat)`` of the augmented vector ``z`` (zeros for absent
     parts).
@@ -754,22 +362,20 @@ def split_estimate(
     ValueError
         For an unknown plant or disturbance model, or ``z`` of the wrong length.
     """
-    plant = _check_plant(plant)
+    spec = _spec(plant)
     if disturbance_model not in DISTURBANCE_MODELS:
         raise ValueError(
             f"disturbance_model must be one of {DISTURBANCE_MODELS}, got {disturbance_model!r}"
         )
     z = np.asarray(z, dtype=np.float64)
-    nx = _NX[plant]
     order = _ORDER[disturbance_model]
-    if z.shape != (nx + 2 * order,):
+    n = spec.nx + spec.nu * order
+    if z.shape != (n,):
         raise ValueError(
-            f"z for plant {plant!r} with disturbance model {disturbance_model!r} must have "
-            f"shape ({nx + 2 * order},), got {z.shape}"
+            f"z for plant {spec.name!r} with disturbance model {disturbance_model!r} must have "
+            f"shape ({n},), got {z.shape}"
         )
-    d = z[nx : nx + 2].copy() if order >= 1 else np.zeros(2)
-    r = z[nx + 2 : nx + 4].copy() if order == 2 else np.zeros(2)
-    return z[:nx].copy(), d, r
+    return _split(z, spec.nx, spec.nu, order)
 
 
 # --------------------------------------------------------------------------------------
@@ -846,10 +452,10 @@ def _diag(values: list[tuple[float, ...]]) -> np.ndarray:
 
 
 def make_estimator(
-    plant: str,
+    plant,
     dt: float,
-    params: ArmParams | CraneParams | MobileRobotParams | None = None,
-    friction: LinearFrictionParams | bool | None = None,
+    params=None,
+    friction=DEFAULT,
     settings: EstimatorSettings | None = None,
     z0: ArrayLike | None = None,
 ) -> PlantEstimator:
@@ -858,14 +464,14 @@ def make_estimator(
     Parameters
     ----------
     plant:
-        ``"arm"``, ``"crane"`` or ``"mobile_robot"``.
+        A registered plant name or a :class:`~nmpc_gym.models.spec.PlantSpec`.
     dt:
         Sample time T [s] (the env's ``dt``).
     params:
         The controller's plant parameters (defaults when None).
     friction:
-        The controller's friction model; ``None``/``True``: the plant's default model,
-        ``False``: none.
+        The controller's friction model; ``DEFAULT``: the spec's controller friction,
+        ``None``: no friction model.
     settings:
         Noise model and discretisation (:func:`default_settings` of the plant when None).
     z0:
@@ -884,21 +490,22 @@ def make_estimator(
     TypeError
         For params or friction of the wrong type.
     """
-    plant = _check_plant(plant)
+    spec = _spec(plant)
     if settings is None:
-        settings = default_settings(plant)
+        settings = default_settings(spec)
     if not isinstance(settings, EstimatorSettings):
         raise TypeError(
             f"settings must be EstimatorSettings or None, got {type(settings).__name__}"
         )
-    nx, ny = _NX[plant], _NY[plant]
-    for name, n in (("q_state", nx), ("p0_state", nx), ("r", ny)):
+    for name, n in (("q_state", spec.nx), ("p0_state", spec.nx), ("r", spec.ny),
+                    ("q_disturbance", spec.nu), ("q_disturbance_rate", spec.nu),
+                    ("p0_disturbance", spec.nu), ("p0_disturbance_rate", spec.nu)):
         if len(getattr(settings, name)) != n:
             raise ValueError(
-                f"settings.{name} for plant {plant!r} needs {n} entries, "
+                f"settings.{name} for plant {spec.name!r} needs {n} entries, "
                 f"got {len(getattr(settings, name))}"
             )
-    model = make_augmented_model(plant, dt, params, friction, settings)
+    model = make_augmented_model(spec, dt, params, friction, settings)
     order = _ORDER[settings.disturbance_model]
     q = [settings.q_state, settings.q_disturbance, settings.q_disturbance_rate][: 1 + order]
     p0 = [settings.p0_state, settings.p0_disturbance, settings.p0_disturbance_rate][
@@ -910,4 +517,3 @@ def make_estimator(
     if z0 is None:
         z0 = np.zeros(model.nz)
     return PlantEstimator(model, settings, z0, P0, Q, R)
-

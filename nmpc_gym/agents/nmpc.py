@@ -22,57 +22,27 @@ restarted from the measurement (``"estimator": "reinitialised"``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
-from nmpc_gym.agents.baselines import EnvLayout, parse_batch
+from nmpc_gym._numba import bind
 from nmpc_gym.agents.estimation import EstimatorSettings, make_estimator
+from nmpc_gym.agents.layout import EnvLayout, parse_batch
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for
 from nmpc_gym.agents.solver import (
     METHODS,
-    PLANT_ARM,
-    PLANT_CRANE,
-    PLANT_MOBILE_ROBOT,
     STATUS_FAILED,
     STATUS_MAX_ITERATIONS,
     STATUS_NAMES,
     STATUS_TIME_BUDGET,
+    ocp_plant,
     solve_ocp,
 )
-from nmpc_gym.models.arm import ArmParams, arm_bias, default_arm_friction
-from nmpc_gym.models.crane import CraneParams, default_winch_friction
-from nmpc_gym.models.friction import LinearFrictionParams, friction_torque
-from nmpc_gym.models.mobile_robot import MobileRobotParams, default_drive_friction
+from nmpc_gym.models.friction import friction_arrays, no_friction
+from nmpc_gym.models.spec import DEFAULT, get_plant
 from nmpc_gym.scaling import input_to_action
 
 __all__ = ["NMPCPolicy"]
-
-
-@dataclass(frozen=True)
-class _Plant:
-    name: str
-    code: int
-    params_cls: type
-    default_friction: object
-    tracked: tuple[str, ...]
-    state_ref: tuple[str, ...]
-
-
-_PLANTS = {
-    "ArmEnv": _Plant("arm", PLANT_ARM, ArmParams, default_arm_friction,
-                     ("q1", "q2"), ("q1", "q2", "dq1", "dq2")),
-    "CraneEnv": _Plant("crane", PLANT_CRANE, CraneParams, default_winch_friction,
-                       ("x", "z"), ("L1", "L2", "L3", "dL1", "dL2", "dL3")),
-    "MobileRobotEnv": _Plant("mobile_robot", PLANT_MOBILE_ROBOT, MobileRobotParams,
-                             default_drive_friction, ("x", "y"), ("x", "y", "theta")),
-}
-
-#: Smoothing velocity of the controller's friction switch, in each plant's joint units.
-#: Wider than the simulators' so that the Euler prediction model sees a friction law that
-#: is smooth on the scale of one sample (the optimiser converges fast); for the robot wide
-#: enough (> F_c + F_s) that ``v - h_f(v)`` is monotonic and never saturates.
-_CONTROLLER_SMOOTHING = {"arm": 0.05, "crane": 0.02, "mobile_robot": 0.08}
 
 
 class NMPCPolicy:
@@ -83,12 +53,17 @@ class NMPCPolicy:
     env of the batch with ``status``, ``iterations``, ``cost``, ``gradient_norm``,
     ``solve_time`` [s] and ``estimator`` (the EKF update status).
 
-    :param layout: the env's layout (see :class:`EnvLayout`).
-    :param settings: the plant's :class:`NMPCSettings` (defaults per plant).
-    :param params: the controller's plant params (its nominal model; default: the
-        paper's values, whatever the env simulates).
-    :param friction: the controller's friction model (default: the plant's documented
-        friction, smoothed); ``None`` for no friction model.
+    :param layout: the env's layout (see :class:`~nmpc_gym.agents.layout.EnvLayout`); the
+        plant's description is looked up by ``layout.plant``.
+    :param settings: the plant's :class:`NMPCSettings` (default: :func:`settings_for`).
+    :param params: the controller's plant params (its nominal model; default: the spec's
+        defaults -- for the paper's plants the paper's values -- whatever the env
+        simulates).
+    :param friction: the controller's friction model: ``DEFAULT`` (the spec's controller
+        friction: the plant's documented friction with a smoother switch), ``None`` (no
+        friction model), a :class:`~nmpc_gym.models.friction.LinearFrictionParams` or a
+        :class:`~nmpc_gym.models.friction.TakagiSugenoFriction` (e.g. the shipped
+        neuro-fuzzy model, ``load_shipped_neuro_fuzzy_friction(0.05)``).
     :param estimator: :class:`EstimatorSettings` for the EKF (default per plant).
     """
 
@@ -97,36 +72,20 @@ class NMPCPolicy:
         layout: EnvLayout,
         settings: NMPCSettings | None = None,
         params=None,
-        friction: LinearFrictionParams | None | str = "default",
+        friction=DEFAULT,
         estimator: EstimatorSettings | None = None,
     ):
-        if layout.env_name not in _PLANTS:
-            raise ValueError(
-                f"NMPCPolicy controls {sorted(_PLANTS)}, not {layout.env_name}"
-            )
-        plant = _PLANTS[layout.env_name]
+        if not isinstance(layout, EnvLayout):
+            raise TypeError(f"layout must be an EnvLayout, got {type(layout).__name__}")
+        spec = get_plant(layout.plant)
         self.layout = layout
-        self.plant = plant.name
-        self._code = plant.code
-        self.settings = settings_for(plant.name) if settings is None else settings
+        self.spec = spec
+        self.plant = spec.name
+        self.settings = settings_for(spec) if settings is None else settings
         if not isinstance(self.settings, NMPCSettings):
             raise TypeError(f"settings must be NMPCSettings, got {type(self.settings).__name__}")
-        self.params = plant.params_cls() if params is None else params
-        if not isinstance(self.params, plant.params_cls):
-            raise TypeError(
-                f"params must be {plant.params_cls.__name__}, got {type(self.params).__name__}"
-            )
-        if isinstance(friction, str):
-            if friction == "neuro-fuzzy" and plant.name == "arm":
-                from nmpc_gym.models.friction import load_shipped_neuro_fuzzy_friction
-
-                friction = load_shipped_neuro_fuzzy_friction(_CONTROLLER_SMOOTHING["arm"])
-            elif friction != "default":
-                raise ValueError(f"friction must be 'default', 'neuro-fuzzy' (arm only), None, "
-                                 f"LinearFrictionParams or TakagiSugenoFriction, got {friction!r}")
-            else:
-                friction = plant.default_friction(_CONTROLLER_SMOOTHING[plant.name])
-        self.friction = friction
+        self.params = spec.check_params(params)
+        self.friction = spec.friction_for(friction)
         self.estimator_settings = estimator
         N = self.settings.horizon
         if layout.preview_shape[0] < N + 1:
@@ -135,18 +94,31 @@ class NMPCPolicy:
                 f"gives {layout.preview_shape[0]}: make it with preview_steps={N + 1}"
             )
         cols = layout.reference_columns
-        self._ty = [cols.index(c) for c in plant.tracked]
-        self._tx = [cols.index(c) for c in plant.state_ref]
-        self._cols = {c: i for i, c in enumerate(cols)}
+        missing = [c for c in spec.tracked_names if c not in cols]
+        if missing:
+            raise ValueError(f"the env's reference lacks the tracked outputs {missing}")
+        self._ty = [cols.index(c) for c in spec.tracked_names]
+        # states with a reference column are weighted against it (S); the others need S = 0
+        self._sx = [i for i, n in enumerate(spec.state_names) if n in cols]
+        self._tx = [cols.index(spec.state_names[i]) for i in self._sx]
+        unref = [spec.state_names[i] for i in range(spec.nx) if i not in self._sx]
+        weighted = [n for i, n in enumerate(spec.state_names) if n in unref and (
+            self.settings.state_weight[i] or self.settings.terminal_state_weight[i])]
+        if weighted:
+            raise ValueError(f"state weights on {weighted}, which the reference does not give")
+        self._guess = [cols.index(c) for c in spec.state_guess_columns]
         self._p = self.params.as_array()
-        use_friction = self.settings.friction_compensation and friction is not None
-        self._fp = (friction if use_friction else LinearFrictionParams.zero(2)).as_array()
-        # the EKF uses the same friction model as the prediction (False: none)
-        self._estimator_friction = friction if use_friction else False
+        use_friction = self.settings.friction_compensation and self.friction is not None
+        self._fk, self._fp = (friction_arrays(self.friction) if use_friction
+                              else no_friction(spec.nu))
+        # the EKF uses the same friction model as the prediction (None: none)
+        self._estimator_friction = self.friction if use_friction else None
+        self._plant = ocp_plant(spec)
         self._w = self.settings.arrays()
         self._lo = layout.u_low.copy()
         self._hi = layout.u_high.copy()
         self._method = METHODS[self.settings.method]
+        self._solve_fn = None
         self._memory: dict[int, dict] = {}
         self.last_stats: list[dict] = []
         #: When true, every solved problem's data (:meth:`problem_data`) is appended to
@@ -156,16 +128,13 @@ class NMPCPolicy:
 
     @classmethod
     def for_env(cls, env, **options) -> NMPCPolicy:
-        """An NMPC + EKF policy for ``env`` (an env instance or id); keyword options as in
-        the constructor, plus NMPC settings fields (``horizon=20``, ``method="cg"``, ...)."""
+        """An NMPC + EKF policy for the env instance ``env``; keyword options as in the
+        constructor, plus NMPC settings fields (``horizon=20``, ``method="cg"``, ...)."""
         layout = EnvLayout.from_env(env)
-        plant = _PLANTS.get(layout.env_name)
-        if plant is None:
-            raise ValueError(f"NMPCPolicy controls {sorted(_PLANTS)}, not {layout.env_name}")
         ctor = {k: options.pop(k) for k in ("settings", "params", "friction", "estimator")
                 if k in options}
         if options:
-            base = ctor.get("settings") or settings_for(plant.name)
+            base = ctor.get("settings") or settings_for(layout.plant)
             ctor["settings"] = base.replace(**options)
         return cls(layout, **ctor)
 
@@ -174,19 +143,30 @@ class NMPCPolicy:
         self._memory.clear()
 
     # ------------------------------------------------------------------ per env
-    def _new_memory(self, y: np.ndarray, preview: np.ndarray) -> dict:
+    def _start_estimator(self, y: np.ndarray, preview: np.ndarray, status: str):
+        """A new EKF started from the measurement ``y`` (unmeasured states such as the
+        crane's L2, L3 from the planned state); where ``y`` admits no state of the model
+        (e.g. a stuck sensor) from the reference's planned state instead. Returns
+        ``(estimator, status)`` (status ``"restarted_from_reference"`` in that case)."""
         est = make_estimator(
-            self.plant, self.layout.dt, params=self.params,
+            self.spec, self.layout.dt, params=self.params,
             friction=self._estimator_friction, settings=self.estimator_settings,
         )
-        # the crane's L2 and L3 are not measured separately: start from the planned state
-        guess = preview[0, self._tx].copy() if self.plant == "crane" else None
-        est.reset_from_measurement(y, x_guess=guess)
-        return {"est": est, "U": None, "u": None}
+        guess = preview[0, self._guess].copy() if self._guess else None
+        try:
+            est.reset_from_measurement(y, x_guess=guess)
+            if np.all(np.isfinite(est.x)):
+                return est, status
+        except (ValueError, FloatingPointError):
+            pass
+        z0 = np.zeros(est.dim_x)
+        z0[self._sx] = preview[0, self._tx]
+        est.reset(z0, est.P0)
+        return est, "restarted_from_reference"
 
     def _disturbance(self, est) -> np.ndarray:
         N, T = self.settings.horizon, self.layout.dt
-        D = np.zeros((N, 2))
+        D = np.zeros((N, self.spec.nu))
         if self.settings.disturbance_compensation:
             _, d, rate = est.split()
             D[:] = d
@@ -195,48 +175,39 @@ class NMPCPolicy:
         return D
 
     def _initial_approximation(self, x0, preview, D) -> np.ndarray:
-        """u_r of the module docstring, shape (N, 2)."""
+        """u_r of the module docstring, shape (N, nu): the spec's initial approximation
+        from the controller's own params and friction model, minus the disturbance."""
         N = self.settings.horizon
-        c = self._cols
-        fp = self._fp
-        if self.plant == "arm":
-            q, dq = x0[:2], x0[2:]
-            u = arm_bias(q, np.zeros(2), self._p) + friction_torque(dq.copy(), fp)
-            return np.tile(u, (N, 1)) - D
-        if self.plant == "crane":
-            rows = preview[:N]
-            u = rows[:, [c["u1"], c["u2"]]].copy()
-            omega = np.column_stack([rows[:, c["dL1"]] / self.params.rho1,
-                                     (rows[:, c["dL2"]] + rows[:, c["dL3"]]) / self.params.rho2])
-            for i in range(N):
-                u[i] -= friction_torque(np.ascontiguousarray(omega[i]), fp)
-            return u - D
-        rows = preview[:N]
-        u = rows[:, [c["v"], c["omega"]]].copy()
-        for i in range(N):
-            u[i] += friction_torque(np.ascontiguousarray(u[i]), fp)
-        return u - D
+        u = self.spec.initial_input(self.params, self._fk, self._fp, x0, preview[:N],
+                                    self.layout.reference_columns)
+        return np.asarray(u, dtype=np.float64) - D
 
     def problem_data(self, x0, U0, D, Yd, Xd, Ur) -> dict:
-        """The solver's arguments for one OCP (what :func:`solve_ocp` receives), e.g. to
-        re-solve recorded problems with another method or a reference solver."""
+        """The solver's arguments for one OCP (what :func:`solve_ocp` receives, the plant
+        by name), e.g. to re-solve recorded problems with another method or a reference
+        solver."""
         w = self._w
         return {
-            "plant": self._code, "x0": x0, "U0": U0, "D": D, "p": self._p, "fp": self._fp,
-            "T": self.layout.dt, "Yd": Yd, "Xd": Xd, "Ur": Ur, "q": w["q"], "s": w["s"],
-            "r": w["r"], "qN": w["qN"], "sN": w["sN"], "pen": w["pen"], "lo": self._lo,
-            "hi": self._hi,
+            "plant": self.spec.name, "x0": x0, "U0": U0, "D": D, "p": self._p,
+            "fk": self._fk, "fp": self._fp, "T": self.layout.dt, "Yd": Yd, "Xd": Xd,
+            "Ur": Ur, "q": w["q"], "s": w["s"], "r": w["r"], "qN": w["qN"], "sN": w["sN"],
+            "pen": w["pen"], "lo": self._lo, "hi": self._hi,
         }
 
     def _solve(self, x0, U0, D, Yd, Xd, Ur):
         st = self.settings
         w = self._w
-        args = (self._code, self._method, x0, U0, D, self._p, self._fp, self.layout.dt,
+        args = (self._plant, self._method, x0, U0, D, self._p, self._fk, self._fp,
+                self.layout.dt,
                 Yd, Xd, Ur, w["q"], w["s"], w["r"], w["qN"], w["sN"], w["pen"],
                 self._lo, self._hi)
+        if self._solve_fn is None:  # the solver specialised to this plant, dispatch-free
+            self._solve_fn = bind(solve_ocp, *args, st.max_iterations, st.tol_grad,
+                                  st.tol_cost, st.levenberg)
+        solve = self._solve_fn
         t0 = time.perf_counter()
         if st.time_budget is None:
-            U, status, iters, cost, gnorm = solve_ocp(
+            U, status, iters, cost, gnorm = solve(
                 *args, st.max_iterations, st.tol_grad, st.tol_cost, st.levenberg
             )
             return U, status, iters, cost, gnorm, time.perf_counter() - t0
@@ -250,8 +221,8 @@ class NMPCPolicy:
         while iters < st.max_iterations:
             args = args[:3] + (U,) + args[4:]
             t_chunk = time.perf_counter()
-            U, status, k, cost, gnorm = solve_ocp(
-                *args, min(chunk, st.max_iterations - iters), st.tol_grad, st.tol_cost,
+            U, status, k, cost, gnorm = solve(
+                *args, int(min(chunk, st.max_iterations - iters)), st.tol_grad, st.tol_cost,
                 st.levenberg,
             )
             iters += k
@@ -270,17 +241,17 @@ class NMPCPolicy:
     def _control(self, i: int, y: np.ndarray, preview: np.ndarray, start: bool) -> tuple:
         mem = self._memory.get(i)
         if start or mem is None:
-            mem = self._memory[i] = self._new_memory(y, preview)
-            est_status = "initialised"
+            est, est_status = self._start_estimator(y, preview, "initialised")
+            mem = self._memory[i] = {"est": est, "U": None, "u": None}
         else:
             try:
                 mem["est"].predict(mem["u"])
                 est_status = mem["est"].update(y).status
+                if not np.all(np.isfinite(mem["est"].x)):
+                    raise FloatingPointError("non-finite estimate")
             except (FloatingPointError, ValueError):
-                # the estimate left the model's domain: start the filter again from y
-                fresh = self._new_memory(y, preview)
-                mem["est"] = fresh["est"]
-                est_status = "reinitialised"
+                # the estimate left the model's domain: start the filter again
+                mem["est"], est_status = self._start_estimator(y, preview, "reinitialised")
         est = mem["est"]
         x0 = np.ascontiguousarray(est.x_hat, dtype=np.float64)
         N = self.settings.horizon
@@ -295,12 +266,17 @@ class NMPCPolicy:
         rows = preview[: N + 1]
         Yd = np.ascontiguousarray(rows[:, self._ty])
         Xd = np.zeros((N + 1, x0.shape[0]))
-        Xd[:, : len(self._tx)] = rows[:, self._tx]
-        # the solver weighs u - u_r with R; the arm uses R |u|^2 as eq. (1)
-        Ur_cost = np.zeros_like(Ur) if self.plant == "arm" else Ur
+        Xd[:, self._sx] = rows[:, self._tx]
+        # the solver weighs u - u_r with R; where the spec says so, R |u|^2 as eq. (1)
+        Ur_cost = Ur if self.spec.input_weight_on_deviation else np.zeros_like(Ur)
         if self.record_problems:
             self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost))
-        U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost)
+        U0 = np.ascontiguousarray(U0, dtype=np.float64)
+        Ur_cost = np.ascontiguousarray(Ur_cost, dtype=np.float64)
+        try:
+            U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost)
+        except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
+            U, status, iters, cost, gnorm, dt = U0, STATUS_FAILED, 0, np.inf, np.inf, 0.0
         if status == STATUS_FAILED or not np.all(np.isfinite(U)):
             # never pass a failed solve on: the shifted previous sequence, else hold the
             # middle of the input range
@@ -334,7 +310,7 @@ class NMPCPolicy:
         obs, single, starts = parse_batch(observation, episode_start, self.layout.obs_dim)
         n = obs.shape[0]
         y, preview = self.layout.split(obs)
-        actions = np.empty((n, 2), dtype=np.float32)
+        actions = np.empty((n, self.spec.nu), dtype=np.float32)
         stats = []
         for i in range(n):
             u, s = self._control(i, y[i], preview[i], bool(starts[i]))

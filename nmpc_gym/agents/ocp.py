@@ -7,17 +7,18 @@ output-tracking form of Section 1::
     2 Phi = |g(x_N) - y_d,N|^2_QN + |x_N - x_d,N|^2_SN + penalties
 
 over ``N`` Euler steps of the sample time. The references come from the observation's
-preview (``y_d``, ``x_d`` and, for the crane, the flatness torques). ``u_r`` is zero for
-the arm (``R |u|^2`` as in eq. 1; the small torque weight barely biases the optimum) and
-the plant's *initial approximation* (Sections 2-4) for the others: the flatness torques
-plus friction compensation for the crane, the reference robot's ``(v_r, omega_r)`` with
-friction compensation for the mobile robot, each minus the estimated disturbance. The
-initial approximation also starts every solve's first horizon (the arm's: gravity and
-friction compensation at the initial state).
+preview (``y_d`` and ``x_d``, by column name). ``u_r`` is the plant's *initial
+approximation* (Sections 2-4, the spec's ``initial_input``) computed from the
+controller's own nominal params and friction model, minus the estimated disturbance: the
+flatness torques of the planned move plus friction compensation for the crane, the
+reference robot's ``(v_r, omega_r)`` with friction compensation for the mobile robot,
+gravity and friction compensation for the arm; where the spec says so (the arm) ``R``
+weighs ``|u|^2`` as in eq. (1) instead of ``|u - u_r|^2``. The initial approximation
+also starts every solve's first horizon.
 
-One settings dataclass per plant (:class:`ArmNMPCSettings`, :class:`CraneNMPCSettings`,
-:class:`MobileRobotNMPCSettings`) holds horizon, weights, penalties and solver options;
-all are validated on construction.
+:class:`NMPCSettings` holds horizon, weights, penalties and solver options, validated on
+construction; :func:`settings_for` gives a plant's documented defaults (its spec's
+``nmpc_defaults``).
 """
 
 from __future__ import annotations
@@ -27,30 +28,24 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from nmpc_gym.agents.solver import METHODS
+from nmpc_gym.validation import check_bool, check_choice, check_int, check_number, check_numbers
 
-__all__ = [
-    "ArmNMPCSettings",
-    "CraneNMPCSettings",
-    "MobileRobotNMPCSettings",
-    "NMPCSettings",
-    "settings_for",
-]
+__all__ = ["NMPCSettings", "settings_for"]
 
 
 def _vec(name: str, value, n: int) -> tuple[float, ...]:
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
-    if arr.size == 1:
-        arr = np.full(n, float(arr[0]))
-    if arr.shape != (n,):
-        raise ValueError(f"{name} needs {n} entries (or one for all), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(f"{name} must be finite and >= 0, got {arr}")
-    return tuple(float(v) for v in arr)
+    """``n`` weights (a single number is one for all)."""
+    vals = check_numbers(name, value, minimum=0.0)
+    if len(vals) == 1:
+        vals = vals * n
+    if len(vals) != n:
+        raise ValueError(f"{name} needs {n} entries (or one for all), got {len(vals)}")
+    return vals
 
 
 @dataclass(frozen=True)
 class NMPCSettings:
-    """Common NMPC settings; use a plant's subclass for its documented defaults."""
+    """NMPC settings; :func:`settings_for` gives a plant's documented defaults."""
 
     horizon: int = 10
     """N: number of prediction steps (the preview must hold N + 1 rows)."""
@@ -91,26 +86,19 @@ class NMPCSettings:
     nu: int = 2
 
     def __post_init__(self):
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)):
-            raise TypeError(f"horizon must be an int, got {self.horizon!r}")
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
-        if (
-            isinstance(self.max_iterations, bool)
-            or not isinstance(self.max_iterations, (int, np.integer))
-            or self.max_iterations < 1
-        ):
-            raise ValueError(f"max_iterations must be an int >= 1, got {self.max_iterations!r}")
+        set_ = object.__setattr__
+        set_(self, "horizon", check_int("horizon", self.horizon, minimum=1))
+        check_choice("method", self.method, sorted(METHODS))
+        set_(self, "max_iterations", check_int("max_iterations", self.max_iterations, minimum=1))
         for name in ("tol_grad", "tol_cost", "levenberg", "penalty_weight", "penalty_limit"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {v}")
-        if self.time_budget is not None and not (
-            np.isfinite(self.time_budget) and self.time_budget > 0
-        ):
-            raise ValueError(f"time_budget must be None or > 0 seconds, got {self.time_budget}")
+            set_(self, name, check_number(name, getattr(self, name), minimum=0.0))
+        if self.time_budget is not None:
+            set_(self, "time_budget", check_number("time_budget", self.time_budget,
+                                                   minimum=0.0, exclusive_minimum=True))
+        for name in ("ny", "nx", "nu"):
+            set_(self, name, check_int(name, getattr(self, name), minimum=0))
+        for name in ("friction_compensation", "disturbance_compensation"):
+            set_(self, name, check_bool(name, getattr(self, name)))
         sizes = {
             "output_weight": self.ny, "terminal_output_weight": self.ny,
             "state_weight": self.nx, "terminal_state_weight": self.nx,
@@ -141,69 +129,23 @@ class NMPCSettings:
         }
 
 
-@dataclass(frozen=True)
-class ArmNMPCSettings(NMPCSettings):
-    """Arm: the paper's N = 10 at T = 25 ms; joint angles weighted 1e4 (rad^-2), joint
-    velocity errors 10, torques 1e-4 (N*m)^-2 on ``|u|^2`` (eq. 1); joint speeds beyond
-    7 rad/s penalised (the env terminates at 8)."""
+def settings_for(plant, **overrides) -> NMPCSettings:
+    """The default settings of ``plant`` (a registered name or a spec), with overrides.
 
-    horizon: int = 10
-    output_weight: tuple[float, ...] = (1e4, 1e4)
-    terminal_output_weight: tuple[float, ...] = (1e4, 1e4)
-    state_weight: tuple[float, ...] = (0.0, 0.0, 10.0, 10.0)
-    terminal_state_weight: tuple[float, ...] = (0.0, 0.0, 10.0, 10.0)
-    input_weight: tuple[float, ...] = (1e-4, 1e-4)
-    penalty_weight: float = 1e3
-    penalty_limit: float = 7.0
-    ny: int = 2
-    nx: int = 4
+    The arm's defaults: the paper's N = 10 at T = 25 ms; joint angles weighted 1e4
+    (rad^-2), joint velocity errors 10, torques 1e-4 (N*m)^-2 on ``|u|^2`` (eq. 1); joint
+    speeds beyond 7 rad/s penalised (the env terminates at 8). The crane's, at the paper's
+    T = 2 ms: N = 10 (20 ms) is enough because the flatness torques of the planned move
+    carry the motion and the NMPC only corrects; load position weighted 1e6 (m^-2),
+    planned rope lengths 1e4 and rates 1e2, torque deviations from the flatness torques
+    1e2 (N*m)^-2; the pushing-rope margin L1^2 + L2^2 < 0.98 l^2 penalised. The mobile
+    robot's: N = 10 at T = 20 ms; position weighted 1e4 (m^-2), heading error 1e2
+    (rad^-2), speed deviations from the reference robot's 1.
+    """
+    from nmpc_gym.models.spec import get_plant
 
-
-@dataclass(frozen=True)
-class CraneNMPCSettings(NMPCSettings):
-    """Crane at the paper's T = 2 ms: N = 10 (20 ms) is enough because the flatness
-    torques of the planned move carry the motion and the NMPC only corrects; load position
-    weighted 1e6 (m^-2), planned rope lengths 1e4 and rates 1e2, torque deviations from
-    the flatness torques 1e2 (N*m)^-2; the pushing-rope margin L1^2 + L2^2 < 0.98 l^2
-    penalised."""
-
-    horizon: int = 10
-    output_weight: tuple[float, ...] = (1e6, 1e6)
-    terminal_output_weight: tuple[float, ...] = (1e6, 1e6)
-    state_weight: tuple[float, ...] = (1e4, 1e4, 1e4, 1e2, 1e2, 1e2)
-    terminal_state_weight: tuple[float, ...] = (1e4, 1e4, 1e4, 1e2, 1e2, 1e2)
-    input_weight: tuple[float, ...] = (1e2, 1e2)
-    penalty_weight: float = 1e4
-    penalty_limit: float = 0.98
-    ny: int = 2
-    nx: int = 6
-
-
-@dataclass(frozen=True)
-class MobileRobotNMPCSettings(NMPCSettings):
-    """Mobile robot: the paper's N = 10 at T = 20 ms; position weighted 1e4 (m^-2),
-    heading error 1e2 (rad^-2), speed deviations from the reference robot's 1."""
-
-    horizon: int = 10
-    output_weight: tuple[float, ...] = (1e4, 1e4)
-    terminal_output_weight: tuple[float, ...] = (1e4, 1e4)
-    state_weight: tuple[float, ...] = (0.0, 0.0, 1e2)
-    terminal_state_weight: tuple[float, ...] = (0.0, 0.0, 1e2)
-    input_weight: tuple[float, ...] = (1.0, 1.0)
-    ny: int = 2
-    nx: int = 3
-
-
-_SETTINGS = {
-    "arm": ArmNMPCSettings,
-    "crane": CraneNMPCSettings,
-    "mobile_robot": MobileRobotNMPCSettings,
-}
-
-
-def settings_for(plant: str, **overrides) -> NMPCSettings:
-    """The default settings of ``plant`` ("arm", "crane", "mobile_robot") with overrides."""
-    if plant not in _SETTINGS:
-        raise ValueError(f"unknown plant {plant!r}; known: {sorted(_SETTINGS)}")
-    base = _SETTINGS[plant]()
+    spec = get_plant(plant)
+    values = dict(spec.nmpc_defaults)
+    values.update(ny=spec.n_tracked, nx=spec.nx, nu=spec.nu)
+    base = NMPCSettings(**values)
     return base.replace(**overrides) if overrides else base

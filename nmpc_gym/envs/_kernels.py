@@ -1,19 +1,17 @@
-"""Compiled pieces of one environment step shared by the three envs.
+"""The compiled environment step shared by every tracking env.
 
-A step runs as one compiled call per env (``<plant>_env_step`` in each env module):
-:func:`begin_step` maps the action to the input and adds the disturbance, the plant
-kernel integrates, and :func:`finish_step` computes error, reward, the noisy measurement
-and the observation. To keep the call cheap the kernel takes few arguments
-``(x, a, z_block, z_row, k, table, static, fp)``: ``static`` packs every float constant, in order
-``cfg`` (:data:`CFG_FIELDS`, per episode), ``dt``, ``n_sub``, ``preview``, the measurement
-noise std (ny), the plant limits (n_limits) and the plant parameters (see
-:func:`unpack`); ``fp`` is the friction array; ``z = z_block[z_row]`` holds the step's
-standard-normal draws, first the two disturbance-noise values, then one per measured
-output (the env draws them in blocks of steps).
+A step runs as one compiled call, :func:`tracking_env_step`, specialised to the plant by
+its kernels (``nmpc_gym.models.spec.PlantKernels``) and friction model: it maps the
+action to the input and adds the disturbance, integrates the plant (the spec's ``step``),
+checks the new state (``status``), computes error, reward and the noisy measurement and
+assembles the observation. ``static`` packs every float constant (layout
+:func:`pack_static`); ``z = z_block[z_row]`` holds the step's standard-normal draws,
+first ``nu`` disturbance-noise values, then one per measured output (the env draws them
+in blocks of steps).
 
-The returned buffer ``out`` holds, in order: the new state (nx), the commanded input (2),
-the disturbance (2), the friction acting (2), the tracking error (2), the reference row
-(n_ref), the measurement (ny), the reward and the termination code.
+The returned buffer ``out`` holds, in order: the new state (nx), the commanded input
+(nu), the disturbance (nu), the friction acting (nu), the tracking error (n_track), the
+reference row (n_ref), the measurement (ny), the reward and the termination code.
 """
 
 from __future__ import annotations
@@ -21,91 +19,144 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: Layout of the ``cfg`` vector (each name one float, ``*_1``/``*_2`` per input).
-CFG_FIELDS = (
-    "u_low_1", "u_low_2", "u_high_1", "u_high_2",
-    "d_offset_1", "d_offset_2", "d_slope_1", "d_slope_2", "d_std_1", "d_std_2",
-    "e_scale_1", "e_scale_2", "effort_weight", "cost_cap", "termination_penalty",
-)
-N_CFG = len(CFG_FIELDS)
+#: Header of the packed constants: sizes, codes and scalars (then per-input blocks).
+HEADER = ("nu", "ny", "n_track", "n_limits", "work_size", "code_lost", "code_diverged",
+          "dt", "n_sub", "preview", "effort_weight", "cost_cap", "termination_penalty",
+          "max_tracking_error")
+N_HEADER = len(HEADER)
+
+
+def pack_static(nu, ny, n_track, limits, work_size, code_lost, code_diverged, dt, n_sub,
+                preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
+                u_low, u_high, noise_std, error_scale, p) -> np.ndarray:
+    """The ``static`` array: :data:`HEADER`, then u_low (nu), u_high (nu), d_offset (nu),
+    d_slope (nu), d_std (nu) (the three disturbance blocks are set per episode by
+    :func:`episode_block`), error_scale (n_track), noise_std (ny), limits (n_limits) and the
+    plant parameters."""
+    head = [nu, ny, n_track, len(limits), work_size, code_lost, code_diverged, dt, n_sub,
+            preview, effort_weight, cost_cap, termination_penalty, max_tracking_error]
+    return np.ascontiguousarray(np.concatenate([
+        np.asarray(head, dtype=np.float64), u_low, u_high, np.zeros(3 * nu), error_scale,
+        noise_std, np.asarray(limits, dtype=np.float64), p,
+    ]))
+
+
+def episode_block(nu: int) -> slice:
+    """Where the per-episode disturbance (offset, slope, std) sits in ``static``."""
+    return slice(N_HEADER + 2 * nu, N_HEADER + 5 * nu)
 
 
 @njit(cache=True)
-def unpack(static, ny, n_limits):
-    """Views (cfg, dt, n_sub, preview, noise_std, limits, p) of the packed constants."""
-    o = N_CFG
-    cfg = static[:o]
-    dt = static[o]
-    n_sub = int(static[o + 1])
-    preview = int(static[o + 2])
-    o += 3
-    noise_std = static[o : o + ny]
-    o += ny
-    limits = static[o : o + n_limits]
-    return cfg, dt, n_sub, preview, noise_std, limits, static[o + n_limits :]
+def unpack(static):
+    """Views of the packed constants (:func:`pack_static`): ``(sizes, scalars, u_low,
+    u_high, d_offset, d_slope, d_std, error_scale, noise_std, limits, p)`` with ``sizes =
+    (nu, ny, n_track, n_limits, work_size, code_lost, code_diverged, n_sub, preview)`` and
+    ``scalars = (dt, effort_weight, cost_cap, termination_penalty, max_tracking_error)``."""
+    nu = int(static[0])
+    ny = int(static[1])
+    nt = int(static[2])
+    nl = int(static[3])
+    sizes = (nu, ny, nt, nl, int(static[4]), int(static[5]), int(static[6]),
+             int(static[8]), int(static[9]))
+    scalars = (static[7], static[10], static[11], static[12], static[13])
+    o = N_HEADER
+    u_low = static[o : o + nu]
+    u_high = static[o + nu : o + 2 * nu]
+    d_off = static[o + 2 * nu : o + 3 * nu]
+    d_slope = static[o + 3 * nu : o + 4 * nu]
+    d_std = static[o + 4 * nu : o + 5 * nu]
+    o += 5 * nu
+    e_scale = static[o : o + nt]
+    noise_std = static[o + nt : o + nt + ny]
+    limits = static[o + nt + ny : o + nt + ny + nl]
+    p = static[o + nt + ny + nl :]
+    return (sizes, scalars, u_low, u_high, d_off, d_slope, d_std, e_scale, noise_std,
+            limits, p)
 
 
 @njit(cache=True)
-def begin_step(a, z, t, cfg):
-    """Clipped action, commanded input u, disturbance d and applied input u + d."""
-    ac = np.empty(2)
-    u = np.empty(2)
-    d = np.empty(2)
-    ua = np.empty(2)
-    for i in range(2):
-        ac[i] = min(max(float(a[i]), -1.0), 1.0)
-        lo = cfg[i]
-        hi = cfg[2 + i]
-        u[i] = lo + 0.5 * (ac[i] + 1.0) * (hi - lo)
-        d[i] = cfg[4 + i] + cfg[6 + i] * t + cfg[8 + i] * z[i]
-        ua[i] = u[i] + d[i]
-    return ac, u, d, ua
-
-
-@njit(cache=True)
-def finish_step(x, u, d, fr, tracked, y, code, ac, z, k, cfg, noise_std, table, preview):
-    """Assemble ``out`` (see the module docstring) and the float32 observation."""
-    nx = x.shape[0]
-    ny = y.shape[0]
-    nr = table.shape[1]
-    ref = table[k + 1]
-    out = np.empty(nx + 8 + nr + ny + 2)
-    out[:nx] = x
-    o = nx
-    cost = 0.0
-    for i in range(2):
-        out[o + i] = u[i]
-        out[o + 2 + i] = d[i]
-        out[o + 4 + i] = fr[i]
-        e = tracked[i] - ref[i]
-        out[o + 6 + i] = e
-        s = e / cfg[10 + i]
-        cost += s * s + cfg[12] * ac[i] * ac[i]
-    o += 8
-    out[o : o + nr] = ref
-    o += nr
-    obs = np.empty(ny + preview * nr, dtype=np.float32)
-    for i in range(ny):
-        ym = y[i] + noise_std[i] * z[2 + i]
-        out[o + i] = ym
-        obs[i] = ym
-    o += ny
-    reward = -min(cost, cfg[13])
-    if code != 0:
-        reward -= cfg[14]
-    out[o] = reward
-    out[o + 1] = code
-    m = ny
-    for r in range(k + 1, k + 1 + preview):
-        for c in range(nr):
-            obs[m] = table[r, c]
-            m += 1
-    return out, obs
-
-
-@njit(cache=True)
-def all_finite(x):
-    for v in x:
-        if not np.isfinite(v):
+def _finite(v):
+    for e in v:
+        if not np.isfinite(e):
             return False
     return True
+
+
+@njit(cache=True)
+def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp):
+    """One env step in one compiled call (see the module docstring)."""
+    sizes, scalars, u_low, u_high, d_off, d_slope, d_std, e_scale, noise_std, limits, p = (
+        unpack(static))
+    nu, ny, nt, nl, nw, code_lost, code_div, n_sub, preview = sizes
+    dt, effort, cap, penalty, max_err = scalars
+    z = z_block[z_row]
+    t = k * dt
+    ac = np.empty(nu)
+    u = np.empty(nu)
+    d = np.empty(nu)
+    ud = np.empty(nu)
+    for i in range(nu):
+        ac[i] = min(max(float(a[i]), -1.0), 1.0)
+        u[i] = u_low[i] + 0.5 * (ac[i] + 1.0) * (u_high[i] - u_low[i])
+        d[i] = d_off[i] + d_slope[i] * t + d_std[i] * z[i]
+        ud[i] = u[i] + d[i]
+    xn = kern.step(x, ud, p, fk, fp, dt, n_sub)
+    code = 0
+    if not _finite(xn):
+        code = code_div
+        xn = x.copy()
+    else:
+        code = kern.status(xn, ud, p, fk, fp, limits)
+    nx = x.shape[0]
+    w = np.empty(max(nw, 1))
+    yt = np.empty(nt)
+    C = np.empty((nt, nx))
+    kern.track(xn, p, w, yt, C)
+    if not _finite(yt):  # no output there (e.g. no crane geometry): the last physical one
+        kern.track(x, p, w, yt, C)
+    fr = np.empty(nu)
+    kern.friction_acting(xn, ud, p, fk, fp, fr)
+    ym = np.empty(ny)
+    H = np.empty((ny, nx))
+    kern.measure(xn, p, ym, H)
+    ref = table[k + 1]
+    nr = table.shape[1]
+    out = np.empty(nx + 3 * nu + nt + nr + ny + 2)
+    out[:nx] = xn
+    m = nx
+    out[m : m + nu] = u
+    out[m + nu : m + 2 * nu] = d
+    out[m + 2 * nu : m + 3 * nu] = fr
+    m += 3 * nu
+    cost = 0.0
+    err2 = 0.0
+    for i in range(nt):
+        e = yt[i] - ref[i]
+        out[m + i] = e
+        err2 += e * e
+        s = e / e_scale[i]
+        cost += s * s
+    for i in range(nu):
+        cost += effort * ac[i] * ac[i]
+    if code == 0 and code_lost > 0 and err2 > max_err * max_err:
+        code = code_lost
+    m += nt
+    out[m : m + nr] = ref
+    m += nr
+    obs = np.empty(ny + preview * nr, dtype=np.float32)
+    for i in range(ny):
+        v = ym[i] + noise_std[i] * z[nu + i]
+        out[m + i] = v
+        obs[i] = v
+    m += ny
+    reward = -min(cost, cap)
+    if code != 0:
+        reward -= penalty
+    out[m] = reward
+    out[m + 1] = code
+    j = ny
+    for r in range(k + 1, k + 1 + preview):
+        for c in range(nr):
+            obs[j] = table[r, c]
+            j += 1
+    return out, obs

@@ -5,33 +5,13 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
 
-from nmpc_gym.envs._kernels import all_finite, begin_step, finish_step, unpack
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
-from nmpc_gym.models.arm import ArmModel, ArmParams, arm_plant_step, default_arm_friction
-from nmpc_gym.models.friction import friction_torque
+from nmpc_gym.models.arm import ArmModel
 from nmpc_gym.references.arm import ArmPath
 
 __all__ = ["ArmEnv"]
-
-
-@njit(cache=True)
-def arm_env_step(x, a, z_block, z_row, k, table, static, fp):
-    """One env step in one compiled call (see ``nmpc_gym.envs._kernels``)."""
-    z = z_block[z_row]
-    cfg, dt, n_sub, preview, noise_std, limits, p = unpack(static, 2, 1)
-    ac, u, d, ua = begin_step(a, z, k * dt, cfg)
-    xn = arm_plant_step(x, ua, p, fp, dt, n_sub)
-    code = 0
-    if not all_finite(xn):
-        code = 2
-        xn = x.copy()
-    elif max(abs(xn[2]), abs(xn[3])) > limits[0]:
-        code = 1
-    fr = friction_torque(xn[2:], fp)
-    return finish_step(xn, u, d, fr, xn[:2], xn[:2], code, ac, z, k, cfg, noise_std, table, preview)
 
 
 class ArmEnv(TrackingEnv):
@@ -74,7 +54,9 @@ class ArmEnv(TrackingEnv):
     ``gym.make("nmpc_gym/Arm-v0", render_mode=None, params=None, friction=True,
     disturbance=True, measurement_noise=True, disturbance_scale=1.0, noise_scale=1.0,
     preview_steps=11, reference_randomization=True, substeps=None)``; ``params`` is the
-    plant's :class:`ArmParams`, ``friction`` a bool or a ``LinearFrictionParams``.
+    plant's :class:`ArmParams`; ``friction`` is ``True`` (the plant's documented friction),
+    ``False`` or ``None`` (none), or a friction model (``LinearFrictionParams``,
+    ``TakagiSugenoFriction``) the plant then has.
 
     ## Reset options
     ``state`` (x0 = (q1, q2, dq1, dq2)), ``reference`` (an ``ArmPath``), ``disturbance``
@@ -85,25 +67,17 @@ class ArmEnv(TrackingEnv):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
+    plant = "arm"
     dt = 0.025
     default_episode_steps = 400
     default_substeps = 5
-    u_low = np.array([-200.0, -100.0])
-    u_high = np.array([200.0, 100.0])
     measurement_std = np.array([5e-4, 5e-4])
     disturbance_spec = DisturbanceSpec((5.0, 2.0), (0.5, 0.2), (0.5, 0.2))
     error_scale = np.array([0.05, 0.05])
     speed_limit = 8.0
-    termination_reasons = ("joint_speed_limit", "numerical_divergence")
-    _step_kernel = staticmethod(arm_env_step)
 
     def _make_model(self, params):
-        if params is not None and not isinstance(params, ArmParams):
-            raise TypeError(f"params must be an ArmParams, got {type(params).__name__}")
         return ArmModel(params)
-
-    def _default_friction(self):
-        return default_arm_friction()
 
     def _reference_class(self):
         return ArmPath
@@ -122,19 +96,8 @@ class ArmEnv(TrackingEnv):
         q0 = reference.sample(0.0)[0, :2] + self.np_random.uniform(-0.05, 0.05, size=2)
         return np.array([q0[0], q0[1], 0.0, 0.0])
 
-    def _kernel_limits(self):
+    def _status_limits(self):
         return (self.speed_limit,)
-
-    def _friction_acting(self, x, u_applied):
-        return friction_torque(np.ascontiguousarray(x[2:]), self._fp)
-
-    def _tracked(self, x):
-        return x[:2]
-
-    def _termination(self, x, u_applied, row):
-        if np.max(np.abs(x[2:])) > self.speed_limit:
-            return "joint_speed_limit"
-        return None
 
     def _draw(self):
         from nmpc_gym.envs.rendering import draw_arm

@@ -1,16 +1,22 @@
-"""Machinery shared by the three tracking environments.
+"""Machinery shared by every tracking environment.
 
 A :class:`TrackingEnv` holds the true plant (its own params instance), integrates it with
-RK4 substeps over each sample ``dt`` with the input held, adds the input disturbance and
-friction, measures the outputs with noise, and tracks a reference that it previews in the
-observation. Subclasses supply the plant-specific pieces (see the abstract methods).
+the plant description's RK4 step (:mod:`nmpc_gym.models.spec`) over each sample ``dt``
+with the input held, adds the input disturbance and friction, measures the outputs with
+noise, and tracks a reference that it previews in the observation. A subclass names its
+plant (``plant = "crane"``, a registered spec) and supplies the episode-specific pieces:
+the reference, the initial state, the state limits, the drawing (see the methods marked
+"subclass API"). The simulation itself is the one compiled step of
+:mod:`nmpc_gym.envs._kernels`, specialised to the plant.
 
 Observation layout (float32, 1-D)::
 
     obs = [ y_meas (ny) | reference rows for steps k, k+1, ..., k+P-1 (P x n_ref, row-major) ]
 
-``env.unwrapped.measurement_slice``, ``preview_slice``, ``preview_shape`` and
-``reference_columns`` describe it, so a policy can read the layout from the env.
+``env.unwrapped.plant`` (the plant's registered name), ``dt``, ``u_low``, ``u_high``,
+``measurement_slice``, ``preview_slice``, ``preview_shape`` and ``reference_columns``
+describe it, so a policy can read the layout from the env. The reference's first
+columns are the tracked outputs (the spec's ``tracked_names``).
 
 Reward per step: ``-min(|e / e_scale|^2 + c_u |a|^2, cost_cap)`` with ``e`` the tracking
 error after the step (``info["tracking_error"]``) and ``a`` the normalised action; on a
@@ -28,9 +34,17 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
-from nmpc_gym.envs._kernels import N_CFG
+from nmpc_gym._numba import bind
+from nmpc_gym.envs._kernels import episode_block, pack_static, tracking_env_step
 from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
-from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    TakagiSugenoFriction,
+    friction_arrays,
+    no_friction,
+)
+from nmpc_gym.models.spec import PlantSpec, get_plant
+from nmpc_gym.validation import check_bool, check_int, check_number
 
 __all__ = ["TrackingEnv"]
 
@@ -41,26 +55,15 @@ _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 NOISE_BLOCK = 128
 
 
-def _check_bool(name: str, value) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise TypeError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
+_check_bool = check_bool
 
 
 def _check_scale(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name} must be a number, got {value!r}")
-    if not (np.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be finite and >= 0, got {value}")
-    return float(value)
+    return check_number(name, value, minimum=0.0)
 
 
 def _check_count(name: str, value, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
+    return check_int(name, value, minimum=minimum)
 
 
 class TrackingEnv(gym.Env):
@@ -69,29 +72,26 @@ class TrackingEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
     # set by subclasses
+    plant: ClassVar[str]
+    """Name of the plant's registered description (``nmpc_gym.models.get_plant``)."""
     dt: float
     default_episode_steps: int
     default_substeps: int
-    u_low: np.ndarray
-    u_high: np.ndarray
     measurement_std: np.ndarray
     disturbance_spec: DisturbanceSpec
     error_scale: np.ndarray
     effort_weight: float = 0.01
     cost_cap: float = 10.0
+    max_tracking_error: float = math.inf
+    """The episode ends with ``"reference_lost"`` when ``|e|`` exceeds it (inf: never)."""
     extra_reset_options: ClassVar[tuple[str, ...]] = ()
-    #: ``info["termination"]`` values, indexed by the step kernel's code minus one.
-    termination_reasons: ClassVar[tuple[str, ...]] = ()
-    #: The compiled step ``(x, a, z_block, z_row, k, table, static, fp) -> (out, obs)``
-    #: (see ``nmpc_gym.envs._kernels``).
-    _step_kernel: ClassVar[Any] = None
 
     def __init__(
         self,
         *,
         render_mode: str | None = None,
         params=None,
-        friction: bool | LinearFrictionParams = True,
+        friction: bool | LinearFrictionParams | TakagiSugenoFriction | None = True,
         disturbance: bool = True,
         measurement_noise: bool = True,
         disturbance_scale: float = 1.0,
@@ -106,22 +106,11 @@ class TrackingEnv(gym.Env):
                 f"got {render_mode!r}"
             )
         self.render_mode = render_mode
-        self.model = self._make_model(params)
-        self.params = self.model.params
-        if isinstance(friction, LinearFrictionParams):
-            if friction.n_joints != self.model.nu:
-                raise ValueError(
-                    f"friction params must have {self.model.nu} joints, got {friction.n_joints}"
-                )
-            self.friction_params = friction
-            self.friction_enabled = True
-        elif _check_bool("friction", friction):
-            self.friction_params = self._default_friction()
-            self.friction_enabled = True
-        else:
-            self.friction_params = LinearFrictionParams.zero(self.model.nu)
-            self.friction_enabled = False
-        self._fp = self.friction_params.as_array()
+        spec: PlantSpec = get_plant(self.plant)
+        self.plant_spec = spec
+        self.params = spec.check_params(params)
+        self.model = self._make_model(self.params)
+        self._init_friction(friction)
         self.disturbance_enabled = _check_bool("disturbance", disturbance)
         self.measurement_noise_enabled = _check_bool("measurement_noise", measurement_noise)
         self.disturbance_scale = _check_scale("disturbance_scale", disturbance_scale)
@@ -139,40 +128,14 @@ class TrackingEnv(gym.Env):
         self._noise_std = (
             self.noise_scale * np.asarray(self.measurement_std, dtype=np.float64)
             if self.measurement_noise_enabled
-            else np.zeros(self.model.ny)
+            else np.zeros(spec.ny)
         )
-        self.u_low = np.asarray(self.u_low, dtype=np.float64)
-        self.u_high = np.asarray(self.u_high, dtype=np.float64)
-        self._p = self.model.params.as_array()
+        self.u_low = np.array(spec.u_low, dtype=np.float64)
+        self.u_high = np.array(spec.u_high, dtype=np.float64)
+        self._p = self.params.as_array()
 
-        self.reference_columns = tuple(self._reference_class().columns)
-        self.tracking_columns = tuple(self._reference_class().tracking_columns)
-        n_ref = len(self.reference_columns)
-        ny = self.model.ny
-        self.measurement_slice = slice(0, ny)
-        self.preview_slice = slice(ny, ny + self.preview_steps * n_ref)
-        self.preview_shape = (self.preview_steps, n_ref)
-        obs_dim = ny + self.preview_steps * n_ref
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
-        self.termination_penalty = self.cost_cap * self.default_episode_steps
-        if self.model.nu != 2 or self.tracking_columns != (0, 1):
-            raise TypeError("the compiled step assumes two inputs and tracks columns (0, 1)")
-        nx = self.model.nx
-        o = nx + 8
-        self._slices = (
-            slice(0, nx), slice(nx, nx + 2), slice(nx + 2, nx + 4), slice(nx + 4, nx + 6),
-            slice(nx + 6, nx + 8), slice(o, o + n_ref),
-        )
-        self._nz = 2 + ny
-        self._random_step = self.disturbance_enabled or self.measurement_noise_enabled
-        self._z_block = np.zeros((NOISE_BLOCK, self._nz))
-        self._z_i = NOISE_BLOCK
-        self._static = np.concatenate([
-            np.zeros(N_CFG), [self.dt, self.substeps, self.preview_steps], self._noise_std,
-            np.asarray(self._kernel_limits(), dtype=np.float64), self._p,
-        ])
-
+        self._init_layout()
+        self._init_kernel_constants()
         self.state: np.ndarray | None = None
         self.reference = None
         self._ref_table: np.ndarray | None = None
@@ -180,16 +143,86 @@ class TrackingEnv(gym.Env):
         self._terminated = False
         self._renderer = None
 
+    def _init_friction(self, friction) -> None:
+        spec = self.plant_spec
+        if isinstance(friction, (LinearFrictionParams, TakagiSugenoFriction)):
+            if friction.n_joints != spec.nu:
+                raise ValueError(
+                    f"friction params must have {spec.nu} joints, got {friction.n_joints}"
+                )
+            self.friction_params = friction
+        elif friction is not None and _check_bool("friction", friction):
+            self.friction_params = spec.plant_friction()
+        else:  # False or None: no friction
+            self.friction_params = None
+        self.friction_enabled = self.friction_params is not None
+        self._fk, self._fp = (no_friction(spec.nu) if self.friction_params is None
+                              else friction_arrays(self.friction_params))
+
+    def _init_layout(self) -> None:
+        """Observation and action spaces and the public layout attributes."""
+        spec = self.plant_spec
+        ref_cls = self._reference_class()
+        self.reference_columns = tuple(ref_cls.columns)
+        self.tracking_columns = tuple(range(spec.n_tracked))
+        if self.reference_columns[: spec.n_tracked] != spec.tracked_names:
+            raise TypeError(
+                f"the reference's first columns {self.reference_columns[:spec.n_tracked]} "
+                f"must be the tracked outputs {spec.tracked_names}"
+            )
+        n_ref = len(self.reference_columns)
+        ny = spec.ny
+        self.measurement_slice = slice(0, ny)
+        self.preview_slice = slice(ny, ny + self.preview_steps * n_ref)
+        self.preview_shape = (self.preview_steps, n_ref)
+        obs_dim = ny + self.preview_steps * n_ref
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(spec.nu,), dtype=np.float32)
+        self.termination_penalty = self.cost_cap * self.default_episode_steps
+
+    def _init_kernel_constants(self) -> None:
+        """Termination codes, output slices and the packed constants of the step kernel."""
+        spec = self.plant_spec
+        n_ref = len(self.reference_columns)
+        ny = spec.ny
+        reasons = spec.termination_reasons
+        lost = math.isfinite(self.max_tracking_error)
+        code_lost = len(reasons) + 1 if lost else 0
+        if lost:
+            reasons = reasons + ("reference_lost",)
+        self.termination_reasons = reasons + ("numerical_divergence",)
+        code_div = len(self.termination_reasons)
+        nx, nu, nt = spec.nx, spec.nu, spec.n_tracked
+        o = nx + 3 * nu
+        self._slices = (
+            slice(0, nx), slice(nx, nx + nu), slice(nx + nu, nx + 2 * nu),
+            slice(nx + 2 * nu, o), slice(o, o + nt), slice(o + nt, o + nt + n_ref),
+        )
+        self._nz = nu + ny
+        self._random_step = self.disturbance_enabled or self.measurement_noise_enabled
+        self._z_block = np.zeros((NOISE_BLOCK, self._nz))
+        self._z_i = NOISE_BLOCK
+        self._limits = np.asarray(self._status_limits(), dtype=np.float64)
+        self._static = pack_static(
+            nu, ny, nt, self._limits, spec.work_size, code_lost, code_div, self.dt,
+            self.substeps, self.preview_steps, self.effort_weight, self.cost_cap,
+            self.termination_penalty, self.max_tracking_error if lost else 0.0,
+            self.u_low, self.u_high, self._noise_std, np.asarray(self.error_scale, float),
+            self._p,
+        )
+        self._episode_block = episode_block(nu)
+        self._kern = spec.kernels
+        self._step_kernel = None  # bound on the first step (types known then)
+        self._w = np.zeros(max(spec.work_size, 1))
+
     # ------------------------------------------------------------------ subclass API
     def _make_model(self, params):
-        raise NotImplementedError
+        """A model object for rendering and the docs (``None`` if the plant has none)."""
+        return None
 
-    def _kernel_limits(self) -> tuple[float, ...]:
-        """Plant-specific constants the step kernel needs (termination limits)."""
+    def _status_limits(self) -> tuple[float, ...]:
+        """The ``limits`` the plant's ``status`` kernel checks (e.g. a speed limit)."""
         return (0.0,)
-
-    def _default_friction(self) -> LinearFrictionParams:
-        raise NotImplementedError
 
     def _reference_class(self):
         raise NotImplementedError
@@ -199,16 +232,6 @@ class TrackingEnv(gym.Env):
         raise NotImplementedError
 
     def _initial_state(self, reference) -> np.ndarray:
-        raise NotImplementedError
-
-    def _friction_acting(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
-
-    def _tracked(self, x: np.ndarray) -> np.ndarray:
-        """The plant's value of the tracked reference columns."""
-        raise NotImplementedError
-
-    def _termination(self, x: np.ndarray, u_applied: np.ndarray, ref_row) -> str | None:
         raise NotImplementedError
 
     def _check_extra_options(self, options: dict) -> None:
@@ -233,7 +256,9 @@ class TrackingEnv(gym.Env):
         return table[k : k + n]
 
     def _measure(self, x: np.ndarray) -> np.ndarray:
-        y = self.model.output(x)
+        spec = self.plant_spec
+        y = np.empty(spec.ny)
+        spec.kernels.measure(x, self._p, y, np.empty((spec.ny, spec.nx)))
         if self.measurement_noise_enabled:
             y = y + self._noise_std * self.np_random.standard_normal(y.shape[0])
         return y
@@ -242,20 +267,52 @@ class TrackingEnv(gym.Env):
         rows = self._reference_rows(self._k, self.preview_steps)
         return np.concatenate([y, rows.ravel()]).astype(np.float32)
 
+    def _tracked(self, x: np.ndarray) -> np.ndarray:
+        """The plant's value of the tracked outputs at ``x``."""
+        spec = self.plant_spec
+        y = np.empty(spec.n_tracked)
+        spec.kernels.track(np.ascontiguousarray(x, dtype=np.float64), self._p, self._w, y,
+                           np.empty((spec.n_tracked, spec.nx)))
+        return y
+
     def _tracking_error(self, x: np.ndarray, row: np.ndarray) -> np.ndarray:
-        return self._tracked(x) - row[list(self.tracking_columns)]
+        return self._tracked(x) - row[: self.plant_spec.n_tracked]
+
+    def _friction_acting(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
+        out = np.empty(self.plant_spec.nu)
+        self.plant_spec.kernels.friction_acting(
+            np.ascontiguousarray(x, dtype=np.float64), np.asarray(u_applied, np.float64),
+            self._p, self._fk, self._fp, out,
+        )
+        return out
+
+    def _termination(self, x: np.ndarray, u_applied: np.ndarray | None, row) -> str | None:
+        """The reason ``x`` is not admissible (``None`` if it is); without an input the
+        plant's safe input is assumed (it holds the plant)."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        ud = (np.asarray(self.plant_spec.safe_input(self.params, x), dtype=np.float64)
+              if u_applied is None else np.asarray(u_applied, dtype=np.float64))
+        code = int(self.plant_spec.kernels.status(x, ud, self._p, self._fk, self._fp, self._limits))
+        if code:
+            return self.termination_reasons[code - 1]
+        e = self._tracking_error(x, row)
+        if math.isfinite(self.max_tracking_error) and np.linalg.norm(e) > self.max_tracking_error:
+            return "reference_lost"
+        return None
 
     def _fast_action(self, action):
-        """The action itself when it is a finite float array of the right shape (the hot
+        """The action itself when it is a finite float64 array of the right shape (the hot
         path; the kernel clips), else the result of the full check."""
         if (
             type(action) is np.ndarray
             and action.dtype in _FAST_DTYPES
-            and action.shape == (2,)
-            and math.isfinite(action[0])
-            and math.isfinite(action[1])
+            and action.shape == self.action_space.shape
         ):
-            return action
+            a = np.ascontiguousarray(action, dtype=np.float64)
+            for v in a:
+                if not math.isfinite(v):
+                    return self._check_action(action)
+            return a
         return self._check_action(action)
 
     def _check_action(self, action) -> np.ndarray:
@@ -271,7 +328,7 @@ class TrackingEnv(gym.Env):
             raise ValueError(
                 f"action must have shape {self.action_space.shape}, got {a.shape}"
             )
-        a = a.astype(np.float64)
+        a = np.ascontiguousarray(a, dtype=np.float64)
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a}")
         return np.clip(a, -1.0, 1.0)
@@ -296,14 +353,14 @@ class TrackingEnv(gym.Env):
             if not isinstance(d, dict) or set(d) - {"offset", "slope"}:
                 raise ValueError(
                     "reset option 'disturbance' must be a dict with keys 'offset' and/or "
-                    f"'slope' (vectors of {self.model.nu} input-unit values), got {d!r}"
+                    f"'slope' (vectors of {self.plant_spec.nu} input-unit values), got {d!r}"
                 )
             for key in ("offset", "slope"):
                 if key in d:
                     v = np.asarray(d[key], dtype=np.float64)
-                    if v.shape != (self.model.nu,) or not np.all(np.isfinite(v)):
+                    if v.shape != (self.plant_spec.nu,) or not np.all(np.isfinite(v)):
                         raise ValueError(
-                            f"disturbance {key} must be {self.model.nu} finite numbers, "
+                            f"disturbance {key} must be {self.plant_spec.nu} finite numbers, "
                             f"got {d[key]!r}"
                         )
         if "state" in options:
@@ -312,10 +369,10 @@ class TrackingEnv(gym.Env):
                 x0 = np.asarray(x0, dtype=np.float64)
             except (TypeError, ValueError):
                 raise ValueError(f"reset option 'state' must be numeric, got {x0!r}") from None
-            if x0.shape != (self.model.nx,) or not np.all(np.isfinite(x0)):
+            if x0.shape != (self.plant_spec.nx,) or not np.all(np.isfinite(x0)):
                 raise ValueError(
-                    f"reset option 'state' must be {self.model.nx} finite numbers "
-                    f"{self.model.state_names}, got {options['state']!r}"
+                    f"reset option 'state' must be {self.plant_spec.nx} finite numbers "
+                    f"{self.plant_spec.state_names}, got {options['state']!r}"
                 )
         self._check_extra_options(options)
         return options
@@ -342,29 +399,29 @@ class TrackingEnv(gym.Env):
         d = opts.get("disturbance", {})
         dist = self._disturbance
         dist.reset(self.np_random, d.get("offset"), d.get("slope"))
-        self._static[:N_CFG] = np.concatenate([
-            self.u_low, self.u_high, dist.offset, dist.slope,
-            dist.noise_std if dist.enabled else np.zeros(2), self.error_scale,
-            [self.effort_weight, self.cost_cap, self.termination_penalty],
+        nu = self.plant_spec.nu
+        self._static[self._episode_block] = np.concatenate([
+            dist.offset, dist.slope, dist.noise_std if dist.enabled else np.zeros(nu),
         ])
-        self.state = x0
+        self.state = np.ascontiguousarray(x0, dtype=np.float64)
         self._terminated = False
         self._z_i = NOISE_BLOCK
         obs = self._observation(self._measure(x0))
-        info = self._info(x0, self._ref_table[0], np.zeros(2), None)
+        info = self._info(x0, self._ref_table[0], np.zeros(nu), None)
         info["disturbance"] = dist.offset.copy()  # its deterministic part at t = 0
         if self.render_mode == "human":
             self.render()
         return obs, info
 
     def _info(self, x, row, u_applied, termination) -> dict:
+        nu = self.plant_spec.nu
         return {
             "state": x.copy(),
             "reference": row.copy(),
-            "disturbance": np.zeros(2),
+            "disturbance": np.zeros(nu),
             "friction": self._friction_acting(x, u_applied),
             "tracking_error": self._tracking_error(x, row),
-            "input": np.zeros(2),
+            "input": np.zeros(nu),
             "time": self.time,
             "termination": termination,
         }
@@ -378,15 +435,23 @@ class TrackingEnv(gym.Env):
         zi = self._z_i
         if zi == NOISE_BLOCK:
             if self._random_step:
-                self._z_block = self.np_random.standard_normal((NOISE_BLOCK, self._nz))
+                self._z_block = np.ascontiguousarray(
+                    self.np_random.standard_normal((NOISE_BLOCK, self._nz)))
             zi = 0
         self._z_i = zi + 1
         k = self._k
         if k + 1 + self.preview_steps > self._ref_table.shape[0]:
             self._reference_rows(k + 1, self.preview_steps)
-        out, obs = self._step_kernel(
-            self.state, a, self._z_block, zi, k, self._ref_table, self._static, self._fp
-        )
+        args = (self._kern, self.state, a, self._z_block, zi, k, self._ref_table,
+                self._static, self._fk, self._fp)
+        if self._step_kernel is None:
+            self._step_kernel = bind(tracking_env_step, *args)
+        try:
+            out, obs = self._step_kernel(*args)
+        except (ZeroDivisionError, FloatingPointError):
+            # a model singularity hit exactly (e.g. a crane rope of length 0): the state
+            # has left the physical domain; end the episode where it still was physical
+            out, obs = self._diverged(a, k)
         self._k = k = k + 1
         s_x, s_u, s_d, s_f, s_e, s_r = self._slices
         x = out[s_x]
@@ -408,6 +473,25 @@ class TrackingEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(out[-2]), terminated, False, info
+
+    def _diverged(self, a: np.ndarray, k: int):
+        """``(out, obs)`` of a step whose integration failed: the last physical state is
+        kept and the episode ends with ``"numerical_divergence"``."""
+        spec = self.plant_spec
+        x = self.state
+        row = self._reference_rows(k + 1, 1)[0]
+        u = self.u_low + 0.5 * (np.clip(a, -1.0, 1.0) + 1.0) * (self.u_high - self.u_low)
+        zeros = np.zeros(spec.nu)
+        y = self._measure(x)
+        reward = -self.cost_cap - self.termination_penalty
+        out = np.concatenate([
+            x, u, zeros, self._friction_acting(x, u), self._tracking_error(x, row), row, y,
+            [reward, len(self.termination_reasons)],
+        ])
+        self._k = k + 1
+        obs = self._observation(y)
+        self._k = k
+        return out, obs
 
     def render(self):
         if self.render_mode is None:

@@ -3,75 +3,20 @@ flatness-planned straight line."""
 
 from __future__ import annotations
 
-import math
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
 
-from nmpc_gym.envs._kernels import all_finite, begin_step, finish_step, unpack
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
-from nmpc_gym.models._crane_generated import gen_kinematics
-from nmpc_gym.models.crane import (
-    CRANE_STATE_REASONS,
-    CraneModel,
-    CraneParams,
-    crane_load_position,
-    crane_plant_rhs_into,
-    crane_plant_step,
-    crane_state_code,
-    crane_winch_velocity,
-    default_winch_friction,
-)
-from nmpc_gym.models.friction import friction_torque
+from nmpc_gym.models.crane import CraneModel
 from nmpc_gym.references.crane import CRANE_WORKSPACE, CraneMove
+from nmpc_gym.validation import check_number, check_vector
 
 __all__ = ["CraneEnv"]
 
 DEFAULT_START = (0.12, -0.35)
 DEFAULT_GOAL = (0.17, -0.20)
-
-
-@njit(cache=True)
-def crane_env_step(x, a, z_block, z_row, k, table, static, fp):
-    """One env step in one compiled call (see ``nmpc_gym.envs._kernels``).
-
-    Termination codes index ``CraneEnv.termination_reasons``; where the new state has no
-    crane geometry (code 1) the load position, and so the tracking error, is that of the
-    last physical state."""
-    z = z_block[z_row]
-    cfg, dt, n_sub, preview, noise_std, limits, p = unpack(static, 4, 4)
-    ac, u, d, ua = begin_step(a, z, k * dt, cfg)
-    xn = crane_plant_step(x, ua, p, fp, dt, n_sub)
-    if not all_finite(xn):
-        code = 5
-        xn = x.copy()
-    else:
-        code = crane_state_code(xn, ua, p, False)
-    if code == 0:
-        pos, jac, quad, ang = gen_kinematics(xn, p)
-        ddl = np.empty(6)
-        crane_plant_rhs_into(xn, ua, p, fp, np.empty((3, 3)), np.empty(3), ddl)
-        xdd = quad[0] + jac[0, 0] * ddl[3] + jac[0, 1] * ddl[4] + jac[0, 2] * ddl[5]
-        zdd = quad[1] + jac[1, 0] * ddl[3] + jac[1, 1] * ddl[4] + jac[1, 2] * ddl[5]
-        t3 = -np.sin(ang[0]) * xdd + np.cos(ang[0]) * (zdd + p[8])
-        load = pos
-        if not math.isfinite(t3):
-            code = 5
-        elif not t3 > 0.0:
-            code = 3
-        elif not (limits[0] <= pos[0] <= limits[1] and limits[2] <= pos[1] <= limits[3]):
-            code = 4
-    else:
-        load = crane_load_position(x, p)
-    fr = friction_torque(crane_winch_velocity(xn, p), fp)
-    y = np.empty(4)
-    y[0] = xn[0]
-    y[1] = xn[1] + xn[2]
-    y[2] = xn[3]
-    y[3] = xn[4] + xn[5]
-    return finish_step(xn, u, d, fr, load, y, code, ac, z, k, cfg, noise_std, table, preview)
 
 
 class CraneEnv(TrackingEnv):
@@ -94,8 +39,13 @@ class CraneEnv(TrackingEnv):
     | 0..3   | measured L1, L2+L3 [m], dL1, dL2+dL3 [m/s] (noise std 0.1 mm,    |
     |        | 0.1 mm, 2 mm/s, 2 mm/s)                                          |
     | 4 ...  | preview: rows for steps k .. k+P-1 of (x_d, z_d, L1_d, L2_d,     |
-    |        | L3_d, dL1_d, dL2_d, dL3_d, u1_ff, u2_ff)                         |
-    ``u_ff`` are the frictionless flatness torques of the planned move.
+    |        | L3_d, dL1_d, dL2_d, dL3_d, ddL1_d, ddL2_d, ddL3_d, ddx_d, ddz_d) |
+    The preview holds only what the planner knows from the crane's geometry: the load's
+    planned position and acceleration and the planned rope lengths, rates and
+    accelerations. No torques: they depend on the load mass and the winch inertias, and a
+    controller computes them from its own nominal params
+    (:func:`~nmpc_gym.models.crane.crane_feedforward`), so two plants that differ only in
+    load mass, inertia or friction give the same observation preview.
 
     ## Reward
     ``-min(|e / 5 mm|^2 + 0.01 |a|^2, 10)`` with ``e`` the load position error; a
@@ -128,11 +78,10 @@ class CraneEnv(TrackingEnv):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    plant = "crane"
     dt = 0.002
     default_episode_steps = 1500
     default_substeps = 2
-    u_low = np.array([-0.025, -0.025])
-    u_high = np.array([0.035, 0.075])
     measurement_std = np.array([1e-4, 1e-4, 2e-3, 2e-3])
     disturbance_spec = DisturbanceSpec((1.0e-3, 1.5e-3), (2e-4, 3e-4), (1e-4, 1e-4))
     error_scale = np.array([0.005, 0.005])
@@ -141,20 +90,13 @@ class CraneEnv(TrackingEnv):
     default_transfer_time = 2.0
     default_move_start = 0.1
     min_move_distance = 0.03
-    termination_reasons = CRANE_STATE_REASONS + ("load_out_of_workspace", "numerical_divergence")
-    _step_kernel = staticmethod(crane_env_step)
 
-    def _kernel_limits(self):
+    def _status_limits(self):
         ws, m = CRANE_WORKSPACE, self.workspace_margin
         return (ws.x_min - m, ws.x_max + m, ws.z_min - m, ws.z_max + m)
 
     def _make_model(self, params):
-        if params is not None and not isinstance(params, CraneParams):
-            raise TypeError(f"params must be a CraneParams, got {type(params).__name__}")
         return CraneModel(params)
-
-    def _default_friction(self):
-        return default_winch_friction()
 
     def _reference_class(self):
         return CraneMove
@@ -162,21 +104,15 @@ class CraneEnv(TrackingEnv):
     def _check_extra_options(self, options):
         for key in ("start", "goal"):
             if key in options:
-                p = np.asarray(options[key], dtype=np.float64)
-                if p.shape != (2,) or not np.all(np.isfinite(p)):
-                    raise ValueError(
-                        f"reset option {key!r} must be a load position (x, z) in metres, "
-                        f"got {options[key]!r}"
-                    )
+                check_vector(f"reset option {key!r} (a load position (x, z) in metres)",
+                             options[key], 2)
+        episode = self.default_episode_steps * self.dt
         for key in ("transfer_time", "move_start"):
             if key in options:
-                v = options[key]
-                if isinstance(v, (bool, np.bool_)) or not isinstance(
-                    v, (int, float, np.integer, np.floating)
-                ):
-                    raise ValueError(f"reset option {key!r} must be a number of seconds, got {v!r}")
-                if not np.isfinite(v) or v < 0 or (key == "transfer_time" and v <= 0):
-                    raise ValueError(f"reset option {key!r} must be finite and positive, got {v}")
+                # bounded by the time a registered episode lasts, times 100: a longer move
+                # never reaches its goal within an episode (and costs memory to plan)
+                check_number(f"reset option {key!r} [s]", options[key], minimum=0.0,
+                             exclusive_minimum=key == "transfer_time", maximum=100 * episode)
         if "reference" in options and any(k in options for k in self.extra_reset_options):
             raise ValueError(
                 "reset option 'reference' cannot be combined with 'start', 'goal', "
@@ -211,22 +147,6 @@ class CraneEnv(TrackingEnv):
 
     def _initial_state(self, reference):
         return self.model.rest_state(reference.start)
-
-    def _friction_acting(self, x, u_applied):
-        return friction_torque(crane_winch_velocity(x, self._p), self._fp)
-
-    def _tracked(self, x):
-        return crane_load_position(x, self._p)
-
-    def _termination(self, x, u_applied, row):
-        reason = self.model.check_state(x, u_applied)
-        if reason is not None:
-            return reason
-        ws, m = CRANE_WORKSPACE, self.workspace_margin
-        px, pz = crane_load_position(x, self._p)
-        if not (ws.x_min - m <= px <= ws.x_max + m and ws.z_min - m <= pz <= ws.z_max + m):
-            return "load_out_of_workspace"
-        return None
 
     def _draw(self):
         from nmpc_gym.envs.rendering import draw_crane

@@ -6,41 +6,13 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
 
-from nmpc_gym.envs._kernels import all_finite, begin_step, finish_step, unpack
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
-from nmpc_gym.models.mobile_robot import (
-    MobileRobotModel,
-    MobileRobotParams,
-    default_drive_friction,
-    robot_plant_step,
-    robot_realised_input,
-)
+from nmpc_gym.models.mobile_robot import MobileRobotModel
 from nmpc_gym.references.mobile_robot import ReferenceRobot
 
 __all__ = ["MobileRobotEnv"]
-
-
-@njit(cache=True)
-def robot_env_step(x, a, z_block, z_row, k, table, static, fp):
-    """One env step in one compiled call (see ``nmpc_gym.envs._kernels``)."""
-    z = z_block[z_row]
-    cfg, dt, n_sub, preview, noise_std, limits, p = unpack(static, 3, 1)
-    ac, u, d, ua = begin_step(a, z, k * dt, cfg)
-    xn = robot_plant_step(x, ua, p, fp, dt, n_sub)
-    code = 0
-    if not all_finite(xn):
-        code = 2
-        xn = x.copy()
-    else:
-        ex = xn[0] - table[k + 1, 0]
-        ey = xn[1] - table[k + 1, 1]
-        if ex * ex + ey * ey > limits[0] * limits[0]:
-            code = 1
-    fr = ua - robot_realised_input(ua, fp)
-    return finish_step(xn, u, d, fr, xn[:2], xn, code, ac, z, k, cfg, noise_std, table, preview)
 
 
 class MobileRobotEnv(TrackingEnv):
@@ -48,7 +20,7 @@ class MobileRobotEnv(TrackingEnv):
     disturbance, drive friction and pose noise, following a reference robot.
 
     ## Dynamics
-    With ``w = u + d`` the robot moves with ``w - sat(h_f(w), |w|)``
+    With ``w = u + d`` the robot moves with ``w - clip(h_f(w), min(0, w), max(0, w))``
     (:func:`~nmpc_gym.models.mobile_robot.robot_realised_input`), RK4 with ``substeps``
     (default 2) steps per sample ``dt = 0.02`` s.
 
@@ -88,25 +60,18 @@ class MobileRobotEnv(TrackingEnv):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    plant = "mobile_robot"
     dt = 0.02
     default_episode_steps = 1000
     default_substeps = 2
-    u_low = np.array([-1.0, -2.0])
-    u_high = np.array([1.0, 2.0])
     measurement_std = np.array([0.005, 0.005, 0.005])
     disturbance_spec = DisturbanceSpec((0.05, 0.1), (0.005, 0.01), (0.01, 0.02))
     error_scale = np.array([0.05, 0.05])
     max_position_error = 1.0
-    termination_reasons = ("reference_lost", "numerical_divergence")
-    _step_kernel = staticmethod(robot_env_step)
+    max_tracking_error = max_position_error
 
     def _make_model(self, params):
-        if params is not None and not isinstance(params, MobileRobotParams):
-            raise TypeError(f"params must be a MobileRobotParams, got {type(params).__name__}")
         return MobileRobotModel(params)
-
-    def _default_friction(self):
-        return default_drive_friction()
 
     def _reference_class(self):
         return ReferenceRobot
@@ -125,20 +90,6 @@ class MobileRobotEnv(TrackingEnv):
         start = reference.sample(0.0)[0, :3]
         off = self.np_random.uniform([-0.05, -0.05, -0.1], [0.05, 0.05, 0.1])
         return start + off
-
-    def _kernel_limits(self):
-        return (self.max_position_error,)
-
-    def _friction_acting(self, x, u_applied):
-        return u_applied - robot_realised_input(u_applied, self._fp)
-
-    def _tracked(self, x):
-        return x[:2]
-
-    def _termination(self, x, u_applied, row):
-        if np.hypot(x[0] - row[0], x[1] - row[1]) > self.max_position_error:
-            return "reference_lost"
-        return None
 
     def _draw(self):
         from nmpc_gym.envs.rendering import draw_mobile_robot

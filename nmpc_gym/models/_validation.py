@@ -1,35 +1,34 @@
-"""Input checks shared by the model classes and the environments."""
+"""Input checks of the model classes (thin names over :mod:`nmpc_gym.validation`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from nmpc_gym.validation import check_number, check_vector
+
 
 def as_vector(name: str, value, size: int) -> np.ndarray:
     """``value`` as a finite float64 vector of length ``size``, else a clear error."""
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:  # ragged or exotic input
-        raise TypeError(f"{name} must be array-like of {size} numbers: {exc}") from None
-    if arr.dtype == object or not (
-        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
-    ):
-        raise TypeError(f"{name} must hold real numbers, got dtype {arr.dtype}")
-    if np.iscomplexobj(arr):
-        raise TypeError(f"{name} must be real, got complex dtype {arr.dtype}")
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
-    return arr
+    return check_vector(name, value, size)
 
 
 def check_positive(obj, *names: str) -> None:
-    """Raise ``ValueError`` unless every named attribute of ``obj`` is finite and > 0."""
+    """Every named field of the frozen dataclass ``obj`` as a finite float > 0 (stored
+    back as ``float``); ``TypeError`` for non-numbers (strings, bools), ``ValueError``
+    for values <= 0 or not finite."""
     for name in names:
-        v = getattr(obj, name)
-        if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool):
-            raise TypeError(f"{type(obj).__name__}.{name} must be a number, got {v!r}")
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{type(obj).__name__}.{name} must be finite and > 0, got {v}")
+        v = check_number(f"{type(obj).__name__}.{name}", getattr(obj, name), minimum=0.0,
+                         exclusive_minimum=True)
+        object.__setattr__(obj, name, v)
+
+
+def astuple_fast(obj) -> tuple:
+    """The field values of a flat dataclass, in field order (``dataclasses.astuple``
+    without its recursive deep copy, for the params' ``as_array`` on hot paths)."""
+    names = type(obj).__dict__.get("_field_names")
+    if names is None:
+        from dataclasses import fields
+
+        names = tuple(f.name for f in fields(obj))
+        type.__setattr__(type(obj), "_field_names", names)
+    return tuple(getattr(obj, n) for n in names)

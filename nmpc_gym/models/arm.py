@@ -21,15 +21,17 @@ The rigid-body model ``H(q) ddq + h(q, dq) = tau`` reads, with ``C2 = cos q2`` e
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit
 
-from nmpc_gym.models._validation import as_vector, check_positive
-from nmpc_gym.models.friction import LinearFrictionParams, friction_torque, joint_friction
+from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
+from nmpc_gym.models.friction import LinearFrictionParams, friction_torque
 
 __all__ = [
+    "ARM_SPEC",
+    "ARM_PARAM_ORDER",
     "ArmModel",
     "ArmParams",
     "arm_plant_accel",
@@ -66,9 +68,7 @@ class ArmParams:
 
     def as_array(self) -> np.ndarray:
         """Packed for the kernels: (m1, m2, I1, I2, l1, l2, lc1, lc2, g)."""
-        return np.array(
-            [self.m1, self.m2, self.I1, self.I2, self.l1, self.l2, self.lc1, self.lc2, self.g]
-        )
+        return np.array(astuple_fast(self), dtype=np.float64)
 
     @property
     def alpha(self) -> np.ndarray:
@@ -95,9 +95,18 @@ def default_arm_friction(smoothing_velocity: float = 0.01) -> LinearFrictionPara
     )
 
 
+#: Order of :meth:`ArmParams.as_array` (the dataclass's field order) and the kernels'
+#: named indices into it.
+ARM_PARAM_ORDER = tuple(f.name for f in fields(ArmParams))
+_P = {name: i for i, name in enumerate(ARM_PARAM_ORDER)}
+M1, M2, I1_, I2_, L1_, LC1, LC2, G = (
+    _P["m1"], _P["m2"], _P["I1"], _P["I2"], _P["l1"], _P["lc1"], _P["lc2"], _P["g"]
+)
+
+
 @njit(cache=True)
 def _alphas(p):
-    m1, m2, I1, I2, l1, _l2, lc1, lc2, g = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
+    m1, m2, I1, I2, l1, lc1, lc2, g = p[M1], p[M2], p[I1_], p[I2_], p[L1_], p[LC1], p[LC2], p[G]
     a1 = m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + I1 + I2
     a2 = m2 * l1 * lc2
     a3 = m2 * lc2 * lc2 + I2
@@ -206,21 +215,21 @@ def arm_jacobians(x, u, p):
 
 
 @njit(cache=True)
-def arm_plant_rhs(x, u, p, fp):
+def arm_plant_rhs(x, u, p, fk, fp):
     """Plant dynamics with joint friction: H ddq + h + h_f(dq) = u (u includes d)."""
-    return arm_f(x, u - friction_torque(x[2:], fp), p)
+    return arm_f(x, u - friction_torque(x[2:].copy(), fk, fp), p)
 
 
 @njit(cache=True)
-def arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fp):
+def arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fk, fp):
     """ddq of the plant with friction, in scalars (the simulator's inner loop)."""
     s2, c2 = np.sin(q2), np.cos(q2)
     c1, c12 = np.cos(q1), np.cos(q1 + q2)
     d = -s2 * a2
-    r1 = t1 - joint_friction(dq1, fp, 0)[0] - (
+    r1 = t1 - fk(dq1, fp, 0)[0] - (
         2.0 * d * dq1 * dq2 + d * dq2 * dq2 + c1 * a4 + c12 * a5
     )
-    r2 = t2 - joint_friction(dq2, fp, 1)[0] - (-d * dq1 * dq1 + c12 * a5)
+    r2 = t2 - fk(dq2, fp, 1)[0] - (-d * dq1 * dq1 + c12 * a5)
     h11 = a1 + 2.0 * c2 * a2
     h12 = a3 + c2 * a2
     det = h11 * a3 - h12 * h12
@@ -228,7 +237,7 @@ def arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fp):
 
 
 @njit(cache=True)
-def arm_plant_rhs_jacobians_into(x, u, p, fp, f, Fx, Fu):
+def arm_plant_rhs_jacobians_into(x, u, p, fk, fp, f, Fx, Fu):
     """Plant dynamics with friction, ``f = dx/dt`` (4,), and its exact Jacobians
     ``Fx`` (4, 4), ``Fu`` (4, 2), written into the given arrays (no allocation)."""
     a1, a2, a3, a4, a5 = _alphas(p)
@@ -241,8 +250,8 @@ def arm_plant_rhs_jacobians_into(x, u, p, fp, f, Fx, Fu):
     h12 = a3 + c2 * a2
     det = h11 * a3 - h12 * h12
     i00, i01, i11 = a3 / det, -h12 / det, h11 / det
-    hf1, dhf1 = joint_friction(dq1, fp, 0)
-    hf2, dhf2 = joint_friction(dq2, fp, 1)
+    hf1, dhf1 = fk(dq1, fp, 0)
+    hf2, dhf2 = fk(dq2, fp, 1)
     d = -s2 * a2
     r0 = u[0] - hf1 - (2.0 * d * dq1 * dq2 + d * dq2 * dq2 + c1 * a4 + c12 * a5)
     r1 = u[1] - hf2 - (-d * dq1 * dq1 + c12 * a5)
@@ -277,7 +286,7 @@ def arm_plant_rhs_jacobians_into(x, u, p, fp, f, Fx, Fu):
 
 
 @njit(cache=True)
-def arm_plant_step(x, u, p, fp, dt, n_sub):
+def arm_plant_step(x, u, p, fk, fp, dt, n_sub):
     """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold).
 
     Equal to RK4 on :func:`arm_plant_rhs`, written in scalars to avoid allocations."""
@@ -286,16 +295,16 @@ def arm_plant_step(x, u, p, fp, dt, n_sub):
     q1, q2, w1, w2 = x[0], x[1], x[2], x[3]
     h = dt / n_sub
     for _ in range(n_sub):
-        k1a, k1b = arm_plant_accel(q1, q2, w1, w2, t1, t2, a1, a2, a3, a4, a5, fp)
+        k1a, k1b = arm_plant_accel(q1, q2, w1, w2, t1, t2, a1, a2, a3, a4, a5, fk, fp)
         q1b, q2b = q1 + 0.5 * h * w1, q2 + 0.5 * h * w2
         w1b, w2b = w1 + 0.5 * h * k1a, w2 + 0.5 * h * k1b
-        k2a, k2b = arm_plant_accel(q1b, q2b, w1b, w2b, t1, t2, a1, a2, a3, a4, a5, fp)
+        k2a, k2b = arm_plant_accel(q1b, q2b, w1b, w2b, t1, t2, a1, a2, a3, a4, a5, fk, fp)
         q1c, q2c = q1 + 0.5 * h * w1b, q2 + 0.5 * h * w2b
         w1c, w2c = w1 + 0.5 * h * k2a, w2 + 0.5 * h * k2b
-        k3a, k3b = arm_plant_accel(q1c, q2c, w1c, w2c, t1, t2, a1, a2, a3, a4, a5, fp)
+        k3a, k3b = arm_plant_accel(q1c, q2c, w1c, w2c, t1, t2, a1, a2, a3, a4, a5, fk, fp)
         q1d, q2d = q1 + h * w1c, q2 + h * w2c
         w1d, w2d = w1 + h * k3a, w2 + h * k3b
-        k4a, k4b = arm_plant_accel(q1d, q2d, w1d, w2d, t1, t2, a1, a2, a3, a4, a5, fp)
+        k4a, k4b = arm_plant_accel(q1d, q2d, w1d, w2d, t1, t2, a1, a2, a3, a4, a5, fk, fp)
         q1 += h / 6.0 * (w1 + 2.0 * w1b + 2.0 * w1c + w1d)
         q2 += h / 6.0 * (w2 + 2.0 * w2b + 2.0 * w2c + w2d)
         w1 += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
@@ -303,6 +312,74 @@ def arm_plant_step(x, u, p, fp, dt, n_sub):
     out = np.empty(4)
     out[0], out[1], out[2], out[3] = q1, q2, w1, w2
     return out
+
+
+# --------------------------------------------------------------------------------------
+# The kernels of the plant description (signatures in nmpc_gym.models.spec)
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _arm_rhs(x, ud, p, fk, fp, w, f):
+    a1, a2, a3, a4, a5 = _alphas(p)
+    f[0] = x[2]
+    f[1] = x[3]
+    f[2], f[3] = arm_plant_accel(x[0], x[1], x[2], x[3], ud[0], ud[1], a1, a2, a3, a4, a5,
+                                 fk, fp)
+
+
+@njit(cache=True)
+def _arm_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
+    arm_plant_rhs_jacobians_into(x, ud, p, fk, fp, f, Fx, Fu)
+
+
+@njit(cache=True)
+def _arm_track(x, p, w, y, C):
+    C[:, :] = 0.0
+    y[0] = x[0]
+    y[1] = x[1]
+    C[0, 0] = 1.0
+    C[1, 1] = 1.0
+
+
+@njit(cache=True)
+def _arm_measure(x, p, y, H):
+    H[:, :] = 0.0
+    y[0] = x[0]
+    y[1] = x[1]
+    H[0, 0] = 1.0
+    H[1, 1] = 1.0
+
+
+@njit(cache=True)
+def _arm_penalty(x, p, pen, w, r, J):
+    """Joint speeds beyond ``pen[1]`` [rad/s], one residual per joint."""
+    r[:] = 0.0
+    J[:, :] = 0.0
+    if pen[0] <= 0.0:
+        return
+    sw = np.sqrt(pen[0])
+    lim = pen[1]
+    for j in range(2):
+        v = x[2 + j]
+        if v > lim:
+            r[j] = sw * (v - lim)
+            J[j, 2 + j] = sw
+        elif v < -lim:
+            r[j] = sw * (v + lim)
+            J[j, 2 + j] = sw
+
+
+@njit(cache=True)
+def _arm_friction_acting(x, ud, p, fk, fp, out):
+    out[0] = fk(x[2], fp, 0)[0]
+    out[1] = fk(x[3], fp, 1)[0]
+
+
+@njit(cache=True)
+def _arm_status(x, ud, p, fk, fp, limits):
+    """1 (joint_speed_limit) when a joint speed exceeds ``limits[0]``."""
+    if max(abs(x[2]), abs(x[3])) > limits[0]:
+        return 1
+    return 0
 
 
 class ArmModel:
@@ -374,3 +451,90 @@ class ArmModel:
         elbow = P.l1 * np.array([np.cos(q[0]), np.sin(q[0])])
         tip = elbow + P.l2 * np.array([np.cos(q[0] + q[1]), np.sin(q[0] + q[1])])
         return np.stack([elbow, tip])
+
+
+#: Joint damping of the arm's "hold" safe action [N*m*s/rad].
+ARM_BRAKE_GAINS = (30.0, 12.0)
+
+
+def _arm_safe_input(params: ArmParams, x) -> np.ndarray:
+    """Gravity held and the joints braked to rest: ``tau = g(q) - K_d dq``."""
+    x = np.asarray(x, dtype=np.float64)
+    return ArmModel(params).gravity(x[:2]) - np.asarray(ARM_BRAKE_GAINS) * x[2:]
+
+
+def _arm_initial_input(params: ArmParams, fk, fp, x0, rows, columns) -> np.ndarray:
+    """Gravity and friction compensation at the current state, held over the horizon."""
+    x0 = np.asarray(x0, dtype=np.float64)
+    u = arm_bias(x0[:2].copy(), np.zeros(2), params.as_array()) + friction_torque(
+        x0[2:].copy(), fk, fp
+    )
+    return np.tile(u, (rows.shape[0], 1))
+
+
+def _arm_estimate_state(params: ArmParams, y, x_guess=None) -> np.ndarray:
+    """``q = y``; ``dq`` from ``x_guess`` (the reference's velocities), else 0."""
+    x = np.zeros(4)
+    x[:2] = y
+    if x_guess is not None:
+        x[2:] = np.asarray(x_guess, dtype=np.float64)[2:]
+    return x
+
+
+def _arm_constraint_excess(params: ArmParams, states, errors) -> np.ndarray:
+    """Per-step excess over the limit (<= 0: satisfied)."""
+    return np.abs(np.atleast_2d(states)[:, 2:4]).max(axis=1) - 7.0
+
+
+def _build_spec():
+    from nmpc_gym.models.spec import PlantKernels, PlantSpec
+
+    return PlantSpec(
+        name="arm",
+        description="2-DOF planar robot arm, eq. (5)-(6), with joint friction (17)-(18)",
+        params_cls=ArmParams,
+        state_names=ArmModel.state_names,
+        state_units=("rad", "rad", "rad/s", "rad/s"),
+        input_names=ArmModel.input_names,
+        input_units=("N*m", "N*m"),
+        output_names=ArmModel.output_names,
+        output_units=("rad", "rad"),
+        tracked_names=("q1", "q2"),
+        tracked_units=("rad", "rad"),
+        u_low=(-200.0, -100.0),
+        u_high=(200.0, 100.0),
+        kernels=PlantKernels(
+            rhs=_arm_rhs, rhs_jac=_arm_rhs_jac, step=arm_plant_step, track=_arm_track,
+            measure=_arm_measure, penalty=_arm_penalty,
+            friction_acting=_arm_friction_acting, status=_arm_status,
+        ),
+        work_size=1,
+        n_penalty=2,
+        termination_reasons=("joint_speed_limit",),
+        plant_friction=default_arm_friction,
+        controller_friction=lambda: default_arm_friction(0.05),
+        safe_input=_arm_safe_input,
+        initial_input=_arm_initial_input,
+        estimate_state=_arm_estimate_state,
+        penalty_limit_description="joint speed beyond which the NMPC pays [rad/s]",
+        constraint=("joint_speed", "rad/s", "|dq_j| > 7 rad/s (the env terminates at 8)"),
+        constraint_excess=_arm_constraint_excess,
+        input_weight_on_deviation=False,
+        nmpc_defaults=dict(
+            horizon=10,
+            output_weight=(1e4, 1e4), terminal_output_weight=(1e4, 1e4),
+            state_weight=(0.0, 0.0, 10.0, 10.0), terminal_state_weight=(0.0, 0.0, 10.0, 10.0),
+            input_weight=(1e-4, 1e-4), penalty_weight=1e3, penalty_limit=7.0,
+        ),
+        estimator_defaults=dict(
+            q_state=(1e-4, 1e-4, 0.05, 0.05), q_disturbance=(1.0, 0.5),
+            q_disturbance_rate=(0.5, 0.2), r=(5e-4, 5e-4),
+            p0_state=(0.01, 0.01, 0.5, 0.5), p0_disturbance=(5.0, 2.0),
+            p0_disturbance_rate=(0.5, 0.2), n_sub=10, disturbance_model="constant",
+        ),
+        symbolic="nmpc_gym.models._symbolic:arm",
+    )
+
+
+#: The arm's plant description (registered as ``"arm"``).
+ARM_SPEC = _build_spec()

@@ -49,7 +49,7 @@ detect it.
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit
@@ -61,12 +61,22 @@ from nmpc_gym.models._crane_generated import (
     gen_A_b_into,
     gen_flat_jet,
     gen_kinematics,
+    gen_position_into,
 )
-from nmpc_gym.models._validation import as_vector
-from nmpc_gym.models.friction import LinearFrictionParams, friction_torque, joint_friction
+from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    friction_rows,
+    friction_torque,
+)
 
 __all__ = [
+    "CRANE_FEEDFORWARD_COLUMNS",
     "CRANE_PARAM_ORDER",
+    "CRANE_SPEC",
+    "crane_feedforward",
+    "crane_rest_split",
+    "winch_speeds",
     "CRANE_STATE_REASONS",
     "CraneModel",
     "CraneParams",
@@ -86,8 +96,6 @@ __all__ = [
     "default_winch_friction",
 ]
 
-#: Order of :meth:`CraneParams.as_array`.
-CRANE_PARAM_ORDER = ("alpha", "k", "l", "J1", "J2", "rho1", "rho2", "m", "g")
 
 #: Reasons :meth:`CraneModel.check_state` can return, indexed by :func:`crane_state_code`
 #: minus one:
@@ -128,17 +136,7 @@ class CraneParams:
     """Gravitational acceleration [m/s^2]."""
 
     def __post_init__(self):
-        for fld in fields(self):
-            value = getattr(self, fld.name)
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise TypeError(
-                    f"CraneParams.{fld.name} must be a real number, got {value!r}"
-                ) from None
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"CraneParams.{fld.name} must be finite and > 0, got {value}")
-            object.__setattr__(self, fld.name, value)
+        check_positive(self, *(f.name for f in fields(self)))
         if not self.alpha < 0.5 * math.pi:
             raise ValueError(
                 f"CraneParams.alpha must be < pi/2 (boom above the pivot), got {self.alpha}"
@@ -147,7 +145,7 @@ class CraneParams:
     def as_array(self) -> np.ndarray:
         """Parameters packed for the compiled kernels, shape (9,), order
         :data:`CRANE_PARAM_ORDER`."""
-        return np.array(astuple(self), dtype=np.float64)
+        return np.array(astuple_fast(self), dtype=np.float64)
 
     @property
     def point_a(self) -> np.ndarray:
@@ -158,6 +156,13 @@ class CraneParams:
     def point_p(self) -> np.ndarray:
         """Boom tip P = ((k + l) sin(alpha), (k + l) cos(alpha)) [m]."""
         return (self.k + self.l) * np.array([math.sin(self.alpha), math.cos(self.alpha)])
+
+
+#: Order of :meth:`CraneParams.as_array` (the dataclass's field order) and the kernels'
+#: named indices into it.
+CRANE_PARAM_ORDER = tuple(f.name for f in fields(CraneParams))
+_P = {name: i for i, name in enumerate(CRANE_PARAM_ORDER)}
+ALPHA, K_, L_, J1, J2, RHO1, RHO2, M, G = (_P[n] for n in CRANE_PARAM_ORDER)
 
 
 def default_winch_friction(smoothing_velocity: float = 0.02) -> LinearFrictionParams:
@@ -306,7 +311,7 @@ def crane_tensions(x, u, p):
         xdd += jac[0, j] * ddl[j]
         zdd += jac[1, j] * ddl[j]
     theta = ang[0]
-    t3 = p[7] * (-math.sin(theta) * xdd + math.cos(theta) * (zdd + p[8]))
+    t3 = p[M] * (-math.sin(theta) * xdd + math.cos(theta) * (zdd + p[G]))
     out = np.empty(2)
     out[0] = 2.0 * ang[3] * t3
     out[1] = t3
@@ -318,13 +323,19 @@ def crane_winch_velocity(x, p):
     """Winch angular velocities ``(dL1 / rho1, (dL2 + dL3) / rho2)`` [rad/s] (paying out is
     positive), shape (2,)."""
     w = np.empty(2)
-    w[0] = x[3] / p[5]
-    w[1] = (x[4] + x[5]) / p[6]
+    w[0], w[1] = winch_speeds(x, p)
     return w
 
 
+@njit(cache=True, inline="always")
+def winch_speeds(x, p):
+    """The winch speeds ``(dL1 / rho1, (dL2 + dL3) / rho2)`` [rad/s] as two scalars (the one
+    place the rope-to-winch map is written)."""
+    return x[3] / p[RHO1], (x[4] + x[5]) / p[RHO2]
+
+
 @njit(cache=True)
-def crane_plant_rhs(x, u, p, fp):
+def crane_plant_rhs(x, u, p, fk, fp):
     """Plant dynamics with winch friction: :func:`crane_f` at ``u + h(omega)``.
 
     ``omega`` are the winch velocities (:func:`crane_winch_velocity`) and ``h`` the friction
@@ -332,7 +343,7 @@ def crane_plant_rhs(x, u, p, fp):
     ``J/rho ddL = T rho - u - h(omega)``, friction opposing the rotation. ``u`` already
     contains any input disturbance.
     """
-    h = friction_torque(crane_winch_velocity(x, p), fp)
+    h = friction_torque(crane_winch_velocity(x, p), fk, fp)
     ueff = np.empty(2)
     ueff[0] = u[0] + h[0]
     ueff[1] = u[1] + h[1]
@@ -340,10 +351,11 @@ def crane_plant_rhs(x, u, p, fp):
 
 
 @njit(cache=True)
-def crane_plant_rhs_into(x, u, p, fp, A, b, out):
+def crane_plant_rhs_into(x, u, p, fk, fp, A, b, out):
     """:func:`crane_plant_rhs` written into ``out`` with the work arrays ``A``, ``b``."""
-    u1 = u[0] + joint_friction(x[3] / p[5], fp, 0)[0]
-    u2 = u[1] + joint_friction((x[4] + x[5]) / p[6], fp, 1)[0]
+    w1, w2 = winch_speeds(x, p)
+    u1 = u[0] + fk(w1, fp, 0)[0]
+    u2 = u[1] + fk(w2, fp, 1)[0]
     gen_A_b_into(x, p, A, b)
     c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(A)
     r0 = b[0]
@@ -358,12 +370,13 @@ def crane_plant_rhs_into(x, u, p, fp, A, b, out):
 
 
 @njit(cache=True)
-def crane_plant_rhs_jacobians_into(x, u, p, fp, A, b, dA, db_dl, db_ddl, f, Fx, Fu):
+def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, A, b, dA, db_dl, db_ddl, f, Fx, Fu):
     """:func:`crane_plant_rhs` ``f`` (6,) and its exact Jacobians ``Fx`` (6, 6), ``Fu``
     (6, 2) (eq. 7 with the friction torque's derivative), written into the given arrays;
     ``A`` .. ``db_ddl`` are work arrays of :func:`gen_A_b_derivatives_into`'s shapes."""
-    h0, dh0 = joint_friction(x[3] / p[5], fp, 0)
-    h1, dh1 = joint_friction((x[4] + x[5]) / p[6], fp, 1)
+    w1, w2 = winch_speeds(x, p)
+    h0, dh0 = fk(w1, fp, 0)
+    h1, dh1 = fk(w2, fp, 1)
     gen_A_b_derivatives_into(x, p, A, b, dA, db_dl, db_ddl)
     c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(A)
     i00, i01, i02 = c00 / det, c01 / det, c02 / det
@@ -392,9 +405,9 @@ def crane_plant_rhs_jacobians_into(x, u, p, fp, A, b, dA, db_dl, db_ddl, f, Fx, 
             t1 = db_ddl[1, j - 3]
             t2 = db_ddl[2, j - 3]
             if j == 3:
-                t1 -= dh0 / p[5]
+                t1 -= dh0 / p[RHO1]
             else:
-                t2 -= dh1 / p[6]
+                t2 -= dh1 / p[RHO2]
         Fx[3, j] = i00 * t0 + i01 * t1 + i02 * t2
         Fx[4, j] = i10 * t0 + i11 * t1 + i12 * t2
         Fx[5, j] = i20 * t0 + i21 * t1 + i22 * t2
@@ -405,7 +418,7 @@ def crane_plant_rhs_jacobians_into(x, u, p, fp, A, b, dA, db_dl, db_ddl, f, Fx, 
 
 
 @njit(cache=True)
-def crane_plant_step(x, u, p, fp, dt, n_sub):
+def crane_plant_step(x, u, p, fk, fp, dt, n_sub):
     """State after ``dt`` seconds with ``u`` held constant: classical RK4 on
     :func:`crane_plant_rhs` with ``n_sub`` equal substeps (allocation-free inner loop)."""
     h = dt / n_sub
@@ -418,16 +431,16 @@ def crane_plant_step(x, u, p, fp, dt, n_sub):
     k3 = np.empty(6)
     k4 = np.empty(6)
     for _ in range(n_sub):
-        crane_plant_rhs_into(xc, u, p, fp, A, b, k1)
+        crane_plant_rhs_into(xc, u, p, fk, fp, A, b, k1)
         for i in range(6):
             xs[i] = xc[i] + 0.5 * h * k1[i]
-        crane_plant_rhs_into(xs, u, p, fp, A, b, k2)
+        crane_plant_rhs_into(xs, u, p, fk, fp, A, b, k2)
         for i in range(6):
             xs[i] = xc[i] + 0.5 * h * k2[i]
-        crane_plant_rhs_into(xs, u, p, fp, A, b, k3)
+        crane_plant_rhs_into(xs, u, p, fk, fp, A, b, k3)
         for i in range(6):
             xs[i] = xc[i] + h * k3[i]
-        crane_plant_rhs_into(xs, u, p, fp, A, b, k4)
+        crane_plant_rhs_into(xs, u, p, fk, fp, A, b, k4)
         for i in range(6):
             xc[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     return xc
@@ -455,7 +468,7 @@ def crane_state_code(x, u, p, with_input):
     :data:`CRANE_STATE_REASONS`; the slack-rope test (which needs ``u``) only runs when
     ``with_input`` is true."""
     l1, l2, l3 = x[0], x[1], x[2]
-    ll = p[2]
+    ll = p[L_]
     if not (l1 > 0.0 and l2 > 0.0 and l3 > 0.0):
         return 1
     if not (l1 + l2 > ll and abs(l1 - l2) < ll):
@@ -472,20 +485,161 @@ def crane_state_code(x, u, p, with_input):
 
 
 # --------------------------------------------------------------------------------------
+# The kernels of the plant description (signatures in nmpc_gym.models.spec)
+# --------------------------------------------------------------------------------------
+#: Scratch of the crane's kernels: A (9), b (3), dA (27), db/dL (9), db/d dL (9),
+#: load position (2), d position / dL (6).
+CRANE_WORK = 65
+
+
+@njit(cache=True)
+def _crane_rhs(x, ud, p, fk, fp, w, f):
+    crane_plant_rhs_into(x, ud, p, fk, fp, w[0:9].reshape((3, 3)), w[9:12], f)
+
+
+@njit(cache=True)
+def _crane_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
+    crane_plant_rhs_jacobians_into(
+        x, ud, p, fk, fp, w[0:9].reshape((3, 3)), w[9:12], w[12:39].reshape((3, 3, 3)),
+        w[39:48].reshape((3, 3)), w[48:57].reshape((3, 3)), f, Fx, Fu,
+    )
+
+
+@njit(cache=True)
+def _crane_track(x, p, w, y, C):
+    """Load position (x, z) of eq. (13) and its Jacobian."""
+    pos = w[57:59]
+    jac = w[59:65].reshape((2, 3))
+    gen_position_into(x, p, pos, jac)
+    C[:, :] = 0.0
+    y[0] = pos[0]
+    y[1] = pos[1]
+    for i in range(2):
+        for j in range(3):
+            C[i, j] = jac[i, j]
+
+
+@njit(cache=True)
+def _crane_measure(x, p, y, H):
+    """Motor encoders: ``(L1, L2 + L3, dL1, dL2 + dL3)``."""
+    H[:, :] = 0.0
+    y[0] = x[0]
+    y[1] = x[1] + x[2]
+    y[2] = x[3]
+    y[3] = x[4] + x[5]
+    H[0, 0] = 1.0
+    H[1, 1] = H[1, 2] = 1.0
+    H[2, 3] = 1.0
+    H[3, 4] = H[3, 5] = 1.0
+
+
+@njit(cache=True)
+def _crane_penalty(x, p, pen, w, r, J):
+    """The pushing-rope margin ``(L1^2 + L2^2 - limit l^2) / l^2`` beyond zero."""
+    r[:] = 0.0
+    J[:, :] = 0.0
+    if pen[0] <= 0.0:
+        return
+    sw = math.sqrt(pen[0])
+    l2 = p[L_] * p[L_]
+    c = (x[0] * x[0] + x[1] * x[1] - pen[1] * l2) / l2
+    if c > 0.0:
+        r[0] = sw * c
+        J[0, 0] = sw * 2.0 * x[0] / l2
+        J[0, 1] = sw * 2.0 * x[1] / l2
+
+
+@njit(cache=True)
+def _crane_friction_acting(x, ud, p, fk, fp, out):
+    w1, w2 = winch_speeds(x, p)
+    out[0] = fk(w1, fp, 0)[0]
+    out[1] = fk(w2, fp, 1)[0]
+
+
+@njit(cache=True)
+def _crane_status(x, ud, p, fk, fp, limits):
+    """Codes of :data:`CRANE_STATE_REASONS` plus 4 (``load_out_of_workspace``: the load
+    outside the box ``limits = (x_min, x_max, z_min, z_max)``); the slack-rope test uses
+    T3 with the torques acting, friction included."""
+    code = crane_state_code(x, ud, p, False)
+    if code != 0:
+        return code
+    pos, jac, quad, ang = gen_kinematics(x, p)
+    f = np.empty(6)
+    crane_plant_rhs_into(x, ud, p, fk, fp, np.empty((3, 3)), np.empty(3), f)
+    xdd = quad[0] + jac[0, 0] * f[3] + jac[0, 1] * f[4] + jac[0, 2] * f[5]
+    zdd = quad[1] + jac[1, 0] * f[3] + jac[1, 1] * f[4] + jac[1, 2] * f[5]
+    t3 = -math.sin(ang[0]) * xdd + math.cos(ang[0]) * (zdd + p[G])
+    if not math.isfinite(t3):
+        return 1
+    if not t3 > 0.0:
+        return 3
+    if not (limits[0] <= pos[0] <= limits[1] and limits[2] <= pos[1] <= limits[3]):
+        return 4
+    return 0
+
+
+#: Reference columns the crane's feedforward reads (geometry-only quantities of a planned
+#: move: the flat output's acceleration and the planned rope lengths, rates, accelerations).
+CRANE_FEEDFORWARD_COLUMNS = ("L1", "L2", "L3", "dL1", "dL2", "dL3", "ddL1", "ddL2", "ddL3",
+                             "ddx", "ddz")
+
+
+def crane_feedforward(params: CraneParams, rows, columns) -> np.ndarray:
+    """Frictionless flatness torques (eq. 8, 11) of planned reference rows, from ``params``.
+
+    With the rope angles ``theta`` and ``gamma`` of the planned lengths (eq. 12), the
+    load's planned acceleration ``(x'', z'')`` and the planned rope accelerations::
+
+        T3 = m ((z'' + g) cos(theta) - x'' sin(theta)),   T1 = 2 cos(gamma) T3
+        u1 = T1 rho1 - J1 / rho1 ddL1,    u2 = T3 rho2 - J2 / rho2 (ddL2 + ddL3)
+
+    The reference rows carry only what the planner knows from the geometry; the load mass
+    and the winch inertias are the caller's own (nominal) values.
+
+    :param rows: reference rows, shape (N, n_ref).
+    :param columns: their column names (must include :data:`CRANE_FEEDFORWARD_COLUMNS`).
+    :returns: torques (N, 2) [N*m].
+    """
+    c = {name: i for i, name in enumerate(columns)}
+    missing = [n for n in CRANE_FEEDFORWARD_COLUMNS if n not in c]
+    if missing:
+        raise ValueError(f"the crane's feedforward needs the reference columns {missing}")
+    rows = np.ascontiguousarray(np.atleast_2d(np.asarray(rows, dtype=np.float64)))
+    idx = np.array([c[n] for n in CRANE_FEEDFORWARD_COLUMNS], dtype=np.int64)
+    return _feedforward_rows(rows, idx, params.as_array())
+
+
+@njit(cache=True)
+def _feedforward_rows(rows, idx, p):
+    """:func:`crane_feedforward` over rows; ``idx`` the columns of
+    :data:`CRANE_FEEDFORWARD_COLUMNS`."""
+    out = np.empty((rows.shape[0], 2))
+    x = np.zeros(6)
+    for i in range(rows.shape[0]):
+        x[0], x[1], x[2] = rows[i, idx[0]], rows[i, idx[1]], rows[i, idx[2]]
+        ang = gen_kinematics(x, p)[3]
+        ddx, ddz = rows[i, idx[9]], rows[i, idx[10]]
+        t3 = p[M] * ((ddz + p[G]) * math.cos(ang[0]) - ddx * math.sin(ang[0]))
+        t1 = 2.0 * ang[3] * t3
+        out[i, 0] = t1 * p[RHO1] - p[J1] / p[RHO1] * rows[i, idx[6]]
+        out[i, 1] = t3 * p[RHO2] - p[J2] / p[RHO2] * (rows[i, idx[7]] + rows[i, idx[8]])
+    return out
+
+
+# --------------------------------------------------------------------------------------
 # Python wrapper
 # --------------------------------------------------------------------------------------
 def _vector(name: str, value, n: int) -> np.ndarray:
     return as_vector(name, value, n)
 
 
-def _friction_array(friction: LinearFrictionParams | None) -> np.ndarray:
-    if friction is None:
-        return LinearFrictionParams.zero(2).as_array()
-    if not isinstance(friction, LinearFrictionParams):
-        raise TypeError(f"friction must be LinearFrictionParams or None, got {type(friction)}")
-    if friction.n_joints != 2:
-        raise ValueError(f"crane friction needs 2 joints (the winches), got {friction.n_joints}")
-    return friction.as_array()
+def _friction_array(friction) -> tuple:
+    """``(kernel, array)`` of a winch friction model; ``None``: no friction model."""
+    from nmpc_gym.models.friction import check_friction_model, friction_arrays, no_friction
+
+    model = check_friction_model("friction", friction, 2)
+    return no_friction(2) if model is None else friction_arrays(model)
 
 
 class CraneModel:
@@ -530,7 +684,7 @@ class CraneModel:
     def plant_rhs(self, x, u, friction: LinearFrictionParams | None = None) -> np.ndarray:
         """``dx/dt`` with winch friction (see :func:`crane_plant_rhs`), shape (6,)."""
         return crane_plant_rhs(
-            _vector("x", x, 6), _vector("u", u, 2), self._p, _friction_array(friction)
+            _vector("x", x, 6), _vector("u", u, 2), self._p, *_friction_array(friction)
         )
 
     def plant_step(
@@ -543,7 +697,7 @@ class CraneModel:
         if int(n_sub) != n_sub or n_sub < 1:
             raise ValueError(f"n_sub must be an integer >= 1, got {n_sub}")
         return crane_plant_step(
-            _vector("x", x, 6), _vector("u", u, 2), self._p, _friction_array(friction),
+            _vector("x", x, 6), _vector("u", u, 2), self._p, *_friction_array(friction),
             dt, int(n_sub),
         )
 
@@ -625,3 +779,142 @@ class CraneModel:
         else:
             code = crane_state_code(x, _vector("u", u, 2), self._p, True)
         return None if code == 0 else CRANE_STATE_REASONS[code - 1]
+
+
+def crane_rest_split(L1: float, total: float, params: CraneParams | None = None) -> float:
+    """Rope length ``L2`` of the rest geometry for a given ``L1`` (``L3 = total - L2``).
+
+    At rest the rope BC hangs vertically, ``theta(L1, L2) = 0`` (theta from the cosine
+    theorem (12), ``theta = pi - (2 gamma + alpha - beta)``), which fixes ``L2`` for a
+    given ``L1`` whatever the load. Solved by Brent's method on
+    ``l - L1 < L2 < sqrt(l^2 - L1^2)`` (triangle A-P-B exists, rope L1 pulls).
+
+    Raises
+    ------
+    ValueError
+        If no rest geometry exists for ``L1`` or the resulting ``L3 = total - L2 <= 0``.
+    """
+    from scipy.optimize import brentq
+
+    params = CraneParams() if params is None else params
+    p = params.as_array()
+    ll = params.l
+    lo = ll - L1 if L1 < ll else 0.0
+    hi_sq = ll * ll - L1 * L1
+    if not (L1 > 0 and hi_sq > 0):
+        raise ValueError(f"no crane rest geometry for L1 = {L1:g} m (need 0 < L1 < l = {ll})")
+    hi = math.sqrt(hi_sq)
+    eps = 1e-9 * ll
+    x = np.zeros(6)
+    x[0] = L1
+
+    def theta(L2: float) -> float:
+        x[1] = L2
+        x[2] = 1.0
+        return float(crane_rope_angle(x, p))
+
+    a, b = lo + eps, hi - eps
+    if not (a < b) or not (theta(a) > 0.0 > theta(b)):
+        raise ValueError(f"no crane rest geometry for L1 = {L1:g} m")
+    L2 = brentq(theta, a, b, xtol=1e-13, rtol=1e-12)
+    if not total - L2 > 0:
+        raise ValueError(
+            f"measured L2 + L3 = {total:g} m is shorter than the rest L2 = {L2:g} m"
+        )
+    return float(L2)
+
+
+def _crane_safe_input(params: CraneParams, x) -> np.ndarray:
+    """The winch torques of the static rope tensions of the current configuration."""
+    return np.asarray(CraneModel(params).static_input(x), dtype=np.float64)
+
+
+def _crane_initial_input(params: CraneParams, fk, fp, x0, rows, columns) -> np.ndarray:
+    """Flatness torques of the planned move from ``params``, minus the friction torques at
+    the planned winch speeds (friction acts with the motor torque)."""
+    u = crane_feedforward(params, rows, columns)
+    c = {name: i for i, name in enumerate(columns)}
+    omega = np.column_stack([rows[:, c["dL1"]] / params.rho1,
+                             (rows[:, c["dL2"]] + rows[:, c["dL3"]]) / params.rho2])
+    return u - friction_rows(np.ascontiguousarray(omega), fk, fp)
+
+
+def _crane_estimate_state(params: CraneParams, y, x_guess=None) -> np.ndarray:
+    """``L1``, ``dL1`` from ``y``; ``L2``, ``dL2`` (not measured apart from ``L3``) from
+    ``x_guess`` (the planned state) when given, else the rest geometry and 0."""
+    y = np.asarray(y, dtype=np.float64)
+    x = np.zeros(6)
+    x[0] = y[0]
+    x[3] = y[2]
+    if x_guess is not None:
+        guess = np.asarray(x_guess, dtype=np.float64)
+        x[1] = guess[1]
+        x[4] = guess[4]
+    else:
+        x[1] = crane_rest_split(y[0], y[1], params)
+    x[2] = y[1] - x[1]
+    x[5] = y[3] - x[4]
+    if not x[2] > 0:
+        raise ValueError(f"x_guess gives L3 = {x[2]:g} m <= 0 for the measured L2 + L3")
+    return x
+
+
+def _crane_constraint_excess(params: CraneParams, states, errors) -> np.ndarray:
+    """Per-step excess of the pushing-rope margin over 0.98 (<= 0: satisfied)."""
+    states = np.atleast_2d(states)
+    return (states[:, 0] ** 2 + states[:, 1] ** 2) / params.l**2 - 0.98
+
+
+def _build_spec():
+    from nmpc_gym.models.spec import PlantKernels, PlantSpec
+
+    return PlantSpec(
+        name="crane",
+        description="small 2D cable crane, eq. (12)-(16), with winch friction",
+        params_cls=CraneParams,
+        state_names=CraneModel.state_names,
+        state_units=("m", "m", "m", "m/s", "m/s", "m/s"),
+        input_names=CraneModel.input_names,
+        input_units=("N*m", "N*m"),
+        output_names=CraneModel.output_names,
+        output_units=("m", "m", "m/s", "m/s"),
+        tracked_names=("x", "z"),
+        tracked_units=("m", "m"),
+        u_low=(-0.025, -0.025),
+        u_high=(0.035, 0.075),
+        kernels=PlantKernels(
+            rhs=_crane_rhs, rhs_jac=_crane_rhs_jac, step=crane_plant_step, track=_crane_track,
+            measure=_crane_measure, penalty=_crane_penalty,
+            friction_acting=_crane_friction_acting, status=_crane_status,
+        ),
+        work_size=CRANE_WORK,
+        n_penalty=1,
+        termination_reasons=CRANE_STATE_REASONS + ("load_out_of_workspace",),
+        plant_friction=default_winch_friction,
+        controller_friction=lambda: default_winch_friction(0.02),
+        safe_input=_crane_safe_input,
+        initial_input=_crane_initial_input,
+        estimate_state=_crane_estimate_state,
+        state_guess_columns=("L1", "L2", "L3", "dL1", "dL2", "dL3"),
+        penalty_limit_description="pushing-rope margin (L1^2 + L2^2) / l^2 (pushes at 1)",
+        constraint=("pushing_rope_margin", "-", "(L1^2 + L2^2) / l^2 >= 0.98 (pushes at 1)"),
+        constraint_excess=_crane_constraint_excess,
+        nmpc_defaults=dict(
+            horizon=10,
+            output_weight=(1e6, 1e6), terminal_output_weight=(1e6, 1e6),
+            state_weight=(1e4, 1e4, 1e4, 1e2, 1e2, 1e2),
+            terminal_state_weight=(1e4, 1e4, 1e4, 1e2, 1e2, 1e2),
+            input_weight=(1e2, 1e2), penalty_weight=1e4, penalty_limit=0.98,
+        ),
+        estimator_defaults=dict(
+            q_state=(1e-5, 1e-4, 1e-4, 1e-3, 3e-4, 3e-4), q_disturbance=(1e-4, 1e-4),
+            q_disturbance_rate=(3e-4, 3e-4), r=(1e-4, 1e-4, 2e-3, 2e-3),
+            p0_state=(1e-3, 5e-3, 5e-3, 0.01, 0.01, 0.01), p0_disturbance=(1e-3, 1.5e-3),
+            p0_disturbance_rate=(2e-4, 3e-4), n_sub=1, disturbance_model="constant_plus_linear",
+        ),
+        symbolic="nmpc_gym.models._symbolic:crane",
+    )
+
+
+#: The crane's plant description (registered as ``"crane"``).
+CRANE_SPEC = _build_spec()

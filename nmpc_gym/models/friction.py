@@ -35,7 +35,7 @@ eq. (17). Controllers use the same functions.
 Kernel array
 ------------
 Every compiled consumer (simulators, EKF, the NMPC solver) reads joint ``j``'s friction
-from row ``fp[j]`` of one float64 array through :func:`joint_friction`. A row holds one
+from row ``fp[j]`` of one float64 array through the model's ``kernel``. A row holds one
 of two models:
 
 * the linear model (:meth:`LinearFrictionParams.as_array`), columns
@@ -58,16 +58,13 @@ of two models:
 
   The width of the array is ``9 + 5 R`` (the largest ``R`` of its rows).
 
-The kernels choose the model in two steps. At compile time, on the array's type: a
-writeable array (what :meth:`LinearFrictionParams.as_array` returns) compiles the linear
-model only (plus one comparison with the marker), so the simulators' inner loops run as
-fast as before; a read-only array (what :meth:`TakagiSugenoFriction.as_array` returns) compiles
-both models and picks one per row by the marker. (A run-time marker test alone, with
-the rule loops in the same function, made the linear model 15-75 % slower in the
-simulators' RK4 loops.) A Takagi-Sugeno row found in a *writeable* array (e.g. a copy)
-evaluates to NaN, so that such a mistake cannot pass silently as a linear model; mark
-such an array read-only (``fp.flags.writeable = False``) or use
-:meth:`TakagiSugenoFriction.from_array`.
+Which model a row holds is decided by the model's Python type: every friction model has
+a compiled ``kernel`` ``(v, fp, j) -> (h, dh/dv)`` (:func:`linear_joint_friction` or
+:func:`ts_joint_friction`) that the compiled consumers take as an argument next to the
+array, so numba compiles each consumer once per friction model type (the linear model's
+inner loops carry no rule code). :func:`friction_arrays` returns that pair for any model,
+``None`` (no friction model) included. The linear kernel returns NaN for a Takagi-Sugeno
+row, so that a mixed-up pair cannot pass silently.
 """
 
 from __future__ import annotations
@@ -75,16 +72,22 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit, types
-from numba.extending import overload
+from numba import njit
+
+from nmpc_gym.validation import check_number, check_numbers
 
 __all__ = [
     "LinearFrictionParams",
     "TakagiSugenoFriction",
     "load_shipped_neuro_fuzzy_friction",
-    "joint_friction",
+    "check_friction_model",
+    "friction_arrays",
+    "friction_rows",
     "friction_torque",
     "friction_torque_and_derivative",
+    "linear_joint_friction",
+    "no_friction",
+    "ts_joint_friction",
     "regressor",
 ]
 
@@ -96,14 +99,10 @@ TS_RULE_COLUMNS = ("c", "sigma", "a", "b", "g")
 
 
 def _as_tuple(name: str, value) -> tuple[float, ...]:
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
-    if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(
-            f"{name} must be a non-empty 1-D sequence of floats, got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
-    return tuple(float(v) for v in arr)
+    out = check_numbers(name, value)
+    if not out:
+        raise ValueError(f"{name} must not be empty (one entry per joint)")
+    return out
 
 
 @dataclass(frozen=True)
@@ -160,6 +159,15 @@ class LinearFrictionParams:
     @property
     def n_joints(self) -> int:
         return len(self.coulomb_pos)
+
+    @property
+    def kernel(self):
+        """The compiled row evaluator of this model type, :func:`linear_joint_friction`."""
+        return linear_joint_friction
+
+    def torque(self, v) -> np.ndarray:
+        """Friction torque ``h(v)`` per joint, ``v`` shape (n_joints,)."""
+        return _torque(self, v)
 
     def theta(self) -> np.ndarray:
         """The compact parameter vectors theta_F of eq. (18), shape (n_joints, 6)."""
@@ -251,11 +259,8 @@ class TakagiSugenoFriction:
             )
         if np.any(w <= 0):
             raise ValueError(f"widths must be > 0, got {w}")
-        eps = self.tanh_velocity
-        if isinstance(eps, bool) or not isinstance(eps, (int, float, np.floating, np.integer)):
-            raise TypeError(f"tanh_velocity must be a number, got {eps!r}")
-        if not (np.isfinite(eps) and eps > 0):
-            raise ValueError(f"tanh_velocity must be finite and > 0, got {eps}")
+        eps = check_number("tanh_velocity", self.tanh_velocity, minimum=0.0,
+                           exclusive_minimum=True)
         object.__setattr__(self, "centres", c)
         object.__setattr__(self, "widths", w)
         object.__setattr__(self, "consequents", th)
@@ -269,9 +274,17 @@ class TakagiSugenoFriction:
     def n_rules(self) -> int:
         return int(self.centres.shape[1])
 
+    @property
+    def kernel(self):
+        """The compiled row evaluator of this model type, :func:`ts_joint_friction`."""
+        return ts_joint_friction
+
+    def torque(self, v) -> np.ndarray:
+        """Friction torque ``h(v)`` per joint, ``v`` shape (n_joints,)."""
+        return _torque(self, v)
+
     def as_array(self) -> np.ndarray:
-        """The kernel array, shape (n_joints, 9 + 5 R) (layout in the module docstring),
-        read-only: the type on which the kernels compile the Takagi-Sugeno path."""
+        """The kernel array, shape (n_joints, 9 + 5 R) (layout in the module docstring)."""
         n, R = self.centres.shape
         out = np.zeros((n, TS_RULE_OFFSET + 5 * R))
         out[:, 6] = -R
@@ -280,7 +293,6 @@ class TakagiSugenoFriction:
             [self.centres[..., None], self.widths[..., None], self.consequents], axis=-1
         )
         out[:, TS_RULE_OFFSET:] = block.reshape(n, 5 * R)
-        out.flags.writeable = False  # the type the kernels dispatch on (module docstring)
         return out
 
     @classmethod
@@ -332,7 +344,7 @@ class TakagiSugenoFriction:
         h = np.empty_like(flat)
         dh = np.empty_like(flat)
         for i in range(flat.shape[0]):
-            h[i], dh[i] = friction_torque_and_derivative(flat[i], fp)
+            h[i], dh[i] = friction_torque_and_derivative(flat[i], ts_joint_friction, fp)
         return h.reshape(v.shape), dh.reshape(v.shape)
 
 
@@ -412,15 +424,17 @@ def _ts_joint_friction_py(v, fp, j):
     return h, (sdy + sydl - h * sdl) / s0
 
 
-#: The Takagi-Sugeno row evaluator as an ordinary compiled function.
-_ts_joint_friction = njit(cache=True)(_ts_joint_friction_py)
+#: Friction ``h`` and ``dh/dv`` of joint ``j`` for the Takagi-Sugeno row ``fp[j]`` (the
+#: kernel of :class:`TakagiSugenoFriction`).
+ts_joint_friction = njit(cache=True)(_ts_joint_friction_py)
 
 
-@njit(cache=True, inline="always")
-def _linear_joint_friction(v, fp, j):
-    """The linear model of row ``fp[j]`` (eq. 17-18); NaN for a Takagi-Sugeno row."""
+@njit(cache=True)
+def linear_joint_friction(v, fp, j):
+    """Friction ``h`` and ``dh/dv`` of joint ``j`` at velocity ``v`` for the linear model of
+    row ``fp[j]`` (eq. 17-18, exact or smooth switch); NaN for a Takagi-Sugeno row."""
     vs = fp[j, 6]
-    if vs < 0.0:  # a Takagi-Sugeno row in a writeable array: fail loudly (module docstring)
+    if vs < 0.0:  # a Takagi-Sugeno row: fail loudly (module docstring)
         return np.nan, np.nan
     delta = fp[j, 7]
     r = abs(v / vs)
@@ -452,48 +466,73 @@ def _linear_joint_friction(v, fp, j):
     return -fp[j, 0] + fp[j, 1] * v - fp[j, 2] * s, fp[j, 1] - fp[j, 2] * ds
 
 
-def _row_friction(v, fp, j):
-    """Compile-time dispatch of :func:`joint_friction` on the kernel array's type."""
-    raise NotImplementedError("only callable from compiled code")
-
-
-@overload(_row_friction, inline="always")
-def _row_friction_impl(v, fp, j):
-    if isinstance(fp, types.Array) and not fp.mutable:  # read-only: Takagi-Sugeno rows
-        def impl(v, fp, j):
-            if fp[j, 6] < 0.0:
-                return _ts_joint_friction(v, fp, j)
-            return _linear_joint_friction(v, fp, j)
-
-        return impl
-    return lambda v, fp, j: _linear_joint_friction(v, fp, j)
-
-
 @njit(cache=True)
-def joint_friction(v, fp, j):
-    """Friction ``h`` and ``dh/dv`` of joint ``j`` at velocity ``v`` (scalars, no allocation).
-
-    Row ``fp[j]`` holds the linear model or, in a read-only array, possibly a
-    Takagi-Sugeno model (module docstring)."""
-    return _row_friction(v, fp, j)
-
-
-@njit(cache=True)
-def friction_torque_and_derivative(v, fp):
-    """Friction ``h(v)`` and ``dh/dv`` per joint; ``v`` shape (n,), ``fp`` a kernel array
-    with ``n`` rows (module docstring)."""
+def friction_torque_and_derivative(v, fk, fp):
+    """Friction ``h(v)`` and ``dh/dv`` per joint; ``v`` shape (n,), ``fk`` the model's
+    kernel and ``fp`` its array with ``n`` rows (module docstring)."""
     n = v.shape[0]
     h = np.empty(n)
     dh = np.empty(n)
     for j in range(n):
-        h[j], dh[j] = joint_friction(v[j], fp, j)
+        h[j], dh[j] = fk(v[j], fp, j)
     return h, dh
 
 
 @njit(cache=True)
-def friction_torque(v, fp):
-    """Friction ``h(v)`` per joint; ``v`` shape (n,), ``fp`` a kernel array with ``n`` rows."""
-    return friction_torque_and_derivative(v, fp)[0]
+def friction_torque(v, fk, fp):
+    """Friction ``h(v)`` per joint (see :func:`friction_torque_and_derivative`)."""
+    return friction_torque_and_derivative(v, fk, fp)[0]
+
+
+@njit(cache=True)
+def friction_rows(V, fk, fp):
+    """Friction ``h(v)`` for each row of velocities ``V`` (n, n_joints)."""
+    out = np.empty_like(V)
+    for i in range(V.shape[0]):
+        for j in range(V.shape[1]):
+            out[i, j] = fk(V[i, j], fp, j)[0]
+    return out
+
+
+def friction_arrays(model) -> tuple:
+    """``(kernel, array)`` of a friction model for the compiled consumers; ``None`` (no
+    friction model) gives the linear kernel with an all-zero array of ``n_joints`` rows
+    -- call :func:`no_friction` for that."""
+    if model is None:
+        raise TypeError("friction_arrays needs a model; use no_friction(n_joints) for None")
+    if not isinstance(model, (LinearFrictionParams, TakagiSugenoFriction)):
+        raise TypeError(
+            "a friction model must be LinearFrictionParams or TakagiSugenoFriction (or None "
+            f"for no friction model), got {type(model).__name__}"
+        )
+    return model.kernel, model.as_array()
+
+
+def no_friction(n_joints: int) -> tuple:
+    """``(kernel, array)`` of "no friction model" on ``n_joints`` joints (zero torque)."""
+    return linear_joint_friction, LinearFrictionParams.zero(n_joints).as_array()
+
+
+def check_friction_model(name: str, model, n_joints: int):
+    """``model`` if it is ``None`` or a friction model of ``n_joints`` joints, else a
+    ``TypeError``/``ValueError`` that says what is allowed."""
+    if model is None:
+        return None
+    if not isinstance(model, (LinearFrictionParams, TakagiSugenoFriction)):
+        raise TypeError(
+            f"{name} must be None (no friction model), LinearFrictionParams or "
+            f"TakagiSugenoFriction, got {type(model).__name__}"
+        )
+    if model.n_joints != n_joints:
+        raise ValueError(f"{name} must have {n_joints} joints, got {model.n_joints}")
+    return model
+
+
+def _torque(model, v) -> np.ndarray:
+    v = np.ascontiguousarray(np.asarray(v, dtype=np.float64))
+    if v.shape != (model.n_joints,):
+        raise ValueError(f"velocity must have shape ({model.n_joints},), got {v.shape}")
+    return friction_torque(v, model.kernel, model.as_array())
 
 
 def regressor(v, params: LinearFrictionParams) -> np.ndarray:
@@ -516,3 +555,12 @@ def regressor(v, params: LinearFrictionParams) -> np.ndarray:
         t = 2.0 * mu - 1.0
     xi = np.stack([t, v, t * s], axis=-1)  # = xi_P for v >= 0 and xi_N for v < 0 (exact)
     return np.concatenate([(1.0 - mu)[..., None] * xi, mu[..., None] * xi], axis=-1)
+
+
+def _stable():
+    from nmpc_gym._numba import stable_keys
+
+    stable_keys(linear_joint_friction, ts_joint_friction)
+
+
+_stable()

@@ -7,8 +7,9 @@ State ``x = (x, y, theta)`` [m, m, rad], input ``u = (v, omega)`` [m/s, rad/s], 
 
 The plant adds the input disturbance ``d`` (constant plus linear in time, plus noise) and a
 static drive-friction map that reduces the realised speeds: with ``w = u + d``, the
-robot moves with ``w - sat(h_f(w), |w|)`` where ``h_f`` is of the eq. (17) form in
-velocity units and the saturation keeps friction from reversing or adding to the motion.
+robot moves with ``w - clip(h_f(w), min(0, w), max(0, w))`` where ``h_f`` is of the eq.
+(17) form in velocity units and the clip keeps friction from reversing or adding to the
+motion.
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from nmpc_gym.models._validation import as_vector, check_positive
-from nmpc_gym.models.friction import LinearFrictionParams, joint_friction
+from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
+from nmpc_gym.models.friction import LinearFrictionParams
 
-__all__ = ["MobileRobotModel", "MobileRobotParams", "default_drive_friction"]
+__all__ = ["MOBILE_ROBOT_SPEC", "MobileRobotModel", "MobileRobotParams", "default_drive_friction"]
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class MobileRobotParams:
 
     def as_array(self) -> np.ndarray:
         """Packed for the kernels: (b, r)."""
-        return np.array([self.b, self.r])
+        return np.array(astuple_fast(self), dtype=np.float64)
 
 
 def default_drive_friction(smoothing_velocity: float = 0.005) -> LinearFrictionParams:
@@ -87,16 +88,16 @@ def robot_jacobians(x, u, p):
 
 
 @njit(cache=True)
-def robot_realised_speed(w, fp, j):
+def robot_realised_speed(w, fk, fp, j):
     """Speed drive ``j`` realises for the command ``w``: friction can stop the drive but
     never add speed (``h`` clamped to the interval between 0 and ``w``)."""
-    return robot_realised_speed_and_derivative(w, fp, j)[0]
+    return robot_realised_speed_and_derivative(w, fk, fp, j)[0]
 
 
 @njit(cache=True)
-def robot_realised_speed_and_derivative(w, fp, j):
+def robot_realised_speed_and_derivative(w, fk, fp, j):
     """:func:`robot_realised_speed` and its derivative with respect to ``w``."""
-    h, dh = joint_friction(w, fp, j)
+    h, dh = fk(w, fp, j)
     lo = min(0.0, w)
     hi = max(0.0, w)
     if h >= hi:
@@ -107,22 +108,22 @@ def robot_realised_speed_and_derivative(w, fp, j):
 
 
 @njit(cache=True)
-def robot_realised_input(u, fp):
+def robot_realised_input(u, fk, fp):
     """Speeds the drives realise for commanded ``u`` (disturbance included)."""
     out = np.empty(2)
-    out[0] = robot_realised_speed(u[0], fp, 0)
-    out[1] = robot_realised_speed(u[1], fp, 1)
+    out[0] = robot_realised_speed(u[0], fk, fp, 0)
+    out[1] = robot_realised_speed(u[1], fk, fp, 1)
     return out
 
 
 @njit(cache=True)
-def robot_plant_step(x, u, p, fp, dt, n_sub):
+def robot_plant_step(x, u, p, fk, fp, dt, n_sub):
     """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold).
 
     Written in scalars (no allocations); equal to RK4 on :func:`robot_f` at the
     realised speeds."""
-    v = robot_realised_speed(u[0], fp, 0)
-    w = robot_realised_speed(u[1], fp, 1)
+    v = robot_realised_speed(u[0], fk, fp, 0)
+    w = robot_realised_speed(u[1], fk, fp, 1)
     px, py, th = x[0], x[1], x[2]
     h = dt / n_sub
     for _ in range(n_sub):
@@ -138,6 +139,70 @@ def robot_plant_step(x, u, p, fp, dt, n_sub):
     out = np.empty(3)
     out[0], out[1], out[2] = px, py, th
     return out
+
+
+# --------------------------------------------------------------------------------------
+# The kernels of the plant description (signatures in nmpc_gym.models.spec)
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _robot_rhs(x, ud, p, fk, fp, w, f):
+    v = robot_realised_speed(ud[0], fk, fp, 0)
+    om = robot_realised_speed(ud[1], fk, fp, 1)
+    f[0] = v * np.cos(x[2])
+    f[1] = v * np.sin(x[2])
+    f[2] = om
+
+
+@njit(cache=True)
+def _robot_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
+    v, dv = robot_realised_speed_and_derivative(ud[0], fk, fp, 0)
+    om, dom = robot_realised_speed_and_derivative(ud[1], fk, fp, 1)
+    c, s_ = np.cos(x[2]), np.sin(x[2])
+    f[0], f[1], f[2] = v * c, v * s_, om
+    Fx[:, :] = 0.0
+    Fx[0, 2] = -v * s_
+    Fx[1, 2] = v * c
+    Fu[:, :] = 0.0
+    Fu[0, 0] = c * dv
+    Fu[1, 0] = s_ * dv
+    Fu[2, 1] = dom
+
+
+@njit(cache=True)
+def _robot_track(x, p, w, y, C):
+    C[:, :] = 0.0
+    y[0] = x[0]
+    y[1] = x[1]
+    C[0, 0] = 1.0
+    C[1, 1] = 1.0
+
+
+@njit(cache=True)
+def _robot_measure(x, p, y, H):
+    H[:, :] = 0.0
+    for i in range(3):
+        y[i] = x[i]
+        H[i, i] = 1.0
+
+
+@njit(cache=True)
+def _robot_penalty(x, p, pen, w, r, J):
+    """No state constraint."""
+    r[:] = 0.0
+    J[:, :] = 0.0
+
+
+@njit(cache=True)
+def _robot_friction_acting(x, ud, p, fk, fp, out):
+    """Speed the friction takes away, per drive."""
+    out[0] = ud[0] - robot_realised_speed(ud[0], fk, fp, 0)
+    out[1] = ud[1] - robot_realised_speed(ud[1], fk, fp, 1)
+
+
+@njit(cache=True)
+def _robot_status(x, ud, p, fk, fp, limits):
+    """The kinematic model is physical everywhere."""
+    return 0
 
 
 class MobileRobotModel:
@@ -172,3 +237,80 @@ class MobileRobotModel:
         u = as_vector("u", u, 2)
         b, r = self.params.b, self.params.r
         return np.array([(u[0] + 0.5 * b * u[1]) / r, (u[0] - 0.5 * b * u[1]) / r])
+
+
+def _robot_safe_input(params: MobileRobotParams, x) -> np.ndarray:
+    """Stop: ``v = 0, omega = 0``."""
+    return np.zeros(2)
+
+
+def _robot_initial_input(params: MobileRobotParams, fk, fp, x0, rows, columns) -> np.ndarray:
+    """The reference robot's ``(v_r, omega_r)`` plus the friction the drives lose."""
+    c = {name: i for i, name in enumerate(columns)}
+    u = np.ascontiguousarray(rows[:, [c["v"], c["omega"]]], dtype=np.float64)
+    from nmpc_gym.models.friction import friction_rows
+
+    return u + friction_rows(u, fk, fp)
+
+
+def _robot_estimate_state(params: MobileRobotParams, y, x_guess=None) -> np.ndarray:
+    return np.array(y, dtype=np.float64)
+
+
+def _robot_constraint_excess(params, states, errors) -> np.ndarray:
+    """Per-step excess over the limit (<= 0: satisfied)."""
+    return np.linalg.norm(np.atleast_2d(errors), axis=1) - 0.5
+
+
+def _build_spec():
+    from nmpc_gym.models.spec import PlantKernels, PlantSpec
+
+    return PlantSpec(
+        name="mobile_robot",
+        description="wheeled mobile robot (unicycle kinematics), Section 4",
+        params_cls=MobileRobotParams,
+        state_names=MobileRobotModel.state_names,
+        state_units=("m", "m", "rad"),
+        input_names=MobileRobotModel.input_names,
+        input_units=("m/s", "rad/s"),
+        output_names=MobileRobotModel.output_names,
+        output_units=("m", "m", "rad"),
+        tracked_names=("x", "y"),
+        tracked_units=("m", "m"),
+        u_low=(-1.0, -2.0),
+        u_high=(1.0, 2.0),
+        kernels=PlantKernels(
+            rhs=_robot_rhs, rhs_jac=_robot_rhs_jac, step=robot_plant_step, track=_robot_track,
+            measure=_robot_measure, penalty=_robot_penalty,
+            friction_acting=_robot_friction_acting, status=_robot_status,
+        ),
+        work_size=1,
+        n_penalty=1,
+        termination_reasons=(),
+        plant_friction=default_drive_friction,
+        # wide enough (> F_c + F_s) that v - h_f(v) is monotonic and never saturates
+        controller_friction=lambda: default_drive_friction(0.08),
+        safe_input=_robot_safe_input,
+        initial_input=_robot_initial_input,
+        estimate_state=_robot_estimate_state,
+        constraint=("position_error", "m", "position error > 0.5 m (the env ends at 1 m)"),
+        constraint_excess=_robot_constraint_excess,
+        nmpc_defaults=dict(
+            horizon=10,
+            output_weight=(1e4, 1e4), terminal_output_weight=(1e4, 1e4),
+            state_weight=(0.0, 0.0, 1e2), terminal_state_weight=(0.0, 0.0, 1e2),
+            input_weight=(1.0, 1.0),
+        ),
+        estimator_defaults=dict(
+            q_state=(2e-3, 2e-3, 3e-3), q_disturbance=(0.005, 0.01),
+            q_disturbance_rate=(0.002, 0.004), r=(5e-3, 5e-3, 5e-3),
+            p0_state=(0.05, 0.05, 0.1), p0_disturbance=(0.05, 0.1),
+            p0_disturbance_rate=(0.005, 0.01), n_sub=1,
+            disturbance_model="constant_plus_linear",
+        ),
+        symbolic="nmpc_gym.models._symbolic:mobile_robot",
+    )
+
+
+#: The mobile robot's plant description (registered as ``"mobile_robot"``).
+MOBILE_ROBOT_SPEC = _build_spec()

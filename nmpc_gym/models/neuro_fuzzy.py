@@ -30,7 +30,7 @@ fitted by least squares.
 Shapes: input velocities (batch, n_joints), output torques (batch, n_joints), float64;
 each joint has its own rules. :meth:`NeuroFuzzyFriction.export` gives the torch-free
 :class:`~nmpc_gym.models.friction.TakagiSugenoFriction` for the compiled kernels
-(:func:`~nmpc_gym.models.friction.joint_friction`), equal to this module's forward pass
+(:func:`~nmpc_gym.models.friction.ts_joint_friction`), equal to this module's forward pass
 and its autograd derivative to rounding.
 
 Rule count: 4 per joint by default (20 parameters per joint). On the arm's identification

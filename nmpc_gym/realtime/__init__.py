@@ -26,38 +26,54 @@ plant keeps its clock whatever the other processes do (a PUSH socket would block
 towards a dead controller), and a reader that falls behind loses messages, which the
 sequence numbers make visible, instead of stalling the sender. The start-up handshake
 (``hello`` / ``ready``) makes sure every subscription is in place before the first sample.
+
+Env ids: any registered id of an nmpc_gym tracking env, or a short name of a shipped one
+(:mod:`~nmpc_gym.envs.registry`); ``--import MODULE`` imports a user plant's module
+in every process first. The names below are imported on first use, so importing the
+package needs neither pyzmq nor the controllers; the processes need pyzmq
+(``pip install 'nmpc_gym[realtime]'``).
 """
 
-from nmpc_gym.realtime.controller import DelayedPolicy, make_policy, run_controller
-from nmpc_gym.realtime.logger import LivePlot, RunLog, read_log, run_logger
-from nmpc_gym.realtime.messages import SCHEMA_VERSION, MessageError, decode, encode, make_message
-from nmpc_gym.realtime.plant import run_plant
-from nmpc_gym.realtime.runner import RealtimeRun, RunConfig, RunReport, run
-from nmpc_gym.realtime.safety import safe_action, safe_input
-from nmpc_gym.realtime.settings import ControllerSettings, Endpoints, LoggerSettings, PlantSettings
+from importlib import import_module
 
-__all__ = [
-    "SCHEMA_VERSION",
-    "ControllerSettings",
-    "DelayedPolicy",
-    "Endpoints",
-    "LivePlot",
-    "LoggerSettings",
-    "MessageError",
-    "PlantSettings",
-    "RealtimeRun",
-    "RunConfig",
-    "RunLog",
-    "RunReport",
-    "decode",
-    "encode",
-    "make_message",
-    "make_policy",
-    "read_log",
-    "run",
-    "run_controller",
-    "run_logger",
-    "run_plant",
-    "safe_action",
-    "safe_input",
-]
+_EXPORTS = {
+    "SCHEMA_VERSION": "messages",
+    "ControllerSettings": "settings",
+    "DelayedPolicy": "controller",
+    "Endpoints": "settings",
+    "LivePlot": "logger",
+    "LoggerSettings": "settings",
+    "MessageError": "messages",
+    "PlantSettings": "settings",
+    "RealtimeRun": "runner",
+    "RunConfig": "runner",
+    "RunLog": "logger",
+    "RunReport": "runner",
+    "decode": "messages",
+    "encode": "messages",
+    "make_message": "messages",
+    "make_policy": "controller",
+    "read_log": "logger",
+    "resolve_env_id": "env_ids",
+    "run": "runner",
+    "run_controller": "controller",
+    "run_logger": "logger",
+    "run_plant": "plant",
+    "safe_action": "safety",
+    "safe_input": "safety",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

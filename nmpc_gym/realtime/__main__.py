@@ -7,10 +7,13 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import nmpc_gym
-from nmpc_gym.realtime.runner import RunConfig, default_log_path, run
+from nmpc_gym.envs.registry import resolve_env_id
 from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints
+
+if TYPE_CHECKING:
+    from nmpc_gym.realtime.runner import RunConfig
 
 ROLES = ("all", "plant", "controller", "logger")
 
@@ -25,7 +28,14 @@ def build_parser() -> argparse.ArgumentParser:
                "separate machines); give all of them the same --measurements, --commands "
                "and --logger-address, each an address of its owner's machine.",
     )
-    p.add_argument("--env", default="nmpc_gym/Arm-v0", choices=nmpc_gym.ENV_IDS)
+    p.add_argument("--env", default="nmpc_gym/Arm-v0",
+                   help="env id or short name of a shipped env (arm, crane, mobile_robot), "
+                        "or any registered id of an nmpc_gym tracking env (default "
+                        "nmpc_gym/Arm-v0)")
+    p.add_argument("--import", dest="imports", action="append", default=[],
+                   metavar="MODULE",
+                   help="import MODULE first in every process, e.g. a user plant that "
+                        "registers its env id (repeatable)")
     p.add_argument("--policy", default="nmpc",
                    help=f"{' | '.join(POLICIES)} | module:callable (default nmpc: NMPC + EKF)")
     p.add_argument("--duration", type=float, default=10.0, help="wall-clock seconds (10)")
@@ -82,7 +92,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0: the run completed)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        args.env = resolve_env_id(args.env, args.imports)
+    except ValueError as exc:
+        parser.error(str(exc))
     endpoints = _endpoints(args, parser)
+    from nmpc_gym.realtime.runner import RunConfig, run
+
     try:
         config = RunConfig(
             env_id=args.env, duration=args.duration, rate_scale=args.rate_scale,
@@ -91,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             safe_mode=args.safe_mode, seed=args.seed, extra_delay=args.extra_delay,
             catch_up=args.catch_up,
             live_plot=args.live_plot, startup_timeout=args.startup_timeout,
+            imports=tuple(args.imports),
         )
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
@@ -108,6 +125,7 @@ def _single_role(role: str, config: RunConfig, endpoints: Endpoints | None,
     from nmpc_gym.realtime.controller import run_controller
     from nmpc_gym.realtime.logger import run_logger
     from nmpc_gym.realtime.plant import run_plant
+    from nmpc_gym.realtime.runner import default_log_path
 
     assert endpoints is not None
     if role == "plant":

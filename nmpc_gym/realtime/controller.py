@@ -15,8 +15,9 @@ episode. A ``predict`` that raises is counted and sends no command (the plant th
 its last command and, after the timeout, goes to its safe action).
 
 Policies (``ControllerSettings.policy``): ``"nmpc"`` is :class:`~nmpc_gym.agents.NMPCPolicy`
-(NMPC + EKF with the paper's settings), ``"baseline"`` the env's classical controller
-(:data:`BASELINES`), and ``"module:callable"`` any factory ``f(env) -> policy`` whose
+(NMPC + EKF with the plant's default settings), ``"baseline"`` the classical controller of
+the env's plant (:func:`nmpc_gym.agents.baselines.baseline_for`; a plant without one has
+no ``"baseline"``), and ``"module:callable"`` any factory ``f(env) -> policy`` whose
 policy has the stable-baselines3 ``predict(obs, state, episode_start, deterministic)``.
 """
 
@@ -30,22 +31,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import zmq
 
 import nmpc_gym  # noqa: F401  (registers the envs)
-from nmpc_gym.agents import ComputedTorquePD, FlatnessFeedforward, NMPCPolicy, ReferenceFeedforward
+from nmpc_gym.envs.registry import import_modules
+from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
 from nmpc_gym.realtime.settings import ControllerSettings, Endpoints
 
-__all__ = ["BASELINES", "DelayedPolicy", "make_policy", "run_controller"]
+__all__ = ["DelayedPolicy", "make_policy", "run_controller"]
 
-#: The ``"baseline"`` policy of each env.
-BASELINES: dict[str, type] = {
-    "nmpc_gym/Arm-v0": ComputedTorquePD,
-    "nmpc_gym/Crane-v0": FlatnessFeedforward,
-    "nmpc_gym/MobileRobot-v0": ReferenceFeedforward,
-}
 BEACON_INTERVAL = 0.05
 
 
@@ -100,7 +95,7 @@ def make_policy(spec: str, env: gym.Env) -> Any:
     spec : str
         ``"nmpc"``, ``"baseline"`` or ``"module:callable"`` (see the module docstring).
     env : gymnasium.Env
-        The env (its id picks the baseline; the policies read its layout).
+        The env (its plant picks the baseline; the policies read its layout).
 
     Returns
     -------
@@ -110,19 +105,28 @@ def make_policy(spec: str, env: gym.Env) -> Any:
     Raises
     ------
     ValueError
-        If ``spec`` is unknown or names no callable.
+        If ``spec`` is unknown or names no callable, or the env's plant has no baseline.
     TypeError
         If the factory's result has no ``predict``.
     """
     if not isinstance(spec, str):
         raise TypeError(f"policy spec must be a string, got {spec!r}")
     if spec == "nmpc":
+        from nmpc_gym.agents import NMPCPolicy
+
         return NMPCPolicy.for_env(env)
     if spec == "baseline":
-        env_id = env.spec.id if env.spec is not None else None
-        if env_id not in BASELINES:
-            raise ValueError(f"no baseline policy for env {env_id!r}")
-        return BASELINES[env_id].for_env(env)
+        from nmpc_gym.agents.baselines import BASELINES, baseline_for
+
+        plant = getattr(env.unwrapped, "plant", None)
+        entry = baseline_for(plant) if plant is not None else None
+        if entry is None:
+            raise ValueError(
+                f"the plant {plant!r} has no classical baseline (plants with one: "
+                f"{sorted(BASELINES)}; add one with "
+                "nmpc_gym.agents.baselines.register_baseline)"
+            )
+        return entry[1](env)
     module_name, sep, attr = spec.partition(":")
     if not sep or not module_name or not attr:
         raise ValueError(f"policy must be 'nmpc', 'baseline' or 'module:callable', got {spec!r}")
@@ -155,9 +159,11 @@ class _Controller:
 
     def __init__(self, settings: ControllerSettings, endpoints: Endpoints):
         self.s = settings
+        zmq = self.zmq = require_zmq()
+        import_modules(settings.imports)
         self.env = gym.make(settings.env_id)
         self.obs_dim = int(self.env.unwrapped.observation_space.shape[0])
-        self.nu = int(self.env.unwrapped.model.nu)
+        self.nu = int(self.env.unwrapped.plant_spec.nu)
         policy = make_policy(settings.policy, self.env)
         _warm_up(policy, self.env, settings.warmup_steps)
         self.policy = DelayedPolicy(policy, settings.extra_delay) if settings.extra_delay \
@@ -182,8 +188,8 @@ class _Controller:
         out = []
         while True:
             try:
-                frames = self.sub.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
+                frames = self.sub.recv_multipart(self.zmq.NOBLOCK)
+            except self.zmq.Again:
                 return out
             try:
                 msg = decode(frames)

@@ -34,9 +34,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import zmq
 
 import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.envs.registry import import_modules
+from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
 from nmpc_gym.realtime.safety import safe_action
@@ -63,12 +64,14 @@ class _Plant:
     def __init__(self, settings: PlantSettings, endpoints: Endpoints):
         self.s = settings
         self.endpoints = endpoints
+        zmq = self.zmq = require_zmq()
+        import_modules(settings.imports)
         self.env = gym.make(settings.env_id)
         self.base = self.env.unwrapped
         self.dt = float(self.base.dt)
         self.wall_dt = self.dt / settings.rate_scale
         self.n = max(1, round(settings.duration / self.wall_dt))
-        self.nu = int(self.base.model.nu)
+        self.nu = int(self.base.plant_spec.nu)
         self.obs_dim = int(self.base.observation_space.shape[0])
         self._warm_up()
 
@@ -153,7 +156,7 @@ class _Plant:
         self.latest_action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
 
     def _drain(self) -> None:
-        sub = self.sub
+        sub, zmq = self.sub, self.zmq
         while True:
             try:
                 frames = sub.recv_multipart(zmq.NOBLOCK)

@@ -20,6 +20,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from nmpc_gym.envs.registry import env_slug
 from nmpc_gym.realtime.controller import run_controller
 from nmpc_gym.realtime.logger import run_logger
 from nmpc_gym.realtime.plant import run_plant
@@ -32,18 +33,14 @@ from nmpc_gym.realtime.settings import (
 
 __all__ = ["RealtimeRun", "RunConfig", "RunReport", "default_log_path", "run"]
 
-SHORT_NAMES = {
-    "nmpc_gym/Arm-v0": "arm",
-    "nmpc_gym/Crane-v0": "crane",
-    "nmpc_gym/MobileRobot-v0": "mobile_robot",
-}
 ROLES = ("logger", "controller", "plant")
 
 
 def default_log_path(env_id: str, directory: str | os.PathLike = "reports/realtime") -> Path:
-    """``<directory>/<env>_<local time>.jsonl``."""
+    """``<directory>/<env>_<local time>_<pid>.jsonl`` (``<env>``: e.g. ``arm`` for
+    ``nmpc_gym/Arm-v0``)."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path(directory) / f"{SHORT_NAMES.get(env_id, 'run')}_{stamp}_{os.getpid()}.jsonl"
+    return Path(directory) / f"{env_slug(env_id)}_{stamp}_{os.getpid()}.jsonl"
 
 
 @dataclass(frozen=True)
@@ -53,7 +50,9 @@ class RunConfig:
     Attributes
     ----------
     env_id : str
-        One of ``nmpc_gym.ENV_IDS``.
+        A registered id of a tracking env (``nmpc_gym.ENV_IDS``, or a user plant's id
+        registered by one of ``imports``) or a short name of a shipped env (``"arm"``);
+        stored as the id.
     duration : float
         Wall-clock length of the run [s].
     rate_scale : float
@@ -77,6 +76,8 @@ class RunConfig:
         The logger's live plot.
     startup_timeout : float
         For all three processes [s].
+    imports : tuple of str
+        Modules every process imports before it makes the env (a user plant's module).
     """
 
     env_id: str
@@ -93,6 +94,7 @@ class RunConfig:
     catch_up: int = 5
     live_plot: bool = False
     startup_timeout: float = 180.0
+    imports: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.log_path is not None:
@@ -104,28 +106,33 @@ class RunConfig:
         if self.transport not in ("ipc", "tcp"):
             raise ValueError(f"RunConfig.transport must be 'ipc' or 'tcp', "
                              f"got {self.transport!r}")
-        # the per-process settings check everything else
-        self.plant_settings()
+        # the per-process settings check everything else (and resolve the env id)
+        plant = self.plant_settings()
+        object.__setattr__(self, "imports", plant.imports)
+        object.__setattr__(self, "env_id", plant.env_id)
         self.controller_settings()
 
     def plant_settings(self) -> PlantSettings:
         """The plant's settings."""
         return PlantSettings(self.env_id, self.duration, self.rate_scale, self.hold_timeout,
-                             self.safe_mode, self.seed, self.startup_timeout)
+                             self.safe_mode, self.seed, self.startup_timeout,
+                             imports=self.imports)
 
     def controller_settings(self) -> ControllerSettings:
         """The controller's settings."""
         return ControllerSettings(self.env_id, self.policy, self.extra_delay, self.catch_up,
-                                  startup_timeout=self.startup_timeout)
+                                  startup_timeout=self.startup_timeout, imports=self.imports)
 
     def logger_settings(self, path: Path) -> LoggerSettings:
         """The logger's settings (writing to ``path``), with the run in the header."""
         meta = {"duration": self.duration, "rate_scale": self.rate_scale,
                 "policy": self.policy, "hold_timeout": self.hold_timeout,
                 "safe_mode": self.safe_mode, "seed": self.seed,
-                "extra_delay": self.extra_delay, "catch_up": self.catch_up}
+                "extra_delay": self.extra_delay, "catch_up": self.catch_up,
+                "imports": list(self.imports)}
         return LoggerSettings(path, self.env_id, self.live_plot,
-                              startup_timeout=self.startup_timeout, metadata=meta)
+                              startup_timeout=self.startup_timeout, metadata=meta,
+                              imports=self.imports)
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import nmpc_gym
-
 __all__ = [
     "POLICIES",
     "SAFE_MODES",
@@ -50,12 +48,29 @@ def _int(owner: str, name: str, value: Any, minimum: int) -> int:
     return value
 
 
-def _env_id(owner: str, value: Any) -> str:
+def _imports(owner: str, value: Any) -> tuple[str, ...]:
+    if isinstance(value, str) or not all(isinstance(v, str) and v for v in value):
+        raise TypeError(f"{owner}.imports must be a sequence of module names, got {value!r}")
+    return tuple(value)
+
+
+def _env_id(owner: str, value: Any, imports: tuple[str, ...] = ()) -> str:
+    """The registered id of a tracking env for ``value`` (an id or a short name), after
+    importing ``imports`` (see :mod:`nmpc_gym.envs.registry`)."""
+    from nmpc_gym.envs.registry import resolve_env_id
+
     if not isinstance(value, str):
         raise TypeError(f"{owner}.env_id must be a string, got {value!r}")
-    if value not in nmpc_gym.ENV_IDS:
-        raise ValueError(f"{owner}.env_id must be one of {list(nmpc_gym.ENV_IDS)}, got {value!r}")
-    return value
+    try:
+        return resolve_env_id(value, imports)
+    except ValueError as exc:
+        raise ValueError(f"{owner}.env_id: {exc}") from None
+
+
+def _check_env(obj: Any, owner: str) -> None:
+    """Check and normalise ``obj.imports`` and ``obj.env_id`` of a frozen settings object."""
+    object.__setattr__(obj, "imports", _imports(owner, obj.imports))
+    object.__setattr__(obj, "env_id", _env_id(owner, obj.env_id, obj.imports))
 
 
 def _address(name: str, value: Any) -> str:
@@ -159,7 +174,8 @@ class PlantSettings:
     Attributes
     ----------
     env_id : str
-        One of ``nmpc_gym.ENV_IDS``.
+        A registered id of a tracking env or a short name of a shipped one (``"arm"``);
+        stored as the id.
     duration : float
         Wall-clock length of the real-time loop [s]; it takes
         ``round(duration / wall_dt)`` samples (at least one).
@@ -185,6 +201,9 @@ class PlantSettings:
     linger : float
         After the last sample the plant still counts commands as late (not lost) for
         this long [s].
+    imports : tuple of str
+        Modules imported before the env is made (e.g. a user plant that registers its
+        env id on import); also in the spawned process.
     """
 
     env_id: str
@@ -197,10 +216,11 @@ class PlantSettings:
     lead_time: float = 0.05
     spin: float = 0.0005
     linger: float = 0.1
+    imports: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         o = "PlantSettings"
-        _env_id(o, self.env_id)
+        _check_env(self, o)
         _number(o, "duration", self.duration)
         _number(o, "rate_scale", self.rate_scale)
         _int(o, "hold_timeout", self.hold_timeout, 0)
@@ -221,10 +241,10 @@ class ControllerSettings:
     Attributes
     ----------
     env_id : str
-        The env the plant runs (the policy is built for it).
+        The env the plant runs (the policy is built for it); an id or a short name.
     policy : str
-        ``"nmpc"`` (NMPC + EKF, the default), ``"baseline"`` (the env's classical
-        controller: computed-torque PD, flatness feedforward with PD, Kanayama) or
+        ``"nmpc"`` (NMPC + EKF, the default), ``"baseline"`` (the classical controller of
+        the env's plant, :func:`nmpc_gym.agents.baselines.baseline_for`) or
         ``"module:callable"``, a factory called with the env that returns an object with
         ``predict``.
     extra_delay : float
@@ -241,6 +261,8 @@ class ControllerSettings:
     idle_timeout : float
         The controller stops when no measurement arrives for this long after the first
         one [s].
+    imports : tuple of str
+        Modules imported before the env is made (as in :class:`PlantSettings`).
     """
 
     env_id: str
@@ -250,10 +272,11 @@ class ControllerSettings:
     warmup_steps: int = 5
     startup_timeout: float = 180.0
     idle_timeout: float = 5.0
+    imports: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         o = "ControllerSettings"
-        _env_id(o, self.env_id)
+        _check_env(self, o)
         if not isinstance(self.policy, str):
             raise TypeError(f"{o}.policy must be a string, got {self.policy!r}")
         if self.policy not in POLICIES and ":" not in self.policy:
@@ -291,6 +314,8 @@ class LoggerSettings:
         after the first measurement [s].
     metadata : dict
         Extra header fields (JSON values).
+    imports : tuple of str
+        Modules imported before the env is made (as in :class:`PlantSettings`).
     """
 
     path: Path
@@ -301,6 +326,7 @@ class LoggerSettings:
     startup_timeout: float = 180.0
     idle_timeout: float = 10.0
     metadata: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    imports: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         o = "LoggerSettings"
@@ -309,7 +335,7 @@ class LoggerSettings:
         object.__setattr__(self, "path", Path(self.path))
         if self.path.name in ("", ".", ".."):
             raise ValueError(f"{o}.path must name a file, got {str(self.path)!r}")
-        _env_id(o, self.env_id)
+        _check_env(self, o)
         if not isinstance(self.live_plot, bool):
             raise TypeError(f"{o}.live_plot must be True or False, got {self.live_plot!r}")
         _number(o, "fsync_interval", self.fsync_interval, strict=False)

@@ -14,14 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nmpc_gym.validation import check_numbers
+
 __all__ = ["ArmPath"]
 
 
 def _pair(name: str, value) -> tuple[float, float]:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be two finite numbers (one per joint), got {value!r}")
-    return (float(arr[0]), float(arr[1]))
+    a, b = check_numbers(f"{name} (one per joint)", value, 2)
+    return (a, b)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,8 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym.models._crane_generated import gen_flat_jet
-from nmpc_gym.models.crane import CraneModel, CraneParams
+from nmpc_gym.models.crane import ALPHA, J1, J2, K_, L_, RHO1, RHO2, CraneModel, CraneParams, G, M
+from nmpc_gym.validation import check_int, check_number, check_numbers
 
 __all__ = [
     "CRANE_WORKSPACE",
@@ -132,10 +133,7 @@ def flatness_polynomial(tau, order: int = 0) -> np.ndarray:
     numpy.ndarray
         float64 array of the shape of ``tau``.
     """
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
-        raise TypeError(f"order must be an integer 0..5, got {order!r}")
-    if not 0 <= order <= 5:
-        raise ValueError(f"order must be in 0..5 (s is only planned up to order 5), got {order}")
+    order = check_int("order (s is planned up to order 5)", order, minimum=0, maximum=5)
     tau = np.asarray(tau, dtype=np.float64)
     if not np.all(np.isfinite(tau)):
         raise ValueError("tau must be finite")
@@ -162,8 +160,8 @@ def crane_flatness_kernel(jet, p):
     """
     n = jet.shape[0]
     out = np.empty((n, 21))
-    alpha, kk, ll = p[0], p[1], p[2]
-    j1, j2, rho1, rho2, m, g = p[3], p[4], p[5], p[6], p[7], p[8]
+    alpha, kk, ll = p[ALPHA], p[K_], p[L_]
+    j1, j2, rho1, rho2, m, g = p[J1], p[J2], p[RHO1], p[RHO2], p[M], p[G]
     w1 = np.empty(4)
     w2 = np.empty(4)
     for i in range(n):
@@ -274,24 +272,12 @@ def rest_rope_lengths(params, x: float, z: float) -> np.ndarray:
 # Straight-line moves
 # --------------------------------------------------------------------------------------
 def _point(name: str, value) -> tuple[float, float]:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a load position (x, z) in metres, got {value!r}") from None
-    if arr.shape != (2,):
-        raise ValueError(f"{name} must be a load position (x, z) of shape (2,), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return (float(arr[0]), float(arr[1]))
+    x, z = check_numbers(f"{name} (a load position (x, z) in metres)", value, 2)
+    return (x, z)
 
 
 def _seconds(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number of seconds, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value
+    return check_number(f"{name} [s]", value)
 
 
 class CraneMove:
@@ -320,9 +306,13 @@ class CraneMove:
         made for the default parameters).
     """
 
-    columns = ("x", "z", "L1", "L2", "L3", "dL1", "dL2", "dL3", "u1", "u2")
+    columns = ("x", "z", "L1", "L2", "L3", "dL1", "dL2", "dL3", "ddL1", "ddL2", "ddL3",
+               "ddx", "ddz")
+    """Columns of :meth:`sample`: geometry-only quantities of the plan (independent of the
+    load mass and the winch inertias; torques are computed by each controller from its own
+    params, :func:`nmpc_gym.models.crane.crane_feedforward`)."""
     tracking_columns = (0, 1)
-    _sample_index = tuple(_COL[c] for c in columns)
+    _sample_index = tuple(_COL[c] for c in columns[:11])
     check_points = 201
     """Minimum number of grid points the move is checked on."""
     check_spacing = 5e-3
@@ -409,9 +399,14 @@ class CraneMove:
         return crane_flatness_kernel(self.load_jet(t), self._p)
 
     def sample(self, t) -> np.ndarray:
-        """Reference rows at times ``t`` (scalar or 1-D), shape (N, 10), columns
-        :attr:`columns`: load position, rope lengths and rates, feedforward torques."""
-        return np.ascontiguousarray(self.evaluate(t)[:, self._sample_index])
+        """Reference rows at times ``t`` (scalar or 1-D), shape (N, 13), columns
+        :attr:`columns`: load position, rope lengths, rates and accelerations, load
+        acceleration."""
+        jet = self.load_jet(t)
+        out = np.empty((jet.shape[0], len(self.columns)))
+        out[:, :11] = crane_flatness_kernel(jet, self._p)[:, self._sample_index]
+        out[:, 11:] = jet[:, 4:6]
+        return out
 
     # --------------------------------------------------------------------- feasibility
     def _check(self) -> None:

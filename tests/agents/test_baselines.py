@@ -88,7 +88,7 @@ def test_evaluate_policy_with_vector_env(env_id):
     from stable_baselines3.common.env_util import make_vec_env
 
     venv = make_vec_env(env_id, n_envs=2, seed=0)
-    policy = BASELINES[env_id].for_env(env_id)
+    policy = BASELINES[env_id].for_env(gym.make(env_id))
     mean, std = evaluate_policy(policy, venv, n_eval_episodes=2, warn=False)
     assert np.isfinite(mean)
 
@@ -106,14 +106,16 @@ def test_batched_predict_matches_single():
 
 
 def test_wrong_env_and_shapes_rejected():
-    with pytest.raises(ValueError, match="controls ArmEnv"):
-        ComputedTorquePD.for_env("nmpc_gym/Crane-v0")
-    policy = ComputedTorquePD.for_env("nmpc_gym/Arm-v0")
+    with pytest.raises(ValueError, match="controls the arm plant, not 'crane'"):
+        ComputedTorquePD.for_env(gym.make("nmpc_gym/Crane-v0"))
+    with pytest.raises(TypeError, match="env instance"):
+        ComputedTorquePD.for_env("nmpc_gym/Arm-v0")
+    policy = ComputedTorquePD.for_env(gym.make("nmpc_gym/Arm-v0"))
     with pytest.raises(ValueError, match="observation must have shape"):
         policy.predict(np.zeros(5))
     with pytest.raises(ValueError, match="episode_start"):
         policy.predict(np.zeros((2, policy.layout.obs_dim)), episode_start=np.array([True]))
-    with pytest.raises(TypeError, match="not an nmpc_gym env"):
+    with pytest.raises(TypeError, match="not an nmpc_gym tracking env"):
         EnvLayout.from_env(gym.make("Pendulum-v1"))
 
 
@@ -131,3 +133,60 @@ def test_crane_friction_feedforward_has_the_right_sign():
     uncompensated = max_error(FlatnessFeedforward.open_loop(env))
     assert compensated < 1e-3
     assert uncompensated > 10 * compensated
+
+
+def test_flatness_feedforward_uses_its_own_params():
+    """The crane baseline's torques come from its nominal params, never from the plant's:
+    open loop without friction, its input is the flatness map's u1, u2 (eq. 8, 11) of the
+    planned move for the controller's load mass, whatever the plant's load is."""
+    from nmpc_gym.models.crane import CraneParams
+    from nmpc_gym.references.crane import FLAT_COLUMNS, CraneMove
+    from nmpc_gym.scaling import action_to_input
+
+    env = gym.make("nmpc_gym/Crane-v0", params=CraneParams(m=0.16))
+    base = env.unwrapped
+    cols = [FLAT_COLUMNS.index("u1"), FLAT_COLUMNS.index("u2")]
+    inputs = {}
+    for m in (0.10, 0.13):
+        obs, _ = env.reset(seed=0, options={"move_start": 0.0})
+        ref = base.reference
+        nominal = CraneParams(m=m)
+        policy = FlatnessFeedforward.for_env(env, params=nominal, friction=None, kp=0.0, kd=0.0)
+        plan = CraneMove(nominal, ref.start, ref.goal, ref.transfer_time, t_start=ref.t_start)
+        o = obs
+        for k in range(50):
+            a, _ = policy.predict(o, episode_start=np.array([k == 0]))
+            u = action_to_input(a.astype(np.float64), base.u_low, base.u_high)
+            expect = plan.evaluate(base.time)[0, cols]
+            # the policy reads the float32 preview: the rest geometry's cos(gamma) amplifies
+            # its rounding to ~1e-4 relative in u1
+            np.testing.assert_allclose(u, expect, rtol=1e-3)
+            inputs.setdefault(m, []).append(u)
+            o, *_ = env.step(a)
+    # the load mass of the controller, not of the plant, sets the torques (T3 ~ m)
+    u_light, u_heavy = np.array(inputs[0.10]), np.array(inputs[0.13])
+    assert np.all(u_heavy[:, 1] > 1.2 * u_light[:, 1])
+
+
+def test_baseline_friction_vocabulary():
+    env = gym.make("nmpc_gym/Arm-v0")
+    spec = env.unwrapped.plant_spec
+    assert ComputedTorquePD.for_env(env).friction == spec.plant_friction()
+    assert ComputedTorquePD.for_env(env, friction=None).friction is None
+    assert FlatnessFeedforward.for_env(gym.make("nmpc_gym/Crane-v0"), friction=None).friction \
+        is None
+    with pytest.raises(TypeError, match="TakagiSugenoFriction"):
+        ComputedTorquePD.for_env(env, friction=True)
+
+
+def test_baseline_registry():
+    from nmpc_gym.agents.baselines import BASELINES as REGISTRY
+    from nmpc_gym.agents.baselines import baseline_for
+
+    for env_id, cls in BASELINES.items():
+        env = gym.make(env_id)
+        name, factory = baseline_for(env.unwrapped.plant)
+        assert isinstance(name, str) and name
+        assert isinstance(factory(env), cls)
+    assert baseline_for("no_such_plant") is None
+    assert set(REGISTRY) >= {"arm", "crane", "mobile_robot"}

@@ -26,7 +26,6 @@ from nmpc_gym.agents.baselines import ComputedTorquePD, FlatnessFeedforward, Ref
 from nmpc_gym.agents.ekf import ExtendedKalmanFilter, UpdateResult
 from nmpc_gym.agents.estimation import (
     DISTURBANCE_MODELS,
-    PLANTS,
     EstimatorSettings,
     crane_rest_split,
     default_settings,
@@ -35,10 +34,16 @@ from nmpc_gym.agents.estimation import (
     make_estimator,
     split_estimate,
 )
-from nmpc_gym.models.arm import ArmParams
-from nmpc_gym.models.crane import CraneModel, CraneParams
-from nmpc_gym.models.friction import LinearFrictionParams
-from tests.helpers import central_difference_jacobian
+from nmpc_gym.models import get_plant, plant_names
+from nmpc_gym.models.arm import ArmModel, ArmParams
+from nmpc_gym.models.crane import CraneModel, CraneParams, crane_f
+from nmpc_gym.models.friction import LinearFrictionParams, regressor
+from nmpc_gym.models.spec import DEFAULT
+from tests.helpers import central_difference_jacobian, random_takagi_sugeno, takagi_sugeno_torque
+
+#: The paper's plants (the closed-loop tests below have numbers for these).
+PAPER_PLANTS = ("arm", "crane", "mobile_robot")
+SAMPLE_TIME = {"arm": 0.025, "crane": 0.002, "mobile_robot": 0.02}
 
 ENV_IDS = {
     "arm": "nmpc_gym/Arm-v0",
@@ -250,6 +255,8 @@ def sample_points(plant):
             (np.array([0.3, -0.5, 0.4, -0.7]), np.array([50.0, 10.0])),
             (np.array([-1.0, 1.2, 0.004, -0.003]), np.array([-20.0, 5.0])),
         ]
+    if plant not in PAPER_PLANTS:
+        pytest.skip(f"no sample points for the plant {plant!r} in this test")
     if plant == "crane":
         m = CraneModel()
         x1 = m.rest_state((0.14, -0.3))
@@ -265,9 +272,9 @@ def sample_points(plant):
 
 
 @pytest.mark.parametrize("disturbance_model", DISTURBANCE_MODELS)
-@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("plant", plant_names())
 def test_augmented_jacobians_match_finite_differences(plant, disturbance_model):
-    dt = {"arm": 0.025, "crane": 0.002, "mobile_robot": 0.02}[plant]
+    dt = SAMPLE_TIME.get(plant, 0.01)
     settings = replace(default_settings(plant), disturbance_model=disturbance_model)
     model = make_augmented_model(plant, dt, settings=settings)
     rng = np.random.default_rng(0)
@@ -295,7 +302,7 @@ def test_augmented_models_are_built_from_the_controllers_params_and_friction():
     u = np.array([50.0, 10.0])
     nominal = make_augmented_model("arm", 0.025)
     heavy = make_augmented_model("arm", 0.025, params=ArmParams(m2=7.0))
-    frictionless = make_augmented_model("arm", 0.025, friction=False)
+    frictionless = make_augmented_model("arm", 0.025, friction=None)
     zero = make_augmented_model("arm", 0.025, friction=LinearFrictionParams.zero(2))
     assert not np.allclose(nominal.rhs(x, u)[0], heavy.rhs(x, u)[0])
     assert not np.allclose(nominal.rhs(x, u)[0], frictionless.rhs(x, u)[0])
@@ -306,6 +313,61 @@ def test_augmented_models_are_built_from_the_controllers_params_and_friction():
     np.testing.assert_allclose(
         nominal.rhs(x, u)[0][:4], nominal.rhs(z0, u + x[4:])[0][:4], rtol=1e-12
     )
+
+
+def _friction_value(model, v):
+    """Friction torque of ``model`` at ``v`` without the compiled kernels."""
+    if model is None:
+        return np.zeros(len(v))
+    if isinstance(model, LinearFrictionParams):
+        return (regressor(np.asarray(v, dtype=np.float64), model) * model.theta()).sum(-1)
+    return takagi_sugeno_torque(model, v)
+
+
+@pytest.mark.parametrize("friction", ["default", "none", "linear", "takagi_sugeno"])
+def test_augmented_model_evaluates_the_friction_model_it_is_given(friction):
+    """``friction=None`` is no friction model, ``DEFAULT`` the spec's controller friction,
+    a model that model, evaluated by the kernel of its type: the augmented rhs equals the
+    rigid-body model at ``u + d`` minus the friction computed here by hand."""
+    spec = get_plant("arm")
+    model = {
+        "default": DEFAULT,
+        "none": None,
+        "linear": spec.plant_friction().scaled(1.7),
+        "takagi_sugeno": random_takagi_sugeno(seed=5, n_joints=2, scale=3.0, odd=True),
+    }[friction]
+    aug = make_augmented_model("arm", 0.025, friction=model)
+    expected_model = spec.controller_friction() if friction == "default" else model
+    if friction == "default":
+        assert aug.friction == spec.controller_friction()
+    else:
+        assert aug.friction is model
+    assert aug.state_names == ("q1", "q2", "dq1", "dq2", "d_tau1", "d_tau2")
+    for x, u in sample_points("arm"):
+        d = np.array([1.5, -0.7])
+        z = np.concatenate([x, d])
+        h = _friction_value(expected_model, x[2:])
+        if friction != "none":
+            assert np.all(np.abs(h) > 1e-3)
+        dz, _ = aug.rhs(z, u)
+        np.testing.assert_allclose(dz[:4], ArmModel().f(x, u + d - h), rtol=1e-11, atol=1e-12)
+        np.testing.assert_array_equal(dz[4:], 0.0)
+
+
+def test_crane_augmented_model_takes_a_takagi_sugeno_winch_friction():
+    ts = random_takagi_sugeno(seed=6, n_joints=2, scale=1e-3, odd=True)
+    settings = default_settings("crane")
+    assert settings.disturbance_model == "constant_plus_linear"
+    aug = make_augmented_model("crane", 0.002, friction=ts, settings=settings)
+    assert aug.state_names[6:] == ("d_u1", "d_u2", "dd_u1", "dd_u2")
+    pr = CraneParams()
+    for x, u in sample_points("crane"):
+        d, rate = np.array([1e-4, -2e-4]), np.array([3e-4, 1e-4])
+        omega = np.array([x[3] / pr.rho1, (x[4] + x[5]) / pr.rho2])
+        dz, _ = aug.rhs(np.concatenate([x, d, rate]), u)
+        expect = crane_f(x, u + d + takagi_sugeno_torque(ts, omega), pr.as_array())
+        np.testing.assert_allclose(dz[:6], expect, rtol=1e-10, atol=1e-13)
+        np.testing.assert_array_equal(dz[6:8], rate)
 
 
 def test_initial_estimates_and_split():
@@ -345,8 +407,10 @@ def test_estimator_bad_inputs_raise_clear_errors():
         make_estimator("boat", 0.02)
     with pytest.raises(ValueError, match="unknown plant"):
         default_settings("crane2")
-    with pytest.raises(TypeError, match="plant must be a string"):
+    with pytest.raises(TypeError, match="plant must be a plant name or a PlantSpec"):
         make_estimator(3, 0.02)
+    with pytest.raises(TypeError, match="TakagiSugenoFriction"):
+        make_estimator("arm", 0.025, friction=False)  # no bools: None or DEFAULT
     with pytest.raises(ValueError, match="dt"):
         make_estimator("arm", -0.01)
     with pytest.raises(TypeError, match="ArmParams"):
@@ -366,7 +430,7 @@ def test_estimator_bad_inputs_raise_clear_errors():
         replace(crane, n_sub=0)
     with pytest.raises(ValueError, match="gate_probability"):
         replace(crane, gate_probability=1.0)
-    with pytest.raises(ValueError, match="one per input"):
+    with pytest.raises(ValueError, match="one entry per input"):
         replace(crane, p0_disturbance=(1.0, 2.0, 3.0))
     with pytest.raises(ValueError, match="finite"):
         replace(crane, q_state=(np.nan,) * 6)
@@ -401,7 +465,7 @@ def test_settings_define_the_covariances():
 # closed loop on the envs
 # --------------------------------------------------------------------------------------
 def run_with_estimator(plant, seed, env_kwargs=None, options=None, policy_kwargs=None,
-                       settings=None, friction=None, offset=None, steps=None):
+                       settings=None, friction=DEFAULT, offset=None, steps=None):
     """Run the env under its baseline and the EKF; returns true states, estimates,
     true disturbances and the update statuses, one row per sample."""
     env = gym.make(ENV_IDS[plant], **(env_kwargs or {}))
@@ -482,7 +546,7 @@ FRICTIONLESS_POLICY = {"arm": {"friction": None}, "crane": {"friction": None},
                        "mobile_robot": {}}
 
 
-@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("plant", PAPER_PLANTS)
 def test_constant_input_disturbance_is_estimated(plant):
     d0, tol = CONSTANT_DISTURBANCE[plant]
     options = {"disturbance": {"offset": d0, "slope": [0.0, 0.0]}}
@@ -490,7 +554,7 @@ def test_constant_input_disturbance_is_estimated(plant):
         options["transfer_time"] = 1.0  # leave time at rest after the move
     x, z, d, statuses, dt = run_with_estimator(
         plant, 0, env_kwargs={"friction": False, "disturbance_scale": 0.05},
-        options=options, policy_kwargs=FRICTIONLESS_POLICY[plant], friction=False,
+        options=options, policy_kwargs=FRICTIONLESS_POLICY[plant], friction=None,
     )
     nx = x.shape[1]
     n = z.shape[0]
@@ -510,7 +574,7 @@ def test_disturbance_states_remove_the_steady_model_error():
         x, z, _, _, _ = run_with_estimator(
             "arm", 0, env_kwargs={"friction": False, "disturbance_scale": 0.0},
             options={"disturbance": {"offset": d0, "slope": [0.0, 0.0]}},
-            policy_kwargs={"friction": None}, settings=settings, friction=False,
+            policy_kwargs={"friction": None}, settings=settings, friction=None,
         )
         n = x.shape[0]
         results[model] = rms(z[n // 4 :, 2:4] - x[n // 4 :, 2:])
@@ -530,7 +594,7 @@ def test_constant_plus_linear_model_tracks_a_ramp(plant):
         x, z, _, _, dt = run_with_estimator(
             plant, 0, env_kwargs={"friction": False, "disturbance_scale": 0.0},
             options={"disturbance": {"offset": d0, "slope": slope}},
-            policy_kwargs=FRICTIONLESS_POLICY[plant], settings=settings, friction=False,
+            policy_kwargs=FRICTIONLESS_POLICY[plant], settings=settings, friction=None,
         )
         nx = x.shape[1]
         n = z.shape[0]

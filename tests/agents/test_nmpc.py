@@ -1,5 +1,7 @@
 """NMPC + EKF closed loop on the three envs (friction, disturbance and noise on)."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,6 +11,9 @@ import nmpc_gym
 from nmpc_gym.agents import NMPCPolicy
 from nmpc_gym.agents.baselines import ComputedTorquePD
 from nmpc_gym.agents.estimation import default_settings
+from nmpc_gym.models.arm import ArmModel
+from nmpc_gym.models.friction import linear_joint_friction
+from nmpc_gym.models.spec import DEFAULT
 
 
 def closed_loop(env, policy, seed, options=None):
@@ -92,7 +97,7 @@ def test_evaluate_policy_runs_nmpc_on_a_vector_env(env_id):
     from stable_baselines3.common.env_util import make_vec_env
 
     venv = make_vec_env(env_id, n_envs=2, seed=0, env_kwargs={})
-    policy = NMPCPolicy.for_env(env_id)
+    policy = NMPCPolicy.for_env(gym.make(env_id))
     rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, warn=False,
                                        return_episode_rewards=True)
     assert len(rewards) == 2 and np.all(np.isfinite(rewards))
@@ -155,19 +160,23 @@ def test_failed_solve_never_propagates_nan():
 
 
 def test_bad_construction_and_inputs():
+    arm = gym.make("nmpc_gym/Arm-v0")
     with pytest.raises(ValueError, match="preview"):
         NMPCPolicy.for_env(gym.make("nmpc_gym/Arm-v0", preview_steps=5))
     with pytest.raises(TypeError, match="unknown NMPC settings"):
-        NMPCPolicy.for_env("nmpc_gym/Arm-v0", horizen=12)
+        NMPCPolicy.for_env(arm, horizen=12)
     with pytest.raises(ValueError, match="method"):
-        NMPCPolicy.for_env("nmpc_gym/Arm-v0", method="newton")
-    with pytest.raises(TypeError, match="not an nmpc_gym env"):
-        NMPCPolicy.for_env("Pendulum-v1")
-    policy = NMPCPolicy.for_env("nmpc_gym/Arm-v0")
+        NMPCPolicy.for_env(arm, method="newton")
+    with pytest.raises(TypeError, match="not an nmpc_gym tracking env"):
+        NMPCPolicy.for_env(gym.make("Pendulum-v1"))
+    # agents never make envs: an id is refused
+    with pytest.raises(TypeError, match="env instance"):
+        NMPCPolicy.for_env("nmpc_gym/Arm-v0")
+    policy = NMPCPolicy.for_env(arm)
     with pytest.raises(ValueError, match="observation must have shape"):
         policy.predict(np.zeros(3))
     with pytest.raises(TypeError, match="ArmParams"):
-        NMPCPolicy.for_env("nmpc_gym/Arm-v0", params=object())
+        NMPCPolicy.for_env(arm, params=object())
 
 
 def test_model_mismatch_is_a_second_params_instance():
@@ -194,27 +203,75 @@ def test_time_budget_keeps_conjugate_gradients():
     budget.record_problems = True
     closed_loop(env, budget, 0)
     pr = budget.recorded[5]
-    keys = ("x0", "U0", "D", "p", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN",
+    assert pr["plant"] == "arm"
+    plant = S.ocp_plant(pr["plant"])
+    keys = ("x0", "U0", "D", "p", "fk", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN",
             "pen", "lo", "hi")
-    one_call = S.solve_ocp(pr["plant"], S.METHODS["cg"], *[pr[k] for k in keys], 150, 0.0,
+    one_call = S.solve_ocp(plant, S.METHODS["cg"], *[pr[k] for k in keys], 150, 0.0,
                            0.0, 1e-9)
-    gradient = S.solve_ocp(pr["plant"], S.METHODS["gradient"], *[pr[k] for k in keys], 150,
+    gradient = S.solve_ocp(plant, S.METHODS["gradient"], *[pr[k] for k in keys], 150,
                            0.0, 0.0, 1e-9)
     U, status, iters, cost, gnorm, dt = budget._solve(
         pr["x0"], pr["U0"], pr["D"], pr["Yd"], pr["Xd"], pr["Ur"]
     )
     assert iters == 150
-    rest = [pr[k] for k in keys[2:15]]
-    assert cost == pytest.approx(S.total_cost(pr["plant"], pr["x0"], U, *rest))
+    rest = [pr[k] for k in keys[2:16]]
+    assert cost == pytest.approx(S.total_cost(plant, pr["x0"], U, *rest))
     assert cost <= one_call[3] * (1 + 1e-3) + 1e-12
     assert one_call[3] < gradient[3]  # CG does better than steepest descent here
 
 
 def test_friction_none_means_no_friction_model_anywhere():
-    policy = NMPCPolicy.for_env("nmpc_gym/Arm-v0", friction=None)
-    assert not np.any(policy._fp[:, :6])
     env = gym.make("nmpc_gym/Arm-v0", max_episode_steps=3)
+    policy = NMPCPolicy.for_env(env, friction=None)
+    assert policy.friction is None
+    assert not np.any(policy._fp[:, :6])
     obs, _ = env.reset(seed=0)
     policy.predict(obs, episode_start=np.array([True]))
     est = policy._memory[0]["est"]
-    assert not np.any(est.model.friction.as_array()[:, :6])
+    assert est.model.friction is None and not np.any(est.model._fp[:, :6])
+
+
+def _first_estimator(policy, env):
+    obs, _ = env.reset(seed=0)
+    policy.predict(obs, episode_start=np.array([True]))
+    return policy._memory[0]["est"]
+
+
+@pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
+def test_friction_default_is_the_specs_controller_friction(env_id):
+    env = gym.make(env_id, max_episode_steps=3)
+    spec = env.unwrapped.plant_spec
+    for policy in (NMPCPolicy.for_env(env), NMPCPolicy.for_env(env, friction=DEFAULT)):
+        assert policy.friction == spec.controller_friction()
+        # the plant's documented friction, with a switch at least as smooth
+        assert dataclasses.replace(policy.friction, smoothing_velocity=0.0) == \
+            dataclasses.replace(spec.plant_friction(), smoothing_velocity=0.0)
+        assert policy.friction.smoothing_velocity >= spec.plant_friction().smoothing_velocity
+        assert policy._fk is linear_joint_friction
+        np.testing.assert_array_equal(policy._fp, spec.controller_friction().as_array())
+        # the EKF predicts with the same friction model as the NMPC
+        assert _first_estimator(policy, env).model.friction == policy.friction
+    # friction compensation off: neither the prediction model nor the EKF has friction
+    off = NMPCPolicy.for_env(env, friction_compensation=False)
+    assert not np.any(off._fp[:, :6])
+    assert _first_estimator(off, env).model.friction is None
+
+
+def test_a_takagi_sugeno_model_selects_its_kernel_in_solver_and_estimator():
+    from nmpc_gym.models.friction import ts_joint_friction
+    from tests.helpers import random_takagi_sugeno, takagi_sugeno_torque
+
+    env = gym.make("nmpc_gym/Arm-v0", max_episode_steps=3)
+    ts = random_takagi_sugeno(seed=9, n_joints=2, scale=2.0, odd=True)
+    policy = NMPCPolicy.for_env(env, friction=ts)
+    assert policy.friction is ts and policy._fk is ts_joint_friction
+    np.testing.assert_array_equal(policy._fp, ts.as_array())
+    est = _first_estimator(policy, env)
+    assert est.model.friction is ts and est.model._fk is ts_joint_friction
+    # the initial approximation compensates gravity and that model's friction
+    x0 = np.array([0.3, -0.2, 0.7, -0.4])
+    preview = np.zeros(env.unwrapped.preview_shape)
+    ur = policy._initial_approximation(x0, preview, np.zeros((policy.settings.horizon, 2)))
+    expect = ArmModel().gravity(x0[:2]) + takagi_sugeno_torque(ts, x0[2:])
+    np.testing.assert_allclose(ur, np.tile(expect, (policy.settings.horizon, 1)), rtol=1e-12)

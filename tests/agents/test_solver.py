@@ -2,14 +2,77 @@
 
 import numpy as np
 import pytest
+from numba import njit
 
+from nmpc_gym._numba import stable_keys
 from nmpc_gym.agents import solver as S
+from nmpc_gym.agents.solver import OCPPlant, ocp_plant
 from nmpc_gym.models.arm import ArmModel, ArmParams, default_arm_friction
-from nmpc_gym.models.crane import CraneModel, CraneParams, default_winch_friction
-from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.models.crane import (
+    CraneModel,
+    CraneParams,
+    crane_feedforward,
+    default_winch_friction,
+)
+from nmpc_gym.models.friction import friction_arrays, no_friction, regressor
 from nmpc_gym.models.mobile_robot import MobileRobotParams, default_drive_friction
 from nmpc_gym.references.crane import CraneMove
 from tests.helpers import central_difference_jacobian
+
+ARM, CRANE, ROBOT = ocp_plant("arm"), ocp_plant("crane"), ocp_plant("mobile_robot")
+
+
+# --------------------------------------------------------------------------------------
+# a linear test plant, dx/dt = A x + B u with (A, B) in p, y = the first ny states,
+# built from its own kernels (the signatures of a plant description's kernels)
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _linear_rhs(x, ud, p, fk, fp, w, f):
+    nx, nu = x.shape[0], ud.shape[0]
+    for i in range(nx):
+        acc = 0.0
+        for j in range(nx):
+            acc += p[i * nx + j] * x[j]
+        for k in range(nu):
+            acc += p[nx * nx + i * nu + k] * ud[k]
+        f[i] = acc
+
+
+@njit(cache=True)
+def _linear_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
+    _linear_rhs(x, ud, p, fk, fp, w, f)
+    nx, nu = x.shape[0], ud.shape[0]
+    for i in range(nx):
+        for j in range(nx):
+            Fx[i, j] = p[i * nx + j]
+        for k in range(nu):
+            Fu[i, k] = p[nx * nx + i * nu + k]
+
+
+@njit(cache=True)
+def _linear_track(x, p, w, y, C):
+    C[:, :] = 0.0
+    for i in range(y.shape[0]):
+        y[i] = x[i]
+        C[i, i] = 1.0
+
+
+@njit(cache=True)
+def _linear_penalty(x, p, pen, w, r, J):
+    r[:] = 0.0
+    J[:, :] = 0.0
+
+
+LINEAR = OCPPlant(_linear_rhs, _linear_rhs_jac, _linear_track, _linear_penalty, 1, 1)
+# deterministic cache identities, so numba finds the specialisations again next run
+stable_keys(*LINEAR[:4])
+LIN_FK, LIN_FP = no_friction(2)
+
+
+def fkp(model):
+    """``{"fk": kernel, "fp": array}`` of a friction model."""
+    fk, fp = friction_arrays(model)
+    return {"fk": fk, "fp": fp}
 
 
 def arm_problem(rng, N=8, penalty=True):
@@ -20,8 +83,8 @@ def arm_problem(rng, N=8, penalty=True):
     Xd = np.zeros((N + 1, 4))
     Xd[:, 2:] = rng.uniform(-1, 1, size=(N + 1, 2))
     return dict(
-        plant=S.PLANT_ARM, x0=x0, U=U, D=rng.normal(size=(N, 2)), p=ArmParams().as_array(),
-        fp=default_arm_friction(0.05).as_array(), T=T, Yd=Yd, Xd=Xd,
+        plant=ARM, x0=x0, U=U, D=rng.normal(size=(N, 2)), p=ArmParams().as_array(),
+        **fkp(default_arm_friction(0.05)), T=T, Yd=Yd, Xd=Xd,
         Ur=rng.normal(size=(N, 2)), q=np.array([1e4, 1e4]), s=np.array([0, 0, 10.0, 10.0]),
         r=np.array([1e-4, 1e-4]), qN=np.array([2e4, 2e4]), sN=np.array([0, 0, 20.0, 20.0]),
         pen=np.array([1e3 if penalty else 0.0, 5.0]),  # active on several stages
@@ -34,12 +97,13 @@ def crane_problem(rng, N=8, penalty=True):
     move = CraneMove(P, (0.18, -0.20), (0.12, -0.35), 1.0)
     t = 0.3 + 0.002 * np.arange(N + 1)
     ref = move.sample(t)
+    u_ff = crane_feedforward(P, ref[:N], move.columns)  # the flatness torques
     x0 = ref[0, 2:8] + rng.normal(scale=[1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2])
-    U = ref[:N, 8:10] + rng.normal(scale=2e-3, size=(N, 2))
+    U = u_ff + rng.normal(scale=2e-3, size=(N, 2))
     return dict(
-        plant=S.PLANT_CRANE, x0=x0, U=U, D=rng.normal(scale=1e-3, size=(N, 2)), p=P.as_array(),
-        fp=default_winch_friction(0.02).as_array(), T=0.002, Yd=ref[:, :2].copy(),
-        Xd=ref[:, 2:8].copy(), Ur=ref[:N, 8:10].copy(), q=np.array([1e6, 1e6]),
+        plant=CRANE, x0=x0, U=U, D=rng.normal(scale=1e-3, size=(N, 2)), p=P.as_array(),
+        **fkp(default_winch_friction(0.02)), T=0.002, Yd=ref[:, :2].copy(),
+        Xd=ref[:, 2:8].copy(), Ur=u_ff, q=np.array([1e6, 1e6]),
         s=np.array([1e4, 1e4, 1e4, 1e2, 1e2, 1e2]), r=np.array([1e2, 1e2]),
         qN=np.array([1e6, 1e6]), sN=np.array([1e4, 1e4, 1e4, 1e2, 1e2, 1e2]),
         # limit 0.5: the pushing-rope margin penalty is active at this state
@@ -54,9 +118,9 @@ def robot_problem(rng, N=8, penalty=False):
     Xd = np.zeros((N + 1, 3))
     Xd[:, 2] = 0.1
     return dict(
-        plant=S.PLANT_MOBILE_ROBOT, x0=np.array([0.01, -0.02, 0.05]),
+        plant=ROBOT, x0=np.array([0.01, -0.02, 0.05]),
         U=rng.uniform([0.2, -1.0], [0.8, 1.0], size=(N, 2)), D=rng.normal(scale=0.02, size=(N, 2)),
-        p=MobileRobotParams().as_array(), fp=default_drive_friction(0.08).as_array(), T=T,
+        p=MobileRobotParams().as_array(), **fkp(default_drive_friction(0.08)), T=T,
         Yd=Yd, Xd=Xd, Ur=np.tile([0.5, 0.0], (N, 1)), q=np.array([1e4, 1e4]),
         s=np.array([0, 0, 1e2]), r=np.array([1.0, 1.0]), qN=np.array([1e4, 1e4]),
         sN=np.array([0, 0, 1e2]), pen=np.zeros(2), lo=np.array([-1.0, -2.0]),
@@ -65,7 +129,7 @@ def robot_problem(rng, N=8, penalty=False):
 
 
 PROBLEMS = {"arm": arm_problem, "crane": crane_problem, "mobile_robot": robot_problem}
-COST_ARGS = ("plant", "x0", "U", "D", "p", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN",
+COST_ARGS = ("plant", "x0", "U", "D", "p", "fk", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN",
              "sN", "pen")
 
 
@@ -98,7 +162,7 @@ def test_adjoint_gradient_matches_finite_differences(plant, penalty, at_bounds):
         pr["U"][::2, 0] = pr["lo"][0]
         pr["U"][1::3, 1] = pr["hi"][1]
     if penalty and plant != "mobile_robot":
-        X = S.simulate(*cost_args(pr)[:7])
+        X = S.simulate(*cost_args(pr)[:8])
         active = [np.any(S.penalty_residuals(pr["plant"], x, pr["p"], pr["pen"])[0]) for x in X[1:]]
         assert any(active), "the penalty must be active somewhere in this test"
     J, G = S.cost_and_gradient(*cost_args(pr))
@@ -120,10 +184,11 @@ def test_prediction_model_jacobians_match_finite_differences(plant):
     pr = PROBLEMS[plant](rng)
     x, u, d = pr["x0"], pr["U"][0], pr["D"][0]
     args = (pr["plant"],)
-    xn, A, B = S.euler_step_jacobians(*args, x, u, d, pr["p"], pr["fp"], pr["T"])
-    np.testing.assert_array_equal(xn, S.euler_step(*args, x, u, d, pr["p"], pr["fp"], pr["T"]))
-    fx = lambda z: S.euler_step(*args, z, u, d, pr["p"], pr["fp"], pr["T"])  # noqa: E731
-    fu = lambda w: S.euler_step(*args, x, w, d, pr["p"], pr["fp"], pr["T"])  # noqa: E731
+    fr = (pr["p"], pr["fk"], pr["fp"], pr["T"])
+    xn, A, B = S.euler_step_jacobians(*args, x, u, d, *fr)
+    np.testing.assert_array_equal(xn, S.euler_step(*args, x, u, d, *fr))
+    fx = lambda z: S.euler_step(*args, z, u, d, *fr)  # noqa: E731
+    fu = lambda w: S.euler_step(*args, x, w, d, *fr)  # noqa: E731
     eps = 1e-7 if plant == "crane" else 1e-6
     np.testing.assert_allclose(A, central_difference_jacobian(fx, x, eps), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(B, central_difference_jacobian(fu, u, eps), rtol=1e-5, atol=1e-9)
@@ -136,18 +201,18 @@ def test_prediction_model_is_euler_on_the_plant_model():
     model = ArmModel()
     fr = default_arm_friction(0.05)
     x, u, d = pr["x0"], pr["U"][0], pr["D"][0]
-    from nmpc_gym.models.friction import friction_torque
-
-    expected = x + pr["T"] * model.f(x, u + d - friction_torque(x[2:].copy(), fr.as_array()))
-    np.testing.assert_allclose(S.euler_step(0, x, u, d, pr["p"], pr["fp"], pr["T"]), expected,
-                               rtol=1e-13)
+    # the friction torque by the regressor of eq. (18), independent of the kernels
+    h = (regressor(x[2:], fr) * fr.theta()).sum(-1)
+    expected = x + pr["T"] * model.f(x, u + d - h)
+    np.testing.assert_allclose(
+        S.euler_step(ARM, x, u, d, pr["p"], pr["fk"], pr["fp"], pr["T"]), expected, rtol=1e-13
+    )
     crane = CraneModel()
     prc = crane_problem(rng)
     x, u = prc["x0"], prc["U"][0]
-    zero = LinearFrictionParams.zero(2).as_array()
     np.testing.assert_allclose(
-        S.euler_step(1, x, u, np.zeros(2), prc["p"], zero, 0.002), x + 0.002 * crane.f(x, u),
-        rtol=1e-12,
+        S.euler_step(CRANE, x, u, np.zeros(2), prc["p"], *no_friction(2), 0.002),
+        x + 0.002 * crane.f(x, u), rtol=1e-12,
     )
 
 
@@ -189,8 +254,8 @@ def test_linear_quadratic_problem_reaches_the_lqr_solution(method):
     U_lqr, J_lqr = riccati_solution(Ad, Bd, np.diag(q), np.diag(r), np.diag(qN), x0, N)
     p = np.concatenate([Ac.ravel(), Bc.ravel()])
     zeros = np.zeros
-    args = (S.PLANT_LINEAR, S.METHODS[method], x0, zeros((N, nu)), zeros((N, nu)), p,
-            LinearFrictionParams.zero(nu).as_array(), T, zeros((N + 1, nx)),
+    args = (LINEAR, S.METHODS[method], x0, zeros((N, nu)), zeros((N, nu)), p, LIN_FK, LIN_FP,
+            T, zeros((N + 1, nx)),
             zeros((N + 1, nx)), zeros((N, nu)), q, zeros(nx), r, qN, zeros(nx), zeros(2),
             np.full(nu, -1e6), np.full(nu, 1e6))
     iters = {"gauss-newton": 20, "cg": 2000, "gradient": 20000}[method]
@@ -217,7 +282,7 @@ def box_problem():
     p = np.concatenate([Ac.ravel(), Bc.ravel()])
     lo, hi = np.array([-0.5, -0.3]), np.array([0.4, 0.3])
     z = np.zeros
-    common = (p, LinearFrictionParams.zero(nu).as_array(), T, z((N + 1, nx)), z((N + 1, nx)),
+    common = (p, LIN_FK, LIN_FP, T, z((N + 1, nx)), z((N + 1, nx)),
               z((N, nu)), q, z(nx), r, qN, z(nx), z(2))
     return x0, N, nu, lo, hi, common, rng
 
@@ -227,16 +292,16 @@ def test_active_bounds_give_the_projected_optimum():
     feasible perturbation."""
     x0, N, nu, lo, hi, common, rng = box_problem()
     z = np.zeros
-    U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, 2, x0, z((N, nu)), z((N, nu)),
+    U, status, it, J, gnorm = S.solve_ocp(LINEAR, 2, x0, z((N, nu)), z((N, nu)),
                                           *common, lo, hi, 50, 1e-10, 0.0, 1e-12)
     assert S.STATUS_NAMES[status] == "converged"
     active = (np.isclose(U, lo) | np.isclose(U, hi)).sum()
     assert active >= 3
-    cost = lambda V: S.total_cost(S.PLANT_LINEAR, x0, V, z((N, nu)), *common)  # noqa: E731
+    cost = lambda V: S.total_cost(LINEAR, x0, V, z((N, nu)), *common)  # noqa: E731
     for _ in range(200):
         V = np.clip(U + rng.normal(scale=0.05, size=U.shape), lo, hi)
         assert cost(V) >= J - 1e-12
-    _, G = S.cost_and_gradient(S.PLANT_LINEAR, x0, U, z((N, nu)), *common)
+    _, G = S.cost_and_gradient(LINEAR, x0, U, z((N, nu)), *common)
     assert S.projected_gradient_norm(U, G, lo, hi) < 1e-8
 
 
@@ -281,7 +346,7 @@ def _ill_conditioned_lqr():
     U_lqr, J_lqr = riccati_solution(Ad, Bd, np.diag(q), np.diag(r), np.diag(qN), x0, N)
     z = np.zeros
     args = (x0, z((N, nu)), z((N, nu)), np.concatenate([Ac.ravel(), Bc.ravel()]),
-            LinearFrictionParams.zero(nu).as_array(), T, z((N + 1, nx)), z((N + 1, nx)),
+            LIN_FK, LIN_FP, T, z((N + 1, nx)), z((N + 1, nx)),
             z((N, nu)), q, z(nx), r, qN, z(nx), z(2), np.full(nu, -1e6), np.full(nu, 1e6))
     return args, J_lqr
 
@@ -292,7 +357,7 @@ def test_default_stopping_rules_never_call_a_stall_converged(method):
     "converged" is at the optimum; first-order methods that stop early say "stalled" or
     "max-iterations"."""
     args, J_lqr = _ill_conditioned_lqr()
-    U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, S.METHODS[method], *args, 300,
+    U, status, it, J, gnorm = S.solve_ocp(LINEAR, S.METHODS[method], *args, 300,
                                           1e-4, 1e-9, 1e-9)
     name = S.STATUS_NAMES[status]
     if method == "gauss-newton":
@@ -309,9 +374,9 @@ def test_default_stopping_rules_never_call_a_stall_converged(method):
 def test_first_order_methods_reach_the_box_optimum(method):
     x0, N, nu, lo, hi, common, rng = box_problem()
     z = np.zeros
-    U_gn, _, _, J_gn, _ = S.solve_ocp(S.PLANT_LINEAR, 2, x0, z((N, nu)), z((N, nu)), *common,
+    U_gn, _, _, J_gn, _ = S.solve_ocp(LINEAR, 2, x0, z((N, nu)), z((N, nu)), *common,
                                       lo, hi, 50, 1e-12, 0.0, 1e-12)
-    U, status, it, J, gnorm = S.solve_ocp(S.PLANT_LINEAR, S.METHODS[method], x0, z((N, nu)),
+    U, status, it, J, gnorm = S.solve_ocp(LINEAR, S.METHODS[method], x0, z((N, nu)),
                                           z((N, nu)), *common, lo, hi, 20000, 1e-8, 0.0,
                                           1e-12)
     assert S.STATUS_NAMES[status] == "converged", (it, gnorm)
@@ -328,17 +393,38 @@ def test_robot_friction_value_and_derivative_agree_near_zero():
     )
 
     for eps in (0.0, 0.005, 0.08):
-        fp = default_drive_friction(eps).as_array()
+        fk, fp = friction_arrays(default_drive_friction(eps))
         for w in np.concatenate([np.linspace(-0.1, 0.1, 201), [-1e-4, 1e-4, 0.5, -0.7]]):
             for j in range(2):
-                v, dv = robot_realised_speed_and_derivative(w, fp, j)
-                assert v == robot_realised_speed(w, fp, j)
+                v, dv = robot_realised_speed_and_derivative(w, fk, fp, j)
+                assert v == robot_realised_speed(w, fk, fp, j)
                 assert abs(v) <= abs(w) and v * w >= 0  # never adds or reverses speed
                 h = 1e-7
                 if abs(abs(w) - 0.0) > 1e-6:
-                    fd = (robot_realised_speed(w + h, fp, j) - robot_realised_speed(w - h, fp, j))
+                    fd = (robot_realised_speed(w + h, fk, fp, j)
+                          - robot_realised_speed(w - h, fk, fp, j))
                     if abs(fd / (2 * h) - dv) > 1e-4:
                         # only at the kink where friction starts to stop the drive
-                        vp = robot_realised_speed(w + 1e-3, fp, j)
-                        vm = robot_realised_speed(w - 1e-3, fp, j)
+                        vp = robot_realised_speed(w + 1e-3, fk, fp, j)
+                        vm = robot_realised_speed(w - 1e-3, fk, fp, j)
                         assert vp == 0.0 or vm == 0.0, (eps, w, j, fd / (2 * h), dv)
+
+
+def test_solver_takes_a_takagi_sugeno_friction_model():
+    """The prediction model evaluates the friction model it is given by its kernel: with a
+    Takagi-Sugeno model the Euler step subtracts that model's friction (numpy formula),
+    and the adjoint gradient still matches finite differences."""
+    from tests.helpers import random_takagi_sugeno, takagi_sugeno_torque
+
+    rng = np.random.default_rng(8)
+    pr = arm_problem(rng, N=5)
+    ts = random_takagi_sugeno(seed=4, n_joints=2, scale=2.0, odd=True)
+    pr.update(fkp(ts))
+    x, u, d = pr["x0"], pr["U"][0], pr["D"][0]
+    expected = x + pr["T"] * ArmModel().f(x, u + d - takagi_sugeno_torque(ts, x[2:]))
+    np.testing.assert_allclose(
+        S.euler_step(ARM, x, u, d, pr["p"], pr["fk"], pr["fp"], pr["T"]), expected, rtol=1e-13
+    )
+    J, G = S.cost_and_gradient(*cost_args(pr))
+    Gfd = fd_gradient(pr, 1e-6)
+    np.testing.assert_allclose(G, Gfd, rtol=2e-5, atol=2e-5 * np.abs(Gfd).max())

@@ -7,6 +7,7 @@ from gymnasium.error import ResetNeeded
 from gymnasium.utils.env_checker import check_env
 
 import nmpc_gym
+from nmpc_gym.models import ArmParams, CraneParams
 from nmpc_gym.scaling import action_to_input
 
 ENV_IDS = nmpc_gym.ENV_IDS
@@ -336,3 +337,139 @@ def test_failed_reset_leaves_no_episode_to_step():
         env.step(np.zeros(2, dtype=np.float32))
     env.reset(seed=1)
     env.step(np.zeros(2, dtype=np.float32))
+
+
+# ------------------------------------------------------------------ the plant description
+PLANT_OF = {"nmpc_gym/Arm-v0": "arm", "nmpc_gym/Crane-v0": "crane",
+            "nmpc_gym/MobileRobot-v0": "mobile_robot"}
+
+
+@pytest.mark.parametrize(
+    "env_id, light, heavy",
+    [
+        ("nmpc_gym/Crane-v0", CraneParams(m=0.10), CraneParams(m=0.16)),
+        ("nmpc_gym/Arm-v0", ArmParams(), ArmParams(m2=1.35 * ArmParams().m2)),
+    ],
+)
+def test_preview_does_not_leak_the_plants_mass(env_id, light, heavy):
+    """The issue's test: two plants that differ only in a mass give identical reference
+    previews over a seeded 200-step episode under the same fixed action sequence, while
+    their states differ (the preview holds only what the planner knows without the
+    plant's true params, e.g. no crane torques)."""
+    actions = np.random.default_rng(42).uniform(-0.1, 0.1, size=(200, 2)).astype(np.float32)
+    runs = []
+    for params in (light, heavy):
+        env = gym.make(env_id, params=params)
+        base = env.unwrapped
+        assert base.params == params
+        obs, info = env.reset(seed=11)
+        previews, states = [obs[base.preview_slice]], [info["state"]]
+        for a in actions:
+            obs, _, terminated, truncated, info = env.step(a)
+            assert not (terminated or truncated), info["termination"]
+            previews.append(obs[base.preview_slice])
+            states.append(info["state"])
+        runs.append((np.array(previews), np.array(states)))
+        env.close()
+    (pa, xa), (pb, xb) = runs
+    assert pa.shape == (201, base.preview_shape[0] * base.preview_shape[1])
+    assert np.ptp(pa, axis=0).max() > 0  # the reference moves during the episode
+    np.testing.assert_array_equal(pa, pb)
+    assert np.abs(xa - xb).max() > 1e-3
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_env_exposes_its_plant_description(env_id):
+    from nmpc_gym.agents.layout import EnvLayout
+    from nmpc_gym.models import get_plant
+
+    env = gym.make(env_id)
+    base = env.unwrapped
+    spec = base.plant_spec
+    assert base.plant == PLANT_OF[env_id] and spec is get_plant(base.plant)
+    assert env.spec.id == env_id  # Gymnasium's EnvSpec is a different thing
+    assert isinstance(base.params, spec.params_cls) and base.params == spec.params_cls()
+    np.testing.assert_array_equal(base.u_low, spec.u_low)
+    np.testing.assert_array_equal(base.u_high, spec.u_high)
+    assert base.reference_columns[: spec.n_tracked] == spec.tracked_names
+    assert base.termination_reasons[: len(spec.termination_reasons)] == spec.termination_reasons
+    assert base.termination_reasons[-1] == "numerical_divergence"
+    assert base.friction_params == spec.plant_friction()
+    assert gym.make(env_id, friction=False).unwrapped.friction_params is None
+    assert env.observation_space.shape == (spec.ny + base.preview_steps
+                                           * len(base.reference_columns),)
+    layout = EnvLayout.from_env(env)
+    assert layout.plant == base.plant and layout.dt == base.dt
+    assert layout.preview_slice == base.preview_slice and not hasattr(layout, "env_name")
+    with pytest.raises(TypeError, match="env instance"):
+        EnvLayout.from_env(env_id)
+
+
+def _rk4(spec, x, u, p, fk, fp, dt, n):
+    """RK4 over ``dt`` with ``n`` substeps on the spec's ``rhs`` (written out here)."""
+    w = np.zeros(max(spec.work_size, 1))
+
+    def f(z):
+        out = np.empty(spec.nx)
+        spec.kernels.rhs(z, u, p, fk, fp, w, out)
+        return out
+
+    h = dt / n
+    for _ in range(n):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_step_integrates_the_plant_with_friction_and_disturbance(env_id):
+    """Noise off: a step is RK4 over ``dt`` on the plant's dynamics at ``u + d`` with the
+    plant's friction, the observation the measured output and the preview, the reward the
+    documented one."""
+    from nmpc_gym.models.friction import friction_arrays
+
+    d0 = {"nmpc_gym/Arm-v0": [2.0, -1.0], "nmpc_gym/Crane-v0": [5e-4, -5e-4],
+          "nmpc_gym/MobileRobot-v0": [0.02, -0.05]}[env_id]
+    env = gym.make(env_id, measurement_noise=False, disturbance_scale=0.0)
+    base = env.unwrapped
+    spec = base.plant_spec
+    _, info = env.reset(seed=4, options={"disturbance": {"offset": d0, "slope": [0.0, 0.0]}})
+    fk, fp = friction_arrays(base.friction_params)
+    p = base.params.as_array()
+    x = info["state"]
+    for a in np.random.default_rng(1).uniform(-0.1, 0.1, size=(5, 2)):
+        obs, reward, terminated, _, info = env.step(a.astype(np.float32))
+        assert not terminated
+        u = action_to_input(a.astype(np.float32).astype(np.float64), base.u_low, base.u_high)
+        np.testing.assert_allclose(info["input"], u, rtol=1e-15)
+        np.testing.assert_allclose(info["disturbance"], d0, rtol=1e-15)
+        expect = _rk4(spec, x, u + np.asarray(d0), p, fk, fp, base.dt, base.substeps)
+        np.testing.assert_allclose(info["state"], expect, rtol=1e-12, atol=1e-14)
+        x = info["state"]
+        y = np.empty(spec.ny)
+        spec.kernels.measure(x, p, y, np.empty((spec.ny, spec.nx)))
+        np.testing.assert_array_equal(obs[base.measurement_slice], y.astype(np.float32))
+        e = info["tracking_error"]
+        cost = np.sum((e / base.error_scale) ** 2) + base.effort_weight * np.sum(
+            a.astype(np.float32).astype(np.float64) ** 2)
+        assert reward == pytest.approx(-min(cost, base.cost_cap), rel=1e-12)
+
+
+def test_env_takes_a_takagi_sugeno_friction_model():
+    """The simulator picks the friction kernel by the model's type: with a Takagi-Sugeno
+    model the friction acting is the model's (numpy formula) at the joint speeds."""
+    from tests.helpers import random_takagi_sugeno, takagi_sugeno_torque
+
+    ts = random_takagi_sugeno(seed=3, n_joints=2, scale=0.5, odd=True)
+    env = gym.make("nmpc_gym/Arm-v0", friction=ts, disturbance=False)
+    assert env.unwrapped.friction_params is ts
+    env.reset(seed=0, options={"state": [0.2, -0.3, 0.8, -0.6]})
+    for _ in range(4):
+        _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
+        np.testing.assert_allclose(info["friction"], takagi_sugeno_torque(ts, info["state"][2:]),
+                                   rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="2 joints"):
+        gym.make("nmpc_gym/Arm-v0", friction=random_takagi_sugeno(n_joints=3))

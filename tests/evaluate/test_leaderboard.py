@@ -14,9 +14,10 @@ import re
 import subprocess
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 
-from evaluate.leaderboard import main
+from evaluate.leaderboard import main, quick_steps
 from tests.train.test_rl import tiny_hyperparams
 from train.rl import main as train_main
 
@@ -66,10 +67,25 @@ def test_json_schema(quick_board):
         assert ENTRY_KEYS <= set(e), ENTRY_KEYS - set(e)
         lo, hi = e["tracking_rmse_ci"]
         assert lo <= e["tracking_rmse"] <= hi
+    for e in entries:  # the plant's own units and constraint
+        spec = gym.make(e["env"]).unwrapped.plant_spec
+        assert e["error_unit"] == spec.tracked_units[0]
+        assert e["state_constraint"] == spec.constraint[2]
+        assert spec.constraint[2] in on_disk["method"]
+    assert {e["label"] for e in entries if e["agent"] == "baseline"} == {
+        "computed-torque-pd", "flatness-pd", "kanayama"}
     for env in on_disk["envs"]:
         ranked = sorted((e for e in entries if e["env"] == env), key=lambda e: e["rank"])
         assert ranked[0]["agent"] == "nmpc"  # NMPC + EKF tracks best in every env
         assert ranked[0]["solver"]["steps"] > 0
+
+
+def test_quick_runs_cut_the_episodes_to_half_at_most_300_steps(quick_board):
+    assert [quick_steps(e) for e in ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0",
+                                      "nmpc_gym/MobileRobot-v0")] == [200, 300, 300]
+    _, board, _ = quick_board
+    for e in board["entries"]:
+        assert e["steps_mean"] <= quick_steps(e["env"])
 
 
 def test_markdown_has_the_ranked_tables(quick_board):
@@ -130,3 +146,32 @@ def test_user_trained_agent_and_resume(quick_board, tmp_path):
     with pytest.raises(SystemExit, match="trained on nmpc_gym/Arm-v0, not nmpc_gym/Crane-v0"):
         with contextlib.redirect_stdout(io.StringIO()):
             main([*argv, "--env", "crane"])
+
+
+def test_a_plant_registered_outside_the_package_gets_its_board(tmp_path):
+    """The example user plant: its own units, constraint and generic episode figure; no
+    baseline and no shipped RL agents in its default policies."""
+    import importlib.util
+
+    if importlib.util.find_spec("examples") is None or \
+            importlib.util.find_spec("examples.pendulum") is None:
+        pytest.skip("examples/pendulum.py (the user-plant example) is not there")
+    from evaluate.leaderboard import default_policies
+
+    env_id = "pendulum_example/Pendulum-v0"
+    out = tmp_path / "p"
+    with contextlib.redirect_stdout(io.StringIO()):
+        board = main(["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
+                      "--scenario", "mismatch", "--import", "examples.pendulum", "--env",
+                      env_id, "--policy", "nmpc", "--policy", "zero", "--out", str(out),
+                      "--no-progress"])
+    spec = gym.make(env_id).unwrapped.plant_spec
+    assert board["envs"] == [env_id] and board["meta"]["imports"] == ["examples.pendulum"]
+    assert {(e["scenario"], e["agent"]) for e in board["entries"]} == {
+        (s, a) for s in ("default", "mismatch") for a in ("nmpc", "zero")}
+    for e in board["entries"]:
+        assert e["error_unit"] == spec.tracked_units[0]
+        assert e["state_constraint"] == spec.constraint[2]
+        assert e["steps_mean"] <= quick_steps(env_id)
+    assert (out / "figures" / "pendulum_nmpc.png").stat().st_size > 1000
+    assert default_policies([env_id])[env_id] == ["nmpc", "nmpc-cg", "random", "zero"]

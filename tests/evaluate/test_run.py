@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import importlib.util
+import io
 import json
 import shutil
+import textwrap
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
-from evaluate.metrics import iqm, stratified_bootstrap_ci
+import nmpc_gym
+from evaluate.metrics import episode_metrics, iqm, stratified_bootstrap_ci
 from evaluate.run import (
     TIMING_FIELDS,
     LocalBackend,
@@ -22,8 +29,8 @@ from evaluate.run import (
     run_tasks,
 )
 from evaluate.scenarios import SCENARIOS, get_scenario
-from tests.train.test_rl import tiny_hyperparams
-from train.rl import main as train_main
+from nmpc_gym.models import ARM_SPEC, MOBILE_ROBOT_SPEC
+from nmpc_gym.models.arm import ArmParams
 
 STEPS = 40
 
@@ -75,6 +82,9 @@ def test_one_record_per_task_with_the_metrics(reference_run):
     assert len(records) == len(tasks()) == len(path.read_text().splitlines())
     for r in records:
         assert r["steps"] == STEPS or (r["agent"] == "random" and r["terminated"])
+        assert r["plant"] == "arm" and r["error_unit"] == "rad"
+        assert r["label"] == {"nmpc": "NMPC+EKF (Gauss-Newton)", "baseline": "computed-torque-pd",
+                              "random": "random"}[r["agent"]]
         assert r["constraints"]["state"]["name"] == "joint_speed"
         assert set(r["constraints"]["input_saturation"]) == {"steps", "duration_s",
                                                              "max_excess"}
@@ -165,15 +175,132 @@ def test_scenarios_change_the_plant_not_the_controller():
     assert list(SCENARIOS)[:1] == ["default"]
     env = make_env("nmpc_gym/Arm-v0", "mismatch")
     assert env.unwrapped.params.m2 == pytest.approx(6.0)
+    assert env.unwrapped.params.m1 == ArmParams().m1  # only m2 changes
     policy, _ = build_policy(parse_policy_spec("nmpc"), env, "nmpc_gym/Arm-v0")
     assert policy.params.m2 == pytest.approx(5.0)
     crane = make_env("nmpc_gym/Crane-v0", "mismatch")
     assert crane.unwrapped.params.m == pytest.approx(0.13)
+    # the robot's params do not enter its kinematics: its mismatch is the friction alone
+    assert "params" not in get_scenario("mismatch").make_kwargs("nmpc_gym/MobileRobot-v0")
     assert make_env("nmpc_gym/Arm-v0", "disturbance_x4").unwrapped.disturbance_scale == 4.0
     assert make_env("nmpc_gym/Arm-v0", "noise_x3").unwrapped.noise_scale == 3.0
 
 
+@pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
+def test_mismatch_scales_every_plants_friction_by_one_and_a_half(env_id):
+    """Friction is linear in its levels: the mismatch plant's friction torque is 1.5 times
+    the default plant's at every velocity (and the controller's model is unchanged)."""
+    nominal = make_env(env_id, "default").unwrapped.friction_params
+    plant = make_env(env_id, "mismatch").unwrapped.friction_params
+    for v in np.linspace(-3.0, 3.0, 25):
+        vv = np.array([v, -0.5 * v])
+        np.testing.assert_allclose(plant.torque(vv), 1.5 * nominal.torque(vv),
+                                   rtol=1e-12, atol=1e-15)
+
+
+def test_state_constraint_metric_counts_the_steps_beyond_the_limit():
+    """Hand-made arm states: joint speeds beyond 7 rad/s at three known steps."""
+    dq = np.array([[0.0, 1.0], [7.5, 0.0], [0.0, -9.0], [6.9, 6.9], [-7.25, 0.0]])
+    states = np.hstack([np.zeros((5, 2)), dq])
+    common = dict(dt=0.025, rewards=np.zeros(5), actions=np.zeros((5, 2)),
+                  inputs=np.ones((5, 2)), states=states, tracking_errors=np.full((5, 2), 0.1),
+                  terminated=False, truncated=True, termination=None)
+    m = episode_metrics(spec=ARM_SPEC, params=ArmParams(), **common)
+    c = m["constraints"]["state"]
+    assert (c["name"], c["unit"]) == ("joint_speed", "rad/s")
+    assert c["steps"] == 3 and c["duration_s"] == pytest.approx(3 * 0.025)
+    assert c["max_excess"] == pytest.approx(2.0)  # |-9| - 7
+    assert set(m["rms_error_components"]) == {"q1", "q2"}
+    assert set(m["effort_rms"]) == {"tau1", "tau2"}
+    assert m["rms_error"] == pytest.approx(np.hypot(0.1, 0.1))
+    # a plant without a state constraint has none, whatever its states
+    free = dataclasses.replace(ARM_SPEC, name="unconstrained_arm", constraint_excess=None)
+    c = episode_metrics(spec=free, params=ArmParams(), **common)["constraints"]["state"]
+    assert c["name"] is None and c["steps"] == 0 and c["max_excess"] == 0.0
+    # the robot's constraint is on the position error (0.5 m)
+    errors = np.array([[0.3, 0.4], [0.6, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    robot = episode_metrics(spec=MOBILE_ROBOT_SPEC, params=None,
+                            **{**common, "states": np.zeros((5, 3)), "tracking_errors": errors})
+    c = robot["constraints"]["state"]
+    assert c["steps"] == 1 and c["max_excess"] == pytest.approx(0.1)
+
+
+def test_baseline_and_nmpc_nf_only_where_the_plant_has_them():
+    with pytest.raises(ValueError, match="nmpc-nf uses the shipped neuro-fuzzy friction "
+                                         "model of the 'arm' plant, not of 'crane'"):
+        make_tasks(["nmpc_gym/Crane-v0"], ["default"], ["nmpc-nf"], 1)
+    env = make_env("nmpc_gym/Arm-v0", "default")
+    policy, _ = build_policy(parse_policy_spec("nmpc-nf"), env, "nmpc_gym/Arm-v0")
+    assert type(policy.friction).__name__ == "TakagiSugenoFriction"
+    assert parse_policy_spec("baseline").label("crane") == "flatness-pd"
+    assert parse_policy_spec("baseline").label("mobile_robot") == "kanayama"
+
+
+def _user_plant_module(tmp_path, monkeypatch):
+    """A module outside the package that registers a tracking env under its own id."""
+    name = "user_plant_for_tests"
+    (tmp_path / f"{name}.py").write_text(textwrap.dedent("""
+        import gymnasium as gym
+        if "user_ns/UserArm-v0" not in gym.registry:
+            gym.register("user_ns/UserArm-v0", entry_point="nmpc_gym.envs.arm:ArmEnv",
+                         max_episode_steps=400)
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return name
+
+
+def test_an_env_registered_by_an_imported_module_is_evaluated(tmp_path, monkeypatch):
+    """``--import MODULE`` registers a tracking env under an id outside ``nmpc_gym/``;
+    the runner takes it, also in its worker processes (which import the module too)."""
+    module = _user_plant_module(tmp_path, monkeypatch)
+    out = tmp_path / "user.jsonl"
+    argv = ["--import", module, "--env", "user_ns/UserArm-v0", "--policy", "zero",
+            "--policy", "baseline", "--episodes", "2", "--max-episode-steps", "10",
+            "--out", str(out), "--no-progress"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        records = main([*argv, "--workers", "2"])
+    assert {(r["env_id"], r["agent"], r["seed"]) for r in records} == {
+        ("user_ns/UserArm-v0", a, s) for a in ("zero", "baseline") for s in (0, 1)}
+    assert all(r["plant"] == "arm" and r["error_unit"] == "rad" and r["steps"] == 10
+               for r in records)
+    # the same episodes in this process give the same metrics
+    serial = main([*argv, "--workers", "0", "--out", str(tmp_path / "serial.jsonl")])
+    assert_same_metrics(by_key(serial), by_key(records))
+    with pytest.raises(SystemExit):  # not a tracking env
+        main(["--env", "CartPole-v1", "--policy", "zero"])
+
+
+def test_a_plant_registered_outside_the_package_is_evaluated(tmp_path):
+    """The example user plant (a damped pendulum with its own PlantSpec and env id):
+    evaluated with its plant's names and units; it has no classical baseline."""
+    if importlib.util.find_spec("examples") is None or \
+            importlib.util.find_spec("examples.pendulum") is None:
+        pytest.skip("examples/pendulum.py (the user-plant example) is not there")
+    out = tmp_path / "pendulum.jsonl"
+    argv = ["--import", "examples.pendulum", "--env", "pendulum_example/Pendulum-v0",
+            "--episodes", "1", "--max-episode-steps", "30", "--workers", "0",
+            "--out", str(out), "--no-progress"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        records = main([*argv, "--policy", "nmpc", "--policy", "zero"])
+    spec = gym.make("pendulum_example/Pendulum-v0").unwrapped.plant_spec
+    assert {r["agent"] for r in records} == {"nmpc", "zero"}
+    for r in records:
+        assert r["env_id"] == "pendulum_example/Pendulum-v0" and r["plant"] == spec.name
+        assert r["error_unit"] == spec.tracked_units[0]
+        assert set(r["rms_error_components"]) == set(spec.tracked_names)
+        assert set(r["effort_rms"]) == set(spec.input_names)
+    nmpc = next(r for r in records if r["agent"] == "nmpc")
+    zero = next(r for r in records if r["agent"] == "zero")
+    assert nmpc["solver"] is not None and nmpc["rms_error"] < zero["rms_error"]
+    with pytest.raises(SystemExit, match="has no classical baseline"):
+        main([*argv, "--policy", "baseline"])
+
+
 def test_model_for_the_wrong_env_is_a_clear_error(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from tests.train.test_rl import tiny_hyperparams
+    from train.rl import main as train_main
+
     out = tmp_path / "ppo_arm"
     train_main(["--algo", "ppo", "--env", "arm", "--out", str(out), "--log-dir",
                 str(tmp_path / "logs"), "--hyperparams", str(tiny_hyperparams(tmp_path, "ppo")),

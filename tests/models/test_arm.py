@@ -3,7 +3,12 @@ import pytest
 import sympy as sp
 
 from nmpc_gym.models.arm import ArmModel, ArmParams, arm_plant_rhs, default_arm_friction
-from nmpc_gym.models.friction import LinearFrictionParams, friction_torque
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    friction_arrays,
+    no_friction,
+    regressor,
+)
 from tests.helpers import central_difference_jacobian
 
 
@@ -107,13 +112,17 @@ def test_inverse_dynamics_is_inverse_of_f(rng):
 def test_plant_rhs_subtracts_friction():
     model = ArmModel()
     fr = default_arm_friction()
-    fp = fr.as_array()
+    fk, fp = friction_arrays(fr)
     x = np.array([0.1, 0.2, 0.5, -0.3])
     u = np.array([10.0, -5.0])
-    h = friction_torque(x[2:].copy(), fp)
-    np.testing.assert_allclose(arm_plant_rhs(x, u, model.p, fp), model.f(x, u - h))
-    zero = LinearFrictionParams.zero(2).as_array()
-    np.testing.assert_array_equal(arm_plant_rhs(x, u, model.p, zero), model.f(x, u))
+    # the friction torque by the regressor of eq. (18), independent of the kernel
+    h = (regressor(x[2:], fr) * fr.theta()).sum(-1)
+    np.testing.assert_allclose(arm_plant_rhs(x, u, model.p, fk, fp), model.f(x, u - h),
+                               rtol=1e-13)
+    zk, zero = no_friction(2)
+    np.testing.assert_array_equal(arm_plant_rhs(x, u, model.p, zk, zero), model.f(x, u))
+    zk2, zero2 = friction_arrays(LinearFrictionParams.zero(2))
+    np.testing.assert_array_equal(arm_plant_rhs(x, u, model.p, zk2, zero2), model.f(x, u))
 
 
 @pytest.mark.parametrize(
@@ -149,16 +158,17 @@ def test_scalar_plant_step_equals_rk4_on_plant_rhs():
     from nmpc_gym.models.arm import arm_plant_step
 
     model = ArmModel()
-    fp = default_arm_friction().as_array()
+    fk, fp = friction_arrays(default_arm_friction())
     x = np.array([0.2, -0.4, 0.8, -0.05])
     u = np.array([60.0, 10.0])
     dt, n = 0.025, 5
     h = dt / n
     xr = x.copy()
     for _ in range(n):
-        k1 = arm_plant_rhs(xr, u, model.p, fp)
-        k2 = arm_plant_rhs(xr + 0.5 * h * k1, u, model.p, fp)
-        k3 = arm_plant_rhs(xr + 0.5 * h * k2, u, model.p, fp)
-        k4 = arm_plant_rhs(xr + h * k3, u, model.p, fp)
+        k1 = arm_plant_rhs(xr, u, model.p, fk, fp)
+        k2 = arm_plant_rhs(xr + 0.5 * h * k1, u, model.p, fk, fp)
+        k3 = arm_plant_rhs(xr + 0.5 * h * k2, u, model.p, fk, fp)
+        k4 = arm_plant_rhs(xr + h * k3, u, model.p, fk, fp)
         xr = xr + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    np.testing.assert_allclose(arm_plant_step(x, u, model.p, fp, dt, n), xr, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(arm_plant_step(x, u, model.p, fk, fp, dt, n), xr,
+                               rtol=1e-12, atol=1e-12)

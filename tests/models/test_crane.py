@@ -28,13 +28,19 @@ from nmpc_gym.models.crane import (
     crane_tensions,
     default_winch_friction,
 )
-from nmpc_gym.models.friction import LinearFrictionParams, regressor
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    friction_arrays,
+    no_friction,
+    regressor,
+)
+from tests.helpers import random_takagi_sugeno, takagi_sugeno_torque
 
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = CraneParams()
 P = PARAMS.as_array()
 MODEL = CraneModel()
-FP0 = LinearFrictionParams.zero(2).as_array()
+FK0, FP0 = no_friction(2)
 
 
 def random_states(n: int, seed: int = 0, rate: float = 0.05) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -247,7 +253,7 @@ def test_energy_is_conserved_with_constant_torques():
             kin, e = energy(x, u)
             kins.append(kin)
             es.append(e)
-            x = crane_plant_step(x, u, P, FP0, 1e-3, 2)
+            x = crane_plant_step(x, u, P, FK0, FP0, 1e-3, 2)
             assert MODEL.check_state(x, u) is None
         kins, es = np.array(kins), np.array(es)
         assert np.ptp(kins) > 1e-5  # the energy really moves between its forms
@@ -257,51 +263,65 @@ def test_energy_is_conserved_with_constant_torques():
 # ------------------------------------------------------------------------- plant
 def test_plant_rhs_with_friction_is_f_at_shifted_torque():
     fr = default_winch_friction()
-    fp = fr.as_array()
+    fk, fp = friction_arrays(fr)
     for x, u in random_states(6, seed=7, rate=0.05):
         omega = np.array([x[3] / PARAMS.rho1, (x[4] + x[5]) / PARAMS.rho2])
         h = (regressor(omega, fr) * fr.theta()).sum(-1)
-        np.testing.assert_allclose(crane_plant_rhs(x, u, P, fp), crane_f(x, u + h, P), rtol=1e-12)
+        np.testing.assert_allclose(crane_plant_rhs(x, u, P, fk, fp), crane_f(x, u + h, P),
+                                   rtol=1e-12)
         np.testing.assert_allclose(MODEL.plant_rhs(x, u, fr), crane_f(x, u + h, P), rtol=1e-12)
-        np.testing.assert_array_equal(crane_plant_rhs(x, u, P, FP0), crane_f(x, u, P))
+        np.testing.assert_array_equal(crane_plant_rhs(x, u, P, FK0, FP0), crane_f(x, u, P))
+        np.testing.assert_array_equal(MODEL.plant_rhs(x, u, None), crane_f(x, u, P))
+
+
+def test_plant_rhs_takes_a_takagi_sugeno_winch_friction():
+    """Any friction model acts on the winches: a Takagi-Sugeno model's torque (computed
+    here in numpy from its rules) shifts the torques like the linear one."""
+    ts = random_takagi_sugeno(seed=2, n_joints=2, scale=1e-3)
+    for x, u in random_states(4, seed=9, rate=0.05):
+        omega = np.array([x[3] / PARAMS.rho1, (x[4] + x[5]) / PARAMS.rho2])
+        h = takagi_sugeno_torque(ts, omega)
+        assert np.all(np.abs(h) > 0)
+        np.testing.assert_allclose(MODEL.plant_rhs(x, u, ts), crane_f(x, u + h, P), rtol=1e-10)
 
 
 def test_friction_opposes_winch_motion():
-    fp = default_winch_friction().as_array()
+    fk, fp = friction_arrays(default_winch_friction())
     x = MODEL.rest_state((0.15, -0.3))
     u = MODEL.static_input(x)
     for sign in (1.0, -1.0):
         xs = x.copy()
         xs[4] = sign * 0.02  # winch 2 pays out (sign > 0) or reels in
-        pw = MODEL.output(crane_plant_rhs(xs, u, P, fp))[3]
+        pw = MODEL.output(crane_plant_rhs(xs, u, P, fk, fp))[3]
         fw = MODEL.output(crane_f(xs, u, P))[3]
         assert sign * (pw - fw) < 0.0
 
 
 def test_plant_step_is_rk4_and_matches_an_accurate_integrator():
     x0, u = random_states(1, seed=8, rate=0.05)[0]
-    fp = default_winch_friction(smoothing_velocity=0.05).as_array()
+    fk, fp = friction_arrays(default_winch_friction(smoothing_velocity=0.05))
     dt = 0.01
     # one explicit RK4 step written out
-    k1 = crane_plant_rhs(x0, u, P, fp)
-    k2 = crane_plant_rhs(x0 + dt / 2 * k1, u, P, fp)
-    k3 = crane_plant_rhs(x0 + dt / 2 * k2, u, P, fp)
-    k4 = crane_plant_rhs(x0 + dt * k3, u, P, fp)
+    k1 = crane_plant_rhs(x0, u, P, fk, fp)
+    k2 = crane_plant_rhs(x0 + dt / 2 * k1, u, P, fk, fp)
+    k3 = crane_plant_rhs(x0 + dt / 2 * k2, u, P, fk, fp)
+    k4 = crane_plant_rhs(x0 + dt * k3, u, P, fk, fp)
     np.testing.assert_allclose(
-        crane_plant_step(x0, u, P, fp, dt, 1), x0 + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), rtol=1e-14
+        crane_plant_step(x0, u, P, fk, fp, dt, 1), x0 + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
+        rtol=1e-14,
     )
     # fourth order without friction (error ratio about 16 when halving the step)
     ref = solve_ivp(lambda t, x: crane_f(x, u, P), (0, 0.2), x0,
                     rtol=1e-12, atol=1e-14, method="DOP853").y[:, -1]
-    errs = [np.abs(crane_plant_step(x0, u, P, FP0, 0.2, n) - ref).max() for n in (10, 20)]
+    errs = [np.abs(crane_plant_step(x0, u, P, FK0, FP0, 0.2, n) - ref).max() for n in (10, 20)]
     assert errs[1] < 1e-7
     assert 12 < errs[0] / errs[1] < 20
     # with friction (a winch reverses here, the smoothed switch is sharp): fine substeps
-    ref = solve_ivp(lambda t, x: crane_plant_rhs(x, u, P, fp), (0, 0.2), x0,
+    ref = solve_ivp(lambda t, x: crane_plant_rhs(x, u, P, fk, fp), (0, 0.2), x0,
                     rtol=1e-12, atol=1e-14, method="DOP853").y[:, -1]
-    assert np.abs(crane_plant_step(x0, u, P, fp, 0.2, 80) - ref).max() < 1e-7
+    assert np.abs(crane_plant_step(x0, u, P, fk, fp, 0.2, 80) - ref).max() < 1e-7
     np.testing.assert_array_equal(MODEL.plant_step(x0, u, 0.2, 10, default_winch_friction(0.05)),
-                                  crane_plant_step(x0, u, P, fp, 0.2, 10))
+                                  crane_plant_step(x0, u, P, fk, fp, 0.2, 10))
 
 
 # ------------------------------------------------------------------------- checks

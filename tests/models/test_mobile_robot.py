@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.models.friction import LinearFrictionParams, friction_arrays
 from nmpc_gym.models.mobile_robot import (
     MobileRobotModel,
     default_drive_friction,
@@ -33,21 +33,21 @@ def test_jacobians_match_finite_differences():
 def test_plant_step_matches_circle():
     """Constant (v, omega) without friction drives an exact circular arc."""
     m = MobileRobotModel()
-    fp = LinearFrictionParams.zero(2).as_array()
+    fk, fp = friction_arrays(LinearFrictionParams.zero(2))
     v, w, T = 0.5, 0.4, 0.02
     x = np.zeros(3)
     for _ in range(100):
-        x = robot_plant_step(x, np.array([v, w]), m.p, fp, T, 2)
+        x = robot_plant_step(x, np.array([v, w]), m.p, fk, fp, T, 2)
     t = 100 * T
     exact = [v / w * np.sin(w * t), v / w * (1 - np.cos(w * t)), w * t]
     np.testing.assert_allclose(x, exact, atol=1e-9)
 
 
 def test_friction_reduces_speed_without_reversing():
-    fp = default_drive_friction().as_array()
+    fk, fp = friction_arrays(default_drive_friction())
     for v in np.linspace(-1, 1, 41):
         for w in (-1.0, 0.003, 1.5):
-            out = robot_realised_input(np.array([v, w]), fp)
+            out = robot_realised_input(np.array([v, w]), fk, fp)
             for cmd, real in zip((v, w), out):
                 assert abs(real) <= abs(cmd) + 1e-15
                 assert real * cmd >= 0
@@ -69,10 +69,10 @@ def test_plant_step_equals_rk4_on_f():
     from nmpc_gym.models.mobile_robot import robot_f
 
     m = MobileRobotModel()
-    fp = default_drive_friction().as_array()
+    fk, fp = friction_arrays(default_drive_friction())
     x = np.array([0.3, -0.2, 1.1])
     u = np.array([0.6, -1.3])
-    w = robot_realised_input(u, fp)
+    w = robot_realised_input(u, fk, fp)
     dt, n = 0.02, 3
     h = dt / n
     xr = x.copy()
@@ -82,4 +82,5 @@ def test_plant_step_equals_rk4_on_f():
         k3 = robot_f(xr + 0.5 * h * k2, w, m.p)
         k4 = robot_f(xr + h * k3, w, m.p)
         xr = xr + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    np.testing.assert_allclose(robot_plant_step(x, u, m.p, fp, dt, n), xr, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(robot_plant_step(x, u, m.p, fk, fp, dt, n), xr,
+                               rtol=1e-13, atol=1e-14)

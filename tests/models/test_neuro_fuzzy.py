@@ -11,12 +11,15 @@ from nmpc_gym.models.arm import default_arm_friction
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     TakagiSugenoFriction,
+    friction_arrays,
     friction_torque,
     friction_torque_and_derivative,
-    joint_friction,
+    linear_joint_friction,
     load_shipped_neuro_fuzzy_friction,
+    ts_joint_friction,
 )
 from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction, TrainingSettings, train_neuro_fuzzy
+from tests.helpers import takagi_sugeno_torque
 
 
 def random_model(seed=0, n_joints=2, n_rules=5, eps=0.03) -> NeuroFuzzyFriction:
@@ -30,13 +33,13 @@ def random_model(seed=0, n_joints=2, n_rules=5, eps=0.03) -> NeuroFuzzyFriction:
 def eq17_data(n=400, seed=0, noise=0.0):
     """Synthetic per-joint samples of the arm's default friction."""
     rng = np.random.default_rng(seed)
-    fp = default_arm_friction().as_array()
+    fk, fp = friction_arrays(default_arm_friction())
     vs, hs = [], []
     for j in range(2):
         v = rng.choice([-1, 1], n) * np.exp(rng.uniform(np.log(0.02), np.log(3.0), n))
         V = np.zeros((n, 2))
         V[:, j] = v
-        h = np.array([friction_torque(x, fp)[j] for x in V]) + noise * rng.normal(size=n)
+        h = np.array([friction_torque(x, fk, fp)[j] for x in V]) + noise * rng.normal(size=n)
         vs.append(v)
         hs.append(h)
     return vs, hs
@@ -54,43 +57,42 @@ def test_exported_kernel_equals_torch_value_and_autograd(seed):
     h_k, dh_k = exported.evaluate(V)
     np.testing.assert_allclose(h_k, h_t, rtol=0, atol=1e-9)
     np.testing.assert_allclose(dh_k, dh_t, rtol=0, atol=1e-9 * max(1.0, np.abs(dh_t).max()))
-    # joint_friction on a row reads the same model
-    fp = exported.as_array()
+    # the model's kernel on a row reads the same model
+    fk, fp = friction_arrays(exported)
+    assert fk is ts_joint_friction and exported.kernel is ts_joint_friction
     for v in (-1.3, 0.0, 0.02, 2.5):
-        h, dh = joint_friction(v, fp, 1)
+        h, dh = fk(v, fp, 1)
         ht, dht = model.torque_and_derivative(np.array([[0.0, v]]))
         assert abs(h - ht[0, 1]) < 1e-9 and abs(dh - dht[0, 1]) < 1e-9
 
 
-def test_mixed_kernel_array_linear_row_is_unchanged():
-    """A widened array may mix a linear row and a Takagi-Sugeno row."""
-    lin = default_arm_friction()
+def test_kernel_is_chosen_by_the_model_type_not_by_the_array():
+    """The compiled consumers take the model's kernel next to its array: the Takagi-Sugeno
+    kernel evaluates the rules (equal to the numpy formula of the model), and the linear
+    kernel refuses a Takagi-Sugeno row (NaN) instead of reading it as a linear one."""
     ts = random_model(3).export()
-    fp = np.zeros((2, ts.as_array().shape[1]))
-    fp[0, :9] = lin.as_array()[0]
-    fp[1] = ts.as_array()[1]
-    writeable = fp.copy()
-    fp.flags.writeable = False  # read-only: the kernels read Takagi-Sugeno rows
+    fk, fp = friction_arrays(ts)
+    lin = default_arm_friction()
     for v in np.linspace(-2, 2, 37):
         x = np.array([v, 0.4 * v])
-        h, dh = friction_torque_and_derivative(x, fp)
-        h_lin, dh_lin = friction_torque_and_derivative(x, lin.as_array())
-        assert h[0] == h_lin[0] and dh[0] == dh_lin[0]  # bit-identical
-        h_ts, dh_ts = ts.evaluate(x)
-        assert h[1] == h_ts[1] and dh[1] == dh_ts[1]
-        # in a writeable array a Takagi-Sugeno row is refused (NaN), never read as linear
-        h_w, dh_w = friction_torque_and_derivative(x, writeable)
-        assert h_w[0] == h_lin[0] and np.isnan(h_w[1]) and np.isnan(dh_w[1])
+        h, dh = friction_torque_and_derivative(x, fk, fp)
+        np.testing.assert_allclose(h, takagi_sugeno_torque(ts, x), rtol=1e-12, atol=1e-12)
+        assert np.array_equal(h, ts.evaluate(x)[0]) and np.array_equal(dh, ts.evaluate(x)[1])
+        h_bad, dh_bad = friction_torque_and_derivative(x, linear_joint_friction, fp)
+        assert np.all(np.isnan(h_bad)) and np.all(np.isnan(dh_bad))
+        np.testing.assert_array_equal(
+            friction_torque(x, *friction_arrays(lin)), lin.torque(x)
+        )
 
 
 def test_kernel_derivative_matches_finite_differences():
     ts = random_model(4).export()
-    fp = ts.as_array()
+    fk, fp = friction_arrays(ts)
     for v in (-1.1, -0.05, 0.01, 0.3, 2.0):
         x = np.array([v, -v])
-        _, dh = friction_torque_and_derivative(x, fp)
+        _, dh = friction_torque_and_derivative(x, fk, fp)
         step = 1e-6
-        fd = (friction_torque(x + step, fp) - friction_torque(x - step, fp)) / (2 * step)
+        fd = (friction_torque(x + step, fk, fp) - friction_torque(x - step, fk, fp)) / (2 * step)
         np.testing.assert_allclose(dh, fd, rtol=1e-6, atol=1e-6)
 
 
@@ -203,7 +205,7 @@ def test_shipped_model_matches_its_state_dict_and_record():
     assert "train/friction.py" in record["command"]
     # close to the plant's friction away from the switch (the controller's use)
     v = np.array([[x, -0.8 * x] for x in (-2.0, -0.5, -0.1, 0.1, 0.5, 2.0)])
-    truth = np.array([friction_torque(x, default_arm_friction().as_array()) for x in v])
+    truth = np.array([default_arm_friction().torque(x) for x in v])
     np.testing.assert_allclose(shipped.evaluate(v)[0], truth, atol=0.15)
     assert load_shipped_neuro_fuzzy_friction(0.05).tanh_velocity == 0.05
 
@@ -216,10 +218,11 @@ def test_controllers_accept_the_exported_model():
     from nmpc_gym.agents.nmpc import NMPCPolicy
 
     env = gym.make("nmpc_gym/Arm-v0")
-    policy = NMPCPolicy.for_env(env, friction="neuro-fuzzy")
-    assert isinstance(policy.friction, TakagiSugenoFriction)
-    assert policy._fp[0, 6] < 0  # the Takagi-Sugeno marker reaches the solver's array
-    assert not policy._fp.flags.writeable
+    shipped = load_shipped_neuro_fuzzy_friction(0.05)
+    policy = NMPCPolicy.for_env(env, friction=shipped)
+    assert policy.friction is shipped
+    assert policy._fk is ts_joint_friction  # the solver gets the Takagi-Sugeno kernel
+    assert policy._fp[0, 6] < 0  # and its array (marker -R)
     ts = random_model(7).export()
     model = make_augmented_model("arm", 0.025, friction=ts)
     z = np.array([0.1, 0.2, 0.3, -0.4])
@@ -230,6 +233,7 @@ def test_controllers_accept_the_exported_model():
     assert np.all(np.isfinite(z_next)) and not np.allclose(z_next, z_free)
     with pytest.raises(TypeError, match="TakagiSugenoFriction"):
         make_augmented_model("arm", 0.025, friction="bad")
-    with pytest.raises(ValueError, match="neuro-fuzzy"):
-        NMPCPolicy.for_env(env, friction="fuzzy")
+    # no string names for friction models any more: the model is passed
+    with pytest.raises(TypeError, match="TakagiSugenoFriction"):
+        NMPCPolicy.for_env(env, friction="neuro-fuzzy")
     env.close()

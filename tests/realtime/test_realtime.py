@@ -15,10 +15,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import zmq
 
-import nmpc_gym
-from nmpc_gym.realtime import (
+zmq = pytest.importorskip("zmq", reason="the real-time runner needs the realtime extra")
+
+import nmpc_gym  # noqa: E402
+from nmpc_gym.realtime import (  # noqa: E402
     ControllerSettings,
     Endpoints,
     LoggerSettings,
@@ -37,8 +38,14 @@ from nmpc_gym.realtime import (
     safe_action,
     safe_input,
 )
-from nmpc_gym.realtime.logger import LivePlot, LogWriter, display_available, partial_path
-from nmpc_gym.scaling import action_to_input
+from nmpc_gym.realtime.controller import make_policy  # noqa: E402
+from nmpc_gym.realtime.logger import (  # noqa: E402
+    LivePlot,
+    LogWriter,
+    display_available,
+    partial_path,
+)
+from nmpc_gym.scaling import action_to_input  # noqa: E402
 
 DT = {"nmpc_gym/Arm-v0": 0.025, "nmpc_gym/Crane-v0": 0.002, "nmpc_gym/MobileRobot-v0": 0.02}
 
@@ -95,6 +102,10 @@ def test_make_and_encode_check_their_arguments():
 # ---------------------------------------------------------------------- settings
 @pytest.mark.parametrize("kwargs, error", [
     ({"env_id": "nmpc_gym/Nope-v0"}, ValueError),
+    ({"env_id": "CartPole-v1"}, ValueError),  # registered, but not a tracking env
+    ({"env_id": 3}, TypeError),
+    ({"imports": "os"}, TypeError),
+    ({"imports": ("no_such_module_xyz",)}, ValueError),
     ({"duration": 0.0}, ValueError),
     ({"duration": "1"}, TypeError),
     ({"rate_scale": -2.0}, ValueError),
@@ -129,6 +140,55 @@ def test_other_settings_are_checked(tmp_path):
     s = PlantSettings("nmpc_gym/Arm-v0", 1.0)
     with pytest.raises(AttributeError):
         s.duration = 2.0  # frozen
+
+
+def test_short_names_resolve_to_the_registered_ids(tmp_path):
+    assert PlantSettings("arm", 1.0).env_id == "nmpc_gym/Arm-v0"
+    assert ControllerSettings("Crane-v0").env_id == "nmpc_gym/Crane-v0"
+    assert LoggerSettings(tmp_path / "x.jsonl", "mobile_robot").env_id == \
+        "nmpc_gym/MobileRobot-v0"
+    config = RunConfig("crane", duration=1.0)
+    assert config.env_id == "nmpc_gym/Crane-v0"
+    assert config.controller_settings().env_id == config.plant_settings().env_id
+
+
+def test_a_plant_registered_by_an_imported_module_is_accepted(tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("examples") is None or \
+            importlib.util.find_spec("examples.pendulum") is None:
+        pytest.skip("examples/pendulum.py (the user-plant example) is not there")
+    env_id = "pendulum_example/Pendulum-v0"
+    config = RunConfig(env_id, duration=1.0, imports=["examples.pendulum"])
+    assert config.imports == ("examples.pendulum",)
+    for settings in (config.plant_settings(), config.controller_settings(),
+                     config.logger_settings(tmp_path / "p.jsonl")):
+        assert settings.env_id == env_id and settings.imports == ("examples.pendulum",)
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    # the plant's own safe input: hold against gravity, brake
+    x = np.array([0.4, 1.0])
+    p = env.params
+    np.testing.assert_allclose(safe_input(env, x), [p.m * p.g * p.l * np.sin(0.4) - 0.5])
+    with pytest.raises(ValueError, match="no classical baseline"):
+        make_policy("baseline", env)
+
+
+def test_baseline_of_a_plant_without_one_is_a_clear_error():
+    from types import SimpleNamespace
+
+    env = SimpleNamespace(unwrapped=SimpleNamespace(plant="no_such_plant"))
+    with pytest.raises(ValueError, match="'no_such_plant' has no classical baseline"):
+        make_policy("baseline", env)
+    arm = gym.make("nmpc_gym/Arm-v0")
+    assert type(make_policy("baseline", arm)).__name__ == "ComputedTorquePD"
+
+
+def test_safe_input_needs_a_tracking_env():
+    from types import SimpleNamespace
+
+    with pytest.raises(TypeError, match="no safe action"):
+        safe_input(SimpleNamespace(), np.zeros(4))
 
 
 # ---------------------------------------------------------------------- safe actions
@@ -204,6 +264,9 @@ def test_live_plot_draws_with_agg():
         plot.update({"kind": "step", "seq": k, "input": [1.0, 2.0], "state": [0, 1, 2, 3]})
     plot.draw()
     assert [len(lines) for lines in plot._lines] == [2, 4, 2]
+    # the signals are named after the plant description
+    assert [[line.get_label() for line in lines] for lines in plot._lines] == [
+        ["tau1", "tau2"], ["q1", "q2", "dq1", "dq2"], ["q1", "q2"]]
     t, _ = plot._lines[2][0].get_data()
     assert len(t) <= int(1.0 / 0.025) + 1
     plot.close()
@@ -471,7 +534,7 @@ def test_controller_and_logger_reject_and_count_malformed_measurements(tmp_path)
 def test_command_line_prints_figures_as_json(tmp_path):
     log = tmp_path / "cli.jsonl"
     out = subprocess.run(
-        [sys.executable, "-m", "nmpc_gym.realtime", "--env", "nmpc_gym/MobileRobot-v0",
+        [sys.executable, "-m", "nmpc_gym.realtime", "--env", "mobile_robot",
          "--policy", "baseline", "--duration", "1", "--rate-scale", "2", "--json",
          "--log", str(log), "--transport", "tcp"],
         capture_output=True, text=True, timeout=240, cwd=Path(__file__).parents[2],
@@ -481,8 +544,18 @@ def test_command_line_prints_figures_as_json(tmp_path):
     lines = out.stdout.strip().splitlines()
     figures = json.loads(lines[-1])
     assert figures["steps"] == 100 and figures["log"] == str(log)
+    assert figures["env_id"] == "nmpc_gym/MobileRobot-v0"  # the short name, resolved
     for key in ("deadline_misses", "latency_ms", "solve_time_ms", "late_commands",
                 "unanswered_measurements", "lost_messages"):
         assert key in figures
     assert any(line.startswith("deadline misses") for line in lines)
     assert read_log(log).complete
+
+
+def test_command_line_refuses_an_env_that_is_not_a_tracking_env():
+    from nmpc_gym.realtime.__main__ import main
+
+    with pytest.raises(SystemExit):
+        main(["--env", "CartPole-v1"])
+    with pytest.raises(SystemExit):
+        main(["--env", "arm", "--import", "no_such_module_xyz"])

@@ -14,10 +14,11 @@ from nmpc_gym.models.crane import (
     CraneModel,
     CraneParams,
     crane_f,
+    crane_feedforward,
     crane_load_position,
     crane_plant_step,
 )
-from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.models.friction import no_friction
 from nmpc_gym.references.crane import (
     CRANE_WORKSPACE,
     FLAT_COLUMNS,
@@ -32,7 +33,7 @@ from nmpc_gym.references.crane import (
 PARAMS = CraneParams()
 P = PARAMS.as_array()
 MODEL = CraneModel(PARAMS)
-FP0 = LinearFrictionParams.zero(2).as_array()
+FK0, FP0 = no_friction(2)
 START, GOAL, TF = (0.12, -0.35), (0.17, -0.20), 2.0
 C = {name: i for i, name in enumerate(FLAT_COLUMNS)}
 
@@ -190,24 +191,28 @@ def test_workspace_validation():
 
 # ------------------------------------------------------------------------- moves
 def test_move_attributes_and_holds(move):
-    assert move.columns == ("x", "z", "L1", "L2", "L3", "dL1", "dL2", "dL3", "u1", "u2")
+    assert move.columns == ("x", "z", "L1", "L2", "L3", "dL1", "dL2", "dL3", "ddL1", "ddL2",
+                            "ddL3", "ddx", "ddz")
     assert move.start == START and move.goal == GOAL and move.transfer_time == TF
     assert move.duration == pytest.approx(2.1) and move.params is PARAMS
     t = np.array([-1.0, 0.0, 0.1, 2.1, 2.5, 10.0])
     rows = move.sample(t)
-    assert rows.shape == (6, 10) and rows.dtype == np.float64
+    assert rows.shape == (6, 13) and rows.dtype == np.float64
+    u = crane_feedforward(PARAMS, rows, move.columns)
     rest0, rest1 = MODEL.rest_state(START), MODEL.rest_state(GOAL)
     for i in range(3):
         np.testing.assert_allclose(rows[i, :2], START, atol=1e-15)
         np.testing.assert_allclose(rows[i, 2:8], rest0, atol=1e-13)
-        np.testing.assert_allclose(rows[i, 8:], MODEL.static_input(rest0), rtol=1e-12)
+        np.testing.assert_array_equal(rows[i, 8:], 0.0)  # at rest: no accelerations
+        np.testing.assert_allclose(u[i], MODEL.static_input(rest0), rtol=1e-12)
     for i in range(3, 6):
         np.testing.assert_allclose(rows[i, :2], GOAL, atol=1e-15)
         np.testing.assert_allclose(rows[i, 2:8], rest1, atol=1e-13)
-        np.testing.assert_allclose(rows[i, 8:], MODEL.static_input(rest1), rtol=1e-12)
+        np.testing.assert_allclose(rows[i, 8:], 0.0, atol=1e-12)
+        np.testing.assert_allclose(u[i], MODEL.static_input(rest1), rtol=1e-12)
     mid = move.sample(1.1)[0]
     np.testing.assert_allclose(mid[:2], np.add(START, GOAL) / 2, atol=1e-15)  # s(1/2) = 1/2
-    assert move.sample(0.5).shape == (1, 10)
+    assert move.sample(0.5).shape == (1, 13)
 
 
 def test_move_is_a_straight_line(move):
@@ -227,8 +232,12 @@ def test_planned_rates_vs_finite_differences(move):
     ddl = tab[:, C["ddL1"] : C["ddL3"] + 1]
     np.testing.assert_allclose(dl, (lp - lm) / (2 * h), atol=1e-8 * np.abs(dl).max() + 1e-12)
     np.testing.assert_allclose(ddl, (lp - 2 * l0 + lm) / h**2, atol=2e-5 * np.abs(ddl).max())
-    # sample() returns the same L and dL
-    np.testing.assert_array_equal(move.sample(t)[:, 2:8], tab[:, C["L1"] : C["dL3"] + 1])
+    # sample() returns the same L, dL and ddL, and the load's acceleration
+    rows = move.sample(t)
+    np.testing.assert_array_equal(rows[:, 2:11], tab[:, C["L1"] : C["ddL3"] + 1])
+    xz = [move.sample(t + s)[:, :2] for s in (h, -h, 0.0)]
+    acc_fd = (xz[0] - 2 * xz[2] + xz[1]) / h**2
+    np.testing.assert_allclose(rows[:, 11:13], acc_fd, atol=2e-5 * np.abs(acc_fd).max())
     # rates of x, z are consistent too
     jet = move.load_jet(t)
     xp, xm = move.load_jet(t + h)[:, :2], move.load_jet(t - h)[:, :2]
@@ -254,15 +263,17 @@ def _open_loop(move, dt, mode):
     n = int(round(2.5 / dt))
     t = np.arange(n + 1) * dt
     ref = move.sample(t)
-    u_mid = move.sample(t + dt / 2)[:, 8:]
+    # the flatness torques from the reference rows (the controller's path)
+    u_start = crane_feedforward(PARAMS, ref, move.columns)
+    u_mid = crane_feedforward(PARAMS, move.sample(t + dt / 2), move.columns)
     x = MODEL.rest_state(move.start)
     err = 0.0
     for i in range(n):
         if mode == "euler":
-            x = x + dt * crane_f(x, np.ascontiguousarray(ref[i, 8:]), P)
+            x = x + dt * crane_f(x, np.ascontiguousarray(u_start[i]), P)
         else:
-            u = ref[i, 8:] if mode == "zoh_start" else u_mid[i]
-            x = crane_plant_step(x, np.ascontiguousarray(u), P, FP0, dt, 1)
+            u = u_start[i] if mode == "zoh_start" else u_mid[i]
+            x = crane_plant_step(x, np.ascontiguousarray(u), P, FK0, FP0, dt, 1)
         err = max(err, np.abs(x[:3] - ref[i + 1, 2:5]).max())
     return err, crane_load_position(x, P) - np.array(move.goal)
 
@@ -293,13 +304,13 @@ def test_infeasible_fast_move_names_the_condition():
     [
         (dict(transfer_time=0.0), ValueError, "transfer_time must be > 0"),
         (dict(transfer_time=-1.0), ValueError, "transfer_time must be > 0"),
-        (dict(transfer_time=float("nan")), ValueError, "transfer_time must be finite"),
-        (dict(transfer_time="2"), TypeError, "transfer_time must be a number"),
-        (dict(t_start=float("inf")), ValueError, "t_start must be finite"),
+        (dict(transfer_time=float("nan")), ValueError, r"transfer_time.* must be finite"),
+        (dict(transfer_time="2"), TypeError, r"transfer_time.* must be a real number"),
+        (dict(t_start=float("inf")), ValueError, r"t_start.* must be finite"),
         (dict(start=(0.05, -0.3)), ValueError, "start .* outside the at-rest workspace"),
         (dict(goal=(0.15, 0.1)), ValueError, "goal .* outside the at-rest workspace"),
-        (dict(goal=(0.15, np.nan)), ValueError, "goal must be finite"),
-        (dict(start=(0.15, -0.3, 0.0)), ValueError, r"start must be .* shape \(2,\)"),
+        (dict(goal=(0.15, np.nan)), ValueError, r"goal.* must be finite"),
+        (dict(start=(0.15, -0.3, 0.0)), ValueError, r"start.* must have shape \(2,\)"),
         (dict(params="default"), TypeError, "CraneParams"),
     ],
 )
@@ -332,7 +343,40 @@ def test_custom_workspace_and_params():
     mv = CraneMove(pr, START, GOAL, TF, workspace=CraneWorkspace(x_min=0.11))
     # torques scale with the load for this (inertia-free part of the) move
     rest = CraneModel(pr).rest_state(START)
-    np.testing.assert_allclose(mv.sample(0.0)[0, 8:], CraneModel(pr).static_input(rest))
-    assert math.isclose(mv.sample(0.0)[0, 9], 0.5 * 9.81 * 0.025)
+    u0 = mv.evaluate(0.0)[0, [C["u1"], C["u2"]]]
+    np.testing.assert_allclose(u0, CraneModel(pr).static_input(rest))
+    assert math.isclose(u0[1], 0.5 * 9.81 * 0.025)
+    np.testing.assert_allclose(crane_feedforward(pr, mv.sample(0.0), mv.columns)[0], u0,
+                               rtol=1e-13)
     with pytest.raises(ValueError, match="outside the at-rest workspace"):
         CraneMove(pr, (0.105, -0.3), GOAL, TF, workspace=CraneWorkspace(x_min=0.11))
+
+
+# ------------------------------------------------------------------------- feedforward
+@pytest.mark.parametrize("load", [0.10, 0.16])
+def test_feedforward_from_rows_equals_the_flatness_maps_torques(load):
+    """``crane_feedforward(params, rows, columns)`` on the geometry-only reference rows
+    gives the flatness map's u1, u2 (eq. 8, 11) of a move planned with the same params
+    (the flatness kernel, an independent path), and other torques for another load."""
+    pr = CraneParams(m=load)
+    mv = CraneMove(pr, START, GOAL, TF, t_start=0.1)
+    t = np.linspace(0.0, 2.3, 47)
+    rows = mv.sample(t)
+    expect = mv.evaluate(t)[:, [C["u1"], C["u2"]]]
+    u = crane_feedforward(pr, rows, mv.columns)
+    assert u.shape == (t.size, 2)
+    np.testing.assert_allclose(u, expect, rtol=1e-12, atol=1e-15)
+    # the rows are geometry only: a move planned for another load has the same rows ...
+    other = CraneParams(m=0.13)
+    np.testing.assert_allclose(CraneMove(other, START, GOAL, TF, t_start=0.1).sample(t),
+                               rows, rtol=1e-13, atol=1e-15)
+    # ... but another load mass needs other torques (T3 scales with m)
+    u_other = crane_feedforward(other, rows, mv.columns)
+    assert np.all(np.abs(u_other[:, 1] - u[:, 1]) > 1e-3 * np.abs(u[:, 1]))
+    # columns are read by name, in any order
+    perm = np.random.default_rng(0).permutation(len(mv.columns))
+    np.testing.assert_array_equal(
+        crane_feedforward(pr, rows[:, perm], [mv.columns[i] for i in perm]), u
+    )
+    with pytest.raises(ValueError, match="ddx"):
+        crane_feedforward(pr, rows[:, :11], mv.columns[:11])

@@ -7,10 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
-import nmpc_gym
-from train.rl import ALGOS, load_agent, load_hyperparams, main, resolve_env_id
+yaml = pytest.importorskip("yaml", reason="train.rl needs the rl extra")
+pytest.importorskip("stable_baselines3", reason="train.rl needs the rl extra")
+
+import nmpc_gym  # noqa: E402
+from train.rl import ALGOS, load_agent, load_hyperparams, main, resolve_env_id  # noqa: E402
 
 TINY = {
     "ppo": {"n_timesteps": 256, "policy": "MlpPolicy", "n_envs": 2,
@@ -45,10 +47,18 @@ def test_hyperparameter_files_cover_every_env(algo):
 
 def test_resolve_env_id():
     assert resolve_env_id("Arm-v0") == "nmpc_gym/Arm-v0"
+    assert resolve_env_id("arm") == "nmpc_gym/Arm-v0"
+    assert resolve_env_id("crane") == "nmpc_gym/Crane-v0"
     assert resolve_env_id("mobile_robot") == "nmpc_gym/MobileRobot-v0"
+    assert resolve_env_id("MobileRobot-v0") == "nmpc_gym/MobileRobot-v0"
     assert resolve_env_id("nmpc_gym/Crane-v0") == "nmpc_gym/Crane-v0"
-    with pytest.raises(ValueError, match="unknown env"):
+    with pytest.raises(ValueError, match="unknown env 'Nope-v0'"):
+        resolve_env_id("Nope-v0")
+    # registered with Gymnasium, but not a tracking env
+    with pytest.raises(ValueError, match="not an nmpc_gym tracking env"):
         resolve_env_id("Pendulum-v1")
+    with pytest.raises(ValueError, match="cannot import the module 'no_such_module_xyz'"):
+        resolve_env_id("arm", imports=["no_such_module_xyz"])
 
 
 @pytest.mark.parametrize("algo", sorted(ALGOS))

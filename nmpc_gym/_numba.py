@@ -1,0 +1,104 @@
+"""Numba helpers: deterministic cache keys for compiled functions passed as arguments.
+
+The solver, the estimator and the env step are compiled once per plant: they take the
+plant's compiled kernels (and the friction model's kernel) as first-class function
+arguments, so numba specialises them to the plant in use. Numba keys its on-disk cache of
+such a specialisation by the argument types, and the type of a compiled function holds
+the function's identity, a random UUID per process unless one is set. :func:`stable_keys`
+sets a deterministic one (module and qualified name) on a compiled function and on every
+compiled function it calls, so the specialisations are found in the cache by the next
+process instead of being compiled again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+from numba.core.registry import CPUDispatcher
+
+__all__ = ["bind", "stable_keys"]
+
+
+def _code_digest(code, h) -> None:
+    """Feed a code object (and its nested code objects) into the hash ``h``."""
+    h.update(code.co_code)
+    h.update(repr(code.co_names).encode())
+    h.update(repr(code.co_varnames).encode())
+    for const in code.co_consts:
+        if hasattr(const, "co_code"):
+            _code_digest(const, h)
+        else:
+            h.update(repr(const).encode())
+
+
+def _referenced(fn) -> list:
+    names = set(fn.__code__.co_names)
+    for const in fn.__code__.co_consts:  # names used by nested code objects
+        if hasattr(const, "co_names"):
+            names.update(const.co_names)
+    glob = fn.__globals__
+    out = [glob.get(n) for n in sorted(names)]
+    if fn.__closure__:
+        out += [c.cell_contents for c in fn.__closure__]
+    return [d for d in out if isinstance(d, CPUDispatcher)]
+
+
+def _key(d: CPUDispatcher, memo: dict, stack: set) -> str:
+    """``module:qualname:digest``; the digest covers the function's code and, bottom-up,
+    the keys of the compiled functions it calls, so editing a kernel changes the key of
+    every function that reaches it (and numba compiles the specialisations anew)."""
+    if id(d) in memo:
+        return memo[id(d)]
+    fn = d.py_func
+    h = hashlib.sha256()
+    _code_digest(fn.__code__, h)
+    for name in sorted(fn.__code__.co_names):  # global constants numba freezes in
+        value = fn.__globals__.get(name)
+        if isinstance(value, (int, float, bool, str, tuple)):
+            h.update(f"{name}={value!r}".encode())
+    stack.add(id(d))
+    for callee in _referenced(fn):
+        if id(callee) not in stack:  # recursion: the callee is already being hashed
+            h.update(_key(callee, memo, stack).encode())
+    stack.discard(id(d))
+    key = f"nmpc_gym-kernel:{fn.__module__}:{fn.__qualname__}:{h.hexdigest()[:20]}"
+    memo[id(d)] = key
+    return key
+
+
+def stable_keys(*functions) -> None:
+    """Give ``functions`` (compiled with ``numba.njit``) and every compiled function they
+    reference through their globals deterministic cache identities (idempotent): the
+    module, the qualified name and a digest of the code of the function and its callees,
+    so an edited kernel gets a new identity and its callers are compiled anew."""
+    memo: dict[int, str] = {}
+    seen: set[int] = set()
+    todo = [f for f in functions if isinstance(f, CPUDispatcher)]
+    while todo:
+        d = todo.pop()
+        if id(d) in seen:
+            continue
+        seen.add(id(d))
+        key = _key(d, memo, set())
+        try:
+            d._set_uuid(key)
+        except AssertionError:  # already set (by an earlier call, or pickled before): keep it
+            pass
+        todo.extend(_referenced(d.py_func))
+
+def bind(dispatcher, *args):
+    """The compiled specialisation of ``dispatcher`` for the types of ``args``, as a
+    callable that skips numba's per-call type dispatch.
+
+    Dispatching on an argument that holds compiled functions (a plant's kernels) costs
+    tens of microseconds per call, more than a solve; the returned entry point costs a
+    fraction of a microsecond. It does **not** check its arguments: call it only with
+    arguments of exactly the types (dtype, dimensions, C-contiguous layout) of ``args``,
+    as the internal hot paths that use it do.
+    """
+    sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    dispatcher.compile(sig)  # compile, or load from the cache
+    try:
+        return dispatcher.overloads[sig].entry_point
+    except KeyError:  # not expected; the dispatcher itself is always correct
+        return dispatcher

@@ -1,0 +1,132 @@
+"""Settings of the augmented-state EKF (:mod:`nmpc_gym.agents.estimation`): noise model,
+initial covariance, discretisation and disturbance model, and each plant's documented
+defaults (its spec's ``estimator_defaults``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from nmpc_gym.models.spec import PlantSpec, get_plant
+from nmpc_gym.validation import check_choice, check_int, check_number, check_numbers
+
+__all__ = ["DISTURBANCE_MODELS", "EstimatorSettings", "default_settings"]
+
+#: Disturbance models (see :mod:`nmpc_gym.agents.estimation`).
+DISTURBANCE_MODELS = ("constant", "constant_plus_linear", "none")
+
+
+# --------------------------------------------------------------------------------------
+# settings
+# --------------------------------------------------------------------------------------
+def _float_tuple(name: str, value: object, positive: bool) -> tuple[float, ...]:
+    out = check_numbers(f"EstimatorSettings.{name}", value, minimum=0.0,
+                        exclusive_minimum=positive)
+    if not out:
+        raise ValueError(f"EstimatorSettings.{name} must not be empty")
+    return out
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Noise model and discretisation of an augmented-state EKF (SI units).
+
+    All noise values are standard deviations. The process noise is a white-noise density
+    (per square-root second): ``Q = T diag(q^2)`` for the sample time ``T``, with
+    ``q = (q_state, q_disturbance, q_disturbance_rate)`` as far as the disturbance model
+    has those states. ``R = diag(r^2)``, ``P0 = diag(p0^2)``.
+
+    :func:`default_settings` gives the documented defaults of each plant; change single
+    fields with :func:`dataclasses.replace`. Lengths are checked against the plant by
+    :func:`make_estimator`.
+    """
+
+    q_state: tuple[float, ...]
+    """Process noise density of the plant states [state unit / sqrt(s)], one per state."""
+    q_disturbance: tuple[float, ...]
+    """Density of the disturbance random walk [input unit / sqrt(s)], one per input."""
+    q_disturbance_rate: tuple[float, ...]
+    """Density of the disturbance-rate random walk [input unit / s / sqrt(s)] (used by
+    ``"constant_plus_linear"`` only)."""
+    r: tuple[float, ...]
+    """Measurement noise std per output [output unit] (> 0)."""
+    p0_state: tuple[float, ...]
+    """Initial std of the plant states."""
+    p0_disturbance: tuple[float, ...]
+    """Initial std of the disturbance [input unit]."""
+    p0_disturbance_rate: tuple[float, ...]
+    """Initial std of the disturbance rate [input unit / s]."""
+    n_sub: int = 1
+    """Explicit Euler substeps per sample (>= 1)."""
+    gate_probability: float | None = 0.9999
+    """Probability of the chi-square innovation gate, or None for no gate."""
+    max_rejections: int = 10
+    """Consecutive outliers after which the next one is accepted (see the EKF)."""
+    disturbance_model: str = "constant"
+    """``"constant"``, ``"constant_plus_linear"`` or ``"none"``."""
+
+    def __post_init__(self):
+        for fld in fields(self):
+            if fld.name in ("n_sub", "gate_probability", "max_rejections", "disturbance_model"):
+                continue
+            object.__setattr__(
+                self, fld.name, _float_tuple(fld.name, getattr(self, fld.name), fld.name == "r")
+            )
+        for name in ("n_sub", "max_rejections"):
+            object.__setattr__(self, name, check_int(
+                f"EstimatorSettings.{name}", getattr(self, name),
+                minimum=1 if name == "n_sub" else 0))
+        g = self.gate_probability
+        if g is not None:
+            object.__setattr__(self, "gate_probability", check_number(
+                "EstimatorSettings.gate_probability", g, minimum=0.0, exclusive_minimum=True,
+                maximum=math.nextafter(1.0, 0.0)))
+        check_choice("EstimatorSettings.disturbance_model", self.disturbance_model,
+                     DISTURBANCE_MODELS)
+        nd = {len(getattr(self, n)) for n in ("q_disturbance", "q_disturbance_rate",
+                                              "p0_disturbance", "p0_disturbance_rate")}
+        if len(nd) != 1:
+            raise ValueError(
+                "EstimatorSettings.q_disturbance, q_disturbance_rate, p0_disturbance and "
+                "p0_disturbance_rate need one entry per input each (the same length)"
+            )
+        if len(self.q_state) != len(self.p0_state):
+            raise ValueError(
+                f"EstimatorSettings.q_state and p0_state need one entry per state, got "
+                f"{len(self.q_state)} and {len(self.p0_state)}"
+            )
+
+
+def _spec(plant) -> PlantSpec:
+    """The plant description of ``plant`` (a registered name or a spec)."""
+    if not isinstance(plant, (str, PlantSpec)):
+        raise TypeError(f"plant must be a plant name or a PlantSpec, got {plant!r}")
+    return get_plant(plant)
+
+
+def default_settings(plant) -> EstimatorSettings:
+    """The documented default settings of ``plant`` (a name or a spec): the spec's
+    ``estimator_defaults``.
+
+    ``r`` is the env's measurement noise std and ``p0_disturbance`` /
+    ``p0_disturbance_rate`` the env's bounds of the constant part and the slope. For the
+    paper's plants the densities were tuned on the envs under their classical baselines
+    (everything on): small disturbance densities give the best estimates; a constant
+    disturbance is still picked up from the initial covariance within about 0.3-0.8 s (to
+    20 %), with an estimate noise of 2-4 % of the env's disturbance range. The state
+    densities cover the white part of the env's disturbance (it acts like velocity noise)
+    and the Euler discretisation error. Euler's error shows up as a bias of the
+    disturbance estimate during fast motion: on the arm about 3 % of d0 with
+    ``n_sub = 5``, under 2 % with 10 (the default) and under 1 % with 20; ``n_sub = 1``
+    is clearly worse. The values are in each plant's module (``ARM_SPEC``,
+    ``CRANE_SPEC``, ``MOBILE_ROBOT_SPEC``).
+
+    Raises
+    ------
+    ValueError
+        For an unknown plant or a spec without estimator defaults.
+    """
+    spec = _spec(plant)
+    if not spec.estimator_defaults:
+        raise ValueError(f"plant {spec.name!r} has no estimator defaults; pass settings")
+    return EstimatorSettings(**spec.estimator_defaults)

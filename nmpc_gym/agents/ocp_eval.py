@@ -1,0 +1,369 @@
+"""Compiled evaluation of the NMPC's optimal control problem (see
+:mod:`nmpc_gym.agents.solver` for the problem): the prediction model of eq. (4) from the
+plant's kernels, the cost, its gradient by the adjoint recursion of eq. (3), and the
+Gauss-Newton system of the condensed problem from forward sensitivities.
+
+The inner loops run without heap allocation: the functions write into work arrays the
+solver allocates once per solve (``cw`` plant scratch, ``f``/``Fx``/``Fu`` dynamics and
+Jacobians, ...), passed explicitly: bundling them in a tuple would make every call copy
+and reference-count all of them.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "OCPPlant",
+    "cost_and_gradient",
+    "euler_step",
+    "euler_step_jacobians",
+    "gauss_newton_system",
+    "ocp_plant",
+    "output_map",
+    "penalty_residuals",
+    "simulate",
+    "total_cost",
+]
+
+#: LLVM fast-math flags for the dense accumulations: reassociation and contraction (FMA)
+#: only; NaN and inf keep their IEEE meaning, so failed evaluations are still detected.
+_FAST = {"reassoc", "contract", "nsz", "arcp"}
+
+
+# ------------------------------------------------------------------------- plant pieces
+class OCPPlant(NamedTuple):
+    """What the solver takes of a plant: its compiled kernels (see
+    :mod:`nmpc_gym.models.spec`) and scratch sizes. Made from a spec by :func:`ocp_plant`;
+    the solver is compiled once per plant (and friction model type)."""
+
+    rhs: Any
+    rhs_jac: Any
+    track: Any
+    penalty: Any
+    work_size: int
+    n_penalty: int
+
+
+def ocp_plant(spec) -> OCPPlant:
+    """The :class:`OCPPlant` of a :class:`~nmpc_gym.models.spec.PlantSpec` (or its name)."""
+    from nmpc_gym.models.spec import get_plant
+
+    spec = get_plant(spec)
+    k = spec.kernels
+    return OCPPlant(k.rhs, k.rhs_jac, k.track, k.penalty, spec.work_size,
+                    max(spec.n_penalty, 1))
+
+
+@njit(cache=True, inline="always")
+def _euler_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, out):
+    """``out = x + T f(x, u + d)`` (eq. 4)."""
+    for k in range(u.shape[0]):
+        ud[k] = u[k] + d[k]
+    plant.rhs(x, ud, p, fk, fp, cw, f)
+    for i in range(x.shape[0]):
+        out[i] = x[i] + T * f[i]
+
+
+@njit(cache=True, inline="always")
+def _euler_jac_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B):
+    """Euler step into ``out`` and its Jacobians ``A = I + T Fx``, ``B = T Fu``."""
+    for k in range(u.shape[0]):
+        ud[k] = u[k] + d[k]
+    plant.rhs_jac(x, ud, p, fk, fp, cw, f, Fx, Fu)
+    nx = x.shape[0]
+    for i in range(nx):
+        out[i] = x[i] + T * f[i]
+        for j in range(nx):
+            A[i, j] = T * Fx[i, j]
+        A[i, i] += 1.0
+        for j in range(u.shape[0]):
+            B[i, j] = T * Fu[i, j]
+
+
+@njit(cache=True)
+def euler_step(plant, x, u, d, p, fk, fp, T):
+    """Prediction model of eq. (4): ``x + T f_c(x, w(x, u + d))``."""
+    out = np.empty(x.shape[0])
+    _euler_into(plant, x, u, d, p, fk, fp, T, np.empty(plant.work_size), np.empty(u.shape[0]),
+                np.empty(x.shape[0]), out)
+    return out
+
+
+@njit(cache=True)
+def euler_step_jacobians(plant, x, u, d, p, fk, fp, T):
+    """``(x_next, A, B)`` with ``A = d x_next / dx``, ``B = d x_next / du`` (exact)."""
+    nx, nu = x.shape[0], u.shape[0]
+    out = np.empty(nx)
+    A = np.empty((nx, nx))
+    B = np.empty((nx, nu))
+    _euler_jac_into(plant, x, u, d, p, fk, fp, T, np.empty(plant.work_size), np.empty(nu),
+                    np.empty(nx), np.empty((nx, nx)), np.empty((nx, nu)), out, A, B)
+    return out, A, B
+
+
+@njit(cache=True)
+def output_map(plant, x, p, ny):
+    """Tracked output ``g(x)`` and its Jacobian ``C = dg/dx``: arm ``q``, crane the load
+    position (eq. 13), robot ``(x, y)``, linear the first ``ny`` states."""
+    y = np.empty(ny)
+    C = np.empty((ny, x.shape[0]))
+    plant.track(x, p, np.empty(plant.work_size), y, C)
+    return y, C
+
+
+@njit(cache=True)
+def penalty_residuals(plant, x, p, pen):
+    """Residuals ``r`` of the state-constraint penalties (cost ``|r|^2 / 2``) and ``dr/dx``.
+
+    ``pen = (weight, limit)``: arm: joint speeds beyond ``limit`` [rad/s]; crane: the
+    pushing-rope margin ``L1^2 + L2^2 - limit * l^2`` (``limit`` < 1) beyond zero, in
+    units of ``l^2``; robot and linear plants: none. Zero weight switches them off."""
+    r = np.empty(plant.n_penalty)
+    J = np.empty((plant.n_penalty, x.shape[0]))
+    plant.penalty(x, p, pen, np.empty(plant.work_size), r, J)
+    return r, J
+
+
+# ------------------------------------------------------------------------- cost, gradient
+@njit(cache=True, inline="always")
+def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
+    """State part of the stage cost at stage ``i``."""
+    plant.track(x, p, cw, y, C)
+    c = 0.0
+    for k in range(y.shape[0]):
+        e = y[k] - Yd[i, k]
+        c += q[k] * e * e
+    for k in range(x.shape[0]):
+        e = x[k] - Xd[i, k]
+        c += s[k] * e * e
+    plant.penalty(x, p, pen, cw, rp, Jp)
+    for k in range(rp.shape[0]):
+        c += rp[k] * rp[k]
+    return 0.5 * c
+
+
+@njit(cache=True, inline="always")
+def _state_cost_grad_add(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, g):
+    """``g += d(state part of the stage cost)/dx`` at stage ``i``."""
+    nx = x.shape[0]
+    plant.track(x, p, cw, y, C)
+    for k in range(y.shape[0]):
+        e = q[k] * (y[k] - Yd[i, k])
+        for j in range(nx):
+            g[j] += C[k, j] * e
+    for k in range(nx):
+        g[k] += s[k] * (x[k] - Xd[i, k])
+    plant.penalty(x, p, pen, cw, rp, Jp)
+    for k in range(rp.shape[0]):
+        if rp[k] != 0.0:
+            for j in range(nx):
+                g[j] += Jp[k, j] * rp[k]
+
+
+@njit(cache=True)
+def _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
+                cw, ud, f, X, y, C, rp, Jp):
+    N, nu = U.shape
+    X[0] = x0
+    for i in range(N):
+        _euler_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, X[i + 1])
+    c = 0.0
+    for i in range(N):
+        c += _state_cost(plant, X[i], i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
+        for k in range(nu):
+            e = U[i, k] - Ur[i, k]
+            c += 0.5 * r[k] * e * e
+    c += _state_cost(plant, X[N], N, p, Yd, Xd, qN, sN, pen, cw, y, C, rp, Jp)
+    return c
+
+
+@njit(cache=True)
+def simulate(plant, x0, U, D, p, fk, fp, T):
+    """States ``X`` (N+1, nx) of the prediction model under ``U`` (N, nu)."""
+    X = np.empty((U.shape[0] + 1, x0.shape[0]))
+    X[0] = x0
+    cw, ud, f = np.empty(plant.work_size), np.empty(U.shape[1]), np.empty(x0.shape[0])
+    for i in range(U.shape[0]):
+        _euler_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, X[i + 1])
+    return X
+
+
+@njit(cache=True)
+def total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+    """``J(U)`` of the module docstring (the constant ``L_0(x_0)`` state part included)."""
+    nx, ny = x0.shape[0], q.shape[0]
+    return _total_cost(
+        plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(plant.work_size),
+        np.empty(U.shape[1]), np.empty(nx), np.empty((U.shape[0] + 1, nx)), np.empty(ny),
+        np.empty((ny, nx)), np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx)),
+    )
+
+
+@njit(cache=True)
+def _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
+                       cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G):
+    N, nu = U.shape
+    nx = x0.shape[0]
+    X[0] = x0
+    for i in range(N):
+        _euler_jac_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, Fx, Fu, X[i + 1],
+                        As[i], Bs[i])
+    c = 0.0
+    for i in range(N):
+        c += _state_cost(plant, X[i], i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
+        for k in range(nu):
+            e = U[i, k] - Ur[i, k]
+            c += 0.5 * r[k] * e * e
+    c += _state_cost(plant, X[N], N, p, Yd, Xd, qN, sN, pen, cw, y, C, rp, Jp)
+    lam[:] = 0.0
+    _state_cost_grad_add(plant, X[N], N, p, Yd, Xd, qN, sN, pen, cw, y, C, rp, Jp, lam)
+    for i in range(N - 1, -1, -1):
+        # dH_i/du_i = R (u_i - u_r,i) + B_i^T lambda_{i+1}
+        for k in range(nu):
+            acc = r[k] * (U[i, k] - Ur[i, k])
+            for j in range(nx):
+                acc += Bs[i, j, k] * lam[j]
+            G[i, k] = acc
+        # lambda_i = dL_i/dx_i + A_i^T lambda_{i+1}
+        for j in range(nx):
+            acc = 0.0
+            for m in range(nx):
+                acc += As[i, m, j] * lam[m]
+            tmp[j] = acc
+        _state_cost_grad_add(plant, X[i], i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, tmp)
+        lam[:] = tmp
+    return c
+
+
+@njit(cache=True)
+def cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+    """``(J, dJ/dU)`` by forward simulation and the costate recursion of eq. (3)."""
+    N, nu = U.shape
+    nx, ny = x0.shape[0], q.shape[0]
+    G = np.empty((N, nu))
+    c = _cost_and_gradient(
+        plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(plant.work_size),
+        np.empty(nu), np.empty(nx), np.empty((nx, nx)), np.empty((nx, nu)),
+        np.empty((N + 1, nx)), np.empty((N, nx, nx)), np.empty((N, nx, nu)), np.empty(ny),
+        np.empty((ny, nx)), np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx)),
+        np.empty(nx), np.empty(nx), G,
+    )
+    return c, G
+
+
+@njit(cache=True, fastmath=_FAST)
+def _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
+                         cw, ud, f, Fx, Fu, X, A, B, y, C, rp, Jp, Sx, Jr, res, JU, col,
+                         g, H):
+    N, nu = U.shape
+    nx = x0.shape[0]
+    ny = q.shape[0]
+    n = N * nu
+    H[:, :] = 0.0
+    g[:] = 0.0
+    Sx[:, :] = 0.0
+    X[0] = x0
+    c = _state_cost(plant, x0, 0, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
+    for i in range(1, N + 1):
+        _euler_jac_into(plant, X[i - 1], U[i - 1], D[i - 1], p, fk, fp, T, cw, ud, f, Fx, Fu,
+                        X[i], A, B)
+        cols = i * nu
+        # Sx^T <- Sx^T A^T + [0 .. B .. 0]^T (stored transposed, rows = decision
+        # variables, so that the inner loops run over contiguous memory); only the first
+        # cols rows are non-zero
+        for a_ in range(cols - nu):
+            for j in range(nx):
+                acc = 0.0
+                for k in range(nx):
+                    acc += A[j, k] * Sx[a_, k]
+                col[j] = acc
+            for j in range(nx):
+                Sx[a_, j] = col[j]
+        for k in range(nu):
+            for j in range(nx):
+                Sx[cols - nu + k, j] = B[j, k]
+        x = X[i]
+        wq = q if i < N else qN
+        ws = s if i < N else sN
+        # stage curvature W = C^T Q C + S + Jp^T Jp and gradient v (in x), then
+        # H += Sx^T W Sx and g += Sx^T v on the first cols columns
+        W, v = Jr[:nx], res[:nx]
+        plant.track(x, p, cw, y, C)
+        plant.penalty(x, p, pen, cw, rp, Jp)
+        for j in range(nx):
+            e = ws[j] * (x[j] - Xd[i, j])
+            c += 0.5 * e * (x[j] - Xd[i, j])
+            v[j] = e
+            for k in range(nx):
+                W[j, k] = 0.0
+            W[j, j] = ws[j]
+        for k in range(ny):
+            e = y[k] - Yd[i, k]
+            c += 0.5 * wq[k] * e * e
+            if wq[k] != 0.0:
+                for j in range(nx):
+                    cj = C[k, j]
+                    if cj != 0.0:
+                        v[j] += cj * wq[k] * e
+                        for l_ in range(nx):
+                            W[j, l_] += cj * wq[k] * C[k, l_]
+        for k in range(rp.shape[0]):
+            if rp[k] != 0.0:
+                c += 0.5 * rp[k] * rp[k]
+                for j in range(nx):
+                    v[j] += Jp[k, j] * rp[k]
+                    for l_ in range(nx):
+                        W[j, l_] += Jp[k, j] * Jp[k, l_]
+        Tm = JU  # (W Sx)^T
+        for b_ in range(cols):
+            for j in range(nx):
+                acc = 0.0
+                for l_ in range(nx):
+                    acc += W[j, l_] * Sx[b_, l_]
+                Tm[b_, j] = acc
+        for a_ in range(cols):
+            acc = 0.0
+            for j in range(nx):
+                acc += Sx[a_, j] * v[j]
+            g[a_] += acc
+            for b_ in range(a_, cols):
+                acc = 0.0
+                for j in range(nx):
+                    acc += Sx[a_, j] * Tm[b_, j]
+                H[a_, b_] += acc
+    for i in range(N):
+        for k in range(nu):
+            a_ = i * nu + k
+            e = U[i, k] - Ur[i, k]
+            c += 0.5 * r[k] * e * e
+            g[a_] += r[k] * e
+            H[a_, a_] += r[k]
+    for a_ in range(n):
+        for b_ in range(a_):
+            H[a_, b_] = H[b_, a_]
+    return c
+
+
+@njit(cache=True)
+def gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+    """``(J, g, H)``: cost, gradient and Gauss-Newton Hessian of the condensed problem in
+    the flattened variables ``U.ravel()``, from forward sensitivities ``dx_i/dU``."""
+    N, nu = U.shape
+    nx, ny = x0.shape[0], q.shape[0]
+    n = N * nu
+    m = ny + nx + plant.n_penalty
+    g = np.empty(n)
+    H = np.empty((n, n))
+    c = _gauss_newton_system(
+        plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(plant.work_size),
+        np.empty(nu), np.empty(nx), np.empty((nx, nx)), np.empty((nx, nu)),
+        np.empty((N + 1, nx)), np.empty((nx, nx)), np.empty((nx, nu)), np.empty(ny),
+        np.empty((ny, nx)), np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx)),
+        np.empty((n, nx)),
+        np.empty((m, nx)), np.empty(m), np.empty((n, nx)), np.empty(nx), g, H,
+    )
+    return c, g, H

@@ -1,0 +1,128 @@
+"""The one way nmpc_gym checks arguments at its public boundary.
+
+Every check raises ``TypeError`` when a value has the wrong kind (a string, a bool where a
+number is meant, a float where an int is meant, a ragged array) and ``ValueError`` when it
+has the right kind but a forbidden value (out of range, not finite, wrong shape), with a
+message that names the argument, what was given and what is allowed. They return the
+value in its canonical type (``float``, ``int``, ``bool``, float64 array), so a checked
+value is checked once and then used.
+
+``bool`` is never accepted as a number and numbers are never accepted as ``bool``
+(``horizon=True`` and ``friction=1`` are mistakes); numpy scalars are accepted as numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from numbers import Integral, Real
+
+import numpy as np
+
+__all__ = [
+    "check_bool",
+    "check_choice",
+    "check_int",
+    "check_number",
+    "check_numbers",
+    "check_vector",
+]
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, Real) and not isinstance(value, (bool, np.bool_))
+
+
+def check_bool(name: str, value) -> bool:
+    """``value`` as a ``bool``; only ``True``/``False`` (numpy's too) are accepted."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def check_number(
+    name: str,
+    value,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    exclusive_minimum: bool = False,
+    finite: bool = True,
+) -> float:
+    """``value`` as a finite ``float`` in ``[minimum, maximum]`` (``(minimum, ...`` with
+    ``exclusive_minimum``)."""
+    if not _is_number(value):
+        raise TypeError(f"{name} must be a real number, got {value!r}")
+    v = float(value)
+    if math.isnan(v) or (finite and not math.isfinite(v)):
+        raise ValueError(f"{name} must be {'finite' if finite else 'a number'}, got {v}")
+    if minimum is not None:
+        if exclusive_minimum and not v > minimum:
+            raise ValueError(f"{name} must be > {minimum:g}, got {v:g}")
+        if not exclusive_minimum and not v >= minimum:
+            raise ValueError(f"{name} must be >= {minimum:g}, got {v:g}")
+    if maximum is not None and not v <= maximum:
+        raise ValueError(f"{name} must be <= {maximum:g}, got {v:g}")
+    return v
+
+
+def check_int(name: str, value, *, minimum: int | None = None,
+              maximum: int | None = None) -> int:
+    """``value`` as an ``int`` in ``[minimum, maximum]`` (floats, even integral ones, and
+    bools are rejected)."""
+    if not isinstance(value, Integral) or isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be an int, got {value!r}")
+    v = int(value)
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {v}")
+    if maximum is not None and v > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {v}")
+    return v
+
+
+def check_choice(name: str, value, choices: Iterable[str]) -> str:
+    """``value`` if it is one of the strings ``choices``."""
+    choices = tuple(choices)
+    if not isinstance(value, str):
+        raise TypeError(f"{name} must be one of {list(choices)}, got {value!r}")
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def check_vector(name: str, value, size: int | None = None, *, minimum: float | None = None,
+                 exclusive_minimum: bool = False) -> np.ndarray:
+    """``value`` as a finite, C-contiguous float64 vector (of length ``size``)."""
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be a sequence of numbers, got {value!r}")
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # ragged or exotic input
+        raise TypeError(f"{name} must be a sequence of numbers: {exc}") from None
+    if arr.dtype == object or arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.number):
+        raise TypeError(f"{name} must hold real numbers, got dtype {arr.dtype}")
+    if np.iscomplexobj(arr):
+        raise TypeError(f"{name} must be real, got dtype {arr.dtype}")
+    if arr.ndim != 1 or (size is not None and arr.shape != (size,)):
+        want = f"({size},)" if size is not None else "(n,)"
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    if minimum is not None:
+        bad = arr <= minimum if exclusive_minimum else arr < minimum
+        if np.any(bad):
+            op = ">" if exclusive_minimum else ">="
+            raise ValueError(f"{name} must be {op} {minimum:g} everywhere, got {arr}")
+    return arr
+
+
+def check_numbers(name: str, value, size: int | None = None, *,
+                  minimum: float | None = None,
+                  exclusive_minimum: bool = False) -> tuple[float, ...]:
+    """:func:`check_vector` as a tuple of floats (for frozen dataclass fields); a single
+    number is taken as a vector of one."""
+    if _is_number(value):
+        value = (value,)
+    return tuple(float(v) for v in check_vector(
+        name, value, size, minimum=minimum, exclusive_minimum=exclusive_minimum))
