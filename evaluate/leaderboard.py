@@ -99,6 +99,7 @@ from evaluate.records import ResultsFile, jsonable, record_key
 from evaluate.run import make_tasks, run_tasks
 from evaluate.scenarios import SCENARIOS, get_scenario
 from nmpc_gym.envs.registry import (
+    add_env_arguments,
     env_slug,
     import_modules,
     plant_of,
@@ -286,13 +287,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--out", type=Path, default=None, help="output dir (default reports)")
-    p.add_argument("--env", action="append", default=None,
-                   help="env id (any registered nmpc_gym tracking env) or short name of a "
-                        "shipped env (repeatable; default: the shipped envs)")
-    p.add_argument("--import", dest="imports", action="append", default=[],
-                   metavar="MODULE",
-                   help="import MODULE before resolving the env ids, here and in every "
-                        "worker, e.g. a user plant that registers its env id (repeatable)")
+    add_env_arguments(p)
     p.add_argument("--scenario", action="append", default=None)
     p.add_argument("--policy", action="append", default=None)
     p.add_argument("--results", type=Path, default=None,

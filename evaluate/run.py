@@ -89,7 +89,7 @@ from evaluate.records import TIMING_FIELDS as TIMING_FIELDS
 from evaluate.records import ResultsFile, record_key
 from evaluate.records import jsonable as jsonable
 from evaluate.scenarios import get_scenario, scenario_names
-from nmpc_gym.envs.registry import import_modules, plant_of, resolve_env_id
+from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
 
 __all__ = [
     "AGENTS_ZOO",
@@ -215,13 +215,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                 description="Evaluate policies on seeded nmpc_gym episodes.")
     p.add_argument("--policy", action="append", required=True,
                    help=f"policy spec (repeatable): {', '.join(POLICY_KINDS)}, algo:PATH")
-    p.add_argument("--env", action="append", default=None,
-                   help="env id (any registered nmpc_gym tracking env) or short name of a "
-                        "shipped env (repeatable; default: the shipped envs)")
-    p.add_argument("--import", dest="imports", action="append", default=[],
-                   metavar="MODULE",
-                   help="import MODULE before resolving the env ids, here and in every "
-                        "worker, e.g. a user plant that registers its env id (repeatable)")
+    add_env_arguments(p)
     p.add_argument("--scenario", action="append", default=None,
                    help=f"scenario (repeatable; default: default): {', '.join(scenario_names())}")
     p.add_argument("--episodes", type=int, default=10)

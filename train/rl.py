@@ -87,7 +87,7 @@ except ImportError as _exc:  # pragma: no cover - depends on the installed extra
     ) from _exc
 
 import nmpc_gym
-from nmpc_gym.envs.registry import import_modules, resolve_env_id, short_name
+from nmpc_gym.envs.registry import add_env_arguments, import_modules, resolve_env_id, short_name
 
 __all__ = [
     "ALGOS",
@@ -154,13 +154,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
     """Parse the command line into :class:`Args`."""
     p = argparse.ArgumentParser(prog="python -m train.rl", description=__doc__.splitlines()[0])
     p.add_argument("--algo", required=True, choices=sorted(ALGOS))
-    p.add_argument("--env", required=True,
-                   help="env id (any registered nmpc_gym tracking env) or short name "
-                        "(Arm-v0, crane, ...)")
-    p.add_argument("--import", dest="imports", action="append", default=[],
-                   metavar="MODULE",
-                   help="import MODULE first, e.g. a user plant that registers its env id "
-                        "(repeatable)")
+    add_env_arguments(p, many=False, required=True, everywhere=False)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-timesteps", type=int, default=None, help="budget in env steps")
     p.add_argument("--hyperparams", type=Path, default=None, help="rl-zoo style YAML file")

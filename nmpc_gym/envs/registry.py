@@ -26,7 +26,7 @@ import gymnasium as gym
 import nmpc_gym
 
 __all__ = ["env_slug", "import_modules", "plant_of", "resolve_env_id", "short_name",
-           "tracking_env_class", "tracking_env_ids"]
+           "tracking_env_class", "tracking_env_ids", "add_env_arguments"]
 
 
 def import_modules(modules: Iterable[str] | None) -> None:
@@ -175,3 +175,28 @@ def plant_of(env_id: str):
     if cls is None:
         raise ValueError(f"{env_id!r} is not an nmpc_gym tracking env")
     return get_plant(cls.plant)
+
+
+def add_env_arguments(parser, *, many: bool = True, required: bool = False,
+                      default: str | None = None, everywhere: bool = True) -> None:
+    """Add the command-line options ``--env`` and ``--import MODULE`` of every nmpc_gym
+    program to an ``argparse`` parser (``args.env``; ``args.imports``, a list).
+
+    :param many: ``--env`` may be repeated (``args.env`` a list, ``None`` if not given).
+    :param required: ``--env`` must be given.
+    :param default: the default of a single ``--env``.
+    :param everywhere: the module is imported in every worker process too (help text).
+    """
+    what = ("env id (any registered nmpc_gym tracking env) or short name of a shipped env "
+            "(arm, crane, mobile_robot, Arm-v0, ...)")
+    if many:
+        parser.add_argument("--env", action="append", default=None, required=required,
+                            help=what + "; repeatable, default: the shipped envs")
+    else:
+        parser.add_argument("--env", default=default, required=required,
+                            help=what + (f" (default {default})" if default else ""))
+    where = " here and in every worker process" if everywhere else ""
+    parser.add_argument("--import", dest="imports", action="append", default=[],
+                        metavar="MODULE",
+                        help=f"import MODULE before resolving the env ids{where}, e.g. a "
+                             "user plant that registers its env id (repeatable)")

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from nmpc_gym.envs.registry import resolve_env_id
+from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
 from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints
 
 if TYPE_CHECKING:
@@ -28,14 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
                "separate machines); give all of them the same --measurements, --commands "
                "and --logger-address, each an address of its owner's machine.",
     )
-    p.add_argument("--env", default="nmpc_gym/Arm-v0",
-                   help="env id or short name of a shipped env (arm, crane, mobile_robot), "
-                        "or any registered id of an nmpc_gym tracking env (default "
-                        "nmpc_gym/Arm-v0)")
-    p.add_argument("--import", dest="imports", action="append", default=[],
-                   metavar="MODULE",
-                   help="import MODULE first in every process, e.g. a user plant that "
-                        "registers its env id (repeatable)")
+    add_env_arguments(p, many=False, default="nmpc_gym/Arm-v0")
     p.add_argument("--policy", default="nmpc",
                    help=f"{' | '.join(POLICIES)} | module:callable (default nmpc: NMPC + EKF)")
     p.add_argument("--duration", type=float, default=10.0, help="wall-clock seconds (10)")

@@ -15,7 +15,6 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 import pytest
-from numba import njit
 
 from nmpc_gym.agents import reference_solver as ref
 from nmpc_gym.agents.ocp import settings_for
@@ -41,49 +40,11 @@ from nmpc_gym.models.friction import (
 )
 from nmpc_gym.models.mobile_robot import MobileRobotParams, default_drive_friction
 from nmpc_gym.models.spec import PlantKernels, PlantSpec, get_plant
+from tests.linear_plant import linear_penalty, linear_rhs, linear_rhs_jac, linear_track
 
 # ------------------------------------------------------------------ a linear test plant
 LINEAR_NX, LINEAR_NU, LINEAR_NY = 3, 2, 2
 LINEAR = "linear"
-
-
-@njit(cache=True)
-def _linear_rhs(x, ud, p, fk, fp, w, f):
-    """``f = A x + B ud`` with ``p = (A.ravel(), B.ravel())``."""
-    nx, nu = x.shape[0], ud.shape[0]
-    for i in range(nx):
-        acc = 0.0
-        for j in range(nx):
-            acc += p[i * nx + j] * x[j]
-        for j in range(nu):
-            acc += p[nx * nx + i * nu + j] * ud[j]
-        f[i] = acc
-
-
-@njit(cache=True)
-def _linear_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
-    _linear_rhs(x, ud, p, fk, fp, w, f)
-    nx, nu = x.shape[0], ud.shape[0]
-    for i in range(nx):
-        for j in range(nx):
-            Fx[i, j] = p[i * nx + j]
-        for j in range(nu):
-            Fu[i, j] = p[nx * nx + i * nu + j]
-
-
-@njit(cache=True)
-def _linear_track(x, p, w, y, C):
-    """The first ``ny`` states."""
-    C[:, :] = 0.0
-    for i in range(y.shape[0]):
-        y[i] = x[i]
-        C[i, i] = 1.0
-
-
-@njit(cache=True)
-def _linear_penalty(x, p, pen, w, r, J):
-    r[:] = 0.0
-    J[:, :] = 0.0
 
 
 def _linear_symbolic() -> SymbolicPlant:
@@ -113,8 +74,8 @@ LINEAR_SPEC = PlantSpec(
     output_names=("a", "b", "c"), output_units=("-",) * 3,
     tracked_names=("a", "b"), tracked_units=("-",) * 2,
     u_low=(-5.0, -5.0), u_high=(5.0, 5.0),
-    kernels=PlantKernels(rhs=_linear_rhs, rhs_jac=_linear_rhs_jac, step=None,
-                         track=_linear_track, measure=None, penalty=_linear_penalty,
+    kernels=PlantKernels(rhs=linear_rhs, rhs_jac=linear_rhs_jac, step=None,
+                         track=linear_track, measure=None, penalty=linear_penalty,
                          friction_acting=None, status=None),
     work_size=1, n_penalty=1, termination_reasons=(),
     plant_friction=lambda: None, controller_friction=lambda: None,

@@ -2,9 +2,7 @@
 
 import numpy as np
 import pytest
-from numba import njit
 
-from nmpc_gym._numba import stable_keys
 from nmpc_gym.agents import solver as S
 from nmpc_gym.agents.solver import OCPPlant, ocp_plant
 from nmpc_gym.models.arm import ArmModel, ArmParams, default_arm_friction
@@ -18,6 +16,7 @@ from nmpc_gym.models.friction import friction_arrays, no_friction, regressor
 from nmpc_gym.models.mobile_robot import MobileRobotParams, default_drive_friction
 from nmpc_gym.references.crane import CraneMove
 from tests.helpers import central_difference_jacobian
+from tests.linear_plant import linear_penalty, linear_rhs, linear_rhs_jac, linear_track
 
 ARM, CRANE, ROBOT = ocp_plant("arm"), ocp_plant("crane"), ocp_plant("mobile_robot")
 
@@ -26,46 +25,7 @@ ARM, CRANE, ROBOT = ocp_plant("arm"), ocp_plant("crane"), ocp_plant("mobile_robo
 # a linear test plant, dx/dt = A x + B u with (A, B) in p, y = the first ny states,
 # built from its own kernels (the signatures of a plant description's kernels)
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
-def _linear_rhs(x, ud, p, fk, fp, w, f):
-    nx, nu = x.shape[0], ud.shape[0]
-    for i in range(nx):
-        acc = 0.0
-        for j in range(nx):
-            acc += p[i * nx + j] * x[j]
-        for k in range(nu):
-            acc += p[nx * nx + i * nu + k] * ud[k]
-        f[i] = acc
-
-
-@njit(cache=True)
-def _linear_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
-    _linear_rhs(x, ud, p, fk, fp, w, f)
-    nx, nu = x.shape[0], ud.shape[0]
-    for i in range(nx):
-        for j in range(nx):
-            Fx[i, j] = p[i * nx + j]
-        for k in range(nu):
-            Fu[i, k] = p[nx * nx + i * nu + k]
-
-
-@njit(cache=True)
-def _linear_track(x, p, w, y, C):
-    C[:, :] = 0.0
-    for i in range(y.shape[0]):
-        y[i] = x[i]
-        C[i, i] = 1.0
-
-
-@njit(cache=True)
-def _linear_penalty(x, p, pen, w, r, J):
-    r[:] = 0.0
-    J[:, :] = 0.0
-
-
-LINEAR = OCPPlant(_linear_rhs, _linear_rhs_jac, _linear_track, _linear_penalty, 1, 1)
-# deterministic cache identities, so numba finds the specialisations again next run
-stable_keys(*LINEAR[:4])
+LINEAR = OCPPlant(linear_rhs, linear_rhs_jac, linear_track, linear_penalty, 1, 1)
 LIN_FK, LIN_FP = no_friction(2)
 
 
