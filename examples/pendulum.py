@@ -175,9 +175,10 @@ def pendulum_status(x, ud, p, fk, fp, limits):
 # --------------------------------------------------------------------------------------
 # 3. The Python pieces of the description: safe action, feedforward, state estimate
 # --------------------------------------------------------------------------------------
-def _safe_input(params: PendulumParams, x) -> np.ndarray:
+def _safe_input(params: PendulumParams, x, x_hold=None) -> np.ndarray:
     """Hold against gravity and brake: ``u = m g l sin(theta) - 0.5 omega``."""
-    return np.array([params.m * params.g * params.l * math.sin(x[0]) - 0.5 * x[1]])
+    u = params.m * params.g * params.l * math.sin(x[0]) - 0.5 * x[1]
+    return np.clip(np.array([u]), -10.0, 10.0)
 
 
 def _initial_input(params: PendulumParams, fk, fp, x0, rows, columns) -> np.ndarray:

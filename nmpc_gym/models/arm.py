@@ -455,12 +455,16 @@ class ArmModel:
 
 #: Joint damping of the arm's "hold" safe action [N*m*s/rad].
 ARM_BRAKE_GAINS = (30.0, 12.0)
+#: The arm's input limits (u_low, u_high) [N*m].
+ARM_SPEC_LIMITS = ((-200.0, -100.0), (200.0, 100.0))
 
 
-def _arm_safe_input(params: ArmParams, x) -> np.ndarray:
-    """Gravity held and the joints braked to rest: ``tau = g(q) - K_d dq``."""
+def _arm_safe_input(params: ArmParams, x, x_hold=None) -> np.ndarray:
+    """Gravity held and the joints braked to rest: ``tau = g(q) - K_d dq`` (a holding
+    brake; ``x_hold`` is not needed)."""
     x = np.asarray(x, dtype=np.float64)
-    return ArmModel(params).gravity(x[:2]) - np.asarray(ARM_BRAKE_GAINS) * x[2:]
+    u = ArmModel(params).gravity(x[:2]) - np.asarray(ARM_BRAKE_GAINS) * x[2:]
+    return np.clip(u, ARM_SPEC_LIMITS[0], ARM_SPEC_LIMITS[1])
 
 
 def _arm_initial_input(params: ArmParams, fk, fp, x0, rows, columns) -> np.ndarray:
@@ -501,8 +505,8 @@ def _build_spec():
         output_units=("rad", "rad"),
         tracked_names=("q1", "q2"),
         tracked_units=("rad", "rad"),
-        u_low=(-200.0, -100.0),
-        u_high=(200.0, 100.0),
+        u_low=ARM_SPEC_LIMITS[0],
+        u_high=ARM_SPEC_LIMITS[1],
         kernels=PlantKernels(
             rhs=_arm_rhs, rhs_jac=_arm_rhs_jac, step=arm_plant_step, track=_arm_track,
             measure=_arm_measure, penalty=_arm_penalty,

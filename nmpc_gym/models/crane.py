@@ -824,9 +824,27 @@ def crane_rest_split(L1: float, total: float, params: CraneParams | None = None)
     return float(L2)
 
 
-def _crane_safe_input(params: CraneParams, x) -> np.ndarray:
-    """The winch torques of the static rope tensions of the current configuration."""
-    return np.asarray(CraneModel(params).static_input(x), dtype=np.float64)
+#: Gains of the crane's holding safe action on the winch coordinates ``l = (L1, L2 + L3)``:
+#: stiffness [N*m/m] and damping [N*m*s/m] (those of the ``flatness-pd`` baseline).
+CRANE_HOLD_GAINS = (2.5, 0.25)
+#: The crane's input limits (u_low, u_high) [N*m].
+CRANE_LIMITS = ((-0.025, -0.025), (0.035, 0.075))
+
+
+def _crane_safe_input(params: CraneParams, x, x_hold=None) -> np.ndarray:
+    """Hold the ropes where holding began: the winch torques of the static rope tensions
+    of the current configuration plus PD feedback of the winch coordinates
+    ``l = (L1, L2 + L3)`` towards ``x_hold``'s (a positive torque reels in, so a rope
+    longer than held gets more torque), within the torque limits. Against a constant
+    input disturbance ``d`` the ropes settle ``d / K_p`` from the held lengths (0.6 mm
+    for the largest default offset)."""
+    x = np.asarray(x, dtype=np.float64)
+    xh = x if x_hold is None else np.asarray(x_hold, dtype=np.float64)
+    kp, kd = CRANE_HOLD_GAINS
+    u = np.asarray(CraneModel(params).static_input(x), dtype=np.float64)
+    u[0] += kp * (x[0] - xh[0]) + kd * x[3]
+    u[1] += kp * ((x[1] + x[2]) - (xh[1] + xh[2])) + kd * (x[4] + x[5])
+    return np.clip(u, CRANE_LIMITS[0], CRANE_LIMITS[1])
 
 
 def _crane_initial_input(params: CraneParams, fk, fp, x0, rows, columns) -> np.ndarray:
@@ -880,8 +898,8 @@ def _build_spec():
         output_units=("m", "m", "m/s", "m/s"),
         tracked_names=("x", "z"),
         tracked_units=("m", "m"),
-        u_low=(-0.025, -0.025),
-        u_high=(0.035, 0.075),
+        u_low=CRANE_LIMITS[0],
+        u_high=CRANE_LIMITS[1],
         kernels=PlantKernels(
             rhs=_crane_rhs, rhs_jac=_crane_rhs_jac, step=crane_plant_step, track=_crane_track,
             measure=_crane_measure, penalty=_crane_penalty,

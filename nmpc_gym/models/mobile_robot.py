@@ -239,7 +239,7 @@ class MobileRobotModel:
         return np.array([(u[0] + 0.5 * b * u[1]) / r, (u[0] - 0.5 * b * u[1]) / r])
 
 
-def _robot_safe_input(params: MobileRobotParams, x) -> np.ndarray:
+def _robot_safe_input(params: MobileRobotParams, x, x_hold=None) -> np.ndarray:
     """Stop: ``v = 0, omega = 0``."""
     return np.zeros(2)
 

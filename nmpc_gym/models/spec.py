@@ -131,9 +131,11 @@ class PlantSpec:
     """Default friction of the simulated plant (a friction model, or None)."""
     controller_friction: Callable[[], Any]
     """Default friction model of the controllers (usually a smoother switch), or None."""
-    safe_input: Callable[[Any, np.ndarray], np.ndarray]
-    """``safe_input(params, x)``: the input that holds the plant safely at ``x``, computed
-    from the plant's own state as a drive-level safety function would."""
+    safe_input: Callable[..., np.ndarray]
+    """``safe_input(params, x, x_hold=None)``: the input that holds the plant safely,
+    computed from the plant's own state as a drive-level safety function would: feedback
+    that holds it at ``x_hold`` (the state where holding began; ``None``: ``x``) against
+    what disturbs it, within the input limits."""
     initial_input: Callable[..., np.ndarray]
     """``initial_input(params, fk, fp, x0, rows, columns)``: the initial approximation
     ``u_r`` (N, nu) for the reference ``rows`` (N, n_ref) with ``columns`` names, from

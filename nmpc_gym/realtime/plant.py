@@ -203,6 +203,7 @@ class _Plant:
         held = safe_steps = safe_entries = 0
         missing = 0  # consecutive steps without a new command
         safe = False
+        hold_state = None
         sq_error = 0.0
         gc.collect()
         gc.freeze()
@@ -225,7 +226,9 @@ class _Plant:
                     missing += 1
                     now_safe = self.latest_action is None or missing > s.hold_timeout
                     if now_safe:
-                        action = safe_action(base, base.state, s.safe_mode)
+                        if not safe or hold_state is None:  # entering: hold where it began
+                            hold_state = base.state.copy()
+                        action = safe_action(base, base.state, s.safe_mode, hold_state)
                     else:
                         action, is_held = self.latest_action, True
                 held += is_held
@@ -251,6 +254,7 @@ class _Plant:
                     episode += 1
                     obs, info = env.reset(seed=s.seed + episode)
                     episode_start = True
+                    hold_state = None  # a new episode: hold where it then is
             if k < self.n:
                 self._send("measurement", seq=k, obs=_floats(obs), episode=episode,
                            episode_start=episode_start, sim_time=k * self.dt, safe=safe)

@@ -8,8 +8,10 @@ description's ``safe_input`` (:mod:`nmpc_gym.models.spec`); for the paper's plan
 
 - arm: ``tau = g(q) - K_d dq``, gravity held and the joints braked to rest
   (``K_d`` = :data:`nmpc_gym.models.arm.ARM_BRAKE_GAINS` N*m*s/rad), like a holding brake;
-- crane: the winch torques of the static rope tensions of the current configuration; the
-  load is held, the winch friction stops the ropes;
+- crane: the winch torques of the static rope tensions of the current configuration plus
+  PD feedback of the winch coordinates towards their values where the safe action began
+  (``nmpc_gym.models.crane.CRANE_HOLD_GAINS``), within the torque limits: the load is held
+  against the input disturbance;
 - mobile robot: ``v = 0, omega = 0`` (stop).
 
 ``safe_mode="zero"`` is zero input (drives off). Zero torque is *not* safe for the arm
@@ -27,7 +29,7 @@ from nmpc_gym.scaling import input_to_action
 __all__ = ["safe_action", "safe_input"]
 
 
-def safe_input(env, state: np.ndarray, mode: str = "hold") -> np.ndarray:
+def safe_input(env, state: np.ndarray, mode: str = "hold", hold_state=None) -> np.ndarray:
     """The safe physical input for the plant ``env`` in ``state`` (see the module docstring).
 
     Parameters
@@ -38,6 +40,8 @@ def safe_input(env, state: np.ndarray, mode: str = "hold") -> np.ndarray:
         The plant's state.
     mode : {"hold", "zero"}
         Which safe action.
+    hold_state : ndarray, optional
+        The state where the safe action began (what ``"hold"`` holds); default ``state``.
 
     Returns
     -------
@@ -61,10 +65,10 @@ def safe_input(env, state: np.ndarray, mode: str = "hold") -> np.ndarray:
         raise ValueError(f"state must have shape ({spec.nx},), got {x.shape}")
     if mode == "zero":
         return np.zeros(spec.nu)
-    return np.asarray(spec.safe_input(env.params, x), dtype=np.float64)
+    return np.asarray(spec.safe_input(env.params, x, hold_state), dtype=np.float64)
 
 
-def safe_action(env, state: np.ndarray, mode: str = "hold") -> np.ndarray:
+def safe_action(env, state: np.ndarray, mode: str = "hold", hold_state=None) -> np.ndarray:
     """:func:`safe_input` as a normalised action in [-1, 1] (float64, shape ``(nu,)``)."""
-    u = safe_input(env, state, mode)
+    u = safe_input(env, state, mode, hold_state)
     return np.clip(input_to_action(u, env.u_low, env.u_high), -1.0, 1.0)
