@@ -91,8 +91,9 @@ def check_choice(name: str, value, choices: Iterable[str]) -> str:
 
 
 def check_vector(name: str, value, size: int | None = None, *, minimum: float | None = None,
-                 exclusive_minimum: bool = False) -> np.ndarray:
-    """``value`` as a finite, C-contiguous float64 vector (of length ``size``)."""
+                 exclusive_minimum: bool = False, finite: bool = True) -> np.ndarray:
+    """``value`` as a finite (``finite=False``: not NaN), C-contiguous float64 vector (of
+    length ``size``)."""
     if isinstance(value, (str, bytes)):
         raise TypeError(f"{name} must be a sequence of numbers, got {value!r}")
     try:
@@ -107,8 +108,8 @@ def check_vector(name: str, value, size: int | None = None, *, minimum: float | 
         want = f"({size},)" if size is not None else "(n,)"
         raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
     arr = np.ascontiguousarray(arr, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
+    if not np.all(np.isfinite(arr) if finite else ~np.isnan(arr)):
+        raise ValueError(f"{name} must be {'finite' if finite else 'numbers'}, got {arr}")
     if minimum is not None:
         bad = arr <= minimum if exclusive_minimum else arr < minimum
         if np.any(bad):
@@ -118,11 +119,12 @@ def check_vector(name: str, value, size: int | None = None, *, minimum: float | 
 
 
 def check_numbers(name: str, value, size: int | None = None, *,
-                  minimum: float | None = None,
-                  exclusive_minimum: bool = False) -> tuple[float, ...]:
+                  minimum: float | None = None, exclusive_minimum: bool = False,
+                  finite: bool = True) -> tuple[float, ...]:
     """:func:`check_vector` as a tuple of floats (for frozen dataclass fields); a single
     number is taken as a vector of one."""
     if _is_number(value):
         value = (value,)
     return tuple(float(v) for v in check_vector(
-        name, value, size, minimum=minimum, exclusive_minimum=exclusive_minimum))
+        name, value, size, minimum=minimum, exclusive_minimum=exclusive_minimum,
+        finite=finite))

@@ -22,22 +22,24 @@ from numba import njit
 #: Header of the packed constants: sizes, codes and scalars (then per-input blocks).
 HEADER = ("nu", "ny", "n_track", "n_limits", "work_size", "code_lost", "code_diverged",
           "dt", "n_sub", "preview", "effort_weight", "cost_cap", "termination_penalty",
-          "max_tracking_error")
+          "max_tracking_error", "nx")
 N_HEADER = len(HEADER)
 
 
 def pack_static(nu, ny, n_track, limits, work_size, code_lost, code_diverged, dt, n_sub,
                 preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
-                u_low, u_high, noise_std, error_scale, p) -> np.ndarray:
+                u_low, u_high, noise_std, error_scale, state_bounds, p) -> np.ndarray:
     """The ``static`` array: :data:`HEADER`, then u_low (nu), u_high (nu), d_offset (nu),
     d_slope (nu), d_std (nu) (the three disturbance blocks are set per episode by
-    :func:`episode_block`), error_scale (n_track), noise_std (ny), limits (n_limits) and the
-    plant parameters."""
+    :func:`episode_block`), error_scale (n_track), noise_std (ny), limits (n_limits), the
+    state bounds (nx) and the plant parameters."""
     head = [nu, ny, n_track, len(limits), work_size, code_lost, code_diverged, dt, n_sub,
-            preview, effort_weight, cost_cap, termination_penalty, max_tracking_error]
+            preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
+            len(state_bounds)]
     return np.ascontiguousarray(np.concatenate([
         np.asarray(head, dtype=np.float64), u_low, u_high, np.zeros(3 * nu), error_scale,
-        noise_std, np.asarray(limits, dtype=np.float64), p,
+        noise_std, np.asarray(limits, dtype=np.float64),
+        np.asarray(state_bounds, dtype=np.float64), p,
     ]))
 
 
@@ -49,7 +51,8 @@ def episode_block(nu: int) -> slice:
 @njit(cache=True)
 def unpack(static):
     """Views of the packed constants (:func:`pack_static`): ``(sizes, scalars, u_low,
-    u_high, d_offset, d_slope, d_std, error_scale, noise_std, limits, p)`` with ``sizes =
+    u_high, d_offset, d_slope, d_std, error_scale, noise_std, limits, state_bounds, p)``
+    with ``sizes =
     (nu, ny, n_track, n_limits, work_size, code_lost, code_diverged, n_sub, preview)`` and
     ``scalars = (dt, effort_weight, cost_cap, termination_penalty, max_tracking_error)``."""
     nu = int(static[0])
@@ -68,10 +71,22 @@ def unpack(static):
     o += 5 * nu
     e_scale = static[o : o + nt]
     noise_std = static[o + nt : o + nt + ny]
-    limits = static[o + nt + ny : o + nt + ny + nl]
-    p = static[o + nt + ny + nl :]
+    o += nt + ny
+    limits = static[o : o + nl]
+    nx = int(static[14])
+    bounds = static[o + nl : o + nl + nx]
+    p = static[o + nl + nx :]
     return (sizes, scalars, u_low, u_high, d_off, d_slope, d_std, e_scale, noise_std,
-            limits, p)
+            limits, bounds, p)
+
+
+@njit(cache=True)
+def _within(x, bounds):
+    """Whether ``x`` is finite with ``|x_i| <= bounds_i``."""
+    for i in range(x.shape[0]):
+        if not abs(x[i]) <= bounds[i]:  # also false for NaN
+            return False
+    return True
 
 
 @njit(cache=True)
@@ -85,8 +100,8 @@ def _finite(v):
 @njit(cache=True)
 def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp):
     """One env step in one compiled call (see the module docstring)."""
-    sizes, scalars, u_low, u_high, d_off, d_slope, d_std, e_scale, noise_std, limits, p = (
-        unpack(static))
+    (sizes, scalars, u_low, u_high, d_off, d_slope, d_std, e_scale, noise_std, limits, bounds,
+     p) = unpack(static)
     nu, ny, nt, nl, nw, code_lost, code_div, n_sub, preview = sizes
     dt, effort, cap, penalty, max_err = scalars
     z = z_block[z_row]
@@ -102,7 +117,7 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp):
         ud[i] = u[i] + d[i]
     xn = kern.step(x, ud, p, fk, fp, dt, n_sub)
     code = 0
-    if not _finite(xn):
+    if not _within(xn, bounds):  # left the model's domain: keep the last physical state
         code = code_div
         xn = x.copy()
     else:

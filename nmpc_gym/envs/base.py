@@ -208,7 +208,7 @@ class TrackingEnv(gym.Env):
             self.substeps, self.preview_steps, self.effort_weight, self.cost_cap,
             self.termination_penalty, self.max_tracking_error if lost else 0.0,
             self.u_low, self.u_high, self._noise_std, np.asarray(self.error_scale, float),
-            self._p,
+            np.asarray(spec.state_bounds, dtype=np.float64), self._p,
         )
         self._episode_block = episode_block(nu)
         self._kern = spec.kernels

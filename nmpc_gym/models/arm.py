@@ -520,6 +520,9 @@ def _build_spec():
         safe_input=_arm_safe_input,
         initial_input=_arm_initial_input,
         estimate_state=_arm_estimate_state,
+        # angles of 1000 rad or speeds of 1000 rad/s are artefacts, not an arm (the env ends
+        # episodes at 8 rad/s)
+        state_bounds=(1e3, 1e3, 1e3, 1e3),
         penalty_limit_description="joint speed beyond which the NMPC pays [rad/s]",
         constraint=("joint_speed", "rad/s", "|dq_j| > 7 rad/s (the env terminates at 8)"),
         constraint_excess=_arm_constraint_excess,

@@ -913,6 +913,9 @@ def _build_spec():
         safe_input=_crane_safe_input,
         initial_input=_crane_initial_input,
         estimate_state=_crane_estimate_state,
+        # the 1:80 model's ropes are at most about 1 m long and move at cm/s: beyond 5 m or
+        # 10 m/s a state is an artefact of a singular geometry (L1 -> 0), not a crane
+        state_bounds=(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
         state_guess_columns=("L1", "L2", "L3", "dL1", "dL2", "dL3"),
         penalty_limit_description="pushing-rope margin (L1^2 + L2^2) / l^2 (pushes at 1)",
         constraint=("pushing_rope_margin", "-", "(L1^2 + L2^2) / l^2 >= 0.98 (pushes at 1)"),

@@ -35,6 +35,7 @@ of the plant's module, generated from the dataclass's field order.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, NamedTuple
@@ -42,7 +43,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from nmpc_gym._numba import stable_keys
-from nmpc_gym.validation import check_int
+from nmpc_gym.validation import check_int, check_numbers
 
 __all__ = ["DEFAULT", "PlantKernels", "PlantSpec", "get_plant", "param_index", "plant_names",
            "register_plant"]
@@ -143,6 +144,10 @@ class PlantSpec:
     estimate_state: Callable[..., np.ndarray]
     """``estimate_state(params, y, x_guess)``: a state consistent with the measurement
     ``y`` (unmeasured parts from ``x_guess`` when given), to start an estimator."""
+    state_bounds: tuple[float, ...] | None = None
+    """``|x_i|`` beyond which a state is outside the model's physical domain (the env ends
+    the episode with ``"numerical_divergence"`` at the last state inside); ``None``: only
+    non-finite states are."""
     state_guess_columns: tuple[str, ...] = ()
     """Reference columns that give ``x_guess`` for :attr:`estimate_state` (empty: none)."""
     penalty_limit_description: str = ""
@@ -189,6 +194,12 @@ class PlantSpec:
         for n in ("work_size", "n_penalty"):
             v = getattr(self, n)
             check_int(f"{owner}.{n}", v, minimum=0)
+        if self.state_bounds is None:
+            object.__setattr__(self, "state_bounds", (math.inf,) * len(self.state_names))
+        bounds = check_numbers(f"{owner}.state_bounds", self.state_bounds,
+                               len(self.state_names), minimum=0.0, exclusive_minimum=True,
+                               finite=False)
+        object.__setattr__(self, "state_bounds", bounds)
         if not hasattr(self.params_cls, "as_array"):
             raise TypeError(f"{owner}.params_cls must have an as_array() method")
         stable_keys(*self.kernels)
