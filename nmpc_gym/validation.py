@@ -125,6 +125,20 @@ def check_numbers(name: str, value, size: int | None = None, *,
     number is taken as a vector of one."""
     if _is_number(value):
         value = (value,)
+    if type(value) in (tuple, list) and all(isinstance(v, float) or type(v) is int
+                                            for v in value):
+        # the common case (dataclass fields given as Python numbers), checked cheaply
+        vals = tuple(float(v) for v in value)
+        if size is not None and len(vals) != size:
+            raise ValueError(f"{name} must have shape ({size},), got ({len(vals)},)")
+        for v in vals:
+            if math.isnan(v) or (finite and not math.isfinite(v)):
+                raise ValueError(f"{name} must be {'finite' if finite else 'numbers'}, "
+                                 f"got {vals}")
+            if minimum is not None and (v <= minimum if exclusive_minimum else v < minimum):
+                op = ">" if exclusive_minimum else ">="
+                raise ValueError(f"{name} must be {op} {minimum:g} everywhere, got {vals}")
+        return vals
     return tuple(float(v) for v in check_vector(
         name, value, size, minimum=minimum, exclusive_minimum=exclusive_minimum,
         finite=finite))

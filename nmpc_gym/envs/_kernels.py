@@ -48,36 +48,9 @@ def episode_block(nu: int) -> slice:
     return slice(N_HEADER + 2 * nu, N_HEADER + 5 * nu)
 
 
-@njit(cache=True)
-def unpack(static):
-    """Views of the packed constants (:func:`pack_static`): ``(sizes, scalars, u_low,
-    u_high, d_offset, d_slope, d_std, error_scale, noise_std, limits, state_bounds, p)``
-    with ``sizes =
-    (nu, ny, n_track, n_limits, work_size, code_lost, code_diverged, n_sub, preview)`` and
-    ``scalars = (dt, effort_weight, cost_cap, termination_penalty, max_tracking_error)``."""
-    nu = int(static[0])
-    ny = int(static[1])
-    nt = int(static[2])
-    nl = int(static[3])
-    sizes = (nu, ny, nt, nl, int(static[4]), int(static[5]), int(static[6]),
-             int(static[8]), int(static[9]))
-    scalars = (static[7], static[10], static[11], static[12], static[13])
-    o = N_HEADER
-    u_low = static[o : o + nu]
-    u_high = static[o + nu : o + 2 * nu]
-    d_off = static[o + 2 * nu : o + 3 * nu]
-    d_slope = static[o + 3 * nu : o + 4 * nu]
-    d_std = static[o + 4 * nu : o + 5 * nu]
-    o += 5 * nu
-    e_scale = static[o : o + nt]
-    noise_std = static[o + nt : o + nt + ny]
-    o += nt + ny
-    limits = static[o : o + nl]
-    nx = int(static[14])
-    bounds = static[o + nl : o + nl + nx]
-    p = static[o + nl + nx :]
-    return (sizes, scalars, u_low, u_high, d_off, d_slope, d_std, e_scale, noise_std,
-            limits, bounds, p)
+def scratch_size(nx, nu, ny, n_track, work_size) -> int:
+    """Floats of the scratch buffer :func:`tracking_env_step` works in."""
+    return nu + max(work_size, 1) + n_track * (1 + nx) + ny * (1 + nx) + nu
 
 
 @njit(cache=True)
@@ -98,23 +71,52 @@ def _finite(v):
 
 
 @njit(cache=True)
-def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp):
-    """One env step in one compiled call (see the module docstring)."""
-    (sizes, scalars, u_low, u_high, d_off, d_slope, d_std, e_scale, noise_std, limits, bounds,
-     p) = unpack(static)
-    nu, ny, nt, nl, nw, code_lost, code_div, n_sub, preview = sizes
-    dt, effort, cap, penalty, max_err = scalars
+def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch):
+    """One env step in one compiled call (see the module docstring); ``scratch`` is a
+    buffer of :func:`scratch_size` floats for the intermediate values.
+
+    The per-input and per-output constants are read from ``static`` by offset (the
+    layout of :func:`pack_static`) rather than through array views: a view costs two
+    atomic reference-count updates, a noticeable part of a step this short."""
+    nu, ny, nt, nl, nw = int(static[0]), int(static[1]), int(static[2]), int(static[3]), \
+        int(static[4])
+    code_lost, code_div = int(static[5]), int(static[6])
+    dt, n_sub, preview = static[7], int(static[8]), int(static[9])
+    effort, cap, penalty, max_err = static[10], static[11], static[12], static[13]
+    nx = x.shape[0]
+    o_ul = N_HEADER  # u_low, u_high, d_offset, d_slope, d_std: nu each
+    o_es = o_ul + 5 * nu
+    o_ns = o_es + nt
+    o_lim = o_ns + ny
+    limits = static[o_lim : o_lim + nl]
+    bounds = static[o_lim + nl : o_lim + nl + nx]
+    p = static[o_lim + nl + nx :]
+    # scratch: ud (nu), w (work), yt (nt), C (nt, nx), ym (ny), H (ny, nx), fr (nu)
+    ud = scratch[0:nu]
+    o = nu + max(nw, 1)
+    w = scratch[nu:o]
+    yt = scratch[o : o + nt]
+    C = scratch[o + nt : o + nt + nt * nx].reshape((nt, nx))
+    o += nt * (1 + nx)
+    ym = scratch[o : o + ny]
+    H = scratch[o + ny : o + ny + ny * nx].reshape((ny, nx))
+    fr = scratch[o + ny * (1 + nx) : o + ny * (1 + nx) + nu]
+    ref = table[k + 1]
+    nr = table.shape[1]
+    out = np.empty(nx + 3 * nu + nt + nr + ny + 2)
     z = z_block[z_row]
     t = k * dt
-    ac = np.empty(nu)
-    u = np.empty(nu)
-    d = np.empty(nu)
-    ud = np.empty(nu)
+    cost = 0.0
     for i in range(nu):
-        ac[i] = min(max(float(a[i]), -1.0), 1.0)
-        u[i] = u_low[i] + 0.5 * (ac[i] + 1.0) * (u_high[i] - u_low[i])
-        d[i] = d_off[i] + d_slope[i] * t + d_std[i] * z[i]
-        ud[i] = u[i] + d[i]
+        ac = min(max(float(a[i]), -1.0), 1.0)
+        lo, hi = static[o_ul + i], static[o_ul + nu + i]
+        u = lo + 0.5 * (ac + 1.0) * (hi - lo)
+        d = static[o_ul + 2 * nu + i] + static[o_ul + 3 * nu + i] * t \
+            + static[o_ul + 4 * nu + i] * z[i]
+        out[nx + i] = u
+        out[nx + nu + i] = d
+        ud[i] = u + d
+        cost += effort * ac * ac
     xn = kern.step(x, ud, p, fk, fp, dt, n_sub)
     code = 0
     if not _within(xn, bounds):  # left the model's domain: keep the last physical state
@@ -122,45 +124,32 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp):
         xn = x.copy()
     else:
         code = kern.status(xn, ud, p, fk, fp, limits)
-    nx = x.shape[0]
-    w = np.empty(max(nw, 1))
-    yt = np.empty(nt)
-    C = np.empty((nt, nx))
     kern.track(xn, p, w, yt, C)
     if not _finite(yt):  # no output there (e.g. no crane geometry): the last physical one
         kern.track(x, p, w, yt, C)
-    fr = np.empty(nu)
     kern.friction_acting(xn, ud, p, fk, fp, fr)
-    ym = np.empty(ny)
-    H = np.empty((ny, nx))
     kern.measure(xn, p, ym, H)
-    ref = table[k + 1]
-    nr = table.shape[1]
-    out = np.empty(nx + 3 * nu + nt + nr + ny + 2)
     out[:nx] = xn
-    m = nx
-    out[m : m + nu] = u
-    out[m + nu : m + 2 * nu] = d
-    out[m + 2 * nu : m + 3 * nu] = fr
-    m += 3 * nu
-    cost = 0.0
+    m = nx + 2 * nu
+    for i in range(nu):
+        out[m + i] = fr[i]
+    m += nu
     err2 = 0.0
     for i in range(nt):
         e = yt[i] - ref[i]
         out[m + i] = e
         err2 += e * e
-        s = e / e_scale[i]
+        s = e / static[o_es + i]
         cost += s * s
-    for i in range(nu):
-        cost += effort * ac[i] * ac[i]
     if code == 0 and code_lost > 0 and err2 > max_err * max_err:
         code = code_lost
     m += nt
-    out[m : m + nr] = ref
+    for c in range(nr):
+        out[m + c] = ref[c]
     m += nr
     obs = np.empty(ny + preview * nr, dtype=np.float32)
     for i in range(ny):
-        v = ym[i] + noise_std[i] * z[nu + i]
+        v = ym[i] + static[o_ns + i] * z[nu + i]
         out[m + i] = v
         obs[i] = v
     m += ny

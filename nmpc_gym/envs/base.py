@@ -35,7 +35,12 @@ from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
 from nmpc_gym._numba import bind
-from nmpc_gym.envs._kernels import episode_block, pack_static, tracking_env_step
+from nmpc_gym.envs._kernels import (
+    episode_block,
+    pack_static,
+    scratch_size,
+    tracking_env_step,
+)
 from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
@@ -212,7 +217,9 @@ class TrackingEnv(gym.Env):
         )
         self._episode_block = episode_block(nu)
         self._kern = spec.kernels
-        self._step_kernel = None  # bound on the first step (types known then)
+        self._step_kernels: dict = {}  # bound per action dtype on first use
+        self._bound: dict = {}
+        self._scratch = np.zeros(scratch_size(nx, nu, ny, nt, spec.work_size))
         self._w = np.zeros(max(spec.work_size, 1))
 
     # ------------------------------------------------------------------ subclass API
@@ -255,10 +262,18 @@ class TrackingEnv(gym.Env):
             self._ref_table = table
         return table[k : k + n]
 
+    def _call(self, name: str, *args):
+        """The plant kernel ``name`` called without numba's per-call dispatch (bound on
+        first use; every caller passes float64 C-contiguous arrays)."""
+        fn = self._bound.get(name)
+        if fn is None:
+            fn = self._bound[name] = bind(getattr(self.plant_spec.kernels, name), *args)
+        return fn(*args)
+
     def _measure(self, x: np.ndarray) -> np.ndarray:
         spec = self.plant_spec
         y = np.empty(spec.ny)
-        spec.kernels.measure(x, self._p, y, np.empty((spec.ny, spec.nx)))
+        self._call("measure", x, self._p, y, np.empty((spec.ny, spec.nx)))
         if self.measurement_noise_enabled:
             y = y + self._noise_std * self.np_random.standard_normal(y.shape[0])
         return y
@@ -271,8 +286,8 @@ class TrackingEnv(gym.Env):
         """The plant's value of the tracked outputs at ``x``."""
         spec = self.plant_spec
         y = np.empty(spec.n_tracked)
-        spec.kernels.track(np.ascontiguousarray(x, dtype=np.float64), self._p, self._w, y,
-                           np.empty((spec.n_tracked, spec.nx)))
+        self._call("track", np.ascontiguousarray(x, dtype=np.float64), self._p, self._w, y,
+                   np.empty((spec.n_tracked, spec.nx)))
         return y
 
     def _tracking_error(self, x: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -280,10 +295,9 @@ class TrackingEnv(gym.Env):
 
     def _friction_acting(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
         out = np.empty(self.plant_spec.nu)
-        self.plant_spec.kernels.friction_acting(
-            np.ascontiguousarray(x, dtype=np.float64), np.asarray(u_applied, np.float64),
-            self._p, self._fk, self._fp, out,
-        )
+        self._call("friction_acting", np.ascontiguousarray(x, dtype=np.float64),
+                   np.ascontiguousarray(u_applied, dtype=np.float64), self._p, self._fk,
+                   self._fp, out)
         return out
 
     def _termination(self, x: np.ndarray, u_applied: np.ndarray | None, row) -> str | None:
@@ -292,7 +306,8 @@ class TrackingEnv(gym.Env):
         x = np.ascontiguousarray(x, dtype=np.float64)
         ud = (np.asarray(self.plant_spec.safe_input(self.params, x), dtype=np.float64)
               if u_applied is None else np.asarray(u_applied, dtype=np.float64))
-        code = int(self.plant_spec.kernels.status(x, ud, self._p, self._fk, self._fp, self._limits))
+        code = int(self._call("status", x, np.ascontiguousarray(ud), self._p, self._fk,
+                              self._fp, self._limits))
         if code:
             return self.termination_reasons[code - 1]
         e = self._tracking_error(x, row)
@@ -301,18 +316,19 @@ class TrackingEnv(gym.Env):
         return None
 
     def _fast_action(self, action):
-        """The action itself when it is a finite float64 array of the right shape (the hot
-        path; the kernel clips), else the result of the full check."""
+        """The action itself when it is a finite, C-contiguous float32 or float64 array of
+        the right shape (the hot path; the kernel clips; a compiled step is bound per
+        dtype), else the result of the full check (float64)."""
         if (
             type(action) is np.ndarray
             and action.dtype in _FAST_DTYPES
             and action.shape == self.action_space.shape
+            and action.flags.c_contiguous
         ):
-            a = np.ascontiguousarray(action, dtype=np.float64)
-            for v in a:
-                if not math.isfinite(v):
+            for i in range(action.shape[0]):
+                if not math.isfinite(action[i]):
                     return self._check_action(action)
-            return a
+            return action
         return self._check_action(action)
 
     def _check_action(self, action) -> np.ndarray:
@@ -443,11 +459,12 @@ class TrackingEnv(gym.Env):
         if k + 1 + self.preview_steps > self._ref_table.shape[0]:
             self._reference_rows(k + 1, self.preview_steps)
         args = (self._kern, self.state, a, self._z_block, zi, k, self._ref_table,
-                self._static, self._fk, self._fp)
-        if self._step_kernel is None:
-            self._step_kernel = bind(tracking_env_step, *args)
+                self._static, self._fk, self._fp, self._scratch)
+        step = self._step_kernels.get(a.dtype)
+        if step is None:  # specialised to the plant and the action's dtype, dispatch-free
+            step = self._step_kernels[a.dtype] = bind(tracking_env_step, *args)
         try:
-            out, obs = self._step_kernel(*args)
+            out, obs = step(*args)
         except (ZeroDivisionError, FloatingPointError):
             # a model singularity hit exactly (e.g. a crane rope of length 0): the state
             # has left the physical domain; end the episode where it still was physical

@@ -18,7 +18,7 @@ def test_a_failed_integration_ends_the_episode_as_divergence():
         obs, _ = env.reset(seed=1)
         env.step(np.zeros(2))  # binds the compiled step
         x_before = env.state.copy()
-        env._step_kernel = _raise  # what a model singularity inside the kernel does
+        env._step_kernels = {np.dtype(np.float64): _raise}  # what a model singularity does
         obs, reward, terminated, truncated, info = env.step(np.zeros(2))
         assert terminated and not truncated
         assert info["termination"] == "numerical_divergence"
