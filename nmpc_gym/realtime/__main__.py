@@ -10,6 +10,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
+from nmpc_gym.realtime._cli import HelpFormatter, float_range, int_range
+from nmpc_gym.realtime.controller import check_policy
 from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints
 
 if TYPE_CHECKING:
@@ -19,7 +21,8 @@ ROLES = ("all", "plant", "controller", "logger")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``python -m nmpc_gym.realtime``."""
+    """The argument parser of ``python -m nmpc_gym.realtime`` (every value is checked
+    here, before any process starts)."""
     p = argparse.ArgumentParser(
         prog="python -m nmpc_gym.realtime",
         description="Run an nmpc_gym env in real time: plant, controller and logger as "
@@ -27,39 +30,46 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="With --role plant|controller|logger only that process runs (e.g. on "
                "separate machines); give all of them the same --measurements, --commands "
                "and --logger-address, each an address of its owner's machine.",
+        formatter_class=HelpFormatter,
     )
     add_env_arguments(p, many=False, default="nmpc_gym/Arm-v0")
     p.add_argument("--policy", default="nmpc",
-                   help=f"{' | '.join(POLICIES)} | module:callable (default nmpc: NMPC + EKF)")
-    p.add_argument("--duration", type=float, default=10.0, help="wall-clock seconds (10)")
-    p.add_argument("--rate-scale", type=float, default=1.0,
-                   help="run samples this many times faster than real time (1)")
+                   help=f"{' | '.join(POLICIES)} | module:callable (a factory f(env) -> "
+                        "policy); nmpc: NMPC + EKF")
+    p.add_argument("--duration", type=float_range(0.0, low_open=True), default=10.0,
+                   help="wall-clock seconds of the run")
+    p.add_argument("--rate-scale", type=float_range(0.0, low_open=True), default=1.0,
+                   help="run samples this many times faster than real time")
     p.add_argument("--log", type=Path, default=None,
                    help="log file (JSON lines; default reports/realtime/<env>_<time>.jsonl)")
     p.add_argument("--json", action="store_true",
                    help="print the figures as one JSON object on the last line")
     p.add_argument("--live-plot", action="store_true",
                    help="the logger draws the signals live (needs a display)")
-    p.add_argument("--hold-timeout", type=int, default=5,
-                   help="samples the plant holds the last command before its safe action (5)")
+    p.add_argument("--hold-timeout", type=int_range(0), default=5,
+                   help="samples the plant holds the last command before its safe action")
     p.add_argument("--safe-mode", choices=SAFE_MODES, default="hold",
-                   help="safe action: hold (default: hold the load / brake / stop) or zero")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--extra-delay", type=float, default=0.0,
+                   help="safe action: hold (hold the load / brake / stop) or zero")
+    p.add_argument("--seed", type=int_range(0), default=0,
+                   help="episode i of the run starts with env.reset(seed=seed + i)")
+    p.add_argument("--extra-delay", type=float_range(0.0), default=0.0,
                    help="seconds added to every predict (a deliberately slow controller)")
-    p.add_argument("--catch-up", type=int, default=5,
-                   help="late measurements the controller still passes to the policy (5)")
+    p.add_argument("--catch-up", type=int_range(0), default=5,
+                   help="late measurements the controller still passes to the policy")
     p.add_argument("--transport", choices=("ipc", "tcp"), default="ipc",
-                   help="for the default local addresses (ipc)")
-    p.add_argument("--measurements", default=None, help="the plant's PUB address")
-    p.add_argument("--commands", default=None, help="the controller's PUB address")
-    p.add_argument("--logger-address", default=None, help="the logger's PUB address")
+                   help="transport of the local addresses used when none are given")
+    p.add_argument("--measurements", default=None,
+                   help="the plant's PUB address (default: a local one)")
+    p.add_argument("--commands", default=None,
+                   help="the controller's PUB address (default: a local one)")
+    p.add_argument("--logger-address", default=None,
+                   help="the logger's PUB address (default: a local one)")
     p.add_argument("--no-logger", action="store_true",
                    help="with --role plant: do not wait for a logger")
-    p.add_argument("--startup-timeout", type=float, default=180.0,
-                   help="seconds to wait for the other processes (180)")
+    p.add_argument("--startup-timeout", type=float_range(0.0, low_open=True), default=180.0,
+                   help="seconds to wait for the other processes")
     p.add_argument("--role", choices=ROLES, default="all",
-                   help="run all three processes (default) or only one")
+                   help="run all three processes or only one")
     return p
 
 
@@ -87,7 +97,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         args.env = resolve_env_id(args.env, args.imports)
-    except ValueError as exc:
+        if args.role in ("all", "controller"):  # the policy fails here, not in a process
+            check_policy(args.policy, args.env)
+    except (TypeError, ValueError) as exc:
         parser.error(str(exc))
     endpoints = _endpoints(args, parser)
     from nmpc_gym.realtime.runner import RunConfig, run
@@ -126,7 +138,8 @@ def _single_role(role: str, config: RunConfig, endpoints: Endpoints | None,
     elif role == "controller":
         out = run_controller(config.controller_settings(), endpoints)
     else:
-        path = config.log_path or default_log_path(config.env_id)
+        path = config.log_path if config.log_path is not None else \
+            default_log_path(config.env_id)
         out = run_logger(config.logger_settings(path), endpoints)
     for key, value in out.items():
         print(f"{key:24s} {value}")

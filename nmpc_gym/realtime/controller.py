@@ -27,6 +27,7 @@ import importlib
 import time
 import traceback
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -39,7 +40,7 @@ from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
 from nmpc_gym.realtime.settings import ControllerSettings, Endpoints
 
-__all__ = ["DelayedPolicy", "make_policy", "run_controller"]
+__all__ = ["DelayedPolicy", "check_policy", "load_policy_factory", "make_policy", "run_controller"]
 
 BEACON_INTERVAL = 0.05
 
@@ -87,6 +88,72 @@ class DelayedPolicy:
         return out
 
 
+def load_policy_factory(spec: str) -> Callable[[gym.Env], Any]:
+    """The factory ``f(env) -> policy`` named by a ``"module:callable"`` spec (imported).
+
+    Raises
+    ------
+    ValueError
+        If ``spec`` is not ``module:callable``, the module cannot be imported or has no
+        such callable.
+    """
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"policy must be 'nmpc', 'baseline' or 'module:callable', got {spec!r}")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # ImportError, or whatever the module raises on import
+        raise ValueError(f"cannot load the policy factory {spec!r}: cannot import "
+                         f"{module_name!r} ({type(exc).__name__}: {exc})") from None
+    factory = module
+    for part in attr.split("."):
+        try:
+            factory = getattr(factory, part)
+        except AttributeError:
+            raise ValueError(f"cannot load the policy factory {spec!r}: {module_name!r} "
+                             f"has no attribute {attr!r}") from None
+    if not callable(factory):
+        raise ValueError(f"the policy factory {spec!r} is not callable "
+                         f"(a {type(factory).__name__})")
+    return factory
+
+
+def check_policy(spec: str, env_id: str) -> None:
+    """Check, without building it, that the policy ``spec`` can be made for ``env_id``
+    (what the parent process does before it starts any process): ``"baseline"`` needs a
+    plant with a classical baseline, ``"module:callable"`` a factory that imports (see
+    :func:`load_policy_factory`).
+
+    Raises
+    ------
+    TypeError, ValueError
+        If it cannot (the reason in the message).
+    """
+    if not isinstance(spec, str):
+        raise TypeError(f"policy spec must be a string, got {spec!r}")
+    if spec == "nmpc":
+        return
+    if spec == "baseline":
+        from nmpc_gym.envs.registry import plant_of
+
+        _baseline_factory(plant_of(env_id).name)
+        return
+    load_policy_factory(spec)
+
+
+def _baseline_factory(plant: Any) -> Callable[[gym.Env], Any]:
+    from nmpc_gym.agents.baselines import BASELINES, baseline_for
+
+    entry = baseline_for(plant) if plant is not None else None
+    if entry is None:
+        raise ValueError(
+            f"the plant {plant!r} has no classical baseline (plants with one: "
+            f"{sorted(BASELINES)}; add one with "
+            "nmpc_gym.agents.baselines.register_baseline)"
+        )
+    return entry[1]
+
+
 def make_policy(spec: str, env: gym.Env) -> Any:
     """The policy named by ``spec`` for ``env``.
 
@@ -116,27 +183,8 @@ def make_policy(spec: str, env: gym.Env) -> Any:
 
         return NMPCPolicy.for_env(env)
     if spec == "baseline":
-        from nmpc_gym.agents.baselines import BASELINES, baseline_for
-
-        plant = getattr(env.unwrapped, "plant", None)
-        entry = baseline_for(plant) if plant is not None else None
-        if entry is None:
-            raise ValueError(
-                f"the plant {plant!r} has no classical baseline (plants with one: "
-                f"{sorted(BASELINES)}; add one with "
-                "nmpc_gym.agents.baselines.register_baseline)"
-            )
-        return entry[1](env)
-    module_name, sep, attr = spec.partition(":")
-    if not sep or not module_name or not attr:
-        raise ValueError(f"policy must be 'nmpc', 'baseline' or 'module:callable', got {spec!r}")
-    try:
-        factory = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"cannot load the policy factory {spec!r}: {exc}") from None
-    if not callable(factory):
-        raise ValueError(f"{spec!r} is not callable")
-    policy = factory(env)
+        return _baseline_factory(getattr(env.unwrapped, "plant", None))(env)
+    policy = load_policy_factory(spec)(env)
     if not callable(getattr(policy, "predict", None)):
         raise TypeError(f"{spec!r} returned {type(policy).__name__}, which has no predict()")
     return policy
@@ -193,7 +241,7 @@ class _Controller:
                 return out
             try:
                 msg = decode(frames)
-            except MessageError as exc:
+            except MessageError as exc:  # whatever the frames hold (see decode)
                 self.rejected[str(exc)[:80]] += 1
                 continue
             if msg["kind"] == "measurement" and len(msg["obs"]) != self.obs_dim:
@@ -285,8 +333,8 @@ class _Controller:
                 continue
             action, dt = result
             episode_start_pending = False
-            stats = getattr(self.policy, "last_stats", None) or [{}]
-            first = stats[0] if isinstance(stats[0], dict) else {}
+            stats = getattr(self.policy, "last_stats", None)
+            first = stats[0] if stats and isinstance(stats[0], dict) else {}
             solve_time = first.get("solve_time")
             status = first.get("status")
             self._send("command", seq=newest["seq"], action=[float(a) for a in action],

@@ -62,6 +62,8 @@ class LivePlot:
         spec = base.plant_spec
         self.dt = float(base.dt)
         self.ny = int(spec.ny)
+        self.nx = int(spec.nx)
+        self.nu = int(spec.nu)
         self.window = float(window)
         self._state_names = list(spec.state_names)
         self._input_names = list(spec.input_names)
@@ -81,15 +83,32 @@ class LivePlot:
         self._lines: list[list[Any]] = [[], [], []]
         self._plt = plt
 
-    def update(self, message: dict[str, Any]) -> None:
-        """Take one (checked) message; only ``step`` and ``measurement`` are drawn."""
+    def update(self, message: dict[str, Any]) -> bool:
+        """Take one (checked) message; only ``step`` and ``measurement`` are drawn.
+
+        Returns
+        -------
+        bool
+            Whether it was stored for drawing: not when it is of another kind or its
+            signals do not have the env's lengths (a malformed message must not break
+            the plot, whose arrays need one length per signal).
+        """
         kind = message.get("kind")
         if kind == "step":
+            u, x = message["input"], message["state"]
+            if len(u) != self.nu or len(x) != self.nx:
+                return False
             t = (message["seq"] + 1) * self.dt
-            self._u.append((t, message["input"]))
-            self._x.append((t, message["state"]))
-        elif kind == "measurement":
-            self._y.append((message["sim_time"], message["obs"][: self.ny]))
+            self._u.append((t, u))
+            self._x.append((t, x))
+            return True
+        if kind == "measurement":
+            y = message["obs"][: self.ny]
+            if len(y) != self.ny:
+                return False
+            self._y.append((message["sim_time"], y))
+            return True
+        return False
 
     def draw(self) -> None:
         """Redraw with the data received so far."""

@@ -251,7 +251,7 @@ class _Logger:
         self.last_msg = time.monotonic()
         try:
             msg = decode(frames)
-        except MessageError as exc:
+        except MessageError as exc:  # whatever the frames hold (see decode)
             self.reject(frames, exc, logged_at)
             return
         kind, source = msg["kind"], msg["source"]
@@ -264,7 +264,7 @@ class _Logger:
             self.on_end(source, msg["summary"])
         self.writer.write_raw(_line(frames[1], msg, logged_at))
         if self.plot is not None:
-            self.plot.update(msg)
+            self.plot.update(msg)  # skips signals of the wrong length (a checked message)
 
     def reject(self, frames: list[bytes], exc: MessageError, logged_at: float) -> None:
         """Count a malformed message and write its ``rejected`` record."""
@@ -306,7 +306,8 @@ class _Logger:
         log's path and the footer."""
         footer = {
             "kind": "footer", "complete": "plant" in self.summaries,
-            "reason": self.reason or "logger failed", "messages": dict(self.counts),
+            "reason": self.reason if self.reason else "logger failed",
+            "messages": dict(self.counts),
             "repeated_beacons": dict(self.repeats), "rejected": self.rejected,
             "lost": dict(self.lost),
             "plant_summary": self.summaries.get("plant"),

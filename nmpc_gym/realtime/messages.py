@@ -40,6 +40,14 @@ kind             sent by       fields
 :func:`decode` checks all of this and raises :class:`MessageError` on any violation; the
 receivers count such messages as rejected and carry on. Array lengths that depend on the
 env (``obs``, ``action``) are checked by the receivers, which know the env.
+
+Untrusted input: :func:`decode` raises :class:`MessageError` and nothing else, whatever
+the frames hold. Before parsing it rejects payloads over :data:`MAX_PAYLOAD_BYTES`, bytes
+that are not UTF-8, and JSON nested deeper than :data:`MAX_DEPTH` arrays / objects (a
+linear scan outside the strings, so a payload of 200 000 ``[`` cannot exhaust the
+parser's recursion); numbers that overflow a float (``1e999``) or ints of more digits
+than Python converts are rejected like ``NaN``; any other failure of the parser
+(``RecursionError``, ``MemoryError``, ...) becomes a :class:`MessageError` too.
 """
 
 from __future__ import annotations
@@ -50,15 +58,20 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 __all__ = [
     "FIELDS",
     "KINDS",
+    "MAX_DEPTH",
+    "MAX_PAYLOAD_BYTES",
     "SCHEMA_VERSION",
     "SOURCES",
     "MessageError",
     "decode",
     "encode",
     "make_message",
+    "nesting_depth",
 ]
 
 #: Version of the message schema; bumped on any incompatible change.
@@ -66,6 +79,9 @@ SCHEMA_VERSION = 1
 SOURCES = ("plant", "controller", "logger")
 #: Largest payload accepted [bytes] (a crane measurement is about 2.5 kB).
 MAX_PAYLOAD_BYTES = 1 << 20
+#: Deepest nesting of JSON arrays and objects accepted (a message needs 3: the payload,
+#: an ``end`` summary and its percentile objects).
+MAX_DEPTH = 32
 
 
 class MessageError(ValueError):
@@ -222,7 +238,8 @@ def decode(frames: Sequence[bytes]) -> dict[str, Any]:
     Parameters
     ----------
     frames : sequence of bytes
-        The multipart message as received (``socket.recv_multipart()``).
+        The multipart message as received (``socket.recv_multipart()``); any
+        bytes-like frames (``bytes``, ``bytearray``, ``memoryview``, ``zmq.Frame``).
 
     Returns
     -------
@@ -233,32 +250,61 @@ def decode(frames: Sequence[bytes]) -> dict[str, Any]:
     ------
     MessageError
         If the frames, the JSON, the schema version, the kind, the source or any field
-        is wrong (the reason is in the message).
+        is wrong (the reason is in the message). Nothing else is raised, whatever the
+        frames hold (see the module docstring).
     """
+    try:
+        return _decode(frames)
+    except MessageError:
+        raise
+    except Exception as exc:  # untrusted bytes: every failure is a rejected message
+        raise MessageError(f"undecodable message ({type(exc).__name__}: "
+                           f"{_short(str(exc), 80)})") from None
+
+
+def _frame_bytes(frame: Any, what: str) -> bytes:
+    try:
+        view = memoryview(frame)
+    except TypeError:
+        raise MessageError(f"the {what} frame must be bytes, got {type(frame).__name__}"
+                           ) from None
+    if view.nbytes > MAX_PAYLOAD_BYTES:
+        raise MessageError(f"{what} of {view.nbytes} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    return view.tobytes()
+
+
+def _decode(frames: Sequence[bytes]) -> dict[str, Any]:
     if len(frames) != 2:
         raise MessageError(f"expected 2 frames (kind, payload), got {len(frames)}")
-    topic, payload = bytes(frames[0]), bytes(frames[1])
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise MessageError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    topic, payload = _frame_bytes(frames[0], "topic"), _frame_bytes(frames[1], "payload")
     try:
-        msg = json.loads(payload.decode("utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        text = payload.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise MessageError(f"payload is not UTF-8 JSON: {exc}") from None
-    except ValueError as exc:  # NaN / Infinity
+    if payload.count(b"[") + payload.count(b"{") > MAX_DEPTH:  # else it cannot be deeper
+        depth = nesting_depth(payload)
+        if depth > MAX_DEPTH:
+            raise MessageError(f"payload nested {depth} deep (at most {MAX_DEPTH})")
+    try:
+        msg = json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float,
+                         parse_int=_int)
+    except json.JSONDecodeError as exc:
+        raise MessageError(f"payload is not UTF-8 JSON: {exc}") from None
+    except ValueError as exc:  # NaN / Infinity / 1e999 / too many digits
         raise MessageError(str(exc)) from None
     if not isinstance(msg, dict):
         raise MessageError(f"payload must be a JSON object, got {type(msg).__name__}")
     schema = msg.get("schema")
-    if schema != SCHEMA_VERSION or not _is_int(schema):
-        raise MessageError(f"schema version {schema!r} is not {SCHEMA_VERSION}")
+    if not _is_int(schema) or schema != SCHEMA_VERSION:
+        raise MessageError(f"schema version {_short(schema)} is not {SCHEMA_VERSION}")
     kind = msg.get("kind")
-    if kind not in FIELDS:
-        raise MessageError(f"unknown kind {kind!r}")
+    if not isinstance(kind, str) or kind not in FIELDS:
+        raise MessageError(f"unknown kind {_short(kind)}")
     if topic != kind.encode("ascii"):
-        raise MessageError(f"topic frame {topic!r} does not match kind {kind!r}")
+        raise MessageError(f"topic frame {_short(topic)} does not match kind {kind!r}")
     source = msg.get("source")
-    if source not in _SENDERS[kind]:
-        raise MessageError(f"a {kind!r} message cannot come from {source!r}")
+    if not isinstance(source, str) or source not in _SENDERS[kind]:
+        raise MessageError(f"a {kind!r} message cannot come from {_short(source)}")
     for fields in (_COMMON, FIELDS[kind]):
         for name, check in fields.items():
             if name not in msg:
@@ -271,8 +317,51 @@ def decode(frames: Sequence[bytes]) -> dict[str, Any]:
     return msg
 
 
+def nesting_depth(payload: bytes) -> int:
+    """The deepest nesting of JSON arrays and objects in ``payload``, outside its strings.
+
+    Exact for valid JSON; for invalid JSON an upper bound of the depth a parser reaches
+    before it fails. Vectorised (numpy) and linear in the payload's length, so it costs a
+    few milliseconds on the largest payload accepted.
+    """
+    b = np.frombuffer(payload, dtype=np.uint8)
+    if b.size == 0:
+        return 0
+    step = ((b == _OPEN_ARRAY).astype(np.int32) + (b == _OPEN_OBJECT)
+            - (b == _CLOSE_ARRAY) - (b == _CLOSE_OBJECT))
+    quotes = np.flatnonzero(b == _QUOTE)
+    if quotes.size:
+        # a quote delimits a string unless an odd run of backslashes precedes it (an
+        # escape; outside a string a backslash is a syntax error, where a parser stops)
+        index = np.arange(b.size)
+        last_other = np.maximum.accumulate(np.where(b == _BACKSLASH, -1, index))
+        before = quotes - 1
+        run = np.where(before >= 0, before - last_other[np.maximum(before, 0)], 0)
+        marks = np.zeros(b.size, dtype=np.int32)
+        marks[quotes[run % 2 == 0]] = 1
+        step[(np.cumsum(marks) & 1).astype(bool)] = 0  # inside a string
+    return max(0, int(np.cumsum(step).max()))
+
+
+_OPEN_ARRAY, _OPEN_OBJECT, _CLOSE_ARRAY, _CLOSE_OBJECT = b"[{]}"
+_QUOTE, _BACKSLASH = b'"\\'
+
+
 def _reject_constant(name: str) -> Any:
     raise ValueError(f"non-finite number {name} in payload")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"number {_short(text, 40)} overflows a float")
+    return value
+
+
+def _int(text: str) -> int:
+    if len(text) > 400:  # far beyond any field; Python's own limit is 4300 digits
+        raise ValueError(f"integer of {len(text)} digits in payload")
+    return int(text)
 
 
 def _short(value: Any, limit: int = 60) -> str:

@@ -22,6 +22,11 @@ or is truncated (the env's ``max_episode_steps``) is followed at once by the nex
 
 Latency is measured by the plant alone (one clock): from just after publishing
 measurement ``k`` to receiving the command with ``seq = k``.
+
+Malformed messages (anything :func:`~nmpc_gym.realtime.messages.decode` rejects, e.g.
+deeply nested JSON, and checked messages the plant cannot use) are counted in
+``rejected_messages`` (the most common reasons in ``rejected_reasons``); the loop goes on
+and still sends its ``end`` message.
 """
 
 from __future__ import annotations
@@ -120,11 +125,19 @@ class _Plant:
 
     # ------------------------------------------------------------------ receiving
     def _handle(self, frames: list[bytes], now: float) -> None:
+        """Take one received message; a malformed one is counted as rejected (whatever it
+        holds, nothing it does stops the loop)."""
         try:
             msg = decode(frames)
         except MessageError as exc:
             self.rejected[str(exc)[:80]] += 1
             return
+        try:
+            self._take(msg, now)
+        except Exception as exc:  # a checked message the plant cannot use
+            self.rejected[f"unusable {msg['kind']} message: {type(exc).__name__}"] += 1
+
+    def _take(self, msg: dict[str, Any], now: float) -> None:
         kind = msg["kind"]
         if kind == "ready":
             if msg["env_id"] != self.s.env_id:

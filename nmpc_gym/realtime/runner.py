@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from nmpc_gym.envs.registry import env_slug
-from nmpc_gym.realtime.controller import run_controller
+from nmpc_gym.realtime.controller import check_policy, run_controller
 from nmpc_gym.realtime.logger import run_logger
 from nmpc_gym.realtime.plant import run_plant
 from nmpc_gym.realtime.settings import (
@@ -171,9 +171,9 @@ class RunReport:
 
     def figures(self) -> dict[str, Any]:
         """The headline figures as one JSON-able dict (the ``--json`` line)."""
-        p = self.plant or {}
-        c = self.controller or {}
-        lg = self.logger or {}
+        p = self.plant if self.plant is not None else {}
+        c = self.controller if self.controller is not None else {}
+        lg = self.logger if self.logger is not None else {}
         steps = p.get("steps")
         return {
             "env_id": p.get("env_id"),
@@ -235,7 +235,7 @@ class RunReport:
             f"{f['wall_dt_ms']:.3f} ms per sample (env dt {f['dt_ms']:.3f} ms, "
             f"rate x{f['rate_scale']:g})",
             f"steps                {f['steps']} ({f['episodes']} episode(s), "
-            f"terminations {f['terminations'] or 'none'})",
+            f"terminations {f['terminations'] if f['terminations'] else 'none'})",
             f"deadline misses      {f['deadline_misses']} "
             f"({100 * f['deadline_miss_rate']:.2f} %): late {f['late_commands']}, "
             f"unanswered {f['unanswered_measurements']}",
@@ -294,8 +294,10 @@ class RealtimeRun:
             raise TypeError(f"config must be RunConfig, got {type(config).__name__}")
         self.config = config
         self._own_endpoints = config.endpoints is None
-        self.endpoints = config.endpoints or Endpoints.local(config.transport)
-        self.log_path = config.log_path or default_log_path(config.env_id)
+        self.endpoints = (config.endpoints if config.endpoints is not None
+                          else Endpoints.local(config.transport))
+        self.log_path = (config.log_path if config.log_path is not None
+                         else default_log_path(config.env_id))
         self._ctx = mp.get_context("spawn")
         self._results = self._ctx.Queue()
         self.started = self._ctx.Event()
@@ -303,10 +305,18 @@ class RealtimeRun:
         self._collected: dict[str, tuple[Any, str | None]] = {}
 
     def start(self) -> None:
-        """Start logger, controller and plant (returns at once)."""
+        """Start logger, controller and plant (returns at once).
+
+        Raises
+        ------
+        ValueError
+            If the policy cannot be made for the env
+            (:func:`~nmpc_gym.realtime.controller.check_policy`); no process is started.
+        """
         if self.processes:
             raise RuntimeError("the run was already started")
         c = self.config
+        check_policy(c.policy, c.env_id)  # a bad policy fails here, before any process
         settings = {"logger": c.logger_settings(self.log_path),
                     "controller": c.controller_settings(), "plant": c.plant_settings()}
         for role in ROLES:
