@@ -5,23 +5,81 @@ tasks and yields the results records as the episodes finish, in any order:
 :class:`SerialBackend` (in this process), :class:`LocalBackend` (a pool of spawned
 processes) and :class:`RayBackend` (Ray tasks); :func:`make_backend` picks one from the
 command line's ``--backend`` and ``--workers``.
+
+Orphans: the pool's workers end when the process that started them ends, even by
+``SIGKILL`` (:func:`die_with_parent`: the Linux parent-death signal and, for other POSIX
+systems, a watchdog thread on ``os.getppid()``), so a killed ``python -m evaluate.run``
+leaves neither workers nor the multiprocessing resource tracker running.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Protocol
 
 from evaluate.episodes import EpisodeTask
 
-__all__ = ["Backend", "LocalBackend", "RayBackend", "SerialBackend", "make_backend"]
+__all__ = ["Backend", "LocalBackend", "RayBackend", "SerialBackend", "die_with_parent",
+           "make_backend"]
+
+#: ``prctl`` option: the signal the kernel sends a process when its parent dies (Linux).
+_PR_SET_PDEATHSIG = 1
+#: Seconds between two checks of the parent by a worker's watchdog thread.
+WATCHDOG_INTERVAL = 0.5
 
 
-def _init_worker() -> None:
-    """Worker set-up: one thread per process for torch and BLAS."""
+def _set_parent_death_signal(sig: int) -> bool:
+    """Ask the kernel to send ``sig`` to this process when its parent dies (Linux
+    ``prctl(PR_SET_PDEATHSIG)``); False where that is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent_pid: int, interval: float) -> None:
+    """Exit this process once its parent is gone (it is then re-parented, so
+    ``os.getppid()`` changes)."""
+    while True:
+        time.sleep(interval)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
+def die_with_parent(parent_pid: int, interval: float = WATCHDOG_INTERVAL) -> None:
+    """Make this (worker) process end when the process ``parent_pid`` ends, however it
+    ends (``SIGKILL`` included), so that no worker outlives the run as an orphan.
+
+    Two mechanisms: on Linux the kernel's parent-death signal
+    (``prctl(PR_SET_PDEATHSIG, SIGTERM)``, immediate); everywhere a daemon watchdog
+    thread that calls ``os._exit(1)`` within ``interval`` seconds of ``os.getppid()``
+    changing (POSIX re-parents an orphan; on Windows the parent id does not change, so
+    there neither applies). A parent that died before this call is caught by the check
+    that follows the ``prctl``.
+    """
+    _set_parent_death_signal(signal.SIGTERM)
+    if os.getppid() != parent_pid:  # the parent died before the signal was set up
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid, interval), daemon=True,
+                     name="evaluate-parent-watchdog").start()
+
+
+def _init_worker(parent_pid: int | None = None) -> None:
+    """Worker set-up: end with the parent (:func:`die_with_parent`, when ``parent_pid``
+    is given), one thread per process for torch and BLAS."""
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -50,7 +108,12 @@ class SerialBackend:
 
 
 class LocalBackend:
-    """A pool of ``workers`` processes (spawned, one torch thread each)."""
+    """A pool of ``workers`` processes (spawned, one torch thread each).
+
+    The workers die with this process, even when it is killed with ``SIGKILL``
+    (:func:`die_with_parent`); the multiprocessing resource tracker then sees its last
+    client go and exits too, so a killed run leaves no process behind.
+    """
 
     def __init__(self, workers: int) -> None:
         if workers < 1:
@@ -60,8 +123,8 @@ class LocalBackend:
     def run(self, fn: Callable[[EpisodeTask], dict[str, Any]],
             tasks: Sequence[EpisodeTask]) -> Iterator[dict[str, Any]]:
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(self.workers, mp_context=ctx,
-                                 initializer=_init_worker) as pool:
+        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(os.getpid(),)) as pool:
             pending = {pool.submit(fn, t) for t in tasks}
             try:
                 while pending:
@@ -87,8 +150,9 @@ class RayBackend:
             ) from None
         self.ray = ray
         if not ray.is_initialized():
-            address = address or os.environ.get("RAY_ADDRESS") or None
-            if address is None:  # a private local instance on the loopback interface
+            if address is None:
+                address = os.environ.get("RAY_ADDRESS")
+            if not address:  # a private local instance on the loopback interface
                 ray.init(num_cpus=num_cpus, include_dashboard=False, ignore_reinit_error=True,
                          _node_ip_address="127.0.0.1")
             else:
@@ -112,6 +176,8 @@ class RayBackend:
 
 def make_backend(name: str, workers: int) -> Backend:
     """``local`` (``workers`` processes; 0 or 1: serial in this process) or ``ray``."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ValueError(f"workers must be an int >= 0, got {workers!r}")
     if name == "local":
         return SerialBackend() if workers <= 1 else LocalBackend(workers)
     if name == "ray":

@@ -28,6 +28,11 @@ at most 300 steps (:func:`quick_steps`: arm 200, crane and robot 300), the ``def
 ``mismatch`` scenarios, 500 bootstrap samples, output in ``out/leaderboard_quick`` unless
 ``--out`` is given.
 
+Every option is checked by the parser before any episode runs (``--episodes`` >= 1,
+``--bootstrap-reps`` >= 10, ``--workers`` >= 0, ``--seed`` >= 0); ``--help`` shows the
+defaults. The results file is locked while this run writes it: a second run on the same
+file stops at once, naming the file and the first run's pid (:mod:`evaluate.records`).
+
 Figures are drawn per plant by :func:`evaluate.plots.plot_episode` (the paper's figures
 for its plants, a generic tracking figure for any other).
 
@@ -86,6 +91,7 @@ import numpy as np
 import nmpc_gym
 from evaluate import plots, report
 from evaluate.backends import make_backend
+from evaluate.cli import HelpFormatter, int_range
 from evaluate.episodes import EpisodeTask, make_env, run_episode
 from evaluate.metrics import aggregate
 from evaluate.policies import (
@@ -96,7 +102,7 @@ from evaluate.policies import (
     policy_unavailable,
 )
 from evaluate.records import ResultsFile, jsonable, record_key
-from evaluate.run import make_tasks, run_tasks
+from evaluate.run import default_workers, make_tasks, run_tasks
 from evaluate.scenarios import SCENARIOS, get_scenario
 from nmpc_gym.envs.registry import (
     add_env_arguments,
@@ -110,6 +116,11 @@ from nmpc_gym.envs.registry import (
 __all__ = ["build_board", "default_policies", "main", "method_text", "quick_steps"]
 
 DEFAULT_EPISODES = 16
+QUICK_EPISODES = 2
+DEFAULT_BOOTSTRAP_REPS = 2000
+QUICK_BOOTSTRAP_REPS = 500
+#: Fewest bootstrap samples accepted (fewer give no usable percentile interval).
+MIN_BOOTSTRAP_REPS = 10
 #: Longest episode of a ``--quick`` run [steps].
 QUICK_MAX_STEPS = 300
 METHOD = (
@@ -278,50 +289,73 @@ def _episode_figure(env_id: str, policy: str, seed: int, max_steps: int | None) 
         env.close()
 
 
-def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m evaluate.leaderboard`` (see :func:`parse_args`
+    for the defaults that depend on ``--quick``)."""
     p = argparse.ArgumentParser(prog="python -m evaluate.leaderboard",
-                                description="Evaluate every policy and write the leaderboard.")
-    p.add_argument("--episodes", type=int, default=None,
-                   help=f"episodes per env, scenario and policy (default {DEFAULT_EPISODES})")
-    p.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
-    p.add_argument("--backend", default="local", choices=("local", "ray"))
-    p.add_argument("--out", type=Path, default=None, help="output dir (default reports)")
+                                description="Evaluate every policy and write the leaderboard.",
+                                formatter_class=HelpFormatter)
+    p.add_argument("--episodes", type=int_range(1), default=None,
+                   help="episodes per env, scenario and policy (default "
+                        f"{DEFAULT_EPISODES}; {QUICK_EPISODES} with --quick)")
+    p.add_argument("--seed", type=int_range(0), default=0, help="episode i uses seed + i")
+    p.add_argument("--workers", type=int_range(0), default=default_workers(),
+                   help="worker processes of the local backend (0 or 1: in this process); "
+                        "CPUs of the ray backend (0: all)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="where the episodes run")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output dir (default reports; out/leaderboard_quick with --quick)")
     add_env_arguments(p)
-    p.add_argument("--scenario", action="append", default=None)
-    p.add_argument("--policy", action="append", default=None)
+    p.add_argument("--scenario", action="append", default=None,
+                   help="scenario (repeatable; default: all of them; default and mismatch "
+                        f"with --quick): {', '.join(SCENARIOS)}")
+    p.add_argument("--policy", action="append", default=None,
+                   help="policy spec (repeatable; default: every policy that fits the env, "
+                        "see the module docstring)")
     p.add_argument("--results", type=Path, default=None,
                    help="episode results (JSON lines, resumable); default "
-                        "runs/leaderboard.jsonl for --out reports, else <out>/leaderboard.jsonl")
+                        "runs/leaderboard.jsonl without --out and --quick, else "
+                        "<out>/leaderboard.jsonl")
     p.add_argument("--fresh", action="store_true",
                    help="discard the results file first (e.g. after changing a policy)")
-    p.add_argument("--bootstrap-reps", type=int, default=None)
+    p.add_argument("--bootstrap-reps", type=int_range(MIN_BOOTSTRAP_REPS), default=None,
+                   help=f"bootstrap samples of the confidence intervals (default "
+                        f"{DEFAULT_BOOTSTRAP_REPS}; {QUICK_BOOTSTRAP_REPS} with --quick)")
     p.add_argument("--quick", action="store_true", help="CI smoke run (see the docstring)")
-    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar")
+    return p
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The parsed command line, the defaults that depend on ``--quick`` filled in; every
+    value is checked here (exit status 2 and the allowed range on a bad one), before any
+    episode runs."""
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         import_modules(args.imports)
         args.env = [resolve_env_id(e) for e in args.env] if args.env else None
-        for s in args.scenario or []:
+        for s in args.scenario if args.scenario is not None else []:
             get_scenario(s)
-        for s in args.policy or []:
+        for s in args.policy if args.policy is not None else []:
             parse_policy_spec(s)
     except ValueError as exc:
         p.error(str(exc))
-    if args.quick:
-        args.episodes = args.episodes or 2
-        args.scenario = args.scenario or ["default", "mismatch"]
-        args.out = args.out or Path("out/leaderboard_quick")
-        args.bootstrap_reps = args.bootstrap_reps or 500
-    args.episodes = args.episodes or DEFAULT_EPISODES
-    args.scenario = args.scenario or list(SCENARIOS)
+    quick = bool(args.quick)
+    if args.episodes is None:
+        args.episodes = QUICK_EPISODES if quick else DEFAULT_EPISODES
+    if args.scenario is None:
+        args.scenario = ["default", "mismatch"] if quick else list(SCENARIOS)
+    if args.bootstrap_reps is None:
+        args.bootstrap_reps = QUICK_BOOTSTRAP_REPS if quick else DEFAULT_BOOTSTRAP_REPS
     if args.out is None:
-        args.out = Path("reports")
-        args.results = args.results or Path("runs/leaderboard.jsonl")
-    args.results = args.results or args.out / "leaderboard.jsonl"
-    args.bootstrap_reps = args.bootstrap_reps or 2000
-    if args.episodes < 1:
-        p.error("--episodes must be >= 1")
+        args.out = Path("out/leaderboard_quick") if quick else Path("reports")
+        if args.results is None and not quick:
+            args.results = Path("runs/leaderboard.jsonl")
+    if args.results is None:
+        args.results = args.out / "leaderboard.jsonl"
     return args
 
 
@@ -338,7 +372,7 @@ class _Plan:
 
 def _plan(args: argparse.Namespace) -> _Plan:
     """The envs, policies (per env and all of them, in order) and episode tasks."""
-    env_ids = args.env or list(nmpc_gym.ENV_IDS)
+    env_ids = args.env if args.env else list(nmpc_gym.ENV_IDS)
     per_env = ({e: list(args.policy) for e in env_ids} if args.policy
                else default_policies(env_ids))
     policies = list(dict.fromkeys(p for e in env_ids for p in per_env[e]))
@@ -356,14 +390,15 @@ def _run_evaluations(args: argparse.Namespace, tasks: Sequence[EpisodeTask]
                      ) -> tuple[list[dict[str, Any]], int]:
     """Run the tasks not yet in the results file; the records of all tasks and how many
     of them were there before."""
-    results_file: Path = args.results
-    if args.fresh and results_file.is_file():
-        results_file.unlink()
-    done_before = {record_key(r) for r in ResultsFile(results_file).load(lambda msg: None)}
-    reused = sum(t.key in done_before for t in tasks)
+    results = ResultsFile(args.results)
     try:
-        records = run_tasks(tasks, results_file, make_backend(args.backend, args.workers),
-                            progress=args.progress)
+        with results.locked():  # held from --fresh to the last record written
+            if args.fresh and results.path.is_file():
+                results.path.unlink()
+            done_before = {record_key(r) for r in results.load(lambda msg: None)}
+            reused = sum(t.key in done_before for t in tasks)
+            records = run_tasks(tasks, results, make_backend(args.backend, args.workers),
+                                progress=args.progress)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     return records, reused

@@ -136,7 +136,7 @@ def episode_metrics(
         "action_rms": float(np.sqrt(np.mean(a**2))),
         "constraints": {
             "input_saturation": sat,
-            "state": {"name": cname or None, "unit": cunit, "limit": cdesc, **state},
+            "state": {"name": cname if cname else None, "unit": cunit, "limit": cdesc, **state},
         },
         "solver": None,
     }

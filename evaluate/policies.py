@@ -158,6 +158,14 @@ def policy_unavailable(spec: PolicySpec, plant: Any) -> str | None:
 
 
 def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
+    """The trained agent of ``path``. A damaged or incomplete agent folder (a truncated or
+    corrupted ``model.zip``, ``config.json`` or ``vecnormalize.pkl``, or a missing
+    ``vecnormalize.pkl`` the agent was trained with) gives a ``ValueError`` naming the
+    file, what is wrong and how to recover."""
+    import json
+    import pickle
+    import zipfile
+
     try:
         from train.rl import load_agent
     except ImportError as exc:
@@ -165,7 +173,63 @@ def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
         raise RuntimeError(msg if "nmpc_gym[rl]" in msg else
                            f"the RL agents need the rl extra: pip install 'nmpc_gym[rl]' "
                            f"({msg})") from None
-    return load_agent(path, algo=algo, env=env)
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.zip"
+    if not path.is_file():
+        raise FileNotFoundError(f"no agent model {path}")
+    env_id = env.spec.id if getattr(env, "spec", None) is not None else None
+    retrain = (f"retrain it with `python -m train.rl --algo {algo}"
+               f"{f' --env {env_id}' if env_id else ''}` (or restore the agent's folder)")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()  # reads every entry and checks its CRC
+            names = archive.namelist()
+    except Exception as exc:  # BadZipFile, zlib.error, EOFError, ... of a damaged zip
+        raise ValueError(f"agent model {path} is not a readable zip archive (truncated or "
+                         f"corrupted: {type(exc).__name__}: {exc}); {retrain}") from None
+    if bad is not None:
+        raise ValueError(f"agent model {path} is corrupted (entry {bad!r} fails its CRC "
+                         f"check); {retrain}")
+    missing = [n for n in ("data", "policy.pth") if n not in names]
+    if missing:  # a truncated model.zip can open as the last .pth archive it holds
+        raise ValueError(f"agent model {path} is truncated or corrupted, or not a "
+                         f"stable-baselines3 model: it has no {' or '.join(missing)} entry "
+                         f"({len(names)} other entries); {retrain}")
+    config_file = path.parent / "config.json"
+    config: Any = {}
+    if config_file.is_file():
+        try:
+            config = json.loads(config_file.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"agent config {config_file} is not readable JSON (truncated "
+                             f"or corrupted: {exc}); {retrain}") from None
+        if not isinstance(config, dict):
+            raise ValueError(f"agent config {config_file} must be a JSON object; {retrain}")
+    named = config.get("vecnormalize")
+    vn_file = path.parent / (named if isinstance(named, str) and named else "vecnormalize.pkl")
+    if named and not vn_file.is_file():
+        raise ValueError(f"agent {path} was trained with observation normalisation, but its "
+                         f"statistics {vn_file} are missing (without them the agent would see "
+                         f"unnormalised observations); {retrain}")
+    if vn_file.is_file():
+        try:
+            with open(vn_file, "rb") as fh:
+                vecnorm = pickle.load(fh)
+        except Exception as exc:  # UnpicklingError, EOFError, ... of a damaged pickle
+            raise ValueError(f"observation normalisation {vn_file} is not readable "
+                             f"(truncated or corrupted: {type(exc).__name__}: {exc}); "
+                             f"{retrain}") from None
+        if not hasattr(vecnorm, "normalize_obs"):
+            raise ValueError(f"{vn_file} does not hold a VecNormalize (got "
+                             f"{type(vecnorm).__name__}); {retrain}")
+    try:
+        return load_agent(path, algo=algo, env=env)
+    except (FileNotFoundError, ValueError, RuntimeError):
+        raise
+    except Exception as exc:  # e.g. AssertionError("No data found") of a damaged model
+        raise ValueError(f"agent model {path} could not be loaded ({type(exc).__name__}: "
+                         f"{exc}); {retrain}") from None
 
 
 def build_policy(spec: PolicySpec, env: gym.Env, env_id: str) -> tuple[Any, int | None]:

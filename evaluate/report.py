@@ -167,7 +167,7 @@ def table_rows(entries: Sequence[Mapping[str, Any]]) -> list[list[str]]:
             _ci(e["tracking_rmse_mean"], e["tracking_rmse_mean_ci"]),
             _ci(e["return_mean"], e["return_mean_ci"], 4),
             f"{e['episodes'] - e['terminations']}/{e['episodes']}",
-            reasons or "0",
+            reasons if reasons else "0",
             _fmt(e["input_saturation_steps_mean"]),
             _fmt(e["state_steps_mean"]),
             solver, misses,

@@ -38,9 +38,16 @@ the controllers keep their nominal models whatever the scenario's plant
 Results are appended to ``--out`` as JSON lines, one per episode, as soon as each
 finishes (metrics: :mod:`evaluate.metrics`). A rerun with the same file skips the
 episodes already in it, so an interrupted run resumes and loses nothing; a line that is
-not valid JSON (e.g. cut by an interruption) is reported on stderr and skipped, and that
-episode is run again. An episode is identified by (env, scenario, agent, seed,
-max_episode_steps).
+not valid JSON (e.g. cut by an interruption) is reported on stderr once: it is removed
+from the file (the original is kept as ``<out>.corrupt-<time>``) and its episode is run
+again. An episode is identified by (env, scenario, agent, seed, max_episode_steps). A run
+holds an exclusive lock on the file (``<out>.lock``) while it writes: a second run on the
+same file stops at once with an error naming the file and the first run's pid.
+
+Every option is checked by the parser before any episode runs (``--episodes`` >= 1,
+``--workers`` >= 0, ``--seed`` >= 0, ``--max-episode-steps`` >= 1); ``--help`` shows
+each option's default. A killed run (even ``SIGKILL``) leaves no worker process behind
+(:func:`evaluate.backends.die_with_parent`).
 
 Optional dependencies: the RL agents need ``pip install 'nmpc_gym[rl]'`` (torch,
 stable-baselines3), the progress bar tqdm (``nmpc_gym[report]``); both are imported only
@@ -71,6 +78,7 @@ import gymnasium as gym
 
 import nmpc_gym
 from evaluate.backends import Backend, LocalBackend, RayBackend, SerialBackend, make_backend
+from evaluate.cli import HelpFormatter, int_range
 from evaluate.episodes import EpisodeTask, execute_task, run_episode
 from evaluate.episodes import make_env as make_env
 from evaluate.policies import (
@@ -86,7 +94,7 @@ from evaluate.policies import (
 from evaluate.policies import NEURO_FUZZY_PLANT as NEURO_FUZZY_PLANT
 from evaluate.policies import RL_ALGOS as RL_ALGOS
 from evaluate.records import TIMING_FIELDS as TIMING_FIELDS
-from evaluate.records import ResultsFile, record_key
+from evaluate.records import ResultsFile, ResultsLockedError, record_key
 from evaluate.records import jsonable as jsonable
 from evaluate.scenarios import get_scenario, scenario_names
 from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
@@ -100,6 +108,7 @@ __all__ = [
     "RayBackend",
     "RandomPolicy",
     "ResultsFile",
+    "ResultsLockedError",
     "SerialBackend",
     "ZeroPolicy",
     "build_policy",
@@ -150,7 +159,9 @@ def _episode_steps(task: EpisodeTask) -> int:
     if task.max_episode_steps is not None:
         return int(task.max_episode_steps)
     spec = gym.registry.get(task.env_id)
-    return int(spec.max_episode_steps or 0) if spec is not None else 0
+    if spec is None or spec.max_episode_steps is None:
+        return 0
+    return int(spec.max_episode_steps)
 
 
 def check_policies(tasks: Sequence[EpisodeTask]) -> None:
@@ -184,15 +195,33 @@ def run_tasks(tasks: Sequence[EpisodeTask], results: ResultsFile | str | Path,
               backend: Backend | None = None, progress: bool = True,
               report: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Run the tasks not yet in ``results`` and append each record as it finishes;
-    returns the records of ``tasks`` (old and new)."""
+    returns the records of ``tasks`` (old and new).
+
+    The results file's lock is held throughout (:meth:`ResultsFile.locked`), and its
+    corrupted lines are removed first (``load(repair=True)``, reported once through
+    ``report``, default stderr).
+
+    Raises
+    ------
+    ResultsLockedError
+        If another run writes the same results file (nothing is run).
+    """
     results = results if isinstance(results, ResultsFile) else ResultsFile(results)
-    existing = {record_key(r): r for r in results.load(report)}
+    with results.locked():
+        return _run_locked(tasks, results, backend, progress, report)
+
+
+def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Backend | None,
+                progress: bool, report: Callable[[str], None] | None
+                ) -> list[dict[str, Any]]:
+    existing = {record_key(r): r for r in results.load(report, repair=True)}
     todo = [t for t in tasks if t.key not in existing]
     if todo:
         check_policies(todo)
     # the slowest episodes first (NMPC, long episodes), so the pool ends together
     todo.sort(key=lambda t: (not t.policy.startswith("nmpc"), -_episode_steps(t)))
-    backend = backend or SerialBackend()
+    if backend is None:
+        backend = SerialBackend()
     tqdm = _tqdm() if progress else None
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode",
                file=sys.stderr, dynamic_ncols=True) if tqdm is not None else None
@@ -210,34 +239,55 @@ def run_tasks(tasks: Sequence[EpisodeTask], results: ResultsFile | str | Path,
     return [existing[t.key] for t in tasks if t.key in existing]
 
 
-def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+def default_workers() -> int:
+    """The default ``--workers``: 2, or 1 on a one-core machine."""
+    cores = os.cpu_count()
+    return 1 if cores is None else min(2, cores)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m evaluate.run``."""
     p = argparse.ArgumentParser(prog="python -m evaluate.run",
-                                description="Evaluate policies on seeded nmpc_gym episodes.")
+                                description="Evaluate policies on seeded nmpc_gym episodes.",
+                                formatter_class=HelpFormatter)
     p.add_argument("--policy", action="append", required=True,
                    help=f"policy spec (repeatable): {', '.join(POLICY_KINDS)}, algo:PATH")
     add_env_arguments(p)
     p.add_argument("--scenario", action="append", default=None,
                    help=f"scenario (repeatable; default: default): {', '.join(scenario_names())}")
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
-    p.add_argument("--backend", default="local", choices=("local", "ray"))
-    p.add_argument("--out", type=Path, default=Path("reports/results.jsonl"))
-    p.add_argument("--max-episode-steps", type=int, default=None)
-    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--episodes", type=int_range(1), default=10,
+                   help="episodes per env, scenario and policy")
+    p.add_argument("--seed", type=int_range(0), default=0, help="episode i uses seed + i")
+    p.add_argument("--workers", type=int_range(0), default=default_workers(),
+                   help="worker processes of the local backend (0 or 1: in this process); "
+                        "CPUs of the ray backend (0: all)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="where the episodes run")
+    p.add_argument("--out", type=Path, default=Path("reports/results.jsonl"),
+                   help="results file (JSON lines; an interrupted run resumes from it)")
+    p.add_argument("--max-episode-steps", type=int_range(1), default=None,
+                   help="cut every episode to this many steps (default: the env's limit)")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar")
+    return p
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The parsed command line; every value is checked here (exit status 2 and the
+    allowed range on a bad one), before any episode runs."""
+    p = build_parser()
     args = p.parse_args(argv)
-    if args.episodes < 1:
-        p.error("--episodes must be >= 1")
     try:
         import_modules(args.imports)
-        args.env = [resolve_env_id(e) for e in (args.env or nmpc_gym.ENV_IDS)]
-        for s in args.scenario or ["default"]:
+        args.env = [resolve_env_id(e) for e in (args.env if args.env else nmpc_gym.ENV_IDS)]
+        if args.scenario is None:
+            args.scenario = ["default"]
+        for s in args.scenario:
             get_scenario(s)
         for spec in args.policy:
             parse_policy_spec(spec)
     except ValueError as exc:
         p.error(str(exc))
-    args.scenario = args.scenario or ["default"]
     return args
 
 

@@ -107,12 +107,15 @@ def test_interrupted_run_resumes_with_identical_metrics(reference_run, tmp_path,
     with open(path, "a") as f:  # an interruption in the middle of writing a line
         f.write('{"env_id": "nmpc_gym/Arm-v0", "scenario": "def')
     records = run_tasks(all_tasks, path, progress=False)
-    assert "corrupted results line skipped" in capsys.readouterr().err
+    assert "corrupted results line(s) skipped" in capsys.readouterr().err
     assert by_key(records) == by_key(reference)
-    # nothing is run twice: one valid line per task, plus the corrupted one
+    # nothing is run twice: one valid line per task (the corrupted one is removed, kept
+    # in a backup)
     lines = path.read_text().splitlines()
-    assert len(lines) == len(all_tasks) + 1
+    assert len(lines) == len(all_tasks)
+    assert len(list(tmp_path.glob("results.jsonl.corrupt-*"))) == 1
     again = run_tasks(all_tasks, path, progress=False)
+    assert "corrupted" not in capsys.readouterr().err  # reported once
     assert len(path.read_text().splitlines()) == len(lines)
     assert by_key(again) == by_key(reference)
 
@@ -148,7 +151,8 @@ def test_corrupted_line_is_reported_and_skipped(reference_run, tmp_path):
     records = results.load(report=messages.append)
     assert len(records) == 2
     assert [i for i, _ in results.corrupted] == [2, 4]
-    assert len(messages) == 2 and ":2:" in messages[0] and ":4:" in messages[1]
+    assert len(messages) == 1  # one warning naming both lines
+    assert "line 2 (" in messages[0] and "line 4 (" in messages[0]
 
 
 def test_unknown_policy_spec_is_a_clear_error():
