@@ -331,37 +331,63 @@ class FrictionData:
         Raises
         ------
         ValueError
-            If the file is not friction data of this format version (missing entries,
-            another version, inconsistent shapes or non-finite values).
+            If the file is missing, truncated or corrupted (not a readable ``.npz``
+            archive, a damaged entry) or not friction data of this format version
+            (missing entries, another version, inconsistent shapes or non-finite values).
+            The message names the file and how to get a good one.
         """
         path = Path(path)
+        recover = ("rerun the experiment and save it again (`python train/friction.py "
+                   f"--run-experiment --save-data {path}` or FrictionData.save)")
+        # a truncated or bit-flipped archive fails in the zip reader (BadZipFile, a CRC
+        # error, "encrypted" or "compression method" flags), the decompressor
+        # (zlib.error), the .npy header parser (ValueError) or runs out of bytes
+        # (EOFError), when it is opened or when an entry is read: whatever the reader
+        # raises there is a damaged file
         try:
             npz = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{path} is not a readable .npz file: {exc}") from None
+        except Exception as exc:
+            raise ValueError(
+                f"{path} is not a readable .npz file (missing, truncated or corrupted: "
+                f"{type(exc).__name__}: {exc}); {recover}"
+            ) from None
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path} is a single .npy array, not an .npz archive of friction "
+                             f"data; {recover}")
         with npz:
             keys = set(npz.files)
             needed = set(_ARRAYS + _PLATEAU_ARRAYS) | {"metadata"}
             missing = sorted(needed - keys)
             if missing:
-                raise ValueError(f"{path} is not friction identification data: missing {missing}")
+                raise ValueError(
+                    f"{path} is not friction identification data: missing {missing}; {recover}"
+                )
             try:
-                meta = json.loads(str(npz["metadata"][()]))
-            except (json.JSONDecodeError, TypeError) as exc:
-                raise ValueError(f"{path}: metadata is not a JSON string: {exc}") from None
+                raw_meta = npz["metadata"]
+                arrays = {k: npz[k] for k in _ARRAYS + _PLATEAU_ARRAYS}
+            except Exception as exc:  # a damaged entry (see above)
+                raise ValueError(
+                    f"{path} is damaged (truncated or corrupted entry: {type(exc).__name__}: "
+                    f"{exc}); {recover}"
+                ) from None
+            try:
+                meta = json.loads(str(raw_meta[()]))
+            except (json.JSONDecodeError, TypeError, IndexError, ValueError) as exc:
+                raise ValueError(
+                    f"{path}: metadata is not a JSON string: {exc}; {recover}"
+                ) from None
             if not isinstance(meta, dict):
-                raise ValueError(f"{path}: metadata must be a JSON object")
+                raise ValueError(f"{path}: metadata must be a JSON object; {recover}")
             version = meta.get("format_version")
             if version != FORMAT_VERSION:
                 raise ValueError(
                     f"{path} has format version {version!r}; this code reads version "
                     f"{FORMAT_VERSION}"
                 )
-            arrays = {k: npz[k] for k in _ARRAYS + _PLATEAU_ARRAYS}
         try:
             return cls(**arrays, metadata=meta)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: inconsistent friction data: {exc}") from None
+            raise ValueError(f"{path}: inconsistent friction data: {exc}; {recover}") from None
 
 
 # ---------------------------------------------------------------------- experiment

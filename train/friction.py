@@ -17,7 +17,9 @@ Steps (one file, top to bottom):
    validation RMSE;
 4. save ``<name>.pt`` (the ``state_dict``), ``<name>_kernel.npy`` (the exported kernel
    array for the compiled controllers, see ``nmpc_gym.models.friction``) and
-   ``<name>.json`` (settings, seed, command, validation RMSE, package version).
+   ``<name>.json`` (settings, seed, command, validation RMSE, package version, and the
+   SHA-256 checksums ``kernel_sha256`` / ``state_dict_sha256`` of the two files, which the
+   loaders verify).
 
 Only the measured samples are used; the simulation truth stored in the data file is not
 read here.
@@ -26,6 +28,7 @@ read here.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import platform
 import shlex
@@ -126,9 +129,11 @@ def main(argv: list[str] | None = None) -> dict:
     # 4. outputs
     args.out_dir.mkdir(parents=True, exist_ok=True)
     stem = args.out_dir / args.name
-    torch.save(model.state_dict(), stem.with_suffix(".pt"))
+    pt_file = stem.with_suffix(".pt")
+    kernel_file = args.out_dir / f"{args.name}_kernel.npy"
+    torch.save(model.state_dict(), pt_file)
     exported = model.export()
-    np.save(args.out_dir / f"{args.name}_kernel.npy", exported.as_array())
+    np.save(kernel_file, exported.as_array())
     record = {
         "command": " ".join(["python", "train/friction.py"] + [shlex.quote(a) for a in
                                                              (argv if argv is not None
@@ -153,7 +158,11 @@ def main(argv: list[str] | None = None) -> dict:
         "package_version": nmpc_gym.__version__,
         "torch_version": torch.__version__,
         "python": platform.python_version(),
-        "files": {"state_dict": f"{args.name}.pt", "kernel": f"{args.name}_kernel.npy"},
+        "files": {"state_dict": pt_file.name, "kernel": kernel_file.name},
+        # verified by the loaders (nmpc_gym.models.friction.load_neuro_fuzzy_friction,
+        # NeuroFuzzyFriction.load): a corrupted or changed file is an error, not a model
+        "kernel_sha256": hashlib.sha256(kernel_file.read_bytes()).hexdigest(),
+        "state_dict_sha256": hashlib.sha256(pt_file.read_bytes()).hexdigest(),
     }
     stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
     print(f"validation RMSE {result.best_validation_rmse:.5f} N*m (epoch {result.best_epoch}); "

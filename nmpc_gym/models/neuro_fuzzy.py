@@ -279,17 +279,115 @@ class NeuroFuzzyFriction(nn.Module):
 
     @classmethod
     def from_state_dict(cls, state: dict) -> NeuroFuzzyFriction:
-        """A model with the shapes of a saved ``state_dict``, loaded from it."""
+        """A model with the shapes of a saved ``state_dict``, loaded from it.
+
+        Raises
+        ------
+        ValueError
+            If ``state`` is not the ``state_dict`` of a :class:`NeuroFuzzyFriction`
+            (other keys, non-tensor or non-float entries, inconsistent shapes, or values
+            the model rejects).
+        """
         needed = {"centres", "log_widths", "consequents", "tanh_velocity"}
         if not isinstance(state, dict) or set(state) != needed:
-            got = sorted(state) if isinstance(state, dict) else type(state).__name__
+            got = sorted(map(str, state)) if isinstance(state, dict) else type(state).__name__
             raise ValueError(f"not a NeuroFuzzyFriction state_dict: expected keys "
                              f"{sorted(needed)}, got {got}")
-        c = state["centres"].detach().numpy()
-        model = cls(c, np.exp(state["log_widths"].detach().numpy()),
-                    tanh_velocity=float(state["tanh_velocity"]))
-        model.load_state_dict(state)
+        for key in sorted(needed):
+            t = state[key]
+            if not isinstance(t, torch.Tensor) or not t.is_floating_point():
+                what = f"dtype {t.dtype}" if isinstance(t, torch.Tensor) else type(t).__name__
+                raise ValueError(f"not a NeuroFuzzyFriction state_dict: {key!r} must be a "
+                                 f"floating-point tensor, got {what}")
+        c, lw, th, eps = (state[k] for k in ("centres", "log_widths", "consequents",
+                                              "tanh_velocity"))
+        if c.ndim != 2 or c.numel() == 0:
+            raise ValueError(f"not a NeuroFuzzyFriction state_dict: 'centres' must have shape "
+                             f"(n_joints, R), got {tuple(c.shape)}")
+        shapes = {"log_widths": (lw, tuple(c.shape)), "consequents": (th, tuple(c.shape) + (3,)),
+                  "tanh_velocity": (eps, ())}
+        for key, (t, shape) in shapes.items():
+            if tuple(t.shape) != shape:
+                raise ValueError(f"not a NeuroFuzzyFriction state_dict: {key!r} must have shape "
+                                 f"{shape} (from 'centres' {tuple(c.shape)}), got "
+                                 f"{tuple(t.shape)}")
+        for key in sorted(needed):
+            if not bool(torch.isfinite(state[key]).all()):
+                raise ValueError(f"not a valid NeuroFuzzyFriction state_dict: {key!r} must be "
+                                 "finite (no NaN or inf)")
+        try:
+            with np.errstate(over="ignore"):  # a huge log width: inf, rejected below
+                widths = np.exp(lw.detach().cpu().numpy().astype(np.float64))
+            model = cls(c.detach().cpu().numpy(), widths, th.detach().cpu().numpy(),
+                        tanh_velocity=float(eps))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"not a valid NeuroFuzzyFriction state_dict: {exc}") from None
+        try:
+            model.load_state_dict(state)
+        except RuntimeError as exc:  # pragma: no cover - the checks above catch it first
+            raise ValueError(f"not a NeuroFuzzyFriction state_dict: {exc}") from None
         return model
+
+    @classmethod
+    def load(cls, path, *, sha256: str | None = None) -> NeuroFuzzyFriction:
+        """A model from a ``.pt`` file written by ``train/friction.py`` (its ``state_dict``).
+
+        The file is read with ``torch.load(..., weights_only=True)`` (tensors only, no
+        code). Its SHA-256 is verified when one is available: ``sha256`` if given, else the
+        ``state_dict_sha256`` of the training record ``<name>.json`` next to the file when
+        that record names this file.
+
+        Raises
+        ------
+        FileNotFoundError
+            If there is no such file.
+        ValueError
+            If the file is truncated or corrupted, its checksum does not match, or it does
+            not hold a :class:`NeuroFuzzyFriction` ``state_dict`` (wrong keys or shapes).
+        """
+        import hashlib
+        import io
+        import json
+        from pathlib import Path
+
+        path = Path(path)
+        recover = "regenerate it with train/friction.py (or restore the file)"
+        if not path.is_file():
+            raise FileNotFoundError(f"no neuro-fuzzy model file {path}; {recover}")
+        if sha256 is not None and not isinstance(sha256, str):
+            raise TypeError(f"sha256 must be a hex string or None, got {type(sha256).__name__}")
+        expected = sha256
+        record = path.with_suffix(".json")
+        if expected is None and record.is_file():
+            try:
+                rec = json.loads(record.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                rec = None
+            if (isinstance(rec, dict) and isinstance(rec.get("files"), dict)
+                    and rec["files"].get("state_dict") == path.name
+                    and isinstance(rec.get("state_dict_sha256"), str)):
+                expected = rec["state_dict_sha256"]
+        raw = path.read_bytes()
+        if expected is not None:
+            got = hashlib.sha256(raw).hexdigest()
+            if got != expected.lower():
+                raise ValueError(
+                    f"{path}: the SHA-256 checksum of the model file does not match its "
+                    f"training record (expected {expected}, got {got}): the file is corrupted "
+                    f"or was changed; {recover}"
+                )
+        try:
+            state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, ...
+            raise ValueError(
+                f"{path} is not a readable torch state_dict file (truncated or corrupted: "
+                f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+                f"{recover}"
+            ) from None
+        try:
+            return cls.from_state_dict(state)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}; {recover}") from None
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,18 @@
+"""Plant parameters reject strings and other non-numbers with a TypeError naming the field
+(issue 12: ``CraneParams(m='5')`` was reported as accepted)."""
+
+import pytest
+
+from nmpc_gym.models import ArmParams, CraneParams
+from nmpc_gym.models.mobile_robot import MobileRobotParams
+
+
+@pytest.mark.parametrize(
+    ("cls", "field"),
+    [(CraneParams, "m"), (CraneParams, "alpha"), (ArmParams, "m1"), (ArmParams, "l2"),
+     (MobileRobotParams, "b"), (MobileRobotParams, "r")],
+)
+@pytest.mark.parametrize("value", ["5", b"5", None, True, [5.0], 5j])
+def test_params_reject_non_numbers(cls, field, value):
+    with pytest.raises(TypeError, match=rf"{field} must be a real number"):
+        cls(**{field: value})
