@@ -40,7 +40,7 @@ def soak(env_id: str, steps: int, mode: str, seed: int) -> dict:
     obs, _ = env.reset(seed=seed)
     a = np.where(rng.random(nu) < 0.5, -1.0, 1.0)
     t0 = time.perf_counter()
-    for k in range(steps):
+    for _ in range(steps):
         if mode == "bang-bang":
             flip = rng.random(nu) < 0.1
             a = np.where(flip, -a, a)

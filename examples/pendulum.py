@@ -336,4 +336,5 @@ class PendulumEnv(TrackingEnv):
 
 
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point=PendulumEnv, max_episode_steps=PendulumEnv.default_episode_steps)
+    register(id=ENV_ID, entry_point=PendulumEnv,
+             max_episode_steps=PendulumEnv.default_episode_steps)

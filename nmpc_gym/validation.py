@@ -53,7 +53,11 @@ def check_number(
     ``exclusive_minimum``)."""
     if not _is_number(value):
         raise TypeError(f"{name} must be a real number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise ValueError(f"{name} must be finite, got an int of "
+                         f"{len(str(abs(int(value))))} digits") from None
     if math.isnan(v) or (finite and not math.isfinite(v)):
         raise ValueError(f"{name} must be {'finite' if finite else 'a number'}, got {v}")
     if minimum is not None:

@@ -49,7 +49,7 @@ from nmpc_gym.models.friction import (
     no_friction,
 )
 from nmpc_gym.models.spec import PlantSpec, get_plant
-from nmpc_gym.validation import check_bool, check_int, check_number
+from nmpc_gym.validation import check_bool, check_int, check_number, check_vector
 
 __all__ = ["TrackingEnv"]
 
@@ -355,7 +355,7 @@ class TrackingEnv(gym.Env):
         if not isinstance(options, dict):
             raise TypeError(f"reset options must be a dict or None, got {type(options).__name__}")
         allowed = COMMON_RESET_OPTIONS + self.extra_reset_options
-        unknown = sorted(set(options) - set(allowed))
+        unknown = sorted(set(options) - set(allowed), key=repr)
         if unknown:
             raise ValueError(f"unknown reset options {unknown}; allowed: {list(allowed)}")
         if "disturbance" in options:
@@ -373,23 +373,11 @@ class TrackingEnv(gym.Env):
                 )
             for key in ("offset", "slope"):
                 if key in d:
-                    v = np.asarray(d[key], dtype=np.float64)
-                    if v.shape != (self.plant_spec.nu,) or not np.all(np.isfinite(v)):
-                        raise ValueError(
-                            f"disturbance {key} must be {self.plant_spec.nu} finite numbers, "
-                            f"got {d[key]!r}"
-                        )
+                    check_vector(f"reset option 'disturbance' {key} ({self.plant_spec.nu} "
+                                 "input-unit values)", d[key], self.plant_spec.nu)
         if "state" in options:
-            x0 = options["state"]
-            try:
-                x0 = np.asarray(x0, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"reset option 'state' must be numeric, got {x0!r}") from None
-            if x0.shape != (self.plant_spec.nx,) or not np.all(np.isfinite(x0)):
-                raise ValueError(
-                    f"reset option 'state' must be {self.plant_spec.nx} finite numbers "
-                    f"{self.plant_spec.state_names}, got {options['state']!r}"
-                )
+            check_vector(f"reset option 'state' {self.plant_spec.state_names}",
+                         options["state"], self.plant_spec.nx)
         self._check_extra_options(options)
         return options
 
@@ -406,9 +394,13 @@ class TrackingEnv(gym.Env):
             x0 = self._initial_state(reference)
         n0 = self.preview_steps + 128  # extended on demand (cheap resets)
         table = np.ascontiguousarray(reference.sample(np.arange(n0) * self.dt))
-        problem = self._termination(x0, None, table[0])
+        try:
+            problem = self._termination(x0, None, table[0])
+        except (ZeroDivisionError, FloatingPointError):  # a model singularity, hit exactly
+            problem = "outside the model's domain (a singular configuration)"
         if problem is not None:
-            raise ValueError(f"initial state {x0} is not admissible: {problem}")
+            where = "reset option 'state': " if "state" in opts else ""
+            raise ValueError(f"{where}initial state {x0} is not admissible: {problem}")
         self.reference = reference
         self._ref_table = table
         self._k = 0

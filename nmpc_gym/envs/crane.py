@@ -71,7 +71,10 @@ class CraneEnv(TrackingEnv):
 
     ## Reset options
     ``state``, ``reference`` (a ``CraneMove``), ``disturbance``, and ``start``, ``goal``
-    (load positions (x, z) [m]), ``transfer_time`` [s], ``move_start`` [s].
+    (load positions (x, z) [m]), ``transfer_time`` [s] in (0, 300] and ``move_start`` [s]
+    in [0, 300] (at most 100 registered episodes). An infeasible move is a ``ValueError``
+    naming the options and, where a longer move helps, the shortest feasible
+    ``transfer_time``.
 
     ## Version history
     v0: initial release.
@@ -111,8 +114,18 @@ class CraneEnv(TrackingEnv):
             if key in options:
                 # bounded by the time a registered episode lasts, times 100: a longer move
                 # never reaches its goal within an episode (and costs memory to plan)
-                check_number(f"reset option {key!r} [s]", options[key], minimum=0.0,
-                             exclusive_minimum=key == "transfer_time", maximum=100 * episode)
+                name = f"reset option {key!r} [s]"
+                low = "(0" if key == "transfer_time" else "[0"
+                allowed = (f"{name} must be in {low}, {100 * episode:g}] s (at most 100 times "
+                           f"the registered episode of {episode:g} s)")
+                try:
+                    v = check_number(name, options[key])
+                except OverflowError:  # an int beyond the float range
+                    digits = len(str(abs(int(options[key]))))
+                    raise ValueError(f"{allowed}, got an int of {digits} digits") from None
+                if not ((v > 0.0 if key == "transfer_time" else v >= 0.0)
+                        and v <= 100 * episode):
+                    raise ValueError(f"{allowed}, got {v:g}")
         if "reference" in options and any(k in options for k in self.extra_reset_options):
             raise ValueError(
                 "reset option 'reference' cannot be combined with 'start', 'goal', "
@@ -134,16 +147,86 @@ class CraneEnv(TrackingEnv):
         if "start" in options or "goal" in options or not self.reference_randomization:
             start = options.get("start", DEFAULT_START)
             goal = options.get("goal", DEFAULT_GOAL)
-            return CraneMove(self.params, start, goal, t_f, t_start=t0)
+            try:
+                return self._move(start, goal, t_f, t0)
+            except ValueError as exc:
+                raise ValueError(self._infeasible_message(options, start, goal, str(exc))) from None
+        why = None
         for _ in range(100):
             start, goal = self._random_point(), self._random_point()
             if np.linalg.norm(goal - start) < self.min_move_distance:
                 continue
             try:
-                return CraneMove(self.params, start, goal, t_f, t_start=t0)
-            except ValueError:
+                return self._move(start, goal, t_f, t0)
+            except ValueError as exc:
+                why = str(exc)
                 continue
-        raise RuntimeError("could not draw a feasible crane move in 100 tries")
+        msg = self._infeasible_message(
+            options, DEFAULT_START, DEFAULT_GOAL,
+            f"no feasible random crane move (start and goal in the workspace, at least "
+            f"{self.min_move_distance:g} m apart) in 100 tries; the last one: {why}",
+            default_move=True,
+        )
+        # an infeasible transfer_time is the caller's option; otherwise the params are
+        raise (ValueError if "transfer_time" in options else RuntimeError)(msg)
+
+    def _move(self, start, goal, t_f: float, t0: float) -> CraneMove:
+        """The move, planned quietly: a transfer time so short that its derivatives
+        overflow (e.g. 1e-100 s) is an infeasible move (``ValueError``), not a warning."""
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            return CraneMove(self.params, start, goal, t_f, t_start=t0)
+
+    def _infeasible_message(self, options, start, goal, why: str,
+                            default_move: bool = False) -> str:
+        """The error of a reset whose crane move is infeasible: the options that chose the
+        move, the reason, and the shortest feasible transfer time of the move (or of the
+        default move, for random ones) when a longer transfer time would help."""
+        given = [k for k in self.extra_reset_options if k in options]
+        t_f = float(options.get("transfer_time", self.default_transfer_time))
+        t0 = float(options.get("move_start", self.default_move_start))
+        head = (f"reset option{'s' if len(given) > 1 else ''} "
+                f"{', '.join(repr(k) for k in given)}" if given else "reset")
+        timing = f"transfer_time = {t_f:g} s"
+        if "move_start" in options:
+            timing += f", move_start = {t0:g} s"
+        msg = f"{head} ({timing}): {why}"
+        shortest = self._shortest_transfer_time(start, goal, t0, t_f)
+        if shortest is not None:
+            which = (f"the default move {tuple(start)} -> {tuple(goal)} m" if default_move
+                     else "this move")
+            msg += (f". The shortest feasible transfer_time for {which} is about "
+                    f"{shortest:.3g} s; use transfer_time >= {shortest:.3g} s"
+                    + (" (longer for moves across the workspace)" if default_move else ""))
+        return msg
+
+    def _shortest_transfer_time(self, start, goal, t0: float, t_f: float) -> float | None:
+        """The shortest transfer time (2 significant digits, rounded up) above ``t_f`` at
+        which the move from ``start`` to ``goal`` is feasible, or ``None`` if none up to
+        the option's bound is (a longer move does not help) or the points are invalid."""
+        t_max = 100 * self.default_episode_steps * self.dt
+
+        def feasible(t: float) -> bool:
+            try:
+                self._move(start, goal, t, t0)
+            except (TypeError, ValueError):
+                return False
+            return True
+
+        if not (0.0 < t_f < t_max) or feasible(t_f):
+            return None
+        lo, hi = t_f, min(2.0 * t_f, t_max)
+        while not feasible(hi):  # bracket: double until feasible (the move slows down)
+            if hi >= t_max:
+                return None
+            lo, hi = hi, min(2.0 * hi, t_max)
+        for _ in range(40):
+            if hi - lo <= 1e-3 * hi:
+                break
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if feasible(mid) else (mid, hi)
+        scale = 10.0 ** (np.floor(np.log10(hi)) - 1)
+        rounded = float(np.ceil(hi / scale) * scale)
+        return rounded if rounded <= t_max and feasible(rounded) else hi
 
     def _initial_state(self, reference):
         return self.model.rest_state(reference.start)
