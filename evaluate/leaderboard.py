@@ -91,7 +91,6 @@ import numpy as np
 import nmpc_gym
 from evaluate import plots, report
 from evaluate.backends import make_backend
-from evaluate.cli import HelpFormatter, int_range
 from evaluate.episodes import EpisodeTask, make_env, run_episode
 from evaluate.metrics import aggregate
 from evaluate.policies import (
@@ -104,6 +103,7 @@ from evaluate.policies import (
 from evaluate.records import ResultsFile, jsonable, record_key
 from evaluate.run import default_workers, make_tasks, run_tasks
 from evaluate.scenarios import SCENARIOS, get_scenario
+from nmpc_gym.cli import HelpFormatter, int_range
 from nmpc_gym.envs.registry import (
     add_env_arguments,
     env_slug,

@@ -78,7 +78,6 @@ import gymnasium as gym
 
 import nmpc_gym
 from evaluate.backends import Backend, LocalBackend, RayBackend, SerialBackend, make_backend
-from evaluate.cli import HelpFormatter, int_range
 from evaluate.episodes import EpisodeTask, execute_task, run_episode
 from evaluate.episodes import make_env as make_env
 from evaluate.policies import (
@@ -97,6 +96,7 @@ from evaluate.records import TIMING_FIELDS as TIMING_FIELDS
 from evaluate.records import ResultsFile, ResultsLockedError, record_key
 from evaluate.records import jsonable as jsonable
 from evaluate.scenarios import get_scenario, scenario_names
+from nmpc_gym.cli import HelpFormatter, int_range
 from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
 
 __all__ = [

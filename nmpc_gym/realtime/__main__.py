@@ -9,8 +9,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
-from nmpc_gym.realtime._cli import HelpFormatter, float_range, int_range
 from nmpc_gym.realtime.controller import check_policy
 from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints
 

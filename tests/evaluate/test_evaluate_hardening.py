@@ -17,9 +17,9 @@ import pytest
 import evaluate.leaderboard as leaderboard
 import evaluate.run as run_module
 from evaluate.backends import make_backend
-from evaluate.cli import HelpFormatter
 from evaluate.records import ResultsFile, ResultsLockedError
 from evaluate.run import SerialBackend, make_tasks, run_tasks
+from nmpc_gym.cli import HelpFormatter
 
 ROOT = Path(__file__).parents[2]
 

@@ -16,6 +16,7 @@ import pytest
 
 zmq = pytest.importorskip("zmq", reason="the real-time runner needs the realtime extra")
 
+from nmpc_gym.cli import HelpFormatter  # noqa: E402
 from nmpc_gym.realtime import (  # noqa: E402
     ControllerSettings,
     Endpoints,
@@ -32,7 +33,6 @@ from nmpc_gym.realtime import (  # noqa: E402
     run_plant,
 )
 from nmpc_gym.realtime.__main__ import build_parser, main  # noqa: E402
-from nmpc_gym.realtime._cli import HelpFormatter  # noqa: E402
 from nmpc_gym.realtime.controller import check_policy  # noqa: E402
 
 ENV = "nmpc_gym/MobileRobot-v0"
