@@ -9,6 +9,7 @@ assembles the observation. ``static`` packs every float constant (layout
 first ``nu`` disturbance-noise values, then one per measured output (the env draws them
 in blocks of steps).
 
+An action with a non-finite entry is refused: nothing is computed and ``out[-1]`` is -1.
 The returned buffer ``out`` holds, in order: the new state (nx), the commanded input
 (nu), the disturbance (nu), the friction acting (nu), the tracking error (n_track), the
 reference row (n_ref), the measurement (ny), the reward and the termination code.
@@ -104,6 +105,11 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scra
     ref = table[k + 1]
     nr = table.shape[1]
     out = np.empty(nx + 3 * nu + nt + nr + ny + 2)
+    obs = np.empty(ny + preview * nr, dtype=np.float32)
+    for i in range(nu):
+        if not np.isfinite(a[i]):  # refused: the caller raises (code -1, nothing stepped)
+            out[-1] = -1.0
+            return out, obs
     z = z_block[z_row]
     t = k * dt
     cost = 0.0
@@ -118,17 +124,14 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scra
         ud[i] = u + d
         cost += effort * ac * ac
     xn = kern.step(x, ud, p, fk, fp, dt, n_sub)
-    code = 0
-    if not _within(xn, bounds):  # left the model's domain: keep the last physical state
-        code = code_div
+    diverged = not _within(xn, bounds)
+    if diverged:  # left the model's domain: keep the last physical state
         xn = x.copy()
-    else:
-        code = kern.status(xn, ud, p, fk, fp, limits)
-    kern.track(xn, p, w, yt, C)
+    code = kern.observe(kern, xn, ud, p, fk, fp, limits, w, yt, C, ym, H, fr)
+    if diverged:
+        code = code_div
     if not _finite(yt):  # no output there (e.g. no crane geometry): the last physical one
         kern.track(x, p, w, yt, C)
-    kern.friction_acting(xn, ud, p, fk, fp, fr)
-    kern.measure(xn, p, ym, H)
     out[:nx] = xn
     m = nx + 2 * nu
     for i in range(nu):
@@ -147,7 +150,6 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scra
     for c in range(nr):
         out[m + c] = ref[c]
     m += nr
-    obs = np.empty(ny + preview * nr, dtype=np.float32)
     for i in range(ny):
         v = ym[i] + static[o_ns + i] * z[nu + i]
         out[m + i] = v

@@ -316,19 +316,16 @@ class TrackingEnv(gym.Env):
         return None
 
     def _fast_action(self, action):
-        """The action itself when it is a finite, C-contiguous float32 or float64 array of
-        the right shape (the hot path; the kernel clips; a compiled step is bound per
-        dtype), else the result of the full check (float64)."""
+        """The action itself when it is a C-contiguous float32 or float64 array of the
+        right shape (the hot path: the compiled step, bound per dtype, refuses non-finite
+        entries and clips), else the result of the full check (float64)."""
         if (
             type(action) is np.ndarray
             and action.dtype in _FAST_DTYPES
             and action.shape == self.action_space.shape
             and action.flags.c_contiguous
         ):
-            for i in range(action.shape[0]):
-                if not math.isfinite(action[i]):
-                    return self._check_action(action)
-            return action
+            return action  # finiteness is checked in the compiled step (code -1)
         return self._check_action(action)
 
     def _check_action(self, action) -> np.ndarray:
@@ -461,11 +458,14 @@ class TrackingEnv(gym.Env):
             # a model singularity hit exactly (e.g. a crane rope of length 0): the state
             # has left the physical domain; end the episode where it still was physical
             out, obs = self._diverged(a, k)
+        code = int(out[-1])
+        if code < 0:  # a non-finite action: nothing was stepped; raise the clear error
+            self._z_i = zi
+            self._check_action(action)
         self._k = k = k + 1
         s_x, s_u, s_d, s_f, s_e, s_r = self._slices
         x = out[s_x]
         self.state = x.copy()
-        code = int(out[-1])
         terminated = code != 0
         reason = self.termination_reasons[code - 1] if terminated else None
         self._terminated = terminated

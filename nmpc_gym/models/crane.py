@@ -579,6 +579,39 @@ def _crane_status(x, ud, p, fk, fp, limits):
     return 0
 
 
+@njit(cache=True)
+def _crane_observe(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
+    """:func:`_crane_status`, the load position, the encoders and the winch friction in one
+    pass, sharing one evaluation of the kinematics (``C`` is not filled: the env does not
+    need the tracked output's Jacobian)."""
+    w1, w2 = winch_speeds(x, p)
+    fr[0] = fk(w1, fp, 0)[0]
+    fr[1] = fk(w2, fp, 1)[0]
+    ym[0] = x[0]
+    ym[1] = x[1] + x[2]
+    ym[2] = x[3]
+    ym[3] = x[4] + x[5]
+    code = crane_state_code(x, ud, p, False)
+    if code != 0:
+        _crane_track(x, p, w, yt, C)  # may be NaN without a geometry: the env handles it
+        return code
+    pos, jac, quad, ang = gen_kinematics(x, p)
+    yt[0] = pos[0]
+    yt[1] = pos[1]
+    f = w[0:6]
+    crane_plant_rhs_into(x, ud, p, fk, fp, w[6:15].reshape((3, 3)), w[15:18], f)
+    xdd = quad[0] + jac[0, 0] * f[3] + jac[0, 1] * f[4] + jac[0, 2] * f[5]
+    zdd = quad[1] + jac[1, 0] * f[3] + jac[1, 1] * f[4] + jac[1, 2] * f[5]
+    t3 = -math.sin(ang[0]) * xdd + math.cos(ang[0]) * (zdd + p[G])
+    if not math.isfinite(t3):
+        return 1
+    if not t3 > 0.0:
+        return 3
+    if not (limits[0] <= pos[0] <= limits[1] and limits[2] <= pos[1] <= limits[3]):
+        return 4
+    return 0
+
+
 #: Reference columns the crane's feedforward reads (geometry-only quantities of a planned
 #: move: the flat output's acceleration and the planned rope lengths, rates, accelerations).
 CRANE_FEEDFORWARD_COLUMNS = ("L1", "L2", "L3", "dL1", "dL2", "dL3", "ddL1", "ddL2", "ddL3",
@@ -904,6 +937,7 @@ def _build_spec():
             rhs=_crane_rhs, rhs_jac=_crane_rhs_jac, step=crane_plant_step, track=_crane_track,
             measure=_crane_measure, penalty=_crane_penalty,
             friction_acting=_crane_friction_acting, status=_crane_status,
+            observe=_crane_observe,
         ),
         work_size=CRANE_WORK,
         n_penalty=1,

@@ -28,6 +28,10 @@ floats the kernel may use as scratch)::
     friction_acting(x, ud, p, fk, fp, out)      out <- the friction acting, per input
     status(x, ud, p, fk, fp, limits) -> int     0 if x is physical, else 1 + the index of
                                                 the reason in ``termination_reasons``
+    observe(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr) -> int
+                                                status, track, measure and friction_acting
+                                                in one call (optional: the default
+                                                ``observe_parts`` calls the four kernels)
 
 Every kernel reads the parameters from ``p = params.as_array()`` by named index constants
 of the plant's module, generated from the dataclass's field order.
@@ -41,6 +45,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from nmpc_gym._numba import stable_keys
 from nmpc_gym.validation import check_int, check_numbers
@@ -71,6 +76,18 @@ class _Default:
 DEFAULT = _Default()
 
 
+@njit(cache=True)
+def observe_parts(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
+    """The default ``observe`` kernel: ``status``, ``track``, ``measure`` and
+    ``friction_acting`` of ``kern`` at the state ``x`` after a step (``ud`` the input that
+    acted), results into ``yt``, ``C``, ``ym``, ``H``, ``fr``; returns the status code."""
+    code = kern.status(x, ud, p, fk, fp, limits)
+    kern.track(x, p, w, yt, C)
+    kern.measure(x, p, ym, H)
+    kern.friction_acting(x, ud, p, fk, fp, fr)
+    return code
+
+
 class PlantKernels(NamedTuple):
     """The compiled kernels of a plant (signatures in the module docstring)."""
 
@@ -82,6 +99,9 @@ class PlantKernels(NamedTuple):
     penalty: Any
     friction_acting: Any
     status: Any
+    observe: Any = observe_parts
+    """What the env computes after each step in one call (a plant may fuse the four
+    kernels to share work, e.g. the crane's kinematics); default :func:`observe_parts`."""
 
 
 def param_index(params_cls: type) -> dict[str, int]:

@@ -115,9 +115,11 @@ def test_info_keys_and_preview(env_id):
     np.testing.assert_array_equal(obs[base.preview_slice], expected)
     row = base.reference.sample(base.time)[0]
     np.testing.assert_allclose(info["reference"], row, rtol=1e-12)
+    # the step may evaluate the tracked output by another (generated) expression of the
+    # same map than _tracked (the crane's fused observe kernel): equal to round-off
     np.testing.assert_allclose(
         info["tracking_error"], base._tracked(base.state) - row[list(base.tracking_columns)],
-        rtol=1e-12,
+        rtol=1e-12, atol=1e-12,
     )
 
 

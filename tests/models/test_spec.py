@@ -445,3 +445,31 @@ def test_friction_for_resolves_default_none_and_models():
     with pytest.raises(TypeError, match="TakagiSugenoFriction"):
         spec.friction_for(True)
     assert isinstance(PlantSpec, type) and repr(DEFAULT) == "DEFAULT"
+
+
+def test_the_crane_fused_observe_kernel_equals_its_parts():
+    """_crane_observe (one pass sharing the kinematics) against the default observe_parts
+    built from the crane's status, track, measure and friction kernels."""
+    from nmpc_gym.models import CRANE_SPEC, CraneModel, CraneParams
+    from nmpc_gym.models.friction import friction_arrays
+    from nmpc_gym.models.spec import observe_parts
+
+    k = CRANE_SPEC.kernels
+    p = CraneParams().as_array()
+    fk, fp = friction_arrays(CRANE_SPEC.plant_friction())
+    limits = np.array([0.07, 0.22, -0.48, 0.03])
+    rng = np.random.default_rng(3)
+    model = CraneModel()
+    for _ in range(20):
+        x = model.rest_state([rng.uniform(0.11, 0.18), rng.uniform(-0.4, -0.05)])
+        x[3:] = rng.normal(scale=0.05, size=3)
+        ud = model.static_input(x) + rng.normal(scale=5e-3, size=2)
+        got = [np.empty(2), np.empty((2, 6)), np.empty(4), np.empty((4, 6)), np.empty(2)]
+        want = [np.empty(2), np.empty((2, 6)), np.empty(4), np.empty((4, 6)), np.empty(2)]
+        c1 = k.observe(k, x, ud, p, fk, fp, limits, np.zeros(65), got[0], got[1], got[2],
+                       got[3], got[4])
+        c2 = observe_parts(k, x, ud, p, fk, fp, limits, np.zeros(65), want[0], want[1],
+                           want[2], want[3], want[4])
+        assert c1 == c2
+        for i in (0, 2, 4):  # the env reads yt, ym, fr (not the Jacobians)
+            np.testing.assert_allclose(got[i], want[i], rtol=1e-12, atol=1e-14)
