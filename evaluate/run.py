@@ -55,7 +55,7 @@ when used.
 
 Backends (``--backend``): ``local`` (default), a process pool of ``--workers`` processes
 (``--workers 0``: in this process); ``ray`` runs the same episode function as Ray tasks
-(needs ``pip install ray``; not part of the tested set-up). Episodes are independent
+(the ``[ray]`` extra, part of ``[all]``; a test compares it with the pool). Episodes are independent
 and seeded, so every backend gives the same metrics (solve and wall times aside).
 
 Modules: the policy specs and their factories are in :mod:`evaluate.policies`, one

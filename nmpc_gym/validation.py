@@ -132,7 +132,11 @@ def check_numbers(name: str, value, size: int | None = None, *,
     if type(value) in (tuple, list) and all(isinstance(v, float) or type(v) is int
                                             for v in value):
         # the common case (dataclass fields given as Python numbers), checked cheaply
-        vals = tuple(float(v) for v in value)
+        try:
+            vals = tuple(float(v) for v in value)
+        except OverflowError:  # an int beyond the float range
+            raise ValueError(f"{name} must be finite, got an int beyond the float range")\
+                from None
         if size is not None and len(vals) != size:
             raise ValueError(f"{name} must have shape ({size},), got ({len(vals)},)")
         for v in vals:

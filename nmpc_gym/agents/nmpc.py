@@ -84,6 +84,12 @@ class NMPCPolicy:
         self.settings = settings_for(spec) if settings is None else settings
         if not isinstance(self.settings, NMPCSettings):
             raise TypeError(f"settings must be NMPCSettings, got {type(self.settings).__name__}")
+        sizes = (self.settings.ny, self.settings.nx, self.settings.nu)
+        if sizes != (spec.n_tracked, spec.nx, spec.nu):
+            raise ValueError(
+                f"settings are sized for (ny, nx, nu) = {sizes}, the {spec.name} has "
+                f"{(spec.n_tracked, spec.nx, spec.nu)}: use settings_for({spec.name!r})"
+            )
         self.params = spec.check_params(params)
         self.friction = spec.friction_for(friction)
         self.estimator_settings = estimator

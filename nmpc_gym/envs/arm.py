@@ -54,7 +54,8 @@ class ArmEnv(TrackingEnv):
     ``gym.make("nmpc_gym/Arm-v0", render_mode=None, params=None, friction=True,
     disturbance=True, measurement_noise=True, disturbance_scale=1.0, noise_scale=1.0,
     preview_steps=11, reference_randomization=True, substeps=None)``; ``params`` is the
-    plant's :class:`ArmParams`; ``friction`` is ``True`` (the plant's documented friction),
+    plant's :class:`ArmParams`; ``friction`` is ``True`` or ``DEFAULT`` (the plant's
+    documented friction),
     ``False`` or ``None`` (none), or a friction model (``LinearFrictionParams``,
     ``TakagiSugenoFriction``) the plant then has.
 

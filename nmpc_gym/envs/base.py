@@ -48,7 +48,7 @@ from nmpc_gym.models.friction import (
     friction_arrays,
     no_friction,
 )
-from nmpc_gym.models.spec import PlantSpec, get_plant
+from nmpc_gym.models.spec import DEFAULT, PlantSpec, get_plant
 from nmpc_gym.validation import check_bool, check_int, check_number, check_vector
 
 __all__ = ["TrackingEnv"]
@@ -156,6 +156,8 @@ class TrackingEnv(gym.Env):
                     f"friction params must have {spec.nu} joints, got {friction.n_joints}"
                 )
             self.friction_params = friction
+        elif friction is DEFAULT:  # the plant's documented friction (as True)
+            self.friction_params = spec.plant_friction()
         elif friction is not None and _check_bool("friction", friction):
             self.friction_params = spec.plant_friction()
         else:  # False or None: no friction

@@ -37,8 +37,9 @@ whose rows are the load's force balance across the rope (14) and the winch equat
 
 The compiled kernels (``crane_*``) take plain float64 arrays: the state (6,), the input
 (2,), the parameters ``p = CraneParams.as_array()`` (9,) and, for the plant, the winch
-friction ``fp = LinearFrictionParams.as_array()`` (2, 9). :class:`CraneModel` wraps them
-with input validation.
+friction model's kernel and array ``fk, fp`` (:func:`nmpc_gym.models.friction.
+friction_arrays`; any friction model). :class:`CraneModel` wraps them with input
+validation.
 
 The model is only physical where both ropes pull: ``L1^2 + L2^2 < l^2`` (gamma < pi/2,
 T1 > 0), the triangle inequality ``|L1 - L2| < l < L1 + L2`` and ``T3 > 0``. The formulas
@@ -339,7 +340,8 @@ def crane_plant_rhs(x, u, p, fk, fp):
     """Plant dynamics with winch friction: :func:`crane_f` at ``u + h(omega)``.
 
     ``omega`` are the winch velocities (:func:`crane_winch_velocity`) and ``h`` the friction
-    torque of eq. (17) (``fp`` (2, 9)); the winch equations become
+    torque of the friction model ``fk, fp`` (eq. 17 or a Takagi-Sugeno model); the winch
+    equations become
     ``J/rho ddL = T rho - u - h(omega)``, friction opposing the rotation. ``u`` already
     contains any input disturbance.
     """
@@ -714,14 +716,14 @@ class CraneModel:
         """Exact ``(df/dx (6, 6), df/du (6, 2))``."""
         return crane_jacobians(_vector("x", x, 6), _vector("u", u, 2), self._p)
 
-    def plant_rhs(self, x, u, friction: LinearFrictionParams | None = None) -> np.ndarray:
+    def plant_rhs(self, x, u, friction=None) -> np.ndarray:
         """``dx/dt`` with winch friction (see :func:`crane_plant_rhs`), shape (6,)."""
         return crane_plant_rhs(
             _vector("x", x, 6), _vector("u", u, 2), self._p, *_friction_array(friction)
         )
 
     def plant_step(
-        self, x, u, dt: float, n_sub: int = 1, friction: LinearFrictionParams | None = None
+        self, x, u, dt: float, n_sub: int = 1, friction=None
     ) -> np.ndarray:
         """One zero-order-hold step of ``dt`` seconds (RK4, ``n_sub`` substeps)."""
         dt = float(dt)

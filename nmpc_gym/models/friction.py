@@ -62,9 +62,9 @@ Which model a row holds is decided by the model's Python type: every friction mo
 a compiled ``kernel`` ``(v, fp, j) -> (h, dh/dv)`` (:func:`linear_joint_friction` or
 :func:`ts_joint_friction`) that the compiled consumers take as an argument next to the
 array, so numba compiles each consumer once per friction model type (the linear model's
-inner loops carry no rule code). :func:`friction_arrays` returns that pair for any model,
-``None`` (no friction model) included. The linear kernel returns NaN for a Takagi-Sugeno
-row, so that a mixed-up pair cannot pass silently.
+inner loops carry no rule code). :func:`friction_arrays` returns that pair for a model,
+:func:`no_friction` the pair of "no friction model" (``None``). The linear kernel returns
+NaN for a Takagi-Sugeno row, so that a mixed-up pair cannot pass silently.
 """
 
 from __future__ import annotations
@@ -646,9 +646,8 @@ def friction_rows(V, fk, fp):
 
 
 def friction_arrays(model) -> tuple:
-    """``(kernel, array)`` of a friction model for the compiled consumers; ``None`` (no
-    friction model) gives the linear kernel with an all-zero array of ``n_joints`` rows
-    -- call :func:`no_friction` for that."""
+    """``(kernel, array)`` of a friction model for the compiled consumers (for ``None``,
+    "no friction model", use :func:`no_friction`)."""
     if model is None:
         raise TypeError("friction_arrays needs a model; use no_friction(n_joints) for None")
     if not isinstance(model, (LinearFrictionParams, TakagiSugenoFriction)):

@@ -54,7 +54,7 @@ _EXPORTS = {
     "make_message": "messages",
     "make_policy": "controller",
     "read_log": "logger",
-    "resolve_env_id": "env_ids",
+    "resolve_env_id": "__main__",
     "run": "runner",
     "run_controller": "controller",
     "run_logger": "logger",

@@ -44,3 +44,11 @@ def test_start_from_an_impossible_measurement_uses_the_reference():
     action, _ = policy.predict(bad, episode_start=np.array([True]))
     assert np.all(np.isfinite(action))
     assert policy.last_stats[0]["estimator"] == "restarted_from_reference"
+
+
+def test_settings_of_another_plant_are_refused():
+    from nmpc_gym.agents.ocp import settings_for
+
+    env = gym.make("nmpc_gym/Arm-v0")
+    with pytest.raises(ValueError, match="settings are sized for"):
+        NMPCPolicy.for_env(env, settings=settings_for("mobile_robot"))

@@ -52,3 +52,17 @@ def test_a_state_beyond_the_bounds_ends_the_episode_at_the_last_state_inside():
     obs, _, terminated, _, info = env.step(-np.ones(2))
     assert terminated and info["termination"] == "numerical_divergence"
     np.testing.assert_array_equal(info["state"], x0)
+
+
+def test_env_friction_vocabulary():
+    from nmpc_gym.models.spec import DEFAULT
+
+    for env_id in nmpc_gym.ENV_IDS:
+        default = gym.make(env_id, friction=DEFAULT).unwrapped
+        true_ = gym.make(env_id, friction=True).unwrapped
+        assert default.friction_params is not None
+        assert default.friction_params == true_.friction_params
+        np.testing.assert_array_equal(default._fp, true_._fp)
+        for off in (None, False):
+            env = gym.make(env_id, friction=off).unwrapped
+            assert env.friction_params is None and not env.friction_enabled

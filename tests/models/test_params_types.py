@@ -16,3 +16,12 @@ from nmpc_gym.models.mobile_robot import MobileRobotParams
 def test_params_reject_non_numbers(cls, field, value):
     with pytest.raises(TypeError, match=rf"{field} must be a real number"):
         cls(**{field: value})
+
+
+def test_huge_ints_are_a_value_error_not_an_overflow():
+    from nmpc_gym.validation import check_number, check_numbers
+
+    with pytest.raises(ValueError, match="finite"):
+        check_numbers("x", (10**400, 1.0))
+    with pytest.raises(ValueError, match="finite"):
+        check_number("x", 10**400)

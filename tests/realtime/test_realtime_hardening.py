@@ -298,3 +298,10 @@ def test_the_live_plot_skips_signals_of_the_wrong_length():
         plot.draw()  # one length per signal: draws
     finally:
         plot.close()
+
+
+def test_every_name_the_package_exports_resolves():
+    import nmpc_gym.realtime as rt
+
+    for name in rt.__all__:
+        assert getattr(rt, name) is not None, name
