@@ -559,14 +559,15 @@ def _crane_friction_acting(x, ud, p, fk, fp, out):
 
 
 @njit(cache=True)
-def _crane_status(x, ud, p, fk, fp, limits):
-    """Codes of :data:`CRANE_STATE_REASONS` plus 4 (``load_out_of_workspace``: the load
-    outside the box ``limits = (x_min, x_max, z_min, z_max)``); the slack-rope test uses
-    T3 with the torques acting, friction included."""
+def _crane_check(x, ud, p, fk, fp, limits, pos):
+    """The status code of :func:`_crane_status`; where the geometry exists, the load
+    position is written into ``pos`` (2,), else ``pos`` is NaN."""
+    pos[0] = pos[1] = np.nan
     code = crane_state_code(x, ud, p, False)
     if code != 0:
         return code
-    pos, jac, quad, ang = gen_kinematics(x, p)
+    q, jac, quad, ang = gen_kinematics(x, p)
+    pos[0], pos[1] = q[0], q[1]
     f = np.empty(6)
     crane_plant_rhs_into(x, ud, p, fk, fp, np.empty((3, 3)), np.empty(3), f)
     xdd = quad[0] + jac[0, 0] * f[3] + jac[0, 1] * f[4] + jac[0, 2] * f[5]
@@ -582,6 +583,14 @@ def _crane_status(x, ud, p, fk, fp, limits):
 
 
 @njit(cache=True)
+def _crane_status(x, ud, p, fk, fp, limits):
+    """Codes of :data:`CRANE_STATE_REASONS` plus 4 (``load_out_of_workspace``: the load
+    outside the box ``limits = (x_min, x_max, z_min, z_max)``); the slack-rope test uses
+    T3 with the torques acting, friction included."""
+    return _crane_check(x, ud, p, fk, fp, limits, np.empty(2))
+
+
+@njit(cache=True)
 def _crane_observe(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
     """:func:`_crane_status`, the load position, the encoders and the winch friction in one
     pass, sharing one evaluation of the kinematics (``C`` is not filled: the env does not
@@ -593,25 +602,10 @@ def _crane_observe(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
     ym[1] = x[1] + x[2]
     ym[2] = x[3]
     ym[3] = x[4] + x[5]
-    code = crane_state_code(x, ud, p, False)
-    if code != 0:
+    code = _crane_check(x, ud, p, fk, fp, limits, yt)
+    if not (math.isfinite(yt[0]) and math.isfinite(yt[1])):  # no load position computed
         _crane_track(x, p, w, yt, C)  # may be NaN without a geometry: the env handles it
-        return code
-    pos, jac, quad, ang = gen_kinematics(x, p)
-    yt[0] = pos[0]
-    yt[1] = pos[1]
-    f = w[0:6]
-    crane_plant_rhs_into(x, ud, p, fk, fp, w[6:15].reshape((3, 3)), w[15:18], f)
-    xdd = quad[0] + jac[0, 0] * f[3] + jac[0, 1] * f[4] + jac[0, 2] * f[5]
-    zdd = quad[1] + jac[1, 0] * f[3] + jac[1, 1] * f[4] + jac[1, 2] * f[5]
-    t3 = -math.sin(ang[0]) * xdd + math.cos(ang[0]) * (zdd + p[G])
-    if not math.isfinite(t3):
-        return 1
-    if not t3 > 0.0:
-        return 3
-    if not (limits[0] <= pos[0] <= limits[1] and limits[2] <= pos[1] <= limits[3]):
-        return 4
-    return 0
+    return code
 
 
 #: Reference columns the crane's feedforward reads (geometry-only quantities of a planned
