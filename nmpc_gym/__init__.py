@@ -10,14 +10,18 @@ from gymnasium.envs.registration import register, registry
 __version__ = "0.1.0"
 
 _ENVS = (
-    ("nmpc_gym/Arm-v0", "nmpc_gym.envs.arm:ArmEnv", 400),
-    ("nmpc_gym/Crane-v0", "nmpc_gym.envs.crane:CraneEnv", 1500),
-    ("nmpc_gym/MobileRobot-v0", "nmpc_gym.envs.mobile_robot:MobileRobotEnv", 1000),
+    ("nmpc_gym/Arm-v0", "nmpc_gym.envs.arm:ArmEnv", "ArmVectorEnv", 400),
+    ("nmpc_gym/Crane-v0", "nmpc_gym.envs.crane:CraneEnv", "CraneVectorEnv", 1500),
+    ("nmpc_gym/MobileRobot-v0", "nmpc_gym.envs.mobile_robot:MobileRobotEnv",
+     "MobileRobotVectorEnv", 1000),
 )
 
 #: The registered environment ids.
-ENV_IDS = tuple(env_id for env_id, _, _ in _ENVS)
+ENV_IDS = tuple(env_id for env_id, *_ in _ENVS)
 
-for _env_id, _entry_point, _steps in _ENVS:
+for _env_id, _entry_point, _vector, _steps in _ENVS:
     if _env_id not in registry:
-        register(id=_env_id, entry_point=_entry_point, max_episode_steps=_steps)
+        # gym.make_vec(id, num_envs, vectorization_mode="vector_entry_point") steps all
+        # sub-envs in one compiled call (nmpc_gym.envs.vector)
+        register(id=_env_id, entry_point=_entry_point, max_episode_steps=_steps,
+                 vector_entry_point=f"nmpc_gym.envs.vector:{_vector}")

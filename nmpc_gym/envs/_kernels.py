@@ -1,7 +1,8 @@
 """The compiled environment step shared by every tracking env.
 
-A step runs as one compiled call, :func:`tracking_env_step`, specialised to the plant by
-its kernels (``nmpc_gym.models.spec.PlantKernels``) and friction model: it maps the
+A step runs as one compiled call, :func:`tracking_env_step` (for a vector env of ``n``
+envs, :func:`tracking_env_step_batch`: the same code, per env, in one call), specialised
+to the plant by its kernels (``nmpc_gym.models.spec.PlantKernels``) and friction model: it maps the
 action to the input and adds the disturbance, integrates the plant (the spec's ``step``),
 checks the new state (``status``), computes error, reward and the noisy measurement and
 assembles the observation. ``static`` packs every float constant (layout
@@ -71,10 +72,78 @@ def _finite(v):
     return True
 
 
+def out_size(nx, nu, ny, n_track, n_ref) -> int:
+    """Floats of the ``out`` buffer of a step (see the module docstring)."""
+    return nx + 3 * nu + n_track + n_ref + ny + 2
+
+
 @njit(cache=True)
 def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch):
     """One env step in one compiled call (see the module docstring); ``scratch`` is a
-    buffer of :func:`scratch_size` floats for the intermediate values.
+    buffer of :func:`scratch_size` floats for the intermediate values."""
+    nu, ny, preview = int(static[0]), int(static[1]), int(static[9])
+    nt, nr = int(static[2]), table.shape[1]
+    out = np.empty(x.shape[0] + 3 * nu + nt + nr + ny + 2)
+    obs = np.empty(ny + preview * nr, dtype=np.float32)
+    _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, out, obs)
+    return out, obs
+
+
+@njit(cache=True)
+def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
+                            table_lens, statics, fk, fp, scratch, active, max_steps):
+    """The steps of ``n`` envs in one compiled call: row ``i`` of every argument is what
+    :func:`tracking_env_step` takes for env ``i`` (``tables`` padded to one length, env
+    ``i``'s own rows ``table_lens[i]``), stepped by the same code; envs with
+    ``active[i]`` false are skipped (their rows of the results are undefined).
+
+    Returns ``(outs, obs, rewards, terminated, truncated, bad, spare)``: one row per env
+    of ``out``, the observation, the reward, ``code != 0`` and ``k >= max_steps`` (never
+    for ``max_steps <= 0``); ``bad`` is the first active env with a non-finite action
+    (then nothing is stepped) or -1; ``spare`` is the fewest further steps any active env
+    can take before it needs a new noise block or a longer table (0: the next one).
+    Only when every active env has been stepped are ``states``, ``z_rows`` and ``ks``
+    advanced (an exception leaves them as they were)."""
+    n = states.shape[0]
+    nu, ny, preview = int(statics[0, 0]), int(statics[0, 1]), int(statics[0, 9])
+    nt, nr = int(statics[0, 2]), tables.shape[2]
+    nx = states.shape[1]
+    outs = np.empty((n, nx + 3 * nu + nt + nr + ny + 2))
+    obs = np.empty((n, ny + preview * nr), dtype=np.float32)
+    rewards = np.zeros(n)
+    terminated = np.zeros(n, dtype=np.bool_)
+    truncated = np.zeros(n, dtype=np.bool_)
+    spare = 1 << 30
+    for i in range(n):
+        if active[i]:
+            for j in range(actions.shape[1]):
+                if not np.isfinite(actions[i, j]):
+                    return outs, obs, rewards, terminated, truncated, i, 0
+    for i in range(n):
+        if active[i]:
+            _step_into(kern, states[i], actions[i], z_blocks[i], z_rows[i], ks[i],
+                       tables[i], statics[i], fk, fp, scratch[i], outs[i], obs[i])
+    for i in range(n):
+        if not active[i]:
+            outs[i, -1] = 0.0
+        else:
+            out = outs[i]
+            for j in range(nx):
+                states[i, j] = out[j]
+            z_rows[i] += 1
+            k = ks[i] + 1
+            ks[i] = k
+            rewards[i] = out[-2]
+            terminated[i] = out[-1] != 0.0
+            truncated[i] = max_steps > 0 and k >= max_steps
+            spare = min(spare, z_blocks.shape[1] - z_rows[i],
+                        table_lens[i] - (k + preview))
+    return outs, obs, rewards, terminated, truncated, -1, spare
+
+
+@njit(cache=True)
+def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, out, obs):
+    """The body of :func:`tracking_env_step`, writing into ``out`` and ``obs``.
 
     The per-input and per-output constants are read from ``static`` by offset (the
     layout of :func:`pack_static`) rather than through array views: a view costs two
@@ -104,12 +173,10 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scra
     fr = scratch[o + ny * (1 + nx) : o + ny * (1 + nx) + nu]
     ref = table[k + 1]
     nr = table.shape[1]
-    out = np.empty(nx + 3 * nu + nt + nr + ny + 2)
-    obs = np.empty(ny + preview * nr, dtype=np.float32)
     for i in range(nu):
         if not np.isfinite(a[i]):  # refused: the caller raises (code -1, nothing stepped)
             out[-1] = -1.0
-            return out, obs
+            return
     z = z_block[z_row]
     t = k * dt
     cost = 0.0
@@ -165,4 +232,3 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scra
         for c in range(nr):
             obs[j] = table[r, c]
             j += 1
-    return out, obs

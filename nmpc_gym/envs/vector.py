@@ -1,0 +1,427 @@
+"""A native vector env for the tracking envs: all sub-envs step in one compiled call.
+
+:class:`TrackingVectorEnv` holds ``num_envs`` ordinary :class:`~nmpc_gym.envs.TrackingEnv`
+instances, for their reset logic, random generators and reference tables (resets run in
+Python, per sub-env), and steps all of them with one call of
+:func:`nmpc_gym.envs._kernels.tracking_env_step_batch`, which runs, per sub-env, the very
+code of the single env's compiled step on the sub-env's own state, noise block, reference
+table and constants. Its results are therefore bit-identical to those of
+``gymnasium.vector.SyncVectorEnv`` over ``gym.make(id)`` envs given the same seeds and
+actions: observations, rewards, ``terminated`` and ``truncated`` (the time limit
+``max_episode_steps`` of the env spec, as ``TimeLimit`` applies it), the ``infos`` arrays
+with their ``_key`` masks, and Gymnasium's default ``NEXT_STEP`` autoreset (the step after
+an episode ends resets that sub-env and returns its reset observation, reward 0, and
+``terminated``/``truncated`` False). ``autoreset_mode="disabled"`` is supported as well
+(reset ended sub-envs with ``reset(options={"reset_mask": mask})``).
+
+Use it through Gymnasium::
+
+    envs = gym.make_vec("nmpc_gym/Crane-v0", num_envs=16,
+                        vectorization_mode="vector_entry_point")
+
+or directly for any :class:`TrackingEnv` subclass: ``TrackingVectorEnv(MyEnv, num_envs=16,
+max_episode_steps=500, **env_kwargs)``. A subclass that overrides ``step`` is stepped
+through its own ``step``, one sub-env after the other.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import numpy as np
+from gymnasium.error import ResetNeeded
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from nmpc_gym._numba import bind
+from nmpc_gym.envs._kernels import tracking_env_step_batch
+from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
+
+__all__ = ["ArmVectorEnv", "CraneVectorEnv", "MobileRobotVectorEnv", "TrackingVectorEnv"]
+
+_INFO_ARRAYS = ("state", "reference", "disturbance", "friction", "tracking_error", "input")
+
+
+def _env_class(env_class):
+    if isinstance(env_class, str):
+        module, _, name = env_class.partition(":")
+        env_class = getattr(importlib.import_module(module), name)
+    if not (isinstance(env_class, type) and issubclass(env_class, TrackingEnv)):
+        raise TypeError(f"env_class must be a TrackingEnv subclass, got {env_class!r}")
+    return env_class
+
+
+class TrackingVectorEnv(VectorEnv):
+    """``num_envs`` copies of ``env_class(**env_kwargs)`` stepped in one compiled call (see
+    the module docstring); ``max_episode_steps`` (``None`` or -1: no limit) truncates the
+    episodes as Gymnasium's ``TimeLimit`` does."""
+
+    env_class: Any = None  # set by the per-plant subclasses
+
+    def __init__(
+        self,
+        env_class=None,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        **env_kwargs,
+    ):
+        super().__init__()
+        cls = _env_class(env_class if env_class is not None else type(self).env_class)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
+                or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool)
+            or not isinstance(max_episode_steps, (int, np.integer))
+            or not (max_episode_steps > 0 or max_episode_steps == -1)
+        ):
+            raise ValueError(
+                f"max_episode_steps must be a positive integer, -1 or None, got "
+                f"{max_episode_steps!r}"
+            )
+        mode = (autoreset_mode if isinstance(autoreset_mode, AutoresetMode)
+                else AutoresetMode(autoreset_mode))
+        if mode == AutoresetMode.SAME_STEP:
+            raise ValueError("TrackingVectorEnv supports autoreset_mode 'NextStep' and "
+                             "'Disabled', not 'SameStep'")
+        self.autoreset_mode = mode
+        self.num_envs = n = int(num_envs)
+        self.max_episode_steps = (None if max_episode_steps in (None, -1)
+                                  else int(max_episode_steps))
+        self.envs: list[TrackingEnv] = [cls(**env_kwargs) for _ in range(n)]
+        env0 = self.envs[0]
+        self.metadata = dict(env0.metadata)
+        self.metadata["autoreset_mode"] = mode
+        self.render_mode = env0.render_mode
+        self.single_action_space = env0.action_space
+        self.action_space = batch_space(self.single_action_space, n)
+        self.single_observation_space = env0.observation_space
+        self.observation_space = batch_space(self.single_observation_space, n)
+
+        spec = env0.plant_spec
+        self._nx, self._nu = spec.nx, spec.nu
+        self._slices = env0._slices
+        self._dt = env0.dt
+        self._preview = env0.preview_steps
+        self._n_ref = len(env0.reference_columns)
+        self._reasons = np.array((None,) + tuple(env0.termination_reasons), dtype=object)
+        self._kern = env0._kern
+        self._fk, self._fp = env0._fk, env0._fp
+        for env in self.envs[1:]:  # one friction model (the same kwargs)
+            if env._fk is not self._fk or not np.array_equal(env._fp, self._fp):
+                raise ValueError("the sub-envs must share one friction model")
+        self._compiled = type(env0).step is TrackingEnv.step
+        # the batch state; each sub-env's static constants and scratch are views of it
+        self._statics = np.ascontiguousarray(np.stack([e._static for e in self.envs]))
+        self._scratch = np.ascontiguousarray(np.stack([e._scratch for e in self.envs]))
+        for i, env in enumerate(self.envs):
+            env._static = self._statics[i]
+            env._scratch = self._scratch[i]
+        self._states = np.zeros((n, self._nx))
+        self._ks = np.zeros(n, dtype=np.int64)
+        self._z_rows = np.full(n, NOISE_BLOCK, dtype=np.int64)
+        self._z_blocks = np.zeros((n, NOISE_BLOCK, env0._nz))
+        self._tables = np.zeros((n, 0, self._n_ref))
+        self._table_lens = np.zeros(n, dtype=np.int64)
+        self._random = [e._random_step for e in self.envs]
+        self._batch_kernels: dict = {}
+        self._max_steps = self.max_episode_steps or 0
+        self._all_active = np.ones(n, dtype=np.bool_)
+        names = ("state", "input", "disturbance", "friction", "tracking_error", "reference")
+        by_name = dict(zip(names, self._slices))
+        # in the order of the single env's info dict
+        self._info_slices = [(name, by_name[name]) for name in _INFO_ARRAYS]
+        self._spare = 0
+        self._any_ended = False
+        self._started = False
+        self._synced = True
+        self._terminations = np.zeros(n, dtype=np.bool_)
+        self._autoreset_envs = np.zeros(n, dtype=np.bool_)
+        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _load_table(self, i: int) -> None:
+        """Copy sub-env ``i``'s reference table into the padded batch of tables."""
+        table = self.envs[i]._ref_table
+        rows = table.shape[0]
+        if rows > self._tables.shape[1]:
+            grown = np.zeros((self.num_envs, max(rows, 2 * self._tables.shape[1]),
+                              self._n_ref))
+            grown[:, : self._tables.shape[1]] = self._tables
+            self._tables = grown
+        self._tables[i, :rows] = table
+        self._table_lens[i] = rows
+
+    def _load(self, i: int) -> None:
+        """Take over sub-env ``i``'s episode state (after its reset or its own step)."""
+        env = self.envs[i]
+        self._states[i] = env.state
+        self._ks[i] = env._k
+        self._z_rows[i] = env._z_i
+        self._z_blocks[i] = env._z_block
+        self._load_table(i)
+
+    def _sync(self) -> None:
+        """Give every sub-env the batch's episode state (before it is used directly)."""
+        if self._synced:
+            return
+        for i, env in enumerate(self.envs):
+            if env.state is None:
+                continue
+            env.state = self._states[i].copy()
+            env._k = int(self._ks[i])
+            env._z_i = int(self._z_rows[i])
+            env._z_block = self._z_blocks[i].copy()
+            env._terminated = bool(self._terminations[i])
+        self._synced = True
+
+    def _reset_env(self, i: int, seed=None, options=None):
+        obs, info = self.envs[i].reset(seed=seed, options=options)
+        self._states[i] = self.envs[i].state
+        self._ks[i] = 0
+        self._z_rows[i] = NOISE_BLOCK
+        self._load_table(i)
+        return obs, info
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed=None, options=None):
+        n = self.num_envs
+        if seed is None:
+            seed = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seed = [int(seed) + i for i in range(n)]
+        if len(seed) != n:
+            raise ValueError(
+                f"If seeds are passed as a list the length must match num_envs={n} but "
+                f"got length={len(seed)}."
+            )
+        mask = np.ones(n, dtype=np.bool_)
+        if options is not None and "reset_mask" in options:
+            options = dict(options)
+            mask = options.pop("reset_mask")
+            if not isinstance(mask, np.ndarray):
+                raise TypeError(
+                    f"`options['reset_mask']` must be a numpy array, got {type(mask)}")
+            if mask.shape != (n,):
+                raise ValueError(
+                    f"`options['reset_mask']` must have shape `({n},)`, got {mask.shape}")
+            if mask.dtype != np.bool_:
+                raise TypeError(
+                    f"`options['reset_mask']` must have `dtype=np.bool_`, got {mask.dtype}")
+            if not np.any(mask):
+                raise ValueError(
+                    "`options['reset_mask']` must contain a boolean array with at least "
+                    f"one True value, got reset_mask={mask}")
+        infos: dict[str, Any] = {}
+        self._obs = self._obs.copy()  # the last step returned it
+        for i in range(n):
+            if mask[i]:
+                self._obs[i], info = self._reset_env(i, seed[i], options)
+                infos = self._add_info(infos, info, i)
+        self._terminations = self._terminations & ~mask
+        self._autoreset_envs = self._autoreset_envs & ~mask
+        self._any_ended = bool(self._autoreset_envs.any())
+        self._spare = 0
+        self._started = True
+        self._synced = False
+        return self._obs.copy(), infos
+
+    def _actions(self, actions) -> np.ndarray:
+        shape = (self.num_envs, *self.single_action_space.shape)
+        if not (type(actions) is np.ndarray and actions.dtype in (np.float32, np.float64)
+                and actions.shape == shape and actions.flags.c_contiguous):
+            try:
+                a = np.asarray(actions)
+            except Exception as exc:
+                raise TypeError(f"actions must be array-like: {exc}") from None
+            if a.dtype == object or a.dtype == np.bool_ or \
+                    not np.issubdtype(a.dtype, np.number) or np.iscomplexobj(a):
+                raise TypeError(f"actions must hold real numbers, got dtype {a.dtype}")
+            if a.shape != shape:
+                raise ValueError(f"actions must have shape {shape}, got {a.shape}")
+            # as each sub-env does: checked, clipped float64
+            actions = np.clip(np.ascontiguousarray(a, dtype=np.float64), -1.0, 1.0)
+        return actions
+
+    def step(self, actions):
+        if not self._started:
+            raise ResetNeeded("call reset() before step()")
+        a = self._actions(actions)
+        resetting = None
+        active = self._all_active
+        if self._any_ended:
+            if self.autoreset_mode != AutoresetMode.NEXT_STEP:
+                raise ResetNeeded(
+                    "autoreset_mode='disabled': reset the ended sub-envs "
+                    f"{np.flatnonzero(self._autoreset_envs).tolist()} with "
+                    "reset(options={'reset_mask': ...}) before step()")
+            resetting = self._autoreset_envs
+            active = ~resetting
+        res = self._step_compiled(a, active) if self._compiled else None
+        if res is None:  # an overridden step, or a model singularity: step each env
+            res = self._step_python(a, active)
+        outs, obs, rewards, terminated, truncated = res
+        self._synced = False
+        reset_infos = {}
+        if resetting is not None:  # NEXT_STEP autoreset: reward 0, not ended
+            for i in np.flatnonzero(resetting):
+                obs[i], reset_infos[i] = self._reset_env(int(i))
+            self._spare = 0
+        infos = self._step_infos(outs, reset_infos)
+        self._terminations = terminated
+        self._obs = obs
+        ended = terminated | truncated
+        self._autoreset_envs = ended
+        self._any_ended = bool(ended.any())
+        if self.render_mode == "human":
+            self._sync()
+            for env in self.envs:
+                env.render()
+        return obs, rewards, terminated, truncated, infos
+
+    def _prepare(self, active) -> None:
+        """New noise blocks and longer reference tables for the ``active`` sub-envs that
+        need them this step, drawn and grown as each env's own step does."""
+        z_rows, ks = self._z_rows, self._ks
+        for i in np.flatnonzero(active & (z_rows == NOISE_BLOCK)):
+            env = self.envs[i]
+            if self._random[i]:
+                self._z_blocks[i] = env.np_random.standard_normal((NOISE_BLOCK, env._nz))
+            z_rows[i] = 0
+        preview = self._preview
+        for i in np.flatnonzero(active & (ks + 1 + preview > self._table_lens)):
+            self.envs[i]._reference_rows(int(ks[i]) + 1, preview)
+            self._load_table(int(i))
+
+    def _step_compiled(self, a, active):
+        """``(outs, obs, rewards, terminated, truncated)`` of the compiled batch step of
+        the ``active`` sub-envs, or ``None`` where it hit a model singularity (nothing
+        stepped; the caller steps each env, which ends the episode there)."""
+        if self._spare <= 0:
+            self._prepare(active)
+        args = (self._kern, self._states, a, self._z_blocks, self._z_rows, self._ks,
+                self._tables, self._table_lens, self._statics, self._fk, self._fp,
+                self._scratch, active, self._max_steps)
+        step = self._batch_kernels.get(a.dtype)
+        if step is None:  # specialised to the plant and the actions' dtype, dispatch-free
+            step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args)
+        try:
+            outs, obs, rewards, terminated, truncated, bad, spare = step(*args)
+        except (ZeroDivisionError, FloatingPointError):
+            return None
+        if bad >= 0:  # nothing was stepped
+            raise ValueError(f"action must be finite, got {a[bad]} (sub-env {bad})")
+        self._spare = spare
+        return outs, obs, rewards, terminated, truncated
+
+    def _step_python(self, a, active):
+        """The results of ``_step_compiled``, the ``active`` sub-envs stepped by their own
+        ``step``, one after the other."""
+        bad = ~np.isfinite(a).all(axis=1) & active
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"action must be finite, got {a[i]} (sub-env {i})")
+        self._sync()
+        n = self.num_envs
+        env0 = self.envs[0]
+        outs = np.zeros((n, self._nx + 3 * self._nu + env0.plant_spec.n_tracked
+                         + self._n_ref + env0.plant_spec.ny + 2))
+        obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+        rewards = np.zeros(n)
+        terminated = np.zeros(n, dtype=np.bool_)
+        for i in np.flatnonzero(active):
+            env = self.envs[i]
+            obs[i], rewards[i], terminated[i], _, info = env.step(a[i])
+            row = outs[i]
+            for name, sl in self._info_slices:
+                row[sl] = info[name]
+            row[-2] = rewards[i]
+            row[-1] = (0 if info["termination"] is None
+                       else 1 + list(env.termination_reasons).index(info["termination"]))
+            self._load(int(i))
+        truncated = (active & (self._ks >= self._max_steps) if self._max_steps > 0
+                     else np.zeros(n, dtype=np.bool_))
+        self._spare = 0
+        return outs, obs, rewards, terminated, truncated
+
+    def _step_infos(self, outs, reset_infos):
+        """The infos dict ``SyncVectorEnv`` builds from the sub-envs' info dicts (same
+        keys, key order, dtypes and ``_key`` masks); ``reset_infos`` holds the infos of
+        the sub-envs reset in this step (their rows of ``outs`` are not used)."""
+        true = self._all_active
+        infos: dict[str, Any] = {}
+        for name, sl in self._info_slices:
+            v = outs[:, sl].copy()
+            for i, info in reset_infos.items():
+                v[i] = info[name]
+            infos[name] = v
+            infos["_" + name] = true.copy()
+        t = self._ks * self._dt
+        termination = self._reasons[outs[:, -1].astype(np.int64)]
+        for i, info in reset_infos.items():
+            t[i] = info["time"]
+            termination[i] = info["termination"]
+        infos["time"], infos["_time"] = t, true.copy()
+        infos["termination"], infos["_termination"] = termination, true.copy()
+        for i, info in reset_infos.items():  # keys only a subclass's reset gives
+            extra = {key: v for key, v in info.items() if key not in infos}
+            if extra:
+                infos = self._add_info(infos, extra, i)
+        return infos
+
+    # ------------------------------------------------------------------ the rest
+    def render(self):
+        self._sync()
+        return tuple(env.render() for env in self.envs)
+
+    def call(self, name: str, *args, **kwargs) -> tuple:
+        self._sync()
+        out = []
+        for env in self.envs:
+            f = getattr(env, name)
+            out.append(f(*args, **kwargs) if callable(f) else f)
+        return tuple(out)
+
+    def get_attr(self, name: str) -> tuple:
+        self._sync()
+        return tuple(getattr(env, name) for env in self.envs)
+
+    def set_attr(self, name: str, values) -> None:
+        if not isinstance(values, (list, tuple)):
+            values = [values] * self.num_envs
+        if len(values) != self.num_envs:
+            raise ValueError(f"values must have length num_envs={self.num_envs}")
+        for env, value in zip(self.envs, values):
+            setattr(env, name, value)
+
+    @property
+    def np_random_seed(self) -> tuple:
+        return self.get_attr("np_random_seed")
+
+    @property
+    def np_random(self) -> tuple:
+        return self.get_attr("np_random")
+
+    def close_extras(self, **kwargs) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class ArmVectorEnv(TrackingVectorEnv):
+    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.envs.arm.ArmEnv`."""
+
+    env_class = "nmpc_gym.envs.arm:ArmEnv"
+
+
+class CraneVectorEnv(TrackingVectorEnv):
+    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.envs.crane.CraneEnv`."""
+
+    env_class = "nmpc_gym.envs.crane:CraneEnv"
+
+
+class MobileRobotVectorEnv(TrackingVectorEnv):
+    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.envs.mobile_robot.MobileRobotEnv`."""
+
+    env_class = "nmpc_gym.envs.mobile_robot:MobileRobotEnv"

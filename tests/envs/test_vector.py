@@ -1,0 +1,162 @@
+"""The native vector env (nmpc_gym.envs.vector) against Gymnasium's SyncVectorEnv of
+single envs: bit-identical results, autoreset and time limits included."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.envs.arm import ArmEnv
+from nmpc_gym.envs.vector import TrackingVectorEnv
+
+N = 16
+
+
+def _equal(a, b, what):
+    if isinstance(a, np.ndarray) and a.dtype == object:
+        assert b.dtype == object, what
+        assert a.shape == b.shape and all(x == y for x, y in zip(a, b)), what
+    else:
+        np.testing.assert_array_equal(a, b, err_msg=what, strict=True)
+
+
+def _same_infos(vi, si, what):
+    assert list(vi) == list(si), what
+    for key in si:
+        _equal(vi[key], si[key], f"{what}: info[{key!r}]")
+
+
+def _run(env_id, steps, scale=1.0, dtype=np.float32, seed=3, **kwargs):
+    vec = gym.make_vec(env_id, num_envs=N, vectorization_mode="vector_entry_point", **kwargs)
+    ref = gym.make_vec(env_id, num_envs=N, vectorization_mode="sync", **kwargs)
+    assert isinstance(vec.unwrapped, TrackingVectorEnv)
+    try:
+        ov, iv = vec.reset(seed=seed)
+        os_, is_ = ref.reset(seed=seed)
+        _equal(ov, os_, "reset obs")
+        _same_infos(iv, is_, "reset")
+        rng = np.random.default_rng(seed)
+        ended = {"terminated": 0, "truncated": 0}
+        for t in range(steps):
+            a = (scale * rng.uniform(-1, 1, size=vec.action_space.shape)).astype(dtype)
+            rv = vec.step(a)
+            rs = ref.step(a.copy())
+            for name, x, y in zip(("obs", "reward", "terminated", "truncated"), rv, rs):
+                _equal(x, y, f"step {t}: {name}")
+            _same_infos(rv[4], rs[4], f"step {t}")
+            ended["terminated"] += int(rs[2].sum())
+            ended["truncated"] += int(rs[3].sum())
+        return ended
+    finally:
+        vec.close()
+        ref.close()
+
+
+@pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
+def test_bit_identical_with_time_limit(env_id):
+    ended = _run(env_id, 300, max_episode_steps=50)
+    assert ended["truncated"] > 0
+
+
+def test_arm_terminations():
+    ended = _run("nmpc_gym/Arm-v0", 300)
+    assert ended["terminated"] > 0
+
+
+@pytest.mark.parametrize("env_id", ["nmpc_gym/Crane-v0", "nmpc_gym/MobileRobot-v0"])
+def test_bit_identical_small_float64_actions(env_id):
+    # long episodes: noise blocks redrawn and reference tables grown mid-episode
+    _run(env_id, 300, scale=0.2, dtype=np.float64)
+
+
+def test_kwargs_reach_the_sub_envs():
+    vec = gym.make_vec("nmpc_gym/Crane-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                       measurement_noise=False, preview_steps=4)
+    env = vec.unwrapped
+    assert env.max_episode_steps == 1500
+    assert all(not e.measurement_noise_enabled and e.preview_steps == 4 for e in env.envs)
+    assert vec.observation_space.shape[0] == 3
+
+
+def test_any_tracking_env_subclass_and_reset_mask():
+    vec = TrackingVectorEnv(ArmEnv, num_envs=4, max_episode_steps=5, autoreset_mode="Disabled")
+    singles = [gym.wrappers.TimeLimit(ArmEnv(), 5) for _ in range(4)]
+    obs, _ = vec.reset(seed=10)
+    for i, e in enumerate(singles):
+        np.testing.assert_array_equal(obs[i], e.reset(seed=10 + i)[0])
+    a = np.zeros((4, 2), dtype=np.float32)
+    for _ in range(5):
+        obs, r, term, trunc, _ = vec.step(a)
+    assert trunc.all()
+    with pytest.raises(gym.error.ResetNeeded):
+        vec.step(a)
+    mask = np.array([True, False, True, False])
+    obs2, info = vec.reset(options={"reset_mask": mask})
+    assert info["_state"].tolist() == mask.tolist()
+    np.testing.assert_array_equal(obs2[1], obs[1])
+
+
+def test_non_finite_action_is_refused():
+    vec = gym.make_vec("nmpc_gym/Arm-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    vec.reset(seed=0)
+    a = np.zeros((2, 2), dtype=np.float32)
+    a[1, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        vec.step(a)
+    with pytest.raises(ValueError, match="shape"):
+        vec.step(np.zeros((3, 2)))
+
+
+def test_example_plant_subclass_matches_single_envs():
+    """Any TrackingEnv subclass (the example pendulum) against its single envs."""
+    pendulum = pytest.importorskip("examples.pendulum")
+    vec = TrackingVectorEnv(pendulum.PendulumEnv, num_envs=4, max_episode_steps=30)
+    singles = [gym.wrappers.TimeLimit(pendulum.PendulumEnv(), 30) for _ in range(4)]
+    ov, _ = vec.reset(seed=7)
+    obs = [e.reset(seed=7 + i)[0] for i, e in enumerate(singles)]
+    np.testing.assert_array_equal(ov, np.stack(obs))
+    rng = np.random.default_rng(0)
+    pending = [False] * 4
+    for t in range(100):
+        a = rng.uniform(-1, 1, size=vec.action_space.shape).astype(np.float32)
+        ov, rv, tv, trv, iv = vec.step(a)
+        for i, e in enumerate(singles):
+            if pending[i]:
+                o, info = e.reset()
+                r, te, tr = 0.0, False, False
+            else:
+                o, r, te, tr, info = e.step(a[i])
+            pending[i] = te or tr
+            np.testing.assert_array_equal(ov[i], o, err_msg=f"step {t} env {i}")
+            assert (rv[i], tv[i], trv[i]) == (r, te, tr), f"step {t} env {i}"
+            np.testing.assert_array_equal(iv["state"][i], info["state"])
+            assert iv["termination"][i] == info["termination"]
+
+
+def _raise(*args):
+    raise ZeroDivisionError("float division by zero")
+
+
+def test_a_model_singularity_falls_back_to_each_envs_own_step():
+    kw = dict(num_envs=4, max_episode_steps=40)
+    vec = gym.make_vec("nmpc_gym/Arm-v0", vectorization_mode="vector_entry_point", **kw)
+    ref = gym.make_vec("nmpc_gym/Arm-v0", vectorization_mode="sync", **kw)
+    _equal(vec.reset(seed=1)[0], ref.reset(seed=1)[0], "reset")
+    rng = np.random.default_rng(2)
+    f32 = np.dtype(np.float32)
+    for t in range(60):
+        a = (0.3 * rng.uniform(-1, 1, size=vec.action_space.shape)).astype(np.float32)
+        if t == 5:  # the batch kernel fails, and so does sub-env 1's own step
+            vec.unwrapped._batch_kernels[f32] = _raise
+            vec.unwrapped.envs[1]._step_kernels = {f32: _raise}
+            ref.envs[1].unwrapped._step_kernels = {f32: _raise}
+        if t == 20:  # all kernels work again
+            del vec.unwrapped._batch_kernels[f32]
+            vec.unwrapped.envs[1]._step_kernels = {}
+            ref.envs[1].unwrapped._step_kernels = {}
+        rv, rs = vec.step(a), ref.step(a.copy())
+        for name, x, y in zip(("obs", "reward", "terminated", "truncated"), rv, rs):
+            _equal(x, y, f"step {t}: {name}")
+        _same_infos(rv[4], rs[4], f"step {t}")
+        if t == 5:
+            assert rv[4]["termination"][1] == "numerical_divergence"
