@@ -40,6 +40,7 @@ from numba import njit
 
 from nmpc_gym.envs import DisturbanceSpec, TrackingEnv
 from nmpc_gym.models import LinearFrictionParams, PlantKernels, PlantSpec, register_plant
+from nmpc_gym.models.spec import measure_first_states, track_first_states
 
 __all__ = ["PENDULUM_SPEC", "PendulumEnv", "PendulumParams", "SwingReference"]
 
@@ -137,20 +138,6 @@ def pendulum_step(x, ud, p, fk, fp, dt, n_sub):
 
 
 @njit(cache=True)
-def pendulum_track(x, p, w, y, C):
-    y[0] = x[0]
-    C[0, 0] = 1.0
-    C[0, 1] = 0.0
-
-
-@njit(cache=True)
-def pendulum_measure(x, p, y, H):
-    y[0] = x[0]
-    H[0, 0] = 1.0
-    H[0, 1] = 0.0
-
-
-@njit(cache=True)
 def pendulum_penalty(x, p, pen, w, r, J):
     """Speed beyond ``pen[1]`` rad/s."""
     r[0] = 0.0
@@ -211,8 +198,8 @@ PENDULUM_SPEC = register_plant(PlantSpec(
     u_low=(-10.0,),
     u_high=(10.0,),
     kernels=PlantKernels(
-        rhs=pendulum_rhs, rhs_jac=pendulum_rhs_jac, step=pendulum_step, track=pendulum_track,
-        measure=pendulum_measure, penalty=pendulum_penalty,
+        rhs=pendulum_rhs, rhs_jac=pendulum_rhs_jac, step=pendulum_step, track=track_first_states,
+        measure=measure_first_states, penalty=pendulum_penalty,
         friction_acting=pendulum_friction_acting, status=pendulum_status,
     ),
     work_size=1,

@@ -6,6 +6,7 @@ check the NMPC machinery against LQR and IPOPT on it."""
 from numba import njit
 
 from nmpc_gym._numba import stable_keys
+from nmpc_gym.models.spec import track_first_states
 
 
 @njit(cache=True)
@@ -32,18 +33,13 @@ def linear_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
 
 
 @njit(cache=True)
-def linear_track(x, p, w, y, C):
-    C[:, :] = 0.0
-    for i in range(y.shape[0]):
-        y[i] = x[i]
-        C[i, i] = 1.0
-
-
-@njit(cache=True)
 def linear_penalty(x, p, pen, w, r, J):
     r[:] = 0.0
     J[:, :] = 0.0
 
 
 # deterministic cache identities, so numba finds the specialisations again next run
-stable_keys(linear_rhs, linear_rhs_jac, linear_track, linear_penalty)
+stable_keys(linear_rhs, linear_rhs_jac, linear_penalty)
+
+#: The tracked output: the first ``ny`` states.
+linear_track = track_first_states

@@ -332,24 +332,6 @@ def _arm_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
 
 
 @njit(cache=True)
-def _arm_track(x, p, w, y, C):
-    C[:, :] = 0.0
-    y[0] = x[0]
-    y[1] = x[1]
-    C[0, 0] = 1.0
-    C[1, 1] = 1.0
-
-
-@njit(cache=True)
-def _arm_measure(x, p, y, H):
-    H[:, :] = 0.0
-    y[0] = x[0]
-    y[1] = x[1]
-    H[0, 0] = 1.0
-    H[1, 1] = 1.0
-
-
-@njit(cache=True)
 def _arm_penalty(x, p, pen, w, r, J):
     """Joint speeds beyond ``pen[1]`` [rad/s], one residual per joint."""
     r[:] = 0.0
@@ -491,7 +473,12 @@ def _arm_constraint_excess(params: ArmParams, states, errors) -> np.ndarray:
 
 
 def _build_spec():
-    from nmpc_gym.models.spec import PlantKernels, PlantSpec
+    from nmpc_gym.models.spec import (
+        PlantKernels,
+        PlantSpec,
+        measure_first_states,
+        track_first_states,
+    )
 
     return PlantSpec(
         name="arm",
@@ -508,8 +495,8 @@ def _build_spec():
         u_low=ARM_SPEC_LIMITS[0],
         u_high=ARM_SPEC_LIMITS[1],
         kernels=PlantKernels(
-            rhs=_arm_rhs, rhs_jac=_arm_rhs_jac, step=arm_plant_step, track=_arm_track,
-            measure=_arm_measure, penalty=_arm_penalty,
+            rhs=_arm_rhs, rhs_jac=_arm_rhs_jac, step=arm_plant_step, track=track_first_states,
+            measure=measure_first_states, penalty=_arm_penalty,
             friction_acting=_arm_friction_acting, status=_arm_status,
         ),
         work_size=1,

@@ -169,23 +169,6 @@ def _robot_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
 
 
 @njit(cache=True)
-def _robot_track(x, p, w, y, C):
-    C[:, :] = 0.0
-    y[0] = x[0]
-    y[1] = x[1]
-    C[0, 0] = 1.0
-    C[1, 1] = 1.0
-
-
-@njit(cache=True)
-def _robot_measure(x, p, y, H):
-    H[:, :] = 0.0
-    for i in range(3):
-        y[i] = x[i]
-        H[i, i] = 1.0
-
-
-@njit(cache=True)
 def _robot_penalty(x, p, pen, w, r, J):
     """No state constraint."""
     r[:] = 0.0
@@ -263,7 +246,12 @@ def _robot_constraint_excess(params, states, errors) -> np.ndarray:
 
 
 def _build_spec():
-    from nmpc_gym.models.spec import PlantKernels, PlantSpec
+    from nmpc_gym.models.spec import (
+        PlantKernels,
+        PlantSpec,
+        measure_first_states,
+        track_first_states,
+    )
 
     return PlantSpec(
         name="mobile_robot",
@@ -280,8 +268,8 @@ def _build_spec():
         u_low=(-1.0, -2.0),
         u_high=(1.0, 2.0),
         kernels=PlantKernels(
-            rhs=_robot_rhs, rhs_jac=_robot_rhs_jac, step=robot_plant_step, track=_robot_track,
-            measure=_robot_measure, penalty=_robot_penalty,
+            rhs=_robot_rhs, rhs_jac=_robot_rhs_jac, step=robot_plant_step, track=track_first_states,
+            measure=measure_first_states, penalty=_robot_penalty,
             friction_acting=_robot_friction_acting, status=_robot_status,
         ),
         work_size=1,

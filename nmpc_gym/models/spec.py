@@ -50,8 +50,8 @@ from numba import njit
 from nmpc_gym._numba import stable_keys
 from nmpc_gym.validation import check_int, check_numbers
 
-__all__ = ["DEFAULT", "PlantKernels", "PlantSpec", "get_plant", "param_index", "plant_names",
-           "register_plant"]
+__all__ = ["DEFAULT", "PlantKernels", "PlantSpec", "get_plant", "measure_first_states",
+           "param_index", "plant_names", "register_plant", "track_first_states"]
 
 
 class _Default:
@@ -74,6 +74,26 @@ class _Default:
 #: "The plant's documented default" for an argument whose ``None`` has a meaning of its
 #: own (``friction=None`` is "no friction model"; ``friction=DEFAULT`` is the spec's).
 DEFAULT = _Default()
+
+
+@njit(cache=True)
+def track_first_states(x, p, w, y, C):
+    """A ``track`` kernel for plants whose tracked output is the first ``len(y)`` states:
+    ``y = x[:len(y)]``, ``C = [I 0]``."""
+    C[:, :] = 0.0
+    for i in range(y.shape[0]):
+        y[i] = x[i]
+        C[i, i] = 1.0
+
+
+@njit(cache=True)
+def measure_first_states(x, p, y, H):
+    """A ``measure`` kernel for plants whose sensors read the first ``len(y)`` states:
+    ``y = x[:len(y)]``, ``H = [I 0]``."""
+    H[:, :] = 0.0
+    for i in range(y.shape[0]):
+        y[i] = x[i]
+        H[i, i] = 1.0
 
 
 @njit(cache=True)
