@@ -101,7 +101,7 @@ from evaluate.policies import (
     policy_unavailable,
 )
 from evaluate.records import ResultsFile, jsonable, record_key
-from evaluate.run import default_workers, make_tasks, run_tasks
+from evaluate.run import add_run_arguments, make_tasks, run_tasks
 from evaluate.scenarios import SCENARIOS, get_scenario
 from nmpc_gym.cli import HelpFormatter, int_range
 from nmpc_gym.envs.registry import (
@@ -298,12 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int_range(1), default=None,
                    help="episodes per env, scenario and policy (default "
                         f"{DEFAULT_EPISODES}; {QUICK_EPISODES} with --quick)")
-    p.add_argument("--seed", type=int_range(0), default=0, help="episode i uses seed + i")
-    p.add_argument("--workers", type=int_range(0), default=default_workers(),
-                   help="worker processes of the local backend (0 or 1: in this process); "
-                        "CPUs of the ray backend (0: all)")
-    p.add_argument("--backend", default="local", choices=("local", "ray"),
-                   help="where the episodes run")
+    add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None,
                    help="output dir (default reports; out/leaderboard_quick with --quick)")
     add_env_arguments(p)

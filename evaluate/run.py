@@ -239,6 +239,17 @@ def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Bac
     return [existing[t.key] for t in tasks if t.key in existing]
 
 
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options ``--seed``, ``--workers`` and ``--backend`` that ``evaluate.run`` and
+    ``evaluate.leaderboard`` share."""
+    p.add_argument("--seed", type=int_range(0), default=0, help="episode i uses seed + i")
+    p.add_argument("--workers", type=int_range(0), default=default_workers(),
+                   help="worker processes of the local backend (0 or 1: in this process); "
+                        "CPUs of the ray backend (0: all)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="where the episodes run")
+
+
 def default_workers() -> int:
     """The default ``--workers``: 2, or 1 on a one-core machine."""
     cores = os.cpu_count()
@@ -257,12 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"scenario (repeatable; default: default): {', '.join(scenario_names())}")
     p.add_argument("--episodes", type=int_range(1), default=10,
                    help="episodes per env, scenario and policy")
-    p.add_argument("--seed", type=int_range(0), default=0, help="episode i uses seed + i")
-    p.add_argument("--workers", type=int_range(0), default=default_workers(),
-                   help="worker processes of the local backend (0 or 1: in this process); "
-                        "CPUs of the ray backend (0: all)")
-    p.add_argument("--backend", default="local", choices=("local", "ray"),
-                   help="where the episodes run")
+    add_run_arguments(p)
     p.add_argument("--out", type=Path, default=Path("reports/results.jsonl"),
                    help="results file (JSON lines; an interrupted run resumes from it)")
     p.add_argument("--max-episode-steps", type=int_range(1), default=None,
