@@ -60,17 +60,6 @@ _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 NOISE_BLOCK = 128
 
 
-_check_bool = check_bool
-
-
-def _check_scale(name: str, value) -> float:
-    return check_number(name, value, minimum=0.0)
-
-
-def _check_count(name: str, value, minimum: int = 1) -> int:
-    return check_int(name, value, minimum=minimum)
-
-
 class TrackingEnv(gym.Env):
     """Base class; see the module docstring and each environment's docstring."""
 
@@ -116,16 +105,16 @@ class TrackingEnv(gym.Env):
         self.params = spec.check_params(params)
         self.model = self._make_model(self.params)
         self._init_friction(friction)
-        self.disturbance_enabled = _check_bool("disturbance", disturbance)
-        self.measurement_noise_enabled = _check_bool("measurement_noise", measurement_noise)
-        self.disturbance_scale = _check_scale("disturbance_scale", disturbance_scale)
-        self.noise_scale = _check_scale("noise_scale", noise_scale)
-        self.preview_steps = _check_count("preview_steps", preview_steps)
-        self.reference_randomization = _check_bool(
+        self.disturbance_enabled = check_bool("disturbance", disturbance)
+        self.measurement_noise_enabled = check_bool("measurement_noise", measurement_noise)
+        self.disturbance_scale = check_number("disturbance_scale", disturbance_scale, minimum=0.0)
+        self.noise_scale = check_number("noise_scale", noise_scale, minimum=0.0)
+        self.preview_steps = check_int("preview_steps", preview_steps, minimum=1)
+        self.reference_randomization = check_bool(
             "reference_randomization", reference_randomization
         )
-        self.substeps = _check_count(
-            "substeps", self.default_substeps if substeps is None else substeps
+        self.substeps = check_int(
+            "substeps", self.default_substeps if substeps is None else substeps, minimum=1
         )
         self._disturbance = InputDisturbance(
             self.disturbance_spec.scaled(self.disturbance_scale), self.disturbance_enabled
@@ -158,7 +147,7 @@ class TrackingEnv(gym.Env):
             self.friction_params = friction
         elif friction is DEFAULT:  # the plant's documented friction (as True)
             self.friction_params = spec.plant_friction()
-        elif friction is not None and _check_bool("friction", friction):
+        elif friction is not None and check_bool("friction", friction):
             self.friction_params = spec.plant_friction()
         else:  # False or None: no friction
             self.friction_params = None
