@@ -46,6 +46,7 @@ class _BaselinePolicy:
             raise ValueError(
                 f"{type(self).__name__} controls the {self.plant} plant, not {layout.plant!r}"
             )
+        layout.require_plain(type(self).__name__)
         missing = [c for c in self.required_columns if c not in layout.reference_columns]
         if missing:
             raise ValueError(f"the env's reference lacks the columns {missing}")

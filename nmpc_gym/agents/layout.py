@@ -39,6 +39,11 @@ class EnvLayout:
     preview_shape: tuple[int, int]
     reference_columns: tuple[str, ...]
     obs_dim: int
+    action_mode: str = "plain"
+    """``"plain"`` (the action maps to the input range) or ``"residual"`` (added to the
+    env's feedforward)."""
+    control_steps: int = 1
+    """Samples of ``dt`` one action is held for."""
 
     @classmethod
     def from_env(cls, env) -> EnvLayout:
@@ -71,7 +76,18 @@ class EnvLayout:
             preview_shape=tuple(base.preview_shape),
             reference_columns=tuple(base.reference_columns),
             obs_dim=int(base.observation_space.shape[0]),
+            action_mode=str(getattr(base, "action_mode", "plain")),
+            control_steps=int(getattr(base, "control_steps", 1)),
         )
+
+    def require_plain(self, owner: str) -> None:
+        """``ValueError`` unless actions map to inputs directly, one per sample (what a
+        controller that computes its input itself needs)."""
+        if self.action_mode != "plain" or self.control_steps != 1:
+            raise ValueError(
+                f"{owner} computes the input of every sample itself: make the env with "
+                f"action='plain' and control_steps=1 (got action={self.action_mode!r}, "
+                f"control_steps={self.control_steps})")
 
     @property
     def nu(self) -> int:

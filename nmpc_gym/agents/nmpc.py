@@ -77,6 +77,7 @@ class NMPCPolicy:
     ):
         if not isinstance(layout, EnvLayout):
             raise TypeError(f"layout must be an EnvLayout, got {type(layout).__name__}")
+        layout.require_plain("NMPCPolicy")
         spec = get_plant(layout.plant)
         self.layout = layout
         self.spec = spec

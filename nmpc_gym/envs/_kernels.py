@@ -13,7 +13,19 @@ in blocks of steps).
 An action with a non-finite entry is refused: nothing is computed and ``out[-1]`` is -1.
 The returned buffer ``out`` holds, in order: the new state (nx), the commanded input
 (nu), the disturbance (nu), the friction acting (nu), the tracking error (n_track), the
-reference row (n_ref), the measurement (ny), the reward and the termination code.
+reference row (n_ref), the measurement (ny), the quadratic cost, the reward and the
+termination code.
+
+The observation is ``[y | preview rows k+1 .. k+P | features]``: the feature block (an
+env's ``feature_kernel``, :func:`no_features` for none) is written by ``feat(y, table, r0,
+mem, a, fstat, obs, j0)`` from the new measurement ``y``, the reference table from row
+``r0``, the env's feature memory ``mem`` (updated in place), the action ``a`` and the
+feature constants ``fstat`` into ``obs[j0:]``.
+
+Rewards (``reward_mode``): 0, dense and bounded (``0.5 max(0, 1 - |s| / s_max) +
+0.5 exp(-|s|^2) - c_u |a|^2 / nu`` with ``s = e / e_scale``, ``s_max`` in the
+``cost_cap`` slot, no termination penalty); 1, the capped cost ``-min(|s|^2 + c_u |a|^2,
+cost_cap)`` minus ``termination_penalty`` on a termination.
 """
 
 from __future__ import annotations
@@ -24,20 +36,21 @@ from numba import njit
 #: Header of the packed constants: sizes, codes and scalars (then per-input blocks).
 HEADER = ("nu", "ny", "n_track", "n_limits", "work_size", "code_lost", "code_diverged",
           "dt", "n_sub", "preview", "effort_weight", "cost_cap", "termination_penalty",
-          "max_tracking_error", "nx")
+          "max_tracking_error", "nx", "reward_mode", "n_features")
 N_HEADER = len(HEADER)
 
 
 def pack_static(nu, ny, n_track, limits, work_size, code_lost, code_diverged, dt, n_sub,
                 preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
-                u_low, u_high, noise_std, error_scale, state_bounds, p) -> np.ndarray:
+                u_low, u_high, noise_std, error_scale, state_bounds, p, reward_mode=0,
+                n_features=0) -> np.ndarray:
     """The ``static`` array: :data:`HEADER`, then u_low (nu), u_high (nu), d_offset (nu),
     d_slope (nu), d_std (nu) (the three disturbance blocks are set per episode by
     :func:`episode_block`), error_scale (n_track), noise_std (ny), limits (n_limits), the
     state bounds (nx) and the plant parameters."""
     head = [nu, ny, n_track, len(limits), work_size, code_lost, code_diverged, dt, n_sub,
             preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
-            len(state_bounds)]
+            len(state_bounds), reward_mode, n_features]
     return np.ascontiguousarray(np.concatenate([
         np.asarray(head, dtype=np.float64), u_low, u_high, np.zeros(3 * nu), error_scale,
         noise_std, np.asarray(limits, dtype=np.float64),
@@ -74,27 +87,37 @@ def _finite(v):
 
 def out_size(nx, nu, ny, n_track, n_ref) -> int:
     """Floats of the ``out`` buffer of a step (see the module docstring)."""
-    return nx + 3 * nu + n_track + n_ref + ny + 2
+    return nx + 3 * nu + n_track + n_ref + ny + 3
 
 
 @njit(cache=True)
-def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch):
+def no_features(y, table, r0, mem, a, fstat, obs, j0):
+    """The feature kernel of an observation without features (writes nothing)."""
+    return
+
+
+@njit(cache=True)
+def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch,
+                      feat, mem, fstat):
     """One env step in one compiled call (see the module docstring); ``scratch`` is a
     buffer of :func:`scratch_size` floats for the intermediate values."""
     nu, ny, preview = int(static[0]), int(static[1]), int(static[9])
-    nt, nr = int(static[2]), table.shape[1]
-    out = np.empty(x.shape[0] + 3 * nu + nt + nr + ny + 2)
-    obs = np.empty(ny + preview * nr, dtype=np.float32)
-    _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, out, obs)
+    nt, nr, nf = int(static[2]), table.shape[1], int(static[16])
+    out = np.empty(x.shape[0] + 3 * nu + nt + nr + ny + 3)
+    obs = np.empty(ny + preview * nr + nf, dtype=np.float32)
+    _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, out, obs,
+               feat, mem, fstat)
     return out, obs
 
 
 @njit(cache=True)
 def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
-                            table_lens, statics, fk, fp, scratch, active, max_steps):
+                            table_lens, statics, fk, fp, scratch, active, max_steps,
+                            feat, mems, fstat):
     """The steps of ``n`` envs in one compiled call: row ``i`` of every argument is what
     :func:`tracking_env_step` takes for env ``i`` (``tables`` padded to one length, env
-    ``i``'s own rows ``table_lens[i]``), stepped by the same code; envs with
+    ``i``'s own rows ``table_lens[i]``; ``mems[i]`` its feature memory), stepped by the
+    same code; envs with
     ``active[i]`` false are skipped (their rows of the results are undefined).
 
     Returns ``(outs, obs, rewards, terminated, truncated, bad, spare)``: one row per env
@@ -106,10 +129,10 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
     advanced (an exception leaves them as they were)."""
     n = states.shape[0]
     nu, ny, preview = int(statics[0, 0]), int(statics[0, 1]), int(statics[0, 9])
-    nt, nr = int(statics[0, 2]), tables.shape[2]
+    nt, nr, nf = int(statics[0, 2]), tables.shape[2], int(statics[0, 16])
     nx = states.shape[1]
-    outs = np.empty((n, nx + 3 * nu + nt + nr + ny + 2))
-    obs = np.empty((n, ny + preview * nr), dtype=np.float32)
+    outs = np.empty((n, nx + 3 * nu + nt + nr + ny + 3))
+    obs = np.empty((n, ny + preview * nr + nf), dtype=np.float32)
     rewards = np.zeros(n)
     terminated = np.zeros(n, dtype=np.bool_)
     truncated = np.zeros(n, dtype=np.bool_)
@@ -122,7 +145,8 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
     for i in range(n):
         if active[i]:
             _step_into(kern, states[i], actions[i], z_blocks[i], z_rows[i], ks[i],
-                       tables[i], statics[i], fk, fp, scratch[i], outs[i], obs[i])
+                       tables[i], statics[i], fk, fp, scratch[i], outs[i], obs[i], feat,
+                       mems[i], fstat)
     for i in range(n):
         if not active[i]:
             outs[i, -1] = 0.0
@@ -133,7 +157,7 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
             z_rows[i] += 1
             k = ks[i] + 1
             ks[i] = k
-            rewards[i] = out[-2]
+            rewards[i] = out[-2]  # out[-3] is the cost
             terminated[i] = out[-1] != 0.0
             truncated[i] = max_steps > 0 and k >= max_steps
             spare = min(spare, z_blocks.shape[1] - z_rows[i],
@@ -142,7 +166,8 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
 
 
 @njit(cache=True)
-def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, out, obs):
+def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, out, obs,
+               feat, mem, fstat):
     """The body of :func:`tracking_env_step`, writing into ``out`` and ``obs``.
 
     The per-input and per-output constants are read from ``static`` by offset (the
@@ -153,6 +178,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     code_lost, code_div = int(static[5]), int(static[6])
     dt, n_sub, preview = static[7], int(static[8]), int(static[9])
     effort, cap, penalty, max_err = static[10], static[11], static[12], static[13]
+    reward_mode = int(static[15])
     nx = x.shape[0]
     o_ul = N_HEADER  # u_low, u_high, d_offset, d_slope, d_std: nu each
     o_es = o_ul + 5 * nu
@@ -179,7 +205,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
             return
     z = z_block[z_row]
     t = k * dt
-    cost = 0.0
+    effort_sum = 0.0
     for i in range(nu):
         ac = min(max(float(a[i]), -1.0), 1.0)
         lo, hi = static[o_ul + i], static[o_ul + nu + i]
@@ -189,7 +215,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
         out[nx + i] = u
         out[nx + nu + i] = d
         ud[i] = u + d
-        cost += effort * ac * ac
+        effort_sum += ac * ac
     xn = kern.step(x, ud, p, fk, fp, dt, n_sub)
     diverged = not _within(xn, bounds)
     if diverged:  # left the model's domain: keep the last physical state
@@ -205,12 +231,13 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
         out[m + i] = fr[i]
     m += nu
     err2 = 0.0
+    s2 = 0.0
     for i in range(nt):
         e = yt[i] - ref[i]
         out[m + i] = e
         err2 += e * e
         s = e / static[o_es + i]
-        cost += s * s
+        s2 += s * s
     if code == 0 and code_lost > 0 and err2 > max_err * max_err:
         code = code_lost
     m += nt
@@ -219,16 +246,24 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     m += nr
     for i in range(ny):
         v = ym[i] + static[o_ns + i] * z[nu + i]
+        ym[i] = v
         out[m + i] = v
         obs[i] = v
     m += ny
-    reward = -min(cost, cap)
-    if code != 0:
-        reward -= penalty
-    out[m] = reward
-    out[m + 1] = code
+    cost = s2 + effort * effort_sum
+    if reward_mode == 0:
+        reward = 0.5 * max(0.0, 1.0 - np.sqrt(s2) / cap) + 0.5 * np.exp(-s2) \
+            - effort * effort_sum / nu
+    else:
+        reward = -min(cost, cap)
+        if code != 0:
+            reward -= penalty
+    out[m] = cost
+    out[m + 1] = reward
+    out[m + 2] = code
     j = ny
     for r in range(k + 1, k + 1 + preview):
         for c in range(nr):
             obs[j] = table[r, c]
             j += 1
+    feat(ym, table, k + 1, mem, a, fstat, obs, j)

@@ -8,6 +8,7 @@ import numpy as np
 
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
+from nmpc_gym.envs.features import arm_feature_names, arm_features
 from nmpc_gym.models.arm import ArmModel
 from nmpc_gym.references.arm import ArmPath
 
@@ -24,6 +25,9 @@ class ArmEnv(TrackingEnv):
     steps per sample ``dt = 0.025`` s, torque held over the sample.
 
     ## Action
+    ``action="residual"``: ``a`` is added (half the input range per unit) to the nominal
+    model's feedforward (``feedforward_params``); ``control_steps`` holds an action for
+    that many samples (see :mod:`nmpc_gym.envs.base`). Plain (default):
     ``Box(-1, 1, (2,), float32)`` mapped linearly (``nmpc_gym.scaling``) to the torques
     ``u_low = (-200, -100)`` .. ``u_high = (200, 100)`` N*m; actions outside [-1, 1] are clipped.
 
@@ -32,11 +36,15 @@ class ArmEnv(TrackingEnv):
     |-----------|----------------------------------------------------------|
     | 0, 1      | measured q1, q2 [rad] (noise std 5e-4 rad)               |
     | 2 ...     | preview: rows for steps k .. k+P-1 of (q1_d, q2_d, dq1_d, dq2_d, ddq1_d, ddq2_d) |
+    | then      | features (``observation="relative"``, the default; ``feature_names``): errors to the preview, dq_d, ddq_d, a filtered velocity estimate, sin/cos q, the previous action |
     Velocities are not measured. ``P = preview_steps`` (default 11).
 
     ## Reward
-    ``-min(|e / 0.05 rad|^2 + 0.01 |a|^2, 10)`` with ``e = q - q_d``; a termination adds
-    ``-10 * 400``.
+    Dense and bounded (``reward="dense"``, see :mod:`nmpc_gym.envs.base`):
+    ``0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / 2`` with
+    ``s = e / 0.05 rad``, ``e = q - q_d``; no termination penalty. ``reward="cost"``: the first
+    release's ``-min(|s|^2 + 0.01 |a|^2, 10)`` with ``-10 * 400`` on a termination.
+    ``info["cost"]`` is ``|s|^2 + 0.01 |a|^2`` either way.
 
     ## Disturbance and friction
     ``d(t) = d0 + d1 t + w``: ``|d0| <= (5, 2)`` N*m, ``|d1| <= (0.5, 0.2)`` N*m/s,
@@ -69,6 +77,9 @@ class ArmEnv(TrackingEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
     plant = "arm"
+    feature_kernel = staticmethod(arm_features)
+    feature_names_of = staticmethod(arm_feature_names)
+    velocity_filter_tau = 0.05
     dt = 0.025
     default_episode_steps = 400
     default_substeps = 5

@@ -5,23 +5,45 @@ the plant description's RK4 step (:mod:`nmpc_gym.models.spec`) over each sample 
 with the input held, adds the input disturbance and friction, measures the outputs with
 noise, and tracks a reference that it previews in the observation. A subclass names its
 plant (``plant = "crane"``, a registered spec) and supplies the episode-specific pieces:
-the reference, the initial state, the state limits, the drawing (see the methods marked
-"subclass API"). The simulation itself is the one compiled step of
+the reference, the initial state, the state limits, the feature kernel, the drawing (see
+the methods marked "subclass API"). The simulation itself is the one compiled step of
 :mod:`nmpc_gym.envs._kernels`, specialised to the plant.
 
 Observation layout (float32, 1-D)::
 
-    obs = [ y_meas (ny) | reference rows for steps k, k+1, ..., k+P-1 (P x n_ref, row-major) ]
+    obs = [ y_meas (ny) | reference rows for steps k, k+1, ..., k+P-1 (P x n_ref, row-major)
+            | features (n_f; observation="relative" only) ]
 
 ``env.unwrapped.plant`` (the plant's registered name), ``dt``, ``u_low``, ``u_high``,
-``measurement_slice``, ``preview_slice``, ``preview_shape`` and ``reference_columns``
-describe it, so a policy can read the layout from the env. The reference's first
-columns are the tracked outputs (the spec's ``tracked_names``).
+``measurement_slice``, ``preview_slice``, ``preview_shape``, ``reference_columns``,
+``feature_slice`` and ``feature_names`` describe it, so a policy can read the layout from
+the env. The reference's first columns are the tracked outputs (the spec's
+``tracked_names``). The features (:mod:`nmpc_gym.envs.features`) are bounded,
+reference-relative functions of the measurement, the preview and the previous action,
+for policies that learn; they carry nothing the first two parts do not.
 
-Reward per step: ``-min(|e / e_scale|^2 + c_u |a|^2, cost_cap)`` with ``e`` the tracking
-error after the step (``info["tracking_error"]``) and ``a`` the normalised action; on a
-termination the step also pays ``termination_penalty = cost_cap * default_episode_steps``
-(so ending an episode early never pays).
+Reward per sample (``reward="dense"``, the default), with ``s = e / e_scale`` the tracking
+error after the step (``info["tracking_error"]``) in error scales and ``a`` the
+normalised input::
+
+    r = 0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / nu     (in [-0.01, 1])
+
+dense at every error (a slope up to 20 error scales, a peak at 0) and without a
+termination penalty: an episode that ends early simply collects no more reward.
+``reward="cost"`` is the capped quadratic cost ``-min(|s|^2 + 0.01 |a|^2, cost_cap)``
+with ``termination_penalty = cost_cap * default_episode_steps`` on a termination (the
+first releases). Either way ``info["cost"]`` is the uncapped quadratic cost
+``|s|^2 + 0.01 |a|^2`` of the step (the leaderboard's metrics use the tracking error).
+
+Actions: ``action="plain"`` maps ``a`` in [-1, 1] to ``[u_low, u_high]``;
+``action="residual"`` adds ``a`` (in units of half the input range) to the feedforward
+input of the plant's nominal model (``feedforward_params``, the plant's default params
+unless given, never the true ones): the spec's ``initial_input`` at the state estimated
+from the last measurement (arm: gravity compensation; crane: flatness torques of the
+plan; robot: the reference's ``(v_r, omega_r)``; each with its friction compensation).
+``control_steps`` holds one action for that many samples; the step's reward is the mean
+of its samples' rewards, ``info["samples"]`` holds per-sample arrays, and the env ends the
+episode (``truncated``) after ``default_episode_steps`` samples.
 """
 
 from __future__ import annotations
@@ -37,11 +59,13 @@ from gymnasium.error import ResetNeeded
 from nmpc_gym._numba import bind
 from nmpc_gym.envs._kernels import (
     episode_block,
+    no_features,
     pack_static,
     scratch_size,
     tracking_env_step,
 )
 from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
+from nmpc_gym.envs.features import FEATURE_MEMORY, feature_constants
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     TakagiSugenoFriction,
@@ -49,11 +73,16 @@ from nmpc_gym.models.friction import (
     no_friction,
 )
 from nmpc_gym.models.spec import DEFAULT, PlantSpec, get_plant
-from nmpc_gym.validation import check_bool, check_int, check_number, check_vector
+from nmpc_gym.validation import check_bool, check_choice, check_int, check_number, check_vector
 
 __all__ = ["TrackingEnv"]
 
 COMMON_RESET_OPTIONS = ("state", "reference", "disturbance")
+OBSERVATION_MODES = ("relative", "raw")
+ACTION_MODES = ("plain", "residual")
+REWARD_MODES = ("dense", "cost")
+#: Error scales over which the dense reward's linear part falls from 0.5 to 0.
+DENSE_REWARD_RANGE = 20.0
 _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 #: Steps of standard-normal draws (disturbance noise, measurement noise) taken from
 #: ``np_random`` at once; each episode starts a new block.
@@ -79,6 +108,12 @@ class TrackingEnv(gym.Env):
     max_tracking_error: float = math.inf
     """The episode ends with ``"reference_lost"`` when ``|e|`` exceeds it (inf: never)."""
     extra_reset_options: ClassVar[tuple[str, ...]] = ()
+    feature_kernel: ClassVar[Any] = None
+    """Compiled feature kernel (:mod:`nmpc_gym.envs.features`); ``None``: no features."""
+    feature_names_of: ClassVar[Any] = None
+    """``f(P, nu)``: the names of the feature kernel's outputs."""
+    velocity_filter_tau: ClassVar[float] = 0.05
+    """Time constant [s] of the features' velocity filter."""
 
     def __init__(
         self,
@@ -93,6 +128,11 @@ class TrackingEnv(gym.Env):
         preview_steps: int = 11,
         reference_randomization: bool = True,
         substeps: int | None = None,
+        observation: str = "relative",
+        action: str = "plain",
+        control_steps: int = 1,
+        reward: str = "dense",
+        feedforward_params=None,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -116,6 +156,17 @@ class TrackingEnv(gym.Env):
         self.substeps = check_int(
             "substeps", self.default_substeps if substeps is None else substeps, minimum=1
         )
+        self.observation_mode = check_choice("observation", observation, OBSERVATION_MODES)
+        self.action_mode = check_choice("action", action, ACTION_MODES)
+        self.reward_mode = check_choice("reward", reward, REWARD_MODES)
+        self.control_steps = check_int("control_steps", control_steps, minimum=1)
+        self.control_period = self.control_steps * self.dt
+        self.feedforward_params = (spec.params_cls() if feedforward_params is None
+                                   else spec.check_params(feedforward_params))
+        if self.action_mode == "residual":
+            ff = spec.controller_friction()
+            self._ff_fk, self._ff_fp = (no_friction(spec.nu) if ff is None
+                                        else friction_arrays(ff))
         self._disturbance = InputDisturbance(
             self.disturbance_spec.scaled(self.disturbance_scale), self.disturbance_enabled
         )
@@ -171,7 +222,19 @@ class TrackingEnv(gym.Env):
         self.measurement_slice = slice(0, ny)
         self.preview_slice = slice(ny, ny + self.preview_steps * n_ref)
         self.preview_shape = (self.preview_steps, n_ref)
-        obs_dim = ny + self.preview_steps * n_ref
+        raw_dim = ny + self.preview_steps * n_ref
+        relative = self.observation_mode == "relative" and self.feature_kernel is not None
+        self._feat = self.feature_kernel if relative else no_features
+        self.feature_names = (tuple(self.feature_names_of(self.preview_steps, spec.nu))
+                              if relative else ())
+        self.feature_slice = slice(raw_dim, raw_dim + len(self.feature_names))
+        # the features' preview points are control_steps samples apart
+        self._fstat = feature_constants(self.preview_steps, self.control_steps, self.dt,
+                                        self.velocity_filter_tau)
+        self._lookahead = 1 + max(self.preview_steps,
+                                  (self.preview_steps - 1) * self.control_steps + 1)
+        self._mem = np.zeros(FEATURE_MEMORY)
+        obs_dim = raw_dim + len(self.feature_names)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(spec.nu,), dtype=np.float32)
         self.termination_penalty = self.cost_cap * self.default_episode_steps
@@ -194,6 +257,10 @@ class TrackingEnv(gym.Env):
             slice(0, nx), slice(nx, nx + nu), slice(nx + nu, nx + 2 * nu),
             slice(nx + 2 * nu, o), slice(o, o + nt), slice(o + nt, o + nt + n_ref),
         )
+        self._y_slice = slice(o + nt + n_ref, o + nt + n_ref + ny)
+        self._guess_idx = [self.reference_columns.index(c) for c in spec.state_guess_columns]
+        self._y = np.zeros(ny)
+        self._a_ff = np.zeros(nu)
         self._nz = nu + ny
         self._random_step = self.disturbance_enabled or self.measurement_noise_enabled
         self._z_block = np.zeros((NOISE_BLOCK, self._nz))
@@ -201,10 +268,12 @@ class TrackingEnv(gym.Env):
         self._limits = np.asarray(self._status_limits(), dtype=np.float64)
         self._static = pack_static(
             nu, ny, nt, self._limits, spec.work_size, code_lost, code_div, self.dt,
-            self.substeps, self.preview_steps, self.effort_weight, self.cost_cap,
+            self.substeps, self.preview_steps, self.effort_weight,
+            DENSE_REWARD_RANGE if self.reward_mode == "dense" else self.cost_cap,
             self.termination_penalty, self.max_tracking_error if lost else 0.0,
             self.u_low, self.u_high, self._noise_std, np.asarray(self.error_scale, float),
             np.asarray(spec.state_bounds, dtype=np.float64), self._p,
+            REWARD_MODES.index(self.reward_mode), len(self.feature_names),
         )
         self._episode_block = episode_block(nu)
         self._kern = spec.kernels
@@ -269,9 +338,25 @@ class TrackingEnv(gym.Env):
             y = y + self._noise_std * self.np_random.standard_normal(y.shape[0])
         return y
 
-    def _observation(self, y: np.ndarray) -> np.ndarray:
-        rows = self._reference_rows(self._k, self.preview_steps)
-        return np.concatenate([y, rows.ravel()]).astype(np.float32)
+    def _observation(self, y: np.ndarray, a: np.ndarray | None = None) -> np.ndarray:
+        """The observation at step ``k`` for the measurement ``y`` (``a``: the action of
+        the step that led here, zeros at a reset); updates the feature memory."""
+        rows = self._reference_rows(self._k, self._lookahead)
+        raw = self.feature_slice.start
+        obs = np.zeros(self.observation_space.shape[0], dtype=np.float32)
+        obs[: self.plant_spec.ny] = y
+        obs[self.plant_spec.ny : raw] = rows[: self.preview_steps].ravel()
+        if self.feature_names:
+            a = np.zeros(self.plant_spec.nu) if a is None else np.asarray(a, dtype=np.float64)
+            self._call_feat(np.ascontiguousarray(y, dtype=np.float64), self._ref_table,
+                            self._k, self._mem, a, self._fstat, obs, raw)
+        return obs
+
+    def _call_feat(self, *args):
+        fn = self._bound.get("_feat")
+        if fn is None:
+            fn = self._bound["_feat"] = bind(self._feat, *args)
+        return fn(*args)
 
     def _tracked(self, x: np.ndarray) -> np.ndarray:
         """The plant's value of the tracked outputs at ``x``."""
@@ -402,7 +487,9 @@ class TrackingEnv(gym.Env):
         self.state = np.ascontiguousarray(x0, dtype=np.float64)
         self._terminated = False
         self._z_i = NOISE_BLOCK
-        obs = self._observation(self._measure(x0))
+        self._mem[:] = 0.0
+        self._y = self._measure(x0)
+        obs = self._observation(self._y)
         info = self._info(x0, self._ref_table[0], np.zeros(nu), None)
         info["disturbance"] = dist.offset.copy()  # its deterministic part at t = 0
         if self.render_mode == "human":
@@ -420,6 +507,7 @@ class TrackingEnv(gym.Env):
             "input": np.zeros(nu),
             "time": self.time,
             "termination": termination,
+            "cost": 0.0,
         }
 
     def step(self, action):
@@ -428,6 +516,23 @@ class TrackingEnv(gym.Env):
         if self._terminated:
             raise ResetNeeded("the episode has terminated; call reset() before step()")
         a = self._fast_action(action)
+        if self.action_mode == "residual":
+            a = self._residual_to_plain(a, action)
+        if self.control_steps == 1:
+            out, obs = self._sample(a, action)
+            info = self._step_info(out)
+            terminated = info["termination"] is not None
+            reward = float(out[-2])
+            truncated = False
+        else:
+            obs, reward, terminated, truncated, info = self._held_steps(a, action)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, truncated, info
+
+    def _sample(self, a, action):
+        """One sample of ``dt`` with the action ``a`` (checked): ``(out, obs)`` of the
+        compiled step (see :mod:`nmpc_gym.envs._kernels`); advances the episode."""
         zi = self._z_i
         if zi == NOISE_BLOCK:
             if self._random_step:
@@ -436,43 +541,90 @@ class TrackingEnv(gym.Env):
             zi = 0
         self._z_i = zi + 1
         k = self._k
-        if k + 1 + self.preview_steps > self._ref_table.shape[0]:
-            self._reference_rows(k + 1, self.preview_steps)
+        if k + self._lookahead > self._ref_table.shape[0]:
+            self._reference_rows(k + 1, self._lookahead)
         args = (self._kern, self.state, a, self._z_block, zi, k, self._ref_table,
-                self._static, self._fk, self._fp, self._scratch)
+                self._static, self._fk, self._fp, self._scratch, self._feat, self._mem,
+                self._fstat)
         step = self._step_kernels.get(a.dtype)
         if step is None:  # specialised to the plant and the action's dtype, dispatch-free
             step = self._step_kernels[a.dtype] = bind(tracking_env_step, *args)
+        mem = self._mem.copy() if self.feature_names else None
         try:
             out, obs = step(*args)
         except (ZeroDivisionError, FloatingPointError):
             # a model singularity hit exactly (e.g. a crane rope of length 0): the state
             # has left the physical domain; end the episode where it still was physical
+            if mem is not None:
+                self._mem[:] = mem
             out, obs = self._diverged(a, k)
         code = int(out[-1])
         if code < 0:  # a non-finite action: nothing was stepped; raise the clear error
             self._z_i = zi
             self._check_action(action)
-        self._k = k = k + 1
+        self._k = k + 1
+        self.state = out[self._slices[0]].copy()
+        self._y = out[self._y_slice]
+        self._terminated = code != 0
+        return out, obs
+
+    def _step_info(self, out) -> dict:
         s_x, s_u, s_d, s_f, s_e, s_r = self._slices
-        x = out[s_x]
-        self.state = x.copy()
-        terminated = code != 0
-        reason = self.termination_reasons[code - 1] if terminated else None
-        self._terminated = terminated
-        info = {
-            "state": x,
+        code = int(out[-1])
+        return {
+            "state": out[s_x],
             "reference": out[s_r],
             "disturbance": out[s_d],
             "friction": out[s_f],
             "tracking_error": out[s_e],
             "input": out[s_u],
-            "time": k * self.dt,
-            "termination": reason,
+            "time": self._k * self.dt,
+            "termination": self.termination_reasons[code - 1] if code else None,
+            "cost": float(out[-3]),
         }
-        if self.render_mode == "human":
-            self.render()
-        return obs, float(out[-2]), terminated, False, info
+
+    def _held_steps(self, a, action):
+        """``control_steps`` samples with the action held (residual actions get the
+        feedforward of each sample); the step's reward is their mean."""
+        n = self.control_steps
+        keys = ("time", "state", "reference", "tracking_error", "input", "cost")
+        rows: dict[str, list] = {key: [] for key in keys}
+        reward = 0.0
+        done = 0
+        terminated = truncated = False
+        residual = a - self._a_ff if self.action_mode == "residual" else None
+        while True:
+            out, obs = self._sample(a, action)
+            info = self._step_info(out)
+            for key in keys:
+                rows[key].append(info[key])
+            reward += float(out[-2])
+            done += 1
+            terminated = info["termination"] is not None
+            truncated = not terminated and self._k >= self.default_episode_steps
+            if done == n or terminated or truncated:
+                break
+            if residual is not None:
+                a = self._residual_to_plain(residual, action)
+        info["samples"] = {key: np.asarray(v, dtype=np.float64) for key, v in rows.items()}
+        info["cost"] = float(np.mean(info["samples"]["cost"]))
+        return obs, reward / done, terminated, truncated, info
+
+    def _residual_to_plain(self, a, action):
+        """The plain action that realises the residual ``a`` on top of the feedforward
+        input of the nominal model at the current sample."""
+        spec = self.plant_spec
+        fp = self.feedforward_params
+        row = self._ref_table[self._k]
+        guess = row[self._guess_idx] if self._guess_idx else None
+        x0 = spec.estimate_state(fp, self._y, guess)
+        u = spec.initial_input(fp, self._ff_fk, self._ff_fp, x0, row[None, :],
+                               self.reference_columns)[0]
+        self._a_ff = 2.0 * (u - self.u_low) / (self.u_high - self.u_low) - 1.0
+        a = np.asarray(a, dtype=np.float64)
+        if not np.all(np.isfinite(a)):
+            self._check_action(action)
+        return np.ascontiguousarray(self._a_ff + np.clip(a, -1.0, 1.0))
 
     def _diverged(self, a: np.ndarray, k: int):
         """``(out, obs)`` of a step whose integration failed: the last physical state is
@@ -483,13 +635,17 @@ class TrackingEnv(gym.Env):
         u = self.u_low + 0.5 * (np.clip(a, -1.0, 1.0) + 1.0) * (self.u_high - self.u_low)
         zeros = np.zeros(spec.nu)
         y = self._measure(x)
-        reward = -self.cost_cap - self.termination_penalty
+        e = self._tracking_error(x, row)
+        ac = np.clip(a, -1.0, 1.0)
+        cost = float(np.sum((e / self.error_scale) ** 2) + self.effort_weight * ac @ ac)
+        reward = (-self.effort_weight * float(ac @ ac) / spec.nu if self.reward_mode == "dense"
+                  else -self.cost_cap - self.termination_penalty)
         out = np.concatenate([
-            x, u, zeros, self._friction_acting(x, u), self._tracking_error(x, row), row, y,
-            [reward, len(self.termination_reasons)],
+            x, u, zeros, self._friction_acting(x, u), e, row, y,
+            [cost, reward, len(self.termination_reasons)],
         ])
         self._k = k + 1
-        obs = self._observation(y)
+        obs = self._observation(y, a)
         self._k = k
         return out, obs
 

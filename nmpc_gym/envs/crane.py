@@ -9,6 +9,7 @@ import numpy as np
 
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
+from nmpc_gym.envs.features import crane_feature_names, crane_features
 from nmpc_gym.models.crane import CraneModel
 from nmpc_gym.references.crane import CRANE_WORKSPACE, CraneMove
 from nmpc_gym.validation import check_number, check_vector
@@ -30,6 +31,9 @@ class CraneEnv(TrackingEnv):
     steps per sample ``dt = 0.002`` s (the paper's sample time).
 
     ## Action
+    ``action="residual"``: ``a`` is added (half the input range per unit) to the nominal
+    model's feedforward (``feedforward_params``); ``control_steps`` holds an action for
+    that many samples (see :mod:`nmpc_gym.envs.base`). Plain (default):
     ``Box(-1, 1, (2,), float32)`` mapped to ``u_low = (-0.025, -0.025)`` ..
     ``u_high = (0.035, 0.075)`` N*m (action 0 is near the torques that hold the load).
 
@@ -40,6 +44,7 @@ class CraneEnv(TrackingEnv):
     |        | 0.1 mm, 2 mm/s, 2 mm/s)                                          |
     | 4 ...  | preview: rows for steps k .. k+P-1 of (x_d, z_d, L1_d, L2_d,     |
     |        | L3_d, dL1_d, dL2_d, dL3_d, ddL1_d, ddL2_d, ddL3_d, ddx_d, ddz_d) |
+    | then      | features (``observation="relative"``, the default; ``feature_names``): rope-length errors to the preview, rate errors, planned accelerations, the previous action |
     The preview holds only what the planner knows from the crane's geometry: the load's
     planned position and acceleration and the planned rope lengths, rates and
     accelerations. No torques: they depend on the load mass and the winch inertias, and a
@@ -48,8 +53,11 @@ class CraneEnv(TrackingEnv):
     load mass, inertia or friction give the same observation preview.
 
     ## Reward
-    ``-min(|e / 5 mm|^2 + 0.01 |a|^2, 10)`` with ``e`` the load position error; a
-    termination adds ``-10 * 1500``.
+    Dense and bounded (``reward="dense"``, see :mod:`nmpc_gym.envs.base`):
+    ``0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / 2`` with
+    ``s = e / 5 mm``, ``e = the load position error``; no termination penalty. ``reward="cost"``: the first
+    release's ``-min(|s|^2 + 0.01 |a|^2, 10)`` with ``-10 * 1500`` on a termination.
+    ``info["cost"]`` is ``|s|^2 + 0.01 |a|^2`` either way.
 
     ## Disturbance and friction
     ``|d0| <= (1.0, 1.5) mN*m``, ``|d1| <= (0.2, 0.3) mN*m/s``, ``std(w) = (0.1, 0.1) mN*m``.
@@ -82,6 +90,9 @@ class CraneEnv(TrackingEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     plant = "crane"
+    feature_kernel = staticmethod(crane_features)
+    feature_names_of = staticmethod(crane_feature_names)
+    velocity_filter_tau = 0.02
     dt = 0.002
     default_episode_steps = 1500
     default_substeps = 2

@@ -9,6 +9,10 @@ import numpy as np
 
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
+from nmpc_gym.envs.features import (
+    mobile_robot_feature_names,
+    mobile_robot_features,
+)
 from nmpc_gym.models.mobile_robot import MobileRobotModel
 from nmpc_gym.references.mobile_robot import ReferenceRobot
 
@@ -25,6 +29,9 @@ class MobileRobotEnv(TrackingEnv):
     (default 2) steps per sample ``dt = 0.02`` s.
 
     ## Action
+    ``action="residual"``: ``a`` is added (half the input range per unit) to the nominal
+    model's feedforward (``feedforward_params``); ``control_steps`` holds an action for
+    that many samples (see :mod:`nmpc_gym.envs.base`). Plain (default):
     ``Box(-1, 1, (2,), float32)`` mapped to ``u_low = (-1, -2)`` .. ``u_high = (1, 2)``
     (v [m/s], omega [rad/s]).
 
@@ -33,11 +40,15 @@ class MobileRobotEnv(TrackingEnv):
     |--------|--------------------------------------------------------------------|
     | 0..2   | measured pose x, y [m], theta [rad] (noise std 5 mm, 5 mm, 5 mrad)  |
     | 3 ...  | preview: rows for steps k .. k+P-1 of (x_r, y_r, theta_r, v_r, omega_r) |
+    | then      | features (``observation="relative"``, the default; ``feature_names``): body-frame position and heading errors to the preview, (v_r, omega_r), a filtered body-frame velocity estimate, the previous action |
     Headings are not wrapped (the reference heading is continuous).
 
     ## Reward
-    ``-min(|e / 0.05 m|^2 + 0.01 |a|^2, 10)`` with ``e = (x - x_r, y - y_r)``; a termination
-    adds ``-10 * 1000``.
+    Dense and bounded (``reward="dense"``, see :mod:`nmpc_gym.envs.base`):
+    ``0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / 2`` with
+    ``s = e / 0.05 m``, ``e = (x - x_r, y - y_r)``; no termination penalty. ``reward="cost"``: the first
+    release's ``-min(|s|^2 + 0.01 |a|^2, 10)`` with ``-10 * 1000`` on a termination.
+    ``info["cost"]`` is ``|s|^2 + 0.01 |a|^2`` either way.
 
     ## Disturbance and friction
     "Constant plus linear" input disturbance with white noise: ``|d0| <= (0.05, 0.1)``,
@@ -61,6 +72,9 @@ class MobileRobotEnv(TrackingEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     plant = "mobile_robot"
+    feature_kernel = staticmethod(mobile_robot_features)
+    feature_names_of = staticmethod(mobile_robot_feature_names)
+    velocity_filter_tau = 0.1
     dt = 0.02
     default_episode_steps = 1000
     default_substeps = 2

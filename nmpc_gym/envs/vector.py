@@ -92,6 +92,10 @@ class TrackingVectorEnv(VectorEnv):
                                   else int(max_episode_steps))
         self.envs: list[TrackingEnv] = [cls(**env_kwargs) for _ in range(n)]
         env0 = self.envs[0]
+        if env0.control_steps != 1:
+            raise ValueError(
+                f"TrackingVectorEnv steps one sample per step; control_steps="
+                f"{env0.control_steps} needs vectorization_mode='sync' (or 'async')")
         self.metadata = dict(env0.metadata)
         self.metadata["autoreset_mode"] = mode
         self.render_mode = env0.render_mode
@@ -112,13 +116,18 @@ class TrackingVectorEnv(VectorEnv):
         for env in self.envs[1:]:  # one friction model (the same kwargs)
             if env._fk is not self._fk or not np.array_equal(env._fp, self._fp):
                 raise ValueError("the sub-envs must share one friction model")
-        self._compiled = type(env0).step is TrackingEnv.step
+        # the one compiled batch step covers the plain one-sample step of the base class
+        self._compiled = (type(env0).step is TrackingEnv.step and env0.control_steps == 1
+                          and env0.action_mode == "plain")
         # the batch state; each sub-env's static constants and scratch are views of it
         self._statics = np.ascontiguousarray(np.stack([e._static for e in self.envs]))
         self._scratch = np.ascontiguousarray(np.stack([e._scratch for e in self.envs]))
+        self._mems = np.ascontiguousarray(np.stack([e._mem for e in self.envs]))
         for i, env in enumerate(self.envs):
             env._static = self._statics[i]
             env._scratch = self._scratch[i]
+            env._mem = self._mems[i]
+        self._feat, self._fstat = env0._feat, env0._fstat
         self._states = np.zeros((n, self._nx))
         self._ks = np.zeros(n, dtype=np.int64)
         self._z_rows = np.full(n, NOISE_BLOCK, dtype=np.int64)
@@ -303,13 +312,15 @@ class TrackingVectorEnv(VectorEnv):
             self._prepare(active)
         args = (self._kern, self._states, a, self._z_blocks, self._z_rows, self._ks,
                 self._tables, self._table_lens, self._statics, self._fk, self._fp,
-                self._scratch, active, self._max_steps)
+                self._scratch, active, self._max_steps, self._feat, self._mems, self._fstat)
         step = self._batch_kernels.get(a.dtype)
         if step is None:  # specialised to the plant and the actions' dtype, dispatch-free
             step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args)
+        mems = self._mems.copy()
         try:
             outs, obs, rewards, terminated, truncated, bad, spare = step(*args)
         except (ZeroDivisionError, FloatingPointError):
+            self._mems[:] = mems  # as if nothing was stepped
             return None
         if bad >= 0:  # nothing was stepped
             raise ValueError(f"action must be finite, got {a[bad]} (sub-env {bad})")
@@ -327,7 +338,7 @@ class TrackingVectorEnv(VectorEnv):
         n = self.num_envs
         env0 = self.envs[0]
         outs = np.zeros((n, self._nx + 3 * self._nu + env0.plant_spec.n_tracked
-                         + self._n_ref + env0.plant_spec.ny + 2))
+                         + self._n_ref + env0.plant_spec.ny + 3))
         obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
         rewards = np.zeros(n)
         terminated = np.zeros(n, dtype=np.bool_)
@@ -337,6 +348,7 @@ class TrackingVectorEnv(VectorEnv):
             row = outs[i]
             for name, sl in self._info_slices:
                 row[sl] = info[name]
+            row[-3] = info["cost"]
             row[-2] = rewards[i]
             row[-1] = (0 if info["termination"] is None
                        else 1 + list(env.termination_reasons).index(info["termination"]))
@@ -365,6 +377,10 @@ class TrackingVectorEnv(VectorEnv):
             termination[i] = info["termination"]
         infos["time"], infos["_time"] = t, true.copy()
         infos["termination"], infos["_termination"] = termination, true.copy()
+        cost = outs[:, -3].copy()
+        for i, info in reset_infos.items():
+            cost[i] = info["cost"]
+        infos["cost"], infos["_cost"] = cost, true.copy()
         for i, info in reset_infos.items():  # keys only a subclass's reset gives
             extra = {key: v for key, v in info.items() if key not in infos}
             if extra:

@@ -291,15 +291,21 @@ def test_render_modes(env_id):
     human.close()
 
 
-def test_arm_speed_termination():
-    env = gym.make("nmpc_gym/Arm-v0", disturbance=False)
+@pytest.mark.parametrize("reward", ["dense", "cost"])
+def test_arm_speed_termination(reward):
+    """The speed limit ends the episode; the legacy cost reward pays the termination
+    penalty there, the dense reward has no cliff (its termination step is in range)."""
+    env = gym.make("nmpc_gym/Arm-v0", disturbance=False, reward=reward)
     env.reset(seed=0, options={"state": [0.0, 0.0, 7.9, 0.0]})
     reasons = set()
     for _ in range(40):
         _, r, term, _, info = env.step(np.array([1.0, -1.0], dtype=np.float32))
         if term:
             reasons.add(info["termination"])
-            assert r < -env.unwrapped.termination_penalty + 1e-9
+            if reward == "cost":
+                assert r < -env.unwrapped.termination_penalty + 1e-9
+            else:
+                assert -0.01 - 1e-12 <= r <= 1.0
             break
     assert reasons == {"joint_speed_limit"}
 
@@ -398,8 +404,10 @@ def test_env_exposes_its_plant_description(env_id):
     assert base.termination_reasons[-1] == "numerical_divergence"
     assert base.friction_params == spec.plant_friction()
     assert gym.make(env_id, friction=False).unwrapped.friction_params is None
-    assert env.observation_space.shape == (spec.ny + base.preview_steps
-                                           * len(base.reference_columns),)
+    raw = spec.ny + base.preview_steps * len(base.reference_columns)
+    assert env.observation_space.shape == (raw + len(base.feature_names),)
+    assert base.feature_slice == slice(raw, raw + len(base.feature_names))
+    assert gym.make(env_id, observation="raw").observation_space.shape == (raw,)
     layout = EnvLayout.from_env(env)
     assert layout.plant == base.plant and layout.dt == base.dt
     assert layout.preview_slice == base.preview_slice and not hasattr(layout, "env_name")
@@ -455,9 +463,12 @@ def test_step_integrates_the_plant_with_friction_and_disturbance(env_id):
         spec.kernels.measure(x, p, y, np.empty((spec.ny, spec.nx)))
         np.testing.assert_array_equal(obs[base.measurement_slice], y.astype(np.float32))
         e = info["tracking_error"]
-        cost = np.sum((e / base.error_scale) ** 2) + base.effort_weight * np.sum(
-            a.astype(np.float32).astype(np.float64) ** 2)
-        assert reward == pytest.approx(-min(cost, base.cost_cap), rel=1e-12)
+        a2 = np.sum(a.astype(np.float32).astype(np.float64) ** 2)
+        s2 = np.sum((e / base.error_scale) ** 2)
+        assert info["cost"] == pytest.approx(s2 + 0.01 * a2, rel=1e-12)
+        dense = (0.5 * max(0.0, 1.0 - np.sqrt(s2) / 20.0) + 0.5 * np.exp(-s2)
+                 - 0.01 * a2 / spec.nu)
+        assert reward == pytest.approx(dense, rel=1e-12, abs=1e-15)
 
 
 def test_env_takes_a_takagi_sugeno_friction_model():

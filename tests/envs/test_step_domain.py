@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import nmpc_gym
 
@@ -12,9 +13,10 @@ def _raise(*args):
     raise ZeroDivisionError("float division by zero")
 
 
-def test_a_failed_integration_ends_the_episode_as_divergence():
+@pytest.mark.parametrize("mode", ["dense", "cost"])
+def test_a_failed_integration_ends_the_episode_as_divergence(mode):
     for env_id in nmpc_gym.ENV_IDS:
-        env = gym.make(env_id).unwrapped
+        env = gym.make(env_id, reward=mode).unwrapped
         obs, _ = env.reset(seed=1)
         env.step(np.zeros(2))  # binds the compiled step
         x_before = env.state.copy()
@@ -24,7 +26,10 @@ def test_a_failed_integration_ends_the_episode_as_divergence():
         assert info["termination"] == "numerical_divergence"
         np.testing.assert_array_equal(info["state"], x_before)
         assert obs.shape == env.observation_space.shape and np.all(np.isfinite(obs))
-        assert reward <= -env.termination_penalty
+        if mode == "cost":
+            assert reward <= -env.termination_penalty
+        else:  # no cliff: the effort term only
+            assert -0.01 <= reward <= 0.0
         np.testing.assert_allclose(info["reference"], env._ref_table[env._k])
 
 
