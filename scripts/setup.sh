@@ -8,7 +8,7 @@ PYTHON=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
-if ! .venv/bin/python -c "import nmpc_gym, torch, gymnasium, numba, sympy, casadi, zmq, matplotlib, ray" >/dev/null 2>&1 \
+if ! .venv/bin/python -c "import nmpc_gym, torch, gymnasium, numba, sympy, casadi, zmq, matplotlib, ray, rliable, rl_zoo3" >/dev/null 2>&1 \
     || [ pyproject.toml -nt .venv/.installed ]; then
     .venv/bin/python -m pip install --quiet --upgrade pip
     .venv/bin/python -m pip install --quiet "torch==2.13.0"

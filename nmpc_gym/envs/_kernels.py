@@ -111,6 +111,32 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scra
 
 
 @njit(cache=True)
+def tracking_env_steps_held(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch,
+                            feat, mem, fstat, n, k_end):
+    """Up to ``n`` samples of :func:`tracking_env_step` with the action ``a`` held, in one
+    call: sample ``i`` uses noise row ``z_row + i`` (the caller makes sure the block and
+    the table hold them). Stops after a sample that ends the episode (a nonzero code) or
+    reaches step ``k_end``. Returns ``(outs, obs, done)``: the ``out`` row of each sample
+    done and the last observation."""
+    nu, ny, preview = int(static[0]), int(static[1]), int(static[9])
+    nt, nr, nf = int(static[2]), table.shape[1], int(static[16])
+    nx = x.shape[0]
+    outs = np.empty((n, nx + 3 * nu + nt + nr + ny + 3))
+    obs = np.empty(ny + preview * nr + nf, dtype=np.float32)
+    xc = x.copy()
+    done = 0
+    for i in range(n):
+        _step_into(kern, xc, a, z_block, z_row + i, k + i, table, static, fk, fp, scratch,
+                   outs[i], obs, feat, mem, fstat)
+        done += 1
+        if outs[i, -1] != 0.0 or k + i + 1 >= k_end:
+            break
+        for j in range(nx):
+            xc[j] = outs[i, j]
+    return outs, obs, done
+
+
+@njit(cache=True)
 def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
                             table_lens, statics, fk, fp, scratch, active, max_steps,
                             feat, mems, fstat):

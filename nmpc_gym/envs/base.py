@@ -41,7 +41,7 @@ input of the plant's nominal model (``feedforward_params``, the plant's default 
 unless given, never the true ones): the spec's ``initial_input`` at the state estimated
 from the last measurement (arm: gravity compensation; crane: flatness torques of the
 plan; robot: the reference's ``(v_r, omega_r)``; each with its friction compensation).
-``control_steps`` holds one action for that many samples; the step's reward is the mean
+``control_steps`` holds one action (and input) for that many samples; the step's reward is the mean
 of its samples' rewards, ``info["samples"]`` holds per-sample arrays, and the env ends the
 episode (``truncated``) after ``default_episode_steps`` samples.
 """
@@ -63,6 +63,7 @@ from nmpc_gym.envs._kernels import (
     pack_static,
     scratch_size,
     tracking_env_step,
+    tracking_env_steps_held,
 )
 from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
 from nmpc_gym.envs.features import FEATURE_MEMORY, feature_constants
@@ -584,31 +585,63 @@ class TrackingEnv(gym.Env):
         }
 
     def _held_steps(self, a, action):
-        """``control_steps`` samples with the action held (residual actions get the
-        feedforward of each sample); the step's reward is their mean."""
+        """``control_steps`` samples with the input held (a residual action's feedforward
+        is the one of the step's first sample, held with it, as a controller running at
+        the control period holds its input); the step's reward is their mean. The samples
+        run in one compiled call where the noise block holds them (else one by one: the
+        same code, the same results)."""
         n = self.control_steps
-        keys = ("time", "state", "reference", "tracking_error", "input", "cost")
-        rows: dict[str, list] = {key: [] for key in keys}
-        reward = 0.0
-        done = 0
-        terminated = truncated = False
-        residual = a - self._a_ff if self.action_mode == "residual" else None
-        while True:
-            out, obs = self._sample(a, action)
-            info = self._step_info(out)
-            for key in keys:
-                rows[key].append(info[key])
-            reward += float(out[-2])
-            done += 1
-            terminated = info["termination"] is not None
-            truncated = not terminated and self._k >= self.default_episode_steps
-            if done == n or terminated or truncated:
-                break
-            if residual is not None:
-                a = self._residual_to_plain(residual, action)
-        info["samples"] = {key: np.asarray(v, dtype=np.float64) for key, v in rows.items()}
-        info["cost"] = float(np.mean(info["samples"]["cost"]))
-        return obs, reward / done, terminated, truncated, info
+        k = self._k
+        end = self.default_episode_steps
+        n = min(n, end - k) if k < end else n
+        zi = 0 if self._z_i == NOISE_BLOCK else self._z_i
+        outs = None
+        if zi + n <= NOISE_BLOCK and np.all(np.isfinite(a)):
+            if self._z_i == NOISE_BLOCK and self._random_step:
+                self._z_block = np.ascontiguousarray(
+                    self.np_random.standard_normal((NOISE_BLOCK, self._nz)))
+            self._z_i = zi
+            if k + n + self._lookahead > self._ref_table.shape[0]:
+                self._reference_rows(k + 1, n + self._lookahead)
+            args = (self._kern, self.state, a, self._z_block, zi, k, self._ref_table,
+                    self._static, self._fk, self._fp, self._scratch, self._feat, self._mem,
+                    self._fstat, n, end)
+            key = ("held", a.dtype)
+            held = self._step_kernels.get(key)
+            if held is None:
+                held = self._step_kernels[key] = bind(tracking_env_steps_held, *args)
+            mem = self._mem.copy()
+            try:
+                outs, obs, done = held(*args)
+            except (ZeroDivisionError, FloatingPointError):
+                self._mem[:] = mem  # nothing done: run the samples one by one below
+                outs = None
+            if outs is not None:
+                outs = outs[:done]
+                self._z_i = zi + done
+                self._k = k + done
+                self.state = outs[-1, self._slices[0]].copy()
+                self._y = outs[-1, self._y_slice].copy()
+                self._terminated = outs[-1, -1] != 0.0
+        if outs is None:
+            rows, obs = [], None
+            for _ in range(n):
+                out, obs = self._sample(a, action)
+                rows.append(out)
+                if out[-1] != 0.0:
+                    break
+            outs = np.array(rows)
+        info = self._step_info(outs[-1])
+        s_x, s_u, s_d, s_f, s_e, s_r = self._slices
+        ks = np.arange(self._k - outs.shape[0] + 1, self._k + 1)
+        info["samples"] = {
+            "time": ks * self.dt, "state": outs[:, s_x], "reference": outs[:, s_r],
+            "tracking_error": outs[:, s_e], "input": outs[:, s_u], "cost": outs[:, -3],
+        }
+        info["cost"] = float(np.mean(outs[:, -3]))
+        terminated = info["termination"] is not None
+        truncated = not terminated and self._k >= end
+        return obs, float(np.mean(outs[:, -2])), terminated, truncated, info
 
     def _residual_to_plain(self, a, action):
         """The plain action that realises the residual ``a`` on top of the feedforward
