@@ -1,8 +1,9 @@
-"""Smoke tests of the training program ``python -m train.rl`` (a few hundred steps)."""
+"""Tests of the training program ``python -m train.rl`` (tiny budgets, a few seconds each)."""
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,20 @@ yaml = pytest.importorskip("yaml", reason="train.rl needs the rl extra")
 pytest.importorskip("stable_baselines3", reason="train.rl needs the rl extra")
 
 import nmpc_gym  # noqa: E402
-from train.rl import ALGOS, load_agent, load_hyperparams, main, resolve_env_id  # noqa: E402
+from train import zoo  # noqa: E402
+from train.rl import (  # noqa: E402
+    ALGOS,
+    MAX_CHECKPOINTS,
+    MAX_EVALUATIONS,
+    AtomicCheckpoint,
+    load_agent,
+    load_hyperparams,
+    main,
+    plan_run,
+    resolve_env_id,
+)
 
+ARM = "nmpc_gym/Arm-v0"
 TINY = {
     "ppo": {"n_timesteps": 256, "policy": "MlpPolicy", "n_envs": 2,
             "normalize": "{'norm_obs': True, 'norm_reward': True}", "n_steps": 64,
@@ -29,20 +42,45 @@ TINY = {
 
 
 def tiny_hyperparams(tmp_path: Path, algo: str) -> Path:
-    """A hyperparameter file in the rl-zoo layout with a tiny budget for the arm."""
+    """A hyperparameter file in the rl-zoo layout with a tiny budget for every shipped env
+    (the crane's entry with control_steps=10, as in the shipped files)."""
     path = tmp_path / f"{algo}.yml"
-    path.write_text(yaml.safe_dump({"nmpc_gym/Arm-v0": TINY[algo]}))
+    table = {env_id: dict(TINY[algo]) for env_id in nmpc_gym.ENV_IDS}
+    table["nmpc_gym/Crane-v0"]["env_kwargs"] = {"control_steps": 10}
+    path.write_text(yaml.safe_dump(table))
     return path
 
 
+def tiny_hyperparams_dir(tmp_path: Path) -> Path:
+    """A folder with tiny ``ppo.yml``, ``sac.yml`` and ``td3.yml``."""
+    folder = tmp_path / "hyperparams"
+    folder.mkdir(exist_ok=True)
+    for algo in TINY:
+        tiny_hyperparams(folder, algo)
+    return folder
+
+
+def tiny_argv(store: Path, algo: str, hp: Path, *extra: str) -> list[str]:
+    return ["--algo", algo, "--env", "arm", "-f", str(store), "--hyperparams", str(hp),
+            "--eval-episodes", "1", "--no-progress-bar", *extra]
+
+
+# ---------------------------------------------------------------- hyperparameter files
 @pytest.mark.parametrize("algo", sorted(ALGOS))
 def test_hyperparameter_files_cover_every_env(algo):
     for env_id in nmpc_gym.ENV_IDS:
         hp = load_hyperparams(algo, env_id)
-        assert hp["n_timesteps"] > 0
+        assert hp["n_timesteps"] >= (1_000_000 if algo == "ppo" else 200_000)
         assert hp["policy"] == "MlpPolicy"
         assert isinstance(hp["policy_kwargs"], dict)
         assert hp["normalize"] == {"norm_obs": True, "norm_reward": True}
+        assert 0.98 <= hp["gamma"] <= 0.999
+        if algo == "ppo":
+            assert 4 <= hp["n_envs"] <= 8
+            assert -2.0 <= hp["policy_kwargs"]["log_std_init"] <= -1.0
+    # the crane holds each action for 10 samples of 2 ms
+    assert load_hyperparams(algo, "nmpc_gym/Crane-v0")["env_kwargs"] == {"control_steps": 10}
+    assert "env_kwargs" not in load_hyperparams(algo, ARM)
 
 
 def test_resolve_env_id():
@@ -61,46 +99,203 @@ def test_resolve_env_id():
         resolve_env_id("arm", imports=["no_such_module_xyz"])
 
 
+# ---------------------------------------------------------------- argument validation
+@pytest.mark.parametrize("bad, message", [
+    (["--eval-freq", "-5"], "--eval-freq must be >= 0"),
+    (["--eval-freq", "often"], "--eval-freq must be an integer"),
+    (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0"),
+    (["-n", "0"], "--n-timesteps must be >= 1"),
+    (["--seed", "-1"], "--seed must be >= 0"),
+    (["--eval-episodes", "0"], "--eval-episodes must be >= 1"),
+    (["--threads", "0"], "--threads must be >= 1"),
+    (["--n-evaluations", "1000"], "--n-evaluations must be <= 100"),
+    (["--n-checkpoints", "0"], "--n-checkpoints must be >= 1"),
+    (["--env-kwargs", "[1, 2]"], "must be a JSON object"),
+    (["--env-kwargs", "{nope"], "not valid JSON"),
+    (["--variant", "bogus"], "unknown variant 'bogus'"),
+    (["--resume", "/no/such/checkpoint.zip"], "no such checkpoint"),
+    (["--resume", "--overwrite"], "--resume and --overwrite exclude each other"),
+    (["--ship", "-f", "somewhere"], "not allowed with argument"),
+    (["--hyperparams", "/no/such.yml"], "no such file"),
+    (["--env", "Nope-v0"], "unknown env 'Nope-v0'"),
+])
+def test_nonsense_arguments_are_clear_argparse_errors(capsys, bad, message):
+    argv = ["--algo", "ppo", "--env", "arm", *bad]
+    with pytest.raises(SystemExit) as err:
+        main(argv)
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_default_store_is_not_the_shipped_one():
+    from train.rl import DEFAULT_FOLDER, parse_args
+
+    assert parse_args(["--algo", "ppo", "--env", "arm"]).folder == DEFAULT_FOLDER
+    assert DEFAULT_FOLDER == Path("runs") / "zoo"
+    assert parse_args(["--algo", "ppo", "--env", "arm", "--ship"]).folder == zoo.AGENTS_ZOO
+
+
+# ---------------------------------------------------------------- evaluation / checkpoint plan
+def test_frequencies_follow_what_actually_runs():
+    ppo = load_hyperparams("ppo", ARM)  # rollouts of 8 x 512 = 4096 steps
+    plan = plan_run("ppo", ppo, 100, eval_freq=1, checkpoint_freq=1)
+    assert plan.unit == 4096 and plan.total == 4096
+    assert plan.eval_every == 4096 and plan.checkpoint_every == 4096
+    assert plan.max_evaluations == 2 and plan.max_checkpoints == 1
+    full = plan_run("ppo", ppo, 1_000_000)
+    assert full.total == 245 * 4096 and full.eval_every % 4096 == 0
+    assert 15 <= full.max_evaluations <= 21 and full.max_checkpoints <= 10
+    # asking for an evaluation every step is capped
+    sac = plan_run("sac", {"n_envs": 1, "train_freq": 1}, 10_000, eval_freq=1, checkpoint_freq=1)
+    assert sac.max_evaluations <= MAX_EVALUATIONS + 1
+    assert sac.max_checkpoints <= MAX_CHECKPOINTS
+    off = plan_run("td3", load_hyperparams("td3", ARM), 200_000)
+    assert off.unit == 8 and off.total == 200_000
+
+
+def test_small_budget_run_is_fast_and_bounded(tmp_path):
+    """The shipped PPO hyperparameters with a 100-step budget: one rollout, one
+    evaluation, at most one checkpoint (the old program evaluated at every step)."""
+    store = tmp_path / "zoo"
+    t0 = time.perf_counter()
+    config = main(["--algo", "ppo", "--env", "arm", "-f", str(store), "-n", "100",
+                   "--eval-episodes", "1", "--no-progress-bar", "--keep-checkpoints",
+                   "--eval-freq", "1", "--checkpoint-freq", "1"])
+    assert time.perf_counter() - t0 < 60
+    assert config["num_timesteps_done"] == 4096
+    assert config["eval"]["n"] == 1 and len(config["checkpoints"]["saved"]) <= 1
+    folder = Path(config["folder"])
+    evals = np.load(folder / "evaluations.npz")
+    assert list(evals["timesteps"]) == [4096]
+    assert len(list(folder.glob("rl_model_*_steps.zip"))) <= 1
+
+
+def test_checkpoints_are_capped_and_only_the_newest_is_kept(tmp_path):
+    store = tmp_path / "zoo"
+    config = main(tiny_argv(store, "sac", tiny_hyperparams(tmp_path, "sac"),
+                            "-n", "300", "--checkpoint-freq", "1", "--keep-checkpoints"))
+    saved = config["checkpoints"]["saved"]
+    assert 1 <= len(saved) <= MAX_CHECKPOINTS and saved == sorted(saved)
+    folder = Path(config["folder"])
+    assert [p.name for p in folder.glob("rl_model_*_steps.zip")] == \
+        [f"rl_model_{saved[-1]}_steps.zip"]
+    assert (folder / f"rl_model_replay_buffer_{saved[-1]}_steps.pkl").is_file()
+    assert not list(folder.glob("*.tmp*"))
+
+
+# ---------------------------------------------------------------- the run folder
 @pytest.mark.parametrize("algo", sorted(ALGOS))
-def test_training_smoke_run_writes_a_loadable_agent(tmp_path, algo):
-    out, logs = tmp_path / "agent", tmp_path / "logs"
-    argv = ["--algo", algo, "--env", "arm", "--seed", "3", "--out", str(out),
-            "--log-dir", str(logs), "--hyperparams", str(tiny_hyperparams(tmp_path, algo)),
-            "--eval-freq", "100", "--eval-episodes", "1", "--checkpoint-freq", "100",
-            "--no-progress-bar"]
-    config = main(argv)
-    for name in ("model.zip", "config.json", "evaluations.npz"):
-        assert (out / name).is_file(), name
-    assert list((out / "monitor").glob("*.monitor.csv"))
-    assert list((logs / "checkpoints").glob("rl_model_*_steps.zip"))
-    assert (logs / "progress.csv").is_file()
-    on_disk = json.loads((out / "config.json").read_text())
-    assert on_disk["algorithm"] == algo and on_disk["env_id"] == "nmpc_gym/Arm-v0"
-    assert on_disk["seed"] == 3 and on_disk["n_timesteps"] == TINY[algo]["n_timesteps"]
+def test_training_smoke_run_writes_the_zoo_layout(tmp_path, algo):
+    store = tmp_path / "zoo"
+    config = main(tiny_argv(store, algo, tiny_hyperparams(tmp_path, algo), "--seed", "3"))
+    folder = store / algo / "nmpc_gym-Arm-v0_4"  # exp id = seed + 1
+    assert Path(config["folder"]) == folder
+    files = zoo.run_files(folder, ARM)
+    for key in ("model", "config_yml", "args_yml", "command", "config_json", "evaluations",
+                "progress"):
+        assert files[key].is_file(), key
+    assert files["vecnormalize"].is_file() == (algo != "td3")
+    assert (folder / "0.monitor.csv").is_file()
+    assert not list(folder.glob("rl_model_*"))  # checkpoints are removed once complete
+    assert not zoo.staging_folder(folder).exists()
+    on_disk = json.loads(files["config_json"].read_text())
+    assert on_disk["complete"] is True
+    assert on_disk["algorithm"] == algo and on_disk["env_id"] == ARM
+    assert on_disk["seed"] == 3 and on_disk["exp_id"] == 4
+    assert on_disk["n_timesteps"] == TINY[algo]["n_timesteps"]
     assert on_disk["command"].startswith("python -m train.rl --algo")
     assert on_disk["versions"]["nmpc_gym"] == nmpc_gym.__version__
     assert on_disk["wall_time_s"] == pytest.approx(config["wall_time_s"])
-    assert (out / "vecnormalize.pkl").is_file() == (algo != "td3")
-    evals = np.load(out / "evaluations.npz")
-    assert len(evals["timesteps"]) >= 1
-    agent = load_agent(out, env="nmpc_gym/Arm-v0")
-    obs = np.zeros(68, dtype=np.float32)
+    args = zoo.read_yaml(files["args_yml"])
+    assert args["env_kwargs"] == {} and args["seed"] == 3 and args["algo"] == algo
+    assert zoo.read_yaml(files["config_yml"])["n_timesteps"] == TINY[algo]["n_timesteps"]
+    agent = load_agent(folder, env=ARM)
+    obs = np.zeros(agent.model.observation_space.shape, dtype=np.float32)
     action, _ = agent.predict(obs, deterministic=True)
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
     with pytest.raises(ValueError, match="trained on nmpc_gym/Arm-v0"):
-        load_agent(out, env="nmpc_gym/Crane-v0")
+        load_agent(folder, env="nmpc_gym/Crane-v0")
 
 
-def test_resume_from_a_checkpoint_finishes_the_budget(tmp_path):
-    hp = tiny_hyperparams(tmp_path, "sac")
-    common = ["--algo", "sac", "--env", "arm", "--hyperparams", str(hp), "--log-dir",
-              str(tmp_path / "logs"), "--eval-episodes", "1", "--checkpoint-freq", "100",
-              "--no-progress-bar"]
-    main([*common, "--out", str(tmp_path / "a"), "--n-timesteps", "100"])
-    ckpt = tmp_path / "logs" / "checkpoints" / "rl_model_100_steps.zip"
+def test_a_complete_run_is_not_overwritten_without_overwrite(tmp_path, capsys):
+    store, hp = tmp_path / "zoo", tiny_hyperparams(tmp_path, "td3")
+    first = main(tiny_argv(store, "td3", hp, "-n", "100"))
+    model = Path(first["folder"]) / "nmpc_gym-Arm-v0.zip"
+    before = model.read_bytes()
+    with pytest.raises(SystemExit, match="already holds a complete run.*--overwrite"):
+        main(tiny_argv(store, "td3", hp, "-n", "100"))
+    with pytest.raises(SystemExit, match="already holds a complete run"):
+        main(tiny_argv(store, "td3", hp, "-n", "100", "--resume"))
+    assert model.read_bytes() == before
+    second = main(tiny_argv(store, "td3", hp, "-n", "150", "--overwrite"))
+    assert second["folder"] == first["folder"] and second["n_timesteps"] == 150
+    assert zoo.is_complete(second["folder"], ARM)
+    assert not list(model.parent.parent.glob(".*"))  # no partial or old folder left
+
+
+class _Interrupt(BaseException):
+    pass
+
+
+def _interrupt_after_first_checkpoint(monkeypatch):
+    save = AtomicCheckpoint.save
+
+    def save_then_stop(self):
+        path = save(self)
+        raise _Interrupt(path)
+
+    monkeypatch.setattr(AtomicCheckpoint, "save", save_then_stop)
+
+
+def test_resume_continues_an_interrupted_run(tmp_path, monkeypatch):
+    store, hp = tmp_path / "zoo", tiny_hyperparams(tmp_path, "sac")
+    argv = tiny_argv(store, "sac", hp, "--checkpoint-freq", "100", "--eval-freq", "50")
+    with monkeypatch.context() as m:
+        _interrupt_after_first_checkpoint(m)
+        with pytest.raises(_Interrupt):
+            main(argv)
+    final = zoo.run_folder(store, "sac", ARM, 0)
+    partial = zoo.staging_folder(final)
+    assert not final.exists()  # nothing published
+    ckpt = partial / "rl_model_100_steps.zip"
     assert ckpt.is_file()
-    assert (ckpt.parent / "rl_model_vecnormalize_100_steps.pkl").is_file()
-    assert (ckpt.parent / "rl_model_replay_buffer_100_steps.pkl").is_file()
-    config = main([*common, "--out", str(tmp_path / "b"), "--resume", str(ckpt)])
+    assert (partial / "rl_model_vecnormalize_100_steps.pkl").is_file()
+    assert (partial / "rl_model_replay_buffer_100_steps.pkl").is_file()
+    # an interrupted run is neither restarted nor published silently
+    with pytest.raises(SystemExit, match="interrupted run.*--resume"):
+        main(argv)
+    config = main([*argv, "--resume"])
     assert config["resumed_from"] == str(ckpt)
     assert config["num_timesteps_done"] == 200
+    evals = np.load(final / "evaluations.npz")
+    assert list(evals["timesteps"]) == [50, 100, 150, 200]  # the curve before the stop is kept
+    assert json.loads((final / "config.json").read_text())["wall_time_s"] > 0
+    assert not partial.exists()
+
+
+def test_resume_from_an_explicit_checkpoint(tmp_path):
+    store, hp = tmp_path / "zoo", tiny_hyperparams(tmp_path, "sac")
+    first = main(tiny_argv(store, "sac", hp, "-n", "100", "--checkpoint-freq", "50",
+                           "--keep-checkpoints"))
+    ckpt = Path(first["folder"]) / "rl_model_50_steps.zip"
+    assert ckpt.is_file()
+    config = main(tiny_argv(store, "sac", hp, "--seed", "1", "--resume", str(ckpt)))
+    assert config["resumed_from"] == str(ckpt)
+    assert config["num_timesteps_done"] == 200
+
+
+def test_a_run_stopped_while_being_published_is_published_next_time(tmp_path, monkeypatch):
+    import train.rl as rl
+
+    store, hp = tmp_path / "zoo", tiny_hyperparams(tmp_path, "td3")
+    with monkeypatch.context() as m:
+        m.setattr(rl, "publish", lambda partial, final: (_ for _ in ()).throw(_Interrupt()))
+        with pytest.raises(_Interrupt):
+            main(tiny_argv(store, "td3", hp, "-n", "100"))
+    final = zoo.run_folder(store, "td3", ARM, 0)
+    assert not final.exists() and zoo.is_complete(zoo.staging_folder(final), ARM)
+    t0 = time.perf_counter()
+    config = main(tiny_argv(store, "td3", hp, "-n", "100", "--resume"))
+    assert time.perf_counter() - t0 < 5  # published, not trained again
+    assert config["folder"] == str(final) and zoo.is_complete(final, ARM)
+    assert not zoo.staging_folder(final).exists()
