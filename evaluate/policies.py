@@ -4,35 +4,61 @@ A spec (see :mod:`evaluate.run` for the list) is parsed by :func:`parse_policy_s
 into a :class:`PolicySpec`; :func:`policy_unavailable` says whether it can control a
 plant and :func:`build_policy` makes the policy for an env (NMPC + EKF, the plant's
 classical baseline, a trained SB3 agent, :class:`RandomPolicy` or :class:`ZeroPolicy`).
+
+A learned policy has one or more trained models, each an :class:`AgentRun`
+(:func:`agent_runs`): the shipped agents ``ppo``, ``sac``, ``td3`` and their residual
+variants ``ppo-residual``, ... are every training seed of that agent in the zoo
+(``train.zoo.zoo_runs``: ``agents_zoo/`` in the rl-baselines3-zoo layout, residual
+variants under ``agents_zoo/residual/``); ``ppo:PATH`` is the one model at ``PATH``. A run
+carries its training seed, a fingerprint of its model file and the env keyword arguments
+the agent was trained with that shape its interface (:data:`AGENT_ENV_KWARGS`:
+observation, action, control_steps, reward, preview_steps, feedforward_params); the
+evaluation env is made with those plus the scenario's plant (:mod:`evaluate.episodes`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from nmpc_gym.envs.registry import short_name
-
 __all__ = [
     "AGENTS_ZOO",
+    "AGENT_ENV_KWARGS",
     "NEURO_FUZZY_PLANT",
     "POLICY_KINDS",
+    "RL_AGENTS",
     "RL_ALGOS",
+    "RL_VARIANTS",
+    "AgentRun",
     "PolicySpec",
     "RandomPolicy",
     "ZeroPolicy",
+    "agent_runs",
     "build_policy",
+    "missing_agent_hint",
+    "model_fingerprint",
     "parse_policy_spec",
     "policy_unavailable",
 ]
 
-#: The shipped trained agents: ``agents_zoo/<algo>/<env>/model.zip``.
+#: The shipped trained agents (rl-baselines3-zoo layout, read through ``train.zoo``).
 AGENTS_ZOO = Path(__file__).resolve().parents[1] / "agents_zoo"
 RL_ALGOS = ("ppo", "sac", "td3")
+#: Variants of the shipped agents (agent name ``<algo>-<variant>``; ``train.zoo.VARIANTS``).
+RL_VARIANTS = ("residual",)
+#: The shipped agents' names, as ``train.zoo.agent_names()``.
+RL_AGENTS = (*RL_ALGOS, *(f"{a}-{v}" for v in RL_VARIANTS for a in RL_ALGOS))
+#: The env keyword arguments of an agent's training run that the evaluation env takes
+#: over (the agent's interface to the env); the plant itself (friction, disturbance,
+#: noise, params) is always the scenario's, the same for every policy of a scenario.
+AGENT_ENV_KWARGS = ("observation", "action", "control_steps", "reward", "preview_steps",
+                    "feedforward_params")
 #: The plant the shipped neuro-fuzzy friction model of ``nmpc-nf`` was identified on.
 NEURO_FUZZY_PLANT = "arm"
 
@@ -77,26 +103,48 @@ class PolicySpec:
     """A parsed ``--policy`` spec.
 
     :param spec: the spec as given (the ``agent`` name in the results).
-    :param kind: nmpc, nmpc-cg, nmpc-nf, baseline, random, zero, ppo, sac or td3.
+    :param kind: nmpc, nmpc-cg, nmpc-nf, baseline, random, zero, ppo, sac or td3 (the
+        algorithm of an RL agent).
     :param path: the model of a user-trained agent (``None``: the shipped one).
+    :param variant: the zoo variant of a shipped agent (``""`` or ``"residual"``).
     """
 
     spec: str
     kind: str
     path: str | None = None
+    variant: str = ""
 
     @property
     def is_rl(self) -> bool:
         return self.kind in RL_ALGOS
 
-    def model_path(self, env_id: str) -> Path:
-        """The model zip of an RL spec for ``env_id``."""
-        if not self.is_rl:
-            raise ValueError(f"{self.spec!r} is not an RL agent")
-        if self.path is not None:
-            path = Path(self.path)
-            return path / "model.zip" if path.is_dir() else path
-        return AGENTS_ZOO / self.kind / short_name(env_id) / "model.zip"
+    @property
+    def is_shipped(self) -> bool:
+        """A shipped agent of the zoo (all its training seeds), not a user's model."""
+        return self.is_rl and self.path is None
+
+    @property
+    def agent(self) -> str:
+        """The zoo agent name (``ppo``, ``ppo-residual``) or the policy kind."""
+        return f"{self.kind}-{self.variant}" if self.variant else self.kind
+
+    def model_path(self) -> Path:
+        """The model zip of a user-trained agent (``ppo:PATH``): ``PATH`` itself, or in a
+        folder the model its ``config.json`` names, ``model.zip``, or a run folder's
+        ``<EnvName>.zip`` (rl-baselines3-zoo layout, ``<EnvName>_<exp id>/``)."""
+        if not self.is_rl or self.path is None:
+            raise ValueError(f"{self.spec!r} is not a user-trained RL agent (ALGO:PATH)")
+        path = Path(self.path)
+        if not path.is_dir():
+            return path
+        candidates = []
+        named = _read_config(path / "config.json").get("model")
+        if isinstance(named, str) and named:
+            candidates.append(path / named)
+        candidates.append(path / "model.zip")
+        if "_" in path.name:
+            candidates.append(path / (path.name.rsplit("_", 1)[0] + ".zip"))
+        return next((c for c in candidates if c.is_file()), candidates[0])
 
     def label(self, plant: str | None = None) -> str:
         """A readable name for the reports (``plant``: the env's plant name, which names
@@ -113,11 +161,12 @@ class PolicySpec:
             entry = baseline_for(plant) if plant is not None else None
             return "baseline" if entry is None else entry[0]
         if self.is_rl:
-            return self.kind.upper() + ("" if self.path is None else f" ({self.path})")
+            return (self.kind.upper() + (f" ({self.variant})" if self.variant else "")
+                    + ("" if self.path is None else f" ({self.path})"))
         return self.kind
 
 
-POLICY_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", "baseline", "random", "zero", *RL_ALGOS)
+POLICY_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", "baseline", "random", "zero", *RL_AGENTS)
 
 
 def parse_policy_spec(spec: str) -> PolicySpec:
@@ -131,13 +180,15 @@ def parse_policy_spec(spec: str) -> PolicySpec:
             f"unknown policy {spec!r}; known: {', '.join(POLICY_KINDS)} "
             f"(and ppo:PATH, sac:PATH, td3:PATH for a trained model)"
         )
+    algo, _, variant = kind.partition("-") if kind in RL_AGENTS else (kind, "", "")
     if sep:
         if kind not in RL_ALGOS:
-            raise ValueError(f"policy {kind!r} takes no path (got {spec!r})")
+            raise ValueError(f"policy {kind!r} takes no path (got {spec!r}; a user's "
+                             "model is ALGO:PATH, e.g. ppo:PATH, whatever its env kwargs)")
         if not path:
             raise ValueError(f"policy spec {spec!r} needs a model path after ':'")
         return PolicySpec(spec.strip(), kind, path)
-    return PolicySpec(spec.strip(), kind)
+    return PolicySpec(spec.strip(), algo, None, variant)
 
 
 def policy_unavailable(spec: PolicySpec, plant: Any) -> str | None:
@@ -232,8 +283,126 @@ def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
                          f"{exc}); {retrain}") from None
 
 
-def build_policy(spec: PolicySpec, env: gym.Env, env_id: str) -> tuple[Any, int | None]:
+def model_fingerprint(path: str | Path) -> str:
+    """The first 16 hex digits of the SHA-256 of a model file: part of an episode's
+    identity, so that a retrained agent's episodes are run again, never reused."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def _interface_kwargs(env_kwargs: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The keys of :data:`AGENT_ENV_KWARGS` of an agent's training env kwargs."""
+    return {k: v for k, v in (env_kwargs or {}).items() if k in AGENT_ENV_KWARGS}
+
+
+@dataclass(frozen=True)
+class AgentRun:
+    """One trained model of a learned policy.
+
+    :param train_seed: its training seed (``None`` when its config does not say).
+    :param model_file: the model zip.
+    :param fingerprint: :func:`model_fingerprint` of ``model_file``.
+    :param env_kwargs: the agent's training env kwargs of :data:`AGENT_ENV_KWARGS`, as
+        sorted ``(name, value)`` pairs (hashable; ``dict(run.env_kwargs)``).
+    :param config: the run's config (``config.json``; versions, command, wall time).
+    :param zoo_run: the ``train.zoo.ZooRun`` of a shipped agent (``None``: a user's).
+    """
+
+    train_seed: int | None
+    model_file: Path
+    fingerprint: str
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+    config: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False)
+    zoo_run: Any = field(default=None, compare=False, hash=False)
+
+    @property
+    def folder(self) -> Path:
+        """The run's folder (its ``evaluations.npz`` learning curve and config)."""
+        return Path(self.zoo_run.folder) if self.zoo_run is not None else self.model_file.parent
+
+
+def _zoo() -> Any:
+    """The ``train.zoo`` module, or a ``RuntimeError`` naming the extra to install."""
+    try:
+        import train.zoo as zoo
+    except ImportError as exc:
+        msg = str(exc)
+        raise RuntimeError(msg if "nmpc_gym[rl]" in msg else
+                           f"the shipped RL agents need the rl extra: pip install "
+                           f"'nmpc_gym[rl]' ({msg})") from None
+    return zoo
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    """A run's ``config.json`` (``{}`` when it is missing or unreadable: a damaged one is
+    reported with the retrain hint when the agent is loaded)."""
+    import json
+
+    if not path.is_file():
+        return {}
+    try:
+        config = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return config if isinstance(config, dict) else {}
+
+
+def _user_run(spec: PolicySpec) -> AgentRun:
+    """The one run of ``ALGO:PATH`` (a model zip, a folder holding ``model.zip`` or a run
+    folder of the zoo layout): training seed and env kwargs from the ``config.json`` next
+    to the model (``seed``, ``env_kwargs``) when it has them."""
+    path = spec.model_path()
+    if not path.is_file():
+        raise FileNotFoundError(f"policy {spec.spec!r}: no model {path}")
+    config = _read_config(path.parent / "config.json")
+    seed = config.get("seed")
+    seed = int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else None
+    kwargs = config.get("env_kwargs") if isinstance(config.get("env_kwargs"), dict) else {}
+    return AgentRun(seed, path, model_fingerprint(path),
+                    tuple(sorted(_interface_kwargs(kwargs).items())), config)
+
+
+def agent_runs(spec: PolicySpec, env_id: str, zoo: str | Path | None = None
+               ) -> list[AgentRun]:
+    """The trained models of an RL spec for ``env_id``, sorted by training seed: every
+    shipped training seed of a zoo agent (``train.zoo.zoo_runs`` under ``zoo``, default
+    :data:`AGENTS_ZOO`; ``[]`` when none is shipped), or the one model of ``ALGO:PATH``
+    (``FileNotFoundError`` when it is missing)."""
+    if not spec.is_rl:
+        raise ValueError(f"{spec.spec!r} is not an RL agent")
+    if spec.path is not None:
+        return [_user_run(spec)]
+    root = Path(zoo) if zoo is not None else AGENTS_ZOO
+    runs = []
+    for r in _zoo().zoo_runs(spec.agent, env_id, root=root):
+        runs.append(AgentRun(int(r.seed), Path(r.model_file), model_fingerprint(r.model_file),
+                             tuple(sorted(_interface_kwargs(r.env_kwargs).items())),
+                             dict(r.config or {}), r))
+    return sorted(runs, key=lambda r: r.train_seed)
+
+
+def missing_agent_hint(spec: PolicySpec, env_id: str, zoo: str | Path | None = None) -> str:
+    """Why a shipped agent has no run for ``env_id`` and how to make one (the zoo named
+    as given, ``agents_zoo/`` for the default one: the text goes into the reports)."""
+    where = "agents_zoo/" if zoo is None or Path(zoo) == AGENTS_ZOO else str(zoo)
+    flag = "--ship" if zoo is None or Path(zoo) == AGENTS_ZOO else f"-f {zoo}"
+    variant = f" --variant {spec.variant}" if spec.variant else ""
+    return (f"no shipped {spec.agent} agent for {env_id} in {where} (train one with "
+            f"`python -m train.rl --algo {spec.kind}{variant} --env {env_id} {flag}`, or "
+            f"give a model as {spec.kind}:PATH)")
+
+
+def build_policy(spec: PolicySpec, env: gym.Env, env_id: str, run: AgentRun | None = None
+                 ) -> tuple[Any, int | None]:
     """The policy of ``spec`` for ``env`` and its training seed (RL agents; else None).
+
+    ``run``: the trained model of an RL spec (one of :func:`agent_runs`); default: the
+    first one (the lowest training seed of a shipped agent, the model of ``ALGO:PATH``).
+    The env must have the run's env kwargs (``ValueError`` from the space checks
+    otherwise).
 
     Raises ``ValueError`` for a policy the env's plant has none of (``baseline``,
     ``nmpc-nf``) and for a model trained on another env or with other spaces,
@@ -264,10 +433,20 @@ def build_policy(spec: PolicySpec, env: gym.Env, env_id: str) -> tuple[Any, int 
         return RandomPolicy(nu), None
     if spec.kind == "zero":
         return ZeroPolicy(nu), None
-    path = spec.model_path(env_id)
-    if not path.exists():
-        hint = (f"; train it with `python -m train.rl --algo {spec.kind} --env {env_id}`"
-                if spec.path is None else "")
-        raise FileNotFoundError(f"policy {spec.spec!r}: no model {path}{hint}")
-    agent = _load_rl_agent(path, spec.kind, env)
-    return agent, agent.config.get("seed")
+    if run is None:
+        runs = agent_runs(spec, env_id)
+        if not runs:
+            raise FileNotFoundError(f"policy {spec.spec!r}: {missing_agent_hint(spec, env_id)}")
+        run = runs[0]
+    if run.zoo_run is not None:
+        try:
+            agent = _zoo().load_run(run.zoo_run, env)
+        except (FileNotFoundError, ValueError, RuntimeError):
+            raise
+        except Exception as exc:  # a damaged model or statistics file
+            raise ValueError(f"shipped agent {spec.agent} (seed {run.train_seed}) at "
+                             f"{run.folder} could not be loaded ({type(exc).__name__}: "
+                             f"{exc}); retrain it with train.zoo") from None
+        return agent, run.train_seed
+    agent = _load_rl_agent(run.model_file, spec.kind, env)
+    return agent, run.train_seed

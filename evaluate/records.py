@@ -34,10 +34,16 @@ def _print_stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def record_key(record: dict[str, Any]) -> tuple[str, str, str, int, int | None]:
-    """The :attr:`evaluate.episodes.EpisodeTask.key` of a results record."""
+def record_key(record: dict[str, Any]
+               ) -> tuple[str, str, str, int, int | None, int | None, str | None]:
+    """The :attr:`evaluate.episodes.EpisodeTask.key` of a results record: env, scenario,
+    agent, episode seed, episode cut, and for a learned policy its training seed and the
+    fingerprint of its model file (``model``), so that an episode of a retrained agent
+    is never taken for one of the agent it replaced."""
+    seed = record.get("train_seed")
     return (record["env_id"], record["scenario"], record["agent"], int(record["seed"]),
-            record.get("max_episode_steps"))
+            record.get("max_episode_steps"), None if seed is None else int(seed),
+            record.get("model"))
 
 
 def jsonable(value: Any) -> Any:

@@ -27,12 +27,16 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 __all__ = [
+    "SCORE_TEXT",
     "figure_png",
+    "gap_rows",
     "plot_learning_curves",
     "plot_scenario_gap",
     "plot_solver_times",
     "render_html",
     "render_markdown",
+    "summary_tables",
+    "table_rows",
     "write_reports",
 ]
 
@@ -47,28 +51,45 @@ def figure_png(fig: Figure, dpi: int = 100) -> bytes:
 
 
 # ---------------------------------------------------------------------------- figures
+def _agent_style(agent: str) -> dict[str, Any]:
+    """Colour by algorithm, dashed for a variant (``ppo-residual``) or a user's model."""
+    algo = agent.split(":")[0].split("-")[0]
+    variant = agent != algo
+    return {"color": ALGO_COLORS.get(algo), "ls": "--" if variant else "-"}
+
+
 def plot_learning_curves(curves: Mapping[str, Mapping[str, Mapping[str, Sequence[float]]]]
                          ) -> Figure:
-    """Evaluation return over training steps: ``curves[env_id][algo]`` has
-    ``timesteps``, ``mean`` and ``std`` (over the evaluation episodes)."""
+    """Evaluation return over training steps, one panel per env and one line per agent:
+    ``curves[env_id][agent]`` has ``timesteps`` (a common grid) and ``mean``, ``min`` and
+    ``max`` over the agent's training seeds (the band), and ``seeds``. The returns are
+    per sample of ``dt`` (the leaderboard multiplies the evaluation returns of an agent
+    with ``control_steps`` n, whose step reward is the mean of its n samples', by n)."""
     envs = list(curves)
     fig = figure_class()(figsize=(4.2 * max(len(envs), 1), 3.4), layout="constrained")
     axes = fig.subplots(1, max(len(envs), 1), squeeze=False)[0]
     for ax, env_id in zip(axes, envs):
-        for algo, c in curves[env_id].items():
+        for agent, c in curves[env_id].items():
             t = np.asarray(c["timesteps"], dtype=float)
             m = np.asarray(c["mean"], dtype=float)
-            s = np.asarray(c["std"], dtype=float)
-            color = ALGO_COLORS.get(algo, None)
-            ax.plot(t, m, marker="o", ms=3, color=color, label=algo.upper())
-            ax.fill_between(t, m - s, m + s, color=color, alpha=0.2)
+            style = _agent_style(agent)
+            n = len(c.get("seeds", [])) or 1
+            ax.plot(t, m, marker="o" if t.size == 1 else None, ms=3, lw=1.4,
+                    label=f"{agent.upper()} ({n} seed{'s' if n != 1 else ''})", **style)
+            if n > 1:
+                ax.fill_between(t, np.asarray(c["min"], dtype=float),
+                                np.asarray(c["max"], dtype=float), color=style["color"],
+                                alpha=0.15, lw=0)
         ax.set_title(env_id.split("/")[-1])
         ax.set_xlabel("training env steps")
-        ax.set_ylabel("evaluation return")
-        ax.set_xscale("log")
+        ax.set_ylabel("evaluation return (per sample of dt)")
+        ts = [t for c in curves[env_id].values() for t in c["timesteps"]]
+        if ts and min(ts) > 0 and max(ts) / min(ts) > 10:
+            ax.set_xscale("log")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
-    fig.suptitle("RL learning curves (deterministic evaluation episodes during training)")
+        ax.legend(fontsize="x-small")
+    fig.suptitle("RL learning curves: deterministic evaluation episodes during training\n"
+                 "line: mean over training seeds, band: min to max", fontsize="medium")
     return fig
 
 
@@ -147,9 +168,23 @@ def _ci(v: Any, ci: Sequence[Any] | None, digits: int = 3) -> str:
     return f"{_fmt(v, digits)} [{_fmt(ci[0], digits)}, {_fmt(ci[1], digits)}]"
 
 
-TABLE_HEADER = ("rank", "agent", "tracking RMSE IQM [95% CI]", "tracking RMSE mean [95% CI]",
-                "return mean [95% CI]", "completed", "terminations", "input sat. [steps]",
-                "state limit [steps]", "solve p50 / p99 / max [ms]", "deadline misses")
+def _score(v: Any) -> str:
+    return _fmt(v, 2)
+
+
+def _completed(e: Mapping[str, Any]) -> str:
+    return f"{e['completed']}/{e['episodes']}"
+
+
+def _seeds(e: Mapping[str, Any]) -> str:
+    seeds = e.get("training_seeds") or []
+    return ", ".join(map(str, seeds)) if seeds else "-"
+
+
+TABLE_HEADER = ("rank", "agent", "score [95% CI]", "tracking RMSE IQM [95% CI]",
+                "tracking RMSE mean [95% CI]", "return mean [95% CI]", "completed",
+                "training seeds", "terminations", "input sat. [samples]",
+                "state limit [samples]", "solve p50 / p99 / max [ms]", "deadline misses")
 
 
 def table_rows(entries: Sequence[Mapping[str, Any]]) -> list[list[str]]:
@@ -163,10 +198,11 @@ def table_rows(entries: Sequence[Mapping[str, Any]]) -> list[list[str]]:
         reasons = ", ".join(f"{k}: {v}" for k, v in e["termination_reasons"].items())
         rows.append([
             str(e["rank"]), e["label"],
+            _ci(e.get("score"), e.get("score_ci"), 2) if e.get("score") is not None else "n/a",
             _ci(e["tracking_rmse"], e["tracking_rmse_ci"]),
             _ci(e["tracking_rmse_mean"], e["tracking_rmse_mean_ci"]),
             _ci(e["return_mean"], e["return_mean_ci"], 4),
-            f"{e['episodes'] - e['terminations']}/{e['episodes']}",
+            _completed(e), _seeds(e),
             reasons if reasons else "0",
             _fmt(e["input_saturation_steps_mean"]),
             _fmt(e["state_steps_mean"]),
@@ -191,27 +227,73 @@ def _grouped(board: Mapping[str, Any]) -> list[tuple[str, str, list[Mapping[str,
             for env, s in order if (env, s) in groups]
 
 
-def gap_rows(board: Mapping[str, Any]) -> list[list[str]]:
-    """Per env and scenario: NMPC's and the best RL agent's tracking RMSE and their ratio."""
-    rows = []
-    for env, scenario, entries in _grouped(board):
-        nmpc = next((e for e in entries if e["agent"] == "nmpc"), None)
-        rl = [e for e in entries if e["kind"] == "rl"]
-        if nmpc is None or not rl:
+def summary_tables(board: Mapping[str, Any]
+                   ) -> list[tuple[str, tuple[str, ...], list[list[str]]]]:
+    """Per env: every agent (zero and random beside the RL agents and the controllers)
+    with its normalised score and completed episodes in each scenario, ordered by its
+    mean rank over the scenarios (the cells' ranking: terminations, then tracking-RMSE
+    IQM): ``(env, header, rows)``."""
+    out = []
+    for env in board["envs"]:
+        scen = [s for s in board["scenarios"]
+                if any(e["env"] == env and e["scenario"] == s for e in board["entries"])]
+        if not scen:
             continue
-        best = min(rl, key=lambda e: e["rank"])
-        ratio = (best["tracking_rmse"] / nmpc["tracking_rmse"]
-                 if nmpc["tracking_rmse"] else float("nan"))
-        rows.append([env.split("/")[-1], scenario, _ci(nmpc["tracking_rmse"],
-                     nmpc["tracking_rmse_ci"]), best["label"],
-                     _ci(best["tracking_rmse"], best["tracking_rmse_ci"]),
-                     f"{best['episodes'] - best['terminations']}/{best['episodes']}",
-                     f"{ratio:.3g}x"])
+        by: dict[str, dict[str, Mapping[str, Any]]] = {}
+        for e in board["entries"]:
+            if e["env"] == env:
+                by.setdefault(e["agent"], {})[e["scenario"]] = e
+        mean_rank = {a: float(np.mean([c["rank"] for c in cells.values()]))
+                     for a, cells in by.items()}
+        rows = []
+        for agent in sorted(by, key=lambda a: (mean_rank[a], a)):
+            cells = by[agent]
+            first = next(iter(cells.values()))
+            row = [f"{mean_rank[agent]:.3g}", first["label"], first["kind"], _seeds(first)]
+            for sc in scen:
+                c = cells.get(sc)
+                row.append("-" if c is None else f"{_score(c.get('score'))} · {_completed(c)}")
+            rows.append(row)
+        header = ("mean rank", "agent", "kind", "training seeds",
+                  *(f"{sc}: score · completed" for sc in scen))
+        out.append((env, header, rows))
+    return out
+
+
+def gap_rows(board: Mapping[str, Any]) -> list[list[str]]:
+    """Per env and scenario: NMPC+EKF's and the best RL agent's tracking RMSE, its
+    completed episodes, their ratio and the RL agent's normalised score."""
+    rows = []
+    for g in board.get("gaps", []):
+        rows.append([g["env"].split("/")[-1], g["scenario"],
+                     _ci(g["nmpc_rmse"], g["nmpc_rmse_ci"]), g["best_rl_label"],
+                     _ci(g["best_rl_rmse"], g["best_rl_rmse_ci"]),
+                     f"{g['best_rl_completed']}/{g['best_rl_episodes']}",
+                     "n/a" if g["ratio"] is None else f"{g['ratio']:.3g}x",
+                     _ci(g["score"], g["score_ci"], 2) if g["score"] is not None else "n/a",
+                     "yes" if g["closes_gap"] else "no"])
     return rows
 
 
 GAP_HEADER = ("env", "scenario", "NMPC+EKF RMSE IQM", "best RL agent", "its RMSE IQM",
-              "its completed", "RL / NMPC")
+              "its completed", "its RMSE / NMPC+EKF's", "its score [95% CI]",
+              "closes the gap")
+
+SCORE_TEXT = (
+    "Normalised score per env and scenario: score = log(RMSE_zero / RMSE_agent) / "
+    "log(RMSE_zero / RMSE_NMPC), with the tracking-RMSE IQMs of the agent, of the zero "
+    "policy (action 0) and of NMPC+EKF (Gauss-Newton) in that cell. 0 = no better than "
+    "doing nothing, 1 = as good as NMPC+EKF, above 1 = better than NMPC+EKF, below 0 = "
+    "worse than doing nothing. It is taken on a log scale because the errors span "
+    "decades (a 10x smaller error than the zero policy's is the same step wherever it "
+    "lies). The zero and random policies are ranked beside the RL agents, so that an RL "
+    "agent's ratio to a do-nothing policy is not read as a result. Completed: episodes "
+    "that reached the time limit, over all training seeds; an episode that ends early "
+    "has its RMSE over the samples before its end (the zero policy's too), which is why "
+    "the ranking puts terminations first."
+)
+NO_RL_TEXT = ("No RL agent was evaluated (none is shipped in the zoo for these envs; see "
+              "the notes), so there is no gap to report.")
 
 
 def render_markdown(board: Mapping[str, Any]) -> str:
@@ -230,9 +312,21 @@ def render_markdown(board: Mapping[str, Any]) -> str:
         "",
         board["method"],
         "",
-        "## NMPC + EKF vs the best RL agent",
+        *(["Notes:", "", *[f"- {n}" for n in m["notes"]], ""] if m.get("notes") else []),
+        "## Normalised scores",
         "",
-        *_md_table(GAP_HEADER, gap_rows(board)),
+        SCORE_TEXT,
+        "",
+    ]
+    for env, header, rows in summary_tables(board):
+        lines += [f"### {env}", "", *_md_table(header, rows), ""]
+    gaps = gap_rows(board)
+    lines += [
+        "## The best RL agent against NMPC + EKF",
+        "",
+        *(_md_table(GAP_HEADER, gaps) if gaps else [NO_RL_TEXT]),
+        "",
+        *[f"- {f}" for f in board.get("findings", [])],
         "",
     ]
     for env, scenario, entries in _grouped(board):
@@ -276,8 +370,17 @@ def render_html(board: Mapping[str, Any], images: Mapping[str, bytes]) -> str:
         + (" — <b>quick run</b>" if m["quick"] else "") + "</p>",
         "<p>Versions: " + e(", ".join(f"{k} {v}" for k, v in m["versions"].items())) + "</p>",
         f"<p>{e(board['method'])}</p>",
-        "<h2>NMPC + EKF vs the best RL agent</h2>", table(GAP_HEADER, gap_rows(board)),
+        *(["<p>Notes:</p><ul>" + "".join(f"<li>{e(n)}</li>" for n in m["notes"]) + "</ul>"]
+          if m.get("notes") else []),
+        "<h2>Normalised scores</h2>", f"<p>{e(SCORE_TEXT)}</p>",
     ]
+    for env_id, header, rows in summary_tables(board):
+        parts += [f"<h3>{e(env_id)}</h3>", table(header, rows)]
+    gaps = gap_rows(board)
+    parts += ["<h2>The best RL agent against NMPC + EKF</h2>",
+              table(GAP_HEADER, gaps) if gaps else f"<p>{e(NO_RL_TEXT)}</p>",
+              "<ul>" + "".join(f"<li>{e(f)}</li>" for f in board.get("findings", []))
+              + "</ul>"]
     for env, scenario, entries in _grouped(board):
         parts += [f"<h2>{e(env)} — {e(scenario)} (errors in {e(entries[0]['error_unit'])})</h2>",
                   f"<p>Scenario: {e(board['scenario_descriptions'][scenario])}.</p>",

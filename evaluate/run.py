@@ -4,7 +4,7 @@
         [--env nmpc_gym/Arm-v0 ...] [--import MODULE ...] \\
         [--scenario default --scenario mismatch ...] \\
         [--episodes 10] [--seed 0] [--workers 2] [--backend local|ray] \\
-        [--out reports/results.jsonl] [--max-episode-steps N]
+        [--out reports/results.jsonl] [--max-episode-steps N] [--zoo DIR]
 
 Envs (``--env``, repeatable; default: the shipped three): any registered Gymnasium id
 whose env is an nmpc_gym tracking env, or a short name of a shipped env (``arm``,
@@ -25,9 +25,15 @@ Policy specs (``--policy``, repeatable):
   ``FlatnessFeedforward`` (flatness torques, friction feedforward, PD), robot
   ``ReferenceFeedforward`` (Kanayama); a plant without one has no ``baseline`` (asking
   for it is an error naming the plant);
-- ``ppo``, ``sac``, ``td3``: the shipped agent ``agents_zoo/<algo>/<env>/model.zip``;
+- ``ppo``, ``sac``, ``td3`` and ``ppo-residual``, ``sac-residual``, ``td3-residual``: the
+  shipped agent, every training seed of it in the zoo (``--zoo``, default
+  ``agents_zoo/``, read through ``train.zoo.zoo_runs``; the residual-action variants
+  under ``agents_zoo/residual/``); each training seed runs every episode, and its env is
+  made with the agent's own interface kwargs (observation, action, control_steps, ...;
+  :data:`evaluate.policies.AGENT_ENV_KWARGS`) on the scenario's plant;
 - ``ppo:PATH``, ``sac:PATH``, ``td3:PATH``: a user-trained SB3 model (the zip or its
-  folder; the ``vecnormalize.pkl`` and ``config.json`` next to it are used);
+  folder; the ``vecnormalize.pkl`` and ``config.json`` next to it are used, the latter's
+  ``seed`` and ``env_kwargs`` too);
 - ``random``: uniform random actions (seeded by the episode seed); ``zero``: action 0.
 
 Every policy of an env and scenario sees the same episodes: episode ``i`` starts with
@@ -40,7 +46,11 @@ finishes (metrics: :mod:`evaluate.metrics`). A rerun with the same file skips th
 episodes already in it, so an interrupted run resumes and loses nothing; a line that is
 not valid JSON (e.g. cut by an interruption) is reported on stderr once: it is removed
 from the file (the original is kept as ``<out>.corrupt-<time>``) and its episode is run
-again. An episode is identified by (env, scenario, agent, seed, max_episode_steps). A run
+again. An episode is identified by (env, scenario, agent, seed, max_episode_steps,
+train_seed, model): a learned policy's training seed and the fingerprint of its model
+file (:func:`evaluate.policies.model_fingerprint`), so the episodes of a retrained agent
+are run again. ``--max-episode-steps`` counts samples of ``dt`` (an agent with
+``control_steps`` n gets the cut rounded up to whole steps of n samples). A run
 holds an exclusive lock on the file (``<out>.lock``) while it writes: a second run on the
 same file stops at once with an error naming the file and the first run's pid.
 
@@ -50,8 +60,9 @@ each option's default. A killed run (even ``SIGKILL``) leaves no worker process 
 (:func:`evaluate.backends.die_with_parent`).
 
 Optional dependencies: the RL agents need ``pip install 'nmpc_gym[rl]'`` (torch,
-stable-baselines3), the progress bar tqdm (``nmpc_gym[report]``); both are imported only
-when used.
+stable-baselines3, rl_zoo3's layout read by ``train.zoo``), the aggregates printed at the
+end rliable and the progress bar tqdm (``nmpc_gym[report]``); all are imported only when
+used.
 
 Backends (``--backend``): ``local`` (default), a process pool of ``--workers`` processes
 (``--workers 0``: in this process); ``ray`` runs the same episode function as Ray tasks
@@ -78,15 +89,17 @@ import gymnasium as gym
 
 import nmpc_gym
 from evaluate.backends import Backend, LocalBackend, RayBackend, SerialBackend, make_backend
-from evaluate.episodes import EpisodeTask, execute_task, run_episode
-from evaluate.episodes import make_env as make_env
+from evaluate.episodes import EpisodeTask, execute_task, make_env, run_episode, task_agent_run
 from evaluate.policies import (
     AGENTS_ZOO,
     POLICY_KINDS,
+    AgentRun,
     PolicySpec,
     RandomPolicy,
     ZeroPolicy,
+    agent_runs,
     build_policy,
+    missing_agent_hint,
     parse_policy_spec,
     policy_unavailable,
 )
@@ -101,6 +114,7 @@ from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, 
 
 __all__ = [
     "AGENTS_ZOO",
+    "AgentRun",
     "Backend",
     "EpisodeTask",
     "LocalBackend",
@@ -111,8 +125,10 @@ __all__ = [
     "ResultsLockedError",
     "SerialBackend",
     "ZeroPolicy",
+    "agent_runs",
     "build_policy",
     "make_backend",
+    "make_env",
     "make_tasks",
     "parse_policy_spec",
     "policy_unavailable",
@@ -124,18 +140,27 @@ __all__ = [
 def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Iterable[str],
                episodes: int, seed: int = 0,
                max_episode_steps: int | dict[str, int | None] | None = None,
-               imports: Iterable[str] = ()) -> list[EpisodeTask]:
-    """All episode tasks; episode ``i`` of every policy uses ``seed + i``. The env ids
-    (registered tracking envs, after importing ``imports``, or short names of the shipped
-    ones: the tasks get the ids), policy specs and scenario names are validated, and so
-    is that each policy can control each env's plant (``ValueError`` otherwise);
-    ``max_episode_steps`` may be given per env id."""
+               imports: Iterable[str] = (), zoo: str | Path | None = None,
+               missing: Callable[[str], None] | None = None) -> list[EpisodeTask]:
+    """All episode tasks; episode ``i`` of every policy (and every training seed of a
+    learned one) uses ``seed + i``. The env ids (registered tracking envs, after
+    importing ``imports``, or short names of the shipped ones: the tasks get the ids),
+    policy specs and scenario names are validated, and so is that each policy can control
+    each env's plant (``ValueError`` otherwise); ``max_episode_steps`` (in samples) may be
+    given per env id.
+
+    A shipped agent (``ppo``, ``sac-residual``, ...) gets one task per training seed in
+    the zoo (``zoo``, default ``agents_zoo/``) and episode, each with its run's training
+    seed, model fingerprint and env kwargs (:func:`evaluate.policies.agent_runs`); an
+    agent with no run for an env is an error (``FileNotFoundError``), or, when
+    ``missing`` is given, is left out of that env and reported through it."""
     imports = tuple(imports)
     import_modules(imports)
     scenarios = list(scenarios)
     specs = [parse_policy_spec(p) for p in policies]
     for s in scenarios:
         get_scenario(s)
+    zoo_root = None if zoo is None else str(zoo)
     tasks = []
     for name in env_ids:
         env_id = resolve_env_id(name)
@@ -146,16 +171,32 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
                 raise ValueError(f"policy {spec.spec!r} on {env_id}: {why}")
         steps = (max_episode_steps.get(env_id) if isinstance(max_episode_steps, dict)
                  else max_episode_steps)
+        runs: dict[str, list[AgentRun | None]] = {}
+        for spec in specs:
+            if not spec.is_rl:
+                runs[spec.spec] = [None]
+                continue
+            found = agent_runs(spec, env_id, zoo_root)
+            if not found:
+                why = missing_agent_hint(spec, env_id, zoo_root)
+                if missing is None:
+                    raise FileNotFoundError(f"policy {spec.spec!r}: {why}")
+                missing(f"{why}; left out")
+            runs[spec.spec] = list(found)
         for scenario in scenarios:
             for spec in specs:
-                for i in range(episodes):
-                    tasks.append(EpisodeTask(env_id, scenario, spec.spec, seed + i, steps,
-                                             imports))
+                for run in runs[spec.spec]:
+                    extra = {} if run is None else dict(
+                        train_seed=run.train_seed, model=run.fingerprint,
+                        env_kwargs=run.env_kwargs, zoo=zoo_root)
+                    for i in range(episodes):
+                        tasks.append(EpisodeTask(env_id, scenario, spec.spec, seed + i, steps,
+                                                 imports, **extra))
     return tasks
 
 
 def _episode_steps(task: EpisodeTask) -> int:
-    """The most steps the task's episode can take (its cut, else the env's limit)."""
+    """The most samples the task's episode can take (its cut, else the env's limit)."""
     if task.max_episode_steps is not None:
         return int(task.max_episode_steps)
     spec = gym.registry.get(task.env_id)
@@ -165,18 +206,20 @@ def _episode_steps(task: EpisodeTask) -> int:
 
 
 def check_policies(tasks: Sequence[EpisodeTask]) -> None:
-    """Build each (env, policy) pair once here, so that a missing model or a model for
-    the wrong env fails before any episode runs."""
-    seen: set[tuple[str, str]] = set()
+    """Build each (env, policy, trained model) once here, in its env (the agent's env
+    kwargs), so that a missing model, a model for the wrong env or a damaged one fails
+    before any episode runs."""
+    seen: set[tuple[Any, ...]] = set()
     for t in tasks:
-        if (t.env_id, t.policy) in seen:
+        key = (t.env_id, t.policy, t.train_seed, t.model)
+        if key in seen:
             continue
-        seen.add((t.env_id, t.policy))
+        seen.add(key)
         spec = parse_policy_spec(t.policy)
         if spec.is_rl:
-            env = gym.make(t.env_id)
+            env = make_env(t.env_id, "default", None, dict(t.env_kwargs))
             try:
-                build_policy(spec, env, t.env_id)
+                build_policy(spec, env, t.env_id, task_agent_run(t))
             finally:
                 env.close()
 
@@ -248,6 +291,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                         "CPUs of the ray backend (0: all)")
     p.add_argument("--backend", default="local", choices=("local", "ray"),
                    help="where the episodes run")
+    p.add_argument("--zoo", type=Path, default=None,
+                   help="folder of the shipped RL agents (rl-baselines3-zoo layout; "
+                        "default: agents_zoo/ of the repository)")
 
 
 def default_workers() -> int:
@@ -272,7 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("reports/results.jsonl"),
                    help="results file (JSON lines; an interrupted run resumes from it)")
     p.add_argument("--max-episode-steps", type=int_range(1), default=None,
-                   help="cut every episode to this many steps (default: the env's limit)")
+                   help="cut every episode to this many samples of dt (default: the env's "
+                        "limit)")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar")
     return p
@@ -304,8 +351,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     args = parse_args(argv)
     try:
         tasks = make_tasks(args.env, args.scenario, args.policy, args.episodes, args.seed,
-                           args.max_episode_steps, imports=args.imports)
-    except ValueError as exc:
+                           args.max_episode_steps, imports=args.imports, zoo=args.zoo)
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     try:
         records = run_tasks(tasks, args.out, make_backend(args.backend, args.workers),
@@ -320,7 +367,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         lo, hi = a["tracking_rmse_iqm_ci"]
         print(f"{env_id} {scenario} {agent}: tracking RMSE IQM {a['tracking_rmse_iqm']:.4g} "
               f"[{lo:.4g}, {hi:.4g}] {recs[0]['error_unit']}, return mean "
-              f"{a['return_mean']:.1f}, terminations {a['terminations']}/{a['episodes']}")
+              f"{a['return_mean']:.1f}, completed {a['completed']}/{a['episodes']}"
+              + (f", training seeds {a['training_seeds']}" if a["training_seeds"] else ""))
     return records
 
 

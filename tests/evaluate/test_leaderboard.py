@@ -18,34 +18,29 @@ import gymnasium as gym
 import pytest
 
 from evaluate.leaderboard import main, quick_steps
-from tests.train.test_rl import tiny_hyperparams
-from train.rl import main as train_main
 
 CHROMIUM = Path("/usr/bin/chromium")
 ENTRY_KEYS = {"env", "scenario", "agent", "label", "kind", "rank", "episodes", "tracking_rmse",
-              "tracking_rmse_ci", "return_mean", "return_mean_ci", "terminations", "solver"}
+              "tracking_rmse_ci", "return_mean", "return_mean_ci", "terminations", "solver",
+              "training_seeds", "completed", "score", "score_ci", "ratio_to_nmpc"}
 
 
 @pytest.fixture(scope="module")
 def quick_board(tmp_path_factory):
-    """One quick leaderboard over NMPC, the baseline and zero on every env, and a tiny
-    PPO agent trained on the arm: (output dir, board, agent folder)."""
+    """One quick leaderboard over NMPC, the baseline and zero on every env: (output dir,
+    board)."""
     tmp = tmp_path_factory.mktemp("leaderboard")
     out = tmp / "reports"
-    agent = tmp / "ppo"
-    train_main(["--algo", "ppo", "--env", "arm", "--out", str(agent), "--log-dir",
-                str(tmp / "logs"), "--hyperparams", str(tiny_hyperparams(tmp, "ppo")),
-                "--eval-episodes", "1", "--no-progress-bar"])
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
         board = main(["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
                       "--policy", "nmpc", "--policy", "baseline", "--policy", "zero",
                       "--out", str(out), "--no-progress"])
-    return out, board, agent
+    return out, board
 
 
 def test_writes_markdown_html_json_and_figures(quick_board):
-    out, board, _ = quick_board
+    out, board = quick_board
     for name in ("leaderboard.md", "leaderboard.html", "leaderboard.json", "leaderboard.jsonl"):
         assert (out / name).stat().st_size > 0, name
     for fig in board["figures"]:
@@ -56,10 +51,10 @@ def test_writes_markdown_html_json_and_figures(quick_board):
 
 
 def test_json_schema(quick_board):
-    out, board, _ = quick_board
+    out, board = quick_board
     on_disk = json.loads((out / "leaderboard.json").read_text())
     assert on_disk == board
-    assert on_disk["schema_version"] == 1
+    assert on_disk["schema_version"] == 2
     assert {"command", "date", "machine", "versions", "wall_time_s"} <= set(on_disk["meta"])
     entries = on_disk["entries"]
     assert len(entries) == 3 * 3  # envs x policies, one scenario
@@ -67,6 +62,10 @@ def test_json_schema(quick_board):
         assert ENTRY_KEYS <= set(e), ENTRY_KEYS - set(e)
         lo, hi = e["tracking_rmse_ci"]
         assert lo <= e["tracking_rmse"] <= hi
+        assert e["training_seeds"] == [] and e["completed"] == e["episodes"] - e["terminations"]
+        if e["agent"] in ("nmpc", "zero"):
+            assert e["score"] == pytest.approx(1.0 if e["agent"] == "nmpc" else 0.0)
+    assert on_disk["gaps"] == []  # no RL agent in this board
     for e in entries:  # the plant's own units and constraint
         spec = gym.make(e["env"]).unwrapped.plant_spec
         assert e["error_unit"] == spec.tracked_units[0]
@@ -83,13 +82,13 @@ def test_json_schema(quick_board):
 def test_quick_runs_cut_the_episodes_to_half_at_most_300_steps(quick_board):
     assert [quick_steps(e) for e in ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0",
                                       "nmpc_gym/MobileRobot-v0")] == [200, 300, 300]
-    _, board, _ = quick_board
+    _, board = quick_board
     for e in board["entries"]:
         assert e["steps_mean"] <= quick_steps(e["env"])
 
 
 def test_markdown_has_the_ranked_tables(quick_board):
-    out, _, _ = quick_board
+    out, _ = quick_board
     md = (out / "leaderboard.md").read_text()
     assert "## nmpc_gym/Arm-v0 — default" in md
     assert "| 1 | NMPC+EKF (Gauss-Newton) |" in md
@@ -97,7 +96,7 @@ def test_markdown_has_the_ranked_tables(quick_board):
 
 
 def test_html_is_self_contained(quick_board):
-    out, board, _ = quick_board
+    out, board = quick_board
     page = (out / "leaderboard.html").read_text()
     assert page.count("src='data:image/png;base64,") == len(board["figures"])
     assert not re.search(r"src=['\"](?!data:)", page)
@@ -107,7 +106,7 @@ def test_html_is_self_contained(quick_board):
                     reason="headless Chromium not installed (/usr/bin/chromium missing; "
                            "apt-get install -y chromium)")
 def test_html_renders_its_images_in_headless_chromium(quick_board, tmp_path):
-    out, board, _ = quick_board
+    out, board = quick_board
     probe = tmp_path / "probe.html"
     script = ("<script>window.addEventListener('load', () => document.body.setAttribute("
               "'data-rendered', JSON.stringify([...document.images].map("
@@ -126,26 +125,28 @@ def test_html_renders_its_images_in_headless_chromium(quick_board, tmp_path):
         assert complete and width > 300 and height > 200
 
 
-def test_user_trained_agent_and_resume(quick_board, tmp_path):
+def test_user_trained_agent_and_resume(tiny_zoo, tmp_path):
     """A user-trained model runs through the leaderboard on its env; a rerun resumes from
     the results file (no new lines); on another env it is refused."""
-    _, _, agent = quick_board
+    agent = tiny_zoo.plain_run  # a run folder of the zoo layout, trained on the crane
     out = tmp_path / "r"
     argv = ["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
             "--policy", f"ppo:{agent}", "--policy", "zero", "--out", str(out),
             "--no-progress"]
     with contextlib.redirect_stdout(io.StringIO()):
-        board = main([*argv, "--env", "arm"])
+        board = main([*argv, "--env", "crane"])
     assert {(e["env"], e["agent"]) for e in board["entries"]} == {
-        ("nmpc_gym/Arm-v0", f"ppo:{agent}"), ("nmpc_gym/Arm-v0", "zero")}
+        ("nmpc_gym/Crane-v0", f"ppo:{agent}"), ("nmpc_gym/Crane-v0", "zero")}
     assert "learning_curves" in {Path(f["path"]).stem for f in board["figures"]}
+    user = next(e for e in board["entries"] if e["kind"] == "rl")
+    assert user["training_seeds"] == [0] and user["score"] is None  # no NMPC in the board
     lines = (out / "leaderboard.jsonl").read_text().splitlines()
     with contextlib.redirect_stdout(io.StringIO()):
-        main([*argv, "--env", "arm"])
+        main([*argv, "--env", "crane"])
     assert (out / "leaderboard.jsonl").read_text().splitlines() == lines
-    with pytest.raises(SystemExit, match="trained on nmpc_gym/Arm-v0, not nmpc_gym/Crane-v0"):
+    with pytest.raises(SystemExit, match="trained on nmpc_gym/Crane-v0, not nmpc_gym/Arm-v0"):
         with contextlib.redirect_stdout(io.StringIO()):
-            main([*argv, "--env", "crane"])
+            main([*argv, "--env", "arm"])
 
 
 def test_a_plant_registered_outside_the_package_gets_its_board(tmp_path):
@@ -174,4 +175,5 @@ def test_a_plant_registered_outside_the_package_gets_its_board(tmp_path):
         assert e["state_constraint"] == spec.constraint[2]
         assert e["steps_mean"] <= quick_steps(env_id)
     assert (out / "figures" / "pendulum_nmpc.png").stat().st_size > 1000
-    assert default_policies([env_id])[env_id] == ["nmpc", "nmpc-cg", "random", "zero"]
+    assert default_policies([env_id], tmp_path / "no_zoo", lambda m: None)[env_id] == [
+        "nmpc", "nmpc-cg", "random", "zero"]

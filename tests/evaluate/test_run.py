@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import nmpc_gym
-from evaluate.metrics import episode_metrics, iqm, stratified_bootstrap_ci
+from evaluate.metrics import episode_metrics, iqm
 from evaluate.run import (
     TIMING_FIELDS,
     LocalBackend,
@@ -300,42 +300,30 @@ def test_a_plant_registered_outside_the_package_is_evaluated(tmp_path):
         main([*argv, "--policy", "baseline"])
 
 
-def test_model_for_the_wrong_env_is_a_clear_error(tmp_path):
-    pytest.importorskip("stable_baselines3")
-    from tests.train.test_rl import tiny_hyperparams
-    from train.rl import main as train_main
-
-    out = tmp_path / "ppo_arm"
-    train_main(["--algo", "ppo", "--env", "arm", "--out", str(out), "--log-dir",
-                str(tmp_path / "logs"), "--hyperparams", str(tiny_hyperparams(tmp_path, "ppo")),
-                "--eval-episodes", "1", "--no-progress-bar"])
-    ok = make_tasks(["nmpc_gym/Arm-v0"], ["default"], [f"ppo:{out / 'model.zip'}"], 1,
+def test_model_for_the_wrong_env_is_a_clear_error(tiny_zoo, tmp_path):
+    out = tiny_zoo.plain_run  # a crane agent, rl-baselines3-zoo run folder
+    model = out / "nmpc_gym-Crane-v0.zip"
+    ok = make_tasks(["nmpc_gym/Crane-v0"], ["default"], [f"ppo:{model}"], 1,
                     max_episode_steps=20)
     (record,) = run_tasks(ok, tmp_path / "ok.jsonl", progress=False)
     assert record["train_seed"] == 0 and record["steps"] <= 20
-    wrong = make_tasks(["nmpc_gym/Crane-v0"], ["default"], [f"ppo:{out}"], 1)
-    with pytest.raises(ValueError, match="trained on nmpc_gym/Arm-v0, not nmpc_gym/Crane-v0"):
+    wrong = make_tasks(["nmpc_gym/Arm-v0"], ["default"], [f"ppo:{out}"], 1)
+    with pytest.raises(ValueError, match="trained on nmpc_gym/Crane-v0, not nmpc_gym/Arm-v0"):
         run_tasks(wrong, tmp_path / "wrong.jsonl", progress=False)
     # without its config the spaces are still checked
     bare = tmp_path / "bare"
     bare.mkdir()
-    shutil.copy(out / "model.zip", bare / "model.zip")
-    env = make_env("nmpc_gym/Crane-v0", "default")
+    shutil.copy(model, bare / "model.zip")
+    env = make_env("nmpc_gym/Arm-v0", "default")
     with pytest.raises(ValueError, match="expects observations of shape"):
-        build_policy(parse_policy_spec(f"ppo:{bare / 'model.zip'}"), env, "nmpc_gym/Crane-v0")
+        build_policy(parse_policy_spec(f"ppo:{bare / 'model.zip'}"), env, "nmpc_gym/Arm-v0")
     with pytest.raises(FileNotFoundError, match="no model"):
         build_policy(parse_policy_spec(f"sac:{tmp_path / 'none.zip'}"), env,
-                     "nmpc_gym/Crane-v0")
+                     "nmpc_gym/Arm-v0")
 
 
-def test_bootstrap_interval_and_iqm():
-    rng = np.random.default_rng(0)
-    x = rng.normal(1.0, 0.1, 200)
-    est, lo, hi = stratified_bootstrap_ci([x], iqm, reps=500)
-    assert lo < est < hi and hi - lo < 0.05
+def test_iqm():
     assert iqm(np.array([0.0, 1.0, 2.0, 100.0])) == pytest.approx(1.5)
-    assert stratified_bootstrap_ci([np.ones(5)], iqm) == (1.0, 1.0, 1.0)
-    # strata: each keeps its size in every resample
-    est, lo, hi = stratified_bootstrap_ci([np.zeros(10), np.ones(10)], np.mean, reps=300)
-    assert est == lo == hi == 0.5
-    json.dumps([est, lo, hi])
+    x = np.random.default_rng(0).normal(1.0, 0.1, 200)
+    assert iqm(x) == pytest.approx(np.mean(np.sort(x)[50:150]))
+    json.dumps(float(iqm(x)))
