@@ -209,8 +209,9 @@ def policy_unavailable(spec: PolicySpec, plant: Any) -> str | None:
 
 
 def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
-    """The trained agent of ``path``. A damaged or incomplete agent folder (a truncated or
-    corrupted ``model.zip``, ``config.json`` or ``vecnormalize.pkl``, or a missing
+    """The trained agent of ``path`` (a model zip, a run folder of the rl_zoo3 layout or an
+    older folder holding ``model.zip``). A damaged or incomplete agent folder (a truncated or
+    corrupted model zip, ``config.json`` or ``vecnormalize.pkl``, or a missing
     ``vecnormalize.pkl`` the agent was trained with) gives a ``ValueError`` naming the
     file, what is wrong and how to recover."""
     import json
@@ -225,8 +226,10 @@ def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
                            f"the RL agents need the rl extra: pip install 'nmpc_gym[rl]' "
                            f"({msg})") from None
     path = Path(path)
-    if path.is_dir():
-        path = path / "model.zip"
+    if path.is_dir():  # a run folder <EnvName>_<id>/ holds <EnvName>.zip; older ones model.zip
+        stem = path.name.rsplit("_", 1)[0] if "_" in path.name else ""
+        zoo_model = path / f"{stem}.zip"
+        path = zoo_model if stem and zoo_model.is_file() else path / "model.zip"
     if not path.is_file():
         raise FileNotFoundError(f"no agent model {path}")
     env_id = env.spec.id if getattr(env, "spec", None) is not None else None
@@ -258,7 +261,9 @@ def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
         if not isinstance(config, dict):
             raise ValueError(f"agent config {config_file} must be a JSON object; {retrain}")
     named = config.get("vecnormalize")
-    vn_file = path.parent / (named if isinstance(named, str) and named else "vecnormalize.pkl")
+    zoo_vn = path.parent / path.stem / "vecnormalize.pkl"  # the rl_zoo3 layout's place
+    default_vn = zoo_vn if (path.parent / path.stem).is_dir() else path.parent / "vecnormalize.pkl"
+    vn_file = path.parent / named if isinstance(named, str) and named else default_vn
     if named and not vn_file.is_file():
         raise ValueError(f"agent {path} was trained with observation normalisation, but its "
                          f"statistics {vn_file} are missing (without them the agent would see "

@@ -264,3 +264,19 @@ def test_native_vector_env_refuses_held_actions():
     with pytest.raises(ValueError, match="control_steps"):
         gym.make_vec("nmpc_gym/Arm-v0", num_envs=2, vectorization_mode="vector_entry_point",
                      control_steps=2)
+
+
+def test_a_residual_actions_feedforward_is_held_over_the_control_period():
+    """With control_steps=5 the input of every sample of a step is the one of its first
+    sample (the feedforward of the step's start plus the residual), as a controller at
+    the control period holds its input."""
+    env = gym.make("nmpc_gym/Crane-v0", action="residual", control_steps=5)
+    one = gym.make("nmpc_gym/Crane-v0", action="residual")
+    env.reset(seed=1)
+    one.reset(seed=1)
+    a = np.array([0.02, -0.01], dtype=np.float32)
+    _, _, _, _, info = env.step(a)
+    _, _, _, _, first = one.step(a)
+    u = info["samples"]["input"]
+    np.testing.assert_array_equal(u, np.tile(first["input"], (5, 1)))
+    np.testing.assert_array_equal(info["samples"]["tracking_error"][0], first["tracking_error"])

@@ -80,7 +80,9 @@ def _scenario(env_id, scenario):
 
 
 @pytest.mark.parametrize("env_id, scenario, action, amplitude", [
-    (CRANE, "default", "residual", 0.3),
+    # (residual actions hold their feedforward over the control period, so their one-
+    # sample-per-step equivalent is not the same action; the metrics do not depend on it)
+    (CRANE, "default", "plain", 0.3),
     (CRANE, "mismatch", "plain", 0.4),
     (ARM, "noise_x3", "plain", 1.1),  # saturates and ends early, inside a held step
 ])

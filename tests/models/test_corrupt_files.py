@@ -382,19 +382,41 @@ def test_training_script_writes_checksums_the_loaders_verify(friction_file, tmp_
 
 
 # ------------------------------------------------------------------ trained RL agents
-AGENT = ROOT / "agents_zoo" / "ppo" / "Arm-v0"
 ARM = "nmpc_gym/Arm-v0"
+NAME = "nmpc_gym-Arm-v0"  # the rl_zoo3 layout's file names: <EnvName>.zip, <EnvName>/...
+MODEL = f"{NAME}.zip"
+VECNORM = f"{NAME}/vecnormalize.pkl"
+TINY_PPO = {"n_timesteps": 128, "policy": "MlpPolicy", "n_envs": 2,
+            "normalize": "{'norm_obs': True, 'norm_reward': True}", "n_steps": 64,
+            "batch_size": 64, "n_epochs": 1,
+            "policy_kwargs": "dict(net_arch=dict(pi=[8], vf=[8]))"}
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory) -> Path:
+    """A tiny PPO run of the arm (128 steps) in a store of its own (the rl_zoo3 layout)."""
+    pytest.importorskip("stable_baselines3")
+    import contextlib
+    import io
+
+    import yaml
+
+    from train.rl import main as train_main
+
+    root = tmp_path_factory.mktemp("zoo")
+    hp = root / "ppo.yml"
+    hp.write_text(yaml.safe_dump({ARM: TINY_PPO}))
+    with contextlib.redirect_stdout(io.StringIO()):
+        config = train_main(["--algo", "ppo", "--env", ARM, "--seed", "0", "-f", str(root),
+                             "--hyperparams", str(hp), "--eval-episodes", "1",
+                             "--n-evaluations", "1", "--no-progress-bar"])
+    return Path(config["folder"])
 
 
 @pytest.fixture
-def agent_dir(tmp_path) -> Path:
-    pytest.importorskip("stable_baselines3")
-    if not (AGENT / "model.zip").is_file():
-        pytest.skip("no shipped PPO agent for Arm-v0")
-    dst = tmp_path / "agent"
-    dst.mkdir()
-    for name in ("model.zip", "config.json", "vecnormalize.pkl"):
-        shutil.copy(AGENT / name, dst / name)
+def agent_dir(trained_run, tmp_path) -> Path:
+    dst = tmp_path / trained_run.name
+    shutil.copytree(trained_run, dst)
     return dst
 
 
@@ -415,33 +437,33 @@ def test_intact_agent_copy_loads(agent_dir):
     assert agent.vecnormalize is not None
 
 
-@pytest.mark.parametrize("keep", [0, 22, 1000, 100_000, -30])
-def test_truncated_agent_zip(agent_dir, keep):
-    src = AGENT / "model.zip"
+@pytest.mark.parametrize("keep", [0, 22, 1000, 10_000, -30])
+def test_truncated_agent_zip(trained_run, agent_dir, keep):
+    src = trained_run / MODEL
     size = len(src.read_bytes())
-    _truncate(src, agent_dir / "model.zip", keep % size if keep < 0 else keep)
-    with pytest.raises(ValueError, match=r"model\.zip .*(truncated or corrupted|corrupted).*"
+    _truncate(src, agent_dir / MODEL, keep % size if keep < 0 else keep)
+    with pytest.raises(ValueError, match=r"Arm-v0\.zip .*(truncated or corrupted|corrupted).*"
                                          r"python -m train\.rl --algo ppo --env "
                                          r"nmpc_gym/Arm-v0"):
         _build(agent_dir)
 
 
-def test_bit_flipped_agent_zip(agent_dir):
-    src = AGENT / "model.zip"
+def test_bit_flipped_agent_zip(trained_run, agent_dir):
+    src = trained_run / MODEL
     size = len(src.read_bytes())
     for offset in (size // 3, size // 2, 2 * size // 3):
-        _flip(src, agent_dir / "model.zip", offset, 0xFF)
-        with pytest.raises(ValueError, match=r"model\.zip.*train\.rl"):
+        _flip(src, agent_dir / MODEL, offset, 0xFF)
+        with pytest.raises(ValueError, match=r"Arm-v0\.zip.*train\.rl"):
             _build(agent_dir)
 
 
 @pytest.mark.parametrize("case", ["truncated", "empty", "text", "missing", "other"])
-def test_damaged_or_missing_vecnormalize(agent_dir, case):
+def test_damaged_or_missing_vecnormalize(trained_run, agent_dir, case):
     import pickle
 
-    vn = agent_dir / "vecnormalize.pkl"
+    vn = agent_dir / VECNORM
     if case == "truncated":
-        _truncate(AGENT / "vecnormalize.pkl", vn, 1000)
+        _truncate(trained_run / VECNORM, vn, 1000)
     elif case == "empty":
         vn.write_bytes(b"")
     elif case == "text":
@@ -454,18 +476,19 @@ def test_damaged_or_missing_vecnormalize(agent_dir, case):
         _build(agent_dir)
 
 
-def test_damaged_agent_config(agent_dir):
-    _truncate(AGENT / "config.json", agent_dir / "config.json", 100)
+def test_damaged_agent_config(trained_run, agent_dir):
+    _truncate(trained_run / "config.json", agent_dir / "config.json", 100)
     with pytest.raises(ValueError, match=r"config\.json is not readable JSON.*train\.rl"):
         _build(agent_dir)
 
 
-def test_damaged_agent_through_the_evaluate_cli(agent_dir, tmp_path, capsys):
+def test_damaged_agent_through_the_evaluate_cli(trained_run, agent_dir, tmp_path):
     from evaluate.run import main
 
-    _truncate(AGENT / "model.zip", agent_dir / "model.zip", 50_000)
+    size = len((trained_run / MODEL).read_bytes())
+    _truncate(trained_run / MODEL, agent_dir / MODEL, size // 2)
     with pytest.raises(SystemExit) as err:
         main(["--policy", f"ppo:{agent_dir}", "--env", ARM, "--episodes", "1",
               "--workers", "1", "--out", str(tmp_path / "r.jsonl"), "--no-progress"])
     msg = str(err.value.code)
-    assert msg.startswith("error:") and "model.zip" in msg and "train.rl" in msg
+    assert msg.startswith("error:") and MODEL in msg and "train.rl" in msg
