@@ -218,13 +218,7 @@ def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
     import pickle
     import zipfile
 
-    try:
-        from train.rl import load_agent
-    except ImportError as exc:
-        msg = str(exc)
-        raise RuntimeError(msg if "nmpc_gym[rl]" in msg else
-                           f"the RL agents need the rl extra: pip install 'nmpc_gym[rl]' "
-                           f"({msg})") from None
+    load_agent = _train_module("rl").load_agent
     path = Path(path)
     if path.is_dir():  # a run folder <EnvName>_<id>/ holds <EnvName>.zip; older ones model.zip
         stem = path.name.rsplit("_", 1)[0] if "_" in path.name else ""
@@ -329,16 +323,22 @@ class AgentRun:
         return Path(self.zoo_run.folder) if self.zoo_run is not None else self.model_file.parent
 
 
-def _zoo() -> Any:
-    """The ``train.zoo`` module, or a ``RuntimeError`` naming the extra to install."""
+def _train_module(name: str) -> Any:
+    """The module ``train.<name>``, or a ``RuntimeError`` naming the extra to install."""
+    import importlib
+
     try:
-        import train.zoo as zoo
+        return importlib.import_module(f"train.{name}")
     except ImportError as exc:
         msg = str(exc)
         raise RuntimeError(msg if "nmpc_gym[rl]" in msg else
-                           f"the shipped RL agents need the rl extra: pip install "
+                           f"the RL agents need the rl extra: pip install "
                            f"'nmpc_gym[rl]' ({msg})") from None
-    return zoo
+
+
+def _zoo() -> Any:
+    """The ``train.zoo`` module (see :func:`_train_module`)."""
+    return _train_module("zoo")
 
 
 def _read_config(path: Path) -> dict[str, Any]:

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from nmpc_gym.cli import int_range
 from train import zoo
 
 __all__ = ["Job", "STEPS_PER_S", "estimate_s", "job_argv", "job_status", "main",
@@ -322,24 +323,8 @@ def _variant(text: str) -> str:
     return value
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a seed is an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"a seed is >= 0, got {value}")
-    return value
+_positive = int_range(1)
+_seed = int_range(0)
 
 
 def build_parser() -> argparse.ArgumentParser:

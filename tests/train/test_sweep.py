@@ -51,13 +51,13 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("bad, message", [
-    (["--workers", "0"], "must be >= 1"),
-    (["--seeds", "-1"], "a seed is >= 0"),
+    (["--workers", "0"], "must be an integer >= 1"),
+    (["--seeds", "-1"], "must be an integer >= 0"),
     (["--seeds", "7"], "the shipped set has seeds"),
     (["--env", "Nope-v0"], "unknown env"),
     (["--variant", "odd"], "unknown variant"),
     (["--backend", "slurm"], "invalid choice"),
-    (["-n", "0"], "must be >= 1"),
+    (["-n", "0"], "must be an integer >= 1"),
 ])
 def test_sweep_arguments_are_checked(capsys, bad, message):
     with pytest.raises(SystemExit) as err:
