@@ -2,7 +2,17 @@
 
 Every message is a ZeroMQ multipart message of two frames::
 
-    [kind (ASCII bytes), payload (UTF-8 JSON object)]
+    [kind (ASCII bytes), payload (UTF-8 JSON object, or binary on the control path)]
+
+The per-sample messages of the control path, ``measurement`` and ``command``, travel as
+fixed little-endian binary records (:data:`BINARY_KINDS`; encoding a crane measurement
+this way costs a few microseconds instead of about 0.1 ms of JSON), the rest as JSON. A
+binary payload is a header (:data:`MEASUREMENT_HEADER`, :data:`COMMAND_HEADER`: the magic
+``b"NMB1"``, the schema version, the source, the common and the kind's scalar fields,
+the array length ``n``) followed by ``n`` float64 values (and, for a command, the UTF-8
+status). :func:`decode` checks its length exactly, the magic, the version, the source
+and every value as it checks a JSON payload, and returns the same dict; a JSON payload of
+these kinds is accepted too (the log and tests write them).
 
 The first frame is the PUB/SUB topic (a subscriber filters on it, so the controller never
 receives the plant's per-step records); the payload repeats it as ``"kind"``. Every
@@ -54,6 +64,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -61,7 +72,10 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "BINARY_KINDS",
+    "COMMAND_HEADER",
     "FIELDS",
+    "MEASUREMENT_HEADER",
     "KINDS",
     "MAX_DEPTH",
     "MAX_PAYLOAD_BYTES",
@@ -98,7 +112,7 @@ def _is_number(v: Any) -> bool:
 
 
 def _seq(v: Any) -> bool:
-    return _is_int(v) and v >= 0
+    return _is_int(v) and 0 <= v < 1 << 63  # fits the binary records' uint64
 
 
 def _signed_int(v: Any) -> bool:
@@ -139,7 +153,7 @@ def _object(v: Any) -> bool:
 
 _CHECK_NAMES: dict[Callable[[Any], bool], str] = {
     _is_int: "an int",
-    _seq: "an int >= 0",
+    _seq: "an int in [0, 2**63)",
     _signed_int: "an int >= -1",
     _positive: "a finite number > 0",
     _nonneg: "a finite number >= 0",
@@ -215,8 +229,95 @@ def make_message(kind: str, source: str, **fields: Any) -> dict[str, Any]:
     return msg
 
 
+#: Magic bytes that open a binary payload.
+BINARY_MAGIC = b"NMB1"
+#: The kinds sent as binary records.
+BINARY_KINDS = ("measurement", "command")
+#: magic, schema, source, t_wall, t_mono, seq, episode, sim_time, episode_start, safe, n
+MEASUREMENT_HEADER = struct.Struct("<4sBB2xddQQdBB2xI")
+#: magic, schema, source, t_wall, t_mono, seq, solve_time (NaN: null), compute_time,
+#: status length (0xFFFF: null), n
+COMMAND_HEADER = struct.Struct("<4sBB2xddQddHxxI")
+_NULL_STATUS = 0xFFFF
+_MAX_STATUS = 800  # bytes: 200 characters of up to 4 UTF-8 bytes
+
+
+def _encode_binary(m: Mapping[str, Any]) -> bytes:
+    src = SOURCES.index(m["source"])
+    if m["kind"] == "measurement":
+        values = np.ascontiguousarray(m["obs"], dtype="<f8")
+        head = MEASUREMENT_HEADER.pack(
+            BINARY_MAGIC, SCHEMA_VERSION, src, m["t_wall"], m["t_mono"], m["seq"],
+            m["episode"], m["sim_time"], bool(m["episode_start"]), bool(m["safe"]),
+            values.shape[0])
+        tail = b""
+    else:
+        values = np.ascontiguousarray(m["action"], dtype="<f8")
+        status = m["status"]
+        tail = b"" if status is None else str(status).encode("utf-8")
+        if len(tail) > _MAX_STATUS:
+            raise ValueError(f"command status longer than {_MAX_STATUS} bytes")
+        solve = m["solve_time"]
+        head = COMMAND_HEADER.pack(
+            BINARY_MAGIC, SCHEMA_VERSION, src, m["t_wall"], m["t_mono"], m["seq"],
+            math.nan if solve is None else float(solve), m["compute_time"],
+            _NULL_STATUS if status is None else len(tail), values.shape[0])
+    if values.ndim != 1 or not np.all(np.isfinite(values)):
+        raise ValueError(f"{m['kind']} values must be a finite vector")
+    return head + values.tobytes() + tail
+
+
+def _decode_binary(kind: str, payload: bytes) -> dict[str, Any]:
+    header = MEASUREMENT_HEADER if kind == "measurement" else COMMAND_HEADER
+    if len(payload) < header.size:
+        raise MessageError(f"binary {kind} of {len(payload)} bytes is shorter than its "
+                           f"{header.size}-byte header")
+    fields = header.unpack_from(payload)
+    magic, schema, src = fields[:3]
+    if magic != BINARY_MAGIC:  # not reached through decode (which checks it); kept safe
+        raise MessageError("binary payload without its magic bytes")
+    if schema != SCHEMA_VERSION:
+        raise MessageError(f"schema version {schema} is not {SCHEMA_VERSION}")
+    if src >= len(SOURCES):
+        raise MessageError(f"unknown source code {src}")
+    n = fields[-1]
+    status_len = fields[8] if kind == "command" else 0
+    extra = 0 if status_len == _NULL_STATUS else status_len
+    if kind == "command" and extra > _MAX_STATUS:
+        raise MessageError(f"command status of {extra} bytes (at most {_MAX_STATUS})")
+    if n == 0:
+        raise MessageError(f"{kind} with an empty vector")
+    expect = header.size + 8 * n + extra
+    if len(payload) != expect:
+        raise MessageError(f"binary {kind} of {len(payload)} bytes, its header says "
+                           f"{expect}")
+    values = np.frombuffer(payload, dtype="<f8", count=n, offset=header.size)
+    if not np.all(np.isfinite(values)):
+        raise MessageError(f"{kind} holds non-finite numbers")
+    msg: dict[str, Any] = {"schema": schema, "kind": kind, "source": SOURCES[src],
+                           "t_wall": fields[3], "t_mono": fields[4], "seq": fields[5]}
+    if kind == "measurement":
+        episode, sim_time, start, safe = fields[6:10]
+        if start > 1 or safe > 1:
+            raise MessageError("measurement flags must be 0 or 1")
+        msg.update(obs=values.tolist(), episode=episode, episode_start=bool(start),
+                   sim_time=sim_time, safe=bool(safe))
+    else:
+        solve, compute = fields[6], fields[7]
+        status = None
+        if status_len != _NULL_STATUS:
+            try:
+                status = payload[expect - extra:].decode("utf-8")
+            except UnicodeDecodeError:
+                raise MessageError("command status is not UTF-8") from None
+        msg.update(action=values.tolist(), solve_time=None if math.isnan(solve) else solve,
+                   compute_time=compute, status=status)
+    return msg
+
+
 def encode(message: Mapping[str, Any]) -> list[bytes]:
-    """The two frames ``[kind, JSON payload]`` of ``message`` (see the module docstring).
+    """The two frames ``[kind, payload]`` of ``message``: a binary record for the kinds
+    of :data:`BINARY_KINDS`, JSON for the others (see the module docstring).
 
     Raises
     ------
@@ -228,6 +329,8 @@ def encode(message: Mapping[str, Any]) -> list[bytes]:
     kind = message.get("kind")
     if kind not in FIELDS:
         raise ValueError(f"message kind must be one of {list(KINDS)}, got {kind!r}")
+    if kind in BINARY_KINDS:
+        return [kind.encode("ascii"), _encode_binary(message)]
     payload = json.dumps(message, separators=(",", ":"), allow_nan=False)
     return [kind.encode("ascii"), payload.encode("utf-8")]
 
@@ -277,6 +380,20 @@ def _decode(frames: Sequence[bytes]) -> dict[str, Any]:
     if len(frames) != 2:
         raise MessageError(f"expected 2 frames (kind, payload), got {len(frames)}")
     topic, payload = _frame_bytes(frames[0], "topic"), _frame_bytes(frames[1], "payload")
+    if payload[:4] == BINARY_MAGIC:
+        kind = topic.decode("ascii", errors="replace")
+        if kind not in BINARY_KINDS:
+            raise MessageError(f"binary payload under the topic {_short(topic)} (binary "
+                               f"kinds: {list(BINARY_KINDS)})")
+        msg = _decode_binary(kind, payload)
+        if msg["source"] not in _SENDERS[kind]:
+            raise MessageError(f"a {kind!r} message cannot come from {msg['source']!r}")
+        for name, check in FIELDS[kind].items():  # the vector was checked as an array
+            if check is not _vector and not check(msg[name]):
+                raise MessageError(f"{kind} field {name!r} must be "
+                                   f"{_CHECK_NAMES.get(check, 'valid')}, got "
+                                   f"{_short(msg[name])}")
+        return msg
     try:
         text = payload.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -269,7 +269,7 @@ class _Plant:
                     episode_start = True
                     hold_state = None  # a new episode: hold where it then is
             if k < self.n:
-                self._send("measurement", seq=k, obs=_floats(obs), episode=episode,
+                self._send("measurement", seq=k, obs=np.asarray(obs, dtype=np.float64), episode=episode,
                            episode_start=episode_start, sim_time=k * self.dt, safe=safe)
                 self.pub_time[k] = time.monotonic()
                 self.published = k

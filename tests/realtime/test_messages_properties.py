@@ -11,10 +11,13 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from nmpc_gym.realtime.messages import (
+    BINARY_KINDS,
+    COMMAND_HEADER,
     FIELDS,
     KINDS,
     MAX_DEPTH,
     MAX_PAYLOAD_BYTES,
+    MEASUREMENT_HEADER,
     SCHEMA_VERSION,
     MessageError,
     decode,
@@ -75,7 +78,10 @@ def _decodes_or_rejects(frames) -> dict | None:
     assert msg["schema"] == SCHEMA_VERSION and msg["kind"] in KINDS
     for name in FIELDS[msg["kind"]]:
         assert name in msg
-    assert decode(encode(msg)) == msg  # a decoded message is valid as it stands
+    again = decode(encode(msg))  # a decoded message is valid as it stands
+    if msg["kind"] in BINARY_KINDS:  # a binary record carries the schema's fields only
+        msg = {k: msg[k] for k in again}
+    assert again == msg
     return msg
 
 
@@ -121,7 +127,8 @@ def test_a_message_with_one_field_replaced_is_decoded_or_rejected(kind, data):
     topic = data.draw(st.sampled_from([kind.encode(), b"command", b""]))
     out = _decodes_or_rejects([topic, json.dumps(msg, allow_nan=True).encode()])
     if out is not None:
-        assert out == json.loads(json.dumps(msg))
+        expect = json.loads(json.dumps(msg))
+        assert {k: out[k] for k in expect if k in out} == {k: expect[k] for k in out}
 
 
 @SETTINGS
@@ -140,8 +147,9 @@ def test_deeply_nested_fields_are_rejected_beyond_the_limit(depth, opener, close
     per_level = 2 if opener == '[{"k":' else 1
     if 1 + per_level * depth > MAX_DEPTH:
         assert out is None
-    if out is not None:
-        assert field == "summary" and closed and opener == '{"a":'
+    if out is not None:  # a nested summary, or the one valid nesting of an action: [1]
+        assert closed and ((field == "summary" and opener == '{"a":')
+                           or (field == "action" and opener == "[" and depth == 1))
     elif field == "summary" and closed and opener == '{"a":':
         assert 1 + depth > MAX_DEPTH  # within the limit a nested summary is fine
 
@@ -178,3 +186,91 @@ def test_nesting_of_the_largest_payload_is_rejected_quickly():
         assert time.perf_counter() - t0 < 0.5
     with pytest.raises(MessageError, match="nested .* deep"):
         decode([b"command", b"[" * 200_000])
+
+
+# ------------------------------------------------------------------ binary records
+@pytest.mark.parametrize("kind", BINARY_KINDS)
+def test_the_control_path_travels_as_binary_records_of_the_documented_layout(kind):
+    msg = _valid(kind)
+    topic, payload = encode(msg)
+    assert topic == kind.encode() and payload[:4] == b"NMB1"
+    header = MEASUREMENT_HEADER if kind == "measurement" else COMMAND_HEADER
+    status = b"converged" if kind == "command" else b""
+    assert len(payload) == header.size + 8 * 2 + len(status)
+    fields = header.unpack_from(payload)
+    assert fields[1] == SCHEMA_VERSION and fields[3] == msg["t_wall"]
+    assert fields[5] == msg["seq"] and fields[-1] == 2
+    import numpy as np
+
+    np.testing.assert_array_equal(np.frombuffer(payload, "<f8", 2, header.size), [0.5, -1.0])
+    assert decode([topic, payload]) == msg
+    assert decode([topic, json.dumps(msg).encode()]) == msg  # JSON still accepted
+
+
+def test_binary_command_with_null_solve_time_and_status_round_trips():
+    msg = _valid("command")
+    msg.update(solve_time=1.5e-4, status=None)
+    assert decode(encode(msg)) == msg
+    msg.update(solve_time=None, status="\u00e9" * 200)  # 400 bytes of UTF-8
+    assert decode(encode(msg)) == msg
+
+
+def _replace_bytes(payload: bytes, offset: int, new: bytes) -> bytes:
+    return payload[:offset] + new + payload[offset + len(new):]
+
+
+@pytest.mark.parametrize("case, match", [
+    ("truncated", "header says|shorter than"),
+    ("extra", "header says"),
+    ("header_only", "shorter than"),
+    ("schema", "schema version"),
+    ("source", "source"),
+    ("wrong_sender", "cannot come from"),
+    ("nan", "non-finite"),
+    ("flags", "flags"),
+    ("empty", "empty vector"),
+    ("topic", "binary payload under the topic"),
+    ("status_utf8", "not UTF-8"),
+    ("status_long", "status of"),
+])
+def test_malformed_binary_records_are_rejected(case, match):
+    import struct
+
+    kind = "command" if case.startswith("status") or case == "wrong_sender" else "measurement"
+    topic, payload = encode(_valid(kind))
+    header = MEASUREMENT_HEADER if kind == "measurement" else COMMAND_HEADER
+    if case == "truncated":
+        payload = payload[:-3]
+    elif case == "extra":
+        payload = payload + b"\0" * 8
+    elif case == "header_only":
+        payload = payload[: header.size - 1]
+    elif case == "schema":
+        payload = _replace_bytes(payload, 4, bytes([SCHEMA_VERSION + 1]))
+    elif case == "source":
+        payload = _replace_bytes(payload, 5, bytes([7]))
+    elif case == "wrong_sender":  # a command "from the plant"
+        payload = _replace_bytes(payload, 5, bytes([0]))
+    elif case == "nan":
+        payload = _replace_bytes(payload, header.size, struct.pack("<d", float("nan")))
+    elif case == "flags":
+        payload = _replace_bytes(payload, header.size - 8, bytes([2]))
+    elif case == "empty":
+        payload = _replace_bytes(payload, header.size - 4, struct.pack("<I", 0))
+        payload = payload[: header.size]
+    elif case == "topic":
+        topic = b"step"
+    elif case == "status_utf8":
+        payload = payload[: -len(b"converged")] + b"\xff" * len(b"converged")
+    elif case == "status_long":
+        payload = _replace_bytes(payload, header.size - 8, struct.pack("<H", 900))
+    with pytest.raises(MessageError, match=match):
+        decode([topic, payload])
+
+
+@SETTINGS
+@given(st.sampled_from(BINARY_KINDS), st.binary(max_size=200), st.integers(0, 400))
+def test_arbitrary_bytes_after_the_magic_are_decoded_or_rejected(kind, tail, cut):
+    _, payload = encode(_valid(kind))
+    mixed = (payload[:cut] + tail)[: max(cut, 4)] if cut < len(payload) else payload + tail
+    _decodes_or_rejects([kind.encode(), b"NMB1" + mixed[4:]])
