@@ -68,9 +68,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --role plant: do not wait for a logger")
     p.add_argument("--startup-timeout", type=float_range(0.0, low_open=True), default=180.0,
                    help="seconds to wait for the other processes")
+    p.add_argument("--plant-cpus", type=_cpus, default=None,
+                   help="CPUs the plant process runs on, e.g. 0 or 0,1 (default: as inherited)")
+    p.add_argument("--controller-cpus", type=_cpus, default=None,
+                   help="CPUs the controller process runs on (default: as inherited)")
+    p.add_argument("--realtime-priority", type=int_range(0, 99), default=0,
+                   help="SCHED_FIFO priority of the plant and the controller, 1-99, where "
+                        "the OS grants it (0: the normal policy); the summary says what "
+                        "was granted")
     p.add_argument("--role", choices=ROLES, default="all",
                    help="run all three processes or only one")
     return p
+
+
+def _cpus(text: str) -> tuple[int, ...]:
+    """An ``argparse`` type: a comma-separated list of CPU numbers."""
+    try:
+        cpus = tuple(int(c) for c in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be CPU numbers like 0 or 0,1, got {text!r}"
+                                         ) from None
+    if any(c < 0 for c in cpus):
+        raise argparse.ArgumentTypeError(f"CPU numbers are >= 0, got {text!r}")
+    return cpus
 
 
 def _endpoints(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Endpoints | None:
@@ -103,6 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(exc))
     endpoints = _endpoints(args, parser)
     from nmpc_gym.realtime.runner import RunConfig, run
+    from nmpc_gym.realtime.scheduling import Scheduling
 
     try:
         config = RunConfig(
@@ -113,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             catch_up=args.catch_up,
             live_plot=args.live_plot, startup_timeout=args.startup_timeout,
             imports=tuple(args.imports),
+            plant_scheduling=Scheduling(args.plant_cpus, args.realtime_priority),
+            controller_scheduling=Scheduling(args.controller_cpus, args.realtime_priority),
         )
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))

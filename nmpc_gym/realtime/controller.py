@@ -38,6 +38,7 @@ from nmpc_gym.envs.registry import import_modules
 from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
+from nmpc_gym.realtime.scheduling import apply_scheduling
 from nmpc_gym.realtime.settings import ControllerSettings, Endpoints
 
 __all__ = ["DelayedPolicy", "check_policy", "load_policy_factory", "make_policy", "run_controller"]
@@ -274,6 +275,7 @@ class _Controller:
 
     def run(self) -> dict[str, Any]:
         s = self.s
+        scheduling = apply_scheduling(s.scheduling)
         t_start = time.monotonic()
         hello_seen = started = ended = False
         last_beacon = -np.inf
@@ -360,6 +362,7 @@ class _Controller:
             "solve_time_ms": percentiles_ms(solve),
             "rejected_messages": int(sum(self.rejected.values())),
             "rejected_reasons": dict(self.rejected.most_common(5)),
+            "scheduling": scheduling,
         }
         self._send("end", summary=summary)
         return summary

@@ -45,6 +45,7 @@ from nmpc_gym.envs.registry import import_modules
 from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
+from nmpc_gym.realtime.scheduling import apply_scheduling
 from nmpc_gym.realtime.safety import safe_action
 from nmpc_gym.realtime.settings import Endpoints, PlantSettings
 
@@ -208,6 +209,7 @@ class _Plant:
     # ------------------------------------------------------------------ main loop
     def run(self, started: Any = None) -> dict[str, Any]:
         s, env, base = self.s, self.env, self.base
+        self.scheduling = apply_scheduling(s.scheduling)
         obs, info = env.reset(seed=s.seed)
         self._wait_for_peers()
         episode, episode_start = 0, True
@@ -322,6 +324,7 @@ class _Plant:
             "rms_tracking_error": math.sqrt(sq_error / n),
             "rejected_messages": int(sum(self.rejected.values())),
             "rejected_reasons": dict(self.rejected.most_common(5)),
+            "scheduling": getattr(self, "scheduling", None),
         }
 
     def close(self) -> None:

@@ -24,6 +24,7 @@ from nmpc_gym.envs.registry import env_slug
 from nmpc_gym.realtime.controller import check_policy, run_controller
 from nmpc_gym.realtime.logger import run_logger
 from nmpc_gym.realtime.plant import run_plant
+from nmpc_gym.realtime.scheduling import Scheduling
 from nmpc_gym.realtime.settings import (
     ControllerSettings,
     Endpoints,
@@ -95,6 +96,8 @@ class RunConfig:
     live_plot: bool = False
     startup_timeout: float = 180.0
     imports: tuple[str, ...] = ()
+    plant_scheduling: Scheduling = Scheduling()
+    controller_scheduling: Scheduling = Scheduling()
 
     def __post_init__(self) -> None:
         if self.log_path is not None:
@@ -116,12 +119,13 @@ class RunConfig:
         """The plant's settings."""
         return PlantSettings(self.env_id, self.duration, self.rate_scale, self.hold_timeout,
                              self.safe_mode, self.seed, self.startup_timeout,
-                             imports=self.imports)
+                             imports=self.imports, scheduling=self.plant_scheduling)
 
     def controller_settings(self) -> ControllerSettings:
         """The controller's settings."""
         return ControllerSettings(self.env_id, self.policy, self.extra_delay, self.catch_up,
-                                  startup_timeout=self.startup_timeout, imports=self.imports)
+                                  startup_timeout=self.startup_timeout, imports=self.imports,
+                                  scheduling=self.controller_scheduling)
 
     def logger_settings(self, path: Path) -> LoggerSettings:
         """The logger's settings (writing to ``path``), with the run in the header."""
@@ -133,6 +137,18 @@ class RunConfig:
         return LoggerSettings(path, self.env_id, self.live_plot,
                               startup_timeout=self.startup_timeout, metadata=meta,
                               imports=self.imports)
+
+
+def _granted(report: dict[str, Any] | None) -> str:
+    """One process's scheduling report in a few words."""
+    if not report:
+        return "n/a"
+    cpus = report.get("cpus")
+    text = f"{report.get('policy')} on CPUs {cpus if cpus is not None else '?'}"
+    refused = [what for what, key in (("affinity", "affinity_granted"),
+                                      ("real-time priority", "realtime_granted"))
+               if report.get(key) is False]
+    return text + (f" ({' and '.join(refused)} refused)" if refused else "")
 
 
 @dataclass(frozen=True)
@@ -207,6 +223,7 @@ class RunReport:
             "rejected_messages": {"plant": p.get("rejected_messages"),
                                   "controller": c.get("rejected_messages"),
                                   "logger": lg.get("rejected")},
+            "scheduling": {"plant": p.get("scheduling"), "controller": c.get("scheduling")},
             "log": str(self.log_path),
             "log_complete": lg.get("complete"),
             "live_plot": lg.get("live_plot"),
@@ -252,6 +269,8 @@ class RunReport:
             f"{lost['to_logger']} to the logger",
             f"rejected messages    plant {rej['plant']}, controller {rej['controller']}, "
             f"logger {rej['logger']}",
+            f"scheduling           plant {_granted(f['scheduling']['plant'])}, "
+            f"controller {_granted(f['scheduling']['controller'])}",
             f"log                  {f['log']} "
             f"({'complete' if f['log_complete'] else 'INCOMPLETE'})",
         ]

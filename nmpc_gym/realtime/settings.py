@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from nmpc_gym.realtime.scheduling import Scheduling
+
 __all__ = [
     "POLICIES",
     "SAFE_MODES",
@@ -94,6 +96,11 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
+
+
+def _check_scheduling(obj: Any, owner: str) -> None:
+    if not isinstance(obj.scheduling, Scheduling):
+        raise TypeError(f"{owner}.scheduling must be a Scheduling, got {obj.scheduling!r}")
 
 
 @dataclass(frozen=True)
@@ -204,6 +211,9 @@ class PlantSettings:
     imports : tuple of str
         Modules imported before the env is made (e.g. a user plant that registers its
         env id on import); also in the spawned process.
+    scheduling : Scheduling
+        CPU affinity and real-time priority asked for (:mod:`nmpc_gym.realtime.scheduling`;
+        what the OS granted is in the summary).
     """
 
     env_id: str
@@ -217,6 +227,7 @@ class PlantSettings:
     spin: float = 0.0005
     linger: float = 0.1
     imports: tuple[str, ...] = ()
+    scheduling: Scheduling = Scheduling()
 
     def __post_init__(self) -> None:
         o = "PlantSettings"
@@ -232,6 +243,7 @@ class PlantSettings:
         _number(o, "lead_time", self.lead_time, strict=False)
         _number(o, "spin", self.spin, strict=False)
         _number(o, "linger", self.linger, strict=False)
+        _check_scheduling(self, o)
 
 
 @dataclass(frozen=True)
@@ -263,6 +275,8 @@ class ControllerSettings:
         one [s].
     imports : tuple of str
         Modules imported before the env is made (as in :class:`PlantSettings`).
+    scheduling : Scheduling
+        As in :class:`PlantSettings`.
     """
 
     env_id: str
@@ -273,6 +287,7 @@ class ControllerSettings:
     startup_timeout: float = 180.0
     idle_timeout: float = 5.0
     imports: tuple[str, ...] = ()
+    scheduling: Scheduling = Scheduling()
 
     def __post_init__(self) -> None:
         o = "ControllerSettings"
@@ -287,6 +302,7 @@ class ControllerSettings:
         _int(o, "warmup_steps", self.warmup_steps, 0)
         _number(o, "startup_timeout", self.startup_timeout)
         _number(o, "idle_timeout", self.idle_timeout)
+        _check_scheduling(self, o)
 
 
 @dataclass(frozen=True)
