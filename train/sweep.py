@@ -204,6 +204,15 @@ def _single_thread() -> None:
         os.environ[var] = "1"
 
 
+def _init_local_worker(parent_pid: int) -> None:
+    """A local pool worker: one thread, and it ends when the sweep's process does (so a
+    stopped sweep leaves no training running; the interrupted run resumes next time)."""
+    from evaluate.backends import die_with_parent
+
+    _single_thread()
+    die_with_parent(parent_pid)
+
+
 def run_job(argv: list[str]) -> dict[str, Any]:
     """Run one ``python -m train.rl`` job in this process (a worker of the pool or a Ray
     task); never raises: ``{"status": "done" | "skipped" | "failed", ...}``."""
@@ -234,7 +243,8 @@ def _run_local(argvs: list[list[str]], workers: int) -> Iterable[tuple[int, dict
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             max_tasks_per_child=1, initializer=_single_thread) as pool:
+                             max_tasks_per_child=1, initializer=_init_local_worker,
+                             initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(run_job, argv): i for i, argv in enumerate(argvs)}
         for fut in as_completed(futures):
             try:

@@ -134,3 +134,50 @@ def test_local_and_ray_backends_give_the_same_run(tmp_path):
         runs[backend] = _evaluations(job.folder(root))
     np.testing.assert_array_equal(runs["local"][0], runs["ray"][0])
     np.testing.assert_array_equal(runs["local"][1], runs["ray"][1])
+
+
+_POOL_SCRIPT = """
+import multiprocessing as mp, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from train.sweep import _init_local_worker
+if __name__ == "__main__":
+    pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
+                               initializer=_init_local_worker, initargs=(os.getpid(),))
+    print(pool.submit(os.getpid).result(), flush=True)
+    pool.submit(time.sleep, 120)
+    time.sleep(120)
+"""
+
+
+def test_a_killed_sweep_leaves_no_worker_training(tmp_path):
+    """The local pool's workers end with the sweep's process (a killed sweep must not
+    leave training runs going on beside the next one)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    script = tmp_path / "pool.py"
+    script.write_text(_POOL_SCRIPT)
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                            cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    try:
+        worker = int(proc.stdout.readline())
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            os.kill(worker, signal.SIGKILL)
+            raise AssertionError("the pool worker outlived the sweep's process")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
