@@ -74,6 +74,7 @@ from nmpc_gym.models.friction import (
     no_friction,
 )
 from nmpc_gym.models.spec import DEFAULT, PlantSpec, get_plant
+from nmpc_gym.scaling import input_to_action
 from nmpc_gym.validation import check_bool, check_choice, check_int, check_number, check_vector
 
 __all__ = ["TrackingEnv"]
@@ -261,7 +262,6 @@ class TrackingEnv(gym.Env):
         self._y_slice = slice(o + nt + n_ref, o + nt + n_ref + ny)
         self._guess_idx = [self.reference_columns.index(c) for c in spec.state_guess_columns]
         self._y = np.zeros(ny)
-        self._a_ff = np.zeros(nu)
         self._nz = nu + ny
         self._random_step = self.disturbance_enabled or self.measurement_noise_enabled
         self._z_block = np.zeros((NOISE_BLOCK, self._nz))
@@ -653,11 +653,11 @@ class TrackingEnv(gym.Env):
         x0 = spec.estimate_state(fp, self._y, guess)
         u = spec.initial_input(fp, self._ff_fk, self._ff_fp, x0, row[None, :],
                                self.reference_columns)[0]
-        self._a_ff = 2.0 * (u - self.u_low) / (self.u_high - self.u_low) - 1.0
+        a_ff = input_to_action(u, self.u_low, self.u_high)
         a = np.asarray(a, dtype=np.float64)
         if not np.all(np.isfinite(a)):
             self._check_action(action)
-        return np.ascontiguousarray(self._a_ff + np.clip(a, -1.0, 1.0))
+        return np.ascontiguousarray(a_ff + np.clip(a, -1.0, 1.0))
 
     def _diverged(self, a: np.ndarray, k: int):
         """``(out, obs)`` of a step whose integration failed: the last physical state is
