@@ -531,15 +531,20 @@ class TrackingEnv(gym.Env):
             self.render()
         return obs, reward, terminated, truncated, info
 
-    def _sample(self, a, action):
-        """One sample of ``dt`` with the action ``a`` (checked): ``(out, obs)`` of the
-        compiled step (see :mod:`nmpc_gym.envs._kernels`); advances the episode."""
-        zi = self._z_i
-        if zi == NOISE_BLOCK:
+    def _noise_row(self) -> int:
+        """The row of the noise block the next sample uses, drawing a new block of
+        standard-normal values when the current one is used up."""
+        if self._z_i == NOISE_BLOCK:
             if self._random_step:
                 self._z_block = np.ascontiguousarray(
                     self.np_random.standard_normal((NOISE_BLOCK, self._nz)))
-            zi = 0
+            self._z_i = 0
+        return self._z_i
+
+    def _sample(self, a, action):
+        """One sample of ``dt`` with the action ``a`` (checked): ``(out, obs)`` of the
+        compiled step (see :mod:`nmpc_gym.envs._kernels`); advances the episode."""
+        zi = self._noise_row()
         self._z_i = zi + 1
         k = self._k
         if k + self._lookahead > self._ref_table.shape[0]:
@@ -594,13 +599,9 @@ class TrackingEnv(gym.Env):
         k = self._k
         end = self.default_episode_steps
         n = min(n, end - k) if k < end else n
-        zi = 0 if self._z_i == NOISE_BLOCK else self._z_i
+        zi = self._noise_row()
         outs = None
         if zi + n <= NOISE_BLOCK and np.all(np.isfinite(a)):
-            if self._z_i == NOISE_BLOCK and self._random_step:
-                self._z_block = np.ascontiguousarray(
-                    self.np_random.standard_normal((NOISE_BLOCK, self._nz)))
-            self._z_i = zi
             if k + n + self._lookahead > self._ref_table.shape[0]:
                 self._reference_rows(k + 1, n + self._lookahead)
             args = (self._kern, self.state, a, self._z_block, zi, k, self._ref_table,
