@@ -155,6 +155,8 @@ class PolicySpec:
             return "NMPC+EKF (CG, paper)"
         if self.kind == "nmpc-nf":
             return "NMPC+EKF (neuro-fuzzy friction)"
+        if self.kind in ADAPTIVE_NMPC:
+            return ADAPTIVE_NMPC[self.kind][0]
         if self.kind == "baseline":
             from nmpc_gym.agents.baselines import baseline_for
 
@@ -166,7 +168,17 @@ class PolicySpec:
         return self.kind
 
 
-POLICY_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", "baseline", "random", "zero", *RL_AGENTS)
+#: The adaptive NMPC variants: ``kind -> (label, estimate parameters, adapt R)``
+#: (:func:`nmpc_gym.agents.estimator_settings.adaptive_settings`); ``nmpc-pe`` and
+#: ``nmpc-ar`` are the ablations of ``nmpc-adaptive``.
+ADAPTIVE_NMPC = {
+    "nmpc-adaptive": ("NMPC+adaptive EKF (parameters + noise)", True, True),
+    "nmpc-pe": ("NMPC+EKF (parameter estimation)", True, False),
+    "nmpc-ar": ("NMPC+EKF (adaptive noise)", False, True),
+}
+
+POLICY_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC, "baseline", "random", "zero",
+                *RL_AGENTS)
 
 
 def parse_policy_spec(spec: str) -> PolicySpec:
@@ -418,11 +430,17 @@ def build_policy(spec: PolicySpec, env: gym.Env, env_id: str, run: AgentRun | No
     if why is not None:
         raise ValueError(f"policy {spec.spec!r} on {env_id}: {why}")
     nu = int(env.action_space.shape[0])
-    if spec.kind in ("nmpc", "nmpc-cg", "nmpc-nf"):
+    if spec.kind in ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC):
         from nmpc_gym.agents import NMPCPolicy
 
         if spec.kind == "nmpc":
             return NMPCPolicy.for_env(env), None
+        if spec.kind in ADAPTIVE_NMPC:
+            from nmpc_gym.agents.estimator_settings import adaptive_settings
+
+            _, parameters, noise = ADAPTIVE_NMPC[spec.kind]
+            est = adaptive_settings(plant, parameters=parameters, noise=noise)
+            return NMPCPolicy.for_env(env, estimator=est), None
         if spec.kind == "nmpc-cg":
             return NMPCPolicy.for_env(env, method="cg"), None
         from nmpc_gym.models.friction import load_shipped_neuro_fuzzy_friction

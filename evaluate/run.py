@@ -20,6 +20,11 @@ Policy specs (``--policy``, repeatable):
 - ``nmpc-cg``: NMPC + EKF with the paper's conjugate-gradient solver (``method="cg"``);
 - ``nmpc-nf``: NMPC + EKF whose friction model (prediction and EKF) is the shipped
   neuro-fuzzy model identified on the arm (only for the arm's plant);
+- ``nmpc-adaptive``: NMPC + an adaptive EKF that also estimates the plant's uncertain
+  parameters (crane load mass, arm ``m2``; the spec's ``adaptive_estimator``), feeds them
+  into the prediction model, and adapts its measurement-noise covariance to the
+  residuals; ``nmpc-pe`` (parameter estimation only) and ``nmpc-ar`` (adaptive noise
+  only) are its ablations;
 - ``baseline``: the classical controller of the env's plant
   (:func:`nmpc_gym.agents.baselines.baseline_for`) -- arm ``ComputedTorquePD``, crane
   ``FlatnessFeedforward`` (flatness torques, friction feedforward, PD), robot

@@ -45,6 +45,33 @@ Robustness:
   (status ``"ok"``, ``forced=True``). Any accepted update resets the count.
 - If a prediction or an update produces non-finite numbers a :class:`FloatingPointError`
   is raised and the previous estimate is kept.
+- ``bounds = (lo, hi)`` (optional) projects the estimate onto a box after every predict
+  and update (e.g. a physical parameter estimated as a state: a load mass stays in its
+  documented range); ``-inf``/``inf`` leave an entry free.
+
+Adaptive measurement noise (optional, ``adaptive_noise = beta``): measurement noise that
+is larger than ``R`` says makes the filter chase it. After every accepted update the
+diagonal of ``R`` is matched to the post-fit residual ``eps = y - g(x^+)`` with
+exponential forgetting (residual-based covariance matching, Akhlaghi, Zhou and Huang,
+"Adaptive adjustment of noise covariance in Kalman filter for dynamic state
+estimation", IEEE PES GM 2017)::
+
+    R_ii <- (1 - beta) R_ii + beta (eps_i^2 + (H^+ P^+ H^+T)_ii)
+
+which is unbiased for a consistent filter (``E[eps eps^T] = R - H P^+ H^T``) and keeps
+``R`` positive definite. So that ``R`` adapts within a few samples after a reset rather
+than after ``1 / beta``, the weight of the ``k``-th sample since the reset is
+``max(beta, 1 / (k + 1))`` (the initial ``R`` counting as one sample: a running mean
+at first, exponential forgetting later). A measurement rejected by the gate (noise that
+is larger than ``R`` says looks like an outlier until ``R`` has adapted, which would
+otherwise keep ``R`` from ever adapting) updates ``R`` from its innovation instead,
+``R_ii <- (1 - beta) R_ii + beta min(nu_i^2 - (H P^- H^T)_ii, c R_ii)`` (at least
+``R_ii`` times the lower bound), each sample's contribution capped at ``c = `` the gate
+threshold times ``R_ii``, so that one real outlier moves ``R`` by at most a factor
+``1 + beta c``. ``beta`` sets the memory (about ``1 / beta`` samples); each
+standard deviation ``sqrt(R_ii)`` is kept within ``noise_bounds = (lo, hi)`` times its
+initial value, so a transient (a model error that the residual also contains) cannot
+drive ``R`` to zero or to infinity. Off-diagonal entries of ``R`` are kept.
 
 The numerical core runs in small compiled kernels (Cholesky factorisation of ``S``, no
 SciPy in the hot path; the gate threshold is computed once).
@@ -309,6 +336,15 @@ class ExtendedKalmanFilter:
     max_rejections:
         Number of consecutive rejected outliers after which the next outlier is accepted
         with an inflated covariance (>= 0; 0 accepts every outlier, inflating ``P``).
+    bounds:
+        ``(lo, hi)``, each shape ``(n,)``, ``lo <= hi`` (``-inf``/``inf`` allowed): the box
+        the estimate is projected onto after every step; ``None``: no bounds.
+    adaptive_noise:
+        Forgetting factor ``beta`` in (0, 1) of the measurement-noise adaptation (see the
+        module docstring); ``None``: ``R`` stays fixed.
+    noise_bounds:
+        ``(lo, hi)`` with ``0 < lo <= 1 <= hi``: the range of the adapted standard
+        deviations as multiples of the initial ones.
 
     Raises
     ------
@@ -331,6 +367,9 @@ class ExtendedKalmanFilter:
         R: ArrayLike,
         gate: float | None = 0.9999,
         max_rejections: int = 10,
+        bounds: tuple[ArrayLike, ArrayLike] | None = None,
+        adaptive_noise: float | None = None,
+        noise_bounds: tuple[float, float] = (0.5, 10.0),
     ):
         if not callable(transition):
             raise TypeError(f"transition must be callable, got {type(transition).__name__}")
@@ -354,6 +393,35 @@ class ExtendedKalmanFilter:
                                       maximum=math.nextafter(1.0, 0.0))
             self._threshold = float(chi2.ppf(self._gate, m))
         self.max_rejections = check_int("max_rejections", max_rejections, minimum=0)
+        self._bounds = None
+        if bounds is not None:
+            if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+                raise TypeError(f"bounds must be a pair (lo, hi) of arrays or None, got "
+                                f"{bounds!r}")
+            lo = _as_real_array("bounds[0]", bounds[0])
+            hi = _as_real_array("bounds[1]", bounds[1])
+            if lo.shape != (n,) or hi.shape != (n,):
+                raise ValueError(f"bounds must be two arrays of shape ({n},), got "
+                                 f"{lo.shape} and {hi.shape}")
+            if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+                raise ValueError("bounds need lo <= hi in every entry (no NaN)")
+            self._bounds = (lo, hi)
+        if adaptive_noise is None:
+            self._beta = 0.0
+        else:
+            self._beta = check_number("adaptive_noise", adaptive_noise, minimum=0.0,
+                                      exclusive_minimum=True,
+                                      maximum=math.nextafter(1.0, 0.0))
+        if not isinstance(noise_bounds, (tuple, list)) or len(noise_bounds) != 2:
+            raise TypeError(f"noise_bounds must be a pair (lo, hi), got {noise_bounds!r}")
+        nlo = check_number("noise_bounds[0]", noise_bounds[0], minimum=0.0,
+                           exclusive_minimum=True, maximum=1.0)
+        nhi = check_number("noise_bounds[1]", noise_bounds[1], minimum=1.0)
+        self.noise_bounds = (nlo, nhi)
+        self._R0 = self._R.copy()
+        r0 = np.diag(self._R0)
+        self._r_lo = nlo * nlo * r0
+        self._r_hi = nhi * nhi * r0
         self.reset(x0, P0)
 
     # ------------------------------------------------------------------ helpers
@@ -382,13 +450,29 @@ class ExtendedKalmanFilter:
         return self._P.copy()
 
     @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(lo, hi)`` of the estimate (copies), or None."""
+        return None if self._bounds is None else (self._bounds[0].copy(),
+                                                  self._bounds[1].copy())
+
+    @property
+    def adaptive_noise(self) -> float | None:
+        """The forgetting factor of the noise adaptation, or None when ``R`` is fixed."""
+        return self._beta if self._beta > 0.0 else None
+
+    @property
+    def R0(self) -> np.ndarray:
+        """The initial measurement noise covariance (a copy; ``R`` adapts from it)."""
+        return self._R0.copy()
+
+    @property
     def Q(self) -> np.ndarray:
         """Process noise covariance (a copy)."""
         return self._Q.copy()
 
     @property
     def R(self) -> np.ndarray:
-        """Measurement noise covariance (a copy)."""
+        """Measurement noise covariance (a copy; the adapted one with ``adaptive_noise``)."""
         return self._R.copy()
 
     @property
@@ -418,12 +502,20 @@ class ExtendedKalmanFilter:
 
     def reset(self, x0: ArrayLike, P0: ArrayLike) -> None:
         """Restart from estimate ``x0`` (shape (n,)) and covariance ``P0`` (shape (n, n),
-        symmetric positive semi-definite); the outlier count is cleared."""
+        symmetric positive semi-definite); the outlier count is cleared and an adapted
+        ``R`` returns to its initial value."""
         x0 = _as_state("x0", x0, self._n)
         P0 = check_covariance("P0", P0, self._n, definite=False)
-        self._x = x0
+        self._x = self._project(x0)
         self._P = P0
         self._rejections = 0
+        self._R = self._R0.copy()
+        self._n_adapted = 0
+
+    def _project(self, x: np.ndarray) -> np.ndarray:
+        if self._bounds is None:
+            return x
+        return np.minimum(np.maximum(x, self._bounds[0]), self._bounds[1])
 
     # ------------------------------------------------------------------ filter steps
     def predict(self, u: object) -> None:
@@ -453,7 +545,7 @@ class ExtendedKalmanFilter:
                 "EKF prediction is not finite (the transition diverged or was evaluated "
                 "outside its domain); the previous estimate is kept"
             )
-        self._x = x_next.copy()
+        self._x = self._project(x_next.copy())
         self._P = P
 
     def update(self, y: ArrayLike) -> UpdateResult:
@@ -488,10 +580,14 @@ class ExtendedKalmanFilter:
         if code <= 2:
             if code == 1:
                 self._rejections += 1
+                if self._beta > 0.0:
+                    self._adapt_noise_rejected(v, H)
                 return UpdateResult("rejected_outlier", nis, v)
-            self._x = xn
+            self._x = self._project(xn)
             self._P = Pn
             self._rejections = 0
+            if self._beta > 0.0:
+                self._adapt_noise(y)
             return UpdateResult("ok", nis, v, code == 2)
         if code == 4:
             return UpdateResult("rejected_nonfinite", math.nan, v)
@@ -503,6 +599,29 @@ class ExtendedKalmanFilter:
                 "estimate is kept"
             )
         raise FloatingPointError("EKF update is not finite; the previous estimate is kept")
+
+    def _adapt_noise(self, y: np.ndarray) -> None:
+        """Residual-based covariance matching of ``diag(R)`` (module docstring)."""
+        y_post, H = self._measurement(self._x)
+        H = np.asarray(H, dtype=np.float64)
+        eps = y - np.asarray(y_post, dtype=np.float64)
+        if not np.all(np.isfinite(eps)):
+            return
+        hph = np.einsum("ij,jk,ik->i", H, self._P, H)
+        self._n_adapted += 1
+        b = max(self._beta, 1.0 / (self._n_adapted + 1))
+        r = (1.0 - b) * np.diag(self._R) + b * (eps * eps + hph)
+        np.fill_diagonal(self._R, np.minimum(np.maximum(r, self._r_lo), self._r_hi))
+
+    def _adapt_noise_rejected(self, v: np.ndarray, H: np.ndarray) -> None:
+        """Innovation-based, capped update of ``diag(R)`` after a gated measurement."""
+        hph = np.einsum("ij,jk,ik->i", H, self._P, H)
+        r_old = np.diag(self._R)
+        sample = np.minimum(np.maximum(v * v - hph, self._r_lo), self._threshold * r_old)
+        self._n_adapted += 1
+        b = max(self._beta, 1.0 / (self._n_adapted + 1))
+        r = (1.0 - b) * r_old + b * sample
+        np.fill_diagonal(self._R, np.minimum(np.maximum(r, self._r_lo), self._r_hi))
 
     def step(self, u: object, y: ArrayLike) -> UpdateResult:
         """``predict(u)`` followed by ``update(y)``."""

@@ -35,6 +35,21 @@ Jacobian come from its ``measure`` kernel.
 The models are built from the controller's own parameters and friction model, which may
 differ from the plant's (model mismatch).
 
+Parameter estimation (``EstimatorSettings.estimated_params``, off in the paper's
+settings; :func:`~nmpc_gym.agents.estimator_settings.adaptive_settings` turns on each
+plant's documented choice, e.g. the crane's load mass): the named plant parameters
+``theta`` are appended to the state, ``z = (x, d, [r,] theta)``, as random walks
+(``dtheta/dt = w_theta``, density ``q_params``), starting at the model's nominal values
+with std ``p0_params``, projected onto ``param_bounds`` after every step. The model uses
+them in place of the nominal values (``f(x, u + d; theta)``, ``y = h(x; theta)``); the
+Jacobian's columns ``df/dtheta`` and ``dh/dtheta`` are central differences of the
+compiled ``rhs`` and ``measure`` kernels with a step of ``6e-6 |theta|`` (error about
+``1e-10`` relative, far below the filter's own linearisation error; a test checks the
+whole ``F`` against finite differences of the discrete map). The constant input
+disturbance and a parameter that enters only through a static force cannot be told
+apart at rest; they separate through the motion (a load mass through the accelerations
+and the change of the rope angle), which is why the estimate converges during the move.
+
 Use, once per sample (``u_k`` the input applied over the sample that just ended)::
 
     est = make_estimator("arm", env.dt, params=my_params, friction=my_friction)  # or a spec
@@ -61,7 +76,7 @@ from nmpc_gym.agents.estimator_settings import (
 )
 from nmpc_gym.models.crane import crane_rest_split
 from nmpc_gym.models.friction import friction_arrays, no_friction
-from nmpc_gym.models.spec import DEFAULT, PlantSpec
+from nmpc_gym.models.spec import DEFAULT, PlantSpec, param_index
 from nmpc_gym.validation import check_number
 
 __all__ = [
@@ -85,19 +100,36 @@ _ORDER = {"none": 0, "constant": 1, "constant_plus_linear": 2}
 # compiled models
 # --------------------------------------------------------------------------------------
 @njit(cache=True)
-def _augmented_rhs(rhs_jac, z, u, p, fk, fp, nx, order, w):
-    """Continuous-time ``(dz/dt, A_a)`` of the augmented model."""
+def _param_step(theta):
+    """Central-difference step of an estimated parameter: ``eps^(1/3)`` relative (about
+    ``6e-6 |theta|``), so truncation and round-off error are both near ``eps^(2/3)``
+    (about ``4e-11``) relative."""
+    return 6e-6 * max(abs(theta), 1e-6)
+
+
+@njit(cache=True)
+def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, w):
+    """Continuous-time ``(dz/dt, A_a)`` of the augmented model.
+
+    ``pidx`` holds the indices (into ``p``) of the estimated parameters, whose values are
+    the last ``len(pidx)`` entries of ``z`` (constant in time: ``dtheta/dt = 0`` plus the
+    process noise); their columns ``df/dtheta`` are central differences of ``rhs``."""
     n = z.shape[0]
     nu = u.shape[0]
+    npar = pidx.shape[0]
+    nd = nu * order
     x = z[:nx].copy()
     ud = u.copy()
     if order >= 1:
         for j in range(nu):
             ud[j] += z[nx + j]
+    pp = p.copy()
+    for j in range(npar):
+        pp[pidx[j]] = z[nx + nd + j]
     f = np.empty(nx)
     A = np.empty((nx, nx))
     Bd = np.empty((nx, nu))
-    rhs_jac(x, ud, p, fk, fp, w, f, A, Bd)
+    rhs_jac(x, ud, pp, fk, fp, w, f, A, Bd)
     dz = np.zeros(n)
     Aa = np.zeros((n, n))
     dz[:nx] = f
@@ -108,19 +140,34 @@ def _augmented_rhs(rhs_jac, z, u, p, fk, fp, nx, order, w):
         for j in range(nu):
             dz[nx + j] = z[nx + nu + j]
             Aa[nx + j, nx + nu + j] = 1.0
+    if npar > 0:
+        fa = np.empty(nx)
+        fb = np.empty(nx)
+        for j in range(npar):
+            k = pidx[j]
+            theta = pp[k]
+            h = _param_step(theta)
+            pp[k] = theta + h
+            rhs(x, ud, pp, fk, fp, w, fa)
+            pp[k] = theta - h
+            rhs(x, ud, pp, fk, fp, w, fb)
+            pp[k] = theta
+            for i in range(nx):
+                Aa[i, nx + nd + j] = (fa[i] - fb[i]) / (2.0 * h)
     return dz, Aa
 
 
 @njit(cache=True)
-def _augmented_step(rhs_jac, z, u, p, fk, fp, dt, n_sub, nx, order, w):
-    """Explicit Euler over ``n_sub`` substeps and the exact Jacobian of the map."""
+def _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx, w):
+    """Explicit Euler over ``n_sub`` substeps and the exact Jacobian of the map (the
+    parameter columns to the accuracy of their central differences)."""
     n = z.shape[0]
     h = dt / n_sub
     zc = z.copy()
     F = np.eye(n)
     Fn = np.empty((n, n))
     for _ in range(n_sub):
-        dz, Aa = _augmented_rhs(rhs_jac, zc, u, p, fk, fp, nx, order, w)
+        dz, Aa = _augmented_rhs(rhs_jac, rhs, zc, u, p, fk, fp, nx, order, pidx, w)
         # F <- (I + h A_a) F, written out (small matrices: cheaper than a BLAS call)
         for i in range(n):
             for j in range(n):
@@ -132,6 +179,38 @@ def _augmented_step(rhs_jac, z, u, p, fk, fp, dt, n_sub, nx, order, w):
         for i in range(n):
             zc[i] += h * dz[i]
     return zc, F
+
+
+@njit(cache=True)
+def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
+    """``(y, H)`` of the augmented state: the plant's output at the estimated parameters,
+    ``H = [dh/dx, 0, dh/dtheta]`` (the parameter columns by central differences; zero
+    where the output does not depend on the parameter)."""
+    npar = pidx.shape[0]
+    x = z[:nx].copy()
+    pp = p.copy()
+    for j in range(npar):
+        pp[pidx[j]] = z[nx + nd + j]
+    measure(x, pp, y, Hx)
+    ny = y.shape[0]
+    Hout = H.copy()
+    Hout[:, :nx] = Hx
+    yout = y.copy()
+    if npar > 0:
+        ya = np.empty(ny)
+        yb = np.empty(ny)
+        for j in range(npar):
+            k = pidx[j]
+            theta = pp[k]
+            h = _param_step(theta)
+            pp[k] = theta + h
+            measure(x, pp, ya, Hx)
+            pp[k] = theta - h
+            measure(x, pp, yb, Hx)
+            pp[k] = theta
+            for i in range(ny):
+                Hout[i, nx + nd + j] = (ya[i] - yb[i]) / (2.0 * h)
+    return yout, Hout
 
 
 # --------------------------------------------------------------------------------------
@@ -156,6 +235,9 @@ class AugmentedModel:
     nx, nu, nd, nz, ny:
         Plant states, inputs, disturbance-related states (0, nu or 2 nu), augmented
         states, outputs.
+    estimated_params, n_params:
+        Names of the estimated parameters (fields of the plant's params dataclass, the
+        last ``n_params`` entries of ``z``, named ``theta_<name>``) and their number.
     state_names:
         Names of the entries of ``z``.
     params, friction:
@@ -163,7 +245,7 @@ class AugmentedModel:
     """
 
     def __init__(self, spec: PlantSpec, dt: float, params, friction, n_sub: int,
-                 disturbance_model: str):
+                 disturbance_model: str, estimated_params: tuple[str, ...] = ()):
         self.spec = spec
         self.plant = spec.name
         self.dt = dt
@@ -174,23 +256,36 @@ class AugmentedModel:
         self._order = _ORDER[disturbance_model]
         self.nx, self.nu, self.ny = spec.nx, spec.nu, spec.ny
         self.nd = self.nu * self._order
-        self.nz = self.nx + self.nd
+        index = param_index(spec.params_cls)
+        unknown = [n for n in estimated_params if n not in index]
+        if unknown or len(set(estimated_params)) != len(estimated_params):
+            raise ValueError(
+                f"estimated_params for plant {spec.name!r} must be distinct fields of "
+                f"{spec.params_cls.__name__} {tuple(index)}, got {tuple(estimated_params)}"
+            )
+        self.estimated_params = tuple(estimated_params)
+        self.n_params = len(self.estimated_params)
+        self._pidx = np.array([index[n] for n in self.estimated_params], dtype=np.int64)
+        self.nz = self.nx + self.nd + self.n_params
         names = spec.state_names
         if self._order >= 1:
             names = names + tuple(f"d_{n}" for n in spec.input_names)
         if self._order == 2:
             names = names + tuple(f"dd_{n}" for n in spec.input_names)
+        names = names + tuple(f"theta_{n}" for n in self.estimated_params)
         self.state_names = names
         self._p = params.as_array()
         self._fk, self._fp = no_friction(self.nu) if friction is None else friction_arrays(
             friction)
         self._rhs_jac = spec.kernels.rhs_jac
+        self._rhs = spec.kernels.rhs
         self._measure = spec.kernels.measure
         self._w = np.zeros(max(spec.work_size, 1))
         self._y = np.empty(self.ny)
         self._Hx = np.empty((self.ny, self.nx))
         self._H = np.zeros((self.ny, self.nz))
         self._step_fn = None
+        self._measure_fn = None
 
     def _z(self, z: ArrayLike) -> np.ndarray:
         if type(z) is not np.ndarray or z.dtype != np.float64 or z.shape != (self.nz,):
@@ -208,9 +303,9 @@ class AugmentedModel:
 
     def transition(self, z: ArrayLike, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(z_next, F)``: Euler map over one sample and its exact Jacobian."""
-        args = (self._rhs_jac, np.ascontiguousarray(self._z(z)), np.ascontiguousarray(
-            self._u(u)), self._p, self._fk, self._fp, self.dt, self.n_sub, self.nx,
-            self._order, self._w)
+        args = (self._rhs_jac, self._rhs, np.ascontiguousarray(self._z(z)),
+                np.ascontiguousarray(self._u(u)), self._p, self._fk, self._fp, self.dt,
+                self.n_sub, self.nx, self._order, self._pidx, self._w)
         if self._step_fn is None:  # specialised to the plant, without per-call dispatch
             self._step_fn = bind(_augmented_step, *args)
         return self._step_fn(*args)
@@ -218,6 +313,12 @@ class AugmentedModel:
     def measurement(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(y, H)``: the measured output of the plant part and its Jacobian."""
         z = self._z(z)
+        if self.n_params:
+            args = (self._measure, np.ascontiguousarray(z), self._p, self.nx, self.nd,
+                    self._pidx, self._y, self._Hx, self._H)
+            if self._measure_fn is None:
+                self._measure_fn = bind(_augmented_measure, *args)
+            return self._measure_fn(*args)
         self._measure(z[: self.nx].copy(), self._p, self._y, self._Hx)
         H = self._H.copy()
         H[:, : self.nx] = self._Hx
@@ -226,8 +327,8 @@ class AugmentedModel:
     def rhs(self, z: ArrayLike, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time ``(dz/dt, A_a)`` of the augmented model."""
         return _augmented_rhs(
-            self._rhs_jac, self._z(z), self._u(u), self._p, self._fk, self._fp, self.nx,
-            self._order, self._w,
+            self._rhs_jac, self._rhs, self._z(z), self._u(u), self._p, self._fk, self._fp,
+            self.nx, self._order, self._pidx, self._w,
         )
 
     def split(self, z: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -235,12 +336,27 @@ class AugmentedModel:
         disturbance model does not have)."""
         return _split(self._z(z), self.nx, self.nu, self._order)
 
+    def theta(self, z: ArrayLike) -> np.ndarray:
+        """The estimated parameters of an augmented vector (empty without any)."""
+        return self._z(z)[self.nx + self.nd :].copy()
+
+    def params_array(self, z: ArrayLike) -> np.ndarray:
+        """The packed params (``params.as_array()``) with the estimated ones of ``z``."""
+        p = self._p.copy()
+        p[self._pidx] = self.theta(z)
+        return p
+
+    def nominal_theta(self) -> np.ndarray:
+        """The model params' values of the estimated parameters."""
+        return self._p[self._pidx].copy()
+
     def initial_state(self, y: ArrayLike, x_guess: ArrayLike | None = None) -> np.ndarray:
-        """``z0`` from a first measurement (disturbance states zero), see
-        :func:`initial_estimate`."""
+        """``z0`` from a first measurement (disturbance states zero, estimated parameters
+        at the model's nominal values), see :func:`initial_estimate`."""
         x0 = _initial_plant_state(self.spec, y, self.params, x_guess)
         z0 = np.zeros(self.nz)
         z0[: self.nx] = x0
+        z0[self.nx + self.nd :] = self.nominal_theta()
         return z0
 
 
@@ -272,8 +388,8 @@ def make_augmented_model(
         The controller's friction model; ``DEFAULT``: the spec's controller friction;
         ``None``: no friction model.
     settings:
-        Only ``n_sub`` and ``disturbance_model`` are used; :func:`default_settings` when
-        None.
+        Only ``n_sub``, ``disturbance_model`` and ``estimated_params`` are used;
+        :func:`default_settings` when None.
     """
     spec = _spec(plant)
     dt = _check_dt(dt)
@@ -283,7 +399,8 @@ def make_augmented_model(
         settings = default_settings(spec)
     if not isinstance(settings, EstimatorSettings):
         raise TypeError(f"settings must be EstimatorSettings or None, got {type(settings)}")
-    return AugmentedModel(spec, dt, params, fr, settings.n_sub, settings.disturbance_model)
+    return AugmentedModel(spec, dt, params, fr, settings.n_sub, settings.disturbance_model,
+                          settings.estimated_params)
 
 
 # --------------------------------------------------------------------------------------
@@ -402,9 +519,19 @@ class PlantEstimator(ExtendedKalmanFilter):
         Q: ArrayLike,
         R: ArrayLike,
     ):
+        bounds = None
+        if model.n_params:
+            lo = np.full(model.nz, -np.inf)
+            hi = np.full(model.nz, np.inf)
+            k = model.nx + model.nd
+            lo[k:] = [b[0] for b in settings.param_bounds]
+            hi[k:] = [b[1] for b in settings.param_bounds]
+            bounds = (lo, hi)
         super().__init__(
             model.transition, model.measurement, z0, P0, Q, R,
             gate=settings.gate_probability, max_rejections=settings.max_rejections,
+            bounds=bounds, adaptive_noise=settings.adaptive_noise,
+            noise_bounds=settings.noise_bounds,
         )
         self.model = model
         self.settings = settings
@@ -438,6 +565,17 @@ class PlantEstimator(ExtendedKalmanFilter):
         """``(x_hat, d_hat, d_rate_hat)``."""
         return self.model.split(self._x)
 
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """Estimated parameters (``settings.estimated_params``; empty without any)."""
+        return self.model.theta(self._x)
+
+    @property
+    def params_hat(self) -> np.ndarray:
+        """The model's packed params with the estimated ones in place (what the
+        prediction model should use)."""
+        return self.model.params_array(self._x)
+
     def reset_from_measurement(
         self, y: ArrayLike, x_guess: ArrayLike | None = None, P0: ArrayLike | None = None
     ) -> None:
@@ -448,7 +586,8 @@ class PlantEstimator(ExtendedKalmanFilter):
 
 
 def _diag(values: list[tuple[float, ...]]) -> np.ndarray:
-    return np.diag(np.concatenate([np.asarray(v, dtype=np.float64) for v in values]) ** 2)
+    return np.diag(np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1)
+                                   for v in values]) ** 2)
 
 
 def make_estimator(
@@ -497,6 +636,16 @@ def make_estimator(
         raise TypeError(
             f"settings must be EstimatorSettings or None, got {type(settings).__name__}"
         )
+    if settings.estimated_params:
+        lo_hi = list(zip(settings.estimated_params, settings.param_bounds))
+        nominal = spec.check_params(params)
+        for name, (lo, hi) in lo_hi:
+            value = getattr(nominal, name, None)
+            if value is not None and not lo <= value <= hi:
+                raise ValueError(
+                    f"the model's {name} = {value} lies outside its estimation bounds "
+                    f"{(lo, hi)} (settings.param_bounds)"
+                )
     for name, n in (("q_state", spec.nx), ("p0_state", spec.nx), ("r", spec.ny),
                     ("q_disturbance", spec.nu), ("q_disturbance_rate", spec.nu),
                     ("p0_disturbance", spec.nu), ("p0_disturbance_rate", spec.nu)):
@@ -511,6 +660,8 @@ def make_estimator(
     p0 = [settings.p0_state, settings.p0_disturbance, settings.p0_disturbance_rate][
         : 1 + order
     ]
+    q.append(settings.q_params)
+    p0.append(settings.p0_params)
     Q = model.dt * _diag(q)
     R = _diag([settings.r])
     P0 = _diag(p0)

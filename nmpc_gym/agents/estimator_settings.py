@@ -5,12 +5,12 @@ defaults (its spec's ``estimator_defaults``)."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from nmpc_gym.models.spec import PlantSpec, get_plant
 from nmpc_gym.validation import check_choice, check_int, check_number, check_numbers
 
-__all__ = ["DISTURBANCE_MODELS", "EstimatorSettings", "default_settings"]
+__all__ = ["DISTURBANCE_MODELS", "EstimatorSettings", "adaptive_settings", "default_settings"]
 
 #: Disturbance models (see :mod:`nmpc_gym.agents.estimation`).
 DISTURBANCE_MODELS = ("constant", "constant_plus_linear", "none")
@@ -64,10 +64,25 @@ class EstimatorSettings:
     """Consecutive outliers after which the next one is accepted (see the EKF)."""
     disturbance_model: str = "constant"
     """``"constant"``, ``"constant_plus_linear"`` or ``"none"``."""
+    estimated_params: tuple[str, ...] = ()
+    """Plant parameters estimated as states beside the disturbance (fields of the plant's
+    params dataclass, e.g. the crane's load mass ``("m",)``); empty: none (the paper)."""
+    q_params: tuple[float, ...] = ()
+    """Random-walk density of each estimated parameter [unit / sqrt(s)]."""
+    p0_params: tuple[float, ...] = ()
+    """Initial std of each estimated parameter (its initial value is the nominal one)."""
+    param_bounds: tuple[tuple[float, float], ...] = ()
+    """``(lo, hi)`` of each estimated parameter: the estimate is projected onto it."""
+    adaptive_noise: float | None = None
+    """Forgetting factor ``beta`` in (0, 1) of the residual-based adaptation of ``R``
+    (:class:`~nmpc_gym.agents.ekf.ExtendedKalmanFilter`); None: ``R = diag(r^2)`` fixed."""
+    noise_bounds: tuple[float, float] = (0.5, 10.0)
+    """Range of the adapted measurement-noise stds as multiples of ``r``."""
 
     def __post_init__(self):
         for fld in fields(self):
-            if fld.name in ("n_sub", "gate_probability", "max_rejections", "disturbance_model"):
+            if fld.name in ("n_sub", "gate_probability", "max_rejections", "disturbance_model",
+                            *_OPTIONAL_FIELDS):
                 continue
             object.__setattr__(
                 self, fld.name, _float_tuple(fld.name, getattr(self, fld.name), fld.name == "r")
@@ -90,11 +105,54 @@ class EstimatorSettings:
                 "EstimatorSettings.q_disturbance, q_disturbance_rate, p0_disturbance and "
                 "p0_disturbance_rate need one entry per input each (the same length)"
             )
+        self._check_estimation()
         if len(self.q_state) != len(self.p0_state):
             raise ValueError(
                 f"EstimatorSettings.q_state and p0_state need one entry per state, got "
                 f"{len(self.q_state)} and {len(self.p0_state)}"
             )
+
+
+    def _check_estimation(self) -> None:
+        names = self.estimated_params
+        if isinstance(names, str) or not isinstance(names, (tuple, list)) or not all(
+                isinstance(n, str) for n in names):
+            raise TypeError(f"EstimatorSettings.estimated_params must be a tuple of "
+                            f"parameter names, got {names!r}")
+        object.__setattr__(self, "estimated_params", tuple(names))
+        k = len(names)
+        for name in ("q_params", "p0_params"):
+            value = tuple(getattr(self, name))
+            out = check_numbers(f"EstimatorSettings.{name}", value, minimum=0.0) if value else ()
+            if len(out) != k:
+                raise ValueError(f"EstimatorSettings.{name} needs one entry per estimated "
+                                 f"parameter ({k}), got {len(out)}")
+            object.__setattr__(self, name, out)
+        bounds = []
+        for b in tuple(self.param_bounds):
+            lo, hi = check_numbers("EstimatorSettings.param_bounds entry", b, 2)
+            if not lo < hi:
+                raise ValueError(f"EstimatorSettings.param_bounds entries need lo < hi, got "
+                                 f"{(lo, hi)}")
+            bounds.append((lo, hi))
+        if len(bounds) != k:
+            raise ValueError(f"EstimatorSettings.param_bounds needs one (lo, hi) per "
+                             f"estimated parameter ({k}), got {len(bounds)}")
+        object.__setattr__(self, "param_bounds", tuple(bounds))
+        if self.adaptive_noise is not None:
+            object.__setattr__(self, "adaptive_noise", check_number(
+                "EstimatorSettings.adaptive_noise", self.adaptive_noise, minimum=0.0,
+                exclusive_minimum=True, maximum=math.nextafter(1.0, 0.0)))
+        nb = check_numbers("EstimatorSettings.noise_bounds", self.noise_bounds, 2)
+        if not (0.0 < nb[0] <= 1.0 <= nb[1]):
+            raise ValueError(f"EstimatorSettings.noise_bounds must be (lo, hi) with "
+                             f"0 < lo <= 1 <= hi, got {nb}")
+        object.__setattr__(self, "noise_bounds", nb)
+
+
+#: Fields checked by :meth:`EstimatorSettings._check_estimation` (may be empty).
+_OPTIONAL_FIELDS = ("estimated_params", "q_params", "p0_params", "param_bounds",
+                    "adaptive_noise", "noise_bounds")
 
 
 def _spec(plant) -> PlantSpec:
@@ -130,3 +188,26 @@ def default_settings(plant) -> EstimatorSettings:
     if not spec.estimator_defaults:
         raise ValueError(f"plant {spec.name!r} has no estimator defaults; pass settings")
     return EstimatorSettings(**spec.estimator_defaults)
+
+
+def adaptive_settings(plant, parameters: bool = True, noise: bool = True) -> EstimatorSettings:
+    """The default settings of ``plant`` with the spec's documented ``adaptive_estimator``
+    extension: the uncertain parameters estimated beside the disturbance
+    (``parameters``) and the residual-based adaptation of ``R`` (``noise``); switch
+    either off for an ablation.
+
+    Raises
+    ------
+    ValueError
+        For an unknown plant or a spec without estimator defaults.
+    """
+    spec = _spec(plant)
+    base = default_settings(spec)
+    extra = dict(spec.adaptive_estimator)
+    if not parameters:
+        for name in ("estimated_params", "q_params", "p0_params", "param_bounds"):
+            extra.pop(name, None)
+    if not noise:
+        extra.pop("adaptive_noise", None)
+        extra.pop("noise_bounds", None)
+    return replace(base, **extra)

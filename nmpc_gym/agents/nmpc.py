@@ -22,6 +22,7 @@ restarted from the measurement (``"estimator": "reinitialised"``).
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -149,6 +150,13 @@ class NMPCPolicy:
         """Forget all envs' estimators and warm starts."""
         self._memory.clear()
 
+    def estimator(self, i: int = 0):
+        """The EKF of env ``i`` of the batch (a
+        :class:`~nmpc_gym.agents.estimation.PlantEstimator`; its ``x_hat``, ``d_hat``,
+        ``theta_hat``, ``R``), or None before its first call."""
+        mem = self._memory.get(i)
+        return None if mem is None else mem["est"]
+
     # ------------------------------------------------------------------ per env
     def _start_estimator(self, y: np.ndarray, preview: np.ndarray, status: str):
         """A new EKF started from the measurement ``y`` (unmeasured states such as the
@@ -168,6 +176,7 @@ class NMPCPolicy:
             pass
         z0 = np.zeros(est.dim_x)
         z0[self._sx] = preview[0, self._tx]
+        z0[est.model.nx + est.model.nd:] = est.model.nominal_theta()
         est.reset(z0, est.P0)
         return est, "restarted_from_reference"
 
@@ -181,30 +190,45 @@ class NMPCPolicy:
                 D += np.arange(N)[:, None] * T * rate
         return D
 
-    def _initial_approximation(self, x0, preview, D) -> np.ndarray:
+    def _model_params(self, est):
+        """``(params, packed params)`` of the prediction model: the controller's own, with
+        the EKF's estimates of ``estimated_params`` in place where it estimates any."""
+        model = est.model
+        if not model.n_params:
+            return self.params, self._p
+        theta = est.theta_hat
+        params = replace(self.params, **{n: float(v) for n, v in
+                                         zip(model.estimated_params, theta)})
+        return params, np.ascontiguousarray(est.params_hat)
+
+    def _initial_approximation(self, x0, preview, D, params=None) -> np.ndarray:
         """u_r of the module docstring, shape (N, nu): the spec's initial approximation
-        from the controller's own params and friction model, minus the disturbance."""
+        from the controller's own params (with any estimated ones) and friction model,
+        minus the disturbance."""
         N = self.settings.horizon
-        u = self.spec.initial_input(self.params, self._fk, self._fp, x0, preview[:N],
+        params = self.params if params is None else params
+        u = self.spec.initial_input(params, self._fk, self._fp, x0, preview[:N],
                                     self.layout.reference_columns)
         return np.asarray(u, dtype=np.float64) - D
 
-    def problem_data(self, x0, U0, D, Yd, Xd, Ur) -> dict:
+    def problem_data(self, x0, U0, D, Yd, Xd, Ur, p=None) -> dict:
         """The solver's arguments for one OCP (what :func:`solve_ocp` receives, the plant
         by name), e.g. to re-solve recorded problems with another method or a reference
         solver."""
         w = self._w
         return {
-            "plant": self.spec.name, "x0": x0, "U0": U0, "D": D, "p": self._p,
+            "plant": self.spec.name, "x0": x0, "U0": U0, "D": D,
+            "p": self._p if p is None else p,
             "fk": self._fk, "fp": self._fp, "T": self.layout.dt, "Yd": Yd, "Xd": Xd,
             "Ur": Ur, "q": w["q"], "s": w["s"], "r": w["r"], "qN": w["qN"], "sN": w["sN"],
             "pen": w["pen"], "lo": self._lo, "hi": self._hi,
         }
 
-    def _solve(self, x0, U0, D, Yd, Xd, Ur):
+    def _solve(self, x0, U0, D, Yd, Xd, Ur, p=None):
         st = self.settings
         w = self._w
-        args = (self._plant, self._method, x0, U0, D, self._p, self._fk, self._fp,
+        args = (self._plant, self._method, x0, U0, D, self._p if p is None else p,
+                self._fk, self._fp,
                 self.layout.dt,
                 Yd, Xd, Ur, w["q"], w["s"], w["r"], w["qN"], w["sN"], w["pen"],
                 self._lo, self._hi)
@@ -263,7 +287,8 @@ class NMPCPolicy:
         x0 = np.ascontiguousarray(est.x_hat, dtype=np.float64)
         N = self.settings.horizon
         D = self._disturbance(est)
-        Ur = self._initial_approximation(x0, preview, D)
+        params, p = self._model_params(est)
+        Ur = self._initial_approximation(x0, preview, D, params)
         shifted = None if mem["U"] is None else np.vstack([mem["U"][1:], mem["U"][-1:]])
         if mem["U"] is None:
             U0 = Ur.copy()
@@ -277,11 +302,11 @@ class NMPCPolicy:
         # the solver weighs u - u_r with R; where the spec says so, R |u|^2 as eq. (1)
         Ur_cost = Ur if self.spec.input_weight_on_deviation else np.zeros_like(Ur)
         if self.record_problems:
-            self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost))
+            self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost, p))
         U0 = np.ascontiguousarray(U0, dtype=np.float64)
         Ur_cost = np.ascontiguousarray(Ur_cost, dtype=np.float64)
         try:
-            U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost)
+            U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost, p)
         except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
             U, status, iters, cost, gnorm, dt = U0, STATUS_FAILED, 0, np.inf, np.inf, 0.0
         if status == STATUS_FAILED or not np.all(np.isfinite(U)):
@@ -304,6 +329,8 @@ class NMPCPolicy:
             "solve_time": float(dt),
             "estimator": est_status,
         }
+        if est.model.n_params:
+            stats["theta"] = dict(zip(est.model.estimated_params, map(float, est.theta_hat)))
         return U[0], stats
 
     # ------------------------------------------------------------------ SB3 API

@@ -296,6 +296,9 @@ def _build_spec():
             p0_disturbance_rate=(0.005, 0.01), n_sub=1,
             disturbance_model="constant_plus_linear",
         ),
+        # the robot's params do not enter its kinematics: only R adapts (memory about
+        # 1 / 0.02 samples = 1 s)
+        adaptive_estimator=dict(adaptive_noise=0.02, noise_bounds=(0.5, 10.0)),
         symbolic="nmpc_gym.models._symbolic:mobile_robot",
     )
 

@@ -201,6 +201,12 @@ class PlantSpec:
     """Default NMPC settings (horizon, weights, penalty) for this plant."""
     estimator_defaults: Mapping[str, Any] = field(default_factory=dict)
     """Default EKF settings (noise densities, initial covariance, disturbance model)."""
+    adaptive_estimator: Mapping[str, Any] = field(default_factory=dict)
+    """What the adaptive NMPC's EKF adds to ``estimator_defaults``
+    (:func:`nmpc_gym.agents.estimator_settings.adaptive_settings`): the uncertain
+    parameters it estimates (``estimated_params``, ``q_params``, ``p0_params``,
+    ``param_bounds``) and the measurement-noise adaptation (``adaptive_noise``,
+    ``noise_bounds``)."""
     input_weight_on_deviation: bool = True
     """Whether the NMPC's ``R`` weighs ``u - u_r`` (True) or ``u`` itself (eq. 1)."""
     symbolic: str | None = None
