@@ -243,7 +243,8 @@ def _shipped(env_id: str, zoo: Path | None, note: Callable[[str], None]) -> list
 
 def default_policies(env_ids: Sequence[str], zoo: Path | None = None,
                      note: Callable[[str], None] | None = None) -> dict[str, list[str]]:
-    """Per env: nmpc, nmpc-cg, baseline (if its plant has one), every RL agent shipped
+    """Per env: nmpc, nmpc-cg, nmpc-adaptive (where the plant
+    has an adaptive estimator), baseline (if its plant has one), every RL agent shipped
     for it in the zoo (``zoo``, default ``agents_zoo/``), random, zero. What is left out
     is said through ``note`` (default: stderr)."""
     if note is None:
@@ -252,6 +253,8 @@ def default_policies(env_ids: Sequence[str], zoo: Path | None = None,
     for env_id in env_ids:
         plant = plant_of(env_id)
         policies = ["nmpc", "nmpc-cg"]
+        if policy_unavailable(parse_policy_spec("nmpc-adaptive"), plant) is None:
+            policies.append("nmpc-adaptive")
         why = policy_unavailable(parse_policy_spec("baseline"), plant)
         if why is None:
             policies.append("baseline")

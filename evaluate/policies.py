@@ -217,6 +217,9 @@ def policy_unavailable(spec: PolicySpec, plant: Any) -> str | None:
     if spec.kind == "nmpc-nf" and name != NEURO_FUZZY_PLANT:
         return (f"nmpc-nf uses the shipped neuro-fuzzy friction model of the "
                 f"{NEURO_FUZZY_PLANT!r} plant, not of {name!r}")
+    if spec.kind in ADAPTIVE_NMPC and not get_plant(plant).adaptive_estimator:
+        return (f"{spec.kind} needs the plant's adaptive_estimator (what its EKF "
+                f"estimates beside the disturbance); the plant {name!r} has none")
     return None
 
 
