@@ -23,17 +23,31 @@ On top of the env defaults (friction, input disturbance and measurement noise on
   (keyed by the plant's registered name) to vary its parameters too.
 
 :func:`get_scenario` raises ``ValueError`` naming the known scenarios for a bad name.
+
+Robustness sweeps (:data:`SWEEPS`, run by :mod:`evaluate.robustness`): a scenario named
+``<sweep>@<value>`` changes one thing by ``value`` on top of the env defaults:
+
+- ``load@m``: the crane's load mass ``m`` [kg] (crane only; nominal 0.1);
+- ``m2@f``: the arm's second-link mass times ``f`` (arm only; nominal 5 kg);
+- ``friction@f``: the plant's friction levels times ``f`` (every env);
+- ``noise@f``: the measurement-noise std times ``f`` (``noise_scale``; every env).
+
+Any positive value is accepted (``load@0.3``); :data:`SWEEPS` holds the grids the
+robustness report runs. A sweep that does not apply to an env's plant is a
+``ValueError`` naming the plants it applies to (:func:`sweep_applies`).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
 from nmpc_gym.envs.registry import plant_of
 
-__all__ = ["MISMATCH_PARAMS", "SCENARIOS", "Scenario", "get_scenario", "scenario_names"]
+__all__ = ["MISMATCH_PARAMS", "SCENARIOS", "SWEEPS", "Scenario", "Sweep", "get_scenario",
+           "scenario_names", "sweep_applies", "sweep_scenario"]
 
 #: Friction factor of the ``mismatch`` scenario.
 MISMATCH_FRICTION_FACTOR = 1.5
@@ -100,16 +114,95 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
+@dataclass(frozen=True)
+class Sweep:
+    """A one-parameter family of plant variations.
+
+    :param name: the family's name (``<name>@<value>`` scenarios).
+    :param label: the axis label of the reports.
+    :param values: the grid the robustness report runs (the nominal value included).
+    :param nominal: the value of the registered env.
+    :param plants: the plant names it applies to (``None``: every plant).
+    :param kwargs: ``(plant spec, value) -> gym.make keyword arguments``.
+    """
+
+    name: str
+    label: str
+    values: tuple[float, ...]
+    nominal: float
+    plants: tuple[str, ...] | None
+    kwargs: Callable[[Any, float], dict[str, Any]]
+
+
+def _scaled_friction(spec: Any, factor: float) -> dict[str, Any]:
+    friction = spec.plant_friction()
+    if friction is None or not callable(getattr(friction, "scaled", None)):
+        raise ValueError(f"the plant {spec.name!r} has no friction that can be scaled")
+    return {"friction": friction.scaled(factor)}
+
+
+SWEEPS: dict[str, Sweep] = {
+    w.name: w
+    for w in (
+        Sweep("load", "crane load mass [kg]", (0.05, 0.075, 0.1, 0.15, 0.2), 0.1, ("crane",),
+              lambda spec, v: {"params": replace(spec.params_cls(), m=v)}),
+        Sweep("m2", "arm m2 / nominal", (0.7, 0.85, 1.0, 1.25, 1.5), 1.0, ("arm",),
+              lambda spec, v: {"params": replace(spec.params_cls(),
+                                                 m2=v * spec.params_cls().m2)}),
+        Sweep("friction", "plant friction / nominal", (0.5, 1.0, 1.5, 2.0), 1.0, None,
+              _scaled_friction),
+        Sweep("noise", "measurement noise / nominal", (1.0, 2.0, 3.0, 5.0), 1.0, None,
+              lambda spec, v: {"noise_scale": v}),
+    )
+}
+
+
+def sweep_applies(sweep: str, env_id: str) -> bool:
+    """Whether the sweep ``sweep`` (a name of :data:`SWEEPS`) varies ``env_id``'s plant."""
+    w = SWEEPS[sweep]
+    return w.plants is None or plant_of(env_id).name in w.plants
+
+
+def sweep_scenario(sweep: str, value: float) -> Scenario:
+    """The scenario ``<sweep>@<value>``; ``ValueError`` for an unknown sweep or a value
+    that is not a positive finite number."""
+    if sweep not in SWEEPS:
+        raise ValueError(f"unknown sweep {sweep!r}; known sweeps: {', '.join(SWEEPS)}")
+    if (not isinstance(value, (int, float)) or isinstance(value, bool)
+            or not math.isfinite(value) or value <= 0):
+        raise ValueError(f"a {sweep} sweep value must be a positive number, got {value!r}")
+    w = SWEEPS[sweep]
+    value = float(value)
+
+    def kwargs(env_id: str) -> dict[str, Any]:
+        if not sweep_applies(sweep, env_id):
+            raise ValueError(f"the {sweep} sweep applies to the plants {w.plants}, not to "
+                             f"{env_id} ({plant_of(env_id).name})")
+        return w.kwargs(plant_of(env_id), value)
+
+    return Scenario(f"{sweep}@{value:g}", f"{w.label} = {value:g}", kwargs)
+
+
 def scenario_names() -> list[str]:
     """The known scenario names, in report order."""
     return list(SCENARIOS)
 
 
 def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name``; ``ValueError`` listing the known ones otherwise."""
+    """The scenario called ``name`` (a named one or ``<sweep>@<value>``); ``ValueError``
+    listing the known ones otherwise."""
+    if isinstance(name, str) and "@" in name:
+        sweep, _, text = name.partition("@")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"scenario {name!r}: {text!r} is not a number "
+                             f"(<sweep>@<value>, e.g. noise@3)") from None
+        return sweep_scenario(sweep, value)
     try:
         return SCENARIOS[name]
     except KeyError:
         raise ValueError(
-            f"unknown scenario {name!r}; known scenarios: {', '.join(SCENARIOS)}"
+            f"unknown scenario {name!r}; known scenarios: {', '.join(SCENARIOS)}, and "
+            f"<sweep>@<value> for the sweeps {', '.join(SWEEPS)}"
         ) from None
