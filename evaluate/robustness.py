@@ -306,7 +306,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             argv if argv is not None else sys.argv[1:]),
         "episodes": args.episodes, "seed": args.seed, "quick": args.quick,
         "max_episode_steps": steps, "machine": f"{platform.machine()}, "
-        f"{platform.python_version()}", "time": _dt.datetime.now(_dt.timezone.utc)
+        f"{platform.python_version()}", "time": _dt.datetime.now(_dt.UTC)
         .isoformat(timespec="seconds"), "sweeps": {s: list(SWEEPS[s].values) for s in sweeps},
     }
     report = {"schema": 1, "meta": meta, "points": points, "checks": checks}

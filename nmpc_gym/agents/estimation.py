@@ -531,7 +531,9 @@ class PlantEstimator(ExtendedKalmanFilter):
             model.transition, model.measurement, z0, P0, Q, R,
             gate=settings.gate_probability, max_rejections=settings.max_rejections,
             bounds=bounds, adaptive_noise=settings.adaptive_noise,
-            noise_bounds=settings.noise_bounds,
+            # the EKF's bounds are relative to its initial R, the settings' to r
+            noise_bounds=(min(1.0, settings.noise_bounds[0] / settings.initial_noise_scale),
+                          max(1.0, settings.noise_bounds[1] / settings.initial_noise_scale)),
         )
         self.model = model
         self.settings = settings
@@ -620,7 +622,8 @@ def make_estimator(
     Returns
     -------
     PlantEstimator
-        The filter, with ``Q = T diag(q^2)``, ``R = diag(r^2)``, ``P0 = diag(p0^2)``.
+        The filter, with ``Q = T diag(q^2)``, ``R = diag((k r)^2)`` (``k`` the settings'
+        ``initial_noise_scale``, 1 by default), ``P0 = diag(p0^2)``.
 
     Raises
     ------
@@ -663,7 +666,7 @@ def make_estimator(
     q.append(settings.q_params)
     p0.append(settings.p0_params)
     Q = model.dt * _diag(q)
-    R = _diag([settings.r])
+    R = settings.initial_noise_scale ** 2 * _diag([settings.r])
     P0 = _diag(p0)
     if z0 is None:
         z0 = np.zeros(model.nz)

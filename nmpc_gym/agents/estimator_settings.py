@@ -78,6 +78,13 @@ class EstimatorSettings:
     (:class:`~nmpc_gym.agents.ekf.ExtendedKalmanFilter`); None: ``R = diag(r^2)`` fixed."""
     noise_bounds: tuple[float, float] = (0.5, 10.0)
     """Range of the adapted measurement-noise stds as multiples of ``r``."""
+    initial_noise_scale: float = 1.0
+    """The filter starts from ``R = diag((initial_noise_scale r)^2)`` (within
+    ``noise_bounds``). With ``adaptive_noise`` a start above the documented noise is a
+    cautious one: the filter does not lock onto noise larger than ``r`` says before ``R``
+    has adapted (the slow states, disturbance and the crane's rope split, would keep the
+    error for seconds); ``R`` then adapts to the residuals. Without adaptation it scales
+    the fixed ``R``."""
 
     def __post_init__(self):
         for fld in fields(self):
@@ -148,11 +155,17 @@ class EstimatorSettings:
             raise ValueError(f"EstimatorSettings.noise_bounds must be (lo, hi) with "
                              f"0 < lo <= 1 <= hi, got {nb}")
         object.__setattr__(self, "noise_bounds", nb)
+        k = check_number("EstimatorSettings.initial_noise_scale", self.initial_noise_scale,
+                         minimum=0.0, exclusive_minimum=True)
+        if self.adaptive_noise is not None and not nb[0] <= k <= nb[1]:
+            raise ValueError(f"EstimatorSettings.initial_noise_scale must lie within "
+                             f"noise_bounds {nb}, got {k}")
+        object.__setattr__(self, "initial_noise_scale", k)
 
 
 #: Fields checked by :meth:`EstimatorSettings._check_estimation` (may be empty).
 _OPTIONAL_FIELDS = ("estimated_params", "q_params", "p0_params", "param_bounds",
-                    "adaptive_noise", "noise_bounds")
+                    "adaptive_noise", "noise_bounds", "initial_noise_scale")
 
 
 def _spec(plant) -> PlantSpec:
@@ -193,8 +206,8 @@ def default_settings(plant) -> EstimatorSettings:
 def adaptive_settings(plant, parameters: bool = True, noise: bool = True) -> EstimatorSettings:
     """The default settings of ``plant`` with the spec's documented ``adaptive_estimator``
     extension: the uncertain parameters estimated beside the disturbance
-    (``parameters``) and the residual-based adaptation of ``R`` (``noise``); switch
-    either off for an ablation.
+    (``parameters``) and the residual-based adaptation of ``R`` with its cautious start
+    (``noise``); switch either off for an ablation.
 
     Raises
     ------
@@ -208,6 +221,6 @@ def adaptive_settings(plant, parameters: bool = True, noise: bool = True) -> Est
         for name in ("estimated_params", "q_params", "p0_params", "param_bounds"):
             extra.pop(name, None)
     if not noise:
-        extra.pop("adaptive_noise", None)
-        extra.pop("noise_bounds", None)
+        for name in ("adaptive_noise", "noise_bounds", "initial_noise_scale"):
+            extra.pop(name, None)
     return replace(base, **extra)

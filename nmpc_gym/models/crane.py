@@ -964,10 +964,13 @@ def _build_spec():
             p0_disturbance_rate=(2e-4, 3e-4), n_sub=1, disturbance_model="constant_plus_linear",
         ),
         # the load mass is what a crane does not know (a new load every lift); R adapts
-        # with a memory of about 1 / 0.005 samples = 1 s
+        # with a memory of about 1 / 0.005 samples = 1 s, from a cautious start at 4x the
+        # documented noise (chosen by `python -m evaluate.tune` on the default scenario's
+        # training seeds 1000-1007)
         adaptive_estimator=dict(
             estimated_params=("m",), q_params=(1e-3,), p0_params=(0.05,),
             param_bounds=((0.03, 0.4),), adaptive_noise=0.005, noise_bounds=(0.5, 10.0),
+            initial_noise_scale=4.0,
         ),
         symbolic="nmpc_gym.models._symbolic:crane",
     )

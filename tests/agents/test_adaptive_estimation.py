@@ -108,9 +108,14 @@ def test_settings_check_the_parameter_fields():
     with pytest.raises(ValueError, match="outside its estimation bounds"):
         make_estimator("crane", 0.002, params=CraneParams(m=0.5),
                        settings=adaptive_settings("crane"))
+    with pytest.raises(ValueError, match="initial_noise_scale must lie within"):
+        replace(adaptive_settings("crane"), initial_noise_scale=20.0)
+    with pytest.raises(ValueError, match="initial_noise_scale"):
+        replace(base, initial_noise_scale=0.0)
     # the ablation switches
     assert adaptive_settings("crane", parameters=False).estimated_params == ()
     assert adaptive_settings("crane", noise=False).adaptive_noise is None
+    assert adaptive_settings("crane", noise=False).initial_noise_scale == 1.0
     assert adaptive_settings("mobile_robot").estimated_params == ()
     assert isinstance(adaptive_settings("arm"), EstimatorSettings)
 
@@ -255,3 +260,15 @@ def test_offset_free_at_steady_state_under_constant_mismatch():
     paper = steady(CraneParams(m=0.2), default_settings("crane"), allow_termination=True)
     assert adaptive <= 1.5 * floor, (adaptive, floor)
     assert paper > 3.0 * adaptive, (paper, adaptive)
+
+
+def test_cautious_start_scales_the_initial_noise_and_keeps_the_bounds():
+    """``initial_noise_scale`` k: R starts at (k r)^2; the adapted stds stay within
+    noise_bounds times r (not times k r)."""
+    settings = adaptive_settings("crane")
+    k = settings.initial_noise_scale
+    r = np.asarray(settings.r)
+    est = make_estimator("crane", 0.002, settings=settings)
+    np.testing.assert_allclose(np.sqrt(np.diag(est.R)), k * r)
+    lo, hi = est.noise_bounds
+    np.testing.assert_allclose(np.array([lo, hi]) * k, settings.noise_bounds)
