@@ -13,6 +13,11 @@ At every sample, for each env of the batch:
    controller's friction model and the disturbance estimate, so the friction and
    disturbance compensation of the paper's design step 5 is part of it.
 
+With an estimator that also estimates plant parameters
+(:func:`~nmpc_gym.agents.estimator_settings.adaptive_settings`: the crane's load mass,
+the arm's ``m2``), the prediction model and the initial approximation use the current
+estimates in place of the nominal values (``last_stats[i]["theta"]``).
+
 A failed or non-finite solve never reaches the plant: the shifted previous sequence is
 used (or, without one, the middle of the input range) and ``last_stats[i]["status"]``
 says ``"failed"``. An estimator that fails (its estimate leaving the model's domain) is
