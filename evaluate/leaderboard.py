@@ -29,6 +29,13 @@ nmpc_gym tracking env, a user plant after ``--import MODULE``) and the scenarios
   tracking error per scenario, RL learning curves (band over training seeds), NMPC
   solve-time histograms.
 
+``--robustness`` (what ``scripts/main.sh`` runs) first runs the robustness sweeps
+(:mod:`evaluate.robustness`: crane load, arm ``m2``, friction and noise, with this run's
+episodes, workers and ``--quick``/``--fresh``), and whenever ``<out>/robustness.json``
+and its figure are there, the reports include the figure and a finding on how often an
+NMPC + EKF variant is first or within the best agent's interval (``"robustness"`` in the
+JSON).
+
 ``--quick`` (CI): 2 episodes, episodes cut to half the env's registered episode length,
 at most 300 samples (:func:`quick_steps`: arm 200, crane and robot 300), the ``default``
 and ``mismatch`` scenarios, 500 bootstrap samples, output in ``out/leaderboard_quick``
@@ -593,6 +600,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"bootstrap samples of the confidence intervals (default "
                         f"{DEFAULT_BOOTSTRAP_REPS}; {QUICK_BOOTSTRAP_REPS} with --quick)")
     p.add_argument("--quick", action="store_true", help="CI smoke run (see the docstring)")
+    p.add_argument("--robustness", action="store_true",
+                   help="run the robustness sweeps first (python -m evaluate.robustness with "
+                        "this run's envs, policies, episodes, workers, backend, zoo, --quick "
+                        "and --fresh; results next to --results as robustness.jsonl) and put "
+                        "their figure and summary into the reports")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar")
     return p
@@ -811,17 +823,66 @@ def _write_reports(board: dict[str, Any], images: dict[str, bytes], out: Path) -
     print(json.dumps({k: str(v) for k, v in paths.items()}), flush=True)
 
 
+def _run_robustness(args: argparse.Namespace) -> None:
+    """``python -m evaluate.robustness`` with this run's options (``--robustness``)."""
+    from evaluate import robustness
+
+    argv = ["--episodes", str(args.episodes), "--workers", str(args.workers), "--backend",
+            args.backend, "--out", args.out.as_posix(), "--results",
+            args.results.with_name("robustness.jsonl").as_posix()]
+    for env_id in args.env or []:
+        argv += ["--env", env_id]
+    for module in args.imports:
+        argv += ["--import", module]
+    for spec in args.policy or []:
+        argv += ["--policy", spec]
+    if args.zoo is not None:
+        argv += ["--zoo", args.zoo.as_posix()]
+    argv += ["--quick"] if args.quick else []
+    argv += ["--fresh"] if args.fresh else []
+    robustness.main(argv)
+
+
+def _robustness_summary(out: Path, figures: _Figures) -> dict[str, Any] | None:
+    """The robustness sweeps' figure (added to ``figures``) and summary, when
+    ``out/robustness.json`` (from ``python -m evaluate.robustness``) is there."""
+    path, png = out / "robustness.json", out / "figures" / "robustness.png"
+    if not (path.is_file() and png.is_file()):
+        return None
+    data = json.loads(path.read_text(encoding="utf-8"))
+    checks = data["checks"]
+    ok = sum(c["nmpc_first_or_within_ci"] for c in checks)
+    ended = sum(c["nmpc_terminations"] for c in checks)
+    figures.images["figures/robustness.png"] = png.read_bytes()
+    figures.figures.append({"path": "figures/robustness.png", "title": (
+        f"Robustness sweeps: tracking-RMSE IQM against the model error "
+        f"({data['meta']['episodes']} episodes per point; robustness.md)")})
+    return {"command": data["meta"]["command"], "episodes": data["meta"]["episodes"],
+            "points": len(checks), "nmpc_first_or_within_ci": ok,
+            "nmpc_terminations": ended, "finding": (
+                f"Robustness sweeps ({len(checks)} points of crane load, arm m2, friction "
+                f"and noise; robustness.md): an NMPC + EKF variant is first or within the "
+                f"best agent's 95 % interval with no termination at {ok} of {len(checks)} "
+                f"points; the NMPC variants ended {ended} episodes early.")}
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Run everything; returns the leaderboard dict (also written to ``--out``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
     start = time.perf_counter()
+    if args.robustness:
+        _run_robustness(args)
     plan = _plan(args)
     records, reused = _run_evaluations(args, plan.tasks)
     entries = build_board(records, plan.env_ids, args.scenario, plan.policies,
                           args.bootstrap_reps)
     figures, curves, agents = _draw_figures(args, plan, entries)
+    robust = _robustness_summary(args.out, figures)
     board = _board(args, argv, plan, entries, figures, curves, agents, reused, start)
+    if robust is not None:
+        board["robustness"] = robust
+        board["findings"].append(robust["finding"])
     _write_reports(board, figures.images, args.out)
     return board
 

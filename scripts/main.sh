@@ -4,4 +4,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export SDL_VIDEODRIVER=dummy MPLBACKEND=Agg
-exec .venv/bin/python -m evaluate.leaderboard "$@"
+exec .venv/bin/python -m evaluate.leaderboard --robustness "$@"

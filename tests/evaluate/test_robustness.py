@@ -83,3 +83,22 @@ def test_quick_robustness_run_writes_the_report(tmp_path):
                   str(tmp_path / "r.jsonl"), "--out", str(out)])
     assert [p["tracking_rmse_iqm"] for p in again["points"]] == [
         p["tracking_rmse_iqm"] for p in data["points"]]
+
+
+def test_leaderboard_runs_the_sweeps_and_reports_them(tmp_path):
+    """``python -m evaluate.leaderboard --robustness``: the sweeps run first with the
+    board's policies and envs, and the board carries their figure and finding."""
+    from evaluate.leaderboard import main as leaderboard
+
+    out = tmp_path / "board"
+    board = leaderboard(["--quick", "--robustness", "--env", ROBOT, "--policy", "nmpc",
+                         "--policy", "zero", "--workers", "0", "--out", str(out),
+                         "--no-progress"])
+    data = json.loads((out / "robustness.json").read_text())
+    assert {p["agent"] for p in data["points"]} == {"nmpc", "zero"}
+    assert {p["sweep"] for p in data["points"]} == {"friction", "noise"}
+    assert (tmp_path / "board" / "robustness.jsonl").is_file()
+    assert board["robustness"]["points"] == len(data["checks"]) == 4
+    assert any(f["path"] == "figures/robustness.png" for f in board["figures"])
+    assert any(f.startswith("Robustness sweeps") for f in board["findings"])
+    assert "figures/robustness.png" in (out / "leaderboard.md").read_text()
