@@ -178,8 +178,8 @@ def test_a_missing_agent_is_an_error_or_a_note(tiny_zoo, tmp_path):
 
     notes = []
     got = default_policies([CRANE], tiny_zoo.root, notes.append)
-    assert got[CRANE] == ["nmpc", "nmpc-cg", "nmpc-adaptive", "baseline", "ppo", "ppo-residual", "random",
-                          "zero"]
+    assert got[CRANE] == ["nmpc", "nmpc-cg", "nmpc-adaptive", "baseline", "ppo",
+                          "ppo-residual", "random", "zero"]
     assert sorted(n.split()[2] for n in notes) == ["sac", "sac-residual", "td3",
                                                    "td3-residual"]
     empty = default_policies([CRANE], tmp_path / "no_zoo", lambda m: None)
