@@ -80,8 +80,8 @@ def choose(results: dict[float, list[float]]) -> float:
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(prog="python -m evaluate.tune", description=__doc__.split(
         "\n\n")[1], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--env", action="append", help="env id (repeatable; default: the "
-                   "shipped three)")
+    p.add_argument("--env", action="append", help="env id or short name (repeatable; "
+                   "default: the shipped three)")
     p.add_argument("--scales", type=float, nargs="+", default=[1.0, 2.0, 4.0, 8.0],
                    help="candidate initial_noise_scale values")
     p.add_argument("--episodes", type=int, default=8, help="training episodes per candidate")
@@ -93,7 +93,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         p.error("--episodes must be >= 1, --seed and --workers >= 0")
     if any(not s > 0 for s in args.scales):
         p.error(f"--scales must be positive, got {args.scales}")
-    envs = args.env or list(DEFAULT_ENVS)
+    from nmpc_gym.envs.registry import resolve_env_id
+
+    try:
+        envs = [resolve_env_id(e) for e in (args.env or DEFAULT_ENVS)]
+    except ValueError as exc:
+        p.error(str(exc))
     tasks = [(e, float(k), args.seed + i) for e in envs for k in args.scales
              for i in range(args.episodes)]
     if args.workers == 0:

@@ -49,6 +49,10 @@ whole ``F`` against finite differences of the discrete map). The constant input
 disturbance and a parameter that enters only through a static force cannot be told
 apart at rest; they separate through the motion (a load mass through the accelerations
 and the change of the rope angle), which is why the estimate converges during the move.
+The pseudo-parameter ``"friction_scale"`` (:data:`FRICTION_SCALE`, nominal 1) multiplies
+the levels of the controller's friction model (``level_mask`` of the friction model:
+Coulomb, viscous and Stribeck levels, a Takagi-Sugeno model's consequents), i.e. the
+model friction ``k h_f(v)`` in place of ``h_f(v)``.
 
 Use, once per sample (``u_k`` the input applied over the sample that just ended)::
 
@@ -81,6 +85,7 @@ from nmpc_gym.validation import check_number
 
 __all__ = [
     "DISTURBANCE_MODELS",
+    "FRICTION_SCALE",
     "AugmentedModel",
     "EstimatorSettings",
     "PlantEstimator",
@@ -95,6 +100,10 @@ __all__ = [
 
 _ORDER = {"none": 0, "constant": 1, "constant_plus_linear": 2}
 
+#: The pseudo-parameter of ``estimated_params`` that scales the friction model's levels
+#: (1 = the controller's friction model; its ``level_mask`` says which entries scale).
+FRICTION_SCALE = "friction_scale"
+
 
 # --------------------------------------------------------------------------------------
 # compiled models
@@ -108,12 +117,19 @@ def _param_step(theta):
 
 
 @njit(cache=True)
-def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, w):
+def _scaled_friction(fp, fmask, scale):
+    """The friction array with its levels (``fmask``) multiplied by ``scale``."""
+    return fp * (1.0 + (scale - 1.0) * fmask)
+
+
+@njit(cache=True)
+def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, fmask, w):
     """Continuous-time ``(dz/dt, A_a)`` of the augmented model.
 
-    ``pidx`` holds the indices (into ``p``) of the estimated parameters, whose values are
-    the last ``len(pidx)`` entries of ``z`` (constant in time: ``dtheta/dt = 0`` plus the
-    process noise); their columns ``df/dtheta`` are central differences of ``rhs``."""
+    ``pidx`` holds, per estimated parameter (the last ``len(pidx)`` entries of ``z``,
+    constant in time: ``dtheta/dt = 0`` plus the process noise), its index into ``p``,
+    or -1 for the friction scale (the friction levels, ``fmask``, times ``theta``);
+    their columns ``df/dtheta`` are central differences of ``rhs``."""
     n = z.shape[0]
     nu = u.shape[0]
     npar = pidx.shape[0]
@@ -124,12 +140,17 @@ def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, w):
         for j in range(nu):
             ud[j] += z[nx + j]
     pp = p.copy()
+    fscale = 1.0
     for j in range(npar):
-        pp[pidx[j]] = z[nx + nd + j]
+        if pidx[j] >= 0:
+            pp[pidx[j]] = z[nx + nd + j]
+        else:
+            fscale = z[nx + nd + j]
+    ffp = fp if fscale == 1.0 else _scaled_friction(fp, fmask, fscale)
     f = np.empty(nx)
     A = np.empty((nx, nx))
     Bd = np.empty((nx, nu))
-    rhs_jac(x, ud, pp, fk, fp, w, f, A, Bd)
+    rhs_jac(x, ud, pp, fk, ffp, w, f, A, Bd)
     dz = np.zeros(n)
     Aa = np.zeros((n, n))
     dz[:nx] = f
@@ -145,20 +166,25 @@ def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, w):
         fb = np.empty(nx)
         for j in range(npar):
             k = pidx[j]
-            theta = pp[k]
-            h = _param_step(theta)
-            pp[k] = theta + h
-            rhs(x, ud, pp, fk, fp, w, fa)
-            pp[k] = theta - h
-            rhs(x, ud, pp, fk, fp, w, fb)
-            pp[k] = theta
+            if k >= 0:
+                theta = pp[k]
+                h = _param_step(theta)
+                pp[k] = theta + h
+                rhs(x, ud, pp, fk, ffp, w, fa)
+                pp[k] = theta - h
+                rhs(x, ud, pp, fk, ffp, w, fb)
+                pp[k] = theta
+            else:
+                h = _param_step(fscale)
+                rhs(x, ud, pp, fk, _scaled_friction(fp, fmask, fscale + h), w, fa)
+                rhs(x, ud, pp, fk, _scaled_friction(fp, fmask, fscale - h), w, fb)
             for i in range(nx):
                 Aa[i, nx + nd + j] = (fa[i] - fb[i]) / (2.0 * h)
     return dz, Aa
 
 
 @njit(cache=True)
-def _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx, w):
+def _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx, fmask, w):
     """Explicit Euler over ``n_sub`` substeps and the exact Jacobian of the map (the
     parameter columns to the accuracy of their central differences)."""
     n = z.shape[0]
@@ -167,7 +193,7 @@ def _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx, w
     F = np.eye(n)
     Fn = np.empty((n, n))
     for _ in range(n_sub):
-        dz, Aa = _augmented_rhs(rhs_jac, rhs, zc, u, p, fk, fp, nx, order, pidx, w)
+        dz, Aa = _augmented_rhs(rhs_jac, rhs, zc, u, p, fk, fp, nx, order, pidx, fmask, w)
         # F <- (I + h A_a) F, written out (small matrices: cheaper than a BLAS call)
         for i in range(n):
             for j in range(n):
@@ -190,7 +216,8 @@ def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
     x = z[:nx].copy()
     pp = p.copy()
     for j in range(npar):
-        pp[pidx[j]] = z[nx + nd + j]
+        if pidx[j] >= 0:
+            pp[pidx[j]] = z[nx + nd + j]
     measure(x, pp, y, Hx)
     ny = y.shape[0]
     Hout = H.copy()
@@ -201,6 +228,8 @@ def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
         yb = np.empty(ny)
         for j in range(npar):
             k = pidx[j]
+            if k < 0:  # the friction does not enter the output
+                continue
             theta = pp[k]
             h = _param_step(theta)
             pp[k] = theta + h
@@ -257,15 +286,19 @@ class AugmentedModel:
         self.nx, self.nu, self.ny = spec.nx, spec.nu, spec.ny
         self.nd = self.nu * self._order
         index = param_index(spec.params_cls)
-        unknown = [n for n in estimated_params if n not in index]
+        unknown = [n for n in estimated_params if n not in index and n != FRICTION_SCALE]
         if unknown or len(set(estimated_params)) != len(estimated_params):
             raise ValueError(
                 f"estimated_params for plant {spec.name!r} must be distinct fields of "
-                f"{spec.params_cls.__name__} {tuple(index)}, got {tuple(estimated_params)}"
+                f"{spec.params_cls.__name__} {tuple(index)} or {FRICTION_SCALE!r}, got "
+                f"{tuple(estimated_params)}"
             )
+        if FRICTION_SCALE in estimated_params and friction is None:
+            raise ValueError(f"estimating {FRICTION_SCALE!r} needs a friction model")
         self.estimated_params = tuple(estimated_params)
         self.n_params = len(self.estimated_params)
-        self._pidx = np.array([index[n] for n in self.estimated_params], dtype=np.int64)
+        self._pidx = np.array([index.get(n, -1) for n in self.estimated_params],
+                              dtype=np.int64)
         self.nz = self.nx + self.nd + self.n_params
         names = spec.state_names
         if self._order >= 1:
@@ -277,6 +310,8 @@ class AugmentedModel:
         self._p = params.as_array()
         self._fk, self._fp = no_friction(self.nu) if friction is None else friction_arrays(
             friction)
+        self._fmask = (np.zeros_like(self._fp) if friction is None
+                       else np.ascontiguousarray(friction.level_mask(), dtype=np.float64))
         self._rhs_jac = spec.kernels.rhs_jac
         self._rhs = spec.kernels.rhs
         self._measure = spec.kernels.measure
@@ -305,7 +340,7 @@ class AugmentedModel:
         """``(z_next, F)``: Euler map over one sample and its exact Jacobian."""
         args = (self._rhs_jac, self._rhs, np.ascontiguousarray(self._z(z)),
                 np.ascontiguousarray(self._u(u)), self._p, self._fk, self._fp, self.dt,
-                self.n_sub, self.nx, self._order, self._pidx, self._w)
+                self.n_sub, self.nx, self._order, self._pidx, self._fmask, self._w)
         if self._step_fn is None:  # specialised to the plant, without per-call dispatch
             self._step_fn = bind(_augmented_step, *args)
         return self._step_fn(*args)
@@ -328,7 +363,7 @@ class AugmentedModel:
         """Continuous-time ``(dz/dt, A_a)`` of the augmented model."""
         return _augmented_rhs(
             self._rhs_jac, self._rhs, self._z(z), self._u(u), self._p, self._fk, self._fp,
-            self.nx, self._order, self._pidx, self._w,
+            self.nx, self._order, self._pidx, self._fmask, self._w,
         )
 
     def split(self, z: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -343,12 +378,26 @@ class AugmentedModel:
     def params_array(self, z: ArrayLike) -> np.ndarray:
         """The packed params (``params.as_array()``) with the estimated ones of ``z``."""
         p = self._p.copy()
-        p[self._pidx] = self.theta(z)
+        theta = self.theta(z)
+        real = self._pidx >= 0
+        p[self._pidx[real]] = theta[real]
         return p
 
+    def friction_array(self, z: ArrayLike) -> np.ndarray:
+        """The friction model's array with the estimated friction scale of ``z`` (the
+        model's own array without one)."""
+        theta = self.theta(z)
+        scale = [t for t, k in zip(theta, self._pidx) if k < 0]
+        if not scale:
+            return self._fp
+        return _scaled_friction(self._fp, self._fmask, float(scale[0]))
+
     def nominal_theta(self) -> np.ndarray:
-        """The model params' values of the estimated parameters."""
-        return self._p[self._pidx].copy()
+        """The model's values of the estimated parameters (1 for the friction scale)."""
+        real = self._pidx >= 0
+        out = np.ones(self.n_params)
+        out[real] = self._p[self._pidx[real]]
+        return out
 
     def initial_state(self, y: ArrayLike, x_guess: ArrayLike | None = None) -> np.ndarray:
         """``z0`` from a first measurement (disturbance states zero, estimated parameters
@@ -573,6 +622,12 @@ class PlantEstimator(ExtendedKalmanFilter):
         return self.model.theta(self._x)
 
     @property
+    def friction_hat(self) -> np.ndarray:
+        """The friction model's array with the estimated friction scale (what the
+        prediction model should use)."""
+        return self.model.friction_array(self._x)
+
+    @property
     def params_hat(self) -> np.ndarray:
         """The model's packed params with the estimated ones in place (what the
         prediction model should use)."""
@@ -643,7 +698,7 @@ def make_estimator(
         lo_hi = list(zip(settings.estimated_params, settings.param_bounds))
         nominal = spec.check_params(params)
         for name, (lo, hi) in lo_hi:
-            value = getattr(nominal, name, None)
+            value = 1.0 if name == FRICTION_SCALE else getattr(nominal, name, None)
             if value is not None and not lo <= value <= hi:
                 raise ValueError(
                     f"the model's {name} = {value} lies outside its estimation bounds "

@@ -32,7 +32,7 @@ from dataclasses import replace
 import numpy as np
 
 from nmpc_gym._numba import bind
-from nmpc_gym.agents.estimation import EstimatorSettings, make_estimator
+from nmpc_gym.agents.estimation import FRICTION_SCALE, EstimatorSettings, make_estimator
 from nmpc_gym.agents.layout import EnvLayout, parse_batch
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for
 from nmpc_gym.agents.solver import (
@@ -196,27 +196,33 @@ class NMPCPolicy:
         return D
 
     def _model_params(self, est):
-        """``(params, packed params)`` of the prediction model: the controller's own, with
-        the EKF's estimates of ``estimated_params`` in place where it estimates any."""
+        """``(params, packed params, friction array)`` of the prediction model: the
+        controller's own, with the EKF's estimates of ``estimated_params`` (and of the
+        friction scale) in place where it estimates any."""
         model = est.model
         if not model.n_params:
-            return self.params, self._p
+            return self.params, self._p, self._fp
         theta = est.theta_hat
         params = replace(self.params, **{n: float(v) for n, v in
-                                         zip(model.estimated_params, theta)})
-        return params, np.ascontiguousarray(est.params_hat)
+                                         zip(model.estimated_params, theta)
+                                         if n != FRICTION_SCALE})
+        fp = self._fp
+        if FRICTION_SCALE in model.estimated_params and self._estimator_friction is not None:
+            fp = np.ascontiguousarray(est.friction_hat)
+        return params, np.ascontiguousarray(est.params_hat), fp
 
-    def _initial_approximation(self, x0, preview, D, params=None) -> np.ndarray:
+    def _initial_approximation(self, x0, preview, D, params=None, fp=None) -> np.ndarray:
         """u_r of the module docstring, shape (N, nu): the spec's initial approximation
-        from the controller's own params (with any estimated ones) and friction model,
+        from the controller's own params and friction model (with any estimated ones),
         minus the disturbance."""
         N = self.settings.horizon
         params = self.params if params is None else params
-        u = self.spec.initial_input(params, self._fk, self._fp, x0, preview[:N],
+        fp = self._fp if fp is None else fp
+        u = self.spec.initial_input(params, self._fk, fp, x0, preview[:N],
                                     self.layout.reference_columns)
         return np.asarray(u, dtype=np.float64) - D
 
-    def problem_data(self, x0, U0, D, Yd, Xd, Ur, p=None) -> dict:
+    def problem_data(self, x0, U0, D, Yd, Xd, Ur, p=None, fp=None) -> dict:
         """The solver's arguments for one OCP (what :func:`solve_ocp` receives, the plant
         by name), e.g. to re-solve recorded problems with another method or a reference
         solver."""
@@ -224,16 +230,17 @@ class NMPCPolicy:
         return {
             "plant": self.spec.name, "x0": x0, "U0": U0, "D": D,
             "p": self._p if p is None else p,
-            "fk": self._fk, "fp": self._fp, "T": self.layout.dt, "Yd": Yd, "Xd": Xd,
+            "fk": self._fk, "fp": self._fp if fp is None else fp, "T": self.layout.dt,
+            "Yd": Yd, "Xd": Xd,
             "Ur": Ur, "q": w["q"], "s": w["s"], "r": w["r"], "qN": w["qN"], "sN": w["sN"],
             "pen": w["pen"], "lo": self._lo, "hi": self._hi,
         }
 
-    def _solve(self, x0, U0, D, Yd, Xd, Ur, p=None):
+    def _solve(self, x0, U0, D, Yd, Xd, Ur, p=None, fp=None):
         st = self.settings
         w = self._w
         args = (self._plant, self._method, x0, U0, D, self._p if p is None else p,
-                self._fk, self._fp,
+                self._fk, self._fp if fp is None else fp,
                 self.layout.dt,
                 Yd, Xd, Ur, w["q"], w["s"], w["r"], w["qN"], w["sN"], w["pen"],
                 self._lo, self._hi)
@@ -292,8 +299,8 @@ class NMPCPolicy:
         x0 = np.ascontiguousarray(est.x_hat, dtype=np.float64)
         N = self.settings.horizon
         D = self._disturbance(est)
-        params, p = self._model_params(est)
-        Ur = self._initial_approximation(x0, preview, D, params)
+        params, p, fp = self._model_params(est)
+        Ur = self._initial_approximation(x0, preview, D, params, fp)
         shifted = None if mem["U"] is None else np.vstack([mem["U"][1:], mem["U"][-1:]])
         if mem["U"] is None:
             U0 = Ur.copy()
@@ -307,11 +314,11 @@ class NMPCPolicy:
         # the solver weighs u - u_r with R; where the spec says so, R |u|^2 as eq. (1)
         Ur_cost = Ur if self.spec.input_weight_on_deviation else np.zeros_like(Ur)
         if self.record_problems:
-            self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost, p))
+            self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost, p, fp))
         U0 = np.ascontiguousarray(U0, dtype=np.float64)
         Ur_cost = np.ascontiguousarray(Ur_cost, dtype=np.float64)
         try:
-            U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost, p)
+            U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost, p, fp)
         except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
             U, status, iters, cost, gnorm, dt = U0, STATUS_FAILED, 0, np.inf, np.inf, 0.0
         if status == STATUS_FAILED or not np.all(np.isfinite(U)):

@@ -526,11 +526,13 @@ def _build_spec():
             p0_state=(0.01, 0.01, 0.5, 0.5), p0_disturbance=(5.0, 2.0),
             p0_disturbance_rate=(0.5, 0.2), n_sub=10, disturbance_model="constant",
         ),
-        # a payload changes the second link's mass (the lumped parameter estimated); R
-        # adapts with a memory of about 1 / 0.02 samples = 0.5 s
+        # a payload changes the second link's mass (the lumped parameter estimated), wear
+        # and temperature the joint friction (its levels scaled by one estimated factor);
+        # R adapts with a memory of about 1 / 0.02 samples = 0.5 s
         adaptive_estimator=dict(
-            estimated_params=("m2",), q_params=(0.05,), p0_params=(1.5,),
-            param_bounds=((2.0, 12.0),), adaptive_noise=0.02, noise_bounds=(0.5, 10.0),
+            estimated_params=("m2", "friction_scale"), q_params=(0.05, 0.02),
+            p0_params=(1.5, 0.3), param_bounds=((2.0, 12.0), (0.2, 5.0)),
+            adaptive_noise=0.02, noise_bounds=(0.5, 10.0),
         ),
         symbolic="nmpc_gym.models._symbolic:arm",
     )

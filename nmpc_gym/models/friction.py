@@ -195,6 +195,14 @@ class LinearFrictionParams:
         out[:, 8] = self.smoothing_velocity
         return out
 
+    def level_mask(self) -> np.ndarray:
+        """1.0 where an entry of :meth:`as_array` is a friction level (scales the torque
+        linearly: Coulomb, viscous and Stribeck levels), 0.0 elsewhere; same shape. The
+        array ``fp * (1 + (k - 1) mask)`` is the model :meth:`scaled` by ``k``."""
+        out = np.zeros((self.n_joints, 9))
+        out[:, :6] = 1.0
+        return out
+
     @classmethod
     def zero(cls, n_joints: int) -> LinearFrictionParams:
         """No friction on ``n_joints`` joints."""
@@ -283,6 +291,16 @@ class TakagiSugenoFriction:
     def torque(self, v) -> np.ndarray:
         """Friction torque ``h(v)`` per joint, ``v`` shape (n_joints,)."""
         return _torque(self, v)
+
+    def level_mask(self) -> np.ndarray:
+        """1.0 where an entry of :meth:`as_array` scales the torque linearly (the rules'
+        consequents ``a, b, g``), 0.0 elsewhere (centres, widths, the header); same
+        shape."""
+        n, R = self.centres.shape
+        out = np.zeros((n, TS_RULE_OFFSET + 5 * R))
+        for r in range(R):
+            out[:, TS_RULE_OFFSET + 5 * r + 2: TS_RULE_OFFSET + 5 * r + 5] = 1.0
+        return out
 
     def as_array(self) -> np.ndarray:
         """The kernel array, shape (n_joints, 9 + 5 R) (layout in the module docstring)."""

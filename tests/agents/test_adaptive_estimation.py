@@ -45,7 +45,8 @@ def _theta_settings(plant, disturbance_model):
 def test_parameter_augmented_jacobians_match_finite_differences(plant, disturbance_model):
     settings = _theta_settings(plant, disturbance_model)
     model = make_augmented_model(plant, SAMPLE_TIME[plant], settings=settings)
-    assert model.n_params == 1 and model.state_names[-1].startswith("theta_")
+    assert model.n_params == len(settings.estimated_params) >= 1
+    assert model.state_names[-1].startswith("theta_")
     rng = np.random.default_rng(1)
     d_scale = {"arm": 1.0, "crane": 1e-4}[plant]
     for x, u in POINTS[plant]:
@@ -54,8 +55,9 @@ def test_parameter_augmented_jacobians_match_finite_differences(plant, disturban
         _, F = model.transition(z, u)
         F_fd = central_difference_jacobian(lambda zz, u=u: model.transition(zz, u)[0], z)
         np.testing.assert_allclose(F, F_fd, rtol=1e-6, atol=1e-7 * np.abs(F).max())
-        # the parameter column is not zero: the mass moves the state
-        assert np.abs(F[: model.nx, -1]).max() > 1e-9
+        # the parameter columns are not zero: the mass (and the friction) move the state
+        for j in range(model.n_params):
+            assert np.abs(F[: model.nx, model.nz - model.n_params + j]).max() > 1e-9
         _, A = model.rhs(z, u)
         A_fd = central_difference_jacobian(lambda zz, u=u: model.rhs(zz, u)[0], z)
         np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-7 * max(1.0, np.abs(A).max()))
@@ -68,7 +70,12 @@ def test_parameter_augmented_jacobians_match_finite_differences(plant, disturban
 def test_parameter_state_is_the_plant_parameter(plant):
     """The augmented model at theta = m' is the plant model built with m' (frictionless,
     so the package's independent model classes give the truth)."""
-    settings = replace(_theta_settings(plant, "constant"), n_sub=1)
+    name = {"arm": "m2", "crane": "m"}[plant]
+    k = adaptive_settings(plant).estimated_params.index(name)
+    base = _theta_settings(plant, "constant")
+    settings = replace(base, n_sub=1, estimated_params=(name,),
+                       q_params=(base.q_params[k],), p0_params=(base.p0_params[k],),
+                       param_bounds=(base.param_bounds[k],))
     model = make_augmented_model(plant, SAMPLE_TIME[plant], friction=None, settings=settings)
     x, u = POINTS[plant][0]
     d = np.array([0.5, -0.2]) if plant == "arm" else np.array([1e-4, -2e-4])
@@ -85,6 +92,30 @@ def test_parameter_state_is_the_plant_parameter(plant):
     z0 = model.initial_state(np.asarray(model.measurement(
         np.concatenate([x, np.zeros(2), [theta]]))[0]), x_guess=x)
     np.testing.assert_array_equal(model.theta(z0), model.nominal_theta())
+
+
+def test_friction_scale_state_is_the_scaled_friction_model():
+    """theta = k for the friction scale is the model whose friction is ``scaled(k)``,
+    built independently (no parameter states); the output does not depend on it."""
+    from nmpc_gym.models import get_plant
+
+    friction = get_plant("arm").controller_friction()
+    base = replace(default_settings("arm"), n_sub=1)
+    est = replace(base, estimated_params=("friction_scale",), q_params=(0.02,),
+                  p0_params=(0.3,), param_bounds=((0.2, 5.0),))
+    model = make_augmented_model("arm", 0.025, friction=friction, settings=est)
+    truth = make_augmented_model("arm", 0.025, friction=friction.scaled(1.7), settings=base)
+    for x, u in POINTS["arm"]:
+        d = np.array([0.5, -0.2])
+        dz, _ = model.rhs(np.concatenate([x, d, [1.7]]), u)
+        dz_true, _ = truth.rhs(np.concatenate([x, d]), u)
+        np.testing.assert_allclose(dz[:4], dz_true[:4], rtol=1e-12, atol=1e-12)
+        nominal, _ = model.rhs(np.concatenate([x, d, [1.0]]), u)
+        assert not np.allclose(nominal[:4], dz_true[:4])
+        _, H = model.measurement(np.concatenate([x, d, [1.7]]))
+        assert np.all(H[:, -1] == 0.0)
+    with pytest.raises(ValueError, match="needs a friction model"):
+        make_augmented_model("arm", 0.025, friction=None, settings=est)
 
 
 def test_settings_check_the_parameter_fields():
