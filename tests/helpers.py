@@ -17,6 +17,21 @@ def central_difference_jacobian(fun, x, eps=1e-6):
     return J
 
 
+def check_augmented_jacobians(model, z, u):
+    """An augmented EKF model's ``F`` (discrete map), ``A`` (continuous rhs) and ``H``
+    (measurement) against central differences at ``(z, u)``; returns ``F``."""
+    _, F = model.transition(z, u)
+    F_fd = central_difference_jacobian(lambda zz: model.transition(zz, u)[0], z)
+    np.testing.assert_allclose(F, F_fd, rtol=1e-6, atol=1e-7 * np.abs(F).max())
+    _, A = model.rhs(z, u)
+    A_fd = central_difference_jacobian(lambda zz: model.rhs(zz, u)[0], z)
+    np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-7 * max(1.0, np.abs(A).max()))
+    _, H = model.measurement(z)
+    H_fd = central_difference_jacobian(lambda zz: model.measurement(zz)[0], z)
+    np.testing.assert_allclose(H, H_fd, atol=1e-8)
+    return F
+
+
 def takagi_sugeno_torque(model, v):
     """Friction of a :class:`~nmpc_gym.models.friction.TakagiSugenoFriction` per joint at
     the velocities ``v`` (n_joints,), written out from the model's definition in numpy

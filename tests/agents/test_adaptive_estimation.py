@@ -24,7 +24,7 @@ from nmpc_gym.agents.estimator_settings import (
 )
 from nmpc_gym.models.arm import ArmModel, ArmParams
 from nmpc_gym.models.crane import CraneModel, CraneParams
-from tests.helpers import central_difference_jacobian
+from tests.helpers import check_augmented_jacobians
 
 SAMPLE_TIME = {"arm": 0.025, "crane": 0.002}
 POINTS = {
@@ -52,18 +52,10 @@ def test_parameter_augmented_jacobians_match_finite_differences(plant, disturban
     for x, u in POINTS[plant]:
         theta = 1.3 * model.nominal_theta()  # away from the nominal value
         z = np.concatenate([x, d_scale * rng.normal(size=model.nd), theta])
-        _, F = model.transition(z, u)
-        F_fd = central_difference_jacobian(lambda zz, u=u: model.transition(zz, u)[0], z)
-        np.testing.assert_allclose(F, F_fd, rtol=1e-6, atol=1e-7 * np.abs(F).max())
+        F = check_augmented_jacobians(model, z, u)
         # the parameter columns are not zero: the mass (and the friction) move the state
         for j in range(model.n_params):
             assert np.abs(F[: model.nx, model.nz - model.n_params + j]).max() > 1e-9
-        _, A = model.rhs(z, u)
-        A_fd = central_difference_jacobian(lambda zz, u=u: model.rhs(zz, u)[0], z)
-        np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-7 * max(1.0, np.abs(A).max()))
-        _, H = model.measurement(z)
-        H_fd = central_difference_jacobian(lambda zz: model.measurement(zz)[0], z)
-        np.testing.assert_allclose(H, H_fd, atol=1e-8)
 
 
 @pytest.mark.parametrize("plant", ["arm", "crane"])

@@ -39,7 +39,11 @@ from nmpc_gym.models.arm import ArmModel, ArmParams
 from nmpc_gym.models.crane import CraneModel, CraneParams, crane_f
 from nmpc_gym.models.friction import LinearFrictionParams, regressor
 from nmpc_gym.models.spec import DEFAULT
-from tests.helpers import central_difference_jacobian, random_takagi_sugeno, takagi_sugeno_torque
+from tests.helpers import (
+    check_augmented_jacobians,
+    random_takagi_sugeno,
+    takagi_sugeno_torque,
+)
 
 #: The paper's plants (the closed-loop tests below have numbers for these).
 PAPER_PLANTS = ("arm", "crane", "mobile_robot")
@@ -281,15 +285,8 @@ def test_augmented_jacobians_match_finite_differences(plant, disturbance_model):
     d_scale = {"arm": 1.0, "crane": 1e-4, "mobile_robot": 1e-3}[plant]
     for x, u in sample_points(plant):
         z = np.concatenate([x, d_scale * rng.normal(size=model.nd)])
-        z_next, F = model.transition(z, u)
-        F_fd = central_difference_jacobian(lambda zz, u=u: model.transition(zz, u)[0], z)
-        np.testing.assert_allclose(F, F_fd, rtol=1e-6, atol=1e-7 * np.abs(F).max())
-        dz, A = model.rhs(z, u)
-        A_fd = central_difference_jacobian(lambda zz, u=u: model.rhs(zz, u)[0], z)
-        np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-7 * max(1.0, np.abs(A).max()))
-        y, H = model.measurement(z)
-        H_fd = central_difference_jacobian(lambda zz: model.measurement(zz)[0], z)
-        np.testing.assert_allclose(H, H_fd, atol=1e-8)
+        check_augmented_jacobians(model, z, u)
+        z_next, _ = model.transition(z, u)
         # Euler over n_sub substeps of the continuous model
         zz = z.copy()
         for _ in range(model.n_sub):
