@@ -17,15 +17,27 @@ import numpy as np
 __all__ = ["action_to_input", "input_to_action"]
 
 
+#: Limit pairs already checked (their bytes), so a policy that converts every step pays the
+#: checks once; bounded, cleared when full.
+_CHECKED: set[bytes] = set()
+_CHECKED_MAX = 256
+
+
 def _limits(u_low, u_high) -> tuple[np.ndarray, np.ndarray]:
     low = np.asarray(u_low, dtype=np.float64)
     high = np.asarray(u_high, dtype=np.float64)
+    key = low.tobytes() + b"|" + high.tobytes() + repr(low.shape).encode()
+    if key in _CHECKED and low.shape == high.shape:
+        return low, high
     if low.shape != high.shape:
         raise ValueError(f"u_low has shape {low.shape} but u_high has shape {high.shape}")
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
         raise ValueError("input limits must be finite")
     if np.any(high <= low):
         raise ValueError(f"every u_high must exceed u_low, got u_low={low}, u_high={high}")
+    if len(_CHECKED) >= _CHECKED_MAX:
+        _CHECKED.clear()
+    _CHECKED.add(key)
     return low, high
 
 
