@@ -15,7 +15,10 @@ episode. A ``predict`` that raises is counted and sends no command (the plant th
 its last command and, after the timeout, goes to its safe action).
 
 Policies (``ControllerSettings.policy``): ``"nmpc"`` is :class:`~nmpc_gym.agents.NMPCPolicy`
-(NMPC + EKF with the plant's default settings), ``"baseline"`` the classical controller of
+(NMPC + EKF with the plant's default settings), ``"nmpc-adaptive"`` the same with the
+adaptive EKF of the plant's spec (parameter and noise estimation,
+:func:`~nmpc_gym.agents.estimator_settings.adaptive_settings`; only for a plant that has
+one), ``"baseline"`` the classical controller of
 the env's plant (:func:`nmpc_gym.agents.baselines.baseline_for`; a plant without one has
 no ``"baseline"``), and ``"module:callable"`` any factory ``f(env) -> policy`` whose
 policy has the stable-baselines3 ``predict(obs, state, episode_start, deterministic)``.
@@ -100,7 +103,8 @@ def load_policy_factory(spec: str) -> Callable[[gym.Env], Any]:
     """
     module_name, sep, attr = spec.partition(":")
     if not sep or not module_name or not attr:
-        raise ValueError(f"policy must be 'nmpc', 'baseline' or 'module:callable', got {spec!r}")
+        raise ValueError(f"policy must be 'nmpc', 'nmpc-adaptive', 'baseline' or "
+                         f"'module:callable', got {spec!r}")
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # ImportError, or whatever the module raises on import
@@ -134,12 +138,27 @@ def check_policy(spec: str, env_id: str) -> None:
         raise TypeError(f"policy spec must be a string, got {spec!r}")
     if spec == "nmpc":
         return
+    if spec == "nmpc-adaptive":
+        from nmpc_gym.envs.registry import plant_of
+
+        _adaptive_settings(plant_of(env_id))
+        return
     if spec == "baseline":
         from nmpc_gym.envs.registry import plant_of
 
         _baseline_factory(plant_of(env_id).name)
         return
     load_policy_factory(spec)
+
+
+def _adaptive_settings(spec: Any) -> Any:
+    """The adaptive EKF settings of the plant ``spec``; ``ValueError`` without any."""
+    from nmpc_gym.agents.estimator_settings import adaptive_settings
+
+    if not spec.adaptive_estimator:
+        raise ValueError(f"the plant {spec.name!r} has no adaptive estimator "
+                         "(PlantSpec.adaptive_estimator); use 'nmpc'")
+    return adaptive_settings(spec)
 
 
 def _baseline_factory(plant: Any) -> Callable[[gym.Env], Any]:
@@ -161,7 +180,8 @@ def make_policy(spec: str, env: gym.Env) -> Any:
     Parameters
     ----------
     spec : str
-        ``"nmpc"``, ``"baseline"`` or ``"module:callable"`` (see the module docstring).
+        ``"nmpc"``, ``"nmpc-adaptive"``, ``"baseline"`` or ``"module:callable"`` (see the
+        module docstring).
     env : gymnasium.Env
         The env (its plant picks the baseline; the policies read its layout).
 
@@ -183,6 +203,10 @@ def make_policy(spec: str, env: gym.Env) -> Any:
         from nmpc_gym.agents import NMPCPolicy
 
         return NMPCPolicy.for_env(env)
+    if spec == "nmpc-adaptive":
+        from nmpc_gym.agents import NMPCPolicy
+
+        return NMPCPolicy.for_env(env, estimator=_adaptive_settings(env.unwrapped.plant_spec))
     if spec == "baseline":
         return _baseline_factory(getattr(env.unwrapped, "plant", None))(env)
     policy = load_policy_factory(spec)(env)

@@ -23,7 +23,7 @@ __all__ = [
 ]
 
 #: ``--policy`` names besides ``"module:callable"`` factories.
-POLICIES = ("nmpc", "baseline")
+POLICIES = ("nmpc", "nmpc-adaptive", "baseline")
 #: What the plant applies once the commands stop (see :mod:`nmpc_gym.realtime.safety`).
 SAFE_MODES = ("hold", "zero")
 _SCHEMES = ("tcp://", "ipc://")

@@ -184,6 +184,21 @@ def test_baseline_of_a_plant_without_one_is_a_clear_error():
     assert type(make_policy("baseline", arm)).__name__ == "ComputedTorquePD"
 
 
+def test_adaptive_nmpc_is_a_realtime_policy_where_the_plant_has_one():
+    """``--policy nmpc-adaptive``: NMPC with the plant's adaptive EKF (estimating the
+    crane's load mass); a plant without an adaptive estimator gets a clear error."""
+    crane = gym.make("nmpc_gym/Crane-v0")
+    policy = make_policy("nmpc-adaptive", crane)
+    obs, _ = crane.reset(seed=0)
+    policy.predict(obs, episode_start=np.array([True]))
+    assert policy.estimator(0).model.estimated_params == ("m",)
+    assert "m" in policy.last_stats[0]["theta"]
+    pytest.importorskip("examples.pendulum")  # registers the user-plant example
+    pendulum = gym.make("pendulum_example/Pendulum-v0")
+    with pytest.raises(ValueError, match="no adaptive estimator"):
+        make_policy("nmpc-adaptive", pendulum)
+
+
 def test_safe_input_needs_a_tracking_env():
     from types import SimpleNamespace
 

@@ -199,8 +199,8 @@ def _no_process(self) -> None:
     ("foo:bar", "cannot import 'foo'"),
     ("os:no_such_function", "'os' has no attribute 'no_such_function'"),
     ("os:sep", "is not callable"),
-    ("foo", "'nmpc', 'baseline' or 'module:callable'"),
-    (":bar", "'nmpc', 'baseline' or 'module:callable'"),
+    ("foo", "'nmpc', 'nmpc-adaptive', 'baseline' or 'module:callable'"),
+    (":bar", "'nmpc', 'nmpc-adaptive', 'baseline' or 'module:callable'"),
 ])
 def test_a_bad_policy_fails_at_once_before_any_process(policy, expected, capsys,
                                                        monkeypatch):
