@@ -133,6 +133,8 @@ class NMPCPolicy:
         self._method = METHODS[self.settings.method]
         self._solve_fn = None
         self._memory: dict[int, dict] = {}
+        #: time ahead of each horizon step [s], shape (N, 1)
+        self._ramp = np.arange(N, dtype=np.float64)[:, None] * layout.dt
         self.last_stats: list[dict] = []
         #: When true, every solved problem's data (:meth:`problem_data`) is appended to
         #: :attr:`recorded` (for solver benchmarks).
@@ -186,14 +188,12 @@ class NMPCPolicy:
         return est, "restarted_from_reference"
 
     def _disturbance(self, est) -> np.ndarray:
-        N, T = self.settings.horizon, self.layout.dt
-        D = np.zeros((N, self.spec.nu))
-        if self.settings.disturbance_compensation:
-            _, d, rate = est.split()
-            D[:] = d
-            if rate is not None and rate.size:
-                D += np.arange(N)[:, None] * T * rate
-        return D
+        """``D`` over the horizon: the estimate ``d`` plus its rate times the time ahead
+        (zero without disturbance compensation)."""
+        if not self.settings.disturbance_compensation:
+            return np.zeros((self.settings.horizon, self.spec.nu))
+        _, d, rate = est.split()
+        return d + self._ramp * rate
 
     def _model_params(self, est):
         """``(params, packed params, friction array)`` of the prediction model: the

@@ -55,6 +55,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
+from nmpc_gym._numba import bind
 from nmpc_gym.models._crane_generated import (
     gen_A_b,
     gen_A_b_derivatives,
@@ -67,7 +68,6 @@ from nmpc_gym.models._crane_generated import (
 from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
-    friction_rows,
     friction_torque,
 )
 
@@ -630,12 +630,8 @@ def crane_feedforward(params: CraneParams, rows, columns) -> np.ndarray:
     :param columns: their column names (must include :data:`CRANE_FEEDFORWARD_COLUMNS`).
     :returns: torques (N, 2) [N*m].
     """
-    c = {name: i for i, name in enumerate(columns)}
-    missing = [n for n in CRANE_FEEDFORWARD_COLUMNS if n not in c]
-    if missing:
-        raise ValueError(f"the crane's feedforward needs the reference columns {missing}")
+    idx = _feedforward_index(columns)
     rows = np.ascontiguousarray(np.atleast_2d(np.asarray(rows, dtype=np.float64)))
-    idx = np.array([c[n] for n in CRANE_FEEDFORWARD_COLUMNS], dtype=np.int64)
     return _feedforward_rows(rows, idx, params.as_array())
 
 
@@ -876,14 +872,51 @@ def _crane_safe_input(params: CraneParams, x, x_hold=None) -> np.ndarray:
     return np.clip(u, CRANE_LIMITS[0], CRANE_LIMITS[1])
 
 
+@njit(cache=True)
+def _initial_input_rows(rows, idx, p, fk, fp):
+    """:func:`_crane_initial_input` in one compiled pass: the flatness torques minus the
+    friction at the planned winch speeds."""
+    u = _feedforward_rows(rows, idx, p)
+    for i in range(rows.shape[0]):
+        w1 = rows[i, idx[3]] / p[RHO1]
+        w2 = (rows[i, idx[4]] + rows[i, idx[5]]) / p[RHO2]
+        u[i, 0] -= fk(w1, fp, 0)[0]
+        u[i, 1] -= fk(w2, fp, 1)[0]
+    return u
+
+
+#: ``columns -> idx`` of :data:`CRANE_FEEDFORWARD_COLUMNS` and ``fk -> bound kernel``:
+#: the controller calls the initial approximation every sample with the same columns and
+#: friction kernel.
+_COLUMN_INDEX: dict[tuple, np.ndarray] = {}
+_BOUND_INITIAL_INPUT: dict[object, object] = {}
+
+
+def _feedforward_index(columns) -> np.ndarray:
+    key = tuple(columns)
+    idx = _COLUMN_INDEX.get(key)
+    if idx is None:
+        c = {name: i for i, name in enumerate(key)}
+        missing = [n for n in CRANE_FEEDFORWARD_COLUMNS if n not in c]
+        if missing:
+            raise ValueError(f"the crane's feedforward needs the reference columns {missing}")
+        idx = np.array([c[n] for n in CRANE_FEEDFORWARD_COLUMNS], dtype=np.int64)
+        if len(_COLUMN_INDEX) < 64:
+            _COLUMN_INDEX[key] = idx
+    return idx
+
+
 def _crane_initial_input(params: CraneParams, fk, fp, x0, rows, columns) -> np.ndarray:
     """Flatness torques of the planned move from ``params``, minus the friction torques at
     the planned winch speeds (friction acts with the motor torque)."""
-    u = crane_feedforward(params, rows, columns)
-    c = {name: i for i, name in enumerate(columns)}
-    omega = np.column_stack([rows[:, c["dL1"]] / params.rho1,
-                             (rows[:, c["dL2"]] + rows[:, c["dL3"]]) / params.rho2])
-    return u - friction_rows(np.ascontiguousarray(omega), fk, fp)
+    idx = _feedforward_index(columns)
+    rows = np.ascontiguousarray(np.atleast_2d(np.asarray(rows, dtype=np.float64)))
+    fp = np.ascontiguousarray(fp, dtype=np.float64)
+    args = (rows, idx, params.as_array(), fk, fp)
+    fn = _BOUND_INITIAL_INPUT.get(fk)
+    if fn is None:  # specialised to the friction kernel, without per-call dispatch
+        fn = _BOUND_INITIAL_INPUT[fk] = bind(_initial_input_rows, *args)
+    return fn(*args)
 
 
 def _crane_estimate_state(params: CraneParams, y, x_guess=None) -> np.ndarray:
