@@ -577,6 +577,10 @@ class ExtendedKalmanFilter:
         code, nis, xn, Pn, v = _update_kernel(
             self._x, self._P, y, y_pred, H, self._R, self._threshold, force
         )
+        return self._finish_update(code, nis, xn, Pn, v, H, y)
+
+    def _finish_update(self, code, nis, xn, Pn, v, H, y) -> UpdateResult:
+        """Apply the result of ``_update_kernel`` (the shared tail of :meth:`update`)."""
         if code <= 2:
             if code == 1:
                 self._rejections += 1

@@ -71,7 +71,12 @@ from numba import njit
 from numpy.typing import ArrayLike
 
 from nmpc_gym._numba import bind
-from nmpc_gym.agents.ekf import ExtendedKalmanFilter
+from nmpc_gym.agents.ekf import (
+    ExtendedKalmanFilter,
+    UpdateResult,
+    _predict_kernel,
+    _update_kernel,
+)
 from nmpc_gym.agents.estimator_settings import (
     DISTURBANCE_MODELS,
     EstimatorSettings,
@@ -240,6 +245,25 @@ def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
             for i in range(ny):
                 Hout[i, nx + nd + j] = (ya[i] - yb[i]) / (2.0 * h)
     return yout, Hout
+
+
+@njit(cache=True)
+def _fused_step(rhs_jac, rhs, measure, z, P, u, y, p, fk, fp, fmask, dt, n_sub, nx, order,
+                pidx, lo, hi, Q, R, threshold, force, w, ym, Hx, H):
+    """Predict (``_augmented_step``, ``_predict_kernel``, projection onto ``[lo, hi]``)
+    and update (``_augmented_measure``, ``_update_kernel``) in one call: the same kernels
+    as the filter's two steps, so the same numbers. Returns ``(finite, code, nis, z_pred,
+    P_pred, z_new, P_new, innovation, H)``."""
+    nd = u.shape[0] * order
+    zp, F = _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx,
+                            fmask, w)
+    Pp, finite = _predict_kernel(zp, P, F, Q)
+    if not finite:
+        return False, 0, np.nan, z, P, z, P, np.zeros(y.shape[0]), H
+    zp = np.minimum(np.maximum(zp, lo), hi)
+    y_pred, Hm = _augmented_measure(measure, zp, p, nx, nd, pidx, ym, Hx, H)
+    code, nis, zn, Pn, v = _update_kernel(zp, Pp, y, y_pred, Hm, R, threshold, force)
+    return True, code, nis, zp, Pp, zn, Pn, v, Hm
 
 
 # --------------------------------------------------------------------------------------
@@ -587,6 +611,10 @@ class PlantEstimator(ExtendedKalmanFilter):
         self.model = model
         self.settings = settings
         self._P0 = np.asarray(P0, dtype=np.float64).copy()
+        # the box of the fused step (no bounds: the whole line)
+        self._box = bounds if bounds is not None else (np.full(model.nz, -np.inf),
+                                                       np.full(model.nz, np.inf))
+        self._fused_fn = None
 
     @property
     def P0(self) -> np.ndarray:
@@ -632,6 +660,35 @@ class PlantEstimator(ExtendedKalmanFilter):
         """The model's packed params with the estimated ones in place (what the
         prediction model should use)."""
         return self.model.params_array(self._x)
+
+    def step(self, u: object, y: ArrayLike) -> UpdateResult:
+        """``predict(u)`` then ``update(y)`` in one compiled call (the same kernels, the
+        same numbers and statuses, the same errors; a test checks it against the two
+        steps), for the controller's hot path. Arguments that are not float64 arrays of
+        the right shapes take the two-step path with its checks and messages."""
+        m = self.model
+        if (type(y) is not np.ndarray or y.dtype != np.float64 or y.shape != (self._m,)
+                or type(u) is not np.ndarray or u.dtype != np.float64
+                or u.shape != (m.nu,)):
+            return super().step(u, y)
+        lo, hi = self._box
+        force = self._rejections >= self.max_rejections
+        args = (m._rhs_jac, m._rhs, m._measure, np.ascontiguousarray(self._x), self._P,
+                np.ascontiguousarray(u), np.ascontiguousarray(y), m._p, m._fk, m._fp,
+                m._fmask, m.dt, m.n_sub, m.nx, m._order, m._pidx, lo, hi, self._Q,
+                self._R, self._threshold, force, m._w, m._y, m._Hx, m._H)
+        fn = self._fused_fn
+        if fn is None:  # specialised to the plant, without per-call dispatch
+            fn = self._fused_fn = bind(_fused_step, *args)
+        finite, code, nis, zp, Pp, zn, Pn, v, H = fn(*args)
+        if not finite:
+            raise FloatingPointError(
+                "EKF prediction is not finite (the transition diverged or was evaluated "
+                "outside its domain); the previous estimate is kept"
+            )
+        self._x = zp
+        self._P = Pp
+        return self._finish_update(code, nis, zn, Pn, v, H, y)
 
     def reset_from_measurement(
         self, y: ArrayLike, x_guess: ArrayLike | None = None, P0: ArrayLike | None = None

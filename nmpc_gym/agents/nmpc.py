@@ -288,8 +288,7 @@ class NMPCPolicy:
             mem = self._memory[i] = {"est": est, "U": None, "u": None}
         else:
             try:
-                mem["est"].predict(mem["u"])
-                est_status = mem["est"].update(y).status
+                est_status = mem["est"].step(mem["u"], y).status
                 if not np.all(np.isfinite(mem["est"].x)):
                     raise FloatingPointError("non-finite estimate")
             except (FloatingPointError, ValueError):

@@ -295,3 +295,64 @@ def test_cautious_start_scales_the_initial_noise_and_keeps_the_bounds():
     np.testing.assert_allclose(np.sqrt(np.diag(est.R)), k * r)
     lo, hi = est.noise_bounds
     np.testing.assert_allclose(np.array([lo, hi]) * k, settings.noise_bounds)
+
+
+@pytest.mark.parametrize("adaptive", [False, True])
+@pytest.mark.parametrize("plant", ["arm", "crane", "mobile_robot"])
+def test_fused_step_equals_predict_then_update(plant, adaptive):
+    """``PlantEstimator.step`` (one compiled call) gives bit for bit the estimate,
+    covariance, adapted R and status of ``predict`` then ``update``, through outliers
+    (gated, then forced), a non-finite measurement and the parameter bounds."""
+    env_id = {"arm": "nmpc_gym/Arm-v0", "crane": "nmpc_gym/Crane-v0",
+              "mobile_robot": "nmpc_gym/MobileRobot-v0"}[plant]
+    env = gym.make(env_id)
+    spec = env.unwrapped.plant_spec
+    settings = adaptive_settings(plant) if adaptive else default_settings(plant)
+    fused = make_estimator(plant, env.unwrapped.dt, settings=settings)
+    steps = make_estimator(plant, env.unwrapped.dt, settings=settings)
+    obs, info = env.reset(seed=3)
+    for est in (fused, steps):
+        est.reset_from_measurement(np.asarray(obs[:spec.ny], dtype=np.float64),
+                                   x_guess=info["state"])
+    from nmpc_gym.agents.baselines import baseline_for
+
+    driver = baseline_for(plant)[1](env)  # a realistic closed-loop trajectory
+    statuses = set()
+    start = True
+    for k in range(150):
+        a, _ = driver.predict(obs, episode_start=np.array([start]))
+        start = False
+        obs, _, terminated, truncated, info = env.step(a)
+        u = np.ascontiguousarray(info["input"], dtype=np.float64)
+        y = np.asarray(obs[:spec.ny], dtype=np.float64).copy()
+        if 40 <= k < 52:  # a burst of outliers: gated, then one forced through
+            y = y + 30.0 * np.asarray(settings.r)
+        if k == 60:
+            y[0] = np.nan
+        try:
+            r1 = fused.step(u, y)
+        except FloatingPointError as exc:  # the same error from the two steps
+            with pytest.raises(FloatingPointError, match=str(exc)[:20]):
+                steps.predict(u)
+                steps.update(y)
+            np.testing.assert_array_equal(fused.x, steps.x)
+            for est in (fused, steps):
+                est.reset_from_measurement(y if np.all(np.isfinite(y)) else
+                                           np.asarray(obs[:spec.ny], dtype=np.float64),
+                                           x_guess=info["state"])
+            statuses.add(("raised", False))
+            continue
+        steps.predict(u)
+        r2 = steps.update(y)
+        assert (r1.status, r1.forced) == (r2.status, r2.forced), k
+        statuses.add((r1.status, r1.forced))
+        np.testing.assert_array_equal(fused.x, steps.x)
+        np.testing.assert_array_equal(fused.P, steps.P)
+        np.testing.assert_array_equal(fused.R, steps.R)
+        if terminated or truncated:
+            break
+    assert fused._fused_fn is not None  # the fused path ran
+    assert {("ok", False), ("rejected_outlier", False),
+            ("rejected_nonfinite", False)} <= statuses
+    if plant == "arm" and not adaptive:  # the outlier burst forces one through
+        assert ("ok", True) in statuses
