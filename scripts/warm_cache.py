@@ -4,7 +4,8 @@ main job, the tests) load them instead of compiling.
     python scripts/warm_cache.py [--jobs 2] [ENV_ID ...]
 
 For each env (default: every ``nmpc_gym`` env) one process makes the env, steps it with
-the classical baseline and with NMPC + EKF (Gauss-Newton and CG), which compiles the
+the classical baseline and with NMPC + EKF (Gauss-Newton, CG and the adaptive EKF where
+the plant has one), which compiles the
 plant's env step, solver, estimator and feedforward kernels. A second run finds
 everything in the cache and takes a few seconds.
 """
@@ -30,6 +31,11 @@ def warm(env_id: str) -> tuple[str, float]:
     env = gym.make(env_id)
     entry = baseline_for(env.unwrapped.plant)
     policies = [NMPCPolicy.for_env(env), NMPCPolicy.for_env(env, method="cg")]
+    if env.unwrapped.plant_spec.adaptive_estimator:
+        from nmpc_gym.agents.estimator_settings import adaptive_settings
+
+        policies.append(NMPCPolicy.for_env(env, estimator=adaptive_settings(
+            env.unwrapped.plant_spec)))
     if entry is not None:
         policies.append(entry[1](env))
     for policy in policies:
