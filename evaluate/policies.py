@@ -27,6 +27,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import train.zoo as _zoo_layout
+
 __all__ = [
     "AGENTS_ZOO",
     "AGENT_ENV_KWARGS",
@@ -47,13 +49,14 @@ __all__ = [
     "policy_unavailable",
 ]
 
-#: The shipped trained agents (rl-baselines3-zoo layout, read through ``train.zoo``).
-AGENTS_ZOO = Path(__file__).resolve().parents[1] / "agents_zoo"
-RL_ALGOS = ("ppo", "sac", "td3")
-#: Variants of the shipped agents (agent name ``<algo>-<variant>``; ``train.zoo.VARIANTS``).
-RL_VARIANTS = ("residual",)
-#: The shipped agents' names, as ``train.zoo.agent_names()``.
-RL_AGENTS = (*RL_ALGOS, *(f"{a}-{v}" for v in RL_VARIANTS for a in RL_ALGOS))
+#: The shipped trained agents (rl-baselines3-zoo layout, read through ``train.zoo``), its
+#: algorithms and the variants of its agents (agent name ``<algo>-<variant>``): the
+#: store's own definitions (``train.zoo``, which needs no RL library to import).
+AGENTS_ZOO = _zoo_layout.AGENTS_ZOO
+RL_ALGOS = tuple(_zoo_layout.ALGO_NAMES)
+RL_VARIANTS = tuple(v for v in _zoo_layout.VARIANTS if v)
+#: The shipped agents' names (``train.zoo.agent_names()``).
+RL_AGENTS = tuple(_zoo_layout.agent_names())
 #: The env keyword arguments of an agent's training run that the evaluation env takes
 #: over (the agent's interface to the env); the plant itself (friction, disturbance,
 #: noise, params) is always the scenario's, the same for every policy of a scenario.
