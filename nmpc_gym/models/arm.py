@@ -445,7 +445,11 @@ def _arm_safe_input(params: ArmParams, x, x_hold=None) -> np.ndarray:
     """Gravity held and the joints braked to rest: ``tau = g(q) - K_d dq`` (a holding
     brake; ``x_hold`` is not needed)."""
     x = np.asarray(x, dtype=np.float64)
-    u = ArmModel(params).gravity(x[:2]) - np.asarray(ARM_BRAKE_GAINS) * x[2:]
+    if x.shape != (4,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"x must be 4 finite numbers (q1, q2, dq1, dq2), got {x!r}")
+    # gravity = the bias terms at rest (ArmModel.gravity, without building a model)
+    g = arm_bias(x[:2].copy(), np.zeros(2), params.as_array())
+    u = g - np.asarray(ARM_BRAKE_GAINS) * x[2:]
     return np.clip(u, ARM_SPEC_LIMITS[0], ARM_SPEC_LIMITS[1])
 
 

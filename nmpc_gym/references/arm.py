@@ -49,29 +49,47 @@ class ArmPath:
             object.__setattr__(self, name, _pair(name, getattr(self, name)))
         if not (np.isfinite(self.period) and self.period > 0):
             raise ValueError(f"period must be finite and > 0, got {self.period}")
+        self._cache_arrays()
+
+    def _cache_arrays(self) -> None:
+        """The coefficients as arrays, once (``sample`` runs at every env reset)."""
+        object.__setattr__(self, "_arrays", tuple(
+            np.array(getattr(self, n)) for n in ("center", "amplitude", "amplitude2",
+                                                 "phase", "phase2")))
 
     def sample(self, t) -> np.ndarray:
         """Reference rows (q_d, dq_d, ddq_d) at times ``t``, shape (len(t), 6)."""
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))[:, None]
         w = 2.0 * np.pi / self.period
-        c, a, b = np.array(self.center), np.array(self.amplitude), np.array(self.amplitude2)
-        ph1 = w * t + np.array(self.phase)
-        ph2 = 2.0 * w * t + np.array(self.phase2)
-        q = c + a * np.sin(ph1) + b * np.sin(ph2)
+        c, a, b, phase, phase2 = self._arrays
+        ph1 = w * t + phase
+        ph2 = 2.0 * w * t + phase2
+        s1, s2 = np.sin(ph1), np.sin(ph2)  # each once (the same values twice)
+        q = c + a * s1 + b * s2
         dq = a * w * np.cos(ph1) + 2.0 * b * w * np.cos(ph2)
-        ddq = -a * w**2 * np.sin(ph1) - 4.0 * b * w**2 * np.sin(ph2)
+        ddq = -a * w**2 * s1 - 4.0 * b * w**2 * s2
         return np.concatenate([q, dq, ddq], axis=1)
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> ArmPath:
         """A path with random phases and amplitudes scaled in [0.7, 1.3] (same centre)."""
-        base = cls()
+        base = _DEFAULT_PATH
         scale = rng.uniform(0.7, 1.3, size=2)
-        return cls(
-            center=base.center,
-            amplitude=tuple(scale * np.array(base.amplitude)),
-            amplitude2=tuple(scale * np.array(base.amplitude2)),
-            phase=tuple(rng.uniform(-np.pi, np.pi, size=2)),
-            phase2=tuple(rng.uniform(-np.pi, np.pi, size=2)),
-            period=base.period,
-        )
+        values = {
+            "center": base.center,
+            "amplitude": tuple(float(v) for v in scale * np.array(base.amplitude)),
+            "amplitude2": tuple(float(v) for v in scale * np.array(base.amplitude2)),
+            "phase": tuple(float(v) for v in rng.uniform(-np.pi, np.pi, size=2)),
+            "phase2": tuple(float(v) for v in rng.uniform(-np.pi, np.pi, size=2)),
+            "period": base.period,
+        }
+        # finite by construction: the checks of __init__ are not needed (env resets)
+        path = object.__new__(cls)
+        for name, value in values.items():
+            object.__setattr__(path, name, value)
+        path._cache_arrays()
+        return path
+
+
+#: The default path (the base of :meth:`ArmPath.random`).
+_DEFAULT_PATH = ArmPath()
