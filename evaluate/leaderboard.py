@@ -853,17 +853,23 @@ def _robustness_summary(out: Path, figures: _Figures) -> dict[str, Any] | None:
     checks = data["checks"]
     ok = sum(c["nmpc_first_or_within_ci"] for c in checks)
     ended = sum(c["nmpc_terminations"] for c in checks)
+    per_agent: dict[str, int] = {}
+    for point in data["points"]:
+        if point["nmpc"]:
+            per_agent[point["agent"]] = per_agent.get(point["agent"], 0) + point["terminations"]
+    ended_text = ", ".join(f"{a} {n}" for a, n in per_agent.items()) or "none"
     figures.images["figures/robustness.png"] = png.read_bytes()
     figures.figures.append({"path": "figures/robustness.png", "title": (
         f"Robustness sweeps: tracking-RMSE IQM against the model error "
         f"({data['meta']['episodes']} episodes per point; robustness.md)")})
     return {"command": data["meta"]["command"], "episodes": data["meta"]["episodes"],
             "points": len(checks), "nmpc_first_or_within_ci": ok,
-            "nmpc_terminations": ended, "finding": (
+            "nmpc_terminations": ended, "nmpc_terminations_by_agent": per_agent,
+            "finding": (
                 f"Robustness sweeps ({len(checks)} points of crane load, arm m2, friction "
                 f"and noise; robustness.md): an NMPC + EKF variant is first or within the "
                 f"best agent's 95 % interval with no termination at {ok} of {len(checks)} "
-                f"points; the NMPC variants ended {ended} episodes early.")}
+                f"points; episodes ended early by the NMPC variants: {ended_text}.")}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
