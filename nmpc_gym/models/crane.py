@@ -910,8 +910,10 @@ def _crane_initial_input(params: CraneParams, fk, fp, x0, rows, columns) -> np.n
     """Flatness torques of the planned move from ``params``, minus the friction torques at
     the planned winch speeds (friction acts with the motor torque)."""
     idx = _feedforward_index(columns)
-    rows = np.ascontiguousarray(np.atleast_2d(np.asarray(rows, dtype=np.float64)))
-    fp = np.ascontiguousarray(fp, dtype=np.float64)
+    # fresh, writable, C-ordered float64 copies: the bound kernel does not check its
+    # argument types (a read-only view would be another type)
+    rows = np.array(np.atleast_2d(rows), dtype=np.float64, order="C")
+    fp = np.array(fp, dtype=np.float64, order="C")
     args = (rows, idx, params.as_array(), fk, fp)
     fn = _BOUND_INITIAL_INPUT.get(fk)
     if fn is None:  # specialised to the friction kernel, without per-call dispatch

@@ -411,3 +411,30 @@ def test_generated_module_is_up_to_date():
         check=True, capture_output=True, text=True, env=env, cwd=ROOT,
     ).stdout
     assert text == Path(gen.__file__).read_text()
+
+
+def test_initial_input_accepts_read_only_and_strided_inputs():
+    """The compiled initial approximation gets copies: read-only or strided rows and a
+    read-only friction array give the same torques as fresh arrays."""
+    import gymnasium as gym
+
+    import nmpc_gym  # noqa: F401
+    from nmpc_gym.agents.layout import EnvLayout
+    from nmpc_gym.models.friction import friction_arrays
+
+    env = gym.make("nmpc_gym/Crane-v0")
+    env.reset(seed=0)
+    e = env.unwrapped
+    spec = e.plant_spec
+    cols = EnvLayout.from_env(e).reference_columns
+    fk, fp = friction_arrays(spec.controller_friction())
+    rows = np.array(e._ref_table[:10])
+    ref = spec.initial_input(CraneParams(), fk, fp, e.state, rows, cols)
+    ro_rows, ro_fp = rows.copy(), fp.copy()
+    ro_rows.setflags(write=False)
+    ro_fp.setflags(write=False)
+    np.testing.assert_array_equal(
+        spec.initial_input(CraneParams(), fk, ro_fp, e.state, ro_rows, cols), ref)
+    strided = np.repeat(rows, 2, axis=0)[::2]
+    np.testing.assert_array_equal(
+        spec.initial_input(CraneParams(), fk, fp, e.state, strided, cols), ref)
