@@ -669,7 +669,8 @@ class PlantEstimator(ExtendedKalmanFilter):
         m = self.model
         if (type(y) is not np.ndarray or y.dtype != np.float64 or y.shape != (self._m,)
                 or type(u) is not np.ndarray or u.dtype != np.float64
-                or u.shape != (m.nu,)):
+                or u.shape != (m.nu,) or not (u.flags.writeable and y.flags.writeable)):
+            # the bound kernel does not check types (a read-only array is another type)
             return super().step(u, y)
         lo, hi = self._box
         force = self._rejections >= self.max_rejections

@@ -356,3 +356,24 @@ def test_fused_step_equals_predict_then_update(plant, adaptive):
             ("rejected_nonfinite", False)} <= statuses
     if plant == "arm" and not adaptive:  # the outlier burst forces one through
         assert ("ok", True) in statuses
+
+
+def test_fused_step_takes_read_only_and_listed_arguments_the_checked_way():
+    """Arguments the compiled step was not built for (read-only arrays, lists) go the
+    two-step way, with the same result."""
+    a = make_estimator("arm", 0.025)
+    b = make_estimator("arm", 0.025)
+    for est in (a, b):
+        est.reset_from_measurement(np.array([0.3, -0.2]))
+    u = np.array([20.0, 5.0])
+    y = np.array([0.3005, -0.1995])
+    a.step(u, y)  # compiles the fused step
+    u_ro, y_ro = u.copy(), y.copy()
+    u_ro.setflags(write=False)
+    y_ro.setflags(write=False)
+    r1 = a.step(u_ro, y_ro)
+    b.step(u, y)
+    r2 = b.step(list(u), list(y))
+    assert r1.status == r2.status == "ok"
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.P, b.P)
