@@ -642,6 +642,24 @@ def _versions() -> dict[str, str]:
     return out
 
 
+#: The repository root: paths under it are recorded relative to it (a run's records name
+#: no directory of the machine it was trained on).
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def portable(value: object) -> str:
+    """``value`` (a path or a command-line word) as recorded in a run's files: a path
+    inside the repository relative to its root, anything else unchanged."""
+    text = str(value)
+    try:
+        path = Path(text)
+        if path.is_absolute():
+            return path.resolve().relative_to(REPO_ROOT).as_posix()
+    except (ValueError, OSError):
+        pass
+    return text
+
+
 def _write_text(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
@@ -654,10 +672,10 @@ def _zoo_args(args: Args, env_id: str, budget: int, env_kwargs: dict[str, Any],
     ``rl_zoo3.enjoy`` reads)."""
     return {
         "algo": args.algo, "env": env_id, "env_kwargs": env_kwargs, "seed": args.seed,
-        "n_timesteps": budget, "conf_file": str(hp_file), "gym_packages": ["nmpc_gym",
+        "n_timesteps": budget, "conf_file": portable(hp_file), "gym_packages": ["nmpc_gym",
                                                                               *args.imports],
         "eval_freq": plan.eval_every, "eval_episodes": args.eval_episodes,
-        "save_freq": plan.checkpoint_every, "log_folder": str(args.folder),
+        "save_freq": plan.checkpoint_every, "log_folder": portable(args.folder),
         "num_threads": args.threads, "device": args.device, "variant": args.variant or "plain",
         "tensorboard_log": args.tensorboard_log, "vec_env": "dummy",
     }
@@ -748,7 +766,7 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
     if isinstance(saved_hp.get("normalize"), dict):
         saved_hp["normalize"] = repr(saved_hp["normalize"])
     argv = list(sys.argv[1:] if argv is None else argv)
-    command = shlex.join(["python", "-m", "train.rl", *argv])
+    command = shlex.join(["python", "-m", "train.rl", *map(portable, argv)])
     _write_text(files["config_yml"], yaml.safe_dump(saved_hp, sort_keys=True))
     _write_text(files["args_yml"], yaml.safe_dump(
         _zoo_args(args, env_id, budget, env_kwargs, plan, hp_file), sort_keys=True))
@@ -832,12 +850,12 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
         "num_timesteps_done": int(agent.num_timesteps),
         "n_envs": n_envs,
         "hyperparameters": hp,
-        "hyperparams_file": str(hp_file),
+        "hyperparams_file": portable(hp_file),
         "normalize": normalize,
         "model": files["model"].name,
         "vecnormalize": (str(files["vecnormalize"].relative_to(partial))
                          if isinstance(venv, VecNormalize) else None),
-        "resumed_from": str(checkpoint) if resuming else None,
+        "resumed_from": portable(checkpoint) if resuming else None,
         "eval": {"every": plan.eval_every, "episodes": args.eval_episodes, "seed": eval_seed,
                  "n": len(evaluation.evaluations_timesteps)},
         "checkpoints": {"every": plan.checkpoint_every, "saved": checkpoints.saved},

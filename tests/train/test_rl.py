@@ -153,6 +153,36 @@ def test_frequencies_follow_what_actually_runs():
     assert off.unit == 8 and off.total == 200_000
 
 
+def test_run_records_name_repository_paths_relative_to_the_root(tmp_path):
+    """A run's config.json, args.yml and command name files inside the repository
+    relative to its root (the shipped runs carry no directory of the training machine);
+    paths elsewhere and other words are kept."""
+    from train.rl import REPO_ROOT, portable
+
+    assert portable(REPO_ROOT / "agents_zoo") == "agents_zoo"
+    assert portable(REPO_ROOT / "train" / "hyperparams" / "ppo.yml") == \
+        "train/hyperparams/ppo.yml"
+    assert portable(tmp_path / "zoo") == str(tmp_path / "zoo")
+    assert portable("--resume") == "--resume" and portable("nmpc_gym/Arm-v0") == \
+        "nmpc_gym/Arm-v0"
+    store = REPO_ROOT / "runs" / f"test_portable_{tmp_path.name}"
+    try:
+        config = main(["--algo", "ppo", "--env", "arm", "-f", str(store), "-n", "100",
+                       "--eval-episodes", "1", "--no-progress-bar"])
+        folder = Path(config["folder"])
+        root = str(REPO_ROOT)
+        for name in ("config.json", "nmpc_gym-Arm-v0/args.yml",
+                     "nmpc_gym-Arm-v0/command.txt"):
+            assert root not in (folder / name).read_text(), name
+        record = json.loads((folder / "config.json").read_text())
+        assert record["hyperparams_file"] == "train/hyperparams/ppo.yml"
+        assert f"-f runs/{store.name}" in record["command"]
+    finally:
+        import shutil
+
+        shutil.rmtree(store, ignore_errors=True)
+
+
 def test_small_budget_run_is_fast_and_bounded(tmp_path):
     """The shipped PPO hyperparameters with a 100-step budget: one rollout, one
     evaluation, at most one checkpoint (the old program evaluated at every step)."""

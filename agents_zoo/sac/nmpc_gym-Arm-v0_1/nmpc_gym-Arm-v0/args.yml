@@ -1,5 +1,5 @@
 algo: sac
-conf_file: /work/main/train/hyperparams/sac.yml
+conf_file: train/hyperparams/sac.yml
 device: cpu
 env: nmpc_gym/Arm-v0
 env_kwargs: {}
@@ -7,7 +7,7 @@ eval_episodes: 5
 eval_freq: 10000
 gym_packages:
 - nmpc_gym
-log_folder: /work/main/agents_zoo
+log_folder: agents_zoo
 n_timesteps: 200000
 num_threads: 1
 save_freq: 20000
