@@ -612,19 +612,21 @@ class ExtendedKalmanFilter:
         if not np.all(np.isfinite(eps)):
             return
         hph = np.einsum("ij,jk,ik->i", H, self._P, H)
-        self._n_adapted += 1
-        b = max(self._beta, 1.0 / (self._n_adapted + 1))
-        r = (1.0 - b) * np.diag(self._R) + b * (eps * eps + hph)
-        np.fill_diagonal(self._R, np.minimum(np.maximum(r, self._r_lo), self._r_hi))
+        self._blend_noise(eps * eps + hph)
 
     def _adapt_noise_rejected(self, v: np.ndarray, H: np.ndarray) -> None:
         """Innovation-based, capped update of ``diag(R)`` after a gated measurement."""
         hph = np.einsum("ij,jk,ik->i", H, self._P, H)
-        r_old = np.diag(self._R)
-        sample = np.minimum(np.maximum(v * v - hph, self._r_lo), self._threshold * r_old)
+        sample = np.minimum(np.maximum(v * v - hph, self._r_lo),
+                            self._threshold * np.diag(self._R))
+        self._blend_noise(sample)
+
+    def _blend_noise(self, sample: np.ndarray) -> None:
+        """``diag(R) <- (1 - b) diag(R) + b sample`` with the sample's weight ``b`` (a
+        running mean at first, ``beta`` later), kept within the noise bounds."""
         self._n_adapted += 1
         b = max(self._beta, 1.0 / (self._n_adapted + 1))
-        r = (1.0 - b) * r_old + b * sample
+        r = (1.0 - b) * np.diag(self._R) + b * sample
         np.fill_diagonal(self._R, np.minimum(np.maximum(r, self._r_lo), self._r_hi))
 
     def step(self, u: object, y: ArrayLike) -> UpdateResult:
