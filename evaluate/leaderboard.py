@@ -231,9 +231,23 @@ def _kind(spec: str) -> str:
     return "classical" if parsed.kind == "baseline" else "reference"
 
 
+def _planned(env_id: str) -> set[str] | None:
+    """The agents the shipped training set (``train.sweep.GROUPS``) has for ``env_id``
+    (``None`` without the rl extra)."""
+    try:
+        from train import sweep, zoo as zoo_layout
+    except ImportError:
+        return None
+    return {zoo_layout.agent_name(algo, variant) for algo, variant, envs in sweep.GROUPS
+            if env_id in envs}
+
+
 def _shipped(env_id: str, zoo: Path | None, note: Callable[[str], None]) -> list[str]:
-    """The zoo agents with at least one training seed for ``env_id``."""
+    """The zoo agents with at least one training seed for ``env_id``; a missing agent of
+    the shipped training set is noted (others, e.g. ``sac-stack``, are not: nobody trains
+    them unless asked)."""
     found = []
+    planned = _planned(env_id)
     for name in RL_AGENTS:
         spec = parse_policy_spec(name)
         try:
@@ -243,7 +257,7 @@ def _shipped(env_id: str, zoo: Path | None, note: Callable[[str], None]) -> list
             return []
         if runs:
             found.append(name)
-        else:
+        elif planned is None or name in planned:
             note(f"{missing_agent_hint(spec, env_id, zoo)}; left out")
     return found
 
@@ -364,6 +378,9 @@ def _run_details(spec_str: str, runs: Sequence[Any]) -> str:
              f"training seeds {', '.join(map(str, seeds)) if seeds else 'unknown'}"]
     if kwargs:
         parts.append("env " + ", ".join(f"{k}={v!r}" for k, v in kwargs.items()))
+    stacks = sorted({int(c.get("frame_stack") or 1) for c in cfgs})
+    if stacks and stacks != [1]:
+        parts.append(f"the last {'/'.join(map(str, stacks))} observations stacked")
     if walls:
         parts.append(f"{np.mean(walls):.0f} s training per seed")
     command = next((c.get("command") for c in cfgs if c.get("command")), None)

@@ -49,7 +49,15 @@ so ``python -m rl_zoo3.train --conf-file train/hyperparams/ppo.yml --gym-package
 trains with the same files. The env's ``gym.make`` arguments are the file's
 ``env_kwargs``, then the variant's (``residual``: ``action="residual"``), then
 ``--env-kwargs``; they are recorded in the run's ``args.yml`` and ``config.yml``, so
-``rl_zoo3.enjoy`` and :func:`train.zoo.load_run` rebuild the same env.
+``rl_zoo3.enjoy`` and :func:`train.zoo.load_run` rebuild the same env. A variant may also
+set hyperparameters over the file's (:data:`train.zoo.VARIANT_HYPERPARAMS`; ``stack``:
+``frame_stack: 4``).
+
+**Frame stacking** (``frame_stack: n`` in the file or the variant, rl-zoo's key): the
+policy sees the last ``n`` normalised observations, concatenated oldest first, with zeros
+in place of the observations before an episode's first (SB3's ``VecFrameStack`` over
+``VecNormalize``, the order rl_zoo3 uses, so ``rl_zoo3.enjoy`` replays such a run);
+:class:`LoadedAgent` keeps the same stack from ``predict``'s ``episode_start``.
 
 Observations and rewards are normalised with SB3's ``VecNormalize`` (running mean and std);
 the statistics are saved with the model and :func:`load_agent` applies the same
@@ -91,7 +99,8 @@ try:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import (DummyVecEnv, VecEnv, VecFrameStack,
+                                                  VecNormalize)
 except ImportError as _exc:  # pragma: no cover - depends on the installed extras
     raise ImportError(
         f"train.rl needs the rl extra: pip install 'nmpc_gym[rl]' ({_exc})"
@@ -108,6 +117,7 @@ __all__ = [
     "LoadedAgent",
     "RunExistsError",
     "env_short_name",
+    "frame_stack",
     "load_agent",
     "load_hyperparams",
     "make_agent",
@@ -115,6 +125,7 @@ __all__ = [
     "plan_run",
     "resolve_env_id",
     "train",
+    "variant_hyperparams",
 ]
 
 #: The algorithms this program trains, by their lower-case names.
@@ -354,6 +365,24 @@ def load_hyperparams(algo: str, env_id: str, path: Path | None = None,
     if isinstance(hp.get("train_freq"), list):
         hp["train_freq"] = tuple(hp["train_freq"])
     return hp
+
+
+def variant_hyperparams(hp: dict[str, Any], variant: str) -> dict[str, Any]:
+    """``hp`` with the variant's hyperparameters over it (:data:`train.zoo.VARIANT_HYPERPARAMS`)."""
+    return {**hp, **zoo.VARIANT_HYPERPARAMS[variant]}
+
+
+def frame_stack(hp: dict[str, Any]) -> int:
+    """The number of stacked observations of ``hp`` (``frame_stack``; 1 = no stacking).
+
+    Raises ``ValueError`` unless it is an integer >= 1."""
+    value = hp.get("frame_stack")
+    if value is None:
+        return 1
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"frame_stack must be an integer >= 1 (the number of stacked "
+                         f"observations; 1 = none), got {value!r}")
+    return int(value)
 
 
 def run_env_kwargs(hp: dict[str, Any], variant: str, extra: dict[str, Any]) -> dict[str, Any]:
@@ -728,8 +757,10 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     env_id = resolve_env_id(args.env, args.imports)
     hp_file = Path(args.hyperparams or HYPERPARAMS_DIR / f"{args.algo}.yml")
-    hp = load_hyperparams(args.algo, env_id, hp_file)
-    raw_hp = load_hyperparams(args.algo, env_id, hp_file, raw=True)
+    hp = variant_hyperparams(load_hyperparams(args.algo, env_id, hp_file), args.variant)
+    raw_hp = variant_hyperparams(load_hyperparams(args.algo, env_id, hp_file, raw=True),
+                                 args.variant)
+    n_stack = frame_stack(hp)
     budget = int(args.n_timesteps or hp["n_timesteps"])
     n_envs = int(hp.get("n_envs", 1))
     env_kwargs = run_env_kwargs(hp, args.variant, args.env_kwargs)
@@ -788,6 +819,10 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
             venv = VecNormalize(venv, gamma=gamma, **normalize)
         eval_env = VecNormalize(eval_env, gamma=gamma, training=False, norm_reward=False,
                                 norm_obs=bool(normalize.get("norm_obs", True)))
+    vecnorm = venv if isinstance(venv, VecNormalize) else None
+    if n_stack > 1:  # over the normalisation, as rl_zoo3 stacks
+        venv = VecFrameStack(venv, n_stack)
+        eval_env = VecFrameStack(eval_env, n_stack)
 
     # ---- agent (new or resumed) and logger
     tb_log = args.tensorboard_log or None
@@ -830,8 +865,8 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     # ---- final model, normalisation statistics, records; then publish the run
     agent.save(str(files["model"]))
-    if isinstance(venv, VecNormalize):
-        venv.save(str(files["vecnormalize"]))
+    if vecnorm is not None:
+        vecnorm.save(str(files["vecnormalize"]))
     if not args.keep_checkpoints:
         _remove_checkpoints(partial)
     wall = elapsed()
@@ -854,7 +889,8 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
         "normalize": normalize,
         "model": files["model"].name,
         "vecnormalize": (str(files["vecnormalize"].relative_to(partial))
-                         if isinstance(venv, VecNormalize) else None),
+                         if vecnorm is not None else None),
+        "frame_stack": n_stack,
         "resumed_from": portable(checkpoint) if resuming else None,
         "eval": {"every": plan.eval_every, "episodes": args.eval_episodes, "seed": eval_seed,
                  "n": len(evaluation.evaluations_timesteps)},
@@ -878,27 +914,64 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- loading
 class LoadedAgent:
-    """A trained SB3 agent with its observation normalisation, with SB3's ``predict``.
+    """A trained SB3 agent with its observation normalisation (and frame stack), with
+    SB3's ``predict``.
 
     :param model: the SB3 model.
     :param vecnormalize: the training ``VecNormalize`` (its observation statistics;
         ``None``: no normalisation).
     :param config: the agent's ``config.json`` (empty when there is none).
+    :param frame_stack: observations the policy sees at once (the run's ``frame_stack``;
+        1: none). The agent then keeps, per row of the batch it is given, the last
+        ``frame_stack`` normalised observations as ``VecFrameStack`` does in training:
+        oldest first, zeros before an episode's first observation. Mark each episode's
+        first observation with ``episode_start`` (SB3's convention; what
+        :func:`evaluate.episodes.run_episode` and ``evaluate_policy`` pass); the first
+        call and a change of batch size start every row afresh, :meth:`reset` too.
     """
 
     def __init__(self, model: BaseAlgorithm, vecnormalize: VecNormalize | None,
-                 config: dict[str, Any]) -> None:
+                 config: dict[str, Any], frame_stack: int = 1) -> None:
+        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) \
+                or frame_stack < 1:
+            raise ValueError(f"frame_stack must be an integer >= 1, got {frame_stack!r}")
         self.model = model
         self.vecnormalize = vecnormalize
         self.config = config
+        self.frame_stack = int(frame_stack)
+        self._stack: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the stacked observations (the next call starts new episodes)."""
+        self._stack = None
+
+    def _stacked(self, obs: np.ndarray, episode_start: np.ndarray | None) -> np.ndarray:
+        dim = int(np.prod(self.model.observation_space.shape)) // self.frame_stack
+        single = obs.ndim == 1
+        rows = obs.reshape(1, -1) if single else obs.reshape(obs.shape[0], -1)
+        if rows.shape[1] != dim:
+            raise ValueError(f"the agent stacks {self.frame_stack} observations of {dim} "
+                             f"values, got observations of {rows.shape[1]}")
+        n = rows.shape[0]
+        if self._stack is None or self._stack.shape[0] != n:
+            self._stack = np.zeros((n, dim * self.frame_stack), dtype=np.float32)
+        elif episode_start is not None:
+            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
+            self._stack[starts] = 0.0
+        self._stack[:, :-dim] = self._stack[:, dim:]
+        self._stack[:, -dim:] = rows
+        return self._stack[0].copy() if single else self._stack.copy()
 
     def predict(self, observation: np.ndarray, state: Any = None,
                 episode_start: np.ndarray | None = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        """The action for ``observation`` (one or a batch), normalised as in training."""
+        """The action for ``observation`` (one or a batch), normalised (and stacked) as
+        in training."""
         obs = np.asarray(observation, dtype=np.float32)
         if self.vecnormalize is not None and self.vecnormalize.norm_obs:
             obs = self.vecnormalize.normalize_obs(obs).astype(np.float32)
+        if self.frame_stack > 1:
+            obs = self._stacked(obs, episode_start)
         return self.model.predict(obs, state=state, episode_start=episode_start,
                                   deterministic=deterministic)
 
@@ -945,15 +1018,18 @@ def _zoo_env_kwargs(params: Path) -> dict[str, Any]:
     return {}
 
 
-def _check_env(model: BaseAlgorithm, config: dict[str, Any], e: gym.Env, path: Path) -> None:
+def _check_env(model: BaseAlgorithm, config: dict[str, Any], e: gym.Env, path: Path,
+               n_stack: int = 1) -> None:
     env_id = e.spec.id if e.spec is not None else None
     trained_on = config.get("env_id")
     if trained_on is not None and env_id is not None and trained_on != env_id:
         raise ValueError(f"{path} was trained on {trained_on}, not {env_id}")
-    if model.observation_space.shape != e.observation_space.shape:
+    shape = e.observation_space.shape
+    stacked = shape[:-1] + (shape[-1] * n_stack,) if shape else shape
+    if model.observation_space.shape != stacked:
         raise ValueError(
-            f"{path} expects observations of shape {model.observation_space.shape}, "
-            f"{env_id} gives {e.observation_space.shape}")
+            f"{path} expects observations of shape {model.observation_space.shape}"
+            f"{f' ({n_stack} stacked)' if n_stack > 1 else ''}, {env_id} gives {shape}")
     if model.action_space.shape != e.action_space.shape:
         raise ValueError(
             f"{path} gives actions of shape {model.action_space.shape}, "
@@ -986,13 +1062,19 @@ def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | N
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r} for {model_file}; known: {sorted(ALGOS)}")
     model = ALGOS[algo].load(str(model_file), device=device)
+    if "frame_stack" in config:
+        n_stack = frame_stack(config)
+    else:  # a run made by rl_zoo3.train (or before stacking existed): its config.yml
+        zoo_hp = zoo.read_yaml(folder / model_file.stem / "config.yml") \
+            if (folder / model_file.stem / "config.yml").is_file() else None
+        n_stack = frame_stack(zoo_hp if isinstance(zoo_hp, dict) else {})
     if env is not None:
         made = isinstance(env, str)
         if made:  # a user plant's module registers its id
             import_modules(config.get("imports") or ())
         e = gym.make(env, **env_kwargs) if made else env
         try:
-            _check_env(model, config, e, model_file)
+            _check_env(model, config, e, model_file, n_stack)
         finally:
             if made:
                 e.close()
@@ -1010,7 +1092,7 @@ def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | N
         with open(vn_file, "rb") as f:
             vecnorm = pickle.load(f)
         vecnorm.training = False
-    return LoadedAgent(model, vecnorm, config)
+    return LoadedAgent(model, vecnorm, config, n_stack)
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

@@ -1,14 +1,18 @@
 """Train the shipped set of RL agents (resumable), locally or on Ray.
 
     python -m train.sweep [--dry-run] [--backend local|ray] [--workers 2] [-f agents_zoo]
-        [--algo ppo ...] [--env arm ...] [--seeds 0 1 2] [--variant plain|residual ...]
+        [--algo ppo ...] [--env arm ...] [--seeds 0 1 2] [--variant plain|residual|stack ...]
 
 The plan, in priority order (what finishes first is the most useful):
 
 1. PPO (1M steps) on the three envs, training seed 0;
 2. PPO with residual actions (``action="residual"``, stored under ``<folder>/residual``), seed 0;
 3. SAC and TD3 (200k steps) on the three envs, seed 0;
-4. seeds 1 and 2 of all of them, in the same order.
+4. PPO on the last 4 observations (``frame_stack: 4``, stored under ``<folder>/stack``) on
+   the arm and the crane, seed 0: the envs whose measurements are not their state (the
+   arm measures angles only, the crane's rope lengths leave the load's swing to be
+   inferred from how they move); the robot measures its whole kinematic state;
+5. seeds 1 and 2 of all of them, in the same order.
 
 Budgets and hyperparameters are those of ``train/hyperparams/<algo>.yml`` (the crane's
 entries train with ``control_steps=10``); every run is one ``python -m train.rl`` run
@@ -69,8 +73,14 @@ STEPS_PER_S: dict[tuple[str, str], float] = {
     ("sac", "Arm-v0"): 250.0, ("sac", "Crane-v0"): 250.0, ("sac", "MobileRobot-v0"): 250.0,
     ("td3", "Arm-v0"): 400.0, ("td3", "Crane-v0"): 300.0, ("td3", "MobileRobot-v0"): 400.0,
 }
+#: The shipped set: ``(algo, variant, envs)`` in priority order (the module docstring).
+GROUPS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("ppo", "", ENV_IDS), ("ppo", "residual", ENV_IDS), ("sac", "", ENV_IDS),
+    ("td3", "", ENV_IDS), ("ppo", "stack", ENV_IDS[:2]))
 #: Residual actions compute the reference's feedforward input in every step.
 RESIDUAL_SLOWDOWN = 1.1
+#: A 4-frame stack makes the policy's input 4x as wide (the crane: 724 values).
+STACK_SLOWDOWN = 1.2
 #: Steps per second of the deterministic evaluation episodes (one env, one forward pass
 #: per step), and the evaluations and episodes of a run (train.rl's defaults).
 EVAL_STEPS_PER_S = 1000.0
@@ -102,11 +112,10 @@ class Job:
 
 def shipped_plan(n_timesteps: int | None = None) -> list[Job]:
     """The shipped set in priority order (see the module docstring)."""
-    groups = [("ppo", ""), ("ppo", "residual"), ("sac", ""), ("td3", "")]
     plan = []
     for seed in SEEDS:
-        for algo, variant in groups:
-            for env_id in ENV_IDS:
+        for algo, variant, env_ids in GROUPS:
+            for env_id in env_ids:
                 plan.append(Job(algo, variant, env_id, seed, n_timesteps))
     # seed 0 of every group first, then seed 1, then seed 2 (the loop order already is)
     return plan
@@ -168,6 +177,8 @@ def estimate_s(job: Job, root: Path | str, hyperparams_dir: Path = HYPERPARAMS_D
     rate = STEPS_PER_S.get((job.algo, name), 500.0)
     if job.variant == "residual":
         rate /= RESIDUAL_SLOWDOWN
+    elif job.variant == "stack":
+        rate /= STACK_SLOWDOWN
     evals = N_EVALUATIONS * EVAL_EPISODES * EPISODE_STEPS.get(name, 1000) / EVAL_STEPS_PER_S
     return left / rate + evals * left / max(budget, 1)
 
@@ -354,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="+", type=_seed, default=None,
                    help=f"only these training seeds (of {list(SEEDS)})")
     p.add_argument("--variant", action="append", type=_variant, default=None,
-                   help="only this variant: plain or residual (repeatable)")
+                   help="only this variant: plain, residual or stack (repeatable)")
     p.add_argument("-n", "--n-timesteps", type=_positive, default=None,
                    help="budget of every run (default: the hyperparameter files'; for tests)")
     p.add_argument("--hyperparams-dir", type=Path, default=None,

@@ -8,8 +8,9 @@ The shipped agents live in ``agents_zoo/`` (:data:`AGENTS_ZOO`), laid out exactl
 
 runs the shipped PPO agent of the robot (training seed ``s`` is exp id ``s + 1``).
 Agents trained with other env arguments than the plain ones (a *variant*, e.g. the
-residual-action agents, ``gym.make(..., action="residual")``) live in a subfolder of the
-same layout (:data:`VARIANTS`; ``-f agents_zoo/residual``). One run of ``algo`` on
+residual-action agents, ``gym.make(..., action="residual")``, or other hyperparameters, the
+frame-stacked agents' ``frame_stack: 4``) live in a subfolder of the same layout
+(:data:`VARIANTS`; ``-f agents_zoo/residual``, ``-f agents_zoo/stack``). One run of ``algo`` on
 ``env_id`` with training seed ``s`` is the folder::
 
     <root>/<variant>/<algo>/<EnvName>_<s + 1>/      (EnvName: env_id with "/" -> "-",
@@ -49,6 +50,7 @@ __all__ = [
     "ALGO_NAMES",
     "VARIANTS",
     "VARIANT_ENV_KWARGS",
+    "VARIANT_HYPERPARAMS",
     "ZooRun",
     "agent_name",
     "agent_names",
@@ -69,9 +71,16 @@ AGENTS_ZOO = Path(__file__).resolve().parents[1] / "agents_zoo"
 #: The algorithms of the store.
 ALGO_NAMES = ("ppo", "sac", "td3")
 #: Agent-name suffix -> subfolder of the store holding that variant ("" = the plain agents).
-VARIANTS: dict[str, str] = {"": "", "residual": "residual"}
+VARIANTS: dict[str, str] = {"": "", "residual": "residual", "stack": "stack"}
 #: The ``gym.make`` keyword arguments that make each variant.
-VARIANT_ENV_KWARGS: dict[str, dict[str, Any]] = {"": {}, "residual": {"action": "residual"}}
+VARIANT_ENV_KWARGS: dict[str, dict[str, Any]] = {
+    "": {}, "residual": {"action": "residual"}, "stack": {}}
+#: The hyperparameters each variant sets over its algorithm's file (rl-zoo keys, saved in
+#: the run's ``config.yml`` so that ``rl_zoo3.enjoy`` rebuilds the same env stack):
+#: ``stack`` gives a memoryless MLP policy the last 4 observations (``VecFrameStack`` on
+#: the normalised observations, oldest first, zeros before the episode's first).
+VARIANT_HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "": {}, "residual": {}, "stack": {"frame_stack": 4}}
 #: The project's record of a run, written last: a run without it is not complete.
 CONFIG_JSON = "config.json"
 

@@ -180,8 +180,9 @@ def test_a_missing_agent_is_an_error_or_a_note(tiny_zoo, tmp_path):
     got = default_policies([CRANE], tiny_zoo.root, notes.append)
     assert got[CRANE] == ["nmpc", "nmpc-cg", "nmpc-adaptive", "baseline", "ppo",
                           "ppo-residual", "random", "zero"]
-    assert sorted(n.split()[2] for n in notes) == ["sac", "sac-residual", "td3",
-                                                   "td3-residual"]
+    # missing agents of the shipped training set are noted (not sac-residual, sac-stack,
+    # ...: the shipped set has none)
+    assert sorted(n.split()[2] for n in notes) == ["ppo-stack", "sac", "td3"]
     empty = default_policies([CRANE], tmp_path / "no_zoo", lambda m: None)
     assert empty[CRANE] == ["nmpc", "nmpc-cg", "nmpc-adaptive", "baseline", "random",
                             "zero"]

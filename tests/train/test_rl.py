@@ -329,3 +329,85 @@ def test_a_run_stopped_while_being_published_is_published_next_time(tmp_path, mo
     assert time.perf_counter() - t0 < 5  # published, not trained again
     assert config["folder"] == str(final) and zoo.is_complete(final, ARM)
     assert not zoo.staging_folder(final).exists()
+
+
+# ---------------------------------------------------------------- frame stacking
+def test_frame_stack_is_checked():
+    from train.rl import frame_stack
+
+    assert frame_stack({}) == 1 and frame_stack({"frame_stack": 4}) == 4
+    for bad in (0, -2, 2.5, True, "4"):
+        with pytest.raises(ValueError, match="frame_stack must be an integer >= 1"):
+            frame_stack({"frame_stack": bad})
+
+
+def test_loaded_agent_stacks_like_vec_frame_stack_with_episode_starts():
+    """The stack kept by ``LoadedAgent`` for a batch of two rows, against a hand-written
+    stack (oldest first, zeros before each episode's first observation)."""
+    from gymnasium import spaces
+
+    from train.rl import LoadedAgent
+
+    class Echo:  # an SB3-like model that returns its (stacked) observation
+        observation_space = spaces.Box(-np.inf, np.inf, (6,), np.float32)
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.array(obs, copy=True), state
+
+    agent = LoadedAgent(Echo(), None, {}, frame_stack=3)
+    a, b, c, d = (np.array([[k, 10 * k], [-k, -10 * k]], np.float32) for k in (1, 2, 3, 4))
+    out, _ = agent.predict(a, episode_start=np.array([True, True]))
+    np.testing.assert_array_equal(out, [[0, 0, 0, 0, 1, 10], [0, 0, 0, 0, -1, -10]])
+    agent.predict(b, episode_start=np.array([False, False]))
+    out, _ = agent.predict(c, episode_start=np.array([False, True]))  # row 1 starts anew
+    np.testing.assert_array_equal(out, [[1, 10, 2, 20, 3, 30], [0, 0, 0, 0, -3, -30]])
+    out, _ = agent.predict(d)  # no episode_start: both go on
+    np.testing.assert_array_equal(out, [[2, 20, 3, 30, 4, 40], [0, 0, -3, -30, -4, -40]])
+    single, _ = agent.predict(a[0])  # a new batch size: a new stack
+    np.testing.assert_array_equal(single, [0, 0, 0, 0, 1, 10])
+    with pytest.raises(ValueError, match="stacks 3 observations of 2 values"):
+        agent.predict(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="frame_stack must be an integer >= 1"):
+        LoadedAgent(Echo(), None, {}, frame_stack=0)
+
+
+def test_a_frame_stacked_run_acts_as_sb3s_vec_frame_stack(tmp_path):
+    """A tiny ``--variant stack`` run: its records say ``frame_stack: 4`` (for rl_zoo3),
+    the policy takes 4 observations, and the loaded agent fed one raw observation per
+    step gives the actions SB3's own ``VecNormalize`` + ``VecFrameStack`` stack gives the
+    model, across an episode boundary."""
+    import pickle
+
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
+
+    store = tmp_path / "zoo"
+    config = main(tiny_argv(store, "ppo", tiny_hyperparams(tmp_path, "ppo"),
+                            "--variant", "stack"))
+    folder = store / "stack" / "ppo" / "nmpc_gym-Arm-v0_1"
+    assert Path(config["folder"]) == folder and config["frame_stack"] == 4
+    files = zoo.run_files(folder, ARM)
+    assert zoo.read_yaml(files["config_yml"])["frame_stack"] == 4
+    assert json.loads(files["config_json"].read_text())["hyperparameters"]["frame_stack"] == 4
+    agent = load_agent(folder, env=ARM)
+    env = gym.make(ARM)
+    dim = env.observation_space.shape[0]
+    assert agent.frame_stack == 4 and agent.model.observation_space.shape == (4 * dim,)
+    with open(files["vecnormalize"], "rb") as f:
+        vecnorm = pickle.load(f)
+    reference = DummyVecEnv([lambda: gym.make(ARM, max_episode_steps=7)])
+    vecnorm.set_venv(reference)
+    vecnorm.training = False
+    stacked = VecFrameStack(vecnorm, 4)
+    stacked.seed(5)
+    obs_ref = stacked.reset()
+    raw = vecnorm.get_original_obs()
+    start = np.array([True])
+    for _ in range(12):  # two episodes of 7 steps (the time limit): one boundary
+        want, _ = agent.model.predict(obs_ref, deterministic=True)
+        got, _ = agent.predict(raw, episode_start=start, deterministic=True)
+        np.testing.assert_array_equal(got, want)
+        obs_ref, _, done, _ = stacked.step(want)
+        raw, start = vecnorm.get_original_obs(), done
+    with pytest.raises(ValueError, match=r"\(4 stacked\)"):
+        load_agent(folder, env=gym.make(ARM, preview_steps=3))

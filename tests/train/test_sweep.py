@@ -25,28 +25,33 @@ def _evaluations(folder: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def test_the_plan_is_in_priority_order():
     plan = sweep.shipped_plan()
-    assert len(plan) == 36 and len(set(plan)) == 36
+    assert len(plan) == 42 and len(set(plan)) == 42
     envs = list(sweep.ENV_IDS)
-    head = [(j.agent, j.env_id, j.seed) for j in plan[:12]]
+    head = [(j.agent, j.env_id, j.seed) for j in plan[:14]]
     assert head == ([("ppo", e, 0) for e in envs] + [("ppo-residual", e, 0) for e in envs]
-                    + [("sac", e, 0) for e in envs] + [("td3", e, 0) for e in envs])
-    assert [j.seed for j in plan] == [0] * 12 + [1] * 12 + [2] * 12
-    assert [(j.agent, j.env_id) for j in plan[12:24]] == [(j.agent, j.env_id) for j in plan[:12]]
+                    + [("sac", e, 0) for e in envs] + [("td3", e, 0) for e in envs]
+                    + [("ppo-stack", e, 0) for e in envs[:2]])  # not the robot
+    assert [j.seed for j in plan] == [0] * 14 + [1] * 14 + [2] * 14
+    assert [(j.agent, j.env_id) for j in plan[14:28]] == [(j.agent, j.env_id) for j in plan[:14]]
     budgets = {j.algo: sweep._budget(j, sweep.HYPERPARAMS_DIR) for j in plan}
     assert budgets["ppo"] == 1_000_000 and budgets["sac"] >= 200_000 \
         and budgets["td3"] >= 200_000
     only = sweep.filter_plan(plan, algos=["sac"], envs=[ARM], seeds=[1, 2], variants=[""])
     assert [(j.agent, j.env_id, j.seed) for j in only] == [("sac", ARM, 1), ("sac", ARM, 2)]
-    # the whole shipped set fits about 4 hours on 2 workers
-    total = sweep.plan_wall_s([sweep.estimate_s(j, "/nonexistent") for j in plan], 2)
+    # the set without the frame-stacked agents fits about 4 hours on 2 workers (estimated
+    # from slow-side speeds); the frame-stacked PPO runs add about 1.3 h
+    base = [j for j in plan if j.variant != "stack"]
+    total = sweep.plan_wall_s([sweep.estimate_s(j, "/nonexistent") for j in base], 2)
     assert 2 * 3600 < total < 5 * 3600
+    full = sweep.plan_wall_s([sweep.estimate_s(j, "/nonexistent") for j in plan], 2)
+    assert total < full < total + 1.5 * 3600
 
 
 def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, capsys):
     assert sweep.main(["--dry-run", "-f", str(tmp_path), "--env", "crane"]) == []
     out = capsys.readouterr().out
-    assert "sweep of 12 runs" in out and "estimated wall time" in out
-    assert out.count("nmpc_gym/Crane-v0") == 12 and "new" in out
+    assert "sweep of 15 runs" in out and "estimated wall time" in out
+    assert out.count("nmpc_gym/Crane-v0") == 15 and "new" in out
     assert not any(tmp_path.iterdir())
 
 

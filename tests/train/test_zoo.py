@@ -26,11 +26,13 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
-    """A store with a tiny plain PPO run (seed 0) and a tiny residual one (seed 1)."""
+    """A store with a tiny plain PPO run (seed 0), a tiny residual one (seed 1) and a tiny
+    frame-stacked one (seed 2)."""
     tmp = tmp_path_factory.mktemp("zoo")
     hp = tiny_hyperparams(tmp, "ppo")
     main(tiny_argv(tmp / "store", "ppo", hp))
     main(tiny_argv(tmp / "store", "ppo", hp, "--variant", "residual", "--seed", "1"))
+    main(tiny_argv(tmp / "store", "ppo", hp, "--variant", "stack", "--seed", "2"))
     return tmp / "store"
 
 
@@ -42,8 +44,11 @@ def _subprocess_env() -> dict[str, str]:
 
 def test_agent_names_and_layout():
     assert zoo.agent_names() == ("ppo", "sac", "td3", "ppo-residual", "sac-residual",
-                                 "td3-residual")
-    assert zoo.VARIANTS == {"": "", "residual": "residual"}
+                                 "td3-residual", "ppo-stack", "sac-stack", "td3-stack")
+    assert zoo.VARIANTS == {"": "", "residual": "residual", "stack": "stack"}
+    assert zoo.parse_agent("ppo-stack") == ("ppo", "stack")
+    assert zoo.VARIANT_HYPERPARAMS["stack"] == {"frame_stack": 4}
+    assert zoo.VARIANT_ENV_KWARGS["stack"] == {}
     assert zoo.parse_agent("td3-residual") == ("td3", "residual")
     with pytest.raises(ValueError, match="unknown agent"):
         zoo.parse_agent("dqn")
@@ -114,15 +119,26 @@ def test_learning_curve(store):
 
 def test_rl_zoo3_enjoy_replays_a_run(store):
     pytest.importorskip("rl_zoo3")
-    for folder in (store, store / "residual"):
+    for folder, exp_id in ((store, 1), (store / "residual", 2), (store / "stack", 3)):
         proc = subprocess.run(
             [sys.executable, "-m", "rl_zoo3.enjoy", "--algo", "ppo", "--env", ARM,
-             "--gym-packages", "nmpc_gym", "-f", str(folder), "--exp-id",
-             "1" if folder == store else "2", "-n", "50", "--no-render",
-             "--num-threads", "1"],
+             "--gym-packages", "nmpc_gym", "-f", str(folder), "--exp-id", str(exp_id),
+             "-n", "50", "--no-render", "--num-threads", "1"],
             capture_output=True, text=True, env=_subprocess_env(), timeout=120)
+        # the stacked run's policy takes 4 observations: enjoy stacks them from config.yml
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert "Loading running average" in proc.stdout
+
+
+def test_a_frame_stacked_run_is_found_and_loaded(store):
+    (run,) = zoo.zoo_runs("ppo-stack", ARM, store)
+    assert run.variant == "stack" and run.env_kwargs == {}
+    env = gym.make(ARM)
+    agent = zoo.load_run(run, env)
+    assert agent.frame_stack == 4
+    assert agent.model.observation_space.shape == (4 * env.observation_space.shape[0],)
+    action, _ = agent.predict(env.reset(seed=0)[0], episode_start=np.array([True]))
+    assert env.action_space.contains(action)
 
 
 def test_rl_zoo3_train_accepts_our_hyperparameter_file(tmp_path):
