@@ -43,6 +43,7 @@ __all__ = [
     "ZeroPolicy",
     "agent_runs",
     "build_policy",
+    "controller_fingerprint",
     "missing_agent_hint",
     "model_fingerprint",
     "parse_policy_spec",
@@ -298,6 +299,29 @@ def _load_rl_agent(path: Path, algo: str, env: gym.Env) -> Any:
     except Exception as exc:  # e.g. AssertionError("No data found") of a damaged model
         raise ValueError(f"agent model {path} could not be loaded ({type(exc).__name__}: "
                          f"{exc}); {retrain}") from None
+
+
+def controller_fingerprint(spec: PolicySpec, plant: Any) -> str | None:
+    """``"settings-<16 hex digits>"``: a hash of what an NMPC variant of ``spec`` builds
+    itself from (the policy kind, the plant spec's ``nmpc_defaults``,
+    ``estimator_defaults``, the ``adaptive_estimator`` of the adaptive variants and the
+    nominal parameters), ``None`` for other policies. It is an episode's ``model`` (as a
+    learned policy's model fingerprint is), so that retuned weights or covariances make
+    the episodes run again instead of being reused from a results file; code changes are
+    not tracked (start a new results file for those)."""
+    if spec.kind not in ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC):
+        return None
+    import json
+
+    from nmpc_gym.models.spec import get_plant
+
+    p = get_plant(plant)
+    parts = {"kind": spec.kind, "nmpc": dict(p.nmpc_defaults),
+             "estimator": dict(p.estimator_defaults),
+             "adaptive": dict(p.adaptive_estimator) if spec.kind in ADAPTIVE_NMPC else None,
+             "params": repr(p.params_cls())}
+    text = json.dumps(parts, sort_keys=True, default=repr)
+    return "settings-" + hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def model_fingerprint(path: str | Path) -> str:

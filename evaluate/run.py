@@ -104,6 +104,7 @@ from evaluate.policies import (
     ZeroPolicy,
     agent_runs,
     build_policy,
+    controller_fingerprint,
     missing_agent_hint,
     parse_policy_spec,
     policy_unavailable,
@@ -191,9 +192,9 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
         for scenario in scenarios:
             for spec in specs:
                 for run in runs[spec.spec]:
-                    extra = {} if run is None else dict(
-                        train_seed=run.train_seed, model=run.fingerprint,
-                        env_kwargs=run.env_kwargs, zoo=zoo_root)
+                    extra = dict(model=controller_fingerprint(spec, plant)) if run is None \
+                        else dict(train_seed=run.train_seed, model=run.fingerprint,
+                                  env_kwargs=run.env_kwargs, zoo=zoo_root)
                     for i in range(episodes):
                         tasks.append(EpisodeTask(env_id, scenario, spec.spec, seed + i, steps,
                                                  imports, **extra))

@@ -1,9 +1,19 @@
-"""Reproducible tuning of the adaptive EKF's cautious start on the default scenario.
+"""Reproducible tuning of the NMPC's state weights and the adaptive EKF's cautious start
+on the default scenario.
 
-    python -m evaluate.tune [--env ID ...] [--scales 1 2 4 8] [--episodes 8]
-        [--seed 1000] [--workers 2] [--out reports/tuning.json]
+    python -m evaluate.tune [--stage noise|weights] [--env ID ...] [--scales ...]
+        [--episodes 8] [--seed 1000] [--workers 2] [--out FILE]
 
-For each env (default: the shipped three) and each candidate ``initial_noise_scale``
+``--stage weights`` (``--out`` default ``reports/tuning_weights.json``, ``--scales``
+default 0.1 0.3 1 3 10): for each env, the paper's NMPC + EKF (policy ``nmpc``) with the
+plant's state weights (``state_weight`` and ``terminal_state_weight`` of its
+``nmpc_defaults``, every NMPC variant's) multiplied by each candidate scale, on the same
+training episodes as below; the scale with the lowest IQM is reported (ties within 2 %
+go to the scale nearest 1, the shipped weights). The shipped weights are the grid's
+choice where this stage picks 1.
+
+``--stage noise`` (the default; ``--out`` default ``reports/tuning.json``, ``--scales``
+default 1 2 4 8): for each env (default: the shipped three) and each candidate ``initial_noise_scale``
 ``k`` (:class:`~nmpc_gym.agents.estimator_settings.EstimatorSettings`), NMPC + adaptive
 EKF (the plant's :func:`~nmpc_gym.agents.estimator_settings.adaptive_settings` with that
 ``k``) runs ``--episodes`` seeded episodes of the **default scenario** on **training
@@ -13,7 +23,8 @@ reported (ties within 2 % go to the smaller ``k``). The scenarios with mismatch 
 noise are not looked at, so the leaderboard's cells that test robustness are not tuned
 on. The chosen values are the ``initial_noise_scale`` of each plant's
 ``adaptive_estimator`` in its spec; this command reproduces the choice and writes every
-candidate's IQM to ``--out`` (JSON).
+candidate's IQM to ``--out`` (JSON). Run the weights stage first: the noise stage uses
+the shipped weights.
 """
 
 from __future__ import annotations
@@ -32,10 +43,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["choose", "main", "run_candidate"]
+__all__ = ["STAGES", "choose", "main", "run_candidate"]
 
 DEFAULT_ENVS = ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0", "nmpc_gym/MobileRobot-v0")
 TIE = 0.02
+#: stage -> (what a scale multiplies, default candidates, default output)
+STAGES = {
+    "noise": ("initial_noise_scale", (1.0, 2.0, 4.0, 8.0), "reports/tuning.json"),
+    "weights": ("state_weight_scale", (0.1, 0.3, 1.0, 3.0, 10.0),
+                "reports/tuning_weights.json"),
+}
 
 
 def _settings(plant: str, scale: float):
@@ -47,18 +64,34 @@ def _settings(plant: str, scale: float):
                    noise_bounds=(min(lo, scale), max(hi, scale)))
 
 
-def run_candidate(task: tuple[str, float, int]) -> tuple[str, float, int, float, bool]:
-    """One default-scenario episode: ``(env_id, scale, seed, rms_error, terminated)``."""
+def weight_settings(plant: str, scale: float):
+    """The plant's NMPC settings with its state weights (stage and terminal) times
+    ``scale``."""
+    from nmpc_gym.agents.ocp import settings_for
+
+    base = settings_for(plant)
+    return base.replace(
+        state_weight=tuple(scale * w for w in base.state_weight),
+        terminal_state_weight=tuple(scale * w for w in base.terminal_state_weight))
+
+
+def run_candidate(task: tuple) -> tuple[str, float, int, float, bool]:
+    """One default-scenario episode of ``(env_id, scale, seed[, stage])`` (stage default
+    ``"noise"``): ``(env_id, scale, seed, rms_error, terminated)``."""
     import gymnasium as gym
 
     import nmpc_gym  # noqa: F401  (registers the envs)
     from evaluate.episodes import run_episode
     from nmpc_gym.agents import NMPCPolicy
 
-    env_id, scale, seed = task
+    env_id, scale, seed = task[:3]
+    stage = task[3] if len(task) > 3 else "noise"
     env = gym.make(env_id)
-    policy = NMPCPolicy.for_env(env.unwrapped, estimator=_settings(
-        env.unwrapped.plant_spec.name, scale))
+    plant = env.unwrapped.plant_spec.name
+    if stage == "weights":
+        policy = NMPCPolicy.for_env(env.unwrapped, settings=weight_settings(plant, scale))
+    else:
+        policy = NMPCPolicy.for_env(env.unwrapped, estimator=_settings(plant, scale))
     m = run_episode(env, policy, seed)
     env.close()
     return env_id, scale, seed, float(m["rms_error"]), bool(m["terminated"])
@@ -70,11 +103,17 @@ def _iqm(x: Sequence[float]) -> float:
     return float(iqm(np.asarray(x, dtype=np.float64)))
 
 
-def choose(results: dict[float, list[float]]) -> float:
-    """The scale with the lowest IQM; within ``TIE`` of it, the smallest scale."""
+def choose(results: dict[float, list[float]], prefer: str = "smallest") -> float:
+    """The scale with the lowest IQM; within ``TIE`` of it, the smallest scale
+    (``prefer="smallest"``) or the one nearest 1 on a log scale (``"nearest_one"``)."""
+    if prefer not in ("smallest", "nearest_one"):
+        raise ValueError(f"prefer must be 'smallest' or 'nearest_one', got {prefer!r}")
     scores = {k: _iqm(v) for k, v in results.items()}
     best = min(scores.values())
-    return min(k for k, s in scores.items() if s <= (1.0 + TIE) * best)
+    tied = [k for k, s in scores.items() if s <= (1.0 + TIE) * best]
+    if prefer == "smallest":
+        return min(tied)
+    return min(tied, key=lambda k: (abs(np.log(k)), k))
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -82,13 +121,21 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "\n\n")[1], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--env", action="append", help="env id or short name (repeatable; "
                    "default: the shipped three)")
-    p.add_argument("--scales", type=float, nargs="+", default=[1.0, 2.0, 4.0, 8.0],
-                   help="candidate initial_noise_scale values")
+    p.add_argument("--stage", choices=tuple(STAGES), default="noise",
+                   help="what to tune: the adaptive EKF's initial_noise_scale (noise) or "
+                   "a scale of the NMPC's state weights (weights)")
+    p.add_argument("--scales", type=float, nargs="+", default=None,
+                   help="candidate scales (default: 1 2 4 8 for noise, 0.1 0.3 1 3 10 "
+                   "for weights)")
     p.add_argument("--episodes", type=int, default=8, help="training episodes per candidate")
     p.add_argument("--seed", type=int, default=1000, help="training episode i uses seed + i")
     p.add_argument("--workers", type=int, default=2, help="worker processes (0: serial)")
-    p.add_argument("--out", default="reports/tuning.json", help="results (JSON)")
+    p.add_argument("--out", default=None, help="results (JSON; default "
+                   "reports/tuning.json, reports/tuning_weights.json for weights)")
     args = p.parse_args(argv)
+    what, default_scales, default_out = STAGES[args.stage]
+    args.scales = list(default_scales) if args.scales is None else args.scales
+    args.out = default_out if args.out is None else args.out
     if args.episodes < 1 or args.seed < 0 or args.workers < 0:
         p.error("--episodes must be >= 1, --seed and --workers >= 0")
     if any(not s > 0 for s in args.scales):
@@ -99,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         envs = [resolve_env_id(e) for e in (args.env or DEFAULT_ENVS)]
     except ValueError as exc:
         p.error(str(exc))
-    tasks = [(e, float(k), args.seed + i) for e in envs for k in args.scales
+    tasks = [(e, float(k), args.seed + i, args.stage) for e in envs for k in args.scales
              for i in range(args.episodes)]
     if args.workers == 0:
         rows = [run_candidate(t) for t in tasks]
@@ -112,18 +159,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     report: dict[str, Any] = {
         "command": "python -m evaluate.tune " + " ".join(
             argv if argv is not None else sys.argv[1:]),
+        "stage": args.stage, "tuned": what,
+        "policy": "nmpc" if args.stage == "weights" else "nmpc-adaptive",
         "scenario": "default", "seeds": [args.seed, args.seed + args.episodes - 1],
         "machine": f"{platform.machine()}, Python {platform.python_version()}", "envs": {}}
     for e in envs:
         per = {k: [r[3] for r in rows if r[0] == e and r[1] == k] for k in args.scales}
         ends = {k: sum(r[4] for r in rows if r[0] == e and r[1] == k) for k in args.scales}
-        pick = choose(per)
+        pick = choose(per, "nearest_one" if args.stage == "weights" else "smallest")
         report["envs"][e] = {"chosen": pick, "candidates": [
-            {"initial_noise_scale": k, "tracking_rmse_iqm": _iqm(v), "terminations": ends[k]}
+            {what: k, "tracking_rmse_iqm": _iqm(v), "terminations": ends[k]}
             for k, v in per.items()]}
         cells = "  ".join(f"k={k:g}: {_iqm(v):.4g}" + (f" ({ends[k]} ended)" if ends[k] else "")
                           for k, v in per.items())
-        print(f"{e}: {cells}  -> initial_noise_scale = {pick:g}")
+        print(f"{e}: {cells}  -> {what} = {pick:g}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")

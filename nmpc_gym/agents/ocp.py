@@ -133,14 +133,17 @@ def settings_for(plant, **overrides) -> NMPCSettings:
     """The default settings of ``plant`` (a registered name or a spec), with overrides.
 
     The arm's defaults: the paper's N = 10 at T = 25 ms; joint angles weighted 1e4
-    (rad^-2), joint velocity errors 10, torques 1e-4 (N*m)^-2 on ``|u|^2`` (eq. 1); joint
+    (rad^-2), joint velocity errors 1, torques 1e-4 (N*m)^-2 on ``|u|^2`` (eq. 1); joint
     speeds beyond 7 rad/s penalised (the env terminates at 8). The crane's, at the paper's
     T = 2 ms: N = 10 (20 ms) is enough because the flatness torques of the planned move
     carry the motion and the NMPC only corrects; load position weighted 1e6 (m^-2),
-    planned rope lengths 1e4 and rates 1e2, torque deviations from the flatness torques
+    planned rope lengths 1e5 and rates 1e3 (chosen by ``python -m evaluate.tune --stage
+    weights``), torque deviations from the flatness torques
     1e2 (N*m)^-2; the pushing-rope margin L1^2 + L2^2 < 0.98 l^2 penalised. The mobile
-    robot's: N = 10 at T = 20 ms; position weighted 1e4 (m^-2), heading error 1e2
-    (rad^-2), speed deviations from the reference robot's 1.
+    robot's: N = 10 at T = 20 ms; position weighted 1e4 (m^-2), heading error 30
+    (rad^-2), speed deviations from the reference robot's 1. The state weights of all
+    three were chosen by ``python -m evaluate.tune --stage weights`` (the paper's were
+    "experimentally chosen").
     """
     from nmpc_gym.models.spec import get_plant
 

@@ -518,10 +518,13 @@ def _build_spec():
         constraint=("joint_speed", "rad/s", "|dq_j| > 7 rad/s (the env terminates at 8)"),
         constraint_excess=_arm_constraint_excess,
         input_weight_on_deviation=False,
+        # joint-velocity errors weighted 1 (the first release's 10 is scale 10 of `python -m
+        # evaluate.tune --stage weights`; the default scenario's training seeds 1000-1007
+        # are 8 % better at 1 and flat below it; reports/tuning_weights.json)
         nmpc_defaults=dict(
             horizon=10,
             output_weight=(1e4, 1e4), terminal_output_weight=(1e4, 1e4),
-            state_weight=(0.0, 0.0, 10.0, 10.0), terminal_state_weight=(0.0, 0.0, 10.0, 10.0),
+            state_weight=(0.0, 0.0, 1.0, 1.0), terminal_state_weight=(0.0, 0.0, 1.0, 1.0),
             input_weight=(1e-4, 1e-4), penalty_weight=1e3, penalty_limit=7.0,
         ),
         estimator_defaults=dict(

@@ -985,11 +985,15 @@ def _build_spec():
         penalty_limit_description="pushing-rope margin (L1^2 + L2^2) / l^2 (pushes at 1)",
         constraint=("pushing_rope_margin", "-", "(L1^2 + L2^2) / l^2 >= 0.98 (pushes at 1)"),
         constraint_excess=_crane_constraint_excess,
+        # rope lengths 1e5, rates 1e3: `python -m evaluate.tune --stage weights` on the
+        # default scenario's training seeds 1000-1007 (reports/tuning_weights.json; the
+        # first release's 1e4 / 1e2, scale 0.1 there, let the load drift where the ropes'
+        # geometry magnifies small rope-length errors, e.g. L1 of a few cm)
         nmpc_defaults=dict(
             horizon=10,
             output_weight=(1e6, 1e6), terminal_output_weight=(1e6, 1e6),
-            state_weight=(1e4, 1e4, 1e4, 1e2, 1e2, 1e2),
-            terminal_state_weight=(1e4, 1e4, 1e4, 1e2, 1e2, 1e2),
+            state_weight=(1e5, 1e5, 1e5, 1e3, 1e3, 1e3),
+            terminal_state_weight=(1e5, 1e5, 1e5, 1e3, 1e3, 1e3),
             input_weight=(1e2, 1e2), penalty_weight=1e4, penalty_limit=0.98,
         ),
         estimator_defaults=dict(
@@ -999,13 +1003,13 @@ def _build_spec():
             p0_disturbance_rate=(2e-4, 3e-4), n_sub=1, disturbance_model="constant_plus_linear",
         ),
         # the load mass is what a crane does not know (a new load every lift); R adapts
-        # with a memory of about 1 / 0.005 samples = 1 s, from a cautious start at 4x the
+        # with a memory of about 1 / 0.005 samples = 1 s, from a cautious start at 8x the
         # documented noise (chosen by `python -m evaluate.tune` on the default scenario's
-        # training seeds 1000-1007)
+        # training seeds 1000-1007, with the state weights above; reports/tuning.json)
         adaptive_estimator=dict(
             estimated_params=("m",), q_params=(1e-3,), p0_params=(0.05,),
             param_bounds=((0.03, 0.4),), adaptive_noise=0.005, noise_bounds=(0.5, 10.0),
-            initial_noise_scale=4.0,
+            initial_noise_scale=8.0,
         ),
         symbolic="nmpc_gym.models._symbolic:crane",
     )

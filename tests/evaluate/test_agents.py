@@ -292,3 +292,27 @@ def test_rliable_iqm_in_the_board_is_that_of_the_records(tiny_board):
     e = next(e for e in board["entries"]
              if e["agent"] == "ppo-residual" and e["scenario"] == "default")
     assert len(rl) == 4 and e["tracking_rmse"] == pytest.approx(stats.trim_mean(rl, 0.25))
+
+
+def test_retuned_nmpc_settings_make_new_episodes(monkeypatch):
+    """An NMPC variant's tasks carry a fingerprint of the settings it builds itself from,
+    so that a results file's episodes of the old weights are not reused after a retune;
+    policies without settings carry none."""
+    import dataclasses
+
+    from evaluate.policies import controller_fingerprint
+    from nmpc_gym.models import spec as spec_module
+
+    tasks = {t.policy: t for t in make_tasks([CRANE], ["default"],
+                                              ["nmpc", "nmpc-adaptive", "zero"], episodes=1)}
+    assert tasks["zero"].model is None
+    fp = tasks["nmpc"].model
+    assert fp.startswith("settings-") and fp != tasks["nmpc-adaptive"].model
+    crane = spec_module.get_plant("crane")
+    weights = dict(crane.nmpc_defaults)
+    weights["state_weight"] = tuple(2.0 * w for w in weights["state_weight"])
+    retuned = dataclasses.replace(crane, nmpc_defaults=weights)
+    monkeypatch.setattr(spec_module, "get_plant", lambda plant: retuned)
+    assert controller_fingerprint(parse_policy_spec("nmpc"), "crane") != fp
+    monkeypatch.undo()
+    assert controller_fingerprint(parse_policy_spec("nmpc"), "crane") == fp
