@@ -7,9 +7,10 @@ classical baseline, a trained SB3 agent, :class:`RandomPolicy` or :class:`ZeroPo
 
 A learned policy has one or more trained models, each an :class:`AgentRun`
 (:func:`agent_runs`): the shipped agents ``ppo``, ``sac``, ``td3`` and their residual
-variants ``ppo-residual``, ... are every training seed of that agent in the zoo
-(``train.zoo.zoo_runs``: ``agents_zoo/`` in the rl-baselines3-zoo layout, residual
-variants under ``agents_zoo/residual/``); ``ppo:PATH`` is the one model at ``PATH``. A run
+variants ``ppo-residual``, ``ppo-stack``, ... are every training seed of that agent in
+the zoo (``train.zoo.zoo_runs``: ``agents_zoo/`` in the rl-baselines3-zoo layout,
+residual variants under ``agents_zoo/residual/``, frame-stacked ones under
+``agents_zoo/stack/``); ``ppo:PATH`` is the one model at ``PATH``. A run
 carries its training seed, a fingerprint of its model file and the env keyword arguments
 the agent was trained with that shape its interface (:data:`AGENT_ENV_KWARGS`:
 observation, action, control_steps, reward, preview_steps, feedforward_params); the

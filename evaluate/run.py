@@ -30,10 +30,11 @@ Policy specs (``--policy``, repeatable):
   ``FlatnessFeedforward`` (flatness torques, friction feedforward, PD), robot
   ``ReferenceFeedforward`` (Kanayama); a plant without one has no ``baseline`` (asking
   for it is an error naming the plant);
-- ``ppo``, ``sac``, ``td3`` and ``ppo-residual``, ``sac-residual``, ``td3-residual``: the
-  shipped agent, every training seed of it in the zoo (``--zoo``, default
-  ``agents_zoo/``, read through ``train.zoo.zoo_runs``; the residual-action variants
-  under ``agents_zoo/residual/``); each training seed runs every episode, and its env is
+- ``ppo``, ``sac``, ``td3``, ``ppo-residual``, ``sac-residual``, ``td3-residual`` and
+  ``ppo-stack``, ``sac-stack``, ``td3-stack``: the shipped agent, every training seed of
+  it in the zoo (``--zoo``, default ``agents_zoo/``, read through ``train.zoo.zoo_runs``;
+  the residual-action variants under ``agents_zoo/residual/``, the frame-stacked ones,
+  which see the last 4 observations, under ``agents_zoo/stack/``); each training seed runs every episode, and its env is
   made with the agent's own interface kwargs (observation, action, control_steps, ...;
   :data:`evaluate.policies.AGENT_ENV_KWARGS`) on the scenario's plant;
 - ``ppo:PATH``, ``sac:PATH``, ``td3:PATH``: a user-trained SB3 model (the zip or its
