@@ -11,8 +11,8 @@ is needed after changing a controller's code or the envs, since finished episode
 never rerun; a retrained RL agent's episodes are rerun anyway, since its model's
 fingerprint is part of their identity, and so are an NMPC variant's after its plant's
 weights, covariances or nominal parameters change, by the same mechanism:
-:func:`evaluate.policies.controller_fingerprint`) for the policies ``nmpc``, ``nmpc-cg``, ``baseline`` (for the
-plants that have a classical baseline), every shipped RL agent of the zoo for the env
+:func:`evaluate.policies.controller_fingerprint`) for the policies ``nmpc``, ``nmpc-cg``,
+``baseline`` (for the plants that have a classical baseline), every shipped RL agent of the zoo for the env
 (``ppo``, ``sac``, ``td3``, the ``-residual`` and ``-stack`` variants, each with all its
 training seeds; ``--zoo``, default ``agents_zoo/``; an agent that is not shipped for an
 env is left out, with a note on stderr when the shipped training set has it
@@ -238,7 +238,8 @@ def _planned(env_id: str) -> set[str] | None:
     """The agents the shipped training set (``train.sweep.GROUPS``) has for ``env_id``
     (``None`` without the rl extra)."""
     try:
-        from train import sweep, zoo as zoo_layout
+        from train import sweep
+        from train import zoo as zoo_layout
     except ImportError:
         return None
     return {zoo_layout.agent_name(algo, variant) for algo, variant, envs in sweep.GROUPS

@@ -34,8 +34,8 @@ Policy specs (``--policy``, repeatable):
   ``ppo-stack``, ``sac-stack``, ``td3-stack``: the shipped agent, every training seed of
   it in the zoo (``--zoo``, default ``agents_zoo/``, read through ``train.zoo.zoo_runs``;
   the residual-action variants under ``agents_zoo/residual/``, the frame-stacked ones,
-  which see the last 4 observations, under ``agents_zoo/stack/``); each training seed runs every episode, and its env is
-  made with the agent's own interface kwargs (observation, action, control_steps, ...;
+  which see the last 4 observations, under ``agents_zoo/stack/``); each training seed
+  runs every episode, and its env is made with the agent's own interface kwargs (observation, action, control_steps, ...;
   :data:`evaluate.policies.AGENT_ENV_KWARGS`) on the scenario's plant;
 - ``ppo:PATH``, ``sac:PATH``, ``td3:PATH``: a user-trained SB3 model (the zip or its
   folder; the ``vecnormalize.pkl`` and ``config.json`` next to it are used, the latter's

@@ -99,8 +99,7 @@ try:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import (DummyVecEnv, VecEnv, VecFrameStack,
-                                                  VecNormalize)
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack, VecNormalize
 except ImportError as _exc:  # pragma: no cover - depends on the installed extras
     raise ImportError(
         f"train.rl needs the rl extra: pip install 'nmpc_gym[rl]' ({_exc})"
