@@ -35,8 +35,9 @@ Policy specs (``--policy``, repeatable):
   it in the zoo (``--zoo``, default ``agents_zoo/``, read through ``train.zoo.zoo_runs``;
   the residual-action variants under ``agents_zoo/residual/``, the frame-stacked ones,
   which see the last 4 observations, under ``agents_zoo/stack/``); each training seed
-  runs every episode, and its env is made with the agent's own interface kwargs (observation, action, control_steps, ...;
-  :data:`evaluate.policies.AGENT_ENV_KWARGS`) on the scenario's plant;
+  runs every episode, and its env is made with the agent's own interface kwargs
+  (observation, action, control_steps, ...; :data:`evaluate.policies.AGENT_ENV_KWARGS`)
+  on the scenario's plant;
 - ``ppo:PATH``, ``sac:PATH``, ``td3:PATH``: a user-trained SB3 model (the zip or its
   folder; the ``vecnormalize.pkl`` and ``config.json`` next to it are used, the latter's
   ``seed`` and ``env_kwargs`` too);

@@ -14,8 +14,9 @@ choice where this stage picks 1.
 
 ``--stage noise`` (the default; ``--out`` default ``reports/tuning.json``, ``--scales``
 default 1 2 4 8): for each env (default: the shipped three) and each candidate
-``initial_noise_scale`` ``k`` (:class:`~nmpc_gym.agents.estimator_settings.EstimatorSettings`), NMPC + adaptive
-EKF (the plant's :func:`~nmpc_gym.agents.estimator_settings.adaptive_settings` with that
+``initial_noise_scale`` ``k``
+(:class:`~nmpc_gym.agents.estimator_settings.EstimatorSettings`), NMPC + adaptive EKF (the
+plant's :func:`~nmpc_gym.agents.estimator_settings.adaptive_settings` with that
 ``k``) runs ``--episodes`` seeded episodes of the **default scenario** on **training
 seeds** ``seed + i`` (default from 1000: disjoint from the leaderboard's and the
 robustness sweeps' seeds 0-15), and the ``k`` with the lowest tracking-RMSE IQM is
