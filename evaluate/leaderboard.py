@@ -15,8 +15,8 @@ weights, covariances or nominal parameters change, by the same mechanism:
 ``baseline`` (for the plants that have a classical baseline), every shipped RL agent of
 the zoo for the env (``ppo``, ``sac``, ``td3``, the ``-residual`` and ``-stack``
 variants, each with all its training seeds; ``--zoo``, default ``agents_zoo/``; an agent
-that is not shipped for an env is left out, with a note on stderr when the shipped training set has it
-(``train.sweep.GROUPS``) or ``--policy`` names it),
+that is not shipped for an env is left out, with a note on stderr when the shipped
+training set has it (``train.sweep.GROUPS``) or ``--policy`` names it),
 ``random`` and ``zero`` on the three shipped envs (or the ``--env`` ones: any registered
 nmpc_gym tracking env, a user plant after ``--import MODULE``) and the scenarios of
 :mod:`evaluate.scenarios`, then writes (:mod:`evaluate.report`):
