@@ -29,10 +29,17 @@ nmpc_gym/Arm-v0: &sac_defaults
 
 nmpc_gym/Crane-v0:
   <<: *sac_defaults
+  # Entropy coefficient tuned automatically from 0.01 instead of SB3's 1.0: with 1/8
+  # updates per env step, alpha needed ~50k env steps (a quarter of the budget) to fall
+  # from 1.0 to the ~0.002 it settles at (train/ent_coef in progress.csv of the runs with
+  # `auto`), and those steps learned a near-random policy: the auto-from-1.0 runs reached
+  # 3.2x (crane) and 2.0x (robot) the zero policy against TD3's 10x and 8.5x.
+  ent_coef: auto_0.01
   # 20 ms control period (10 samples of 2 ms per action): gamma=0.99 looks ~2 s ahead
   env_kwargs:
     control_steps: 10
 
 nmpc_gym/MobileRobot-v0:
   <<: *sac_defaults
+  ent_coef: auto_0.01    # see Crane-v0
   gamma: 0.995           # 1000-step episodes at 20 ms: ~4 s ahead

@@ -1,6 +1,6 @@
 batch_size: 256
 buffer_size: 200000
-ent_coef: auto
+ent_coef: auto_0.01
 env_kwargs:
   control_steps: 10
 gamma: 0.99
