@@ -115,6 +115,7 @@ __all__ = [
     "DEFAULT_FOLDER",
     "LoadedAgent",
     "RunExistsError",
+    "RunLock",
     "env_short_name",
     "frame_stack",
     "load_agent",
@@ -710,6 +711,62 @@ def _zoo_args(args: Args, env_id: str, budget: int, env_kwargs: dict[str, Any],
 
 
 # ---------------------------------------------------------------------------- training loop
+class RunLock:
+    """An exclusive lock on one run while it trains: the file ``.<EnvName>_<id>.lock``
+    next to the run's folder, holding the pid and host of the training process, so that
+    two sweeps (or a sweep and a ``--resume`` by hand) never train the same run folder at
+    once. A lock left by a process that is gone (same host) is taken over; a live one
+    raises :class:`RunExistsError` naming the process."""
+
+    def __init__(self, final: Path) -> None:
+        self.final = Path(final)
+        self.path = self.final.with_name(f".{self.final.name}.lock")
+        self._held = False
+
+    def _holder(self) -> tuple[int | None, str]:
+        try:
+            pid, _, host = self.path.read_text(encoding="utf-8").strip().partition(" ")
+            return int(pid), host
+        except (OSError, ValueError):
+            return None, ""
+
+    @staticmethod
+    def _alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:  # it exists, another user's
+            return True
+        return True
+
+    def __enter__(self) -> RunLock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                pid, host = self._holder()
+                here = host in ("", platform.node())
+                if pid is not None and (not here or self._alive(pid)):
+                    raise RunExistsError(
+                        f"{self.final} is being trained by process {pid} on "
+                        f"{host or 'this machine'} (lock file {self.path}); wait for it, or "
+                        "delete the lock file if that process is gone") from None
+                self.path.unlink(missing_ok=True)  # its process is gone: take it over
+                continue
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(f"{os.getpid()} {platform.node()}\n")
+            self._held = True
+            return self
+        raise RunExistsError(f"could not take the lock {self.path} (it keeps reappearing)")
+
+    def __exit__(self, *exc: object) -> None:
+        if self._held:
+            self.path.unlink(missing_ok=True)
+            self._held = False
+
+
 def prepare_run_folder(args: Args, env_id: str) -> tuple[Path, Path, Path | None]:
     """``(final folder, partial folder, checkpoint to resume or None)`` of the run, after
     the overwrite / resume checks (raises :class:`RunExistsError`)."""
@@ -751,7 +808,15 @@ def publish(partial: Path, final: Path) -> None:
 
 def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Train, evaluate periodically, checkpoint, save and publish the run; returns its
-    ``config.json`` record (with ``folder``: where the run is)."""
+    ``config.json`` record (with ``folder``: where the run is). The run is locked while
+    it trains (:class:`RunLock`: a second process on the same run raises
+    :class:`RunExistsError`)."""
+    env_id = resolve_env_id(args.env, args.imports)
+    with RunLock(zoo.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)):
+        return _train(args, argv)
+
+
+def _train(args: Args, argv: Sequence[str] | None) -> dict[str, Any]:
     start = time.perf_counter()
     torch.set_num_threads(args.threads)
     env_id = resolve_env_id(args.env, args.imports)

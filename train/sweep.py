@@ -24,7 +24,9 @@ runs/zoo`` for a private set) in the rl-baselines3-zoo layout (:mod:`train.zoo`)
 checkpoint (model, VecNormalize statistics and replay buffer); a run's folder appears only
 when the run is complete, so stopping the sweep (Ctrl-C, a lost machine) at any time and
 starting it again with the same command loses at most the steps since each running job's
-last checkpoint (10 per run).
+last checkpoint (10 per run). A run is locked while it trains (``train.rl.RunLock``), so
+two sweeps over the same store (e.g. one per core, over overlapping plans) never train
+the same run at once: the second skips it.
 
 **Backends**: ``--backend local`` (default) runs ``--workers`` jobs at a time in a process
 pool, a fresh process per job; ``--backend ray`` submits them as Ray tasks (1 CPU each, a

@@ -411,3 +411,38 @@ def test_a_frame_stacked_run_acts_as_sb3s_vec_frame_stack(tmp_path):
         raw, start = vecnorm.get_original_obs(), done
     with pytest.raises(ValueError, match=r"\(4 stacked\)"):
         load_agent(folder, env=gym.make(ARM, preview_steps=3))
+
+
+# ---------------------------------------------------------------- one trainer per run
+def test_a_run_being_trained_is_locked_against_a_second_trainer(tmp_path):
+    """A live process's lock on the run makes a second trainer stop with a clear error
+    (two sweeps once trained the same run folder at once); a lock whose process is gone
+    is taken over, and no lock is left behind."""
+    import subprocess
+    import sys
+
+    from train.rl import RunExistsError, RunLock, train
+    from train.rl import parse_args as parse
+
+    store = tmp_path / "zoo"
+    hp = tiny_hyperparams(tmp_path, "ppo")
+    args = parse(tiny_argv(store, "ppo", hp))
+    final = zoo.run_folder(store, "ppo", ARM, 0)
+    lock = RunLock(final)
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        lock.path.parent.mkdir(parents=True)
+        lock.path.write_text(f"{sleeper.pid} \n")
+        with pytest.raises(RunExistsError, match=f"being trained by process {sleeper.pid}"):
+            train(args)
+        assert not final.exists() and lock.path.is_file()
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    # the holder is gone: its lock is stale and taken over
+    config = train(args)
+    assert Path(config["folder"]) == final and zoo.is_complete(final, ARM)
+    assert not lock.path.exists()
+    with RunLock(final), pytest.raises(RunExistsError, match="being trained by process"):
+        RunLock(final).__enter__()
+    assert not lock.path.exists()
