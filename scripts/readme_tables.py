@@ -18,8 +18,8 @@ from pathlib import Path
 NMPC_COLUMNS = ("nmpc", "nmpc-adaptive", "nmpc-cg", "baseline")
 
 
-def _g(x: float) -> str:
-    return f"{x:.3g}"
+def _g(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3g}"
 
 
 def _ci(ci) -> str:
