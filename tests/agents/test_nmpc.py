@@ -200,9 +200,13 @@ def test_time_budget_keeps_conjugate_gradients():
     env = gym.make("nmpc_gym/Arm-v0", max_episode_steps=10)
     budget = NMPCPolicy.for_env(env, method="cg", max_iterations=150, tol_grad=0.0,
                                 tol_cost=0.0, time_budget=30.0)
-    budget.record_problems = True
-    closed_loop(env, budget, 0)
-    pr = budget.recorded[5]
+    # the problem comes from a closed loop without a budget: with one, the chunks (and so
+    # the states the loop visits) depend on how long the process's first solves take
+    recorder = NMPCPolicy.for_env(env, method="cg", max_iterations=150, tol_grad=0.0,
+                                  tol_cost=0.0)
+    recorder.record_problems = True
+    closed_loop(env, recorder, 0)
+    pr = recorder.recorded[5]
     assert pr["plant"] == "arm"
     plant = S.ocp_plant(pr["plant"])
     keys = ("x0", "U0", "D", "p", "fk", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN",
