@@ -182,8 +182,9 @@ ADAPTIVE_NMPC = {
     "nmpc-ar": ("NMPC+EKF (adaptive noise)", False, True),
 }
 
-POLICY_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC, "baseline", "random", "zero",
-                *RL_AGENTS)
+#: The NMPC + EKF policy kinds (built by :class:`~nmpc_gym.agents.NMPCPolicy`).
+NMPC_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC)
+POLICY_KINDS = (*NMPC_KINDS, "baseline", "random", "zero", *RL_AGENTS)
 
 
 def parse_policy_spec(spec: str) -> PolicySpec:
@@ -310,7 +311,7 @@ def controller_fingerprint(spec: PolicySpec, plant: Any) -> str | None:
     learned policy's model fingerprint is), so that retuned weights or covariances make
     the episodes run again instead of being reused from a results file; code changes are
     not tracked (start a new results file for those)."""
-    if spec.kind not in ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC):
+    if spec.kind not in NMPC_KINDS:
         return None
     import json
 
@@ -461,7 +462,7 @@ def build_policy(spec: PolicySpec, env: gym.Env, env_id: str, run: AgentRun | No
     if why is not None:
         raise ValueError(f"policy {spec.spec!r} on {env_id}: {why}")
     nu = int(env.action_space.shape[0])
-    if spec.kind in ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC):
+    if spec.kind in NMPC_KINDS:
         from nmpc_gym.agents import NMPCPolicy
 
         if spec.kind == "nmpc":

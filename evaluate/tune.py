@@ -76,17 +76,16 @@ def weight_settings(plant: str, scale: float):
         terminal_state_weight=tuple(scale * w for w in base.terminal_state_weight))
 
 
-def run_candidate(task: tuple) -> tuple[str, float, int, float, bool]:
-    """One default-scenario episode of ``(env_id, scale, seed[, stage])`` (stage default
-    ``"noise"``): ``(env_id, scale, seed, rms_error, terminated)``."""
+def run_candidate(task: tuple[str, float, int, str]) -> tuple[str, float, int, float, bool]:
+    """One default-scenario episode of ``(env_id, scale, seed, stage)``: ``(env_id,
+    scale, seed, rms_error, terminated)``."""
     import gymnasium as gym
 
     import nmpc_gym  # noqa: F401  (registers the envs)
     from evaluate.episodes import run_episode
     from nmpc_gym.agents import NMPCPolicy
 
-    env_id, scale, seed = task[:3]
-    stage = task[3] if len(task) > 3 else "noise"
+    env_id, scale, seed, stage = task
     env = gym.make(env_id)
     plant = env.unwrapped.plant_spec.name
     if stage == "weights":

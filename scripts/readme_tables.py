@@ -50,9 +50,10 @@ def main(argv: list[str] | None = None) -> None:
             cell = {e["agent"]: e for e in entries if e["env"] == env and e["scenario"] == sc}
             if not cell:
                 continue
-            first = min(cell.values(), key=lambda e: (e["terminations"], e["tracking_rmse"]))
+            # the board's rank (terminations first, then tracking-RMSE IQM)
+            first = min(cell.values(), key=lambda e: e["rank"])
             rl = [e for e in cell.values() if e["kind"] == "rl"]
-            best = min(rl, key=lambda e: (e["terminations"], e["tracking_rmse"])) if rl else None
+            best = min(rl, key=lambda e: e["rank"]) if rl else None
             cols = [_g(cell[a]["tracking_rmse"]) if a in cell else "-" for a in NMPC_COLUMNS]
             rl_text = (f"{best['agent']} {_g(best['tracking_rmse'])} ({best['completed']}/"
                        f"{best['episodes']})") if best else "-"

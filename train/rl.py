@@ -372,17 +372,19 @@ def variant_hyperparams(hp: dict[str, Any], variant: str) -> dict[str, Any]:
     return {**hp, **zoo.VARIANT_HYPERPARAMS[variant]}
 
 
+def _check_frame_stack(value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"frame_stack must be an integer >= 1 (the number of stacked "
+                         f"observations; 1 = none), got {value!r}")
+    return int(value)
+
+
 def frame_stack(hp: dict[str, Any]) -> int:
     """The number of stacked observations of ``hp`` (``frame_stack``; 1 = no stacking).
 
     Raises ``ValueError`` unless it is an integer >= 1."""
     value = hp.get("frame_stack")
-    if value is None:
-        return 1
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"frame_stack must be an integer >= 1 (the number of stacked "
-                         f"observations; 1 = none), got {value!r}")
-    return int(value)
+    return 1 if value is None else _check_frame_stack(value)
 
 
 def run_env_kwargs(hp: dict[str, Any], variant: str, extra: dict[str, Any]) -> dict[str, Any]:
@@ -813,13 +815,12 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
     :class:`RunExistsError`)."""
     env_id = resolve_env_id(args.env, args.imports)
     with RunLock(zoo.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)):
-        return _train(args, argv)
+        return _train(args, argv, env_id)
 
 
-def _train(args: Args, argv: Sequence[str] | None) -> dict[str, Any]:
+def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any]:
     start = time.perf_counter()
     torch.set_num_threads(args.threads)
-    env_id = resolve_env_id(args.env, args.imports)
     hp_file = Path(args.hyperparams or HYPERPARAMS_DIR / f"{args.algo}.yml")
     hp = variant_hyperparams(load_hyperparams(args.algo, env_id, hp_file), args.variant)
     raw_hp = variant_hyperparams(load_hyperparams(args.algo, env_id, hp_file, raw=True),
@@ -996,13 +997,10 @@ class LoadedAgent:
 
     def __init__(self, model: BaseAlgorithm, vecnormalize: VecNormalize | None,
                  config: dict[str, Any], frame_stack: int = 1) -> None:
-        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) \
-                or frame_stack < 1:
-            raise ValueError(f"frame_stack must be an integer >= 1, got {frame_stack!r}")
         self.model = model
         self.vecnormalize = vecnormalize
         self.config = config
-        self.frame_stack = int(frame_stack)
+        self.frame_stack = _check_frame_stack(frame_stack)
         self._stack: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -1129,8 +1127,8 @@ def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | N
     if "frame_stack" in config:
         n_stack = frame_stack(config)
     else:  # a run made by rl_zoo3.train (or before stacking existed): its config.yml
-        zoo_hp = zoo.read_yaml(folder / model_file.stem / "config.yml") \
-            if (folder / model_file.stem / "config.yml").is_file() else None
+        zoo_config = folder / model_file.stem / "config.yml"
+        zoo_hp = zoo.read_yaml(zoo_config) if zoo_config.is_file() else None
         n_stack = frame_stack(zoo_hp if isinstance(zoo_hp, dict) else {})
     if env is not None:
         made = isinstance(env, str)
