@@ -22,10 +22,11 @@ mem, a, fstat, obs, j0)`` from the new measurement ``y``, the reference table fr
 ``r0``, the env's feature memory ``mem`` (updated in place), the action ``a`` and the
 feature constants ``fstat`` into ``obs[j0:]``.
 
-Rewards (``reward_mode``): 0, dense and bounded (``0.5 max(0, 1 - |s| / s_max) +
-0.5 exp(-|s|^2) - c_u |a|^2 / nu`` with ``s = e / e_scale``, ``s_max`` in the
+Rewards (``reward_mode``): 0, dense and bounded (``0.5 max(0, 1 - |r| / s_max) +
+0.5 exp(-|r|^2) - c_u |a|^2 / nu`` with ``r = e / reward_scale``, ``s_max`` in the
 ``cost_cap`` slot, no termination penalty); 1, the capped cost ``-min(|s|^2 + c_u |a|^2,
-cost_cap)`` minus ``termination_penalty`` on a termination.
+cost_cap)`` minus ``termination_penalty`` on a termination, ``s = e / error_scale`` (the
+quadratic cost, ``out[-3]``, is ``|s|^2 + c_u |a|^2`` in either mode).
 """
 
 from __future__ import annotations
@@ -43,17 +44,20 @@ N_HEADER = len(HEADER)
 def pack_static(nu, ny, n_track, limits, work_size, code_lost, code_diverged, dt, n_sub,
                 preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
                 u_low, u_high, noise_std, error_scale, state_bounds, p, reward_mode=0,
-                n_features=0) -> np.ndarray:
+                n_features=0, reward_scale=None) -> np.ndarray:
     """The ``static`` array: :data:`HEADER`, then u_low (nu), u_high (nu), d_offset (nu),
     d_slope (nu), d_std (nu) (the three disturbance blocks are set per episode by
-    :func:`episode_block`), error_scale (n_track), noise_std (ny), limits (n_limits), the
+    :func:`episode_block`), error_scale (n_track), reward_scale (n_track; the dense
+    reward's error scale, ``None``: error_scale), noise_std (ny), limits (n_limits), the
     state bounds (nx) and the plant parameters."""
+    error_scale = np.asarray(error_scale, dtype=np.float64)
+    reward_scale = error_scale if reward_scale is None else np.asarray(reward_scale, float)
     head = [nu, ny, n_track, len(limits), work_size, code_lost, code_diverged, dt, n_sub,
             preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
             len(state_bounds), reward_mode, n_features]
     return np.ascontiguousarray(np.concatenate([
         np.asarray(head, dtype=np.float64), u_low, u_high, np.zeros(3 * nu), error_scale,
-        noise_std, np.asarray(limits, dtype=np.float64),
+        reward_scale, noise_std, np.asarray(limits, dtype=np.float64),
         np.asarray(state_bounds, dtype=np.float64), p,
     ]))
 
@@ -208,7 +212,8 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     nx = x.shape[0]
     o_ul = N_HEADER  # u_low, u_high, d_offset, d_slope, d_std: nu each
     o_es = o_ul + 5 * nu
-    o_ns = o_es + nt
+    o_rs = o_es + nt  # the dense reward's error scales
+    o_ns = o_rs + nt
     o_lim = o_ns + ny
     limits = static[o_lim : o_lim + nl]
     bounds = static[o_lim + nl : o_lim + nl + nx]
@@ -258,12 +263,15 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     m += nu
     err2 = 0.0
     s2 = 0.0
+    r2 = 0.0
     for i in range(nt):
         e = yt[i] - ref[i]
         out[m + i] = e
         err2 += e * e
         s = e / static[o_es + i]
         s2 += s * s
+        s = e / static[o_rs + i]
+        r2 += s * s
     if code == 0 and code_lost > 0 and err2 > max_err * max_err:
         code = code_lost
     m += nt
@@ -278,7 +286,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     m += ny
     cost = s2 + effort * effort_sum
     if reward_mode == 0:
-        reward = 0.5 * max(0.0, 1.0 - np.sqrt(s2) / cap) + 0.5 * np.exp(-s2) \
+        reward = 0.5 * max(0.0, 1.0 - np.sqrt(r2) / cap) + 0.5 * np.exp(-r2) \
             - effort * effort_sum / nu
     else:
         reward = -min(cost, cap)

@@ -22,18 +22,25 @@ the env. The reference's first columns are the tracked outputs (the spec's
 reference-relative functions of the measurement, the preview and the previous action,
 for policies that learn; they carry nothing the first two parts do not.
 
-Reward per sample (``reward="dense"``, the default), with ``s = e / e_scale`` the tracking
-error after the step (``info["tracking_error"]``) in error scales and ``a`` the
+Reward per sample (``reward="dense"``, the default), with ``s = e / reward_scale`` the
+tracking error after the step (``info["tracking_error"]``) in reward scales and ``a`` the
 normalised input::
 
     r = 0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / nu     (in [-0.01, 1])
 
-dense at every error (a slope up to 20 error scales, a peak at 0) and without a
+dense at every error (a slope up to 20 reward scales, a peak at 0) and without a
 termination penalty: an episode that ends early simply collects no more reward.
-``reward="cost"`` is the capped quadratic cost ``-min(|s|^2 + 0.01 |a|^2, cost_cap)``
+``reward_scale`` (per tracked output, in its unit; a number applies to every output) is
+the env's ``error_scale`` unless given: a smaller one sharpens the peak for an agent that
+tracks within an error scale already (the crane's 5 mm reward is within 6 % of its
+maximum at 1.25 mm). It changes the reward only, never ``info["cost"]`` or the tracking
+error.
+``reward="cost"`` is the capped quadratic cost ``-min(|e / error_scale|^2 + 0.01 |a|^2,
+cost_cap)``
 with ``termination_penalty = cost_cap * default_episode_steps`` on a termination (the
 first releases). Either way ``info["cost"]`` is the uncapped quadratic cost
-``|s|^2 + 0.01 |a|^2`` of the step (the leaderboard's metrics use the tracking error).
+``|e / error_scale|^2 + 0.01 |a|^2`` of the step (the leaderboard's metrics use the
+tracking error).
 
 Actions: ``action="plain"`` maps ``a`` in [-1, 1] to ``[u_low, u_high]``;
 ``action="residual"`` adds ``a`` (in units of half the input range) to the feedforward
@@ -134,6 +141,7 @@ class TrackingEnv(gym.Env):
         action: str = "plain",
         control_steps: int = 1,
         reward: str = "dense",
+        reward_scale=None,
         feedforward_params=None,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -161,6 +169,7 @@ class TrackingEnv(gym.Env):
         self.observation_mode = check_choice("observation", observation, OBSERVATION_MODES)
         self.action_mode = check_choice("action", action, ACTION_MODES)
         self.reward_mode = check_choice("reward", reward, REWARD_MODES)
+        self.reward_scale = self._check_reward_scale(reward_scale, spec.n_tracked)
         self.control_steps = check_int("control_steps", control_steps, minimum=1)
         self.control_period = self.control_steps * self.dt
         self.feedforward_params = (spec.params_cls() if feedforward_params is None
@@ -189,6 +198,19 @@ class TrackingEnv(gym.Env):
         self._k = 0
         self._terminated = False
         self._renderer = None
+
+    def _check_reward_scale(self, reward_scale, n_tracked: int) -> np.ndarray:
+        """``reward_scale`` as a positive vector per tracked output (``None``: the error
+        scale)."""
+        error_scale = np.asarray(self.error_scale, dtype=np.float64)
+        if reward_scale is None:
+            return error_scale.copy()
+        what = (f"reward_scale (the dense reward's error scale per tracked output, a positive "
+                f"number or {n_tracked} of them)")
+        if np.ndim(reward_scale) == 0 and not isinstance(reward_scale, (str, bytes)):
+            return np.full(n_tracked, check_number(what, reward_scale, minimum=0.0,
+                                                   exclusive_minimum=True))
+        return check_vector(what, reward_scale, n_tracked, minimum=0.0, exclusive_minimum=True)
 
     def _init_friction(self, friction) -> None:
         spec = self.plant_spec
@@ -275,6 +297,7 @@ class TrackingEnv(gym.Env):
             self.u_low, self.u_high, self._noise_std, np.asarray(self.error_scale, float),
             np.asarray(spec.state_bounds, dtype=np.float64), self._p,
             REWARD_MODES.index(self.reward_mode), len(self.feature_names),
+            reward_scale=self.reward_scale,
         )
         self._episode_block = episode_block(nu)
         self._kern = spec.kernels

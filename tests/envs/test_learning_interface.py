@@ -280,3 +280,45 @@ def test_a_residual_actions_feedforward_is_held_over_the_control_period():
     u = info["samples"]["input"]
     np.testing.assert_array_equal(u, np.tile(first["input"], (5, 1)))
     np.testing.assert_array_equal(info["samples"]["tracking_error"][0], first["tracking_error"])
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_reward_scale_changes_the_dense_reward_only(env_id):
+    """``reward_scale`` enters the documented dense reward (checked from the step's
+    tracking error and action) and nothing else: the same seeded episode keeps its states,
+    tracking errors and quadratic costs."""
+    default = gym.make(env_id)
+    n_t = len(default.unwrapped.tracking_columns)
+    scale = 0.2 * np.asarray(default.unwrapped.error_scale) * np.linspace(1.0, 2.0, n_t)
+    sharp = gym.make(env_id, reward_scale=scale)
+    np.testing.assert_array_equal(sharp.unwrapped.reward_scale, scale)
+    default.reset(seed=3)
+    sharp.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        a = rng.uniform(-0.3, 0.3, size=default.action_space.shape).astype(np.float32)
+        _, r0, t0, _, i0 = default.step(a)
+        _, r1, t1, _, i1 = sharp.step(a)
+        np.testing.assert_array_equal(i1["state"], i0["state"])
+        np.testing.assert_array_equal(i1["tracking_error"], i0["tracking_error"])
+        assert i1["cost"] == i0["cost"]
+        s = np.asarray(i1["tracking_error"]) / scale
+        a = np.asarray(a, dtype=np.float64)
+        expected = (0.5 * max(0.0, 1.0 - np.linalg.norm(s) / 20.0) + 0.5 * np.exp(-s @ s)
+                    - 0.01 * float(np.clip(a, -1, 1) @ np.clip(a, -1, 1)) / a.size)
+        assert r1 == pytest.approx(expected, rel=1e-12, abs=1e-12)
+        assert t0 == t1
+        if t0:
+            break
+    # a number applies to every tracked output
+    one = gym.make(env_id, reward_scale=0.5).unwrapped
+    np.testing.assert_array_equal(one.reward_scale, np.full(n_t, 0.5))
+
+
+@pytest.mark.parametrize("bad, error", [
+    (0.0, ValueError), (-1.0, ValueError), (float("nan"), ValueError), ([1.0, 2.0, 3.0], ValueError),
+    (True, TypeError), ("0.001", TypeError),
+])
+def test_bad_reward_scales_are_refused(bad, error):
+    with pytest.raises(error, match="reward_scale"):
+        gym.make("nmpc_gym/Crane-v0", reward_scale=bad)
