@@ -41,9 +41,10 @@ class ArmEnv(TrackingEnv):
 
     ## Reward
     Dense and bounded (``reward="dense"``, see :mod:`nmpc_gym.envs.base`):
-    ``0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / 2`` with
-    ``s = e / 0.05 rad``, ``e = q - q_d``; no termination penalty. ``reward="cost"``: the first
-    release's ``-min(|s|^2 + 0.01 |a|^2, 10)`` with ``-10 * 400`` on a termination.
+    ``0.5 max(0, 1 - |r| / 20) + 0.5 exp(-|r|^2) - 0.01 |a|^2 / 2`` with
+    ``r = e / reward_scale`` (default the error scale 0.05 rad), ``e = q - q_d``; no
+    termination penalty. ``reward="cost"``: the first release's ``-min(|s|^2 + 0.01 |a|^2,
+    10)`` with ``s = e / 0.05 rad`` and ``-10 * 400`` on a termination.
     ``info["cost"]`` is ``|s|^2 + 0.01 |a|^2`` either way.
 
     ## Disturbance and friction

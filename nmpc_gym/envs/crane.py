@@ -54,9 +54,10 @@ class CraneEnv(TrackingEnv):
 
     ## Reward
     Dense and bounded (``reward="dense"``, see :mod:`nmpc_gym.envs.base`):
-    ``0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / 2`` with
-    ``s = e / 5 mm``, ``e = the load position error``; no termination penalty. ``reward="cost"``: the first
-    release's ``-min(|s|^2 + 0.01 |a|^2, 10)`` with ``-10 * 1500`` on a termination.
+    ``0.5 max(0, 1 - |r| / 20) + 0.5 exp(-|r|^2) - 0.01 |a|^2 / 2`` with
+    ``r = e / reward_scale`` (default the error scale 5 mm), ``e = the load position error``; no
+    termination penalty. ``reward="cost"``: the first release's ``-min(|s|^2 + 0.01 |a|^2,
+    10)`` with ``s = e / 5 mm`` and ``-10 * 1500`` on a termination.
     ``info["cost"]`` is ``|s|^2 + 0.01 |a|^2`` either way.
 
     ## Disturbance and friction

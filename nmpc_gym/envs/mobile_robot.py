@@ -45,9 +45,10 @@ class MobileRobotEnv(TrackingEnv):
 
     ## Reward
     Dense and bounded (``reward="dense"``, see :mod:`nmpc_gym.envs.base`):
-    ``0.5 max(0, 1 - |s| / 20) + 0.5 exp(-|s|^2) - 0.01 |a|^2 / 2`` with
-    ``s = e / 0.05 m``, ``e = (x - x_r, y - y_r)``; no termination penalty. ``reward="cost"``: the first
-    release's ``-min(|s|^2 + 0.01 |a|^2, 10)`` with ``-10 * 1000`` on a termination.
+    ``0.5 max(0, 1 - |r| / 20) + 0.5 exp(-|r|^2) - 0.01 |a|^2 / 2`` with
+    ``r = e / reward_scale`` (default the error scale 0.05 m), ``e = (x - x_r, y - y_r)``; no
+    termination penalty. ``reward="cost"``: the first release's ``-min(|s|^2 + 0.01 |a|^2,
+    10)`` with ``s = e / 0.05 m`` and ``-10 * 1000`` on a termination.
     ``info["cost"]`` is ``|s|^2 + 0.01 |a|^2`` either way.
 
     ## Disturbance and friction

@@ -13,10 +13,32 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from nmpc_gym.validation import check_numbers
 
 __all__ = ["ArmPath"]
+
+
+@njit(cache=True)
+def _path_rows(t, coef, w):
+    """Rows (q_d, dq_d, ddq_d) at the times ``t``; ``coef`` holds (c, a, b, phi, psi) per
+    joint as rows. The operations of the numpy formulas in the same order, so the rows are
+    the ones numpy computes (env resets sample a table per episode; numpy's dozen array
+    operations on it cost more than the episode's first steps)."""
+    n = t.shape[0]
+    out = np.empty((n, 6))
+    w2 = w * w
+    for k in range(n):
+        for j in range(2):
+            c, a, b, phi, psi = coef[0, j], coef[1, j], coef[2, j], coef[3, j], coef[4, j]
+            ph1 = w * t[k] + phi
+            ph2 = 2.0 * w * t[k] + psi
+            s1, s2 = np.sin(ph1), np.sin(ph2)
+            out[k, j] = c + a * s1 + b * s2
+            out[k, 2 + j] = a * w * np.cos(ph1) + 2.0 * b * w * np.cos(ph2)
+            out[k, 4 + j] = -a * w2 * s1 - 4.0 * b * w2 * s2
+    return out
 
 
 def _pair(name: str, value) -> tuple[float, float]:
@@ -52,42 +74,38 @@ class ArmPath:
         self._cache_arrays()
 
     def _cache_arrays(self) -> None:
-        """The coefficients as arrays, once (``sample`` runs at every env reset)."""
-        object.__setattr__(self, "_arrays", tuple(
-            np.array(getattr(self, n)) for n in ("center", "amplitude", "amplitude2",
-                                                 "phase", "phase2")))
+        """The coefficients as one (5, 2) array, once (``sample`` runs at every env
+        reset)."""
+        object.__setattr__(self, "_coef", np.array(
+            [self.center, self.amplitude, self.amplitude2, self.phase, self.phase2],
+            dtype=np.float64))
+        object.__setattr__(self, "_w", 2.0 * np.pi / self.period)
 
     def sample(self, t) -> np.ndarray:
         """Reference rows (q_d, dq_d, ddq_d) at times ``t``, shape (len(t), 6)."""
-        t = np.atleast_1d(np.asarray(t, dtype=np.float64))[:, None]
-        w = 2.0 * np.pi / self.period
-        c, a, b, phase, phase2 = self._arrays
-        ph1 = w * t + phase
-        ph2 = 2.0 * w * t + phase2
-        s1, s2 = np.sin(ph1), np.sin(ph2)  # each once (the same values twice)
-        q = c + a * s1 + b * s2
-        dq = a * w * np.cos(ph1) + 2.0 * b * w * np.cos(ph2)
-        ddq = -a * w**2 * s1 - 4.0 * b * w**2 * s2
-        return np.concatenate([q, dq, ddq], axis=1)
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        if t.ndim != 1:
+            raise ValueError(f"t must be a number or a 1-D array of times, got shape {t.shape}")
+        return _path_rows(np.ascontiguousarray(t), self._coef, self._w)
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> ArmPath:
         """A path with random phases and amplitudes scaled in [0.7, 1.3] (same centre)."""
         base = _DEFAULT_PATH
         scale = rng.uniform(0.7, 1.3, size=2)
-        values = {
-            "center": base.center,
-            "amplitude": tuple(float(v) for v in scale * np.array(base.amplitude)),
-            "amplitude2": tuple(float(v) for v in scale * np.array(base.amplitude2)),
-            "phase": tuple(float(v) for v in rng.uniform(-np.pi, np.pi, size=2)),
-            "phase2": tuple(float(v) for v in rng.uniform(-np.pi, np.pi, size=2)),
-            "period": base.period,
-        }
+        phase = rng.uniform(-np.pi, np.pi, size=2)
+        phase2 = rng.uniform(-np.pi, np.pi, size=2)
+        coef = base._coef.copy()
+        coef[1] *= scale
+        coef[2] *= scale
+        coef[3] = phase
+        coef[4] = phase2
         # finite by construction: the checks of __init__ are not needed (env resets)
         path = object.__new__(cls)
-        for name, value in values.items():
-            object.__setattr__(path, name, value)
-        path._cache_arrays()
+        path.__dict__.update(
+            center=base.center, amplitude=tuple(coef[1].tolist()),
+            amplitude2=tuple(coef[2].tolist()), phase=tuple(phase.tolist()),
+            phase2=tuple(phase2.tolist()), period=base.period, _coef=coef, _w=base._w)
         return path
 
 

@@ -1,0 +1,52 @@
+"""The input disturbance's per-episode draws: the paper's uniform ranges, drawn exactly as
+numpy's ``Generator.uniform`` draws them (so a seeded episode is the same episode)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
+
+SPEC = DisturbanceSpec((1.0e-3, 1.5e-3, 2.0), (2e-4, 3e-4, 0.5), (1e-4, 1e-4, 0.1))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_draws_are_numpys_uniform_draws(seed):
+    dist = InputDisturbance(SPEC)
+    rng, ref = np.random.default_rng(seed), np.random.default_rng(seed)
+    for _ in range(50):
+        dist.reset(rng)
+        d0, d1 = np.array(SPEC.offset_max), np.array(SPEC.slope_max)
+        np.testing.assert_array_equal(dist.offset, ref.uniform(-d0, d0))
+        np.testing.assert_array_equal(dist.slope, ref.uniform(-d1, d1))
+    # the generators are in the same state afterwards
+    assert rng.random() == ref.random()
+
+
+def test_draws_stay_in_their_ranges_and_cover_them():
+    dist = InputDisturbance(SPEC)
+    rng = np.random.default_rng(1)
+    draws = []
+    for _ in range(4000):
+        dist.reset(rng)
+        draws.append(np.concatenate([dist.offset, dist.slope]))
+    draws = np.array(draws)
+    bound = np.concatenate([SPEC.offset_max, SPEC.slope_max])
+    assert np.all(np.abs(draws) <= bound)
+    assert np.all(draws.max(0) > 0.95 * bound) and np.all(draws.min(0) < -0.95 * bound)
+    np.testing.assert_allclose(draws.mean(0) / bound, 0.0, atol=0.05)
+
+
+def test_given_values_and_a_disabled_disturbance():
+    dist = InputDisturbance(SPEC)
+    dist.reset(np.random.default_rng(0), offset=[1.0, 2.0, 3.0], slope=[0.0, -1.0, 0.5])
+    np.testing.assert_array_equal(dist.offset, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(dist.slope, [0.0, -1.0, 0.5])
+    off = InputDisturbance(SPEC, enabled=False)
+    rng = np.random.default_rng(0)
+    state = rng.bit_generator.state
+    off.reset(rng)
+    np.testing.assert_array_equal(off.offset, np.zeros(3))
+    np.testing.assert_array_equal(off.slope, np.zeros(3))
+    assert rng.bit_generator.state == state  # nothing drawn
