@@ -20,6 +20,9 @@ DEFAULT_START = (0.12, -0.35)
 DEFAULT_GOAL = (0.17, -0.20)
 
 
+_WS_LOW = np.array([CRANE_WORKSPACE.x_min, CRANE_WORKSPACE.z_min])
+_WS_SPAN = np.array([CRANE_WORKSPACE.x_max, CRANE_WORKSPACE.z_max]) - _WS_LOW
+
 class CraneEnv(TrackingEnv):
     """2D cable crane (eq. 12-16) with winch friction, input disturbance and encoder
     noise; the load follows a flatness-planned straight-line move (eq. 8-10).
@@ -145,8 +148,10 @@ class CraneEnv(TrackingEnv):
             )
 
     def _random_point(self) -> np.ndarray:
-        ws = CRANE_WORKSPACE
-        return self.np_random.uniform([ws.x_min, ws.z_min], [ws.x_max, ws.z_max])
+        """A load position uniform in the workspace's box: ``np_random.uniform(low, high)``
+        computed as numpy computes it, ``low + (high - low) * random()`` (bit-identical,
+        without the ~35 us that broadcasting array bounds costs in numpy)."""
+        return _WS_LOW + _WS_SPAN * self.np_random.random(2)
 
     def _new_reference(self, options):
         if "reference" in options:

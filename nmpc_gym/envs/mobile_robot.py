@@ -19,6 +19,9 @@ from nmpc_gym.references.mobile_robot import ReferenceRobot
 __all__ = ["MobileRobotEnv"]
 
 
+#: Bound of the uniform offset of the initial pose from the reference's (x, y, theta).
+_START_OFFSET = np.array([0.05, 0.05, 0.1])
+
 class MobileRobotEnv(TrackingEnv):
     """Unicycle kinematics ``f_c(x, u) = (u1 cos x3, u1 sin x3, u2)`` with input
     disturbance, drive friction and pose noise, following a reference robot.
@@ -103,7 +106,9 @@ class MobileRobotEnv(TrackingEnv):
 
     def _initial_state(self, reference):
         start = reference.sample(0.0)[0, :3]
-        off = self.np_random.uniform([-0.05, -0.05, -0.1], [0.05, 0.05, 0.1])
+        # np_random.uniform(-b, b) as numpy computes it (bit-identical, without the ~35 us
+        # of broadcasting array bounds)
+        off = -_START_OFFSET + (_START_OFFSET - (-_START_OFFSET)) * self.np_random.random(3)
         return start + off
 
     def _draw(self):

@@ -115,6 +115,42 @@ def _poly_derivative_coeffs(order: int) -> np.ndarray:
 
 
 _POLY = tuple(_poly_derivative_coeffs(n) for n in range(6))
+#: ``_POLY[0..4]`` as rows of one array for the compiled load jet, right-aligned (leading
+#: zeros leave Horner's scheme exact: ``0 * tau + 0`` is 0 on [0, 1]).
+_POLY_ROWS = np.zeros((5, 12))
+for _n in range(5):
+    _POLY_ROWS[_n, 12 - _POLY[_n].shape[0]:] = _POLY[_n]
+
+
+@njit(cache=True)
+def _load_jet_rows(tau, scale, y0, dy, coef):
+    """``load_jet``'s rows from the normalised times ``tau`` (finite): for each order n
+    the clamped ``s^(n)(tau)`` by Horner's scheme (``np.polyval``'s order of operations),
+    divided by ``scale[n] = T_F**n`` and times ``dy``; the position plus ``y0``. The
+    operations of :func:`flatness_polynomial` in the same order, so the rows are the ones
+    numpy computes."""
+    n_t = tau.shape[0]
+    jet = np.empty((n_t, 10))
+    for i in range(n_t):
+        ti = tau[i]
+        tc = min(max(ti, 0.0), 1.0)
+        for n in range(5):
+            v = 0.0
+            for c in range(12):
+                v = v * tc + coef[n, c]
+            if n == 0:
+                if ti <= 0.0:
+                    v = 0.0
+                elif ti >= 1.0:
+                    v = 1.0
+            elif ti <= 0.0 or ti >= 1.0:
+                v = 0.0
+            v = v / scale[n]
+            jet[i, 2 * n] = v * dy[0]
+            jet[i, 2 * n + 1] = v * dy[1]
+        jet[i, 0] += y0[0]
+        jet[i, 1] += y0[1]
+    return jet
 
 
 def flatness_polynomial(tau, order: int = 0) -> np.ndarray:
@@ -384,14 +420,12 @@ class CraneMove:
         t = self._times(t)
         tf = self._transfer_time
         tau = (t - self._t_start) / tf
+        if not np.all(np.isfinite(tau)):  # as flatness_polynomial refuses it
+            raise ValueError("tau must be finite")
         y0 = np.array(self._start)
         dy = np.array(self._goal) - y0
-        jet = np.empty((t.shape[0], 10))
-        for n in range(5):
-            s = flatness_polynomial(tau, n) / tf**n
-            jet[:, 2 * n : 2 * n + 2] = s[:, None] * dy
-        jet[:, :2] += y0
-        return jet
+        scale = np.array([tf**n for n in range(5)])
+        return _load_jet_rows(tau, scale, y0, dy, _POLY_ROWS)
 
     def evaluate(self, t) -> np.ndarray:
         """Everything the flatness map gives at times ``t``: shape (N, 21), columns

@@ -316,8 +316,8 @@ def test_reward_scale_changes_the_dense_reward_only(env_id):
 
 
 @pytest.mark.parametrize("bad, error", [
-    (0.0, ValueError), (-1.0, ValueError), (float("nan"), ValueError), ([1.0, 2.0, 3.0], ValueError),
-    (True, TypeError), ("0.001", TypeError),
+    (0.0, ValueError), (-1.0, ValueError), (float("nan"), ValueError),
+    ([1.0, 2.0, 3.0], ValueError), (True, TypeError), ("0.001", TypeError),
 ])
 def test_bad_reward_scales_are_refused(bad, error):
     with pytest.raises(error, match="reward_scale"):
