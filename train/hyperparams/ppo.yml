@@ -38,13 +38,12 @@ nmpc_gym/Crane-v0:
   # the crane samples at 2 ms: one action is held for 10 samples (20 ms control period),
   # so an episode is 150 decisions and gamma=0.99 looks ~2 s ahead, the length of a move
   # (at 2 ms it would look 0.2 s ahead); recorded in each run's args.yml
-  # the dense reward's peak 2 mm wide (reward_scale; the env's default is its 5 mm error
-  # scale): the first shipped PPO agents tracked to 1.25 mm, where the 5 mm reward is within
-  # 6 % of its maximum and the return within 3 % of the best possible; 2 mm still has a
-  # slope out to 40 mm (20 reward scales), where early policies are
+  # reward_scale: 0.002 (a 2 mm reward peak instead of the 5 mm error scale) was tried for
+  # the residual variant, training seed 0: 2.2 mm RMSE against 1.25-1.35 mm with the default
+  # (python -m evaluate.run --env crane --policy ppo-residual --episodes 16), so the
+  # default stays
   env_kwargs:
     control_steps: 10
-    reward_scale: 0.002
 
 nmpc_gym/MobileRobot-v0:
   <<: *ppo_defaults
