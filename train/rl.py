@@ -51,7 +51,9 @@ trains with the same files. The env's ``gym.make`` arguments are the file's
 ``--env-kwargs``; they are recorded in the run's ``args.yml`` and ``config.yml``, so
 ``rl_zoo3.enjoy`` and :func:`train.zoo.load_run` rebuild the same env. A variant may also
 set hyperparameters over the file's (:data:`train.zoo.VARIANT_HYPERPARAMS`; ``stack``:
-``frame_stack: 4``).
+``frame_stack: 4``). Schedules are written as rl-zoo writes them: ``learning_rate:
+lin_0.0003`` (also ``clip_range``, ``clip_range_vf``) falls linearly from 0.0003 at the start
+to 0 at the end of the budget.
 
 **Frame stacking** (``frame_stack: n`` in the file or the variant, rl-zoo's key): the
 policy sees the last ``n`` normalised observations, concatenated oldest first, with zeros
@@ -99,6 +101,7 @@ try:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.utils import LinearSchedule
     from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack, VecNormalize
 except ImportError as _exc:  # pragma: no cover - depends on the installed extras
     raise ImportError(
@@ -506,11 +509,33 @@ def _env_modes(venv: VecEnv) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- agent
+#: Hyperparameters that may be rl-zoo schedules (``"lin_<initial value>"``).
+SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
+
+
+def schedule(key: str, text: str):
+    """The rl-zoo schedule ``text`` of hyperparameter ``key``: ``"lin_<v>"`` is a linear
+    fall from ``v`` (at the start, progress remaining 1) to 0 (at the end), as
+    ``rl_zoo3.utils.linear_schedule``. Raises ``ValueError`` for anything else."""
+    kind, _, value = text.partition("_")
+    try:
+        v = float(value)
+    except ValueError:
+        v = math.nan
+    if kind != "lin" or not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{key} must be a positive number or a linear schedule "
+                         f"'lin_<initial value>' (e.g. 'lin_0.0003'), got {text!r}")
+    return LinearSchedule(v, 0.0, 1.0)
+
+
 def make_agent(algo: str, venv: VecEnv, hyperparams: dict[str, Any], seed: int,
                device: str = "cpu", tensorboard_log: str | None = None) -> BaseAlgorithm:
     """The SB3 agent of ``algo`` with the constructor arguments of ``hyperparams``."""
     # a deep copy: SB3 adds keys to the policy_kwargs dict it is given
     kwargs = copy.deepcopy({k: v for k, v in hyperparams.items() if k not in _ZOO_KEYS})
+    for key in SCHEDULE_KEYS:
+        if isinstance(kwargs.get(key), str):
+            kwargs[key] = schedule(key, kwargs[key])
     noise_type = hyperparams.get("noise_type")
     if noise_type is not None:
         if noise_type != "normal":

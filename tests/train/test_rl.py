@@ -446,3 +446,34 @@ def test_a_run_being_trained_is_locked_against_a_second_trainer(tmp_path):
     with RunLock(final), pytest.raises(RunExistsError, match="being trained by process"):
         RunLock(final).__enter__()
     assert not lock.path.exists()
+
+
+def test_rl_zoo_linear_schedules_are_rl_zoos(tmp_path):
+    """``lin_<v>`` in a hyperparameter file is rl-zoo's linear schedule (compared with
+    ``rl_zoo3.utils.linear_schedule`` where installed), and a run trains with it: PPO's
+    learning rate at the end of the budget is below its start."""
+    from train.rl import schedule
+
+    lr = schedule("learning_rate", "lin_0.0003")
+    for progress in (1.0, 0.75, 0.5, 0.1, 0.0):
+        assert lr(progress) == pytest.approx(0.0003 * progress, rel=1e-12, abs=1e-15)
+    zoo_utils = pytest.importorskip("rl_zoo3.utils")
+    ref = zoo_utils.linear_schedule(0.0003)
+    for progress in (1.0, 0.3, 0.0):
+        assert lr(progress) == pytest.approx(ref(progress), rel=1e-12, abs=1e-15)
+    for bad in ("lin_", "lin_abc", "exp_0.1", "lin_-1", "lin_nan", "0.0003"):
+        with pytest.raises(ValueError, match="linear schedule"):
+            schedule("learning_rate", bad)
+    hp = tiny_hyperparams(tmp_path, "ppo")
+    table = yaml.safe_load(hp.read_text())
+    for entry in table.values():
+        entry["learning_rate"] = "lin_0.001"
+        entry["clip_range"] = "lin_0.2"
+    hp.write_text(yaml.safe_dump(table))
+    config = main(tiny_argv(tmp_path / "zoo", "ppo", hp))
+    assert zoo.read_yaml(zoo.run_files(config["folder"], ARM)["config_yml"])[
+        "learning_rate"] == "lin_0.001"
+    model = load_agent(config["folder"], env=ARM).model
+    assert model.lr_schedule(1.0) == pytest.approx(0.001)
+    assert model.lr_schedule(0.0) == 0.0
+    assert model.clip_range(0.5) == pytest.approx(0.1)
