@@ -38,10 +38,12 @@ nmpc_gym/Crane-v0:
   # the crane samples at 2 ms: one action is held for 10 samples (20 ms control period),
   # so an episode is 150 decisions and gamma=0.99 looks ~2 s ahead, the length of a move
   # (at 2 ms it would look 0.2 s ahead); recorded in each run's args.yml
-  # reward_scale: 0.002 (a 2 mm reward peak instead of the 5 mm error scale) was tried for
-  # the residual variant, training seed 0: 2.2 mm RMSE against 1.25-1.35 mm with the default
-  # (python -m evaluate.run --env crane --policy ppo-residual --episodes 16), so the
-  # default stays
+  # the learning rate falls linearly to 0 over the budget (rl-zoo's lin_): the residual
+  # agent, training seed 0, 16 episodes (python -m evaluate.run --env crane --policy
+  # ppo-residual --episodes 16): 0.66 mm RMSE IQM against 1.31 mm at the constant 3e-4 the
+  # other envs keep. Tried and dropped: reward_scale 0.002 (a 2 mm reward peak instead of
+  # the 5 mm error scale), 2.24 mm on the same seed and episodes.
+  learning_rate: lin_0.0003
   env_kwargs:
     control_steps: 10
 

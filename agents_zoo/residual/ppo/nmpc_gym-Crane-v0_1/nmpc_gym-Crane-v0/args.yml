@@ -1,5 +1,5 @@
 algo: ppo
-conf_file: train/hyperparams/ppo.yml
+conf_file: runs/hp_lin/ppo.yml
 device: cpu
 env: nmpc_gym/Crane-v0
 env_kwargs:
@@ -9,7 +9,7 @@ eval_episodes: 5
 eval_freq: 53248
 gym_packages:
 - nmpc_gym
-log_folder: agents_zoo
+log_folder: runs/zoo_lin
 n_timesteps: 1000000
 num_threads: 1
 save_freq: 102400

@@ -6,7 +6,7 @@ env_kwargs:
   control_steps: 10
 gae_lambda: 0.95
 gamma: 0.99
-learning_rate: 0.0003
+learning_rate: lin_0.0003
 max_grad_norm: 0.5
 n_envs: 8
 n_epochs: 10
