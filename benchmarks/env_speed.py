@@ -9,14 +9,16 @@ baseline of its plant (``nmpc_gym.agents.baselines.baseline_for``) chose in a se
 episode (replayed with the same seed, the env tracks its reference to the time limit, as in
 evaluation and late training; left out for a plant without a baseline); and "random", uniform
 random actions (episodes end early by termination, so the figure includes many resets, as
-in early training). Resets are included in the timing. The last line printed is one JSON
-object with all figures.
+in early training). Resets are included in the timing; each env's reset alone
+(``reset(seed=0)`` through ``gym.make``'s wrappers, best of the repeats, mean over 500
+calls) is printed too. The last line printed is one JSON object with all figures.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
@@ -74,6 +76,21 @@ def steps_per_second(env_id: str, actions: np.ndarray, steps: int, repeats: int,
     return best
 
 
+def reset_us(env_id: str, repeats: int, calls: int = 500) -> float:
+    """Best of ``repeats`` means of ``calls`` ``reset(seed=0)`` calls [us]."""
+    env = gym.make(env_id)
+    for _ in range(50):  # warm-up
+        env.reset(seed=0)
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            env.reset(seed=0)
+        best = min(best, (time.perf_counter() - t0) / calls * 1e6)
+    env.close()
+    return best
+
+
 def random_actions(env_id: str, steps: int, seed: int = 0) -> np.ndarray:
     shape = gym.make(env_id).action_space.shape
     rng = np.random.default_rng(seed)
@@ -101,12 +118,16 @@ def main() -> None:
                 best_env = max(best_env, steps_per_second(env_id, actions, args.steps, 1))
             (tracking if name == "tracking" else rand)[env_id] = best_env
     pend = max(pend_runs)
-    print(f"Pendulum-v1 (random actions): {pend:.0f} steps/s")
-    print(f"{'env':26s} {'tracking':>10s} {'ratio':>7s} {'random':>10s} {'ratio':>7s}")
+    resets = {env_id: reset_us(env_id, args.repeats)
+              for env_id in ("Pendulum-v1", *nmpc_gym.ENV_IDS)}
+    print(f"Pendulum-v1 (random actions): {pend:.0f} steps/s, "
+          f"reset {resets['Pendulum-v1']:.0f} us")
+    print(f"{'env':26s} {'tracking':>10s} {'ratio':>7s} {'random':>10s} {'ratio':>7s} "
+          f"{'reset us':>9s}")
     for env_id in nmpc_gym.ENV_IDS:
         tr = tracking.get(env_id, float("nan"))
         print(f"{env_id:26s} {tr:10.0f} {tr / pend:7.2f} "
-              f"{rand[env_id]:10.0f} {rand[env_id] / pend:7.2f}")
+              f"{rand[env_id]:10.0f} {rand[env_id] / pend:7.2f} {resets[env_id]:9.0f}")
     summary = {
         "benchmark": "env_speed",
         "steps": args.steps,
@@ -118,6 +139,7 @@ def main() -> None:
         "random_steps_per_second": {k: round(v, 1) for k, v in rand.items()},
         "tracking_ratio_to_pendulum": {k: round(v / pend, 3) for k, v in tracking.items()},
         "random_ratio_to_pendulum": {k: round(v / pend, 3) for k, v in rand.items()},
+        "reset_seeded_us": {k: round(v, 1) for k, v in resets.items()},
     }
     print(json.dumps(summary))
 
