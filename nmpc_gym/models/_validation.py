@@ -23,12 +23,19 @@ def check_positive(obj, *names: str) -> None:
 
 
 def astuple_fast(obj) -> tuple:
-    """The field values of a flat dataclass, in field order (``dataclasses.astuple``
-    without its recursive deep copy, for the params' ``as_array`` on hot paths)."""
+    """The field values of a flat frozen dataclass, in field order (``dataclasses.astuple``
+    without its recursive deep copy, for the params' ``as_array`` on hot paths such as
+    env resets), computed once per instance: a frozen instance's fields do not change
+    after its ``__post_init__``."""
+    cached = obj.__dict__.get("_astuple")
+    if cached is not None:
+        return cached
     names = type(obj).__dict__.get("_field_names")
     if names is None:
         from dataclasses import fields
 
         names = tuple(f.name for f in fields(obj))
         type.__setattr__(type(obj), "_field_names", names)
-    return tuple(getattr(obj, n) for n in names)
+    values = tuple(getattr(obj, n) for n in names)
+    object.__setattr__(obj, "_astuple", values)
+    return values
