@@ -289,7 +289,7 @@ class NMPCPolicy:
         else:
             try:
                 est_status = mem["est"].step(mem["u"], y).status
-                if not np.all(np.isfinite(mem["est"].x)):
+                if not np.isfinite(mem["est"].x).all():
                     raise FloatingPointError("non-finite estimate")
             except (FloatingPointError, ValueError):
                 # the estimate left the model's domain: start the filter again
@@ -300,12 +300,14 @@ class NMPCPolicy:
         D = self._disturbance(est)
         params, p, fp = self._model_params(est)
         Ur = self._initial_approximation(x0, preview, D, params, fp)
-        shifted = None if mem["U"] is None else np.vstack([mem["U"][1:], mem["U"][-1:]])
-        if mem["U"] is None:
+        U_prev = mem["U"]
+        if U_prev is None:
             U0 = Ur.copy()
-        else:
-            U0 = np.vstack([mem["U"][1:], Ur[-1:]])
-        U0 = np.clip(U0, self._lo, self._hi)
+        else:  # the previous solution shifted by one sample, the last row from u_r
+            U0 = np.empty_like(Ur)
+            U0[:-1] = U_prev[1:]
+            U0[-1] = Ur[-1]
+        np.minimum(np.maximum(U0, self._lo, out=U0), self._hi, out=U0)  # np.clip, in place
         rows = preview[: N + 1]
         Yd = np.ascontiguousarray(rows[:, self._ty])
         Xd = np.zeros((N + 1, x0.shape[0]))
@@ -320,12 +322,13 @@ class NMPCPolicy:
             U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost, p, fp)
         except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
             U, status, iters, cost, gnorm, dt = U0, STATUS_FAILED, 0, np.inf, np.inf, 0.0
-        if status == STATUS_FAILED or not np.all(np.isfinite(U)):
+        if status == STATUS_FAILED or not np.isfinite(U).all():
             # never pass a failed solve on: the shifted previous sequence, else hold the
             # middle of the input range
-            if shifted is not None and np.all(np.isfinite(shifted)):
+            shifted = None if U_prev is None else np.vstack([U_prev[1:], U_prev[-1:]])
+            if shifted is not None and np.isfinite(shifted).all():
                 U = shifted
-            elif np.all(np.isfinite(U0)):
+            elif np.isfinite(U0).all():
                 U = U0
             else:
                 U = np.tile(0.5 * (self._lo + self._hi), (N, 1))
