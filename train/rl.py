@@ -515,14 +515,16 @@ SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 
 def schedule(key: str, text: str):
     """The rl-zoo schedule ``text`` of hyperparameter ``key``: ``"lin_<v>"`` is a linear
-    fall from ``v`` (at the start, progress remaining 1) to 0 (at the end), as
-    ``rl_zoo3.utils.linear_schedule``. Raises ``ValueError`` for anything else."""
-    kind, _, value = text.partition("_")
+    fall from ``v`` (at the start, progress remaining 1) to 0 (at the end): SB3's
+    ``LinearSchedule``, whose values equal ``rl_zoo3.utils.linear_schedule``'s up to
+    rounding (it computes ``v - (1 - p) v``, rl-zoo ``p v``). Raises ``ValueError`` for
+    anything else (rl-zoo's own parser splits at ``_`` and takes exactly two parts)."""
+    parts = text.split("_")
     try:
-        v = float(value)
+        v = float(parts[1]) if len(parts) == 2 else math.nan
     except ValueError:
         v = math.nan
-    if kind != "lin" or not math.isfinite(v) or v <= 0:
+    if parts[0] != "lin" or not math.isfinite(v) or v <= 0:
         raise ValueError(f"{key} must be a positive number or a linear schedule "
                          f"'lin_<initial value>' (e.g. 'lin_0.0003'), got {text!r}")
     return LinearSchedule(v, 0.0, 1.0)

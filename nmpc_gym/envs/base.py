@@ -169,7 +169,11 @@ class TrackingEnv(gym.Env):
         self.observation_mode = check_choice("observation", observation, OBSERVATION_MODES)
         self.action_mode = check_choice("action", action, ACTION_MODES)
         self.reward_mode = check_choice("reward", reward, REWARD_MODES)
-        self.reward_scale = self._check_reward_scale(reward_scale, spec.n_tracked)
+        if reward_scale is not None and self.reward_mode != "dense":
+            raise ValueError("reward_scale applies to reward='dense' only (the capped "
+                             f"cost of reward={self.reward_mode!r} uses error_scale)")
+        self.reward_scale = self._check_reward_scale(reward_scale, spec.n_tracked).copy()
+        self.reward_scale.setflags(write=False)  # packed into the step's constants
         self.control_steps = check_int("control_steps", control_steps, minimum=1)
         self.control_period = self.control_steps * self.dt
         self.feedforward_params = (spec.params_cls() if feedforward_params is None

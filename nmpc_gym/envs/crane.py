@@ -20,8 +20,8 @@ DEFAULT_START = (0.12, -0.35)
 DEFAULT_GOAL = (0.17, -0.20)
 
 
-_WS_LOW = np.array([CRANE_WORKSPACE.x_min, CRANE_WORKSPACE.z_min])
-_WS_SPAN = np.array([CRANE_WORKSPACE.x_max, CRANE_WORKSPACE.z_max]) - _WS_LOW
+_WS_X = (float(CRANE_WORKSPACE.x_min), float(CRANE_WORKSPACE.x_max))
+_WS_Z = (float(CRANE_WORKSPACE.z_min), float(CRANE_WORKSPACE.z_max))
 
 class CraneEnv(TrackingEnv):
     """2D cable crane (eq. 12-16) with winch friction, input disturbance and encoder
@@ -149,9 +149,10 @@ class CraneEnv(TrackingEnv):
 
     def _random_point(self) -> np.ndarray:
         """A load position uniform in the workspace's box: ``np_random.uniform(low, high)``
-        computed as numpy computes it, ``low + (high - low) * random()`` (bit-identical,
-        without the ~35 us that broadcasting array bounds costs in numpy)."""
-        return _WS_LOW + _WS_SPAN * self.np_random.random(2)
+        with array bounds, drawn as two scalar-bound calls (the same values in the same
+        order, without the ~35 us that broadcasting array bounds costs in numpy)."""
+        rng = self.np_random
+        return np.array([rng.uniform(_WS_X[0], _WS_X[1]), rng.uniform(_WS_Z[0], _WS_Z[1])])
 
     def _new_reference(self, options):
         if "reference" in options:

@@ -49,21 +49,22 @@ class InputDisturbance:
         self.offset = np.zeros(n)
         self.slope = np.zeros(n)
         self.noise_std = np.asarray(spec.noise_std, dtype=np.float64)
-        # rng.uniform(low, high) is low + (high - low) * rng.random(), element by element;
-        # with array bounds numpy's broadcasting costs ~35 us a call, so the bounds and
-        # spans are kept and the same draws computed directly (bit-identical, tested)
-        d0 = np.asarray(spec.offset_max, dtype=np.float64)
-        d1 = np.asarray(spec.slope_max, dtype=np.float64)
-        self._low = (-d0, -d1)
-        self._span = (d0 - (-d0), d1 - (-d1))
+        # rng.uniform with array bounds costs ~35 us a call in numpy's broadcasting; one
+        # scalar-bound call per input draws the same values in the same order through the
+        # same C code (bit-identical, tested)
+        d0 = [float(v) for v in spec.offset_max]
+        d1 = [float(v) for v in spec.slope_max]
+        self._bounds = (tuple(zip([-v for v in d0], d0)), tuple(zip([-v for v in d1], d1)))
 
     def reset(self, rng: np.random.Generator, offset=None, slope=None) -> None:
         """Draw d0 and d1 (or take the given ones)."""
-        n = self.offset.shape[0]
+        n = len(self.spec.offset_max)
         if not self.enabled:
             self.offset = np.zeros(n)
             self.slope = np.zeros(n)
             return
-        (lo0, lo1), (sp0, sp1) = self._low, self._span
-        self.offset = lo0 + sp0 * rng.random(n) if offset is None else np.array(offset, dtype=float)
-        self.slope = lo1 + sp1 * rng.random(n) if slope is None else np.array(slope, dtype=float)
+        b0, b1 = self._bounds
+        self.offset = (np.array([rng.uniform(lo, hi) for lo, hi in b0]) if offset is None
+                       else np.array(offset, dtype=float))
+        self.slope = (np.array([rng.uniform(lo, hi) for lo, hi in b1]) if slope is None
+                      else np.array(slope, dtype=float))

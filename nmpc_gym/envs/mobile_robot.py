@@ -20,7 +20,7 @@ __all__ = ["MobileRobotEnv"]
 
 
 #: Bound of the uniform offset of the initial pose from the reference's (x, y, theta).
-_START_OFFSET = np.array([0.05, 0.05, 0.1])
+_START_OFFSET = (0.05, 0.05, 0.1)
 
 class MobileRobotEnv(TrackingEnv):
     """Unicycle kinematics ``f_c(x, u) = (u1 cos x3, u1 sin x3, u2)`` with input
@@ -106,10 +106,10 @@ class MobileRobotEnv(TrackingEnv):
 
     def _initial_state(self, reference):
         start = reference.sample(0.0)[0, :3]
-        # np_random.uniform(-b, b) as numpy computes it (bit-identical, without the ~35 us
-        # of broadcasting array bounds)
-        off = -_START_OFFSET + (_START_OFFSET - (-_START_OFFSET)) * self.np_random.random(3)
-        return start + off
+        # np_random.uniform(-b, b) with array bounds, drawn as one scalar-bound call per
+        # entry (the same values in the same order, without numpy's ~35 us broadcasting)
+        rng = self.np_random
+        return start + np.array([rng.uniform(-b, b) for b in _START_OFFSET])
 
     def _draw(self):
         from nmpc_gym.envs.rendering import draw_mobile_robot

@@ -21,14 +21,13 @@ __all__ = ["ArmPath"]
 
 
 @njit(cache=True)
-def _path_rows(t, coef, w):
+def _path_rows(t, coef, w, w2):
     """Rows (q_d, dq_d, ddq_d) at the times ``t``; ``coef`` holds (c, a, b, phi, psi) per
-    joint as rows. The operations of the numpy formulas in the same order, so the rows are
-    the ones numpy computes (env resets sample a table per episode; numpy's dozen array
+    joint as rows, ``w2 = w**2`` (Python's ``pow``, not always ``w * w``). The operations
+    of the numpy formulas in the same order, so the rows are the ones numpy computes (env resets sample a table per episode; numpy's dozen array
     operations on it cost more than the episode's first steps)."""
     n = t.shape[0]
     out = np.empty((n, 6))
-    w2 = w * w
     for k in range(n):
         for j in range(2):
             c, a, b, phi, psi = coef[0, j], coef[1, j], coef[2, j], coef[3, j], coef[4, j]
@@ -80,13 +79,14 @@ class ArmPath:
             [self.center, self.amplitude, self.amplitude2, self.phase, self.phase2],
             dtype=np.float64))
         object.__setattr__(self, "_w", 2.0 * np.pi / self.period)
+        object.__setattr__(self, "_w2", self._w**2)
 
     def sample(self, t) -> np.ndarray:
         """Reference rows (q_d, dq_d, ddq_d) at times ``t``, shape (len(t), 6)."""
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         if t.ndim != 1:
             raise ValueError(f"t must be a number or a 1-D array of times, got shape {t.shape}")
-        return _path_rows(np.ascontiguousarray(t), self._coef, self._w)
+        return _path_rows(np.ascontiguousarray(t), self._coef, self._w, self._w2)
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> ArmPath:
@@ -105,7 +105,8 @@ class ArmPath:
         path.__dict__.update(
             center=base.center, amplitude=tuple(coef[1].tolist()),
             amplitude2=tuple(coef[2].tolist()), phase=tuple(phase.tolist()),
-            phase2=tuple(phase2.tolist()), period=base.period, _coef=coef, _w=base._w)
+            phase2=tuple(phase2.tolist()), period=base.period, _coef=coef, _w=base._w,
+            _w2=base._w2)
         return path
 
 

@@ -50,3 +50,29 @@ def test_given_values_and_a_disabled_disturbance():
     np.testing.assert_array_equal(off.offset, np.zeros(3))
     np.testing.assert_array_equal(off.slope, np.zeros(3))
     assert rng.bit_generator.state == state  # nothing drawn
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_env_draws_with_array_bounds_are_numpys_uniform_draws(seed):
+    """The crane's random workspace points and the robot's start offset draw what
+    ``np_random.uniform`` with array bounds draws (two generators, same seed)."""
+    import gymnasium as gym
+
+    from nmpc_gym.references.crane import CRANE_WORKSPACE as ws
+
+    crane = gym.make("nmpc_gym/Crane-v0").unwrapped
+    crane.reset(seed=seed)
+    ref = np.random.Generator(type(crane.np_random.bit_generator)())
+    ref.bit_generator.state = crane.np_random.bit_generator.state
+    for _ in range(20):
+        np.testing.assert_array_equal(
+            crane._random_point(),
+            ref.uniform([ws.x_min, ws.z_min], [ws.x_max, ws.z_max]))
+    robot = gym.make("nmpc_gym/MobileRobot-v0").unwrapped
+    robot.reset(seed=seed)
+    ref.bit_generator.state = robot.np_random.bit_generator.state
+    path = robot.reference
+    for _ in range(20):
+        expected = path.sample(0.0)[0, :3] + ref.uniform([-0.05, -0.05, -0.1],
+                                                         [0.05, 0.05, 0.1])
+        np.testing.assert_array_equal(robot._initial_state(path), expected)

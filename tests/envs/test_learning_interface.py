@@ -310,9 +310,14 @@ def test_reward_scale_changes_the_dense_reward_only(env_id):
         assert t0 == t1
         if t0:
             break
-    # a number applies to every tracked output
+    # a number applies to every tracked output; the packed value cannot be changed later
     one = gym.make(env_id, reward_scale=0.5).unwrapped
     np.testing.assert_array_equal(one.reward_scale, np.full(n_t, 0.5))
+    with pytest.raises(ValueError, match="read-only"):
+        one.reward_scale[0] = 1.0
+    mine = np.full(n_t, 0.5)
+    gym.make(env_id, reward_scale=mine)
+    mine[0] = 1.0  # the caller's array stays the caller's
 
 
 @pytest.mark.parametrize("bad, error", [
@@ -322,3 +327,8 @@ def test_reward_scale_changes_the_dense_reward_only(env_id):
 def test_bad_reward_scales_are_refused(bad, error):
     with pytest.raises(error, match="reward_scale"):
         gym.make("nmpc_gym/Crane-v0", reward_scale=bad)
+
+
+def test_reward_scale_is_refused_where_it_has_no_effect():
+    with pytest.raises(ValueError, match="reward='dense' only"):
+        gym.make("nmpc_gym/Crane-v0", reward="cost", reward_scale=0.001)

@@ -42,6 +42,31 @@ def test_rows_are_the_documented_harmonics(path):
     np.testing.assert_array_equal(path.sample(0.7)[0], path.sample([0.3, 0.7])[1])
 
 
+def _numpy_rows(path: ArmPath, t: np.ndarray) -> np.ndarray:
+    """The first release's vectorised numpy evaluation, operation for operation."""
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    w = 2.0 * np.pi / path.period
+    c, a, b, phase, phase2 = (np.array(v) for v in (path.center, path.amplitude,
+                                                     path.amplitude2, path.phase,
+                                                     path.phase2))
+    ph1 = w * t + phase
+    ph2 = 2.0 * w * t + phase2
+    s1, s2 = np.sin(ph1), np.sin(ph2)
+    q = c + a * s1 + b * s2
+    dq = a * w * np.cos(ph1) + 2.0 * b * w * np.cos(ph2)
+    ddq = -a * w**2 * s1 - 4.0 * b * w**2 * s2
+    return np.concatenate([q, dq, ddq], axis=1)
+
+
+@pytest.mark.parametrize("path", [*_paths(), ArmPath(period=87.18306951210064),
+                                  ArmPath(period=0.3)])
+def test_rows_equal_the_numpy_evaluation_bit_for_bit(path):
+    """The compiled rows are the numpy formulas' rows exactly (seeded episodes and the
+    NMPC's preview keep their values), also for periods where ``w**2 != w * w``."""
+    t = np.concatenate([np.linspace(-2.0, 30.0, 1601), [0.0, 1e-9, 1e6]])
+    np.testing.assert_array_equal(path.sample(t), _numpy_rows(path, t))
+
+
 @pytest.mark.parametrize("path", _paths())
 def test_velocities_and_accelerations_are_the_derivatives(path):
     t = np.linspace(0.0, 8.0, 41)

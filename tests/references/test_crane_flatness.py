@@ -380,3 +380,28 @@ def test_feedforward_from_rows_equals_the_flatness_maps_torques(load):
     )
     with pytest.raises(ValueError, match="ddx"):
         crane_feedforward(pr, rows[:, :11], mv.columns[:11])
+
+
+def test_load_jet_is_flatness_polynomial_times_the_move_bit_for_bit():
+    """The compiled load jet equals the documented ``y0 + (y1 - y0) s^(n)(tau) / T_F^n``
+    evaluated with :func:`flatness_polynomial`, exactly (before, during and after the
+    move)."""
+    rng = np.random.default_rng(3)
+    done = 0
+    while done < 12:
+        start = rng.uniform([0.1, -0.45], [0.3, -0.2])
+        goal = rng.uniform([0.1, -0.45], [0.3, -0.2])
+        tf, t0 = rng.uniform(0.8, 4.0), rng.uniform(0.0, 0.5)
+        try:
+            move = CraneMove(CraneParams(), start, goal, tf, t_start=t0)
+        except ValueError:  # an infeasible random move
+            continue
+        t = np.concatenate([np.linspace(0.0, t0 + tf + 0.5, 997), [t0, t0 + tf]])
+        tau = (t - t0) / tf
+        expected = np.empty((t.size, 10))
+        for n in range(5):
+            s = flatness_polynomial(tau, n) / tf**n
+            expected[:, 2 * n: 2 * n + 2] = s[:, None] * (np.array(goal) - np.array(start))
+        expected[:, :2] += np.array(start)
+        np.testing.assert_array_equal(move.load_jet(t), expected)
+        done += 1

@@ -450,8 +450,8 @@ def test_a_run_being_trained_is_locked_against_a_second_trainer(tmp_path):
 
 def test_rl_zoo_linear_schedules_are_rl_zoos(tmp_path):
     """``lin_<v>`` in a hyperparameter file is rl-zoo's linear schedule (compared with
-    ``rl_zoo3.utils.linear_schedule`` where installed), and a run trains with it: PPO's
-    learning rate at the end of the budget is below its start."""
+    ``rl_zoo3.utils.linear_schedule`` where installed, up to rounding), and a run trains
+    with it: PPO's learning rate falls to 0 at the end of the budget."""
     from train.rl import schedule
 
     lr = schedule("learning_rate", "lin_0.0003")
@@ -461,7 +461,7 @@ def test_rl_zoo_linear_schedules_are_rl_zoos(tmp_path):
     ref = zoo_utils.linear_schedule(0.0003)
     for progress in (1.0, 0.3, 0.0):
         assert lr(progress) == pytest.approx(ref(progress), rel=1e-12, abs=1e-15)
-    for bad in ("lin_", "lin_abc", "exp_0.1", "lin_-1", "lin_nan", "0.0003"):
+    for bad in ("lin_", "lin_abc", "exp_0.1", "lin_-1", "lin_nan", "0.0003", "lin_1_0"):
         with pytest.raises(ValueError, match="linear schedule"):
             schedule("learning_rate", bad)
     hp = tiny_hyperparams(tmp_path, "ppo")
