@@ -43,15 +43,13 @@ N_HEADER = len(HEADER)
 
 def pack_static(nu, ny, n_track, limits, work_size, code_lost, code_diverged, dt, n_sub,
                 preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
-                u_low, u_high, noise_std, error_scale, state_bounds, p, reward_mode=0,
-                n_features=0, reward_scale=None) -> np.ndarray:
+                u_low, u_high, noise_std, error_scale, reward_scale, state_bounds, p,
+                reward_mode=0, n_features=0) -> np.ndarray:
     """The ``static`` array: :data:`HEADER`, then u_low (nu), u_high (nu), d_offset (nu),
     d_slope (nu), d_std (nu) (the three disturbance blocks are set per episode by
     :func:`episode_block`), error_scale (n_track), reward_scale (n_track; the dense
-    reward's error scale, ``None``: error_scale), noise_std (ny), limits (n_limits), the
-    state bounds (nx) and the plant parameters."""
-    error_scale = np.asarray(error_scale, dtype=np.float64)
-    reward_scale = error_scale if reward_scale is None else np.asarray(reward_scale, float)
+    reward's error scale), noise_std (ny), limits (n_limits), the state bounds (nx) and
+    the plant parameters."""
     head = [nu, ny, n_track, len(limits), work_size, code_lost, code_diverged, dt, n_sub,
             preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
             len(state_bounds), reward_mode, n_features]

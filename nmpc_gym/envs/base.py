@@ -172,7 +172,7 @@ class TrackingEnv(gym.Env):
         if reward_scale is not None and self.reward_mode != "dense":
             raise ValueError("reward_scale applies to reward='dense' only (the capped "
                              f"cost of reward={self.reward_mode!r} uses error_scale)")
-        self.reward_scale = self._check_reward_scale(reward_scale, spec.n_tracked).copy()
+        self.reward_scale = np.array(self._check_reward_scale(reward_scale, spec.n_tracked))
         self.reward_scale.setflags(write=False)  # packed into the step's constants
         self.control_steps = check_int("control_steps", control_steps, minimum=1)
         self.control_period = self.control_steps * self.dt
@@ -206,9 +206,8 @@ class TrackingEnv(gym.Env):
     def _check_reward_scale(self, reward_scale, n_tracked: int) -> np.ndarray:
         """``reward_scale`` as a positive vector per tracked output (``None``: the error
         scale)."""
-        error_scale = np.asarray(self.error_scale, dtype=np.float64)
         if reward_scale is None:
-            return error_scale.copy()
+            return np.asarray(self.error_scale, dtype=np.float64)
         what = (f"reward_scale (the dense reward's error scale per tracked output, a positive "
                 f"number or {n_tracked} of them)")
         if np.ndim(reward_scale) == 0 and not isinstance(reward_scale, (str, bytes)):
@@ -299,9 +298,8 @@ class TrackingEnv(gym.Env):
             DENSE_REWARD_RANGE if self.reward_mode == "dense" else self.cost_cap,
             self.termination_penalty, self.max_tracking_error if lost else 0.0,
             self.u_low, self.u_high, self._noise_std, np.asarray(self.error_scale, float),
-            np.asarray(spec.state_bounds, dtype=np.float64), self._p,
+            self.reward_scale, np.asarray(spec.state_bounds, dtype=np.float64), self._p,
             REWARD_MODES.index(self.reward_mode), len(self.feature_names),
-            reward_scale=self.reward_scale,
         )
         self._episode_block = episode_block(nu)
         self._kern = spec.kernels

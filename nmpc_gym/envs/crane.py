@@ -7,6 +7,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from nmpc_gym.envs._random import uniform
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
 from nmpc_gym.envs.features import crane_feature_names, crane_features
@@ -19,9 +20,10 @@ __all__ = ["CraneEnv"]
 DEFAULT_START = (0.12, -0.35)
 DEFAULT_GOAL = (0.17, -0.20)
 
+#: The workspace's box, (x, z) lower and upper corners [m], for random start and goal.
+_WS_LOW = (float(CRANE_WORKSPACE.x_min), float(CRANE_WORKSPACE.z_min))
+_WS_HIGH = (float(CRANE_WORKSPACE.x_max), float(CRANE_WORKSPACE.z_max))
 
-_WS_X = (float(CRANE_WORKSPACE.x_min), float(CRANE_WORKSPACE.x_max))
-_WS_Z = (float(CRANE_WORKSPACE.z_min), float(CRANE_WORKSPACE.z_max))
 
 class CraneEnv(TrackingEnv):
     """2D cable crane (eq. 12-16) with winch friction, input disturbance and encoder
@@ -148,11 +150,8 @@ class CraneEnv(TrackingEnv):
             )
 
     def _random_point(self) -> np.ndarray:
-        """A load position uniform in the workspace's box: ``np_random.uniform(low, high)``
-        with array bounds, drawn as two scalar-bound calls (the same values in the same
-        order, without the ~35 us that broadcasting array bounds costs in numpy)."""
-        rng = self.np_random
-        return np.array([rng.uniform(_WS_X[0], _WS_X[1]), rng.uniform(_WS_Z[0], _WS_Z[1])])
+        """A load position uniform in the workspace's box."""
+        return uniform(self.np_random, _WS_LOW, _WS_HIGH)
 
     def _new_reference(self, options):
         if "reference" in options:

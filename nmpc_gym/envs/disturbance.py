@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nmpc_gym.envs._random import uniform
+
 __all__ = ["DisturbanceSpec", "InputDisturbance"]
 
 
@@ -49,12 +51,9 @@ class InputDisturbance:
         self.offset = np.zeros(n)
         self.slope = np.zeros(n)
         self.noise_std = np.asarray(spec.noise_std, dtype=np.float64)
-        # rng.uniform with array bounds costs ~35 us a call in numpy's broadcasting; one
-        # scalar-bound call per input draws the same values in the same order through the
-        # same C code (bit-identical, tested)
-        d0 = [float(v) for v in spec.offset_max]
-        d1 = [float(v) for v in spec.slope_max]
-        self._bounds = (tuple(zip([-v for v in d0], d0)), tuple(zip([-v for v in d1], d1)))
+        # (low, high) of the uniform draws of d0 and d1
+        self._offset_range = (tuple(-float(v) for v in spec.offset_max), spec.offset_max)
+        self._slope_range = (tuple(-float(v) for v in spec.slope_max), spec.slope_max)
 
     def reset(self, rng: np.random.Generator, offset=None, slope=None) -> None:
         """Draw d0 and d1 (or take the given ones)."""
@@ -63,8 +62,7 @@ class InputDisturbance:
             self.offset = np.zeros(n)
             self.slope = np.zeros(n)
             return
-        b0, b1 = self._bounds
-        self.offset = (np.array([rng.uniform(lo, hi) for lo, hi in b0]) if offset is None
+        self.offset = (uniform(rng, *self._offset_range) if offset is None
                        else np.array(offset, dtype=float))
-        self.slope = (np.array([rng.uniform(lo, hi) for lo, hi in b1]) if slope is None
+        self.slope = (uniform(rng, *self._slope_range) if slope is None
                       else np.array(slope, dtype=float))

@@ -7,6 +7,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from nmpc_gym.envs._random import uniform
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
 from nmpc_gym.envs.features import (
@@ -18,9 +19,10 @@ from nmpc_gym.references.mobile_robot import ReferenceRobot
 
 __all__ = ["MobileRobotEnv"]
 
+#: Bounds (low, high) of the uniform offset of the initial pose from the reference's
+#: (x, y, theta).
+_START_OFFSET = ((-0.05, -0.05, -0.1), (0.05, 0.05, 0.1))
 
-#: Bound of the uniform offset of the initial pose from the reference's (x, y, theta).
-_START_OFFSET = (0.05, 0.05, 0.1)
 
 class MobileRobotEnv(TrackingEnv):
     """Unicycle kinematics ``f_c(x, u) = (u1 cos x3, u1 sin x3, u2)`` with input
@@ -106,10 +108,7 @@ class MobileRobotEnv(TrackingEnv):
 
     def _initial_state(self, reference):
         start = reference.sample(0.0)[0, :3]
-        # np_random.uniform(-b, b) with array bounds, drawn as one scalar-bound call per
-        # entry (the same values in the same order, without numpy's ~35 us broadcasting)
-        rng = self.np_random
-        return start + np.array([rng.uniform(-b, b) for b in _START_OFFSET])
+        return start + uniform(self.np_random, *_START_OFFSET)
 
     def _draw(self):
         from nmpc_gym.envs.rendering import draw_mobile_robot

@@ -24,8 +24,9 @@ __all__ = ["ArmPath"]
 def _path_rows(t, coef, w, w2):
     """Rows (q_d, dq_d, ddq_d) at the times ``t``; ``coef`` holds (c, a, b, phi, psi) per
     joint as rows, ``w2 = w**2`` (Python's ``pow``, not always ``w * w``). The operations
-    of the numpy formulas in the same order, so the rows are the ones numpy computes (env resets sample a table per episode; numpy's dozen array
-    operations on it cost more than the episode's first steps)."""
+    of the numpy formulas in the same order, so the rows are the ones numpy computes (env
+    resets sample a table per episode; numpy's dozen array operations on it cost more than
+    the episode's first steps)."""
     n = t.shape[0]
     out = np.empty((n, 6))
     for k in range(n):
@@ -72,14 +73,16 @@ class ArmPath:
             raise ValueError(f"period must be finite and > 0, got {self.period}")
         self._cache_arrays()
 
-    def _cache_arrays(self) -> None:
-        """The coefficients as one (5, 2) array, once (``sample`` runs at every env
-        reset)."""
-        object.__setattr__(self, "_coef", np.array(
-            [self.center, self.amplitude, self.amplitude2, self.phase, self.phase2],
-            dtype=np.float64))
-        object.__setattr__(self, "_w", 2.0 * np.pi / self.period)
-        object.__setattr__(self, "_w2", self._w**2)
+    def _cache_arrays(self, coef: np.ndarray | None = None) -> None:
+        """The coefficients as one (5, 2) array (``coef`` when given), ``w`` and
+        ``w**2``, once (``sample`` runs at every env reset)."""
+        if coef is None:
+            coef = np.array([self.center, self.amplitude, self.amplitude2, self.phase,
+                             self.phase2], dtype=np.float64)
+        w = 2.0 * np.pi / self.period
+        object.__setattr__(self, "_coef", coef)
+        object.__setattr__(self, "_w", w)
+        object.__setattr__(self, "_w2", w**2)
 
     def sample(self, t) -> np.ndarray:
         """Reference rows (q_d, dq_d, ddq_d) at times ``t``, shape (len(t), 6)."""
@@ -105,8 +108,8 @@ class ArmPath:
         path.__dict__.update(
             center=base.center, amplitude=tuple(coef[1].tolist()),
             amplitude2=tuple(coef[2].tolist()), phase=tuple(phase.tolist()),
-            phase2=tuple(phase2.tolist()), period=base.period, _coef=coef, _w=base._w,
-            _w2=base._w2)
+            phase2=tuple(phase2.tolist()), period=base.period)
+        path._cache_arrays(coef)
         return path
 
 
