@@ -2,6 +2,7 @@
 
     python benchmarks/realtime.py [--duration 3] [--rates 1 2 4] [--policy nmpc]
                                   [--env ENV ...] [--import MODULE ...] [--logs DIR]
+                                  [--pin] [--spin SECONDS]
 
 For each env and each rate scale, one run of ``--duration`` wall seconds of ``python -m
 nmpc_gym.realtime`` (plant, controller and logger as three processes, ipc transport, NMPC
@@ -34,6 +35,7 @@ from typing import Any
 import nmpc_gym
 from nmpc_gym.envs.registry import env_slug, resolve_env_id
 from nmpc_gym.realtime import RunConfig, run
+from nmpc_gym.realtime.scheduling import Scheduling
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -48,9 +50,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--import", dest="imports", action="append", default=[],
                    metavar="MODULE", help="import MODULE first in every process (repeatable)")
     p.add_argument("--logs", type=Path, default=None, help="keep the logs in this directory")
+    p.add_argument("--pin", action="store_true",
+                   help="pin the plant to CPU 0 and the controller to CPU 1 (the logger "
+                        "stays free); the JSON says what the OS granted")
+    p.add_argument("--spin", type=float, default=None,
+                   help="the plant's busy wait before each deadline [s] (default: the "
+                        "runner's)")
     args = p.parse_args(argv)
     if args.duration <= 0 or any(r <= 0 for r in args.rates):
         p.error("--duration and --rates must be > 0")
+    if args.pin and (os.cpu_count() or 1) < 2:
+        p.error("--pin needs at least 2 CPUs")
     try:
         args.envs = [resolve_env_id(e, args.imports) for e in args.envs]
     except ValueError as exc:
@@ -92,15 +102,22 @@ def main(argv: list[str] | None = None) -> int:
     log_dir = args.logs or Path(tempfile.mkdtemp(prefix="nmpc_gym_rt_bench_"))
     print(f"real-time runner, policy {args.policy}, {args.duration:g} s per run, "
           f"{os.cpu_count()} CPUs, {platform.platform()}, "
-          f"{datetime.now(UTC).isoformat(timespec='seconds')}")
+          f"{datetime.now(UTC).isoformat(timespec='seconds')}"
+          + (", plant pinned to CPU 0, controller to CPU 1" if args.pin else ""))
     print(HEADER, flush=True)
     results = []
     for env_id in args.envs:
         for rate in args.rates:
             path = log_dir / f"{env_slug(env_id)}_x{rate:g}.jsonl"
+            extra: dict[str, Any] = {}
+            if args.pin:
+                extra["plant_scheduling"] = Scheduling(cpus=(0,))
+                extra["controller_scheduling"] = Scheduling(cpus=(1,))
+            if args.spin is not None:
+                extra["spin"] = args.spin
             report = run(RunConfig(env_id, duration=args.duration, rate_scale=rate,
                                    policy=args.policy, log_path=path,
-                                   imports=tuple(args.imports)))
+                                   imports=tuple(args.imports), **extra))
             figures = report.figures()
             results.append(figures)
             if report.plant is None:
@@ -111,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"benchmark": "realtime", "policy": args.policy,
                       "duration_s": args.duration, "cpus": os.cpu_count(),
                       "platform": platform.platform(), "python": sys.version.split()[0],
+                      "pinned": args.pin,
                       "runs": results}))
     return 0
 

@@ -666,22 +666,34 @@ class PlantEstimator(ExtendedKalmanFilter):
         same numbers and statuses, the same errors; a test checks it against the two
         steps), for the controller's hot path. Arguments that are not float64 arrays of
         the right shapes take the two-step path with its checks and messages."""
+        args = self.fused_args(u, y)
+        if args is None:
+            return super().step(u, y)
+        fn = self._fused_fn
+        if fn is None:  # specialised to the plant, without per-call dispatch
+            fn = self._fused_fn = bind(_fused_step, *args)
+        return self.take_step(*fn(*args), y)
+
+    def fused_args(self, u: object, y: object) -> tuple | None:
+        """The arguments of the compiled fused step (``_fused_step``) for ``u`` and
+        ``y``, or None where they are not writeable float64 arrays of the right shapes
+        (the bound kernel does not check types: a read-only array is another type); for
+        compiled callers such as the NMPC's per-sample set-up."""
         m = self.model
         if (type(y) is not np.ndarray or y.dtype != np.float64 or y.shape != (self._m,)
                 or type(u) is not np.ndarray or u.dtype != np.float64
                 or u.shape != (m.nu,) or not (u.flags.writeable and y.flags.writeable)):
-            # the bound kernel does not check types (a read-only array is another type)
-            return super().step(u, y)
+            return None
         lo, hi = self._box
         force = self._rejections >= self.max_rejections
-        args = (m._rhs_jac, m._rhs, m._measure, np.ascontiguousarray(self._x), self._P,
+        return (m._rhs_jac, m._rhs, m._measure, np.ascontiguousarray(self._x), self._P,
                 np.ascontiguousarray(u), np.ascontiguousarray(y), m._p, m._fk, m._fp,
                 m._fmask, m.dt, m.n_sub, m.nx, m._order, m._pidx, lo, hi, self._Q,
                 self._R, self._threshold, force, m._w, m._y, m._Hx, m._H)
-        fn = self._fused_fn
-        if fn is None:  # specialised to the plant, without per-call dispatch
-            fn = self._fused_fn = bind(_fused_step, *args)
-        finite, code, nis, zp, Pp, zn, Pn, v, H = fn(*args)
+
+    def take_step(self, finite, code, nis, zp, Pp, zn, Pn, v, H, y) -> UpdateResult:
+        """Apply the results of the fused step (:meth:`fused_args`) for the measurement
+        ``y``: what :meth:`step` does with them (the same statuses and errors)."""
         if not finite:
             raise FloatingPointError(
                 "EKF prediction is not finite (the transition diverged or was evaluated "

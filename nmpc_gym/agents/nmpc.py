@@ -32,6 +32,7 @@ from dataclasses import replace
 import numpy as np
 
 from nmpc_gym._numba import bind
+from nmpc_gym.agents.control_step import control_setup
 from nmpc_gym.agents.estimation import FRICTION_SCALE, EstimatorSettings, make_estimator
 from nmpc_gym.agents.layout import EnvLayout, parse_batch
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for
@@ -127,9 +128,25 @@ class NMPCPolicy:
         # the EKF uses the same friction model as the prediction (None: none)
         self._estimator_friction = self.friction if use_friction else None
         self._plant = ocp_plant(spec)
+        # the compiled per-sample set-up (control_setup), where the plant has a compiled
+        # initial approximation and the reference has its columns
+        self._init_kernel = spec.initial_input_kernel
+        if any(c not in cols for c in spec.initial_input_columns):
+            self._init_kernel = None  # the Python path says which column is missing
+        self._init_idx = np.array([cols.index(c) for c in spec.initial_input_columns
+                                   if c in cols], dtype=np.int64)
+        self._ty_idx = np.array(self._ty, dtype=np.int64)
+        self._sx_idx = np.array(self._sx, dtype=np.int64)
+        self._tx_idx = np.array(self._tx, dtype=np.int64)
+        self._setup_fn = None
+        #: whether samples take the compiled set-up where it applies (the Python path
+        #: computes the same numbers; tests compare the two)
+        self.compiled_setup = True
         self._w = self.settings.arrays()
         self._lo = layout.u_low.copy()
         self._hi = layout.u_high.copy()
+        input_to_action(self._lo, self._lo, self._hi)  # checks the limits
+        self._span = self._hi - self._lo
         self._method = METHODS[self.settings.method]
         self._solve_fn = None
         self._memory: dict[int, dict] = {}
@@ -281,26 +298,49 @@ class NMPCPolicy:
             chunk = max(1, int(left / per_iteration))
         return U, status, iters, cost, gnorm, time.perf_counter() - t0
 
-    def _control(self, i: int, y: np.ndarray, preview: np.ndarray, start: bool) -> tuple:
-        mem = self._memory.get(i)
-        if start or mem is None:
-            est, est_status = self._start_estimator(y, preview, "initialised")
-            mem = self._memory[i] = {"est": est, "U": None, "u": None}
-        else:
-            try:
-                est_status = mem["est"].step(mem["u"], y).status
-                if not np.isfinite(mem["est"].x).all():
-                    raise FloatingPointError("non-finite estimate")
-            except (FloatingPointError, ValueError):
-                # the estimate left the model's domain: start the filter again
-                mem["est"], est_status = self._start_estimator(y, preview, "reinitialised")
+    def _compiled_setup(self, mem: dict, y: np.ndarray, preview: np.ndarray):
+        """EKF step and OCP set-up in one compiled call (:func:`control_setup`):
+        ``(estimator status, (x0, D, Ur, U0, Yd, Xd, Ur_cost))``, or None where it does
+        not apply (no compiled initial approximation, estimated parameters, arguments of
+        other types); raises what the EKF's step raises, and FloatingPointError for a
+        non-finite estimate, as the Python path does."""
         est = mem["est"]
+        if self._init_kernel is None or est.model.n_params:
+            return None
+        eargs = est.fused_args(mem["u"], y)
+        if eargs is None:
+            return None
+        rows = preview[: self.settings.horizon + 1]
+        if not (rows.flags.c_contiguous and rows.flags.writeable):
+            rows = np.array(rows, dtype=np.float64)
+        U_prev = mem["U"]
+        has_prev = U_prev is not None
+        if not has_prev:
+            U_prev = self._ramp  # unused; any (N, k) float64 array keeps the types
+        elif not (U_prev.flags.c_contiguous and U_prev.flags.writeable):
+            U_prev = np.array(U_prev, dtype=np.float64)
+        args = (self._init_kernel,) + eargs + (
+            rows, self._init_idx, self._ty_idx, self._sx_idx, self._tx_idx, self._p,
+            self._fk, self._fp, U_prev, has_prev, self._ramp, self._lo, self._hi,
+            bool(self.spec.input_weight_on_deviation),
+            bool(self.settings.disturbance_compensation))
+        fn = self._setup_fn
+        if fn is None:  # specialised to the plant, without per-call dispatch
+            fn = self._setup_fn = bind(control_setup, *args)
+        out = fn(*args)
+        status = est.take_step(*out[:9], y).status
+        if not out[9]:
+            raise FloatingPointError("non-finite estimate")
+        return status, out[10:]
+
+    def _python_setup(self, est, preview: np.ndarray, U_prev):
+        """What :meth:`_compiled_setup` computes after the EKF step, in Python:
+        ``(x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp)``."""
         x0 = np.ascontiguousarray(est.x_hat, dtype=np.float64)
         N = self.settings.horizon
         D = self._disturbance(est)
         params, p, fp = self._model_params(est)
         Ur = self._initial_approximation(x0, preview, D, params, fp)
-        U_prev = mem["U"]
         if U_prev is None:
             U0 = Ur.copy()
         else:  # the previous solution shifted by one sample, the last row from u_r
@@ -314,10 +354,40 @@ class NMPCPolicy:
         Xd[:, self._sx] = rows[:, self._tx]
         # the solver weighs u - u_r with R; where the spec says so, R |u|^2 as eq. (1)
         Ur_cost = Ur if self.spec.input_weight_on_deviation else np.zeros_like(Ur)
-        if self.record_problems:
-            self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost, p, fp))
         U0 = np.ascontiguousarray(U0, dtype=np.float64)
         Ur_cost = np.ascontiguousarray(Ur_cost, dtype=np.float64)
+        return x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp
+
+    def _control(self, i: int, y: np.ndarray, preview: np.ndarray, start: bool) -> tuple:
+        mem = self._memory.get(i)
+        setup = None
+        if start or mem is None:
+            est, est_status = self._start_estimator(y, preview, "initialised")
+            mem = self._memory[i] = {"est": est, "U": None, "u": None}
+        else:
+            try:
+                if self.compiled_setup:
+                    setup = self._compiled_setup(mem, y, preview)
+                if setup is None:
+                    est_status = mem["est"].step(mem["u"], y).status
+                    if not np.isfinite(mem["est"].x).all():
+                        raise FloatingPointError("non-finite estimate")
+                else:
+                    est_status, setup = setup
+            except (FloatingPointError, ValueError):
+                # the estimate left the model's domain: start the filter again
+                mem["est"], est_status = self._start_estimator(y, preview, "reinitialised")
+                setup = None
+        est = mem["est"]
+        N = self.settings.horizon
+        U_prev = mem["U"]
+        if setup is None:
+            x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp = self._python_setup(est, preview, U_prev)
+        else:
+            x0, D, Ur, U0, Yd, Xd, Ur_cost = setup
+            p, fp = self._p, self._fp
+        if self.record_problems:
+            self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost, p, fp))
         try:
             U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost, p, fp)
         except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
@@ -360,9 +430,11 @@ class NMPCPolicy:
         y, preview = self.layout.split(obs)
         actions = np.empty((n, self.spec.nu), dtype=np.float32)
         stats = []
+        lo, span = self._lo, self._span
         for i in range(n):
             u, s = self._control(i, y[i], preview[i], bool(starts[i]))
-            actions[i] = np.clip(input_to_action(u, self._lo, self._hi), -1.0, 1.0)
+            # input_to_action(u, lo, hi) (the limits were checked once, at construction)
+            actions[i] = np.clip(2.0 * (u - lo) / span - 1.0, -1.0, 1.0)
             stats.append(s)
         self.last_stats = stats
         return (actions[0] if single else actions), state

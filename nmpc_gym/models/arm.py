@@ -462,6 +462,16 @@ def _arm_initial_input(params: ArmParams, fk, fp, x0, rows, columns) -> np.ndarr
     return np.tile(u, (rows.shape[0], 1))
 
 
+@njit(cache=True)
+def _arm_initial_input_kernel(x0, rows, idx, p, fk, fp, out):
+    """:func:`_arm_initial_input` compiled (the spec's ``initial_input_kernel``; reads no
+    reference column)."""
+    u = arm_bias(x0[:2].copy(), np.zeros(2), p) + friction_torque(x0[2:].copy(), fk, fp)
+    for i in range(out.shape[0]):
+        for k in range(2):
+            out[i, k] = u[k]
+
+
 def _arm_estimate_state(params: ArmParams, y, x_guess=None) -> np.ndarray:
     """``q = y``; ``dq`` from ``x_guess`` (the reference's velocities), else 0."""
     x = np.zeros(4)
@@ -510,6 +520,7 @@ def _build_spec():
         controller_friction=lambda: default_arm_friction(0.05),
         safe_input=_arm_safe_input,
         initial_input=_arm_initial_input,
+        initial_input_kernel=_arm_initial_input_kernel,
         estimate_state=_arm_estimate_state,
         # angles of 1000 rad or speeds of 1000 rad/s are artefacts, not an arm (the env ends
         # episodes at 8 rad/s)

@@ -885,6 +885,13 @@ def _initial_input_rows(rows, idx, p, fk, fp):
     return u
 
 
+@njit(cache=True)
+def _crane_initial_input_kernel(x0, rows, idx, p, fk, fp, out):
+    """:func:`_crane_initial_input` as the spec's ``initial_input_kernel`` (``idx``: the
+    positions of :data:`CRANE_FEEDFORWARD_COLUMNS`)."""
+    out[:, :] = _initial_input_rows(rows, idx, p, fk, fp)
+
+
 #: ``columns -> idx`` of :data:`CRANE_FEEDFORWARD_COLUMNS` and ``fk -> bound kernel``:
 #: the controller calls the initial approximation every sample with the same columns and
 #: friction kernel.
@@ -977,6 +984,8 @@ def _build_spec():
         controller_friction=lambda: default_winch_friction(0.02),
         safe_input=_crane_safe_input,
         initial_input=_crane_initial_input,
+        initial_input_kernel=_crane_initial_input_kernel,
+        initial_input_columns=CRANE_FEEDFORWARD_COLUMNS,
         estimate_state=_crane_estimate_state,
         # the 1:80 model's ropes are at most about 1 m long and move at cm/s: beyond 5 m or
         # 10 m/s a state is an artefact of a singular geometry (L1 -> 0), not a crane

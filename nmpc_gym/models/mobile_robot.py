@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
-from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.models.friction import LinearFrictionParams, friction_rows
 
 __all__ = ["MOBILE_ROBOT_SPEC", "MobileRobotModel", "MobileRobotParams", "default_drive_friction"]
 
@@ -231,9 +231,20 @@ def _robot_initial_input(params: MobileRobotParams, fk, fp, x0, rows, columns) -
     """The reference robot's ``(v_r, omega_r)`` plus the friction the drives lose."""
     c = {name: i for i, name in enumerate(columns)}
     u = np.ascontiguousarray(rows[:, [c["v"], c["omega"]]], dtype=np.float64)
-    from nmpc_gym.models.friction import friction_rows
-
     return u + friction_rows(u, fk, fp)
+
+
+@njit(cache=True)
+def _robot_initial_input_kernel(x0, rows, idx, p, fk, fp, out):
+    """:func:`_robot_initial_input` compiled (``idx``: the positions of ``v``,
+    ``omega``)."""
+    for i in range(out.shape[0]):
+        out[i, 0] = rows[i, idx[0]]
+        out[i, 1] = rows[i, idx[1]]
+    fr = friction_rows(out, fk, fp)
+    for i in range(out.shape[0]):
+        out[i, 0] += fr[i, 0]
+        out[i, 1] += fr[i, 1]
 
 
 def _robot_estimate_state(params: MobileRobotParams, y, x_guess=None) -> np.ndarray:
@@ -280,6 +291,8 @@ def _build_spec():
         controller_friction=lambda: default_drive_friction(0.08),
         safe_input=_robot_safe_input,
         initial_input=_robot_initial_input,
+        initial_input_kernel=_robot_initial_input_kernel,
+        initial_input_columns=("v", "omega"),
         estimate_state=_robot_estimate_state,
         constraint=("position_error", "m", "position error > 0.5 m (the env ends at 1 m)"),
         constraint_excess=_robot_constraint_excess,

@@ -46,6 +46,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
+from numba.core.registry import CPUDispatcher
 
 from nmpc_gym._numba import stable_keys
 from nmpc_gym.validation import check_int, check_numbers
@@ -184,6 +185,15 @@ class PlantSpec:
     estimate_state: Callable[..., np.ndarray]
     """``estimate_state(params, y, x_guess)``: a state consistent with the measurement
     ``y`` (unmeasured parts from ``x_guess`` when given), to start an estimator."""
+    initial_input_kernel: Any = None
+    """Optional compiled form of :attr:`initial_input` for the controller's hot path
+    (one compiled set-up per sample): ``kernel(x0, rows, idx, p, fk, fp, out)`` writes
+    ``u_r`` (N, nu) into ``out`` for the reference ``rows`` (N, n_ref), ``idx`` the
+    positions of :attr:`initial_input_columns` among the reference's columns, ``p`` the
+    packed params; the same numbers as :attr:`initial_input`. ``None``: the controller
+    calls :attr:`initial_input`."""
+    initial_input_columns: tuple[str, ...] = ()
+    """The reference columns :attr:`initial_input_kernel` reads (``idx``), in order."""
     state_bounds: tuple[float, ...] | None = None
     """``|x_i|`` beyond which a state is outside the model's physical domain (the env ends
     the episode with ``"numerical_divergence"`` at the last state inside); ``None``: only
@@ -219,7 +229,7 @@ class PlantSpec:
             raise ValueError(f"PlantSpec.name must be an identifier, got {self.name!r}")
         for n in ("state_names", "state_units", "input_names", "input_units",
                   "output_names", "output_units", "tracked_names", "tracked_units",
-                  "termination_reasons", "state_guess_columns"):
+                  "termination_reasons", "state_guess_columns", "initial_input_columns"):
             object.__setattr__(self, n, _names(owner, n, getattr(self, n)))
         pairs = (("state_names", "state_units"), ("input_names", "input_units"),
                  ("output_names", "output_units"), ("tracked_names", "tracked_units"))
@@ -248,6 +258,11 @@ class PlantSpec:
         object.__setattr__(self, "state_bounds", bounds)
         if not hasattr(self.params_cls, "as_array"):
             raise TypeError(f"{owner}.params_cls must have an as_array() method")
+        if self.initial_input_kernel is not None:
+            if not isinstance(self.initial_input_kernel, CPUDispatcher):
+                raise TypeError(f"{owner}.initial_input_kernel must be a numba-compiled "
+                                f"function or None, got {self.initial_input_kernel!r}")
+            stable_keys(self.initial_input_kernel)
         stable_keys(*self.kernels)
 
     @property

@@ -76,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SCHED_FIFO priority of the plant and the controller, 1-99, where "
                         "the OS grants it (0: the normal policy); the summary says what "
                         "was granted")
+    p.add_argument("--spin", type=float, default=0.0005,
+                   help="seconds of busy wait of the plant before each deadline "
+                        "(default 0.0005; it begins up to 1 ms earlier, the resolution "
+                        "of the blocking poll)")
     p.add_argument("--role", choices=ROLES, default="all",
                    help="run all three processes or only one")
     return p
@@ -136,6 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             imports=tuple(args.imports),
             plant_scheduling=Scheduling(args.plant_cpus, args.realtime_priority),
             controller_scheduling=Scheduling(args.controller_cpus, args.realtime_priority),
+            spin=args.spin,
         )
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))

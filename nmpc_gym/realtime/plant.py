@@ -179,7 +179,10 @@ class _Plant:
             self._handle(frames, time.monotonic())
 
     def _wait_until(self, deadline: float) -> None:
-        """Receive commands until ``deadline`` (monotonic), then return at once."""
+        """Receive commands until ``deadline`` (monotonic), then return at once: a
+        blocking poll (woken by a message; its timeout has a resolution of 1 ms) while
+        more than ``spin`` + 1 ms is left, then a busy wait (no sleep, so neither the
+        deadline nor a command that arrives just before it waits for the scheduler)."""
         spin = self.s.spin
         while True:
             self._drain()
@@ -189,8 +192,6 @@ class _Plant:
             ms = int((remaining - spin) * 1000.0)
             if ms >= 1:
                 self.poller.poll(ms)
-            else:
-                time.sleep(min(remaining, 1e-4))
 
     def _wait_for_peers(self) -> None:
         t_end = time.monotonic() + self.s.startup_timeout

@@ -79,6 +79,11 @@ class RunConfig:
         For all three processes [s].
     imports : tuple of str
         Modules every process imports before it makes the env (a user plant's module).
+    plant_scheduling, controller_scheduling : Scheduling
+        CPU affinity and real-time priority asked for per process.
+    spin : float
+        The plant's busy wait before each deadline [s] (``spin`` of
+        :class:`~nmpc_gym.realtime.settings.PlantSettings`).
     """
 
     env_id: str
@@ -98,6 +103,7 @@ class RunConfig:
     imports: tuple[str, ...] = ()
     plant_scheduling: Scheduling = Scheduling()
     controller_scheduling: Scheduling = Scheduling()
+    spin: float = 0.0005
 
     def __post_init__(self) -> None:
         if self.log_path is not None:
@@ -119,7 +125,8 @@ class RunConfig:
         """The plant's settings."""
         return PlantSettings(self.env_id, self.duration, self.rate_scale, self.hold_timeout,
                              self.safe_mode, self.seed, self.startup_timeout,
-                             imports=self.imports, scheduling=self.plant_scheduling)
+                             spin=self.spin, imports=self.imports,
+                             scheduling=self.plant_scheduling)
 
     def controller_settings(self) -> ControllerSettings:
         """The controller's settings."""

@@ -203,8 +203,10 @@ class PlantSettings:
     lead_time : float
         Time between the last ready message and the first sample [s].
     spin : float
-        The last part of each wait is spent in short sleeps instead of a blocking poll
-        [s] (the poll's resolution is 1 ms).
+        The last part of each wait before a deadline is a busy wait instead of a blocking
+        poll [s] (the poll's timeout has a resolution of 1 ms, and a process woken from
+        sleep starts late); the busy wait begins between ``spin`` and ``spin`` + 1 ms
+        before the deadline.
     linger : float
         After the last sample the plant still counts commands as late (not lost) for
         this long [s].

@@ -135,6 +135,10 @@ def test_other_settings_are_checked(tmp_path):
         Endpoints("tcp://127.0.0.1:5", "tcp://127.0.0.1:5", None)
     with pytest.raises(ValueError):
         RunConfig("nmpc_gym/Arm-v0", transport="udp")
+    with pytest.raises(ValueError, match="spin"):
+        RunConfig("nmpc_gym/Arm-v0", spin=-0.001)
+    assert RunConfig("nmpc_gym/Arm-v0", spin=0.0).plant_settings().spin == 0.0
+    assert RunConfig("nmpc_gym/Arm-v0").plant_settings().spin == PlantSettings("arm", 1.0).spin
     e = Endpoints.local("tcp")
     assert len({e.measurements, e.commands, e.logger}) == 3
     s = PlantSettings("nmpc_gym/Arm-v0", 1.0)

@@ -1,0 +1,108 @@
+"""The NMPC's per-sample set-up in one compiled call (the hot path of ``predict()``).
+
+Between two solves the controller (:class:`~nmpc_gym.agents.nmpc.NMPCPolicy`) runs the
+EKF's predict and update, forms the disturbance over the horizon, the initial
+approximation, the shifted and clipped warm start and the solver's reference matrices.
+In Python these are some forty small numpy operations, more time than the solve itself;
+:func:`control_setup` does all of them in one call, with the same kernels and the same
+arithmetic, so the same numbers (a test runs whole episodes both ways and compares every
+action and statistic bit for bit). The EKF's bookkeeping after the update (outlier count,
+the adapted noise, the status) stays in Python
+(:meth:`~nmpc_gym.agents.estimation.PlantEstimator.take_step`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from nmpc_gym.agents.estimation import _fused_step
+
+__all__ = ["control_setup"]
+
+
+@njit(cache=True)
+def control_setup(init_kernel, rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, fmask, dt,
+                  n_sub, nx, order, pidx, zlo, zhi, Q, R, threshold, force, w, ym, Hx, H,
+                  rows, init_idx, ty, sx, tx, p, fk, fp, U_prev, has_prev, ramp, lo, hi,
+                  deviation, compensate):
+    """EKF step and OCP set-up of one sample.
+
+    The first 26 arguments are those of the EKF's fused step
+    (:func:`~nmpc_gym.agents.estimation._fused_step`: the filter's model with its own
+    params ``ep`` and friction ``efk``, ``efp``); then the reference ``rows`` (N + 1,
+    n_ref), the column positions of the initial approximation (``init_idx``), of the
+    tracked outputs (``ty``) and of the referenced states (``sx`` in the state, ``tx`` in
+    the reference), the prediction model's params and friction (``p``, ``fk``, ``fp``),
+    the previous solution ``U_prev`` (used when ``has_prev``), the time ahead of each
+    horizon step ``ramp`` (N, 1), the input limits, whether ``R`` weighs ``u - u_r``
+    (``deviation``) and whether the disturbance estimate enters the model
+    (``compensate``).
+
+    Returns the nine results of the EKF step, then ``ok`` (the estimate after the update
+    is finite) and the solver's ``x0, D, Ur, U0, Yd, Xd, Ur_cost`` (``Ur``: the initial
+    approximation minus the disturbance; ``Ur_cost``: ``Ur``, or zeros where ``R``
+    weighs ``u`` itself).
+    """
+    finite, code, nis, zp, Pp, zn, Pn, v, Hm = _fused_step(
+        rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, fmask, dt, n_sub, nx, order, pidx,
+        zlo, zhi, Q, R, threshold, force, w, ym, Hx, H)
+    N = ramp.shape[0]
+    nu = u.shape[0]
+    x0 = np.empty(nx)
+    D = np.zeros((N, nu))
+    Ur = np.empty((N, nu))
+    U0 = np.empty((N, nu))
+    Yd = np.empty((N + 1, ty.shape[0]))
+    Xd = np.zeros((N + 1, nx))
+    Urc = np.zeros((N, nu))
+    if not finite or not (code <= 2 or code == 4):
+        # the filter raises for these (and the caller restarts it): nothing to set up
+        return finite, code, nis, zp, Pp, zn, Pn, v, Hm, False, x0, D, Ur, U0, Yd, Xd, Urc
+    # the estimate the filter keeps: the projected update, or the prediction where the
+    # measurement was rejected
+    if code == 1 or code == 4:
+        zk = zp
+    else:
+        zk = np.minimum(np.maximum(zn, zlo), zhi)
+    for i in range(zk.shape[0]):
+        if not np.isfinite(zk[i]):
+            return finite, code, nis, zp, Pp, zn, Pn, v, Hm, False, x0, D, Ur, U0, Yd, Xd, Urc
+    for i in range(nx):
+        x0[i] = zk[i]
+    if compensate:
+        d = np.zeros(nu)
+        rate = np.zeros(nu)
+        if order >= 1:
+            d[:] = zk[nx:nx + nu]
+        if order == 2:
+            rate[:] = zk[nx + nu:nx + 2 * nu]
+        for i in range(N):
+            for k in range(nu):
+                D[i, k] = d[k] + ramp[i, 0] * rate[k]
+    init_kernel(x0, rows[:N], init_idx, p, fk, fp, Ur)
+    for i in range(N):
+        for k in range(nu):
+            Ur[i, k] = Ur[i, k] - D[i, k]
+    if has_prev:  # the previous solution shifted by one sample, the last row from u_r
+        for i in range(N - 1):
+            U0[i] = U_prev[i + 1]
+        U0[N - 1] = Ur[N - 1]
+    else:
+        U0[:, :] = Ur
+    for i in range(N):
+        for k in range(nu):  # np.minimum(np.maximum(U0, lo), hi), NaN kept
+            val = U0[i, k]
+            if val < lo[k]:
+                val = lo[k]
+            if val > hi[k]:
+                val = hi[k]
+            U0[i, k] = val
+    for i in range(N + 1):
+        for j in range(ty.shape[0]):
+            Yd[i, j] = rows[i, ty[j]]
+        for j in range(sx.shape[0]):
+            Xd[i, sx[j]] = rows[i, tx[j]]
+    if deviation:
+        Urc[:, :] = Ur
+    return finite, code, nis, zp, Pp, zn, Pn, v, Hm, True, x0, D, Ur, U0, Yd, Xd, Urc
