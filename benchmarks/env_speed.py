@@ -9,7 +9,12 @@ baseline of its plant (``nmpc_gym.agents.baselines.baseline_for``) chose in a se
 episode (replayed with the same seed, the env tracks its reference to the time limit, as in
 evaluation and late training; left out for a plant without a baseline); and "random", uniform
 random actions (episodes end early by termination, so the figure includes many resets, as
-in early training). Resets are included in the timing; each env's reset alone
+in early training), replayed like the tracking ones: every episode starts with
+``reset(seed=0)`` and the same actions, so each env repeats one short episode (the arm's
+lasts 9 steps) and pays a reseeding per episode. "stream" is what a training loop does: one
+seeded reset, then a fresh uniform random action every step and ``reset()`` without a seed
+at each episode end (Pendulum-v1 timed the same way for its ratio). Resets are included in
+the timing; each env's reset alone
 (``reset(seed=0)`` through ``gym.make``'s wrappers, best of the repeats, mean over 500
 calls) is printed too. The last line printed is one JSON object with all figures.
 """
@@ -76,6 +81,31 @@ def steps_per_second(env_id: str, actions: np.ndarray, steps: int, repeats: int,
     return best
 
 
+def stream_steps_per_second(env_id: str, actions: np.ndarray, repeats: int,
+                            seed: int = 0) -> float:
+    """Best of ``repeats`` timings of ``len(actions)`` steps taking the actions in turn
+    (never replayed) after one ``reset(seed=seed)``, and ``reset()`` without a seed at
+    every episode end, as a training loop does."""
+    env = gym.make(env_id)
+
+    def run(acts):
+        for a in acts:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+
+    env.reset(seed=seed)
+    run(actions[:300])  # warm-up: compilation, caches
+    best = 0.0
+    for _ in range(repeats):
+        env.reset(seed=seed)
+        t0 = time.perf_counter()
+        run(actions)
+        best = max(best, len(actions) / (time.perf_counter() - t0))
+    env.close()
+    return best
+
+
 def reset_us(env_id: str, repeats: int, calls: int = 500) -> float:
     """Best of ``repeats`` means of ``calls`` ``reset(seed=0)`` calls [us]."""
     env = gym.make(env_id)
@@ -118,16 +148,30 @@ def main() -> None:
                 best_env = max(best_env, steps_per_second(env_id, actions, args.steps, 1))
             (tracking if name == "tracking" else rand)[env_id] = best_env
     pend = max(pend_runs)
+    # "stream": a fresh random action every step, unseeded resets (Pendulum the same way)
+    pend_stream, stream = 0.0, {}
+    for env_id in nmpc_gym.ENV_IDS:
+        acts = random_actions(env_id, args.steps, seed=1)
+        best_env = 0.0
+        for _ in range(args.repeats):
+            pend_stream = max(pend_stream, stream_steps_per_second(
+                "Pendulum-v1", random_actions("Pendulum-v1", args.steps, seed=1), 1))
+            best_env = max(best_env, stream_steps_per_second(env_id, acts, 1))
+        stream[env_id] = best_env
     resets = {env_id: reset_us(env_id, args.repeats)
               for env_id in ("Pendulum-v1", *nmpc_gym.ENV_IDS)}
     print(f"Pendulum-v1 (random actions): {pend:.0f} steps/s, "
           f"reset {resets['Pendulum-v1']:.0f} us")
+    print(f"Pendulum-v1 (stream of random actions, unseeded resets): {pend_stream:.0f} "
+          "steps/s")
     print(f"{'env':26s} {'tracking':>10s} {'ratio':>7s} {'random':>10s} {'ratio':>7s} "
-          f"{'reset us':>9s}")
+          f"{'stream':>10s} {'ratio':>7s} {'reset us':>9s}")
     for env_id in nmpc_gym.ENV_IDS:
         tr = tracking.get(env_id, float("nan"))
         print(f"{env_id:26s} {tr:10.0f} {tr / pend:7.2f} "
-              f"{rand[env_id]:10.0f} {rand[env_id] / pend:7.2f} {resets[env_id]:9.0f}")
+              f"{rand[env_id]:10.0f} {rand[env_id] / pend:7.2f} "
+              f"{stream[env_id]:10.0f} {stream[env_id] / pend_stream:7.2f} "
+              f"{resets[env_id]:9.0f}")
     summary = {
         "benchmark": "env_speed",
         "steps": args.steps,
@@ -139,6 +183,9 @@ def main() -> None:
         "random_steps_per_second": {k: round(v, 1) for k, v in rand.items()},
         "tracking_ratio_to_pendulum": {k: round(v / pend, 3) for k, v in tracking.items()},
         "random_ratio_to_pendulum": {k: round(v / pend, 3) for k, v in rand.items()},
+        "pendulum_stream_steps_per_second": round(pend_stream, 1),
+        "stream_steps_per_second": {k: round(v, 1) for k, v in stream.items()},
+        "stream_ratio_to_pendulum": {k: round(v / pend_stream, 3) for k, v in stream.items()},
         "reset_seeded_us": {k: round(v, 1) for k, v in resets.items()},
     }
     print(json.dumps(summary))

@@ -441,16 +441,25 @@ ARM_BRAKE_GAINS = (30.0, 12.0)
 ARM_SPEC_LIMITS = ((-200.0, -100.0), (200.0, 100.0))
 
 
-def _arm_safe_input(params: ArmParams, x, x_hold=None) -> np.ndarray:
-    """Gravity held and the joints braked to rest: ``tau = g(q) - K_d dq`` (a holding
-    brake; ``x_hold`` is not needed)."""
-    x = np.asarray(x, dtype=np.float64)
-    if x.shape != (4,) or not np.all(np.isfinite(x)):
-        raise ValueError(f"x must be 4 finite numbers (q1, q2, dq1, dq2), got {x!r}")
+@njit(cache=True)
+def _arm_safe_input_kernel(x, p):
+    """:func:`_arm_safe_input` for a finite state, compiled (one call on the reset path)."""
     # gravity = the bias terms at rest (ArmModel.gravity, without building a model)
-    g = arm_bias(x[:2].copy(), np.zeros(2), params.as_array())
-    u = g - np.asarray(ARM_BRAKE_GAINS) * x[2:]
-    return np.clip(u, ARM_SPEC_LIMITS[0], ARM_SPEC_LIMITS[1])
+    g = arm_bias(x[:2].copy(), np.zeros(2), p)
+    u = np.empty(2)
+    for k in range(2):
+        v = g[k] - ARM_BRAKE_GAINS[k] * x[2 + k]
+        u[k] = min(max(v, ARM_SPEC_LIMITS[0][k]), ARM_SPEC_LIMITS[1][k])  # np.clip
+    return u
+
+
+def _arm_safe_input(params: ArmParams, x, x_hold=None) -> np.ndarray:
+    """Gravity held and the joints braked to rest: ``tau = g(q) - K_d dq`` within the
+    torque limits (a holding brake; ``x_hold`` is not needed)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.shape != (4,) or not np.isfinite(x).all():
+        raise ValueError(f"x must be 4 finite numbers (q1, q2, dq1, dq2), got {x!r}")
+    return _arm_safe_input_kernel(np.ascontiguousarray(x), params.as_array())
 
 
 def _arm_initial_input(params: ArmParams, fk, fp, x0, rows, columns) -> np.ndarray:

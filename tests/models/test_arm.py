@@ -172,3 +172,24 @@ def test_scalar_plant_step_equals_rk4_on_plant_rhs():
         xr = xr + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     np.testing.assert_allclose(arm_plant_step(x, u, model.p, fk, fp, dt, n), xr,
                                rtol=1e-12, atol=1e-12)
+
+
+def test_safe_input_is_gravity_minus_brake_within_the_limits_and_checks_x():
+    from nmpc_gym.models.arm import ARM_BRAKE_GAINS, ARM_SPEC_LIMITS, ArmModel, ArmParams
+    from nmpc_gym.models.spec import get_plant
+
+    spec, params = get_plant("arm"), ArmParams()
+    model = ArmModel(params)
+    rng = np.random.default_rng(0)
+    clipped = 0
+    for _ in range(200):
+        x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-20.0, 20.0, 2)])
+        expected = np.clip(model.gravity(x[:2]) - np.asarray(ARM_BRAKE_GAINS) * x[2:],
+                           ARM_SPEC_LIMITS[0], ARM_SPEC_LIMITS[1])
+        u = spec.safe_input(params, x)
+        np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-12)
+        clipped += bool(np.any(np.abs(u) >= np.asarray(ARM_SPEC_LIMITS[1])))
+    assert clipped > 10  # the limits were exercised
+    for bad in ([0.0, 0.0, np.nan, 0.0], [0.0, 0.0, 0.0]):
+        with pytest.raises(ValueError, match="4 finite numbers"):
+            spec.safe_input(params, bad)
