@@ -1,0 +1,138 @@
+"""Cost of one evaluation of the Gauss-Newton system, and of its parts, inside compiled code.
+
+    python benchmarks/gn_system.py [--reps 20000]
+
+For each env, the problem of the 50th sample of a seeded NMPC + EKF episode is recorded;
+compiled loops then evaluate, ``--reps`` times each, the condensed Gauss-Newton system
+(cost, gradient, Hessian: what one solver iteration needs), the cost alone, the horizon's
+ten Euler steps with Jacobians, and the tracked-output and penalty kernels at the eleven
+stages. Times per evaluation [us], no Python in between. The last line printed is one JSON
+object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import gymnasium as gym
+import numpy as np
+from numba import njit
+
+import nmpc_gym
+from nmpc_gym.agents import NMPCPolicy
+from nmpc_gym.agents.ocp_eval import (
+    _euler_jac_into,
+    _gauss_newton_system,
+    _total_cost,
+    ocp_plant,
+)
+
+
+@njit
+def _loop_system(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+    N, nu = U.shape
+    nx, ny = x0.shape[0], q.shape[0]
+    n = N * nu
+    m = ny + nx + plant.n_penalty
+    cw, ud, f = np.empty(plant.work_size), np.empty(nu), np.empty(nx)
+    Fx, Fu, X = np.empty((nx, nx)), np.empty((nx, nu)), np.empty((N + 1, nx))
+    A, B = np.empty((nx, nx)), np.empty((nx, nu))
+    y, C = np.empty(ny), np.empty((ny, nx))
+    rp, Jp = np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx))
+    Sx, Jr, res, JU = np.empty((n, nx)), np.empty((m, nx)), np.empty(m), np.empty((n, nx))
+    col, g, H = np.empty(nx), np.empty(n), np.empty((n, n))
+    acc = 0.0
+    for _ in range(reps):
+        acc += _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
+                                    sN, pen, cw, ud, f, Fx, Fu, X, A, B, y, C, rp, Jp, Sx,
+                                    Jr, res, JU, col, g, H)
+    return acc
+
+
+@njit
+def _loop_cost(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+    N, nu = U.shape
+    nx, ny = x0.shape[0], q.shape[0]
+    cw, ud, f, X = np.empty(plant.work_size), np.empty(nu), np.empty(nx), np.empty((N + 1, nx))
+    y, C = np.empty(ny), np.empty((ny, nx))
+    rp, Jp = np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx))
+    acc = 0.0
+    for _ in range(reps):
+        acc += _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
+                           cw, ud, f, X, y, C, rp, Jp)
+    return acc
+
+
+@njit
+def _loop_jacobians(reps, plant, x0, U, D, p, fk, fp, T):
+    N, nu = U.shape
+    nx = x0.shape[0]
+    cw, ud, f = np.empty(plant.work_size), np.empty(nu), np.empty(nx)
+    Fx, Fu, out = np.empty((nx, nx)), np.empty((nx, nu)), np.empty(nx)
+    A, B = np.empty((nx, nx)), np.empty((nx, nu))
+    acc = 0.0
+    for _ in range(reps):
+        for i in range(N):
+            _euler_jac_into(plant, x0, U[i], D[i], p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B)
+            acc += out[0]
+    return acc
+
+
+@njit
+def _loop_outputs(reps, plant, x0, p, q, pen, stages):
+    nx, ny = x0.shape[0], q.shape[0]
+    cw, y, C = np.empty(plant.work_size), np.empty(ny), np.empty((ny, nx))
+    rp, Jp = np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx))
+    acc = 0.0
+    for _ in range(reps):
+        for _i in range(stages):
+            plant.track(x0, p, cw, y, C)
+            plant.penalty(x0, p, pen, cw, rp, Jp)
+            acc += y[0] + rp[0]
+    return acc
+
+
+def _time(fn, reps, *args) -> float:
+    fn(1, *args)  # compile
+    t0 = time.perf_counter()
+    fn(reps, *args)
+    return (time.perf_counter() - t0) / reps * 1e6
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=20000)
+    args = ap.parse_args()
+    out = {}
+    print(f"{'env':26s} {'system':>8s} {'cost':>8s} {'10 jac':>8s} {'outputs':>8s}  [us]")
+    for env_id in nmpc_gym.ENV_IDS:
+        env = gym.make(env_id)
+        policy = NMPCPolicy.for_env(env)
+        policy.record_problems = True
+        obs, _ = env.reset(seed=0)
+        for k in range(50):
+            a, _ = policy.predict(obs, episode_start=np.array([k == 0]))
+            obs, *_ = env.step(a)
+        d = policy.recorded[-1]
+        plant = ocp_plant(d["plant"])
+        prob = (plant, d["x0"], d["U0"], d["D"], d["p"], d["fk"], d["fp"], d["T"], d["Yd"],
+                d["Xd"], d["Ur"], d["q"], d["s"], d["r"], d["qN"], d["sN"], d["pen"])
+        N = d["U0"].shape[0]
+        row = {
+            "system_us": _time(_loop_system, args.reps, *prob),
+            "cost_us": _time(_loop_cost, args.reps, *prob),
+            "jacobians_us": _time(_loop_jacobians, args.reps, *prob[:8]),
+            "outputs_us": _time(_loop_outputs, args.reps, plant, d["x0"], d["p"], d["q"],
+                                d["pen"], N + 1),
+            "nx": int(d["x0"].shape[0]), "nu": int(d["U0"].shape[1]), "N": int(N),
+        }
+        out[env_id] = row
+        print(f"{env_id:26s} {row['system_us']:8.2f} {row['cost_us']:8.2f} "
+              f"{row['jacobians_us']:8.2f} {row['outputs_us']:8.2f}")
+    print(json.dumps({"benchmark": "gn_system", "reps": args.reps, "results": out}))
+
+
+if __name__ == "__main__":
+    main()
