@@ -135,9 +135,10 @@ class NMPCPolicy:
             self._init_kernel = None  # the Python path says which column is missing
         self._init_idx = np.array([cols.index(c) for c in spec.initial_input_columns
                                    if c in cols], dtype=np.int64)
-        self._ty_idx = np.array(self._ty, dtype=np.int64)
-        self._sx_idx = np.array(self._sx, dtype=np.int64)
-        self._tx_idx = np.array(self._tx, dtype=np.int64)
+        # the column indices as int64 arrays: numpy's fancy indexing and the compiled
+        # set-up take the same ones
+        self._ty, self._sx, self._tx = (np.array(v, dtype=np.int64)
+                                        for v in (self._ty, self._sx, self._tx))
         self._setup_fn = None
         #: whether samples take the compiled set-up where it applies (the Python path
         #: computes the same numbers; tests compare the two)
@@ -320,7 +321,7 @@ class NMPCPolicy:
         elif not (U_prev.flags.c_contiguous and U_prev.flags.writeable):
             U_prev = np.array(U_prev, dtype=np.float64)
         args = (self._init_kernel,) + eargs + (
-            rows, self._init_idx, self._ty_idx, self._sx_idx, self._tx_idx, self._p,
+            rows, self._init_idx, self._ty, self._sx, self._tx, self._p,
             self._fk, self._fp, U_prev, has_prev, self._ramp, self._lo, self._hi,
             bool(self.spec.input_weight_on_deviation),
             bool(self.settings.disturbance_compensation))

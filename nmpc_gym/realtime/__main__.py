@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
 from nmpc_gym.realtime.controller import check_policy
-from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints
+from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints, PlantSettings
 
 if TYPE_CHECKING:
     from nmpc_gym.realtime.runner import RunConfig
@@ -76,10 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SCHED_FIFO priority of the plant and the controller, 1-99, where "
                         "the OS grants it (0: the normal policy); the summary says what "
                         "was granted")
-    p.add_argument("--spin", type=float, default=0.0005,
+    p.add_argument("--spin", type=float, default=PlantSettings.spin,
                    help="seconds of busy wait of the plant before each deadline "
-                        "(default 0.0005; it begins up to 1 ms earlier, the resolution "
-                        "of the blocking poll)")
+                        f"(default {PlantSettings.spin:g}; it begins up to 1 ms earlier, "
+                        "the resolution of the blocking poll)")
     p.add_argument("--role", choices=ROLES, default="all",
                    help="run all three processes or only one")
     return p

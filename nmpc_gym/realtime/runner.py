@@ -103,7 +103,7 @@ class RunConfig:
     imports: tuple[str, ...] = ()
     plant_scheduling: Scheduling = Scheduling()
     controller_scheduling: Scheduling = Scheduling()
-    spin: float = 0.0005
+    spin: float = PlantSettings.spin
 
     def __post_init__(self) -> None:
         if self.log_path is not None:
