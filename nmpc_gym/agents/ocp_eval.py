@@ -18,9 +18,11 @@ from numba import njit
 
 __all__ = [
     "OCPPlant",
+    "make_ocp_plant",
     "cost_and_gradient",
     "euler_step",
     "euler_step_jacobians",
+    "gauss_newton_stages",
     "gauss_newton_system",
     "ocp_plant",
     "output_map",
@@ -37,8 +39,15 @@ _FAST = {"reassoc", "contract", "nsz", "arcp"}
 # ------------------------------------------------------------------------- plant pieces
 class OCPPlant(NamedTuple):
     """What the solver takes of a plant: its compiled kernels (see
-    :mod:`nmpc_gym.models.spec`) and scratch sizes. Made from a spec by :func:`ocp_plant`;
-    the solver is compiled once per plant (and friction model type)."""
+    :mod:`nmpc_gym.models.spec`), scratch sizes and its dimensions. Made from a spec by
+    :func:`ocp_plant` (or :func:`make_ocp_plant`); the solver is compiled once per plant
+    (and friction model type).
+
+    ``x_slots``, ``u_slots``, ``y_slots`` are tuples of ``n_x``, ``n_u`` and ``n_y``
+    (tracked outputs) zeros: the length of a tuple is part of its numba type, so the
+    compiled code sees the dimensions as constants and unrolls and vectorises its small
+    loops over states, inputs and outputs (about twice as fast as with sizes read from
+    the arrays at run time). The public functions check the arrays against them."""
 
     rhs: Any
     rhs_jac: Any
@@ -46,6 +55,21 @@ class OCPPlant(NamedTuple):
     penalty: Any
     work_size: int
     n_penalty: int
+    x_slots: tuple
+    u_slots: tuple
+    y_slots: tuple
+
+
+def make_ocp_plant(rhs, rhs_jac, track, penalty, work_size: int, n_penalty: int, nx: int,
+                   nu: int, ny: int) -> OCPPlant:
+    """An :class:`OCPPlant` of kernels with these signatures and dimensions."""
+    for name, v in (("work_size", work_size), ("n_penalty", n_penalty), ("nx", nx),
+                    ("nu", nu), ("ny", ny)):
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < (0 if name == "work_size" else 1):
+            raise ValueError(f"{name} must be a positive integer (work_size may be 0), "
+                             f"got {v!r}")
+    return OCPPlant(rhs, rhs_jac, track, penalty, int(work_size), int(n_penalty),
+                    (0,) * int(nx), (0,) * int(nu), (0,) * int(ny))
 
 
 def ocp_plant(spec) -> OCPPlant:
@@ -54,39 +78,54 @@ def ocp_plant(spec) -> OCPPlant:
 
     spec = get_plant(spec)
     k = spec.kernels
-    return OCPPlant(k.rhs, k.rhs_jac, k.track, k.penalty, spec.work_size,
-                    max(spec.n_penalty, 1))
+    return make_ocp_plant(k.rhs, k.rhs_jac, k.track, k.penalty, spec.work_size,
+                          max(spec.n_penalty, 1), spec.nx, spec.nu, spec.n_tracked)
+
+
+@njit(cache=True)
+def _check_dims(plant, nx, nu, ny):
+    """``ValueError`` unless the sizes of the arrays passed (-1: none passed) are the
+    plant's (the compiled loops run over the plant's sizes, without bounds checks)."""
+    if nx >= 0 and nx != len(plant.x_slots):
+        raise ValueError("the state array's length is not the plant's number of states")
+    if nu >= 0 and nu != len(plant.u_slots):
+        raise ValueError("the input arrays' length (the columns of U) is not the plant's "
+                         "number of inputs")
+    if ny >= 0 and ny != len(plant.y_slots):
+        raise ValueError("the output weights' length (ny) is not the plant's number of "
+                         "tracked outputs")
 
 
 @njit(cache=True, inline="always")
 def _euler_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, out):
     """``out = x + T f(x, u + d)`` (eq. 4)."""
-    for k in range(u.shape[0]):
+    for k in range(len(plant.u_slots)):
         ud[k] = u[k] + d[k]
     plant.rhs(x, ud, p, fk, fp, cw, f)
-    for i in range(x.shape[0]):
+    for i in range(len(plant.x_slots)):
         out[i] = x[i] + T * f[i]
 
 
 @njit(cache=True, inline="always")
 def _euler_jac_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B):
     """Euler step into ``out`` and its Jacobians ``A = I + T Fx``, ``B = T Fu``."""
-    for k in range(u.shape[0]):
+    for k in range(len(plant.u_slots)):
         ud[k] = u[k] + d[k]
     plant.rhs_jac(x, ud, p, fk, fp, cw, f, Fx, Fu)
-    nx = x.shape[0]
+    nx = len(plant.x_slots)
     for i in range(nx):
         out[i] = x[i] + T * f[i]
         for j in range(nx):
             A[i, j] = T * Fx[i, j]
         A[i, i] += 1.0
-        for j in range(u.shape[0]):
+        for j in range(len(plant.u_slots)):
             B[i, j] = T * Fu[i, j]
 
 
 @njit(cache=True)
 def euler_step(plant, x, u, d, p, fk, fp, T):
     """Prediction model of eq. (4): ``x + T f_c(x, w(x, u + d))``."""
+    _check_dims(plant, x.shape[0], u.shape[0], -1)
     out = np.empty(x.shape[0])
     _euler_into(plant, x, u, d, p, fk, fp, T, np.empty(plant.work_size), np.empty(u.shape[0]),
                 np.empty(x.shape[0]), out)
@@ -96,7 +135,8 @@ def euler_step(plant, x, u, d, p, fk, fp, T):
 @njit(cache=True)
 def euler_step_jacobians(plant, x, u, d, p, fk, fp, T):
     """``(x_next, A, B)`` with ``A = d x_next / dx``, ``B = d x_next / du`` (exact)."""
-    nx, nu = x.shape[0], u.shape[0]
+    _check_dims(plant, x.shape[0], u.shape[0], -1)
+    nx, nu = len(plant.x_slots), len(plant.u_slots)
     out = np.empty(nx)
     A = np.empty((nx, nx))
     B = np.empty((nx, nu))
@@ -109,6 +149,7 @@ def euler_step_jacobians(plant, x, u, d, p, fk, fp, T):
 def output_map(plant, x, p, ny):
     """Tracked output ``g(x)`` and its Jacobian ``C = dg/dx``: arm ``q``, crane the load
     position (eq. 13), robot ``(x, y)``, linear the first ``ny`` states."""
+    _check_dims(plant, x.shape[0], -1, ny)
     y = np.empty(ny)
     C = np.empty((ny, x.shape[0]))
     plant.track(x, p, np.empty(plant.work_size), y, C)
@@ -122,6 +163,7 @@ def penalty_residuals(plant, x, p, pen):
     ``pen = (weight, limit)``: arm: joint speeds beyond ``limit`` [rad/s]; crane: the
     pushing-rope margin ``L1^2 + L2^2 - limit * l^2`` (``limit`` < 1) beyond zero, in
     units of ``l^2``; robot and linear plants: none. Zero weight switches them off."""
+    _check_dims(plant, x.shape[0], -1, -1)
     r = np.empty(plant.n_penalty)
     J = np.empty((plant.n_penalty, x.shape[0]))
     plant.penalty(x, p, pen, np.empty(plant.work_size), r, J)
@@ -134,10 +176,10 @@ def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
     """State part of the stage cost at stage ``i``."""
     plant.track(x, p, cw, y, C)
     c = 0.0
-    for k in range(y.shape[0]):
+    for k in range(len(plant.y_slots)):
         e = y[k] - Yd[i, k]
         c += q[k] * e * e
-    for k in range(x.shape[0]):
+    for k in range(len(plant.x_slots)):
         e = x[k] - Xd[i, k]
         c += s[k] * e * e
     plant.penalty(x, p, pen, cw, rp, Jp)
@@ -149,9 +191,9 @@ def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
 @njit(cache=True, inline="always")
 def _state_cost_grad_add(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, g):
     """``g += d(state part of the stage cost)/dx`` at stage ``i``."""
-    nx = x.shape[0]
+    nx = len(plant.x_slots)
     plant.track(x, p, cw, y, C)
-    for k in range(y.shape[0]):
+    for k in range(len(plant.y_slots)):
         e = q[k] * (y[k] - Yd[i, k])
         for j in range(nx):
             g[j] += C[k, j] * e
@@ -167,7 +209,7 @@ def _state_cost_grad_add(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, g)
 @njit(cache=True)
 def _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
                 cw, ud, f, X, y, C, rp, Jp):
-    N, nu = U.shape
+    N, nu = U.shape[0], len(plant.u_slots)
     X[0] = x0
     for i in range(N):
         _euler_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, X[i + 1])
@@ -184,6 +226,7 @@ def _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
 @njit(cache=True)
 def simulate(plant, x0, U, D, p, fk, fp, T):
     """States ``X`` (N+1, nx) of the prediction model under ``U`` (N, nu)."""
+    _check_dims(plant, x0.shape[0], U.shape[1], -1)
     X = np.empty((U.shape[0] + 1, x0.shape[0]))
     X[0] = x0
     cw, ud, f = np.empty(plant.work_size), np.empty(U.shape[1]), np.empty(x0.shape[0])
@@ -195,7 +238,8 @@ def simulate(plant, x0, U, D, p, fk, fp, T):
 @njit(cache=True)
 def total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
     """``J(U)`` of the module docstring (the constant ``L_0(x_0)`` state part included)."""
-    nx, ny = x0.shape[0], q.shape[0]
+    _check_dims(plant, x0.shape[0], U.shape[1], q.shape[0])
+    nx, ny = len(plant.x_slots), len(plant.y_slots)
     return _total_cost(
         plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(plant.work_size),
         np.empty(U.shape[1]), np.empty(nx), np.empty((U.shape[0] + 1, nx)), np.empty(ny),
@@ -206,8 +250,8 @@ def total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
 @njit(cache=True)
 def _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
                        cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G):
-    N, nu = U.shape
-    nx = x0.shape[0]
+    N, nu = U.shape[0], len(plant.u_slots)
+    nx = len(plant.x_slots)
     X[0] = x0
     for i in range(N):
         _euler_jac_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, Fx, Fu, X[i + 1],
@@ -242,8 +286,9 @@ def _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
 @njit(cache=True)
 def cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
     """``(J, dJ/dU)`` by forward simulation and the costate recursion of eq. (3)."""
-    N, nu = U.shape
-    nx, ny = x0.shape[0], q.shape[0]
+    _check_dims(plant, x0.shape[0], U.shape[1], q.shape[0])
+    N, nu = U.shape[0], len(plant.u_slots)
+    nx, ny = len(plant.x_slots), len(plant.y_slots)
     G = np.empty((N, nu))
     c = _cost_and_gradient(
         plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(plant.work_size),
@@ -255,13 +300,48 @@ def cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN
     return c, G
 
 
+@njit(cache=True, inline="always")
+def _stage_curvature(plant, x, i, p, Yd, Xd, wq, ws, pen, cw, y, C, rp, Jp, W, v):
+    """State part of the stage cost at stage ``i`` (returned), its gradient ``v`` in ``x``
+    and its Gauss-Newton curvature ``W = C^T Q C + S + Jp^T Jp`` (``Jp`` rows of the
+    active penalties only)."""
+    nx = len(plant.x_slots)
+    plant.track(x, p, cw, y, C)
+    plant.penalty(x, p, pen, cw, rp, Jp)
+    c = 0.0
+    for j in range(nx):
+        e = ws[j] * (x[j] - Xd[i, j])
+        c += 0.5 * e * (x[j] - Xd[i, j])
+        v[j] = e
+        for k in range(nx):
+            W[j, k] = 0.0
+        W[j, j] = ws[j]
+    for k in range(len(plant.y_slots)):
+        e = y[k] - Yd[i, k]
+        c += 0.5 * wq[k] * e * e
+        if wq[k] != 0.0:
+            for j in range(nx):
+                cj = C[k, j]
+                if cj != 0.0:
+                    v[j] += cj * wq[k] * e
+                    for l_ in range(nx):
+                        W[j, l_] += cj * wq[k] * C[k, l_]
+    for k in range(rp.shape[0]):
+        if rp[k] != 0.0:
+            c += 0.5 * rp[k] * rp[k]
+            for j in range(nx):
+                v[j] += Jp[k, j] * rp[k]
+                for l_ in range(nx):
+                    W[j, l_] += Jp[k, j] * Jp[k, l_]
+    return c
+
+
 @njit(cache=True, fastmath=_FAST)
 def _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
                          cw, ud, f, Fx, Fu, X, A, B, y, C, rp, Jp, Sx, Jr, res, JU, col,
                          g, H):
-    N, nu = U.shape
-    nx = x0.shape[0]
-    ny = q.shape[0]
+    N, nu = U.shape[0], len(plant.u_slots)
+    nx = len(plant.x_slots)
     n = N * nu
     H[:, :] = 0.0
     g[:] = 0.0
@@ -286,38 +366,12 @@ def _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
         for k in range(nu):
             for j in range(nx):
                 Sx[cols - nu + k, j] = B[j, k]
-        x = X[i]
         wq = q if i < N else qN
         ws = s if i < N else sN
-        # stage curvature W = C^T Q C + S + Jp^T Jp and gradient v (in x), then
-        # H += Sx^T W Sx and g += Sx^T v on the first cols columns
+        # stage curvature W and gradient v (in x), then H += Sx^T W Sx and g += Sx^T v on
+        # the first cols columns
         W, v = Jr[:nx], res[:nx]
-        plant.track(x, p, cw, y, C)
-        plant.penalty(x, p, pen, cw, rp, Jp)
-        for j in range(nx):
-            e = ws[j] * (x[j] - Xd[i, j])
-            c += 0.5 * e * (x[j] - Xd[i, j])
-            v[j] = e
-            for k in range(nx):
-                W[j, k] = 0.0
-            W[j, j] = ws[j]
-        for k in range(ny):
-            e = y[k] - Yd[i, k]
-            c += 0.5 * wq[k] * e * e
-            if wq[k] != 0.0:
-                for j in range(nx):
-                    cj = C[k, j]
-                    if cj != 0.0:
-                        v[j] += cj * wq[k] * e
-                        for l_ in range(nx):
-                            W[j, l_] += cj * wq[k] * C[k, l_]
-        for k in range(rp.shape[0]):
-            if rp[k] != 0.0:
-                c += 0.5 * rp[k] * rp[k]
-                for j in range(nx):
-                    v[j] += Jp[k, j] * rp[k]
-                    for l_ in range(nx):
-                        W[j, l_] += Jp[k, j] * Jp[k, l_]
+        c += _stage_curvature(plant, X[i], i, p, Yd, Xd, wq, ws, pen, cw, y, C, rp, Jp, W, v)
         Tm = JU  # (W Sx)^T
         for b_ in range(cols):
             for j in range(nx):
@@ -352,8 +406,9 @@ def _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
 def gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
     """``(J, g, H)``: cost, gradient and Gauss-Newton Hessian of the condensed problem in
     the flattened variables ``U.ravel()``, from forward sensitivities ``dx_i/dU``."""
-    N, nu = U.shape
-    nx, ny = x0.shape[0], q.shape[0]
+    _check_dims(plant, x0.shape[0], U.shape[1], q.shape[0])
+    N, nu = U.shape[0], len(plant.u_slots)
+    nx, ny = len(plant.x_slots), len(plant.y_slots)
     n = N * nu
     m = ny + nx + plant.n_penalty
     g = np.empty(n)
@@ -367,3 +422,70 @@ def gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, 
         np.empty((m, nx)), np.empty(m), np.empty((n, nx)), np.empty(nx), g, H,
     )
     return c, g, H
+
+
+@njit(cache=True, fastmath=_FAST)
+def _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
+                         cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Ws, vs, lam, tmp, G):
+    """The Gauss-Newton model of the problem stage by stage, for a Riccati recursion
+    (:func:`nmpc_gym.agents.solver.solve_ocp`): returns the cost; fills the states ``X``,
+    the Euler Jacobians ``As[i], Bs[i]`` of stage ``i`` (0..N-1), the state curvatures
+    ``Ws[i]`` and gradients ``vs[i]`` of stages 1..N (row 0 unused: ``x_0`` is fixed) and
+    the gradient ``G`` by the adjoint recursion. The condensed Hessian is
+    ``Sx^T blockdiag(Ws) Sx + R`` (:func:`gauss_newton_system`), never formed here."""
+    N, nu = U.shape[0], len(plant.u_slots)
+    nx = len(plant.x_slots)
+    X[0] = x0
+    c = _state_cost(plant, x0, 0, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
+    for i in range(1, N + 1):
+        _euler_jac_into(plant, X[i - 1], U[i - 1], D[i - 1], p, fk, fp, T, cw, ud, f, Fx, Fu,
+                        X[i], As[i - 1], Bs[i - 1])
+        wq = q if i < N else qN
+        ws = s if i < N else sN
+        c += _stage_curvature(plant, X[i], i, p, Yd, Xd, wq, ws, pen, cw, y, C, rp, Jp,
+                              Ws[i], vs[i])
+    for i in range(N):
+        for k in range(nu):
+            e = U[i, k] - Ur[i, k]
+            c += 0.5 * r[k] * e * e
+    # adjoint: lambda_N = v_N, dJ/du_i = R (u_i - u_r,i) + B_i^T lambda_{i+1},
+    # lambda_i = v_i + A_i^T lambda_{i+1}
+    for j in range(nx):
+        lam[j] = vs[N, j]
+    for i in range(N - 1, -1, -1):
+        A, B = As[i], Bs[i]
+        for k in range(nu):
+            acc = r[k] * (U[i, k] - Ur[i, k])
+            for j in range(nx):
+                acc += B[j, k] * lam[j]
+            G[i, k] = acc
+        if i > 0:
+            for j in range(nx):
+                acc = vs[i, j]
+                for m in range(nx):
+                    acc += A[m, j] * lam[m]
+                tmp[j] = acc
+            for j in range(nx):
+                lam[j] = tmp[j]
+    return c
+
+
+@njit(cache=True)
+def gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+    """``(J, G, X, As, Bs, Ws, vs)``: cost, gradient, states and the stage-wise
+    Gauss-Newton model (Euler Jacobians ``As``, ``Bs``; state curvatures ``Ws`` and
+    gradients ``vs`` of stages 1..N, row 0 zero)."""
+    _check_dims(plant, x0.shape[0], U.shape[1], q.shape[0])
+    N, nu = U.shape[0], len(plant.u_slots)
+    nx, ny = len(plant.x_slots), len(plant.y_slots)
+    G = np.empty((N, nu))
+    X = np.empty((N + 1, nx))
+    As, Bs = np.empty((N, nx, nx)), np.empty((N, nx, nu))
+    Ws, vs = np.zeros((N + 1, nx, nx)), np.zeros((N + 1, nx))
+    c = _gauss_newton_stages(
+        plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(plant.work_size),
+        np.empty(nu), np.empty(nx), np.empty((nx, nx)), np.empty((nx, nu)), X, As, Bs,
+        np.empty(ny), np.empty((ny, nx)), np.empty(plant.n_penalty),
+        np.empty((plant.n_penalty, nx)), Ws, vs, np.empty(nx), np.empty(nx), G,
+    )
+    return c, G, X, As, Bs, Ws, vs

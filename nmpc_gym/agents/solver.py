@@ -32,7 +32,12 @@ Methods (``method`` argument):
 - ``METHOD_GAUSS_NEWTON`` (2, default): projected Gauss-Newton (Bertsekas' projected Newton
   with the Gauss-Newton Hessian of the condensed problem): the bounds that are active with
   the gradient pushing outwards are fixed, the Newton system is solved on the free
-  variables only, and the step is projected.
+  variables only, and the step is projected. The system is never formed: the model is
+  kept stage by stage (Euler Jacobians ``A_i``, ``B_i``, state curvatures ``W_i``,
+  :func:`gauss_newton_stages`) and the step comes from a backward Riccati recursion on the
+  free controls and a forward rollout, ``O(N n_x^3)`` instead of the condensed ``O(N^2 n_x^2
+  n_u + (N n_u)^3)``; it is the condensed system's step (tests against
+  :func:`gauss_newton_system` solved densely).
 
 All three compute the gradient by the adjoint recursion of eq. (3)::
 
@@ -56,14 +61,18 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym.agents.ocp_eval import (  # noqa: F401  (the public API is re-exported)
+    _FAST,
     OCPPlant,
+    _check_dims,
     _cost_and_gradient,
-    _gauss_newton_system,
+    _gauss_newton_stages,
     _total_cost,
     cost_and_gradient,
     euler_step,
     euler_step_jacobians,
+    gauss_newton_stages,
     gauss_newton_system,
+    make_ocp_plant,
     ocp_plant,
     output_map,
     penalty_residuals,
@@ -108,53 +117,6 @@ def projected_gradient_norm(U, G, lo, hi):
 
 
 @njit(cache=True)
-def _cholesky_solve(H, b, L, out):
-    """Solve ``H x = b`` (SPD ``H``, first ``len(b)`` rows/cols) into ``out``; False if
-    ``H`` is not positive definite."""
-    n = b.shape[0]
-    for j in range(n):
-        acc = H[j, j]
-        for k in range(j):
-            acc -= L[j, k] * L[j, k]
-        if not acc > 0.0:
-            return False
-        L[j, j] = math.sqrt(acc)
-        for i in range(j + 1, n):
-            acc = H[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            L[i, j] = acc / L[j, j]
-    for i in range(n):
-        acc = b[i]
-        for k in range(i):
-            acc -= L[i, k] * out[k]
-        out[i] = acc / L[i, i]
-    for i in range(n - 1, -1, -1):
-        acc = out[i]
-        for k in range(i + 1, n):
-            acc -= L[k, i] * out[k]
-        out[i] = acc / L[i, i]
-    return True
-
-
-@njit(cache=True)
-def _evaluate(gn, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, cw, ud, f,
-              Fx, Fu, X, As, Bs, y, C, rp, Jp, Sx, Jr, res, JU, lam, tmp, gv, H, G):
-    """Cost and gradient ``G`` (and for Gauss-Newton ``gv = G.ravel()`` and ``H``)."""
-    if gn:
-        c = _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
-                                 pen, cw, ud, f, Fx, Fu, X, As[0], Bs[0], y, C, rp, Jp, Sx,
-                                 Jr, res, JU, tmp, gv, H)
-        N, nu = U.shape
-        for i in range(N):
-            for k in range(nu):
-                G[i, k] = gv[i * nu + k]
-        return c
-    return _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
-                              cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G)
-
-
-@njit(cache=True)
 def _free_set(U, G, lo, hi, free, Dir):
     """Mark the free variables (not on a bound the gradient pushes against) and zero the
     direction."""
@@ -169,44 +131,230 @@ def _free_set(U, G, lo, hi, free, Dir):
             Dir[i, k] = 0.0
 
 
-@njit(cache=True)
-def _gauss_newton_direction(H, gv, free, mu, idx, Hf, bf, L, step, Dir):
-    """Projected Gauss-Newton step on the free variables into ``Dir``, with Levenberg
-    damping ``mu`` (raised tenfold while the factorisation fails). Returns ``(ok, decrease
-    the model predicts for the full step, mu)``."""
-    N, nu = Dir.shape
-    n = N * nu
-    m = 0
+@njit(cache=True, inline="always")
+def _propagate_curvature(plant, As, Ws, i, P, PA, Pn):
+    """``Pn = W_i + A_i^T P A_i`` through ``PA = P A_i`` (inner loops over contiguous rows)."""
+    nx = len(plant.x_slots)
+    for j in range(nx):
+        for k in range(nx):
+            PA[j, k] = 0.0
+            Pn[j, k] = Ws[i, j, k]
+    for j in range(nx):
+        for l_ in range(nx):
+            c = P[j, l_]
+            for k in range(nx):
+                PA[j, k] += c * As[i, l_, k]
+    for l_ in range(nx):
+        for j in range(nx):
+            c = As[i, l_, j]
+            for k in range(nx):
+                Pn[j, k] += c * PA[l_, k]
+
+
+@njit(cache=True, inline="always")
+def _times_b(plant, Bs, i, P, BtP):
+    """``BtP = B_i^T P`` (``P`` symmetric)."""
+    nx, nu = len(plant.x_slots), len(plant.u_slots)
+    for k in range(nu):
+        for j in range(nx):
+            BtP[k, j] = 0.0
+    for l_ in range(nx):
+        for k in range(nu):
+            c = Bs[i, l_, k]
+            for j in range(nx):
+                BtP[k, j] += c * P[l_, j]
+
+
+@njit(cache=True, fastmath=_FAST)
+def _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP):
+    """Largest diagonal entry of the condensed Gauss-Newton Hessian
+    ``Sx^T blockdiag(Ws) Sx + R`` without forming it: ``H[(i,k),(i,k)] = r_k + b^T Pbar_{i+1}
+    b`` (``b`` column ``k`` of ``B_i``) with ``Pbar_N = W_N``, ``Pbar_i = W_i + A_i^T
+    Pbar_{i+1} A_i`` (the cost-to-go curvature with no later control)."""
+    N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
+    scale = 0.0
+    P[:, :] = Ws[N]
+    for i in range(N - 1, -1, -1):
+        _times_b(plant, Bs, i, P, BtP)
+        for k in range(nu):
+            acc = r[k]
+            for j in range(nx):
+                acc += BtP[k, j] * Bs[i, j, k]
+            scale = max(scale, acc)
+        if i > 0:
+            _propagate_curvature(plant, As, Ws, i, P, PA, Pn)
+            for j in range(nx):
+                for k in range(nx):
+                    P[j, k] = Pn[j, k]
+    return scale
+
+
+@njit(cache=True, fastmath=_FAST)
+def _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, delta, P, Pn, pv, pvn, PA, BtP, Quu,
+                  Qux, qu, z, Ks, ks):
+    """Backward Riccati recursion of the Gauss-Newton model on the free controls (``nf[i]``
+    of them at stage ``i``, indices ``fidx[i]``), Levenberg damping ``delta`` on their
+    diagonal: feedback ``Ks[i]``, feedforward ``ks[i]`` (first ``nf[i]`` rows). False if a
+    stage's ``Quu`` (so the damped reduced Hessian) is not positive definite."""
+    N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
+    P[:, :] = Ws[N]
+    for j in range(nx):
+        pv[j] = vs[N, j]
+    for i in range(N - 1, -1, -1):
+        m = nf[i]
+        _times_b(plant, Bs, i, P, BtP)
+        # Quu = R + B^T P B (+ delta), qu = R (u - u_r) + B^T p, Qux = B^T P A on the free
+        # controls; Quu = L L^T in place (lower triangle)
+        for a_ in range(m):
+            ka = fidx[i, a_]
+            acc = r[ka] * (U[i, ka] - Ur[i, ka])
+            for j in range(nx):
+                acc += Bs[i, j, ka] * pv[j]
+            qu[a_] = acc
+            for b_ in range(a_ + 1):
+                kb = fidx[i, b_]
+                acc = 0.0
+                for j in range(nx):
+                    acc += BtP[ka, j] * Bs[i, j, kb]
+                Quu[a_, b_] = acc
+            Quu[a_, a_] += r[ka] + delta
+            if i > 0:
+                for j in range(nx):
+                    Qux[a_, j] = 0.0
+                for l_ in range(nx):
+                    c = BtP[ka, l_]
+                    for j in range(nx):
+                        Qux[a_, j] += c * As[i, l_, j]
+        for a_ in range(m):
+            acc = Quu[a_, a_]
+            for b_ in range(a_):
+                acc -= Quu[a_, b_] * Quu[a_, b_]
+            if not acc > 0.0:
+                return False
+            Quu[a_, a_] = math.sqrt(acc)
+            for c_ in range(a_ + 1, m):
+                acc = Quu[c_, a_]
+                for b_ in range(a_):
+                    acc -= Quu[c_, b_] * Quu[a_, b_]
+                Quu[c_, a_] = acc / Quu[a_, a_]
+        # ks = -Quu^-1 qu, Ks = -Quu^-1 Qux (column by column, through z)
+        for col in range(nx + 1 if i > 0 else 1):
+            for a_ in range(m):
+                acc = -(qu[a_] if col == 0 else Qux[a_, col - 1])
+                for b_ in range(a_):
+                    acc -= Quu[a_, b_] * z[b_]
+                z[a_] = acc / Quu[a_, a_]
+            for a_ in range(m - 1, -1, -1):
+                acc = z[a_]
+                for b_ in range(a_ + 1, m):
+                    acc -= Quu[b_, a_] * z[b_]
+                z[a_] = acc / Quu[a_, a_]
+            for a_ in range(m):
+                if col == 0:
+                    ks[i, a_] = z[a_]
+                else:
+                    Ks[i, a_, col - 1] = z[a_]
+        if i > 0:
+            # P_i = W_i + A^T P A + Qux^T K, p_i = v_i + A^T p + Qux^T k
+            _propagate_curvature(plant, As, Ws, i, P, PA, Pn)
+            for j in range(nx):
+                pvn[j] = vs[i, j]
+            for l_ in range(nx):
+                c = pv[l_]
+                for j in range(nx):
+                    pvn[j] += As[i, l_, j] * c
+            for a_ in range(m):
+                c = ks[i, a_]
+                for j in range(nx):
+                    q_ = Qux[a_, j]
+                    pvn[j] += q_ * c
+                    for k in range(nx):
+                        Pn[j, k] += q_ * Ks[i, a_, k]
+            for j in range(nx):
+                pv[j] = pvn[j]
+                for k in range(nx):
+                    P[j, k] = Pn[j, k]
+    return True
+
+
+@njit(cache=True, fastmath=_FAST)
+def _riccati_rollout(plant, As, Bs, Ws, G, r, fidx, nf, Ks, ks, dx, dxn, Dir):
+    """Forward pass: the step ``Dir`` (zero on the fixed controls) and the decrease the
+    undamped Gauss-Newton model predicts for it, ``-(g^T s + s^T H s / 2)``."""
+    N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
+    for j in range(nx):
+        dx[j] = 0.0
+    lin = 0.0
+    quad = 0.0
     for i in range(N):
+        for a_ in range(nf[i]):
+            acc = ks[i, a_]
+            if i > 0:  # dx_0 = 0 (and Ks[0] is not computed)
+                for j in range(nx):
+                    acc += Ks[i, a_, j] * dx[j]
+            k = fidx[i, a_]
+            Dir[i, k] = acc
+            lin += G[i, k] * acc
+            quad += r[k] * acc * acc
+        for j in range(nx):
+            acc = 0.0
+            for l_ in range(nx):
+                acc += As[i, j, l_] * dx[l_]
+            for k in range(nu):
+                acc += Bs[i, j, k] * Dir[i, k]
+            dxn[j] = acc
+        for j in range(nx):
+            acc = 0.0
+            for l_ in range(nx):
+                acc += Ws[i + 1, j, l_] * dxn[l_]
+            quad += dxn[j] * acc
+        for j in range(nx):
+            dx[j] = dxn[j]
+    return -lin - 0.5 * quad
+
+
+@njit(cache=True)
+def _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, fidx, nf, P, Pn, pv, pvn,
+                            PA, BtP, Quu, Qux, qu, z, Ks, ks, dx, dxn, Dir):
+    """Projected Gauss-Newton step on the free variables into ``Dir`` by the Riccati
+    recursion (the same step as the condensed system's, ``(H_ff + delta I) s = -g_f``,
+    in ``O(N nx^3)``), with Levenberg damping ``delta = mu * max(diag H)`` (``mu`` raised
+    tenfold while a factorisation fails). Returns ``(ok, decrease the model predicts for
+    the full step, mu)``."""
+    N, nu = U.shape[0], len(plant.u_slots)
+    for i in range(N):
+        m = 0
         for k in range(nu):
             if free[i, k]:
-                idx[m] = i * nu + k
+                fidx[i, m] = k
                 m += 1
-    scale = 0.0
-    for a_ in range(n):
-        scale = max(scale, H[a_, a_])
+        nf[i] = m
+    scale = _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP)
     ok = False
     for _ in range(8):
-        for a_ in range(m):
-            bf[a_] = -gv[idx[a_]]
-            for b_ in range(m):
-                Hf[a_, b_] = H[idx[a_], idx[b_]]
-            Hf[a_, a_] += mu * scale + 1e-300
-        ok = _cholesky_solve(Hf, bf[:m], L, step)
+        ok = _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, mu * scale + 1e-300, P, Pn, pv,
+                           pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks)
         if ok:
             break
         mu = max(mu * 10.0, 1e-12)
     if not ok:
         return False, 0.0, mu
-    predicted = 0.0
-    for a_ in range(m):
-        Dir[idx[a_] // nu, idx[a_] % nu] = step[a_]
-        predicted -= gv[idx[a_]] * step[a_]
-        acc = 0.0
-        for b_ in range(m):
-            acc += H[idx[a_], idx[b_]] * step[b_]
-        predicted -= 0.5 * step[a_] * acc
-    return True, predicted, mu
+    return True, _riccati_rollout(plant, As, Bs, Ws, G, r, fidx, nf, Ks, ks, dx, dxn, Dir), mu
+
+
+def gauss_newton_step(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu):
+    """``(ok, step, predicted decrease, mu)`` of :func:`_gauss_newton_direction` for the
+    stage-wise model of :func:`gauss_newton_stages` (for tests and benchmarks)."""
+    N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
+    Dir = np.zeros((N, nu))
+    _check_dims(plant, As.shape[1], Bs.shape[2], -1)
+    ok, predicted, mu = _gauss_newton_direction(
+        plant, As, Bs, Ws, vs, G, U, Ur, r, np.asarray(free, dtype=np.bool_), mu,
+        np.empty((N, nu), dtype=np.int64), np.empty(N, dtype=np.int64), np.empty((nx, nx)),
+        np.empty((nx, nx)), np.empty(nx), np.empty(nx), np.empty((nx, nx)), np.empty((nu, nx)),
+        np.empty((nu, nu)), np.empty((nu, nx)), np.empty(nu), np.empty(nu), np.empty((N, nu, nx)),
+        np.empty((N, nu)), np.empty(nx), np.empty(nx), Dir)
+    return ok, Dir, predicted, mu
 
 
 @njit(cache=True)
@@ -254,18 +402,15 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     Levenberg damping added to the Gauss-Newton Hessian relative to its largest diagonal
     entry (increased tenfold whenever a factorisation or a step fails).
     """
-    N, nu = U0.shape
-    nx = x0.shape[0]
-    ny = q.shape[0]
+    _check_dims(plant, x0.shape[0], U0.shape[1], q.shape[0])
+    N, nu = U0.shape[0], len(plant.u_slots)
+    nx, ny = len(plant.x_slots), len(plant.y_slots)
     n = N * nu
-    m_res = ny + nx + plant.n_penalty
     cw, ud, f = np.empty(plant.work_size), np.empty(nu), np.empty(nx)
     Fx, Fu = np.empty((nx, nx)), np.empty((nx, nu))
     X, As, Bs = np.empty((N + 1, nx)), np.empty((N, nx, nx)), np.empty((N, nx, nu))
     npen = plant.n_penalty
     y, C, rp, Jp = np.empty(ny), np.empty((ny, nx)), np.empty(npen), np.empty((npen, nx))
-    Sx, Jr, res, JU = np.empty((n, nx)), np.empty((m_res, nx)), np.empty(m_res), \
-        np.empty((n, nx))
     lam, tmp = np.empty(nx), np.empty(nx)
     U = np.empty((N, nu))
     Un = np.empty((N, nu))
@@ -273,21 +418,30 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     Gprev = np.zeros((N, nu))
     Dir = np.zeros((N, nu))
     Dprev = np.zeros((N, nu))
-    gv = np.empty(n)
-    gv2 = np.empty(n)
-    H = np.empty((n, n))
-    H2 = np.empty((n, n))
-    Hf = np.empty((n, n))
-    L = np.empty((n, n))
-    bf = np.empty(n)
-    step = np.empty(n)
-    idx = np.empty(n, dtype=np.int64)
     free = np.empty((N, nu), dtype=np.bool_)
-    _project_into(U0, lo, hi, U)
     gn = method == METHOD_GAUSS_NEWTON
+    # Gauss-Newton: the stage-wise model at the iterate (As, Bs, Ws, vs, G) and at the
+    # trial point (As2, ..., G2; swapped in when the trial is accepted), Riccati work
+    m_gn = N if gn else 0
+    As2, Bs2 = np.empty((m_gn, nx, nx)), np.empty((m_gn, nx, nu))
+    Ws, vs = np.zeros((m_gn + 1, nx, nx)), np.zeros((m_gn + 1, nx))
+    Ws2, vs2 = np.zeros((m_gn + 1, nx, nx)), np.zeros((m_gn + 1, nx))
+    G2 = np.empty((N, nu))
+    fidx, nf = np.empty((N, nu), dtype=np.int64), np.empty(N, dtype=np.int64)
+    P, Pn, PA = np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx))
+    pv, pvn, BtP = np.empty(nx), np.empty(nx), np.empty((nu, nx))
+    Quu, Qux, qu, z = np.empty((nu, nu)), np.empty((nu, nx)), np.empty(nu), np.empty(nu)
+    Ks, ks = np.empty((m_gn, nu, nx)), np.empty((m_gn, nu))
+    dx, dxn = np.empty(nx), np.empty(nx)
+    _project_into(U0, lo, hi, U)
 
-    J = _evaluate(gn, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, cw, ud,
-                  f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Sx, Jr, res, JU, lam, tmp, gv, H, G)
+    if gn:
+        J = _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
+                                 pen, cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Ws, vs, lam,
+                                 tmp, G)
+    else:
+        J = _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
+                               cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G)
     if not math.isfinite(J):
         return U, STATUS_FAILED, 0, J, math.inf
     gnorm = projected_gradient_norm(U, G, lo, hi)
@@ -302,8 +456,9 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
         _free_set(U, G, lo, hi, free, Dir)
         beta = 0.0
         if gn:
-            ok, predicted, mu = _gauss_newton_direction(H, gv, free, mu, idx, Hf, bf, L, step,
-                                                        Dir)
+            ok, predicted, mu = _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu,
+                                                        fidx, nf, P, Pn, pv, pvn, PA, BtP, Quu,
+                                                        Qux, qu, z, Ks, ks, dx, dxn, Dir)
             if not ok:
                 return U, STATUS_FAILED, it, J, gnorm
             # the Gauss-Newton model's decrease for the full step below the cost tolerance:
@@ -329,9 +484,9 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
                     Un[i, k] = min(max(U[i, k] + a * Dir[i, k], lo[k]), hi[k])
                     dec += G[i, k] * (Un[i, k] - U[i, k])
             if gn and bt == 0:
-                Jn = _gauss_newton_system(plant, x0, Un, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r,
-                                          qN, sN, pen, cw, ud, f, Fx, Fu, X, As[0], Bs[0], y,
-                                          C, rp, Jp, Sx, Jr, res, JU, tmp, gv2, H2)
+                Jn = _gauss_newton_stages(plant, x0, Un, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r,
+                                          qN, sN, pen, cw, ud, f, Fx, Fu, X, As2, Bs2, y, C,
+                                          rp, Jp, Ws2, vs2, lam, tmp, G2)
                 trial_system = True
             else:
                 Jn = _total_cost(plant, x0, Un, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
@@ -358,16 +513,19 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
         if gn:
             mu = max(mu / 10.0, mu0)
         if trial_system:
-            gv, gv2 = gv2, gv
-            H, H2 = H2, H
+            As, As2 = As2, As
+            Bs, Bs2 = Bs2, Bs
+            Ws, Ws2 = Ws2, Ws
+            vs, vs2 = vs2, vs
+            G, G2 = G2, G
             J = Jn
-            for i in range(N):
-                for k in range(nu):
-                    G[i, k] = gv[i * nu + k]
+        elif gn:
+            J = _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
+                                     pen, cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Ws, vs,
+                                     lam, tmp, G)
         else:
-            J = _evaluate(gn, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, cw,
-                          ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Sx, Jr, res, JU, lam, tmp,
-                          gv, H, G)
+            J = _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
+                                   pen, cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G)
         gnorm = projected_gradient_norm(U, G, lo, hi)
         if decrease <= tol_cost * max(abs(J), 1e-300):
             # Gauss-Newton: a full model step that no longer decreases the cost is the

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from nmpc_gym.agents import solver as S
-from nmpc_gym.agents.solver import OCPPlant, ocp_plant
+from nmpc_gym.agents.solver import make_ocp_plant, ocp_plant
 from nmpc_gym.models.arm import ArmModel, ArmParams, default_arm_friction
 from nmpc_gym.models.crane import (
     CraneModel,
@@ -25,7 +25,8 @@ ARM, CRANE, ROBOT = ocp_plant("arm"), ocp_plant("crane"), ocp_plant("mobile_robo
 # a linear test plant, dx/dt = A x + B u with (A, B) in p, y = the first ny states,
 # built from its own kernels (the signatures of a plant description's kernels)
 # --------------------------------------------------------------------------------------
-LINEAR = OCPPlant(linear_rhs, linear_rhs_jac, linear_track, linear_penalty, 1, 1)
+#: the linear plant of the LQR tests: 3 states (all tracked), 2 inputs
+LINEAR = make_ocp_plant(linear_rhs, linear_rhs_jac, linear_track, linear_penalty, 1, 1, 3, 2, 3)
 LIN_FK, LIN_FP = no_friction(2)
 
 
@@ -136,6 +137,92 @@ def test_adjoint_gradient_matches_finite_differences(plant, penalty, at_bounds):
     np.testing.assert_allclose(g, G.ravel(), rtol=1e-9, atol=1e-12 * np.abs(G).max())
     np.testing.assert_allclose(H, H.T)
     assert np.linalg.eigvalsh(H).min() > -1e-9 * np.abs(H).max()
+
+
+def _dense_step(H, g, free, mu):
+    """The projected Gauss-Newton step of the condensed system, solved densely:
+    ``(H_ff + mu max(diag H) I) s = -g_f``, zero on the fixed variables, and the decrease
+    the undamped model predicts for it."""
+    f = free.ravel()
+    Hff = H[np.ix_(f, f)]
+    s = np.linalg.solve(Hff + mu * H.diagonal().max() * np.eye(f.sum()), -g[f])
+    step = np.zeros(g.size)
+    step[f] = s
+    return step.reshape(free.shape), -g[f] @ s - 0.5 * s @ Hff @ s
+
+
+@pytest.mark.parametrize("plant", sorted(PROBLEMS))
+@pytest.mark.parametrize("fixed", ["none", "some", "whole stages"])
+@pytest.mark.parametrize("mu", [1e-9, 1e-2, 10.0])
+def test_riccati_step_is_the_condensed_gauss_newton_step(plant, fixed, mu):
+    """The solver's Riccati recursion on the stage-wise model solves the same damped,
+    reduced Gauss-Newton system as the condensed Hessian (formed by forward sensitivities
+    and solved densely here), with the same predicted decrease; the stage-wise model's
+    cost and gradient are the condensed system's."""
+    rng = np.random.default_rng(21)
+    pr = PROBLEMS[plant](rng, N=10)
+    J, g, H = S.gauss_newton_system(*cost_args(pr))
+    Js, G, X, As, Bs, Ws, vs = S.gauss_newton_stages(*cost_args(pr))
+    assert Js == pytest.approx(J, rel=1e-12)
+    np.testing.assert_allclose(G.ravel(), g, rtol=1e-9, atol=1e-12 * np.abs(g).max())
+    np.testing.assert_allclose(X, S.simulate(*cost_args(pr)[:8]), rtol=1e-12, atol=1e-14)
+    free = np.ones(pr["U"].shape, dtype=bool)
+    if fixed == "some":
+        free[::3, 0] = False
+        free[1::4, 1] = False
+    elif fixed == "whole stages":
+        free[2] = free[7] = free[9] = False
+    ok, step, predicted, mu_used = S.gauss_newton_step(pr["plant"], As, Bs, Ws, vs, G,
+                                                        pr["U"], pr["Ur"], pr["r"], free, mu)
+    assert ok and mu_used == mu
+    ref, ref_predicted = _dense_step(H, g, free, mu)
+    np.testing.assert_array_equal(step[~free], 0.0)
+    np.testing.assert_allclose(step, ref, rtol=1e-8, atol=1e-9 * np.abs(ref).max())
+    assert predicted == pytest.approx(ref_predicted, rel=1e-8)
+    assert predicted > 0.0
+
+
+def test_riccati_step_raises_the_damping_of_a_singular_system():
+    """Without input weights and state curvature the Gauss-Newton Hessian is singular:
+    the factorisation fails at zero damping and succeeds once the damping is raised
+    (tenfold steps from 1e-12), giving the damped dense step."""
+    rng = np.random.default_rng(4)
+    pr = robot_problem(rng, N=6)
+    pr["r"] = np.zeros(2)
+    pr["q"], pr["qN"] = np.zeros(2), np.array([1.0, 1.0])
+    pr["s"], pr["sN"] = np.zeros(3), np.zeros(3)
+    J, g, H = S.gauss_newton_system(*cost_args(pr))
+    assert np.linalg.matrix_rank(H) < H.shape[0]
+    _, G, X, As, Bs, Ws, vs = S.gauss_newton_stages(*cost_args(pr))
+    free = np.ones(pr["U"].shape, dtype=bool)
+    ok, step, predicted, mu = S.gauss_newton_step(pr["plant"], As, Bs, Ws, vs, G, pr["U"],
+                                                  pr["Ur"], pr["r"], free, 0.0)
+    assert ok and 1e-12 <= mu <= 1e-5
+    # the system is ill-conditioned (damping ~1e-12 relative): compare residuals of the
+    # damped equations, not steps
+    Hd = H + mu * H.diagonal().max() * np.eye(H.shape[0])
+    ref, _ = _dense_step(H, g, free, mu)
+    for s_ in (step.ravel(), ref.ravel()):
+        assert np.linalg.norm(Hd @ s_ + g) <= 1e-6 * np.linalg.norm(g)
+
+
+def test_arrays_of_another_plant_are_refused():
+    """The compiled loops run over the plant's dimensions: arrays of other sizes raise
+    ``ValueError`` instead of reading past their ends."""
+    rng = np.random.default_rng(0)
+    pr = arm_problem(rng)
+    args = list(cost_args(pr))
+    with pytest.raises(ValueError, match="number of states"):
+        S.total_cost(ROBOT, *args[1:])
+    with pytest.raises(ValueError, match="number of states"):
+        S.solve_ocp(CRANE, 2, *args[1:], pr["lo"], pr["hi"], 5, 1e-4, 1e-9, 1e-9)
+    wide = pr["U"][:, [0, 1, 1]].copy()
+    with pytest.raises(ValueError, match="number of inputs"):
+        S.euler_step(ARM, pr["x0"], wide[0], wide[0], *args[4:8])
+    with pytest.raises(ValueError, match="tracked outputs"):
+        S.gauss_newton_system(ARM, *args[1:11], np.ones(3), *args[12:])
+    with pytest.raises(ValueError, match="positive integer"):
+        make_ocp_plant(linear_rhs, linear_rhs_jac, linear_track, linear_penalty, 1, 1, 0, 2, 3)
 
 
 @pytest.mark.parametrize("plant", sorted(PROBLEMS))
