@@ -61,7 +61,7 @@ class NMPCSettings:
     """Wall-time budget per solve [s] (None: no budget); the best iterate is returned."""
     levenberg: float = 1e-9
     """Initial Levenberg damping of the Gauss-Newton Hessian (relative to its largest
-    diagonal entry)."""
+    diagonal entry at the solve's first iterate)."""
     output_weight: tuple[float, ...] = ()
     """Q: weights of the tracked output error (diagonal)."""
     terminal_output_weight: tuple[float, ...] = ()

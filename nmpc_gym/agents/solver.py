@@ -189,6 +189,87 @@ def _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP):
     return scale
 
 
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _riccati_stage(plant, As, Bs, Ws, vs, U, Ur, r, fidx, i, m, delta, P, Pn, pv, pvn, PA, BtP,
+                   Quu, Qux, qu, z, Ks, ks):
+    """Stage ``i`` of :func:`_riccati_pass` with ``m`` free controls (inlined twice: with
+    ``m = n_u``, a compile-time constant, for the common stage with no active bound)."""
+    nx = len(plant.x_slots)
+    _times_b(plant, Bs, i, P, BtP)
+    # Quu = R + B^T P B (+ delta), qu = R (u - u_r) + B^T p, Qux = B^T P A on the free
+    # controls; Quu = L L^T in place (lower triangle)
+    for a_ in range(m):
+        ka = fidx[i, a_]
+        acc = r[ka] * (U[i, ka] - Ur[i, ka])
+        for j in range(nx):
+            acc += Bs[i, j, ka] * pv[j]
+        qu[a_] = acc
+        for b_ in range(a_ + 1):
+            kb = fidx[i, b_]
+            acc = 0.0
+            for j in range(nx):
+                acc += BtP[ka, j] * Bs[i, j, kb]
+            Quu[a_, b_] = acc
+        Quu[a_, a_] += r[ka] + delta
+        if i > 0:
+            for j in range(nx):
+                Qux[a_, j] = 0.0
+            for l_ in range(nx):
+                c = BtP[ka, l_]
+                for j in range(nx):
+                    Qux[a_, j] += c * As[i, l_, j]
+    for a_ in range(m):
+        acc = Quu[a_, a_]
+        for b_ in range(a_):
+            acc -= Quu[a_, b_] * Quu[a_, b_]
+        if not acc > 0.0:
+            return False
+        Quu[a_, a_] = math.sqrt(acc)
+        for c_ in range(a_ + 1, m):
+            acc = Quu[c_, a_]
+            for b_ in range(a_):
+                acc -= Quu[c_, b_] * Quu[a_, b_]
+            Quu[c_, a_] = acc / Quu[a_, a_]
+    # ks = -Quu^-1 qu, Ks = -Quu^-1 Qux (column by column, through z)
+    for col in range(nx + 1 if i > 0 else 1):
+        for a_ in range(m):
+            acc = -(qu[a_] if col == 0 else Qux[a_, col - 1])
+            for b_ in range(a_):
+                acc -= Quu[a_, b_] * z[b_]
+            z[a_] = acc / Quu[a_, a_]
+        for a_ in range(m - 1, -1, -1):
+            acc = z[a_]
+            for b_ in range(a_ + 1, m):
+                acc -= Quu[b_, a_] * z[b_]
+            z[a_] = acc / Quu[a_, a_]
+        for a_ in range(m):
+            if col == 0:
+                ks[i, a_] = z[a_]
+            else:
+                Ks[i, a_, col - 1] = z[a_]
+    if i > 0:
+        # P_i = W_i + A^T P A + Qux^T K, p_i = v_i + A^T p + Qux^T k
+        _propagate_curvature(plant, As, Ws, i, P, PA, Pn)
+        for j in range(nx):
+            pvn[j] = vs[i, j]
+        for l_ in range(nx):
+            c = pv[l_]
+            for j in range(nx):
+                pvn[j] += As[i, l_, j] * c
+        for a_ in range(m):
+            c = ks[i, a_]
+            for j in range(nx):
+                q_ = Qux[a_, j]
+                pvn[j] += q_ * c
+                for k in range(nx):
+                    Pn[j, k] += q_ * Ks[i, a_, k]
+        for j in range(nx):
+            pv[j] = pvn[j]
+            for k in range(nx):
+                P[j, k] = Pn[j, k]
+    return True
+
+
 @njit(cache=True, fastmath=_FAST)
 def _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, delta, P, Pn, pv, pvn, PA, BtP, Quu,
                   Qux, qu, z, Ks, ks):
@@ -202,78 +283,14 @@ def _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, delta, P, Pn, pv, p
         pv[j] = vs[N, j]
     for i in range(N - 1, -1, -1):
         m = nf[i]
-        _times_b(plant, Bs, i, P, BtP)
-        # Quu = R + B^T P B (+ delta), qu = R (u - u_r) + B^T p, Qux = B^T P A on the free
-        # controls; Quu = L L^T in place (lower triangle)
-        for a_ in range(m):
-            ka = fidx[i, a_]
-            acc = r[ka] * (U[i, ka] - Ur[i, ka])
-            for j in range(nx):
-                acc += Bs[i, j, ka] * pv[j]
-            qu[a_] = acc
-            for b_ in range(a_ + 1):
-                kb = fidx[i, b_]
-                acc = 0.0
-                for j in range(nx):
-                    acc += BtP[ka, j] * Bs[i, j, kb]
-                Quu[a_, b_] = acc
-            Quu[a_, a_] += r[ka] + delta
-            if i > 0:
-                for j in range(nx):
-                    Qux[a_, j] = 0.0
-                for l_ in range(nx):
-                    c = BtP[ka, l_]
-                    for j in range(nx):
-                        Qux[a_, j] += c * As[i, l_, j]
-        for a_ in range(m):
-            acc = Quu[a_, a_]
-            for b_ in range(a_):
-                acc -= Quu[a_, b_] * Quu[a_, b_]
-            if not acc > 0.0:
-                return False
-            Quu[a_, a_] = math.sqrt(acc)
-            for c_ in range(a_ + 1, m):
-                acc = Quu[c_, a_]
-                for b_ in range(a_):
-                    acc -= Quu[c_, b_] * Quu[a_, b_]
-                Quu[c_, a_] = acc / Quu[a_, a_]
-        # ks = -Quu^-1 qu, Ks = -Quu^-1 Qux (column by column, through z)
-        for col in range(nx + 1 if i > 0 else 1):
-            for a_ in range(m):
-                acc = -(qu[a_] if col == 0 else Qux[a_, col - 1])
-                for b_ in range(a_):
-                    acc -= Quu[a_, b_] * z[b_]
-                z[a_] = acc / Quu[a_, a_]
-            for a_ in range(m - 1, -1, -1):
-                acc = z[a_]
-                for b_ in range(a_ + 1, m):
-                    acc -= Quu[b_, a_] * z[b_]
-                z[a_] = acc / Quu[a_, a_]
-            for a_ in range(m):
-                if col == 0:
-                    ks[i, a_] = z[a_]
-                else:
-                    Ks[i, a_, col - 1] = z[a_]
-        if i > 0:
-            # P_i = W_i + A^T P A + Qux^T K, p_i = v_i + A^T p + Qux^T k
-            _propagate_curvature(plant, As, Ws, i, P, PA, Pn)
-            for j in range(nx):
-                pvn[j] = vs[i, j]
-            for l_ in range(nx):
-                c = pv[l_]
-                for j in range(nx):
-                    pvn[j] += As[i, l_, j] * c
-            for a_ in range(m):
-                c = ks[i, a_]
-                for j in range(nx):
-                    q_ = Qux[a_, j]
-                    pvn[j] += q_ * c
-                    for k in range(nx):
-                        Pn[j, k] += q_ * Ks[i, a_, k]
-            for j in range(nx):
-                pv[j] = pvn[j]
-                for k in range(nx):
-                    P[j, k] = Pn[j, k]
+        if m == nu:
+            ok = _riccati_stage(plant, As, Bs, Ws, vs, U, Ur, r, fidx, i, nu, delta, P, Pn, pv,
+                                pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks)
+        else:
+            ok = _riccati_stage(plant, As, Bs, Ws, vs, U, Ur, r, fidx, i, m, delta, P, Pn, pv,
+                                pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks)
+        if not ok:
+            return False
     return True
 
 
@@ -314,13 +331,14 @@ def _riccati_rollout(plant, As, Bs, Ws, G, r, fidx, nf, Ks, ks, dx, dxn, Dir):
 
 
 @njit(cache=True)
-def _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, fidx, nf, P, Pn, pv, pvn,
-                            PA, BtP, Quu, Qux, qu, z, Ks, ks, dx, dxn, Dir):
+def _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, scale, fidx, nf, P, Pn,
+                            pv, pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks, dx, dxn, Dir):
     """Projected Gauss-Newton step on the free variables into ``Dir`` by the Riccati
     recursion (the same step as the condensed system's, ``(H_ff + delta I) s = -g_f``,
-    in ``O(N nx^3)``), with Levenberg damping ``delta = mu * max(diag H)`` (``mu`` raised
-    tenfold while a factorisation fails). Returns ``(ok, decrease the model predicts for
-    the full step, mu)``."""
+    in ``O(N nx^3)``), with Levenberg damping ``delta = mu * scale`` (``mu`` raised
+    tenfold while a factorisation fails); ``scale < 0``: compute it, the largest diagonal
+    entry of this model's Hessian. Returns ``(ok, decrease the model predicts for the full
+    step, mu, scale)``."""
     N, nu = U.shape[0], len(plant.u_slots)
     for i in range(N):
         m = 0
@@ -329,7 +347,8 @@ def _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, fidx, 
                 fidx[i, m] = k
                 m += 1
         nf[i] = m
-    scale = _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP)
+    if scale < 0.0:
+        scale = _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP)
     ok = False
     for _ in range(8):
         ok = _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, mu * scale + 1e-300, P, Pn, pv,
@@ -338,8 +357,9 @@ def _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, fidx, 
             break
         mu = max(mu * 10.0, 1e-12)
     if not ok:
-        return False, 0.0, mu
-    return True, _riccati_rollout(plant, As, Bs, Ws, G, r, fidx, nf, Ks, ks, dx, dxn, Dir), mu
+        return False, 0.0, mu, scale
+    return (True, _riccati_rollout(plant, As, Bs, Ws, G, r, fidx, nf, Ks, ks, dx, dxn, Dir), mu,
+            scale)
 
 
 def gauss_newton_step(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu):
@@ -348,8 +368,8 @@ def gauss_newton_step(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu):
     N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
     Dir = np.zeros((N, nu))
     _check_dims(plant, As.shape[1], Bs.shape[2], -1)
-    ok, predicted, mu = _gauss_newton_direction(
-        plant, As, Bs, Ws, vs, G, U, Ur, r, np.asarray(free, dtype=np.bool_), mu,
+    ok, predicted, mu, _ = _gauss_newton_direction(
+        plant, As, Bs, Ws, vs, G, U, Ur, r, np.asarray(free, dtype=np.bool_), mu, -1.0,
         np.empty((N, nu), dtype=np.int64), np.empty(N, dtype=np.int64), np.empty((nx, nx)),
         np.empty((nx, nx)), np.empty(nx), np.empty(nx), np.empty((nx, nx)), np.empty((nu, nx)),
         np.empty((nu, nu)), np.empty((nu, nx)), np.empty(nu), np.empty(nu), np.empty((N, nu, nx)),
@@ -400,7 +420,8 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     cost while the gradient is above ``tol_grad`` reports ``STATUS_STALLED`` (a conjugate
     direction that fails is first replaced by steepest descent). ``mu0`` is the initial
     Levenberg damping added to the Gauss-Newton Hessian relative to its largest diagonal
-    entry (increased tenfold whenever a factorisation or a step fails).
+    entry at the first iterate (increased tenfold whenever a factorisation or a step
+    fails; the scale is not recomputed at later iterates, whose Hessians differ little).
     """
     _check_dims(plant, x0.shape[0], U0.shape[1], q.shape[0])
     N, nu = U0.shape[0], len(plant.u_slots)
@@ -447,6 +468,7 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     gnorm = projected_gradient_norm(U, G, lo, hi)
     alpha = 1.0
     mu = mu0
+    scale = -1.0  # the Levenberg damping's scale: set by the first Gauss-Newton direction
     it = 0
     restart = True  # the next CG direction is steepest descent
     while it < max_iter:
@@ -456,9 +478,9 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
         _free_set(U, G, lo, hi, free, Dir)
         beta = 0.0
         if gn:
-            ok, predicted, mu = _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu,
-                                                        fidx, nf, P, Pn, pv, pvn, PA, BtP, Quu,
-                                                        Qux, qu, z, Ks, ks, dx, dxn, Dir)
+            ok, predicted, mu, scale = _gauss_newton_direction(
+                plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, scale, fidx, nf, P, Pn, pv, pvn,
+                PA, BtP, Quu, Qux, qu, z, Ks, ks, dx, dxn, Dir)
             if not ok:
                 return U, STATUS_FAILED, it, J, gnorm
             # the Gauss-Newton model's decrease for the full step below the cost tolerance:
