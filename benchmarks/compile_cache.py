@@ -5,9 +5,10 @@ cache: a process that finds the cache loads the machine code instead of compilin
 
 Runs two child processes one after the other on a fresh, private cache directory
 (``NUMBA_CACHE_DIR``): the first compiles and writes the cache, the second reads it. Each
-child imports nmpc_gym, makes the three envs, steps each once and runs one NMPC + EKF
-control step per env, and reports the wall time of that first use. The last line is one
-JSON object.
+child imports nmpc_gym, makes the three envs, steps each once and runs two NMPC + EKF
+control steps per env (the first starts the estimator; the second is the first that runs
+the per-sample set-up and the solver), and reports the wall time of that first use, each
+control step separately. The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -36,8 +37,15 @@ for env_id in nmpc_gym.ENV_IDS:
     t_env = time.perf_counter() - t
     t = time.perf_counter()
     policy = NMPCPolicy.for_env(env)
-    policy.predict(obs, episode_start=np.array([True]))
-    out[env_id] = {"env_first_step_s": t_env, "nmpc_first_step_s": time.perf_counter() - t}
+    action, _ = policy.predict(obs, episode_start=np.array([True]))
+    t_first = time.perf_counter() - t
+    obs, *_ = env.step(action)
+    t = time.perf_counter()
+    policy.predict(obs, episode_start=np.array([False]))
+    t_second = time.perf_counter() - t
+    out[env_id] = {"env_first_step_s": t_env, "nmpc_first_step_s": t_first,
+                   "nmpc_second_step_s": t_second,
+                   "nmpc_first_two_steps_s": t_first + t_second}
 out["total_s"] = time.perf_counter() - t0
 print(json.dumps(out))
 """
@@ -61,7 +69,8 @@ def main() -> None:
     print(f"{'import nmpc_gym + agents':28s} {cold['import_s']:11.2f}s {warm['import_s']:11.2f}s")
     for env_id in (k for k in cold if k.startswith("nmpc_gym/")):
         for key, label in (("env_first_step_s", "first env step"),
-                           ("nmpc_first_step_s", "first NMPC step")):
+                           ("nmpc_first_step_s", "first NMPC step"),
+                           ("nmpc_second_step_s", "second NMPC step")):
             print(f"{env_id.split('/')[1] + ' ' + label:28s} {cold[env_id][key]:11.2f}s "
                   f"{warm[env_id][key]:11.2f}s")
     print(f"{'whole process':28s} {cold['process_wall_s']:11.2f}s "

@@ -97,6 +97,23 @@ def _check_dims(plant, nx, nu, ny):
 
 
 @njit(cache=True, inline="always")
+def _copy1(src, dst):
+    """``dst[:] = src`` for 1-D arrays of equal length, as a loop: numba's broadcasting
+    assignment checks shapes with an error message whose formatting code takes seconds to
+    compile at every such site."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(cache=True, inline="always")
+def _copy2(src, dst):
+    """``dst[:, :] = src`` for 2-D arrays of equal shape (see :func:`_copy1`)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True, inline="always")
 def _euler_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, out):
     """``out = x + T f(x, u + d)`` (eq. 4)."""
     for k in range(len(plant.u_slots)):
@@ -210,7 +227,7 @@ def _state_cost_grad_add(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, g)
 def _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
                 cw, ud, f, X, y, C, rp, Jp):
     N, nu = U.shape[0], len(plant.u_slots)
-    X[0] = x0
+    _copy1(x0, X[0])
     for i in range(N):
         _euler_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, X[i + 1])
     c = 0.0
@@ -228,7 +245,7 @@ def simulate(plant, x0, U, D, p, fk, fp, T):
     """States ``X`` (N+1, nx) of the prediction model under ``U`` (N, nu)."""
     _check_dims(plant, x0.shape[0], U.shape[1], -1)
     X = np.empty((U.shape[0] + 1, x0.shape[0]))
-    X[0] = x0
+    _copy1(x0, X[0])
     cw, ud, f = np.empty(plant.work_size), np.empty(U.shape[1]), np.empty(x0.shape[0])
     for i in range(U.shape[0]):
         _euler_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, X[i + 1])
@@ -252,7 +269,7 @@ def _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
                        cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G):
     N, nu = U.shape[0], len(plant.u_slots)
     nx = len(plant.x_slots)
-    X[0] = x0
+    _copy1(x0, X[0])
     for i in range(N):
         _euler_jac_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, Fx, Fu, X[i + 1],
                         As[i], Bs[i])
@@ -279,7 +296,7 @@ def _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
                 acc += As[i, m, j] * lam[m]
             tmp[j] = acc
         _state_cost_grad_add(plant, X[i], i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, tmp)
-        lam[:] = tmp
+        _copy1(tmp, lam)
     return c
 
 
@@ -346,7 +363,7 @@ def _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
     H[:, :] = 0.0
     g[:] = 0.0
     Sx[:, :] = 0.0
-    X[0] = x0
+    _copy1(x0, X[0])
     c = _state_cost(plant, x0, 0, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
     for i in range(1, N + 1):
         _euler_jac_into(plant, X[i - 1], U[i - 1], D[i - 1], p, fk, fp, T, cw, ud, f, Fx, Fu,
@@ -435,7 +452,7 @@ def _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
     ``Sx^T blockdiag(Ws) Sx + R`` (:func:`gauss_newton_system`), never formed here."""
     N, nu = U.shape[0], len(plant.u_slots)
     nx = len(plant.x_slots)
-    X[0] = x0
+    _copy1(x0, X[0])
     c = _state_cost(plant, x0, 0, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
     for i in range(1, N + 1):
         _euler_jac_into(plant, X[i - 1], U[i - 1], D[i - 1], p, fk, fp, T, cw, ud, f, Fx, Fu,

@@ -64,6 +64,7 @@ from nmpc_gym.agents.ocp_eval import (  # noqa: F401  (the public API is re-expo
     _FAST,
     OCPPlant,
     _check_dims,
+    _copy2,
     _cost_and_gradient,
     _gauss_newton_stages,
     _total_cost,
@@ -173,7 +174,7 @@ def _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP):
     Pbar_{i+1} A_i`` (the cost-to-go curvature with no later control)."""
     N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
     scale = 0.0
-    P[:, :] = Ws[N]
+    _copy2(Ws[N], P)
     for i in range(N - 1, -1, -1):
         _times_b(plant, Bs, i, P, BtP)
         for k in range(nu):
@@ -278,7 +279,7 @@ def _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, delta, P, Pn, pv, p
     diagonal: feedback ``Ks[i]``, feedforward ``ks[i]`` (first ``nf[i]`` rows). False if a
     stage's ``Quu`` (so the damped reduced Hessian) is not positive definite."""
     N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
-    P[:, :] = Ws[N]
+    _copy2(Ws[N], P)
     for j in range(nx):
         pv[j] = vs[N, j]
     for i in range(N - 1, -1, -1):
@@ -529,9 +530,9 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
             return U, status, it, J, gnorm
         alpha = a
         decrease = J - Jn
-        Gprev[:, :] = G
-        Dprev[:, :] = Dir
-        U[:, :] = Un
+        _copy2(G, Gprev)
+        _copy2(Dir, Dprev)
+        _copy2(Un, U)
         if gn:
             mu = max(mu / 10.0, mu0)
         if trial_system:
