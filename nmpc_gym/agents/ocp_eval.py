@@ -65,7 +65,8 @@ def make_ocp_plant(rhs, rhs_jac, track, penalty, work_size: int, n_penalty: int,
     """An :class:`OCPPlant` of kernels with these signatures and dimensions."""
     for name, v in (("work_size", work_size), ("n_penalty", n_penalty), ("nx", nx),
                     ("nu", nu), ("ny", ny)):
-        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < (0 if name == "work_size" else 1):
+        least = 0 if name == "work_size" else 1
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < least:
             raise ValueError(f"{name} must be a positive integer (work_size may be 0), "
                              f"got {v!r}")
     return OCPPlant(rhs, rhs_jac, track, penalty, int(work_size), int(n_penalty),

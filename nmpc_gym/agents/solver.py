@@ -352,8 +352,8 @@ def _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, scale,
         scale = _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP)
     ok = False
     for _ in range(8):
-        ok = _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, mu * scale + 1e-300, P, Pn, pv,
-                           pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks)
+        ok = _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, mu * scale + 1e-300, P,
+                           Pn, pv, pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks)
         if ok:
             break
         mu = max(mu * 10.0, 1e-12)
