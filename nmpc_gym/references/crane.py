@@ -316,6 +316,12 @@ def _seconds(name: str, value) -> float:
     return check_number(f"{name} [s]", value)
 
 
+#: Shortest ``transfer_time`` a :class:`CraneMove` accepts [s]: the load jet divides by
+#: its fourth power, which underflows for much shorter times; every feasible move of the
+#: crane is longer by orders of magnitude.
+MIN_TRANSFER_TIME = 1e-9
+
+
 class CraneMove:
     """Straight-line load move from ``start`` to ``goal`` with the polynomial of eq. (9).
 
@@ -373,8 +379,10 @@ class CraneMove:
         self._start = _point("start", start)
         self._goal = _point("goal", goal)
         self._transfer_time = _seconds("transfer_time", transfer_time)
-        if self._transfer_time <= 0:
-            raise ValueError(f"transfer_time must be > 0, got {self._transfer_time}")
+        if not self._transfer_time >= MIN_TRANSFER_TIME:
+            # the load jet divides by transfer_time**4: a shorter move underflows it
+            raise ValueError(f"transfer_time must be at least {MIN_TRANSFER_TIME:g} s (any "
+                             f"feasible move is far longer), got {self._transfer_time:g}")
         self._t_start = _seconds("t_start", t_start)
         self._p = self._params.as_array()
         for name, pt in (("start", self._start), ("goal", self._goal)):

@@ -105,3 +105,12 @@ def test_infeasible_move_names_move_start_and_points(env):
     msg = str(err.value)
     assert "reset option 'goal'" in msg and "outside the at-rest workspace" in msg
     assert "shortest feasible" not in msg
+
+
+def test_a_vanishing_transfer_time_is_refused_not_divided_by():
+    """A positive transfer time whose 4th power underflows (found by the property tests)
+    is a ValueError naming the option, not a ZeroDivisionError in the planner."""
+    env = gym.make("nmpc_gym/Crane-v0")
+    with pytest.raises(ValueError, match="transfer_time"):
+        env.reset(seed=5, options={"transfer_time": 2.1115559359685492e-106})
+    env.reset(seed=5)  # the env recovers

@@ -302,8 +302,10 @@ def test_infeasible_fast_move_names_the_condition():
 @pytest.mark.parametrize(
     "kwargs, exc, match",
     [
-        (dict(transfer_time=0.0), ValueError, "transfer_time must be > 0"),
-        (dict(transfer_time=-1.0), ValueError, "transfer_time must be > 0"),
+        (dict(transfer_time=0.0), ValueError, "transfer_time must be at least 1e-09 s"),
+        (dict(transfer_time=-1.0), ValueError, "transfer_time must be at least 1e-09 s"),
+        # positive, but its 4th power (the load jet divides by it) underflows to zero
+        (dict(transfer_time=2.1e-106), ValueError, "transfer_time must be at least 1e-09 s"),
         (dict(transfer_time=float("nan")), ValueError, r"transfer_time.* must be finite"),
         (dict(transfer_time="2"), TypeError, r"transfer_time.* must be a real number"),
         (dict(t_start=float("inf")), ValueError, r"t_start.* must be finite"),
