@@ -489,22 +489,22 @@ def crane_state_code(x, u, p, with_input):
 # --------------------------------------------------------------------------------------
 # The kernels of the plant description (signatures in nmpc_gym.models.spec)
 # --------------------------------------------------------------------------------------
-#: Scratch of the crane's kernels: A (9), b (3), dA (27), db/dL (9), db/d dL (9),
-#: load position (2), d position / dL (6).
+#: Scratch of the crane's kernels: A (9), dA (27), db/dL (9), db/d dL (9) (together one
+#: (6, 3, 3) block), b (3), load position (2), d position / dL (6).
 CRANE_WORK = 65
 
 
 @njit(cache=True)
 def _crane_rhs(x, ud, p, fk, fp, w, f):
-    crane_plant_rhs_into(x, ud, p, fk, fp, w[0:9].reshape((3, 3)), w[9:12], f)
+    crane_plant_rhs_into(x, ud, p, fk, fp, w[0:9].reshape((3, 3)), w[54:57], f)
 
 
 @njit(cache=True)
 def _crane_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
-    crane_plant_rhs_jacobians_into(
-        x, ud, p, fk, fp, w[0:9].reshape((3, 3)), w[9:12], w[12:39].reshape((3, 3, 3)),
-        w[39:48].reshape((3, 3)), w[48:57].reshape((3, 3)), f, Fx, Fu,
-    )
+    # one reshape, then views: each reshape costs ~40 ns of checks, a quarter of the call
+    M = w[0:54].reshape((6, 3, 3))
+    crane_plant_rhs_jacobians_into(x, ud, p, fk, fp, M[0], w[54:57], M[1:4], M[4], M[5], f,
+                                   Fx, Fu)
 
 
 @njit(cache=True)
