@@ -490,7 +490,7 @@ def crane_state_code(x, u, p, with_input):
 # The kernels of the plant description (signatures in nmpc_gym.models.spec)
 # --------------------------------------------------------------------------------------
 #: Scratch of the crane's kernels: A (9), dA (27), db/dL (9), db/d dL (9) (together one
-#: (6, 3, 3) block), b (3), load position (2), d position / dL (6).
+#: (6, 3, 3) block), b (3), load position (2), 6 unused.
 CRANE_WORK = 65
 
 
@@ -509,16 +509,13 @@ def _crane_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
 
 @njit(cache=True)
 def _crane_track(x, p, w, y, C):
-    """Load position (x, z) of eq. (13) and its Jacobian."""
+    """Load position (x, z) of eq. (13) and its Jacobian (written straight into the rope
+    length columns of ``C``: no scratch reshape, no copy)."""
     pos = w[57:59]
-    jac = w[59:65].reshape((2, 3))
-    gen_position_into(x, p, pos, jac)
     C[:, :] = 0.0
+    gen_position_into(x, p, pos, C[:, 0:3])
     y[0] = pos[0]
     y[1] = pos[1]
-    for i in range(2):
-        for j in range(3):
-            C[i, j] = jac[i, j]
 
 
 @njit(cache=True)
