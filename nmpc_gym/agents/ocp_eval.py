@@ -46,8 +46,8 @@ class OCPPlant(NamedTuple):
     ``x_slots``, ``u_slots``, ``y_slots`` are tuples of ``n_x``, ``n_u`` and ``n_y``
     (tracked outputs) zeros: the length of a tuple is part of its numba type, so the
     compiled code sees the dimensions as constants and unrolls and vectorises its small
-    loops over states, inputs and outputs (about twice as fast as with sizes read from
-    the arrays at run time). The public functions check the arrays against them."""
+    loops over states, inputs and outputs (``benchmarks/solver.py`` and ``gn_system.py``
+    measure the effect). The public functions check the arrays against them."""
 
     rhs: Any
     rhs_jac: Any

@@ -463,12 +463,17 @@ def _arm_safe_input(params: ArmParams, x, x_hold=None) -> np.ndarray:
 
 
 def _arm_initial_input(params: ArmParams, fk, fp, x0, rows, columns) -> np.ndarray:
-    """Gravity and friction compensation at the current state, held over the horizon."""
-    x0 = np.asarray(x0, dtype=np.float64)
-    u = arm_bias(x0[:2].copy(), np.zeros(2), params.as_array()) + friction_torque(
-        x0[2:].copy(), fk, fp
-    )
-    return np.tile(u, (rows.shape[0], 1))
+    """Gravity and friction compensation at the current state, held over the horizon
+    (:func:`_arm_initial_input_kernel`, which reads no reference column)."""
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    out = np.empty((rows.shape[0], 2))
+    _arm_initial_input_kernel(np.array(x0, dtype=np.float64), rows, _NO_COLUMNS,
+                              params.as_array(), fk, fp, out)
+    return out
+
+
+#: The reference columns the arm's initial approximation reads: none.
+_NO_COLUMNS = np.empty(0, dtype=np.int64)
 
 
 @njit(cache=True)

@@ -228,10 +228,15 @@ def _robot_safe_input(params: MobileRobotParams, x, x_hold=None) -> np.ndarray:
 
 
 def _robot_initial_input(params: MobileRobotParams, fk, fp, x0, rows, columns) -> np.ndarray:
-    """The reference robot's ``(v_r, omega_r)`` plus the friction the drives lose."""
+    """The reference robot's ``(v_r, omega_r)`` plus the friction the drives lose
+    (:func:`_robot_initial_input_kernel`)."""
     c = {name: i for i, name in enumerate(columns)}
-    u = np.ascontiguousarray(rows[:, [c["v"], c["omega"]]], dtype=np.float64)
-    return u + friction_rows(u, fk, fp)
+    idx = np.array([c["v"], c["omega"]], dtype=np.int64)
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    out = np.empty((rows.shape[0], 2))
+    _robot_initial_input_kernel(np.array(x0, dtype=np.float64), rows, idx, params.as_array(),
+                                fk, fp, out)
+    return out
 
 
 @njit(cache=True)
