@@ -148,13 +148,15 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
     same code; envs with
     ``active[i]`` false are skipped (their rows of the results are undefined).
 
-    Returns ``(outs, obs, rewards, terminated, truncated, bad, spare)``: one row per env
-    of ``out``, the observation, the reward, ``code != 0`` and ``k >= max_steps`` (never
-    for ``max_steps <= 0``); ``bad`` is the first active env with a non-finite action
-    (then nothing is stepped) or -1; ``spare`` is the fewest further steps any active env
-    can take before it needs a new noise block or a longer table (0: the next one).
-    Only when every active env has been stepped are ``states``, ``z_rows`` and ``ks``
-    advanced (an exception leaves them as they were)."""
+    Returns ``(fields, obs, rewards, terminated, truncated, bad, spare)``: ``fields``, the
+    parts of each env's ``out`` as arrays of their own, one row per env (state, commanded
+    input, disturbance, friction, tracking error, reference row, cost and the termination
+    code, as :func:`split_out` gives them), then the observation, the reward, ``code != 0``
+    and ``k >= max_steps`` (never for ``max_steps <= 0``); ``bad`` is the first active env
+    with a non-finite action (then nothing is stepped) or -1; ``spare`` is the fewest
+    further steps any active env can take before it needs a new noise block or a longer
+    table (0: the next one). Only when every active env has been stepped are ``states``,
+    ``z_rows`` and ``ks`` advanced (an exception leaves them as they were)."""
     n = states.shape[0]
     nu, ny, preview = int(statics[0, 0]), int(statics[0, 1]), int(statics[0, 9])
     nt, nr, nf = int(statics[0, 2]), tables.shape[2], int(statics[0, 16])
@@ -169,7 +171,8 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
         if active[i]:
             for j in range(actions.shape[1]):
                 if not np.isfinite(actions[i, j]):
-                    return outs, obs, rewards, terminated, truncated, i, 0
+                    return (split_out(outs, nx, nu, nt, nr), obs, rewards, terminated,
+                            truncated, i, 0)
     for i in range(n):
         if active[i]:
             _step_into(kern, states[i], actions[i], z_blocks[i], z_rows[i], ks[i],
@@ -190,7 +193,34 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
             truncated[i] = max_steps > 0 and k >= max_steps
             spare = min(spare, z_blocks.shape[1] - z_rows[i],
                         table_lens[i] - (k + preview))
-    return outs, obs, rewards, terminated, truncated, -1, spare
+    return split_out(outs, nx, nu, nt, nr), obs, rewards, terminated, truncated, -1, spare
+
+
+@njit(cache=True)
+def _columns(outs, j0, m):
+    """Columns ``j0 .. j0 + m - 1`` of ``outs`` as a C-contiguous array of their own."""
+    part = np.empty((outs.shape[0], m))
+    for i in range(outs.shape[0]):
+        for j in range(m):
+            part[i, j] = outs[i, j0 + j]
+    return part
+
+
+@njit(cache=True)
+def split_out(outs, nx, nu, nt, nr):
+    """The ``out`` rows of ``n`` steps (see the module docstring) as ``(state, input,
+    disturbance, friction, tracking_error, reference, cost, code)``: arrays of their own,
+    one row per step (``code`` int64)."""
+    n = outs.shape[0]
+    cost = np.empty(n)
+    code = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        cost[i] = outs[i, -3]
+        code[i] = int(outs[i, -1])
+    o = nx + 3 * nu
+    return (_columns(outs, 0, nx), _columns(outs, nx, nu), _columns(outs, nx + nu, nu),
+            _columns(outs, nx + 2 * nu, nu), _columns(outs, o, nt),
+            _columns(outs, o + nt, nr), cost, code)
 
 
 @njit(cache=True)

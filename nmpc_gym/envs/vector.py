@@ -35,12 +35,15 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from nmpc_gym._numba import bind
-from nmpc_gym.envs._kernels import tracking_env_step_batch
+from nmpc_gym.envs._kernels import split_out, tracking_env_step_batch
 from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
 
 __all__ = ["ArmVectorEnv", "CraneVectorEnv", "MobileRobotVectorEnv", "TrackingVectorEnv"]
 
 _INFO_ARRAYS = ("state", "reference", "disturbance", "friction", "tracking_error", "input")
+# where each info array is in the fields of a step (``_kernels.split_out``)
+_FIELD = {name: j for j, name in enumerate(
+    ("state", "input", "disturbance", "friction", "tracking_error", "reference"))}
 
 
 def _env_class(env_class):
@@ -271,14 +274,14 @@ class TrackingVectorEnv(VectorEnv):
         res = self._step_compiled(a, active) if self._compiled else None
         if res is None:  # an overridden step, or a model singularity: step each env
             res = self._step_python(a, active)
-        outs, obs, rewards, terminated, truncated = res
+        fields, obs, rewards, terminated, truncated = res
         self._synced = False
         reset_infos = {}
         if resetting is not None:  # NEXT_STEP autoreset: reward 0, not ended
             for i in np.flatnonzero(resetting):
                 obs[i], reset_infos[i] = self._reset_env(int(i))
             self._spare = 0
-        infos = self._step_infos(outs, reset_infos)
+        infos = self._step_infos(fields, reset_infos)
         self._terminations = terminated
         self._obs = obs
         ended = terminated | truncated
@@ -305,7 +308,7 @@ class TrackingVectorEnv(VectorEnv):
             self._load_table(int(i))
 
     def _step_compiled(self, a, active):
-        """``(outs, obs, rewards, terminated, truncated)`` of the compiled batch step of
+        """``(fields, obs, rewards, terminated, truncated)`` of the compiled batch step of
         the ``active`` sub-envs, or ``None`` where it hit a model singularity (nothing
         stepped; the caller steps each env, which ends the episode there)."""
         if self._spare <= 0:
@@ -318,14 +321,14 @@ class TrackingVectorEnv(VectorEnv):
             step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args)
         mems = self._mems.copy()
         try:
-            outs, obs, rewards, terminated, truncated, bad, spare = step(*args)
+            fields, obs, rewards, terminated, truncated, bad, spare = step(*args)
         except (ZeroDivisionError, FloatingPointError):
             self._mems[:] = mems  # as if nothing was stepped
             return None
         if bad >= 0:  # nothing was stepped
             raise ValueError(f"action must be finite, got {a[bad]} (sub-env {bad})")
         self._spare = spare
-        return outs, obs, rewards, terminated, truncated
+        return fields, obs, rewards, terminated, truncated
 
     def _step_python(self, a, active):
         """The results of ``_step_compiled``, the ``active`` sub-envs stepped by their own
@@ -356,31 +359,34 @@ class TrackingVectorEnv(VectorEnv):
         truncated = (active & (self._ks >= self._max_steps) if self._max_steps > 0
                      else np.zeros(n, dtype=np.bool_))
         self._spare = 0
-        return outs, obs, rewards, terminated, truncated
+        spec = env0.plant_spec
+        fields = split_out(outs, self._nx, self._nu, spec.n_tracked, self._n_ref)
+        return fields, obs, rewards, terminated, truncated
 
-    def _step_infos(self, outs, reset_infos):
+    def _step_infos(self, fields, reset_infos):
         """The infos dict ``SyncVectorEnv`` builds from the sub-envs' info dicts (same
-        keys, key order, dtypes and ``_key`` masks); ``reset_infos`` holds the infos of
-        the sub-envs reset in this step (their rows of ``outs`` are not used)."""
-        true = self._all_active
+        keys, key order, dtypes and ``_key`` masks) from the step's ``fields`` (arrays of
+        their own, :func:`~nmpc_gym.envs._kernels.split_out`); ``reset_infos`` holds the
+        infos of the sub-envs reset in this step (their rows of ``fields`` are not
+        used)."""
         infos: dict[str, Any] = {}
-        for name, sl in self._info_slices:
-            v = outs[:, sl].copy()
+        masks = np.ones((len(_INFO_ARRAYS) + 3, self.num_envs), dtype=np.bool_)
+        for j, name in enumerate(_INFO_ARRAYS):
+            v = fields[_FIELD[name]]
             for i, info in reset_infos.items():
                 v[i] = info[name]
             infos[name] = v
-            infos["_" + name] = true.copy()
+            infos["_" + name] = masks[j]
         t = self._ks * self._dt
-        termination = self._reasons[outs[:, -1].astype(np.int64)]
+        termination = self._reasons[fields[7]]
+        cost = fields[6]
         for i, info in reset_infos.items():
             t[i] = info["time"]
             termination[i] = info["termination"]
-        infos["time"], infos["_time"] = t, true.copy()
-        infos["termination"], infos["_termination"] = termination, true.copy()
-        cost = outs[:, -3].copy()
-        for i, info in reset_infos.items():
             cost[i] = info["cost"]
-        infos["cost"], infos["_cost"] = cost, true.copy()
+        infos["time"], infos["_time"] = t, masks[-3]
+        infos["termination"], infos["_termination"] = termination, masks[-2]
+        infos["cost"], infos["_cost"] = cost, masks[-1]
         for i, info in reset_infos.items():  # keys only a subclass's reset gives
             extra = {key: v for key, v in info.items() if key not in infos}
             if extra:

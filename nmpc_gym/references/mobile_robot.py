@@ -9,16 +9,19 @@ with a smooth speed profile, and the real robot has to follow it::
 
 theta_r has a closed form; (x_r, y_r) are integrals of functions of time only, computed
 by 8-point Gauss-Legendre quadrature on 0.1 s panels (error far below 1e-9 m), so the
-reference is exact for any practical purpose and cheap to sample at any time.
+reference is exact for any practical purpose and cheap to sample at any time (compiled:
+:func:`sample_rows` and :func:`panel_steps`; the positions at the panel knots are kept).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
-__all__ = ["ReferenceRobot"]
+__all__ = ["ReferenceRobot", "panel_steps", "sample_rows"]
 
 _PANEL = 0.1
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(8)
@@ -60,7 +63,14 @@ class ReferenceRobot:
                 raise ValueError(f"{name} must be finite, got {v}")
         if self.w_v <= 0 or self.w_w <= 0:
             raise ValueError("w_v and w_w must be > 0")
-        self._knots.append(np.array([start[:2]]))
+        self._knots.append(np.array([start[:2]]))  # positions at t = 0, 0.1 s, ...
+
+    @property
+    def _profile(self) -> tuple:
+        """The compiled kernels' constants: (x0, y0, theta0, v0, a_v, w_v, phi_v, a_w,
+        w_w, phi_w)."""
+        return (*self.start, self.v0, self.a_v, self.w_v, self.phi_v, self.a_w, self.w_w,
+                self.phi_w)
 
     def speeds(self, t) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=np.float64)
@@ -74,39 +84,28 @@ class ReferenceRobot:
             np.cos(self.w_w * t + self.phi_w) - np.cos(self.phi_w)
         )
 
-    def _velocity(self, t: np.ndarray) -> np.ndarray:
-        v, _ = self.speeds(t)
-        th = self.heading(t)
-        return np.stack([v * np.cos(th), v * np.sin(th)], axis=-1)
-
-    def _integral(self, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
-        """Integral of the velocity from t0 to t1 (elementwise), Gauss-Legendre."""
-        half = 0.5 * (t1 - t0)[:, None]
-        mid = 0.5 * (t1 + t0)[:, None]
-        nodes = mid + half * _GL_NODES
-        return (self._velocity(nodes) * _GL_WEIGHTS[None, :, None]).sum(axis=1) * half
-
     def _positions_at_knots(self, n: int) -> np.ndarray:
-        knots = np.concatenate(self._knots)
+        knots = self._knots[0]
         if knots.shape[0] < n:
             m = max(n, 2 * knots.shape[0]) - knots.shape[0]
-            k0 = knots.shape[0] - 1
-            t0 = (k0 + np.arange(m)) * _PANEL
-            steps = np.cumsum(self._integral(t0, t0 + _PANEL), axis=0)
-            self._knots[:] = [knots, knots[-1] + steps]
-            knots = np.concatenate(self._knots)
+            grown = np.empty((knots.shape[0] + m, 2))
+            grown[: knots.shape[0]] = knots
+            panel_steps(self._profile, knots.shape[0] - 1, grown)
+            self._knots[0] = knots = grown
         return knots
 
     def sample(self, t) -> np.ndarray:
         """Rows (x_r, y_r, theta_r, v_r, omega_r) at times ``t``, shape (len(t), 5)."""
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        if t.ndim != 1:
+            t = t.ravel()
         if t.size and (t.min() < 0 or not np.all(np.isfinite(t))):
             raise ValueError("the reference robot is defined for finite t >= 0 only")
-        k = np.floor(t / _PANEL).astype(np.int64)
-        knots = self._positions_at_knots(int(k.max()) + 1 if t.size else 1)
-        xy = knots[k] + self._integral(k * _PANEL, t)
-        v, w = self.speeds(t)
-        return np.column_stack([xy, self.heading(t), v, w])
+        t = np.ascontiguousarray(t)
+        n_knots = int(math.floor(t.max() / _PANEL)) + 1 if t.size else 1
+        out = np.empty((t.shape[0], 5))
+        sample_rows(self._profile, self._positions_at_knots(n_knots), t, out)
+        return out
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> ReferenceRobot:
@@ -123,3 +122,69 @@ class ReferenceRobot:
             w_w=base["w_w"].default * s[3],
             phi_w=float(rng.uniform(-np.pi, np.pi)),
         )
+
+
+@njit(cache=True)
+def _velocity_integral(prof, t0, t1, out):
+    """``out[:] = `` the integral of the reference robot's velocity (dx_r, dy_r) from
+    ``t0`` to ``t1``, 8-point Gauss-Legendre (the weighted sum in node order, then times
+    the half width)."""
+    theta0, v0, a_v, w_v, phi_v = prof[2], prof[3], prof[4], prof[5], prof[6]
+    a_w, w_w, phi_w = prof[7], prof[8], prof[9]
+    half = 0.5 * (t1 - t0)
+    mid = 0.5 * (t1 + t0)
+    gain = a_w / w_w
+    c0 = math.cos(phi_w)
+    sx = 0.0
+    sy = 0.0
+    for j in range(8):
+        t = mid + half * _GL_NODES[j]
+        v = v0 + a_v * math.sin(w_v * t + phi_v)
+        th = theta0 - gain * (math.cos(w_w * t + phi_w) - c0)
+        if j == 0:
+            sx = v * math.cos(th) * _GL_WEIGHTS[j]
+            sy = v * math.sin(th) * _GL_WEIGHTS[j]
+        else:
+            sx += v * math.cos(th) * _GL_WEIGHTS[j]
+            sy += v * math.sin(th) * _GL_WEIGHTS[j]
+    out[0] = sx * half
+    out[1] = sy * half
+
+
+@njit(cache=True)
+def panel_steps(prof, k0, knots):
+    """Fill ``knots[k0 + 1:]`` (positions at t = k * 0.1 s) from ``knots[k0]`` panel by
+    panel (the running sum of the panels' integrals, added to ``knots[k0]``)."""
+    step = np.empty(2)
+    cx = 0.0
+    cy = 0.0
+    for i in range(knots.shape[0] - k0 - 1):
+        t0 = (k0 + i) * _PANEL
+        _velocity_integral(prof, t0, t0 + _PANEL, step)
+        if i == 0:
+            cx, cy = step[0], step[1]
+        else:
+            cx += step[0]
+            cy += step[1]
+        knots[k0 + 1 + i, 0] = knots[k0, 0] + cx
+        knots[k0 + 1 + i, 1] = knots[k0, 1] + cy
+
+
+@njit(cache=True)
+def sample_rows(prof, knots, t, out):
+    """``out[i] = (x_r, y_r, theta_r, v_r, omega_r)`` at ``t[i]`` (``knots`` must reach
+    the panel of every ``t[i]``)."""
+    theta0, v0, a_v, w_v, phi_v = prof[2], prof[3], prof[4], prof[5], prof[6]
+    a_w, w_w, phi_w = prof[7], prof[8], prof[9]
+    gain = a_w / w_w
+    c0 = math.cos(phi_w)
+    step = np.empty(2)
+    for i in range(t.shape[0]):
+        ti = t[i]
+        k = int(math.floor(ti / _PANEL))
+        _velocity_integral(prof, k * _PANEL, ti, step)
+        out[i, 0] = knots[k, 0] + step[0]
+        out[i, 1] = knots[k, 1] + step[1]
+        out[i, 2] = theta0 - gain * (math.cos(w_w * ti + phi_w) - c0)
+        out[i, 3] = v0 + a_v * math.sin(w_v * ti + phi_v)
+        out[i, 4] = a_w * math.sin(w_w * ti + phi_w)
