@@ -102,11 +102,11 @@ def _loop_cost(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
     nx, ny = x0.shape[0], q.shape[0]
     cw, ud, f, X = np.empty(plant.work_size), np.empty(nu), np.empty(nx), np.empty((N + 1, nx))
     y, C = np.empty(ny), np.empty((ny, nx))
-    rp, Jp = np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx))
+    rp, Jp, xw = np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx)), np.empty(nx)
     acc = 0.0
     for _ in range(reps):
         acc += _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
-                           cw, ud, f, X, y, C, rp, Jp)
+                           cw, ud, f, X, y, C, rp, Jp, xw)
     return acc
 
 

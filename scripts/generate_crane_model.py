@@ -22,6 +22,7 @@ re-run with the same sympy version reproduces the file byte for byte.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import subprocess
 import sys
@@ -64,10 +65,16 @@ class _Function:
         doc: str,
         unpack: list[tuple[sp.Symbol, str]],
         into: bool = False,
+        flat: dict[str, int] | None = None,
     ):
         """``into=True``: the array outputs are arguments that are overwritten (no
-        allocation; for the simulator's inner loop), and nothing is returned."""
-        self.into = into
+        allocation; for the simulator's inner loop), and nothing is returned; every entry
+        is written, zeros included, one by one (a slice fill would make a view, whose
+        reference counting costs more than these functions' arithmetic). ``flat``: the
+        outputs are blocks of the one argument ``w`` instead, C order, at these
+        offsets."""
+        self.into = into or flat is not None
+        self.flat = flat
         self.name = name
         self.signature = signature
         self.doc = doc
@@ -106,21 +113,32 @@ class _Function:
                 lines.append(f"    {sym.name} = {source}")
         for sym, e in replacements:
             lines.append(f"    {sym.name} = {_code(e)}")
-        for name, shape, _ in self.outputs:
-            if shape:
-                init = f"{name}[:] = 0.0" if self.into else f"{name} = np.zeros({shape!r})"
-                lines.append(f"    {init}")
+        if not self.into:
+            for name, shape, _ in self.outputs:
+                if shape:
+                    lines.append(f"    {name} = np.zeros({shape!r})")
         scalars: dict[str, str] = {}
+        written: dict[int, dict[tuple[int, ...], str]] = {}
         for (i, idx), e in zip(keys, reduced, strict=True):
             name, shape, _ = self.outputs[i]
-            if e == 0 and shape:
+            if e == 0 and shape and not self.into:
                 continue
             if shape:
-                index = ", ".join(str(j) for j in idx)
-                lines.append(f"    {name}[{index}] = {_code(e)}")
+                written.setdefault(i, {})[idx] = "0.0" if e == 0 else _code(e)
             else:
                 scalars[name] = _code(e)
-        for name, dst, src in self.aliases:
+        for i, (name, shape, _) in enumerate(self.outputs):
+            if not shape:
+                continue
+            for idx in itertools.product(*(range(n) for n in shape)):
+                if idx not in written.get(i, {}):
+                    if not self.into:
+                        continue
+                    value = "0.0"
+                else:
+                    value = written[i][idx]
+                lines.append(f"    {self._target(name, shape, idx)} = {value}")
+        for name, dst, src in self.aliases:  # (not for flat outputs)
             lines.append(
                 f"    {name}[{', '.join(map(str, dst))}] = {name}[{', '.join(map(str, src))}]"
             )
@@ -128,6 +146,15 @@ class _Function:
             result = ", ".join(scalars.get(name, name) for name, _, _ in self.outputs)
             lines.append(f"    return {result}")
         return "\n".join(lines) + "\n"
+
+
+    def _target(self, name: str, shape: tuple[int, ...], idx: tuple[int, ...]) -> str:
+        if self.flat is None:
+            return f"{name}[{', '.join(str(j) for j in idx)}]"
+        k = 0
+        for n, j in zip(shape, idx, strict=True):  # C order
+            k = k * n + j
+        return f"w[{self.flat[name] + k}]"
 
 
 def _unpack_state_params() -> list[tuple[sp.Symbol, str]]:
@@ -139,6 +166,10 @@ def _unpack_state_params() -> list[tuple[sp.Symbol, str]]:
 
 def _entries(mat: sp.Matrix) -> dict[tuple[int, ...], sp.Expr]:
     return {(i, j): mat[i, j] for i in range(mat.rows) for j in range(mat.cols)}
+
+
+#: Where :func:`gen_A_b_derivatives_into` writes its blocks in the work array.
+DERIVATIVE_LAYOUT = (("A", 0), ("dA", 9), ("db_dL", 36), ("db_ddL", 45), ("b", 54))
 
 
 def build_functions() -> list[_Function]:
@@ -168,14 +199,15 @@ def build_functions() -> list[_Function]:
 
     f = _Function(
         "gen_position_into",
-        "x, p, pos, jac",
-        "Load position ``pos`` (2,) of eq. (13) and ``jac`` (2, 3) = d(x, z)/dL, written\n"
-        "    into the given arrays (no allocation; for the NMPC's inner loops).\n    ",
+        "x, p, w, pos, jac",
+        "Load position ``pos`` (2,) of eq. (13) and its Jacobian in the state ``jac`` (2, 6)\n"
+        "    (``d(x, z)/dL``, zero in the rates), written into the given arrays: the crane's\n"
+        "    tracked-output kernel (``w``, the work array of that signature, is not used).\n    ",
         _unpack_state_params(),
         into=True,
     )
     f.add("pos", (2,), {(0,): geo["x"], (1,): geo["z"]})
-    f.add("jac", (2, 3), _entries(sp.Matrix.vstack(geo["dx"], geo["dz"])))
+    f.add("jac", (2, 6), _entries(sp.Matrix.vstack(geo["dx"], geo["dz"])))
     funcs.append(f)
 
     f = _Function(
@@ -191,10 +223,12 @@ def build_functions() -> list[_Function]:
 
     f = _Function(
         "gen_A_b_derivatives_into",
-        "x, p, A, b, dA, db_dL, db_ddL",
-        "Like :func:`gen_A_b_derivatives`, writing into the given arrays.\n    ",
+        "x, p, w",
+        "Like :func:`gen_A_b_derivatives`, writing into the work array ``w`` (at least\n"
+        "    57 floats, C order): ``A`` at ``w[0:9]``, ``dA`` at ``w[9:36]``, ``db_dL`` at\n"
+        "    ``w[36:45]``, ``db_ddL`` at ``w[45:54]``, ``b`` at ``w[54:57]``.\n    ",
         _unpack_state_params(),
-        into=True,
+        flat=dict(DERIVATIVE_LAYOUT),
     )
     f.add("A", (3, 3), _entries(A))
     f.add("b", (3,), {(i,): b[i] for i in range(3)})
@@ -277,13 +311,10 @@ def gen_A_b_derivatives(x, p):
     ``db_dL`` (3, 3) with ``db_dL[i, j] = db_i/dL_j`` and ``db_ddL`` (3, 3) with
     ``db_ddL[i, j] = db_i/d(dL_j)``.
     """
-    A = np.empty((3, 3))
-    b = np.empty(3)
-    dA = np.empty((3, 3, 3))
-    db_dL = np.empty((3, 3))
-    db_ddL = np.empty((3, 3))
-    gen_A_b_derivatives_into(x, p, A, b, dA, db_dL, db_ddL)
-    return A, b, dA, db_dL, db_ddL
+    w = np.empty(57)
+    gen_A_b_derivatives_into(x, p, w)
+    return (w[0:9].reshape((3, 3)).copy(), w[54:57].copy(), w[9:36].reshape((3, 3, 3)).copy(),
+            w[36:45].reshape((3, 3)).copy(), w[45:54].reshape((3, 3)).copy())
 '''
 
 

@@ -140,6 +140,52 @@ def _euler_jac_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B):
             B[i, j] = T * Fu[i, j]
 
 
+# The stage loops below call the plant's kernels directly and leave everything else to
+# helpers that make no call, compiled as functions of their own (LLVM inlines them).
+# Numba counts references to arrays: a helper inlined by numba binds its array arguments
+# to new variables, an atomic increment each and a decrement at its end, and a view is
+# one more pair; numba's pruning of these pairs fails across the loops and calls of a
+# stage, and the atomic updates then cost more than the stage's arithmetic. A compiled
+# function without calls has its pairs pruned, and passing arrays to it costs none.
+@njit(cache=True)
+def _ud_into(plant, U, D, i, ud):
+    """``ud = u_i + d_i``: the input the plant's kernels see at stage ``i``."""
+    for k in range(len(plant.u_slots)):
+        ud[k] = U[i, k] + D[i, k]
+
+
+@njit(cache=True)
+def _euler_store(plant, X, i, T, x, f):
+    """After ``f = f(x_i, ..)``: ``x <- x_i + T f`` (eq. 4), also written into ``X[i + 1]``."""
+    for j in range(len(plant.x_slots)):
+        v = x[j] + T * f[j]
+        x[j] = v
+        X[i + 1, j] = v
+
+
+@njit(cache=True)
+def _euler_jac_store(plant, X, i, T, x, f, Fx, Fu, As, Bs):
+    """:func:`_euler_store` and the stage's Jacobians ``As[i] = I + T Fx``,
+    ``Bs[i] = T Fu``."""
+    nx = len(plant.x_slots)
+    for r_ in range(nx):
+        v = x[r_] + T * f[r_]
+        x[r_] = v
+        X[i + 1, r_] = v
+        for j in range(nx):
+            As[i, r_, j] = T * Fx[r_, j]
+        As[i, r_, r_] += 1.0
+        for j in range(len(plant.u_slots)):
+            Bs[i, r_, j] = T * Fu[r_, j]
+
+
+@njit(cache=True)
+def _row_into(X, i, x):
+    """``x[:] = X[i]`` (a copy, not a view)."""
+    for j in range(x.shape[0]):
+        x[j] = X[i, j]
+
+
 @njit(cache=True)
 def euler_step(plant, x, u, d, p, fk, fp, T):
     """Prediction model of eq. (4): ``x + T f_c(x, w(x, u + d))``."""
@@ -189,10 +235,10 @@ def penalty_residuals(plant, x, p, pen):
 
 
 # ------------------------------------------------------------------------- cost, gradient
-@njit(cache=True, inline="always")
-def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
-    """State part of the stage cost at stage ``i``."""
-    plant.track(x, p, cw, y, C)
+@njit(cache=True)
+def _state_cost_terms(plant, x, i, Yd, Xd, q, s, y, rp):
+    """State part of the stage cost at stage ``i`` from the tracked outputs ``y`` and the
+    penalty residuals ``rp`` at ``x`` (the kernels already called)."""
     c = 0.0
     for k in range(len(plant.y_slots)):
         e = y[k] - Yd[i, k]
@@ -200,24 +246,30 @@ def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
     for k in range(len(plant.x_slots)):
         e = x[k] - Xd[i, k]
         c += s[k] * e * e
-    plant.penalty(x, p, pen, cw, rp, Jp)
     for k in range(rp.shape[0]):
         c += rp[k] * rp[k]
     return 0.5 * c
 
 
 @njit(cache=True, inline="always")
-def _state_cost_grad_add(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, g):
-    """``g += d(state part of the stage cost)/dx`` at stage ``i``."""
-    nx = len(plant.x_slots)
+def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
+    """State part of the stage cost at stage ``i``."""
     plant.track(x, p, cw, y, C)
+    plant.penalty(x, p, pen, cw, rp, Jp)
+    return _state_cost_terms(plant, x, i, Yd, Xd, q, s, y, rp)
+
+
+@njit(cache=True)
+def _state_grad_terms(plant, x, i, Yd, Xd, q, s, y, C, rp, Jp, g):
+    """``g += d(state part of the stage cost)/dx`` at stage ``i`` from the outputs, their
+    Jacobian and the penalties at ``x`` (the kernels already called)."""
+    nx = len(plant.x_slots)
     for k in range(len(plant.y_slots)):
         e = q[k] * (y[k] - Yd[i, k])
         for j in range(nx):
             g[j] += C[k, j] * e
     for k in range(nx):
         g[k] += s[k] * (x[k] - Xd[i, k])
-    plant.penalty(x, p, pen, cw, rp, Jp)
     for k in range(rp.shape[0]):
         if rp[k] != 0.0:
             for j in range(nx):
@@ -226,19 +278,26 @@ def _state_cost_grad_add(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, g)
 
 @njit(cache=True)
 def _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
-                cw, ud, f, X, y, C, rp, Jp):
+                cw, ud, f, X, y, C, rp, Jp, x):
+    """The cost along the rollout (``x``: the current state's work array); the terms are
+    added in stage order: state cost, input cost, then the next stage."""
     N, nu = U.shape[0], len(plant.u_slots)
     _copy1(x0, X[0])
-    for i in range(N):
-        _euler_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, X[i + 1])
+    _copy1(x0, x)
     c = 0.0
     for i in range(N):
-        c += _state_cost(plant, X[i], i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
+        plant.track(x, p, cw, y, C)
+        plant.penalty(x, p, pen, cw, rp, Jp)
+        c += _state_cost_terms(plant, x, i, Yd, Xd, q, s, y, rp)
         for k in range(nu):
             e = U[i, k] - Ur[i, k]
             c += 0.5 * r[k] * e * e
-    c += _state_cost(plant, X[N], N, p, Yd, Xd, qN, sN, pen, cw, y, C, rp, Jp)
-    return c
+        _ud_into(plant, U, D, i, ud)
+        plant.rhs(x, ud, p, fk, fp, cw, f)
+        _euler_store(plant, X, i, T, x, f)
+    plant.track(x, p, cw, y, C)
+    plant.penalty(x, p, pen, cw, rp, Jp)
+    return c + _state_cost_terms(plant, x, N, Yd, Xd, qN, sN, y, rp)
 
 
 @njit(cache=True)
@@ -248,8 +307,11 @@ def simulate(plant, x0, U, D, p, fk, fp, T):
     X = np.empty((U.shape[0] + 1, x0.shape[0]))
     _copy1(x0, X[0])
     cw, ud, f = np.empty(plant.work_size), np.empty(U.shape[1]), np.empty(x0.shape[0])
+    x = x0.copy()
     for i in range(U.shape[0]):
-        _euler_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, X[i + 1])
+        _ud_into(plant, U, D, i, ud)
+        plant.rhs(x, ud, p, fk, fp, cw, f)
+        _euler_store(plant, X, i, T, x, f)
     return X
 
 
@@ -262,6 +324,7 @@ def total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
         plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, np.empty(plant.work_size),
         np.empty(U.shape[1]), np.empty(nx), np.empty((U.shape[0] + 1, nx)), np.empty(ny),
         np.empty((ny, nx)), np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx)),
+        np.empty(nx),
     )
 
 
@@ -270,19 +333,26 @@ def _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
                        cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G):
     N, nu = U.shape[0], len(plant.u_slots)
     nx = len(plant.x_slots)
+    # forward: rollout and cost (terms in stage order); the current state in ``tmp``
     _copy1(x0, X[0])
-    for i in range(N):
-        _euler_jac_into(plant, X[i], U[i], D[i], p, fk, fp, T, cw, ud, f, Fx, Fu, X[i + 1],
-                        As[i], Bs[i])
+    _copy1(x0, tmp)
     c = 0.0
     for i in range(N):
-        c += _state_cost(plant, X[i], i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
+        plant.track(tmp, p, cw, y, C)
+        plant.penalty(tmp, p, pen, cw, rp, Jp)
+        c += _state_cost_terms(plant, tmp, i, Yd, Xd, q, s, y, rp)
         for k in range(nu):
             e = U[i, k] - Ur[i, k]
             c += 0.5 * r[k] * e * e
-    c += _state_cost(plant, X[N], N, p, Yd, Xd, qN, sN, pen, cw, y, C, rp, Jp)
-    lam[:] = 0.0
-    _state_cost_grad_add(plant, X[N], N, p, Yd, Xd, qN, sN, pen, cw, y, C, rp, Jp, lam)
+        _ud_into(plant, U, D, i, ud)
+        plant.rhs_jac(tmp, ud, p, fk, fp, cw, f, Fx, Fu)
+        _euler_jac_store(plant, X, i, T, tmp, f, Fx, Fu, As, Bs)
+    plant.track(tmp, p, cw, y, C)
+    plant.penalty(tmp, p, pen, cw, rp, Jp)
+    c += _state_cost_terms(plant, tmp, N, Yd, Xd, qN, sN, y, rp)
+    for j in range(nx):
+        lam[j] = 0.0
+    _state_grad_terms(plant, tmp, N, Yd, Xd, qN, sN, y, C, rp, Jp, lam)
     for i in range(N - 1, -1, -1):
         # dH_i/du_i = R (u_i - u_r,i) + B_i^T lambda_{i+1}
         for k in range(nu):
@@ -296,7 +366,10 @@ def _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
             for m in range(nx):
                 acc += As[i, m, j] * lam[m]
             tmp[j] = acc
-        _state_cost_grad_add(plant, X[i], i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp, tmp)
+        _row_into(X, i, f)  # the state of stage i (f is free after the rollout)
+        plant.track(f, p, cw, y, C)
+        plant.penalty(f, p, pen, cw, rp, Jp)
+        _state_grad_terms(plant, f, i, Yd, Xd, q, s, y, C, rp, Jp, tmp)
         _copy1(tmp, lam)
     return c
 
@@ -318,22 +391,21 @@ def cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN
     return c, G
 
 
-@njit(cache=True, inline="always")
-def _stage_curvature(plant, x, i, p, Yd, Xd, wq, ws, pen, cw, y, C, rp, Jp, W, v):
-    """State part of the stage cost at stage ``i`` (returned), its gradient ``v`` in ``x``
-    and its Gauss-Newton curvature ``W = C^T Q C + S + Jp^T Jp`` (``Jp`` rows of the
-    active penalties only)."""
+@njit(cache=True, fastmath=_FAST)
+def _curvature_terms(plant, x, i, Yd, Xd, wq, ws, y, C, rp, Jp, Ws, vs, iw):
+    """State part of the stage cost at stage ``i`` (returned), its gradient ``vs[iw]`` in
+    ``x`` and its Gauss-Newton curvature ``Ws[iw] = C^T Q C + S + Jp^T Jp`` (``Jp`` rows of
+    the active penalties only), from the outputs, their Jacobian and the penalties at
+    ``x`` (the kernels already called)."""
     nx = len(plant.x_slots)
-    plant.track(x, p, cw, y, C)
-    plant.penalty(x, p, pen, cw, rp, Jp)
     c = 0.0
     for j in range(nx):
         e = ws[j] * (x[j] - Xd[i, j])
         c += 0.5 * e * (x[j] - Xd[i, j])
-        v[j] = e
+        vs[iw, j] = e
         for k in range(nx):
-            W[j, k] = 0.0
-        W[j, j] = ws[j]
+            Ws[iw, j, k] = 0.0
+        Ws[iw, j, j] = ws[j]
     for k in range(len(plant.y_slots)):
         e = y[k] - Yd[i, k]
         c += 0.5 * wq[k] * e * e
@@ -341,16 +413,16 @@ def _stage_curvature(plant, x, i, p, Yd, Xd, wq, ws, pen, cw, y, C, rp, Jp, W, v
             for j in range(nx):
                 cj = C[k, j]
                 if cj != 0.0:
-                    v[j] += cj * wq[k] * e
+                    vs[iw, j] += cj * wq[k] * e
                     for l_ in range(nx):
-                        W[j, l_] += cj * wq[k] * C[k, l_]
+                        Ws[iw, j, l_] += cj * wq[k] * C[k, l_]
     for k in range(rp.shape[0]):
         if rp[k] != 0.0:
             c += 0.5 * rp[k] * rp[k]
             for j in range(nx):
-                v[j] += Jp[k, j] * rp[k]
+                vs[iw, j] += Jp[k, j] * rp[k]
                 for l_ in range(nx):
-                    W[j, l_] += Jp[k, j] * Jp[k, l_]
+                    Ws[iw, j, l_] += Jp[k, j] * Jp[k, l_]
     return c
 
 
@@ -388,8 +460,11 @@ def _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
         ws = s if i < N else sN
         # stage curvature W and gradient v (in x), then H += Sx^T W Sx and g += Sx^T v on
         # the first cols columns
-        W, v = Jr[:nx], res[:nx]
-        c += _stage_curvature(plant, X[i], i, p, Yd, Xd, wq, ws, pen, cw, y, C, rp, Jp, W, v)
+        W3, v2 = Jr[:nx].reshape((1, nx, nx)), res[:nx].reshape((1, nx))
+        plant.track(X[i], p, cw, y, C)
+        plant.penalty(X[i], p, pen, cw, rp, Jp)
+        c += _curvature_terms(plant, X[i], i, Yd, Xd, wq, ws, y, C, rp, Jp, W3, v2, 0)
+        W, v = W3[0], v2[0]
         Tm = JU  # (W Sx)^T
         for b_ in range(cols):
             for j in range(nx):
@@ -454,14 +529,18 @@ def _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
     N, nu = U.shape[0], len(plant.u_slots)
     nx = len(plant.x_slots)
     _copy1(x0, X[0])
+    _copy1(x0, tmp)  # the current state (tmp is free until the adjoint)
     c = _state_cost(plant, x0, 0, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp)
     for i in range(1, N + 1):
-        _euler_jac_into(plant, X[i - 1], U[i - 1], D[i - 1], p, fk, fp, T, cw, ud, f, Fx, Fu,
-                        X[i], As[i - 1], Bs[i - 1])
-        wq = q if i < N else qN
-        ws = s if i < N else sN
-        c += _stage_curvature(plant, X[i], i, p, Yd, Xd, wq, ws, pen, cw, y, C, rp, Jp,
-                              Ws[i], vs[i])
+        _ud_into(plant, U, D, i - 1, ud)
+        plant.rhs_jac(tmp, ud, p, fk, fp, cw, f, Fx, Fu)
+        _euler_jac_store(plant, X, i - 1, T, tmp, f, Fx, Fu, As, Bs)
+        plant.track(tmp, p, cw, y, C)
+        plant.penalty(tmp, p, pen, cw, rp, Jp)
+        if i < N:
+            c += _curvature_terms(plant, tmp, i, Yd, Xd, q, s, y, C, rp, Jp, Ws, vs, i)
+        else:
+            c += _curvature_terms(plant, tmp, i, Yd, Xd, qN, sN, y, C, rp, Jp, Ws, vs, i)
     for i in range(N):
         for k in range(nu):
             e = U[i, k] - Ur[i, k]

@@ -190,108 +190,95 @@ def _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP):
     return scale
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _riccati_stage(plant, As, Bs, Ws, vs, U, Ur, r, fidx, i, m, delta, P, Pn, pv, pvn, PA, BtP,
-                   Quu, Qux, qu, z, Ks, ks):
-    """Stage ``i`` of :func:`_riccati_pass` with ``m`` free controls (inlined twice: with
-    ``m = n_u``, a compile-time constant, for the common stage with no active bound)."""
-    nx = len(plant.x_slots)
-    _times_b(plant, Bs, i, P, BtP)
-    # Quu = R + B^T P B (+ delta), qu = R (u - u_r) + B^T p, Qux = B^T P A on the free
-    # controls; Quu = L L^T in place (lower triangle)
-    for a_ in range(m):
-        ka = fidx[i, a_]
-        acc = r[ka] * (U[i, ka] - Ur[i, ka])
-        for j in range(nx):
-            acc += Bs[i, j, ka] * pv[j]
-        qu[a_] = acc
-        for b_ in range(a_ + 1):
-            kb = fidx[i, b_]
-            acc = 0.0
-            for j in range(nx):
-                acc += BtP[ka, j] * Bs[i, j, kb]
-            Quu[a_, b_] = acc
-        Quu[a_, a_] += r[ka] + delta
-        if i > 0:
-            for j in range(nx):
-                Qux[a_, j] = 0.0
-            for l_ in range(nx):
-                c = BtP[ka, l_]
-                for j in range(nx):
-                    Qux[a_, j] += c * As[i, l_, j]
-    for a_ in range(m):
-        acc = Quu[a_, a_]
-        for b_ in range(a_):
-            acc -= Quu[a_, b_] * Quu[a_, b_]
-        if not acc > 0.0:
-            return False
-        Quu[a_, a_] = math.sqrt(acc)
-        for c_ in range(a_ + 1, m):
-            acc = Quu[c_, a_]
-            for b_ in range(a_):
-                acc -= Quu[c_, b_] * Quu[a_, b_]
-            Quu[c_, a_] = acc / Quu[a_, a_]
-    # ks = -Quu^-1 qu, Ks = -Quu^-1 Qux (column by column, through z)
-    for col in range(nx + 1 if i > 0 else 1):
-        for a_ in range(m):
-            acc = -(qu[a_] if col == 0 else Qux[a_, col - 1])
-            for b_ in range(a_):
-                acc -= Quu[a_, b_] * z[b_]
-            z[a_] = acc / Quu[a_, a_]
-        for a_ in range(m - 1, -1, -1):
-            acc = z[a_]
-            for b_ in range(a_ + 1, m):
-                acc -= Quu[b_, a_] * z[b_]
-            z[a_] = acc / Quu[a_, a_]
-        for a_ in range(m):
-            if col == 0:
-                ks[i, a_] = z[a_]
-            else:
-                Ks[i, a_, col - 1] = z[a_]
-    if i > 0:
-        # P_i = W_i + A^T P A + Qux^T K, p_i = v_i + A^T p + Qux^T k
-        _propagate_curvature(plant, As, Ws, i, P, PA, Pn)
-        for j in range(nx):
-            pvn[j] = vs[i, j]
-        for l_ in range(nx):
-            c = pv[l_]
-            for j in range(nx):
-                pvn[j] += As[i, l_, j] * c
-        for a_ in range(m):
-            c = ks[i, a_]
-            for j in range(nx):
-                q_ = Qux[a_, j]
-                pvn[j] += q_ * c
-                for k in range(nx):
-                    Pn[j, k] += q_ * Ks[i, a_, k]
-        for j in range(nx):
-            pv[j] = pvn[j]
-            for k in range(nx):
-                P[j, k] = Pn[j, k]
-    return True
-
-
 @njit(cache=True, fastmath=_FAST)
 def _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, delta, P, Pn, pv, pvn, PA, BtP, Quu,
                   Qux, qu, z, Ks, ks):
     """Backward Riccati recursion of the Gauss-Newton model on the free controls (``nf[i]``
     of them at stage ``i``, indices ``fidx[i]``), Levenberg damping ``delta`` on their
     diagonal: feedback ``Ks[i]``, feedforward ``ks[i]`` (first ``nf[i]`` rows). False if a
-    stage's ``Quu`` (so the damped reduced Hessian) is not positive definite."""
-    N, nx, nu = Bs.shape[0], len(plant.x_slots), len(plant.u_slots)
+    stage's ``Quu`` (so the damped reduced Hessian) is not positive definite.
+
+    The stage is written out in the loop, not an inlined function: numba would count a
+    reference to each of its array arguments at every stage (two atomic updates each, its
+    pruning of them fails in this loop), more than the stage's arithmetic costs."""
+    N, nx = Bs.shape[0], len(plant.x_slots)
     _copy2(Ws[N], P)
     for j in range(nx):
         pv[j] = vs[N, j]
     for i in range(N - 1, -1, -1):
         m = nf[i]
-        if m == nu:
-            ok = _riccati_stage(plant, As, Bs, Ws, vs, U, Ur, r, fidx, i, nu, delta, P, Pn, pv,
-                                pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks)
-        else:
-            ok = _riccati_stage(plant, As, Bs, Ws, vs, U, Ur, r, fidx, i, m, delta, P, Pn, pv,
-                                pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks)
-        if not ok:
-            return False
+        _times_b(plant, Bs, i, P, BtP)
+        # Quu = R + B^T P B (+ delta), qu = R (u - u_r) + B^T p, Qux = B^T P A on the free
+        # controls; Quu = L L^T in place (lower triangle)
+        for a_ in range(m):
+            ka = fidx[i, a_]
+            acc = r[ka] * (U[i, ka] - Ur[i, ka])
+            for j in range(nx):
+                acc += Bs[i, j, ka] * pv[j]
+            qu[a_] = acc
+            for b_ in range(a_ + 1):
+                kb = fidx[i, b_]
+                acc = 0.0
+                for j in range(nx):
+                    acc += BtP[ka, j] * Bs[i, j, kb]
+                Quu[a_, b_] = acc
+            Quu[a_, a_] += r[ka] + delta
+            if i > 0:
+                for j in range(nx):
+                    Qux[a_, j] = 0.0
+                for l_ in range(nx):
+                    c = BtP[ka, l_]
+                    for j in range(nx):
+                        Qux[a_, j] += c * As[i, l_, j]
+        for a_ in range(m):
+            acc = Quu[a_, a_]
+            for b_ in range(a_):
+                acc -= Quu[a_, b_] * Quu[a_, b_]
+            if not acc > 0.0:
+                return False
+            Quu[a_, a_] = math.sqrt(acc)
+            for c_ in range(a_ + 1, m):
+                acc = Quu[c_, a_]
+                for b_ in range(a_):
+                    acc -= Quu[c_, b_] * Quu[a_, b_]
+                Quu[c_, a_] = acc / Quu[a_, a_]
+        # ks = -Quu^-1 qu, Ks = -Quu^-1 Qux (column by column, through z)
+        for col in range(nx + 1 if i > 0 else 1):
+            for a_ in range(m):
+                acc = -(qu[a_] if col == 0 else Qux[a_, col - 1])
+                for b_ in range(a_):
+                    acc -= Quu[a_, b_] * z[b_]
+                z[a_] = acc / Quu[a_, a_]
+            for a_ in range(m - 1, -1, -1):
+                acc = z[a_]
+                for b_ in range(a_ + 1, m):
+                    acc -= Quu[b_, a_] * z[b_]
+                z[a_] = acc / Quu[a_, a_]
+            for a_ in range(m):
+                if col == 0:
+                    ks[i, a_] = z[a_]
+                else:
+                    Ks[i, a_, col - 1] = z[a_]
+        if i > 0:
+            # P_i = W_i + A^T P A + Qux^T K, p_i = v_i + A^T p + Qux^T k
+            _propagate_curvature(plant, As, Ws, i, P, PA, Pn)
+            for j in range(nx):
+                pvn[j] = vs[i, j]
+            for l_ in range(nx):
+                c = pv[l_]
+                for j in range(nx):
+                    pvn[j] += As[i, l_, j] * c
+            for a_ in range(m):
+                c = ks[i, a_]
+                for j in range(nx):
+                    q_ = Qux[a_, j]
+                    pvn[j] += q_ * c
+                    for k in range(nx):
+                        Pn[j, k] += q_ * Ks[i, a_, k]
+            for j in range(nx):
+                pv[j] = pvn[j]
+                for k in range(nx):
+                    P[j, k] = Pn[j, k]
     return True
 
 
@@ -513,7 +500,7 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
                 trial_system = True
             else:
                 Jn = _total_cost(plant, x0, Un, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
-                                 pen, cw, ud, f, X, y, C, rp, Jp)
+                                 pen, cw, ud, f, X, y, C, rp, Jp, tmp)
                 trial_system = False
             if math.isfinite(Jn) and Jn <= J + ARMIJO_SIGMA * dec:
                 found = True

@@ -146,9 +146,10 @@ def gen_kinematics(x, p):
 
 
 @njit(cache=True)
-def gen_position_into(x, p, pos, jac):
-    """Load position ``pos`` (2,) of eq. (13) and ``jac`` (2, 3) = d(x, z)/dL, written
-    into the given arrays (no allocation; for the NMPC's inner loops).
+def gen_position_into(x, p, w, pos, jac):
+    """Load position ``pos`` (2,) of eq. (13) and its Jacobian in the state ``jac`` (2, 6)
+    (``d(x, z)/dL``, zero in the rates), written into the given arrays: the crane's
+    tracked-output kernel (``w``, the work array of that signature, is not used).
     """
     L1 = x[0]
     L2 = x[1]
@@ -193,16 +194,20 @@ def gen_position_into(x, p, pos, jac):
     t34 = t28*(-t0*t32*t4 - t0)
     t35 = t33 - t34
     t36 = t33 - 2*t34
-    pos[:] = 0.0
-    jac[:] = 0.0
     pos[0] = k*math.sin(alpha) + t15 + t18
     pos[1] = k*math.cos(alpha) + t20 + t22
     jac[0, 0] = t14 + t20*t30 + t22*t31
     jac[0, 1] = t20*t35 + t22*t36
     jac[0, 2] = t17
+    jac[0, 3] = 0.0
+    jac[0, 4] = 0.0
+    jac[0, 5] = 0.0
     jac[1, 0] = -t15*t30 - t18*t31 + t19
     jac[1, 1] = -t15*t35 - t18*t36
     jac[1, 2] = t21
+    jac[1, 3] = 0.0
+    jac[1, 4] = 0.0
+    jac[1, 5] = 0.0
 
 
 @njit(cache=True)
@@ -340,10 +345,9 @@ def gen_A_b_into(x, p, A, b):
     t114 = -t107*t43 - t108*t15
     t115 = dL1*t66
     t116 = dL2*t66
-    A[:] = 0.0
-    b[:] = 0.0
     A[0, 0] = -t15*t42 + t43*t45
     A[0, 1] = -t15*t57 + t43*t59
+    A[0, 2] = 0.0
     A[1, 0] = J1/rho1 + t60*t61
     A[1, 1] = t61*t62
     A[1, 2] = t61*t65
@@ -356,8 +360,10 @@ def gen_A_b_into(x, p, A, b):
 
 
 @njit(cache=True)
-def gen_A_b_derivatives_into(x, p, A, b, dA, db_dL, db_ddL):
-    """Like :func:`gen_A_b_derivatives`, writing into the given arrays.
+def gen_A_b_derivatives_into(x, p, w):
+    """Like :func:`gen_A_b_derivatives`, writing into the work array ``w`` (at least
+    57 floats, C order): ``A`` at ``w[0:9]``, ``dA`` at ``w[9:36]``, ``db_dL`` at
+    ``w[36:45]``, ``db_ddL`` at ``w[45:54]``, ``b`` at ``w[54:57]``.
     """
     L1 = x[0]
     L2 = x[1]
@@ -749,54 +755,63 @@ def gen_A_b_derivatives_into(x, p, A, b, dA, db_dL, db_ddL):
     t373 = t2*t212*t6
     t374 = dL1*t373
     t375 = dL2*t373
-    A[:] = 0.0
-    b[:] = 0.0
-    dA[:] = 0.0
-    db_dL[:] = 0.0
-    db_ddL[:] = 0.0
-    A[0, 0] = -t44 + t49
-    A[0, 1] = -t64 + t69
-    A[1, 0] = J1/rho1 + t72*t75
-    A[1, 1] = t75*t78
-    A[1, 2] = t75*t81
-    A[2, 0] = t72*t82
-    A[2, 1] = t78*t82 + t83
-    A[2, 2] = t81*t82 + t83
-    b[0] = dL1*(t120 + t149 + t89) + dL2*(t150 + t177 + t178) + dL3*(t86 + t88) - t84
-    b[1] = dL1*(t183*t184 + t188*t189) + dL2*(t184*t188 + t189*t193) - t179*t75
-    b[2] = dL1*(t195 + t197) + dL2*(t198 + t199) - t179*t82
-    dA[0, 0, 0] = -t115 + t119 + t40*t70 + t40*t71
-    dA[0, 0, 1] = -t15*t209 + t211*t45 + t40*t76 + t40*t77
-    dA[0, 1, 0] = m*rho1*t0*t1*t215*t6 - t213*t72 - t214*t72
-    dA[0, 1, 1] = m*rho1*t0*t1*t216*t6 - t213*t78 - t214*t78
-    dA[0, 1, 2] = -t213*t81 - t214*t81
-    dA[0, 2, 0] = t215*t82
-    dA[0, 2, 1] = t216*t82
-    dA[1, 0, 0] = -t142 + t147 + t60*t70 + t60*t71
-    dA[1, 0, 1] = -t170 + t176 + t60*t76 + t60*t77
-    dA[1, 1, 0] = m*rho1*t0*t1*t219*t6 - t217*t72 - t218*t72
-    dA[1, 1, 1] = m*rho1*t0*t1*t220*t6 - t217*t78 - t218*t78
-    dA[1, 1, 2] = -t217*t81 - t218*t81
-    dA[1, 2, 0] = t219*t82
-    dA[1, 2, 1] = t220*t82
-    dA[2, 0, 0] = -t85
-    dA[2, 0, 1] = -t87
-    db_dL[0, 0] = dL1*(dL1*(t15*t250 - t180*t40 - t181*t40 - t248*t45) + dL2*t273 + dL3*t221) + dL2*(dL1*t273 + dL2*(t15*t301 - t190*t40 - t191*t40 - t299*t45) + dL3*t222) + dL3*(dL1*t221 + dL2*t222) - t179*t40
-    db_dL[0, 1] = dL1*(dL1*(t15*t345 - t180*t60 - t181*t60 - t344*t45) + dL2*t336 + dL3*t302) + dL2*(dL1*t336 + dL2*(t15*t325 - t190*t60 - t191*t60 - t324*t45) + dL3*t303) + dL3*(dL1*t302 + dL2*t303) - t179*t60
-    db_dL[0, 2] = dL1*(dL1*(t15*t346 - t347*t45) + dL2*t351) + dL2*(dL1*t351 + dL2*(t15*t352 - t353*t45))
-    db_dL[1, 0] = dL1*(dL1*m*rho1*t0*t1*t359*t6 + dL2*m*rho1*t0*t1*t360*t6 - t183*t355 - t183*t356 - t188*t357 - t188*t358) + dL2*(dL1*m*rho1*t0*t1*t360*t6 + dL2*m*rho1*t0*t1*t361*t6 - t188*t355 - t188*t356 - t193*t357 - t193*t358) + t179*t213 + t179*t214 + t354*t40
-    db_dL[1, 1] = dL1*(dL1*m*rho1*t0*t1*t368*t6 + dL2*m*rho1*t0*t1*t367*t6 - t183*t364 - t183*t365 - t188*t362 - t188*t363) + dL2*(dL1*m*rho1*t0*t1*t367*t6 + dL2*m*rho1*t0*t1*t366*t6 - t188*t364 - t188*t365 - t193*t362 - t193*t363) + t179*t217 + t179*t218 + t354*t60
-    db_dL[1, 2] = dL1*(t184*t369 + t189*t370) + dL2*(t184*t370 + t189*t371)
-    db_dL[2, 0] = dL1*(t194*t359 + t196*t360) + dL2*(t194*t360 + t196*t361) + t372*t40
-    db_dL[2, 1] = dL1*(t194*t368 + t196*t367) + dL2*(t194*t367 + t196*t366) + t372*t60
-    db_dL[2, 2] = dL1*(t194*t369 + t196*t370) + dL2*(t194*t370 + t196*t371)
-    db_ddL[0, 0] = 2*t120 + 2*t149 + 2*t89
-    db_ddL[0, 1] = 2*t150 + 2*t177 + 2*t178
-    db_ddL[0, 2] = 2*t86 + 2*t88
-    db_ddL[1, 0] = t183*t374 + t188*t375
-    db_ddL[1, 1] = t188*t374 + t193*t375
-    db_ddL[2, 0] = 2*t195 + 2*t197
-    db_ddL[2, 1] = 2*t198 + 2*t199
+    w[0] = -t44 + t49
+    w[1] = -t64 + t69
+    w[2] = 0.0
+    w[3] = J1/rho1 + t72*t75
+    w[4] = t75*t78
+    w[5] = t75*t81
+    w[6] = t72*t82
+    w[7] = t78*t82 + t83
+    w[8] = t81*t82 + t83
+    w[54] = dL1*(t120 + t149 + t89) + dL2*(t150 + t177 + t178) + dL3*(t86 + t88) - t84
+    w[55] = dL1*(t183*t184 + t188*t189) + dL2*(t184*t188 + t189*t193) - t179*t75
+    w[56] = dL1*(t195 + t197) + dL2*(t198 + t199) - t179*t82
+    w[9] = -t115 + t119 + t40*t70 + t40*t71
+    w[10] = -t15*t209 + t211*t45 + t40*t76 + t40*t77
+    w[11] = 0.0
+    w[12] = m*rho1*t0*t1*t215*t6 - t213*t72 - t214*t72
+    w[13] = m*rho1*t0*t1*t216*t6 - t213*t78 - t214*t78
+    w[14] = -t213*t81 - t214*t81
+    w[15] = t215*t82
+    w[16] = t216*t82
+    w[17] = 0.0
+    w[18] = -t142 + t147 + t60*t70 + t60*t71
+    w[19] = -t170 + t176 + t60*t76 + t60*t77
+    w[20] = 0.0
+    w[21] = m*rho1*t0*t1*t219*t6 - t217*t72 - t218*t72
+    w[22] = m*rho1*t0*t1*t220*t6 - t217*t78 - t218*t78
+    w[23] = -t217*t81 - t218*t81
+    w[24] = t219*t82
+    w[25] = t220*t82
+    w[26] = 0.0
+    w[27] = -t85
+    w[28] = -t87
+    w[29] = 0.0
+    w[30] = 0.0
+    w[31] = 0.0
+    w[32] = 0.0
+    w[33] = 0.0
+    w[34] = 0.0
+    w[35] = 0.0
+    w[36] = dL1*(dL1*(t15*t250 - t180*t40 - t181*t40 - t248*t45) + dL2*t273 + dL3*t221) + dL2*(dL1*t273 + dL2*(t15*t301 - t190*t40 - t191*t40 - t299*t45) + dL3*t222) + dL3*(dL1*t221 + dL2*t222) - t179*t40
+    w[37] = dL1*(dL1*(t15*t345 - t180*t60 - t181*t60 - t344*t45) + dL2*t336 + dL3*t302) + dL2*(dL1*t336 + dL2*(t15*t325 - t190*t60 - t191*t60 - t324*t45) + dL3*t303) + dL3*(dL1*t302 + dL2*t303) - t179*t60
+    w[38] = dL1*(dL1*(t15*t346 - t347*t45) + dL2*t351) + dL2*(dL1*t351 + dL2*(t15*t352 - t353*t45))
+    w[39] = dL1*(dL1*m*rho1*t0*t1*t359*t6 + dL2*m*rho1*t0*t1*t360*t6 - t183*t355 - t183*t356 - t188*t357 - t188*t358) + dL2*(dL1*m*rho1*t0*t1*t360*t6 + dL2*m*rho1*t0*t1*t361*t6 - t188*t355 - t188*t356 - t193*t357 - t193*t358) + t179*t213 + t179*t214 + t354*t40
+    w[40] = dL1*(dL1*m*rho1*t0*t1*t368*t6 + dL2*m*rho1*t0*t1*t367*t6 - t183*t364 - t183*t365 - t188*t362 - t188*t363) + dL2*(dL1*m*rho1*t0*t1*t367*t6 + dL2*m*rho1*t0*t1*t366*t6 - t188*t364 - t188*t365 - t193*t362 - t193*t363) + t179*t217 + t179*t218 + t354*t60
+    w[41] = dL1*(t184*t369 + t189*t370) + dL2*(t184*t370 + t189*t371)
+    w[42] = dL1*(t194*t359 + t196*t360) + dL2*(t194*t360 + t196*t361) + t372*t40
+    w[43] = dL1*(t194*t368 + t196*t367) + dL2*(t194*t367 + t196*t366) + t372*t60
+    w[44] = dL1*(t194*t369 + t196*t370) + dL2*(t194*t370 + t196*t371)
+    w[45] = 2*t120 + 2*t149 + 2*t89
+    w[46] = 2*t150 + 2*t177 + 2*t178
+    w[47] = 2*t86 + 2*t88
+    w[48] = t183*t374 + t188*t375
+    w[49] = t188*t374 + t193*t375
+    w[50] = 0.0
+    w[51] = 2*t195 + 2*t197
+    w[52] = 2*t198 + 2*t199
+    w[53] = 0.0
 
 
 @njit(cache=True)
@@ -1360,10 +1375,7 @@ def gen_A_b_derivatives(x, p):
     ``db_dL`` (3, 3) with ``db_dL[i, j] = db_i/dL_j`` and ``db_ddL`` (3, 3) with
     ``db_ddL[i, j] = db_i/d(dL_j)``.
     """
-    A = np.empty((3, 3))
-    b = np.empty(3)
-    dA = np.empty((3, 3, 3))
-    db_dL = np.empty((3, 3))
-    db_ddL = np.empty((3, 3))
-    gen_A_b_derivatives_into(x, p, A, b, dA, db_dL, db_ddL)
-    return A, b, dA, db_dL, db_ddL
+    w = np.empty(57)
+    gen_A_b_derivatives_into(x, p, w)
+    return (w[0:9].reshape((3, 3)).copy(), w[54:57].copy(), w[9:36].reshape((3, 3, 3)).copy(),
+            w[36:45].reshape((3, 3)).copy(), w[45:54].reshape((3, 3)).copy())

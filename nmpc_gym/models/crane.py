@@ -191,19 +191,26 @@ def default_winch_friction(smoothing_velocity: float = 0.02) -> LinearFrictionPa
 # Compiled kernels
 # --------------------------------------------------------------------------------------
 @njit(cache=True)
+def _adjugate9(a00, a01, a02, a10, a11, a12, a20, a21, a22):
+    """Adjugate entries (row-major) and determinant of the 3x3 matrix ``(a_rc)``."""
+    c00 = a11 * a22 - a12 * a21
+    c01 = a02 * a21 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c10 = a12 * a20 - a10 * a22
+    c11 = a00 * a22 - a02 * a20
+    c12 = a02 * a10 - a00 * a12
+    c20 = a10 * a21 - a11 * a20
+    c21 = a01 * a20 - a00 * a21
+    c22 = a00 * a11 - a01 * a10
+    det = a00 * c00 + a01 * c10 + a02 * c20
+    return c00, c01, c02, c10, c11, c12, c20, c21, c22, det
+
+
+@njit(cache=True)
 def _adjugate3(A):
     """Adjugate entries (row-major) and determinant of a 3x3 matrix, as scalars."""
-    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
-    c01 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
-    c02 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
-    c10 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
-    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
-    c12 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
-    c20 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
-    c21 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
-    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    det = A[0, 0] * c00 + A[0, 1] * c10 + A[0, 2] * c20
-    return c00, c01, c02, c10, c11, c12, c20, c21, c22, det
+    return _adjugate9(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1],
+                      A[2, 2])
 
 
 @njit(cache=True)
@@ -372,40 +379,50 @@ def crane_plant_rhs_into(x, u, p, fk, fp, A, b, out):
 
 
 @njit(cache=True)
-def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, A, b, dA, db_dl, db_ddl, f, Fx, Fu):
+def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, w, f, Fx, Fu):
     """:func:`crane_plant_rhs` ``f`` (6,) and its exact Jacobians ``Fx`` (6, 6), ``Fu``
-    (6, 2) (eq. 7 with the friction torque's derivative), written into the given arrays;
-    ``A`` .. ``db_ddl`` are work arrays of :func:`gen_A_b_derivatives_into`'s shapes."""
+    (6, 2) (eq. 7 with the friction torque's derivative), written into the given arrays
+    (the plant's ``rhs_jac`` kernel); ``w`` is a work array of at least 57 floats, where
+    :func:`gen_A_b_derivatives_into` writes ``A``, its derivatives and ``b``, read back by
+    index (views of it would cost reference counting)."""
     w1, w2 = winch_speeds(x, p)
     h0, dh0 = fk(w1, fp, 0)
     h1, dh1 = fk(w2, fp, 1)
-    gen_A_b_derivatives_into(x, p, A, b, dA, db_dl, db_ddl)
-    c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(A)
+    gen_A_b_derivatives_into(x, p, w)
+    # A = w[0:9], dA[j] = w[9 + 9 j : 18 + 9 j], db_dL = w[36:45], db_ddL = w[45:54],
+    # b = w[54:57] (C order)
+    c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate9(
+        w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8])
     i00, i01, i02 = c00 / det, c01 / det, c02 / det
     i10, i11, i12 = c10 / det, c11 / det, c12 / det
     i20, i21, i22 = c20 / det, c21 / det, c22 / det
-    r0 = b[0]
-    r1 = b[1] - u[0] - h0
-    r2 = b[2] - u[1] - h1
+    r0 = w[54]
+    r1 = w[55] - u[0] - h0
+    r2 = w[56] - u[1] - h1
     dd0 = i00 * r0 + i01 * r1 + i02 * r2
     dd1 = i10 * r0 + i11 * r1 + i12 * r2
     dd2 = i20 * r0 + i21 * r1 + i22 * r2
     f[0], f[1], f[2] = x[3], x[4], x[5]
     f[3], f[4], f[5] = dd0, dd1, dd2
-    Fx[:] = 0.0
+    for i in range(6):
+        for j in range(6):
+            Fx[i, j] = 0.0
+        Fu[i, 0] = 0.0
+        Fu[i, 1] = 0.0
     Fx[0, 3] = 1.0
     Fx[1, 4] = 1.0
     Fx[2, 5] = 1.0
     for j in range(6):
         # d(b - (0, u_eff))/dx_j - dA/dx_j ddL
         if j < 3:
-            t0 = db_dl[0, j] - (dA[j, 0, 0] * dd0 + dA[j, 0, 1] * dd1 + dA[j, 0, 2] * dd2)
-            t1 = db_dl[1, j] - (dA[j, 1, 0] * dd0 + dA[j, 1, 1] * dd1 + dA[j, 1, 2] * dd2)
-            t2 = db_dl[2, j] - (dA[j, 2, 0] * dd0 + dA[j, 2, 1] * dd1 + dA[j, 2, 2] * dd2)
+            o = 9 + 9 * j
+            t0 = w[36 + j] - (w[o] * dd0 + w[o + 1] * dd1 + w[o + 2] * dd2)
+            t1 = w[39 + j] - (w[o + 3] * dd0 + w[o + 4] * dd1 + w[o + 5] * dd2)
+            t2 = w[42 + j] - (w[o + 6] * dd0 + w[o + 7] * dd1 + w[o + 8] * dd2)
         else:
-            t0 = db_ddl[0, j - 3]
-            t1 = db_ddl[1, j - 3]
-            t2 = db_ddl[2, j - 3]
+            t0 = w[45 + j - 3]
+            t1 = w[48 + j - 3]
+            t2 = w[51 + j - 3]
             if j == 3:
                 t1 -= dh0 / p[RHO1]
             else:
@@ -413,7 +430,6 @@ def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, A, b, dA, db_dl, db_ddl, f, 
         Fx[3, j] = i00 * t0 + i01 * t1 + i02 * t2
         Fx[4, j] = i10 * t0 + i11 * t1 + i12 * t2
         Fx[5, j] = i20 * t0 + i21 * t1 + i22 * t2
-    Fu[:] = 0.0
     Fu[3, 0], Fu[3, 1] = -i01, -i02
     Fu[4, 0], Fu[4, 1] = -i11, -i12
     Fu[5, 0], Fu[5, 1] = -i21, -i22
@@ -499,23 +515,8 @@ def _crane_rhs(x, ud, p, fk, fp, w, f):
     crane_plant_rhs_into(x, ud, p, fk, fp, w[0:9].reshape((3, 3)), w[54:57], f)
 
 
-@njit(cache=True)
-def _crane_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
-    # one reshape, then views: each reshape costs ~40 ns of checks, a quarter of the call
-    M = w[0:54].reshape((6, 3, 3))
-    crane_plant_rhs_jacobians_into(x, ud, p, fk, fp, M[0], w[54:57], M[1:4], M[4], M[5], f,
-                                   Fx, Fu)
-
-
-@njit(cache=True)
-def _crane_track(x, p, w, y, C):
-    """Load position (x, z) of eq. (13) and its Jacobian (written straight into the rope
-    length columns of ``C``: no scratch reshape, no copy)."""
-    pos = w[57:59]
-    C[:, :] = 0.0
-    gen_position_into(x, p, pos, C[:, 0:3])
-    y[0] = pos[0]
-    y[1] = pos[1]
+#: The tracked output: load position (x, z) of eq. (13) and its Jacobian (generated).
+_crane_track = gen_position_into
 
 
 @njit(cache=True)
@@ -535,8 +536,9 @@ def _crane_measure(x, p, y, H):
 @njit(cache=True)
 def _crane_penalty(x, p, pen, w, r, J):
     """The pushing-rope margin ``(L1^2 + L2^2 - limit l^2) / l^2`` beyond zero."""
-    r[:] = 0.0
-    J[:, :] = 0.0
+    r[0] = 0.0
+    for j in range(6):
+        J[0, j] = 0.0
     if pen[0] <= 0.0:
         return
     sw = math.sqrt(pen[0])
@@ -969,7 +971,8 @@ def _build_spec():
         u_low=CRANE_LIMITS[0],
         u_high=CRANE_LIMITS[1],
         kernels=PlantKernels(
-            rhs=_crane_rhs, rhs_jac=_crane_rhs_jac, step=crane_plant_step, track=_crane_track,
+            rhs=_crane_rhs, rhs_jac=crane_plant_rhs_jacobians_into, step=crane_plant_step,
+            track=_crane_track,
             measure=_crane_measure, penalty=_crane_penalty,
             friction_acting=_crane_friction_acting, status=_crane_status,
             observe=_crane_observe,

@@ -98,6 +98,13 @@ def robot_realised_speed(w, fk, fp, j):
 def robot_realised_speed_and_derivative(w, fk, fp, j):
     """:func:`robot_realised_speed` and its derivative with respect to ``w``."""
     h, dh = fk(w, fp, j)
+    return _realised(w, h, dh)
+
+
+@njit(cache=True)
+def _realised(w, h, dh):
+    """The realised speed and its derivative for the command ``w`` and the friction ``h``,
+    ``dh/dw`` there (``h`` clamped between 0 and ``w``)."""
     lo = min(0.0, w)
     hi = max(0.0, w)
     if h >= hi:
@@ -144,25 +151,33 @@ def robot_plant_step(x, u, p, fk, fp, dt, n_sub):
 # --------------------------------------------------------------------------------------
 # The kernels of the plant description (signatures in nmpc_gym.models.spec)
 # --------------------------------------------------------------------------------------
+# The solver's kernels read their inputs into scalars and call the friction model directly:
+# an array argument still in use after a call costs a reference-count pair per call
+# (see nmpc_gym.agents.ocp_eval), so x and ud are done with before the calls.
 @njit(cache=True)
 def _robot_rhs(x, ud, p, fk, fp, w, f):
-    v = robot_realised_speed(ud[0], fk, fp, 0)
-    om = robot_realised_speed(ud[1], fk, fp, 1)
-    f[0] = v * np.cos(x[2])
-    f[1] = v * np.sin(x[2])
+    u0, u1, th = ud[0], ud[1], x[2]
+    v = _realised(u0, *fk(u0, fp, 0))[0]
+    om = _realised(u1, *fk(u1, fp, 1))[0]
+    f[0] = v * np.cos(th)
+    f[1] = v * np.sin(th)
     f[2] = om
 
 
 @njit(cache=True)
 def _robot_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
-    v, dv = robot_realised_speed_and_derivative(ud[0], fk, fp, 0)
-    om, dom = robot_realised_speed_and_derivative(ud[1], fk, fp, 1)
-    c, s_ = np.cos(x[2]), np.sin(x[2])
+    u0, u1, th = ud[0], ud[1], x[2]
+    v, dv = _realised(u0, *fk(u0, fp, 0))
+    om, dom = _realised(u1, *fk(u1, fp, 1))
+    c, s_ = np.cos(th), np.sin(th)
     f[0], f[1], f[2] = v * c, v * s_, om
-    Fx[:, :] = 0.0
+    for i in range(3):
+        for j in range(3):
+            Fx[i, j] = 0.0
+        Fu[i, 0] = 0.0
+        Fu[i, 1] = 0.0
     Fx[0, 2] = -v * s_
     Fx[1, 2] = v * c
-    Fu[:, :] = 0.0
     Fu[0, 0] = c * dv
     Fu[1, 0] = s_ * dv
     Fu[2, 1] = dom
