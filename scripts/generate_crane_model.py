@@ -212,10 +212,12 @@ def build_functions() -> list[_Function]:
 
     f = _Function(
         "gen_A_b_into",
-        "x, p, A, b",
-        "Like :func:`gen_A_b`, writing into the given ``A`` (3, 3) and ``b`` (3,).\n    ",
+        "x, p, w",
+        "Like :func:`gen_A_b`, writing into the work array ``w`` (at least 57 floats, the\n"
+        "    layout of :func:`gen_A_b_derivatives_into`): ``A`` at ``w[0:9]`` (C order), ``b``\n"
+        "    at ``w[54:57]``.\n    ",
         _unpack_state_params(),
-        into=True,
+        flat={"A": 0, "b": 54},
     )
     f.add("A", (3, 3), _entries(A))
     f.add("b", (3,), {(i,): b[i] for i in range(3)})
@@ -297,10 +299,9 @@ WRAPPERS = '''
 def gen_A_b(x, p):
     """``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).
     """
-    A = np.empty((3, 3))
-    b = np.empty(3)
-    gen_A_b_into(x, p, A, b)
-    return A, b
+    w = np.empty(57)
+    gen_A_b_into(x, p, w)
+    return w[0:9].reshape((3, 3)).copy(), w[54:57].copy()
 
 
 @njit(cache=True)

@@ -211,8 +211,10 @@ def gen_position_into(x, p, w, pos, jac):
 
 
 @njit(cache=True)
-def gen_A_b_into(x, p, A, b):
-    """Like :func:`gen_A_b`, writing into the given ``A`` (3, 3) and ``b`` (3,).
+def gen_A_b_into(x, p, w):
+    """Like :func:`gen_A_b`, writing into the work array ``w`` (at least 57 floats, the
+    layout of :func:`gen_A_b_derivatives_into`): ``A`` at ``w[0:9]`` (C order), ``b``
+    at ``w[54:57]``.
     """
     L1 = x[0]
     L2 = x[1]
@@ -345,18 +347,18 @@ def gen_A_b_into(x, p, A, b):
     t114 = -t107*t43 - t108*t15
     t115 = dL1*t66
     t116 = dL2*t66
-    A[0, 0] = -t15*t42 + t43*t45
-    A[0, 1] = -t15*t57 + t43*t59
-    A[0, 2] = 0.0
-    A[1, 0] = J1/rho1 + t60*t61
-    A[1, 1] = t61*t62
-    A[1, 2] = t61*t65
-    A[2, 0] = t60*t66
-    A[2, 1] = t62*t66 + t67
-    A[2, 2] = t65*t66 + t67
-    b[0] = dL1*(dL1*(t15*t87 - t43*t88) + dL2*t99 + dL3*t68) + dL2*(dL1*t99 + dL2*(t107*t15 - t108*t43) + dL3*t69) + dL3*(dL1*t68 + dL2*t69) - g*t43
-    b[1] = dL1*(t110*t111 + t112*t113) + dL2*(t111*t112 + t113*t114) - t109*t61
-    b[2] = dL1*(t110*t115 + t112*t116) + dL2*(t112*t115 + t114*t116) - t109*t66
+    w[0] = -t15*t42 + t43*t45
+    w[1] = -t15*t57 + t43*t59
+    w[2] = 0.0
+    w[3] = J1/rho1 + t60*t61
+    w[4] = t61*t62
+    w[5] = t61*t65
+    w[6] = t60*t66
+    w[7] = t62*t66 + t67
+    w[8] = t65*t66 + t67
+    w[54] = dL1*(dL1*(t15*t87 - t43*t88) + dL2*t99 + dL3*t68) + dL2*(dL1*t99 + dL2*(t107*t15 - t108*t43) + dL3*t69) + dL3*(dL1*t68 + dL2*t69) - g*t43
+    w[55] = dL1*(t110*t111 + t112*t113) + dL2*(t111*t112 + t113*t114) - t109*t61
+    w[56] = dL1*(t110*t115 + t112*t116) + dL2*(t112*t115 + t114*t116) - t109*t66
 
 
 @njit(cache=True)
@@ -1361,10 +1363,9 @@ def gen_flat_jet(X, Z, Xdd, Zdd, p):
 def gen_A_b(x, p):
     """``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).
     """
-    A = np.empty((3, 3))
-    b = np.empty(3)
-    gen_A_b_into(x, p, A, b)
-    return A, b
+    w = np.empty(57)
+    gen_A_b_into(x, p, w)
+    return w[0:9].reshape((3, 3)).copy(), w[54:57].copy()
 
 
 @njit(cache=True)

@@ -360,19 +360,25 @@ def crane_plant_rhs(x, u, p, fk, fp):
 
 
 @njit(cache=True)
-def crane_plant_rhs_into(x, u, p, fk, fp, A, b, out):
-    """:func:`crane_plant_rhs` written into ``out`` with the work arrays ``A``, ``b``."""
+def crane_plant_rhs_into(x, u, p, fk, fp, w, out):
+    """:func:`crane_plant_rhs` written into ``out`` (6,) with the work array ``w`` (at
+    least 57 floats; :func:`gen_A_b_into` writes ``A`` and ``b`` there, read back by index):
+    the plant's ``rhs`` kernel. The inputs are read before the friction model is called (an
+    array still in use after a call costs reference counting)."""
+    dl1, dl2, dl3 = x[3], x[4], x[5]
+    u0, u1_ = u[0], u[1]
     w1, w2 = winch_speeds(x, p)
-    u1 = u[0] + fk(w1, fp, 0)[0]
-    u2 = u[1] + fk(w2, fp, 1)[0]
-    gen_A_b_into(x, p, A, b)
-    c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(A)
-    r0 = b[0]
-    r1 = b[1] - u1
-    r2 = b[2] - u2
-    out[0] = x[3]
-    out[1] = x[4]
-    out[2] = x[5]
+    u1 = u0 + fk(w1, fp, 0)[0]
+    u2 = u1_ + fk(w2, fp, 1)[0]
+    gen_A_b_into(x, p, w)
+    c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate9(
+        w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8])
+    r0 = w[54]
+    r1 = w[55] - u1
+    r2 = w[56] - u2
+    out[0] = dl1
+    out[1] = dl2
+    out[2] = dl3
     out[3] = (c00 * r0 + c01 * r1 + c02 * r2) / det
     out[4] = (c10 * r0 + c11 * r1 + c12 * r2) / det
     out[5] = (c20 * r0 + c21 * r1 + c22 * r2) / det
@@ -440,8 +446,7 @@ def crane_plant_step(x, u, p, fk, fp, dt, n_sub):
     """State after ``dt`` seconds with ``u`` held constant: classical RK4 on
     :func:`crane_plant_rhs` with ``n_sub`` equal substeps (allocation-free inner loop)."""
     h = dt / n_sub
-    A = np.empty((3, 3))
-    b = np.empty(3)
+    w = np.empty(57)
     xc = x.copy()
     xs = np.empty(6)
     k1 = np.empty(6)
@@ -449,16 +454,16 @@ def crane_plant_step(x, u, p, fk, fp, dt, n_sub):
     k3 = np.empty(6)
     k4 = np.empty(6)
     for _ in range(n_sub):
-        crane_plant_rhs_into(xc, u, p, fk, fp, A, b, k1)
+        crane_plant_rhs_into(xc, u, p, fk, fp, w, k1)
         for i in range(6):
             xs[i] = xc[i] + 0.5 * h * k1[i]
-        crane_plant_rhs_into(xs, u, p, fk, fp, A, b, k2)
+        crane_plant_rhs_into(xs, u, p, fk, fp, w, k2)
         for i in range(6):
             xs[i] = xc[i] + 0.5 * h * k2[i]
-        crane_plant_rhs_into(xs, u, p, fk, fp, A, b, k3)
+        crane_plant_rhs_into(xs, u, p, fk, fp, w, k3)
         for i in range(6):
             xs[i] = xc[i] + h * k3[i]
-        crane_plant_rhs_into(xs, u, p, fk, fp, A, b, k4)
+        crane_plant_rhs_into(xs, u, p, fk, fp, w, k4)
         for i in range(6):
             xc[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     return xc
@@ -508,11 +513,6 @@ def crane_state_code(x, u, p, with_input):
 #: Scratch of the crane's kernels: A (9), dA (27), db/dL (9), db/d dL (9) (together one
 #: (6, 3, 3) block), b (3), load position (2), 6 unused.
 CRANE_WORK = 65
-
-
-@njit(cache=True)
-def _crane_rhs(x, ud, p, fk, fp, w, f):
-    crane_plant_rhs_into(x, ud, p, fk, fp, w[0:9].reshape((3, 3)), w[54:57], f)
 
 
 #: The tracked output: load position (x, z) of eq. (13) and its Jacobian (generated).
@@ -568,7 +568,7 @@ def _crane_check(x, ud, p, fk, fp, limits, pos):
     q, jac, quad, ang = gen_kinematics(x, p)
     pos[0], pos[1] = q[0], q[1]
     f = np.empty(6)
-    crane_plant_rhs_into(x, ud, p, fk, fp, np.empty((3, 3)), np.empty(3), f)
+    crane_plant_rhs_into(x, ud, p, fk, fp, np.empty(57), f)
     xdd = quad[0] + jac[0, 0] * f[3] + jac[0, 1] * f[4] + jac[0, 2] * f[5]
     zdd = quad[1] + jac[1, 0] * f[3] + jac[1, 1] * f[4] + jac[1, 2] * f[5]
     t3 = -math.sin(ang[0]) * xdd + math.cos(ang[0]) * (zdd + p[G])
@@ -971,7 +971,7 @@ def _build_spec():
         u_low=CRANE_LIMITS[0],
         u_high=CRANE_LIMITS[1],
         kernels=PlantKernels(
-            rhs=_crane_rhs, rhs_jac=crane_plant_rhs_jacobians_into, step=crane_plant_step,
+            rhs=crane_plant_rhs_into, rhs_jac=crane_plant_rhs_jacobians_into, step=crane_plant_step,
             track=_crane_track,
             measure=_crane_measure, penalty=_crane_penalty,
             friction_acting=_crane_friction_acting, status=_crane_status,
