@@ -148,6 +148,7 @@ class NMPCPolicy:
         self._hi = layout.u_high.copy()
         input_to_action(self._lo, self._lo, self._hi)  # checks the limits
         self._span = self._hi - self._lo
+        self._lo_list, self._span_list = self._lo.tolist(), self._span.tolist()
         self._method = METHODS[self.settings.method]
         self._solve_fn = None
         self._memory: dict[int, dict] = {}
@@ -431,11 +432,14 @@ class NMPCPolicy:
         y, preview = self.layout.split(obs)
         actions = np.empty((n, self.spec.nu), dtype=np.float32)
         stats = []
-        lo, span = self._lo, self._span
+        lo, span = self._lo_list, self._span_list
         for i in range(n):
             u, s = self._control(i, y[i], preview[i], bool(starts[i]))
-            # input_to_action(u, lo, hi) (the limits were checked once, at construction)
-            actions[i] = np.clip(2.0 * (u - lo) / span - 1.0, -1.0, 1.0)
+            # input_to_action(u, lo, hi) (the limits were checked once, at construction),
+            # in Python floats: the same operations, a fraction of numpy's per-call cost
+            row = actions[i]
+            for k, uk in enumerate(u.tolist()):
+                row[k] = min(max(2.0 * (uk - lo[k]) / span[k] - 1.0, -1.0), 1.0)
             stats.append(s)
         self.last_stats = stats
         return (actions[0] if single else actions), state
