@@ -510,8 +510,9 @@ def crane_state_code(x, u, p, with_input):
 # --------------------------------------------------------------------------------------
 # The kernels of the plant description (signatures in nmpc_gym.models.spec)
 # --------------------------------------------------------------------------------------
-#: Scratch of the crane's kernels: A (9), dA (27), db/dL (9), db/d dL (9) (together one
-#: (6, 3, 3) block), b (3), load position (2), 6 unused.
+#: Scratch of the crane's kernels: A (9), dA (27), db/dL (9), db/d dL (9), b (3) where the
+#: generated kernels write them (``gen_A_b_derivatives_into``'s layout, 57 floats), the rest
+#: unused.
 CRANE_WORK = 65
 
 
