@@ -43,6 +43,10 @@ def _vec(name: str, value, n: int) -> tuple[float, ...]:
     return vals
 
 
+#: The default relative cost tolerance of each method (``NMPCSettings.tol_cost``).
+TOL_COST_DEFAULTS = {"gauss-newton": 1e-8, "cg": 1e-9, "gradient": 1e-9}
+
+
 @dataclass(frozen=True)
 class NMPCSettings:
     """NMPC settings; :func:`settings_for` gives a plant's documented defaults."""
@@ -55,8 +59,12 @@ class NMPCSettings:
     """Iteration cap per solve."""
     tol_grad: float = 1e-4
     """Stop when the projected gradient norm is below this."""
-    tol_cost: float = 1e-9
-    """Stop when an iteration decreases the cost by less than this, relatively."""
+    tol_cost: float | None = None
+    """Stop when an iteration decreases the cost (Gauss-Newton: or its model predicts a
+    decrease) by less than this, relatively. None: the method's default,
+    :data:`TOL_COST_DEFAULTS` (1e-8 for Gauss-Newton, whose last iterations of the crane's
+    hardest problems otherwise polish the cost's eighth digit; 1e-9 for the first-order
+    methods, for which it is the stall test)."""
     time_budget: float | None = None
     """Wall-time budget per solve [s] (None: no budget); the best iterate is returned."""
     levenberg: float = 1e-9
@@ -89,6 +97,10 @@ class NMPCSettings:
         set_ = object.__setattr__
         set_(self, "horizon", check_int("horizon", self.horizon, minimum=1))
         check_choice("method", self.method, sorted(METHODS))
+        # a defaulted tolerance follows the method (see replace)
+        set_(self, "_tol_cost_given", self.tol_cost is not None)
+        if self.tol_cost is None:
+            set_(self, "tol_cost", TOL_COST_DEFAULTS[self.method])
         set_(self, "max_iterations", check_int("max_iterations", self.max_iterations, minimum=1))
         for name in ("tol_grad", "tol_cost", "levenberg", "penalty_weight", "penalty_limit"):
             set_(self, name, check_number(name, getattr(self, name), minimum=0.0))
@@ -114,6 +126,8 @@ class NMPCSettings:
         if unknown:
             raise TypeError(f"unknown NMPC settings {unknown}; known: {sorted(names)}")
         values = {f.name: getattr(self, f.name) for f in fields(self)}
+        if "tol_cost" not in changes and not self._tol_cost_given:
+            values["tol_cost"] = None  # still the (possibly new) method's default
         values.update(changes)
         return type(self)(**values)
 
