@@ -141,7 +141,7 @@ def _euler_jac_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B):
 
 
 # The stage loops below call the plant's kernels directly and leave everything else to
-# helpers that make no call, compiled as functions of their own (LLVM inlines them).
+# helpers that make no call, compiled as functions of their own (LLVM may inline them).
 # Numba counts references to arrays: a helper inlined by numba binds its array arguments
 # to new variables, an atomic increment each and a decrement at its end, and a view is
 # one more pair; numba's pruning of these pairs fails across the loops and calls of a
