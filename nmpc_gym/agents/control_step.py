@@ -8,7 +8,9 @@ In Python these are some forty small numpy operations, more time than the solve 
 arithmetic, so the same numbers (a test runs whole episodes both ways and compares every
 action and statistic bit for bit). The EKF's bookkeeping after the update (outlier count,
 the adapted noise, the status) stays in Python
-(:meth:`~nmpc_gym.agents.estimation.PlantEstimator.take_step`).
+(:meth:`~nmpc_gym.agents.estimation.PlantEstimator.take_step`). Copies are loops: numba's
+slice assignments check shapes with an error message whose code takes a noticeable part
+of the first call's compilation.
 """
 
 from __future__ import annotations
@@ -73,10 +75,11 @@ def control_setup(init_kernel, rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, 
     if compensate:
         d = np.zeros(nu)
         rate = np.zeros(nu)
-        if order >= 1:
-            d[:] = zk[nx:nx + nu]
-        if order == 2:
-            rate[:] = zk[nx + nu:nx + 2 * nu]
+        for k in range(nu):  # (loops, not slice assignments: see the module docstring)
+            if order >= 1:
+                d[k] = zk[nx + k]
+            if order == 2:
+                rate[k] = zk[nx + nu + k]
         for i in range(N):
             for k in range(nu):
                 D[i, k] = d[k] + ramp[i, 0] * rate[k]
@@ -84,12 +87,9 @@ def control_setup(init_kernel, rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, 
     for i in range(N):
         for k in range(nu):
             Ur[i, k] = Ur[i, k] - D[i, k]
-    if has_prev:  # the previous solution shifted by one sample, the last row from u_r
-        for i in range(N - 1):
-            U0[i] = U_prev[i + 1]
-        U0[N - 1] = Ur[N - 1]
-    else:
-        U0[:, :] = Ur
+    for i in range(N):  # the previous solution shifted by one sample, the last row from u_r
+        for k in range(nu):
+            U0[i, k] = U_prev[i + 1, k] if has_prev and i < N - 1 else Ur[i, k]
     for i in range(N):
         for k in range(nu):  # np.minimum(np.maximum(U0, lo), hi), NaN kept
             val = U0[i, k]
@@ -104,5 +104,7 @@ def control_setup(init_kernel, rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, 
         for j in range(sx.shape[0]):
             Xd[i, sx[j]] = rows[i, tx[j]]
     if deviation:
-        Urc[:, :] = Ur
+        for i in range(N):
+            for k in range(nu):
+                Urc[i, k] = Ur[i, k]
     return finite, code, nis, zp, Pp, zn, Pn, v, Hm, True, x0, D, Ur, U0, Yd, Xd, Urc

@@ -158,10 +158,13 @@ def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, fmask, w):
     rhs_jac(x, ud, pp, fk, ffp, w, f, A, Bd)
     dz = np.zeros(n)
     Aa = np.zeros((n, n))
-    dz[:nx] = f
-    Aa[:nx, :nx] = A
-    if order >= 1:
-        Aa[:nx, nx : nx + nu] = Bd
+    for i in range(nx):  # loops: numba's slice assignments are slow to compile
+        dz[i] = f[i]
+        for j in range(nx):
+            Aa[i, j] = A[i, j]
+        if order >= 1:
+            for j in range(nu):
+                Aa[i, nx + j] = Bd[i, j]
     if order == 2:
         for j in range(nu):
             dz[nx + j] = z[nx + nu + j]
@@ -226,7 +229,9 @@ def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
     measure(x, pp, y, Hx)
     ny = y.shape[0]
     Hout = H.copy()
-    Hout[:, :nx] = Hx
+    for i in range(Hx.shape[0]):
+        for j in range(nx):
+            Hout[i, j] = Hx[i, j]
     yout = y.copy()
     if npar > 0:
         ya = np.empty(ny)
