@@ -72,18 +72,6 @@ class ReferenceRobot:
         return (*self.start, self.v0, self.a_v, self.w_v, self.phi_v, self.a_w, self.w_w,
                 self.phi_w)
 
-    def speeds(self, t) -> tuple[np.ndarray, np.ndarray]:
-        t = np.asarray(t, dtype=np.float64)
-        v = self.v0 + self.a_v * np.sin(self.w_v * t + self.phi_v)
-        w = self.a_w * np.sin(self.w_w * t + self.phi_w)
-        return v, w
-
-    def heading(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=np.float64)
-        return self.start[2] - self.a_w / self.w_w * (
-            np.cos(self.w_w * t + self.phi_w) - np.cos(self.phi_w)
-        )
-
     def _positions_at_knots(self, n: int) -> np.ndarray:
         knots = self._knots[0]
         if knots.shape[0] < n:
@@ -125,22 +113,27 @@ class ReferenceRobot:
 
 
 @njit(cache=True)
+def _speed_heading(prof, t):
+    """``(v_r, theta_r)`` at time ``t`` (the module docstring's profile and closed-form
+    heading; ``prof`` as ``ReferenceRobot._profile``)."""
+    theta0, v0, a_v, w_v, phi_v = prof[2], prof[3], prof[4], prof[5], prof[6]
+    a_w, w_w, phi_w = prof[7], prof[8], prof[9]
+    v = v0 + a_v * math.sin(w_v * t + phi_v)
+    th = theta0 - a_w / w_w * (math.cos(w_w * t + phi_w) - math.cos(phi_w))
+    return v, th
+
+
+@njit(cache=True)
 def _velocity_integral(prof, t0, t1, out):
     """``out[:] = `` the integral of the reference robot's velocity (dx_r, dy_r) from
     ``t0`` to ``t1``, 8-point Gauss-Legendre (the weighted sum in node order, then times
     the half width)."""
-    theta0, v0, a_v, w_v, phi_v = prof[2], prof[3], prof[4], prof[5], prof[6]
-    a_w, w_w, phi_w = prof[7], prof[8], prof[9]
     half = 0.5 * (t1 - t0)
     mid = 0.5 * (t1 + t0)
-    gain = a_w / w_w
-    c0 = math.cos(phi_w)
     sx = 0.0
     sy = 0.0
     for j in range(8):
-        t = mid + half * _GL_NODES[j]
-        v = v0 + a_v * math.sin(w_v * t + phi_v)
-        th = theta0 - gain * (math.cos(w_w * t + phi_w) - c0)
+        v, th = _speed_heading(prof, mid + half * _GL_NODES[j])
         if j == 0:
             sx = v * math.cos(th) * _GL_WEIGHTS[j]
             sy = v * math.sin(th) * _GL_WEIGHTS[j]
@@ -174,17 +167,15 @@ def panel_steps(prof, k0, knots):
 def sample_rows(prof, knots, t, out):
     """``out[i] = (x_r, y_r, theta_r, v_r, omega_r)`` at ``t[i]`` (``knots`` must reach
     the panel of every ``t[i]``)."""
-    theta0, v0, a_v, w_v, phi_v = prof[2], prof[3], prof[4], prof[5], prof[6]
     a_w, w_w, phi_w = prof[7], prof[8], prof[9]
-    gain = a_w / w_w
-    c0 = math.cos(phi_w)
     step = np.empty(2)
     for i in range(t.shape[0]):
         ti = t[i]
         k = int(math.floor(ti / _PANEL))
         _velocity_integral(prof, k * _PANEL, ti, step)
+        v, th = _speed_heading(prof, ti)
         out[i, 0] = knots[k, 0] + step[0]
         out[i, 1] = knots[k, 1] + step[1]
-        out[i, 2] = theta0 - gain * (math.cos(w_w * ti + phi_w) - c0)
-        out[i, 3] = v0 + a_v * math.sin(w_v * ti + phi_v)
+        out[i, 2] = th
+        out[i, 3] = v
         out[i, 4] = a_w * math.sin(w_w * ti + phi_w)
