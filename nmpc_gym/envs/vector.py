@@ -41,9 +41,10 @@ from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
 __all__ = ["ArmVectorEnv", "CraneVectorEnv", "MobileRobotVectorEnv", "TrackingVectorEnv"]
 
 _INFO_ARRAYS = ("state", "reference", "disturbance", "friction", "tracking_error", "input")
-# where each info array is in the fields of a step (``_kernels.split_out``)
-_FIELD = {name: j for j, name in enumerate(
-    ("state", "input", "disturbance", "friction", "tracking_error", "reference"))}
+#: The parts of a step's ``out`` row in their order (the env's ``_slices``, the fields
+#: ``_kernels.split_out`` returns)
+_OUT_PARTS = ("state", "input", "disturbance", "friction", "tracking_error", "reference")
+_FIELD = {name: j for j, name in enumerate(_OUT_PARTS)}
 
 
 def _env_class(env_class):
@@ -141,8 +142,7 @@ class TrackingVectorEnv(VectorEnv):
         self._batch_kernels: dict = {}
         self._max_steps = self.max_episode_steps or 0
         self._all_active = np.ones(n, dtype=np.bool_)
-        names = ("state", "input", "disturbance", "friction", "tracking_error", "reference")
-        by_name = dict(zip(names, self._slices))
+        by_name = dict(zip(_OUT_PARTS, self._slices))
         # in the order of the single env's info dict
         self._info_slices = [(name, by_name[name]) for name in _INFO_ARRAYS]
         self._spare = 0
