@@ -118,25 +118,19 @@ class _Function:
                 if shape:
                     lines.append(f"    {name} = np.zeros({shape!r})")
         scalars: dict[str, str] = {}
-        written: dict[int, dict[tuple[int, ...], str]] = {}
+        values: dict[int, dict[tuple[int, ...], sp.Expr]] = {}
         for (i, idx), e in zip(keys, reduced, strict=True):
-            name, shape, _ = self.outputs[i]
-            if e == 0 and shape and not self.into:
-                continue
-            if shape:
-                written.setdefault(i, {})[idx] = "0.0" if e == 0 else _code(e)
-            else:
-                scalars[name] = _code(e)
+            values.setdefault(i, {})[idx] = e
         for i, (name, shape, _) in enumerate(self.outputs):
             if not shape:
+                scalars[name] = _code(values[i][()])
                 continue
+            # every entry in C order; zeros only where the output is not freshly zeroed
             for idx in itertools.product(*(range(n) for n in shape)):
-                if idx not in written.get(i, {}):
-                    if not self.into:
-                        continue
-                    value = "0.0"
-                else:
-                    value = written[i][idx]
+                e = values.get(i, {}).get(idx, 0)
+                if e == 0 and not self.into:
+                    continue
+                value = "0.0" if e == 0 else _code(e)
                 lines.append(f"    {self._target(name, shape, idx)} = {value}")
         for name, dst, src in self.aliases:  # (not for flat outputs)
             lines.append(
@@ -146,7 +140,6 @@ class _Function:
             result = ", ".join(scalars.get(name, name) for name, _, _ in self.outputs)
             lines.append(f"    return {result}")
         return "\n".join(lines) + "\n"
-
 
     def _target(self, name: str, shape: tuple[int, ...], idx: tuple[int, ...]) -> str:
         if self.flat is None:
@@ -217,7 +210,7 @@ def build_functions() -> list[_Function]:
         "    layout of :func:`gen_A_b_derivatives_into`): ``A`` at ``w[0:9]`` (C order), ``b``\n"
         "    at ``w[54:57]``.\n    ",
         _unpack_state_params(),
-        flat={"A": 0, "b": 54},
+        flat={k: o for k, o in DERIVATIVE_LAYOUT if k in ("A", "b")},
     )
     f.add("A", (3, 3), _entries(A))
     f.add("b", (3,), {(i,): b[i] for i in range(3)})
