@@ -390,7 +390,9 @@ def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, w, f, Fx, Fu):
     (6, 2) (eq. 7 with the friction torque's derivative), written into the given arrays
     (the plant's ``rhs_jac`` kernel); ``w`` is a work array of at least 57 floats, where
     :func:`gen_A_b_derivatives_into` writes ``A``, its derivatives and ``b``, read back by
-    index (views of it would cost reference counting)."""
+    index (views of it would cost reference counting; the inputs are read before the
+    friction calls for the same reason)."""
+    u0, u1 = u[0], u[1]
     w1, w2 = winch_speeds(x, p)
     h0, dh0 = fk(w1, fp, 0)
     h1, dh1 = fk(w2, fp, 1)
@@ -403,8 +405,8 @@ def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, w, f, Fx, Fu):
     i10, i11, i12 = c10 / det, c11 / det, c12 / det
     i20, i21, i22 = c20 / det, c21 / det, c22 / det
     r0 = w[54]
-    r1 = w[55] - u[0] - h0
-    r2 = w[56] - u[1] - h1
+    r1 = w[55] - u0 - h0
+    r2 = w[56] - u1 - h1
     dd0 = i00 * r0 + i01 * r1 + i02 * r2
     dd1 = i10 * r0 + i11 * r1 + i12 * r2
     dd2 = i20 * r0 + i21 * r1 + i22 * r2
