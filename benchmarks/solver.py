@@ -49,6 +49,7 @@ import numpy as np
 import nmpc_gym
 from nmpc_gym._numba import bind
 from nmpc_gym.agents.nmpc import NMPCPolicy
+from nmpc_gym.agents.ocp import TOL_COST_DEFAULTS
 from nmpc_gym.agents.reference_solver import solve_ipopt
 from nmpc_gym.agents.solver import METHODS, STATUS_NAMES, ocp_plant, solve_ocp, total_cost
 
@@ -61,13 +62,14 @@ ARRAY_KEYS = ("x0", "U0", "D", "p", "fp", "Yd", "Xd", "Ur", "q", "s", "r", "qN",
               "lo", "hi")
 
 
-def record_episode(env_id: str, seed: int,
-                   steps: int | None) -> tuple[list[dict], Any, dict, str]:
+def record_episode(env_id: str, seed: int, steps: int | None,
+                   tol_cost: float | None = None) -> tuple[list[dict], Any, dict, str]:
     """Run one seeded closed-loop episode (at most ``steps`` steps) and return the recorded
-    problems, the policy's settings, a summary of the episode and the plant's name."""
+    problems, the policy's settings, a summary of the episode and the plant's name
+    (``tol_cost``: Gauss-Newton's cost tolerance, None for its default)."""
     env = gym.make(env_id)
     plant = env.unwrapped.plant
-    policy = NMPCPolicy.for_env(env, method="gauss-newton")
+    policy = NMPCPolicy.for_env(env, method="gauss-newton", tol_cost=tol_cost)
     policy.record_problems = True
     obs, _ = env.reset(seed=seed)
     start, n, terminated, reward = True, 0, False, 0.0
@@ -164,8 +166,8 @@ def summarise(rows: list[dict], ipopt_rows: list[dict], time_key: str = "time") 
 
 
 def benchmark_env(env_id: str, seed: int, steps: int | None, max_problems: int,
-                  repeats: int) -> dict:
-    recorded, settings, episode, plant = record_episode(env_id, seed, steps)
+                  repeats: int, tol_cost: float | None = None) -> dict:
+    recorded, settings, episode, plant = record_episode(env_id, seed, steps, tol_cost)
     n_all = len(recorded)
     if max_problems and n_all > max_problems:
         idx = np.unique(np.linspace(0, n_all - 1, max_problems).round().astype(int))
@@ -175,7 +177,8 @@ def benchmark_env(env_id: str, seed: int, steps: int | None, max_problems: int,
     options = {
         "gauss-newton": (settings.max_iterations, settings.tol_grad, settings.tol_cost,
                          settings.levenberg),
-        "cg": (CG_MAX_ITER, settings.tol_grad, settings.tol_cost, settings.levenberg),
+        # the paper's CG with its own default cost tolerance (its stall test)
+        "cg": (CG_MAX_ITER, settings.tol_grad, TOL_COST_DEFAULTS["cg"], settings.levenberg),
     }
     # compile our solvers and build IPOPT's NLP outside the timings
     for m in OUR_METHODS:
@@ -288,6 +291,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3,
                         help="timed calls of our solvers per problem; the fastest counts")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tol-cost", type=float, default=None,
+                        help="Gauss-Newton's relative cost tolerance for the episode and the "
+                             "re-solves (default: NMPCSettings' default; CG keeps its own)")
     parser.add_argument("--quick", action="store_true",
                         help="short run: 300-step episodes, 150 problems, 2 repeats")
     args = parser.parse_args(argv)
@@ -301,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--max-problems must be >= 0 and --repeats >= 1")
     t0 = time.perf_counter()
     results = [benchmark_env(env_id, args.seed, args.episode_steps, args.max_problems,
-                             args.repeats) for env_id in nmpc_gym.ENV_IDS]
+                             args.repeats, args.tol_cost) for env_id in nmpc_gym.ENV_IDS]
     print_table(results)
     print()
     checks = goals(results)
@@ -319,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         "repeats": args.repeats,
         "episode_steps": args.episode_steps,
         "max_problems": args.max_problems,
+        "tol_cost": args.tol_cost,
         "ipopt_tol": IPOPT_TOL,
         "cg_max_iter": CG_MAX_ITER,
         "crane_horizon": None if crane is None else crane["settings"]["horizon"],
