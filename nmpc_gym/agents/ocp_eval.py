@@ -147,6 +147,8 @@ def _euler_jac_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B):
 # one more pair; numba's pruning of these pairs fails across the loops and calls of a
 # stage, and the atomic updates then cost more than the stage's arithmetic. A compiled
 # function without calls has its pairs pruned, and passing arrays to it costs none.
+# (``_euler_into`` / ``_euler_jac_into`` above are the same step for 1-D arrays, for the
+# public functions and the condensed system, where views cost nothing that matters.)
 @njit(cache=True)
 def _ud_into(plant, U, D, i, ud):
     """``ud = u_i + d_i``: the input the plant's kernels see at stage ``i``."""
