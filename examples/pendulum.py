@@ -301,8 +301,8 @@ class PendulumEnv(TrackingEnv):
             return SwingReference.random(self.np_random)
         return SwingReference()
 
-    def _initial_state(self, reference):
-        th0 = reference.sample(0.0)[0, 0] + self.np_random.uniform(-0.05, 0.05)
+    def _initial_state(self, reference, row0):
+        th0 = row0[0] + self.np_random.uniform(-0.05, 0.05)
         return np.array([th0, 0.0])
 
     def _draw(self):

@@ -197,6 +197,78 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
 
 
 @njit(cache=True)
+def tracking_env_reset(kern, x, ud, z, table, static, fk, fp, scratch, feat, mem, fstat):
+    """The start of an episode at the state ``x`` in one compiled call: whether ``x`` is
+    admissible, its measurement and the first observation. Returns ``(out, obs)``, ``out``
+    in the step's layout (see the module docstring): ``x``, a zero input, the disturbance's
+    offset (its deterministic part at t = 0, from ``static``), the friction acting at a
+    zero input, the tracking error to ``table[0]``, ``table[0]``, the measurement, a zero
+    cost and reward and the code: nonzero when ``x`` is not admissible (``status`` with
+    the plant's safe input ``ud``, or ``|e|`` beyond ``max_tracking_error``), and then
+    only the code and the tracking error are written. ``z`` holds the measurement noise's
+    standard-normal draws (one per output; empty: no noise is added); the feature memory
+    ``mem`` (zeroed by the caller) is updated as the feature kernel does at a step, with a
+    zero action."""
+    nu, ny, nt, nl, nw = int(static[0]), int(static[1]), int(static[2]), int(static[3]), \
+        int(static[4])
+    code_lost, preview, max_err = int(static[5]), int(static[9]), static[13]
+    nx, nr = x.shape[0], table.shape[1]
+    out = np.zeros(nx + 3 * nu + nt + nr + ny + 3)
+    obs = np.zeros(ny + preview * nr + int(static[16]), dtype=np.float32)
+    o_ul = N_HEADER
+    o_ns = o_ul + 5 * nu + 2 * nt
+    o_lim = o_ns + ny
+    limits = static[o_lim : o_lim + nl]
+    p = static[o_lim + nl + nx :]
+    o = nu + max(nw, 1)
+    w = scratch[nu:o]
+    yt = scratch[o : o + nt]
+    C = scratch[o + nt : o + nt + nt * nx].reshape((nt, nx))
+    o += nt * (1 + nx)
+    ym = scratch[o : o + ny]
+    H = scratch[o + ny : o + ny + ny * nx].reshape((ny, nx))
+    fr = scratch[o + ny * (1 + nx) : o + ny * (1 + nx) + nu]
+    code = kern.status(x, ud, p, fk, fp, limits)
+    kern.track(x, p, w, yt, C)
+    m = nx + 3 * nu
+    err2 = 0.0
+    for i in range(nt):
+        e = yt[i] - table[0, i]
+        out[m + i] = e
+        err2 += e * e
+    if code == 0 and code_lost > 0 and np.sqrt(err2) > max_err:
+        code = code_lost
+    out[-1] = code
+    if code != 0:
+        return out, obs
+    for j in range(nx):
+        out[j] = x[j]
+    u0 = np.zeros(nu)
+    for i in range(nu):
+        out[nx + nu + i] = static[o_ul + 2 * nu + i]
+    kern.friction_acting(x, u0, p, fk, fp, fr)
+    for i in range(nu):
+        out[nx + 2 * nu + i] = fr[i]
+    m += nt
+    for c in range(nr):
+        out[m + c] = table[0, c]
+    m += nr
+    kern.measure(x, p, ym, H)
+    for i in range(ny):
+        v = ym[i] + static[o_ns + i] * z[i] if z.shape[0] > 0 else ym[i]
+        ym[i] = v
+        out[m + i] = v
+        obs[i] = v
+    j = ny
+    for r in range(preview):
+        for c in range(nr):
+            obs[j] = table[r, c]
+            j += 1
+    feat(ym, table, 0, mem, u0, fstat, obs, j)
+    return out, obs
+
+
+@njit(cache=True)
 def _columns(outs, j0, m):
     """Columns ``j0 .. j0 + m - 1`` of ``outs`` as a C-contiguous array of their own."""
     part = np.empty((outs.shape[0], m))

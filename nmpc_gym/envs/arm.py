@@ -105,8 +105,8 @@ class ArmEnv(TrackingEnv):
             return ArmPath.random(self.np_random)
         return ArmPath()
 
-    def _initial_state(self, reference):
-        q0 = reference.sample(0.0)[0, :2] + self.np_random.uniform(-0.05, 0.05, size=2)
+    def _initial_state(self, reference, row0):
+        q0 = row0[:2] + self.np_random.uniform(-0.05, 0.05, size=2)
         return np.array([q0[0], q0[1], 0.0, 0.0])
 
     def _status_limits(self):

@@ -69,6 +69,7 @@ from nmpc_gym.envs._kernels import (
     no_features,
     pack_static,
     scratch_size,
+    tracking_env_reset,
     tracking_env_step,
     tracking_env_steps_held,
 )
@@ -123,6 +124,9 @@ class TrackingEnv(gym.Env):
     """``f(P, nu)``: the names of the feature kernel's outputs."""
     velocity_filter_tau: ClassVar[float] = 0.05
     """Time constant [s] of the features' velocity filter."""
+    reset_rows: ClassVar[int] = 32
+    """Rows of the reference a reset samples beyond the preview (the
+    table grows on demand; random actions end many episodes within a few steps)."""
 
     def __init__(
         self,
@@ -305,6 +309,9 @@ class TrackingEnv(gym.Env):
         self._kern = spec.kernels
         self._step_kernels: dict = {}  # bound per action dtype on first use
         self._bound: dict = {}
+        self._reset_kernel = None  # bound on first use
+        self._reset_times = np.arange(self.preview_steps + self.reset_rows) * self.dt
+        self._no_draws = np.zeros(0)
         self._scratch = np.zeros(scratch_size(nx, nu, ny, nt, spec.work_size))
         self._w = np.zeros(max(spec.work_size, 1))
 
@@ -324,7 +331,9 @@ class TrackingEnv(gym.Env):
         """The episode's reference (from options, random, or the default)."""
         raise NotImplementedError
 
-    def _initial_state(self, reference) -> np.ndarray:
+    def _initial_state(self, reference, row0: np.ndarray) -> np.ndarray:
+        """The episode's initial state (random draws from ``np_random``); ``row0`` is the
+        reference's row at t = 0."""
         raise NotImplementedError
 
     def _check_extra_options(self, options: dict) -> None:
@@ -402,21 +411,6 @@ class TrackingEnv(gym.Env):
                    self._fp, out)
         return out
 
-    def _termination(self, x: np.ndarray, u_applied: np.ndarray | None, row) -> str | None:
-        """The reason ``x`` is not admissible (``None`` if it is); without an input the
-        plant's safe input is assumed (it holds the plant)."""
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        ud = (np.asarray(self.plant_spec.safe_input(self.params, x), dtype=np.float64)
-              if u_applied is None else np.asarray(u_applied, dtype=np.float64))
-        code = int(self._call("status", x, np.ascontiguousarray(ud), self._p, self._fk,
-                              self._fp, self._limits))
-        if code:
-            return self.termination_reasons[code - 1]
-        e = self._tracking_error(x, row)
-        if math.isfinite(self.max_tracking_error) and np.linalg.norm(e) > self.max_tracking_error:
-            return "reference_lost"
-        return None
-
     def _fast_action(self, action):
         """The action itself when it is a C-contiguous float32 or float64 array of the
         right shape (the hot path: the compiled step, bound per dtype, refuses non-finite
@@ -487,14 +481,34 @@ class TrackingEnv(gym.Env):
         # whatever fails below leaves no episode to step (the generator was reseeded)
         self.state = None
         reference = self._new_reference(opts)
+        # the first rows of the table; extended on demand (cheap resets)
+        table = np.ascontiguousarray(reference.sample(self._reset_times), dtype=np.float64)
         if "state" in opts:
             x0 = np.array(opts["state"], dtype=np.float64)
         else:
-            x0 = self._initial_state(reference)
-        n0 = self.preview_steps + 128  # extended on demand (cheap resets)
-        table = np.ascontiguousarray(reference.sample(np.arange(n0) * self.dt))
+            x0 = self._initial_state(reference, table[0])
+        x0 = np.ascontiguousarray(x0, dtype=np.float64)
+        d = opts.get("disturbance", {})
+        dist = self._disturbance
+        dist.reset(self.np_random, d.get("offset"), d.get("slope"))
+        nu = self.plant_spec.nu
+        self._static[self._episode_block] = np.concatenate([
+            dist.offset, dist.slope, dist.noise_std if dist.enabled else np.zeros(nu),
+        ])
+        z = (self.np_random.standard_normal(self.plant_spec.ny)
+             if self.measurement_noise_enabled else self._no_draws)
+        self._mem[:] = 0.0
         try:
-            problem = self._termination(x0, None, table[0])
+            # admissible with the input that holds the plant there
+            ud = np.ascontiguousarray(self.plant_spec.safe_input(self.params, x0),
+                                      dtype=np.float64)
+            args = (self._kern, x0, ud, z, table, self._static, self._fk, self._fp,
+                    self._scratch, self._feat, self._mem, self._fstat)
+            if self._reset_kernel is None:  # specialised to the plant, dispatch-free
+                self._reset_kernel = bind(tracking_env_reset, *args)
+            out, obs = self._reset_kernel(*args)
+            code = int(out[-1])
+            problem = self.termination_reasons[code - 1] if code else None
         except (ZeroDivisionError, FloatingPointError):  # a model singularity, hit exactly
             problem = "outside the model's domain (a singular configuration)"
         if problem is not None:
@@ -503,38 +517,14 @@ class TrackingEnv(gym.Env):
         self.reference = reference
         self._ref_table = table
         self._k = 0
-        d = opts.get("disturbance", {})
-        dist = self._disturbance
-        dist.reset(self.np_random, d.get("offset"), d.get("slope"))
-        nu = self.plant_spec.nu
-        self._static[self._episode_block] = np.concatenate([
-            dist.offset, dist.slope, dist.noise_std if dist.enabled else np.zeros(nu),
-        ])
-        self.state = np.ascontiguousarray(x0, dtype=np.float64)
+        self.state = x0
         self._terminated = False
         self._z_i = NOISE_BLOCK
-        self._mem[:] = 0.0
-        self._y = self._measure(x0)
-        obs = self._observation(self._y)
-        info = self._info(x0, self._ref_table[0], np.zeros(nu), None)
-        info["disturbance"] = dist.offset.copy()  # its deterministic part at t = 0
+        self._y = out[self._y_slice]
+        info = self._step_info(out)
         if self.render_mode == "human":
             self.render()
         return obs, info
-
-    def _info(self, x, row, u_applied, termination) -> dict:
-        nu = self.plant_spec.nu
-        return {
-            "state": x.copy(),
-            "reference": row.copy(),
-            "disturbance": np.zeros(nu),
-            "friction": self._friction_acting(x, u_applied),
-            "tracking_error": self._tracking_error(x, row),
-            "input": np.zeros(nu),
-            "time": self.time,
-            "termination": termination,
-            "cost": 0.0,
-        }
 
     def step(self, action):
         if self.state is None:

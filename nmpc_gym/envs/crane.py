@@ -245,7 +245,7 @@ class CraneEnv(TrackingEnv):
         rounded = float(np.ceil(hi / scale) * scale)
         return rounded if rounded <= t_max and feasible(rounded) else hi
 
-    def _initial_state(self, reference):
+    def _initial_state(self, reference, row0):
         return self.model.rest_state(reference.start)
 
     def _draw(self):

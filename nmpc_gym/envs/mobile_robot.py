@@ -96,6 +96,11 @@ class MobileRobotEnv(TrackingEnv):
     def _reference_class(self):
         return ReferenceRobot
 
+    # The reference robot's positions are sums over quadrature panels kept as the table
+    # grows, so rows computed in other chunks differ in the last bits: the first table
+    # keeps the size it had before resets sampled fewer rows (seeded episodes unchanged).
+    reset_rows = 128
+
     def _new_reference(self, options):
         if "reference" in options:
             ref = options["reference"]
@@ -106,9 +111,8 @@ class MobileRobotEnv(TrackingEnv):
             return ReferenceRobot.random(self.np_random)
         return ReferenceRobot()
 
-    def _initial_state(self, reference):
-        start = reference.sample(0.0)[0, :3]
-        return start + uniform(self.np_random, *_START_OFFSET)
+    def _initial_state(self, reference, row0):
+        return row0[:3] + uniform(self.np_random, *_START_OFFSET)
 
     def _draw(self):
         from nmpc_gym.envs.rendering import draw_mobile_robot

@@ -75,4 +75,20 @@ def test_env_draws_with_array_bounds_are_numpys_uniform_draws(seed):
     for _ in range(20):
         expected = path.sample(0.0)[0, :3] + ref.uniform([-0.05, -0.05, -0.1],
                                                          [0.05, 0.05, 0.1])
-        np.testing.assert_array_equal(robot._initial_state(path), expected)
+        np.testing.assert_array_equal(robot._initial_state(path, path.sample(0.0)[0]),
+                                      expected)
+
+
+def test_uniform_helper_is_numpys_scalar_uniform_bit_for_bit():
+    """``_random.uniform`` (one ``rng.random(n)`` draw, scaled) against one scalar
+    ``Generator.uniform(lo, hi)`` per entry, over many draws and assorted bounds."""
+    from nmpc_gym.envs._random import uniform
+
+    low = (-5.0, -0.2, 0.7, -np.pi, 0.012, -0.1, 1e-9)
+    high = (5.0, 0.2, 1.3, np.pi, 0.268, 0.3, 2e-9)
+    rng, ref = np.random.default_rng(7), np.random.default_rng(7)
+    for _ in range(5000):
+        got = uniform(rng, low, high)
+        want = np.array([ref.uniform(lo, hi) for lo, hi in zip(low, high)])
+        np.testing.assert_array_equal(got, want)
+    assert rng.random() == ref.random()

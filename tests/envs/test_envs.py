@@ -486,3 +486,33 @@ def test_env_takes_a_takagi_sugeno_friction_model():
                                    rtol=1e-12, atol=1e-14)
     with pytest.raises(ValueError, match="2 joints"):
         gym.make("nmpc_gym/Arm-v0", friction=random_takagi_sugeno(n_joints=3))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_reset_info_and_observation_are_the_plants_at_the_initial_state(env_id):
+    """The compiled reset against the plant's own kernels called one by one: the
+    tracking error, the friction at a zero input, the measurement (noise off), the
+    preview rows of the reference and the disturbance's given offset."""
+    env = gym.make(env_id, measurement_noise=False).unwrapped
+    _, info = env.reset(seed=3)
+    x0 = info["state"] + 1e-3
+    nu = env.plant_spec.nu
+    d0, d1 = np.linspace(-0.1, 0.1, nu), np.full(nu, 0.01)
+    obs, info = env.reset(seed=4, options={"state": x0,
+                                           "disturbance": {"offset": d0, "slope": d1}})
+    row0 = env.reference.sample(0.0)[0]
+    np.testing.assert_array_equal(info["state"], x0)
+    np.testing.assert_array_equal(info["reference"], row0)
+    np.testing.assert_array_equal(info["disturbance"], d0)
+    np.testing.assert_array_equal(info["input"], np.zeros(nu))
+    np.testing.assert_array_equal(info["friction"], env._friction_acting(x0, np.zeros(nu)))
+    nt = env.plant_spec.n_tracked
+    np.testing.assert_allclose(info["tracking_error"], env._tracked(x0) - row0[:nt],
+                               rtol=0, atol=1e-15)
+    if env_id != "nmpc_gym/Crane-v0":  # arm: the joint angles, robot: the pose's x, y
+        np.testing.assert_allclose(info["tracking_error"], x0[:nt] - row0[:nt], atol=1e-15)
+    assert info["time"] == 0.0 and info["cost"] == 0.0 and info["termination"] is None
+    ny = env.plant_spec.ny
+    np.testing.assert_array_equal(obs[:ny], env._measure(x0).astype(np.float32))
+    preview = env.reference.sample(np.arange(env.preview_steps) * env.dt)
+    np.testing.assert_array_equal(obs[env.preview_slice], preview.ravel().astype(np.float32))
