@@ -32,7 +32,7 @@ quadratic cost, ``out[-3]``, is ``|s|^2 + c_u |a|^2`` in either mode).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 #: Header of the packed constants: sizes, codes and scalars (then per-input blocks).
 HEADER = ("nu", "ny", "n_track", "n_limits", "work_size", "code_lost", "code_diverged",
@@ -139,13 +139,44 @@ def tracking_env_steps_held(kern, x, a, z_block, z_row, k, table, static, fk, fp
 
 
 @njit(cache=True)
+def step_envs(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk, fp,
+              scratch, active, feat, mems, fstat, outs, obs, done):
+    """The steps of the ``active`` envs of :func:`tracking_env_step_batch`, one after the
+    other, into the rows of ``outs`` and ``obs``; ``done[i]`` is set once env ``i`` is
+    stepped."""
+    for i in range(states.shape[0]):
+        if active[i]:
+            _step_into(kern, states[i], actions[i], z_blocks[i], z_rows[i], ks[i],
+                       tables[i], statics[i], fk, fp, scratch[i], outs[i], obs[i], feat,
+                       mems[i], fstat)
+            done[i] = True
+
+
+@njit(cache=True, parallel=True)
+def step_envs_parallel(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk,
+                       fp, scratch, active, feat, mems, fstat, outs, obs, done):
+    """:func:`step_envs` with the envs spread over numba's threads. Each env's step reads
+    and writes only its own rows, in the same code, so the results are those of
+    :func:`step_envs` bit for bit, whatever the number of threads. An exception in a
+    thread (a model singularity) is not raised by numba's parallel loop: that thread's
+    remaining envs are left unstepped, with ``done`` false, which the caller checks."""
+    for i in prange(states.shape[0]):
+        if active[i]:
+            _step_into(kern, states[i], actions[i], z_blocks[i], z_rows[i], ks[i],
+                       tables[i], statics[i], fk, fp, scratch[i], outs[i], obs[i], feat,
+                       mems[i], fstat)
+            done[i] = True
+
+
+@njit(cache=True)
 def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
                             table_lens, statics, fk, fp, scratch, active, max_steps,
-                            feat, mems, fstat):
+                            feat, mems, fstat, stepper):
     """The steps of ``n`` envs in one compiled call: row ``i`` of every argument is what
     :func:`tracking_env_step` takes for env ``i`` (``tables`` padded to one length, env
     ``i``'s own rows ``table_lens[i]``; ``mems[i]`` its feature memory), stepped by the
-    same code; envs with
+    same code (``stepper``: :func:`step_envs`, or :func:`step_envs_parallel` on several
+    threads); envs with
     ``active[i]`` false are skipped (their rows of the results are undefined).
 
     Returns ``(fields, obs, rewards, terminated, truncated, bad, spare)``: ``fields``, the
@@ -173,11 +204,12 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
                 if not np.isfinite(actions[i, j]):
                     return (split_out(outs, nx, nu, nt, nr), obs, rewards, terminated,
                             truncated, i, 0)
+    done = np.zeros(n, dtype=np.bool_)
+    stepper(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk, fp, scratch,
+            active, feat, mems, fstat, outs, obs, done)
     for i in range(n):
-        if active[i]:
-            _step_into(kern, states[i], actions[i], z_blocks[i], z_rows[i], ks[i],
-                       tables[i], statics[i], fk, fp, scratch[i], outs[i], obs[i], feat,
-                       mems[i], fstat)
+        if active[i] and not done[i]:  # the parallel stepper swallowed an exception
+            raise ZeroDivisionError("a sub-env's step failed (a model singularity)")
     for i in range(n):
         if not active[i]:
             outs[i, -1] = 0.0

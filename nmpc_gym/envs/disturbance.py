@@ -54,6 +54,8 @@ class InputDisturbance:
         # (low, high) of the uniform draws of d0 and d1
         self._offset_range = (tuple(-float(v) for v in spec.offset_max), spec.offset_max)
         self._slope_range = (tuple(-float(v) for v in spec.slope_max), spec.slope_max)
+        self._ranges = tuple(np.concatenate([a, b]) for a, b in
+                             zip(self._offset_range, self._slope_range))
 
     def reset(self, rng: np.random.Generator, offset=None, slope=None) -> None:
         """Draw d0 and d1 (or take the given ones)."""
@@ -61,6 +63,10 @@ class InputDisturbance:
         if not self.enabled:
             self.offset = np.zeros(n)
             self.slope = np.zeros(n)
+            return
+        if offset is None and slope is None:  # both in one draw, in the same order
+            d = uniform(rng, self._ranges[0], self._ranges[1])
+            self.offset, self.slope = d[:n], d[n:]
             return
         self.offset = (uniform(rng, *self._offset_range) if offset is None
                        else np.array(offset, dtype=float))

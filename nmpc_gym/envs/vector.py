@@ -22,6 +22,15 @@ Use it through Gymnasium::
 or directly for any :class:`TrackingEnv` subclass: ``TrackingVectorEnv(MyEnv, num_envs=16,
 max_episode_steps=500, **env_kwargs)``. A subclass that overrides ``step`` is stepped
 through its own ``step``, one sub-env after the other.
+
+``threads`` (``gym.make_vec(id, num_envs=16, vectorization_mode="vector_entry_point",
+threads=1)``): the sub-envs' steps
+run spread over numba's threads (:func:`~nmpc_gym.envs._kernels.step_envs_parallel`)
+when it is more than 1; the default ``None`` takes numba's thread count
+(``numba.get_num_threads()``, the CPU count unless ``NUMBA_NUM_THREADS`` says otherwise).
+Each sub-env's step is the same code on its own rows either way, so the results do not
+depend on it; pass ``threads=1`` where the cores are busy with something else (a learner's
+own threads).
 """
 
 from __future__ import annotations
@@ -29,13 +38,19 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+import numba
 import numpy as np
 from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from nmpc_gym._numba import bind
-from nmpc_gym.envs._kernels import split_out, tracking_env_step_batch
+from nmpc_gym.envs._kernels import (
+    split_out,
+    step_envs,
+    step_envs_parallel,
+    tracking_env_step_batch,
+)
 from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
 
 __all__ = ["ArmVectorEnv", "CraneVectorEnv", "MobileRobotVectorEnv", "TrackingVectorEnv"]
@@ -69,9 +84,16 @@ class TrackingVectorEnv(VectorEnv):
         num_envs: int = 1,
         max_episode_steps: int | None = None,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        threads: int | None = None,
         **env_kwargs,
     ):
         super().__init__()
+        if threads is None:
+            threads = numba.get_num_threads()
+        elif isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) \
+                or threads < 1:
+            raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+        self.threads = min(int(threads), numba.config.NUMBA_NUM_THREADS)
         cls = _env_class(env_class if env_class is not None else type(self).env_class)
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
                 or num_envs < 1:
@@ -140,6 +162,10 @@ class TrackingVectorEnv(VectorEnv):
         self._table_lens = np.zeros(n, dtype=np.int64)
         self._random = [e._random_step for e in self.envs]
         self._batch_kernels: dict = {}
+        self._stepper = step_envs_parallel if self.threads > 1 and n > 1 else step_envs
+        # numba's thread count is set for the call only where it differs at creation
+        self._set_threads = (self._stepper is step_envs_parallel
+                             and self.threads != numba.get_num_threads())
         self._max_steps = self.max_episode_steps or 0
         self._all_active = np.ones(n, dtype=np.bool_)
         by_name = dict(zip(_OUT_PARTS, self._slices))
@@ -315,16 +341,23 @@ class TrackingVectorEnv(VectorEnv):
             self._prepare(active)
         args = (self._kern, self._states, a, self._z_blocks, self._z_rows, self._ks,
                 self._tables, self._table_lens, self._statics, self._fk, self._fp,
-                self._scratch, active, self._max_steps, self._feat, self._mems, self._fstat)
+                self._scratch, active, self._max_steps, self._feat, self._mems, self._fstat,
+                self._stepper)
         step = self._batch_kernels.get(a.dtype)
         if step is None:  # specialised to the plant and the actions' dtype, dispatch-free
             step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args)
         mems = self._mems.copy()
+        threads = numba.get_num_threads() if self._set_threads else 0
         try:
+            if threads:
+                numba.set_num_threads(self.threads)
             fields, obs, rewards, terminated, truncated, bad, spare = step(*args)
         except (ZeroDivisionError, FloatingPointError):
             self._mems[:] = mems  # as if nothing was stepped
             return None
+        finally:
+            if threads:
+                numba.set_num_threads(threads)
         if bad >= 0:  # nothing was stepped
             raise ValueError(f"action must be finite, got {a[bad]} (sub-env {bad})")
         self._spare = spare

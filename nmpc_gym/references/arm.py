@@ -95,9 +95,12 @@ class ArmPath:
     def random(cls, rng: np.random.Generator) -> ArmPath:
         """A path with random phases and amplitudes scaled in [0.7, 1.3] (same centre)."""
         base = _DEFAULT_PATH
-        scale = rng.uniform(0.7, 1.3, size=2)
-        phase = rng.uniform(-np.pi, np.pi, size=2)
-        phase2 = rng.uniform(-np.pi, np.pi, size=2)
+        # rng.uniform(0.7, 1.3, size=2), then twice rng.uniform(-pi, pi, size=2): numpy
+        # draws each as low + (high - low) * rng.random(), in this order (one call here)
+        u = rng.random(6)
+        scale = 0.7 + (1.3 - 0.7) * u[0:2]
+        phase = -np.pi + (np.pi - -np.pi) * u[2:4]
+        phase2 = -np.pi + (np.pi - -np.pi) * u[4:6]
         coef = base._coef.copy()
         coef[1] *= scale
         coef[2] *= scale

@@ -2,10 +2,13 @@
 single envs: bit-identical results, autoreset and time limits included."""
 
 import gymnasium as gym
+import numba
 import numpy as np
 import pytest
+from numba import njit
 
 import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.envs._kernels import step_envs, step_envs_parallel, tracking_env_step_batch
 from nmpc_gym.envs.arm import ArmEnv
 from nmpc_gym.envs.vector import TrackingVectorEnv
 
@@ -160,3 +163,58 @@ def test_a_model_singularity_falls_back_to_each_envs_own_step():
         _same_infos(rv[4], rs[4], f"step {t}")
         if t == 5:
             assert rv[4]["termination"][1] == "numerical_divergence"
+
+
+def test_threads_do_not_change_the_results_and_are_checked():
+    """The parallel batch step (numba threads) against the serial one, bit for bit."""
+    runs = []
+    for threads in (1, 2):
+        vec = gym.make_vec("nmpc_gym/Crane-v0", num_envs=N,
+                           vectorization_mode="vector_entry_point", threads=threads)
+        assert vec.unwrapped.threads == min(threads, numba.config.NUMBA_NUM_THREADS)
+        rng = np.random.default_rng(0)
+        out = [vec.reset(seed=4)[0]]
+        for _ in range(40):
+            out.extend(vec.step(rng.uniform(-1, 1, vec.action_space.shape))[:4])
+        runs.append(out)
+        vec.close()
+    for x, y in zip(*runs):
+        np.testing.assert_array_equal(x, y, strict=True)
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="threads must be a positive integer"):
+            TrackingVectorEnv(ArmEnv, num_envs=2, threads=bad)
+
+
+@njit
+def _step_dividing(x, u, p, fk, fp, dt, n_sub):
+    """A plant step that divides by zero for the env whose ``x[0]`` is ``p[0]`` and
+    otherwise returns ``x`` (a float division by zero raises in numba's scalar code)."""
+    r = 1.0 / (x[0] - p[0])
+    y = x.copy()
+    if r == 0.0:  # never: only there to use r
+        y[0] = 0.0
+    return y
+
+
+@pytest.mark.parametrize("stepper", [step_envs, step_envs_parallel])
+def test_a_singularity_inside_the_batch_kernel_raises(stepper):
+    """A division by zero in one sub-env's step raises from the batch kernel (numba's
+    parallel loop itself swallows exceptions) and advances no sub-env."""
+    vec = TrackingVectorEnv(ArmEnv, num_envs=8, measurement_noise=False, disturbance=False)
+    vec.reset(seed=0)
+    vec._prepare(vec._all_active)
+    statics = vec._statics.copy()
+    statics[:, -len(vec.envs[0]._p)] = vec._states[5, 0]  # p[0] := env 5's x[0]
+    kern = vec._kern._replace(step=_step_dividing)
+    states, ks, z_rows = vec._states.copy(), vec._ks.copy(), vec._z_rows.copy()
+    args = (kern, vec._states, np.zeros((8, 2)), vec._z_blocks, vec._z_rows, vec._ks,
+            vec._tables, vec._table_lens, statics, vec._fk, vec._fp, vec._scratch,
+            vec._all_active, 0, vec._feat, vec._mems, vec._fstat, stepper)
+    with pytest.raises(ZeroDivisionError):
+        tracking_env_step_batch(*args)
+    np.testing.assert_array_equal(vec._states, states)
+    np.testing.assert_array_equal(vec._ks, ks)
+    np.testing.assert_array_equal(vec._z_rows, z_rows)
+    statics[:, -len(vec.envs[0]._p)] = 1e300  # no env divides by zero: all are stepped
+    fields = tracking_env_step_batch(*args)[0]
+    np.testing.assert_array_equal(fields[0], states)  # the step returned x itself
