@@ -171,12 +171,14 @@ def step_envs_parallel(kern, states, actions, z_blocks, z_rows, ks, tables, stat
 @njit(cache=True)
 def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
                             table_lens, statics, fk, fp, scratch, active, max_steps,
-                            feat, mems, fstat, stepper):
+                            feat, mems, fstat, parallel):
     """The steps of ``n`` envs in one compiled call: row ``i`` of every argument is what
     :func:`tracking_env_step` takes for env ``i`` (``tables`` padded to one length, env
     ``i``'s own rows ``table_lens[i]``; ``mems[i]`` its feature memory), stepped by the
-    same code (``stepper``: :func:`step_envs`, or :func:`step_envs_parallel` on several
-    threads); envs with
+    same code (:func:`step_envs`, or :func:`step_envs_parallel` on numba's threads where
+    ``parallel``; the steppers are called as globals, not passed in: numba fails to type a
+    call of a dispatcher argument whose signatures for another plant came from its disk
+    cache); envs with
     ``active[i]`` false are skipped (their rows of the results are undefined).
 
     Returns ``(fields, obs, rewards, terminated, truncated, bad, spare)``: ``fields``, the
@@ -205,8 +207,12 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
                     return (split_out(outs, nx, nu, nt, nr), obs, rewards, terminated,
                             truncated, i, 0)
     done = np.zeros(n, dtype=np.bool_)
-    stepper(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk, fp, scratch,
-            active, feat, mems, fstat, outs, obs, done)
+    if parallel:
+        step_envs_parallel(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk,
+                           fp, scratch, active, feat, mems, fstat, outs, obs, done)
+    else:
+        step_envs(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk, fp,
+                  scratch, active, feat, mems, fstat, outs, obs, done)
     for i in range(n):
         if active[i] and not done[i]:  # the parallel stepper swallowed an exception
             raise ZeroDivisionError("a sub-env's step failed (a model singularity)")

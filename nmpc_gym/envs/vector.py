@@ -27,7 +27,9 @@ through its own ``step``, one sub-env after the other.
 threads=1)``): the sub-envs' steps
 run spread over numba's threads (:func:`~nmpc_gym.envs._kernels.step_envs_parallel`)
 when it is more than 1; the default ``None`` takes numba's thread count
-(``numba.get_num_threads()``, the CPU count unless ``NUMBA_NUM_THREADS`` says otherwise).
+(``numba.get_num_threads()``, the CPU count unless ``NUMBA_NUM_THREADS`` says otherwise)
+where numba's threading layer is OpenMP or TBB, and 1 with its ``workqueue`` fallback
+(which made the batch step slower, not faster).
 Each sub-env's step is the same code on its own rows either way, so the results do not
 depend on it; pass ``threads=1`` where the cores are busy with something else (a learner's
 own threads).
@@ -35,6 +37,7 @@ own threads).
 
 from __future__ import annotations
 
+import functools
 import importlib
 from typing import Any
 
@@ -43,14 +46,10 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numba import njit, prange
 
 from nmpc_gym._numba import bind
-from nmpc_gym.envs._kernels import (
-    split_out,
-    step_envs,
-    step_envs_parallel,
-    tracking_env_step_batch,
-)
+from nmpc_gym.envs._kernels import split_out, tracking_env_step_batch
 from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
 
 __all__ = ["ArmVectorEnv", "CraneVectorEnv", "MobileRobotVectorEnv", "TrackingVectorEnv"]
@@ -60,6 +59,21 @@ _INFO_ARRAYS = ("state", "reference", "disturbance", "friction", "tracking_error
 #: ``_kernels.split_out`` returns)
 _OUT_PARTS = ("state", "input", "disturbance", "friction", "tracking_error", "reference")
 _FIELD = {name: j for j, name in enumerate(_OUT_PARTS)}
+
+
+@njit(cache=True, parallel=True)
+def _touch_threads(x):
+    for i in prange(x.shape[0]):
+        x[i] = i
+
+
+@functools.cache
+def _fast_threading_layer() -> bool:
+    """Whether numba's parallel loops run on OpenMP or TBB (its ``workqueue`` fallback,
+    where neither library is found, starts its threads per call: slower than stepping the
+    sub-envs one after the other)."""
+    _touch_threads(np.zeros(2))
+    return numba.threading_layer() in ("omp", "tbb")
 
 
 def _env_class(env_class):
@@ -89,7 +103,7 @@ class TrackingVectorEnv(VectorEnv):
     ):
         super().__init__()
         if threads is None:
-            threads = numba.get_num_threads()
+            threads = numba.get_num_threads() if _fast_threading_layer() else 1
         elif isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) \
                 or threads < 1:
             raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
@@ -162,10 +176,9 @@ class TrackingVectorEnv(VectorEnv):
         self._table_lens = np.zeros(n, dtype=np.int64)
         self._random = [e._random_step for e in self.envs]
         self._batch_kernels: dict = {}
-        self._stepper = step_envs_parallel if self.threads > 1 and n > 1 else step_envs
+        self._parallel = self.threads > 1 and n > 1
         # numba's thread count is set for the call only where it differs at creation
-        self._set_threads = (self._stepper is step_envs_parallel
-                             and self.threads != numba.get_num_threads())
+        self._set_threads = self._parallel and self.threads != numba.get_num_threads()
         self._max_steps = self.max_episode_steps or 0
         self._all_active = np.ones(n, dtype=np.bool_)
         by_name = dict(zip(_OUT_PARTS, self._slices))
@@ -342,7 +355,7 @@ class TrackingVectorEnv(VectorEnv):
         args = (self._kern, self._states, a, self._z_blocks, self._z_rows, self._ks,
                 self._tables, self._table_lens, self._statics, self._fk, self._fp,
                 self._scratch, active, self._max_steps, self._feat, self._mems, self._fstat,
-                self._stepper)
+                self._parallel)
         step = self._batch_kernels.get(a.dtype)
         if step is None:  # specialised to the plant and the actions' dtype, dispatch-free
             step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args)

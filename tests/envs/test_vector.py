@@ -8,7 +8,7 @@ import pytest
 from numba import njit
 
 import nmpc_gym  # noqa: F401  (registers the envs)
-from nmpc_gym.envs._kernels import step_envs, step_envs_parallel, tracking_env_step_batch
+from nmpc_gym.envs._kernels import tracking_env_step_batch
 from nmpc_gym.envs.arm import ArmEnv
 from nmpc_gym.envs.vector import TrackingVectorEnv
 
@@ -196,8 +196,8 @@ def _step_dividing(x, u, p, fk, fp, dt, n_sub):
     return y
 
 
-@pytest.mark.parametrize("stepper", [step_envs, step_envs_parallel])
-def test_a_singularity_inside_the_batch_kernel_raises(stepper):
+@pytest.mark.parametrize("parallel", [False, True])
+def test_a_singularity_inside_the_batch_kernel_raises(parallel):
     """A division by zero in one sub-env's step raises from the batch kernel (numba's
     parallel loop itself swallows exceptions) and advances no sub-env."""
     vec = TrackingVectorEnv(ArmEnv, num_envs=8, measurement_noise=False, disturbance=False)
@@ -209,7 +209,7 @@ def test_a_singularity_inside_the_batch_kernel_raises(stepper):
     states, ks, z_rows = vec._states.copy(), vec._ks.copy(), vec._z_rows.copy()
     args = (kern, vec._states, np.zeros((8, 2)), vec._z_blocks, vec._z_rows, vec._ks,
             vec._tables, vec._table_lens, statics, vec._fk, vec._fp, vec._scratch,
-            vec._all_active, 0, vec._feat, vec._mems, vec._fstat, stepper)
+            vec._all_active, 0, vec._feat, vec._mems, vec._fstat, parallel)
     with pytest.raises(ZeroDivisionError):
         tracking_env_step_batch(*args)
     np.testing.assert_array_equal(vec._states, states)
