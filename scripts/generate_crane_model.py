@@ -132,10 +132,10 @@ class _Function:
                     continue
                 value = "0.0" if e == 0 else _code(e)
                 lines.append(f"    {self._target(name, shape, idx)} = {value}")
-        for name, dst, src in self.aliases:  # (not for flat outputs)
-            lines.append(
-                f"    {name}[{', '.join(map(str, dst))}] = {name}[{', '.join(map(str, src))}]"
-            )
+        shapes = {name: shape for name, shape, _ in self.outputs}
+        for name, dst, src in self.aliases:
+            lines.append(f"    {self._target(name, shapes[name], dst)} = "
+                         f"{self._target(name, shapes[name], src)}")
         if not self.into:
             result = ", ".join(scalars.get(name, name) for name, _, _ in self.outputs)
             lines.append(f"    return {result}")
@@ -163,6 +163,8 @@ def _entries(mat: sp.Matrix) -> dict[tuple[int, ...], sp.Expr]:
 
 #: Where :func:`gen_A_b_derivatives_into` writes its blocks in the work array.
 DERIVATIVE_LAYOUT = (("A", 0), ("dA", 9), ("db_dL", 36), ("db_ddL", 45), ("b", 54))
+#: Offsets of the flatness jet's outputs in ``gen_flat_jet_into``'s work array (67 floats).
+FLAT_JET_LAYOUT = (("val", 0), ("jac", 7), ("hess", 19))
 
 
 def build_functions() -> list[_Function]:
@@ -243,12 +245,15 @@ def build_functions() -> list[_Function]:
 
     vals, w = crane_flatness_expressions()
     f = _Function(
-        "gen_flat_jet",
-        "X, Z, Xdd, Zdd, p",
-        "Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``.\n\n"
-        "    Returns ``val`` (7,) = (L1, L2, L3, theta, gamma, beta, d), ``jac`` (3, 4) =\n"
-        "    d(L1, L2, L3)/d(X, Z, Xdd, Zdd) and ``hess`` (3, 4, 4), the second derivatives.\n    ",
+        "gen_flat_jet_into",
+        "X, Z, Xdd, Zdd, p, w",
+        "Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``,\n"
+        "    written into the work array ``w`` (at least 67 floats, C order): ``val`` (7,) =\n"
+        "    (L1, L2, L3, theta, gamma, beta, d) at ``w[0:7]``, ``jac`` (3, 4) =\n"
+        "    d(L1, L2, L3)/d(X, Z, Xdd, Zdd) at ``w[7:19]`` and ``hess`` (3, 4, 4), the second\n"
+        "    derivatives, at ``w[19:67]``.\n    ",
         [(sym, sym.name) for sym in w] + [(sym, f"p[{i}]") for i, sym in enumerate(PARAMS)],
+        flat=dict(FLAT_JET_LAYOUT),
     )
     lengths = sp.Matrix(vals[:3])
     f.add("val", (7,), {(i,): v for i, v in enumerate(vals)})
@@ -295,6 +300,18 @@ def gen_A_b(x, p):
     w = np.empty(57)
     gen_A_b_into(x, p, w)
     return w[0:9].reshape((3, 3)).copy(), w[54:57].copy()
+
+
+@njit(cache=True)
+def gen_flat_jet(X, Z, Xdd, Zdd, p):
+    """Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``.
+
+    Returns ``val`` (7,) = (L1, L2, L3, theta, gamma, beta, d), ``jac`` (3, 4) =
+    d(L1, L2, L3)/d(X, Z, Xdd, Zdd) and ``hess`` (3, 4, 4), the second derivatives.
+    """
+    w = np.empty(67)
+    gen_flat_jet_into(X, Z, Xdd, Zdd, p, w)
+    return w[0:7].copy(), w[7:19].reshape((3, 4)).copy(), w[19:67].reshape((3, 4, 4)).copy()
 
 
 @njit(cache=True)

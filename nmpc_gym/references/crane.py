@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from nmpc_gym.models._crane_generated import gen_flat_jet
+from nmpc_gym.models._crane_generated import gen_flat_jet_into
 from nmpc_gym.models.crane import ALPHA, J1, J2, K_, L_, RHO1, RHO2, CraneModel, CraneParams, G, M
 from nmpc_gym.validation import check_int, check_number, check_numbers
 
@@ -200,8 +200,9 @@ def crane_flatness_kernel(jet, p):
     j1, j2, rho1, rho2, m, g = p[J1], p[J2], p[RHO1], p[RHO2], p[M], p[G]
     w1 = np.empty(4)
     w2 = np.empty(4)
+    fj = np.empty(67)  # the jet's val (7), jac (3, 4), hess (3, 4, 4): gen_flat_jet_into
     for i in range(n):
-        val, jac, hess = gen_flat_jet(jet[i, 0], jet[i, 1], jet[i, 4], jet[i, 5], p)
+        gen_flat_jet_into(jet[i, 0], jet[i, 1], jet[i, 4], jet[i, 5], p, fj)
         w1[0] = jet[i, 2]
         w1[1] = jet[i, 3]
         w1[2] = jet[i, 6]
@@ -213,22 +214,22 @@ def crane_flatness_kernel(jet, p):
         out[i, 0] = jet[i, 0]
         out[i, 1] = jet[i, 1]
         for r in range(3):
-            out[i, 2 + r] = val[r]
+            out[i, 2 + r] = fj[r]
             dl = 0.0
             ddl = 0.0
             for a in range(4):
-                dl += jac[r, a] * w1[a]
-                ddl += jac[r, a] * w2[a]
+                dl += fj[7 + 4 * r + a] * w1[a]
+                ddl += fj[7 + 4 * r + a] * w2[a]
                 for c in range(4):
-                    ddl += w1[a] * hess[r, a, c] * w1[c]
+                    ddl += w1[a] * fj[19 + 16 * r + 4 * a + c] * w1[c]
             out[i, 5 + r] = dl
             out[i, 8 + r] = ddl
-        theta = val[3]
-        gamma = val[4]
+        theta = fj[3]
+        gamma = fj[4]
         out[i, 11] = theta
         out[i, 12] = gamma
-        out[i, 13] = val[5]
-        out[i, 14] = val[6]
+        out[i, 13] = fj[5]
+        out[i, 14] = fj[6]
         zg = jet[i, 5] + g
         t3 = m * (zg * math.cos(theta) - jet[i, 4] * math.sin(theta))
         t1 = 2.0 * math.cos(gamma) * t3
@@ -237,8 +238,8 @@ def crane_flatness_kernel(jet, p):
         out[i, 17] = t1 * rho1 - j1 / rho1 * out[i, 8]
         out[i, 18] = t3 * rho2 - j2 / rho2 * (out[i, 9] + out[i, 10])
         out[i, 19] = zg
-        x_b = (kk + ll) * math.sin(alpha) - val[1] * math.sin(alpha - val[5])
-        z_b = (kk + ll) * math.cos(alpha) - val[1] * math.cos(alpha - val[5])
+        x_b = (kk + ll) * math.sin(alpha) - fj[1] * math.sin(alpha - fj[5])
+        z_b = (kk + ll) * math.cos(alpha) - fj[1] * math.cos(alpha - fj[5])
         out[i, 20] = (jet[i, 0] - x_b) * math.sin(theta) - (jet[i, 1] - z_b) * math.cos(theta)
     return out
 
