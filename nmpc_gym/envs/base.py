@@ -348,13 +348,26 @@ class TrackingEnv(gym.Env):
         """Time since the start of the episode [s]."""
         return self._k * self.dt
 
+    def _table_growth(self, rows: int, needed: int) -> int:
+        """Rows to add to a reference table of ``rows`` rows that lacks ``needed``: at
+        least 256 at a time (the rows are computed once; the table's buffer doubles)."""
+        return max(needed, 256)
+
     def _reference_rows(self, k: int, n: int) -> np.ndarray:
+        """Rows ``k .. k + n - 1`` of the episode's reference table, sampled on demand
+        into a buffer that doubles when full (``_ref_table`` is its leading rows)."""
         table = self._ref_table
-        if k + n > table.shape[0]:
-            extra = max(table.shape[0], k + n - table.shape[0], 256)
-            t = (table.shape[0] + np.arange(extra)) * self.dt
-            table = np.ascontiguousarray(np.vstack([table, self.reference.sample(t)]))
-            self._ref_table = table
+        rows = table.shape[0]
+        if k + n > rows:
+            extra = self._table_growth(rows, k + n - rows)
+            buf = self._ref_buf
+            if rows + extra > buf.shape[0]:
+                grown = np.empty((max(2 * buf.shape[0], rows + extra), buf.shape[1]))
+                grown[:rows] = table
+                self._ref_buf = buf = grown
+            buf[rows : rows + extra] = self.reference.sample((rows + np.arange(extra))
+                                                             * self.dt)
+            self._ref_table = table = buf[: rows + extra]
         return table[k : k + n]
 
     def _call(self, name: str, *args):
@@ -515,7 +528,7 @@ class TrackingEnv(gym.Env):
             where = "reset option 'state': " if "state" in opts else ""
             raise ValueError(f"{where}initial state {x0} is not admissible: {problem}")
         self.reference = reference
-        self._ref_table = table
+        self._ref_table = self._ref_buf = table
         self._k = 0
         self.state = x0
         self._terminated = False

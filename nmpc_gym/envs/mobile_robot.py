@@ -97,9 +97,13 @@ class MobileRobotEnv(TrackingEnv):
         return ReferenceRobot
 
     # The reference robot's positions are sums over quadrature panels kept as the table
-    # grows, so rows computed in other chunks differ in the last bits: the first table
-    # keeps the size it had before resets sampled fewer rows (seeded episodes unchanged).
+    # grows, so rows computed in other chunks differ in the last bits: the table keeps the
+    # first size and the growth it had before resets sampled fewer rows and tables grew in
+    # 256-row steps (seeded episodes unchanged).
     reset_rows = 128
+
+    def _table_growth(self, rows: int, needed: int) -> int:
+        return max(rows, needed, 256)  # the table's size doubles, as it did (see above)
 
     def _new_reference(self, options):
         if "reference" in options:

@@ -193,8 +193,9 @@ class TrackingVectorEnv(VectorEnv):
         self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
 
     # ------------------------------------------------------------------ bookkeeping
-    def _load_table(self, i: int) -> None:
-        """Copy sub-env ``i``'s reference table into the padded batch of tables."""
+    def _load_table(self, i: int, start: int = 0) -> None:
+        """Copy sub-env ``i``'s reference table from row ``start`` on (the rows before are
+        in the batch already) into the padded batch of tables."""
         table = self.envs[i]._ref_table
         rows = table.shape[0]
         if rows > self._tables.shape[1]:
@@ -202,7 +203,7 @@ class TrackingVectorEnv(VectorEnv):
                               self._n_ref))
             grown[:, : self._tables.shape[1]] = self._tables
             self._tables = grown
-        self._tables[i, :rows] = table
+        self._tables[i, start:rows] = table[start:]
         self._table_lens[i] = rows
 
     def _load(self, i: int) -> None:
@@ -344,7 +345,7 @@ class TrackingVectorEnv(VectorEnv):
         preview = self._preview
         for i in np.flatnonzero(active & (ks + 1 + preview > self._table_lens)):
             self.envs[i]._reference_rows(int(ks[i]) + 1, preview)
-            self._load_table(int(i))
+            self._load_table(int(i), int(self._table_lens[i]))
 
     def _step_compiled(self, a, active):
         """``(fields, obs, rewards, terminated, truncated)`` of the compiled batch step of

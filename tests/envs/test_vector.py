@@ -39,7 +39,7 @@ def _run(env_id, steps, scale=1.0, dtype=np.float32, seed=3, **kwargs):
         _equal(ov, os_, "reset obs")
         _same_infos(iv, is_, "reset")
         rng = np.random.default_rng(seed)
-        ended = {"terminated": 0, "truncated": 0}
+        ended = {"terminated": 0, "truncated": 0, "table_rows": 0}
         for t in range(steps):
             a = (scale * rng.uniform(-1, 1, size=vec.action_space.shape)).astype(dtype)
             rv = vec.step(a)
@@ -49,6 +49,7 @@ def _run(env_id, steps, scale=1.0, dtype=np.float32, seed=3, **kwargs):
             _same_infos(rv[4], rs[4], f"step {t}")
             ended["terminated"] += int(rs[2].sum())
             ended["truncated"] += int(rs[3].sum())
+            ended["table_rows"] = max(ended["table_rows"], int(vec.unwrapped._table_lens.max()))
         return ended
     finally:
         vec.close()
@@ -218,3 +219,10 @@ def test_a_singularity_inside_the_batch_kernel_raises(parallel):
     statics[:, -len(vec.envs[0]._p)] = 1e300  # no env divides by zero: all are stepped
     fields = tracking_env_step_batch(*args)[0]
     np.testing.assert_array_equal(fields[0], states)  # the step returned x itself
+
+
+def test_bit_identical_while_the_reference_tables_grow():
+    """700 steps of zero actions: the sub-envs' reference tables grow several times
+    (the batch copies only their new rows)."""
+    ended = _run("nmpc_gym/Crane-v0", 700, scale=0.0, seed=5, observation="raw")
+    assert ended["table_rows"] > 600  # grown more than once
