@@ -239,50 +239,9 @@ def arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fk, fp):
 @njit(cache=True)
 def arm_plant_rhs_jacobians_into(x, u, p, fk, fp, f, Fx, Fu):
     """Plant dynamics with friction, ``f = dx/dt`` (4,), and its exact Jacobians
-    ``Fx`` (4, 4), ``Fu`` (4, 2), written into the given arrays (no allocation)."""
-    a1, a2, a3, a4, a5 = _alphas(p)
-    q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
-    s1 = np.sin(q1)
-    s2, c2 = np.sin(q2), np.cos(q2)
-    c1 = np.cos(q1)
-    s12, c12 = np.sin(q1 + q2), np.cos(q1 + q2)
-    h11 = a1 + 2.0 * c2 * a2
-    h12 = a3 + c2 * a2
-    det = h11 * a3 - h12 * h12
-    i00, i01, i11 = a3 / det, -h12 / det, h11 / det
-    hf1, dhf1 = fk(dq1, fp, 0)
-    hf2, dhf2 = fk(dq2, fp, 1)
-    d = -s2 * a2
-    r0 = u[0] - hf1 - (2.0 * d * dq1 * dq2 + d * dq2 * dq2 + c1 * a4 + c12 * a5)
-    r1 = u[1] - hf2 - (-d * dq1 * dq1 + c12 * a5)
-    dd0 = i00 * r0 + i01 * r1
-    dd1 = i01 * r0 + i11 * r1
-    f[0], f[1], f[2], f[3] = dq1, dq2, dd0, dd1
-    # d(h + h_f)/dx, rows 0 and 1, columns q1, q2, dq1, dq2
-    e00 = -s1 * a4 - s12 * a5
-    e10 = -s12 * a5
-    e01 = -c2 * a2 * (2.0 * dq1 * dq2 + dq2 * dq2) - s12 * a5
-    e11 = c2 * a2 * dq1 * dq1 - s12 * a5
-    e02 = -2.0 * s2 * a2 * dq2 + dhf1
-    e12 = 2.0 * s2 * a2 * dq1
-    e03 = -2.0 * s2 * a2 * (dq1 + dq2)
-    e13 = dhf2
-    # dH/dq2 @ ddq
-    g0 = -s2 * a2 * (2.0 * dd0 + dd1)
-    g1 = -s2 * a2 * dd0
-    Fx[:] = 0.0
-    Fx[0, 2] = 1.0
-    Fx[1, 3] = 1.0
-    Fx[2, 0] = -(i00 * e00 + i01 * e10)
-    Fx[3, 0] = -(i01 * e00 + i11 * e10)
-    Fx[2, 1] = -(i00 * (e01 + g0) + i01 * (e11 + g1))
-    Fx[3, 1] = -(i01 * (e01 + g0) + i11 * (e11 + g1))
-    Fx[2, 2] = -(i00 * e02 + i01 * e12)
-    Fx[3, 2] = -(i01 * e02 + i11 * e12)
-    Fx[2, 3] = -(i00 * e03 + i01 * e13)
-    Fx[3, 3] = -(i01 * e03 + i11 * e13)
-    Fu[:] = 0.0
-    Fu[2, 0], Fu[2, 1], Fu[3, 0], Fu[3, 1] = i00, i01, i01, i11
+    ``Fx`` (4, 4), ``Fu`` (4, 2), written into the given arrays (no allocation): the
+    plant's ``rhs_jac`` kernel without its (unused) work array."""
+    _arm_rhs_jac(x, u, p, fk, fp, f, f, Fx, Fu)
 
 
 @njit(cache=True)
@@ -317,18 +276,65 @@ def arm_plant_step(x, u, p, fk, fp, dt, n_sub):
 # --------------------------------------------------------------------------------------
 # The kernels of the plant description (signatures in nmpc_gym.models.spec)
 # --------------------------------------------------------------------------------------
+# The kernels read their array inputs into scalars before the first call (to _alphas,
+# the friction model) and write their outputs entry by entry: numba keeps a
+# reference-count pair (two atomic updates) for each array argument still in use after a
+# call, and for each view, and at this size they cost as much as the arithmetic.
 @njit(cache=True)
 def _arm_rhs(x, ud, p, fk, fp, w, f):
+    q1, q2, dq1, dq2, t1, t2 = x[0], x[1], x[2], x[3], ud[0], ud[1]
     a1, a2, a3, a4, a5 = _alphas(p)
-    f[0] = x[2]
-    f[1] = x[3]
-    f[2], f[3] = arm_plant_accel(x[0], x[1], x[2], x[3], ud[0], ud[1], a1, a2, a3, a4, a5,
-                                 fk, fp)
+    f[0] = dq1
+    f[1] = dq2
+    f[2], f[3] = arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fk, fp)
 
 
 @njit(cache=True)
 def _arm_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
-    arm_plant_rhs_jacobians_into(x, ud, p, fk, fp, f, Fx, Fu)
+    """Plant dynamics with friction, ``f = dx/dt`` (4,), and its exact Jacobians
+    ``Fx`` (4, 4), ``Fu`` (4, 2) (``w`` is not used)."""
+    q1, q2, dq1, dq2, u0, u1 = x[0], x[1], x[2], x[3], ud[0], ud[1]
+    a1, a2, a3, a4, a5 = _alphas(p)
+    s1 = np.sin(q1)
+    s2, c2 = np.sin(q2), np.cos(q2)
+    c1 = np.cos(q1)
+    s12, c12 = np.sin(q1 + q2), np.cos(q1 + q2)
+    h11 = a1 + 2.0 * c2 * a2
+    h12 = a3 + c2 * a2
+    det = h11 * a3 - h12 * h12
+    i00, i01, i11 = a3 / det, -h12 / det, h11 / det
+    hf1, dhf1 = fk(dq1, fp, 0)
+    hf2, dhf2 = fk(dq2, fp, 1)
+    d = -s2 * a2
+    r0 = u0 - hf1 - (2.0 * d * dq1 * dq2 + d * dq2 * dq2 + c1 * a4 + c12 * a5)
+    r1 = u1 - hf2 - (-d * dq1 * dq1 + c12 * a5)
+    dd0 = i00 * r0 + i01 * r1
+    dd1 = i01 * r0 + i11 * r1
+    f[0], f[1], f[2], f[3] = dq1, dq2, dd0, dd1
+    # d(h + h_f)/dx, rows 0 and 1, columns q1, q2, dq1, dq2
+    e00 = -s1 * a4 - s12 * a5
+    e10 = -s12 * a5
+    e01 = -c2 * a2 * (2.0 * dq1 * dq2 + dq2 * dq2) - s12 * a5
+    e11 = c2 * a2 * dq1 * dq1 - s12 * a5
+    e02 = -2.0 * s2 * a2 * dq2 + dhf1
+    e12 = 2.0 * s2 * a2 * dq1
+    e03 = -2.0 * s2 * a2 * (dq1 + dq2)
+    e13 = dhf2
+    # dH/dq2 @ ddq
+    g0 = -s2 * a2 * (2.0 * dd0 + dd1)
+    g1 = -s2 * a2 * dd0
+    Fx[0, 0], Fx[0, 1], Fx[0, 2], Fx[0, 3] = 0.0, 0.0, 1.0, 0.0
+    Fx[1, 0], Fx[1, 1], Fx[1, 2], Fx[1, 3] = 0.0, 0.0, 0.0, 1.0
+    Fx[2, 0] = -(i00 * e00 + i01 * e10)
+    Fx[3, 0] = -(i01 * e00 + i11 * e10)
+    Fx[2, 1] = -(i00 * (e01 + g0) + i01 * (e11 + g1))
+    Fx[3, 1] = -(i01 * (e01 + g0) + i11 * (e11 + g1))
+    Fx[2, 2] = -(i00 * e02 + i01 * e12)
+    Fx[3, 2] = -(i01 * e02 + i11 * e12)
+    Fx[2, 3] = -(i00 * e03 + i01 * e13)
+    Fx[3, 3] = -(i01 * e03 + i11 * e13)
+    Fu[0, 0], Fu[0, 1], Fu[1, 0], Fu[1, 1] = 0.0, 0.0, 0.0, 0.0
+    Fu[2, 0], Fu[2, 1], Fu[3, 0], Fu[3, 1] = i00, i01, i01, i11
 
 
 @njit(cache=True)
