@@ -356,19 +356,21 @@ class TrackingEnv(gym.Env):
     def _reference_rows(self, k: int, n: int) -> np.ndarray:
         """Rows ``k .. k + n - 1`` of the episode's reference table, sampled on demand
         into a buffer that doubles when full (``_ref_table`` is its leading rows)."""
-        table = self._ref_table
+        if k + n > self._ref_table.shape[0]:
+            self._ref_table, self._ref_buf = self._grown_table(
+                self.reference, self._ref_table, self._ref_buf, k + n)
+        return self._ref_table[k : k + n]
+
+    def _grown_table(self, reference, table, buf, rows_needed: int):
+        """``(table, buf)`` with at least ``rows_needed`` rows of ``reference`` sampled."""
         rows = table.shape[0]
-        if k + n > rows:
-            extra = self._table_growth(rows, k + n - rows)
-            buf = self._ref_buf
-            if rows + extra > buf.shape[0]:
-                grown = np.empty((max(2 * buf.shape[0], rows + extra), buf.shape[1]))
-                grown[:rows] = table
-                self._ref_buf = buf = grown
-            buf[rows : rows + extra] = self.reference.sample((rows + np.arange(extra))
-                                                             * self.dt)
-            self._ref_table = table = buf[: rows + extra]
-        return table[k : k + n]
+        extra = self._table_growth(rows, rows_needed - rows)
+        if rows + extra > buf.shape[0]:
+            grown = np.empty((max(2 * buf.shape[0], rows + extra), buf.shape[1]))
+            grown[:rows] = table
+            buf = grown
+        buf[rows : rows + extra] = reference.sample((rows + np.arange(extra)) * self.dt)
+        return buf[: rows + extra], buf
 
     def _call(self, name: str, *args):
         """The plant kernel ``name`` called without numba's per-call dispatch (bound on
@@ -494,8 +496,12 @@ class TrackingEnv(gym.Env):
         # whatever fails below leaves no episode to step (the generator was reseeded)
         self.state = None
         reference = self._new_reference(opts)
-        # the first rows of the table; extended on demand (cheap resets)
-        table = np.ascontiguousarray(reference.sample(self._reset_times), dtype=np.float64)
+        # the first rows of the table (extended on demand: cheap resets), at least the
+        # rows the first observation reads
+        table = buf = np.ascontiguousarray(reference.sample(self._reset_times),
+                                           dtype=np.float64)
+        if self._lookahead > table.shape[0]:
+            table, buf = self._grown_table(reference, table, buf, self._lookahead)
         if "state" in opts:
             x0 = np.array(opts["state"], dtype=np.float64)
         else:
@@ -528,7 +534,7 @@ class TrackingEnv(gym.Env):
             where = "reset option 'state': " if "state" in opts else ""
             raise ValueError(f"{where}initial state {x0} is not admissible: {problem}")
         self.reference = reference
-        self._ref_table = self._ref_buf = table
+        self._ref_table, self._ref_buf = table, buf
         self._k = 0
         self.state = x0
         self._terminated = False

@@ -516,3 +516,17 @@ def test_reset_info_and_observation_are_the_plants_at_the_initial_state(env_id):
     np.testing.assert_array_equal(obs[:ny], env._measure(x0).astype(np.float32))
     preview = env.reference.sample(np.arange(env.preview_steps) * env.dt)
     np.testing.assert_array_equal(obs[env.preview_slice], preview.ravel().astype(np.float32))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("control_steps", [1, 20])
+def test_reset_observation_reads_only_sampled_rows(env_id, control_steps):
+    """The compiled reset's first observation against the Python path's (which samples
+    the reference rows it reads): with control_steps=20 the features' preview reaches
+    far beyond the rows a reset samples first."""
+    env = gym.make(env_id, measurement_noise=False, control_steps=control_steps).unwrapped
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        assert env._ref_table.shape[0] >= env._lookahead
+        env._mem[:] = 0.0
+        np.testing.assert_array_equal(obs, env._observation(env._y))
