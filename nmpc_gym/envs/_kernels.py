@@ -70,6 +70,19 @@ def scratch_size(nx, nu, ny, n_track, work_size) -> int:
     return nu + max(work_size, 1) + n_track * (1 + nx) + ny * (1 + nx) + nu
 
 
+@njit(cache=True, inline="always")
+def _scratch_parts(scratch, nu, nw, nt, ny, nx):
+    """The parts of the scratch buffer (:func:`scratch_size`): ``ud`` (nu), the plant's
+    work array ``w``, ``yt`` (nt), ``C`` (nt, nx), ``ym`` (ny), ``H`` (ny, nx), ``fr``
+    (nu), as views."""
+    o = nu + max(nw, 1)
+    o2 = o + nt * (1 + nx)
+    o3 = o2 + ny * (1 + nx)
+    return (scratch[0:nu], scratch[nu:o], scratch[o : o + nt],
+            scratch[o + nt : o2].reshape((nt, nx)), scratch[o2 : o2 + ny],
+            scratch[o2 + ny : o3].reshape((ny, nx)), scratch[o3 : o3 + nu])
+
+
 @njit(cache=True)
 def _within(x, bounds):
     """Whether ``x`` is finite with ``|x_i| <= bounds_i``."""
@@ -258,14 +271,7 @@ def tracking_env_reset(kern, x, ud, z, table, static, fk, fp, scratch, feat, mem
     o_lim = o_ns + ny
     limits = static[o_lim : o_lim + nl]
     p = static[o_lim + nl + nx :]
-    o = nu + max(nw, 1)
-    w = scratch[nu:o]
-    yt = scratch[o : o + nt]
-    C = scratch[o + nt : o + nt + nt * nx].reshape((nt, nx))
-    o += nt * (1 + nx)
-    ym = scratch[o : o + ny]
-    H = scratch[o + ny : o + ny + ny * nx].reshape((ny, nx))
-    fr = scratch[o + ny * (1 + nx) : o + ny * (1 + nx) + nu]
+    _, w, yt, C, ym, H, fr = _scratch_parts(scratch, nu, nw, nt, ny, nx)
     code = kern.status(x, ud, p, fk, fp, limits)
     kern.track(x, p, w, yt, C)
     m = nx + 3 * nu
@@ -356,16 +362,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     limits = static[o_lim : o_lim + nl]
     bounds = static[o_lim + nl : o_lim + nl + nx]
     p = static[o_lim + nl + nx :]
-    # scratch: ud (nu), w (work), yt (nt), C (nt, nx), ym (ny), H (ny, nx), fr (nu)
-    ud = scratch[0:nu]
-    o = nu + max(nw, 1)
-    w = scratch[nu:o]
-    yt = scratch[o : o + nt]
-    C = scratch[o + nt : o + nt + nt * nx].reshape((nt, nx))
-    o += nt * (1 + nx)
-    ym = scratch[o : o + ny]
-    H = scratch[o + ny : o + ny + ny * nx].reshape((ny, nx))
-    fr = scratch[o + ny * (1 + nx) : o + ny * (1 + nx) + nu]
+    ud, w, yt, C, ym, H, fr = _scratch_parts(scratch, nu, nw, nt, ny, nx)
     ref = table[k + 1]
     nr = table.shape[1]
     for i in range(nu):
