@@ -165,6 +165,8 @@ def step_envs(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk, 
             done[i] = True
 
 
+# The twin of step_envs with prange: one Python function compiled by two dispatchers
+# (serial and parallel) would share one disk-cache index, keyed by function and signature.
 @njit(cache=True, parallel=True)
 def step_envs_parallel(kern, states, actions, z_blocks, z_rows, ks, tables, statics, fk,
                        fp, scratch, active, feat, mems, fstat, outs, obs, done):
