@@ -29,7 +29,10 @@ run spread over numba's threads (:func:`~nmpc_gym.envs._kernels.step_envs_parall
 when it is more than 1; the default ``None`` takes numba's thread count
 (``numba.get_num_threads()``, the CPU count unless ``NUMBA_NUM_THREADS`` says otherwise)
 where numba's threading layer is OpenMP or TBB, and 1 with its ``workqueue`` fallback
-(which made the batch step slower, not faster).
+(which made the batch step slower, not faster). numba counts GNU OpenMP (its ``omp``
+layer on Linux) as not fork-safe: a process that has made a threaded vector env (which
+starts numba's threads) and then forks workers that run numba's parallel code themselves
+should make its own with ``threads=1``.
 Each sub-env's step is the same code on its own rows either way, so the results do not
 depend on it; pass ``threads=1`` where the cores are busy with something else (a learner's
 own threads).
