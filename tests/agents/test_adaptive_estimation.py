@@ -375,5 +375,7 @@ def test_fused_step_takes_read_only_and_listed_arguments_the_checked_way():
     b.step(u, y)
     r2 = b.step(list(u), list(y))
     assert r1.status == r2.status == "ok"
-    np.testing.assert_array_equal(a.x, b.x)
-    np.testing.assert_array_equal(a.P, b.P)
+    # to rounding: the fused and the two-step kernels are different compiled functions,
+    # which can round the same model apart by an ulp (README "Compilation")
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-13, atol=1e-13 * np.abs(b.x).max())
+    np.testing.assert_allclose(a.P, b.P, rtol=1e-12, atol=1e-12 * np.abs(b.P).max())

@@ -233,7 +233,9 @@ def test_prediction_model_jacobians_match_finite_differences(plant):
     args = (pr["plant"],)
     fr = (pr["p"], pr["fk"], pr["fp"], pr["T"])
     xn, A, B = S.euler_step_jacobians(*args, x, u, d, *fr)
-    np.testing.assert_array_equal(xn, S.euler_step(*args, x, u, d, *fr))
+    # the same step to rounding: the Jacobian kernel computes f by its own formula, and
+    # code compiled in another order may round it apart by an ulp (README "Compilation")
+    np.testing.assert_allclose(xn, S.euler_step(*args, x, u, d, *fr), rtol=1e-14, atol=0)
     fx = lambda z: S.euler_step(*args, z, u, d, *fr)  # noqa: E731
     fu = lambda w: S.euler_step(*args, x, w, d, *fr)  # noqa: E731
     eps = 1e-7 if plant == "crane" else 1e-6
