@@ -94,6 +94,23 @@ def test_random_paths_scale_the_default_amplitudes_and_keep_its_centre():
         assert all(-np.pi <= v <= np.pi for v in p.phase + p.phase2)
 
 
+def test_random_paths_are_numpys_uniform_draws():
+    """The scale and the phases are the values of numpy's ``uniform(0.7, 1.3, size=2)``
+    and twice ``uniform(-pi, pi, size=2)``, drawn in that order (bit for bit: seeded
+    episodes stay the same episodes)."""
+    base = ArmPath()
+    rng, ref = np.random.default_rng(3), np.random.default_rng(3)
+    for _ in range(200):
+        p = ArmPath.random(rng)
+        scale = ref.uniform(0.7, 1.3, size=2)
+        phase, phase2 = ref.uniform(-np.pi, np.pi, size=2), ref.uniform(-np.pi, np.pi, size=2)
+        np.testing.assert_array_equal(p.amplitude, np.array(base.amplitude) * scale)
+        np.testing.assert_array_equal(p.amplitude2, np.array(base.amplitude2) * scale)
+        np.testing.assert_array_equal(p.phase, phase)
+        np.testing.assert_array_equal(p.phase2, phase2)
+    assert rng.random() == ref.random()
+
+
 @pytest.mark.parametrize("t", [np.zeros((2, 2)), [[0.0]]])
 def test_times_must_be_a_vector(t):
     with pytest.raises(ValueError, match="1-D array of times"):
