@@ -70,6 +70,30 @@ def scratch_size(nx, nu, ny, n_track, work_size) -> int:
     return nu + max(work_size, 1) + n_track * (1 + nx) + ny * (1 + nx) + nu
 
 
+@njit(cache=True)
+def _static_offsets(nu, nt, ny):
+    """Where the blocks of ``static`` start (the layout of :func:`pack_static`):
+    ``(o_ul, o_es, o_rs, o_ns, o_lim)``, u_low (then u_high, d_offset, d_slope, d_std,
+    ``nu`` each), error_scale, reward_scale, noise_std and limits (then the state bounds
+    and the plant parameters)."""
+    o_ul = N_HEADER
+    o_es = o_ul + 5 * nu
+    o_rs = o_es + nt
+    o_ns = o_rs + nt
+    return o_ul, o_es, o_rs, o_ns, o_ns + ny
+
+
+@njit(cache=True)
+def _preview_into(obs, j, table, r0, preview):
+    """``obs[j:]`` <- the table's rows ``r0 .. r0 + preview - 1``, flattened; returns the
+    index after them."""
+    for r in range(r0, r0 + preview):
+        for c in range(table.shape[1]):
+            obs[j] = table[r, c]
+            j += 1
+    return j
+
+
 @njit(cache=True, inline="always")
 def _scratch_parts(scratch, nu, nw, nt, ny, nx):
     """The parts of the scratch buffer (:func:`scratch_size`): ``ud`` (nu), the plant's
@@ -268,9 +292,7 @@ def tracking_env_reset(kern, x, ud, z, table, static, fk, fp, scratch, feat, mem
     nx, nr = x.shape[0], table.shape[1]
     out = np.zeros(nx + 3 * nu + nt + nr + ny + 3)
     obs = np.zeros(ny + preview * nr + int(static[16]), dtype=np.float32)
-    o_ul = N_HEADER
-    o_ns = o_ul + 5 * nu + 2 * nt
-    o_lim = o_ns + ny
+    o_ul, _, _, o_ns, o_lim = _static_offsets(nu, nt, ny)
     limits = static[o_lim : o_lim + nl]
     p = static[o_lim + nl + nx :]
     _, w, yt, C, ym, H, fr = _scratch_parts(scratch, nu, nw, nt, ny, nx)
@@ -305,11 +327,7 @@ def tracking_env_reset(kern, x, ud, z, table, static, fk, fp, scratch, feat, mem
         ym[i] = v
         out[m + i] = v
         obs[i] = v
-    j = ny
-    for r in range(preview):
-        for c in range(nr):
-            obs[j] = table[r, c]
-            j += 1
+    j = _preview_into(obs, ny, table, 0, preview)
     feat(ym, table, 0, mem, u0, fstat, obs, j)
     return out, obs
 
@@ -356,11 +374,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     effort, cap, penalty, max_err = static[10], static[11], static[12], static[13]
     reward_mode = int(static[15])
     nx = x.shape[0]
-    o_ul = N_HEADER  # u_low, u_high, d_offset, d_slope, d_std: nu each
-    o_es = o_ul + 5 * nu
-    o_rs = o_es + nt  # the dense reward's error scales
-    o_ns = o_rs + nt
-    o_lim = o_ns + ny
+    o_ul, o_es, o_rs, o_ns, o_lim = _static_offsets(nu, nt, ny)
     limits = static[o_lim : o_lim + nl]
     bounds = static[o_lim + nl : o_lim + nl + nx]
     p = static[o_lim + nl + nx :]
@@ -432,9 +446,5 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     out[m] = cost
     out[m + 1] = reward
     out[m + 2] = code
-    j = ny
-    for r in range(k + 1, k + 1 + preview):
-        for c in range(nr):
-            obs[j] = table[r, c]
-            j += 1
+    j = _preview_into(obs, ny, table, k + 1, preview)
     feat(ym, table, k + 1, mem, a, fstat, obs, j)
