@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from nmpc_gym.envs._random import uniform
+from nmpc_gym._random import uniform
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
 from nmpc_gym.envs.features import crane_feature_names, crane_features

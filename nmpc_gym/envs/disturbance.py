@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nmpc_gym.envs._random import uniform
+from nmpc_gym._random import uniform
 
 __all__ = ["DisturbanceSpec", "InputDisturbance"]
 

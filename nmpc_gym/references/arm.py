@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from nmpc_gym._random import uniform
 from nmpc_gym.validation import check_numbers
 
 __all__ = ["ArmPath"]
@@ -95,12 +96,10 @@ class ArmPath:
     def random(cls, rng: np.random.Generator) -> ArmPath:
         """A path with random phases and amplitudes scaled in [0.7, 1.3] (same centre)."""
         base = _DEFAULT_PATH
-        # rng.uniform(0.7, 1.3, size=2), then twice rng.uniform(-pi, pi, size=2): numpy
-        # draws each as low + (high - low) * rng.random(), in this order (one call here)
-        u = rng.random(6)
-        scale = 0.7 + (1.3 - 0.7) * u[0:2]
-        phase = -np.pi + (np.pi - -np.pi) * u[2:4]
-        phase2 = -np.pi + (np.pi - -np.pi) * u[4:6]
+        # the draws of rng.uniform(0.7, 1.3, size=2), then twice rng.uniform(-pi, pi,
+        # size=2), in one call
+        u = uniform(rng, _RANDOM_LOW, _RANDOM_HIGH)
+        scale, phase, phase2 = u[0:2], u[2:4], u[4:6]
         coef = base._coef.copy()
         coef[1] *= scale
         coef[2] *= scale
@@ -116,5 +115,10 @@ class ArmPath:
         return path
 
 
+#: Bounds of :meth:`ArmPath.random`'s draws: the amplitude scale (2), the phases (2, 2).
+_RANDOM_LOW = np.array([0.7, 0.7, -np.pi, -np.pi, -np.pi, -np.pi])
+_RANDOM_HIGH = np.array([1.3, 1.3, np.pi, np.pi, np.pi, np.pi])
+_RANDOM_LOW.setflags(write=False)
+_RANDOM_HIGH.setflags(write=False)
 #: The default path (the base of :meth:`ArmPath.random`).
 _DEFAULT_PATH = ArmPath()

@@ -82,7 +82,7 @@ def test_env_draws_with_array_bounds_are_numpys_uniform_draws(seed):
 def test_uniform_helper_is_numpys_scalar_uniform_bit_for_bit():
     """``_random.uniform`` (one ``rng.random(n)`` draw, scaled) against one scalar
     ``Generator.uniform(lo, hi)`` per entry, over many draws and assorted bounds."""
-    from nmpc_gym.envs._random import uniform
+    from nmpc_gym._random import uniform
 
     low = (-5.0, -0.2, 0.7, -np.pi, 0.012, -0.1, 1e-9)
     high = (5.0, 0.2, 1.3, np.pi, 0.268, 0.3, 2e-9)

@@ -1,4 +1,4 @@
-"""Random draws of the env resets."""
+"""Random draws of the env resets and the random references."""
 
 from __future__ import annotations
 
