@@ -7,7 +7,7 @@ For each env (default: every ``nmpc_gym`` env) one process makes the env, steps 
 the classical baseline and with NMPC + EKF (Gauss-Newton, CG and the adaptive EKF where
 the plant has one), which compiles the
 plant's env step, solver, estimator and feedforward kernels, then steps the native vector
-env (serial and on threads). A second run finds
+env. A second run finds
 everything in the cache and takes a few seconds.
 """
 
@@ -47,14 +47,13 @@ def warm(env_id: str) -> tuple[str, float]:
             start = False
             obs, *_ = env.step(action)
     env.close()
-    # the native vector env's batch step (serial and parallel steppers)
-    for threads in (1, 2):
-        envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
-                            threads=threads)
-        envs.reset(seed=0)
-        for _ in range(2):
-            envs.step(envs.action_space.sample())
-        envs.close()
+    # the native vector env's batch step (its compiled code holds both steppers, serial
+    # and on threads, whichever the env runs)
+    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    for _ in range(2):
+        envs.step(envs.action_space.sample())
+    envs.close()
     return env_id, time.perf_counter() - t0
 
 
