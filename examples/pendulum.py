@@ -15,7 +15,7 @@ So, with nothing else written::
     env = gym.make("pendulum_example/Pendulum-v0")
     policy = NMPCPolicy.for_env(env)          # NMPC + EKF on the new plant
 
-and ``python -m evaluate.run --import examples.pendulum --env
+and ``nmpc-gym evaluate --import examples.pendulum --env
 pendulum_example/Pendulum-v0 --policy nmpc`` evaluates it.
 
 The plant: a rigid pendulum on a pivot with a motor, angle ``theta`` from the downward

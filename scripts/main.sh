@@ -4,4 +4,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export SDL_VIDEODRIVER=dummy MPLBACKEND=Agg
-exec .venv/bin/python -m evaluate.leaderboard --robustness "$@"
+exec .venv/bin/nmpc-gym leaderboard --robustness "$@"

@@ -127,7 +127,7 @@ def test_training_script_writes_model_and_record(data, tmp_path):
 
     from nmpc_gym.models.friction import TakagiSugenoFriction
     from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction
-    from train.friction import main
+    from nmpc_gym.training.friction import main
 
     path = data.save(tmp_path / "d.npz")
     out = tmp_path / "out"

@@ -151,12 +151,12 @@ def settings_for(plant, **overrides) -> NMPCSettings:
     speeds beyond 7 rad/s penalised (the env terminates at 8). The crane's, at the paper's
     T = 2 ms: N = 10 (20 ms) is enough because the flatness torques of the planned move
     carry the motion and the NMPC only corrects; load position weighted 1e6 (m^-2),
-    planned rope lengths 1e5 and rates 1e3 (chosen by ``python -m evaluate.tune --stage
+    planned rope lengths 1e5 and rates 1e3 (chosen by ``nmpc-gym tune --stage
     weights``), torque deviations from the flatness torques
     1e2 (N*m)^-2; the pushing-rope margin L1^2 + L2^2 < 0.98 l^2 penalised. The mobile
     robot's: N = 10 at T = 20 ms; position weighted 1e4 (m^-2), heading error 30
     (rad^-2), speed deviations from the reference robot's 1. The state weights of all
-    three were chosen by ``python -m evaluate.tune --stage weights`` (the paper's were
+    three were chosen by ``nmpc-gym tune --stage weights`` (the paper's were
     "experimentally chosen").
     """
     from nmpc_gym.models.spec import get_plant

@@ -1,7 +1,7 @@
 """Env ids on the command lines: any registered tracking env, and short names of the shipped ones.
 
 Every program of the project that takes ``--env`` (``python -m nmpc_gym.realtime``,
-``python -m evaluate.run``, ``python -m evaluate.leaderboard``, ``python -m train.rl``,
+``nmpc-gym evaluate``, ``nmpc-gym leaderboard``, ``nmpc-gym train``,
 the benchmarks) resolves it with :func:`resolve_env_id`, which accepts
 
 - any Gymnasium id whose env is an nmpc_gym :class:`~nmpc_gym.envs.base.TrackingEnv`,

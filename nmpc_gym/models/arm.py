@@ -550,7 +550,7 @@ def _build_spec():
         constraint_excess=_arm_constraint_excess,
         input_weight_on_deviation=False,
         # joint-velocity errors weighted 1 (the first release's 10 is scale 10 of `python -m
-        # evaluate.tune --stage weights`; the default scenario's training seeds 1000-1007
+        # nmpc_gym.evaluation.tune --stage weights`; the default scenario's training seeds 1000-1007
         # are 8 % better at 1 and flat below it; reports/tuning_weights.json)
         nmpc_defaults=dict(
             horizon=10,

@@ -997,7 +997,7 @@ def _build_spec():
         penalty_limit_description="pushing-rope margin (L1^2 + L2^2) / l^2 (pushes at 1)",
         constraint=("pushing_rope_margin", "-", "(L1^2 + L2^2) / l^2 >= 0.98 (pushes at 1)"),
         constraint_excess=_crane_constraint_excess,
-        # rope lengths 1e5, rates 1e3: `python -m evaluate.tune --stage weights` on the
+        # rope lengths 1e5, rates 1e3: `nmpc-gym tune --stage weights` on the
         # default scenario's training seeds 1000-1007 (reports/tuning_weights.json; the
         # first release's 1e4 / 1e2, scale 0.1 there, let the load drift where the ropes'
         # geometry magnifies small rope-length errors, e.g. L1 of a few cm)
@@ -1016,7 +1016,7 @@ def _build_spec():
         ),
         # the load mass is what a crane does not know (a new load every lift); R adapts
         # with a memory of about 1 / 0.005 samples = 1 s, from a cautious start at 8x the
-        # documented noise (chosen by `python -m evaluate.tune` on the default scenario's
+        # documented noise (chosen by `nmpc-gym tune` on the default scenario's
         # training seeds 1000-1007, with the state weights above; reports/tuning.json)
         adaptive_estimator=dict(
             estimated_params=("m",), q_params=(1e-3,), p0_params=(0.05,),

@@ -316,7 +316,7 @@ def _build_spec():
         estimate_state=_robot_estimate_state,
         constraint=("position_error", "m", "position error > 0.5 m (the env ends at 1 m)"),
         constraint_excess=_robot_constraint_excess,
-        # heading error weighted 30 (`python -m evaluate.tune --stage weights` on the default
+        # heading error weighted 30 (`nmpc-gym tune --stage weights` on the default
         # scenario's training seeds 1000-1007: the first release's 1e2 is 4 % worse;
         # reports/tuning_weights.json)
         nmpc_defaults=dict(

@@ -45,8 +45,8 @@ from nmpc_gym.envs.registry import import_modules
 from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
-from nmpc_gym.realtime.scheduling import apply_scheduling
 from nmpc_gym.realtime.safety import safe_action
+from nmpc_gym.realtime.scheduling import apply_scheduling
 from nmpc_gym.realtime.settings import Endpoints, PlantSettings
 
 __all__ = ["PlantTimeoutError", "run_plant"]

@@ -159,7 +159,7 @@ def test_residual_action_zero_applies_the_nominal_feedforward_not_the_true_plant
     """With a plant whose params differ from the nominal ones, action 0 of a residual env
     applies the spec's initial_input of the *nominal* params (at the state estimated from
     the measurement), with the controller's friction model, clipped to the limits."""
-    from evaluate.scenarios import MISMATCH_PARAMS
+    from nmpc_gym.evaluation.scenarios import MISMATCH_PARAMS
 
     spec = nmpc_gym.models.get_plant(gym.make(env_id).unwrapped.plant)
     true = MISMATCH_PARAMS.get(spec.name, lambda p: p)(spec.params_cls())

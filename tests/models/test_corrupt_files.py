@@ -364,7 +364,7 @@ def test_every_bit_flip_of_friction_data_is_an_error_or_the_same_data(friction_f
 def test_training_script_writes_checksums_the_loaders_verify(friction_file, tmp_path,
                                                             torch):
     from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction
-    from train.friction import main
+    from nmpc_gym.training.friction import main
 
     out = tmp_path / "out"
     record = main(["--data", str(friction_file), "--max-epochs", "1", "--out-dir", str(out),
@@ -401,7 +401,7 @@ def trained_run(tmp_path_factory) -> Path:
 
     import yaml
 
-    from train.rl import main as train_main
+    from nmpc_gym.training.rl import main as train_main
 
     root = tmp_path_factory.mktemp("zoo")
     hp = root / "ppo.yml"
@@ -423,7 +423,7 @@ def agent_dir(trained_run, tmp_path) -> Path:
 def _build(path: Path):
     import gymnasium as gym
 
-    from evaluate.policies import build_policy, parse_policy_spec
+    from nmpc_gym.evaluation.policies import build_policy, parse_policy_spec
 
     env = gym.make(ARM)
     try:
@@ -443,7 +443,7 @@ def test_truncated_agent_zip(trained_run, agent_dir, keep):
     size = len(src.read_bytes())
     _truncate(src, agent_dir / MODEL, keep % size if keep < 0 else keep)
     with pytest.raises(ValueError, match=r"Arm-v0\.zip .*(truncated or corrupted|corrupted).*"
-                                         r"python -m train\.rl --algo ppo --env "
+                                         r"nmpc-gym train --algo ppo --env "
                                          r"nmpc_gym/Arm-v0"):
         _build(agent_dir)
 
@@ -453,7 +453,7 @@ def test_bit_flipped_agent_zip(trained_run, agent_dir):
     size = len(src.read_bytes())
     for offset in (size // 3, size // 2, 2 * size // 3):
         _flip(src, agent_dir / MODEL, offset, 0xFF)
-        with pytest.raises(ValueError, match=r"Arm-v0\.zip.*train\.rl"):
+        with pytest.raises(ValueError, match=r"Arm-v0\.zip.*nmpc-gym train"):
             _build(agent_dir)
 
 
@@ -472,18 +472,18 @@ def test_damaged_or_missing_vecnormalize(trained_run, agent_dir, case):
         vn.write_bytes(pickle.dumps({"mean": 1.0}))
     else:
         vn.unlink()
-    with pytest.raises(ValueError, match=r"vecnormalize\.pkl.*train\.rl --algo ppo"):
+    with pytest.raises(ValueError, match=r"vecnormalize\.pkl.*nmpc-gym train --algo ppo"):
         _build(agent_dir)
 
 
 def test_damaged_agent_config(trained_run, agent_dir):
     _truncate(trained_run / "config.json", agent_dir / "config.json", 100)
-    with pytest.raises(ValueError, match=r"config\.json is not readable JSON.*train\.rl"):
+    with pytest.raises(ValueError, match=r"config\.json is not readable JSON.*nmpc-gym train"):
         _build(agent_dir)
 
 
 def test_damaged_agent_through_the_evaluate_cli(trained_run, agent_dir, tmp_path):
-    from evaluate.run import main
+    from nmpc_gym.evaluation.run import main
 
     size = len((trained_run / MODEL).read_bytes())
     _truncate(trained_run / MODEL, agent_dir / MODEL, size // 2)
@@ -491,4 +491,4 @@ def test_damaged_agent_through_the_evaluate_cli(trained_run, agent_dir, tmp_path
         main(["--policy", f"ppo:{agent_dir}", "--env", ARM, "--episodes", "1",
               "--workers", "1", "--out", str(tmp_path / "r.jsonl"), "--no-progress"])
     msg = str(err.value.code)
-    assert msg.startswith("error:") and MODEL in msg and "train.rl" in msg
+    assert msg.startswith("error:") and MODEL in msg and "nmpc-gym train" in msg

@@ -1,0 +1,397 @@
+"""Evaluate any policy with ``predict()`` on the same seeded episodes of the nmpc_gym envs.
+
+    nmpc-gym evaluate --policy nmpc --policy ppo --policy ppo:path/to/model.zip \\
+        [--env nmpc_gym/Arm-v0 ...] [--import MODULE ...] \\
+        [--scenario default --scenario mismatch ...] \\
+        [--episodes 10] [--seed 0] [--workers 2] [--backend local|ray] \\
+        [--out reports/results.jsonl] [--max-episode-steps N] [--zoo DIR]
+
+Envs (``--env``, repeatable; default: the shipped three): any registered Gymnasium id
+whose env is an nmpc_gym tracking env, or a short name of a shipped env (``arm``,
+``crane``, ``mobile_robot``, ``Arm-v0``, ...). ``--import MODULE`` (repeatable) imports a
+module first, in this process and in every worker, so a user plant that registers its
+env id on import can be evaluated (``--import mypkg.plant --env mypkg/Plant-v0``; the
+example plant of the repository's ``examples/`` folder shows one). Everything plant-specific (error unit, constraint,
+baseline) comes from the env's plant description (``env.unwrapped.plant_spec``).
+
+Policy specs (``--policy``, repeatable):
+
+- ``nmpc``: NMPC + EKF with its default settings (Gauss-Newton solver);
+- ``nmpc-cg``: NMPC + EKF with the paper's conjugate-gradient solver (``method="cg"``);
+- ``nmpc-nf``: NMPC + EKF whose friction model (prediction and EKF) is the shipped
+  neuro-fuzzy model identified on the arm (only for the arm's plant);
+- ``nmpc-adaptive``: NMPC + an adaptive EKF that also estimates the plant's uncertain
+  parameters (crane load mass, arm ``m2``; the spec's ``adaptive_estimator``), feeds them
+  into the prediction model, and adapts its measurement-noise covariance to the
+  residuals; ``nmpc-pe`` (parameter estimation only) and ``nmpc-ar`` (adaptive noise
+  only) are its ablations;
+- ``baseline``: the classical controller of the env's plant
+  (:func:`nmpc_gym.agents.baselines.baseline_for`) -- arm ``ComputedTorquePD``, crane
+  ``FlatnessFeedforward`` (flatness torques, friction feedforward, PD), robot
+  ``ReferenceFeedforward`` (Kanayama); a plant without one has no ``baseline`` (asking
+  for it is an error naming the plant);
+- ``ppo``, ``sac``, ``td3``, ``ppo-residual``, ``sac-residual``, ``td3-residual`` and
+  ``ppo-stack``, ``sac-stack``, ``td3-stack``: the shipped agent, every training seed of
+  it in the zoo (``--zoo``, default ``agents_zoo/``, read through
+  ``nmpc_gym.training.zoo.zoo_runs``;
+  the residual-action variants under ``agents_zoo/residual/``, the frame-stacked ones,
+  which see the last 4 observations, under ``agents_zoo/stack/``); each training seed
+  runs every episode, and its env is made with the agent's own interface kwargs
+  (observation, action, control_steps, ...; :data:`nmpc_gym.evaluation.policies.AGENT_ENV_KWARGS`)
+  on the scenario's plant;
+- ``ppo:PATH``, ``sac:PATH``, ``td3:PATH``: a user-trained SB3 model (the zip or its
+  folder; the ``vecnormalize.pkl`` and ``config.json`` next to it are used, the latter's
+  ``seed`` and ``env_kwargs`` too);
+- ``random``: uniform random actions (seeded by the episode seed); ``zero``: action 0.
+
+Every policy of an env and scenario sees the same episodes: episode ``i`` starts with
+``env.reset(seed=seed + i)`` (initial state, reference, disturbance and noise draws);
+the controllers keep their nominal models whatever the scenario's plant
+(:mod:`nmpc_gym.evaluation.scenarios`).
+
+Results are appended to ``--out`` as JSON lines, one per episode, as soon as each
+finishes (metrics: :mod:`nmpc_gym.evaluation.metrics`). A rerun with the same file skips the
+episodes already in it, so an interrupted run resumes and loses nothing; a line that is
+not valid JSON (e.g. cut by an interruption) is reported on stderr once: it is removed
+from the file (the original is kept as ``<out>.corrupt-<time>``) and its episode is run
+again. An episode is identified by (env, scenario, agent, seed, max_episode_steps,
+train_seed, model): a learned policy's training seed and the fingerprint of its model
+file (:func:`nmpc_gym.evaluation.policies.model_fingerprint`), so the episodes of a retrained agent
+are run again. ``--max-episode-steps`` counts samples of ``dt`` (an agent with
+``control_steps`` n gets the cut rounded up to whole steps of n samples). A run
+holds an exclusive lock on the file (``<out>.lock``) while it writes: a second run on the
+same file stops at once with an error naming the file and the first run's pid.
+
+Every option is checked by the parser before any episode runs (``--episodes`` >= 1,
+``--workers`` >= 0, ``--seed`` >= 0, ``--max-episode-steps`` >= 1); ``--help`` shows
+each option's default. A killed run (even ``SIGKILL``) leaves no worker process behind
+(:func:`nmpc_gym.evaluation.backends.die_with_parent`).
+
+Optional dependencies: the RL agents need ``pip install 'nmpc_gym[rl]'`` (torch,
+stable-baselines3, rl_zoo3's layout read by ``nmpc_gym.training.zoo``), the aggregates printed at the
+end rliable and the progress bar tqdm (``nmpc_gym[report]``); all are imported only when
+used.
+
+Backends (``--backend``): ``local`` (default), a process pool of ``--workers`` processes
+(``--workers 0``: in this process); ``ray`` runs the same episode function as Ray tasks
+(the ``[ray]`` extra, part of ``[all]``; a test compares it with the pool). Episodes are independent
+and seeded, so every backend gives the same metrics (solve and wall times aside).
+
+Modules: the policy specs and their factories are in :mod:`nmpc_gym.evaluation.policies`, one
+episode (task, env, run, record) in :mod:`nmpc_gym.evaluation.episodes`, the results file in
+:mod:`nmpc_gym.evaluation.records` and the backends in :mod:`nmpc_gym.evaluation.backends`; this module makes
+the tasks, runs them and is the command line. Their public names are importable from
+here too (``from nmpc_gym.evaluation.run import build_policy``; ``X as X``: re-exported only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+import nmpc_gym
+from nmpc_gym.cli import HelpFormatter, int_range
+from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
+from nmpc_gym.evaluation.backends import (
+    Backend,
+    LocalBackend,
+    RayBackend,
+    SerialBackend,
+    make_backend,
+)
+from nmpc_gym.evaluation.episodes import (
+    EpisodeTask,
+    execute_task,
+    make_env,
+    run_episode,
+    task_agent_run,
+)
+from nmpc_gym.evaluation.policies import (
+    AGENTS_ZOO,
+    POLICY_KINDS,
+    AgentRun,
+    PolicySpec,
+    RandomPolicy,
+    ZeroPolicy,
+    agent_runs,
+    build_policy,
+    controller_fingerprint,
+    missing_agent_hint,
+    parse_policy_spec,
+    policy_unavailable,
+)
+from nmpc_gym.evaluation.policies import NEURO_FUZZY_PLANT as NEURO_FUZZY_PLANT
+from nmpc_gym.evaluation.policies import RL_ALGOS as RL_ALGOS
+from nmpc_gym.evaluation.records import TIMING_FIELDS as TIMING_FIELDS
+from nmpc_gym.evaluation.records import ResultsFile, ResultsLockedError, record_key
+from nmpc_gym.evaluation.records import jsonable as jsonable
+from nmpc_gym.evaluation.scenarios import get_scenario, scenario_names
+
+__all__ = [
+    "AGENTS_ZOO",
+    "AgentRun",
+    "Backend",
+    "EpisodeTask",
+    "LocalBackend",
+    "PolicySpec",
+    "RayBackend",
+    "RandomPolicy",
+    "ResultsFile",
+    "ResultsLockedError",
+    "SerialBackend",
+    "ZeroPolicy",
+    "agent_runs",
+    "build_policy",
+    "make_backend",
+    "make_env",
+    "make_tasks",
+    "parse_policy_spec",
+    "policy_unavailable",
+    "run_episode",
+    "run_tasks",
+]
+
+
+def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Iterable[str],
+               episodes: int, seed: int = 0,
+               max_episode_steps: int | dict[str, int | None] | None = None,
+               imports: Iterable[str] = (), zoo: str | Path | None = None,
+               missing: Callable[[str], None] | None = None) -> list[EpisodeTask]:
+    """All episode tasks; episode ``i`` of every policy (and every training seed of a
+    learned one) uses ``seed + i``. The env ids (registered tracking envs, after
+    importing ``imports``, or short names of the shipped ones: the tasks get the ids),
+    policy specs and scenario names are validated, and so is that each policy can control
+    each env's plant (``ValueError`` otherwise); ``max_episode_steps`` (in samples) may be
+    given per env id.
+
+    A shipped agent (``ppo``, ``sac-residual``, ...) gets one task per training seed in
+    the zoo (``zoo``, default ``agents_zoo/``) and episode, each with its run's training
+    seed, model fingerprint and env kwargs (:func:`nmpc_gym.evaluation.policies.agent_runs`); an
+    agent with no run for an env is an error (``FileNotFoundError``), or, when
+    ``missing`` is given, is left out of that env and reported through it."""
+    imports = tuple(imports)
+    import_modules(imports)
+    scenarios = list(scenarios)
+    specs = [parse_policy_spec(p) for p in policies]
+    for s in scenarios:
+        get_scenario(s)
+    zoo_root = None if zoo is None else str(zoo)
+    tasks = []
+    for name in env_ids:
+        env_id = resolve_env_id(name)
+        plant = plant_of(env_id)
+        for spec in specs:
+            why = policy_unavailable(spec, plant)
+            if why is not None:
+                raise ValueError(f"policy {spec.spec!r} on {env_id}: {why}")
+        steps = (max_episode_steps.get(env_id) if isinstance(max_episode_steps, dict)
+                 else max_episode_steps)
+        runs: dict[str, list[AgentRun | None]] = {}
+        for spec in specs:
+            if not spec.is_rl:
+                runs[spec.spec] = [None]
+                continue
+            found = agent_runs(spec, env_id, zoo_root)
+            if not found:
+                why = missing_agent_hint(spec, env_id, zoo_root)
+                if missing is None:
+                    raise FileNotFoundError(f"policy {spec.spec!r}: {why}")
+                missing(f"{why}; left out")
+            runs[spec.spec] = list(found)
+        for scenario in scenarios:
+            for spec in specs:
+                for run in runs[spec.spec]:
+                    extra = dict(model=controller_fingerprint(spec, plant)) if run is None \
+                        else dict(train_seed=run.train_seed, model=run.fingerprint,
+                                  env_kwargs=run.env_kwargs, zoo=zoo_root)
+                    for i in range(episodes):
+                        tasks.append(EpisodeTask(env_id, scenario, spec.spec, seed + i, steps,
+                                                 imports, **extra))
+    return tasks
+
+
+def _episode_steps(task: EpisodeTask) -> int:
+    """The most samples the task's episode can take (its cut, else the env's limit)."""
+    if task.max_episode_steps is not None:
+        return int(task.max_episode_steps)
+    spec = gym.registry.get(task.env_id)
+    if spec is None or spec.max_episode_steps is None:
+        return 0
+    return int(spec.max_episode_steps)
+
+
+def check_policies(tasks: Sequence[EpisodeTask]) -> None:
+    """Build each (env, policy, trained model) once here, in its env (the agent's env
+    kwargs), so that a missing model, a model for the wrong env or a damaged one fails
+    before any episode runs."""
+    seen: set[tuple[Any, ...]] = set()
+    for t in tasks:
+        key = (t.env_id, t.policy, t.train_seed, t.model)
+        if key in seen:
+            continue
+        seen.add(key)
+        spec = parse_policy_spec(t.policy)
+        if spec.is_rl:
+            env = make_env(t.env_id, "default", None, dict(t.env_kwargs))
+            try:
+                build_policy(spec, env, t.env_id, task_agent_run(t))
+            finally:
+                env.close()
+
+
+def _tqdm() -> Any:
+    """tqdm's progress bar class, or ``None`` when tqdm is not installed (optional:
+    ``pip install 'nmpc_gym[report]'``)."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm
+
+
+def run_tasks(tasks: Sequence[EpisodeTask], results: ResultsFile | str | Path,
+              backend: Backend | None = None, progress: bool = True,
+              report: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Run the tasks not yet in ``results`` and append each record as it finishes;
+    returns the records of ``tasks`` (old and new).
+
+    The results file's lock is held throughout (:meth:`ResultsFile.locked`), and its
+    corrupted lines are removed first (``load(repair=True)``, reported once through
+    ``report``, default stderr).
+
+    Raises
+    ------
+    ResultsLockedError
+        If another run writes the same results file (nothing is run).
+    """
+    results = results if isinstance(results, ResultsFile) else ResultsFile(results)
+    with results.locked():
+        return _run_locked(tasks, results, backend, progress, report)
+
+
+def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Backend | None,
+                progress: bool, report: Callable[[str], None] | None
+                ) -> list[dict[str, Any]]:
+    existing = {record_key(r): r for r in results.load(report, repair=True)}
+    todo = [t for t in tasks if t.key not in existing]
+    if todo:
+        check_policies(todo)
+    # the slowest episodes first (NMPC, long episodes), so the pool ends together
+    todo.sort(key=lambda t: (not t.policy.startswith("nmpc"), -_episode_steps(t)))
+    if backend is None:
+        backend = SerialBackend()
+    tqdm = _tqdm() if progress else None
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode",
+               file=sys.stderr, dynamic_ncols=True) if tqdm is not None else None
+    try:
+        for record in backend.run(execute_task, todo):
+            results.append(record)
+            existing[record_key(record)] = record
+            if bar is not None:
+                bar.set_postfix_str(f"{record['env_id'].split('/')[-1]} {record['scenario']} "
+                                    f"{record['agent']}", refresh=False)
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return [existing[t.key] for t in tasks if t.key in existing]
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options ``--seed``, ``--workers`` and ``--backend`` that ``nmpc_gym.evaluation.run`` and
+    ``nmpc_gym.evaluation.leaderboard`` share."""
+    p.add_argument("--seed", type=int_range(0), default=0, help="episode i uses seed + i")
+    p.add_argument("--workers", type=int_range(0), default=default_workers(),
+                   help="worker processes of the local backend (0 or 1: in this process); "
+                        "CPUs of the ray backend (0: all)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="where the episodes run")
+    p.add_argument("--zoo", type=Path, default=None,
+                   help="folder of the shipped RL agents (rl-baselines3-zoo layout; "
+                        "default: agents_zoo/ of the repository)")
+
+
+def default_workers() -> int:
+    """The default ``--workers``: 2, or 1 on a one-core machine."""
+    cores = os.cpu_count()
+    return 1 if cores is None else min(2, cores)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``nmpc-gym evaluate``."""
+    p = argparse.ArgumentParser(prog="nmpc-gym evaluate",
+                                description="Evaluate policies on seeded nmpc_gym episodes.",
+                                formatter_class=HelpFormatter)
+    p.add_argument("--policy", action="append", required=True,
+                   help=f"policy spec (repeatable): {', '.join(POLICY_KINDS)}, algo:PATH")
+    add_env_arguments(p)
+    p.add_argument("--scenario", action="append", default=None,
+                   help=f"scenario (repeatable; default: default): {', '.join(scenario_names())}")
+    p.add_argument("--episodes", type=int_range(1), default=10,
+                   help="episodes per env, scenario and policy")
+    add_run_arguments(p)
+    p.add_argument("--out", type=Path, default=Path("reports/results.jsonl"),
+                   help="results file (JSON lines; an interrupted run resumes from it)")
+    p.add_argument("--max-episode-steps", type=int_range(1), default=None,
+                   help="cut every episode to this many samples of dt (default: the env's "
+                        "limit)")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar")
+    return p
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The parsed command line; every value is checked here (exit status 2 and the
+    allowed range on a bad one), before any episode runs."""
+    p = build_parser()
+    args = p.parse_args(argv)
+    try:
+        import_modules(args.imports)
+        args.env = [resolve_env_id(e) for e in (args.env if args.env else nmpc_gym.ENV_IDS)]
+        if args.scenario is None:
+            args.scenario = ["default"]
+        for s in args.scenario:
+            get_scenario(s)
+        for spec in args.policy:
+            parse_policy_spec(spec)
+    except ValueError as exc:
+        p.error(str(exc))
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Run the evaluation and print per (env, scenario, agent) aggregates."""
+    from nmpc_gym.evaluation.metrics import aggregate
+
+    args = parse_args(argv)
+    try:
+        tasks = make_tasks(args.env, args.scenario, args.policy, args.episodes, args.seed,
+                           args.max_episode_steps, imports=args.imports, zoo=args.zoo)
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        raise SystemExit(f"error: {exc}") from None
+    try:
+        records = run_tasks(tasks, args.out, make_backend(args.backend, args.workers),
+                            progress=args.progress)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        raise SystemExit(f"error: {exc}") from None
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault((r["env_id"], r["scenario"], r["agent"]), []).append(r)
+    for (env_id, scenario, agent), recs in groups.items():
+        a = aggregate(recs)
+        lo, hi = a["tracking_rmse_iqm_ci"]
+        print(f"{env_id} {scenario} {agent}: tracking RMSE IQM {a['tracking_rmse_iqm']:.4g} "
+              f"[{lo:.4g}, {hi:.4g}] {recs[0]['error_unit']}, return mean "
+              f"{a['return_mean']:.1f}, completed {a['completed']}/{a['episodes']}"
+              + (f", training seeds {a['training_seeds']}" if a["training_seeds"] else ""))
+    return records
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,179 @@
+"""The leaderboard ``nmpc-gym leaderboard --quick``: files, schema, HTML rendering."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import contextlib
+import html
+import io
+import json
+import re
+import subprocess
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+
+from nmpc_gym.evaluation.leaderboard import main, quick_steps
+
+CHROMIUM = Path("/usr/bin/chromium")
+ENTRY_KEYS = {"env", "scenario", "agent", "label", "kind", "rank", "episodes", "tracking_rmse",
+              "tracking_rmse_ci", "return_mean", "return_mean_ci", "terminations", "solver",
+              "training_seeds", "completed", "score", "score_ci", "ratio_to_nmpc"}
+
+
+@pytest.fixture(scope="module")
+def quick_board(tmp_path_factory):
+    """One quick leaderboard over NMPC, the baseline and zero on every env: (output dir,
+    board)."""
+    tmp = tmp_path_factory.mktemp("leaderboard")
+    out = tmp / "reports"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        board = main(["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
+                      "--policy", "nmpc", "--policy", "baseline", "--policy", "zero",
+                      "--out", str(out), "--no-progress"])
+    return out, board
+
+
+def test_writes_markdown_html_json_and_figures(quick_board):
+    out, board = quick_board
+    for name in ("leaderboard.md", "leaderboard.html", "leaderboard.json", "leaderboard.jsonl"):
+        assert (out / name).stat().st_size > 0, name
+    for fig in board["figures"]:
+        assert (out / fig["path"]).stat().st_size > 1000, fig
+    names = {Path(f["path"]).stem for f in board["figures"]}
+    assert {"scenario_gap", "solver_times", "arm_nmpc", "crane_nmpc",
+            "mobilerobot_nmpc"} <= names
+
+
+def test_json_schema(quick_board):
+    out, board = quick_board
+    on_disk = json.loads((out / "leaderboard.json").read_text())
+    assert on_disk == board
+    assert on_disk["schema_version"] == 2
+    assert {"command", "date", "machine", "versions", "wall_time_s"} <= set(on_disk["meta"])
+    entries = on_disk["entries"]
+    assert len(entries) == 3 * 3  # envs x policies, one scenario
+    for e in entries:
+        assert ENTRY_KEYS <= set(e), ENTRY_KEYS - set(e)
+        lo, hi = e["tracking_rmse_ci"]
+        assert lo <= e["tracking_rmse"] <= hi
+        assert e["training_seeds"] == [] and e["completed"] == e["episodes"] - e["terminations"]
+        if e["agent"] in ("nmpc", "zero"):
+            assert e["score"] == pytest.approx(1.0 if e["agent"] == "nmpc" else 0.0)
+    assert on_disk["gaps"] == []  # no RL agent in this board
+    for e in entries:  # the plant's own units and constraint
+        spec = gym.make(e["env"]).unwrapped.plant_spec
+        assert e["error_unit"] == spec.tracked_units[0]
+        assert e["state_constraint"] == spec.constraint[2]
+        assert spec.constraint[2] in on_disk["method"]
+    assert {e["label"] for e in entries if e["agent"] == "baseline"} == {
+        "computed-torque-pd", "flatness-pd", "kanayama"}
+    for env in on_disk["envs"]:
+        ranked = sorted((e for e in entries if e["env"] == env), key=lambda e: e["rank"])
+        assert ranked[0]["agent"] == "nmpc"  # NMPC + EKF tracks best in every env
+        assert ranked[0]["solver"]["steps"] > 0
+
+
+def test_quick_runs_cut_the_episodes_to_half_at_most_300_steps(quick_board):
+    assert [quick_steps(e) for e in ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0",
+                                      "nmpc_gym/MobileRobot-v0")] == [200, 300, 300]
+    _, board = quick_board
+    for e in board["entries"]:
+        assert e["steps_mean"] <= quick_steps(e["env"])
+
+
+def test_markdown_has_the_ranked_tables(quick_board):
+    out, _ = quick_board
+    md = (out / "leaderboard.md").read_text()
+    assert "## nmpc_gym/Arm-v0 — default" in md
+    assert "| 1 | NMPC+EKF (Gauss-Newton) |" in md
+    assert "nmpc-gym leaderboard --quick" in md
+
+
+def test_html_is_self_contained(quick_board):
+    out, board = quick_board
+    page = (out / "leaderboard.html").read_text()
+    assert page.count("src='data:image/png;base64,") == len(board["figures"])
+    assert not re.search(r"src=['\"](?!data:)", page)
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(),
+                    reason="headless Chromium not installed (/usr/bin/chromium missing; "
+                           "apt-get install -y chromium)")
+def test_html_renders_its_images_in_headless_chromium(quick_board, tmp_path):
+    out, board = quick_board
+    probe = tmp_path / "probe.html"
+    script = ("<script>window.addEventListener('load', () => document.body.setAttribute("
+              "'data-rendered', JSON.stringify([...document.images].map("
+              "i => [i.complete, i.naturalWidth, i.naturalHeight]))));</script></body>")
+    probe.write_text((out / "leaderboard.html").read_text().replace("</body>", script))
+    result = subprocess.run(
+        [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
+         "--disable-dev-shm-usage", "--virtual-time-budget=5000", "--dump-dom",
+         probe.as_uri()],
+        capture_output=True, text=True, timeout=120, check=True)
+    match = re.search(r'data-rendered="([^"]*)"', result.stdout)
+    assert match, result.stdout[-2000:]
+    images = json.loads(html.unescape(match.group(1)))
+    assert len(images) == len(board["figures"])
+    for complete, width, height in images:
+        assert complete and width > 300 and height > 200
+
+
+def test_user_trained_agent_and_resume(tiny_zoo, tmp_path):
+    """A user-trained model runs through the leaderboard on its env; a rerun resumes from
+    the results file (no new lines); on another env it is refused."""
+    agent = tiny_zoo.plain_run  # a run folder of the zoo layout, trained on the crane
+    out = tmp_path / "r"
+    argv = ["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
+            "--policy", f"ppo:{agent}", "--policy", "zero", "--out", str(out),
+            "--no-progress"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        board = main([*argv, "--env", "crane"])
+    assert {(e["env"], e["agent"]) for e in board["entries"]} == {
+        ("nmpc_gym/Crane-v0", f"ppo:{agent}"), ("nmpc_gym/Crane-v0", "zero")}
+    assert "learning_curves" in {Path(f["path"]).stem for f in board["figures"]}
+    user = next(e for e in board["entries"] if e["kind"] == "rl")
+    assert user["training_seeds"] == [0] and user["score"] is None  # no NMPC in the board
+    lines = (out / "leaderboard.jsonl").read_text().splitlines()
+    with contextlib.redirect_stdout(io.StringIO()):
+        main([*argv, "--env", "crane"])
+    assert (out / "leaderboard.jsonl").read_text().splitlines() == lines
+    with pytest.raises(SystemExit, match="trained on nmpc_gym/Crane-v0, not nmpc_gym/Arm-v0"):
+        with contextlib.redirect_stdout(io.StringIO()):
+            main([*argv, "--env", "arm"])
+
+
+def test_a_plant_registered_outside_the_package_gets_its_board(tmp_path):
+    """The example user plant: its own units, constraint and generic episode figure; no
+    baseline and no shipped RL agents in its default policies."""
+    import importlib.util
+
+    if importlib.util.find_spec("examples") is None or \
+            importlib.util.find_spec("examples.pendulum") is None:
+        pytest.skip("examples/pendulum.py (the user-plant example) is not there")
+    from nmpc_gym.evaluation.leaderboard import default_policies
+
+    env_id = "pendulum_example/Pendulum-v0"
+    out = tmp_path / "p"
+    with contextlib.redirect_stdout(io.StringIO()):
+        board = main(["--quick", "--episodes", "1", "--workers", "0", "--scenario", "default",
+                      "--scenario", "mismatch", "--import", "examples.pendulum", "--env",
+                      env_id, "--policy", "nmpc", "--policy", "zero", "--out", str(out),
+                      "--no-progress"])
+    spec = gym.make(env_id).unwrapped.plant_spec
+    assert board["envs"] == [env_id] and board["meta"]["imports"] == ["examples.pendulum"]
+    assert {(e["scenario"], e["agent"]) for e in board["entries"]} == {
+        (s, a) for s in ("default", "mismatch") for a in ("nmpc", "zero")}
+    for e in board["entries"]:
+        assert e["error_unit"] == spec.tracked_units[0]
+        assert e["state_constraint"] == spec.constraint[2]
+        assert e["steps_mean"] <= quick_steps(env_id)
+    assert (out / "figures" / "pendulum_nmpc.png").stat().st_size > 1000
+    assert default_policies([env_id], tmp_path / "no_zoo", lambda m: None)[env_id] == [
+        "nmpc", "nmpc-cg", "random", "zero"]
