@@ -13,10 +13,17 @@ process instead of being compiled again.
 from __future__ import annotations
 
 import hashlib
+import os
+import sys
+import time
 
 from numba.core.registry import CPUDispatcher
 
-__all__ = ["bind", "stable_keys"]
+__all__ = ["bind", "compile_notices", "is_cached", "stable_keys"]
+
+#: Set to ``0`` to silence the notices printed when kernels are compiled (not loaded).
+NOTICE_ENV_VAR = "NMPC_GYM_COMPILE_NOTICES"
+_noticed: set[str] = set()
 
 
 def _code_digest(code, h) -> None:
@@ -86,7 +93,8 @@ def stable_keys(*functions) -> None:
             pass
         todo.extend(_referenced(d.py_func))
 
-def bind(dispatcher, *args):
+
+def bind(dispatcher, *args, label: str | None = None):
     """The compiled specialisation of ``dispatcher`` for the types of ``args``, as a
     callable that skips numba's per-call type dispatch.
 
@@ -95,10 +103,56 @@ def bind(dispatcher, *args):
     fraction of a microsecond. It does **not** check its arguments: call it only with
     arguments of exactly the types (dtype, dimensions, C-contiguous layout) of ``args``,
     as the internal hot paths that use it do.
+
+    ``label`` (e.g. the plant's name) goes into the one-line notice printed when the
+    specialisation is not in numba's on-disk cache and must be compiled (see
+    :func:`compile_notices`).
     """
     sig = tuple(dispatcher.typeof_pyval(a) for a in args)
-    dispatcher.compile(sig)  # compile, or load from the cache
+    if sig in dispatcher.overloads:
+        dispatcher.compile(sig)  # already compiled in this process: returns at once
+    else:
+        _compile_with_notice(dispatcher, sig, label)
     try:
         return dispatcher.overloads[sig].entry_point
     except KeyError:  # not expected; the dispatcher itself is always correct
         return dispatcher
+
+
+def compile_notices() -> bool:
+    """Whether compilations are announced on stderr (on unless the environment variable
+    :data:`NOTICE_ENV_VAR` is ``0``)."""
+    return os.environ.get(NOTICE_ENV_VAR, "1").strip() not in ("0", "false", "no", "off")
+
+
+def is_cached(dispatcher, sig) -> bool | None:
+    """Whether numba's on-disk cache holds the specialisation of ``dispatcher`` for the
+    argument types ``sig`` (``None`` when that cannot be told: caching off, or a numba
+    whose cache internals differ). Reads the cache's index only, loads no code."""
+    try:
+        cache = dispatcher._cache
+        if not getattr(cache, "_enabled", False):
+            return None
+        key = cache._index_key(sig, dispatcher.targetctx.codegen())
+        return key in cache._cache_file._load_index()
+    except Exception:  # internals of another numba version: unknown
+        return None
+
+
+def _compile_with_notice(dispatcher, sig, label: str | None) -> None:
+    """``dispatcher.compile(sig)``; when it compiles (a cache miss), one notice before it
+    (the first per label and process) and a line with the time it took after."""
+    cached = is_cached(dispatcher, sig)
+    name = dispatcher.py_func.__qualname__
+    what = f"{label} {name}" if label else name
+    loud = cached is False and compile_notices()
+    if loud and (label or name) not in _noticed:
+        _noticed.add(label or name)
+        print(f"nmpc_gym: compiling kernels for {label or name}, once: later processes load "
+              "them from numba's cache (a plant's first use compiles for about a minute on "
+              "two cores)", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    dispatcher.compile(sig)  # compile, or load from the cache
+    if loud:
+        print(f"nmpc_gym: compiled {what} in {time.perf_counter() - t0:.1f} s",
+              file=sys.stderr, flush=True)

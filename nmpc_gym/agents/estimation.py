@@ -371,7 +371,7 @@ class AugmentedModel:
                 np.ascontiguousarray(self._u(u)), self._p, self._fk, self._fp, self.dt,
                 self.n_sub, self.nx, self._order, self._pidx, self._fmask, self._w)
         if self._step_fn is None:  # specialised to the plant, without per-call dispatch
-            self._step_fn = bind(_augmented_step, *args)
+            self._step_fn = bind(_augmented_step, *args, label=self.spec.name)
         return self._step_fn(*args)
 
     def measurement(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -381,7 +381,8 @@ class AugmentedModel:
             args = (self._measure, np.ascontiguousarray(z), self._p, self.nx, self.nd,
                     self._pidx, self._y, self._Hx, self._H)
             if self._measure_fn is None:
-                self._measure_fn = bind(_augmented_measure, *args)
+                self._measure_fn = bind(_augmented_measure, *args,
+                                                label=self.spec.name)
             return self._measure_fn(*args)
         self._measure(z[: self.nx].copy(), self._p, self._y, self._Hx)
         H = self._H.copy()
@@ -676,7 +677,7 @@ class PlantEstimator(ExtendedKalmanFilter):
             return super().step(u, y)
         fn = self._fused_fn
         if fn is None:  # specialised to the plant, without per-call dispatch
-            fn = self._fused_fn = bind(_fused_step, *args)
+            fn = self._fused_fn = bind(_fused_step, *args, label=self.model.spec.name)
         return self.take_step(*fn(*args), y)
 
     def fused_args(self, u: object, y: object) -> tuple | None:

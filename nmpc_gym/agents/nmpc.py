@@ -265,7 +265,7 @@ class NMPCPolicy:
                 self._lo, self._hi)
         if self._solve_fn is None:  # the solver specialised to this plant, dispatch-free
             self._solve_fn = bind(solve_ocp, *args, st.max_iterations, st.tol_grad,
-                                  st.tol_cost, st.levenberg)
+                                  st.tol_cost, st.levenberg, label=self.spec.name)
         solve = self._solve_fn
         t0 = time.perf_counter()
         if st.time_budget is None:
@@ -328,7 +328,7 @@ class NMPCPolicy:
             bool(self.settings.disturbance_compensation))
         fn = self._setup_fn
         if fn is None:  # specialised to the plant, without per-call dispatch
-            fn = self._setup_fn = bind(control_setup, *args)
+            fn = self._setup_fn = bind(control_setup, *args, label=self.spec.name)
         out = fn(*args)
         status = est.take_step(*out[:9], y).status
         if not out[9]:

@@ -377,7 +377,8 @@ class TrackingEnv(gym.Env):
         first use; every caller passes float64 C-contiguous arrays)."""
         fn = self._bound.get(name)
         if fn is None:
-            fn = self._bound[name] = bind(getattr(self.plant_spec.kernels, name), *args)
+            fn = self._bound[name] = bind(getattr(self.plant_spec.kernels, name), *args,
+                                             label=self.plant_spec.name)
         return fn(*args)
 
     def _measure(self, x: np.ndarray) -> np.ndarray:
@@ -405,7 +406,7 @@ class TrackingEnv(gym.Env):
     def _call_feat(self, *args):
         fn = self._bound.get("_feat")
         if fn is None:
-            fn = self._bound["_feat"] = bind(self._feat, *args)
+            fn = self._bound["_feat"] = bind(self._feat, *args, label=self.plant_spec.name)
         return fn(*args)
 
     def _tracked(self, x: np.ndarray) -> np.ndarray:
@@ -524,7 +525,8 @@ class TrackingEnv(gym.Env):
             args = (self._kern, x0, ud, z, table, self._static, self._fk, self._fp,
                     self._scratch, self._feat, self._mem, self._fstat)
             if self._reset_kernel is None:  # specialised to the plant, dispatch-free
-                self._reset_kernel = bind(tracking_env_reset, *args)
+                self._reset_kernel = bind(tracking_env_reset, *args,
+                                          label=self.plant_spec.name)
             out, obs = self._reset_kernel(*args)
             code = int(out[-1])
             problem = self.termination_reasons[code - 1] if code else None
@@ -588,7 +590,8 @@ class TrackingEnv(gym.Env):
                 self._fstat)
         step = self._step_kernels.get(a.dtype)
         if step is None:  # specialised to the plant and the action's dtype, dispatch-free
-            step = self._step_kernels[a.dtype] = bind(tracking_env_step, *args)
+            step = self._step_kernels[a.dtype] = bind(tracking_env_step, *args,
+                                                            label=self.plant_spec.name)
         mem = self._mem.copy() if self.feature_names else None
         try:
             out, obs = step(*args)
@@ -644,7 +647,8 @@ class TrackingEnv(gym.Env):
             key = ("held", a.dtype)
             held = self._step_kernels.get(key)
             if held is None:
-                held = self._step_kernels[key] = bind(tracking_env_steps_held, *args)
+                held = self._step_kernels[key] = bind(tracking_env_steps_held, *args,
+                                                              label=self.plant_spec.name)
             mem = self._mem.copy()
             try:
                 outs, obs, done = held(*args)

@@ -362,7 +362,8 @@ class TrackingVectorEnv(VectorEnv):
                 self._parallel)
         step = self._batch_kernels.get(a.dtype)
         if step is None:  # specialised to the plant and the actions' dtype, dispatch-free
-            step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args)
+            step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args,
+                                                             label=self.envs[0].plant_spec.name)
         mems = self._mems.copy()
         threads = numba.get_num_threads() if self._set_threads else 0
         try:

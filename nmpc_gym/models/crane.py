@@ -926,7 +926,7 @@ def _crane_initial_input(params: CraneParams, fk, fp, x0, rows, columns) -> np.n
     args = (rows, idx, params.as_array(), fk, fp)
     fn = _BOUND_INITIAL_INPUT.get(fk)
     if fn is None:  # specialised to the friction kernel, without per-call dispatch
-        fn = _BOUND_INITIAL_INPUT[fk] = bind(_initial_input_rows, *args)
+        fn = _BOUND_INITIAL_INPUT[fk] = bind(_initial_input_rows, *args, label="crane")
     return fn(*args)
 
 
