@@ -387,8 +387,30 @@ def _run_details(spec_str: str, runs: Sequence[Any]) -> str:
         parts.append(f"the last {'/'.join(map(str, stacks))} observations stacked")
     if walls:
         parts.append(f"{np.mean(walls):.0f} s training per seed")
-    command = next((c.get("command") for c in cfgs if c.get("command")), None)
-    return "; ".join(parts) + (f"; `{command}`" if command else "")
+    return "; ".join(parts) + _hyperparameters_note(runs)
+
+
+def _hyperparameters_note(runs: Sequence[Any]) -> str:
+    """Where a reader finds what the runs were trained with: each run's own saved
+    hyperparameters (rl_zoo3's ``config.yml`` in its folder, always shipped with the run),
+    not the hyperparameter file its command named (which may have been a local copy)."""
+    files = []
+    for run in runs:
+        saved = Path(run.folder) / Path(run.model_file).stem / "config.yml"
+        if saved.is_file():
+            files.append(_display_path(saved))
+    if not files:
+        return ""
+    shown = files[0] if len(files) == 1 else f"{files[0]} (and {len(files) - 1} more seeds)"
+    return f"; hyperparameters as saved with each run: `{shown}`"
+
+
+def _display_path(path: Path) -> str:
+    """``path`` relative to the working directory where it lies below it, else as given."""
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return path.as_posix()
 
 
 def _learning_curves(per_env: dict[str, list[str]], zoo: Path | None

@@ -37,6 +37,7 @@ __all__ = [
     "render_markdown",
     "summary_tables",
     "table_rows",
+    "inline_html",
     "write_reports",
 ]
 
@@ -118,11 +119,22 @@ def plot_solver_times(histograms: Mapping[str, Mapping[str, Sequence[int]]],
     return fig
 
 
+def _bar_colors(n: int) -> list[Any]:
+    """``n`` distinct colours: matplotlib's default cycle, ``tab20`` beyond its 10."""
+    if n <= 10:
+        return [f"C{i}" for i in range(n)]
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab20"]
+    return [cmap(i % 20) for i in range(n)]
+
+
 def plot_scenario_gap(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
                       scenarios: Sequence[str], agents: Sequence[str]) -> Figure:
     """Tracking-RMSE IQM (with its 95 % CI) per agent and scenario, one panel per env."""
-    fig = figure_class()(figsize=(4.6 * max(len(env_ids), 1), 3.8), layout="constrained")
+    fig = figure_class()(figsize=(4.6 * max(len(env_ids), 1), 4.4), layout="constrained")
     axes = fig.subplots(1, max(len(env_ids), 1), squeeze=False)[0]
+    colors = _bar_colors(len(agents))
     by = {(e["env"], e["scenario"], e["agent"]): e for e in entries}
     width = 0.8 / max(len(agents), 1)
     for ax, env_id in zip(axes, env_ids):
@@ -139,14 +151,21 @@ def plot_scenario_gap(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[st
             if np.all(np.isnan(vals)):
                 continue
             ax.bar(x + (i - (len(agents) - 1) / 2) * width, vals, width, yerr=[lo, hi],
-                   label=agent, color=f"C{i}", capsize=2)
+                   label=agent, color=colors[i], capsize=2)
         ax.set_xticks(x, scenarios, rotation=30, ha="right", fontsize="small")
         ax.set_yscale("log")
         unit = next((e["error_unit"] for e in entries if e["env"] == env_id), "")
         ax.set_ylabel(f"tracking RMSE IQM [{unit}]")
         ax.set_title(env_id.split("/")[-1])
         ax.grid(True, axis="y", alpha=0.3)
-    axes[0].legend(fontsize="x-small", ncol=2)
+    # one legend for all panels, below them: inside a panel it covers bars
+    legend: dict[str, Any] = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    if legend:
+        fig.legend(legend.values(), legend.keys(), loc="outside lower center",
+                   ncol=min(len(legend), 6), fontsize="small")
     fig.suptitle("Tracking error per scenario (IQM over episodes, 95 % bootstrap CI)")
     return fig
 
@@ -342,11 +361,21 @@ def render_markdown(board: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def inline_html(text: Any) -> str:
+    """``text`` escaped for HTML, its markdown code spans (```x```) as ``<code>x</code>``
+    (the report's texts are written for the markdown report; an unpaired backtick stays)."""
+    parts = str(text).split("`")
+    if len(parts) % 2 == 0:  # an odd number of backticks: the last one is no code span
+        parts[-2:] = [parts[-2] + "`" + parts[-1]]
+    return "".join(f"<code>{html.escape(p)}</code>" if i % 2 else html.escape(p)
+                   for i, p in enumerate(parts))
+
+
 def render_html(board: Mapping[str, Any], images: Mapping[str, bytes]) -> str:
     """The leaderboard as one self-contained HTML page; ``images`` maps each figure's
     ``path`` to its PNG bytes (embedded as base64 data URIs)."""
     m = board["meta"]
-    e = html.escape
+    e = inline_html
 
     def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
         head = "".join(f"<th>{e(h)}</th>" for h in header)

@@ -110,7 +110,10 @@ def test_html_renders_its_images_in_headless_chromium(quick_board, tmp_path):
     probe = tmp_path / "probe.html"
     script = ("<script>window.addEventListener('load', () => document.body.setAttribute("
               "'data-rendered', JSON.stringify([...document.images].map("
-              "i => [i.complete, i.naturalWidth, i.naturalHeight]))));</script></body>")
+              "i => [i.complete, i.naturalWidth, i.naturalHeight]))));"
+              "window.addEventListener('load', () => document.body.setAttribute("
+              "'data-backticks', String((document.body.innerText.match(/`/g) || []).length)"
+              "));</script></body>")
     probe.write_text((out / "leaderboard.html").read_text().replace("</body>", script))
     result = subprocess.run(
         [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
@@ -123,6 +126,16 @@ def test_html_renders_its_images_in_headless_chromium(quick_board, tmp_path):
     assert len(images) == len(board["figures"])
     for complete, width, height in images:
         assert complete and width > 300 and height > 200
+    # what a reader sees holds no markdown: code spans are <code>, not raw backticks
+    assert re.search(r'data-backticks="0"', result.stdout), result.stdout[-2000:]
+
+
+def test_html_code_spans():
+    from nmpc_gym.evaluation.report import inline_html
+
+    assert inline_html("run `a < b` then `c`") == "run <code>a &lt; b</code> then <code>c</code>"
+    assert inline_html("one ` tick") == "one ` tick"
+    assert inline_html("a `b` c ` d") == "a <code>b</code> c ` d"
 
 
 def test_user_trained_agent_and_resume(tiny_zoo, tmp_path):
@@ -177,3 +190,27 @@ def test_a_plant_registered_outside_the_package_gets_its_board(tmp_path):
     assert (out / "figures" / "pendulum_nmpc.png").stat().st_size > 1000
     assert default_policies([env_id], tmp_path / "no_zoo", lambda m: None)[env_id] == [
         "nmpc", "nmpc-cg", "random", "zero"]
+
+
+def test_scenario_gap_legend_is_outside_the_panels():
+    """The legend of the tracking-error figure sits below the panels, where it covers no
+    bar (inside a panel it hid the SAC and ppo-stack bars of the arm)."""
+    from nmpc_gym.evaluation.report import plot_scenario_gap
+
+    agents = [f"agent{i}" for i in range(12)]
+    envs, scenarios = ["a/Arm-v0", "a/Crane-v0"], ["default", "mismatch"]
+    entries = [{"env": e, "scenario": s, "agent": a, "tracking_rmse": 0.1 * (i + 1),
+                "tracking_rmse_ci": (0.09 * (i + 1), 0.11 * (i + 1)), "error_unit": "rad"}
+               for e in envs for s in scenarios for i, a in enumerate(agents)]
+    fig = plot_scenario_gap(entries, envs, scenarios, agents)
+    assert all(ax.get_legend() is None for ax in fig.axes)
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == agents
+    colours = {tuple(p.get_facecolor()) for ax in fig.axes for p in ax.patches}
+    assert len(colours) == len(agents)  # twelve agents, twelve colours
+    # the legend lies below every panel
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    box = legend.get_window_extent(renderer)
+    assert all(box.y1 <= ax.get_window_extent(renderer).y0 for ax in fig.axes)
