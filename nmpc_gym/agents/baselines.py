@@ -55,7 +55,9 @@ class _BaselinePolicy:
 
     @classmethod
     def for_env(cls, env, **options):
-        """A policy for the env instance ``env``; options as keywords."""
+        """A policy for the env instance ``env`` (a single env, wrapped or not, or a vector
+        env, read as :meth:`EnvLayout.from_env
+        <nmpc_gym.agents.layout.EnvLayout.from_env>` says); options as keywords."""
         return cls(EnvLayout.from_env(env), **options)
 
     def reset(self) -> None:

@@ -163,7 +163,12 @@ class NMPCPolicy:
     @classmethod
     def for_env(cls, env, **options) -> NMPCPolicy:
         """An NMPC + EKF policy for the env instance ``env``; keyword options as in the
-        constructor, plus NMPC settings fields (``horizon=20``, ``method="cg"``, ...)."""
+        constructor, plus NMPC settings fields (``horizon=20``, ``method="cg"``, ...).
+
+        ``env`` is a single env, wrapped or not, or a vector env (stable-baselines3
+        ``VecEnv``, Gymnasium ``VectorEnv``, :class:`~nmpc_gym.envs.vector.TrackingVectorEnv`);
+        a wrapper that changes observations or actions is refused with a ``ValueError``
+        (see :meth:`EnvLayout.from_env <nmpc_gym.agents.layout.EnvLayout.from_env>`)."""
         layout = EnvLayout.from_env(env)
         ctor = {k: options.pop(k) for k in ("settings", "params", "friction", "estimator")
                 if k in options}
