@@ -8,8 +8,8 @@ never sees the env's true state or its params; a controller that needs a plant m
 holds its own params instance (its nominal model) and looks up the plant's description
 by the name in :attr:`EnvLayout.plant`.
 
-What :meth:`EnvLayout.from_env` (and so every policy's ``for_env``) accepts
----------------------------------------------------------------------------
+What ``EnvLayout.from_env`` (and so every policy's ``for_env``) accepts
+----------------------------------------------------------------------
 
 - a single env, wrapped or not;
 - a stable-baselines3 ``VecEnv`` (``DummyVecEnv``, ``SubprocVecEnv``, with ``VecEnvWrapper``
