@@ -78,8 +78,10 @@ nav:
       - nmpc_gym.agents: api/agents.md
       - nmpc_gym.agents.nmpc: api/nmpc.md
       - nmpc_gym.agents.ekf: api/ekf.md
+      - nmpc_gym.agents.registry, store: api/registry.md
       - nmpc_gym.evaluation: api/evaluation.md
       - nmpc_gym.training: api/training.md
       - nmpc_gym.realtime: api/realtime.md
       - nmpc_gym.commands: api/commands.md
+      - nmpc_gym.jobs: api/jobs.md
   - Changelog: changelog.md

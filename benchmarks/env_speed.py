@@ -32,17 +32,16 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym.agents.baselines import baseline_for
+from nmpc_gym.agents.registry import make_policy, policy_unavailable
 
 
 def tracking_actions(env_id: str, seed: int) -> np.ndarray | None:
     """The actions of the plant's classical baseline over one seeded episode (``None``
     for a plant without one)."""
     env = gym.make(env_id)
-    entry = baseline_for(env.unwrapped.plant)
-    if entry is None:
+    if policy_unavailable("baseline", env.unwrapped.plant_spec) is not None:
         return None
-    policy = entry[1](env)
+    policy = make_policy("baseline", env)
     obs, _ = env.reset(seed=seed)
     actions, start = [], True
     while True:

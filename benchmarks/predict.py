@@ -21,23 +21,15 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym  # noqa: F401  (registers the envs)
-from nmpc_gym.agents import NMPCPolicy
-from nmpc_gym.agents.estimator_settings import adaptive_settings
+from nmpc_gym.agents.registry import make_policy
 
 ENVS = ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0", "nmpc_gym/MobileRobot-v0")
 CRANE_TARGET_P99_MS = 0.15
 
 
-def _policy(env, kind: str) -> NMPCPolicy:
-    if kind == "nmpc":
-        return NMPCPolicy.for_env(env.unwrapped)
-    return NMPCPolicy.for_env(env.unwrapped,
-                              estimator=adaptive_settings(env.unwrapped.plant_spec))
-
-
 def time_episodes(env_id: str, kind: str, seeds: list[int]) -> dict:
     env = gym.make(env_id)
-    policy = _policy(env, kind)
+    policy = make_policy(kind, env)  # nmpc or nmpc-adaptive (the policy registry)
     calls, solves = [], []
     for i, seed in enumerate([seeds[0] - 1, *seeds]):  # the first one warms up
         obs, _ = env.reset(seed=seed)

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import nmpc_gym
+from nmpc_gym.agents.registry import policy_kinds_help
 from nmpc_gym.envs.registry import env_slug, resolve_env_id
 from nmpc_gym.realtime import RunConfig, run
 from nmpc_gym.realtime.scheduling import Scheduling
@@ -44,7 +45,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--duration", type=float, default=3.0, help="wall seconds per run (3)")
     p.add_argument("--rates", type=float, nargs="+", default=[1.0, 2.0, 4.0],
                    help="rate scales (1 2 4)")
-    p.add_argument("--policy", default="nmpc", help="nmpc | baseline | module:callable")
+    p.add_argument("--policy", default="nmpc", help=f"policy spec: {policy_kinds_help()}")
     p.add_argument("--env", dest="envs", nargs="+", default=list(nmpc_gym.ENV_IDS),
                    help="env ids or short names (default: the shipped envs)")
     p.add_argument("--import", dest="imports", action="append", default=[],

@@ -63,3 +63,18 @@ def random_takagi_sugeno(seed=0, n_joints=2, n_rules=4, scale=1.0, eps=0.05, odd
     if odd:
         th[..., 0] = 0.0
     return TakagiSugenoFriction(c, w, th, eps)
+
+
+def rl_zoo3_module(module="rl_zoo3"):
+    """The rl_zoo3 module ``module`` (the test is skipped without rl_zoo3), imported the
+    way the package imports it: without rl_zoo3's process-wide patch of Gymnasium's
+    ``TimeLimit``, which would change every later test's envs in this process."""
+    import importlib.util
+
+    import pytest
+
+    if importlib.util.find_spec("rl_zoo3") is None:
+        pytest.skip("rl_zoo3 is not installed")
+    from nmpc_gym.agents.store import import_rl_zoo3
+
+    return import_rl_zoo3(module)

@@ -1,13 +1,13 @@
 """One seeded episode: the task that names it, its env, and running it to a results record.
 
-:func:`execute_task` is what every backend (:mod:`nmpc_gym.evaluation.backends`) runs, in this
+:func:`execute_task` is what every backend (:mod:`nmpc_gym.jobs`) runs, in this
 process or in a worker: it makes the task's env and policy (both cached per process),
 runs the episode with :func:`run_episode` and returns the episode's results record
 (:mod:`nmpc_gym.evaluation.records`).
 
 The env of a task is ``gym.make(env_id, **agent_kwargs, **scenario_kwargs)``
 (:func:`make_env`): the scenario's plant, and for a learned policy the env interface it
-was trained with (its run's :data:`nmpc_gym.evaluation.policies.AGENT_ENV_KWARGS`, e.g.
+was trained with (its run's :data:`nmpc_gym.agents.registry.AGENT_ENV_KWARGS`, e.g.
 ``action="residual", control_steps=10``); on a clash the scenario's value wins.
 
 Samples: with ``control_steps > 1`` one env step holds the action for several samples
@@ -98,7 +98,8 @@ def _step_samples(info: dict[str, Any]) -> dict[str, np.ndarray]:
 
 def run_episode(env: gym.Env, policy: Any, seed: int,
                 record_trajectory: bool = False) -> dict[str, Any]:
-    """Run one episode from ``env.reset(seed=seed)``; returns its metrics over every
+    """Run one episode from ``env.reset(seed=seed)`` (the policy's ``state`` carried from
+    step to step, ``episode_start`` true at the first); returns its metrics over every
     sample of ``dt`` (``info["samples"]`` of each step when the env holds an action for
     several samples) and, with ``record_trajectory``, the per-sample arrays ``time``,
     ``state``, ``reference``, ``tracking_error`` (reset sample first) and ``input`` (and
@@ -119,8 +120,10 @@ def run_episode(env: gym.Env, policy: Any, seed: int,
     first = True
     has_stats = hasattr(policy, "last_stats")
     shape = base.action_space.shape
+    state = None  # a recurrent policy's state, carried from step to step
     while True:
-        action, _ = policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+        action, state = policy.predict(obs, state=state, episode_start=np.array([first]),
+                                       deterministic=True)
         first = False
         action = np.asarray(action, dtype=np.float64).reshape(shape)
         if has_stats:

@@ -16,7 +16,7 @@ weights, covariances or nominal parameters change, by the same mechanism:
 the zoo for the env (``ppo``, ``sac``, ``td3``, the ``-residual`` and ``-stack``
 variants, each with all its training seeds; ``--zoo``, default ``agents_zoo/``; an agent
 that is not shipped for an env is left out, with a note on stderr when the shipped
-training set has it (``nmpc_gym.training.sweep.GROUPS``) or ``--policy`` names it),
+training set has it (``nmpc_gym.agents.store.SHIPPED_SET``) or ``--policy`` names it),
 ``random`` and ``zero`` on the three shipped envs (or the ``--env`` ones: any registered
 nmpc_gym tracking env, a user plant after ``--import MODULE``) and the scenarios of
 :mod:`nmpc_gym.evaluation.scenarios`, then writes (:mod:`nmpc_gym.evaluation.report`):
@@ -151,7 +151,6 @@ from nmpc_gym.envs.registry import (
     short_name,
 )
 from nmpc_gym.evaluation import plots, report
-from nmpc_gym.evaluation.backends import make_backend
 from nmpc_gym.evaluation.episodes import EpisodeTask, make_env, run_episode
 from nmpc_gym.evaluation.metrics import aggregate, normalised_score
 from nmpc_gym.evaluation.policies import (
@@ -160,11 +159,13 @@ from nmpc_gym.evaluation.policies import (
     build_policy,
     missing_agent_hint,
     parse_policy_spec,
+    policy_kinds_help,
     policy_unavailable,
 )
 from nmpc_gym.evaluation.records import ResultsFile, jsonable, record_key
 from nmpc_gym.evaluation.run import add_run_arguments, make_tasks, run_tasks
 from nmpc_gym.evaluation.scenarios import SCENARIOS, get_scenario
+from nmpc_gym.jobs import make_backend, versions
 
 __all__ = ["build_board", "default_policies", "gap_summary", "learning_curve_band", "main",
            "method_text", "quick_steps"]
@@ -234,15 +235,12 @@ def _kind(spec: str) -> str:
     return "classical" if parsed.kind == "baseline" else "reference"
 
 
-def _planned(env_id: str) -> set[str] | None:
-    """The agents the shipped training set (``nmpc_gym.training.sweep.GROUPS``) has for ``env_id``
-    (``None`` without the rl extra)."""
-    try:
-        from nmpc_gym.training import sweep
-        from nmpc_gym.training import zoo as zoo_layout
-    except ImportError:
-        return None
-    return {zoo_layout.agent_name(algo, variant) for algo, variant, envs in sweep.GROUPS
+def _planned(env_id: str) -> set[str]:
+    """The agents the shipped training set (``nmpc_gym.agents.store.SHIPPED_SET``) has for
+    ``env_id``."""
+    from nmpc_gym.agents import store
+
+    return {store.agent_name(algo, variant) for algo, variant, envs in store.SHIPPED_SET
             if env_id in envs}
 
 
@@ -261,7 +259,7 @@ def _shipped(env_id: str, zoo: Path | None, note: Callable[[str], None]) -> list
             return []
         if runs:
             found.append(name)
-        elif planned is None or name in planned:
+        elif name in planned:
             note(f"{missing_agent_hint(spec, env_id, zoo)}; left out")
     return found
 
@@ -291,30 +289,6 @@ def default_policies(env_ids: Sequence[str], zoo: Path | None = None,
 
 def _stderr_note(message: str) -> None:
     print(f"note: {message}", file=sys.stderr, flush=True)
-
-
-def _versions() -> dict[str, str]:
-    import scipy
-
-    versions = {"nmpc_gym": nmpc_gym.__version__, "python": platform.python_version(),
-                "numpy": np.__version__, "scipy": scipy.__version__,
-                "gymnasium": gym.__version__}
-    for name in ("stable_baselines3", "torch", "rliable", "rl_zoo3"):  # extras
-        try:
-            module = __import__(name)
-        except ImportError:
-            continue
-        version = getattr(module, "__version__", None)
-        if version is None:
-            from importlib.metadata import PackageNotFoundError
-            from importlib.metadata import version as dist_version
-
-            try:
-                version = dist_version(name)
-            except PackageNotFoundError:
-                continue
-        versions[name] = str(version)
-    return versions
 
 
 def learning_curve_band(curves: Sequence[tuple[np.ndarray, np.ndarray]],
@@ -354,7 +328,7 @@ def _run_curve(run: Any) -> tuple[np.ndarray, np.ndarray] | None:
     returns per sample of dt: an env step of an agent with ``control_steps`` n reports
     the mean reward of its n samples, so its returns are multiplied by n."""
     if run.zoo_run is not None:
-        from nmpc_gym.training.zoo import learning_curve
+        from nmpc_gym.agents.store import learning_curve
 
         try:
             curve = learning_curve(run.zoo_run)
@@ -632,7 +606,7 @@ def build_parser() -> argparse.ArgumentParser:
                         f"with --quick): {', '.join(SCENARIOS)}")
     p.add_argument("--policy", action="append", default=None,
                    help="policy spec (repeatable; default: every policy that fits the env, "
-                        "see the module docstring)")
+                        f"see the module docstring): {policy_kinds_help()}")
     p.add_argument("--results", type=Path, default=None,
                    help="episode results (JSON lines, resumable); default "
                         "runs/leaderboard.jsonl without --out and --quick, else "
@@ -829,7 +803,7 @@ def _board(args: argparse.Namespace, argv: Sequence[str], plan: _Plan,
             "command": command,
             "date": datetime.now(UTC).isoformat(timespec="seconds"),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
-            "versions": _versions(),
+            "versions": versions(),
             "wall_time_s": time.perf_counter() - start,
             "quick": bool(args.quick),
             "episodes": args.episodes,

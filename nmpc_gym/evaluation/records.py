@@ -3,8 +3,8 @@
 :class:`ResultsFile` reads such a file tolerantly (a line that is not a valid record is
 reported and skipped, so its episode is run again; a run removes such lines, keeping a
 backup) and appends a record at a time, flushed to disk, which is what makes an
-interrupted run resumable; a run holds the file's lock, so two runs cannot write one
-file. :func:`record_key` is the identity of a record's episode (the
+interrupted run resumable; a run holds the file's lock (:class:`nmpc_gym.jobs.RunLock`),
+so two runs cannot write one file. :func:`record_key` is the identity of a record's episode (the
 :attr:`nmpc_gym.evaluation.episodes.EpisodeTask.key` of its task) and :func:`jsonable` turns a
 record's numpy values into JSON ones.
 """
@@ -23,6 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from nmpc_gym.jobs import LockedError, RunLock, atomic_write_bytes
 
 __all__ = ["TIMING_FIELDS", "ResultsFile", "ResultsLockedError", "jsonable", "record_key"]
 
@@ -61,30 +63,8 @@ def jsonable(value: Any) -> Any:
     return value
 
 
-class ResultsLockedError(RuntimeError):
-    """Another run holds the results file (the message names the file and its pid)."""
-
-
-if sys.platform == "win32":  # pragma: no cover - not part of the tested set-up
-    import msvcrt
-
-    def _try_lock(fd: int) -> None:
-        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
-
-else:
-    import fcntl
-
-    def _try_lock(fd: int) -> None:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-
-
-def _holder(lock: Path) -> str:
-    """The pid written in the lock file ``lock`` (or why it is not known)."""
-    try:
-        text = lock.read_text(encoding="ascii", errors="replace").strip()
-    except OSError:
-        text = ""
-    return f"pid {text}" if text.isdigit() else "pid not yet written"
+class ResultsLockedError(LockedError):
+    """Another run holds the results file (the message names the file and its holder)."""
 
 
 class ResultsFile:
@@ -107,16 +87,17 @@ class ResultsFile:
         self.path = Path(path)
         self.corrupted: list[tuple[int, str]] = []
         self.backup: Path | None = None  # of the last repair
-        self._lock_fd: int | None = None
+        self._lock: RunLock | None = None
 
     @property
     def lock_path(self) -> Path:
-        """``<results>.lock``."""
-        return self.path.with_name(self.path.name + ".lock")
+        """``<results>.lock`` (beside the results file's resolved path)."""
+        return RunLock(self.path).path
 
     @contextlib.contextmanager
     def locked(self) -> Iterator[ResultsFile]:
-        """Hold the exclusive lock of the file (reentrant for this object).
+        """Hold the exclusive lock of the file (:class:`nmpc_gym.jobs.RunLock`;
+        reentrant for this object).
 
         Raises
         ------
@@ -124,44 +105,23 @@ class ResultsFile:
             If another run (any process, or another :class:`ResultsFile` of this one)
             holds it.
         """
-        if self._lock_fd is not None:
+        if self._lock is not None:
             yield self
             return
-        self._lock_fd = self._acquire()
+        lock = RunLock(self.path)
+        try:
+            lock.acquire()
+        except LockedError as exc:
+            raise ResultsLockedError(
+                f"the results file {self.path} is in use by another run ({exc}): two runs "
+                "writing one file would run its episodes twice. Wait for that run to end or "
+                "give this one another results file.", exc.lock_file, exc.holder) from None
+        self._lock = lock
         try:
             yield self
         finally:
-            fd, self._lock_fd = self._lock_fd, None
-            # removed while still held: a run that opened this file meanwhile finds it
-            # gone after locking it and locks a new one (see _acquire)
-            with contextlib.suppress(OSError):
-                self.lock_path.unlink()
-            os.close(fd)
-
-    def _acquire(self) -> int:
-        lock = self.lock_path
-        lock.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(100):
-            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                _try_lock(fd)
-            except OSError:
-                os.close(fd)
-                raise ResultsLockedError(
-                    f"the results file {self.path} is in use by another run ({_holder(lock)}; "
-                    f"lock file {lock}): two runs writing one file would run its episodes "
-                    "twice. Wait for that run to end or give this one another results file."
-                ) from None
-            try:
-                same = os.path.samestat(os.fstat(fd), os.stat(lock))
-            except OSError:
-                same = False
-            if same:
-                os.ftruncate(fd, 0)
-                os.write(fd, f"{os.getpid()}\n".encode("ascii"))
-                return fd
-            os.close(fd)  # released and removed by its owner meanwhile: try again
-        raise ResultsLockedError(f"could not lock {lock}")  # pragma: no cover
+            self._lock = None
+            lock.release()
 
     def load(self, report: Callable[[str], None] | None = None,
              repair: bool = False) -> list[dict[str, Any]]:
@@ -212,16 +172,11 @@ class ResultsFile:
         while backup.exists():
             backup = self.path.with_name(f"{self.path.name}.corrupt-{stamp}-{n}")
             n += 1
-        tmp = self.path.with_name(f"{self.path.name}.repair-{os.getpid()}")
-        with open(tmp, "wb") as f:
-            f.write(b"".join(line + b"\n" for line in lines))
-            f.flush()
-            os.fsync(f.fileno())
         try:
             os.link(self.path, backup)  # the original's data, not a copy
         except OSError:
             shutil.copy2(self.path, backup)
-        os.replace(tmp, self.path)
+        atomic_write_bytes(self.path, b"".join(line + b"\n" for line in lines))
         return backup
     def append(self, record: dict[str, Any]) -> None:
         """Append one record as a line (after a newline if the file ends without one),

@@ -40,12 +40,12 @@ from typing import Any
 import numpy as np
 
 from nmpc_gym.envs.registry import import_modules, plant_of, resolve_env_id
-from nmpc_gym.evaluation.backends import make_backend
 from nmpc_gym.evaluation.metrics import aggregate
-from nmpc_gym.evaluation.policies import parse_policy_spec, policy_unavailable
+from nmpc_gym.evaluation.policies import parse_policy_spec, policy_kinds_help, policy_unavailable
 from nmpc_gym.evaluation.records import ResultsFile
 from nmpc_gym.evaluation.run import make_tasks, run_tasks
 from nmpc_gym.evaluation.scenarios import SWEEPS, sweep_applies, sweep_scenario
+from nmpc_gym.jobs import make_backend
 
 __all__ = ["DEFAULT_POLICIES", "build_points", "check_points", "main"]
 
@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "default: the shipped envs)")
     p.add_argument("--policy", action="append",
                    help=f"policy spec (repeatable; default: {', '.join(DEFAULT_POLICIES)} "
-                        "where they exist)")
+                        f"where they exist): {policy_kinds_help()}")
     p.add_argument("--import", dest="imports", action="append", default=[],
                    metavar="MODULE", help="import MODULE first (a user plant)")
     p.add_argument("--episodes", type=int, default=8, help="episodes per point and agent")

@@ -11,8 +11,9 @@ whose env is an nmpc_gym tracking env, or a short name of a shipped env (``arm``
 ``crane``, ``mobile_robot``, ``Arm-v0``, ...). ``--import MODULE`` (repeatable) imports a
 module first, in this process and in every worker, so a user plant that registers its
 env id on import can be evaluated (``--import mypkg.plant --env mypkg/Plant-v0``; the
-example plant of the repository's ``examples/`` folder shows one). Everything plant-specific (error unit, constraint,
-baseline) comes from the env's plant description (``env.unwrapped.plant_spec``).
+example plant of the repository's ``examples/`` folder shows one). Everything
+plant-specific (error unit, constraint, baseline) comes from the env's plant description
+(``env.unwrapped.plant_spec``).
 
 Policy specs (``--policy``, repeatable):
 
@@ -33,16 +34,27 @@ Policy specs (``--policy``, repeatable):
 - ``ppo``, ``sac``, ``td3``, ``ppo-residual``, ``sac-residual``, ``td3-residual`` and
   ``ppo-stack``, ``sac-stack``, ``td3-stack``: the shipped agent, every training seed of
   it in the zoo (``--zoo``, default ``agents_zoo/``, read through
-  ``nmpc_gym.training.zoo.zoo_runs``;
+  ``nmpc_gym.agents.store.zoo_runs``;
   the residual-action variants under ``agents_zoo/residual/``, the frame-stacked ones,
   which see the last 4 observations, under ``agents_zoo/stack/``); each training seed
   runs every episode, and its env is made with the agent's own interface kwargs
   (observation, action, control_steps, ...; :data:`nmpc_gym.evaluation.policies.AGENT_ENV_KWARGS`)
   on the scenario's plant;
-- ``ppo:PATH``, ``sac:PATH``, ``td3:PATH``: a user-trained SB3 model (the zip or its
-  folder; the ``vecnormalize.pkl`` and ``config.json`` next to it are used, the latter's
-  ``seed`` and ``env_kwargs`` too);
+- ``ALGO:PATH``: a model trained with stable-baselines3 or sb3-contrib by any algorithm
+  under rl_zoo3's name (``a2c``, ``ddpg``, ``ppo``, ``sac``, ``td3``, ``tqc``, ``trpo``,
+  ``ars``, ``crossq``, ``ppo_lstm``; SBX's where installed): the zip or its folder (the
+  ``vecnormalize.pkl`` and ``config.json`` next to it are used, the latter's ``seed`` and
+  ``env_kwargs`` too; a recurrent policy's state is carried and reset at each episode's
+  start);
+- ``module:factory``: ``factory(env)`` of an importable module returns any object with
+  ``predict()`` (imported in every worker, as ``--import`` modules are);
+- a kind registered with :func:`nmpc_gym.agents.registry.register_policy_kind` by a module
+  given to ``--import``;
 - ``random``: uniform random actions (seeded by the episode seed); ``zero``: action 0.
+
+The specs are parsed and their policies made by the one policy registry,
+:mod:`nmpc_gym.agents.registry`. A learned agent's env is made with the interface kwargs
+it was trained with; an env without them is refused with an error naming them, never run.
 
 Every policy of an env and scenario sees the same episodes: episode ``i`` starts with
 ``env.reset(seed=seed + i)`` (initial state, reference, disturbance and noise draws);
@@ -65,21 +77,22 @@ same file stops at once with an error naming the file and the first run's pid.
 Every option is checked by the parser before any episode runs (``--episodes`` >= 1,
 ``--workers`` >= 0, ``--seed`` >= 0, ``--max-episode-steps`` >= 1); ``--help`` shows
 each option's default. A killed run (even ``SIGKILL``) leaves no worker process behind
-(:func:`nmpc_gym.evaluation.backends.die_with_parent`).
+(:func:`nmpc_gym.jobs.die_with_parent`).
 
 Optional dependencies: the RL agents need ``pip install 'nmpc_gym[rl]'`` (torch,
-stable-baselines3, rl_zoo3's layout read by ``nmpc_gym.training.zoo``), the aggregates printed at the
-end rliable and the progress bar tqdm (``nmpc_gym[report]``); all are imported only when
-used.
+stable-baselines3, rl_zoo3's layout read by ``nmpc_gym.agents.store``), the aggregates
+printed at the end rliable and the progress bar tqdm (``nmpc_gym[report]``); all are
+imported only when used.
 
 Backends (``--backend``): ``local`` (default), a process pool of ``--workers`` processes
 (``--workers 0``: in this process); ``ray`` runs the same episode function as Ray tasks
 (the ``[ray]`` extra, part of ``[all]``; a test compares it with the pool). Episodes are independent
 and seeded, so every backend gives the same metrics (solve and wall times aside).
 
-Modules: the policy specs and their factories are in :mod:`nmpc_gym.evaluation.policies`, one
+Modules: the policy specs and their factories are in :mod:`nmpc_gym.agents.registry` (the
+evaluation's use of it in :mod:`nmpc_gym.evaluation.policies`), one
 episode (task, env, run, record) in :mod:`nmpc_gym.evaluation.episodes`, the results file in
-:mod:`nmpc_gym.evaluation.records` and the backends in :mod:`nmpc_gym.evaluation.backends`; this module makes
+:mod:`nmpc_gym.evaluation.records` and the backends in :mod:`nmpc_gym.jobs`; this module makes
 the tasks, runs them and is the command line. Their public names are importable from
 here too (``from nmpc_gym.evaluation.run import build_policy``; ``X as X``: re-exported only).
 """
@@ -96,15 +109,9 @@ from typing import Any
 import gymnasium as gym
 
 import nmpc_gym
+from nmpc_gym.agents.registry import load_policy_factory
 from nmpc_gym.cli import HelpFormatter, int_range
 from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
-from nmpc_gym.evaluation.backends import (
-    Backend,
-    LocalBackend,
-    RayBackend,
-    SerialBackend,
-    make_backend,
-)
 from nmpc_gym.evaluation.episodes import (
     EpisodeTask,
     execute_task,
@@ -114,7 +121,6 @@ from nmpc_gym.evaluation.episodes import (
 )
 from nmpc_gym.evaluation.policies import (
     AGENTS_ZOO,
-    POLICY_KINDS,
     AgentRun,
     PolicySpec,
     RandomPolicy,
@@ -124,14 +130,22 @@ from nmpc_gym.evaluation.policies import (
     controller_fingerprint,
     missing_agent_hint,
     parse_policy_spec,
+    policy_kinds_help,
     policy_unavailable,
 )
 from nmpc_gym.evaluation.policies import NEURO_FUZZY_PLANT as NEURO_FUZZY_PLANT
 from nmpc_gym.evaluation.policies import RL_ALGOS as RL_ALGOS
 from nmpc_gym.evaluation.records import TIMING_FIELDS as TIMING_FIELDS
-from nmpc_gym.evaluation.records import ResultsFile, ResultsLockedError, record_key
+from nmpc_gym.evaluation.records import ResultsFile, ResultsLockedError, _print_stderr, record_key
 from nmpc_gym.evaluation.records import jsonable as jsonable
 from nmpc_gym.evaluation.scenarios import get_scenario, scenario_names
+from nmpc_gym.jobs import (
+    Backend,
+    LocalBackend,
+    RayBackend,
+    SerialBackend,
+    make_backend,
+)
 
 __all__ = [
     "AGENTS_ZOO",
@@ -179,6 +193,9 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
     import_modules(imports)
     scenarios = list(scenarios)
     specs = [parse_policy_spec(p) for p in policies]
+    for spec in specs:
+        if spec.is_factory:  # a factory that does not import fails here, not in a worker
+            load_policy_factory(str(spec.path))
     for s in scenarios:
         get_scenario(s)
     zoo_root = None if zoo is None else str(zoo)
@@ -280,6 +297,10 @@ def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Bac
                 ) -> list[dict[str, Any]]:
     existing = {record_key(r): r for r in results.load(report, repair=True)}
     todo = [t for t in tasks if t.key not in existing]
+    if len(todo) < len(tasks):
+        _print_stderr(  # a note, not a report of damage
+            f"{len(tasks) - len(todo)} of {len(tasks)} episodes reused from {results.path} "
+            f"(finished by an earlier run); running {len(todo)}")
     if todo:
         check_policies(todo)
     # the slowest episodes first (NMPC, long episodes), so the pool ends together
@@ -329,7 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 description="Evaluate policies on seeded nmpc_gym episodes.",
                                 formatter_class=HelpFormatter)
     p.add_argument("--policy", action="append", required=True,
-                   help=f"policy spec (repeatable): {', '.join(POLICY_KINDS)}, algo:PATH")
+                   help=f"policy spec (repeatable): {policy_kinds_help()}")
     add_env_arguments(p)
     p.add_argument("--scenario", action="append", default=None,
                    help=f"scenario (repeatable; default: default): {', '.join(scenario_names())}")
@@ -380,6 +401,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                             progress=args.progress)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
+    print(f"results: {len(records)} episodes in {Path(args.out).resolve()}", file=sys.stderr)
     groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     for r in records:
         groups.setdefault((r["env_id"], r["scenario"], r["agent"]), []).append(r)

@@ -151,10 +151,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if args.workers == 0:
         rows = [run_candidate(t) for t in tasks]
     else:
-        from nmpc_gym.evaluation.backends import _init_worker
+        from nmpc_gym.jobs import init_worker
 
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"),
-                                 initializer=_init_worker, initargs=(os.getpid(),)) as pool:
+                                 initializer=init_worker, initargs=(os.getpid(),)) as pool:
             rows = list(pool.map(run_candidate, tasks))
     report: dict[str, Any] = {
         "command": "nmpc-gym tune " + " ".join(

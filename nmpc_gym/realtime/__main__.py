@@ -9,10 +9,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from nmpc_gym.agents.registry import policy_kinds_help
 from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
 from nmpc_gym.realtime.controller import check_policy
-from nmpc_gym.realtime.settings import POLICIES, SAFE_MODES, Endpoints, PlantSettings
+from nmpc_gym.realtime.settings import SAFE_MODES, Endpoints, PlantSettings
 
 if TYPE_CHECKING:
     from nmpc_gym.realtime.runner import RunConfig
@@ -34,8 +35,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_env_arguments(p, many=False, default="nmpc_gym/Arm-v0")
     p.add_argument("--policy", default="nmpc",
-                   help=f"{' | '.join(POLICIES)} | module:callable (a factory f(env) -> "
-                        "policy); nmpc: NMPC + EKF")
+                   help=f"policy spec: {policy_kinds_help()}; nmpc: NMPC + EKF (an agent "
+                        "trained with control_steps > 1 is refused: the plant applies a "
+                        "command every sample)")
+    p.add_argument("--zoo", type=Path, default=None,
+                   help="folder of the shipped RL agents (rl-baselines3-zoo layout; "
+                        "default: the store's)")
     p.add_argument("--duration", type=float_range(0.0, low_open=True), default=10.0,
                    help="wall-clock seconds of the run")
     p.add_argument("--rate-scale", type=float_range(0.0, low_open=True), default=1.0,
@@ -122,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args.env = resolve_env_id(args.env, args.imports)
         if args.role in ("all", "controller"):  # the policy fails here, not in a process
-            check_policy(args.policy, args.env)
+            check_policy(args.policy, args.env, None if args.zoo is None else str(args.zoo))
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
     endpoints = _endpoints(args, parser)
@@ -140,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             imports=tuple(args.imports),
             plant_scheduling=Scheduling(args.plant_cpus, args.realtime_priority),
             controller_scheduling=Scheduling(args.controller_cpus, args.realtime_priority),
-            spin=args.spin,
+            spin=args.spin, zoo=args.zoo,
         )
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))

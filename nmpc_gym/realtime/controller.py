@@ -14,37 +14,45 @@ slow falls behind by a bounded number of samples instead of queueing up. ``predi
 episode. A ``predict`` that raises is counted and sends no command (the plant then holds
 its last command and, after the timeout, goes to its safe action).
 
-Policies (``ControllerSettings.policy``): ``"nmpc"`` is :class:`~nmpc_gym.agents.NMPCPolicy`
-(NMPC + EKF with the plant's default settings), ``"nmpc-adaptive"`` the same with the
-adaptive EKF of the plant's spec (parameter and noise estimation,
-:func:`~nmpc_gym.agents.estimator_settings.adaptive_settings`; only for a plant that has
-one), ``"baseline"`` the classical controller of
-the env's plant (:func:`nmpc_gym.agents.baselines.baseline_for`; a plant without one has
-no ``"baseline"``), and ``"module:callable"`` any factory ``f(env) -> policy`` whose
-policy has the stable-baselines3 ``predict(obs, state, episode_start, deterministic)``.
+Policies (``ControllerSettings.policy``): every spec of the policy registry
+(:mod:`nmpc_gym.agents.registry`): ``"nmpc"`` (:class:`~nmpc_gym.agents.NMPCPolicy`,
+NMPC + EKF with the plant's default settings) and its variants (``"nmpc-adaptive"``:
+the adaptive EKF of the plant's spec, only for a plant that has one; ``"nmpc-cg"``,
+...), ``"baseline"`` (the classical controller of the env's plant; a plant without one
+has no ``"baseline"``), ``"zero"``, ``"random"``, the shipped agents (``"ppo"``,
+``"sac-residual"``, ...), ``"ALGO:PATH"`` (a model of any stable-baselines3 or
+sb3-contrib algorithm; a recurrent policy's state is carried from measurement to
+measurement and reset at each episode's start) and ``"module:factory"``, any factory
+``f(env) -> policy`` whose policy has the stable-baselines3 ``predict(obs, state,
+episode_start, deterministic)``. A learned agent's env (the plant's and the
+controller's) is made with the interface kwargs it was trained with
+(:func:`realtime_env_kwargs`); one that acts every ``control_steps`` > 1 samples is
+refused, as the plant applies a command every sample.
 """
 
 from __future__ import annotations
 
-import importlib
 import time
 import traceback
 from collections import Counter
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.agents.registry import check_policy as registry_check
+from nmpc_gym.agents.registry import load_policy_factory, policy_env_kwargs
+from nmpc_gym.agents.registry import make_policy as registry_make_policy
 from nmpc_gym.envs.registry import import_modules
 from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
 from nmpc_gym.realtime.scheduling import apply_scheduling
-from nmpc_gym.realtime.settings import ControllerSettings, Endpoints
+from nmpc_gym.realtime.settings import ControllerSettings, Endpoints, check_env_kwargs
 
-__all__ = ["DelayedPolicy", "check_policy", "load_policy_factory", "make_policy", "run_controller"]
+__all__ = ["DelayedPolicy", "check_policy", "load_policy_factory", "make_policy",
+           "realtime_env_kwargs", "run_controller"]
 
 BEACON_INTERVAL = 0.05
 
@@ -92,42 +100,32 @@ class DelayedPolicy:
         return out
 
 
-def load_policy_factory(spec: str) -> Callable[[gym.Env], Any]:
-    """The factory ``f(env) -> policy`` named by a ``"module:callable"`` spec (imported).
+def realtime_env_kwargs(spec: str, env_id: str, zoo: str | None = None) -> dict[str, Any]:
+    """The ``gym.make`` keyword arguments the plant's and the controller's env need for
+    the policy ``spec`` (a learned agent's training interface,
+    :func:`~nmpc_gym.agents.registry.policy_env_kwargs`), checked for the real-time runner
+    (:func:`~nmpc_gym.realtime.settings.check_env_kwargs`: an agent that holds each action
+    for ``control_steps`` > 1 samples is refused).
 
     Raises
     ------
     ValueError
-        If ``spec`` is not ``module:callable``, the module cannot be imported or has no
-        such callable.
+        If the policy cannot run in real time or has no trained model (the reason in the
+        message).
     """
-    module_name, sep, attr = spec.partition(":")
-    if not sep or not module_name or not attr:
-        raise ValueError(f"policy must be 'nmpc', 'nmpc-adaptive', 'baseline' or "
-                         f"'module:callable', got {spec!r}")
     try:
-        module = importlib.import_module(module_name)
-    except Exception as exc:  # ImportError, or whatever the module raises on import
-        raise ValueError(f"cannot load the policy factory {spec!r}: cannot import "
-                         f"{module_name!r} ({type(exc).__name__}: {exc})") from None
-    factory = module
-    for part in attr.split("."):
-        try:
-            factory = getattr(factory, part)
-        except AttributeError:
-            raise ValueError(f"cannot load the policy factory {spec!r}: {module_name!r} "
-                             f"has no attribute {attr!r}") from None
-    if not callable(factory):
-        raise ValueError(f"the policy factory {spec!r} is not callable "
-                         f"(a {type(factory).__name__})")
-    return factory
+        kwargs = policy_env_kwargs(spec, env_id, zoo)
+    except FileNotFoundError as exc:
+        raise ValueError(str(exc)) from None
+    return check_env_kwargs(f"policy {spec!r} on {env_id}", kwargs)
 
 
-def check_policy(spec: str, env_id: str) -> None:
+def check_policy(spec: str, env_id: str, zoo: str | None = None) -> None:
     """Check, without building it, that the policy ``spec`` can be made for ``env_id``
-    (what the parent process does before it starts any process): ``"baseline"`` needs a
-    plant with a classical baseline, ``"module:callable"`` a factory that imports (see
-    :func:`load_policy_factory`).
+    and run in real time (what the parent process does before it starts any process):
+    a spec of the policy registry, a kind the env's plant has (``"baseline"`` needs a
+    classical baseline), a factory that imports, a learned agent with a model whose
+    training env the plant can run (:func:`realtime_env_kwargs`).
 
     Raises
     ------
@@ -136,54 +134,25 @@ def check_policy(spec: str, env_id: str) -> None:
     """
     if not isinstance(spec, str):
         raise TypeError(f"policy spec must be a string, got {spec!r}")
-    if spec == "nmpc":
-        return
-    if spec == "nmpc-adaptive":
-        from nmpc_gym.envs.registry import plant_of
-
-        _adaptive_settings(plant_of(env_id))
-        return
-    if spec == "baseline":
-        from nmpc_gym.envs.registry import plant_of
-
-        _baseline_factory(plant_of(env_id).name)
-        return
-    load_policy_factory(spec)
+    try:
+        registry_check(spec, env_id, zoo=zoo)
+    except FileNotFoundError as exc:
+        raise ValueError(str(exc)) from None
+    realtime_env_kwargs(spec, env_id, zoo)
 
 
-def _adaptive_settings(spec: Any) -> Any:
-    """The adaptive EKF settings of the plant ``spec``; ``ValueError`` without any."""
-    from nmpc_gym.agents.estimator_settings import adaptive_settings
-
-    if not spec.adaptive_estimator:
-        raise ValueError(f"the plant {spec.name!r} has no adaptive estimator "
-                         "(PlantSpec.adaptive_estimator); use 'nmpc'")
-    return adaptive_settings(spec)
-
-
-def _baseline_factory(plant: Any) -> Callable[[gym.Env], Any]:
-    from nmpc_gym.agents.baselines import BASELINES, baseline_for
-
-    entry = baseline_for(plant) if plant is not None else None
-    if entry is None:
-        raise ValueError(
-            f"the plant {plant!r} has no classical baseline (plants with one: "
-            f"{sorted(BASELINES)}; add one with "
-            "nmpc_gym.agents.baselines.register_baseline)"
-        )
-    return entry[1]
-
-
-def make_policy(spec: str, env: gym.Env) -> Any:
-    """The policy named by ``spec`` for ``env``.
+def make_policy(spec: str, env: gym.Env, zoo: str | None = None) -> Any:
+    """The policy named by ``spec`` for ``env`` (:func:`nmpc_gym.agents.registry.make_policy`).
 
     Parameters
     ----------
     spec : str
-        ``"nmpc"``, ``"nmpc-adaptive"``, ``"baseline"`` or ``"module:callable"`` (see the
-        module docstring).
+        A spec of the policy registry (see the module docstring).
     env : gymnasium.Env
-        The env (its plant picks the baseline; the policies read its layout).
+        The env (its plant picks the baseline; the policies read its layout; a learned
+        agent's env has its training interface).
+    zoo : str, optional
+        The store of the shipped agents.
 
     Returns
     -------
@@ -199,30 +168,21 @@ def make_policy(spec: str, env: gym.Env) -> Any:
     """
     if not isinstance(spec, str):
         raise TypeError(f"policy spec must be a string, got {spec!r}")
-    if spec == "nmpc":
-        from nmpc_gym.agents import NMPCPolicy
-
-        return NMPCPolicy.for_env(env)
-    if spec == "nmpc-adaptive":
-        from nmpc_gym.agents import NMPCPolicy
-
-        return NMPCPolicy.for_env(env, estimator=_adaptive_settings(env.unwrapped.plant_spec))
-    if spec == "baseline":
-        return _baseline_factory(getattr(env.unwrapped, "plant", None))(env)
-    policy = load_policy_factory(spec)(env)
-    if not callable(getattr(policy, "predict", None)):
-        raise TypeError(f"{spec!r} returned {type(policy).__name__}, which has no predict()")
-    return policy
+    return registry_make_policy(spec, env, zoo=zoo)
 
 
 def _warm_up(policy: Any, env: gym.Env, steps: int) -> None:
     """Run ``predict`` ``steps`` times in closed loop with a private env."""
     obs, _ = env.reset(seed=2**31 - 1)
-    for i in range(steps):
-        action, _ = policy.predict(obs, episode_start=np.array([i == 0]), deterministic=True)
+    state, start = None, True
+    for _ in range(steps):
+        action, state = policy.predict(obs, state=state, episode_start=np.array([start]),
+                                       deterministic=True)
         obs, _, terminated, truncated, _ = env.step(np.asarray(action, dtype=np.float32))
-        if terminated or truncated:
+        start = terminated or truncated
+        if start:
             obs, _ = env.reset()
+            state = None
     if callable(getattr(policy, "reset", None)):
         policy.reset()
 
@@ -234,10 +194,11 @@ class _Controller:
         self.s = settings
         zmq = self.zmq = require_zmq()
         import_modules(settings.imports)
-        self.env = gym.make(settings.env_id)
+        self.env = gym.make(settings.env_id, **settings.env_kwargs)
         self.obs_dim = int(self.env.unwrapped.observation_space.shape[0])
         self.nu = int(self.env.unwrapped.plant_spec.nu)
-        policy = make_policy(settings.policy, self.env)
+        policy = make_policy(settings.policy, self.env, settings.zoo)
+        self.state: Any = None  # a recurrent policy's state, carried between measurements
         _warm_up(policy, self.env, settings.warmup_steps)
         self.policy = DelayedPolicy(policy, settings.extra_delay) if settings.extra_delay \
             else policy
@@ -285,8 +246,9 @@ class _Controller:
         obs = np.asarray(msg["obs"], dtype=np.float32)
         t0 = time.perf_counter()
         try:
-            action, _ = self.policy.predict(obs, episode_start=np.array([episode_start]),
-                                            deterministic=True)
+            state = None if episode_start else self.state
+            action, self.state = self.policy.predict(
+                obs, state=state, episode_start=np.array([episode_start]), deterministic=True)
             action = np.asarray(action, dtype=np.float64).reshape(-1)
             if action.shape != (self.nu,) or not np.all(np.isfinite(action)):
                 raise ValueError(f"policy returned the action {action!r}")

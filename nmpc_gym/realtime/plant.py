@@ -72,7 +72,7 @@ class _Plant:
         self.endpoints = endpoints
         zmq = self.zmq = require_zmq()
         import_modules(settings.imports)
-        self.env = gym.make(settings.env_id)
+        self.env = gym.make(settings.env_id, **settings.env_kwargs)
         self.base = self.env.unwrapped
         self.dt = float(self.base.dt)
         self.wall_dt = self.dt / settings.rate_scale
@@ -115,7 +115,7 @@ class _Plant:
     # ------------------------------------------------------------------ setup
     def _warm_up(self) -> None:
         """Compile (or load) the env's kernels and the safe action before the clock runs."""
-        env = gym.make(self.s.env_id)
+        env = gym.make(self.s.env_id, **self.s.env_kwargs)
         env.reset(seed=self.s.seed)
         a = safe_action(env.unwrapped, env.unwrapped.state, self.s.safe_mode)
         env.step(a.astype(np.float32))
@@ -272,8 +272,9 @@ class _Plant:
                     episode_start = True
                     hold_state = None  # a new episode: hold where it then is
             if k < self.n:
-                self._send("measurement", seq=k, obs=np.asarray(obs, dtype=np.float64), episode=episode,
-                           episode_start=episode_start, sim_time=k * self.dt, safe=safe)
+                self._send("measurement", seq=k, obs=np.asarray(obs, dtype=np.float64),
+                           episode=episode, episode_start=episode_start, sim_time=k * self.dt,
+                           safe=safe)
                 self.pub_time[k] = time.monotonic()
                 self.published = k
                 episode_start = False

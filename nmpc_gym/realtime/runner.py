@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from nmpc_gym.envs.registry import env_slug
-from nmpc_gym.realtime.controller import check_policy, run_controller
+from nmpc_gym.realtime.controller import check_policy, realtime_env_kwargs, run_controller
 from nmpc_gym.realtime.logger import run_logger
 from nmpc_gym.realtime.plant import run_plant
 from nmpc_gym.realtime.scheduling import Scheduling
@@ -59,8 +59,11 @@ class RunConfig:
     rate_scale : float
         Samples run ``rate_scale`` times faster than real time.
     policy : str
-        ``"nmpc"``, ``"baseline"`` or ``"module:callable"`` (see
-        :class:`~nmpc_gym.realtime.settings.ControllerSettings`).
+        A spec of the policy registry: ``"nmpc"``, ``"baseline"``, ``"ppo"``,
+        ``"ALGO:PATH"``, ``"module:factory"``, ... (see
+        :class:`~nmpc_gym.realtime.settings.ControllerSettings`); a learned agent's env
+        kwargs (:func:`~nmpc_gym.realtime.controller.realtime_env_kwargs`) make the
+        plant's and the controller's env.
     log_path : Path or None
         The log; ``None``: :func:`default_log_path`.
     endpoints : Endpoints or None
@@ -84,6 +87,8 @@ class RunConfig:
     spin : float
         The plant's busy wait before each deadline [s] (``spin`` of
         :class:`~nmpc_gym.realtime.settings.PlantSettings`).
+    zoo : Path or None
+        The store of the shipped agents (``None``: the store's default).
     """
 
     env_id: str
@@ -104,6 +109,7 @@ class RunConfig:
     plant_scheduling: Scheduling = Scheduling()
     controller_scheduling: Scheduling = Scheduling()
     spin: float = PlantSettings.spin
+    zoo: Path | None = None
 
     def __post_init__(self) -> None:
         if self.log_path is not None:
@@ -115,24 +121,37 @@ class RunConfig:
         if self.transport not in ("ipc", "tcp"):
             raise ValueError(f"RunConfig.transport must be 'ipc' or 'tcp', "
                              f"got {self.transport!r}")
-        # the per-process settings check everything else (and resolve the env id)
-        plant = self.plant_settings()
+        # the per-process settings check everything else (the env id is resolved first:
+        # a learned policy's env kwargs are those of its runs for that id)
+        plant = PlantSettings(self.env_id, self.duration, imports=self.imports)
         object.__setattr__(self, "imports", plant.imports)
         object.__setattr__(self, "env_id", plant.env_id)
+        if self.zoo is not None and not isinstance(self.zoo, (str, os.PathLike)):
+            raise TypeError(f"RunConfig.zoo must be a path, got {self.zoo!r}")
         self.controller_settings()
+        self.plant_settings()
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The ``gym.make`` keyword arguments of the plant's and the controller's env: the
+        policy's (:func:`~nmpc_gym.realtime.controller.realtime_env_kwargs`; ``ValueError``
+        for one the runner cannot run)."""
+        zoo = None if self.zoo is None else str(self.zoo)
+        return realtime_env_kwargs(self.policy, self.env_id, zoo)
 
     def plant_settings(self) -> PlantSettings:
         """The plant's settings."""
         return PlantSettings(self.env_id, self.duration, self.rate_scale, self.hold_timeout,
                              self.safe_mode, self.seed, self.startup_timeout,
                              spin=self.spin, imports=self.imports,
-                             scheduling=self.plant_scheduling)
+                             scheduling=self.plant_scheduling, env_kwargs=self.env_kwargs())
 
     def controller_settings(self) -> ControllerSettings:
         """The controller's settings."""
         return ControllerSettings(self.env_id, self.policy, self.extra_delay, self.catch_up,
                                   startup_timeout=self.startup_timeout, imports=self.imports,
-                                  scheduling=self.controller_scheduling)
+                                  scheduling=self.controller_scheduling,
+                                  env_kwargs=self.env_kwargs(),
+                                  zoo=None if self.zoo is None else str(self.zoo))
 
     def logger_settings(self, path: Path) -> LoggerSettings:
         """The logger's settings (writing to ``path``), with the run in the header."""
@@ -342,7 +361,8 @@ class RealtimeRun:
         if self.processes:
             raise RuntimeError("the run was already started")
         c = self.config
-        check_policy(c.policy, c.env_id)  # a bad policy fails here, before any process
+        # a bad policy fails here, before any process
+        check_policy(c.policy, c.env_id, None if c.zoo is None else str(c.zoo))
         settings = {"logger": c.logger_settings(self.log_path),
                     "controller": c.controller_settings(), "plant": c.plant_settings()}
         for role in ROLES:

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from nmpc_gym.agents.registry import AGENT_ENV_KWARGS, parse_policy, policy_kinds
 from nmpc_gym.realtime.scheduling import Scheduling
 
 __all__ = [
@@ -20,10 +21,12 @@ __all__ = [
     "Endpoints",
     "LoggerSettings",
     "PlantSettings",
+    "check_env_kwargs",
 ]
 
-#: ``--policy`` names besides ``"module:callable"`` factories.
-POLICIES = ("nmpc", "nmpc-adaptive", "baseline")
+#: The named ``--policy`` kinds of the policy registry (:mod:`nmpc_gym.agents.registry`;
+#: besides them ``ALGO:PATH`` and ``module:factory``).
+POLICIES = tuple(policy_kinds())
 #: What the plant applies once the commands stop (see :mod:`nmpc_gym.realtime.safety`).
 SAFE_MODES = ("hold", "zero")
 _SCHEMES = ("tcp://", "ipc://")
@@ -73,6 +76,30 @@ def _check_env(obj: Any, owner: str) -> None:
     """Check and normalise ``obj.imports`` and ``obj.env_id`` of a frozen settings object."""
     object.__setattr__(obj, "imports", _imports(owner, obj.imports))
     object.__setattr__(obj, "env_id", _env_id(owner, obj.env_id, obj.imports))
+
+
+def check_env_kwargs(owner: str, value: Any) -> dict[str, Any]:
+    """The ``gym.make`` keyword arguments of the env a learned policy needs
+    (:data:`~nmpc_gym.agents.registry.AGENT_ENV_KWARGS`: observation, action, preview, ...),
+    checked: the plant process sends one measurement and applies one command per sample
+    of ``dt``, so an agent that holds each action for ``control_steps`` > 1 samples is
+    refused (``ValueError``) rather than run at the wrong rate."""
+    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+        raise TypeError(f"{owner}.env_kwargs must be a dict of gym.make keyword arguments, "
+                        f"got {value!r}")
+    unknown = sorted(set(value) - set(AGENT_ENV_KWARGS))
+    if unknown:
+        raise ValueError(f"{owner}.env_kwargs takes the agent's interface kwargs "
+                         f"{list(AGENT_ENV_KWARGS)}, got {unknown} (the plant is the env's own)")
+    steps = value.get("control_steps", 1)
+    if steps != 1:
+        raise ValueError(
+            f"{owner}.env_kwargs has control_steps={steps!r}: the policy acts once every "
+            f"{steps} samples of dt, but the real-time plant sends a measurement and applies "
+            "a command every sample, with observations of control_steps=1; it cannot hold "
+            f"one action for {steps} samples. Run this agent with `nmpc-gym evaluate`, or "
+            "train one with control_steps=1 for the real-time runner")
+    return dict(value)
 
 
 def _address(name: str, value: Any) -> str:
@@ -216,6 +243,10 @@ class PlantSettings:
     scheduling : Scheduling
         CPU affinity and real-time priority asked for (:mod:`nmpc_gym.realtime.scheduling`;
         what the OS granted is in the summary).
+    env_kwargs : dict
+        ``gym.make`` keyword arguments of the env: the interface a learned policy was
+        trained with (observation, action, preview; :func:`check_env_kwargs`), the same
+        in the controller's env.
     """
 
     env_id: str
@@ -230,10 +261,12 @@ class PlantSettings:
     linger: float = 0.1
     imports: tuple[str, ...] = ()
     scheduling: Scheduling = Scheduling()
+    env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         o = "PlantSettings"
         _check_env(self, o)
+        object.__setattr__(self, "env_kwargs", check_env_kwargs(o, self.env_kwargs))
         _number(o, "duration", self.duration)
         _number(o, "rate_scale", self.rate_scale)
         _int(o, "hold_timeout", self.hold_timeout, 0)
@@ -257,10 +290,11 @@ class ControllerSettings:
     env_id : str
         The env the plant runs (the policy is built for it); an id or a short name.
     policy : str
-        ``"nmpc"`` (NMPC + EKF, the default), ``"baseline"`` (the classical controller of
-        the env's plant, :func:`nmpc_gym.agents.baselines.baseline_for`) or
-        ``"module:callable"``, a factory called with the env that returns an object with
-        ``predict``.
+        A spec of the policy registry (:mod:`nmpc_gym.agents.registry`): ``"nmpc"``
+        (NMPC + EKF, the default) and its variants, ``"baseline"`` (the classical
+        controller of the env's plant), ``"zero"``, ``"random"``, a shipped agent
+        (``"ppo"``, ...), ``"ALGO:PATH"`` (a trained model) or ``"module:factory"``, a
+        factory called with the env that returns an object with ``predict``.
     extra_delay : float
         Seconds added to every ``predict`` (a deliberately slow controller, for tests).
     catch_up : int
@@ -279,6 +313,10 @@ class ControllerSettings:
         Modules imported before the env is made (as in :class:`PlantSettings`).
     scheduling : Scheduling
         As in :class:`PlantSettings`.
+    env_kwargs : dict
+        As in :class:`PlantSettings` (the controller's env is the plant's).
+    zoo : str or None
+        The store of the shipped agents (``None``: the store's default).
     """
 
     env_id: str
@@ -290,15 +328,23 @@ class ControllerSettings:
     idle_timeout: float = 5.0
     imports: tuple[str, ...] = ()
     scheduling: Scheduling = Scheduling()
+    env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
+    zoo: str | None = None
 
     def __post_init__(self) -> None:
         o = "ControllerSettings"
         _check_env(self, o)
         if not isinstance(self.policy, str):
             raise TypeError(f"{o}.policy must be a string, got {self.policy!r}")
-        if self.policy not in POLICIES and ":" not in self.policy:
-            raise ValueError(f"{o}.policy must be one of {list(POLICIES)} or "
-                             f"'module:callable', got {self.policy!r}")
+        try:
+            parse_policy(self.policy)
+        except ValueError as exc:
+            raise ValueError(f"{o}.policy: {exc}") from None
+        object.__setattr__(self, "env_kwargs", check_env_kwargs(o, self.env_kwargs))
+        if self.zoo is not None:
+            if not isinstance(self.zoo, (str, os.PathLike)):
+                raise TypeError(f"{o}.zoo must be a path, got {self.zoo!r}")
+            object.__setattr__(self, "zoo", str(self.zoo))
         _number(o, "extra_delay", self.extra_delay, strict=False)
         _int(o, "catch_up", self.catch_up, 0)
         _int(o, "warmup_steps", self.warmup_steps, 0)

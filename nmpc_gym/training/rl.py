@@ -1,4 +1,4 @@
-"""Train a stable-baselines3 agent (PPO, SAC or TD3) on an nmpc_gym environment.
+"""Train a stable-baselines3 agent (any algorithm rl_zoo3 knows) on an nmpc_gym environment.
 
     nmpc-gym train --algo ppo --env nmpc_gym/Arm-v0 [--seed 0] [--variant residual]
         [-f runs/zoo | --ship] [--overwrite] [--resume [CHECKPOINT.zip]] [-n N]
@@ -10,14 +10,15 @@ for that id) or a short name of a shipped env (``arm``, ``Crane-v0``, ``mobile_r
 Needs the rl extra: ``pip install 'nmpc_gym[rl]'`` (torch, stable-baselines3, pyyaml,
 rl_zoo3; TensorBoard logs with ``-tb DIR``; the progress bar needs tqdm and rich).
 
-**Output.** One run is written in the rl-baselines3-zoo layout (:mod:`nmpc_gym.training.zoo`) under
-the store ``-f/--folder`` (default ``runs/zoo``, not versioned)::
+**Output.** One run is written in the rl-baselines3-zoo layout
+(:mod:`nmpc_gym.agents.store`) under the store ``-f/--folder`` (default ``runs/zoo``, not
+versioned)::
 
     <folder>/[<variant>/]<algo>/<EnvName>_<seed + 1>/   e.g. runs/zoo/ppo/nmpc_gym-Arm-v0_1/
 
 so that ``python -m rl_zoo3.enjoy --algo ppo --env nmpc_gym/Arm-v0 --gym-packages nmpc_gym
--f runs/zoo --exp-id 1 --no-render`` replays it and :func:`nmpc_gym.training.zoo.zoo_runs` /
-:func:`nmpc_gym.training.zoo.load_run` read it. ``--ship`` writes into the shipped store
+-f runs/zoo --exp-id 1 --no-render`` replays it and :func:`nmpc_gym.agents.store.zoo_runs` /
+:func:`nmpc_gym.agents.store.load_run` read it. ``--ship`` writes into the shipped store
 ``agents_zoo/`` instead (``nmpc-gym train-sweep`` does that for the whole shipped set). A
 complete run is never overwritten without ``--overwrite``; the run is trained in a hidden
 ``.<EnvName>_<id>.partial`` folder next to its place and renamed into place only when its
@@ -30,7 +31,8 @@ checkpoint to the budget (``--resume CHECKPOINT.zip``: from that checkpoint); an
 interrupted run is not restarted without ``--resume`` or ``--overwrite``.
 
 **Evaluation and checkpoint frequencies** are in env steps of what will actually run: PPO
-collects whole rollouts of ``n_steps * n_envs`` steps and SAC/TD3 ``train_freq * n_envs``,
+(and every on-policy algorithm) collects whole rollouts of ``n_steps * n_envs`` steps and
+SAC/TD3 (every off-policy one) ``train_freq * n_envs``,
 so the budget is rounded up to a whole number of them, the frequencies are rounded up to
 multiples of them (evaluations and checkpoints happen between rollouts), the defaults are
 ``--n-evaluations`` (20) and ``--n-checkpoints`` (10) over the budget, and a run never
@@ -42,16 +44,20 @@ The structure follows CleanRL's single-file scripts: :class:`Args` (the command 
 :func:`make_env` (the env factory), :func:`make_agent` (the SB3 agent from the
 hyperparameters) and :func:`train` (the loop).
 
-Hyperparameters come from ``nmpc_gym/training/hyperparams/<algo>.yml`` in the rl-baselines3-zoo layout
-(keys are env ids; ``n_timesteps``, ``policy``, ``n_envs``, ``normalize``, ``env_kwargs``,
-``policy_kwargs``, ``noise_type``/``noise_std`` and the algorithm's constructor arguments),
-so ``python -m rl_zoo3.train --conf-file nmpc_gym/training/hyperparams/ppo.yml --gym-packages nmpc_gym``
-trains with the same files. The env's ``gym.make`` arguments are the file's
-``env_kwargs``, then the variant's (``residual``: ``action="residual"``), then
-``--env-kwargs``; they are recorded in the run's ``args.yml`` and ``config.yml``, so
-``rl_zoo3.enjoy`` and :func:`nmpc_gym.training.zoo.load_run` rebuild the same env. A variant may also
-set hyperparameters over the file's (:data:`nmpc_gym.training.zoo.VARIANT_HYPERPARAMS`; ``stack``:
-``frame_stack: 4``). Schedules are written as rl-zoo writes them: ``learning_rate:
+Hyperparameters come from ``nmpc_gym/training/hyperparams/<algo>.yml`` (PPO, SAC, TD3) or
+``--hyperparams FILE`` (any algorithm of ``rl_zoo3.utils.ALGOS``: a2c, ddpg, ppo_lstm, tqc,
+...) in the rl-baselines3-zoo layout (keys are env ids; ``n_timesteps``, ``policy``,
+``n_envs``, ``normalize``, ``env_kwargs``, ``frame_stack``, ``policy_kwargs``,
+``noise_type``/``noise_std`` and the algorithm's constructor arguments), read and
+preprocessed by rl_zoo3's own ``ExperimentManager`` (schedules, ``policy_kwargs``,
+normalisation, frame stack, action noise), so ``python -m rl_zoo3.train --conf-file
+nmpc_gym/training/hyperparams/ppo.yml --gym-packages nmpc_gym`` trains with the same
+files. The env's ``gym.make`` arguments are the file's ``env_kwargs``, then the variant's
+(``residual``: ``action="residual"``), then ``--env-kwargs``; they are recorded in the
+run's ``args.yml`` and ``config.yml``, so ``rl_zoo3.enjoy`` and
+:func:`nmpc_gym.agents.store.load_run` rebuild the same env. A variant may also set
+hyperparameters over the file's (:data:`nmpc_gym.agents.store.VARIANT_HYPERPARAMS`;
+``stack``: ``frame_stack: 4``). Schedules are written as rl-zoo writes them: ``learning_rate:
 lin_0.0003`` (also ``clip_range``, ``clip_range_vf``) falls linearly from 0.0003 at the start
 to 0 at the end of the budget.
 
@@ -69,13 +75,14 @@ observation normalisation, so a loaded agent sees exactly what it saw in trainin
 from __future__ import annotations
 
 import argparse
-import ast
+import contextlib
 import copy
 import importlib.util
+import inspect
+import io
 import json
 import math
 import os
-import pickle
 import platform
 import re
 import shlex
@@ -86,31 +93,36 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 try:
-    import stable_baselines3
     import torch
     import yaml
-    from stable_baselines3 import PPO, SAC, TD3
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.utils import LinearSchedule
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack, VecNormalize
 except ImportError as _exc:  # pragma: no cover - depends on the installed extras
     raise ImportError(
         f"nmpc_gym.training.rl needs the rl extra: pip install 'nmpc_gym[rl]' ({_exc})"
     ) from _exc
 
-import nmpc_gym
-from nmpc_gym.envs.registry import add_env_arguments, import_modules, resolve_env_id, short_name
-from nmpc_gym.training import zoo
+from nmpc_gym.agents import store
+from nmpc_gym.agents.store import LoadedAgent, frame_stack, load_agent
+from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id, short_name
+from nmpc_gym.jobs import LockedError, atomic_path, atomic_write_text, versions
+from nmpc_gym.jobs import RunLock as _FileLock
+
+# rl_zoo3's own hyperparameter handling, imported without its process-wide TimeLimit patch
+ExperimentManager = store.import_rl_zoo3("rl_zoo3.exp_manager").ExperimentManager
+_zoo_utils = store.import_rl_zoo3("rl_zoo3.utils")
+ALGOS, linear_schedule = _zoo_utils.ALGOS, _zoo_utils.linear_schedule
 
 __all__ = [
     "ALGOS",
@@ -126,20 +138,18 @@ __all__ = [
     "make_agent",
     "make_env",
     "plan_run",
+    "prepare_hyperparams",
     "resolve_env_id",
     "train",
-    "variant_hyperparams",
 ]
 
-#: The algorithms this program trains, by their lower-case names.
-ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+#: The algorithms this program trains: rl_zoo3's (``rl_zoo3.utils.ALGOS``), by name.
+#: The shipped hyperparameter files cover ppo, sac and td3; any other needs
+#: ``--hyperparams FILE`` with an entry for the env.
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 #: The default store of ``nmpc-gym train`` (relative to the working directory; not
-#: versioned). ``--ship`` writes into :data:`nmpc_gym.training.zoo.AGENTS_ZOO` instead.
+#: versioned). ``--ship`` writes into :data:`nmpc_gym.agents.store.AGENTS_ZOO` instead.
 DEFAULT_FOLDER = Path("runs") / "zoo"
-#: Keys of the hyperparameter files that are not constructor arguments of the algorithm.
-_ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "noise_type", "noise_std",
-             "env_wrapper", "frame_stack", "env_kwargs", "callback", "vec_env_wrapper")
 #: Seed offset of the evaluation env (never the training env's episodes).
 EVAL_SEED_OFFSET = 10_000
 #: Upper bounds on what one run writes, whatever the frequencies asked for.
@@ -159,7 +169,7 @@ class Args:
     """Command-line arguments of the training program."""
 
     algo: str
-    """Algorithm: ppo, sac or td3."""
+    """Algorithm: any of rl_zoo3's (``rl_zoo3.utils.ALGOS``)."""
     env: str
     """Env id (``nmpc_gym/Arm-v0``) or its short name (``Arm-v0``, ``arm``)."""
     seed: int = 0
@@ -232,9 +242,10 @@ def _json_object(text: str) -> dict[str, Any]:
 
 def _variant(text: str) -> str:
     value = "" if text in ("", "plain") else text
-    if value not in zoo.VARIANTS:
+    if value not in store.VARIANTS:
         raise argparse.ArgumentTypeError(
-            f"unknown variant {text!r}; known: plain, {', '.join(v for v in zoo.VARIANTS if v)}")
+            f"unknown variant {text!r}; known: plain, "
+            f"{', '.join(v for v in store.VARIANTS if v)}")
     return value
 
 
@@ -256,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("-f", "--folder", type=Path, default=None,
                        help=f"the store to write the run to (default {DEFAULT_FOLDER})")
     where.add_argument("--ship", action="store_true",
-                       help=f"write to the shipped store {zoo.AGENTS_ZOO.name}/")
+                       help=f"write to the shipped store {store.AGENTS_ZOO.name}/")
     p.add_argument("--overwrite", action="store_true",
                    help="replace a complete or interrupted run of the same algo, variant, "
                         "env and seed")
@@ -291,7 +302,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
     p = build_parser()
     ns = vars(p.parse_args(argv))
     ship = ns.pop("ship")
-    ns["folder"] = zoo.AGENTS_ZOO if ship else (ns["folder"] or DEFAULT_FOLDER)
+    ns["folder"] = store.AGENTS_ZOO if ship else (ns["folder"] or DEFAULT_FOLDER)
     args = Args(**ns)
     try:
         args.env = resolve_env_id(args.env, args.imports)
@@ -318,82 +329,122 @@ def env_short_name(env_id: str) -> str:
 
 
 # ---------------------------------------------------------------------- hyperparameters
-def _eval_kwargs_string(text: str) -> Any:
-    """Evaluate an rl-zoo hyperparameter string such as ``"dict(net_arch=[64, 64])"``.
+#: Hyperparameters that may be rl-zoo schedules (``"lin_<initial value>"``).
+SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")
 
-    Only literals, lists, tuples, dicts and ``dict(...)`` calls are accepted (no arbitrary
-    code, unlike rl_zoo3's ``eval``)."""
 
-    def convert(node: ast.AST) -> Any:
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) \
-                and node.func.id == "dict" and not node.args:
-            return {kw.arg: convert(kw.value) for kw in node.keywords}
-        if isinstance(node, ast.Dict):
-            return {convert(k): convert(v) for k, v in zip(node.keys, node.values)}
-        if isinstance(node, (ast.List, ast.Tuple)):
-            items = [convert(e) for e in node.elts]
-            return items if isinstance(node, ast.List) else tuple(items)
-        if isinstance(node, ast.Constant):
-            return node.value
-        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
-            return -convert(node.operand)
-        raise ValueError(f"unsupported expression in hyperparameter {text!r}")
+def schedule(key: str, text: str) -> Callable[[float], float]:
+    """The rl-zoo schedule ``text`` of hyperparameter ``key``: ``"lin_<v>"`` is
+    ``rl_zoo3.utils.linear_schedule(v)``, a linear fall from ``v`` (progress remaining 1)
+    to 0. Checked here because rl_zoo3's parser takes any ``<word>_<v>`` for a linear
+    schedule (``"exp_0.1"`` too): anything but ``lin_<positive number>`` raises
+    ``ValueError``."""
+    parts = text.split("_")
+    try:
+        v = float(parts[1]) if len(parts) == 2 else math.nan
+    except ValueError:
+        v = math.nan
+    if parts[0] != "lin" or not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{key} must be a positive number or a linear schedule "
+                         f"'lin_<initial value>' (e.g. 'lin_0.0003'), got {text!r}")
+    return linear_schedule(v)
 
-    return convert(ast.parse(text, mode="eval").body)
+
+@dataclass
+class Hyperparams:
+    """One run's hyperparameters, as rl_zoo3's ``ExperimentManager`` prepares them."""
+
+    kwargs: dict[str, Any]
+    """The algorithm's constructor arguments (``policy`` included; schedules and
+    ``policy_kwargs`` evaluated; ``noise_type``/``noise_std`` until :func:`make_agent`
+    turns them into ``action_noise`` for the env's action space)."""
+    saved: dict[str, Any]
+    """The entry as in the file, with the variant's and the run's ``env_kwargs``: the
+    run's ``config.yml`` (rl_zoo3's saved_hyperparams)."""
+    n_timesteps: int
+    n_envs: int
+    normalize: dict[str, Any] | None
+    """``VecNormalize`` keyword arguments (``gamma`` the algorithm's), ``None``: none."""
+    frame_stack: int
+    env_kwargs: dict[str, Any]
+    """``gym.make`` arguments: the file's ``env_kwargs``, the variant's, then the run's."""
+
+
+def _manager(algo: str, env_id: str, path: Path, custom: dict[str, Any] | None = None,
+             n_timesteps: int = 0, seed: int = 0) -> ExperimentManager:
+    return ExperimentManager(argparse.Namespace(), algo, env_id, log_folder="", config=str(path),
+                             hyperparams=custom, n_timesteps=n_timesteps, seed=seed, verbose=0)
+
+
+def _quiet(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` with its prints (rl_zoo3 prints what it reads) kept off stdout, whose
+    last line is this program's JSON summary."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        return fn(*args)
+
+
+def _hyperparams_path(algo: str, path: Path | str | None) -> Path:
+    path = HYPERPARAMS_DIR / f"{algo}.yml" if path is None else Path(path)
+    if not path.is_file():
+        raise ValueError(f"no hyperparameter file {path} (the shipped files cover "
+                         f"{', '.join(store.SHIPPED_ALGOS)}; give --hyperparams FILE for {algo})")
+    return path
+
+
+def prepare_hyperparams(algo: str, env_id: str, path: Path | str | None = None,
+                        variant: str = "", env_kwargs: dict[str, Any] | None = None,
+                        n_timesteps: int | None = None, seed: int = 0) -> Hyperparams:
+    """The hyperparameters of ``algo`` on ``env_id`` from an rl-zoo file (``path``,
+    default the shipped ``<algo>.yml``), read and preprocessed by rl_zoo3's
+    ``ExperimentManager`` (its ``read_hyperparameters`` and ``_preprocess_hyperparams``),
+    with the variant's hyperparameters over the entry and the env kwargs merged: the
+    file's, the variant's, then ``env_kwargs`` (rl_zoo3 replaces the file's as a whole
+    by the command line's; a variant must keep the file's, e.g. the crane's
+    ``control_steps``)."""
+    path = _hyperparams_path(algo, path)
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r}; rl_zoo3 knows {sorted(ALGOS)}")
+    manager = _manager(algo, env_id, path, dict(store.VARIANT_HYPERPARAMS[variant]),
+                       int(n_timesteps or 0), seed)
+    try:
+        raw, saved = _quiet(manager.read_hyperparameters)
+    except ValueError as exc:
+        raise KeyError(f"{path} has no entry for {env_id}: {exc}") from None
+    merged = {**dict(raw.get("env_kwargs") or {}), **store.VARIANT_ENV_KWARGS[variant],
+              **dict(env_kwargs or {})}
+    raw = {**raw, "env_kwargs": merged}
+    saved = {**saved, "env_kwargs": merged}
+    for key in SCHEDULE_KEYS:
+        if isinstance(raw.get(key), str):
+            schedule(key, raw[key])
+    kwargs, env_wrapper, callbacks, vec_env_wrapper = _quiet(
+        manager._preprocess_hyperparams, copy.deepcopy(raw))
+    if env_wrapper is not None or vec_env_wrapper is not None or callbacks:
+        raise ValueError(f"{path}: env_wrapper, vec_env_wrapper and callback are not "
+                         "supported by nmpc-gym train (a loaded agent could not rebuild "
+                         "them); train such a run with python -m rl_zoo3.train")
+    return Hyperparams(kwargs=kwargs, saved=saved, n_timesteps=int(manager.n_timesteps),
+                       n_envs=int(manager.n_envs),
+                       normalize=dict(manager.normalize_kwargs) if manager.normalize else None,
+                       frame_stack=frame_stack({"frame_stack": manager.frame_stack}),
+                       env_kwargs=dict(manager.env_kwargs or {}))
 
 
 def load_hyperparams(algo: str, env_id: str, path: Path | None = None,
                      raw: bool = False) -> dict[str, Any]:
-    """The hyperparameters of ``algo`` on ``env_id`` from an rl-zoo style YAML file, with
-    ``normalize``, ``policy_kwargs`` and ``env_kwargs`` strings parsed (``raw``: as in the
-    file, for ``config.yml``)."""
-    path = HYPERPARAMS_DIR / f"{algo}.yml" if path is None else Path(path)
-    with open(path, encoding="utf-8") as f:
-        table = yaml.safe_load(f)
-    if not isinstance(table, dict):
-        raise ValueError(f"{path} is not an rl-zoo hyperparameter file (a mapping of env ids)")
-    if env_id in table:
-        hp = dict(table[env_id])
-    elif "default" in table:
-        hp = dict(table["default"])
-    else:
-        raise KeyError(f"{path} has no entry for {env_id} (entries: {sorted(table)})")
+    """The hyperparameters of ``algo`` on ``env_id`` from an rl-zoo style YAML file: as in
+    the file (``raw``), else as rl_zoo3 prepares them (:func:`prepare_hyperparams`: the
+    constructor arguments plus ``n_timesteps``, ``n_envs``, ``normalize`` (its
+    ``VecNormalize`` keyword arguments), ``frame_stack`` and ``env_kwargs`` where set)."""
+    hp = prepare_hyperparams(algo, env_id, path)
     if raw:
-        return hp
-    for key in ("normalize", "policy_kwargs", "env_kwargs"):
-        if isinstance(hp.get(key), str):
-            hp[key] = _eval_kwargs_string(hp[key])
-    if hp.get("normalize") is True:
-        hp["normalize"] = {"norm_obs": True, "norm_reward": True}
-    if isinstance(hp.get("train_freq"), list):
-        hp["train_freq"] = tuple(hp["train_freq"])
-    return hp
-
-
-def variant_hyperparams(hp: dict[str, Any], variant: str) -> dict[str, Any]:
-    """``hp`` with the variant's hyperparameters over it (:data:`nmpc_gym.training.zoo.VARIANT_HYPERPARAMS`)."""
-    return {**hp, **zoo.VARIANT_HYPERPARAMS[variant]}
-
-
-def _check_frame_stack(value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"frame_stack must be an integer >= 1 (the number of stacked "
-                         f"observations; 1 = none), got {value!r}")
-    return int(value)
-
-
-def frame_stack(hp: dict[str, Any]) -> int:
-    """The number of stacked observations of ``hp`` (``frame_stack``; 1 = no stacking).
-
-    Raises ``ValueError`` unless it is an integer >= 1."""
-    value = hp.get("frame_stack")
-    return 1 if value is None else _check_frame_stack(value)
-
-
-def run_env_kwargs(hp: dict[str, Any], variant: str, extra: dict[str, Any]) -> dict[str, Any]:
-    """The run's ``gym.make`` arguments: the file's ``env_kwargs``, the variant's, then
-    ``extra`` (later ones win)."""
-    return {**dict(hp.get("env_kwargs") or {}), **zoo.VARIANT_ENV_KWARGS[variant], **extra}
+        return {k: v for k, v in hp.saved.items() if k != "env_kwargs" or v}
+    out = {**hp.kwargs, "n_timesteps": hp.n_timesteps, "n_envs": hp.n_envs,
+           "normalize": False if hp.normalize is None else hp.normalize,
+           "frame_stack": hp.frame_stack}
+    if hp.env_kwargs:
+        out["env_kwargs"] = hp.env_kwargs
+    return out
 
 
 # ---------------------------------------------------------------------------- schedule
@@ -422,8 +473,10 @@ class RunPlan:
 
 
 def _collection_unit(algo: str, hp: dict[str, Any], n_envs: int) -> int:
-    if algo == "ppo":
-        return int(hp.get("n_steps", 2048)) * n_envs
+    params = inspect.signature(ALGOS[algo]).parameters
+    if "n_steps" in params:  # on-policy: rollouts of n_steps per env
+        default = params["n_steps"].default
+        return int(hp.get("n_steps", default if isinstance(default, int) else 1)) * n_envs
     freq = hp.get("train_freq", 1)
     if isinstance(freq, (tuple, list)):
         n, unit = int(freq[0]), str(freq[1])
@@ -509,44 +562,19 @@ def _env_modes(venv: VecEnv) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- agent
-#: Hyperparameters that may be rl-zoo schedules (``"lin_<initial value>"``).
-SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
-
-
-def schedule(key: str, text: str):
-    """The rl-zoo schedule ``text`` of hyperparameter ``key``: ``"lin_<v>"`` is a linear
-    fall from ``v`` (at the start, progress remaining 1) to 0 (at the end): SB3's
-    ``LinearSchedule``, whose values equal ``rl_zoo3.utils.linear_schedule``'s up to
-    rounding (it computes ``v - (1 - p) v``, rl-zoo ``p v``). Raises ``ValueError`` for
-    anything else (rl-zoo's own parser splits at ``_`` and takes exactly two parts)."""
-    parts = text.split("_")
-    try:
-        v = float(parts[1]) if len(parts) == 2 else math.nan
-    except ValueError:
-        v = math.nan
-    if parts[0] != "lin" or not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{key} must be a positive number or a linear schedule "
-                         f"'lin_<initial value>' (e.g. 'lin_0.0003'), got {text!r}")
-    return LinearSchedule(v, 0.0, 1.0)
-
-
 def make_agent(algo: str, venv: VecEnv, hyperparams: dict[str, Any], seed: int,
                device: str = "cpu", tensorboard_log: str | None = None) -> BaseAlgorithm:
-    """The SB3 agent of ``algo`` with the constructor arguments of ``hyperparams``."""
+    """The agent of ``algo`` with the constructor arguments of ``hyperparams``
+    (:attr:`Hyperparams.kwargs`); ``noise_type``/``noise_std`` become its action noise
+    for the env's action space, by rl_zoo3's ``_preprocess_action_noise``."""
     # a deep copy: SB3 adds keys to the policy_kwargs dict it is given
-    kwargs = copy.deepcopy({k: v for k, v in hyperparams.items() if k not in _ZOO_KEYS})
-    for key in SCHEDULE_KEYS:
-        if isinstance(kwargs.get(key), str):
-            kwargs[key] = schedule(key, kwargs[key])
-    noise_type = hyperparams.get("noise_type")
-    if noise_type is not None:
-        if noise_type != "normal":
-            raise ValueError(f"noise_type {noise_type!r} is not supported (only 'normal')")
-        n = venv.action_space.shape[0]
-        kwargs["action_noise"] = NormalActionNoise(
-            np.zeros(n), float(hyperparams.get("noise_std", 0.1)) * np.ones(n))
-    return ALGOS[algo](hyperparams.get("policy", "MlpPolicy"), venv, seed=seed, device=device,
-                       tensorboard_log=tensorboard_log, verbose=0, **kwargs)
+    kwargs = copy.deepcopy(hyperparams)
+    if kwargs.get("noise_type") is not None:
+        kwargs = _quiet(ExperimentManager._preprocess_action_noise,
+                        SimpleNamespace(n_actions=0), kwargs, {}, venv)
+    policy = kwargs.pop("policy", "MlpPolicy")
+    return ALGOS[algo](policy, venv, seed=seed, device=device, tensorboard_log=tensorboard_log,
+                       verbose=0, **kwargs)
 
 
 # ---------------------------------------------------------------------------- callbacks
@@ -586,10 +614,6 @@ class PeriodicEval(EvalCallback):
             self.evaluate()
 
 
-def _replace(tmp: Path, dst: Path) -> None:
-    os.replace(tmp, dst)
-
-
 def checkpoint_files(folder: Path, steps: int) -> dict[str, Path]:
     """The files of the checkpoint at ``steps`` (SB3 ``CheckpointCallback`` names)."""
     stem = f"{CHECKPOINT_PREFIX}_{{}}{steps}_steps"
@@ -610,8 +634,8 @@ def last_checkpoint(folder: Path) -> Path | None:
 
 def _remove_checkpoints(folder: Path, keep: int | None = None) -> None:
     for p in list(folder.iterdir()) if folder.is_dir() else []:
-        m = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(?:vecnormalize_|replay_buffer_)?(\d+)_steps"
-                         r"(?:\.tmp)?\.(zip|pkl|json)", p.name)
+        m = re.fullmatch(rf"\.?{CHECKPOINT_PREFIX}_(?:vecnormalize_|replay_buffer_)?(\d+)"
+                         r"_steps(?:\.\d+\.\d+\.tmp)?\.(zip|pkl|json)", p.name)
         if m and (keep is None or int(m.group(1)) != keep):
             p.unlink(missing_ok=True)
 
@@ -648,21 +672,16 @@ class AtomicCheckpoint(BaseCallback):
         steps = int(self.model.num_timesteps)
         files = checkpoint_files(self.folder, steps)
         if self.replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
-            tmp = files["replay_buffer"].with_suffix(".tmp.pkl")
-            self.model.save_replay_buffer(str(tmp))
-            _replace(tmp, files["replay_buffer"])
+            with atomic_path(files["replay_buffer"]) as tmp:
+                self.model.save_replay_buffer(str(tmp))
         vecnorm = self.model.get_vec_normalize_env()
         if vecnorm is not None:
-            tmp = files["vecnormalize"].with_suffix(".tmp.pkl")
-            vecnorm.save(str(tmp))
-            _replace(tmp, files["vecnormalize"])
-        meta = files["meta"].with_suffix(".tmp.json")
-        meta.write_text(json.dumps({"num_timesteps": steps, "wall_time_s": self.elapsed()}),
-                        encoding="utf-8")
-        _replace(meta, files["meta"])
-        tmp = files["model"].with_suffix(".tmp.zip")
-        self.model.save(str(tmp))
-        _replace(tmp, files["model"])
+            with atomic_path(files["vecnormalize"]) as tmp:
+                vecnorm.save(str(tmp))
+        atomic_write_text(files["meta"], json.dumps({"num_timesteps": steps,
+                                                     "wall_time_s": self.elapsed()}))
+        with atomic_path(files["model"]) as tmp:
+            self.model.save(str(tmp))
         _remove_checkpoints(self.folder, keep=steps)
         self.saved.append(steps)
         return files["model"]
@@ -680,24 +699,6 @@ def _checkpoint_extras(checkpoint: Path) -> tuple[Path | None, Path | None, dict
     meta_file = checkpoint.with_name(f"{prefix}_{steps}_steps.json")
     meta = json.loads(meta_file.read_text(encoding="utf-8")) if meta_file.is_file() else {}
     return (vecnorm if vecnorm.is_file() else None), (buffer if buffer.is_file() else None), meta
-
-
-def _versions() -> dict[str, str]:
-    out = {
-        "nmpc_gym": nmpc_gym.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "torch": torch.__version__,
-        "gymnasium": gym.__version__,
-        "numpy": np.__version__,
-        "python": platform.python_version(),
-    }
-    try:
-        import rl_zoo3
-
-        out["rl_zoo3"] = rl_zoo3.__version__
-    except ImportError:  # pragma: no cover - rl_zoo3 is only needed to replay the runs
-        pass
-    return out
 
 
 #: The repository root: paths under it are recorded relative to it (a run's records name
@@ -718,12 +719,6 @@ def portable(value: object) -> str:
     return text
 
 
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def _zoo_args(args: Args, env_id: str, budget: int, env_kwargs: dict[str, Any],
               plan: RunPlan, hp_file: Path) -> dict[str, Any]:
     """The run's ``args.yml``: rl_zoo3.train's argument names (``env_kwargs`` is what
@@ -740,69 +735,36 @@ def _zoo_args(args: Args, env_id: str, budget: int, env_kwargs: dict[str, Any],
 
 
 # ---------------------------------------------------------------------------- training loop
-class RunLock:
-    """An exclusive lock on one run while it trains: the file ``.<EnvName>_<id>.lock``
-    next to the run's folder, holding the pid and host of the training process, so that
-    two sweeps (or a sweep and a ``--resume`` by hand) never train the same run folder at
-    once. A lock left by a process that is gone (same host) is taken over; a live one
-    raises :class:`RunExistsError` naming the process."""
+class RunLock(_FileLock):
+    """An exclusive lock on one run while it trains (:class:`nmpc_gym.jobs.RunLock` on the
+    run's folder: the file ``.<EnvName>_<id>.lock`` beside it), so that two sweeps (or a
+    sweep and a ``--resume`` by hand) never train the same run folder at once. A second
+    trainer raises :class:`RunExistsError` naming the process that holds it; a lock left
+    by a process that is gone is taken over."""
 
     def __init__(self, final: Path) -> None:
+        super().__init__(final, hidden=True)
         self.final = Path(final)
-        self.path = self.final.with_name(f".{self.final.name}.lock")
-        self._held = False
 
-    def _holder(self) -> tuple[int | None, str]:
+    def acquire(self) -> RunLock:
         try:
-            pid, _, host = self.path.read_text(encoding="utf-8").strip().partition(" ")
-            return int(pid), host
-        except (OSError, ValueError):
-            return None, ""
-
-    @staticmethod
-    def _alive(pid: int) -> bool:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:  # it exists, another user's
-            return True
-        return True
-
-    def __enter__(self) -> RunLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(3):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                pid, host = self._holder()
-                here = host in ("", platform.node())
-                if pid is not None and (not here or self._alive(pid)):
-                    raise RunExistsError(
-                        f"{self.final} is being trained by process {pid} on "
-                        f"{host or 'this machine'} (lock file {self.path}); wait for it, or "
-                        "delete the lock file if that process is gone") from None
-                self.path.unlink(missing_ok=True)  # its process is gone: take it over
-                continue
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(f"{os.getpid()} {platform.node()}\n")
-            self._held = True
-            return self
-        raise RunExistsError(f"could not take the lock {self.path} (it keeps reappearing)")
-
-    def __exit__(self, *exc: object) -> None:
-        if self._held:
-            self.path.unlink(missing_ok=True)
-            self._held = False
+            super().acquire()
+        except LockedError as exc:
+            who = exc.holder
+            raise RunExistsError(
+                f"{self.final} is being trained by process {who.get('pid', '?')} on "
+                f"{who.get('host', 'this machine')} since {who.get('since', '?')} (lock file "
+                f"{exc.lock_file}); wait for it to finish") from None
+        return self
 
 
 def prepare_run_folder(args: Args, env_id: str) -> tuple[Path, Path, Path | None]:
     """``(final folder, partial folder, checkpoint to resume or None)`` of the run, after
     the overwrite / resume checks (raises :class:`RunExistsError`)."""
-    final = zoo.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)
-    partial = zoo.staging_folder(final)
+    final = store.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)
+    partial = store.staging_folder(final)
     if final.exists() and not args.overwrite:
-        state = "a complete run" if zoo.is_complete(final, env_id) else "a run folder"
+        state = "a complete run" if store.is_complete(final, env_id) else "a run folder"
         raise RunExistsError(f"{final} already holds {state}; pass --overwrite to replace it "
                              "(it is kept until the new run is complete)")
     if args.resume == "last":
@@ -841,39 +803,36 @@ def train(args: Args, argv: Sequence[str] | None = None) -> dict[str, Any]:
     it trains (:class:`RunLock`: a second process on the same run raises
     :class:`RunExistsError`)."""
     env_id = resolve_env_id(args.env, args.imports)
-    with RunLock(zoo.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)):
+    with RunLock(store.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)):
         return _train(args, argv, env_id)
 
 
 def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any]:
     start = time.perf_counter()
     torch.set_num_threads(args.threads)
-    hp_file = Path(args.hyperparams or HYPERPARAMS_DIR / f"{args.algo}.yml")
-    hp = variant_hyperparams(load_hyperparams(args.algo, env_id, hp_file), args.variant)
-    raw_hp = variant_hyperparams(load_hyperparams(args.algo, env_id, hp_file, raw=True),
-                                 args.variant)
-    n_stack = frame_stack(hp)
-    budget = int(args.n_timesteps or hp["n_timesteps"])
-    n_envs = int(hp.get("n_envs", 1))
-    env_kwargs = run_env_kwargs(hp, args.variant, args.env_kwargs)
-    plan = plan_run(args.algo, hp, budget, args.eval_freq, args.n_evaluations,
-                    args.checkpoint_freq, args.n_checkpoints)
-    final = zoo.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)
-    partial = zoo.staging_folder(final)
-    if not final.exists() and zoo.is_complete(partial, env_id) and not args.overwrite:
+    hp_file = _hyperparams_path(args.algo, args.hyperparams)
+    prepared = prepare_hyperparams(args.algo, env_id, hp_file, args.variant, args.env_kwargs,
+                                   args.n_timesteps, args.seed)
+    hp, n_stack, n_envs = prepared.kwargs, prepared.frame_stack, prepared.n_envs
+    budget, env_kwargs = prepared.n_timesteps, prepared.env_kwargs
+    plan = plan_run(args.algo, {**hp, "n_envs": n_envs}, budget, args.eval_freq,
+                    args.n_evaluations, args.checkpoint_freq, args.n_checkpoints)
+    final = store.run_folder(args.folder, args.algo, env_id, args.seed, args.variant)
+    partial = store.staging_folder(final)
+    if not final.exists() and store.is_complete(partial, env_id) and not args.overwrite:
         # finished, but stopped while being renamed into place: publish it now
         publish(partial, final)
-        config = _read_json(final / zoo.CONFIG_JSON)
+        config = store.read_record(final)
         config["folder"] = str(final)
         return config
     final, partial, checkpoint = prepare_run_folder(args, env_id)
-    files = zoo.run_files(partial, env_id)
+    files = store.run_files(partial, env_id)
     files["params"].mkdir(parents=True, exist_ok=True)
     resuming = checkpoint is not None
     vecnorm_file, buffer_file, meta = (_checkpoint_extras(checkpoint) if resuming
                                        else (None, None, {}))
     if resuming and files["args_yml"].is_file():
-        before = (zoo.read_yaml(files["args_yml"]) or {}).get("env_kwargs") or {}
+        before = (store.read_yaml(files["args_yml"]) or {}).get("env_kwargs") or {}
         if dict(before) != env_kwargs:
             raise RunExistsError(f"the interrupted run in {partial} was started with env "
                                  f"kwargs {before}, not {env_kwargs}; pass --overwrite "
@@ -884,16 +843,15 @@ def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any
         return prior_wall + time.perf_counter() - start
 
     # ---- rl_zoo3's records of the run: hyperparameters, arguments, command
-    saved_hp = {k: raw_hp[k] for k in sorted(raw_hp)}
-    saved_hp["env_kwargs"] = env_kwargs
+    saved_hp = {k: prepared.saved[k] for k in sorted(prepared.saved)}
     if isinstance(saved_hp.get("normalize"), dict):
         saved_hp["normalize"] = repr(saved_hp["normalize"])
     argv = list(sys.argv[1:] if argv is None else argv)
     command = shlex.join(["nmpc-gym", "train", *map(portable, argv)])
-    _write_text(files["config_yml"], yaml.safe_dump(saved_hp, sort_keys=True))
-    _write_text(files["args_yml"], yaml.safe_dump(
+    atomic_write_text(files["config_yml"], yaml.safe_dump(saved_hp, sort_keys=True))
+    atomic_write_text(files["args_yml"], yaml.safe_dump(
         _zoo_args(args, env_id, budget, env_kwargs, plan, hp_file), sort_keys=True))
-    _write_text(files["command"], command + "\n")
+    atomic_write_text(files["command"], command + "\n")
 
     # ---- envs: training (monitored, normalised) and evaluation (seeded apart)
     train_seed = args.seed + (int(meta.get("num_timesteps", 0)) if resuming else 0)
@@ -901,16 +859,15 @@ def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any
     eval_seed = args.seed + EVAL_SEED_OFFSET
     eval_env = make_vec_env(env_id, 1, eval_seed, None, **env_kwargs)
     modes = _env_modes(venv)
-    normalize = hp.get("normalize") or {}
-    if normalize:
-        gamma = float(hp.get("gamma", 0.99))
+    normalize = prepared.normalize  # rl_zoo3's normalize_kwargs (gamma the algorithm's)
+    if normalize is not None:
         if vecnorm_file is not None:
             venv = VecNormalize.load(str(vecnorm_file), venv)
             venv.training = True
         else:
-            venv = VecNormalize(venv, gamma=gamma, **normalize)
-        eval_env = VecNormalize(eval_env, gamma=gamma, training=False, norm_reward=False,
-                                norm_obs=bool(normalize.get("norm_obs", True)))
+            venv = VecNormalize(venv, **normalize)
+        eval_env = VecNormalize(eval_env, **{**normalize, "training": False,
+                                             "norm_reward": False})
     vecnorm = venv if isinstance(venv, VecNormalize) else None
     if n_stack > 1:  # over the normalisation, as rl_zoo3 stacks
         venv = VecFrameStack(venv, n_stack)
@@ -939,7 +896,8 @@ def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any
                               n_eval_episodes=args.eval_episodes, log_path=str(partial),
                               best_model_save_path=None, deterministic=True, verbose=0)
     checkpoints = AtomicCheckpoint(partial, plan.checkpoint_every,
-                                   replay_buffer=args.algo in ("sac", "td3"), elapsed=elapsed)
+                                   replay_buffer=isinstance(agent, OffPolicyAlgorithm),
+                                   elapsed=elapsed)
     if resuming and files["evaluations"].is_file():
         # keep the learning curve of the interrupted run: EvalCallback starts a new one
         with np.load(files["evaluations"]) as old:
@@ -964,7 +922,7 @@ def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any
     wall = elapsed()
     config = {
         "complete": True,
-        "agent": zoo.agent_name(args.algo, args.variant),
+        "agent": store.agent_name(args.algo, args.variant),
         "algorithm": args.algo,
         "variant": args.variant,
         "env_id": env_id,
@@ -976,7 +934,7 @@ def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any
         "n_timesteps": budget,
         "num_timesteps_done": int(agent.num_timesteps),
         "n_envs": n_envs,
-        "hyperparameters": hp,
+        "hyperparameters": saved_hp,
         "hyperparams_file": portable(hp_file),
         "normalize": normalize,
         "model": files["model"].name,
@@ -990,198 +948,18 @@ def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any
         "collection_steps": plan.unit,
         "logger": formats,
         "command": command,
-        "versions": _versions(),
+        "versions": versions(),
         "platform": platform.platform(),
         "threads": args.threads,
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "wall_time_s": wall,
     }
-    _write_text(files["config_json"], json.dumps(config, indent=2, default=str) + "\n")
+    atomic_write_text(files["config_json"], json.dumps(config, indent=2, default=str) + "\n")
     venv.close()
     eval_env.close()
     publish(partial, final)
     config["folder"] = str(final)
     return config
-
-
-# ---------------------------------------------------------------------------- loading
-class LoadedAgent:
-    """A trained SB3 agent with its observation normalisation (and frame stack), with
-    SB3's ``predict``.
-
-    :param model: the SB3 model.
-    :param vecnormalize: the training ``VecNormalize`` (its observation statistics;
-        ``None``: no normalisation).
-    :param config: the agent's ``config.json`` (empty when there is none).
-    :param frame_stack: observations the policy sees at once (the run's ``frame_stack``;
-        1: none). The agent then keeps, per row of the batch it is given, the last
-        ``frame_stack`` normalised observations as ``VecFrameStack`` does in training:
-        oldest first, zeros before an episode's first observation. Mark each episode's
-        first observation with ``episode_start`` (SB3's convention; what
-        :func:`nmpc_gym.evaluation.episodes.run_episode` and ``evaluate_policy`` pass); the first
-        call and a change of batch size start every row afresh, :meth:`reset` too.
-    """
-
-    def __init__(self, model: BaseAlgorithm, vecnormalize: VecNormalize | None,
-                 config: dict[str, Any], frame_stack: int = 1) -> None:
-        self.model = model
-        self.vecnormalize = vecnormalize
-        self.config = config
-        self.frame_stack = _check_frame_stack(frame_stack)
-        self._stack: np.ndarray | None = None
-
-    def reset(self) -> None:
-        """Forget the stacked observations (the next call starts new episodes)."""
-        self._stack = None
-
-    def _stacked(self, obs: np.ndarray, episode_start: np.ndarray | None) -> np.ndarray:
-        dim = int(np.prod(self.model.observation_space.shape)) // self.frame_stack
-        single = obs.ndim == 1
-        rows = obs.reshape(1, -1) if single else obs.reshape(obs.shape[0], -1)
-        if rows.shape[1] != dim:
-            raise ValueError(f"the agent stacks {self.frame_stack} observations of {dim} "
-                             f"values, got observations of {rows.shape[1]}")
-        n = rows.shape[0]
-        if self._stack is None or self._stack.shape[0] != n:
-            self._stack = np.zeros((n, dim * self.frame_stack), dtype=np.float32)
-        elif episode_start is not None:
-            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
-            self._stack[starts] = 0.0
-        self._stack[:, :-dim] = self._stack[:, dim:]
-        self._stack[:, -dim:] = rows
-        return self._stack[0].copy() if single else self._stack.copy()
-
-    def predict(self, observation: np.ndarray, state: Any = None,
-                episode_start: np.ndarray | None = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        """The action for ``observation`` (one or a batch), normalised (and stacked) as
-        in training."""
-        obs = np.asarray(observation, dtype=np.float32)
-        if self.vecnormalize is not None and self.vecnormalize.norm_obs:
-            obs = self.vecnormalize.normalize_obs(obs).astype(np.float32)
-        if self.frame_stack > 1:
-            obs = self._stacked(obs, episode_start)
-        return self.model.predict(obs, state=state, episode_start=episode_start,
-                                  deterministic=deterministic)
-
-
-def _locate(path: Path) -> tuple[Path, Path, dict[str, Any]]:
-    """``(model file, folder, config.json)`` of a run folder (rl_zoo3 layout), an older
-    agent folder holding ``model.zip``, or a model zip."""
-    if path.is_dir():
-        folder = path
-        config = _read_json(folder / zoo.CONFIG_JSON)
-        candidates = []
-        if config.get("model"):
-            candidates.append(folder / config["model"])
-        if config.get("env_id"):
-            candidates.append(zoo.run_files(folder, config["env_id"])["model"])
-        candidates.append(folder / "model.zip")
-        if "_" in folder.name:  # <EnvName>_<id>: the model is <EnvName>.zip
-            candidates.append(folder / (folder.name.rsplit("_", 1)[0] + ".zip"))
-        model = next((c for c in candidates if c.is_file()), None)
-        if model is None:
-            raise FileNotFoundError(f"no model file in {folder} (looked for "
-                                    f"{', '.join(c.name for c in candidates)})")
-        return model, folder, config
-    if not path.is_file():
-        raise FileNotFoundError(f"no model file {path}")
-    return path, path.parent, _read_json(path.parent / zoo.CONFIG_JSON)
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        return {}
-    value = json.loads(path.read_text(encoding="utf-8"))
-    return value if isinstance(value, dict) else {}
-
-
-def _zoo_env_kwargs(params: Path) -> dict[str, Any]:
-    """The env kwargs rl_zoo3.enjoy would use for the run whose ``<EnvName>/`` folder is
-    ``params``: ``args.yml``'s ``env_kwargs`` when set, else ``config.yml``'s."""
-    for name in ("args.yml", "config.yml"):
-        if (params / name).is_file():
-            value = (zoo.read_yaml(params / name) or {}).get("env_kwargs")
-            if value:
-                return dict(value)
-    return {}
-
-
-def _check_env(model: BaseAlgorithm, config: dict[str, Any], e: gym.Env, path: Path,
-               n_stack: int = 1) -> None:
-    env_id = e.spec.id if e.spec is not None else None
-    trained_on = config.get("env_id")
-    if trained_on is not None and env_id is not None and trained_on != env_id:
-        raise ValueError(f"{path} was trained on {trained_on}, not {env_id}")
-    shape = e.observation_space.shape
-    stacked = shape[:-1] + (shape[-1] * n_stack,) if shape else shape
-    if model.observation_space.shape != stacked:
-        raise ValueError(
-            f"{path} expects observations of shape {model.observation_space.shape}"
-            f"{f' ({n_stack} stacked)' if n_stack > 1 else ''}, {env_id} gives {shape}")
-    if model.action_space.shape != e.action_space.shape:
-        raise ValueError(
-            f"{path} gives actions of shape {model.action_space.shape}, "
-            f"{env_id} takes {e.action_space.shape}")
-    base = e.unwrapped
-    for attr, trained in (config.get("env_modes") or {}).items():
-        value = getattr(base, attr, None)
-        if value is not None and value != trained:
-            raise ValueError(f"{path} was trained with {attr}={trained!r}, the env has "
-                             f"{attr}={value!r} (make it with gym.make({env_id!r}, "
-                             f"**{config.get('env_kwargs') or {}}))")
-
-
-def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | None = None,
-               device: str = "cpu") -> LoadedAgent:
-    """Load a trained agent with its ``VecNormalize`` statistics and ``config.json``:
-    ``path`` is a run folder of the rl_zoo3 layout (:mod:`nmpc_gym.training.zoo`), an older agent
-    folder holding ``model.zip``, or a model zip.
-
-    :param algo: ppo, sac or td3 (default: from ``config.json``).
-    :param env: an env or env id the agent must fit (observation and action spaces, the
-        env id of ``config.json`` and the observation/action/control modes it was trained
-        with); a mismatch raises ``ValueError``.
-    """
-    model_file, folder, config = _locate(Path(path))
-    env_kwargs = config.get("env_kwargs")
-    if env_kwargs is None:  # a run made by rl_zoo3.train: its args.yml or config.yml
-        env_kwargs = _zoo_env_kwargs(folder / model_file.stem)
-    algo = (algo or config.get("algorithm") or "").lower()
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algorithm {algo!r} for {model_file}; known: {sorted(ALGOS)}")
-    model = ALGOS[algo].load(str(model_file), device=device)
-    if "frame_stack" in config:
-        n_stack = frame_stack(config)
-    else:  # a run made by rl_zoo3.train (or before stacking existed): its config.yml
-        zoo_config = folder / model_file.stem / "config.yml"
-        zoo_hp = zoo.read_yaml(zoo_config) if zoo_config.is_file() else None
-        n_stack = frame_stack(zoo_hp if isinstance(zoo_hp, dict) else {})
-    if env is not None:
-        made = isinstance(env, str)
-        if made:  # a user plant's module registers its id
-            import_modules(config.get("imports") or ())
-        e = gym.make(env, **env_kwargs) if made else env
-        try:
-            _check_env(model, config, e, model_file, n_stack)
-        finally:
-            if made:
-                e.close()
-    candidates = []
-    if config.get("vecnormalize"):
-        candidates.append(folder / config["vecnormalize"])
-    candidates.append(folder / model_file.stem / "vecnormalize.pkl")
-    candidates.append(folder / "vecnormalize.pkl")
-    vecnorm = None
-    vn_file = next((c for c in candidates if c.is_file()), None)
-    if config.get("vecnormalize") and vn_file is None:
-        raise ValueError(f"{model_file} was trained with observation normalisation, but its "
-                         f"statistics {candidates[0]} are missing")
-    if vn_file is not None:
-        with open(vn_file, "rb") as f:
-            vecnorm = pickle.load(f)
-        vecnorm.training = False
-    return LoadedAgent(model, vecnorm, config, n_stack)
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

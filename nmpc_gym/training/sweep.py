@@ -18,15 +18,16 @@ Budgets and hyperparameters are those of ``nmpc_gym/training/hyperparams/<algo>.
 entries train with ``control_steps=10``); every run is one ``nmpc-gym train`` run
 (:func:`nmpc_gym.training.rl.train`) with 1 torch thread, written to the store ``-f`` (default: the
 shipped ``agents_zoo/``, since this command is what makes the shipped agents; ``-f
-runs/zoo`` for a private set) in the rl-baselines3-zoo layout (:mod:`nmpc_gym.training.zoo`).
+runs/zoo`` for a private set) in the rl-baselines3-zoo layout (:mod:`nmpc_gym.agents.store`).
 
 **Resumable**: a complete run is skipped; an interrupted one continues from its last
 checkpoint (model, VecNormalize statistics and replay buffer); a run's folder appears only
 when the run is complete, so stopping the sweep (Ctrl-C, a lost machine) at any time and
 starting it again with the same command loses at most the steps since each running job's
-last checkpoint (10 per run). A run is locked while it trains (``nmpc_gym.training.rl.RunLock``), so
-two sweeps over the same store (e.g. one per core, over overlapping plans) never train
-the same run at once: the second skips it.
+last checkpoint (10 per run). A run is locked while it trains
+(``nmpc_gym.training.rl.RunLock``, a :class:`nmpc_gym.jobs.RunLock`), so two sweeps over
+the same store (e.g. one per core, over overlapping plans) never train the same run at
+once: the second skips it.
 
 **Backends**: ``--backend local`` (default) runs ``--workers`` jobs at a time in a process
 pool, a fresh process per job; ``--backend ray`` submits them as Ray tasks (1 CPU each, a
@@ -51,34 +52,31 @@ import sys
 import time
 import traceback
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from nmpc_gym.agents import store as zoo
 from nmpc_gym.cli import int_range
-from nmpc_gym.training import zoo
+from nmpc_gym.jobs import LocalBackend, RayBackend, single_thread
 
 __all__ = ["Job", "STEPS_PER_S", "estimate_s", "job_argv", "job_status", "main",
            "plan_wall_s", "run_job", "run_jobs", "shipped_plan"]
 
 REPO = Path(__file__).resolve().parents[2]
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
-#: The shipped envs, in plan order.
-ENV_IDS = ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0", "nmpc_gym/MobileRobot-v0")
-SEEDS = (0, 1, 2)
+#: The shipped envs, in plan order, and the training seeds of the shipped set.
+ENV_IDS, SEEDS = zoo.SHIPPED_ENV_IDS, zoo.SHIPPED_SEEDS
 #: Env steps per second of one job on one core of the 2-core x86_64 machine (torch 1
-#: thread, the hyperparameters of nmpc_gym/training/hyperparams/, measured with the machine shared, so
-#: on the slow side), for estimates before any run of that kind is complete.
+#: thread, the hyperparameters of nmpc_gym/training/hyperparams/, measured with the machine
+#: shared, so on the slow side), for estimates before any run of that kind is complete.
 STEPS_PER_S: dict[tuple[str, str], float] = {
     ("ppo", "Arm-v0"): 1400.0, ("ppo", "Crane-v0"): 650.0, ("ppo", "MobileRobot-v0"): 1200.0,
     ("sac", "Arm-v0"): 250.0, ("sac", "Crane-v0"): 250.0, ("sac", "MobileRobot-v0"): 250.0,
     ("td3", "Arm-v0"): 400.0, ("td3", "Crane-v0"): 300.0, ("td3", "MobileRobot-v0"): 400.0,
 }
 #: The shipped set: ``(algo, variant, envs)`` in priority order (the module docstring).
-GROUPS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("ppo", "", ENV_IDS), ("ppo", "residual", ENV_IDS), ("sac", "", ENV_IDS),
-    ("td3", "", ENV_IDS), ("ppo", "stack", ENV_IDS[:2]))
+GROUPS = zoo.SHIPPED_SET
 #: Residual actions compute the reference's feedforward input in every step.
 RESIDUAL_SLOWDOWN = 1.1
 #: A 4-frame stack makes the policy's input 4x as wide (the crane: 724 values).
@@ -211,25 +209,10 @@ def job_argv(job: Job, root: Path | str, hyperparams_dir: Path | None = None,
     return argv
 
 
-def _single_thread() -> None:
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-                "NUMBA_NUM_THREADS"):
-        os.environ[var] = "1"
-
-
-def _init_local_worker(parent_pid: int) -> None:
-    """A local pool worker: one thread, and it ends when the sweep's process does (so a
-    stopped sweep leaves no training running; the interrupted run resumes next time)."""
-    from nmpc_gym.evaluation.backends import die_with_parent
-
-    _single_thread()
-    die_with_parent(parent_pid)
-
-
 def run_job(argv: list[str]) -> dict[str, Any]:
     """Run one ``nmpc-gym train`` job in this process (a worker of the pool or a Ray
     task); never raises: ``{"status": "done" | "skipped" | "failed", ...}``."""
-    _single_thread()
+    single_thread()
     start = time.perf_counter()
     try:
         from nmpc_gym.training import rl
@@ -252,57 +235,38 @@ def run_job(argv: list[str]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- backends
-def _run_local(argvs: list[list[str]], workers: int) -> Iterable[tuple[int, dict]]:
-    import multiprocessing as mp
+def _lost(argvs: list[list[str]]) -> Any:
+    """The result of a job whose process died (a killed worker, a lost Ray node)."""
+    def result(exc: BaseException, i: int) -> dict[str, Any]:
+        return {"status": "failed", "argv": argvs[i], "error": f"{type(exc).__name__}: {exc}"}
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             max_tasks_per_child=1, initializer=_init_local_worker,
-                             initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(run_job, argv): i for i, argv in enumerate(argvs)}
-        for fut in as_completed(futures):
-            try:
-                result = fut.result()
-            except BaseException as exc:  # noqa: BLE001 - e.g. a worker killed
-                result = {"status": "failed", "argv": argvs[futures[fut]],
-                          "error": f"{type(exc).__name__}: {exc}"}
-            yield futures[fut], result
+    return result
+
+
+def _run_local(argvs: list[list[str]], workers: int) -> Iterable[tuple[int, dict]]:
+    """A pool of ``workers`` processes, a fresh one per job, ending with the sweep's
+    process (so a stopped sweep leaves no training running; the interrupted run
+    resumes next time)."""
+    backend = LocalBackend(max(workers, 1), fresh_process=True)
+    yield from backend.run_indexed(run_job, argvs, on_error=_lost(argvs))
 
 
 def _run_ray(argvs: list[list[str]], workers: int) -> Iterable[tuple[int, dict]]:
-    try:
-        import ray
-    except ImportError:
-        raise SystemExit("error: --backend ray needs Ray: pip install 'nmpc_gym[ray]'") \
-            from None
-    env_vars = {v: "1" for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
-                                 "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")}
     address = os.environ.get("RAY_ADDRESS")
     if address:  # a cluster: ship the code (not the agents or the environment)
-        runtime_env = {"working_dir": str(REPO), "env_vars": env_vars,
+        runtime_env = {"working_dir": str(REPO),
                        "excludes": [".git", ".venv", "agents_zoo", "runs", "reports",
                                     "**/__pycache__"]}
-        ray.init(address=address, runtime_env=runtime_env, log_to_driver=True)
     else:
         pythonpath = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(
             os.pathsep)
-        ray.init(address="local", num_cpus=workers, include_dashboard=False,
-                 _node_ip_address="127.0.0.1", log_to_driver=True,
-                 runtime_env={"env_vars": {**env_vars, "PYTHONPATH": pythonpath}})
+        runtime_env = {"env_vars": {"PYTHONPATH": pythonpath}}
     try:
-        task = ray.remote(num_cpus=1, max_calls=1, max_retries=0)(run_job)
-        refs = {task.remote(argv): i for i, argv in enumerate(argvs)}
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for ref in ready:
-                try:
-                    result = ray.get(ref)
-                except Exception as exc:  # noqa: BLE001 - a worker lost or killed
-                    result = {"status": "failed", "argv": argvs[refs[ref]],
-                              "error": f"{type(exc).__name__}: {exc}"}
-                yield refs[ref], result
-    finally:
-        ray.shutdown()
+        backend = RayBackend(address=address or None, num_cpus=workers, fresh_process=True,
+                             runtime_env=runtime_env, shutdown=True)
+    except RuntimeError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    yield from backend.run_indexed(run_job, argvs, on_error=_lost(argvs))
 
 
 def run_jobs(jobs: Sequence[Job], root: Path | str, backend: str = "local", workers: int = 2,
@@ -360,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the store to write to (default: the shipped agents_zoo/)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the plan with estimated wall times and exit")
-    p.add_argument("--algo", action="append", choices=zoo.ALGO_NAMES, default=None,
+    p.add_argument("--algo", action="append", choices=zoo.SHIPPED_ALGOS, default=None,
                    help="only this algorithm (repeatable)")
     p.add_argument("--env", action="append", type=_env_id, default=None,
                    help="only this env (id or short name; repeatable)")
@@ -384,7 +348,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     p = build_parser()
     args = p.parse_args(argv)
     hp_dir = args.hyperparams_dir or HYPERPARAMS_DIR
-    for algo in args.algo or zoo.ALGO_NAMES:
+    for algo in args.algo or zoo.SHIPPED_ALGOS:
         if not (hp_dir / f"{algo}.yml").is_file():
             p.error(f"--hyperparams-dir: no {algo}.yml in {hp_dir}")
     plan = filter_plan(shipped_plan(args.n_timesteps), args.algo, args.env, args.seeds,

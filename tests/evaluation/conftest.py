@@ -1,7 +1,7 @@
 """Fixtures of the evaluation tests: a tiny zoo of agents trained for a few hundred steps.
 
 The tests never read the shipped agents (``agents_zoo/``): they train their own in a
-temporary store, in the rl-baselines3-zoo layout that ``nmpc_gym.training.zoo`` reads.
+temporary store, in the rl-baselines3-zoo layout that ``nmpc_gym.agents.store`` reads.
 """
 
 from __future__ import annotations

@@ -129,7 +129,7 @@ def test_the_agents_interface_kwargs_reach_the_env_and_the_scenario_wins():
 
 
 def test_agent_names_are_the_zoos():
-    zoo = pytest.importorskip("nmpc_gym.training.zoo")
+    zoo = pytest.importorskip("nmpc_gym.agents.store")
     assert RL_AGENTS == zoo.agent_names()
     spec = parse_policy_spec("td3-residual")
     assert (spec.kind, spec.variant, spec.agent, spec.is_shipped) == (

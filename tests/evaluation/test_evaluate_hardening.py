@@ -1,5 +1,5 @@
-"""``nmpc_gym.evaluation.run`` and ``nmpc_gym.evaluation.leaderboard`` under misuse: bad options, two runs on one
-results file, a corrupted results file, and a run killed with SIGKILL."""
+"""``nmpc_gym.evaluation.run`` and ``nmpc_gym.evaluation.leaderboard`` under misuse: bad
+options, two runs on one results file, a corrupted results file, and a run killed with SIGKILL."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ import pytest
 import nmpc_gym.evaluation.leaderboard as leaderboard
 import nmpc_gym.evaluation.run as run_module
 from nmpc_gym.cli import HelpFormatter
-from nmpc_gym.evaluation.backends import make_backend
 from nmpc_gym.evaluation.records import ResultsFile, ResultsLockedError
 from nmpc_gym.evaluation.run import SerialBackend, make_tasks, run_tasks
+from nmpc_gym.jobs import make_backend
 
 ROOT = Path(__file__).parents[2]
 
@@ -106,7 +106,7 @@ def test_a_second_run_on_a_locked_file_fails_and_names_the_holder(tmp_path):
     path = tmp_path / "results.jsonl"
     holder = ResultsFile(path)
     with holder.locked():
-        assert holder.lock_path.read_text().strip() == str(os.getpid())
+        assert holder.lock_path.read_text().split()[0] == str(os.getpid())
         with pytest.raises(ResultsLockedError) as info:
             run_tasks(tiny_tasks(), path, progress=False)
         assert str(path) in str(info.value) and f"pid {os.getpid()}" in str(info.value)

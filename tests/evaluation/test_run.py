@@ -327,3 +327,16 @@ def test_iqm():
     x = np.random.default_rng(0).normal(1.0, 0.1, 200)
     assert iqm(x) == pytest.approx(np.mean(np.sort(x)[50:150]))
     json.dumps(float(iqm(x)))
+
+
+def test_the_evaluation_says_where_its_results_went_and_what_it_reused(tmp_path, capsys):
+    out = tmp_path / "results.jsonl"
+    argv = ["--env", "mobile_robot", "--policy", "zero", "--episodes", "2",
+            "--max-episode-steps", "5", "--workers", "0", "--no-progress", "--out", str(out)]
+    main(argv)
+    err = capsys.readouterr().err
+    assert f"results: 2 episodes in {out.resolve()}" in err and "reused" not in err
+    main([*argv[:5], "3", *argv[6:]])  # one more episode: the first two are reused
+    err = capsys.readouterr().err
+    assert f"2 of 3 episodes reused from {out}" in err and "running 1" in err
+    assert f"results: 3 episodes in {out.resolve()}" in err

@@ -38,7 +38,7 @@ from nmpc_gym.realtime import (  # noqa: E402
     safe_action,
     safe_input,
 )
-from nmpc_gym.realtime.controller import make_policy  # noqa: E402
+from nmpc_gym.realtime.controller import check_policy, make_policy  # noqa: E402
 from nmpc_gym.realtime.logger import (  # noqa: E402
     LivePlot,
     LogWriter,
@@ -179,11 +179,9 @@ def test_a_plant_registered_by_an_imported_module_is_accepted(tmp_path):
 
 
 def test_baseline_of_a_plant_without_one_is_a_clear_error():
-    from types import SimpleNamespace
-
-    env = SimpleNamespace(unwrapped=SimpleNamespace(plant="no_such_plant"))
-    with pytest.raises(ValueError, match="'no_such_plant' has no classical baseline"):
-        make_policy("baseline", env)
+    pytest.importorskip("examples.pendulum")  # registers the user-plant example
+    with pytest.raises(ValueError, match="'pendulum' has no classical baseline"):
+        check_policy("baseline", "pendulum_example/Pendulum-v0")
     arm = gym.make("nmpc_gym/Arm-v0")
     assert type(make_policy("baseline", arm)).__name__ == "ComputedTorquePD"
 

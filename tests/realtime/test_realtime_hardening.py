@@ -199,8 +199,9 @@ def _no_process(self) -> None:
     ("foo:bar", "cannot import 'foo'"),
     ("os:no_such_function", "'os' has no attribute 'no_such_function'"),
     ("os:sep", "is not callable"),
-    ("foo", "'nmpc', 'nmpc-adaptive', 'baseline' or 'module:callable'"),
-    (":bar", "'nmpc', 'nmpc-adaptive', 'baseline' or 'module:callable'"),
+    ("foo", "unknown policy 'foo'; known: nmpc, nmpc-cg"),
+    (":bar", "unknown policy ':bar': neither ALGO:PATH"),
+    ("a2c", "a2c needs a model: a2c:PATH"),
 ])
 def test_a_bad_policy_fails_at_once_before_any_process(policy, expected, capsys,
                                                        monkeypatch):

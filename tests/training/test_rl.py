@@ -13,9 +13,8 @@ yaml = pytest.importorskip("yaml", reason="nmpc_gym.training.rl needs the rl ext
 pytest.importorskip("stable_baselines3", reason="nmpc_gym.training.rl needs the rl extra")
 
 import nmpc_gym  # noqa: E402
-from nmpc_gym.training import zoo  # noqa: E402
+from nmpc_gym.agents import store as zoo  # noqa: E402
 from nmpc_gym.training.rl import (  # noqa: E402
-    ALGOS,
     MAX_CHECKPOINTS,
     MAX_EVALUATIONS,
     AtomicCheckpoint,
@@ -25,6 +24,7 @@ from nmpc_gym.training.rl import (  # noqa: E402
     plan_run,
     resolve_env_id,
 )
+from tests.helpers import rl_zoo3_module  # noqa: E402
 
 ARM = "nmpc_gym/Arm-v0"
 TINY = {
@@ -66,14 +66,15 @@ def tiny_argv(store: Path, algo: str, hp: Path, *extra: str) -> list[str]:
 
 
 # ---------------------------------------------------------------- hyperparameter files
-@pytest.mark.parametrize("algo", sorted(ALGOS))
+@pytest.mark.parametrize("algo", zoo.SHIPPED_ALGOS)
 def test_hyperparameter_files_cover_every_env(algo):
     for env_id in nmpc_gym.ENV_IDS:
         hp = load_hyperparams(algo, env_id)
         assert hp["n_timesteps"] >= (1_000_000 if algo == "ppo" else 200_000)
         assert hp["policy"] == "MlpPolicy"
         assert isinstance(hp["policy_kwargs"], dict)
-        assert hp["normalize"] == {"norm_obs": True, "norm_reward": True}
+        # rl_zoo3's normalize_kwargs: the file's, with the algorithm's gamma
+        assert hp["normalize"] == {"norm_obs": True, "norm_reward": True, "gamma": hp["gamma"]}
         assert 0.98 <= hp["gamma"] <= 0.999
         if algo == "ppo":
             assert 4 <= hp["n_envs"] <= 8
@@ -214,7 +215,7 @@ def test_checkpoints_are_capped_and_only_the_newest_is_kept(tmp_path):
 
 
 # ---------------------------------------------------------------- the run folder
-@pytest.mark.parametrize("algo", sorted(ALGOS))
+@pytest.mark.parametrize("algo", zoo.SHIPPED_ALGOS)
 def test_training_smoke_run_writes_the_zoo_layout(tmp_path, algo):
     store = tmp_path / "zoo"
     config = main(tiny_argv(store, algo, tiny_hyperparams(tmp_path, algo), "--seed", "3"))
@@ -346,7 +347,7 @@ def test_loaded_agent_stacks_like_vec_frame_stack_with_episode_starts():
     stack (oldest first, zeros before each episode's first observation)."""
     from gymnasium import spaces
 
-    from nmpc_gym.training.rl import LoadedAgent
+    from nmpc_gym.agents.store import LoadedAgent
 
     class Echo:  # an SB3-like model that returns its (stacked) observation
         observation_space = spaces.Box(-np.inf, np.inf, (6,), np.float32)
@@ -429,10 +430,13 @@ def test_a_run_being_trained_is_locked_against_a_second_trainer(tmp_path):
     args = parse(tiny_argv(store, "ppo", hp))
     final = zoo.run_folder(store, "ppo", ARM, 0)
     lock = RunLock(final)
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    holds = ("import sys, time; from pathlib import Path; "
+             "from nmpc_gym.training.rl import RunLock; RunLock(Path(sys.argv[1])).acquire(); "
+             "print('held', flush=True); time.sleep(60)")
+    sleeper = subprocess.Popen([sys.executable, "-c", holds, str(final)], text=True,
+                               stdout=subprocess.PIPE)
     try:
-        lock.path.parent.mkdir(parents=True)
-        lock.path.write_text(f"{sleeper.pid} \n")
+        assert sleeper.stdout.readline().strip() == "held"
         with pytest.raises(RunExistsError, match=f"being trained by process {sleeper.pid}"):
             train(args)
         assert not final.exists() and lock.path.is_file()
@@ -457,7 +461,7 @@ def test_rl_zoo_linear_schedules_are_rl_zoos(tmp_path):
     lr = schedule("learning_rate", "lin_0.0003")
     for progress in (1.0, 0.75, 0.5, 0.1, 0.0):
         assert lr(progress) == pytest.approx(0.0003 * progress, rel=1e-12, abs=1e-15)
-    zoo_utils = pytest.importorskip("rl_zoo3.utils")
+    zoo_utils = rl_zoo3_module("rl_zoo3.utils")
     ref = zoo_utils.linear_schedule(0.0003)
     for progress in (1.0, 0.3, 0.0):
         assert lr(progress) == pytest.approx(ref(progress), rel=1e-12, abs=1e-15)
@@ -477,3 +481,19 @@ def test_rl_zoo_linear_schedules_are_rl_zoos(tmp_path):
     assert model.lr_schedule(1.0) == pytest.approx(0.001)
     assert model.lr_schedule(0.0) == 0.0
     assert model.clip_range(0.5) == pytest.approx(0.1)
+
+
+def test_any_rl_zoo3_algorithm_trains_with_a_hyperparameter_entry(tmp_path):
+    """An algorithm without a shipped file (A2C) trains from a file with an entry for the
+    env, and the store loads the run back."""
+    hp = tmp_path / "a2c.yml"
+    hp.write_text(yaml.safe_dump({ARM: {"n_timesteps": 64, "policy": "MlpPolicy",
+                                        "n_envs": 2, "n_steps": 8, "normalize": True,
+                                        "learning_rate": "lin_0.0007",
+                                        "policy_kwargs": "dict(net_arch=[16])"}}))
+    config = main(tiny_argv(tmp_path / "zoo", "a2c", hp))
+    assert config["algorithm"] == "a2c" and config["num_timesteps_done"] == 64
+    (run,) = zoo.zoo_runs("a2c", ARM, tmp_path / "zoo")
+    agent = zoo.load_run(run, ARM)
+    assert type(agent.model).__name__ == "A2C" and agent.vecnormalize is not None
+    assert agent.model.lr_schedule(1.0) == pytest.approx(0.0007)

@@ -11,7 +11,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3", reason="nmpc_gym.training.rl needs the rl extra")
 
-from nmpc_gym.training import sweep, zoo  # noqa: E402
+from nmpc_gym.agents import store as zoo  # noqa: E402
+from nmpc_gym.training import sweep  # noqa: E402
 from nmpc_gym.training.sweep import Job  # noqa: E402
 from tests.training.test_rl import _interrupt_after_first_checkpoint, tiny_hyperparams_dir  # noqa: E402
 
@@ -144,10 +145,10 @@ def test_local_and_ray_backends_give_the_same_run(tmp_path):
 _POOL_SCRIPT = """
 import multiprocessing as mp, os, sys, time
 from concurrent.futures import ProcessPoolExecutor
-from nmpc_gym.training.sweep import _init_local_worker
+from nmpc_gym.jobs import init_worker
 if __name__ == "__main__":
     pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
-                               initializer=_init_local_worker, initargs=(os.getpid(),))
+                               initializer=init_worker, initargs=(os.getpid(),))
     print(pool.submit(os.getpid).result(), flush=True)
     pool.submit(time.sleep, 120)
     time.sleep(120)

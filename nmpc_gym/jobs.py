@@ -1,0 +1,456 @@
+"""Process plumbing shared by the evaluation and the training: where jobs run, the one
+lock, atomic writes and the versions a record names.
+
+**Backends** run a function over tasks and yield the results as they finish, in any
+order: :class:`SerialBackend` (in this process), :class:`LocalBackend` (a pool of spawned
+processes, optionally a fresh process per task) and :class:`RayBackend` (Ray tasks);
+:func:`make_backend` picks one from a command line's ``--backend`` and ``--workers``.
+:meth:`LocalBackend.run_indexed` (every backend has it) yields ``(task index, result)``
+and turns a task that died (a killed worker, a lost Ray node) into a result of its own.
+
+Orphans: pool workers end when the process that started them ends, even by ``SIGKILL``
+(:func:`die_with_parent`: the Linux parent-death signal and, for other POSIX systems, a
+watchdog thread on ``os.getppid()``), so a killed run leaves neither workers nor the
+multiprocessing resource tracker running.
+
+**The lock** (:class:`RunLock`) is an exclusive, non-blocking ``flock`` on a lock file
+next to what it guards, named after its *resolved* path (a symlink to the same file or
+folder is the same lock). The lock file holds the holder's pid, host and start time;
+the operating system releases the lock when its process ends, however it ends, so a
+lock file left behind is stale and simply taken over.
+
+**Atomic writes** (:func:`atomic_write_text`, :func:`atomic_write_bytes`,
+:func:`atomic_path`) write a temporary file beside the target, flush it to disk and
+rename it into place: a reader sees the old file or the new one, never a partial one.
+
+:func:`versions`: the versions of Python, the package and the libraries a result
+depends on, read from the installed distributions (importing nothing heavy).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import multiprocessing
+import os
+import platform
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+__all__ = ["Backend", "LocalBackend", "LockedError", "RayBackend", "RunLock", "SerialBackend",
+           "atomic_path", "atomic_write_bytes", "atomic_write_text", "die_with_parent",
+           "init_worker", "make_backend", "single_thread", "versions"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: ``prctl`` option: the signal the kernel sends a process when its parent dies (Linux).
+_PR_SET_PDEATHSIG = 1
+#: Seconds between two checks of the parent by a worker's watchdog thread.
+WATCHDOG_INTERVAL = 0.5
+#: Environment variables that keep a worker's numerical libraries to one thread.
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+               "NUMBA_NUM_THREADS")
+#: The distributions :func:`versions` reports (the optional ones where installed).
+VERSION_PACKAGES = ("numpy", "scipy", "gymnasium", "numba", "stable_baselines3", "sb3_contrib",
+                    "torch", "rl_zoo3", "rliable")
+
+
+# ---------------------------------------------------------------------------- workers
+def _set_parent_death_signal(sig: int) -> bool:
+    """Ask the kernel to send ``sig`` to this process when its parent dies (Linux
+    ``prctl(PR_SET_PDEATHSIG)``); False where that is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent_pid: int, interval: float) -> None:
+    """Exit this process once its parent is gone (it is then re-parented, so
+    ``os.getppid()`` changes)."""
+    while True:
+        time.sleep(interval)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
+def die_with_parent(parent_pid: int, interval: float = WATCHDOG_INTERVAL) -> None:
+    """Make this (worker) process end when the process ``parent_pid`` ends, however it
+    ends (``SIGKILL`` included), so that no worker outlives the run as an orphan.
+
+    Two mechanisms: on Linux the kernel's parent-death signal
+    (``prctl(PR_SET_PDEATHSIG, SIGTERM)``, immediate); everywhere a daemon watchdog
+    thread that calls ``os._exit(1)`` within ``interval`` seconds of ``os.getppid()``
+    changing (POSIX re-parents an orphan; on Windows the parent id does not change, so
+    there neither applies). A parent that died before this call is caught by the check
+    that follows the ``prctl``.
+    """
+    _set_parent_death_signal(signal.SIGTERM)
+    if os.getppid() != parent_pid:  # the parent died before the signal was set up
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid, interval), daemon=True,
+                     name="worker-parent-watchdog").start()
+
+
+def single_thread() -> None:
+    """One thread for this process's numerical libraries (:data:`THREAD_VARS`; torch too
+    where it is imported already)."""
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def init_worker(parent_pid: int | None = None) -> None:
+    """Worker set-up: end with the parent (:func:`die_with_parent`, when ``parent_pid``
+    is given), one thread per process for torch and BLAS (:func:`single_thread`)."""
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
+    single_thread()
+    try:
+        import torch
+    except ImportError:  # torch is optional (the rl extra)
+        return
+    torch.set_num_threads(1)
+
+
+# ---------------------------------------------------------------------------- backends
+class Backend(Protocol):
+    """Runs tasks and yields their results as they finish (any order)."""
+
+    def run(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[R]:
+        """Yield ``fn(task)`` for every task."""
+        ...
+
+    def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
+                    on_error: Callable[[BaseException, int], R] | None = None
+                    ) -> Iterator[tuple[int, R]]:
+        """Yield ``(i, fn(tasks[i]))`` for every task; with ``on_error`` a task that
+        fails yields ``(i, on_error(exception, i))`` instead of raising."""
+        ...
+
+
+class _Indexed:
+    """:meth:`run` on top of :meth:`run_indexed`."""
+
+    def run(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[R]:
+        for _, result in self.run_indexed(fn, tasks):
+            yield result
+
+    def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
+                    on_error: Callable[[BaseException, int], R] | None = None
+                    ) -> Iterator[tuple[int, R]]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def _outcome(get: Callable[[], R], i: int,
+             on_error: Callable[[BaseException, int], R] | None) -> R:
+    if on_error is None:
+        return get()
+    try:
+        return get()
+    except Exception as exc:  # noqa: BLE001 - handed to on_error
+        return on_error(exc, i)
+
+
+class SerialBackend(_Indexed):
+    """Runs the tasks one after the other in this process."""
+
+    def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
+                    on_error: Callable[[BaseException, int], R] | None = None
+                    ) -> Iterator[tuple[int, R]]:
+        for i, task in enumerate(tasks):
+            yield i, _outcome(lambda t=task: fn(t), i, on_error)
+
+
+class LocalBackend(_Indexed):
+    """A pool of ``workers`` spawned processes (one torch thread each; with
+    ``fresh_process`` a new process for every task).
+
+    The workers die with this process, even when it is killed with ``SIGKILL``
+    (:func:`die_with_parent`); the multiprocessing resource tracker then sees its last
+    client go and exits too, so a killed run leaves no process behind.
+    """
+
+    def __init__(self, workers: int, fresh_process: bool = False) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+        self.workers = workers
+        self.fresh_process = bool(fresh_process)
+
+    def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
+                    on_error: Callable[[BaseException, int], R] | None = None
+                    ) -> Iterator[tuple[int, R]]:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=init_worker,
+                                 initargs=(os.getpid(),),
+                                 max_tasks_per_child=1 if self.fresh_process else None) as pool:
+            pending = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+            try:
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        i = pending.pop(future)
+                        yield i, _outcome(future.result, i, on_error)
+            finally:
+                for future in pending:
+                    future.cancel()
+
+
+class RayBackend(_Indexed):
+    """Ray tasks, one CPU each (with ``fresh_process`` a new worker process per task).
+    Connects to the cluster at ``address`` (or the ``RAY_ADDRESS`` environment variable)
+    with ``runtime_env``; otherwise starts a local Ray bound to 127.0.0.1 with
+    ``num_cpus``. Needs the ``ray`` package (``pip install 'nmpc_gym[ray]'``)."""
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None,
+                 fresh_process: bool = False, runtime_env: dict[str, Any] | None = None,
+                 shutdown: bool = False) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError("--backend ray needs the ray package: pip install "
+                               "'nmpc_gym[ray]'") from None
+        self.ray = ray
+        self.fresh_process = bool(fresh_process)
+        self.shutdown = shutdown
+        env = dict(runtime_env or {})
+        env.setdefault("env_vars", {}).update({v: "1" for v in THREAD_VARS})
+        if not ray.is_initialized():
+            if address is None:
+                address = os.environ.get("RAY_ADDRESS")
+            if not address:  # a private local instance on the loopback interface
+                ray.init(num_cpus=num_cpus, include_dashboard=False, ignore_reinit_error=True,
+                         _node_ip_address="127.0.0.1", runtime_env=env)
+            else:
+                ray.init(address=address, include_dashboard=False, ignore_reinit_error=True,
+                         runtime_env=env)
+
+    def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
+                    on_error: Callable[[BaseException, int], R] | None = None
+                    ) -> Iterator[tuple[int, R]]:
+        ray = self.ray
+
+        def remote_task(task: T) -> R:
+            init_worker()
+            return fn(task)
+
+        options: dict[str, Any] = {"num_cpus": 1}
+        if self.fresh_process:
+            options.update(max_calls=1, max_retries=0)
+        remote = ray.remote(**options)(remote_task)
+        refs = {remote.remote(t): i for i, t in enumerate(tasks)}
+        pending = list(refs)
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    yield refs[ref], _outcome(lambda r=ref: ray.get(r), refs[ref], on_error)
+        finally:
+            if self.shutdown:
+                ray.shutdown()
+
+
+def make_backend(name: str, workers: int, fresh_process: bool = False, **ray_kwargs: Any
+                 ) -> Backend:
+    """``local`` (``workers`` processes; 0 or 1: serial in this process unless
+    ``fresh_process``) or ``ray`` (``workers`` CPUs of a local Ray; ``ray_kwargs`` go to
+    :class:`RayBackend`)."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ValueError(f"workers must be an int >= 0, got {workers!r}")
+    if name == "local":
+        if workers <= 1 and not fresh_process:
+            return SerialBackend()
+        return LocalBackend(max(workers, 1), fresh_process)
+    if name == "ray":
+        return RayBackend(num_cpus=workers if workers > 0 else None,
+                          fresh_process=fresh_process, **ray_kwargs)
+    raise ValueError(f"unknown backend {name!r}; known: local, ray")
+
+
+# ---------------------------------------------------------------------------- the lock
+class LockedError(RuntimeError):
+    """Another process (or another :class:`RunLock` of this one) holds the lock.
+
+    :attr:`holder`: what the lock file says of its holder (``pid``, ``host``, ``since``;
+    empty where it is not yet written)."""
+
+    def __init__(self, message: str, lock_file: Path, holder: dict[str, str]) -> None:
+        super().__init__(message)
+        self.lock_file = lock_file
+        self.holder = holder
+
+
+if sys.platform == "win32":  # pragma: no cover - not part of the tested set-up
+    import msvcrt
+
+    def _try_lock(fd: int) -> None:
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+
+else:
+    import fcntl
+
+    def _try_lock(fd: int) -> None:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def _read_holder(lock_file: Path) -> dict[str, str]:
+    """``{"pid", "host", "since"}`` from a lock file's ``pid host since`` line."""
+    try:
+        words = lock_file.read_text(encoding="utf-8", errors="replace").split()
+    except OSError:
+        return {}
+    if not words or not words[0].isdigit():
+        return {}
+    return dict(zip(("pid", "host", "since"), words))
+
+
+class RunLock:
+    """An exclusive lock on ``target`` (a file or folder, existing or not) for as long as
+    a process works on it; reentrant for this object.
+
+    The lock file is ``<resolved target>.lock`` (``hidden``: ``.<name>.lock``, hidden
+    from listings) beside the target's resolved path, so every path to the same target
+    (symlinks included) takes the same lock. It holds one line, ``<pid> <host> <UTC start
+    time>``. A second holder fails at once with :class:`LockedError` (or ``error``, a
+    subclass of it) naming the holder. The operating system releases the lock when its
+    process ends, however it ends; the lock file is removed on release.
+    """
+
+    def __init__(self, target: Path | str, hidden: bool = False,
+                 error: type[LockedError] = LockedError) -> None:
+        self.target = Path(target)
+        resolved = Path(os.path.realpath(self.target))
+        name = f".{resolved.name}.lock" if hidden else f"{resolved.name}.lock"
+        self.path = resolved.with_name(name)
+        self.error = error
+        self._fd: int | None = None
+        self._depth = 0  # nested acquisitions by this object
+
+    @property
+    def held(self) -> bool:
+        """Whether this object holds the lock."""
+        return self._fd is not None
+
+    def holder(self) -> dict[str, str]:
+        """What the lock file says of its holder (``{}`` when there is none)."""
+        return _read_holder(self.path)
+
+    def acquire(self) -> RunLock:
+        """Take the lock (:class:`LockedError` when another holds it; nested calls of
+        this object count, each :meth:`release` undoes one)."""
+        if self._fd is not None:
+            self._depth += 1
+            return self
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(100):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                _try_lock(fd)
+            except OSError:
+                os.close(fd)
+                holder = self.holder()
+                who = (f"pid {holder['pid']} on {holder.get('host', '?')} since "
+                       f"{holder.get('since', '?')}" if holder else "a process (pid not "
+                       "yet written)")
+                raise self.error(f"{self.target} is locked by {who} (lock file {self.path})",
+                                 self.path, holder) from None
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except OSError:
+                same = False
+            if same:  # a stale file left by a dead holder is simply taken over
+                stamp = datetime.now(UTC).isoformat(timespec="seconds")
+                os.ftruncate(fd, 0)
+                os.write(fd, f"{os.getpid()} {platform.node()} {stamp}\n".encode())
+                self._fd = fd
+                self._depth = 1
+                return self
+            os.close(fd)  # released and removed by its holder meanwhile: try again
+        raise self.error(f"could not lock {self.path}", self.path, {})  # pragma: no cover
+
+    def release(self) -> None:
+        """Undo one :meth:`acquire`; the last gives the lock up and removes its file
+        (no-op when not held)."""
+        if self._fd is None:
+            return
+        self._depth -= 1
+        if self._depth > 0:
+            return
+        fd, self._fd = self._fd, None
+        # removed while still held: a process that opened the file meanwhile finds it gone
+        # after locking it and locks a new one (see acquire)
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+        os.close(fd)
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+# ---------------------------------------------------------------------------- atomic writes
+@contextlib.contextmanager
+def atomic_path(path: Path | str) -> Iterator[Path]:
+    """A temporary path beside ``path`` (same suffix) to write to; renamed to ``path``
+    when the block ends without an exception, removed when it raises. For writers that
+    take a file name (``model.save(tmp)``)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (a temporary file, flushed to disk, renamed
+    into place); on a failure ``path`` is unchanged and no temporary file is left."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def atomic_write_text(path: Path | str, text: str, encoding: str = "utf-8") -> None:
+    """:func:`atomic_write_bytes` of ``text`` encoded with ``encoding``."""
+    atomic_write_bytes(path, text.encode(encoding))
+
+
+# ---------------------------------------------------------------------------- versions
+def versions() -> dict[str, str]:
+    """``{"nmpc_gym", "python", "numpy", "scipy", "gymnasium", ...}``: the versions of
+    Python, this package and the installed ones of :data:`VERSION_PACKAGES` (from their
+    distributions' metadata, so nothing is imported)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    import nmpc_gym
+
+    out = {"nmpc_gym": nmpc_gym.__version__, "python": platform.python_version()}
+    for name in VERSION_PACKAGES:
+        module = sys.modules.get(name)
+        found = getattr(module, "__version__", None) if module is not None else None
+        if found is None:
+            try:
+                found = dist_version(name)
+            except PackageNotFoundError:
+                continue
+        out[name] = str(found)
+    return out
