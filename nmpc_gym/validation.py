@@ -48,40 +48,50 @@ def check_number(
     maximum: float | None = None,
     exclusive_minimum: bool = False,
     finite: bool = True,
+    why: str = "",
 ) -> float:
     """``value`` as a finite ``float`` in ``[minimum, maximum]`` (``(minimum, ...`` with
-    ``exclusive_minimum``)."""
+    ``exclusive_minimum``); ``why`` (e.g. ``" (the episode's 400 samples)"``) follows the
+    bound in the message of a value out of range."""
     if not _is_number(value):
         raise TypeError(f"{name} must be a real number, got {value!r}")
     try:
         v = float(value)
     except OverflowError:  # an int beyond the float range
-        raise ValueError(f"{name} must be finite, got an int of "
+        bound = "finite" if maximum is None else f"<= {maximum:g}{why}"
+        raise ValueError(f"{name} must be {bound}, got an int of "
                          f"{len(str(abs(int(value))))} digits") from None
     if math.isnan(v) or (finite and not math.isfinite(v)):
         raise ValueError(f"{name} must be {'finite' if finite else 'a number'}, got {v}")
     if minimum is not None:
         if exclusive_minimum and not v > minimum:
-            raise ValueError(f"{name} must be > {minimum:g}, got {v:g}")
+            raise ValueError(f"{name} must be > {minimum:g}{why}, got {v:g}")
         if not exclusive_minimum and not v >= minimum:
-            raise ValueError(f"{name} must be >= {minimum:g}, got {v:g}")
+            raise ValueError(f"{name} must be >= {minimum:g}{why}, got {v:g}")
     if maximum is not None and not v <= maximum:
-        raise ValueError(f"{name} must be <= {maximum:g}, got {v:g}")
+        raise ValueError(f"{name} must be <= {maximum:g}{why}, got {v:g}")
     return v
 
 
 def check_int(name: str, value, *, minimum: int | None = None,
-              maximum: int | None = None) -> int:
+              maximum: int | None = None, why: str = "") -> int:
     """``value`` as an ``int`` in ``[minimum, maximum]`` (floats, even integral ones, and
-    bools are rejected)."""
+    bools are rejected); ``why`` follows the bound in the message of a value out of
+    range."""
     if not isinstance(value, Integral) or isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} must be an int, got {value!r}")
     v = int(value)
     if minimum is not None and v < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {v}")
+        raise ValueError(f"{name} must be >= {minimum}{why}, got {_int_text(v)}")
     if maximum is not None and v > maximum:
-        raise ValueError(f"{name} must be <= {maximum}, got {v}")
+        raise ValueError(f"{name} must be <= {maximum}{why}, got {_int_text(v)}")
     return v
+
+
+def _int_text(v: int) -> str:
+    """``v`` for a message (an int of hundreds of digits by its length)."""
+    digits = len(str(abs(v)))
+    return str(v) if digits <= 30 else f"an int of {digits} digits"
 
 
 def check_choice(name: str, value, choices: Iterable[str]) -> str:

@@ -16,14 +16,26 @@ controller's own load mass and winch inertias.
   optionally corrected by Kanayama's tracking law (``feedback=False``: pure feedforward).
 
 Batched observations ``(n_envs, obs_dim)`` are handled as ``evaluate_policy`` sends them;
-per-env memory is reset where ``episode_start`` is true.
+per-env memory is reset where ``episode_start`` is true. A non-finite observation raises a
+``ValueError`` naming its entries (:meth:`EnvLayout.parse
+<nmpc_gym.agents.layout.EnvLayout.parse>`). For a finite one whose control law gives no
+finite input (a crane reference without a rope geometry, an overflow) the plant's safe
+input is applied (:func:`~nmpc_gym.agents.fallback.safe_fallback`) and ``last_fallback``
+says why.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from nmpc_gym.agents.layout import EnvLayout, parse_batch
+from nmpc_gym.agents.fallback import (
+    NUMERICAL_ERRORS,
+    RAISE,
+    planned_state,
+    safe_fallback,
+    state_from_measurement,
+)
+from nmpc_gym.agents.layout import EnvLayout
 from nmpc_gym.models.arm import ArmParams, arm_bias, arm_mass_matrix
 from nmpc_gym.models.crane import CraneParams, crane_feedforward
 from nmpc_gym.models.spec import DEFAULT, get_plant
@@ -52,6 +64,10 @@ class _BaselinePolicy:
             raise ValueError(f"the env's reference lacks the columns {missing}")
         self.layout = layout
         self._memory: dict[int, dict] = {}
+        #: After each call, one entry per env of the batch: ``None`` where the control law's
+        #: input was applied, else ``"<what was applied>: <why>"`` (see
+        #: :mod:`nmpc_gym.agents.fallback`).
+        self.last_fallback: list[str | None] = []
 
     @classmethod
     def for_env(cls, env, **options):
@@ -67,19 +83,44 @@ class _BaselinePolicy:
     def _control(self, i: int, y: np.ndarray, preview: np.ndarray, memory: dict) -> np.ndarray:
         raise NotImplementedError
 
+    def _fallback(self, y: np.ndarray, preview: np.ndarray, why: str) -> tuple[np.ndarray, str]:
+        """The plant's safe input at the state of the measurement (else at the reference's
+        planned state), and the reason to record."""
+        spec = get_plant(self.layout.plant)
+        params = spec.check_params(getattr(self, "params", None))
+        cols = self.layout.reference_columns
+        states = (state_from_measurement(spec, params, cols, y, preview[0]),
+                  planned_state(spec, cols, preview[0]))
+        u, what = safe_fallback(spec, params, states, self.layout.u_low, self.layout.u_high)
+        return u, f"{what}: {why}"
+
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """SB3-style ``predict``: returns (actions in [-1, 1], state) for the batch."""
-        obs, single, starts = parse_batch(observation, episode_start, self.layout.obs_dim)
+        """SB3-style ``predict``: returns (actions in [-1, 1], state) for the batch;
+        ``ValueError`` for observations of another shape or with non-finite entries."""
+        obs, single, starts = self.layout.parse(observation, episode_start)
         n = obs.shape[0]
         for i in np.flatnonzero(starts):
             self._memory.pop(int(i), None)
         y, preview = self.layout.split(obs)
         actions = np.empty((n, self.layout.u_low.shape[0]), dtype=np.float32)
+        fallbacks: list[str | None] = []
         for i in range(n):
             memory = self._memory.setdefault(i, {})
-            u = self._control(i, y[i], preview[i], memory)
-            a = input_to_action(u, self.layout.u_low, self.layout.u_high)
+            why = None
+            try:
+                with np.errstate(**RAISE):
+                    u = np.asarray(self._control(i, y[i], preview[i], memory), dtype=np.float64)
+                if not np.isfinite(u).all():
+                    why = "the control law gave a non-finite input"
+            except NUMERICAL_ERRORS as err:
+                why = f"the control law raised {type(err).__name__} ({err})"
+            if why is not None:
+                u, why = self._fallback(y[i], preview[i], why)
+            with np.errstate(over="ignore"):  # a huge input is clipped to the limit
+                a = input_to_action(u, self.layout.u_low, self.layout.u_high)
             actions[i] = np.clip(a, -1.0, 1.0)
+            fallbacks.append(why)
+        self.last_fallback = fallbacks
         return (actions[0] if single else actions), state
 
 

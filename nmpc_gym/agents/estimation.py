@@ -351,6 +351,13 @@ class AugmentedModel:
         self._step_fn = None
         self._measure_fn = None
 
+    def __getstate__(self) -> dict:
+        """The model for pickling, without its compiled entry points (caches: bound again
+        on first use)."""
+        state = self.__dict__.copy()
+        state.update(_step_fn=None, _measure_fn=None)
+        return state
+
     def _z(self, z: ArrayLike) -> np.ndarray:
         if type(z) is not np.ndarray or z.dtype != np.float64 or z.shape != (self.nz,):
             z = np.asarray(z, dtype=np.float64)
@@ -621,6 +628,13 @@ class PlantEstimator(ExtendedKalmanFilter):
         self._box = bounds if bounds is not None else (np.full(model.nz, -np.inf),
                                                        np.full(model.nz, np.inf))
         self._fused_fn = None
+
+    def __getstate__(self) -> dict:
+        """The filter for pickling, without its compiled fused step (a cache: bound again
+        on first use); its model pickles the same way."""
+        state = self.__dict__.copy()
+        state["_fused_fn"] = None
+        return state
 
     @property
     def P0(self) -> np.ndarray:

@@ -52,7 +52,8 @@ refused wrappers after building the policy, for the learner that needs them.
 
 :func:`parse_batch` validates a ``predict()`` call's observations the way
 ``evaluate_policy`` sends them (``(n_envs, obs_dim)``, or one observation) together with
-``episode_start``.
+``episode_start``; :meth:`EnvLayout.parse` (what the shipped policies call) also refuses
+non-finite entries, naming them.
 """
 
 from __future__ import annotations
@@ -398,6 +399,36 @@ class EnvLayout:
                 f"the env's reference has no column {name!r}; it has {self.reference_columns}"
             ) from None
 
+    def entry_name(self, j: int) -> str:
+        """Observation entry ``j`` in words: ``"[j] (measurement k)"`` or
+        ``"[j] (preview row r, column 'name')"``."""
+        m0, m1, _ = self.measurement_slice.indices(self.obs_dim)
+        p0, p1, _ = self.preview_slice.indices(self.obs_dim)
+        if m0 <= j < m1:
+            return f"[{j}] (measurement {j - m0})"
+        if p0 <= j < p1:
+            row, col = divmod(j - p0, self.preview_shape[1])
+            return f"[{j}] (preview row {row}, column {self.reference_columns[col]!r})"
+        return f"[{j}]"
+
+    def parse(self, observation, episode_start) -> tuple[np.ndarray, bool, np.ndarray]:
+        """:func:`parse_batch` for this layout's observations, which must also be finite:
+        ``ValueError`` naming the entries that are not (a policy gives a finite action for
+        every finite observation of the right shape; a non-finite one is a broken sensor
+        or a bug upstream, which no action should hide)."""
+        obs, single, starts = parse_batch(observation, episode_start, self.obs_dim)
+        bad = ~np.isfinite(obs)
+        if bad.any():
+            envs, cols = np.nonzero(bad)
+            shown = [f"env {i} {self.entry_name(int(j))} = {obs[i, j]}"
+                     for i, j in zip(envs[:6].tolist(), cols[:6].tolist())]
+            more = f" and {envs.shape[0] - 6} more" if envs.shape[0] > 6 else ""
+            raise ValueError(
+                f"observation entries are not finite: {', '.join(shown)}{more}; a policy "
+                f"needs finite observations (a sensor that gives none must be handled "
+                f"before predict)")
+        return obs, single, starts
+
     def split(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(measurements (n, ny), preview (n, P, n_ref)) of a batch of observations."""
         y = obs[:, self.measurement_slice]
@@ -419,7 +450,29 @@ def parse_batch(observation, episode_start, obs_dim: int) -> tuple[np.ndarray, b
     n = obs.shape[0]
     if episode_start is None:
         return obs, single, np.zeros(n, dtype=bool)
-    starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+    starts = _episode_starts(episode_start).reshape(-1)
     if starts.shape[0] != n:
         raise ValueError(f"episode_start has {starts.shape[0]} entries for {n} envs")
     return obs, single, starts
+
+
+def _episode_starts(episode_start) -> np.ndarray:
+    """``episode_start`` as a bool array: booleans (Python's or numpy's) and the integers
+    0 and 1, alone or in a sequence or array; anything else (a string, a float, NaN) is
+    refused rather than read by its truth value."""
+    allowed = ("episode_start must be True/False or 0/1 (a bool or int, or a sequence or "
+               "array of them, one per env)")
+    arr = None
+    if not isinstance(episode_start, (str, bytes)):
+        try:
+            arr = np.asarray(episode_start)
+        except (TypeError, ValueError):  # ragged or exotic
+            arr = None
+    if arr is None or not (arr.dtype == np.bool_ or np.issubdtype(arr.dtype, np.integer)):
+        what = "" if arr is None else f" of dtype {arr.dtype}"
+        raise TypeError(f"{allowed}, got {episode_start!r}{what}")
+    if arr.dtype == np.bool_:
+        return arr
+    if not np.all((arr == 0) | (arr == 1)):
+        raise ValueError(f"{allowed}, got {episode_start!r}")
+    return arr != 0

@@ -19,9 +19,18 @@ the arm's ``m2``), the prediction model and the initial approximation use the cu
 estimates in place of the nominal values (``last_stats[i]["theta"]``).
 
 A failed or non-finite solve never reaches the plant: the shifted previous sequence is
-used (or, without one, the middle of the input range) and ``last_stats[i]["status"]``
-says ``"failed"``. An estimator that fails (its estimate leaving the model's domain) is
-restarted from the measurement (``"estimator": "reinitialised"``).
+used (or, without one, the initial approximation, else the plant's safe input at the
+estimate, :func:`~nmpc_gym.agents.fallback.safe_fallback`) and ``last_stats[i]["status"]``
+says ``"failed"``. The same holds where no problem can be set up (a crane reference
+without a rope geometry has no flatness torques, an overflow in the set-up): no solve,
+the shifted previous sequence or the safe input. ``last_stats[i]["fallback"]`` (and
+:attr:`NMPCPolicy.last_fallback`) says what was applied and why (``None``: the solution).
+An estimator that fails (its estimate leaving the model's domain) is restarted from the
+measurement (``"estimator": "reinitialised"``).
+
+So ``predict`` never raises on a finite observation of the right shape; a non-finite one
+raises a ``ValueError`` naming its entries (:meth:`EnvLayout.parse
+<nmpc_gym.agents.layout.EnvLayout.parse>`).
 """
 
 from __future__ import annotations
@@ -34,7 +43,8 @@ import numpy as np
 from nmpc_gym._numba import bind
 from nmpc_gym.agents.control_step import control_setup
 from nmpc_gym.agents.estimation import FRICTION_SCALE, EstimatorSettings, make_estimator
-from nmpc_gym.agents.layout import EnvLayout, parse_batch
+from nmpc_gym.agents.fallback import NUMERICAL_ERRORS, RAISE, safe_fallback
+from nmpc_gym.agents.layout import EnvLayout
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for
 from nmpc_gym.agents.solver import (
     METHODS,
@@ -58,7 +68,8 @@ class NMPCPolicy:
 
     Construct with :meth:`for_env`. ``last_stats`` holds, after each call, one dict per
     env of the batch with ``status``, ``iterations``, ``cost``, ``gradient_norm``,
-    ``solve_time`` [s] and ``estimator`` (the EKF update status).
+    ``solve_time`` [s], ``estimator`` (the EKF update status) and ``fallback`` (``None``,
+    or what was applied in place of a solution and why: see the module docstring).
 
     :param layout: the env's layout (see :class:`~nmpc_gym.agents.layout.EnvLayout`); the
         plant's description is looked up by ``layout.plant``.
@@ -160,6 +171,13 @@ class NMPCPolicy:
         self.record_problems = False
         self.recorded: list[dict] = []
 
+    def __getstate__(self) -> dict:
+        """The policy for pickling (e.g. to a process pool), without its compiled entry
+        points (caches: bound again on first use); the copy continues bit for bit."""
+        state = self.__dict__.copy()
+        state.update(_solve_fn=None, _setup_fn=None)
+        return state
+
     @classmethod
     def for_env(cls, env, **options) -> NMPCPolicy:
         """An NMPC + EKF policy for the env instance ``env``; keyword options as in the
@@ -181,6 +199,12 @@ class NMPCPolicy:
         """Forget all envs' estimators and warm starts."""
         self._memory.clear()
 
+    @property
+    def last_fallback(self) -> list[str | None]:
+        """``last_stats[i]["fallback"]`` of each env of the last call (the attribute every
+        shipped policy has, see :mod:`nmpc_gym.agents.fallback`)."""
+        return [s["fallback"] for s in self.last_stats]
+
     def estimator(self, i: int = 0):
         """The EKF of env ``i`` of the batch (a
         :class:`~nmpc_gym.agents.estimation.PlantEstimator`; its ``x_hat``, ``d_hat``,
@@ -200,10 +224,11 @@ class NMPCPolicy:
         )
         guess = preview[0, self._guess].copy() if self._guess else None
         try:
-            est.reset_from_measurement(y, x_guess=guess)
+            with np.errstate(**RAISE):
+                est.reset_from_measurement(y, x_guess=guess)
             if np.all(np.isfinite(est.x)):
                 return est, status
-        except (ValueError, FloatingPointError):
+        except (ValueError, *NUMERICAL_ERRORS):
             pass
         z0 = np.zeros(est.dim_x)
         z0[self._sx] = preview[0, self._tx]
@@ -365,14 +390,13 @@ class NMPCPolicy:
         Ur_cost = np.ascontiguousarray(Ur_cost, dtype=np.float64)
         return x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp
 
-    def _control(self, i: int, y: np.ndarray, preview: np.ndarray, start: bool) -> tuple:
-        mem = self._memory.get(i)
+    def _estimator_step(self, mem: dict, y: np.ndarray, preview: np.ndarray):
+        """The EKF's step with the new measurement (compiled together with the OCP set-up
+        where that applies): ``(estimator status, compiled set-up or None)``; a filter
+        whose estimate leaves the model's domain is started again."""
         setup = None
-        if start or mem is None:
-            est, est_status = self._start_estimator(y, preview, "initialised")
-            mem = self._memory[i] = {"est": est, "U": None, "u": None}
-        else:
-            try:
+        try:
+            with np.errstate(**RAISE):
                 if self.compiled_setup:
                     setup = self._compiled_setup(mem, y, preview)
                 if setup is None:
@@ -381,35 +405,67 @@ class NMPCPolicy:
                         raise FloatingPointError("non-finite estimate")
                 else:
                     est_status, setup = setup
-            except (FloatingPointError, ValueError):
-                # the estimate left the model's domain: start the filter again
-                mem["est"], est_status = self._start_estimator(y, preview, "reinitialised")
-                setup = None
-        est = mem["est"]
-        N = self.settings.horizon
-        U_prev = mem["U"]
-        if setup is None:
-            x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp = self._python_setup(est, preview, U_prev)
+        except (ValueError, *NUMERICAL_ERRORS):
+            # the estimate left the model's domain: start the filter again
+            mem["est"], est_status = self._start_estimator(y, preview, "reinitialised")
+            setup = None
+        return est_status, setup
+
+    def _fallback_plan(self, est, U_prev, U0, preview: np.ndarray) -> tuple[np.ndarray, str]:
+        """What replaces a solution (see the module docstring): ``(U (N, nu), what)``."""
+        shifted = None if U_prev is None else np.vstack([U_prev[1:], U_prev[-1:]])
+        if shifted is not None and np.isfinite(shifted).all():
+            return shifted, "previous_plan"
+        if U0 is not None and np.isfinite(U0).all():
+            return U0, "initial_approximation"
+        planned = np.zeros(self.spec.nx)
+        planned[self._sx] = preview[0, self._tx]
+        u, what = safe_fallback(self.spec, self.params, (est.x_hat, planned),
+                                self._lo, self._hi)
+        return np.tile(u, (self.settings.horizon, 1)), what
+
+    def _control(self, i: int, y: np.ndarray, preview: np.ndarray, start: bool) -> tuple:
+        mem = self._memory.get(i)
+        setup = None
+        if start or mem is None:
+            est, est_status = self._start_estimator(y, preview, "initialised")
+            mem = self._memory[i] = {"est": est, "U": None, "u": None}
         else:
-            x0, D, Ur, U0, Yd, Xd, Ur_cost = setup
-            p, fp = self._p, self._fp
-        if self.record_problems:
-            self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost, p, fp))
+            est_status, setup = self._estimator_step(mem, y, preview)
+        est = mem["est"]
+        U_prev = mem["U"]
+        why = None
+        U0 = None
         try:
-            U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost, p, fp)
-        except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
-            U, status, iters, cost, gnorm, dt = U0, STATUS_FAILED, 0, np.inf, np.inf, 0.0
-        if status == STATUS_FAILED or not np.isfinite(U).all():
-            # never pass a failed solve on: the shifted previous sequence, else hold the
-            # middle of the input range
-            shifted = None if U_prev is None else np.vstack([U_prev[1:], U_prev[-1:]])
-            if shifted is not None and np.isfinite(shifted).all():
-                U = shifted
-            elif np.isfinite(U0).all():
-                U = U0
-            else:
-                U = np.tile(0.5 * (self._lo + self._hi), (N, 1))
-            status = STATUS_FAILED
+            with np.errstate(**RAISE):
+                if setup is None:
+                    x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp = self._python_setup(
+                        est, preview, U_prev)
+                else:
+                    x0, D, Ur, U0, Yd, Xd, Ur_cost = setup
+                    p, fp = self._p, self._fp
+            if not all(np.isfinite(a).all() for a in (x0, D, Ur, U0)):
+                why = "no problem: the initial approximation is not finite"
+        except NUMERICAL_ERRORS as err:
+            why = f"no problem: the set-up raised {type(err).__name__} ({err})"
+        if why is None:
+            if self.record_problems:
+                self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost,
+                                                       p, fp))
+            try:
+                U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost,
+                                                                p, fp)
+            except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
+                U, status, iters, cost, gnorm, dt = U0, STATUS_FAILED, 0, np.inf, np.inf, 0.0
+            if status == STATUS_FAILED or not np.isfinite(U).all():
+                why = "the solve failed"
+        else:
+            U0 = U0 if U0 is not None and np.isfinite(U0).all() else None
+            status, iters, cost, gnorm, dt = STATUS_FAILED, 0, np.inf, np.inf, 0.0
+        fallback = None
+        if why is not None:  # never pass a failed solve on
+            U, what = self._fallback_plan(est, U_prev, U0, preview)
+            status, fallback = STATUS_FAILED, f"{what}: {why}"
         mem["U"] = U
         mem["u"] = U[0].copy()
         stats = {
@@ -419,6 +475,7 @@ class NMPCPolicy:
             "gradient_norm": float(gnorm),
             "solve_time": float(dt),
             "estimator": est_status,
+            "fallback": fallback,
         }
         if est.model.n_params:
             stats["theta"] = dict(zip(est.model.estimated_params, map(float, est.theta_hat)))
@@ -431,8 +488,12 @@ class NMPCPolicy:
 
         Pass ``episode_start`` (as ``evaluate_policy`` does) so that each env's EKF and
         warm start restart with its episodes; without it an env's memory is only
-        initialised on its first call (call :meth:`reset` between episodes)."""
-        obs, single, starts = parse_batch(observation, episode_start, self.layout.obs_dim)
+        initialised on its first call (call :meth:`reset` between episodes).
+
+        A finite observation of the right shape always gives a finite action in [-1, 1]
+        (``last_fallback`` says where it is no solution); another shape or a non-finite
+        entry raises a ``ValueError``."""
+        obs, single, starts = self.layout.parse(observation, episode_start)
         n = obs.shape[0]
         y, preview = self.layout.split(obs)
         actions = np.empty((n, self.spec.nu), dtype=np.float32)

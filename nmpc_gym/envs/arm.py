@@ -66,7 +66,9 @@ class ArmEnv(TrackingEnv):
     plant's :class:`ArmParams`; ``friction`` is ``True`` or ``DEFAULT`` (the plant's
     documented friction),
     ``False`` or ``None`` (none), or a friction model (``LinearFrictionParams``,
-    ``TakagiSugenoFriction``) the plant then has.
+    ``TakagiSugenoFriction``) the plant then has. The numeric options are bounded
+    (``disturbance_scale`` and ``noise_scale`` at most 1e6, ``preview_steps`` and
+    ``control_steps`` at most the episode's samples, ...; see :mod:`nmpc_gym.envs.base`).
 
     ## Reset options
     ``state`` (x0 = (q1, q2, dq1, dq2)), ``reference`` (an ``ArmPath``), ``disturbance``

@@ -51,6 +51,19 @@ plan; robot: the reference's ``(v_r, omega_r)``; each with its friction compensa
 ``control_steps`` holds one action (and input) for that many samples; the step's reward is the mean
 of its samples' rewards, ``info["samples"]`` holds per-sample arrays, and the env ends the
 episode (``truncated``) after ``default_episode_steps`` samples.
+
+Numeric options are bounded so that every observation stays a finite float32 and a step
+stays cheap (a ``ValueError`` names the range): ``disturbance_scale`` and ``noise_scale``
+in ``[0, MAX_SCALE]`` (1e6), ``reward_scale`` within a factor ``MAX_REWARD_SCALE_RATIO``
+(1e6) of the error scale, ``substeps`` in ``[1, MAX_SUBSTEPS]`` (1000), and
+``preview_steps`` and ``control_steps`` at most the episode's ``default_episode_steps``
+samples (a longer hold or preview only reaches past the episode's end; a held step stops
+at the end of the episode), and the features' preview points ``(preview_steps - 1) *
+control_steps`` samples ahead within ``MAX_PREVIEW_EPISODES`` (100) episodes.
+
+An env pickles by value (``pickle``, ``cloudpickle``; e.g. to a process pool): its plant
+description travels by its registered name, its compiled entry points (caches) are bound
+again on first use, and the copy continues bit for bit like the original.
 """
 
 from __future__ import annotations
@@ -94,6 +107,16 @@ REWARD_MODES = ("dense", "cost")
 #: Error scales over which the dense reward's linear part falls from 0.5 to 0.
 DENSE_REWARD_RANGE = 20.0
 _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+#: Largest ``disturbance_scale`` and ``noise_scale``: a multiple of the documented
+#: disturbance and noise whose measurements stay far inside the float32 range.
+MAX_SCALE = 1e6
+#: ``reward_scale`` lies within this factor of the env's error scale.
+MAX_REWARD_SCALE_RATIO = 1e6
+#: Largest ``substeps`` (RK4 steps per sample).
+MAX_SUBSTEPS = 1000
+#: The features' preview points (``control_steps`` samples apart) reach at most this many
+#: episodes ahead (the reference rows a reset samples).
+MAX_PREVIEW_EPISODES = 100
 #: Steps of standard-normal draws (disturbance noise, measurement noise) taken from
 #: ``np_random`` at once; each episode starts a new block.
 NOISE_BLOCK = 128
@@ -161,14 +184,22 @@ class TrackingEnv(gym.Env):
         self._init_friction(friction)
         self.disturbance_enabled = check_bool("disturbance", disturbance)
         self.measurement_noise_enabled = check_bool("measurement_noise", measurement_noise)
-        self.disturbance_scale = check_number("disturbance_scale", disturbance_scale, minimum=0.0)
-        self.noise_scale = check_number("noise_scale", noise_scale, minimum=0.0)
-        self.preview_steps = check_int("preview_steps", preview_steps, minimum=1)
+        scale = (" (a multiple of the documented size; larger ones overflow the float32 "
+                 "observations)")
+        self.disturbance_scale = check_number("disturbance_scale", disturbance_scale,
+                                              minimum=0.0, maximum=MAX_SCALE, why=scale)
+        self.noise_scale = check_number("noise_scale", noise_scale, minimum=0.0,
+                                        maximum=MAX_SCALE, why=scale)
+        episode = self.default_episode_steps
+        samples = f" (the episode's {episode} samples of {self.dt:g} s)"
+        self.preview_steps = check_int("preview_steps", preview_steps, minimum=1,
+                                       maximum=episode, why=samples)
         self.reference_randomization = check_bool(
             "reference_randomization", reference_randomization
         )
         self.substeps = check_int(
-            "substeps", self.default_substeps if substeps is None else substeps, minimum=1
+            "substeps", self.default_substeps if substeps is None else substeps, minimum=1,
+            maximum=MAX_SUBSTEPS, why=" (RK4 steps per sample)",
         )
         self.observation_mode = check_choice("observation", observation, OBSERVATION_MODES)
         self.action_mode = check_choice("action", action, ACTION_MODES)
@@ -178,7 +209,17 @@ class TrackingEnv(gym.Env):
                              f"cost of reward={self.reward_mode!r} uses error_scale)")
         self.reward_scale = np.array(self._check_reward_scale(reward_scale, spec.n_tracked))
         self.reward_scale.setflags(write=False)  # packed into the step's constants
-        self.control_steps = check_int("control_steps", control_steps, minimum=1)
+        self.control_steps = check_int("control_steps", control_steps, minimum=1,
+                                       maximum=episode, why=samples)
+        ahead = (self.preview_steps - 1) * self.control_steps
+        if ahead > MAX_PREVIEW_EPISODES * episode:
+            raise ValueError(
+                f"preview_steps={self.preview_steps} with control_steps={self.control_steps}: "
+                f"the features' preview points, control_steps samples apart, reach {ahead} "
+                f"samples ahead, more than {MAX_PREVIEW_EPISODES} episodes "
+                f"({MAX_PREVIEW_EPISODES * episode} samples); use fewer preview steps or a "
+                "shorter hold"
+            )
         self.control_period = self.control_steps * self.dt
         self.feedforward_params = (spec.params_cls() if feedforward_params is None
                                    else spec.check_params(feedforward_params))
@@ -215,9 +256,21 @@ class TrackingEnv(gym.Env):
         what = (f"reward_scale (the dense reward's error scale per tracked output, a positive "
                 f"number or {n_tracked} of them)")
         if np.ndim(reward_scale) == 0 and not isinstance(reward_scale, (str, bytes)):
-            return np.full(n_tracked, check_number(what, reward_scale, minimum=0.0,
-                                                   exclusive_minimum=True))
-        return check_vector(what, reward_scale, n_tracked, minimum=0.0, exclusive_minimum=True)
+            scale = np.full(n_tracked, check_number(what, reward_scale, minimum=0.0,
+                                                    exclusive_minimum=True))
+        else:
+            scale = check_vector(what, reward_scale, n_tracked, minimum=0.0,
+                                 exclusive_minimum=True)
+        error_scale = np.broadcast_to(np.asarray(self.error_scale, dtype=np.float64),
+                                      (n_tracked,))
+        lo, hi = error_scale / MAX_REWARD_SCALE_RATIO, error_scale * MAX_REWARD_SCALE_RATIO
+        if np.any(scale < lo) or np.any(scale > hi):
+            raise ValueError(
+                f"{what} must be within a factor {MAX_REWARD_SCALE_RATIO:g} of the error "
+                f"scale {error_scale.tolist()}: in [{lo.tolist()}, {hi.tolist()}], got "
+                f"{scale.tolist()}"
+            )
+        return scale
 
     def _init_friction(self, friction) -> None:
         spec = self.plant_spec
@@ -492,6 +545,8 @@ class TrackingEnv(gym.Env):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:  # numpy integers too; floats, strings and bools are refused
+            seed = check_int("seed", seed, minimum=0)
         opts = self._parse_options(options)
         super().reset(seed=seed)
         # whatever fails below leaves no episode to step (the generator was reseeded)
@@ -532,6 +587,8 @@ class TrackingEnv(gym.Env):
             problem = self.termination_reasons[code - 1] if code else None
         except (ZeroDivisionError, FloatingPointError):  # a model singularity, hit exactly
             problem = "outside the model's domain (a singular configuration)"
+        except ValueError as exc:  # no input holds the plant there (the spec's safe_input)
+            problem = str(exc)
         if problem is not None:
             where = "reset option 'state': " if "state" in opts else ""
             raise ValueError(f"{where}initial state {x0} is not admissible: {problem}")
@@ -720,6 +777,14 @@ class TrackingEnv(gym.Env):
         obs = self._observation(y, a)
         self._k = k
         return out, obs
+
+    def __getstate__(self) -> dict:
+        """The env's state for pickling, without the caches that cannot travel: the
+        compiled entry points (bound again on first use, see :func:`nmpc_gym._numba.bind`)
+        and the renderer (made again by the next ``render()``)."""
+        state = self.__dict__.copy()
+        state.update(_step_kernels={}, _bound={}, _reset_kernel=None, _renderer=None)
+        return state
 
     def render(self):
         if self.render_mode is None:

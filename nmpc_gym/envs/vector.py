@@ -54,6 +54,7 @@ from numba import njit, prange
 from nmpc_gym._numba import bind
 from nmpc_gym.envs._kernels import split_out, tracking_env_step_batch
 from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
+from nmpc_gym.validation import check_int
 
 __all__ = ["ArmVectorEnv", "CraneVectorEnv", "MobileRobotVectorEnv", "TrackingVectorEnv"]
 
@@ -166,10 +167,7 @@ class TrackingVectorEnv(VectorEnv):
         self._statics = np.ascontiguousarray(np.stack([e._static for e in self.envs]))
         self._scratch = np.ascontiguousarray(np.stack([e._scratch for e in self.envs]))
         self._mems = np.ascontiguousarray(np.stack([e._mem for e in self.envs]))
-        for i, env in enumerate(self.envs):
-            env._static = self._statics[i]
-            env._scratch = self._scratch[i]
-            env._mem = self._mems[i]
+        self._share_buffers()
         self._feat, self._fstat = env0._feat, env0._fstat
         self._states = np.zeros((n, self._nx))
         self._ks = np.zeros(n, dtype=np.int64)
@@ -194,6 +192,25 @@ class TrackingVectorEnv(VectorEnv):
         self._terminations = np.zeros(n, dtype=np.bool_)
         self._autoreset_envs = np.zeros(n, dtype=np.bool_)
         self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+
+    def _share_buffers(self) -> None:
+        """Make each sub-env's static constants, scratch and feature memory views of the
+        batch's."""
+        for i, env in enumerate(self.envs):
+            env._static = self._statics[i]
+            env._scratch = self._scratch[i]
+            env._mem = self._mems[i]
+
+    def __getstate__(self) -> dict:
+        """The vector env for pickling, without its compiled entry points (caches: bound
+        again on first use)."""
+        state = self.__dict__.copy()
+        state["_batch_kernels"] = {}
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._share_buffers()  # pickling copied the views apart
 
     # ------------------------------------------------------------------ bookkeeping
     def _load_table(self, i: int, start: int = 0) -> None:
@@ -245,13 +262,19 @@ class TrackingVectorEnv(VectorEnv):
         n = self.num_envs
         if seed is None:
             seed = [None] * n
-        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            seed = [int(seed) + i for i in range(n)]
-        if len(seed) != n:
-            raise ValueError(
-                f"If seeds are passed as a list the length must match num_envs={n} but "
-                f"got length={len(seed)}."
-            )
+        elif isinstance(seed, (list, tuple)):
+            if len(seed) != n:
+                raise ValueError(
+                    f"If seeds are passed as a list the length must match num_envs={n} but "
+                    f"got length={len(seed)}."
+                )
+            seed = [None if s is None else check_int(f"seed of sub-env {i}", s, minimum=0)
+                    for i, s in enumerate(seed)]
+        else:
+            seed = check_int(f"seed (an int, or a list of {n} ints or None)", seed, minimum=0)
+            seed = [seed + i for i in range(n)]
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict or None, got {type(options).__name__}")
         mask = np.ones(n, dtype=np.bool_)
         if options is not None and "reset_mask" in options:
             options = dict(options)

@@ -76,6 +76,7 @@ __all__ = [
     "CRANE_PARAM_ORDER",
     "CRANE_SPEC",
     "crane_feedforward",
+    "crane_has_rope_geometry",
     "crane_rest_split",
     "winch_speeds",
     "CRANE_STATE_REASONS",
@@ -610,6 +611,26 @@ def _crane_observe(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
     return code
 
 
+#: Margin by which the cosines of the rope triangle's angles must stay inside (-1, 1) for
+#: :func:`crane_has_rope_geometry` (the kinematics divide by their sines).
+_GEOMETRY_MARGIN = 1e-9
+
+
+@njit(cache=True)
+def crane_has_rope_geometry(l1, l2, p):
+    """Whether the rope lengths ``L1``, ``L2`` span the triangle A-P-B with side
+    ``l = |AP|`` (both positive, strict triangle inequalities, the angles' cosines
+    ``gamma``, ``beta`` inside (-1, 1) by :data:`_GEOMETRY_MARGIN`): where the kinematics
+    (:func:`gen_kinematics`) are defined; false for any non-finite length."""
+    ll = p[L_]
+    if not (l1 > 0.0 and l2 > 0.0 and l1 + l2 > ll and abs(l1 - l2) < ll):
+        return False
+    cos_gamma = (ll * ll - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    cos_beta = (ll * ll + l2 * l2 - l1 * l1) / (2.0 * ll * l2)
+    bound = 1.0 - _GEOMETRY_MARGIN
+    return abs(cos_gamma) < bound and abs(cos_beta) < bound
+
+
 #: Reference columns the crane's feedforward reads (geometry-only quantities of a planned
 #: move: the flat output's acceleration and the planned rope lengths, rates, accelerations).
 CRANE_FEEDFORWARD_COLUMNS = ("L1", "L2", "L3", "dL1", "dL2", "dL3", "ddL1", "ddL2", "ddL3",
@@ -626,7 +647,9 @@ def crane_feedforward(params: CraneParams, rows, columns) -> np.ndarray:
         u1 = T1 rho1 - J1 / rho1 ddL1,    u2 = T3 rho2 - J2 / rho2 (ddL2 + ddL3)
 
     The reference rows carry only what the planner knows from the geometry; the load mass
-    and the winch inertias are the caller's own (nominal) values.
+    and the winch inertias are the caller's own (nominal) values. A row whose planned
+    ``L1``, ``L2`` admit no rope triangle A-P-B (:func:`crane_has_rope_geometry`: e.g. a
+    zero rope length, as in an all-zero reference) has no rope angles and gets NaN torques.
 
     :param rows: reference rows, shape (N, n_ref).
     :param columns: their column names (must include :data:`CRANE_FEEDFORWARD_COLUMNS`).
@@ -645,6 +668,9 @@ def _feedforward_rows(rows, idx, p):
     x = np.zeros(6)
     for i in range(rows.shape[0]):
         x[0], x[1], x[2] = rows[i, idx[0]], rows[i, idx[1]], rows[i, idx[2]]
+        if not crane_has_rope_geometry(x[0], x[1], p):  # no rope angles: no torques
+            out[i, 0] = out[i, 1] = np.nan
+            continue
         ang = gen_kinematics(x, p)[3]
         ddx, ddz = rows[i, idx[9]], rows[i, idx[10]]
         t3 = p[M] * ((ddz + p[G]) * math.cos(ang[0]) - ddx * math.sin(ang[0]))
@@ -867,6 +893,10 @@ def _crane_safe_input(params: CraneParams, x, x_hold=None) -> np.ndarray:
     for the largest default offset)."""
     x = np.asarray(x, dtype=np.float64)
     xh = x if x_hold is None else np.asarray(x_hold, dtype=np.float64)
+    if not (np.isfinite(x).all() and np.isfinite(xh).all()
+            and crane_has_rope_geometry(float(x[0]), float(x[1]), params.as_array())):
+        raise ValueError(f"no crane holding input without a rope geometry: x = {x!r}, "
+                         f"x_hold = {xh!r} (need 0 < L1, L2 spanning the triangle A-P-B)")
     kp, kd = CRANE_HOLD_GAINS
     u = np.asarray(CraneModel(params).static_input(x), dtype=np.float64)
     u[0] += kp * (x[0] - xh[0]) + kd * x[3]

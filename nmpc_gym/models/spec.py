@@ -265,6 +265,15 @@ class PlantSpec:
             stable_keys(self.initial_input_kernel)
         stable_keys(*self.kernels)
 
+    def __reduce_ex__(self, protocol):
+        """A registered spec pickles as its name and unpickles as the registered object
+        (:func:`get_plant`; in another process once the plant's module is imported, as
+        unpickling an env of the plant does): its callables (lambdas among them) and
+        compiled kernels never travel. An unregistered spec pickles field by field."""
+        if _REGISTRY.get(self.name) is self:
+            return (get_plant, (self.name,))
+        return super().__reduce_ex__(protocol)
+
     @property
     def nx(self) -> int:
         return len(self.state_names)
