@@ -78,3 +78,27 @@ def rl_zoo3_module(module="rl_zoo3"):
     from nmpc_gym.agents.store import import_rl_zoo3
 
     return import_rl_zoo3(module)
+
+
+def single_env_episodes(env_id, make_policy, seeds):
+    """``(length, return)`` of one episode per seed, each on its own ``gym.make(env_id)``
+    reset with that seed and a fresh ``make_policy(env)``: what a vector env of
+    ``len(seeds)`` copies seeded ``seeds[0]`` (``make_vec_env(..., seed=seeds[0])``)
+    gives per copy for its first episode."""
+    import gymnasium as gym
+
+    out = []
+    for seed in seeds:
+        env = gym.make(env_id)
+        policy = make_policy(env)
+        obs, _ = env.reset(seed=seed)
+        total, steps, start, done = 0.0, 0, True, False
+        while not done:
+            action, _ = policy.predict(obs, episode_start=np.array([start]))
+            start = False
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total, steps = total + float(reward), steps + 1
+            done = terminated or truncated
+        env.close()
+        out.append((steps, total))
+    return out

@@ -10,6 +10,7 @@ from nmpc_gym.agents.baselines import (
     FlatnessFeedforward,
     ReferenceFeedforward,
 )
+from tests.helpers import single_env_episodes
 
 BASELINES = {
     "nmpc_gym/Arm-v0": ComputedTorquePD,
@@ -30,6 +31,15 @@ def run_episode(env, policy, seed, options=None):
             return infos, terminated
 
 
+#: Per-episode RMS tracking error bound of each baseline with everything on [rad, m, m]:
+#: about 2x the tracking-RMSE IQM of the shipped leaderboard's default scenario
+#: (reports/leaderboard.md: computed-torque PD 0.017 rad, flatness PD 0.41 mm, Kanayama
+#: 0.037 m) and above every episode seen (seeds 0-5: 0.010-0.037 rad, 0.15-0.71 mm,
+#: 0.023-0.042 m).
+BASELINE_RMSE = {"nmpc_gym/Arm-v0": 0.04, "nmpc_gym/Crane-v0": 1e-3,
+                 "nmpc_gym/MobileRobot-v0": 0.06}
+
+
 @pytest.mark.parametrize("env_id", nmpc_gym.ENV_IDS)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_baseline_reaches_time_limit_with_everything_on(env_id, seed):
@@ -38,6 +48,9 @@ def test_baseline_reaches_time_limit_with_everything_on(env_id, seed):
     infos, terminated = run_episode(env, policy, seed)
     assert not terminated, infos[-1]["termination"]
     assert len(infos) - 1 == env.spec.max_episode_steps
+    e = np.array([i["tracking_error"] for i in infos[1:]])
+    rmse = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+    assert rmse < BASELINE_RMSE[env_id], rmse
 
 
 def test_crane_open_loop_flatness_reproduces_planned_rope_lengths():
@@ -89,8 +102,13 @@ def test_evaluate_policy_with_vector_env(env_id):
 
     venv = make_vec_env(env_id, n_envs=2, seed=0)
     policy = BASELINES[env_id].for_env(gym.make(env_id))
-    mean, std = evaluate_policy(policy, venv, n_eval_episodes=2, warn=False)
-    assert np.isfinite(mean)
+    returns, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, warn=False,
+                                       return_episode_rewards=True)
+    # each copy's episode is the single-env episode of its seed (Monitor rounds to 1e-6)
+    single = single_env_episodes(env_id, BASELINES[env_id].for_env, [0, 1])
+    assert sorted(zip(lengths, returns)) == [
+        (n, pytest.approx(r, abs=1e-6)) for n, r in sorted(single)]
+    assert lengths == [gym.spec(env_id).max_episode_steps] * 2
 
 
 def test_batched_predict_matches_single():

@@ -502,8 +502,10 @@ def test_arm_estimator_converges_from_wrong_initial_estimate(seed):
     e = z[:, :4] - x
     after = int(1.0 / dt)
     assert np.all(np.abs(e[0, 2:]) > 0.4)
-    assert np.all(rms(e[after:, 2:]) < 0.05)  # seen: 0.007-0.012 rad/s
-    assert np.all(rms(e[after:, :2]) < 1e-3)  # seen: 4e-4 rad (noise 5e-4)
+    # bounds 1.5x the largest seen over seeds 0-7: 0.0061-0.0135 rad/s, 3.2e-4-4.2e-4 rad
+    # (below the encoders' noise std of 5e-4 rad)
+    assert np.all(rms(e[after:, 2:]) < 0.02)
+    assert np.all(rms(e[after:, :2]) < 6e-4)
     assert statuses.count("ok") == len(statuses)
 
 
@@ -517,8 +519,10 @@ def test_crane_estimator_converges_from_wrong_initial_estimate(seed):
     e = z[:, :6] - x
     after = int(1.0 / dt)
     assert np.all(np.abs(e[0, 1:3]) > 4e-3)
-    assert np.all(rms(e[after:, :3]) < 3e-4)  # seen: 1.5e-5 .. 3e-5 m
-    assert np.all(rms(e[after:, 3:]) < 2e-3)  # seen: 1.5e-4 .. 3.3e-4 m/s
+    # bounds 1.5-1.7x the largest seen over seeds 0-7: 1.5e-5-9.0e-5 m (seeds 0, 1:
+    # 1.5e-5-3.2e-5 m), 1.5e-4-5.1e-4 m/s
+    assert np.all(rms(e[after:, :3]) < 1.5e-4)
+    assert np.all(rms(e[after:, 3:]) < 8e-4)
     assert statuses.count("ok") == len(statuses)
 
 
@@ -529,7 +533,7 @@ def test_robot_estimator_converges_from_wrong_initial_estimate(seed):
     e = z[:, :3] - x
     after = int(1.0 / dt)
     assert np.all(np.abs(e[0]) > 0.04)
-    assert np.all(rms(e[after:]) < 4e-3)  # seen: 1.2e-3 m, 1.6e-3 rad
+    assert np.all(rms(e[after:]) < 3e-3)  # 1.6x the largest seen, seeds 0-7: 1.0e-3-1.9e-3
     assert statuses.count("ok") == len(statuses)
 
 

@@ -14,6 +14,7 @@ from nmpc_gym.agents.estimation import default_settings
 from nmpc_gym.models.arm import ArmModel
 from nmpc_gym.models.friction import linear_joint_friction
 from nmpc_gym.models.spec import DEFAULT
+from tests.helpers import single_env_episodes
 
 
 def closed_loop(env, policy, seed, options=None):
@@ -100,7 +101,10 @@ def test_evaluate_policy_runs_nmpc_on_a_vector_env(env_id):
     policy = NMPCPolicy.for_env(gym.make(env_id))
     rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, warn=False,
                                        return_episode_rewards=True)
-    assert len(rewards) == 2 and np.all(np.isfinite(rewards))
+    # each copy's episode is the single-env episode of its seed (Monitor rounds to 1e-6)
+    single = single_env_episodes(env_id, NMPCPolicy.for_env, [0, 1])
+    assert sorted(zip(lengths, rewards)) == [
+        (n, pytest.approx(r, abs=1e-6)) for n, r in sorted(single)]
     assert len(policy.last_stats) == 2
     for s in policy.last_stats:
         assert {"status", "iterations", "cost", "solve_time"} <= set(s)

@@ -186,6 +186,15 @@ def test_out_of_range_actions_are_clipped(env_id):
     np.testing.assert_array_equal(ra[0], rb[0])
     base = a.unwrapped
     np.testing.assert_array_equal(ra[4]["input"], [base.u_high[0], base.u_low[1]])
+    # the effort term is that of the clipped action |(1, -1)|^2 = 2 (the module's dense
+    # reward written out), not of the requested one (|(5, -7)|^2 = 74)
+    assert ra[1] == rb[1]
+    s2 = float(np.sum((ra[4]["tracking_error"] / base.reward_scale) ** 2))
+    nu = base.plant_spec.nu
+    dense = 0.5 * max(0.0, 1.0 - np.sqrt(s2) / 20.0) + 0.5 * np.exp(-s2) - 0.01 * 2.0 / nu
+    assert ra[1] == pytest.approx(dense, rel=1e-12, abs=1e-15)
+    assert ra[4]["cost"] == pytest.approx(
+        np.sum((ra[4]["tracking_error"] / base.error_scale) ** 2) + 0.01 * 2.0, rel=1e-12)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

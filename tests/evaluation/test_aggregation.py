@@ -183,3 +183,119 @@ def test_findings_say_where_rl_closes_the_gap_and_where_not():
     entries[4]["completed"] = 3
     gaps, _ = gap_summary(entries, ["nmpc_gym/Crane-v0"], ["mismatch"])
     assert gaps[0]["closes_gap"] is False
+
+
+# ------------------------------------------------------------ the board: ranks and scores
+CRANE_ID = "nmpc_gym/Crane-v0"
+
+
+def _agent_records(agent, train_seeds, rmse, terminated=()):
+    """Episode records of ``agent`` on the crane's default scenario: four episodes per
+    training seed, the RMSE of episode ``j`` ``rmse * (1 + 0.1 j)`` (so the intervals
+    have a width); ``terminated`` lists the ``(train_seed, episode)`` that ended early."""
+    values = [[rmse * (1.0 + 0.1 * j) for j in range(4)] for _ in train_seeds]
+    recs = _records(train_seeds, [0, 1, 2, 3], values)
+    for r in recs:
+        r.update(env_id=CRANE_ID, scenario="default", agent=agent, label=agent.upper(),
+                 error_unit="m", terminated=(r["train_seed"], r["seed"]) in terminated)
+        r["constraints"]["state"]["limit"] = "rope margin"
+    return recs
+
+
+def _iqm_by_hand(recs):
+    return stats.trim_mean([r["rms_error"] for r in recs], 0.25)
+
+
+@pytest.fixture(scope="module")
+def synthetic_board():
+    """A board of one cell from hand-made records: (entries by agent, records by agent).
+
+    ``ppo`` tracks better than NMPC but ends one of its 8 episodes early (1/8); ``td3``
+    tracks better still and ends one of its 4 (1/4); ``sac`` tracks 10x worse than NMPC
+    and completes every episode."""
+    from nmpc_gym.evaluation.leaderboard import build_board
+
+    recs = {
+        "nmpc": _agent_records("nmpc", [None], 0.001),
+        "zero": _agent_records("zero", [None], 0.1),
+        "random": _agent_records("random", [None], 0.05),
+        "sac": _agent_records("sac", [0], 0.01),
+        "ppo": _agent_records("ppo", [0, 1], 0.0008, terminated={(1, 2)}),
+        "td3": _agent_records("td3", [0], 0.0005, terminated={(0, 3)}),
+    }
+    entries = build_board([r for rs in recs.values() for r in rs], [CRANE_ID], ["default"],
+                          list(recs), reps=300)
+    return {e["agent"]: e for e in entries}, recs
+
+
+def test_board_ranks_by_the_fraction_of_terminations_then_by_the_rmse(synthetic_board):
+    """Ranking by hand: the agents that complete every episode by RMSE (nmpc 0.001 <
+    sac 0.01 < random 0.05 < zero 0.1), then ppo (1 of 8 ended) before td3 (1 of 4)
+    although td3's RMSE is the lowest of all."""
+    by, _ = synthetic_board
+    ranked = sorted(by.values(), key=lambda e: e["rank"])
+    assert [e["agent"] for e in ranked] == ["nmpc", "sac", "random", "zero", "ppo", "td3"]
+    assert [e["rank"] for e in ranked] == [1, 2, 3, 4, 5, 6]
+    assert (by["ppo"]["terminations"], by["ppo"]["episodes"]) == (1, 8)
+    assert (by["td3"]["terminations"], by["td3"]["episodes"]) == (1, 4)
+    assert by["td3"]["tracking_rmse"] < by["ppo"]["tracking_rmse"] < by["nmpc"]["tracking_rmse"]
+
+
+def test_board_scores_and_their_intervals_are_the_formula_by_hand(synthetic_board):
+    """score = log(z / r) / log(z / n) with the RMSE IQMs (scipy's trimmed mean of the
+    records); its interval maps the RMSE interval's ends, the high error to the low score:
+    low end below the high end, the score inside."""
+    by, recs = synthetic_board
+    z, n = _iqm_by_hand(recs["zero"]), _iqm_by_hand(recs["nmpc"])
+    for agent, e in by.items():
+        r = _iqm_by_hand(recs[agent])
+        assert e["tracking_rmse"] == pytest.approx(r, rel=1e-12)
+        assert e["score"] == pytest.approx(np.log(z / r) / np.log(z / n), rel=1e-9)
+        lo, hi = e["tracking_rmse_ci"]
+        assert lo < r < hi, agent
+        s_lo, s_hi = e["score_ci"]
+        assert s_lo == pytest.approx(np.log(z / hi) / np.log(z / n), rel=1e-9)
+        assert s_hi == pytest.approx(np.log(z / lo) / np.log(z / n), rel=1e-9)
+        assert s_lo < e["score"] < s_hi, (agent, e["score_ci"], e["score"])
+    # sac's error is 10x NMPC's: one decade of the zero policy's 2 decades below it
+    assert by["sac"]["score"] == pytest.approx(0.5, abs=1e-9)
+
+
+def test_board_ratio_to_nmpc_is_the_agents_rmse_over_nmpcs(synthetic_board):
+    """ratio_to_nmpc = RMSE IQM of the agent / NMPC+EKF's: 10 for an agent 10x worse,
+    below 1 for a better one; an agent 10x worse never closes the gap, though it completes
+    its episodes."""
+    by, recs = synthetic_board
+    n = _iqm_by_hand(recs["nmpc"])
+    for agent, e in by.items():
+        assert e["ratio_to_nmpc"] == pytest.approx(_iqm_by_hand(recs[agent]) / n, rel=1e-12)
+    assert by["sac"]["ratio_to_nmpc"] == pytest.approx(10.0)
+    assert by["nmpc"]["ratio_to_nmpc"] == pytest.approx(1.0)
+    assert by["ppo"]["ratio_to_nmpc"] == pytest.approx(0.8)
+    # the best RL agent of the cell by rank is sac (ppo and td3 ended episodes early)
+    gaps, findings = gap_summary(list(by.values()), [CRANE_ID], ["default"])
+    (gap,) = gaps
+    assert gap["best_rl"] == "sac" and gap["ratio"] == pytest.approx(10.0)
+    assert gap["best_rl_completed"] == gap["best_rl_episodes"] == 4
+    assert gap["closes_gap"] is False
+    assert "the best RL agent trails NMPC+EKF" in findings[0]
+    assert "(10x NMPC+EKF's" in findings[0]
+
+
+def test_summary_tables_order_agents_by_their_mean_rank():
+    """Two scenarios: the summary's rows by the mean of each agent's two ranks (by hand:
+    a (1, 2) -> 1.5, b (3, 1) -> 2, c (2, 3) -> 2.5), each cell the score and completed."""
+    from nmpc_gym.evaluation.report import summary_tables
+
+    ranks = {"a": (1, 2), "b": (3, 1), "c": (2, 3)}
+    entries = [{"env": CRANE_ID, "scenario": s, "agent": a, "label": a.upper(),
+                "kind": "rl", "training_seeds": [0], "rank": r[i], "score": 0.25 * r[i],
+                "completed": 4 - i, "episodes": 4}
+               for a, r in ranks.items() for i, s in enumerate(("default", "noise"))]
+    board = {"envs": [CRANE_ID], "scenarios": ["default", "noise"], "entries": entries}
+    ((env, header, rows),) = summary_tables(board)
+    assert env == CRANE_ID
+    assert header[-2:] == ("default: score · completed", "noise: score · completed")
+    assert rows == [["1.5", "A", "rl", "0", "0.25 · 4/4", "0.5 · 3/4"],
+                    ["2", "B", "rl", "0", "0.75 · 4/4", "0.25 · 3/4"],
+                    ["2.5", "C", "rl", "0", "0.5 · 4/4", "0.75 · 3/4"]]

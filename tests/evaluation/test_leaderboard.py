@@ -10,7 +10,9 @@ import contextlib
 import html
 import io
 import json
+import math
 import re
+import struct
 import subprocess
 from pathlib import Path
 
@@ -39,15 +41,60 @@ def quick_board(tmp_path_factory):
     return out, board
 
 
+def _episode_records(out):
+    """The results file's records by (env, agent): one episode each in the quick board."""
+    lines = (out / "leaderboard.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines if line.strip()]
+    by = {(r["env_id"], r["agent"]): r for r in records}
+    assert len(by) == len(records) == 3 * 3
+    return by
+
+
+def _score_by_hand(rmse, zero, nmpc):
+    return math.log(zero / rmse) / math.log(zero / nmpc)
+
+
+def _png_size(data):
+    """(width, height) from a PNG's IHDR chunk; fails on anything that is not a PNG."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
 def test_writes_markdown_html_json_and_figures(quick_board):
+    """The ranked table of each env holds its three agents in the order of their episodes'
+    RMSE (from the results file; none but the robot's zero policy ends early, and it is
+    last anyway), each row with the RMSE and the score computed by hand; the figures are
+    PNGs of the size of their panels (one per env, 90 dpi)."""
     out, board = quick_board
-    for name in ("leaderboard.md", "leaderboard.html", "leaderboard.json", "leaderboard.jsonl"):
-        assert (out / name).stat().st_size > 0, name
-    for fig in board["figures"]:
-        assert (out / fig["path"]).stat().st_size > 1000, fig
-    names = {Path(f["path"]).stem for f in board["figures"]}
-    assert {"scenario_gap", "solver_times", "arm_nmpc", "crane_nmpc",
-            "mobilerobot_nmpc"} <= names
+    recs = _episode_records(out)
+    md = (out / "leaderboard.md").read_text()
+    assert json.loads((out / "leaderboard.json").read_text()) == board
+    for env in board["envs"]:
+        mine = {a: r for (e, a), r in recs.items() if e == env}
+        order = sorted(mine, key=lambda a: (mine[a]["terminated"], mine[a]["rms_error"]))
+        assert order[0] == "nmpc" and order[-1] == "zero"
+        section = md.split(f"## {env} — default")[1].split("\n## ")[0]
+        rows = [line.split(" | ") for line in section.splitlines() if re.match(r"\| \d+ \|", line)]
+        assert [(r[0], r[1]) for r in rows] == [(f"| {i}", mine[a]["label"])
+                                                for i, a in enumerate(order, 1)]
+        z, n = mine["zero"]["rms_error"], mine["nmpc"]["rms_error"]
+        for row, agent in zip(rows, order):
+            rmse = mine[agent]["rms_error"]
+            assert row[2].split(" [")[0] == f"{_score_by_hand(rmse, z, n):.2g}", (env, row)
+            assert row[3].split(" [")[0] == f"{rmse:.3g}", (env, row)
+            completed = 0 if mine[agent]["terminated"] else 1
+            assert row[6] == f"{completed}/1", (env, row)
+    sizes = {Path(f["path"]).stem: _png_size((out / f["path"]).read_bytes())
+             for f in board["figures"]}
+    assert set(sizes) == {"scenario_gap", "solver_times", "arm_nmpc", "crane_nmpc",
+                          "mobilerobot_nmpc"}
+    n_envs = len(board["envs"])
+    assert sizes["scenario_gap"] == (round(4.6 * n_envs * 90), round(4.4 * 90))
+    assert sizes["solver_times"] == (round(4.2 * n_envs * 90), round(3.2 * 90))
+    for name in ("arm_nmpc", "crane_nmpc", "mobilerobot_nmpc"):
+        width, height = sizes[name]
+        assert width >= 600 and height >= 400, (name, sizes[name])
+        assert (out / "figures" / f"{name}.png").stat().st_size > 20_000  # not a blank
 
 
 def test_json_schema(quick_board):
@@ -65,6 +112,18 @@ def test_json_schema(quick_board):
         assert e["training_seeds"] == [] and e["completed"] == e["episodes"] - e["terminations"]
         if e["agent"] in ("nmpc", "zero"):
             assert e["score"] == pytest.approx(1.0 if e["agent"] == "nmpc" else 0.0)
+    # a score that is neither 0 nor 1 by construction: the baseline's, by hand from the
+    # episodes' RMSE in the results file (one episode: the IQM is its RMSE)
+    recs = _episode_records(out)
+    for e in entries:
+        if e["agent"] == "baseline":
+            rmse = recs[(e["env"], "baseline")]["rms_error"]
+            want = _score_by_hand(rmse, recs[(e["env"], "zero")]["rms_error"],
+                                  recs[(e["env"], "nmpc")]["rms_error"])
+            assert 0.1 < want < 0.95 and e["score"] == pytest.approx(want, rel=1e-9)
+            assert e["score_ci"] == [pytest.approx(want, rel=1e-9)] * 2
+            assert e["ratio_to_nmpc"] == pytest.approx(
+                rmse / recs[(e["env"], "nmpc")]["rms_error"], rel=1e-12)
     assert on_disk["gaps"] == []  # no RL agent in this board
     for e in entries:  # the plant's own units and constraint
         spec = gym.make(e["env"]).unwrapped.plant_spec

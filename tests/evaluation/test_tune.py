@@ -2,7 +2,9 @@
 
 import json
 
-from nmpc_gym.evaluation.tune import choose, main
+import pytest
+
+from nmpc_gym.evaluation.tune import choose, main, run_candidate
 
 
 def test_choose_takes_the_lowest_iqm_and_the_smaller_scale_on_a_tie():
@@ -18,6 +20,23 @@ def test_choose_takes_the_lowest_iqm_and_the_smaller_scale_on_a_tie():
     assert choose({0.1: [1.0] * 4, 1.0: [1.5] * 4}, "nearest_one") == 0.1
 
 
+def test_choose_on_results_whose_answer_is_known_by_hand():
+    """IQMs by hand (the mean of the middle two of four): 2 -> 1.0, 1 -> 1.015 (within
+    2 %), 4 -> 1.05 (not); the smallest tied scale is 1, the one nearest 1 is 1 too; with
+    the best alone the best wins whatever the preference, and the order of the keys does
+    not matter."""
+    results = {4.0: [0.0, 1.05, 1.05, 9.0], 2.0: [5.0, 1.0, 1.0, -3.0],
+               1.0: [1.015, 1.015, 1.015, 1.015]}
+    assert choose(results) == 1.0 and choose(results, "nearest_one") == 1.0
+    alone = {8.0: [0.5] * 4, 0.5: [1.0] * 4, 1.0: [0.6] * 4}
+    assert choose(alone) == choose(alone, "nearest_one") == 8.0
+    assert choose(dict(reversed(list(alone.items())))) == 8.0
+    # nearest 1 in log terms: 0.5 and 2 are equally near, the smaller wins
+    assert choose({2.0: [1.0] * 4, 0.5: [1.0] * 4, 8.0: [1.0] * 4}, "nearest_one") == 0.5
+    with pytest.raises(ValueError, match="prefer must be 'smallest' or 'nearest_one'"):
+        choose(alone, "largest")
+
+
 def test_a_small_tuning_run_writes_every_candidate(tmp_path):
     out = tmp_path / "tuning.json"
     report = main(["--env", "nmpc_gym/MobileRobot-v0", "--scales", "1", "2", "--episodes",
@@ -26,7 +45,12 @@ def test_a_small_tuning_run_writes_every_candidate(tmp_path):
     assert data == json.loads(json.dumps(report))
     entry = data["envs"]["nmpc_gym/MobileRobot-v0"]
     assert [c["initial_noise_scale"] for c in entry["candidates"]] == [1.0, 2.0]
-    assert entry["chosen"] in (1.0, 2.0)
+    # the choice is the rule's on the candidates' own errors (one episode: its RMSE), and
+    # each candidate's error is that of its episode run on its own
+    errors = {c["initial_noise_scale"]: [c["tracking_rmse_iqm"]] for c in entry["candidates"]}
+    assert entry["chosen"] == choose(errors)
+    for k, (rmse,) in errors.items():
+        assert run_candidate(("nmpc_gym/MobileRobot-v0", k, 1000, "noise"))[3] == rmse
     assert data["scenario"] == "default" and data["seeds"] == [1000, 1000]
 
 
@@ -45,4 +69,5 @@ def test_the_weights_stage_scales_the_state_weights(tmp_path):
     assert data["stage"] == "weights" and data["policy"] == "nmpc"
     entry = data["envs"]["nmpc_gym/MobileRobot-v0"]
     assert [c["state_weight_scale"] for c in entry["candidates"]] == [0.3, 1.0]
-    assert entry["chosen"] in (0.3, 1.0)
+    errors = {c["state_weight_scale"]: [c["tracking_rmse_iqm"]] for c in entry["candidates"]}
+    assert entry["chosen"] == choose(errors, "nearest_one")

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,6 +43,17 @@ from tests.helpers import (
 )
 
 PAPER_PLANTS = ("arm", "crane", "mobile_robot")
+
+# The example user plant (examples/pendulum.py) registers itself on import; imported here,
+# so that the tests parametrised over plant_names() see the same plants whatever test
+# module was collected before this one.
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+try:
+    import examples.pendulum  # noqa: F401
+except ImportError:  # not a checkout with the examples: the shipped plants only
+    pass
 
 
 # --------------------------------------------------------------------------------------
@@ -81,10 +94,22 @@ def _robot_samples(rng, n):
     return out
 
 
-SAMPLES = {"arm": _arm_samples, "crane": _crane_samples, "mobile_robot": _robot_samples}
+def _pendulum_samples(rng, n):
+    """Angles all round, speeds clear of the friction switch (smoothing 0.01-0.05 rad/s),
+    torques within the motor's +-10 N*m."""
+    out = []
+    for _ in range(n):
+        omega = rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 5.0)
+        out.append((np.array([rng.uniform(-np.pi, np.pi), omega]), rng.uniform(-10.0, 10.0, 1)))
+    return out
+
+
+SAMPLES = {"arm": _arm_samples, "crane": _crane_samples, "mobile_robot": _robot_samples,
+           "pendulum": _pendulum_samples}
 #: ``pen = (weight, limit)`` that makes the state penalty active at some of the samples
 #: (None: the plant has no state penalty).
-ACTIVE_PENALTY = {"arm": (1e3, 1.5), "crane": (1e4, 0.5), "mobile_robot": None}
+ACTIVE_PENALTY = {"arm": (1e3, 1.5), "crane": (1e4, 0.5), "mobile_robot": None,
+                  "pendulum": (1e2, 2.0)}
 
 
 def samples(name, n=6, seed=0):
@@ -96,7 +121,8 @@ def samples(name, n=6, seed=0):
 def friction_models(spec):
     """The friction models the kernels are tested with: the plant's and the controller's
     defaults and a Takagi-Sugeno model (the kernel is chosen by the model's type)."""
-    scale = {"arm": 1.0, "crane": 1e-3, "mobile_robot": 0.01}.get(spec.name, 1.0)
+    scale = {"arm": 1.0, "crane": 1e-3, "mobile_robot": 0.01, "pendulum": 0.1}.get(spec.name,
+                                                                                   1.0)
     models = {
         "plant": spec.friction_for(DEFAULT, role="plant"),
         "controller": spec.friction_for(DEFAULT, role="controller"),
