@@ -103,11 +103,17 @@ def _iqm(x: Sequence[float]) -> float:
     return float(iqm(np.asarray(x, dtype=np.float64)))
 
 
-def choose(results: dict[float, list[float]], prefer: str = "smallest") -> float:
-    """The scale with the lowest IQM; within ``TIE`` of it, the smallest scale
-    (``prefer="smallest"``) or the one nearest 1 on a log scale (``"nearest_one"``)."""
+def choose(results: dict[float, list[float]], prefer: str = "smallest",
+           terminations: dict[float, int] | None = None) -> float:
+    """The scale with the lowest IQM among those with the fewest ``terminations`` (episodes
+    that ended early, as the leaderboard ranks: an early end's short RMSE is no better
+    tracking); within ``TIE`` of it, the smallest scale (``prefer="smallest"``) or the one
+    nearest 1 on a log scale (``"nearest_one"``)."""
     if prefer not in ("smallest", "nearest_one"):
         raise ValueError(f"prefer must be 'smallest' or 'nearest_one', got {prefer!r}")
+    if terminations:
+        fewest = min(terminations.get(k, 0) for k in results)
+        results = {k: v for k, v in results.items() if terminations.get(k, 0) == fewest}
     scores = {k: _iqm(v) for k, v in results.items()}
     best = min(scores.values())
     tied = [k for k, s in scores.items() if s <= (1.0 + TIE) * best]
@@ -166,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     for e in envs:
         per = {k: [r[3] for r in rows if r[0] == e and r[1] == k] for k in args.scales}
         ends = {k: sum(r[4] for r in rows if r[0] == e and r[1] == k) for k in args.scales}
-        pick = choose(per, "nearest_one" if args.stage == "weights" else "smallest")
+        pick = choose(per, "nearest_one" if args.stage == "weights" else "smallest", ends)
         report["envs"][e] = {"chosen": pick, "candidates": [
             {what: k, "tracking_rmse_iqm": _iqm(v), "terminations": ends[k]}
             for k, v in per.items()]}

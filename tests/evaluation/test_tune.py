@@ -35,6 +35,11 @@ def test_choose_on_results_whose_answer_is_known_by_hand():
     assert choose({2.0: [1.0] * 4, 0.5: [1.0] * 4, 8.0: [1.0] * 4}, "nearest_one") == 0.5
     with pytest.raises(ValueError, match="prefer must be 'smallest' or 'nearest_one'"):
         choose(alone, "largest")
+    # a scale whose episodes end early is not chosen for its (short) episodes' low RMSE:
+    # 8 has the lowest IQM but one early end; among the complete 0.5 and 1, 1 is best
+    assert choose(alone, terminations={8.0: 1, 0.5: 0, 1.0: 0}) == 1.0
+    assert choose(alone, terminations={8.0: 2, 0.5: 1, 1.0: 1}) == 1.0
+    assert choose(alone, terminations={8.0: 0, 0.5: 0, 1.0: 0}) == 8.0
 
 
 def test_a_small_tuning_run_writes_every_candidate(tmp_path):
@@ -48,7 +53,8 @@ def test_a_small_tuning_run_writes_every_candidate(tmp_path):
     # the choice is the rule's on the candidates' own errors (one episode: its RMSE), and
     # each candidate's error is that of its episode run on its own
     errors = {c["initial_noise_scale"]: [c["tracking_rmse_iqm"]] for c in entry["candidates"]}
-    assert entry["chosen"] == choose(errors)
+    ends = {c["initial_noise_scale"]: c["terminations"] for c in entry["candidates"]}
+    assert entry["chosen"] == choose(errors, terminations=ends)
     for k, (rmse,) in errors.items():
         assert run_candidate(("nmpc_gym/MobileRobot-v0", k, 1000, "noise"))[3] == rmse
     assert data["scenario"] == "default" and data["seeds"] == [1000, 1000]
@@ -70,4 +76,5 @@ def test_the_weights_stage_scales_the_state_weights(tmp_path):
     entry = data["envs"]["nmpc_gym/MobileRobot-v0"]
     assert [c["state_weight_scale"] for c in entry["candidates"]] == [0.3, 1.0]
     errors = {c["state_weight_scale"]: [c["tracking_rmse_iqm"]] for c in entry["candidates"]}
-    assert entry["chosen"] == choose(errors, "nearest_one")
+    ends = {c["state_weight_scale"]: c["terminations"] for c in entry["candidates"]}
+    assert entry["chosen"] == choose(errors, "nearest_one", ends)
