@@ -17,6 +17,9 @@ can run on different machines.
 - :mod:`~nmpc_gym.realtime.logger`: writes every message to a JSON-lines file
   (:func:`read_log` reads it), with an optional live plot;
 - :mod:`~nmpc_gym.realtime.messages`: the message schema and its checks;
+- :mod:`~nmpc_gym.realtime.guards`: one socket per peer (a sender is the socket a message
+  arrives on), bounded frame sizes and queues, plausible sequence numbers;
+- :mod:`~nmpc_gym.realtime.deadlines`: the deadline accounting, as data;
 - :mod:`~nmpc_gym.realtime.runner`: starts the three processes and collects the figures.
 
 Transport: ZeroMQ PUB/SUB (pyzmq), over ipc (default) or tcp. PUB/SUB because every
@@ -39,6 +42,7 @@ from importlib import import_module
 _EXPORTS = {
     "SCHEMA_VERSION": "messages",
     "ControllerSettings": "settings",
+    "DeadlineBook": "deadlines",
     "DelayedPolicy": "controller",
     "Endpoints": "settings",
     "LivePlot": "logger",
@@ -49,8 +53,11 @@ _EXPORTS = {
     "RunConfig": "runner",
     "RunLog": "logger",
     "RunReport": "runner",
+    "SeqWindow": "guards",
     "decode": "messages",
     "encode": "messages",
+    "frame_limit": "guards",
+    "lock_log": "logger",
     "make_message": "messages",
     "make_policy": "controller",
     "read_log": "logger",

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 from nmpc_gym.agents.registry import policy_kinds_help
 from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
+from nmpc_gym.jobs import LockedError
 from nmpc_gym.realtime.controller import check_policy
 from nmpc_gym.realtime.settings import SAFE_MODES, Endpoints, PlantSettings
 
@@ -30,7 +31,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "separate processes exchanging ZeroMQ messages.",
         epilog="With --role plant|controller|logger only that process runs (e.g. on "
                "separate machines); give all of them the same --measurements, --commands "
-               "and --logger-address, each an address of its owner's machine.",
+               "and --logger-address, each an address of its owner's machine (an address "
+               "such as tcp://*:PORT binds every interface: a warning says so). Exit "
+               "status: 0 the run completed; 1 a process failed; 2 bad arguments or a log "
+               "in use by another run; 3 the run completed but the controller stalled "
+               "(no command for longer than --stall-timeout).",
         formatter_class=HelpFormatter,
     )
     add_env_arguments(p, many=False, default="nmpc_gym/Arm-v0")
@@ -85,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds of busy wait of the plant before each deadline "
                         f"(default {PlantSettings.spin:g}; it begins up to 1 ms earlier, "
                         "the resolution of the blocking poll)")
+    p.add_argument("--stall-timeout", type=float_range(0.0, low_open=True),
+                   default=PlantSettings.stall_timeout,
+                   help="seconds without any command after which the controller is "
+                        "reported stalled (exit status 3)")
     p.add_argument("--role", choices=ROLES, default="all",
                    help="run all three processes or only one")
     return p
@@ -121,7 +130,8 @@ def _endpoints(args: argparse.Namespace, parser: argparse.ArgumentParser) -> End
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0: the run completed)."""
+    """Run the command line; returns the exit status (0: the run completed; 1: a process
+    failed; 3: the controller stalled; bad arguments and a log in use exit with 2)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -145,17 +155,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             imports=tuple(args.imports),
             plant_scheduling=Scheduling(args.plant_cpus, args.realtime_priority),
             controller_scheduling=Scheduling(args.controller_cpus, args.realtime_priority),
-            spin=args.spin, zoo=args.zoo,
+            spin=args.spin, zoo=args.zoo, stall_timeout=args.stall_timeout,
         )
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
-    if args.role != "all":
-        return _single_role(args.role, config, endpoints, args.json)
-    report = run(config)
+    try:
+        if args.role != "all":
+            return _single_role(args.role, config, endpoints, args.json)
+        report = run(config)
+    except LockedError as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
     print(report.format())
     if args.json:
         print(json.dumps(report.figures()))
-    return 0 if report.ok else 1
+    if not report.ok:
+        return 1
+    if report.stalled:
+        print(f"warning: {report.all_warnings()[-1]}", file=sys.stderr)
+        return 3
+    return 0
 
 
 def _single_role(role: str, config: RunConfig, endpoints: Endpoints | None,
@@ -166,6 +184,8 @@ def _single_role(role: str, config: RunConfig, endpoints: Endpoints | None,
     from nmpc_gym.realtime.runner import default_log_path
 
     assert endpoints is not None
+    for warning in endpoints.exposed():
+        print(f"warning: {warning}", file=sys.stderr)
     if role == "plant":
         out = run_plant(config.plant_settings(), endpoints)
     elif role == "controller":
@@ -178,7 +198,7 @@ def _single_role(role: str, config: RunConfig, endpoints: Endpoints | None,
         print(f"{key:24s} {value}")
     if as_json:
         print(json.dumps(out))
-    return 0
+    return 3 if out.get("controller_stalled") else 0
 
 
 if __name__ == "__main__":

@@ -14,6 +14,12 @@ slow falls behind by a bounded number of samples instead of queueing up. ``predi
 episode. A ``predict`` that raises is counted and sends no command (the plant then holds
 its last command and, after the timeout, goes to its safe action).
 
+Only the plant's socket is listened to, and a message on it that claims another sender
+(a faked controller ``end``) is rejected. A measurement whose sequence number is ahead of
+what the plant can have sent by now (:class:`~nmpc_gym.realtime.guards.SeqWindow`: one
+``10**15`` would make every later one look out of order) is rejected and counted in
+``implausible_sequence_numbers``.
+
 Policies (``ControllerSettings.policy``): every spec of the policy registry
 (:mod:`nmpc_gym.agents.registry`): ``"nmpc"`` (:class:`~nmpc_gym.agents.NMPCPolicy`,
 NMPC + EKF with the plant's default settings) and its variants (``"nmpc-adaptive"``:
@@ -47,6 +53,7 @@ from nmpc_gym.agents.registry import make_policy as registry_make_policy
 from nmpc_gym.envs.registry import import_modules
 from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
+from nmpc_gym.realtime.guards import Inbox, SeqWindow, frame_limit, open_publisher
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
 from nmpc_gym.realtime.scheduling import apply_scheduling
 from nmpc_gym.realtime.settings import ControllerSettings, Endpoints, check_env_kwargs
@@ -187,6 +194,12 @@ def _warm_up(policy: Any, env: gym.Env, steps: int) -> None:
         policy.reset()
 
 
+def _reason(why: str) -> str:
+    """The key of a rejection reason of :class:`~nmpc_gym.realtime.guards.SeqWindow`
+    (without the number, so a flood of them makes one entry)."""
+    return why.split(" (")[0].rstrip("0123456789 ")[:80]
+
+
 class _Controller:
     """State of one controller run (see :func:`run_controller`)."""
 
@@ -203,14 +216,15 @@ class _Controller:
         self.policy = DelayedPolicy(policy, settings.extra_delay) if settings.extra_delay \
             else policy
         self.ctx = zmq.Context()
-        self.pub = self.ctx.socket(zmq.PUB)
-        self.pub.setsockopt(zmq.LINGER, 2000)
-        self.pub.bind(endpoints.commands)
-        self.sub = self.ctx.socket(zmq.SUB)
-        self.sub.setsockopt(zmq.LINGER, 0)
-        for topic in (b"hello", b"measurement", b"end"):
-            self.sub.setsockopt(zmq.SUBSCRIBE, topic)
-        self.sub.connect(endpoints.measurements)
+        self.pub = open_publisher(self.ctx, endpoints.commands, 2000)
+        # the plant's socket: whatever arrives on it must be the plant's
+        self.inbox = Inbox(self.ctx, endpoints.measurements, "plant",
+                           (b"hello", b"measurement", b"end"), frame_limit(self.env.unwrapped))
+        self.poller = zmq.Poller()
+        self.inbox.register(self.poller)
+        self.window = SeqWindow()
+        self.wall_dt: float | None = None  # from the plant's hello
+        self.implausible = 0
         self.rejected: Counter[str] = Counter()
         self.errors = 0
         self.first_error: str | None = None
@@ -221,12 +235,12 @@ class _Controller:
     def _receive(self) -> list[dict[str, Any]]:
         out = []
         while True:
-            try:
-                frames = self.sub.recv_multipart(self.zmq.NOBLOCK)
-            except self.zmq.Again:
+            frames = self.inbox.recv()
+            if frames is None:
+                self.inbox.new_drops()
                 return out
             try:
-                msg = decode(frames)
+                msg = decode(frames, sender="plant")
             except MessageError as exc:  # whatever the frames hold (see decode)
                 self.rejected[str(exc)[:80]] += 1
                 continue
@@ -238,6 +252,14 @@ class _Controller:
                                            or msg["obs_dim"] != self.obs_dim):
                 self.rejected[f"hello for {msg['env_id']!r}, not {self.s.env_id!r}"] += 1
                 continue
+            if msg["kind"] == "measurement":
+                why = self.window.check(msg["seq"], time.monotonic())
+                if why is not None:  # would make every later measurement look old
+                    self.implausible += self.window.started
+                    self.rejected[_reason(why)] += 1
+                    continue
+            elif msg["kind"] == "hello" and self.wall_dt is None:
+                self.wall_dt = float(msg["wall_dt"])
             out.append(msg)
 
     def _predict(self, msg: dict[str, Any], episode_start: bool) -> tuple[np.ndarray, float] | None:
@@ -278,12 +300,14 @@ class _Controller:
                     stopped_by = "startup_timeout"
                     break
                 if hello_seen and now - last_beacon >= BEACON_INTERVAL:
+                    if not self.window.started and self.wall_dt is not None:
+                        self.window.start(now, self.wall_dt)  # before the plant's clock
                     self._send("ready", env_id=s.env_id)
                     last_beacon = now
             elif now - last_meas_time > s.idle_timeout:
                 stopped_by = "idle_timeout"
                 break
-            if not self.sub.poll(int(BEACON_INTERVAL * 1000)):
+            if not self.poller.poll(int(BEACON_INTERVAL * 1000)):
                 continue
             batch: list[dict[str, Any]] = []
             for msg in self._receive():
@@ -348,6 +372,8 @@ class _Controller:
             "solve_time_ms": percentiles_ms(solve),
             "rejected_messages": int(sum(self.rejected.values())),
             "rejected_reasons": dict(self.rejected.most_common(5)),
+            "implausible_sequence_numbers": self.implausible,
+            "dropped_connections": {"plant": self.inbox.drops},
             "scheduling": scheduling,
         }
         self._send("end", summary=summary)
@@ -356,7 +382,7 @@ class _Controller:
     def close(self) -> None:
         self.env.close()
         self.pub.close()
-        self.sub.close()
+        self.inbox.close()
         self.ctx.term()
 
 

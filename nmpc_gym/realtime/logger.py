@@ -9,11 +9,23 @@ File format (one JSON object per line, like the evaluator's ``results.jsonl``):
   :mod:`nmpc_gym.realtime.messages`) with ``logged_at`` (the logger's ``time.time()`` on
   receipt) added; of the ``hello`` and ``ready`` messages repeated during the start-up only
   the first of each sender is written (the others are counted);
-- ``{"kind": "rejected", "logged_at", "reason", "topic"}`` for each malformed message;
+- ``{"kind": "rejected", "logged_at", "reason", "topic"}`` for each malformed message
+  (a message on one peer's socket that claims another sender, e.g. a plant ``end`` on
+  the controller's socket; a measurement or step with an implausible sequence number,
+  :class:`~nmpc_gym.realtime.guards.SeqWindow`);
+- ``{"kind": "dropped", "logged_at", "peer", "count", "reason"}`` when ZeroMQ dropped the
+  connection to a peer (a frame over :func:`~nmpc_gym.realtime.guards.frame_limit`, or the
+  peer went away before its ``end``);
 - the last line, the footer: ``{"kind": "footer", "complete", "reason", "messages"
   (count per kind), "rejected", "lost" (sequence gaps the logger saw, per kind),
-  "plant_summary", "controller_summary", "closed"}``. ``complete`` is true when the
-  plant's ``end`` message arrived (the whole run is in the file).
+  "dropped_connections" (per peer), "plant_summary", "controller_summary", "closed"}``.
+  ``complete`` is true when the plant's ``end`` message arrived on the plant's socket
+  (the whole run is in the file).
+
+The logger has one socket per peer (:class:`~nmpc_gym.realtime.guards.Inbox`): a message's
+sender is the socket it arrived on, not its ``source`` field. The log is locked
+(:class:`nmpc_gym.jobs.RunLock` on its resolved path, :func:`lock_log`) while it is written,
+so a second run with the same path is refused before it writes anything.
 
 The file is written as ``<path>.partial``, flushed after every batch of messages (what
 was received survives if the logger is killed), fsync'ed every ``fsync_interval`` seconds;
@@ -36,6 +48,7 @@ public names are importable from here too.
 from __future__ import annotations
 
 import json
+import math
 import platform
 import signal
 import time
@@ -44,19 +57,22 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
 from nmpc_gym.envs.registry import import_modules
+from nmpc_gym.jobs import LockedError, RunLock
 from nmpc_gym.realtime._deps import require_zmq
+from nmpc_gym.realtime.guards import Inbox, SeqWindow, frame_limit, open_publisher
 from nmpc_gym.realtime.live_plot import LivePlot, display_available
 from nmpc_gym.realtime.log_file import LOG_FORMAT, LOG_VERSION, LogWriter, RunLog, read_log
 from nmpc_gym.realtime.log_file import partial_path as partial_path
 from nmpc_gym.realtime.messages import SCHEMA_VERSION, MessageError, decode, encode, make_message
 from nmpc_gym.realtime.settings import Endpoints, LoggerSettings
 
-__all__ = ["LOG_FORMAT", "LivePlot", "LogWriter", "RunLog", "display_available", "read_log",
-           "run_logger"]
+__all__ = ["LOG_FORMAT", "LivePlot", "LogWriter", "RunLog", "display_available", "lock_log",
+           "read_log", "run_logger"]
 
 BEACON_INTERVAL = 0.05
 #: Most messages written between two flushes.
@@ -111,20 +127,38 @@ def _restore_signal_handlers(old: dict[int, Any]) -> None:
         signal.signal(sig, handler)
 
 
-def _open_sockets(zmq: Any, endpoints: Endpoints) -> tuple[Any, Any, Any]:
-    """The context, the SUB socket on measurements and commands, and the PUB socket of
-    the logger's ``ready`` message."""
+def lock_log(path: str | Path) -> RunLock:
+    """Lock the log ``path`` for this process (:class:`nmpc_gym.jobs.RunLock` on its
+    resolved path; release it with ``.release()``).
+
+    :raises nmpc_gym.jobs.LockedError: if another run writes this log.
+    """
+    lock = RunLock(path)
+    try:
+        return lock.acquire()
+    except LockedError as exc:
+        raise LockedError(f"the log {path} is in use by another run ({exc}); give another "
+                          "log path (--log)", exc.lock_file, exc.holder) from None
+
+
+def _open_sockets(zmq: Any, endpoints: Endpoints, max_frame: int
+                  ) -> tuple[Any, list[Inbox], Any]:
+    """The context, one SUB socket each on the plant's and the controller's address (all
+    topics), and the PUB socket of the logger's ``ready`` message."""
     ctx = zmq.Context()
-    sub = ctx.socket(zmq.SUB)
-    sub.setsockopt(zmq.RCVHWM, 0)
-    sub.setsockopt(zmq.LINGER, 0)
-    sub.setsockopt(zmq.SUBSCRIBE, b"")
-    sub.connect(endpoints.measurements)
-    sub.connect(endpoints.commands)
-    pub = ctx.socket(zmq.PUB)
-    pub.setsockopt(zmq.LINGER, 500)
-    pub.bind(endpoints.logger)
-    return ctx, sub, pub
+    inboxes = [Inbox(ctx, endpoints.measurements, "plant", (b"",), max_frame),
+               Inbox(ctx, endpoints.commands, "controller", (b"",), max_frame)]
+    pub = open_publisher(ctx, endpoints.logger, 500)
+    return ctx, inboxes, pub
+
+
+def _frame_limit(settings: LoggerSettings) -> int:
+    """:func:`~nmpc_gym.realtime.guards.frame_limit` of the run's env."""
+    env = gym.make(settings.env_id, **settings.env_kwargs)
+    try:
+        return frame_limit(env.unwrapped)
+    finally:
+        env.close()
 
 
 def _header(settings: LoggerSettings, endpoints: Endpoints) -> dict[str, Any]:
@@ -167,7 +201,13 @@ class _Logger:
     def __init__(self, settings: LoggerSettings, endpoints: Endpoints, zmq: Any) -> None:
         self.settings = settings
         self.zmq = zmq
-        self.ctx, self.sub, self.pub = _open_sockets(zmq, endpoints)
+        self.max_frame = _frame_limit(settings)
+        self.ctx, self.inboxes, self.pub = _open_sockets(zmq, endpoints, self.max_frame)
+        self.poller = zmq.Poller()
+        for inbox in self.inboxes:
+            inbox.register(self.poller)
+        self.window = SeqWindow()
+        self.wall_dt = math.nan  # from the plant's hello
         self.writer = LogWriter(settings.path, _header(settings, endpoints),
                                 settings.fsync_interval)
         self.plot, self.plot_state = _open_live_plot(settings)
@@ -200,7 +240,7 @@ class _Logger:
                 return
             self.send_ready_beacon(now)
             self.redraw(now)
-            if not self.sub.poll(int(BEACON_INTERVAL * 1000)):
+            if not self.poller.poll(int(BEACON_INTERVAL * 1000)):
                 continue
             self.receive_batch()
             self.writer.flush()
@@ -225,6 +265,8 @@ class _Logger:
         first sample: publish the logger's ``ready`` every :data:`BEACON_INTERVAL` s."""
         if self.hello and self.controller_ready and not self.started and \
                 now - self.last_beacon >= BEACON_INTERVAL:
+            if not self.window.started:  # the plant's clock starts after this
+                self.window.start(now, self.wall_dt)
             self.pub.send_multipart(encode(make_message("ready", "logger",
                                                         env_id=self.settings.env_id)))
             self.last_beacon = now
@@ -236,21 +278,45 @@ class _Logger:
             self.last_draw = now
 
     def receive_batch(self) -> None:
-        """Log the messages waiting, at most :data:`BATCH`."""
-        for _ in range(BATCH):
-            try:
-                frames = self.sub.recv_multipart(self.zmq.NOBLOCK)
-            except self.zmq.Again:
-                return
-            self.take(frames)
+        """Log the messages waiting, at most :data:`BATCH` per peer; then note the
+        connections dropped (once the peer's queue is empty, so that a peer's ``end``,
+        sent before it closed, is in hand first)."""
+        for inbox in self.inboxes:
+            for _ in range(BATCH):
+                frames = inbox.recv()
+                if frames is None:
+                    self.note_drops(inbox)
+                    break
+                self.take(frames, inbox.peer)
+
+    def note_drops(self, inbox: Inbox) -> None:
+        """Count and record the connections to ``inbox``'s peer that ZeroMQ dropped
+        (not those after the peer's ``end``: it closed at the end of its run)."""
+        n = inbox.new_drops()
+        if not n:
+            return
+        if inbox.peer in self.summaries:
+            inbox.drops -= n
+            return
+        self.writer.write({
+            "kind": "dropped", "logged_at": time.time(), "peer": inbox.peer, "count": n,
+            "reason": f"ZeroMQ dropped the connection to the {inbox.peer}: a frame over "
+                      f"{self.max_frame} bytes, or the {inbox.peer} went away"})
 
     # ------------------------------------------------------------------------ messages
-    def take(self, frames: list[bytes]) -> None:
-        """Log one received message (a ``rejected`` record if it is malformed)."""
+    def take(self, frames: list[bytes], peer: str) -> None:
+        """Log one message received on ``peer``'s socket (a ``rejected`` record if it is
+        malformed, claims another sender or has an implausible sequence number)."""
         logged_at = time.time()
         self.last_msg = time.monotonic()
         try:
-            msg = decode(frames)
+            msg = decode(frames, sender=peer)
+            if msg["kind"] in ("measurement", "step"):
+                why = self.window.check(msg["seq"], self.last_msg)
+                if why is not None:
+                    raise MessageError(f"{msg['kind']}: {why}")
+            elif msg["kind"] == "hello" and math.isnan(self.wall_dt):
+                self.wall_dt = float(msg["wall_dt"])
         except MessageError as exc:  # whatever the frames hold (see decode)
             self.reject(frames, exc, logged_at)
             return
@@ -310,6 +376,7 @@ class _Logger:
             "messages": dict(self.counts),
             "repeated_beacons": dict(self.repeats), "rejected": self.rejected,
             "lost": dict(self.lost),
+            "dropped_connections": {i.peer: i.drops for i in self.inboxes},
             "plant_summary": self.summaries.get("plant"),
             "controller_summary": self.summaries.get("controller"),
             "live_plot": self.plot_state,
@@ -318,7 +385,8 @@ class _Logger:
         path = self.writer.close(footer)
         if self.plot is not None:
             self.plot.close()
-        self.sub.close()
+        for inbox in self.inboxes:
+            inbox.close()
         self.pub.close()
         self.ctx.term()
         return path, footer
@@ -328,7 +396,8 @@ class _Logger:
         return {
             "path": str(path), "complete": footer["complete"], "reason": footer["reason"],
             "lines": self.writer.lines, "messages": dict(self.counts),
-            "rejected": self.rejected, "lost": dict(self.lost), "live_plot": self.plot_state,
+            "rejected": self.rejected, "lost": dict(self.lost),
+            "dropped_connections": footer["dropped_connections"], "live_plot": self.plot_state,
         }
 
 
@@ -353,16 +422,25 @@ def run_logger(settings: LoggerSettings, endpoints: Endpoints) -> dict[str, Any]
     ------
     TypeError, ValueError
         If the settings or endpoints are wrong.
+    nmpc_gym.jobs.LockedError
+        If another run writes the same log (with ``settings.lock``; :func:`lock_log`).
     """
     _check_arguments(settings, endpoints)
     zmq = require_zmq()
     import_modules(settings.imports)
-    stop = _Stop()
-    old_handlers = _install_signal_handlers(stop)
-    log = _Logger(settings, endpoints, zmq)
+    lock = lock_log(settings.path) if settings.lock else None
     try:
-        log.run(stop)
+        stop = _Stop()
+        old_handlers = _install_signal_handlers(stop)
+        try:
+            log = _Logger(settings, endpoints, zmq)
+            try:
+                log.run(stop)
+            finally:
+                path, footer = log.close()
+        finally:
+            _restore_signal_handlers(old_handlers)
     finally:
-        path, footer = log.close()
-        _restore_signal_handlers(old_handlers)
+        if lock is not None:
+            lock.release()
     return log.summary(path, footer)

@@ -58,6 +58,12 @@ linear scan outside the strings, so a payload of 200 000 ``[`` cannot exhaust th
 parser's recursion); numbers that overflow a float (``1e999``) or ints of more digits
 than Python converts are rejected like ``NaN``; any other failure of the parser
 (``RecursionError``, ``MemoryError``, ...) becomes a :class:`MessageError` too.
+
+Senders are known by the socket a message arrives on, not by its ``source`` field: every
+receiver has one SUB socket per peer and passes that peer to :func:`decode` as
+``sender``; a message claiming another sender (a faked plant ``end`` on the controller's
+socket) is rejected. Frame sizes and queues are bounded by :mod:`~nmpc_gym.realtime.guards`
+before a frame reaches :func:`decode`.
 """
 
 from __future__ import annotations
@@ -335,7 +341,7 @@ def encode(message: Mapping[str, Any]) -> list[bytes]:
     return [kind.encode("ascii"), payload.encode("utf-8")]
 
 
-def decode(frames: Sequence[bytes]) -> dict[str, Any]:
+def decode(frames: Sequence[bytes], sender: str | None = None) -> dict[str, Any]:
     """The checked message of the received ``frames``.
 
     Parameters
@@ -343,6 +349,11 @@ def decode(frames: Sequence[bytes]) -> dict[str, Any]:
     frames : sequence of bytes
         The multipart message as received (``socket.recv_multipart()``); any
         bytes-like frames (``bytes``, ``bytearray``, ``memoryview``, ``zmq.Frame``).
+    sender : str, optional
+        Who sent it, known from the socket it arrived on (one of :data:`SOURCES`; every
+        receiver has one socket per peer): a message whose ``source`` field claims
+        another sender is rejected. ``None`` checks only that the claimed sender may send
+        this kind.
 
     Returns
     -------
@@ -356,13 +367,19 @@ def decode(frames: Sequence[bytes]) -> dict[str, Any]:
         is wrong (the reason is in the message). Nothing else is raised, whatever the
         frames hold (see the module docstring).
     """
+    if sender is not None and sender not in SOURCES:
+        raise ValueError(f"sender must be one of {list(SOURCES)} or None, got {sender!r}")
     try:
-        return _decode(frames)
+        msg = _decode(frames)
     except MessageError:
         raise
     except Exception as exc:  # untrusted bytes: every failure is a rejected message
         raise MessageError(f"undecodable message ({type(exc).__name__}: "
                            f"{_short(str(exc), 80)})") from None
+    if sender is not None and msg["source"] != sender:
+        raise MessageError(f"{msg['kind']} claims to come from {msg['source']!r} but "
+                           f"arrived on the {sender}'s socket")
+    return msg
 
 
 def _frame_bytes(frame: Any, what: str) -> bytes:

@@ -23,10 +23,19 @@ or is truncated (the env's ``max_episode_steps``) is followed at once by the nex
 Latency is measured by the plant alone (one clock): from just after publishing
 measurement ``k`` to receiving the command with ``seq = k``.
 
+The deadline accounting (on time, late, unanswered, stale, duplicate) is
+:class:`~nmpc_gym.realtime.deadlines.DeadlineBook`, which the loop feeds with the
+publication and arrival times. ``longest_silence_s`` is the longest time of the loop in
+which no command arrived; beyond ``stall_timeout`` the summary says
+``controller_stalled: true`` (and the command line exits with status 3).
+
 Malformed messages (anything :func:`~nmpc_gym.realtime.messages.decode` rejects, e.g.
-deeply nested JSON, and checked messages the plant cannot use) are counted in
-``rejected_messages`` (the most common reasons in ``rejected_reasons``); the loop goes on
-and still sends its ``end`` message.
+deeply nested JSON, a message on the controller's socket that claims to be the logger's,
+and checked messages the plant cannot use) are counted in ``rejected_messages`` (the most
+common reasons in ``rejected_reasons``); the loop goes on and still sends its ``end``
+message. The plant has one socket per peer (:class:`~nmpc_gym.realtime.guards.Inbox`):
+frames over :func:`~nmpc_gym.realtime.guards.frame_limit` make ZeroMQ drop (and re-make)
+that peer's connection, counted in ``dropped_connections``.
 """
 
 from __future__ import annotations
@@ -44,6 +53,8 @@ import nmpc_gym  # noqa: F401  (registers the envs)
 from nmpc_gym.envs.registry import import_modules
 from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
+from nmpc_gym.realtime.deadlines import DeadlineBook
+from nmpc_gym.realtime.guards import Inbox, frame_limit, open_publisher
 from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
 from nmpc_gym.realtime.safety import safe_action
 from nmpc_gym.realtime.scheduling import apply_scheduling
@@ -53,7 +64,6 @@ __all__ = ["PlantTimeoutError", "run_plant"]
 
 #: Seconds between ``hello`` messages while waiting for the other processes.
 BEACON_INTERVAL = 0.05
-_SNDHWM = 100_000
 
 
 class PlantTimeoutError(RuntimeError):
@@ -82,35 +92,27 @@ class _Plant:
         self._warm_up()
 
         self.ctx = zmq.Context()
-        self.pub = self.ctx.socket(zmq.PUB)
-        self.pub.setsockopt(zmq.SNDHWM, _SNDHWM)
-        self.pub.setsockopt(zmq.LINGER, 2000)
-        self.pub.bind(endpoints.measurements)
-        self.sub = self.ctx.socket(zmq.SUB)
-        self.sub.setsockopt(zmq.LINGER, 0)
-        self.sub.setsockopt(zmq.SUBSCRIBE, b"command")
-        self.sub.setsockopt(zmq.SUBSCRIBE, b"ready")
-        self.sub.connect(endpoints.commands)
+        self.pub = open_publisher(self.ctx, endpoints.measurements, 2000)
+        limit = frame_limit(self.base)
+        # one socket per peer: a message's sender is the socket it arrives on
+        self.inboxes = [Inbox(self.ctx, endpoints.commands, "controller",
+                              (b"command", b"ready"), limit)]
         if endpoints.logger is not None:
-            self.sub.connect(endpoints.logger)
+            self.inboxes.append(Inbox(self.ctx, endpoints.logger, "logger", (b"ready",),
+                                      limit))
         self.poller = zmq.Poller()
-        self.poller.register(self.sub, zmq.POLLIN)
+        for inbox in self.inboxes:
+            inbox.register(self.poller)
 
         n = self.n
-        self.pub_time = np.full(n, np.nan)
-        self.recv_time = np.full(n, np.nan)
+        self.book = DeadlineBook(n)
         self.solve_time = np.full(n, np.nan)
         self.compute_time = np.full(n, np.nan)
-        self.applied_on_time = np.zeros(n, dtype=bool)
-        self.published = -1  # seq of the newest measurement sent
-        self.latest_seq = -1  # seq of the newest command received
         self.latest_action: np.ndarray | None = None
         self.applied_seq = -1
         self.ready: dict[str, bool] = {"controller": False,
                                        "logger": endpoints.logger is None}
         self.rejected: Counter[str] = Counter()
-        self.duplicates = 0
-        self.stale = 0
 
     # ------------------------------------------------------------------ setup
     def _warm_up(self) -> None:
@@ -125,11 +127,11 @@ class _Plant:
         self.pub.send_multipart(encode(make_message(kind, "plant", **fields)))
 
     # ------------------------------------------------------------------ receiving
-    def _handle(self, frames: list[bytes], now: float) -> None:
-        """Take one received message; a malformed one is counted as rejected (whatever it
-        holds, nothing it does stops the loop)."""
+    def _handle(self, frames: list[bytes], now: float, peer: str) -> None:
+        """Take one received message from ``peer``'s socket; a malformed one is counted as
+        rejected (whatever it holds, nothing it does stops the loop)."""
         try:
-            msg = decode(frames)
+            msg = decode(frames, sender=peer)
         except MessageError as exc:
             self.rejected[str(exc)[:80]] += 1
             return
@@ -153,30 +155,24 @@ class _Plant:
         if len(action) != self.nu:
             self.rejected[f"action of length {len(action)}, expected {self.nu}"] += 1
             return
-        if seq > self.published:
+        what = self.book.receive(seq, now)
+        if what == "unsent":
             self.rejected["command for a measurement not yet sent"] += 1
             return
-        if not math.isnan(self.recv_time[seq]):
-            self.duplicates += 1
+        if what == "duplicate":
             return
-        self.recv_time[seq] = now
         if msg["solve_time"] is not None:
             self.solve_time[seq] = msg["solve_time"]
         self.compute_time[seq] = msg["compute_time"]
-        if seq < self.latest_seq:
-            self.stale += 1  # an older command overtaken by a newer one: not applied
+        if what == "stale":  # an older command overtaken by a newer one: not applied
             return
-        self.latest_seq = seq
         self.latest_action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
 
     def _drain(self) -> None:
-        sub, zmq = self.sub, self.zmq
-        while True:
-            try:
-                frames = sub.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                return
-            self._handle(frames, time.monotonic())
+        for inbox in self.inboxes:
+            while (frames := inbox.recv()) is not None:
+                self._handle(frames, time.monotonic(), inbox.peer)
+            inbox.new_drops()
 
     def _wait_until(self, deadline: float) -> None:
         """Receive commands until ``deadline`` (monotonic), then return at once: a
@@ -232,12 +228,12 @@ class _Plant:
             lateness[k] = time.monotonic() - t_k
             if k > 0:
                 j = k - 1  # the interval j -> k
-                on_time = self.latest_seq == j
-                self.applied_on_time[j] = on_time
+                on_time = self.book.close(j)
                 is_held = False
-                if self.latest_action is not None and self.latest_seq > self.applied_seq:
+                latest_seq = self.book.latest_seq
+                if self.latest_action is not None and latest_seq > self.applied_seq:
                     action, missing, now_safe = self.latest_action, 0, False
-                    self.applied_seq = self.latest_seq
+                    self.applied_seq = latest_seq
                 else:
                     missing += 1
                     now_safe = self.latest_action is None or missing > s.hold_timeout
@@ -275,27 +271,28 @@ class _Plant:
                 self._send("measurement", seq=k, obs=np.asarray(obs, dtype=np.float64),
                            episode=episode, episode_start=episode_start, sim_time=k * self.dt,
                            safe=safe)
-                self.pub_time[k] = time.monotonic()
-                self.published = k
+                self.book.publish(k, time.monotonic())
                 episode_start = False
             if k > 0:
                 self._send("step", **step_record)
+        t_last = time.monotonic()
         # late answers to the last measurements still count as late, not lost
         self._wait_until(time.monotonic() + s.linger)
         gc.unfreeze()
+        silence = self.book.longest_silence(t0, t_last)
         summary = self._summary(lateness, held, safe_steps, safe_entries, episode,
-                                terminations, sq_error)
+                                terminations, sq_error, silence)
         self._send("end", summary=summary)
         return summary
 
     def _summary(self, lateness: np.ndarray, held: int, safe_steps: int, safe_entries: int,
-                 episodes: int, terminations: Counter[str], sq_error: float) -> dict[str, Any]:
+                 episodes: int, terminations: Counter[str], sq_error: float,
+                 silence: float) -> dict[str, Any]:
         n = self.n
-        received = ~np.isnan(self.recv_time)
-        on_time = int(self.applied_on_time.sum())
-        late = int(received.sum()) - on_time
-        misses = n - on_time
-        latency = (self.recv_time - self.pub_time)[received]
+        book = self.book
+        counts = book.counts()
+        received = book.received()
+        misses = counts["deadline_misses"]
         late_samples = lateness[1:]
         return {
             "env_id": self.s.env_id,
@@ -308,12 +305,15 @@ class _Plant:
             "terminations": dict(terminations),
             "deadline_misses": misses,
             "deadline_miss_rate": misses / n,
-            "commands_received": int(received.sum()),
-            "late_commands": late,
-            "unanswered": n - int(received.sum()),
-            "stale_commands": self.stale,
-            "duplicate_commands": self.duplicates,
-            "latency_ms": percentiles_ms(latency),
+            "commands_received": counts["commands_received"],
+            "late_commands": counts["late_commands"],
+            "unanswered": counts["unanswered"],
+            "stale_commands": counts["stale_commands"],
+            "duplicate_commands": counts["duplicate_commands"],
+            "longest_silence_s": silence,
+            "stall_timeout": self.s.stall_timeout,
+            "controller_stalled": bool(silence > self.s.stall_timeout),
+            "latency_ms": percentiles_ms(book.latency()),
             "solve_time_ms": percentiles_ms(self.solve_time[received]),
             "compute_time_ms": percentiles_ms(self.compute_time[received]),
             "plant_lateness_ms": percentiles_ms(late_samples),
@@ -326,13 +326,16 @@ class _Plant:
             "rms_tracking_error": math.sqrt(sq_error / n),
             "rejected_messages": int(sum(self.rejected.values())),
             "rejected_reasons": dict(self.rejected.most_common(5)),
+            "dropped_connections": {"controller": self.inboxes[0].drops,
+                                    "logger": sum(i.drops for i in self.inboxes[1:])},
             "scheduling": getattr(self, "scheduling", None),
         }
 
     def close(self) -> None:
         self.env.close()
         self.pub.close()
-        self.sub.close()
+        for inbox in self.inboxes:
+            inbox.close()
         self.ctx.term()
 
 

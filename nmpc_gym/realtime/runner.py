@@ -4,6 +4,14 @@
 as on separate machines) in the order logger, controller, plant; the plant waits until
 the other two report ready, runs for the configured wall time and ends the run.
 :func:`run` does all of it and returns a :class:`RunReport`.
+
+Before it starts any process, :meth:`RealtimeRun.start` prints a warning (stderr) for each
+address that binds every network interface (:meth:`Endpoints.exposed`; also in the
+report's ``warnings``), checks the policy, and locks the log
+(:func:`~nmpc_gym.realtime.logger.lock_log`: a log another run writes is refused with
+:class:`~nmpc_gym.jobs.LockedError`); the lock is held until :meth:`RealtimeRun.join`.
+:attr:`RunReport.stalled` says whether the controller went silent for longer than the
+plant's ``stall_timeout``.
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ import multiprocessing as mp
 import os
 import queue
 import shutil
+import sys
 import time
 import traceback
 from dataclasses import asdict, dataclass
@@ -22,7 +31,7 @@ from typing import Any
 
 from nmpc_gym.envs.registry import env_slug
 from nmpc_gym.realtime.controller import check_policy, realtime_env_kwargs, run_controller
-from nmpc_gym.realtime.logger import run_logger
+from nmpc_gym.realtime.logger import lock_log, run_logger
 from nmpc_gym.realtime.plant import run_plant
 from nmpc_gym.realtime.scheduling import Scheduling
 from nmpc_gym.realtime.settings import (
@@ -89,6 +98,8 @@ class RunConfig:
         :class:`~nmpc_gym.realtime.settings.PlantSettings`).
     zoo : Path or None
         The store of the shipped agents (``None``: the store's default).
+    stall_timeout : float
+        As in :class:`~nmpc_gym.realtime.settings.PlantSettings` [s].
     """
 
     env_id: str
@@ -110,6 +121,7 @@ class RunConfig:
     controller_scheduling: Scheduling = Scheduling()
     spin: float = PlantSettings.spin
     zoo: Path | None = None
+    stall_timeout: float = PlantSettings.stall_timeout
 
     def __post_init__(self) -> None:
         if self.log_path is not None:
@@ -143,7 +155,8 @@ class RunConfig:
         return PlantSettings(self.env_id, self.duration, self.rate_scale, self.hold_timeout,
                              self.safe_mode, self.seed, self.startup_timeout,
                              spin=self.spin, imports=self.imports,
-                             scheduling=self.plant_scheduling, env_kwargs=self.env_kwargs())
+                             scheduling=self.plant_scheduling, env_kwargs=self.env_kwargs(),
+                             stall_timeout=self.stall_timeout)
 
     def controller_settings(self) -> ControllerSettings:
         """The controller's settings."""
@@ -162,7 +175,7 @@ class RunConfig:
                 "imports": list(self.imports)}
         return LoggerSettings(path, self.env_id, self.live_plot,
                               startup_timeout=self.startup_timeout, metadata=meta,
-                              imports=self.imports)
+                              imports=self.imports, env_kwargs=self.env_kwargs(), lock=False)
 
 
 def _granted(report: dict[str, Any] | None) -> str:
@@ -196,6 +209,9 @@ class RunReport:
         Each process's exit code (negative: killed by that signal).
     errors : dict
         Tracebacks of processes that raised.
+    warnings : tuple of str
+        What the run warned of before it started (addresses that bind every interface,
+        :meth:`~nmpc_gym.realtime.settings.Endpoints.exposed`).
     """
 
     plant: dict[str, Any] | None
@@ -204,12 +220,29 @@ class RunReport:
     log_path: Path
     exit_codes: dict[str, int | None]
     errors: dict[str, str]
+    warnings: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
         """Whether the plant completed its run and the log was closed."""
         return self.plant is not None and self.logger is not None and not self.errors.get(
             "plant") and not self.errors.get("logger")
+
+    @property
+    def stalled(self) -> bool:
+        """Whether the controller sent no command for longer than the plant's
+        ``stall_timeout`` (the command line then exits with status 3)."""
+        return bool(self.plant is not None and self.plant.get("controller_stalled"))
+
+    def all_warnings(self) -> list[str]:
+        """:attr:`warnings` and, for a stalled controller, what the stall was."""
+        out = list(self.warnings)
+        if self.stalled:
+            p = self.plant or {}
+            out.append(f"the controller sent no command for {p.get('longest_silence_s'):.1f} "
+                       f"s (stall timeout {p.get('stall_timeout')} s): the plant held its "
+                       "last command and then applied its safe action")
+        return out
 
     def figures(self) -> dict[str, Any]:
         """The headline figures as one JSON-able dict (the ``--json`` line)."""
@@ -239,6 +272,8 @@ class RunReport:
             "episodes": p.get("episodes"),
             "terminations": p.get("terminations"),
             "rms_tracking_error": p.get("rms_tracking_error"),
+            "longest_silence_s": p.get("longest_silence_s"),
+            "controller_stalled": p.get("controller_stalled"),
             "caught_up_measurements": c.get("caught_up_measurements"),
             "skipped_measurements": c.get("skipped_measurements"),
             "lost_messages": {
@@ -249,12 +284,17 @@ class RunReport:
             "rejected_messages": {"plant": p.get("rejected_messages"),
                                   "controller": c.get("rejected_messages"),
                                   "logger": lg.get("rejected")},
+            "implausible_sequence_numbers": c.get("implausible_sequence_numbers"),
+            "dropped_connections": {"plant": p.get("dropped_connections"),
+                                    "controller": c.get("dropped_connections"),
+                                    "logger": lg.get("dropped_connections")},
             "scheduling": {"plant": p.get("scheduling"), "controller": c.get("scheduling")},
             "log": str(self.log_path),
             "log_complete": lg.get("complete"),
             "live_plot": lg.get("live_plot"),
             "exit_codes": self.exit_codes,
             "errors": {k: v.strip().splitlines()[-1] for k, v in self.errors.items()},
+            "warnings": self.all_warnings(),
         }
 
     def format(self) -> str:
@@ -297,6 +337,8 @@ class RunReport:
             f"logger {rej['logger']}",
             f"scheduling           plant {_granted(f['scheduling']['plant'])}, "
             f"controller {_granted(f['scheduling']['controller'])}",
+            f"controller silence   longest {_seconds(f['longest_silence_s'])}"
+            f"{' (STALLED)' if f['controller_stalled'] else ''}",
             f"log                  {f['log']} "
             f"({'complete' if f['log_complete'] else 'INCOMPLETE'})",
         ]
@@ -304,7 +346,12 @@ class RunReport:
             lines.append(f"live plot            {f['live_plot']}")
         for role, err in f["errors"].items():
             lines.append(f"error ({role})        {err}")
+        lines += [f"warning              {w}" for w in f["warnings"]]
         return "\n".join(lines)
+
+
+def _seconds(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f} s"
 
 
 def _child(role: str, settings: Any, endpoints: Endpoints, results: Any, started: Any) -> None:
@@ -348,6 +395,8 @@ class RealtimeRun:
         self.started = self._ctx.Event()
         self.processes: dict[str, Any] = {}
         self._collected: dict[str, tuple[Any, str | None]] = {}
+        self.warnings: tuple[str, ...] = ()
+        self._lock: Any = None
 
     def start(self) -> None:
         """Start logger, controller and plant (returns at once).
@@ -357,22 +406,41 @@ class RealtimeRun:
         ValueError
             If the policy cannot be made for the env
             (:func:`~nmpc_gym.realtime.controller.check_policy`); no process is started.
+        nmpc_gym.jobs.LockedError
+            If another run writes the same log (the lock is on its resolved path); no
+            process is started.
         """
         if self.processes:
             raise RuntimeError("the run was already started")
         c = self.config
-        # a bad policy fails here, before any process
+        self.warnings = tuple(self.endpoints.exposed())
+        for warning in self.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        # a bad policy or a log in use fails here, before any process
         check_policy(c.policy, c.env_id, None if c.zoo is None else str(c.zoo))
         settings = {"logger": c.logger_settings(self.log_path),
                     "controller": c.controller_settings(), "plant": c.plant_settings()}
-        for role in ROLES:
-            p = self._ctx.Process(
-                target=_child, name=f"nmpc_gym-realtime-{role}",
-                args=(role, settings[role], self.endpoints, self._results, self.started),
-                daemon=True,
-            )
-            p.start()
-            self.processes[role] = p
+        self._lock = lock_log(self.log_path)
+        try:
+            for role in ROLES:
+                p = self._ctx.Process(
+                    target=_child, name=f"nmpc_gym-realtime-{role}",
+                    args=(role, settings[role], self.endpoints, self._results, self.started),
+                    daemon=True,
+                )
+                p.start()
+                self.processes[role] = p
+        except BaseException:
+            for p in self.processes.values():
+                p.kill()
+            self.release_log()
+            raise
+
+    def release_log(self) -> None:
+        """Give up the log's lock (done by :meth:`join`)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def wait_started(self, timeout: float | None = None) -> bool:
         """Block until the plant's real-time loop runs (or ``timeout`` s); True if it does."""
@@ -427,6 +495,7 @@ class RealtimeRun:
             self._collected[role] = (out, err)
         self._results.close()
         self._cleanup()
+        self.release_log()
         errors = {r: e for r, (_, e) in self._collected.items() if e}
         for role in ROLES:
             code = self.processes[role].exitcode
@@ -442,6 +511,7 @@ class RealtimeRun:
             log_path=Path(logger["path"]) if logger else self.log_path,
             exit_codes={r: self.processes[r].exitcode for r in ROLES},
             errors=errors,
+            warnings=self.warnings,
         )
 
     def _cleanup(self) -> None:
@@ -467,6 +537,7 @@ def run(config: RunConfig, timeout: float | None = None) -> RunReport:
         for p in r.processes.values():
             if p.is_alive():
                 p.kill()
+        r.release_log()
         raise
 
 

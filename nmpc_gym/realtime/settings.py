@@ -30,6 +30,8 @@ POLICIES = tuple(policy_kinds())
 #: What the plant applies once the commands stop (see :mod:`nmpc_gym.realtime.safety`).
 SAFE_MODES = ("hold", "zero")
 _SCHEMES = ("tcp://", "ipc://")
+#: Hosts of a tcp address that bind every interface.
+WILDCARD_HOSTS = ("*", "0.0.0.0", "::", "[::]", "[*]", "[0.0.0.0]", "[::0]", "::0")
 
 
 def _number(owner: str, name: str, value: Any, *, minimum: float = 0.0,
@@ -195,6 +197,24 @@ class Endpoints:
             m, c, lg = (f"ipc://{base / name}" for name in ("meas", "cmd", "log"))
         return cls(m, c, lg if with_logger else None)
 
+    def exposed(self) -> list[str]:
+        """A warning for each tcp address that binds every network interface
+        (``tcp://*:port``, ``tcp://0.0.0.0:port``, ``tcp://[::]:port``): its owner then
+        accepts peers from any network the machine is on, and the messages carry no
+        authentication. The runner prints them and puts them in its report."""
+        out = []
+        for name, address in (("measurements", self.measurements),
+                              ("commands", self.commands), ("logger", self.logger)):
+            if address is None or not address.startswith("tcp://"):
+                continue
+            host = address[6:].rpartition(":")[0]
+            if host in WILDCARD_HOSTS:
+                out.append(f"the {name} address {address} binds every network interface: "
+                           "any host that reaches this machine can connect and send "
+                           "messages (they are not authenticated); give the address of "
+                           "one interface (e.g. tcp://127.0.0.1:PORT) unless that is meant")
+        return out
+
     def ipc_paths(self) -> list[Path]:
         """The socket files of the ipc addresses (to remove after a run)."""
         return [Path(a[6:]) for a in (self.measurements, self.commands, self.logger)
@@ -247,6 +267,10 @@ class PlantSettings:
         ``gym.make`` keyword arguments of the env: the interface a learned policy was
         trained with (observation, action, preview; :func:`check_env_kwargs`), the same
         in the controller's env.
+    stall_timeout : float
+        The controller is reported *stalled* (``controller_stalled`` in the summary; the
+        command line then exits with status 3) when no command arrives for longer than
+        this during the run [s].
     """
 
     env_id: str
@@ -262,6 +286,7 @@ class PlantSettings:
     imports: tuple[str, ...] = ()
     scheduling: Scheduling = Scheduling()
     env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
+    stall_timeout: float = 1.0
 
     def __post_init__(self) -> None:
         o = "PlantSettings"
@@ -278,6 +303,7 @@ class PlantSettings:
         _number(o, "lead_time", self.lead_time, strict=False)
         _number(o, "spin", self.spin, strict=False)
         _number(o, "linger", self.linger, strict=False)
+        _number(o, "stall_timeout", self.stall_timeout)
         _check_scheduling(self, o)
 
 
@@ -380,6 +406,13 @@ class LoggerSettings:
         Extra header fields (JSON values).
     imports : tuple of str
         Modules imported before the env is made (as in :class:`PlantSettings`).
+    env_kwargs : dict
+        As in :class:`PlantSettings` (the sizes of the env's messages bound the frames
+        the logger accepts).
+    lock : bool
+        Lock the log (:class:`nmpc_gym.jobs.RunLock` on its resolved path) while writing
+        it, so a second run cannot write the same file; the runner takes the lock itself,
+        before it starts any process, and passes False.
     """
 
     path: Path
@@ -391,6 +424,8 @@ class LoggerSettings:
     idle_timeout: float = 10.0
     metadata: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     imports: tuple[str, ...] = ()
+    env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
+    lock: bool = True
 
     def __post_init__(self) -> None:
         o = "LoggerSettings"
@@ -408,3 +443,6 @@ class LoggerSettings:
         _number(o, "idle_timeout", self.idle_timeout)
         if not isinstance(self.metadata, dict):
             raise TypeError(f"{o}.metadata must be a dict, got {self.metadata!r}")
+        object.__setattr__(self, "env_kwargs", check_env_kwargs(o, self.env_kwargs))
+        if not isinstance(self.lock, bool):
+            raise TypeError(f"{o}.lock must be True or False, got {self.lock!r}")
