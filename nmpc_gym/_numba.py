@@ -17,9 +17,10 @@ import os
 import sys
 import time
 
+from numba.core.errors import NumbaError
 from numba.core.registry import CPUDispatcher
 
-__all__ = ["bind", "compile_notices", "is_cached", "stable_keys"]
+__all__ = ["bind", "cache_dir", "compile_notices", "is_cached", "stable_keys"]
 
 #: Set to ``0`` to silence the notices printed when kernels are compiled (not loaded).
 NOTICE_ENV_VAR = "NMPC_GYM_COMPILE_NOTICES"
@@ -106,7 +107,9 @@ def bind(dispatcher, *args, label: str | None = None):
 
     ``label`` (e.g. the plant's name) goes into the one-line notice printed when the
     specialisation is not in numba's on-disk cache and must be compiled (see
-    :func:`compile_notices`).
+    :func:`compile_notices`). A cache entry that cannot be loaded (a damaged file:
+    ``UnpicklingError``, ``EOFError``) is reported with its cache folder and compiled
+    anew; when that fails too, a ``RuntimeError`` says how to clear the cache.
     """
     sig = tuple(dispatcher.typeof_pyval(a) for a in args)
     if sig in dispatcher.overloads:
@@ -117,6 +120,35 @@ def bind(dispatcher, *args, label: str | None = None):
         return dispatcher.overloads[sig].entry_point
     except KeyError:  # not expected; the dispatcher itself is always correct
         return dispatcher
+
+
+def cache_dir(dispatcher) -> str | None:
+    """The folder of numba's on-disk cache of ``dispatcher`` (``None`` without one)."""
+    try:
+        return str(dispatcher._cache._cache_path)
+    except AttributeError:
+        return None
+
+
+def _recompile_without_cache_entry(dispatcher, sig, exc: Exception) -> None:
+    """Loading ``dispatcher``'s specialisation for ``sig`` from numba's cache raised
+    ``exc`` (a damaged or foreign cache file): say so, naming the cache folder, empty the
+    function's cache index and compile anew (which writes a fresh entry); if that fails
+    too, a ``RuntimeError`` tells how to clear the cache."""
+    folder = cache_dir(dispatcher)
+    name = dispatcher.py_func.__qualname__
+    print(f"nmpc_gym: numba's cache of {name} in {folder} could not be loaded "
+          f"({type(exc).__name__}: {str(exc)[:100]}); it is damaged: recompiling it "
+          "(about a minute per plant)", file=sys.stderr, flush=True)
+    try:
+        dispatcher._cache.flush()  # an empty index: the damaged entry is not read again
+        dispatcher.compile(sig)
+    except Exception as again:
+        raise RuntimeError(
+            f"numba's cache of {name} in {folder} is damaged ({type(exc).__name__}: "
+            f"{str(exc)[:100]}) and compiling anew failed ({type(again).__name__}: "
+            f"{str(again)[:100]}); clear the cache (remove the folder {folder}, or set "
+            "NUMBA_CACHE_DIR to an empty folder) and run again") from exc
 
 
 def compile_notices() -> bool:
@@ -152,7 +184,12 @@ def _compile_with_notice(dispatcher, sig, label: str | None) -> None:
               "them from numba's cache (a plant's first use compiles for about a minute on "
               "two cores)", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    dispatcher.compile(sig)  # compile, or load from the cache
+    try:
+        dispatcher.compile(sig)  # compile, or load from the cache
+    except NumbaError:  # a genuine compile error, not the cache's
+        raise
+    except Exception as exc:  # e.g. UnpicklingError, EOFError: a damaged cache entry
+        _recompile_without_cache_entry(dispatcher, sig, exc)
     if loud:
         print(f"nmpc_gym: compiled {what} in {time.perf_counter() - t0:.1f} s",
               file=sys.stderr, flush=True)

@@ -31,22 +31,27 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import math
 import multiprocessing
 import os
 import platform
 import signal
 import sys
+import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from datetime import UTC, datetime
+from functools import partial
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 __all__ = ["Backend", "LocalBackend", "LockedError", "RayBackend", "RunLock", "SerialBackend",
-           "atomic_path", "atomic_write_bytes", "atomic_write_text", "die_with_parent",
-           "init_worker", "make_backend", "single_thread", "versions"]
+           "TaskTimeoutError", "atomic_path", "atomic_write_bytes", "atomic_write_text",
+           "call_with_timeout", "check_writable_dir", "die_with_parent", "init_worker",
+           "make_backend", "single_thread", "versions"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -126,6 +131,74 @@ def init_worker(parent_pid: int | None = None) -> None:
     torch.set_num_threads(1)
 
 
+# ---------------------------------------------------------------------------- timeouts
+#: Seconds past a task's timeout after which :class:`LocalBackend` kills a worker whose
+#: task did not stop by itself (hung in compiled code, where the alarm cannot reach it).
+KILL_GRACE = 30.0
+
+
+class TaskTimeoutError(RuntimeError):
+    """A task ran past its timeout (``timeout``: the limit in seconds)."""
+
+    def __init__(self, message: str, timeout: float | None = None) -> None:
+        super().__init__(message)
+        self.timeout = timeout
+
+    def __reduce__(self) -> tuple[Any, ...]:  # pickled back from a worker
+        return type(self), (str(self), self.timeout)
+
+
+class _Alarm(BaseException):
+    """Raised by the timer inside the task: a ``BaseException``, so that a task's own
+    ``except Exception`` cannot swallow it."""
+
+
+def _check_timeout(timeout: float | None) -> float | None:
+    if timeout is None:
+        return None
+    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not (
+            math.isfinite(timeout) and timeout > 0):
+        raise ValueError(f"timeout must be a finite number of seconds > 0 or None, got "
+                         f"{timeout!r}")
+    return float(timeout)
+
+
+def call_with_timeout(fn: Callable[[T], R], task: T, timeout: float | None = None) -> R:
+    """``fn(task)``, stopped with :class:`TaskTimeoutError` when it runs longer than
+    ``timeout`` seconds (``None``: no limit).
+
+    The limit is a ``SIGALRM`` timer (POSIX), so it works in the main thread of a process
+    only (a pool worker, or this process for the serial backend; ``ValueError``
+    elsewhere) and stops Python code anywhere (a policy's loop, a sleep); a call that
+    never returns to Python (a hung compiled kernel) is left to the process's owner
+    (:class:`LocalBackend` kills its worker).
+    """
+    timeout = _check_timeout(timeout)
+    if timeout is None:
+        return fn(task)
+    if not hasattr(signal, "setitimer"):  # pragma: no cover - not part of the tested set-up
+        raise ValueError("a task timeout needs SIGALRM (a POSIX system)")
+    if threading.current_thread() is not threading.main_thread():
+        raise ValueError("a task timeout works in the main thread of a process only; run the "
+                         "tasks in worker processes (more than one worker) or without one")
+
+    def alarm(signum: int, frame: Any) -> None:
+        signal.setitimer(signal.ITIMER_REAL, 1.0)  # again, if the first was swallowed
+        raise _Alarm
+
+    previous = signal.signal(signal.SIGALRM, alarm)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, timeout)
+        try:
+            return fn(task)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+    except _Alarm:
+        raise TaskTimeoutError(f"timed out after {timeout:g} s", timeout) from None
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+
+
 # ---------------------------------------------------------------------------- backends
 class Backend(Protocol):
     """Runs tasks and yields their results as they finish (any order)."""
@@ -135,10 +208,11 @@ class Backend(Protocol):
         ...
 
     def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
-                    on_error: Callable[[BaseException, int], R] | None = None
-                    ) -> Iterator[tuple[int, R]]:
+                    on_error: Callable[[BaseException, int], R] | None = None,
+                    timeout: float | None = None) -> Iterator[tuple[int, R]]:
         """Yield ``(i, fn(tasks[i]))`` for every task; with ``on_error`` a task that
-        fails yields ``(i, on_error(exception, i))`` instead of raising."""
+        fails yields ``(i, on_error(exception, i))`` instead of raising; a task that runs
+        longer than ``timeout`` seconds fails with :class:`TaskTimeoutError`."""
         ...
 
 
@@ -150,7 +224,8 @@ class _Indexed:
             yield result
 
     def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
-                    on_error: Callable[[BaseException, int], R] | None = None
+                    on_error: Callable[[BaseException, int], R] | None = None,
+                    timeout: float | None = None
                     ) -> Iterator[tuple[int, R]]:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -166,13 +241,15 @@ def _outcome(get: Callable[[], R], i: int,
 
 
 class SerialBackend(_Indexed):
-    """Runs the tasks one after the other in this process."""
+    """Runs the tasks one after the other in this process (a ``timeout`` only from the
+    main thread: :func:`call_with_timeout`)."""
 
     def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
-                    on_error: Callable[[BaseException, int], R] | None = None
-                    ) -> Iterator[tuple[int, R]]:
+                    on_error: Callable[[BaseException, int], R] | None = None,
+                    timeout: float | None = None) -> Iterator[tuple[int, R]]:
+        timeout = _check_timeout(timeout)
         for i, task in enumerate(tasks):
-            yield i, _outcome(lambda t=task: fn(t), i, on_error)
+            yield i, _outcome(lambda t=task: call_with_timeout(fn, t, timeout), i, on_error)
 
 
 class LocalBackend(_Indexed):
@@ -184,29 +261,113 @@ class LocalBackend(_Indexed):
     client go and exits too, so a killed run leaves no process behind.
     """
 
-    def __init__(self, workers: int, fresh_process: bool = False) -> None:
+    def __init__(self, workers: int, fresh_process: bool = False,
+                 kill_grace: float = KILL_GRACE) -> None:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an int >= 1, got {workers!r}")
         self.workers = workers
         self.fresh_process = bool(fresh_process)
+        self.kill_grace = float(kill_grace)
+
+    def _pool(self, starts: Any = None) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_init_pool_worker, initargs=(os.getpid(), starts),
+                                   max_tasks_per_child=1 if self.fresh_process else None)
 
     def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
-                    on_error: Callable[[BaseException, int], R] | None = None
-                    ) -> Iterator[tuple[int, R]]:
+                    on_error: Callable[[BaseException, int], R] | None = None,
+                    timeout: float | None = None) -> Iterator[tuple[int, R]]:
+        """See :meth:`Backend.run_indexed`. With a ``timeout`` each worker stops its task
+        with :class:`TaskTimeoutError` when it runs past it (:func:`call_with_timeout`);
+        a worker whose task has not ended :attr:`kill_grace` seconds later (hung outside
+        Python) is killed with the others, its task fails with :class:`TaskTimeoutError`
+        and the other unfinished tasks run again in a new pool. With a timeout at most
+        ``workers`` tasks are submitted at a time, so each one's clock starts when it
+        starts (a new worker's start-up included)."""
+        timeout = _check_timeout(timeout)
+        if timeout is None:
+            with self._pool() as pool:
+                pending = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+                yield from self._collect(pending, on_error)
+            return
+        call = partial(_started_call, fn, timeout)
+        queue = deque(range(len(tasks)))
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=init_worker,
-                                 initargs=(os.getpid(),),
-                                 max_tasks_per_child=1 if self.fresh_process else None) as pool:
-            pending = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+        while queue:
+            starts = ctx.SimpleQueue()  # the workers put each task's index as it starts
+            pool = self._pool(starts)
+            submitted: dict[Future[R], int] = {}
+            began: dict[int, float] = {}
+            killed = False
             try:
-                while pending:
-                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                while queue or submitted:
+                    while queue and len(submitted) < self.workers:
+                        i = queue.popleft()
+                        submitted[pool.submit(call, i, tasks[i])] = i
+                    done, _ = wait(submitted, timeout=0.2, return_when=FIRST_COMPLETED)
                     for future in done:
-                        i = pending.pop(future)
+                        i = submitted.pop(future)
                         yield i, _outcome(future.result, i, on_error)
+                    while not starts.empty():
+                        began[starts.get()] = time.monotonic()
+                    now = time.monotonic()
+                    hung = [f for f, i in submitted.items()
+                            if i in began and now - began[i] > timeout + self.kill_grace]
+                    if hung:
+                        for process in list(getattr(pool, "_processes", {}).values()):
+                            with contextlib.suppress(OSError):
+                                process.kill()
+                        killed = True
+                        for future in hung:
+                            i = submitted.pop(future)
+                            exc = TaskTimeoutError(
+                                f"timed out after {timeout:g} s and did not stop (hung "
+                                f"outside Python): its worker was killed", timeout)
+                            yield i, _outcome(partial(_raise, exc), i, on_error)
+                        queue.extendleft(sorted(submitted.values(), reverse=True))
+                        submitted.clear()
+                        break
             finally:
-                for future in pending:
+                for future in submitted:
                     future.cancel()
+                pool.shutdown(wait=not killed, cancel_futures=True)
+                starts.close()
+
+    @staticmethod
+    def _collect(pending: dict[Future[R], int],
+                 on_error: Callable[[BaseException, int], R] | None
+                 ) -> Iterator[tuple[int, R]]:
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    i = pending.pop(future)
+                    yield i, _outcome(future.result, i, on_error)
+        finally:
+            for future in pending:
+                future.cancel()
+
+
+def _raise(exc: BaseException) -> Any:
+    raise exc
+
+
+#: In a pool worker: where it reports the index of each task it starts (or ``None``).
+_START_QUEUE: Any = None
+
+
+def _init_pool_worker(parent_pid: int, starts: Any) -> None:
+    """:func:`init_worker`, and keep the queue the worker reports its tasks' starts to."""
+    global _START_QUEUE
+    _START_QUEUE = starts
+    init_worker(parent_pid)
+
+
+def _started_call(fn: Callable[[T], R], timeout: float, index: int, task: T) -> R:
+    """In a pool worker: report that task ``index`` starts, then run it with the timeout."""
+    if _START_QUEUE is not None:
+        _START_QUEUE.put(index)
+    return call_with_timeout(fn, task, timeout)
 
 
 class RayBackend(_Indexed):
@@ -239,13 +400,16 @@ class RayBackend(_Indexed):
                          runtime_env=env)
 
     def run_indexed(self, fn: Callable[[T], R], tasks: Sequence[T],
-                    on_error: Callable[[BaseException, int], R] | None = None
-                    ) -> Iterator[tuple[int, R]]:
+                    on_error: Callable[[BaseException, int], R] | None = None,
+                    timeout: float | None = None) -> Iterator[tuple[int, R]]:
+        """See :meth:`Backend.run_indexed` (a ``timeout`` is enforced inside each Ray
+        task by :func:`call_with_timeout`)."""
         ray = self.ray
+        timeout = _check_timeout(timeout)
 
         def remote_task(task: T) -> R:
             init_worker()
-            return fn(task)
+            return call_with_timeout(fn, task, timeout)
 
         options: dict[str, Any] = {"num_cpus": 1}
         if self.fresh_process:
@@ -431,6 +595,29 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> None:
 def atomic_write_text(path: Path | str, text: str, encoding: str = "utf-8") -> None:
     """:func:`atomic_write_bytes` of ``text`` encoded with ``encoding``."""
     atomic_write_bytes(path, text.encode(encoding))
+
+
+def check_writable_dir(path: Path | str, what: str = "the output folder") -> None:
+    """Check that ``path`` is (or can be made as) a folder this process can write to:
+    made if missing, then a temporary file created and removed in it (and in its
+    ``figures`` subfolder where there is one), so a program finds out before its work,
+    not after it.
+
+    :raises ValueError: naming ``what``, the path and the cause.
+    """
+    path = Path(path)
+    try:
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"{what} {path} is not a folder")
+        path.mkdir(parents=True, exist_ok=True)
+        for folder in (path, path / "figures"):
+            if folder.is_dir():
+                fd, probe = tempfile.mkstemp(dir=folder, prefix=".write-check-")
+                os.close(fd)
+                os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{what} {path} is not writable ({exc.strerror or exc}): give "
+                         "another one, or make it writable, before anything is run") from None
 
 
 # ---------------------------------------------------------------------------- versions

@@ -120,3 +120,77 @@ def test_backends_yield_indexed_results_and_report_failures():
         jobs.make_backend("local", -1)
     with pytest.raises(ValueError, match="unknown backend"):
         jobs.make_backend("slurm", 1)
+
+
+# ---------------------------------------------------------------------- timeouts
+def _nap(seconds: float) -> float:
+    import time
+
+    time.sleep(seconds)
+    return seconds
+
+
+def _stubborn(seconds: float) -> float:
+    """Sleeps ``seconds``, swallowing every interruption (the timer's included): only a
+    kill stops it."""
+    import time
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            time.sleep(0.05)
+        except BaseException:  # noqa: BLE001, S110 - the point of the test
+            pass
+    return seconds
+
+
+def test_a_task_past_its_timeout_fails_and_the_others_run():
+    import time
+
+    start = time.monotonic()
+    serial = jobs.SerialBackend()
+    got = dict(serial.run_indexed(_nap, [0.0, 30.0, 0.01], timeout=0.5,
+                                  on_error=lambda exc, i: (type(exc).__name__, str(exc))))
+    assert got == {0: 0.0, 1: ("TaskTimeoutError", "timed out after 0.5 s"), 2: 0.01}
+    assert time.monotonic() - start < 5
+    with pytest.raises(jobs.TaskTimeoutError, match="timed out after 0.2 s"):
+        jobs.call_with_timeout(_nap, 5.0, 0.2)
+    pool = jobs.LocalBackend(2)
+    got = dict(pool.run_indexed(_nap, [0.0, 30.0, 0.01], timeout=1.0,
+                                on_error=lambda exc, i: type(exc).__name__))
+    assert got == {0: 0.0, 1: "TaskTimeoutError", 2: 0.01}
+    assert time.monotonic() - start < 20
+
+
+def test_a_task_that_ignores_its_timeout_is_killed_with_its_worker():
+    pool = jobs.LocalBackend(1, kill_grace=1.0)
+    got = dict(pool.run_indexed(_stubborn, [0.0, 60.0, 0.01], timeout=0.5,
+                                on_error=lambda exc, i: str(exc)))
+    assert got[0] == 0.0 and got[2] == 0.01
+    assert "did not stop" in got[1] and "killed" in got[1]
+
+
+def test_timeouts_are_checked():
+    import threading
+
+    for bad in (0, -1.0, float("nan"), float("inf"), True, "3"):
+        with pytest.raises(ValueError, match="timeout must be"):
+            list(jobs.SerialBackend().run_indexed(_nap, [0.0], timeout=bad))
+    errors = []
+    thread = threading.Thread(target=lambda: errors.append(
+        pytest.raises(ValueError, jobs.call_with_timeout, _nap, 0.0, 1.0)))
+    thread.start()
+    thread.join()
+    assert "main thread" in str(errors[0].value)
+
+
+def test_writable_dir_check(tmp_path):
+    jobs.check_writable_dir(tmp_path / "new" / "out")
+    assert (tmp_path / "new" / "out").is_dir()
+    assert list((tmp_path / "new" / "out").iterdir()) == []  # the probe is removed
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    with pytest.raises(ValueError, match="is not a folder"):
+        jobs.check_writable_dir(afile)
+    with pytest.raises(ValueError, match="is not writable"):
+        jobs.check_writable_dir(afile / "sub")

@@ -165,7 +165,7 @@ from nmpc_gym.evaluation.policies import (
 from nmpc_gym.evaluation.records import ResultsFile, jsonable, record_key
 from nmpc_gym.evaluation.run import add_run_arguments, make_tasks, run_tasks
 from nmpc_gym.evaluation.scenarios import SCENARIOS, get_scenario
-from nmpc_gym.jobs import make_backend, versions
+from nmpc_gym.jobs import check_writable_dir, make_backend, versions
 
 __all__ = ["build_board", "default_policies", "gap_summary", "learning_curve_band", "main",
            "method_text", "quick_steps"]
@@ -710,7 +710,7 @@ def _run_evaluations(args: argparse.Namespace, tasks: Sequence[EpisodeTask]
             done_before = {record_key(r) for r in results.load(lambda msg: None)}
             reused = sum(t.key in done_before for t in tasks)
             records = run_tasks(tasks, results, make_backend(args.backend, args.workers),
-                                progress=args.progress)
+                                progress=args.progress, episode_timeout=args.episode_timeout)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     return records, reused
@@ -857,6 +857,8 @@ def _run_robustness(args: argparse.Namespace) -> None:
         argv += ["--zoo", args.zoo.as_posix()]
     argv += ["--quick"] if args.quick else []
     argv += ["--fresh"] if args.fresh else []
+    if args.episode_timeout is not None:
+        argv += ["--episode-timeout", repr(args.episode_timeout)]
     robustness.main(argv)
 
 
@@ -889,11 +891,21 @@ def _robustness_summary(out: Path, figures: _Figures) -> dict[str, Any] | None:
                 f"points; episodes ended early by the NMPC variants: {ended_text}.")}
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Fail before any episode runs when ``--out`` or ``--results`` cannot be written."""
+    try:
+        check_writable_dir(args.out, "the output folder (--out)")
+        ResultsFile(args.results).check_writable()
+    except (ValueError, RuntimeError) as exc:
+        raise SystemExit(f"error: {exc}") from None
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Run everything; returns the leaderboard dict (also written to ``--out``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
     start = time.perf_counter()
+    _check_outputs(args)
     if args.robustness:
         _run_robustness(args)
     plan = _plan(args)

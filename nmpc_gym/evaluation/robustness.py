@@ -39,13 +39,14 @@ from typing import Any
 
 import numpy as np
 
+from nmpc_gym.cli import float_range
 from nmpc_gym.envs.registry import import_modules, plant_of, resolve_env_id
 from nmpc_gym.evaluation.metrics import aggregate
 from nmpc_gym.evaluation.policies import parse_policy_spec, policy_kinds_help, policy_unavailable
 from nmpc_gym.evaluation.records import ResultsFile
 from nmpc_gym.evaluation.run import make_tasks, run_tasks
 from nmpc_gym.evaluation.scenarios import SWEEPS, sweep_applies, sweep_scenario
-from nmpc_gym.jobs import make_backend
+from nmpc_gym.jobs import check_writable_dir, make_backend
 
 __all__ = ["DEFAULT_POLICIES", "build_points", "check_points", "main"]
 
@@ -250,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="resumable results file (JSON lines)")
     p.add_argument("--out", default="reports", help="report folder")
     p.add_argument("--fresh", action="store_true", help="discard --results first")
+    p.add_argument("--episode-timeout", type=float_range(0.0, low_open=True), default=None,
+                   metavar="SECONDS", help="stop an episode that runs longer than this "
+                   "(reported as failed, not recorded; the run ends with an error naming it)")
     p.add_argument("--quick", action="store_true",
                    help=f"2 episodes of {QUICK_STEPS} samples, grid end points only")
     return p
@@ -291,12 +295,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                                     tuple(args.imports), args.zoo)
         if not tasks:
             raise ValueError(f"no sweep of {sweeps} applies to the envs {envs}")
+        check_writable_dir(args.out, "the report folder (--out)")
         results = ResultsFile(args.results)
         with results.locked():
             if args.fresh and results.path.is_file():
                 results.path.unlink()
         records = run_tasks(tasks, results, make_backend(args.backend, args.workers),
-                            progress=sys.stderr.isatty())
+                            progress=sys.stderr.isatty(), episode_timeout=args.episode_timeout)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     points = build_points(records, plan)

@@ -74,8 +74,28 @@ are run again. ``--max-episode-steps`` counts samples of ``dt`` (an agent with
 holds an exclusive lock on the file (``<out>.lock``) while it writes: a second run on the
 same file stops at once with an error naming the file and the first run's pid.
 
+A record is used again only if it is a valid record of this version, every field of it
+checked (:func:`nmpc_gym.evaluation.records.validate_record`); any other line is set aside
+in the same way and its episode run again. ``--out`` is checked before any episode runs (a
+directory, a device such as ``/dev/null``, a folder that cannot be made or written: an
+error naming it); a record that cannot be written (no space left on the device) stops the
+run with an error naming the file and the cause, leaving no partial line: the same command
+resumes once the cause is fixed.
+
+A failing episode (its policy or env raises) or one that runs longer than
+``--episode-timeout SECONDS`` does not stop the run: it is reported at once on stderr,
+named by env, scenario, policy and seed (and training seed), and not recorded; the other
+episodes run and are recorded, and the run then ends with an error (exit status 1) that
+names every failed episode, so a rerun runs only those. The timeout is a ``SIGALRM`` timer
+in the process that runs the episode (:func:`nmpc_gym.jobs.call_with_timeout`: Python code
+anywhere, a policy's ``except Exception`` cannot swallow it), with ``--workers 0`` or 1 in
+this process's main thread; a pool worker whose episode does not stop (hung in compiled
+code) is killed 30 s past the timeout and its pool restarted
+(:class:`nmpc_gym.jobs.LocalBackend`).
+
 Every option is checked by the parser before any episode runs (``--episodes`` >= 1,
-``--workers`` >= 0, ``--seed`` >= 0, ``--max-episode-steps`` >= 1); ``--help`` shows
+``--workers`` >= 0, ``--seed`` >= 0, ``--max-episode-steps`` >= 1, ``--episode-timeout``
+> 0); ``--help`` shows
 each option's default. A killed run (even ``SIGKILL``) leaves no worker process behind
 (:func:`nmpc_gym.jobs.die_with_parent`).
 
@@ -102,7 +122,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -110,7 +130,7 @@ import gymnasium as gym
 
 import nmpc_gym
 from nmpc_gym.agents.registry import load_policy_factory
-from nmpc_gym.cli import HelpFormatter, int_range
+from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
 from nmpc_gym.evaluation.episodes import (
     EpisodeTask,
@@ -136,7 +156,13 @@ from nmpc_gym.evaluation.policies import (
 from nmpc_gym.evaluation.policies import NEURO_FUZZY_PLANT as NEURO_FUZZY_PLANT
 from nmpc_gym.evaluation.policies import RL_ALGOS as RL_ALGOS
 from nmpc_gym.evaluation.records import TIMING_FIELDS as TIMING_FIELDS
-from nmpc_gym.evaluation.records import ResultsFile, ResultsLockedError, _print_stderr, record_key
+from nmpc_gym.evaluation.records import (
+    ResultsFile,
+    ResultsLockedError,
+    ResultsWriteError,
+    _print_stderr,
+    record_key,
+)
 from nmpc_gym.evaluation.records import jsonable as jsonable
 from nmpc_gym.evaluation.scenarios import get_scenario, scenario_names
 from nmpc_gym.jobs import (
@@ -151,6 +177,7 @@ __all__ = [
     "AGENTS_ZOO",
     "AgentRun",
     "Backend",
+    "EpisodeFailedError",
     "EpisodeTask",
     "LocalBackend",
     "PolicySpec",
@@ -158,6 +185,7 @@ __all__ = [
     "RandomPolicy",
     "ResultsFile",
     "ResultsLockedError",
+    "ResultsWriteError",
     "SerialBackend",
     "ZeroPolicy",
     "agent_runs",
@@ -167,6 +195,7 @@ __all__ = [
     "make_tasks",
     "parse_policy_spec",
     "policy_unavailable",
+    "episode_name",
     "run_episode",
     "run_tasks",
 ]
@@ -272,29 +301,85 @@ def _tqdm() -> Any:
     return tqdm
 
 
+class EpisodeFailedError(RuntimeError):
+    """Episodes of a run failed or timed out; the others ran and their records are in the
+    results file. :attr:`failures`: ``(task, error text)`` per failed episode."""
+
+    def __init__(self, message: str, failures: list[tuple[EpisodeTask, str]]) -> None:
+        super().__init__(message)
+        self.failures = failures
+
+
+def episode_name(task: EpisodeTask) -> str:
+    """The episode as a reader names it: env, scenario, policy, seed (and training seed)."""
+    trained = "" if task.train_seed is None else f", training seed {task.train_seed}"
+    return (f"{task.env_id} scenario {task.scenario} policy {task.policy} seed "
+            f"{task.seed}{trained}")
+
+
 def run_tasks(tasks: Sequence[EpisodeTask], results: ResultsFile | str | Path,
               backend: Backend | None = None, progress: bool = True,
-              report: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+              report: Callable[[str], None] | None = None,
+              episode_timeout: float | None = None) -> list[dict[str, Any]]:
     """Run the tasks not yet in ``results`` and append each record as it finishes;
     returns the records of ``tasks`` (old and new).
 
-    The results file's lock is held throughout (:meth:`ResultsFile.locked`), and its
-    corrupted lines are removed first (``load(repair=True)``, reported once through
-    ``report``, default stderr).
+    The results file is checked to be writable first (:meth:`ResultsFile.check_writable`),
+    its lock is held throughout (:meth:`ResultsFile.locked`), and its invalid lines are
+    removed first (``load(repair=True)``, reported once through ``report``, default
+    stderr).
+
+    A failing episode (its policy or env raises, or it runs longer than
+    ``episode_timeout`` seconds: :class:`nmpc_gym.jobs.TaskTimeoutError`) does not stop
+    the run: it is reported at once through ``report`` with its name (env, scenario,
+    policy, seed) and the error, its record is not written (so a rerun tries it again),
+    and the others run. When the run ends, :class:`EpisodeFailedError` names every failed
+    episode. The timeout is enforced in the process that runs the episode (a ``SIGALRM``
+    timer: with the serial backend only from the main thread); a worker of the local
+    backend hung where the timer cannot reach (compiled code) is killed
+    (:class:`nmpc_gym.jobs.LocalBackend`).
 
     Raises
     ------
     ResultsLockedError
         If another run writes the same results file (nothing is run).
+    ResultsWriteError
+        If the results file cannot be written: before anything runs (a directory, a
+        device, no permission), or when a record cannot be written (no space left): the
+        run stops there; the records written before are kept.
+    EpisodeFailedError
+        If episodes failed or timed out (after every other episode ran).
     """
     results = results if isinstance(results, ResultsFile) else ResultsFile(results)
+    results.check_writable()
     with results.locked():
-        return _run_locked(tasks, results, backend, progress, report)
+        return _run_locked(tasks, results, backend, progress, report, episode_timeout)
+
+
+class _Failed:
+    """A failed episode's outcome (instead of a record)."""
+
+    def __init__(self, exc: BaseException) -> None:
+        self.text = f"{type(exc).__name__}: {exc}"
+
+
+def _outcomes(backend: Backend, todo: list[EpisodeTask], timeout: float | None
+              ) -> Iterator[tuple[int, dict[str, Any] | _Failed]]:
+    """``(index in todo, record or failure)`` per task; a backend with only ``run`` (no
+    ``run_indexed``) runs without failure handling or a timeout."""
+    if hasattr(backend, "run_indexed"):
+        return backend.run_indexed(execute_task, todo, on_error=lambda e, i: _Failed(e),
+                                   timeout=timeout)
+    if timeout is not None:
+        raise ValueError(f"an episode timeout needs a backend with run_indexed; "
+                         f"{type(backend).__name__} has only run")
+    where = {t.key: i for i, t in enumerate(todo)}
+    return ((where.get(record_key(r), 0), r) for r in backend.run(execute_task, todo))
 
 
 def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Backend | None,
-                progress: bool, report: Callable[[str], None] | None
-                ) -> list[dict[str, Any]]:
+                progress: bool, report: Callable[[str], None] | None,
+                episode_timeout: float | None = None) -> list[dict[str, Any]]:
     existing = {record_key(r): r for r in results.load(report, repair=True)}
     todo = [t for t in tasks if t.key not in existing]
     if len(todo) < len(tasks):
@@ -310,17 +395,31 @@ def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Bac
     tqdm = _tqdm() if progress else None
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode",
                file=sys.stderr, dynamic_ncols=True) if tqdm is not None else None
+    say = _print_stderr if report is None else report
+    failures: list[tuple[EpisodeTask, str]] = []
     try:
-        for record in backend.run(execute_task, todo):
-            results.append(record)
-            existing[record_key(record)] = record
+        for i, record in _outcomes(backend, todo, episode_timeout):
+            if isinstance(record, _Failed):
+                failures.append((todo[i], record.text))
+                say(f"episode failed: {episode_name(todo[i])}: {record.text[:300]} (not "
+                    "recorded: a rerun tries it again; the run goes on)")
+            else:
+                results.append(record)
+                existing[record_key(record)] = record
             if bar is not None:
-                bar.set_postfix_str(f"{record['env_id'].split('/')[-1]} {record['scenario']} "
-                                    f"{record['agent']}", refresh=False)
+                bar.set_postfix_str(f"{todo[i].env_id.split('/')[-1]} {todo[i].scenario} "
+                                    f"{todo[i].policy}", refresh=False)
                 bar.update(1)
     finally:
         if bar is not None:
             bar.close()
+    if failures:
+        done = len(todo) - len(failures)
+        raise EpisodeFailedError(
+            f"{len(failures)} of {len(todo)} episodes failed (the {done} others finished and "
+            f"are in {results.path}; a rerun runs only the failed ones): "
+            + "; ".join(f"{episode_name(t)}: {text[:200]}" for t, text in failures[:10])
+            + (f"; and {len(failures) - 10} more" if len(failures) > 10 else ""), failures)
     return [existing[t.key] for t in tasks if t.key in existing]
 
 
@@ -336,6 +435,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zoo", type=Path, default=None,
                    help="folder of the shipped RL agents (rl-baselines3-zoo layout; "
                         "default: agents_zoo/ of the repository)")
+    p.add_argument("--episode-timeout", type=float_range(0.0, low_open=True), default=None,
+                   metavar="SECONDS",
+                   help="stop an episode that runs longer than this (no limit by default); "
+                        "it is reported as failed and not recorded, the others run, and "
+                        "the run ends with an error naming it")
 
 
 def default_workers() -> int:
@@ -398,7 +502,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         raise SystemExit(f"error: {exc}") from None
     try:
         records = run_tasks(tasks, args.out, make_backend(args.backend, args.workers),
-                            progress=args.progress)
+                            progress=args.progress, episode_timeout=args.episode_timeout)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     print(f"results: {len(records)} episodes in {Path(args.out).resolve()}", file=sys.stderr)
