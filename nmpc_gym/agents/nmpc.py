@@ -441,10 +441,14 @@ class NMPCPolicy:
                 if setup is None:
                     x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp = self._python_setup(
                         est, preview, U_prev)
+                    check = (x0, D, Ur, U0)
                 else:
                     x0, D, Ur, U0, Yd, Xd, Ur_cost = setup
                     p, fp = self._p, self._fp
-            if not all(np.isfinite(a).all() for a in (x0, D, Ur, U0)):
+                    # x0 and D come from the estimate, whose finiteness the compiled
+                    # set-up has checked: the feedforward parts are left to check
+                    check = (Ur, U0)
+            if not all(np.isfinite(a).all() for a in check):
                 why = "no problem: the initial approximation is not finite"
         except NUMERICAL_ERRORS as err:
             why = f"no problem: the set-up raised {type(err).__name__} ({err})"

@@ -161,10 +161,13 @@ def test_html_is_self_contained(quick_board):
     assert not re.search(r"src=['\"](?!data:)", page)
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(),
-                    reason="headless Chromium not installed (/usr/bin/chromium missing; "
-                           "apt-get install -y chromium)")
 def test_html_renders_its_images_in_headless_chromium(quick_board, tmp_path):
+    if not CHROMIUM.exists():  # CI's set-up installs it: there a missing browser fails
+        message = ("headless Chromium not installed (/usr/bin/chromium missing; "
+                   "apt-get install -y chromium, as scripts/setup.sh does)")
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)
+        pytest.skip(message)
     out, board = quick_board
     probe = tmp_path / "probe.html"
     script = ("<script>window.addEventListener('load', () => document.body.setAttribute("
