@@ -7,7 +7,7 @@
 #
 # The new environment takes the dependencies from the project's .venv (made by
 # scripts/setup.sh) through a .pth line instead of downloading them again; nmpc_gym itself
-# is built and installed as a wheel, so the checkout is not on its path. Its first runs
+# is built as a wheel and installed from it, so the checkout is not on its path. Its first runs
 # compile the kernels into the new install's cache (minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,7 +20,8 @@ DEPS=$("$PY" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
 "$PY" -m venv "$WORK/venv"
 SITE=$("$WORK/venv/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
 echo "$DEPS" > "$SITE/_nmpc_gym_deps.pth"
-"$WORK/venv/bin/python" -m pip install --quiet --no-deps --no-build-isolation "$ROOT"
+"$PY" -m pip wheel --quiet --no-deps --wheel-dir "$WORK/dist" "$ROOT"
+"$WORK/venv/bin/python" -m pip install --quiet --no-deps "$WORK"/dist/nmpc_gym-*.whl
 cd "$WORK"
 export SDL_VIDEODRIVER=dummy MPLBACKEND=Agg
 NG="$WORK/venv/bin/nmpc-gym"
