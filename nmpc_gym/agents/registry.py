@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 __all__ = [
@@ -607,6 +608,12 @@ def missing_agent_hint(spec: str | PolicySpec, env_id: str, zoo: str | Path | No
     """Why a shipped agent has no run for ``env_id`` and how to make one (the zoo named
     as given, ``agents_zoo/`` for the default one: the text goes into the reports)."""
     spec = _as_spec(spec)
+    if zoo is None and _default_zoo() is None:
+        store = _store()
+        return (f"no shipped {spec.agent} agent for {env_id}: this installation has no zoo "
+                f"of shipped agents (they live in a checkout's agents_zoo/); give one with "
+                f"--zoo PATH or the environment variable {store.ZOO_ENV_VAR}, or give a "
+                f"model as {spec.kind}:PATH")
     default = zoo is None or Path(zoo) == _default_zoo()
     where = "agents_zoo/" if default else str(zoo)
     flag = "--ship" if default else f"-f {zoo}"
@@ -794,9 +801,13 @@ def make_policy(spec: str | PolicySpec, env: Any, *, zoo: str | Path | None = No
         (``baseline``, ``nmpc-nf``), an env without the agent's training interface
         (naming the kwargs to pass) or a model trained on another env or damaged.
     :raises FileNotFoundError: for a missing model.
-    :raises TypeError: when a factory's result has no ``predict()``.
+    :raises TypeError: when ``env`` is not a Gymnasium env or a factory's result has no
+        ``predict()``.
     """
     spec = _as_spec(spec)
+    if not isinstance(getattr(env, "unwrapped", None), gym.Env):
+        raise TypeError(f"make_policy needs a Gymnasium env (e.g. gym.make(env_id)), got "
+                        f"{type(env).__name__}")
     plant = getattr(env.unwrapped, "plant_spec", None)
     if plant is not None:
         why = policy_unavailable(spec, plant)

@@ -313,3 +313,18 @@ def test_the_runner_refuses_an_agent_acting_every_few_samples():
     with pytest.raises(ValueError, match="control_steps=10"):
         RunConfig("nmpc_gym/Crane-v0", duration=1.0, policy="ppo")
     assert RunConfig(ROBOT, duration=1.0, policy="zero").plant_settings().env_kwargs == {}
+
+
+def test_a_shipped_agent_without_any_zoo_says_how_to_give_one(monkeypatch, tmp_path):
+    """An installation without the checkout's agents_zoo/ and without NMPC_GYM_ZOO: asking
+    for a shipped agent names --zoo and the environment variable, not a folder that is
+    not there."""
+    from nmpc_gym.agents import registry, store
+
+    monkeypatch.delenv(store.ZOO_ENV_VAR, raising=False)
+    monkeypatch.setattr(store, "AGENTS_ZOO", tmp_path / "absent")
+    assert store.default_zoo() is None
+    env = gym.make("nmpc_gym/Crane-v0", control_steps=10)
+    with pytest.raises(FileNotFoundError, match=r"no zoo of shipped agents.*--zoo PATH.*"
+                                                r"NMPC_GYM_ZOO"):
+        registry.make_policy("ppo", env)
