@@ -438,8 +438,15 @@ class EnvLayout:
 
 def parse_batch(observation, episode_start, obs_dim: int) -> tuple[np.ndarray, bool, np.ndarray]:
     """``(observations (n, obs_dim) float64, single, episode starts (n,) bool)`` of a
-    ``predict()`` call, validated; no ``episode_start`` means no env starts an episode."""
-    obs = np.asarray(observation, dtype=np.float64)
+    ``predict()`` call, validated; no ``episode_start`` means no env starts an episode.
+    An observation that is not real numbers (strings, complex numbers) is a ``TypeError``."""
+    if isinstance(observation, (str, bytes)) or np.iscomplexobj(observation):
+        raise TypeError(f"observation must be an array of real numbers, got "
+                        f"{repr(observation)[:60]}")
+    try:
+        obs = np.asarray(observation, dtype=np.float64)
+    except (TypeError, ValueError) as exc:  # strings, ragged lists, exotic objects
+        raise TypeError(f"observation must be an array of real numbers ({exc})") from None
     single = obs.ndim == 1
     if single:
         obs = obs[None, :]

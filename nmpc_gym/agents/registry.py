@@ -658,7 +658,7 @@ def _check_agent_env(spec: PolicySpec, run: AgentRun, env: Any, env_id: str) -> 
         return
     have = ", ".join(f"{k}={getattr(base, _ENV_ATTRS[k])!r}" for k in wrong)
     need = ", ".join(f"{k}={v!r}" for k, v in run.env_kwargs)
-    raise ValueError(f"policy {spec.spec!r} was trained on {env_id} with {need}; this env has "
+    raise ValueError(f"policy {spec.spec!r} was trained with {need}; this env ({env_id}) has "
                      f"{have}: make it with gym.make({env_id!r}, {need}) "
                      f"(policy_env_kwargs({spec.spec!r}, {env_id!r}))")
 

@@ -367,7 +367,11 @@ def read_yaml(path: Path | str) -> Any:
     _Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict",
                             _ordered)
     with open(path, encoding="utf-8") as f:
-        return yaml.load(f, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+        try:
+            return yaml.load(f, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{path} is not valid YAML (truncated or edited by hand: "
+                             f"{exc}); restore the run's folder or retrain it") from None
 
 
 def _read_mapping(path: Path, reader: Any = read_yaml) -> dict[str, Any]:
@@ -809,6 +813,20 @@ def _algo_of(algo: str | None, config: dict[str, Any], args: dict[str, Any],
     return str(name).lower()
 
 
+def _check_vecnormalize(vecnorm: Any, vn_file: Path, model: Any, n_stack: int | None) -> None:
+    """``ValueError`` when the observation statistics ``vecnorm`` are not of the model's
+    observations (before frame stacking): e.g. a ``vecnormalize.pkl`` of another env."""
+    mean = getattr(getattr(vecnorm, "obs_rms", None), "mean", None)
+    shape = tuple(getattr(model.observation_space, "shape", None) or ())
+    if not isinstance(mean, np.ndarray) or not shape:  # dict observations: not checked
+        return
+    want = shape[:-1] + (shape[-1] // max(int(n_stack or 1), 1),)
+    if mean.shape != want:
+        raise ValueError(f"{vn_file} holds statistics of observations of shape {mean.shape}, "
+                         f"but the model's observations have shape {want}: it belongs to "
+                         "another agent or env; restore the agent's own vecnormalize.pkl")
+
+
 def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | None = None,
                device: str = "cpu") -> LoadedAgent:
     """Load a trained agent as ``rl_zoo3.enjoy`` runs it: ``path`` is a run folder of the
@@ -834,7 +852,13 @@ def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | N
 
     if issubclass(cls, OffPolicyAlgorithm):  # as rl_zoo3.enjoy: no replay buffer to fill
         kwargs["buffer_size"] = 1
-    model = cls.load(str(model_file), device=device, **kwargs)
+    try:
+        model = cls.load(str(model_file), device=device, **kwargs)
+    except (TypeError, AttributeError, KeyError) as exc:  # e.g. a TD3 zip loaded as PPO
+        raise ValueError(f"{model_file} cannot be loaded as a {cls.__name__} model "
+                         f"({type(exc).__name__}: {exc}); was it trained with another "
+                         f"algorithm? Name the one it was trained with (ALGO:PATH, "
+                         f"algo=...)") from None
     n_stack = frame_stack(config) if "frame_stack" in config else frame_stack(config_yml)
     if env is not None:
         import gymnasium as gym
@@ -862,6 +886,7 @@ def load_agent(path: str | Path, algo: str | None = None, env: gym.Env | str | N
     if vn_file is not None:
         with open(vn_file, "rb") as f:
             vecnorm = pickle.load(f)  # noqa: S301 - agent folders are trusted (see above)
+        _check_vecnormalize(vecnorm, vn_file, model, n_stack)
         vecnorm.training = False
         vecnorm.norm_reward = False
     return LoadedAgent(model, vecnorm, config, n_stack, env_kwargs)

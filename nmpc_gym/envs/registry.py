@@ -35,7 +35,8 @@ def import_modules(modules: Iterable[str] | None) -> None:
     Raises
     ------
     ValueError
-        If a module cannot be imported (the message names it and the cause).
+        If a module cannot be imported or raises while it is imported (the message
+        names it and the cause).
     """
     for name in modules or ():
         if not isinstance(name, str) or not name.strip():
@@ -44,6 +45,9 @@ def import_modules(modules: Iterable[str] | None) -> None:
             importlib.import_module(name.strip())
         except ImportError as exc:
             raise ValueError(f"cannot import the module {name!r}: {exc}") from None
+        except Exception as exc:  # whatever the module raises while it is imported
+            raise ValueError(f"cannot import the module {name!r}: importing it raised "
+                             f"{type(exc).__name__}: {exc}") from None
 
 
 def _tracking_env_base() -> type:

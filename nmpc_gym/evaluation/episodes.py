@@ -96,6 +96,32 @@ def _step_samples(info: dict[str, Any]) -> dict[str, np.ndarray]:
     return {k: np.asarray(info[k], dtype=np.float64)[None] for k in SAMPLE_KEYS if k in info}
 
 
+def _policy_action(result: Any, shape: tuple[int, ...]) -> tuple[np.ndarray, Any]:
+    """The ``(action, state)`` of a ``predict()`` result, the action as float64 of the
+    action space's ``shape`` (a batch of one is accepted).
+
+    :raises TypeError: if ``result`` is not an ``(action, state)`` pair or the action is
+        not numbers.
+    :raises ValueError: if the action has another size than the action space.
+    """
+    if not isinstance(result, tuple) or len(result) != 2:
+        got = (f"a tuple of {len(result)}" if isinstance(result, tuple)
+               else type(result).__name__)
+        raise TypeError(f"the policy's predict() must return (action, state) as "
+                        f"stable-baselines3's does, got {got}")
+    action, state = result
+    try:
+        arr = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"the policy's predict() returned an action that is not numbers: "
+                        f"{action!r:.80}") from None
+    if arr.size != math.prod(shape):
+        raise ValueError(f"the policy's predict() returned an action of shape {arr.shape}; "
+                         f"the env's action space has shape {shape} (or (1, {shape[0]}) for "
+                         f"a batch of one)")
+    return arr.reshape(shape), state
+
+
 def run_episode(env: gym.Env, policy: Any, seed: int,
                 record_trajectory: bool = False) -> dict[str, Any]:
     """Run one episode from ``env.reset(seed=seed)`` (the policy's ``state`` carried from
@@ -122,10 +148,10 @@ def run_episode(env: gym.Env, policy: Any, seed: int,
     shape = base.action_space.shape
     state = None  # a recurrent policy's state, carried from step to step
     while True:
-        action, state = policy.predict(obs, state=state, episode_start=np.array([first]),
-                                       deterministic=True)
+        action, state = _policy_action(
+            policy.predict(obs, state=state, episode_start=np.array([first]),
+                           deterministic=True), shape)
         first = False
-        action = np.asarray(action, dtype=np.float64).reshape(shape)
         if has_stats:
             stats = policy.last_stats[0]
             solve_times.append(float(stats["solve_time"]))

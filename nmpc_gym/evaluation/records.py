@@ -37,7 +37,7 @@ from nmpc_gym.evaluation.metrics import SOLVE_TIME_BINS
 from nmpc_gym.jobs import LockedError, RunLock, atomic_write_bytes
 
 __all__ = ["RECORD_FIELDS", "TIMING_FIELDS", "ResultsFile", "ResultsLockedError",
-           "ResultsWriteError", "jsonable", "record_key", "validate_record"]
+           "RECORD_INT_MAX", "ResultsWriteError", "jsonable", "record_key", "validate_record"]
 
 #: Record fields that depend on the machine's speed, not on the seeds.
 TIMING_FIELDS = ("wall_time_s", "solver")
@@ -51,7 +51,8 @@ def _print_stderr(message: str) -> None:
 #: A check of one value: raises ``TypeError``/``ValueError`` naming ``where`` when bad.
 Check = Callable[[Any, str], None]
 #: The largest integer a record holds (seeds, counts): numpy's seeds and counts are 64-bit.
-_INT_MAX = 2**63 - 1
+RECORD_INT_MAX = 2**63 - 1
+_INT_MAX = RECORD_INT_MAX
 
 
 def _bad(where: str, what: str, value: Any, kind: type[Exception] = ValueError) -> Exception:

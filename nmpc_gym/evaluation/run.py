@@ -155,14 +155,15 @@ from nmpc_gym.evaluation.policies import (
 )
 from nmpc_gym.evaluation.policies import NEURO_FUZZY_PLANT as NEURO_FUZZY_PLANT
 from nmpc_gym.evaluation.policies import RL_ALGOS as RL_ALGOS
-from nmpc_gym.evaluation.records import TIMING_FIELDS as TIMING_FIELDS
 from nmpc_gym.evaluation.records import (
+    RECORD_INT_MAX,
     ResultsFile,
     ResultsLockedError,
     ResultsWriteError,
     _print_stderr,
     record_key,
 )
+from nmpc_gym.evaluation.records import TIMING_FIELDS as TIMING_FIELDS
 from nmpc_gym.evaluation.records import jsonable as jsonable
 from nmpc_gym.evaluation.scenarios import get_scenario, scenario_names
 from nmpc_gym.jobs import (
@@ -172,6 +173,7 @@ from nmpc_gym.jobs import (
     SerialBackend,
     make_backend,
 )
+from nmpc_gym.validation import check_int
 
 __all__ = [
     "AGENTS_ZOO",
@@ -211,7 +213,8 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
     importing ``imports``, or short names of the shipped ones: the tasks get the ids),
     policy specs and scenario names are validated, and so is that each policy can control
     each env's plant (``ValueError`` otherwise); ``max_episode_steps`` (in samples) may be
-    given per env id.
+    given per env id. An env, scenario or policy given twice (``crane`` and its id) is
+    run once.
 
     A shipped agent (``ppo``, ``sac-residual``, ...) gets one task per training seed in
     the zoo (``zoo``, default ``agents_zoo/``) and episode, each with its run's training
@@ -220,8 +223,12 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
     ``missing`` is given, is left out of that env and reported through it."""
     imports = tuple(imports)
     import_modules(imports)
-    scenarios = list(scenarios)
-    specs = [parse_policy_spec(p) for p in policies]
+    episodes = check_int("episodes", episodes, minimum=0)
+    check_int("seed", seed, minimum=0, maximum=RECORD_INT_MAX - episodes + 1,
+              why=f" (the seeds seed + i of {episodes} episodes are recorded as 64-bit "
+                  f"integers, < 2**63)")
+    scenarios = list(dict.fromkeys(scenarios))  # a name given twice runs once
+    specs = list({s.spec: s for s in map(parse_policy_spec, policies)}.values())
     for spec in specs:
         if spec.is_factory:  # a factory that does not import fails here, not in a worker
             load_policy_factory(str(spec.path))
@@ -229,8 +236,7 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
         get_scenario(s)
     zoo_root = None if zoo is None else str(zoo)
     tasks = []
-    for name in env_ids:
-        env_id = resolve_env_id(name)
+    for env_id in dict.fromkeys(map(resolve_env_id, env_ids)):  # "crane" = its id: once
         plant = plant_of(env_id)
         for spec in specs:
             why = policy_unavailable(spec, plant)

@@ -122,6 +122,19 @@ def choose(results: dict[float, list[float]], prefer: str = "smallest",
     return min(tied, key=lambda k: (abs(np.log(k)), k))
 
 
+def _check_out(parser: argparse.ArgumentParser, out: Path) -> None:
+    """Stop with a usage error, before any episode runs, when ``--out`` is a folder or its
+    folder cannot be written."""
+    from nmpc_gym.jobs import check_writable_dir
+
+    if out.is_dir():
+        parser.error(f"--out {out} is a folder: give a file name (e.g. {out / 'tuning.json'})")
+    try:
+        check_writable_dir(out.parent, "the folder of --out")
+    except ValueError as exc:
+        parser.error(str(exc))
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(prog="nmpc-gym tune", description=__doc__.split(
         "\n\n")[1], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -152,6 +165,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         envs = [resolve_env_id(e) for e in (args.env or DEFAULT_ENVS)]
     except ValueError as exc:
         p.error(str(exc))
+    _check_out(p, Path(args.out))
     tasks = [(e, float(k), args.seed + i, args.stage) for e in envs for k in args.scales
              for i in range(args.episodes)]
     if args.workers == 0:

@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m nmpc_gym.realtime`` (every value is checked
     here, before any process starts)."""
     p = argparse.ArgumentParser(
-        prog="python -m nmpc_gym.realtime",
+        prog="nmpc-gym realtime",
         description="Run an nmpc_gym env in real time: plant, controller and logger as "
                     "separate processes exchanging ZeroMQ messages.",
         epilog="With --role plant|controller|logger only that process runs (e.g. on "

@@ -127,7 +127,16 @@ class RunConfig:
         if self.log_path is not None:
             if not isinstance(self.log_path, (str, os.PathLike)):
                 raise TypeError(f"RunConfig.log_path must be a path, got {self.log_path!r}")
-            object.__setattr__(self, "log_path", Path(self.log_path))
+            path = Path(self.log_path)
+            if path.is_dir():
+                raise ValueError(f"RunConfig.log_path {path} is a folder: give a file name "
+                                 f"(e.g. {path / 'realtime.jsonl'})")
+            if path.exists() and not path.is_file():  # a device is replaced at the end
+                raise ValueError(f"RunConfig.log_path {path} is not a regular file (a device "
+                                 "or pipe cannot hold the log): give a file name")
+            if path.parent.exists() and not path.parent.is_dir():
+                raise ValueError(f"RunConfig.log_path {path}: {path.parent} is not a folder")
+            object.__setattr__(self, "log_path", path)
         if self.endpoints is not None and not isinstance(self.endpoints, Endpoints):
             raise TypeError(f"RunConfig.endpoints must be Endpoints, got {self.endpoints!r}")
         if self.transport not in ("ipc", "tcp"):

@@ -46,7 +46,9 @@ except ImportError as _exc:  # pragma: no cover - depends on the installed extra
     ) from _exc
 
 import nmpc_gym
+from nmpc_gym.cli import float_range, int_range
 from nmpc_gym.identification import ExperimentSettings, FrictionData, run_experiment
+from nmpc_gym.jobs import check_writable_dir
 from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction, TrainingSettings, train_neuro_fuzzy
 
 try:  # progress bar when tqdm is installed, plain prints otherwise
@@ -56,27 +58,45 @@ except ImportError:  # pragma: no cover - depends on the environment
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    """The parsed command line; every value is checked here (exit status 2 and the allowed
+    range on a bad one), before the experiment or the training runs."""
+    p = argparse.ArgumentParser(prog="nmpc-gym train-friction",
+                                description=__doc__.splitlines()[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--data", type=Path, help="identification data (.npz)")
     src.add_argument("--run-experiment", action="store_true",
                      help="run the identification experiment on Arm-v0 first")
     p.add_argument("--save-data", type=Path, default=None,
                    help="with --run-experiment: also save the data here (.npz)")
-    p.add_argument("--seed", type=int, default=0, help="experiment noise, split and torch seed")
-    p.add_argument("--n-rules", type=int, default=4, help="rules per joint (even)")
-    p.add_argument("--tanh-velocity", type=float, default=0.01,
+    p.add_argument("--seed", type=int_range(0), default=0,
+                   help="experiment noise, split and torch seed")
+    p.add_argument("--n-rules", type=int_range(2), default=4, help="rules per joint (even)")
+    p.add_argument("--tanh-velocity", type=float_range(0.0, low_open=True), default=0.01,
                    help="eps_t of the Coulomb regressor tanh(v / eps_t) [rad/s]")
     p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
-    p.add_argument("--learning-rate", type=float, default=None,
+    p.add_argument("--learning-rate", type=float_range(0.0, low_open=True), default=None,
                    help="default: 1.0 for L-BFGS, 0.01 for Adam")
-    p.add_argument("--max-epochs", type=int, default=60)
-    p.add_argument("--steps-per-epoch", type=int, default=10)
-    p.add_argument("--patience", type=int, default=6)
-    p.add_argument("--validation-fraction", type=float, default=0.2)
+    p.add_argument("--max-epochs", type=int_range(1), default=60)
+    p.add_argument("--steps-per-epoch", type=int_range(1), default=10)
+    p.add_argument("--patience", type=int_range(1), default=6)
+    p.add_argument("--validation-fraction", type=float_range(0.0, 1.0, low_open=True),
+                   default=0.2)
     p.add_argument("--out-dir", type=Path, default=Path("runs/friction"))
     p.add_argument("--name", default="arm_neuro_fuzzy", help="file name stem of the outputs")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.n_rules % 2:
+        p.error(f"argument --n-rules: must be even, got {args.n_rules}")
+    if args.validation_fraction >= 1.0:
+        p.error(f"argument --validation-fraction: must be < 1, got {args.validation_fraction}")
+    if args.data is not None and not args.data.is_file():
+        p.error(f"argument --data: no such file {args.data}")
+    if not args.name or Path(args.name).name != args.name:
+        p.error(f"argument --name: must be a file name stem without folders, got {args.name!r}")
+    try:
+        check_writable_dir(args.out_dir, "the output folder (--out-dir)")
+    except ValueError as exc:
+        p.error(str(exc))
+    return args
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -94,7 +114,10 @@ def main(argv: list[str] | None = None) -> dict:
             data.save(args.save_data)
             print(f"saved the data to {args.save_data}")
     else:
-        data = FrictionData.load(args.data)
+        try:
+            data = FrictionData.load(args.data)
+        except ValueError as exc:  # damaged or not identification data: the message says
+            raise SystemExit(f"error: {exc}") from None
     print(f"{data.n_samples} samples, {len(data.plateau_velocity)} plateaus")
 
     # 2. split

@@ -240,6 +240,17 @@ def _json_object(text: str) -> dict[str, Any]:
     return value
 
 
+def _device(text: str) -> str:
+    """A torch device name (``cpu``, ``cuda``, ``cuda:1``, ``auto``, ...)."""
+    if text != "auto":
+        try:
+            torch.device(text)
+        except (RuntimeError, ValueError):
+            raise argparse.ArgumentTypeError(f"not a torch device: {text!r} (e.g. cpu, cuda, "
+                                             f"cuda:1, mps or auto)") from None
+    return text
+
+
 def _variant(text: str) -> str:
     value = "" if text in ("", "plain") else text
     if value not in store.VARIANTS:
@@ -290,7 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false")
     p.add_argument("--threads", "--num-threads", dest="threads",
                    type=_int_at_least(1, "--threads"), default=1)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", type=_device, default="cpu")
     p.add_argument("--env-kwargs", type=_json_object, default={},
                    help='gym.make keyword arguments as a JSON object, e.g. '
                         '\'{"disturbance_scale": 2}\'')
@@ -319,6 +330,26 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
     hp_file = args.hyperparams or HYPERPARAMS_DIR / f"{args.algo}.yml"
     if not Path(hp_file).is_file():
         p.error(f"--hyperparams: no such file {hp_file}")
+    if Path(hp_file).suffix not in (".yml", ".yaml"):  # rl_zoo3 would import it as a module
+        p.error(f"--hyperparams must be a YAML file (.yml or .yaml), got {hp_file}")
+    try:  # a file without an entry for the env, or not YAML, fails here, not mid-setup
+        content = yaml.safe_load(Path(hp_file).read_text(encoding="utf-8"))
+        if not isinstance(content, dict):
+            raise ValueError(f"it must map env ids to hyperparameters, got a "
+                             f"{type(content).__name__}")
+        prepare_hyperparams(args.algo, args.env, hp_file, args.variant, None,
+                            args.n_timesteps, args.seed)
+    except yaml.YAMLError as exc:
+        p.error(f"--hyperparams {hp_file} is not valid YAML: {exc}")
+    except (KeyError, ValueError, OSError, UnicodeDecodeError) as exc:
+        p.error(f"--hyperparams {hp_file}: {exc.args[0] if exc.args else exc}")
+    if Path(args.folder).exists() and not Path(args.folder).is_dir():
+        p.error(f"--folder {args.folder} is not a folder")
+    if args.env_kwargs:  # a misspelt or bad argument fails here, not after the run is set up
+        try:
+            gym.make(args.env, **args.env_kwargs).close()
+        except (TypeError, ValueError) as exc:
+            p.error(f"--env-kwargs {json.dumps(args.env_kwargs)}: {exc}")
     return args
 
 

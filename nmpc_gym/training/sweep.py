@@ -358,6 +358,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     if not plan:
         p.error("the filters leave no run of the shipped set")
     root = args.folder
+    if Path(root).exists() and not Path(root).is_dir():
+        p.error(f"--folder {root} is not a folder")
     rows, todo, estimates = [], [], []
     for i, job in enumerate(plan, 1):
         status, steps = job_status(job, root)
