@@ -80,6 +80,16 @@ class _Peers:
         self.ctx.term()
 
 
+def _received(peers: _Peers, seconds: float = 90.0):
+    """The messages ``peers`` receive, one by one, for at most ``seconds`` (the caller
+    stops when its script is done)."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        msg = peers.recv()
+        if msg is not None:
+            yield msg
+
+
 def _in_thread(results: dict, name: str, fn: Callable[[], dict]) -> threading.Thread:
     def target() -> None:
         try:
@@ -124,11 +134,7 @@ def test_the_plant_ignores_a_logger_ready_from_the_controller_socket():
     t_spoof_end = None
     first_measurement_at = None
     try:
-        t_end = time.monotonic() + 90.0
-        while time.monotonic() < t_end:
-            msg = peers.recv()
-            if msg is None:
-                continue
+        for msg in _received(peers):
             if msg["kind"] == "hello":
                 peers.send("controller", "ready", "controller", env_id=ENV)
                 # a ready claiming to be the logger's, on the controller's socket
@@ -309,11 +315,7 @@ def test_a_silent_controller_is_reported_as_a_stall():
         PlantSettings(ENV, 2.0, rate_scale=2.0, startup_timeout=60.0, stall_timeout=0.5),
         endpoints))
     try:
-        t_end = time.monotonic() + 90.0
-        while time.monotonic() < t_end:
-            msg = peers.recv()
-            if msg is None:
-                continue
+        for msg in _received(peers):
             if msg["kind"] == "hello":
                 peers.send("controller", "ready", "controller", env_id=ENV)
             elif msg["kind"] == "measurement" and msg["seq"] < 20:  # then silent
@@ -505,11 +507,7 @@ def test_a_400_MB_frame_neither_stalls_the_plant_nor_reaches_it():
     thread = _in_thread(results, "plant", lambda: run_plant(
         PlantSettings(ENV, 1.2, rate_scale=2.0, startup_timeout=60.0), endpoints))
     try:
-        t_end = time.monotonic() + 90.0
-        while time.monotonic() < t_end:
-            msg = peers.recv()
-            if msg is None:
-                continue
+        for msg in _received(peers):
             if msg["kind"] == "hello":
                 peers.send("controller", "ready", "controller", env_id=ENV)
             elif msg["kind"] == "measurement":
