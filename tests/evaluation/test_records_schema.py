@@ -258,7 +258,10 @@ def test_a_resumed_run_of_a_fuzzed_file_ends_with_exactly_the_expected_episodes(
             path.write_bytes(b"\n".join(data))
             got = run_tasks(robot_tasks(), path, progress=False, report=lambda msg: None)
             assert by_key(got) == expected
-            final = [json.loads(line) for line in path.read_text().splitlines()]
+            # blank lines are no records: the loader skips them (and keeps them where it
+            # has nothing to set aside)
+            final = [json.loads(line) for line in path.read_text().splitlines()
+                     if line.strip()]
             for record in final:
                 validate_record(record)
             assert len(final) == len(keys) and {record_key(r) for r in final} == keys
