@@ -432,7 +432,10 @@ def _known() -> str:
 def parse_policy(spec: str) -> PolicySpec:
     """Parse ``nmpc``, ``ppo``, ``a2c:path/model.zip``, ``mypkg.mod:make_policy``, ...;
     ``ValueError`` (listing the kinds) for anything else."""
-    if not isinstance(spec, str) or not spec.strip():
+    if not isinstance(spec, str):
+        raise TypeError(f"a policy spec is a string, got {type(spec).__name__} {spec!r}; "
+                        f"{_known()}")
+    if not spec.strip():
         raise ValueError(f"empty policy spec {spec!r}; {_known()}")
     text = spec.strip()
     head, sep, tail = text.partition(":")
@@ -593,6 +596,9 @@ def agent_runs(spec: str | PolicySpec, env_id: str, zoo: str | Path | None = Non
     if spec.path is not None:
         return [_user_run(spec)]
     root = _zoo_root(zoo)
+    if root is not None and root.exists() and not root.is_dir():
+        raise ValueError(f"the zoo {root} is a file: a zoo is a folder of runs in rl_zoo3's "
+                         f"layout (a log folder of rl_zoo3.train or a copy of agents_zoo/)")
     if root is None or not root.is_dir():  # no zoo: no shipped agent (missing_agent_hint)
         return []
     runs = []

@@ -539,6 +539,9 @@ def zoo_runs(agent: str, env_id: str, root: Path | str | None = None) -> list[Zo
     ``[]`` when there are none (a ``root`` that does not exist holds none). ``root``
     may be any log folder of ``rl_zoo3.train``."""
     algo, variant = parse_agent(agent)
+    if root is not None and Path(root).exists() and not Path(root).is_dir():
+        raise ValueError(f"the zoo {root} is a file: a zoo is a folder of runs in rl_zoo3's "
+                         f"layout (a log folder of rl_zoo3.train or a copy of agents_zoo/)")
     base = _variant_root(require_zoo() if root is None else Path(root), variant) / algo
     if not base.is_dir():
         return []

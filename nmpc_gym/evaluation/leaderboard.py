@@ -642,6 +642,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
             parse_policy_spec(s)
     except ValueError as exc:
         p.error(str(exc))
+    if args.zoo is not None and Path(args.zoo).exists() and not Path(args.zoo).is_dir():
+        p.error(f"--zoo {args.zoo} is a file: a zoo is a folder of runs in rl_zoo3's layout "
+                f"(a log folder of rl_zoo3.train or a copy of agents_zoo/)")
     quick = bool(args.quick)
     if args.episodes is None:
         args.episodes = QUICK_EPISODES if quick else DEFAULT_EPISODES

@@ -328,3 +328,26 @@ def test_a_shipped_agent_without_any_zoo_says_how_to_give_one(monkeypatch, tmp_p
     with pytest.raises(FileNotFoundError, match=r"no zoo of shipped agents.*--zoo PATH.*"
                                                 r"NMPC_GYM_ZOO"):
         registry.make_policy("ppo", env)
+
+
+def test_a_policy_spec_that_is_not_a_string_is_a_type_error():
+    from nmpc_gym.agents.registry import parse_policy
+
+    for bad in (5, None, ["nmpc"]):
+        with pytest.raises(TypeError, match="a policy spec is a string"):
+            parse_policy(bad)
+
+
+def test_a_zoo_that_is_a_file_is_refused_by_the_evaluation(tmp_path):
+    from nmpc_gym.evaluation.run import main as evaluate
+
+    not_a_folder = tmp_path / "agents.zip"
+    not_a_folder.write_bytes(b"")
+    with pytest.raises(SystemExit, match="is a file: a zoo is a folder of runs"):
+        evaluate(["--env", "crane", "--policy", "ppo", "--zoo", str(not_a_folder),
+                  "--episodes", "1", "--workers", "0", "--out", str(tmp_path / "r.jsonl")])
+    from nmpc_gym.evaluation.leaderboard import main as leaderboard
+
+    with pytest.raises(SystemExit):  # a usage error, before anything runs
+        leaderboard(["--quick", "--zoo", str(not_a_folder), "--out", str(tmp_path / "lb")])
+    assert not (tmp_path / "lb").exists()

@@ -375,3 +375,11 @@ print("ok")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=_subprocess_env(), timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
+
+
+def test_a_zoo_that_is_a_file_is_refused(tmp_path):
+    not_a_folder = tmp_path / "agents.zip"
+    not_a_folder.write_bytes(b"")
+    with pytest.raises(ValueError, match="is a file: a zoo is a folder of runs"):
+        zoo.zoo_runs("ppo", ARM, root=not_a_folder)
+    assert zoo.zoo_runs("ppo", ARM, root=tmp_path / "absent") == []  # none: no runs
