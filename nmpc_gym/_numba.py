@@ -112,9 +112,7 @@ def bind(dispatcher, *args, label: str | None = None):
     anew; when that fails too, a ``RuntimeError`` says how to clear the cache.
     """
     sig = tuple(dispatcher.typeof_pyval(a) for a in args)
-    if sig in dispatcher.overloads:
-        dispatcher.compile(sig)  # already compiled in this process: returns at once
-    else:
+    if sig not in dispatcher.overloads:  # not yet compiled (or loaded) in this process
         _compile_with_notice(dispatcher, sig, label)
     try:
         return dispatcher.overloads[sig].entry_point

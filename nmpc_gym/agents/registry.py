@@ -548,36 +548,20 @@ class AgentRun:
         return Path(self.zoo_run.folder) if self.zoo_run is not None else self.model_file.parent
 
 
-def _read_config(path: Path) -> dict[str, Any]:
-    """A run's ``config.json`` (``{}`` when it is missing or unreadable: a damaged one is
-    reported with the retrain hint when the agent is loaded)."""
-    import json
-
-    if not path.is_file():
-        return {}
-    try:
-        config = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    return config if isinstance(config, dict) else {}
-
-
 def _user_run(spec: PolicySpec) -> AgentRun:
     """The one run of ``ALGO:PATH`` (a model zip, a folder holding ``model.zip`` or a run
-    folder of the zoo layout): training seed and env kwargs from the ``config.json`` next
-    to the model (``seed``, ``env_kwargs``) when it has them."""
+    folder of the zoo layout): training seed and env kwargs as the store reads them
+    (:func:`nmpc_gym.agents.store.agent_info`: rl_zoo3's files, else ``config.json``)."""
     path = spec.model_path()
     if not path.is_file():
         raise FileNotFoundError(f"policy {spec.spec!r}: no model {path}")
     try:
         info = _store().agent_info(spec.path)
     except (OSError, ValueError):  # a damaged record: reported when the agent is loaded
-        info = None
-    config = dict(info.config) if info is not None else _read_config(path.parent / "config.json")
-    seed = info.seed if info is not None else None
-    kwargs = info.env_kwargs if info is not None else {}
-    return AgentRun(seed, path, model_fingerprint(path),
-                    tuple(sorted(_interface_kwargs(kwargs).items())), config)
+        return AgentRun(None, path, model_fingerprint(path))
+    return AgentRun(info.seed, path, model_fingerprint(path),
+                    tuple(sorted(_interface_kwargs(info.env_kwargs).items())),
+                    dict(info.config))
 
 
 def _zoo_root(zoo: str | Path | None) -> Path | None:
