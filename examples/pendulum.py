@@ -2,7 +2,7 @@
 
 This file uses only nmpc_gym's public API. Importing it
 
-1. registers the plant description ``"pendulum"`` (:class:`~nmpc_gym.models.PlantSpec`),
+1. registers the plant description ``"pendulum"`` (:class:`~nmpc_gym.plants.PlantSpec`),
    which the NMPC, the EKF, the evaluation and the reports read, and
 2. registers the Gymnasium id ``pendulum_example/Pendulum-v0``.
 
@@ -39,8 +39,14 @@ from gymnasium.envs.registration import register, registry
 from numba import njit
 
 from nmpc_gym.envs import DisturbanceSpec, TrackingEnv
-from nmpc_gym.models import LinearFrictionParams, PlantKernels, PlantSpec, register_plant
-from nmpc_gym.models.spec import measure_first_states, track_first_states
+from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.plants.spec import (
+    PlantKernels,
+    PlantSpec,
+    measure_first_states,
+    register_plant,
+    track_first_states,
+)
 
 __all__ = ["PENDULUM_SPEC", "PendulumEnv", "PendulumParams", "SwingReference"]
 
@@ -91,7 +97,7 @@ def pivot_friction(smoothing_velocity: float = 0.01) -> LinearFrictionParams:
 
 
 # --------------------------------------------------------------------------------------
-# 2. Compiled kernels with the signatures of nmpc_gym.models.spec
+# 2. Compiled kernels with the signatures of nmpc_gym.plants.spec
 # --------------------------------------------------------------------------------------
 @njit(cache=True)
 def _accel(th, om, u, p, fk, fp):

@@ -10,9 +10,9 @@ from gymnasium.envs.registration import register, registry
 __version__ = "0.1.0"
 
 _ENVS = (
-    ("nmpc_gym/Arm-v0", "nmpc_gym.envs.arm:ArmEnv", "ArmVectorEnv", 400),
-    ("nmpc_gym/Crane-v0", "nmpc_gym.envs.crane:CraneEnv", "CraneVectorEnv", 1500),
-    ("nmpc_gym/MobileRobot-v0", "nmpc_gym.envs.mobile_robot:MobileRobotEnv",
+    ("nmpc_gym/Arm-v0", "nmpc_gym.plants.arm.env:ArmEnv", "ArmVectorEnv", 400),
+    ("nmpc_gym/Crane-v0", "nmpc_gym.plants.crane.env:CraneEnv", "CraneVectorEnv", 1500),
+    ("nmpc_gym/MobileRobot-v0", "nmpc_gym.plants.mobile_robot.env:MobileRobotEnv",
      "MobileRobotVectorEnv", 1000),
 )
 

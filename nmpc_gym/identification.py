@@ -13,7 +13,7 @@ Excitation (per episode, swept joint ``j``, level ``V``, direction ``s = +-1``):
   over ``ramp_time`` ``T_r``, then constant for ``hold_time``; the reference angle is its
   integral; the other joint's reference is constant;
 * computed-torque PD control with the known rigid-body model
-  (:class:`~nmpc_gym.models.arm.ArmModel`, no friction compensation)::
+  (:class:`~nmpc_gym.plants.arm.model.ArmModel`, no friction compensation)::
 
       tau = H(q^) (ddq_d + Kp (q_d - q^) + Kd (dq_d - dq^)) + h(q^, dq^)
 
@@ -59,9 +59,9 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 import nmpc_gym
-from nmpc_gym.models.arm import ArmModel
 from nmpc_gym.models.friction import LinearFrictionParams
-from nmpc_gym.models.spec import DEFAULT
+from nmpc_gym.plants.arm.model import ArmModel
+from nmpc_gym.plants.spec import DEFAULT
 from nmpc_gym.scaling import input_to_action
 
 __all__ = ["ExperimentSettings", "FORMAT_VERSION", "FrictionData", "run_experiment"]

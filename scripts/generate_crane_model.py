@@ -1,11 +1,11 @@
-"""Generate ``nmpc_gym/models/_crane_generated.py`` from the 2D crane equations.
+"""Generate ``nmpc_gym/plants/crane/_generated.py`` from the 2D crane equations.
 
 The crane model of Section 3 of the paper needs the load position as a function of the
 rope lengths, its first and second derivatives (eq. 15), the matrices ``A(L)`` and
 ``b(L, dL)`` of eq. (16), and, for the NMPC, their derivatives once more. The flatness
 planner needs the map (8) from the load position and acceleration to the rope lengths
 and its first and second derivatives. The equations are the sympy expressions of
-:mod:`nmpc_gym.models._crane_symbolic` (which the CasADi reference solver converts too);
+:mod:`nmpc_gym.plants.crane.equations` (which the CasADi reference solver converts too);
 this script differentiates them and writes them out as plain, numba-compilable scalar code
 after common subexpression elimination.
 
@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # the equations of the source tree this script writes into (installed or not)
 sys.path.insert(0, str(ROOT))
 
-from nmpc_gym.models._crane_symbolic import (  # noqa: E402  (the equations, in the package)
+from nmpc_gym.plants.crane.equations import (  # noqa: E402  (the equations, in the package)
     crane_dynamics_expressions,
     crane_flatness_expressions,
     crane_symbols,

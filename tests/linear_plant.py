@@ -1,12 +1,12 @@
 """A linear test plant with the kernel signatures of a plant description
-(``nmpc_gym.models.spec``): ``dx/dt = A x + B u`` with ``p = (A.ravel(), B.ravel())``,
+(``nmpc_gym.plants.spec``): ``dx/dt = A x + B u`` with ``p = (A.ravel(), B.ravel())``,
 tracked output the first ``ny`` states, no penalty. The solver and reference-solver tests
 check the NMPC machinery against LQR and IPOPT on it."""
 
 from numba import njit
 
 from nmpc_gym._numba import stable_keys
-from nmpc_gym.models.spec import track_first_states
+from nmpc_gym.plants.spec import track_first_states
 
 
 @njit(cache=True)

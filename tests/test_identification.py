@@ -12,7 +12,7 @@ from nmpc_gym.identification import (
     measure_friction,
     run_experiment,
 )
-from nmpc_gym.models.arm import ArmModel
+from nmpc_gym.plants.arm.model import ArmModel
 
 SMALL = ExperimentSettings(velocities=(0.1, 1.0))
 
@@ -151,8 +151,8 @@ def test_friction_setting_vocabulary_and_round_trip():
     """``DEFAULT`` is the env's documented friction, ``None`` no friction, a model that
     model; each survives the JSON round trip, and a record written with ``null`` (before
     the vocabulary) reads as the default."""
-    from nmpc_gym.models.arm import default_arm_friction
-    from nmpc_gym.models.spec import DEFAULT
+    from nmpc_gym.plants.arm.model import default_arm_friction
+    from nmpc_gym.plants.spec import DEFAULT
 
     assert ExperimentSettings().friction is DEFAULT
     for fr in (DEFAULT, None, default_arm_friction().scaled(0.5)):

@@ -28,7 +28,7 @@ deviations per square-root second), measurement noise ``R = diag(r^2)``.
 
 The plant part ``f``, ``A_x = df/dx`` and ``B_d = df/dd`` (which equals ``df/du``, as
 the disturbance acts on the input) come from the plant description's ``rhs_jac`` kernel
-(:mod:`nmpc_gym.models.spec`), so friction enters exactly as in the environments and the
+(:mod:`nmpc_gym.plants.spec`), so friction enters exactly as in the environments and the
 prediction model of the NMPC, with its derivative; the output ``y = h(x)`` and its
 Jacobian come from its ``measure`` kernel.
 
@@ -83,9 +83,9 @@ from nmpc_gym.agents.estimator_settings import (
     _spec,
     default_settings,
 )
-from nmpc_gym.models.crane import crane_rest_split
 from nmpc_gym.models.friction import friction_arrays, no_friction
-from nmpc_gym.models.spec import DEFAULT, PlantSpec, param_index
+from nmpc_gym.plants.crane.model import crane_rest_split
+from nmpc_gym.plants.spec import DEFAULT, PlantSpec, param_index
 from nmpc_gym.validation import check_number
 
 __all__ = [
@@ -465,7 +465,7 @@ def make_augmented_model(
     ----------
     plant:
         A registered plant name (``"arm"``, ``"crane"``, ``"mobile_robot"``, ...) or a
-        :class:`~nmpc_gym.models.spec.PlantSpec`.
+        :class:`~nmpc_gym.plants.spec.PlantSpec`.
     dt:
         Sample time T [s].
     params:
@@ -534,7 +534,7 @@ def initial_estimate(
     (or the rates of ``x_guess``); for the crane ``L1``, ``dL1`` from ``y`` and ``L2``,
     ``dL2`` (not measured separately) from ``x_guess`` (e.g. the reference's planned
     lengths) when given, else ``L2`` from the rest geometry
-    (:func:`~nmpc_gym.models.crane.crane_rest_split`) and ``dL2 = 0``; for the mobile
+    (:func:`~nmpc_gym.plants.crane.model.crane_rest_split`) and ``dL2 = 0``; for the mobile
     robot the pose ``y``.
 
     Raises
@@ -750,7 +750,7 @@ def make_estimator(
     Parameters
     ----------
     plant:
-        A registered plant name or a :class:`~nmpc_gym.models.spec.PlantSpec`.
+        A registered plant name or a :class:`~nmpc_gym.plants.spec.PlantSpec`.
     dt:
         Sample time T [s] (the env's ``dt``).
     params:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
-from nmpc_gym.models.spec import PlantSpec, get_plant
+from nmpc_gym.plants.spec import PlantSpec, get_plant
 from nmpc_gym.validation import check_choice, check_int, check_number, check_numbers
 
 __all__ = ["DISTURBANCE_MODELS", "EstimatorSettings", "adaptive_settings", "default_settings"]

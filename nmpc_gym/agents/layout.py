@@ -269,7 +269,7 @@ class EnvLayout:
     is not)."""
 
     plant: str
-    """Name of the plant's registered description (:func:`nmpc_gym.models.get_plant`)."""
+    """Name of the plant's registered description (:func:`nmpc_gym.plants.get_plant`)."""
     dt: float
     u_low: np.ndarray
     u_high: np.ndarray

@@ -56,7 +56,7 @@ from nmpc_gym.agents.solver import (
     solve_ocp,
 )
 from nmpc_gym.models.friction import friction_arrays, no_friction
-from nmpc_gym.models.spec import DEFAULT, get_plant
+from nmpc_gym.plants.spec import DEFAULT, get_plant
 from nmpc_gym.scaling import input_to_action
 
 __all__ = ["NMPCPolicy"]

@@ -159,7 +159,7 @@ def settings_for(plant, **overrides) -> NMPCSettings:
     three were chosen by ``nmpc-gym tune --stage weights`` (the paper's were
     "experimentally chosen").
     """
-    from nmpc_gym.models.spec import get_plant
+    from nmpc_gym.plants.spec import get_plant
 
     spec = get_plant(plant)
     values = dict(spec.nmpc_defaults)

@@ -39,7 +39,7 @@ _FAST = {"reassoc", "contract", "nsz", "arcp"}
 # ------------------------------------------------------------------------- plant pieces
 class OCPPlant(NamedTuple):
     """What the solver takes of a plant: its compiled kernels (see
-    :mod:`nmpc_gym.models.spec`), scratch sizes and its dimensions. Made from a spec by
+    :mod:`nmpc_gym.plants.spec`), scratch sizes and its dimensions. Made from a spec by
     :func:`ocp_plant` (or :func:`make_ocp_plant`); the solver is compiled once per plant
     (and friction model type).
 
@@ -74,8 +74,8 @@ def make_ocp_plant(rhs, rhs_jac, track, penalty, work_size: int, n_penalty: int,
 
 
 def ocp_plant(spec) -> OCPPlant:
-    """The :class:`OCPPlant` of a :class:`~nmpc_gym.models.spec.PlantSpec` (or its name)."""
-    from nmpc_gym.models.spec import get_plant
+    """The :class:`OCPPlant` of a :class:`~nmpc_gym.plants.spec.PlantSpec` (or its name)."""
+    from nmpc_gym.plants.spec import get_plant
 
     spec = get_plant(spec)
     k = spec.kernels

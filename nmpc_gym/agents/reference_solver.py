@@ -16,9 +16,9 @@ the penalty residuals in the same ``max(0, .)`` form.
 
 The solver is generic over the plant description: ``f``, the tracked output ``g`` and the
 penalty residuals come from the CasADi form the plant's
-:class:`~nmpc_gym.models.spec.PlantSpec` names in ``symbolic`` (``"module:function"``, a
-builder of a :class:`~nmpc_gym.models._symbolic.SymbolicPlant`; the paper's plants are in
-:mod:`nmpc_gym.models._symbolic`), written independently of the compiled kernels. The
+:class:`~nmpc_gym.plants.spec.PlantSpec` names in ``symbolic`` (``"module:function"``, a
+builder of a :class:`~nmpc_gym.plants.casadi_forms.SymbolicPlant`; the paper's plants are in
+:mod:`nmpc_gym.plants.casadi_forms`), written independently of the compiled kernels. The
 friction in ``f`` is the controller's model ``(fk, fp)`` of the problem, which must be the
 linear model of eq. (17) (``fk = linear_joint_friction``; its smooth form of
 :mod:`nmpc_gym.models.friction` when ``eps > 0``, the exact switch when ``eps = 0``); the
@@ -44,9 +44,9 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym.agents.solver import ocp_plant, simulate, total_cost
-from nmpc_gym.models._symbolic import SymbolicPlant
 from nmpc_gym.models.friction import linear_joint_friction, ts_joint_friction
-from nmpc_gym.models.spec import PlantSpec, get_plant
+from nmpc_gym.plants.casadi_forms import SymbolicPlant
+from nmpc_gym.plants.spec import PlantSpec, get_plant
 
 __all__ = [
     "PROBLEM_KEYS",
@@ -420,7 +420,7 @@ def solve_ipopt(problem: Mapping[str, Any], warm_start: bool = True, tol: float 
     ----------
     problem : dict
         The solver's arguments, keys :data:`PROBLEM_KEYS` (as in ``NMPCPolicy.recorded``):
-        ``"plant"`` a registered plant name (or a :class:`~nmpc_gym.models.spec.PlantSpec`)
+        ``"plant"`` a registered plant name (or a :class:`~nmpc_gym.plants.spec.PlantSpec`)
         whose spec has a CasADi form, ``"fk"`` must be ``linear_joint_friction``.
     warm_start : bool
         Start from ``problem["U0"]`` (projected on the box) and the states it simulates;

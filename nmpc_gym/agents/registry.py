@@ -273,7 +273,7 @@ def _nmpc(env: Any, spec: PolicySpec) -> Any:
         return NMPCPolicy.for_env(env, estimator=est)
     if spec.kind == "nmpc-nf":
         from nmpc_gym.models.friction import load_shipped_neuro_fuzzy_friction
-        from nmpc_gym.models.spec import get_plant
+        from nmpc_gym.plants.spec import get_plant
 
         eps = get_plant(NEURO_FUZZY_PLANT).controller_friction().smoothing_velocity
         return NMPCPolicy.for_env(env, friction=load_shipped_neuro_fuzzy_friction(eps))
@@ -473,7 +473,7 @@ def _as_spec(spec: str | PolicySpec) -> PolicySpec:
 def policy_unavailable(spec: str | PolicySpec, plant: Any) -> str | None:
     """Why the policy of ``spec`` cannot control ``plant`` (a plant name or spec), or
     ``None`` when it can (learned models are checked when they are loaded)."""
-    from nmpc_gym.models.spec import get_plant
+    from nmpc_gym.plants.spec import get_plant
 
     spec = _as_spec(spec)
     kind = None if spec.is_rl or spec.is_factory else _KINDS.get(spec.kind)
@@ -495,7 +495,7 @@ def controller_fingerprint(spec: str | PolicySpec, plant: Any) -> str | None:
         return None
     import json
 
-    from nmpc_gym.models.spec import get_plant
+    from nmpc_gym.plants.spec import get_plant
 
     p = get_plant(plant)
     parts = {"kind": spec.kind, "nmpc": dict(p.nmpc_defaults),

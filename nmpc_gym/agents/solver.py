@@ -48,7 +48,7 @@ and use a projected backtracking line search with the sufficient-decrease rule
 ``J(U(a)) <= J(U) + sigma g^T (U(a) - U)``.
 
 Plants (``plant`` argument): an :class:`OCPPlant` -- the compiled kernels of a
-:class:`~nmpc_gym.models.spec.PlantSpec` (:func:`ocp_plant`) or of any plant with the same
+:class:`~nmpc_gym.plants.spec.PlantSpec` (:func:`ocp_plant`) or of any plant with the same
 kernel signatures (the tests use a linear plant). Numba compiles the solver once per plant
 and friction model type, so only the plant in use is compiled.
 """

@@ -2,7 +2,7 @@
 
 A step runs as one compiled call, :func:`tracking_env_step` (for a vector env of ``n``
 envs, :func:`tracking_env_step_batch`: the same code, per env, in one call), specialised
-to the plant by its kernels (``nmpc_gym.models.spec.PlantKernels``) and friction model: it maps the
+to the plant by its kernels (``nmpc_gym.plants.spec.PlantKernels``) and friction model: it maps the
 action to the input and adds the disturbance, integrates the plant (the spec's ``step``),
 checks the new state (``status``), computes error, reward and the noisy measurement and
 assembles the observation. ``static`` packs every float constant (layout

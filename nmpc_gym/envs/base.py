@@ -1,7 +1,7 @@
 """Machinery shared by every tracking environment.
 
 A :class:`TrackingEnv` holds the true plant (its own params instance), integrates it with
-the plant description's RK4 step (:mod:`nmpc_gym.models.spec`) over each sample ``dt``
+the plant description's RK4 step (:mod:`nmpc_gym.plants.spec`) over each sample ``dt``
 with the input held, adds the input disturbance and friction, measures the outputs with
 noise, and tracks a reference that it previews in the observation. A subclass names its
 plant (``plant = "crane"``, a registered spec) and supplies the episode-specific pieces:
@@ -94,7 +94,7 @@ from nmpc_gym.models.friction import (
     friction_arrays,
     no_friction,
 )
-from nmpc_gym.models.spec import DEFAULT, PlantSpec, get_plant
+from nmpc_gym.plants.spec import DEFAULT, PlantSpec, get_plant
 from nmpc_gym.scaling import input_to_action
 from nmpc_gym.validation import check_bool, check_choice, check_int, check_number, check_vector
 
@@ -129,7 +129,7 @@ class TrackingEnv(gym.Env):
 
     # set by subclasses
     plant: ClassVar[str]
-    """Name of the plant's registered description (``nmpc_gym.models.get_plant``)."""
+    """Name of the plant's registered description (``nmpc_gym.plants.get_plant``)."""
     dt: float
     default_episode_steps: int
     default_substeps: int

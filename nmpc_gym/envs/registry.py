@@ -165,7 +165,7 @@ def resolve_env_id(name: str, imports: Iterable[str] | None = None) -> str:
 
 
 def plant_of(env_id: str):
-    """The plant description (:class:`~nmpc_gym.models.spec.PlantSpec`) of the tracking
+    """The plant description (:class:`~nmpc_gym.plants.spec.PlantSpec`) of the tracking
     env registered as ``env_id``, without making the env.
 
     Raises
@@ -173,7 +173,7 @@ def plant_of(env_id: str):
     ValueError
         If ``env_id`` is not a registered tracking env.
     """
-    from nmpc_gym.models.spec import get_plant
+    from nmpc_gym.plants.spec import get_plant
 
     cls = tracking_env_class(env_id)
     if cls is None:

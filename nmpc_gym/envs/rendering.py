@@ -6,9 +6,10 @@ centred on the canvas. Drawing helpers take world coordinates; :meth:`Renderer.f
 either returns the frame as an ``(height, width, 3)`` ``uint8`` array (``"rgb_array"``) or
 shows it in a window (``"human"``).
 
-The plant drawing functions :func:`draw_arm`, :func:`draw_crane` and
-:func:`draw_mobile_robot` each draw one complete frame from plain numbers and return
-whatever :meth:`Renderer.finish` returns. pygame is imported only when a renderer is
+Each plant draws its frames in its own package (``nmpc_gym.plants.<name>.drawing``), from
+plain numbers, with a renderer and the checked helpers of this module
+(:func:`as_point`, :func:`check_renderer`, :func:`draw_time`, ...), returning whatever
+:meth:`Renderer.finish` returns. pygame is imported only when a renderer is
 created, so importing this module needs no display and no pygame.
 """
 
@@ -50,9 +51,13 @@ __all__ = [
     "WHEEL_COLOR",
     "WHITE",
     "Renderer",
-    "draw_arm",
-    "draw_crane",
-    "draw_mobile_robot",
+    "as_finite",
+    "as_point",
+    "as_points",
+    "as_positive",
+    "check_renderer",
+    "draw_time",
+    "rotation",
 ]
 
 Color = tuple[int, int, int] | tuple[int, int, int, int]
@@ -109,7 +114,7 @@ def _is_int(x: object) -> bool:
     return isinstance(x, Integral | np.integer) and not isinstance(x, bool | np.bool_)
 
 
-def _finite(value: object, name: str) -> float:
+def as_finite(value: object, name: str) -> float:
     if not _is_real(value):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
     v = float(value)
@@ -118,8 +123,8 @@ def _finite(value: object, name: str) -> float:
     return v
 
 
-def _positive(value: object, name: str) -> float:
-    v = _finite(value, name)
+def as_positive(value: object, name: str) -> float:
+    v = as_finite(value, name)
     if v <= 0.0:
         raise ValueError(f"{name} must be positive, got {v}")
     return v
@@ -146,7 +151,7 @@ def _color(value: object, name: str = "color") -> Color:
     return channels  # type: ignore[return-value]
 
 
-def _point(p: object, name: str = "point") -> np.ndarray:
+def as_point(p: object, name: str = "point") -> np.ndarray:
     try:
         arr = np.asarray(p, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -158,7 +163,7 @@ def _point(p: object, name: str = "point") -> np.ndarray:
     return arr
 
 
-def _points(points: object, name: str = "points") -> np.ndarray:
+def as_points(points: object, name: str = "points") -> np.ndarray:
     try:
         arr = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -255,7 +260,7 @@ class Renderer:
             raise ValueError(
                 f"world_bounds must have 4 entries (xmin, xmax, ymin, ymax), got {len(bounds)}"
             )
-        xmin, xmax, ymin, ymax = (_finite(b, f"world_bounds[{i}]") for i, b in enumerate(bounds))
+        xmin, xmax, ymin, ymax = (as_finite(b, f"world_bounds[{i}]") for i, b in enumerate(bounds))
         if xmax <= xmin:
             raise ValueError(f"world_bounds needs xmax > xmin, got xmin={xmin}, xmax={xmax}")
         if ymax <= ymin:
@@ -287,8 +292,8 @@ class Renderer:
         half_width : float
             Half of the visible width in metres, positive.
         """
-        c = _point(center, "center")
-        hw = _positive(half_width, "half_width")
+        c = as_point(center, "center")
+        hw = as_positive(half_width, "half_width")
         self._scale = self.size[0] / (2.0 * hw)
         self._center = c
 
@@ -323,7 +328,7 @@ class Renderer:
         tuple of int
             Pixel ``(column, row)``; far-away points are clamped to a large finite range.
         """
-        return self._to_screen_many(_point(p)[None, :])[0]
+        return self._to_screen_many(as_point(p)[None, :])[0]
 
     def _to_screen_many(self, pts: np.ndarray) -> list[tuple[int, int]]:
         width, height = self.size
@@ -335,7 +340,7 @@ class Renderer:
 
     def length_px(self, length_m: float, minimum: int = 1) -> int:
         """Convert a world length to whole pixels, at least ``minimum``."""
-        return max(int(minimum), int(round(_finite(length_m, "length_m") * self._scale)))
+        return max(int(minimum), int(round(as_finite(length_m, "length_m") * self._scale)))
 
     def begin(self, background: Color = BACKGROUND) -> None:
         """Start a frame by filling the canvas with ``background``."""
@@ -349,7 +354,7 @@ class Renderer:
         width_px: int = 2,
     ) -> None:
         """Draw a straight line between two world points."""
-        a, b = self._to_screen_many(np.stack([_point(p0, "p0"), _point(p1, "p1")]))
+        a, b = self._to_screen_many(np.stack([as_point(p0, "p0"), as_point(p1, "p1")]))
         self._pygame.draw.line(
             self._surface, _color(color), a, b, _int_at_least(width_px, "width_px", 1)
         )
@@ -365,7 +370,7 @@ class Renderer:
 
         Fewer than two points draw nothing.
         """
-        pts = _points(points)
+        pts = as_points(points)
         col = _color(color)
         width = _int_at_least(width_px, "width_px", 1)
         if len(pts) < 2:
@@ -381,7 +386,7 @@ class Renderer:
         gap_px: int = 6,
     ) -> None:
         """Draw a dashed polyline through ``points``; dash and gap lengths are in pixels."""
-        pts = _points(points)
+        pts = as_points(points)
         col = _color(color)
         width = _int_at_least(width_px, "width_px", 1)
         dash = _int_at_least(dash_px, "dash_px", 1)
@@ -426,10 +431,10 @@ class Renderer:
         if (radius_m is None) == (radius_px is None):
             raise ValueError("give exactly one of radius_m and radius_px")
         if radius_m is not None:
-            radius = self.length_px(_positive(radius_m, "radius_m"))
+            radius = self.length_px(as_positive(radius_m, "radius_m"))
         else:
             radius = _int_at_least(radius_px, "radius_px", 1)
-        c = self._to_screen_many(_point(center, "center")[None, :])[0]
+        c = self._to_screen_many(as_point(center, "center")[None, :])[0]
         self._pygame.draw.circle(
             self._surface, _color(color), c, radius, _int_at_least(width_px, "width_px", 0)
         )
@@ -444,7 +449,7 @@ class Renderer:
 
         ``width_px = 0`` fills the polygon, a positive width draws its outline.
         """
-        pts = _points(points)
+        pts = as_points(points)
         if len(pts) < 3:
             raise ValueError(f"a polygon needs at least 3 points, got {len(pts)}")
         self._pygame.draw.polygon(
@@ -468,7 +473,7 @@ class Renderer:
         if spacing is None:
             step = _nice_spacing(max(xmax - xmin, ymax - ymin))
         else:
-            step = _positive(spacing, "spacing")
+            step = as_positive(spacing, "spacing")
         if max(xmax - xmin, ymax - ymin) / step > 500:
             return
         col = _color(color)
@@ -565,232 +570,17 @@ class Renderer:
             self._clock = None
 
 
-def _check_renderer(r: object) -> Renderer:
+def check_renderer(r: object) -> Renderer:
     if not isinstance(r, Renderer):
         raise TypeError(f"r must be a Renderer, got {type(r).__name__}")
     return r
 
 
-def _draw_time(r: Renderer, time: float | None) -> None:
+def draw_time(r: Renderer, time: float | None) -> None:
     if time is not None:
-        r.text(f"t = {_finite(time, 'time'):.2f} s", (8, 8))
+        r.text(f"t = {as_finite(time, 'time'):.2f} s", (8, 8))
 
 
-def _rotation(theta: float) -> np.ndarray:
+def rotation(theta: float) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s], [s, c]])
-
-
-def draw_arm(
-    r: Renderer,
-    q: Sequence[float] | np.ndarray,
-    l1: float,
-    l2: float,
-    q_ref: Sequence[float] | np.ndarray | None = None,
-    time: float | None = None,
-) -> np.ndarray | None:
-    """Draw one frame of the planar 2-DOF arm with its base at the origin.
-
-    Parameters
-    ----------
-    r : Renderer
-        Target renderer.
-    q : array_like, shape (2,)
-        Joint angles in radians: link 1 at ``q[0]`` from the horizontal, link 2 at the
-        absolute angle ``q[0] + q[1]``.
-    l1, l2 : float
-        Link lengths in metres, positive.
-    q_ref : array_like, shape (2,), optional
-        Reference configuration, drawn as a thin grey ghost arm.
-    time : float, optional
-        Simulation time shown as ``"t = ... s"``.
-
-    Returns
-    -------
-    numpy.ndarray or None
-        The value of :meth:`Renderer.finish`.
-    """
-    r = _check_renderer(r)
-    qa = _point(q, "q")
-    a1 = _positive(l1, "l1")
-    a2 = _positive(l2, "l2")
-    qr = None if q_ref is None else _point(q_ref, "q_ref")
-
-    def joints(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        base = np.zeros(2)
-        elbow = a1 * np.array([math.cos(angles[0]), math.sin(angles[0])])
-        phi = angles[0] + angles[1]
-        tip = elbow + a2 * np.array([math.cos(phi), math.sin(phi)])
-        return base, elbow, tip
-
-    reach = a1 + a2
-    link_w = int(np.clip(round(0.05 * reach * r.scale), 3, 24))
-    joint_r = max(link_w, 4)
-    r.begin()
-    base_h = 0.08 * reach
-    r.polygon([(-0.1 * reach, -base_h), (0.1 * reach, -base_h), (0.0, 0.0)], BASE_COLOR)
-    r.line((-0.15 * reach, -base_h), (0.15 * reach, -base_h), BASE_COLOR, 3)
-    if qr is not None:
-        gb, ge, gt = joints(qr)
-        r.polyline([gb, ge, gt], GREY, 2)
-        r.circle(ge, radius_px=max(joint_r // 2, 3), color=GREY, width_px=1)
-        r.circle(gt, radius_px=max(joint_r // 2, 3), color=GREY, width_px=1)
-    b, e, t = joints(qa)
-    r.line(b, e, LINK_COLOR, link_w)
-    r.line(e, t, LINK_COLOR, link_w)
-    r.circle(b, radius_px=joint_r, color=JOINT_COLOR)
-    r.circle(e, radius_px=joint_r, color=JOINT_COLOR)
-    r.circle(t, radius_px=max(joint_r - 1, 3), color=EE_COLOR)
-    _draw_time(r, time)
-    return r.finish()
-
-
-def draw_crane(
-    r: Renderer,
-    pivot: Sequence[float] | np.ndarray,
-    boom_tip: Sequence[float] | np.ndarray,
-    point_a: Sequence[float] | np.ndarray,
-    pulley_b: Sequence[float] | np.ndarray,
-    load: Sequence[float] | np.ndarray,
-    load_ref: Sequence[float] | np.ndarray | None = None,
-    path: Sequence[Sequence[float]] | np.ndarray | None = None,
-    time: float | None = None,
-) -> np.ndarray | None:
-    """Draw one frame of the 2D cable crane; all points are ``(x, z)`` in metres, z up.
-
-    Parameters
-    ----------
-    r : Renderer
-        Target renderer.
-    pivot : array_like, shape (2,)
-        Boom pivot (hinge).
-    boom_tip : array_like, shape (2,)
-        Boom tip P.
-    point_a : array_like, shape (2,)
-        Rope anchor/winch A.
-    pulley_b : array_like, shape (2,)
-        Pulley B joining the ropes A-B, P-B and B-load.
-    load : array_like, shape (2,)
-        Load position.
-    load_ref : array_like, shape (2,), optional
-        Reference load position, drawn as a hollow circle.
-    path : array_like, shape (n, 2), optional
-        Planned load path, drawn as a thin dashed line.
-    time : float, optional
-        Simulation time shown as ``"t = ... s"``.
-
-    Returns
-    -------
-    numpy.ndarray or None
-        The value of :meth:`Renderer.finish`.
-    """
-    r = _check_renderer(r)
-    o = _point(pivot, "pivot")
-    p = _point(boom_tip, "boom_tip")
-    a = _point(point_a, "point_a")
-    b = _point(pulley_b, "pulley_b")
-    m = _point(load, "load")
-    ref = None if load_ref is None else _point(load_ref, "load_ref")
-    pts = None if path is None else _points(path, "path")
-
-    xmin, xmax, ymin, _ = r.view_bounds
-    r.begin()
-    if ymin < 0.0:
-        r.polygon([(xmin, 0.0), (xmax, 0.0), (xmax, ymin), (xmin, ymin)], GROUND_FILL_COLOR)
-    r.line((xmin, 0.0), (xmax, 0.0), GROUND_COLOR, 3)
-    if pts is not None:
-        r.dashed_polyline(pts, PATH_COLOR, 2)
-    r.line(o, p, BOOM_COLOR, 7)
-    r.line(a, b, ROPE_COLOR, 2)
-    r.line(p, b, ROPE_COLOR, 2)
-    r.line(b, m, ROPE_COLOR, 2)
-    r.circle(o, radius_px=6, color=JOINT_COLOR)
-    r.circle(p, radius_px=4, color=JOINT_COLOR)
-    side = 6
-    ax, ay = r.to_screen(a)
-    r.surface.fill(JOINT_COLOR, (ax - side, ay - side, 2 * side + 1, 2 * side + 1))
-    r.circle(b, radius_px=6, color=PULLEY_COLOR)
-    r.circle(b, radius_px=2, color=WHITE)
-    half = 9
-    mx, my = r.to_screen(m)
-    r.surface.fill(LOAD_COLOR, (mx - half, my - half, 2 * half + 1, 2 * half + 1))
-    if ref is not None:
-        r.circle(ref, radius_px=12, color=REF_COLOR, width_px=2)
-    _draw_time(r, time)
-    return r.finish()
-
-
-def draw_mobile_robot(
-    r: Renderer,
-    pose: Sequence[float] | np.ndarray,
-    ref_pose: Sequence[float] | np.ndarray | None = None,
-    trail: Sequence[Sequence[float]] | np.ndarray | None = None,
-    ref_trail: Sequence[Sequence[float]] | np.ndarray | None = None,
-    time: float | None = None,
-    body_length: float | None = None,
-) -> np.ndarray | None:
-    """Draw one frame of the wheeled mobile robot.
-
-    Parameters
-    ----------
-    r : Renderer
-        Target renderer; call :meth:`Renderer.set_view` beforehand to follow the robot.
-    pose : array_like, shape (3,)
-        Robot pose ``(x, y, theta)`` in metres and radians.
-    ref_pose : array_like, shape (3,), optional
-        Reference pose, drawn as a hollow outline in :data:`REF_COLOR`.
-    trail, ref_trail : array_like, shape (n, 2), optional
-        Past positions of the robot and of the reference, drawn as polylines.
-    time : float, optional
-        Simulation time shown as ``"t = ... s"``.
-    body_length : float, optional
-        Robot length in metres; by default 8 % of the visible width.
-
-    Returns
-    -------
-    numpy.ndarray or None
-        The value of :meth:`Renderer.finish`.
-    """
-    r = _check_renderer(r)
-
-    def check_pose(value: object, name: str) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"{name} must be (x, y, theta), got {value!r}") from exc
-        if arr.shape != (3,):
-            raise ValueError(f"{name} must have shape (3,), got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} must be finite, got {arr}")
-        return arr
-
-    x = check_pose(pose, "pose")
-    xr = None if ref_pose is None else check_pose(ref_pose, "ref_pose")
-    tr = None if trail is None else _points(trail, "trail")
-    rtr = None if ref_trail is None else _points(ref_trail, "ref_trail")
-    xmin, xmax, _, _ = r.view_bounds
-    length = 0.08 * (xmax - xmin) if body_length is None else _positive(body_length, "body_length")
-
-    body = length * np.array([[0.6, 0.0], [-0.4, 0.4], [-0.4, -0.4]])
-    wheel = length * np.array([[0.18, 0.06], [-0.18, 0.06], [-0.18, -0.06], [0.18, -0.06]])
-    wheel_offsets = length * np.array([[0.0, 0.47], [0.0, -0.47]])
-
-    def placed(shape: np.ndarray, p: np.ndarray) -> np.ndarray:
-        return shape @ _rotation(float(p[2])).T + p[:2]
-
-    r.begin()
-    r.grid()
-    if rtr is not None:
-        r.polyline(rtr, REF_TRAIL_COLOR, 2)
-    if tr is not None:
-        r.polyline(tr, TRAIL_COLOR, 2)
-    if xr is not None:
-        r.polygon(placed(body, xr), REF_COLOR, 2)
-        r.line(xr[:2], placed(body[:1], xr)[0], REF_COLOR, 1)
-    for offset in wheel_offsets:
-        r.polygon(placed(wheel + offset, x), WHEEL_COLOR)
-    r.polygon(placed(body, x), ROBOT_COLOR)
-    r.line(x[:2], placed(body[:1], x)[0], HEADING_COLOR, 2)
-    r.circle(x[:2], radius_px=3, color=HEADING_COLOR)
-    _draw_time(r, time)
-    return r.finish()

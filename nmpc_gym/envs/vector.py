@@ -506,18 +506,18 @@ class TrackingVectorEnv(VectorEnv):
 
 
 class ArmVectorEnv(TrackingVectorEnv):
-    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.envs.arm.ArmEnv`."""
+    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.plants.arm.env.ArmEnv`."""
 
-    env_class = "nmpc_gym.envs.arm:ArmEnv"
+    env_class = "nmpc_gym.plants.arm.env:ArmEnv"
 
 
 class CraneVectorEnv(TrackingVectorEnv):
-    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.envs.crane.CraneEnv`."""
+    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.plants.crane.env.CraneEnv`."""
 
-    env_class = "nmpc_gym.envs.crane:CraneEnv"
+    env_class = "nmpc_gym.plants.crane.env:CraneEnv"
 
 
 class MobileRobotVectorEnv(TrackingVectorEnv):
-    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.envs.mobile_robot.MobileRobotEnv`."""
+    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.plants.mobile_robot.env.MobileRobotEnv`."""
 
-    env_class = "nmpc_gym.envs.mobile_robot:MobileRobotEnv"
+    env_class = "nmpc_gym.plants.mobile_robot.env:MobileRobotEnv"

@@ -146,9 +146,9 @@ def plot_crane(
     the planned straight line, winch torques vs the flatness feedforward, load error.
 
     The feedforward torques are computed from the planned reference rows with ``params``
-    (:func:`nmpc_gym.models.crane.crane_feedforward`; default: the nominal
-    :class:`~nmpc_gym.models.crane.CraneParams`, the controllers' model)."""
-    from nmpc_gym.models.crane import CraneParams, crane_feedforward
+    (:func:`nmpc_gym.plants.crane.model.crane_feedforward`; default: the nominal
+    :class:`~nmpc_gym.plants.crane.model.CraneParams`, the controllers' model)."""
+    from nmpc_gym.plants.crane.model import CraneParams, crane_feedforward
 
     t, x, r, u, e = _check(time, states, references, inputs, tracking_error)
     u_ff = crane_feedforward(CraneParams() if params is None else params, r,

@@ -4,13 +4,13 @@ The plant holds the last command for ``hold_timeout`` samples; after that it app
 :func:`safe_action` every sample until commands arrive again. The safe input is computed
 by the plant from its own (true) state and params, like a drive-level safety function of a
 real machine would from its encoders. ``safe_mode="hold"`` (default) is the plant
-description's ``safe_input`` (:mod:`nmpc_gym.models.spec`); for the paper's plants:
+description's ``safe_input`` (:mod:`nmpc_gym.plants.spec`); for the paper's plants:
 
 - arm: ``tau = g(q) - K_d dq``, gravity held and the joints braked to rest
-  (``K_d`` = :data:`nmpc_gym.models.arm.ARM_BRAKE_GAINS` N*m*s/rad), like a holding brake;
+  (``K_d`` = :data:`nmpc_gym.plants.arm.model.ARM_BRAKE_GAINS` N*m*s/rad), like a holding brake;
 - crane: the winch torques of the static rope tensions of the current configuration plus
   PD feedback of the winch coordinates towards their values where the safe action began
-  (``nmpc_gym.models.crane.CRANE_HOLD_GAINS``), within the torque limits: the load is held
+  (``nmpc_gym.plants.crane.model.CRANE_HOLD_GAINS``), within the torque limits: the load is held
   against the input disturbance;
 - mobile robot: ``v = 0, omega = 0`` (stop).
 

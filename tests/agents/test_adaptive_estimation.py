@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import nmpc_gym  # noqa: F401  (registers the envs)
+import nmpc_gym.plants
 from nmpc_gym.agents import NMPCPolicy
 from nmpc_gym.agents.ekf import ExtendedKalmanFilter
 from nmpc_gym.agents.estimation import make_augmented_model, make_estimator
@@ -22,8 +23,8 @@ from nmpc_gym.agents.estimator_settings import (
     adaptive_settings,
     default_settings,
 )
-from nmpc_gym.models.arm import ArmModel, ArmParams
-from nmpc_gym.models.crane import CraneModel, CraneParams
+from nmpc_gym.plants.arm.model import ArmModel, ArmParams
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams
 from tests.helpers import check_augmented_jacobians
 
 SAMPLE_TIME = {"arm": 0.025, "crane": 0.002}
@@ -89,7 +90,7 @@ def test_parameter_state_is_the_plant_parameter(plant):
 def test_friction_scale_state_is_the_scaled_friction_model():
     """theta = k for the friction scale is the model whose friction is ``scaled(k)``,
     built independently (no parameter states); the output does not depend on it."""
-    from nmpc_gym.models import get_plant
+    from nmpc_gym.plants.spec import get_plant
 
     friction = get_plant("arm").controller_friction()
     base = replace(default_settings("arm"), n_sub=1)
@@ -248,7 +249,7 @@ def test_parameter_estimate_converges_on_a_mismatch_episode(env_id, params, name
     env's disturbance and noise on): after the move the estimate is within 10 % of the
     plant's true value, starting from the controller's nominal one."""
     spec = gym.spec(env_id)
-    plant_friction = nmpc_gym.models.get_plant(
+    plant_friction = nmpc_gym.plants.get_plant(
         "crane" if "Crane" in env_id else "arm").plant_friction().scaled(1.5)
     env = gym.make(env_id, params=params, friction=plant_friction)
     policy = NMPCPolicy.for_env(env.unwrapped, estimator=adaptive_settings(

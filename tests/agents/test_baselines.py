@@ -4,12 +4,10 @@ import pytest
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import nmpc_gym
-from nmpc_gym.agents.baselines import (
-    ComputedTorquePD,
-    EnvLayout,
-    FlatnessFeedforward,
-    ReferenceFeedforward,
-)
+from nmpc_gym.agents.baselines import EnvLayout
+from nmpc_gym.plants.arm.baseline import ComputedTorquePD
+from nmpc_gym.plants.crane.baseline import FlatnessFeedforward
+from nmpc_gym.plants.mobile_robot.baseline import ReferenceFeedforward
 from tests.helpers import single_env_episodes
 
 BASELINES = {
@@ -157,8 +155,8 @@ def test_flatness_feedforward_uses_its_own_params():
     """The crane baseline's torques come from its nominal params, never from the plant's:
     open loop without friction, its input is the flatness map's u1, u2 (eq. 8, 11) of the
     planned move for the controller's load mass, whatever the plant's load is."""
-    from nmpc_gym.models.crane import CraneParams
-    from nmpc_gym.references.crane import FLAT_COLUMNS, CraneMove
+    from nmpc_gym.plants.crane.model import CraneParams
+    from nmpc_gym.plants.crane.reference import FLAT_COLUMNS, CraneMove
     from nmpc_gym.scaling import action_to_input
 
     env = gym.make("nmpc_gym/Crane-v0", params=CraneParams(m=0.16))

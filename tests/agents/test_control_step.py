@@ -6,7 +6,7 @@ import pytest
 
 import nmpc_gym
 from nmpc_gym.agents import NMPCPolicy
-from nmpc_gym.models.spec import PlantSpec, get_plant
+from nmpc_gym.plants.spec import PlantSpec, get_plant
 
 
 def _episodes(env, policy, seeds, steps, batch=1):

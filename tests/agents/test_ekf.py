@@ -22,7 +22,6 @@ import pytest
 from scipy.stats import chi2
 
 import nmpc_gym  # noqa: F401  (registers the envs)
-from nmpc_gym.agents.baselines import ComputedTorquePD, FlatnessFeedforward, ReferenceFeedforward
 from nmpc_gym.agents.ekf import ExtendedKalmanFilter, UpdateResult
 from nmpc_gym.agents.estimation import (
     DISTURBANCE_MODELS,
@@ -34,11 +33,13 @@ from nmpc_gym.agents.estimation import (
     make_estimator,
     split_estimate,
 )
-from nmpc_gym.models import get_plant, plant_names
-from nmpc_gym.models.arm import ArmModel, ArmParams
-from nmpc_gym.models.crane import CraneModel, CraneParams, crane_f
 from nmpc_gym.models.friction import LinearFrictionParams, regressor
-from nmpc_gym.models.spec import DEFAULT
+from nmpc_gym.plants.arm.baseline import ComputedTorquePD
+from nmpc_gym.plants.arm.model import ArmModel, ArmParams
+from nmpc_gym.plants.crane.baseline import FlatnessFeedforward
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams, crane_f
+from nmpc_gym.plants.mobile_robot.baseline import ReferenceFeedforward
+from nmpc_gym.plants.spec import DEFAULT, get_plant, plant_names
 from tests.helpers import (
     check_augmented_jacobians,
     random_takagi_sugeno,

@@ -9,11 +9,11 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import nmpc_gym
 from nmpc_gym.agents import NMPCPolicy
-from nmpc_gym.agents.baselines import ComputedTorquePD
 from nmpc_gym.agents.estimation import default_settings
-from nmpc_gym.models.arm import ArmModel
 from nmpc_gym.models.friction import linear_joint_friction
-from nmpc_gym.models.spec import DEFAULT
+from nmpc_gym.plants.arm.baseline import ComputedTorquePD
+from nmpc_gym.plants.arm.model import ArmModel
+from nmpc_gym.plants.spec import DEFAULT
 from tests.helpers import single_env_episodes
 
 
@@ -184,7 +184,7 @@ def test_bad_construction_and_inputs():
 
 
 def test_model_mismatch_is_a_second_params_instance():
-    from nmpc_gym.models.arm import ArmParams
+    from nmpc_gym.plants.arm.model import ArmParams
 
     env = gym.make("nmpc_gym/Arm-v0", params=ArmParams(m2=6.0))
     policy = NMPCPolicy.for_env(env)  # the controller keeps the nominal m2 = 5

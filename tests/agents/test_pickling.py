@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 
 import nmpc_gym
-from nmpc_gym.agents.baselines import ComputedTorquePD, FlatnessFeedforward, ReferenceFeedforward
 from nmpc_gym.agents.estimation import make_estimator
 from nmpc_gym.agents.estimator_settings import adaptive_settings
 from nmpc_gym.agents.nmpc import NMPCPolicy
-from nmpc_gym.models.spec import get_plant
+from nmpc_gym.plants.arm.baseline import ComputedTorquePD
+from nmpc_gym.plants.crane.baseline import FlatnessFeedforward
+from nmpc_gym.plants.mobile_robot.baseline import ReferenceFeedforward
+from nmpc_gym.plants.spec import get_plant
 
 ENV_IDS = nmpc_gym.ENV_IDS
 BASELINES = {

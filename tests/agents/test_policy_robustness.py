@@ -23,8 +23,10 @@ from hypothesis import HealthCheck, given, settings
 
 import nmpc_gym  # noqa: F401
 from nmpc_gym.agents import NMPCPolicy
-from nmpc_gym.agents.baselines import ComputedTorquePD, FlatnessFeedforward, ReferenceFeedforward
 from nmpc_gym.agents.estimator_settings import adaptive_settings
+from nmpc_gym.plants.arm.baseline import ComputedTorquePD
+from nmpc_gym.plants.crane.baseline import FlatnessFeedforward
+from nmpc_gym.plants.mobile_robot.baseline import ReferenceFeedforward
 
 ENVS = {"arm": "nmpc_gym/Arm-v0", "crane": "nmpc_gym/Crane-v0",
         "mobile_robot": "nmpc_gym/MobileRobot-v0"}
@@ -167,7 +169,7 @@ def test_crane_zero_preview_for_one_step_keeps_the_previous_plan():
 
 
 def test_crane_feedforward_is_nan_without_a_rope_geometry():
-    from nmpc_gym.models.crane import CraneParams, crane_feedforward
+    from nmpc_gym.plants.crane.model import CraneParams, crane_feedforward
 
     env = gym.make(ENVS["crane"])
     cols = env.unwrapped.reference_columns

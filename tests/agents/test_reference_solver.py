@@ -1,7 +1,7 @@
 """The CasADi/IPOPT reference problem is the compiled solver's problem: same prediction
 model step for step, same optimum (with and without active input bounds).
 
-IPOPT on the independently written CasADi form (:mod:`nmpc_gym.models._symbolic`) is the
+IPOPT on the independently written CasADi form (:mod:`nmpc_gym.plants.casadi_forms`) is the
 truth the compiled Gauss-Newton solver is checked against, for the paper's three plants
 and for a linear test plant defined here with its own kernels and CasADi form (a
 :class:`PlantSpec` passed to the solvers as it is: registering it would add it to every
@@ -29,17 +29,17 @@ from nmpc_gym.agents.solver import (
     solve_ocp,
     total_cost,
 )
-from nmpc_gym.models._symbolic import SymbolicPlant
-from nmpc_gym.models.arm import ArmParams, default_arm_friction
-from nmpc_gym.models.crane import CraneModel, CraneParams, default_winch_friction
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     linear_joint_friction,
     load_shipped_neuro_fuzzy_friction,
     ts_joint_friction,
 )
-from nmpc_gym.models.mobile_robot import MobileRobotParams, default_drive_friction
-from nmpc_gym.models.spec import PlantKernels, PlantSpec, get_plant
+from nmpc_gym.plants.arm.model import ArmParams, default_arm_friction
+from nmpc_gym.plants.casadi_forms import SymbolicPlant
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams, default_winch_friction
+from nmpc_gym.plants.mobile_robot.model import MobileRobotParams, default_drive_friction
+from nmpc_gym.plants.spec import PlantKernels, PlantSpec, get_plant
 from tests.linear_plant import linear_penalty, linear_rhs, linear_rhs_jac, linear_track
 
 # ------------------------------------------------------------------ a linear test plant
@@ -215,8 +215,8 @@ def test_casadi_tracked_output_and_penalty_equal_the_kernels(plant: str) -> None
 
 def test_crane_symbols_are_in_the_kernels_parameter_order() -> None:
     """The generated crane module indexes ``p`` in the order of the sympy symbols."""
-    from nmpc_gym.models._crane_symbolic import PARAM_NAMES, STATE_NAMES
-    from nmpc_gym.models.crane import CRANE_PARAM_ORDER, CRANE_SPEC
+    from nmpc_gym.plants.crane.equations import PARAM_NAMES, STATE_NAMES
+    from nmpc_gym.plants.crane.model import CRANE_PARAM_ORDER, CRANE_SPEC
 
     assert PARAM_NAMES == CRANE_PARAM_ORDER
     assert STATE_NAMES == CRANE_SPEC.state_names
@@ -414,7 +414,7 @@ def test_plant_without_a_casadi_form_is_rejected() -> None:
         solve_ipopt({**P, "plant": wrong})
     # a CasADi form whose sizes are not the spec's
     other = replace(LINEAR_SPEC, name="reference_test_other",
-                    symbolic="nmpc_gym.models._symbolic:arm")
+                    symbolic="nmpc_gym.plants.casadi_forms:arm")
     with pytest.raises(ValueError, match="nx=4, the spec 3"):
         solve_ipopt({**P, "plant": other})
 

@@ -5,16 +5,16 @@ import pytest
 
 from nmpc_gym.agents import solver as S
 from nmpc_gym.agents.solver import make_ocp_plant, ocp_plant
-from nmpc_gym.models.arm import ArmModel, ArmParams, default_arm_friction
-from nmpc_gym.models.crane import (
+from nmpc_gym.models.friction import friction_arrays, no_friction, regressor
+from nmpc_gym.plants.arm.model import ArmModel, ArmParams, default_arm_friction
+from nmpc_gym.plants.crane.model import (
     CraneModel,
     CraneParams,
     crane_feedforward,
     default_winch_friction,
 )
-from nmpc_gym.models.friction import friction_arrays, no_friction, regressor
-from nmpc_gym.models.mobile_robot import MobileRobotParams, default_drive_friction
-from nmpc_gym.references.crane import CraneMove
+from nmpc_gym.plants.crane.reference import CraneMove
+from nmpc_gym.plants.mobile_robot.model import MobileRobotParams, default_drive_friction
 from tests.helpers import central_difference_jacobian
 from tests.linear_plant import linear_penalty, linear_rhs, linear_rhs_jac, linear_track
 
@@ -436,7 +436,7 @@ def test_first_order_methods_reach_the_box_optimum(method):
 def test_robot_friction_value_and_derivative_agree_near_zero():
     """The realised-speed map and its derivative describe the same function, also where
     friction stops the drive (the solver's value and Jacobian paths must agree)."""
-    from nmpc_gym.models.mobile_robot import (
+    from nmpc_gym.plants.mobile_robot.model import (
         robot_realised_speed,
         robot_realised_speed_and_derivative,
     )

@@ -58,7 +58,7 @@ def test_env_draws_with_array_bounds_are_numpys_uniform_draws(seed):
     ``np_random.uniform`` with array bounds draws (two generators, same seed)."""
     import gymnasium as gym
 
-    from nmpc_gym.references.crane import CRANE_WORKSPACE as ws
+    from nmpc_gym.plants.crane.reference import CRANE_WORKSPACE as ws
 
     crane = gym.make("nmpc_gym/Crane-v0").unwrapped
     crane.reset(seed=seed)

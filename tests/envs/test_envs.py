@@ -7,7 +7,8 @@ from gymnasium.error import ResetNeeded
 from gymnasium.utils.env_checker import check_env
 
 import nmpc_gym
-from nmpc_gym.models import ArmParams, CraneParams
+from nmpc_gym.plants.arm.model import ArmParams
+from nmpc_gym.plants.crane.model import CraneParams
 from nmpc_gym.scaling import action_to_input
 
 ENV_IDS = nmpc_gym.ENV_IDS
@@ -398,7 +399,7 @@ def test_preview_does_not_leak_the_plants_mass(env_id, light, heavy):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_env_exposes_its_plant_description(env_id):
     from nmpc_gym.agents.layout import EnvLayout
-    from nmpc_gym.models import get_plant
+    from nmpc_gym.plants.spec import get_plant
 
     env = gym.make(env_id)
     base = env.unwrapped

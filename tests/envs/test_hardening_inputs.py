@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import nmpc_gym
-from nmpc_gym.agents.baselines import ReferenceFeedforward
 from nmpc_gym.agents.layout import parse_batch
+from nmpc_gym.plants.mobile_robot.baseline import ReferenceFeedforward
 
 ENV_IDS = nmpc_gym.ENV_IDS
 #: The documented ranges: disturbance_scale and noise_scale in [0, 1e6], reward_scale within

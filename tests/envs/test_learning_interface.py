@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import nmpc_gym
+import nmpc_gym.plants
 from nmpc_gym.agents import NMPCPolicy
 from nmpc_gym.agents.baselines import baseline_for
 from nmpc_gym.models.friction import friction_arrays, no_friction
@@ -161,7 +162,7 @@ def test_residual_action_zero_applies_the_nominal_feedforward_not_the_true_plant
     the measurement), with the controller's friction model, clipped to the limits."""
     from nmpc_gym.evaluation.scenarios import MISMATCH_PARAMS
 
-    spec = nmpc_gym.models.get_plant(gym.make(env_id).unwrapped.plant)
+    spec = nmpc_gym.plants.get_plant(gym.make(env_id).unwrapped.plant)
     true = MISMATCH_PARAMS.get(spec.name, lambda p: p)(spec.params_cls())
     env = gym.make(env_id, action="residual", params=true)
     base = env.unwrapped

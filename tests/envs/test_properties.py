@@ -176,9 +176,9 @@ def test_extreme_valid_actions_keep_the_observation_finite(env_id):
 
 # ------------------------------------------------------------------ reset options
 def _references() -> dict[str, object]:
-    from nmpc_gym.references.arm import ArmPath
-    from nmpc_gym.references.crane import CraneMove
-    from nmpc_gym.references.mobile_robot import ReferenceRobot
+    from nmpc_gym.plants.arm.reference import ArmPath
+    from nmpc_gym.plants.crane.reference import CraneMove
+    from nmpc_gym.plants.mobile_robot.reference import ReferenceRobot
 
     return {"arm": ArmPath(), "crane": CraneMove(None, (0.12, -0.35), (0.17, -0.2), 2.0, 0.1),
             "mobile_robot": ReferenceRobot()}

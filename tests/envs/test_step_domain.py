@@ -60,7 +60,7 @@ def test_a_state_beyond_the_bounds_ends_the_episode_at_the_last_state_inside():
 
 
 def test_env_friction_vocabulary():
-    from nmpc_gym.models.spec import DEFAULT
+    from nmpc_gym.plants.spec import DEFAULT
 
     for env_id in nmpc_gym.ENV_IDS:
         default = gym.make(env_id, friction=DEFAULT).unwrapped

@@ -9,8 +9,8 @@ from numba import njit
 
 import nmpc_gym  # noqa: F401  (registers the envs)
 from nmpc_gym.envs._kernels import tracking_env_step_batch
-from nmpc_gym.envs.arm import ArmEnv
 from nmpc_gym.envs.vector import TrackingVectorEnv
+from nmpc_gym.plants.arm.env import ArmEnv
 
 N = 16
 

@@ -301,7 +301,7 @@ def test_retuned_nmpc_settings_make_new_episodes(monkeypatch):
     import dataclasses
 
     from nmpc_gym.evaluation.policies import controller_fingerprint
-    from nmpc_gym.models import spec as spec_module
+    from nmpc_gym.plants import spec as spec_module
 
     tasks = {t.policy: t for t in make_tasks([CRANE], ["default"],
                                               ["nmpc", "nmpc-adaptive", "zero"], episodes=1)}

@@ -10,7 +10,8 @@ import pytest
 pytest.importorskip("matplotlib", reason="the figures need the report extra")
 
 from nmpc_gym.evaluation.plots import PLANT_PLOTS, plot_episode, plot_tracking  # noqa: E402
-from nmpc_gym.models import ARM_SPEC, CRANE_SPEC  # noqa: E402
+from nmpc_gym.plants.arm.model import ARM_SPEC
+from nmpc_gym.plants.crane.model import CRANE_SPEC  # noqa: E402
 
 
 def _arrays(n=50, nx=4, nu=2):
@@ -54,7 +55,7 @@ def test_crane_figure_draws_the_feedforward_from_the_given_params():
     mass, twice the torques."""
     import gymnasium as gym
 
-    from nmpc_gym.models.crane import CraneParams
+    from nmpc_gym.plants.crane.model import CraneParams
 
     env = gym.make("nmpc_gym/Crane-v0", reference_randomization=False)
     env.reset(seed=0)

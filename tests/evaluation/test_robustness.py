@@ -15,7 +15,7 @@ def test_sweep_scenarios_change_one_thing():
     assert get_scenario("load@0.2").make_kwargs(CRANE)["params"].m == 0.2
     assert get_scenario("m2@1.5").make_kwargs(ARM)["params"].m2 == pytest.approx(7.5)
     assert get_scenario("noise@5").make_kwargs(ROBOT) == {"noise_scale": 5.0}
-    from nmpc_gym.models import get_plant
+    from nmpc_gym.plants.spec import get_plant
 
     base = get_plant("arm").plant_friction()
     scaled = get_scenario("friction@2").make_kwargs(ARM)["friction"]

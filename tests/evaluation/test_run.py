@@ -29,8 +29,8 @@ from nmpc_gym.evaluation.run import (
     run_tasks,
 )
 from nmpc_gym.evaluation.scenarios import SCENARIOS, get_scenario
-from nmpc_gym.models import ARM_SPEC, MOBILE_ROBOT_SPEC
-from nmpc_gym.models.arm import ArmParams
+from nmpc_gym.plants.arm.model import ARM_SPEC, ArmParams
+from nmpc_gym.plants.mobile_robot.model import MOBILE_ROBOT_SPEC
 
 STEPS = 40
 
@@ -246,7 +246,7 @@ def _user_plant_module(tmp_path, monkeypatch):
     (tmp_path / f"{name}.py").write_text(textwrap.dedent("""
         import gymnasium as gym
         if "user_ns/UserArm-v0" not in gym.registry:
-            gym.register("user_ns/UserArm-v0", entry_point="nmpc_gym.envs.arm:ArmEnv",
+            gym.register("user_ns/UserArm-v0", entry_point="nmpc_gym.plants.arm.env:ArmEnv",
                          max_episode_steps=400)
     """))
     monkeypatch.syspath_prepend(str(tmp_path))

@@ -20,7 +20,7 @@ pendulum = pytest.importorskip("examples.pendulum")
 
 from nmpc_gym.agents import NMPCPolicy  # noqa: E402
 from nmpc_gym.agents.estimation import make_augmented_model  # noqa: E402
-from nmpc_gym.models import get_plant  # noqa: E402
+from nmpc_gym.plants.spec import get_plant  # noqa: E402
 
 
 def test_registers_its_own_id_and_plant():

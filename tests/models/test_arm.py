@@ -2,13 +2,13 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from nmpc_gym.models.arm import ArmModel, ArmParams, arm_plant_rhs, default_arm_friction
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     friction_arrays,
     no_friction,
     regressor,
 )
+from nmpc_gym.plants.arm.model import ArmModel, ArmParams, arm_plant_rhs, default_arm_friction
 from tests.helpers import central_difference_jacobian
 
 
@@ -155,7 +155,7 @@ def test_params_type_checked():
 
 def test_scalar_plant_step_equals_rk4_on_plant_rhs():
     """The allocation-free simulator step is RK4 on arm_plant_rhs."""
-    from nmpc_gym.models.arm import arm_plant_step
+    from nmpc_gym.plants.arm.model import arm_plant_step
 
     model = ArmModel()
     fk, fp = friction_arrays(default_arm_friction())
@@ -175,8 +175,8 @@ def test_scalar_plant_step_equals_rk4_on_plant_rhs():
 
 
 def test_safe_input_is_gravity_minus_brake_within_the_limits_and_checks_x():
-    from nmpc_gym.models.arm import ARM_BRAKE_GAINS, ARM_SPEC_LIMITS, ArmModel, ArmParams
-    from nmpc_gym.models.spec import get_plant
+    from nmpc_gym.plants.arm.model import ARM_BRAKE_GAINS, ARM_SPEC_LIMITS, ArmModel, ArmParams
+    from nmpc_gym.plants.spec import get_plant
 
     spec, params = get_plant("arm"), ArmParams()
     model = ArmModel(params)

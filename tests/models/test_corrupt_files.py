@@ -279,7 +279,7 @@ def test_from_state_dict_wrong_shapes_are_value_errors(torch):
 # ------------------------------------------------------------------ identification data
 def _small_data() -> FrictionData:
     """Synthetic plateau samples: 2 joints x 4 plateaus x 12 samples."""
-    from nmpc_gym.models.arm import default_arm_friction
+    from nmpc_gym.plants.arm.model import default_arm_friction
 
     rng = np.random.default_rng(0)
     fr = default_arm_friction()

@@ -13,8 +13,14 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from nmpc_gym.models import _crane_generated as gen
-from nmpc_gym.models.crane import (
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    friction_arrays,
+    no_friction,
+    regressor,
+)
+from nmpc_gym.plants.crane import _generated as gen
+from nmpc_gym.plants.crane.model import (
     CRANE_PARAM_ORDER,
     CRANE_STATE_REASONS,
     CraneModel,
@@ -27,12 +33,6 @@ from nmpc_gym.models.crane import (
     crane_plant_step,
     crane_tensions,
     default_winch_friction,
-)
-from nmpc_gym.models.friction import (
-    LinearFrictionParams,
-    friction_arrays,
-    no_friction,
-    regressor,
 )
 from tests.helpers import random_takagi_sugeno, takagi_sugeno_torque
 

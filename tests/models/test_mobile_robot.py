@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from nmpc_gym.models.friction import LinearFrictionParams, friction_arrays
-from nmpc_gym.models.mobile_robot import (
+from nmpc_gym.plants.mobile_robot.model import (
     MobileRobotModel,
     default_drive_friction,
     robot_plant_step,
@@ -66,7 +66,7 @@ def test_bad_input():
 
 
 def test_plant_step_equals_rk4_on_f():
-    from nmpc_gym.models.mobile_robot import robot_f
+    from nmpc_gym.plants.mobile_robot.model import robot_f
 
     m = MobileRobotModel()
     fk, fp = friction_arrays(default_drive_friction())

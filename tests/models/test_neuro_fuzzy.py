@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 import torch
 
-from nmpc_gym.models.arm import default_arm_friction
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     TakagiSugenoFriction,
@@ -19,6 +18,7 @@ from nmpc_gym.models.friction import (
     ts_joint_friction,
 )
 from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction, TrainingSettings, train_neuro_fuzzy
+from nmpc_gym.plants.arm.model import default_arm_friction
 from tests.helpers import takagi_sugeno_torque
 
 

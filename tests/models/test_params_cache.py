@@ -9,9 +9,9 @@ import pickle
 import numpy as np
 import pytest
 
-from nmpc_gym.models.arm import ArmParams
-from nmpc_gym.models.crane import CraneParams
-from nmpc_gym.models.mobile_robot import MobileRobotParams
+from nmpc_gym.plants.arm.model import ArmParams
+from nmpc_gym.plants.crane.model import CraneParams
+from nmpc_gym.plants.mobile_robot.model import MobileRobotParams
 
 
 @pytest.mark.parametrize("cls", [ArmParams, CraneParams, MobileRobotParams])

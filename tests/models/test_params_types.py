@@ -3,8 +3,9 @@
 
 import pytest
 
-from nmpc_gym.models import ArmParams, CraneParams
-from nmpc_gym.models.mobile_robot import MobileRobotParams
+from nmpc_gym.plants.arm.model import ArmParams
+from nmpc_gym.plants.crane.model import CraneParams
+from nmpc_gym.plants.mobile_robot.model import MobileRobotParams
 
 
 @pytest.mark.parametrize(

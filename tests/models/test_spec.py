@@ -1,4 +1,4 @@
-"""The plant descriptions (:mod:`nmpc_gym.models.spec`): every registered plant's kernels
+"""The plant descriptions (:mod:`nmpc_gym.plants.spec`): every registered plant's kernels
 against finite differences, an independent RK4 and the documented physics; the registry.
 
 Independent truth: central differences of the kernels' own values for every Jacobian, RK4
@@ -17,25 +17,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nmpc_gym.models import (
-    ARM_SPEC,
-    CRANE_SPEC,
-    MOBILE_ROBOT_SPEC,
-    PlantKernels,
-    PlantSpec,
-    get_plant,
-    plant_names,
-    register_plant,
-)
-from nmpc_gym.models.arm import ArmModel
-from nmpc_gym.models.crane import CraneModel, crane_f
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     TakagiSugenoFriction,
     friction_arrays,
     regressor,
 )
-from nmpc_gym.models.spec import DEFAULT, param_index
+from nmpc_gym.plants.arm.model import ARM_SPEC, ArmModel
+from nmpc_gym.plants.crane.model import CRANE_SPEC, CraneModel, crane_f
+from nmpc_gym.plants.mobile_robot.model import MOBILE_ROBOT_SPEC
+from nmpc_gym.plants.spec import (
+    DEFAULT,
+    PlantKernels,
+    PlantSpec,
+    get_plant,
+    param_index,
+    plant_names,
+    register_plant,
+)
 from tests.helpers import (
     central_difference_jacobian,
     random_takagi_sugeno,
@@ -476,9 +475,9 @@ def test_friction_for_resolves_default_none_and_models():
 def test_the_crane_fused_observe_kernel_equals_its_parts():
     """_crane_observe (one pass sharing the kinematics) against the default observe_parts
     built from the crane's status, track, measure and friction kernels."""
-    from nmpc_gym.models import CRANE_SPEC, CraneModel, CraneParams
     from nmpc_gym.models.friction import friction_arrays
-    from nmpc_gym.models.spec import observe_parts
+    from nmpc_gym.plants.crane.model import CRANE_SPEC, CraneModel, CraneParams
+    from nmpc_gym.plants.spec import observe_parts
 
     k = CRANE_SPEC.kernels
     p = CraneParams().as_array()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nmpc_gym.references.arm import ArmPath
+from nmpc_gym.plants.arm.reference import ArmPath
 
 
 def _formula(path: ArmPath, t: np.ndarray) -> np.ndarray:

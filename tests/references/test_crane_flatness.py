@@ -10,7 +10,8 @@ from math import factorial
 import numpy as np
 import pytest
 
-from nmpc_gym.models.crane import (
+from nmpc_gym.models.friction import no_friction
+from nmpc_gym.plants.crane.model import (
     CraneModel,
     CraneParams,
     crane_f,
@@ -18,8 +19,7 @@ from nmpc_gym.models.crane import (
     crane_load_position,
     crane_plant_step,
 )
-from nmpc_gym.models.friction import no_friction
-from nmpc_gym.references.crane import (
+from nmpc_gym.plants.crane.reference import (
     CRANE_WORKSPACE,
     FLAT_COLUMNS,
     FLATNESS_COEFFICIENTS,

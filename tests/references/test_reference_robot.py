@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from nmpc_gym.references.mobile_robot import ReferenceRobot
+from nmpc_gym.plants.mobile_robot.reference import ReferenceRobot
 
 ROBOTS = [ReferenceRobot(), ReferenceRobot.random(np.random.default_rng(3)),
           ReferenceRobot(start=(1.0, -2.0, 0.7), a_v=0.1, phi_v=1.0, a_w=1.2, phi_w=-2.0)]

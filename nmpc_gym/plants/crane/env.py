@@ -10,9 +10,9 @@ import numpy as np
 from nmpc_gym._random import uniform
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
-from nmpc_gym.envs.features import crane_feature_names, crane_features
-from nmpc_gym.models.crane import CraneModel
-from nmpc_gym.references.crane import CRANE_WORKSPACE, CraneMove
+from nmpc_gym.plants.crane.features import crane_feature_names, crane_features
+from nmpc_gym.plants.crane.model import CraneModel
+from nmpc_gym.plants.crane.reference import CRANE_WORKSPACE, CraneMove
 from nmpc_gym.validation import check_number, check_vector
 
 __all__ = ["CraneEnv"]
@@ -32,7 +32,7 @@ class CraneEnv(TrackingEnv):
     ## Dynamics
     State ``x = (L1, L2, L3, dL1, dL2, dL3)`` [m, m/s], inputs ``u = (u1, u2)`` winch
     torques [N*m]; eq. (16) with winch friction ``u_eff = u + d + h_f(omega)``
-    (:func:`~nmpc_gym.models.crane.crane_plant_rhs`), RK4 with ``substeps`` (default 2)
+    (:func:`~nmpc_gym.plants.crane.model.crane_plant_rhs`), RK4 with ``substeps`` (default 2)
     steps per sample ``dt = 0.002`` s (the paper's sample time).
 
     ## Action
@@ -54,7 +54,7 @@ class CraneEnv(TrackingEnv):
     planned position and acceleration and the planned rope lengths, rates and
     accelerations. No torques: they depend on the load mass and the winch inertias, and a
     controller computes them from its own nominal params
-    (:func:`~nmpc_gym.models.crane.crane_feedforward`), so two plants that differ only in
+    (:func:`~nmpc_gym.plants.crane.model.crane_feedforward`), so two plants that differ only in
     load mass, inertia or friction give the same observation preview.
 
     ## Reward
@@ -67,13 +67,13 @@ class CraneEnv(TrackingEnv):
 
     ## Disturbance and friction
     ``|d0| <= (1.0, 1.5) mN*m``, ``|d1| <= (0.2, 0.3) mN*m/s``, ``std(w) = (0.1, 0.1) mN*m``.
-    Friction: :func:`~nmpc_gym.models.crane.default_winch_friction`.
+    Friction: :func:`~nmpc_gym.plants.crane.model.default_winch_friction`.
 
     ## Episode
     The load rests at ``start`` for ``move_start = 0.1`` s, moves to ``goal`` in
     ``transfer_time = 2`` s and then holds (registered ``max_episode_steps=1500``, 3 s).
     With ``reference_randomization=True`` start and goal are drawn in the workspace
-    (:data:`~nmpc_gym.references.crane.CRANE_WORKSPACE`) at least 3 cm apart; otherwise
+    (:data:`~nmpc_gym.plants.crane.reference.CRANE_WORKSPACE`) at least 3 cm apart; otherwise
     the move is (0.12, -0.35) -> (0.17, -0.20) m. The crane starts at rest at ``start``.
     Terminations (``info["termination"]``): ``"geometry_infeasible"``, ``"rope_pushing"``,
     ``"rope_slack"`` (see :meth:`CraneModel.check_state`; T3 with the torques acting,
@@ -249,7 +249,7 @@ class CraneEnv(TrackingEnv):
         return self.model.rest_state(reference.start)
 
     def _draw(self):
-        from nmpc_gym.envs.rendering import draw_crane
+        from nmpc_gym.plants.crane.drawing import draw_crane
 
         P = self.params
         r = self._get_renderer((-0.05, 0.35, -0.55, 0.55), "Crane-v0")

@@ -8,9 +8,9 @@ import numpy as np
 
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
-from nmpc_gym.envs.features import arm_feature_names, arm_features
-from nmpc_gym.models.arm import ArmModel
-from nmpc_gym.references.arm import ArmPath
+from nmpc_gym.plants.arm.features import arm_feature_names, arm_features
+from nmpc_gym.plants.arm.model import ArmModel
+from nmpc_gym.plants.arm.reference import ArmPath
 
 __all__ = ["ArmEnv"]
 
@@ -21,7 +21,7 @@ class ArmEnv(TrackingEnv):
 
     ## Dynamics
     ``H(q) ddq + h(q, dq) + h_f(dq) = tau + d`` with the paper's parameters
-    (:class:`~nmpc_gym.models.arm.ArmParams`), integrated by RK4 with ``substeps`` (default 5)
+    (:class:`~nmpc_gym.plants.arm.model.ArmParams`), integrated by RK4 with ``substeps`` (default 5)
     steps per sample ``dt = 0.025`` s, torque held over the sample.
 
     ## Action
@@ -50,11 +50,11 @@ class ArmEnv(TrackingEnv):
     ## Disturbance and friction
     ``d(t) = d0 + d1 t + w``: ``|d0| <= (5, 2)`` N*m, ``|d1| <= (0.5, 0.2)`` N*m/s,
     ``std(w) = (0.5, 0.2)`` N*m (times ``disturbance_scale``). Friction:
-    :func:`~nmpc_gym.models.arm.default_arm_friction`.
+    :func:`~nmpc_gym.plants.arm.model.default_arm_friction`.
 
     ## Episode
     Starts near the path at rest (``q = q_d(0) + U(-0.05, 0.05)``, ``dq = 0``); the path
-    is the default :class:`~nmpc_gym.references.arm.ArmPath` or, with
+    is the default :class:`~nmpc_gym.plants.arm.reference.ArmPath` or, with
     ``reference_randomization=True`` (default), a random variant drawn from the seed.
     Terminates with ``info["termination"] = "joint_speed_limit"`` when ``|dq_j| > 8``
     rad/s (``speed_limit``). Registered with ``max_episode_steps=400`` (10 s).
@@ -115,7 +115,7 @@ class ArmEnv(TrackingEnv):
         return (self.speed_limit,)
 
     def _draw(self):
-        from nmpc_gym.envs.rendering import draw_arm
+        from nmpc_gym.plants.arm.drawing import draw_arm
 
         reach = self.params.l1 + self.params.l2
         r = self._get_renderer((-1.1 * reach, 1.1 * reach, -1.1 * reach, 1.1 * reach), "Arm-v0")

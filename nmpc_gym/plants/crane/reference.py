@@ -30,8 +30,20 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from nmpc_gym.models._crane_generated import gen_flat_jet_into
-from nmpc_gym.models.crane import ALPHA, J1, J2, K_, L_, RHO1, RHO2, CraneModel, CraneParams, G, M
+from nmpc_gym.plants.crane._generated import gen_flat_jet_into
+from nmpc_gym.plants.crane.model import (
+    ALPHA,
+    J1,
+    J2,
+    K_,
+    L_,
+    RHO1,
+    RHO2,
+    CraneModel,
+    CraneParams,
+    G,
+    M,
+)
 from nmpc_gym.validation import check_int, check_number, check_numbers
 
 __all__ = [
@@ -60,7 +72,7 @@ _COL = {name: i for i, name in enumerate(FLAT_COLUMNS)}
 class CraneWorkspace:
     """Box of load positions where the default crane can hold the load at rest.
 
-    With the default :class:`~nmpc_gym.models.crane.CraneParams` a load at rest is
+    With the default :class:`~nmpc_gym.plants.crane.model.CraneParams` a load at rest is
     physical for ``k sin(alpha) < x < (k + l) sin(alpha)`` (0.0716 .. 0.2228 m; the rope
     is vertical and the pulley at the load's x) and below the pulley (z_B = 0.14 m). The
     box keeps a margin of about 3 cm to both ends: at ``x = 0.19`` m ``cos(gamma) = 0.05``
@@ -272,7 +284,7 @@ def flatness_map(params, y, dy, ddy, d3y, d4y) -> dict[str, np.ndarray]:
     Parameters
     ----------
     params:
-        :class:`~nmpc_gym.models.crane.CraneParams` (``None``: the default).
+        :class:`~nmpc_gym.plants.crane.model.CraneParams` (``None``: the default).
     y, dy, ddy, d3y, d4y:
         Load position (x, z) [m] and its time derivatives up to order 4, each of shape
         (2,) or (N, 2).
@@ -353,7 +365,7 @@ class CraneMove:
                "ddx", "ddz")
     """Columns of :meth:`sample`: geometry-only quantities of the plan (independent of the
     load mass and the winch inertias; torques are computed by each controller from its own
-    params, :func:`nmpc_gym.models.crane.crane_feedforward`)."""
+    params, :func:`nmpc_gym.plants.crane.model.crane_feedforward`)."""
     tracking_columns = (0, 1)
     _sample_index = tuple(_COL[c] for c in columns[:11])
     check_points = 201

@@ -274,7 +274,7 @@ def arm_plant_step(x, u, p, fk, fp, dt, n_sub):
 
 
 # --------------------------------------------------------------------------------------
-# The kernels of the plant description (signatures in nmpc_gym.models.spec)
+# The kernels of the plant description (signatures in nmpc_gym.plants.spec)
 # --------------------------------------------------------------------------------------
 # The kernels read their array inputs into scalars before the first call (to _alphas,
 # the friction model) and write their outputs entry by entry: numba keeps a
@@ -507,7 +507,7 @@ def _arm_constraint_excess(params: ArmParams, states, errors) -> np.ndarray:
 
 
 def _build_spec():
-    from nmpc_gym.models.spec import (
+    from nmpc_gym.plants.spec import (
         PlantKernels,
         PlantSpec,
         measure_first_states,
@@ -572,7 +572,7 @@ def _build_spec():
             p0_params=(1.5, 0.3), param_bounds=((2.0, 12.0), (0.2, 5.0)),
             adaptive_noise=0.02, noise_bounds=(0.5, 10.0),
         ),
-        symbolic="nmpc_gym.models._symbolic:arm",
+        symbolic="nmpc_gym.plants.casadi_forms:arm",
     )
 
 

@@ -9,8 +9,8 @@ maps, the state-constraint penalties, the simulator step, the friction acting an
 physical-domain check), its default friction models, its safe action and the pieces of
 its *initial approximation* (the feedforward a controller computes from its own nominal
 parameters). Specs are registered by name (:func:`register_plant`) and looked up with
-:func:`get_plant`; the three plants of the paper register on import of
-:mod:`nmpc_gym.models`, and a plant written outside the package registers itself the same
+:func:`get_plant`; the three plants of the paper register on import of their packages
+(:mod:`nmpc_gym.plants.arm`, ...), and a plant written outside the package registers itself the same
 way (see ``examples/pendulum.py``).
 
 Kernel signatures (all arrays float64; ``ud = u + d`` is the input acting on the plant,
@@ -330,22 +330,39 @@ def register_plant(spec: PlantSpec) -> PlantSpec:
     return spec
 
 
+def _shipped_plants() -> tuple[str, ...]:
+    """Names of the plant packages shipped in :mod:`nmpc_gym.plants`."""
+    import pkgutil
+
+    import nmpc_gym.plants as package
+
+    return tuple(m.name for m in pkgutil.iter_modules(package.__path__) if m.ispkg)
+
+
+def _import_shipped(name: str) -> None:
+    if name in _shipped_plants():
+        import importlib
+
+        importlib.import_module(f"nmpc_gym.plants.{name}")
+
+
 def get_plant(name: str | PlantSpec) -> PlantSpec:
-    """The registered spec ``name`` (a spec is returned as it is)."""
+    """The registered spec ``name`` (a spec is returned as it is); a plant shipped as
+    ``nmpc_gym.plants.<name>`` is imported (and so registered) on first use."""
     if isinstance(name, PlantSpec):
         return name
     if not isinstance(name, str):
         raise TypeError(f"a plant is named by a string, got {name!r}")
     if name not in _REGISTRY:
-        import nmpc_gym.models  # noqa: F401  (registers the paper's plants)
+        _import_shipped(name)
     try:
         return _REGISTRY[name]
     except KeyError:
-        raise ValueError(f"unknown plant {name!r}; registered: {sorted(_REGISTRY)}") from None
+        raise ValueError(f"unknown plant {name!r}; registered: {sorted(plant_names())}") from None
 
 
 def plant_names() -> tuple[str, ...]:
-    """Names of the registered plants."""
-    import nmpc_gym.models  # noqa: F401
-
+    """Names of the registered plants (the shipped ones imported)."""
+    for name in _shipped_plants():
+        _import_shipped(name)
     return tuple(sorted(_REGISTRY))

@@ -1,12 +1,12 @@
 """CasADi forms of the paper's plants, for the reference solver
 (:mod:`nmpc_gym.agents.reference_solver`).
 
-Each plant's :class:`~nmpc_gym.models.spec.PlantSpec` names its builder in ``symbolic``
-(``"nmpc_gym.models._symbolic:arm"`` etc.). A builder takes no arguments and returns a
+Each plant's :class:`~nmpc_gym.plants.spec.PlantSpec` names its builder in ``symbolic``
+(``"nmpc_gym.plants.casadi_forms:arm"`` etc.). A builder takes no arguments and returns a
 :class:`SymbolicPlant`: the plant's dynamics, tracked output and penalty residuals as
 functions of CasADi ``SX`` expressions, written independently of the compiled kernels
 (they are what the reference solver checks the compiled solver against), with the same
-meaning as the spec's kernels (signatures in :mod:`nmpc_gym.models.spec`):
+meaning as the spec's kernels (signatures in :mod:`nmpc_gym.plants.spec`):
 
 - ``rhs(x, ud, p, friction) -> SX (nx)``: ``dx/dt`` with friction at the applied input
   ``ud = u + d``; ``friction(v, j) -> SX`` is the friction torque of joint ``j`` (row
@@ -18,7 +18,7 @@ meaning as the spec's kernels (signatures in :mod:`nmpc_gym.models.spec`):
 
 A plant written outside the package provides its own builder the same way. The crane's
 equations are converted from the sympy expressions of
-:mod:`nmpc_gym.models._crane_symbolic` (the source of its compiled model), not derived a
+:mod:`nmpc_gym.plants.crane.equations` (the source of its compiled model), not derived a
 second time; sympy is needed only when the crane's form is built.
 """
 
@@ -77,7 +77,7 @@ def _penalty_weight(pen: ca.SX) -> ca.SX:
 def arm() -> SymbolicPlant:
     """The 2-DOF arm, eq. (5)-(6): ``H(q) ddq + h(q, dq) + h_f(dq) = u + d``; tracked
     output ``q``; penalties on joint speeds beyond ``limit``."""
-    from nmpc_gym.models.arm import ARM_PARAM_ORDER
+    from nmpc_gym.plants.arm.model import ARM_PARAM_ORDER
 
     iM1, iM2, iI1, iI2, iL1, iLC1, iLC2, iG = _index(
         ARM_PARAM_ORDER, "m1", "m2", "I1", "I2", "l1", "lc1", "lc2", "g")
@@ -169,14 +169,14 @@ def sympy_to_casadi(expr: Any, symbols: Mapping[Any, ca.SX], memo: dict) -> ca.S
 @lru_cache(maxsize=1)
 def _crane_function() -> ca.Function:
     """CasADi Function ``(x (6), p (9)) -> (A (3x3), b (3), pos (2))`` of eq. (16) and
-    (13), converted from :mod:`nmpc_gym.models._crane_symbolic` (built once)."""
-    from nmpc_gym.models._crane_symbolic import (
+    (13), converted from :mod:`nmpc_gym.plants.crane.equations` (built once)."""
+    from nmpc_gym.plants.crane.equations import (
         PARAM_NAMES,
         STATE_NAMES,
         crane_dynamics_expressions,
         crane_symbols,
     )
-    from nmpc_gym.models.crane import CRANE_PARAM_ORDER, CRANE_SPEC
+    from nmpc_gym.plants.crane.model import CRANE_PARAM_ORDER, CRANE_SPEC
 
     s = crane_symbols()
     geo, A, b = crane_dynamics_expressions()
@@ -215,7 +215,7 @@ def crane() -> SymbolicPlant:
     h_f(omega))``, ``omega = (dL1 / rho1, (dL2 + dL3) / rho2)``; tracked output the load
     position (13); penalty on the pushing-rope margin ``(L1^2 + L2^2 - limit l^2) / l^2``
     beyond zero."""
-    from nmpc_gym.models.crane import CRANE_PARAM_ORDER
+    from nmpc_gym.plants.crane.model import CRANE_PARAM_ORDER
 
     iL, iRHO1, iRHO2 = _index(CRANE_PARAM_ORDER, "l", "rho1", "rho2")
 
@@ -242,7 +242,7 @@ def mobile_robot() -> SymbolicPlant:
     """The unicycle at the realised speeds ``w - clip(h_f(w), min(0, w), max(0, w))``,
     ``w = u + d`` (friction stops a drive but never reverses or adds to its motion);
     tracked output the position; no penalty (one zero residual)."""
-    from nmpc_gym.models.mobile_robot import MobileRobotParams
+    from nmpc_gym.plants.mobile_robot.model import MobileRobotParams
 
     def rhs(x: ca.SX, ud: ca.SX, p: ca.SX, friction: FrictionFn) -> ca.SX:
         speeds = []

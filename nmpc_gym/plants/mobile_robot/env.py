@@ -10,12 +10,9 @@ import numpy as np
 from nmpc_gym._random import uniform
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
-from nmpc_gym.envs.features import (
-    mobile_robot_feature_names,
-    mobile_robot_features,
-)
-from nmpc_gym.models.mobile_robot import MobileRobotModel
-from nmpc_gym.references.mobile_robot import ReferenceRobot
+from nmpc_gym.plants.mobile_robot.features import mobile_robot_feature_names, mobile_robot_features
+from nmpc_gym.plants.mobile_robot.model import MobileRobotModel
+from nmpc_gym.plants.mobile_robot.reference import ReferenceRobot
 
 __all__ = ["MobileRobotEnv"]
 
@@ -30,7 +27,7 @@ class MobileRobotEnv(TrackingEnv):
 
     ## Dynamics
     With ``w = u + d`` the robot moves with ``w - clip(h_f(w), min(0, w), max(0, w))``
-    (:func:`~nmpc_gym.models.mobile_robot.robot_realised_input`), RK4 with ``substeps``
+    (:func:`~nmpc_gym.plants.mobile_robot.model.robot_realised_input`), RK4 with ``substeps``
     (default 2) steps per sample ``dt = 0.02`` s.
 
     ## Action
@@ -59,10 +56,10 @@ class MobileRobotEnv(TrackingEnv):
     ## Disturbance and friction
     "Constant plus linear" input disturbance with white noise: ``|d0| <= (0.05, 0.1)``,
     ``|d1| <= (0.005, 0.01)`` per s, ``std(w) = (0.01, 0.02)`` (m/s, rad/s).
-    Friction: :func:`~nmpc_gym.models.mobile_robot.default_drive_friction`.
+    Friction: :func:`~nmpc_gym.plants.mobile_robot.model.default_drive_friction`.
 
     ## Episode
-    The reference robot (:class:`~nmpc_gym.references.mobile_robot.ReferenceRobot`, random
+    The reference robot (:class:`~nmpc_gym.plants.mobile_robot.reference.ReferenceRobot`, random
     profile with ``reference_randomization=True``) starts at the origin; the robot starts
     at rest near it (offsets ``U(-0.05, 0.05)`` m and ``U(-0.1, 0.1)`` rad).
     Terminates with ``"reference_lost"`` when the position error exceeds
@@ -119,7 +116,7 @@ class MobileRobotEnv(TrackingEnv):
         return row0[:3] + uniform(self.np_random, *_START_OFFSET)
 
     def _draw(self):
-        from nmpc_gym.envs.rendering import draw_mobile_robot
+        from nmpc_gym.plants.mobile_robot.drawing import draw_mobile_robot
 
         r = self._get_renderer((-2.0, 2.0, -2.0, 2.0), "MobileRobot-v0")
         r.set_view(self.state[:2], 2.0)

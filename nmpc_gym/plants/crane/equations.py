@@ -1,15 +1,15 @@
 """The 2D crane's equations in sympy: the one symbolic source of the crane model.
 
 ``scripts/generate_crane_model.py`` turns these expressions into the compiled module
-``nmpc_gym/models/_crane_generated.py`` (plain numba code, with their derivatives), and the
-CasADi reference solver (:mod:`nmpc_gym.models._symbolic`) converts the same expressions
+``nmpc_gym/plants/crane/_generated.py`` (plain numba code, with their derivatives), and the
+CasADi reference solver (:mod:`nmpc_gym.plants.casadi_forms`) converts the same expressions
 to CasADi, so the two never derive the crane a second time.
 
 sympy is imported inside the functions: importing :mod:`nmpc_gym.models` (or this module)
 does not need it.
 
 Symbols (:func:`crane_symbols`): the parameters in the order of ``CraneParams.as_array()``
-(:data:`PARAM_NAMES`, equal to ``nmpc_gym.models.crane.CRANE_PARAM_ORDER``) and the state
+(:data:`PARAM_NAMES`, equal to ``nmpc_gym.plants.crane.model.CRANE_PARAM_ORDER``) and the state
 ``(L1, L2, L3, dL1, dL2, dL3)`` (:data:`STATE_NAMES`), all positive.
 """
 

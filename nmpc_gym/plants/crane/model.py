@@ -56,7 +56,12 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym._numba import bind
-from nmpc_gym.models._crane_generated import (
+from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    friction_torque,
+)
+from nmpc_gym.plants.crane._generated import (
     gen_A_b,
     gen_A_b_derivatives,
     gen_A_b_derivatives_into,
@@ -64,11 +69,6 @@ from nmpc_gym.models._crane_generated import (
     gen_flat_jet,
     gen_kinematics,
     gen_position_into,
-)
-from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
-from nmpc_gym.models.friction import (
-    LinearFrictionParams,
-    friction_torque,
 )
 
 __all__ = [
@@ -511,7 +511,7 @@ def crane_state_code(x, u, p, with_input):
 
 
 # --------------------------------------------------------------------------------------
-# The kernels of the plant description (signatures in nmpc_gym.models.spec)
+# The kernels of the plant description (signatures in nmpc_gym.plants.spec)
 # --------------------------------------------------------------------------------------
 #: Scratch of the crane's kernels: A (9), dA (27), db/dL (9), db/d dL (9), b (3) where the
 #: generated kernels write them (``gen_A_b_derivatives_into``'s layout, 57 floats), the rest
@@ -987,7 +987,7 @@ def _crane_constraint_excess(params: CraneParams, states, errors) -> np.ndarray:
 
 
 def _build_spec():
-    from nmpc_gym.models.spec import PlantKernels, PlantSpec
+    from nmpc_gym.plants.spec import PlantKernels, PlantSpec
 
     return PlantSpec(
         name="crane",
@@ -1053,7 +1053,7 @@ def _build_spec():
             param_bounds=((0.03, 0.4),), adaptive_noise=0.005, noise_bounds=(0.5, 10.0),
             initial_noise_scale=8.0,
         ),
-        symbolic="nmpc_gym.models._symbolic:crane",
+        symbolic="nmpc_gym.plants.casadi_forms:crane",
     )
 
 

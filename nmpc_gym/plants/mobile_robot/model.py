@@ -149,7 +149,7 @@ def robot_plant_step(x, u, p, fk, fp, dt, n_sub):
 
 
 # --------------------------------------------------------------------------------------
-# The kernels of the plant description (signatures in nmpc_gym.models.spec)
+# The kernels of the plant description (signatures in nmpc_gym.plants.spec)
 # --------------------------------------------------------------------------------------
 # The solver's kernels read their inputs into scalars and call the friction model directly:
 # an array argument still in use after a call costs a reference-count pair per call
@@ -277,7 +277,7 @@ def _robot_constraint_excess(params, states, errors) -> np.ndarray:
 
 
 def _build_spec():
-    from nmpc_gym.models.spec import (
+    from nmpc_gym.plants.spec import (
         PlantKernels,
         PlantSpec,
         measure_first_states,
@@ -335,7 +335,7 @@ def _build_spec():
         # the robot's params do not enter its kinematics: only R adapts (memory about
         # 1 / 0.02 samples = 1 s)
         adaptive_estimator=dict(adaptive_noise=0.02, noise_bounds=(0.5, 10.0)),
-        symbolic="nmpc_gym.models._symbolic:mobile_robot",
+        symbolic="nmpc_gym.plants.casadi_forms:mobile_robot",
     )
 
 
