@@ -32,7 +32,8 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym.agents.registry import make_policy, policy_unavailable
+from nmpc_gym.agents.policy_specs import policy_unavailable
+from nmpc_gym.agents.registry import make_policy
 
 
 def tracking_actions(env_id: str, seed: int) -> np.ndarray | None:

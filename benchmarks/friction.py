@@ -37,7 +37,7 @@ import numpy as np
 import nmpc_gym
 from nmpc_gym.agents.nmpc import NMPCPolicy
 from nmpc_gym.identification import DEFAULT_LEVELS, ExperimentSettings, run_experiment
-from nmpc_gym.models.friction import load_shipped_neuro_fuzzy_friction
+from nmpc_gym.models.friction_files import load_shipped_neuro_fuzzy_friction
 from nmpc_gym.models.friction_fit import fit_linear_friction
 from nmpc_gym.plants.arm.model import default_arm_friction
 from nmpc_gym.plants.spec import DEFAULT, get_plant

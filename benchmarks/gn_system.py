@@ -27,20 +27,21 @@ from numba import njit
 import nmpc_gym
 from nmpc_gym.agents import NMPCPolicy
 from nmpc_gym.agents.ocp_eval import (
-    _euler_jac_into,
+    GNSystemWork,
     _gauss_newton_stages,
     _gauss_newton_system,
     _total_cost,
     gauss_newton_stages,
-    ocp_plant,
 )
+from nmpc_gym.agents.ocp_model import _euler_jac_into, ocp_plant
+from nmpc_gym.agents.records import problem_records
 from nmpc_gym.agents.solver import _gauss_newton_direction
 
 
 @njit
-def _loop_system(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+def _loop_system(reps, plant, x0, U, D, model, ref, wts):
     N, nu = U.shape
-    nx, ny = x0.shape[0], q.shape[0]
+    nx, ny = x0.shape[0], wts.q.shape[0]
     n = N * nu
     m = ny + nx + plant.n_penalty
     cw, ud, f = np.empty(plant.work_size), np.empty(nu), np.empty(nx)
@@ -50,18 +51,17 @@ def _loop_system(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     rp, Jp = np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx))
     Sx, Jr, res, JU = np.empty((n, nx)), np.empty((m, nx)), np.empty(m), np.empty((n, nx))
     col, g, H = np.empty(nx), np.empty(n), np.empty((n, n))
+    work = GNSystemWork(cw, ud, f, Fx, Fu, X, A, B, y, C, rp, Jp, Sx, Jr, res, JU, col)
     acc = 0.0
     for _ in range(reps):
-        acc += _gauss_newton_system(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
-                                    sN, pen, cw, ud, f, Fx, Fu, X, A, B, y, C, rp, Jp, Sx,
-                                    Jr, res, JU, col, g, H)
+        acc += _gauss_newton_system(plant, x0, U, D, model, ref, wts, work, g, H)
     return acc
 
 
 @njit
-def _loop_stages(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+def _loop_stages(reps, plant, x0, U, D, model, ref, wts):
     N, nu = U.shape
-    nx, ny = x0.shape[0], q.shape[0]
+    nx, ny = x0.shape[0], wts.q.shape[0]
     cw, ud, f = np.empty(plant.work_size), np.empty(nu), np.empty(nx)
     Fx, Fu, X = np.empty((nx, nx)), np.empty((nx, nu)), np.empty((N + 1, nx))
     As, Bs = np.empty((N, nx, nx)), np.empty((N, nx, nu))
@@ -71,9 +71,8 @@ def _loop_stages(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     lam, tmp, G = np.empty(nx), np.empty(nx), np.empty((N, nu))
     acc = 0.0
     for _ in range(reps):
-        acc += _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN,
-                                    sN, pen, cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Ws,
-                                    vs, lam, tmp, G)
+        acc += _gauss_newton_stages(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X,
+                                    As, Bs, y, C, rp, Jp, Ws, vs, lam, tmp, G)
     return acc
 
 
@@ -97,21 +96,21 @@ def _loop_step(reps, plant, As, Bs, Ws, vs, G, U, Ur, r, scale):
 
 
 @njit
-def _loop_cost(reps, plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+def _loop_cost(reps, plant, x0, U, D, model, ref, wts):
     N, nu = U.shape
-    nx, ny = x0.shape[0], q.shape[0]
+    nx, ny = x0.shape[0], wts.q.shape[0]
     cw, ud, f, X = np.empty(plant.work_size), np.empty(nu), np.empty(nx), np.empty((N + 1, nx))
     y, C = np.empty(ny), np.empty((ny, nx))
     rp, Jp, xw = np.empty(plant.n_penalty), np.empty((plant.n_penalty, nx)), np.empty(nx)
     acc = 0.0
     for _ in range(reps):
-        acc += _total_cost(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
-                           cw, ud, f, X, y, C, rp, Jp, xw)
+        acc += _total_cost(plant, x0, U, D, model, ref, wts, cw, ud, f, X, y, C, rp, Jp, xw)
     return acc
 
 
 @njit
-def _loop_jacobians(reps, plant, x0, U, D, p, fk, fp, T):
+def _loop_jacobians(reps, plant, x0, U, D, model):
+    p, fk, fp, T = model.p, model.fk, model.fp, model.T
     N, nu = U.shape
     nx = x0.shape[0]
     cw, ud, f = np.empty(plant.work_size), np.empty(nu), np.empty(nx)
@@ -163,8 +162,7 @@ def main() -> None:
             obs, *_ = env.step(a)
         d = policy.recorded[-1]
         plant = ocp_plant(d["plant"])
-        prob = (plant, d["x0"], d["U0"], d["D"], d["p"], d["fk"], d["fp"], d["T"], d["Yd"],
-                d["Xd"], d["Ur"], d["q"], d["s"], d["r"], d["qN"], d["sN"], d["pen"])
+        prob = (plant, d["x0"], d["U0"], d["D"], *problem_records(d)[:3])
         N = d["U0"].shape[0]
         _, G, _, As, Bs, Ws, vs = gauss_newton_stages(*prob)
         model = (plant, As, Bs, Ws, vs, G, d["U0"], d["Ur"], d["r"])
@@ -174,7 +172,7 @@ def main() -> None:
             "step_with_scale_us": _time(_loop_step, args.reps, *model, -1.0),
             "system_us": _time(_loop_system, args.reps, *prob),
             "cost_us": _time(_loop_cost, args.reps, *prob),
-            "jacobians_us": _time(_loop_jacobians, args.reps, *prob[:8]),
+            "jacobians_us": _time(_loop_jacobians, args.reps, *prob[:5]),
             "outputs_us": _time(_loop_outputs, args.reps, plant, d["x0"], d["p"], d["q"],
                                 d["pen"], N + 1),
             "nx": int(d["x0"].shape[0]), "nu": int(d["U0"].shape[1]), "N": int(N),

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import nmpc_gym
-from nmpc_gym.agents.registry import policy_kinds_help
+from nmpc_gym.agents.policy_specs import policy_kinds_help
 from nmpc_gym.envs.registry import env_slug, resolve_env_id
 from nmpc_gym.realtime import RunConfig, run
 from nmpc_gym.realtime.scheduling import Scheduling

@@ -3,6 +3,16 @@ disk cache?
 
     python benchmarks/reproducibility.py [--steps 300] [--seeds 0 1]
 
+    python benchmarks/reproducibility.py --episode-hashes [--steps 60] [--seeds 0 1]
+                                         [--record FILE | --check FILE]
+
+``--episode-hashes`` runs, in this process, every env's seeded episodes with ``nmpc``,
+``nmpc-adaptive`` (:func:`nmpc_gym.agents.registry.make_policy`) and random actions (the
+action space seeded with the episode's seed) and prints a SHA-256 of the observations, the
+rewards and the actions of each (float64 bytes, all steps); ``--record FILE`` writes them
+as JSON, ``--check FILE`` compares them with a recorded file and exits with status 1 when
+any differs (a refactoring that must not change the numbers is checked this way).
+
 Runs the same seeded closed-loop episodes (every env, NMPC + EKF with Gauss-Newton and
 with the paper's CG) in three child processes on a fresh, private cache directory
 (``NUMBA_CACHE_DIR``): the first compiles everything (and writes the cache), the second and
@@ -53,6 +63,79 @@ print(json.dumps(out))
 """
 
 
+HASH_POLICIES = ("nmpc", "nmpc-adaptive", "random")
+
+
+def episode_hashes(steps: int, seeds: list[int]) -> dict[str, dict[str, str]]:
+    """``"ENV POLICY seed S" -> {"obs", "rewards", "actions": sha256 hex, "steps"}`` of
+    seeded episodes of at most ``steps`` steps (see the module docstring)."""
+    import hashlib
+
+    import gymnasium as gym
+    import numpy as np
+
+    import nmpc_gym
+    from nmpc_gym.agents.registry import make_policy
+
+    def digest(rows: list) -> str:
+        return hashlib.sha256(np.asarray(rows, dtype=np.float64).tobytes()).hexdigest()
+
+    out: dict[str, dict[str, str]] = {}
+    for env_id in nmpc_gym.ENV_IDS:
+        for kind in HASH_POLICIES:
+            for seed in seeds:
+                env = gym.make(env_id)
+                policy = None if kind == "random" else make_policy(kind, env)
+                env.action_space.seed(seed)
+                obs, _ = env.reset(seed=seed)
+                observations, rewards, actions = [np.asarray(obs, np.float64)], [], []
+                for k in range(steps):
+                    if policy is None:
+                        a = env.action_space.sample()
+                    else:
+                        a, _ = policy.predict(obs, episode_start=np.array([k == 0]))
+                    obs, reward, terminated, truncated, _ = env.step(a)
+                    actions.append(np.asarray(a, np.float64))
+                    observations.append(np.asarray(obs, np.float64))
+                    rewards.append(float(reward))
+                    if terminated or truncated:
+                        break
+                env.close()
+                out[f"{env_id} {kind} seed {seed}"] = {
+                    "obs": digest(observations), "rewards": digest(rewards),
+                    "actions": digest(actions), "steps": str(len(actions))}
+    return out
+
+
+def run_episode_hashes(steps: int, seeds: list[int], record: str | None,
+                       check: str | None) -> None:
+    """The ``--episode-hashes`` mode: print, record or check the hashes."""
+    got = episode_hashes(steps, seeds)
+    for key, h in got.items():
+        print(f"{key:48s} obs {h['obs'][:12]} rewards {h['rewards'][:12]} "
+              f"actions {h['actions'][:12]} ({h['steps']} steps)")
+    if record:
+        with open(record, "w") as fh:
+            json.dump({"steps": steps, "seeds": seeds, "episodes": got}, fh, indent=1)
+    differ = []
+    if check:
+        with open(check) as fh:
+            want = json.load(fh)
+        if want["steps"] != steps or want["seeds"] != seeds:
+            raise SystemExit(f"{check} holds {want['steps']} steps of seeds {want['seeds']}; "
+                             f"run with --steps {want['steps']} --seeds "
+                             f"{' '.join(map(str, want['seeds']))}")
+        differ = [k for k in want["episodes"] if want["episodes"][k] != got.get(k)]
+        for key in differ:
+            print(f"DIFFERS: {key}")
+        print(f"{len(want['episodes']) - len(differ)} of {len(want['episodes'])} episodes "
+              f"equal to {check}")
+    print(json.dumps({"benchmark": "reproducibility-hashes", "steps": steps, "seeds": seeds,
+                      "differ": differ, "episodes": got}))
+    if differ:
+        raise SystemExit(1)
+
+
 def run_child(cache_dir: str, steps: int, seeds: list[int]) -> dict:
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
     proc = subprocess.run([sys.executable, "-c", CHILD, str(steps), ",".join(map(str, seeds))],
@@ -72,9 +155,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--episode-hashes", action="store_true",
+                    help="hash nmpc, nmpc-adaptive and random episodes in this process")
+    ap.add_argument("--record", help="with --episode-hashes: write the hashes to this file")
+    ap.add_argument("--check", help="with --episode-hashes: compare with this file")
     args = ap.parse_args()
     if args.steps < 1:
         raise SystemExit("--steps must be at least 1")
+    if args.episode_hashes:
+        run_episode_hashes(args.steps, args.seeds, args.record, args.check)
+        return
+    if args.record or args.check:
+        raise SystemExit("--record and --check go with --episode-hashes")
     with tempfile.TemporaryDirectory() as cache_dir:
         compiled = run_child(cache_dir, args.steps, args.seeds)
         cached = [run_child(cache_dir, args.steps, args.seeds) for _ in range(2)]

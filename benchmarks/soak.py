@@ -31,7 +31,7 @@ from nmpc_gym.envs.registry import add_env_arguments, import_modules, resolve_en
 def soak(env_id: str, steps: int, mode: str, seed: int) -> dict:
     env = gym.make(env_id, disturbance_scale=4.0, noise_scale=3.0)
     base = env.unwrapped
-    bounds = np.asarray(base.plant_spec.state_bounds)
+    bounds = np.asarray(base.plant_spec.safety.state_bounds)
     rng = np.random.default_rng(seed)
     nu = env.action_space.shape[0]
     counts: Counter[str] = Counter()

@@ -50,13 +50,14 @@ import nmpc_gym
 from nmpc_gym._numba import bind
 from nmpc_gym.agents.nmpc import NMPCPolicy
 from nmpc_gym.agents.ocp import TOL_COST_DEFAULTS
+from nmpc_gym.agents.records import SolverOptions, problem_records
 from nmpc_gym.agents.reference_solver import solve_ipopt
-from nmpc_gym.agents.solver import METHODS, STATUS_NAMES, ocp_plant, solve_ocp, total_cost
+from nmpc_gym.agents.solver import METHODS, ocp_plant, solve_ocp, total_cost
+from nmpc_gym.agents.status import SolverStatus
 
 OUR_METHODS = ("gauss-newton", "cg")
 CG_MAX_ITER = 200
 IPOPT_TOL = 1e-10
-COST_KEYS = ("D", "p", "fk", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN", "pen")
 #: Array entries of a recorded problem (``NMPCPolicy.problem_data``).
 ARRAY_KEYS = ("x0", "U0", "D", "p", "fp", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN", "pen",
               "lo", "hi")
@@ -97,11 +98,11 @@ def _prepared(problem: dict) -> dict:
     return out
 
 
-def _args(problem: dict, method: str) -> tuple:
+def _args(problem: dict) -> tuple:
+    """``solve_ocp``'s arguments but the options: the plant, ``x0``, ``U0``, ``D`` and the
+    records of the model, the references, the weights and the bounds."""
     p = problem
-    return (ocp_plant(p["plant"]), METHODS[method], p["x0"], p["U0"], p["D"], p["p"], p["fk"],
-            p["fp"], p["T"], p["Yd"], p["Xd"], p["Ur"], p["q"], p["s"], p["r"], p["qN"],
-            p["sN"], p["pen"], p["lo"], p["hi"])
+    return (ocp_plant(p["plant"]), p["x0"], p["U0"], p["D"], *problem_records(p))
 
 
 _BOUND: dict[tuple, Any] = {}
@@ -118,14 +119,15 @@ def bound_solver(args: tuple) -> Any:
 
 
 def _cost(problem: dict, U: np.ndarray) -> float:
+    model, ref, weights, _ = problem_records(problem)
     return float(total_cost(ocp_plant(problem["plant"]), problem["x0"],
-                            np.ascontiguousarray(U), *(problem[k] for k in COST_KEYS)))
+                            np.ascontiguousarray(U), problem["D"], model, ref, weights))
 
 
-def time_ours(problem: dict, method: str, options: tuple, repeats: int) -> dict:
-    """Solve with our ``method``; the fastest of ``repeats`` timed calls of the bound
-    (dispatch-free) solver."""
-    args = (*_args(problem, method), *options)
+def time_ours(problem: dict, options: SolverOptions, repeats: int) -> dict:
+    """Solve with ``options`` (the method's); the fastest of ``repeats`` timed calls of
+    the bound (dispatch-free) solver."""
+    args = (*_args(problem), options)
     solve = bound_solver(args)
     best, first = np.inf, np.nan
     for k in range(repeats):
@@ -136,7 +138,7 @@ def time_ours(problem: dict, method: str, options: tuple, repeats: int) -> dict:
         if k == 0:
             first = dt
     return {"time": best, "time_first": first, "iterations": int(iters),
-            "status": STATUS_NAMES[status], "cost": _cost(problem, U),
+            "status": SolverStatus(status).label, "cost": _cost(problem, U),
             "gradient_norm": float(gnorm)}
 
 
@@ -175,14 +177,15 @@ def benchmark_env(env_id: str, seed: int, steps: int | None, max_problems: int,
         idx = np.arange(n_all)
     problems = [_prepared(recorded[i]) for i in idx]
     options = {
-        "gauss-newton": (settings.max_iterations, settings.tol_grad, settings.tol_cost,
-                         settings.levenberg),
+        "gauss-newton": SolverOptions(METHODS["gauss-newton"], settings.max_iterations,
+                                      settings.tol_grad, settings.tol_cost, settings.levenberg),
         # the paper's CG with its own default cost tolerance (its stall test)
-        "cg": (CG_MAX_ITER, settings.tol_grad, TOL_COST_DEFAULTS["cg"], settings.levenberg),
+        "cg": SolverOptions(METHODS["cg"], CG_MAX_ITER, settings.tol_grad,
+                            TOL_COST_DEFAULTS["cg"], settings.levenberg),
     }
     # compile our solvers and build IPOPT's NLP outside the timings
     for m in OUR_METHODS:
-        args = (*_args(problems[0], m), *options[m])
+        args = (*_args(problems[0]), options[m])
         bound_solver(args)(*args)
     built = solve_ipopt(problems[0], tol=IPOPT_TOL)
     ipopt_rows = []
@@ -191,7 +194,7 @@ def benchmark_env(env_id: str, seed: int, steps: int | None, max_problems: int,
         ipopt_rows.append({"time": res["solve_time"], "wall": res["wall_time"],
                            "iterations": res["iterations"], "status": res["status"],
                            "cost": res["cost"], "defect": res["defect"]})
-    ours = {m: [time_ours(prob, m, options[m], repeats) for prob in problems]
+    ours = {m: [time_ours(prob, options[m], repeats) for prob in problems]
             for m in OUR_METHODS}
     methods = {m: summarise(rows, ipopt_rows) for m, rows in ours.items()}
     ip = summarise(ipopt_rows, ipopt_rows)

@@ -1,10 +1,18 @@
 """A plant added from outside the package: a damped pendulum tracking a swing.
 
-This file uses only nmpc_gym's public API. Importing it
+This file uses only nmpc_gym's public API. Importing it declares, in one
+:func:`~nmpc_gym.plants.registry.register_plant` call at its end, the plant ``"pendulum"``
+and everything it offers, at parity with the shipped plants:
 
-1. registers the plant description ``"pendulum"`` (:class:`~nmpc_gym.plants.PlantSpec`),
-   which the NMPC, the EKF, the evaluation and the reports read, and
-2. registers the Gymnasium id ``pendulum_example/Pendulum-v0``.
+1. its description (:class:`~nmpc_gym.plants.PlantSpec`), which the NMPC, the EKF, the
+   evaluation and the reports read;
+2. its Gymnasium env ``pendulum_example/Pendulum-v0`` (registered on declaration), with
+   the native vector env (``gym.make_vec(id, n, vectorization_mode="vector_entry_point")``)
+   and reference-relative features (``observation="relative"``: :func:`pendulum_features`);
+3. its NMPC + EKF defaults (:data:`TUNING`, checked against the spec's sizes), its
+   classical baseline (:class:`PendulumPD`: PD + gravity compensation, policy
+   ``baseline``), its episode figure (:func:`plot_pendulum`), its ``mismatch`` scenario
+   (the bob 30 % heavier) and its robustness sweep ``bob_mass@<kg>``.
 
 So, with nothing else written::
 
@@ -15,8 +23,9 @@ So, with nothing else written::
     env = gym.make("pendulum_example/Pendulum-v0")
     policy = NMPCPolicy.for_env(env)          # NMPC + EKF on the new plant
 
-and ``nmpc-gym evaluate --import examples.pendulum --env
-pendulum_example/Pendulum-v0 --policy nmpc`` evaluates it.
+and ``nmpc-gym evaluate --import examples.pendulum --env pendulum_example/Pendulum-v0
+--policy nmpc --policy baseline --scenario mismatch`` evaluates it; ``nmpc-gym robustness
+--import examples.pendulum --env pendulum --sweep bob_mass`` sweeps it.
 
 The plant: a rigid pendulum on a pivot with a motor, angle ``theta`` from the downward
 vertical, pivot friction of the Coulomb + viscous form of eq. (17) and an input
@@ -31,24 +40,42 @@ encoder), tracked output ``theta``.
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass, fields
+from dataclasses import astuple, dataclass, fields, replace
 from typing import Any, ClassVar
 
 import numpy as np
-from gymnasium.envs.registration import register, registry
 from numba import njit
 
+from nmpc_gym.agents.baselines import BaselinePolicy
+from nmpc_gym.agents.estimator_settings import EstimatorSettings
+from nmpc_gym.agents.ocp import NMPCSettings
+from nmpc_gym.agents.tuning import PlantTuning
 from nmpc_gym.envs import DisturbanceSpec, TrackingEnv
+from nmpc_gym.envs.features import bound, filter_rates, previous_action
+from nmpc_gym.figures import check_arrays, column, new_figure, steps
 from nmpc_gym.models.friction import LinearFrictionParams
+from nmpc_gym.plants.registry import (
+    Baseline,
+    Mismatch,
+    PlantEnv,
+    Sweep,
+    Training,
+    register_plant,
+)
 from nmpc_gym.plants.spec import (
+    Estimation,
+    Feedforward,
     PlantKernels,
     PlantSpec,
+    ReportMetric,
+    Safety,
+    Signal,
     measure_first_states,
-    register_plant,
     track_first_states,
 )
 
-__all__ = ["PENDULUM_SPEC", "PendulumEnv", "PendulumParams", "SwingReference"]
+__all__ = ["PENDULUM_SPEC", "TUNING", "PendulumEnv", "PendulumPD", "PendulumParams",
+           "SwingReference", "pendulum_feature_names", "pendulum_features", "plot_pendulum"]
 
 ENV_ID = "pendulum_example/Pendulum-v0"
 
@@ -126,24 +153,6 @@ def pendulum_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
 
 
 @njit(cache=True)
-def pendulum_step(x, ud, p, fk, fp, dt, n_sub):
-    """RK4 with ``n_sub`` substeps over ``dt``, ``ud`` held."""
-    th, om = x[0], x[1]
-    h = dt / n_sub
-    u = ud[0]
-    for _ in range(n_sub):
-        k1t, k1o = om, _accel(th, om, u, p, fk, fp)
-        k2t, k2o = om + 0.5 * h * k1o, _accel(th + 0.5 * h * k1t, om + 0.5 * h * k1o, u, p, fk, fp)
-        k3t, k3o = om + 0.5 * h * k2o, _accel(th + 0.5 * h * k2t, om + 0.5 * h * k2o, u, p, fk, fp)
-        k4t, k4o = om + h * k3o, _accel(th + h * k3t, om + h * k3o, u, p, fk, fp)
-        th += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
-        om += h / 6.0 * (k1o + 2.0 * k2o + 2.0 * k3o + k4o)
-    out = np.empty(2)
-    out[0], out[1] = th, om
-    return out
-
-
-@njit(cache=True)
 def pendulum_penalty(x, p, pen, w, r, J):
     """Speed beyond ``pen[1]`` rad/s."""
     r[0] = 0.0
@@ -189,53 +198,72 @@ def _estimate_state(params: PendulumParams, y, x_guess=None) -> np.ndarray:
     return np.array([float(y[0]), om])
 
 
-PENDULUM_SPEC = register_plant(PlantSpec(
+PENDULUM_SPEC = PlantSpec(
     name="pendulum",
     description="damped pendulum with Coulomb-viscous pivot friction (example plant)",
     params_cls=PendulumParams,
-    state_names=("theta", "omega"),
-    state_units=("rad", "rad/s"),
-    input_names=("tau",),
-    input_units=("N*m",),
-    output_names=("theta",),
-    output_units=("rad",),
-    tracked_names=("theta",),
-    tracked_units=("rad",),
+    states=(Signal("theta", "rad", "angle from the downward vertical"),
+            Signal("omega", "rad/s", "angular speed")),
+    inputs=(Signal("tau", "N*m", "motor torque"),),
+    outputs=(Signal("theta", "rad", "encoder"),),
+    tracked=(Signal("theta", "rad"),),
     u_low=(-10.0,),
     u_high=(10.0,),
+    # no `step`: the simulator integrates `rhs` with the generic compiled RK4
     kernels=PlantKernels(
-        rhs=pendulum_rhs, rhs_jac=pendulum_rhs_jac, step=pendulum_step, track=track_first_states,
+        rhs=pendulum_rhs, rhs_jac=pendulum_rhs_jac, track=track_first_states,
         measure=measure_first_states, penalty=pendulum_penalty,
         friction_acting=pendulum_friction_acting, status=pendulum_status,
     ),
     work_size=1,
     n_penalty=1,
-    termination_reasons=("overspeed",),
     plant_friction=pivot_friction,
     controller_friction=lambda: pivot_friction(0.05),
-    safe_input=_safe_input,
-    initial_input=_initial_input,
-    estimate_state=_estimate_state,
-    state_guess_columns=("theta", "omega"),
-    penalty_limit_description="speed beyond which the NMPC pays [rad/s]",
-    constraint=("speed", "rad/s", "|omega| > 10 rad/s (the env ends at 12)"),
-    constraint_excess=lambda params, states, errors: np.abs(np.atleast_2d(states)[:, 1]) - 10.0,
-    nmpc_defaults=dict(
-        horizon=10, output_weight=(1e4,), terminal_output_weight=(1e4,),
-        state_weight=(0.0, 1.0), terminal_state_weight=(0.0, 1.0), input_weight=(1e-2,),
-        penalty_weight=1e2, penalty_limit=10.0,
+    feedforward=Feedforward(_initial_input),
+    estimation=Estimation(_estimate_state, guess_columns=("theta", "omega")),
+    safety=Safety(_safe_input, termination_reasons=("overspeed",)),
+    report=ReportMetric(
+        "speed", "rad/s", "|omega| > 10 rad/s (the env ends at 12)",
+        lambda params, states, errors: np.abs(np.atleast_2d(states)[:, 1]) - 10.0,
+        penalty_limit_description="speed beyond which the NMPC pays [rad/s]",
     ),
-    estimator_defaults=dict(
-        q_state=(1e-4, 0.05), q_disturbance=(0.5,), q_disturbance_rate=(0.1,), r=(1e-3,),
-        p0_state=(0.01, 0.5), p0_disturbance=(0.5,), p0_disturbance_rate=(0.1,), n_sub=2,
-        disturbance_model="constant",
-    ),
-))
+)
 
 
 # --------------------------------------------------------------------------------------
-# 4. The reference and the env
+# 4. The relative features (observation="relative"), the reference and the env
 # --------------------------------------------------------------------------------------
+ERR_SCALE, VEL_SCALE, ACC_SCALE = 0.05, 5.0, 50.0  # rad, rad/s, rad/s^2 that map to 1
+
+
+@njit(cache=True)
+def pendulum_features(y, table, r0, mem, a, fstat, obs, j0):
+    """``(theta_d - theta) / 0.05 rad`` at the P preview points, ``omega_d``, ``alpha_d``,
+    the filtered rate estimate and its error to ``omega_d``, ``sin theta``, ``cos theta``,
+    the previous action (the kernel signature of :mod:`nmpc_gym.envs.features`)."""
+    P, stride, dt, beta = int(fstat[0]), int(fstat[1]), fstat[2], fstat[3]
+    filter_rates(y, mem, 1, dt, beta)
+    j = j0
+    for r in range(P):
+        obs[j] = bound((table[r0 + r * stride][0] - y[0]) / ERR_SCALE)
+        j += 1
+    row = table[r0]
+    obs[j] = bound(row[1] / VEL_SCALE)
+    obs[j + 1] = bound(row[2] / ACC_SCALE)
+    obs[j + 2] = bound(mem[2] / VEL_SCALE)
+    obs[j + 3] = bound((row[1] - mem[2]) / VEL_SCALE)
+    obs[j + 4] = math.sin(y[0])
+    obs[j + 5] = math.cos(y[0])
+    previous_action(a, obs, j + 6)
+
+
+def pendulum_feature_names(preview: int, nu: int) -> tuple[str, ...]:
+    """Names of :func:`pendulum_features`."""
+    names = [f"e_theta[{r}]" for r in range(preview)]
+    names += ["omega_d", "alpha_d", "omega_est", "e_omega", "sin_theta", "cos_theta"]
+    return tuple(names + [f"a_prev{i + 1}" for i in range(nu)])
+
+
 @dataclass(frozen=True)
 class SwingReference:
     """``theta_d(t) = c + a sin(w t + phi)`` with its rate and acceleration."""
@@ -285,6 +313,9 @@ class PendulumEnv(TrackingEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     plant = "pendulum"
+    feature_kernel = staticmethod(pendulum_features)
+    feature_names_of = staticmethod(pendulum_feature_names)
+    velocity_filter_tau = 0.05
     dt = 0.02
     default_episode_steps = 500
     default_substeps = 4
@@ -328,6 +359,96 @@ class PendulumEnv(TrackingEnv):
         return r.finish()
 
 
-if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point=PendulumEnv,
-             max_episode_steps=PendulumEnv.default_episode_steps)
+# --------------------------------------------------------------------------------------
+# 5. Tuning, classical baseline, figure, scenarios: declared with the plant
+# --------------------------------------------------------------------------------------
+#: The NMPC + EKF defaults (checked against the spec's sizes when registered).
+TUNING = PlantTuning(
+    nmpc=NMPCSettings(
+        ny=1, nx=2, nu=1,
+        horizon=10, output_weight=(1e4,), terminal_output_weight=(1e4,),
+        state_weight=(0.0, 1.0), terminal_state_weight=(0.0, 1.0), input_weight=(1e-2,),
+        penalty_weight=1e2, penalty_limit=10.0,
+    ),
+    estimator=EstimatorSettings(
+        q_state=(1e-4, 0.05), q_disturbance=(0.5,), q_disturbance_rate=(0.1,), r=(1e-3,),
+        p0_state=(0.01, 0.5), p0_disturbance=(0.5,), p0_disturbance_rate=(0.1,), n_sub=2,
+        disturbance_model="constant",
+    ),
+)
+
+
+class PendulumPD(BaselinePolicy):
+    """PD plus gravity and inertia feedforward from the controller's own nominal params:
+    ``tau = J (alpha_d + kd (omega_d - omega^) + kp (theta_d - theta)) + m g l sin(theta)
+    + h_f(omega_d)``, ``omega^`` the backward difference of the measured angle.
+
+    :param params: the controller's nominal :class:`PendulumParams`.
+    :param omega_n: closed-loop natural frequency [rad/s] (``kp = omega_n^2``).
+    :param zeta: damping ratio (``kd = 2 zeta omega_n``).
+    """
+
+    plant = "pendulum"
+    required_columns = ("theta", "omega", "alpha")
+
+    def __init__(self, layout, params: PendulumParams | None = None, omega_n: float = 15.0,
+                 zeta: float = 1.0):
+        super().__init__(layout)
+        self.params = PENDULUM_SPEC.check_params(params)
+        if not (omega_n > 0 and zeta > 0):
+            raise ValueError(f"need omega_n > 0 and zeta > 0, got {omega_n}, {zeta}")
+        self.kp, self.kd = omega_n**2, 2.0 * zeta * omega_n
+        self.friction = PENDULUM_SPEC.friction_for(PENDULUM_SPEC.controller_friction())
+        self._cols = [layout.column(c) for c in self.required_columns]
+
+    def _control(self, i, y, preview, memory):
+        th_d, om_d, al_d = preview[0][self._cols]
+        th = float(y[0])
+        om = om_d if "theta" not in memory else (th - memory["theta"]) / self.layout.dt
+        memory["theta"] = th
+        P = self.params
+        J = P.m * P.l**2 + P.J0
+        tau = J * (al_d + self.kd * (om_d - om) + self.kp * (th_d - th))
+        tau += P.m * P.g * P.l * math.sin(th) + self.friction.torque(np.array([om_d]))[0]
+        return np.array([tau])
+
+
+def plot_pendulum(time, states, references, inputs, tracking_error, reference_columns,
+                  title="", params=None):
+    """The pendulum's episode figure: the angle against the swing, the tracking error
+    [mrad] and the motor torque (``params`` is not used)."""
+    t, x, r, u, e = check_arrays(time, states, references, inputs, tracking_error)
+    fig = new_figure(3, 1, (7.0, 7.0), title)
+    ax_th, ax_e, ax_u = fig.axes
+    ax_th.plot(t, x[:, 0], color="C0", label=r"$\theta$")
+    ax_th.plot(t, r[:, column(reference_columns, "theta")], "k--", lw=1.0,
+               label=r"$\theta_d$ (reference)")
+    ax_th.set_ylabel(r"$\theta$ [rad]")
+    ax_th.legend(loc="best", fontsize="small")
+    ax_e.plot(t, 1e3 * e[:, 0], color="C1")
+    ax_e.axhline(0.0, color="k", lw=0.5)
+    ax_e.set_ylabel(r"$\theta - \theta_d$ [mrad]")
+    steps(ax_u, t, u[:, 0], color="C2")
+    ax_u.set_ylabel(r"$\tau$ [N$\cdot$m]")
+    ax_u.set_xlabel("time [s]")
+    for ax in fig.axes:
+        ax.grid(True, alpha=0.3)
+        ax.set_xlim(t[0], t[-1])
+    return fig
+
+
+# --------------------------------------------------------------------------------------
+# 6. The one declaration: the spec and everything the plant offers
+# --------------------------------------------------------------------------------------
+register_plant(
+    PENDULUM_SPEC,
+    env=PlantEnv(ENV_ID, PendulumEnv, max_episode_steps=PendulumEnv.default_episode_steps),
+    baseline=Baseline("pd-gravity", PendulumPD.for_env),
+    plot=plot_pendulum,
+    # the bob 30 % heavier than the controllers' 1 kg
+    mismatch=Mismatch(lambda p: replace(p, m=1.3 * p.m), "pendulum mass +30 % (1.3 kg)"),
+    sweeps=(Sweep("bob_mass", "pendulum mass [kg]", (0.5, 1.0, 1.5, 2.0), 1.0,
+                  lambda spec, v: {"params": replace(spec.params_cls(), m=v)}),),
+    tuning=TUNING,
+    training=Training(episode_steps=500),
+)

@@ -7,7 +7,17 @@ planner needs the map (8) from the load position and acceleration to the rope le
 and its first and second derivatives. The equations are the sympy expressions of
 :mod:`nmpc_gym.plants.crane.equations` (which the CasADi reference solver converts too);
 this script differentiates them and writes them out as plain, numba-compilable scalar code
-after common subexpression elimination.
+after common subexpression elimination, printed by the printer of the generic generator
+:mod:`nmpc_gym.plants.symbolic`.
+
+The crane keeps this specialised script rather than being a
+:func:`~nmpc_gym.plants.symbolic.generate_plant` user: besides the dynamics it generates the
+load kinematics of eq. (15) for the fused ``observe`` kernel and the flatness map (8) with
+its second derivatives for the reference planner, and it writes its blocks into one flat
+work array whose layout the hand-tuned kernels of :mod:`nmpc_gym.plants.crane.model` read
+(the ``A ddL = b - u`` solve by the adjugate, with ``dA/dL`` and ``db/dL`` for the exact
+Jacobian). The generic generator's mechanical form (``mass_matrix``/``forces``) computes
+the same structure, ``M^-1 (dF/dx - dM/dx a)``, for any plant.
 
 Usage::
 
@@ -29,7 +39,6 @@ import sys
 from pathlib import Path
 
 import sympy as sp
-from sympy.printing.pycode import PythonCodePrinter
 
 ROOT = Path(__file__).resolve().parents[1]
 # the equations of the source tree this script writes into (installed or not)
@@ -40,19 +49,17 @@ from nmpc_gym.plants.crane.equations import (  # noqa: E402  (the equations, in 
     crane_flatness_expressions,
     crane_symbols,
 )
+from nmpc_gym.plants.symbolic import numba_code  # noqa: E402  (the generator's printer)
 
-TARGET = ROOT / "nmpc_gym" / "models" / "_crane_generated.py"
+TARGET = ROOT / "nmpc_gym" / "plants" / "crane" / "_generated.py"
 COMMAND = "python scripts/generate_crane_model.py"
 
 
 # --------------------------------------------------------------------------------------
 # Code emission
 # --------------------------------------------------------------------------------------
-_PRINTER = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
-
-
 def _code(expr: sp.Expr) -> str:
-    return _PRINTER.doprint(expr)
+    return numba_code(expr)
 
 
 class _Function:

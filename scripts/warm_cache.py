@@ -32,7 +32,10 @@ def warm(env_id: str) -> tuple[str, float]:
     env = gym.make(env_id)
     entry = baseline_for(env.unwrapped.plant)
     policies = [NMPCPolicy.for_env(env), NMPCPolicy.for_env(env, method="cg")]
-    if env.unwrapped.plant_spec.adaptive_estimator:
+    from nmpc_gym.plants import plant_info
+
+    tuning = plant_info(env.unwrapped.plant).tuning
+    if tuning is not None and tuning.adaptive is not None:
         from nmpc_gym.agents.estimator_settings import adaptive_settings
 
         policies.append(NMPCPolicy.for_env(env, estimator=adaptive_settings(

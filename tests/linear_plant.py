@@ -1,12 +1,14 @@
 """A linear test plant with the kernel signatures of a plant description
 (``nmpc_gym.plants.spec``): ``dx/dt = A x + B u`` with ``p = (A.ravel(), B.ravel())``,
-tracked output the first ``ny`` states, no penalty. The solver and reference-solver tests
-check the NMPC machinery against LQR and IPOPT on it."""
+tracked and measured outputs the first states, no penalty, no friction, always physical.
+The solver and reference-solver tests check the NMPC machinery against LQR and IPOPT on
+it; :func:`linear_kernels` are its kernels for a :class:`~nmpc_gym.plants.spec.PlantSpec`
+(the simulator step is the generic RK4 on :func:`linear_rhs`)."""
 
 from numba import njit
 
 from nmpc_gym._numba import stable_keys
-from nmpc_gym.plants.spec import track_first_states
+from nmpc_gym.plants.spec import PlantKernels, measure_first_states, track_first_states
 
 
 @njit(cache=True)
@@ -38,8 +40,27 @@ def linear_penalty(x, p, pen, w, r, J):
     J[:, :] = 0.0
 
 
+@njit(cache=True)
+def linear_friction_acting(x, ud, p, fk, fp, out):
+    """No friction acts: ``out <- 0``."""
+    out[:] = 0.0
+
+
+@njit(cache=True)
+def linear_status(x, ud, p, fk, fp, limits):
+    """Every state is physical (code 0)."""
+    return 0
+
+
 # deterministic cache identities, so numba finds the specialisations again next run
-stable_keys(linear_rhs, linear_rhs_jac, linear_penalty)
+stable_keys(linear_rhs, linear_rhs_jac, linear_penalty, linear_friction_acting, linear_status)
 
 #: The tracked output: the first ``ny`` states.
 linear_track = track_first_states
+
+
+def linear_kernels() -> PlantKernels:
+    """The linear plant's kernels (no ``step``: a spec fills in the generic RK4)."""
+    return PlantKernels(rhs=linear_rhs, rhs_jac=linear_rhs_jac, track=linear_track,
+                        measure=measure_first_states, penalty=linear_penalty,
+                        friction_acting=linear_friction_acting, status=linear_status)

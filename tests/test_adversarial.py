@@ -200,7 +200,7 @@ def test_realtime_refuses_a_log_path_that_cannot_hold_the_log(tmp_path, where, m
 
 # ---------------------------------------------------------------------------- the store
 def test_read_yaml_of_a_damaged_file_is_a_value_error_naming_it(tmp_path):
-    from nmpc_gym.agents.store import read_yaml
+    from nmpc_gym.agents.zoo_layout import read_yaml
 
     bad = tmp_path / "args.yml"
     bad.write_text("seed: [unclosed\n")
@@ -209,7 +209,7 @@ def test_read_yaml_of_a_damaged_file_is_a_value_error_naming_it(tmp_path):
 
 
 def test_vecnormalize_of_another_env_is_refused():
-    from nmpc_gym.agents.store import _check_vecnormalize
+    from nmpc_gym.agents.agent_loading import _check_vecnormalize
 
     model = SimpleNamespace(observation_space=gym.spaces.Box(-1, 1, (181,)))
     stats = SimpleNamespace(obs_rms=SimpleNamespace(mean=np.zeros(109)))
@@ -225,7 +225,7 @@ def test_a_model_of_another_algorithm_is_a_value_error(tmp_path):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import TD3
 
-    from nmpc_gym.agents.store import load_agent
+    from nmpc_gym.agents.agent_loading import load_agent
 
     model = TD3("MlpPolicy", gym.make("Pendulum-v1"), buffer_size=10, device="cpu")
     model.save(tmp_path / "model.zip")
@@ -235,7 +235,8 @@ def test_a_model_of_another_algorithm_is_a_value_error(tmp_path):
 
 
 def test_an_agent_interface_mismatch_does_not_claim_the_env_it_was_trained_on():
-    from nmpc_gym.agents.registry import AgentRun, _check_agent_env, parse_policy
+    from nmpc_gym.agents.learned import AgentRun, _check_agent_env
+    from nmpc_gym.agents.registry import parse_policy
 
     run = AgentRun(None, Path("model.zip"), "0" * 16, (("control_steps", 10),))
     with pytest.raises(ValueError) as exc:

@@ -6,13 +6,17 @@ parameters and friction models, so a plant-model mismatch is simply a different 
 instance in the env: the crane's feedforward torques, for one, are computed from the
 controller's own load mass and winch inertias.
 
-- :class:`ComputedTorquePD` for the arm: inverse dynamics plus PD on the joint errors,
+:class:`BaselinePolicy` is their common base. Each plant declares its own (``baseline=``
+of :func:`~nmpc_gym.plants.registry.register_plant`, the class in the plant package's
+``baseline.py``) and :func:`baseline_for` reads the declaration; the paper's plants':
+
+- ``ComputedTorquePD`` for the arm: inverse dynamics plus PD on the joint errors,
   velocities estimated from the measured angles.
-- :class:`FlatnessFeedforward` for the crane: the flatness torques of the planned move
+- ``FlatnessFeedforward`` for the crane: the flatness torques of the planned move
   (from its own params),
   optional friction feedforward and PD feedback on the measured rope lengths
   (``kp = kd = 0`` and ``friction_compensation=False``: the paper's pure open loop).
-- :class:`ReferenceFeedforward` for the mobile robot: the reference robot's (v_r, omega_r),
+- ``ReferenceFeedforward`` for the mobile robot: the reference robot's (v_r, omega_r),
   optionally corrected by Kanayama's tracking law (``feedback=False``: pure feedforward).
 
 Batched observations ``(n_envs, obs_dim)`` are handled as ``evaluate_policy`` sends them;
@@ -36,10 +40,11 @@ from nmpc_gym.agents.fallback import (
     state_from_measurement,
 )
 from nmpc_gym.agents.layout import EnvLayout
+from nmpc_gym.plants.registry import plant_info
 from nmpc_gym.plants.spec import get_plant
 from nmpc_gym.scaling import input_to_action
 
-__all__ = ["BASELINES", "BaselinePolicy", "baseline_for", "register_baseline"]
+__all__ = ["BaselinePolicy", "baseline_for"]
 
 
 class BaselinePolicy:
@@ -123,36 +128,10 @@ class BaselinePolicy:
         return (actions[0] if single else actions), state
 
 
-#: The classical baseline of each plant: ``"module:factory"`` of ``f(env) -> policy`` and its
-#: name in reports (a plant without an entry has no classical baseline).
-BASELINES: dict[str, tuple[str, object]] = {
-    "arm": ("computed-torque-pd", "nmpc_gym.plants.arm.baseline:ComputedTorquePD.for_env"),
-    "crane": ("flatness-pd", "nmpc_gym.plants.crane.baseline:FlatnessFeedforward.for_env"),
-    "mobile_robot": ("kanayama", "nmpc_gym.plants.mobile_robot.baseline:ReferenceFeedforward.for_env"),
-}
-
-
-def _load(target):
-    if not isinstance(target, str):
-        return target
-    import importlib
-
-    module, _, attr = target.partition(":")
-    obj = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
-
-
-def register_baseline(plant: str, name: str, factory) -> None:
-    """Make ``factory(env) -> policy`` the classical baseline of ``plant`` (reports call
-    it ``name``)."""
-    if not callable(factory):
-        raise TypeError("factory must be callable: factory(env) -> policy")
-    BASELINES[plant] = (str(name), factory)
-
-
-def baseline_for(plant: str):
-    """``(name, factory)`` of ``plant``'s classical baseline, or ``None``."""
-    entry = BASELINES.get(plant)
-    return None if entry is None else (entry[0], _load(entry[1]))
+def baseline_for(plant) -> tuple[str, object] | None:
+    """``(name, factory)`` of the classical baseline the plant ``plant`` (a registered
+    name or spec) declares (``baseline=`` of
+    :func:`~nmpc_gym.plants.registry.register_plant`; ``factory(env) -> policy``), or
+    ``None`` when it declares none."""
+    entry = plant_info(plant).baseline
+    return None if entry is None else (entry.name, entry.factory)

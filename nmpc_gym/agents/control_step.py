@@ -18,37 +18,44 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from nmpc_gym.agents.ekf_kernels import estimate_unchanged, filter_continues
 from nmpc_gym.agents.estimation import _fused_step
+from nmpc_gym.agents.records import ControlSetup
+from nmpc_gym.agents.status import SetupOutcome
 
 __all__ = ["control_setup"]
 
 
 @njit(cache=True)
-def control_setup(init_kernel, rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, fmask, dt,
-                  n_sub, nx, order, pidx, zlo, zhi, Q, R, threshold, force, w, ym, Hx, H,
-                  rows, init_idx, ty, sx, tx, p, fk, fp, U_prev, has_prev, ramp, lo, hi,
-                  deviation, compensate):
+def control_setup(init_kernel, fmodel, fstate, u, y, fsettings, fwork, inputs, model,
+                  bounds):
     """EKF step and OCP set-up of one sample.
 
-    The first 26 arguments are those of the EKF's fused step
-    (:func:`~nmpc_gym.agents.estimation._fused_step`: the filter's model with its own
-    params ``ep`` and friction ``efk``, ``efp``); then the reference ``rows`` (N + 1,
-    n_ref), the column positions of the initial approximation (``init_idx``), of the
-    tracked outputs (``ty``) and of the referenced states (``sx`` in the state, ``tx`` in
-    the reference), the prediction model's params and friction (``p``, ``fk``, ``fp``),
-    the previous solution ``U_prev`` (used when ``has_prev``), the time ahead of each
-    horizon step ``ramp`` (N, 1), the input limits, whether ``R`` weighs ``u - u_r``
-    (``deviation``) and whether the disturbance estimate enters the model
-    (``compensate``).
+    ``fmodel, fstate, u, y, fsettings, fwork`` are the arguments of the EKF's fused step
+    (:func:`~nmpc_gym.agents.estimation._fused_step`: the filter's model, with its own
+    params and friction, its estimate, the input applied last, the measurement, its
+    settings and work arrays); ``init_kernel`` is the plant's compiled initial
+    approximation, ``inputs`` a :class:`~nmpc_gym.agents.records.SetupInputs` (reference
+    rows, column positions, the previous solution, the time ahead of each horizon step,
+    whether ``R`` weighs ``u - u_r`` and whether the disturbance estimate enters the
+    model), ``model`` the prediction model
+    (:class:`~nmpc_gym.agents.records.PredictionModel`) and ``bounds`` the input limits
+    (:class:`~nmpc_gym.agents.records.InputBounds`).
 
-    Returns the nine results of the EKF step, then ``ok`` (the estimate after the update
-    is finite) and the solver's ``x0, D, Ur, U0, Yd, Xd, Ur_cost`` (``Ur``: the initial
-    approximation minus the disturbance; ``Ur_cost``: ``Ur``, or zeros where ``R``
-    weighs ``u`` itself).
+    Returns a :class:`~nmpc_gym.agents.records.ControlSetup`: the EKF's step, the
+    :class:`~nmpc_gym.agents.status.SetupOutcome` and the solver's ``x0, D, Ur, U0, Yd,
+    Xd, Ur_cost`` (``Ur``: the initial approximation minus the disturbance; ``Ur_cost``:
+    ``Ur``, or zeros where ``R`` weighs ``u`` itself).
     """
-    finite, code, nis, zp, Pp, zn, Pn, v, Hm = _fused_step(
-        rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, fmask, dt, n_sub, nx, order, pidx,
-        zlo, zhi, Q, R, threshold, force, w, ym, Hx, H)
+    step = _fused_step(fmodel, fstate, u, y, fsettings, fwork)
+    finite, code, zp, zn = step.finite, step.code, step.z_pred, step.z_new
+    nx, zlo, zhi = fmodel.nx, fsettings.lo, fsettings.hi
+    order = fmodel.order
+    rows, init_idx, ty, sx, tx = inputs.rows, inputs.init_idx, inputs.ty, inputs.sx, inputs.tx
+    U_prev, has_prev, ramp = inputs.U_prev, inputs.has_prev, inputs.ramp
+    deviation, compensate = inputs.deviation, inputs.compensate
+    p, fk, fp = model.p, model.fk, model.fp
+    lo, hi = bounds.lo, bounds.hi
     N = ramp.shape[0]
     nu = u.shape[0]
     x0 = np.empty(nx)
@@ -58,18 +65,19 @@ def control_setup(init_kernel, rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, 
     Yd = np.empty((N + 1, ty.shape[0]))
     Xd = np.zeros((N + 1, nx))
     Urc = np.zeros((N, nu))
-    if not finite or not (code <= 2 or code == 4):
+    if not finite or not filter_continues(code):
         # the filter raises for these (and the caller restarts it): nothing to set up
-        return finite, code, nis, zp, Pp, zn, Pn, v, Hm, False, x0, D, Ur, U0, Yd, Xd, Urc
+        return ControlSetup(step, SetupOutcome.FILTER_FAILED, x0, D, Ur, U0, Yd, Xd, Urc)
     # the estimate the filter keeps: the projected update, or the prediction where the
     # measurement was rejected
-    if code == 1 or code == 4:
+    if estimate_unchanged(code):
         zk = zp
     else:
         zk = np.minimum(np.maximum(zn, zlo), zhi)
     for i in range(zk.shape[0]):
         if not np.isfinite(zk[i]):
-            return finite, code, nis, zp, Pp, zn, Pn, v, Hm, False, x0, D, Ur, U0, Yd, Xd, Urc
+            return ControlSetup(step, SetupOutcome.NONFINITE_ESTIMATE, x0, D, Ur, U0, Yd, Xd,
+                                Urc)
     for i in range(nx):
         x0[i] = zk[i]
     if compensate:
@@ -107,4 +115,4 @@ def control_setup(init_kernel, rhs_jac, rhs, measure, z, P, u, y, ep, efk, efp, 
         for i in range(N):
             for k in range(nu):
                 Urc[i, k] = Ur[i, k]
-    return finite, code, nis, zp, Pp, zn, Pn, v, Hm, True, x0, D, Ur, U0, Yd, Xd, Urc
+    return ControlSetup(step, SetupOutcome.READY, x0, D, Ur, U0, Yd, Xd, Urc)

@@ -73,8 +73,9 @@ standard deviation ``sqrt(R_ii)`` is kept within ``noise_bounds = (lo, hi)`` tim
 initial value, so a transient (a model error that the residual also contains) cannot
 drive ``R`` to zero or to infinity. Off-diagonal entries of ``R`` are kept.
 
-The numerical core runs in small compiled kernels (Cholesky factorisation of ``S``, no
-SciPy in the hot path; the gate threshold is computed once).
+The numerical core runs in small compiled kernels (:mod:`nmpc_gym.agents.ekf_kernels`:
+Cholesky factorisation of ``S``, no SciPy in the hot path; the gate threshold is computed
+once).
 """
 
 from __future__ import annotations
@@ -84,19 +85,23 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
+from nmpc_gym.agents.ekf_kernels import (
+    _as_real_array,
+    _as_state,
+    _predict_kernel,
+    _update_kernel,
+    check_covariance,
+)
+from nmpc_gym.agents.status import UpdateCode
 from nmpc_gym.validation import check_int, check_number
 
-__all__ = ["ExtendedKalmanFilter", "UpdateResult", "check_covariance"]
+__all__ = ["ExtendedKalmanFilter", "UpdateResult"]
 
 TransitionFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 MeasurementFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-#: Relative tolerance of the symmetry and definiteness checks of the covariances.
-_COV_RTOL = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,189 +126,6 @@ class UpdateResult:
     def accepted(self) -> bool:
         """Whether the measurement changed the estimate."""
         return self.status == "ok"
-
-
-# --------------------------------------------------------------------------------------
-# compiled kernels
-# --------------------------------------------------------------------------------------
-@njit(cache=True)
-def _all_finite(a):
-    for v in a.flat:
-        if not np.isfinite(v):
-            return False
-    return True
-
-
-@njit(cache=True)
-def _predict_kernel(x_next, P, F, Q):
-    """``(F P F^T + Q`` symmetrised, whether it and ``x_next`` are finite)``."""
-    Pn = F @ P @ F.T + Q
-    Pn = 0.5 * (Pn + Pn.T)
-    return Pn, _all_finite(x_next) and _all_finite(Pn)
-
-
-@njit(cache=True)
-def _cholesky(S):
-    """Lower Cholesky factor of a small SPD matrix; ``ok=False`` if not positive definite."""
-    m = S.shape[0]
-    L = np.zeros((m, m))
-    for j in range(m):
-        acc = S[j, j]
-        for k in range(j):
-            acc -= L[j, k] * L[j, k]
-        if not acc > 0.0:
-            return L, False
-        ljj = math.sqrt(acc)
-        L[j, j] = ljj
-        for i in range(j + 1, m):
-            acc = S[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            L[i, j] = acc / ljj
-    return L, True
-
-
-@njit(cache=True)
-def _chol_solve(L, B):
-    """``S^-1 B`` for ``S = L L^T`` (forward and back substitution), ``B`` shape (m, k)."""
-    m, k = B.shape
-    Y = B.copy()
-    for c in range(k):
-        for i in range(m):
-            acc = Y[i, c]
-            for j in range(i):
-                acc -= L[i, j] * Y[j, c]
-            Y[i, c] = acc / L[i, i]
-        for i in range(m - 1, -1, -1):
-            acc = Y[i, c]
-            for j in range(i + 1, m):
-                acc -= L[j, i] * Y[j, c]
-            Y[i, c] = acc / L[i, i]
-    return Y
-
-
-@njit(cache=True)
-def _nis(L, v):
-    """``v^T S^-1 v = |L^-1 v|^2``."""
-    m = v.shape[0]
-    w = np.empty(m)
-    out = 0.0
-    for i in range(m):
-        acc = v[i]
-        for j in range(i):
-            acc -= L[i, j] * w[j]
-        w[i] = acc / L[i, i]
-        out += w[i] * w[i]
-    return out
-
-
-@njit(cache=True)
-def _update_kernel(x, P, y, y_pred, H, R, threshold, force):
-    """Gated Joseph-form update.
-
-    Returns ``(code, nis, x_new, P_new, innovation)`` with code 0 (updated), 1 (rejected
-    outlier), 2 (outlier accepted with inflated P), 3 (S not positive definite),
-    4 (non-finite measurement), 5 (non-finite prediction g(x)) or 6 (non-finite result)."""
-    v = y - y_pred
-    if not _all_finite(y):
-        return 4, np.nan, x, P, v
-    if not _all_finite(v):
-        return 5, np.nan, x, P, v
-    PHt = P @ H.T
-    S = H @ PHt + R
-    S = 0.5 * (S + S.T)
-    L, ok = _cholesky(S)
-    if not ok:
-        return 3, np.nan, x, P, v
-    nis = _nis(L, v)
-    code = 0
-    Pp = P
-    if threshold > 0.0 and nis > threshold:
-        if not force:
-            return 1, nis, x, P, v
-        code = 2
-        alpha = nis / threshold
-        Pp = alpha * P
-        PHt = Pp @ H.T
-        S = H @ PHt + R
-        S = 0.5 * (S + S.T)
-        L, ok = _cholesky(S)
-        if not ok:
-            return 3, nis, x, P, v
-    # K = P H^T S^-1 = (S^-1 H P)^T  (S and P symmetric)
-    K = _chol_solve(L, PHt.T.copy()).T.copy()
-    xn = x + K @ v
-    n = x.shape[0]
-    IKH = np.eye(n) - K @ H
-    Pn = IKH @ Pp @ IKH.T + K @ R @ K.T
-    Pn = 0.5 * (Pn + Pn.T)
-    if not (_all_finite(xn) and _all_finite(Pn)):
-        return 6, nis, x, P, v
-    return code, nis, xn, Pn, v
-
-
-# --------------------------------------------------------------------------------------
-# input checks
-# --------------------------------------------------------------------------------------
-def _as_real_array(name: str, value: ArrayLike) -> np.ndarray:
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:  # ragged input
-        raise TypeError(f"{name} must be array-like of real numbers: {exc}") from None
-    if arr.dtype == object or not (
-        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
-    ):
-        raise TypeError(f"{name} must hold real numbers, got dtype {arr.dtype}")
-    if np.iscomplexobj(arr):
-        raise TypeError(f"{name} must be real, got dtype {arr.dtype}")
-    return np.array(arr, dtype=np.float64)
-
-
-def _as_state(name: str, value: ArrayLike, n: int | None = None) -> np.ndarray:
-    arr = _as_real_array(name, value)
-    if arr.ndim != 1 or arr.size == 0 or (n is not None and arr.shape != (n,)):
-        want = f"({n},)" if n is not None else "(n,) with n >= 1"
-        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
-    return arr
-
-
-def check_covariance(name: str, value: ArrayLike, n: int, definite: bool) -> np.ndarray:
-    """``value`` as a float64 ``(n, n)`` covariance, else a clear error.
-
-    The matrix must be finite, symmetric (to a relative ``1e-9``) and positive
-    semi-definite, or positive definite with ``definite=True``; it is returned exactly
-    symmetrised, ``(C + C^T) / 2``.
-
-    Raises
-    ------
-    TypeError
-        If the entries are not real numbers.
-    ValueError
-        If the shape is not ``(n, n)``, an entry is not finite, or the matrix is not
-        symmetric or not positive (semi-)definite.
-    """
-    c = _as_real_array(name, value)
-    if c.shape != (n, n):
-        raise ValueError(f"{name} must have shape ({n}, {n}), got {c.shape}")
-    if not np.all(np.isfinite(c)):
-        raise ValueError(f"{name} must be finite")
-    scale = float(np.max(np.abs(c))) if c.size else 0.0
-    if np.max(np.abs(c - c.T), initial=0.0) > _COV_RTOL * max(scale, 1e-300):
-        raise ValueError(f"{name} must be symmetric")
-    c = 0.5 * (c + c.T)
-    eig = np.linalg.eigvalsh(c)
-    tol = _COV_RTOL * max(scale, 1e-300) * n
-    if definite and not eig[0] > 0.0:
-        raise ValueError(
-            f"{name} must be positive definite, smallest eigenvalue is {eig[0]:.3g}"
-        )
-    if eig[0] < -tol:
-        raise ValueError(
-            f"{name} must be positive semi-definite, smallest eigenvalue is {eig[0]:.3g}"
-        )
-    return c
 
 
 # --------------------------------------------------------------------------------------
@@ -580,9 +402,10 @@ class ExtendedKalmanFilter:
         return self._finish_update(code, nis, xn, Pn, v, H, y)
 
     def _finish_update(self, code, nis, xn, Pn, v, H, y) -> UpdateResult:
-        """Apply the result of ``_update_kernel`` (the shared tail of :meth:`update`)."""
-        if code <= 2:
-            if code == 1:
+        """Apply the result of ``_update_kernel`` (the shared tail of :meth:`update`);
+        ``code`` is an :class:`~nmpc_gym.agents.status.UpdateCode`."""
+        if code in (UpdateCode.UPDATED, UpdateCode.REJECTED_OUTLIER, UpdateCode.FORCED):
+            if code == UpdateCode.REJECTED_OUTLIER:
                 self._rejections += 1
                 if self._beta > 0.0:
                     self._adapt_noise_rejected(v, H)
@@ -592,12 +415,12 @@ class ExtendedKalmanFilter:
             self._rejections = 0
             if self._beta > 0.0:
                 self._adapt_noise(y)
-            return UpdateResult("ok", nis, v, code == 2)
-        if code == 4:
+            return UpdateResult("ok", nis, v, code == UpdateCode.FORCED)
+        if code == UpdateCode.NONFINITE_MEASUREMENT:
             return UpdateResult("rejected_nonfinite", math.nan, v)
-        if code == 5:
+        if code == UpdateCode.NONFINITE_PREDICTION:
             raise FloatingPointError("the predicted measurement g(x) is not finite")
-        if code == 3:
+        if code == UpdateCode.NOT_POSITIVE_DEFINITE:
             raise FloatingPointError(
                 "innovation covariance H P H^T + R is not positive definite; the previous "
                 "estimate is kept"

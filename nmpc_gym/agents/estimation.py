@@ -71,20 +71,17 @@ from numba import njit
 from numpy.typing import ArrayLike
 
 from nmpc_gym._numba import bind
-from nmpc_gym.agents.ekf import (
-    ExtendedKalmanFilter,
-    UpdateResult,
-    _predict_kernel,
-    _update_kernel,
-)
+from nmpc_gym.agents.ekf import ExtendedKalmanFilter, UpdateResult
+from nmpc_gym.agents.ekf_kernels import _predict_kernel, _update_kernel
 from nmpc_gym.agents.estimator_settings import (
     DISTURBANCE_MODELS,
     EstimatorSettings,
     _spec,
     default_settings,
 )
+from nmpc_gym.agents.records import FilterModel, FilterSettings, FilterState, FilterWork, FusedStep
+from nmpc_gym.agents.status import UpdateCode
 from nmpc_gym.models.friction import friction_arrays, no_friction
-from nmpc_gym.plants.crane.model import crane_rest_split
 from nmpc_gym.plants.spec import DEFAULT, PlantSpec, param_index
 from nmpc_gym.validation import check_number
 
@@ -94,7 +91,6 @@ __all__ = [
     "AugmentedModel",
     "EstimatorSettings",
     "PlantEstimator",
-    "crane_rest_split",
     "default_settings",
     "initial_estimate",
     "make_augmented_model",
@@ -253,22 +249,33 @@ def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
 
 
 @njit(cache=True)
-def _fused_step(rhs_jac, rhs, measure, z, P, u, y, p, fk, fp, fmask, dt, n_sub, nx, order,
-                pidx, lo, hi, Q, R, threshold, force, w, ym, Hx, H):
+def _fused_step(model, state, u, y, settings, work):
     """Predict (``_augmented_step``, ``_predict_kernel``, projection onto ``[lo, hi]``)
     and update (``_augmented_measure``, ``_update_kernel``) in one call: the same kernels
-    as the filter's two steps, so the same numbers. Returns ``(finite, code, nis, z_pred,
-    P_pred, z_new, P_new, innovation, H)``."""
+    as the filter's two steps, so the same numbers. ``model``, ``state``, ``settings``,
+    ``work``: the records :class:`~nmpc_gym.agents.records.FilterModel`,
+    :class:`~nmpc_gym.agents.records.FilterState`,
+    :class:`~nmpc_gym.agents.records.FilterSettings`,
+    :class:`~nmpc_gym.agents.records.FilterWork`; ``u`` the input applied last, ``y`` the
+    measurement. Returns a :class:`~nmpc_gym.agents.records.FusedStep`."""
+    rhs_jac, rhs, measure = model.rhs_jac, model.rhs, model.measure
+    p, fk, fp, fmask, pidx = model.p, model.fk, model.fp, model.fmask, model.pidx
+    dt, n_sub, nx, order = model.dt, model.n_sub, model.nx, model.order
+    z, P = state.z, state.P
+    lo, hi, Q, R = settings.lo, settings.hi, settings.Q, settings.R
+    threshold, force = settings.threshold, settings.force
+    w, ym, Hx, H = work.w, work.ym, work.Hx, work.H
     nd = u.shape[0] * order
     zp, F = _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx,
                             fmask, w)
     Pp, finite = _predict_kernel(zp, P, F, Q)
-    if not finite:
-        return False, 0, np.nan, z, P, z, P, np.zeros(y.shape[0]), H
+    if not finite:  # (the code is not read: the filter raises)
+        return FusedStep(False, UpdateCode.UPDATED, np.nan, z, P, z, P, np.zeros(y.shape[0]),
+                         H)
     zp = np.minimum(np.maximum(zp, lo), hi)
     y_pred, Hm = _augmented_measure(measure, zp, p, nx, nd, pidx, ym, Hx, H)
     code, nis, zn, Pn, v = _update_kernel(zp, Pp, y, y_pred, Hm, R, threshold, force)
-    return True, code, nis, zp, Pp, zn, Pn, v, Hm
+    return FusedStep(True, code, nis, zp, Pp, zn, Pn, v, Hm)
 
 
 # --------------------------------------------------------------------------------------
@@ -515,7 +522,8 @@ def _initial_plant_state(spec: PlantSpec, y: ArrayLike, params, x_guess) -> np.n
                 f"x_guess for plant {spec.name!r} must be {spec.nx} finite numbers "
                 f"{spec.state_names}, got {x_guess!r}"
             )
-    x = np.asarray(spec.estimate_state(spec.check_params(params), y, guess), dtype=np.float64)
+    x = np.asarray(spec.estimation.estimate_state(spec.check_params(params), y, guess),
+                   dtype=np.float64)
     if x.shape != (spec.nx,):
         raise ValueError(f"{spec.name}: estimate_state returned shape {x.shape}")
     return x
@@ -534,7 +542,7 @@ def initial_estimate(
     (or the rates of ``x_guess``); for the crane ``L1``, ``dL1`` from ``y`` and ``L2``,
     ``dL2`` (not measured separately) from ``x_guess`` (e.g. the reference's planned
     lengths) when given, else ``L2`` from the rest geometry
-    (:func:`~nmpc_gym.plants.crane.model.crane_rest_split`) and ``dL2 = 0``; for the mobile
+    (:func:`~nmpc_gym.plants.crane.kinematics.crane_rest_split`) and ``dL2 = 0``; for the mobile
     robot the pose ``y``.
 
     Raises
@@ -628,6 +636,7 @@ class PlantEstimator(ExtendedKalmanFilter):
         self._box = bounds if bounds is not None else (np.full(model.nz, -np.inf),
                                                        np.full(model.nz, np.inf))
         self._fused_fn = None
+        self._filter_model = None  # the model's record for the fused step (built on use)
 
     def __getstate__(self) -> dict:
         """The filter for pickling, without its compiled fused step (a cache: bound again
@@ -692,12 +701,13 @@ class PlantEstimator(ExtendedKalmanFilter):
         fn = self._fused_fn
         if fn is None:  # specialised to the plant, without per-call dispatch
             fn = self._fused_fn = bind(_fused_step, *args, label=self.model.spec.name)
-        return self.take_step(*fn(*args), y)
+        return self.take_step(fn(*args), y)
 
     def fused_args(self, u: object, y: object) -> tuple | None:
-        """The arguments of the compiled fused step (``_fused_step``) for ``u`` and
-        ``y``, or None where they are not writeable float64 arrays of the right shapes
-        (the bound kernel does not check types: a read-only array is another type); for
+        """The arguments of the compiled fused step (``_fused_step``: the records of the
+        model, the estimate, the settings and the work arrays, and ``u``, ``y``), or None
+        where ``u`` and ``y`` are not writeable float64 arrays of the right shapes (the
+        bound kernel does not check types: a read-only array is another type); for
         compiled callers such as the NMPC's per-sample set-up."""
         m = self.model
         if (type(y) is not np.ndarray or y.dtype != np.float64 or y.shape != (self._m,)
@@ -706,14 +716,21 @@ class PlantEstimator(ExtendedKalmanFilter):
             return None
         lo, hi = self._box
         force = self._rejections >= self.max_rejections
-        return (m._rhs_jac, m._rhs, m._measure, np.ascontiguousarray(self._x), self._P,
-                np.ascontiguousarray(u), np.ascontiguousarray(y), m._p, m._fk, m._fp,
-                m._fmask, m.dt, m.n_sub, m.nx, m._order, m._pidx, lo, hi, self._Q,
-                self._R, self._threshold, force, m._w, m._y, m._Hx, m._H)
+        fm = getattr(self, "_filter_model", None)  # (absent in a filter pickled before)
+        if fm is None or fm.p is not m._p or fm.fp is not m._fp:
+            fm = self._filter_model = FilterModel(
+                m._rhs_jac, m._rhs, m._measure, m._p, m._fk, m._fp, m._fmask, m.dt,
+                m.n_sub, m.nx, m._order, m._pidx)
+        return (fm, FilterState(np.ascontiguousarray(self._x), self._P),
+                np.ascontiguousarray(u), np.ascontiguousarray(y),
+                FilterSettings(lo, hi, self._Q, self._R, self._threshold, force),
+                FilterWork(m._w, m._y, m._Hx, m._H))
 
-    def take_step(self, finite, code, nis, zp, Pp, zn, Pn, v, H, y) -> UpdateResult:
-        """Apply the results of the fused step (:meth:`fused_args`) for the measurement
-        ``y``: what :meth:`step` does with them (the same statuses and errors)."""
+    def take_step(self, step: FusedStep, y) -> UpdateResult:
+        """Apply the result of the fused step (:meth:`fused_args`, a
+        :class:`~nmpc_gym.agents.records.FusedStep`) for the measurement ``y``: what
+        :meth:`step` does with it (the same statuses and errors)."""
+        finite, code, nis, zp, Pp, zn, Pn, v, H = step
         if not finite:
             raise FloatingPointError(
                 "EKF prediction is not finite (the transition diverged or was evaluated "

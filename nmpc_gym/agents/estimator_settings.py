@@ -1,19 +1,26 @@
 """Settings of the augmented-state EKF (:mod:`nmpc_gym.agents.estimation`): noise model,
 initial covariance, discretisation and disturbance model, and each plant's documented
-defaults (its spec's ``estimator_defaults``)."""
+defaults (the ``estimator`` and ``adaptive`` of the tuning it declares,
+:class:`~nmpc_gym.agents.tuning.PlantTuning`, in its ``tuning.py``)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
 
+from nmpc_gym.plants.registry import plant_info
 from nmpc_gym.plants.spec import PlantSpec, get_plant
 from nmpc_gym.validation import check_choice, check_int, check_number, check_numbers
 
-__all__ = ["DISTURBANCE_MODELS", "EstimatorSettings", "adaptive_settings", "default_settings"]
+__all__ = ["ADAPTIVE_NOISE_FIELDS", "ADAPTIVE_PARAM_FIELDS", "DISTURBANCE_MODELS",
+           "EstimatorSettings", "adaptive_settings", "default_settings"]
 
 #: Disturbance models (see :mod:`nmpc_gym.agents.estimation`).
 DISTURBANCE_MODELS = ("constant", "constant_plus_linear", "none")
+#: The fields of the adaptive EKF's parameter estimation (``nmpc-pe``).
+ADAPTIVE_PARAM_FIELDS = ("estimated_params", "q_params", "p0_params", "param_bounds")
+#: The fields of its measurement-noise adaptation (``nmpc-ar``).
+ADAPTIVE_NOISE_FIELDS = ("adaptive_noise", "noise_bounds", "initial_noise_scale")
 
 
 # --------------------------------------------------------------------------------------
@@ -175,9 +182,17 @@ def _spec(plant) -> PlantSpec:
     return get_plant(plant)
 
 
+def _tuning(plant):
+    """The declared tuning of ``plant`` (a registered name or spec) and its spec."""
+    if not isinstance(plant, (str, PlantSpec)):
+        raise TypeError(f"plant must be a plant name or a PlantSpec, got {plant!r}")
+    info = plant_info(plant)
+    return info.spec, info.tuning
+
+
 def default_settings(plant) -> EstimatorSettings:
-    """The documented default settings of ``plant`` (a name or a spec): the spec's
-    ``estimator_defaults``.
+    """The documented default settings of ``plant`` (a registered name or spec): the
+    ``estimator`` of the tuning it declares (its ``tuning.py``).
 
     ``r`` is the env's measurement noise std and ``p0_disturbance`` /
     ``p0_disturbance_rate`` the env's bounds of the constant part and the slope. For the
@@ -189,38 +204,36 @@ def default_settings(plant) -> EstimatorSettings:
     and the Euler discretisation error. Euler's error shows up as a bias of the
     disturbance estimate during fast motion: on the arm about 3 % of d0 with
     ``n_sub = 5``, under 2 % with 10 (the default) and under 1 % with 20; ``n_sub = 1``
-    is clearly worse. The values are in each plant's module (``ARM_SPEC``,
-    ``CRANE_SPEC``, ``MOBILE_ROBOT_SPEC``).
+    is clearly worse. The values are in each plant's ``tuning.py``
+    (``nmpc_gym.plants.arm.tuning``, ...).
 
     Raises
     ------
     ValueError
-        For an unknown plant or a spec without estimator defaults.
+        For an unknown plant or one that declares no estimator defaults.
     """
-    spec = _spec(plant)
-    if not spec.estimator_defaults:
-        raise ValueError(f"plant {spec.name!r} has no estimator defaults; pass settings")
-    return EstimatorSettings(**spec.estimator_defaults)
+    spec, tuning = _tuning(plant)
+    if tuning is None or tuning.estimator is None:
+        raise ValueError(f"plant {spec.name!r} declares no estimator defaults (tuning="
+                         "PlantTuning(..., estimator=...)); pass settings")
+    return tuning.estimator
 
 
 def adaptive_settings(plant, parameters: bool = True, noise: bool = True) -> EstimatorSettings:
-    """The default settings of ``plant`` with the spec's documented ``adaptive_estimator``
-    extension: the uncertain parameters estimated beside the disturbance
-    (``parameters``) and the residual-based adaptation of ``R`` with its cautious start
-    (``noise``); switch either off for an ablation.
+    """The default settings of ``plant`` with its declared adaptive extension (the
+    ``adaptive`` of its tuning): the uncertain parameters estimated beside the
+    disturbance (``parameters``) and the residual-based adaptation of ``R`` with its
+    cautious start (``noise``); switch either off for an ablation (those fields are then
+    the plain estimator's).
 
     Raises
     ------
     ValueError
-        For an unknown plant or a spec without estimator defaults.
+        For an unknown plant or one without estimator defaults.
     """
-    spec = _spec(plant)
+    spec, tuning = _tuning(plant)
     base = default_settings(spec)
-    extra = dict(spec.adaptive_estimator)
-    if not parameters:
-        for name in ("estimated_params", "q_params", "p0_params", "param_bounds"):
-            extra.pop(name, None)
-    if not noise:
-        for name in ("adaptive_noise", "noise_bounds", "initial_noise_scale"):
-            extra.pop(name, None)
-    return replace(base, **extra)
+    adaptive = base if tuning.adaptive is None else tuning.adaptive
+    keep = (ADAPTIVE_PARAM_FIELDS if parameters else ()) + (ADAPTIVE_NOISE_FIELDS if noise
+                                                          else ())
+    return replace(base, **{name: getattr(adaptive, name) for name in keep})

@@ -6,7 +6,7 @@ measurement or reference without a rope geometry, an overflow, a failed solve), 
 a fallback and records why in ``last_fallback`` (one entry per env of the batch: ``None``
 where the law's own input was applied, else ``"<what was applied>: <why>"``). The
 fallback of last resort is :func:`safe_fallback`: the plant description's safe input
-(:attr:`~nmpc_gym.plants.spec.PlantSpec.safe_input`, the input that holds the plant) at
+(:attr:`~nmpc_gym.plants.spec.Safety.safe_input`, the input that holds the plant) at
 the first candidate state where it is defined, else the middle of the input range.
 
 Only the numerical errors of :data:`NUMERICAL_ERRORS` lead to a fallback: any other
@@ -45,11 +45,11 @@ def state_from_measurement(spec, params, columns: Sequence[str], y: np.ndarray,
     """A state consistent with the measurement ``y`` (the spec's ``estimate_state``, the
     unmeasured parts from the planned state of ``row``), or ``None`` where ``y`` admits
     none."""
-    guess = (np.array([row[columns.index(c)] for c in spec.state_guess_columns])
-             if spec.state_guess_columns else None)
+    guess = (np.array([row[columns.index(c)] for c in spec.estimation.guess_columns])
+             if spec.estimation.guess_columns else None)
     try:
         with np.errstate(**RAISE):
-            x = np.asarray(spec.estimate_state(params, y, guess), dtype=np.float64)
+            x = np.asarray(spec.estimation.estimate_state(params, y, guess), dtype=np.float64)
     except (ValueError, *NUMERICAL_ERRORS):
         return None
     return x if x.shape == (spec.nx,) and np.isfinite(x).all() else None
@@ -65,7 +65,7 @@ def safe_fallback(spec, params, states: Iterable[np.ndarray | None], u_low: np.n
             continue
         try:
             with np.errstate(**RAISE):
-                u = np.asarray(spec.safe_input(params, np.asarray(x, dtype=np.float64)),
+                u = np.asarray(spec.safety.safe_input(params, np.asarray(x, dtype=np.float64)),
                                dtype=np.float64)
         except (ValueError, *NUMERICAL_ERRORS):
             continue

@@ -46,15 +46,9 @@ from nmpc_gym.agents.estimation import FRICTION_SCALE, EstimatorSettings, make_e
 from nmpc_gym.agents.fallback import NUMERICAL_ERRORS, RAISE, safe_fallback
 from nmpc_gym.agents.layout import EnvLayout
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for
-from nmpc_gym.agents.solver import (
-    METHODS,
-    STATUS_FAILED,
-    STATUS_MAX_ITERATIONS,
-    STATUS_NAMES,
-    STATUS_TIME_BUDGET,
-    ocp_plant,
-    solve_ocp,
-)
+from nmpc_gym.agents.records import InputBounds, PredictionModel, SetupInputs, Tracking
+from nmpc_gym.agents.solver import ocp_plant, solve_ocp
+from nmpc_gym.agents.status import SetupOutcome, SolverStatus
 from nmpc_gym.models.friction import friction_arrays, no_friction
 from nmpc_gym.plants.spec import DEFAULT, get_plant
 from nmpc_gym.scaling import input_to_action
@@ -131,7 +125,7 @@ class NMPCPolicy:
             self.settings.state_weight[i] or self.settings.terminal_state_weight[i])]
         if weighted:
             raise ValueError(f"state weights on {weighted}, which the reference does not give")
-        self._guess = [cols.index(c) for c in spec.state_guess_columns]
+        self._guess = [cols.index(c) for c in spec.estimation.guess_columns]
         self._p = self.params.as_array()
         use_friction = self.settings.friction_compensation and self.friction is not None
         self._fk, self._fp = (friction_arrays(self.friction) if use_friction
@@ -141,10 +135,10 @@ class NMPCPolicy:
         self._plant = ocp_plant(spec)
         # the compiled per-sample set-up (control_setup), where the plant has a compiled
         # initial approximation and the reference has its columns
-        self._init_kernel = spec.initial_input_kernel
-        if any(c not in cols for c in spec.initial_input_columns):
+        self._init_kernel = spec.feedforward.kernel
+        if any(c not in cols for c in spec.feedforward.columns):
             self._init_kernel = None  # the Python path says which column is missing
-        self._init_idx = np.array([cols.index(c) for c in spec.initial_input_columns
+        self._init_idx = np.array([cols.index(c) for c in spec.feedforward.columns
                                    if c in cols], dtype=np.int64)
         # the column indices as int64 arrays: numpy's fancy indexing and the compiled
         # set-up take the same ones
@@ -155,12 +149,16 @@ class NMPCPolicy:
         #: computes the same numbers; tests compare the two)
         self.compiled_setup = True
         self._w = self.settings.arrays()
+        self._weights = self.settings.weights()
+        self._options = self.settings.solver_options()
         self._lo = layout.u_low.copy()
         self._hi = layout.u_high.copy()
         input_to_action(self._lo, self._lo, self._hi)  # checks the limits
+        self._bounds = InputBounds(self._lo, self._hi)
+        #: the nominal prediction model (params, friction, sample time)
+        self._model = PredictionModel(self._p, self._fk, self._fp, float(layout.dt))
         self._span = self._hi - self._lo
         self._lo_list, self._span_list = self._lo.tolist(), self._span.tolist()
-        self._method = METHODS[self.settings.method]
         self._solve_fn = None
         self._memory: dict[int, dict] = {}
         #: time ahead of each horizon step [s], shape (N, 1)
@@ -267,8 +265,8 @@ class NMPCPolicy:
         N = self.settings.horizon
         params = self.params if params is None else params
         fp = self._fp if fp is None else fp
-        u = self.spec.initial_input(params, self._fk, fp, x0, preview[:N],
-                                    self.layout.reference_columns)
+        u = self.spec.feedforward.initial_input(params, self._fk, fp, x0, preview[:N],
+                                                self.layout.reference_columns)
         return np.asarray(u, dtype=np.float64) - D
 
     def problem_data(self, x0, U0, D, Yd, Xd, Ur, p=None, fp=None) -> dict:
@@ -287,45 +285,42 @@ class NMPCPolicy:
 
     def _solve(self, x0, U0, D, Yd, Xd, Ur, p=None, fp=None):
         st = self.settings
-        w = self._w
-        args = (self._plant, self._method, x0, U0, D, self._p if p is None else p,
-                self._fk, self._fp if fp is None else fp,
-                self.layout.dt,
-                Yd, Xd, Ur, w["q"], w["s"], w["r"], w["qN"], w["sN"], w["pen"],
-                self._lo, self._hi)
+        model = self._model
+        if (p is not None and p is not model.p) or (fp is not None and fp is not model.fp):
+            model = model._replace(p=model.p if p is None else p,
+                                   fp=model.fp if fp is None else fp)
+        ref = Tracking(Yd, Xd, Ur)
+        opts = self._options
         if self._solve_fn is None:  # the solver specialised to this plant, dispatch-free
-            self._solve_fn = bind(solve_ocp, *args, st.max_iterations, st.tol_grad,
-                                  st.tol_cost, st.levenberg, label=self.spec.name)
+            self._solve_fn = bind(solve_ocp, self._plant, x0, U0, D, model, ref,
+                                  self._weights, self._bounds, opts, label=self.spec.name)
         solve = self._solve_fn
         t0 = time.perf_counter()
         if st.time_budget is None:
-            U, status, iters, cost, gnorm = solve(
-                *args, st.max_iterations, st.tol_grad, st.tol_cost, st.levenberg
-            )
+            U, status, iters, cost, gnorm = solve(self._plant, x0, U0, D, model, ref,
+                                                  self._weights, self._bounds, opts)
             return U, status, iters, cost, gnorm, time.perf_counter() - t0
         # numba code cannot read the clock, so the budget is kept from outside: one
         # iteration is timed, then as many as fit in the rest of the budget run in one call
         # (so CG keeps its conjugate directions), repeated while time is left
         iters = 0
         U = U0
-        status, cost, gnorm = STATUS_FAILED, np.inf, np.inf
+        status, cost, gnorm = SolverStatus.FAILED, np.inf, np.inf
         chunk = 1
         while iters < st.max_iterations:
-            args = args[:3] + (U,) + args[4:]
             t_chunk = time.perf_counter()
             U, status, k, cost, gnorm = solve(
-                *args, int(min(chunk, st.max_iterations - iters)), st.tol_grad, st.tol_cost,
-                st.levenberg,
-            )
+                self._plant, x0, U, D, model, ref, self._weights, self._bounds,
+                opts._replace(max_iter=int(min(chunk, st.max_iterations - iters))))
             iters += k
             now = time.perf_counter()
-            if status != STATUS_MAX_ITERATIONS or k == 0:  # converged, stalled or failed
+            if status != SolverStatus.MAX_ITERATIONS or k == 0:  # converged, stalled, failed
                 break
             left = st.time_budget - (now - t0)
             per_iteration = (now - t_chunk) / k
             if left < per_iteration:
                 if iters < st.max_iterations:
-                    status = STATUS_TIME_BUDGET
+                    status = SolverStatus.TIME_BUDGET
                 break
             chunk = max(1, int(left / per_iteration))
         return U, status, iters, cost, gnorm, time.perf_counter() - t0
@@ -351,19 +346,19 @@ class NMPCPolicy:
             U_prev = self._ramp  # unused; any (N, k) float64 array keeps the types
         elif not (U_prev.flags.c_contiguous and U_prev.flags.writeable):
             U_prev = np.array(U_prev, dtype=np.float64)
-        args = (self._init_kernel,) + eargs + (
-            rows, self._init_idx, self._ty, self._sx, self._tx, self._p,
-            self._fk, self._fp, U_prev, has_prev, self._ramp, self._lo, self._hi,
-            bool(self.spec.input_weight_on_deviation),
-            bool(self.settings.disturbance_compensation))
+        inputs = SetupInputs(rows, self._init_idx, self._ty, self._sx, self._tx, U_prev,
+                             has_prev, self._ramp,
+                             bool(self.spec.feedforward.weight_on_deviation),
+                             bool(self.settings.disturbance_compensation))
+        args = (self._init_kernel, *eargs, inputs, self._model, self._bounds)
         fn = self._setup_fn
         if fn is None:  # specialised to the plant, without per-call dispatch
             fn = self._setup_fn = bind(control_setup, *args, label=self.spec.name)
         out = fn(*args)
-        status = est.take_step(*out[:9], y).status
-        if not out[9]:
+        status = est.take_step(out.step, y).status
+        if out.outcome != SetupOutcome.READY:
             raise FloatingPointError("non-finite estimate")
-        return status, out[10:]
+        return status, out[2:]
 
     def _python_setup(self, est, preview: np.ndarray, U_prev):
         """What :meth:`_compiled_setup` computes after the EKF step, in Python:
@@ -385,7 +380,7 @@ class NMPCPolicy:
         Xd = np.zeros((N + 1, x0.shape[0]))
         Xd[:, self._sx] = rows[:, self._tx]
         # the solver weighs u - u_r with R; where the spec says so, R |u|^2 as eq. (1)
-        Ur_cost = Ur if self.spec.input_weight_on_deviation else np.zeros_like(Ur)
+        Ur_cost = Ur if self.spec.feedforward.weight_on_deviation else np.zeros_like(Ur)
         U0 = np.ascontiguousarray(U0, dtype=np.float64)
         Ur_cost = np.ascontiguousarray(Ur_cost, dtype=np.float64)
         return x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp
@@ -460,20 +455,21 @@ class NMPCPolicy:
                 U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost,
                                                                 p, fp)
             except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
-                U, status, iters, cost, gnorm, dt = U0, STATUS_FAILED, 0, np.inf, np.inf, 0.0
-            if status == STATUS_FAILED or not np.isfinite(U).all():
+                U, status, iters, cost, gnorm, dt = (U0, SolverStatus.FAILED, 0, np.inf, np.inf,
+                                                     0.0)
+            if status == SolverStatus.FAILED or not np.isfinite(U).all():
                 why = "the solve failed"
         else:
             U0 = U0 if U0 is not None and np.isfinite(U0).all() else None
-            status, iters, cost, gnorm, dt = STATUS_FAILED, 0, np.inf, np.inf, 0.0
+            status, iters, cost, gnorm, dt = SolverStatus.FAILED, 0, np.inf, np.inf, 0.0
         fallback = None
         if why is not None:  # never pass a failed solve on
             U, what = self._fallback_plan(est, U_prev, U0, preview)
-            status, fallback = STATUS_FAILED, f"{what}: {why}"
+            status, fallback = SolverStatus.FAILED, f"{what}: {why}"
         mem["U"] = U
         mem["u"] = U[0].copy()
         stats = {
-            "status": STATUS_NAMES[status],
+            "status": SolverStatus(status).label,
             "iterations": int(iters),
             "cost": float(cost),
             "gradient_norm": float(gnorm),

@@ -17,8 +17,8 @@ weighs ``|u|^2`` as in eq. (1) instead of ``|u - u_r|^2``. The initial approxima
 also starts every solve's first horizon.
 
 :class:`NMPCSettings` holds horizon, weights, penalties and solver options, validated on
-construction; :func:`settings_for` gives a plant's documented defaults (its spec's
-``nmpc_defaults``).
+construction; :func:`settings_for` gives a plant's documented defaults (the tuning it
+declares, :class:`~nmpc_gym.agents.tuning.PlantTuning`).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from nmpc_gym.agents.records import OCPWeights, SolverOptions
 from nmpc_gym.agents.solver import METHODS
 from nmpc_gym.validation import check_bool, check_choice, check_int, check_number, check_numbers
 
@@ -142,9 +143,25 @@ class NMPCSettings:
             "pen": np.array([self.penalty_weight, self.penalty_limit]),
         }
 
+    def weights(self) -> OCPWeights:
+        """The weights as the solver's record (:class:`~nmpc_gym.agents.records.OCPWeights`,
+        the arrays of :meth:`arrays`)."""
+        w = self.arrays()
+        return OCPWeights(w["q"], w["s"], w["r"], w["qN"], w["sN"], w["pen"])
+
+    def solver_options(self, max_iterations: int | None = None) -> SolverOptions:
+        """The solver's options (:class:`~nmpc_gym.agents.records.SolverOptions`): the
+        method, ``max_iterations`` (default: the settings'), the tolerances and the
+        Levenberg damping."""
+        n = self.max_iterations if max_iterations is None else max_iterations
+        return SolverOptions(METHODS[self.method], int(n), float(self.tol_grad),
+                             float(self.tol_cost), float(self.levenberg))
+
 
 def settings_for(plant, **overrides) -> NMPCSettings:
-    """The default settings of ``plant`` (a registered name or a spec), with overrides.
+    """The default settings of ``plant`` (a registered name or spec), with overrides: the
+    ``nmpc`` of the tuning the plant declares (:class:`~nmpc_gym.agents.tuning.PlantTuning`
+    in its ``tuning.py``, checked against its sizes when it is registered).
 
     The arm's defaults: the paper's N = 10 at T = 25 ms; joint angles weighted 1e4
     (rad^-2), joint velocity errors 1, torques 1e-4 (N*m)^-2 on ``|u|^2`` (eq. 1); joint
@@ -158,11 +175,17 @@ def settings_for(plant, **overrides) -> NMPCSettings:
     (rad^-2), speed deviations from the reference robot's 1. The state weights of all
     three were chosen by ``nmpc-gym tune --stage weights`` (the paper's were
     "experimentally chosen").
-    """
-    from nmpc_gym.plants.spec import get_plant
 
-    spec = get_plant(plant)
-    values = dict(spec.nmpc_defaults)
-    values.update(ny=spec.n_tracked, nx=spec.nx, nu=spec.nu)
-    base = NMPCSettings(**values)
+    Raises
+    ------
+    ValueError
+        For an unknown plant or one that declares no tuning.
+    """
+    from nmpc_gym.plants.registry import plant_info
+
+    info = plant_info(plant)
+    if info.tuning is None:
+        raise ValueError(f"plant {info.name!r} declares no tuning (register_plant(..., "
+                         "tuning=PlantTuning(...))); pass settings")
+    base = info.tuning.nmpc
     return base.replace(**overrides) if overrides else base

@@ -43,6 +43,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from nmpc_gym.agents.records import problem_records
 from nmpc_gym.agents.solver import ocp_plant, simulate, total_cost
 from nmpc_gym.models.friction import linear_joint_friction, ts_joint_friction
 from nmpc_gym.plants.casadi_forms import SymbolicPlant
@@ -468,10 +469,11 @@ def solve_ipopt(problem: Mapping[str, Any], warm_start: bool = True, tol: float 
     st = _structure(prob)
     nlp = _compiled(st, tol, int(max_iter), int(print_level))
     plant = ocp_plant(prob["spec"])
-    x0, D, p, fk, fp, T = prob["x0"], prob["D"], prob["p"], prob["fk"], prob["fp"], prob["T"]
+    x0, D = prob["x0"], prob["D"]
+    model, ref, weights, _ = problem_records(prob)
     lo, hi = prob["lo"], prob["hi"]
     U_init = np.clip(prob["U0"] if warm_start else prob["Ur"], lo, hi)
-    X_init = simulate(plant, x0, U_init, D, p, fk, fp, T)
+    X_init = simulate(plant, x0, U_init, D, model)
     if not np.all(np.isfinite(X_init)):
         X_init = np.tile(x0, (st.N + 1, 1))
     w0 = np.empty(nlp.n_w)
@@ -491,9 +493,7 @@ def solve_ipopt(problem: Mapping[str, Any], warm_start: bool = True, tol: float 
     U = np.clip(w[nlp.u_index], lo, hi)
     X = np.vstack([x0[None, :], w[nlp.x_index]])
     g = np.asarray(sol["g"], dtype=np.float64).ravel()
-    cost = total_cost(plant, x0, np.ascontiguousarray(U), D, p, fk, fp, T, prob["Yd"],
-                      prob["Xd"], prob["Ur"], prob["q"], prob["s"], prob["r"], prob["qN"],
-                      prob["sN"], prob["pen"])
+    cost = total_cost(plant, x0, np.ascontiguousarray(U), D, model, ref, weights)
     return {
         "U": U,
         "X": X,

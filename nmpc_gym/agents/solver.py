@@ -47,6 +47,12 @@ All three compute the gradient by the adjoint recursion of eq. (3)::
 and use a projected backtracking line search with the sufficient-decrease rule
 ``J(U(a)) <= J(U) + sigma g^T (U(a) - U)``.
 
+The problem's data arrive as records (:mod:`nmpc_gym.agents.records`): the prediction
+model (``PredictionModel``), the references (``Tracking``), the weights (``OCPWeights``),
+the input bounds (``InputBounds``) and the solver's options (``SolverOptions``); the
+result is an ``OCPSolution`` whose ``status`` is a
+:class:`~nmpc_gym.agents.status.SolverStatus`.
+
 Plants (``plant`` argument): an :class:`OCPPlant` -- the compiled kernels of a
 :class:`~nmpc_gym.plants.spec.PlantSpec` (:func:`ocp_plant`) or of any plant with the same
 kernel signatures (the tests use a linear plant). Numba compiles the solver once per plant
@@ -62,36 +68,43 @@ from numba import njit
 
 from nmpc_gym.agents.ocp_eval import (  # noqa: F401  (the public API is re-exported)
     _FAST,
-    OCPPlant,
-    _check_dims,
-    _copy2,
     _cost_and_gradient,
     _gauss_newton_stages,
     _total_cost,
     cost_and_gradient,
-    euler_step,
-    euler_step_jacobians,
     gauss_newton_stages,
     gauss_newton_system,
+    total_cost,
+)
+from nmpc_gym.agents.ocp_model import (  # noqa: F401  (the public API is re-exported)
+    OCPPlant,
+    _check_dims,
+    _copy2,
+    euler_step,
+    euler_step_jacobians,
     make_ocp_plant,
     ocp_plant,
     output_map,
     penalty_residuals,
     simulate,
-    total_cost,
 )
+from nmpc_gym.agents.records import (  # noqa: F401  (re-exported: the solver's inputs)
+    InputBounds,
+    OCPSolution,
+    OCPWeights,
+    PredictionModel,
+    SolverOptions,
+    Tracking,
+)
+from nmpc_gym.agents.status import SolverStatus
 
 METHOD_GRADIENT = 0
 METHOD_CG = 1
 METHOD_GAUSS_NEWTON = 2
 METHODS = {"gradient": METHOD_GRADIENT, "cg": METHOD_CG, "gauss-newton": METHOD_GAUSS_NEWTON}
 
-STATUS_CONVERGED = 0
-STATUS_MAX_ITERATIONS = 1
-STATUS_TIME_BUDGET = 2
-STATUS_FAILED = 3
-STATUS_STALLED = 4
-STATUS_NAMES = ("converged", "max-iterations", "time-budget", "failed", "stalled")
+#: The labels of the :class:`~nmpc_gym.agents.status.SolverStatus` codes, by value.
+STATUS_NAMES = tuple(s.label for s in SolverStatus)
 
 ARMIJO_SIGMA = 1e-4
 MAX_BACKTRACKS = 30
@@ -396,22 +409,32 @@ def _first_order_direction(conjugate, free, G, Gprev, Dprev, Dir):
 
 
 @njit(cache=True)
-def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen, lo, hi,
-              max_iter, tol_grad, tol_cost, mu0):
-    """Minimise the OCP from the warm start ``U0``.
+def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
+    """Minimise the OCP from the warm start ``U0`` (N, nu), for the initial state ``x0``
+    and the disturbance ``D`` (N, nu), with the prediction model ``model``
+    (:class:`~nmpc_gym.agents.records.PredictionModel`), the references ``ref``
+    (:class:`~nmpc_gym.agents.records.Tracking`), the weights ``wts``
+    (:class:`~nmpc_gym.agents.records.OCPWeights`), the input bounds ``bounds``
+    (:class:`~nmpc_gym.agents.records.InputBounds`) and the options ``opts``
+    (:class:`~nmpc_gym.agents.records.SolverOptions`).
 
-    Returns ``(U, status, iterations, cost, projected_gradient_norm)``; ``status`` is one
-    of ``STATUS_*`` (``STATUS_TIME_BUDGET`` is set by the Python caller). Converged: the
-    projected gradient norm is below ``tol_grad``, or (Gauss-Newton only) an iteration
-    decreased the cost, or the model predicts a decrease, by less than ``tol_cost``
-    relatively. A first-order method whose steepest-descent step no longer decreases the
-    cost while the gradient is above ``tol_grad`` reports ``STATUS_STALLED`` (a conjugate
-    direction that fails is first replaced by steepest descent). ``mu0`` is the initial
-    Levenberg damping added to the Gauss-Newton Hessian relative to its largest diagonal
-    entry at the first iterate (increased tenfold whenever a factorisation or a step
-    fails; the scale is not recomputed at later iterates, whose Hessians differ little).
+    Returns an :class:`~nmpc_gym.agents.records.OCPSolution` ``(U, status, iterations,
+    cost, projected_gradient_norm)``; ``status`` is a
+    :class:`~nmpc_gym.agents.status.SolverStatus` (``TIME_BUDGET`` is set by the Python
+    caller). Converged: the projected gradient norm is below ``tol_grad``, or
+    (Gauss-Newton only) an iteration decreased the cost, or the model predicts a
+    decrease, by less than ``tol_cost`` relatively. A first-order method whose
+    steepest-descent step no longer decreases the cost while the gradient is above
+    ``tol_grad`` reports ``STALLED`` (a conjugate direction that fails is first replaced
+    by steepest descent). ``mu0`` is the initial Levenberg damping added to the
+    Gauss-Newton Hessian relative to its largest diagonal entry at the first iterate
+    (increased tenfold whenever a factorisation or a step fails; the scale is not
+    recomputed at later iterates, whose Hessians differ little).
     """
-    _check_dims(plant, x0.shape[0], U0.shape[1], q.shape[0])
+    _check_dims(plant, x0.shape[0], U0.shape[1], wts.q.shape[0])
+    r, lo, hi, Ur = wts.r, bounds.lo, bounds.hi, ref.Ur
+    method, max_iter, tol_grad = opts.method, opts.max_iter, opts.tol_grad
+    tol_cost, mu0 = opts.tol_cost, opts.mu0
     N, nu = U0.shape[0], len(plant.u_slots)
     nx, ny = len(plant.x_slots), len(plant.y_slots)
     n = N * nu
@@ -445,14 +468,13 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     _project_into(U0, lo, hi, U)
 
     if gn:
-        J = _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
-                                 pen, cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Ws, vs, lam,
-                                 tmp, G)
+        J = _gauss_newton_stages(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, As,
+                                 Bs, y, C, rp, Jp, Ws, vs, lam, tmp, G)
     else:
-        J = _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen,
-                               cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G)
+        J = _cost_and_gradient(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, As, Bs,
+                               y, C, rp, Jp, lam, tmp, G)
     if not math.isfinite(J):
-        return U, STATUS_FAILED, 0, J, math.inf
+        return OCPSolution(U, SolverStatus.FAILED, 0, J, math.inf)
     gnorm = projected_gradient_norm(U, G, lo, hi)
     alpha = 1.0
     mu = mu0
@@ -461,7 +483,7 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
     restart = True  # the next CG direction is steepest descent
     while it < max_iter:
         if gnorm <= tol_grad:
-            return U, STATUS_CONVERGED, it, J, gnorm
+            return OCPSolution(U, SolverStatus.CONVERGED, it, J, gnorm)
         it += 1
         _free_set(U, G, lo, hi, free, Dir)
         beta = 0.0
@@ -470,11 +492,11 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
                 plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, scale, fidx, nf, P, Pn, pv, pvn,
                 PA, BtP, Quu, Qux, qu, z, Ks, ks, dx, dxn, Dir)
             if not ok:
-                return U, STATUS_FAILED, it, J, gnorm
+                return OCPSolution(U, SolverStatus.FAILED, it, J, gnorm)
             # the Gauss-Newton model's decrease for the full step below the cost tolerance:
             # the iterate is converged (no trial evaluation needed)
             if predicted <= tol_cost * max(abs(J), 1e-300):
-                return U, STATUS_CONVERGED, it, J, gnorm
+                return OCPSolution(U, SolverStatus.CONVERGED, it, J, gnorm)
             alpha0 = 1.0
         else:
             conjugate = method == METHOD_CG and not restart and (it - 1) % n != 0
@@ -494,13 +516,12 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
                     Un[i, k] = min(max(U[i, k] + a * Dir[i, k], lo[k]), hi[k])
                     dec += G[i, k] * (Un[i, k] - U[i, k])
             if gn and bt == 0:
-                Jn = _gauss_newton_stages(plant, x0, Un, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r,
-                                          qN, sN, pen, cw, ud, f, Fx, Fu, X, As2, Bs2, y, C,
-                                          rp, Jp, Ws2, vs2, lam, tmp, G2)
+                Jn = _gauss_newton_stages(plant, x0, Un, D, model, ref, wts, cw, ud, f, Fx, Fu,
+                                          X, As2, Bs2, y, C, rp, Jp, Ws2, vs2, lam, tmp, G2)
                 trial_system = True
             else:
-                Jn = _total_cost(plant, x0, Un, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
-                                 pen, cw, ud, f, X, y, C, rp, Jp, tmp)
+                Jn = _total_cost(plant, x0, Un, D, model, ref, wts, cw, ud, f, X, y, C, rp, Jp,
+                                 tmp)
                 trial_system = False
             if math.isfinite(Jn) and Jn <= J + ARMIJO_SIGMA * dec:
                 found = True
@@ -513,8 +534,8 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
             if not gn and beta > 0.0:  # a conjugate direction failed: try steepest descent
                 restart = True
                 continue
-            status = STATUS_CONVERGED if gnorm <= tol_grad else STATUS_STALLED
-            return U, status, it, J, gnorm
+            status = SolverStatus.CONVERGED if gnorm <= tol_grad else SolverStatus.STALLED
+            return OCPSolution(U, status, it, J, gnorm)
         alpha = a
         decrease = J - Jn
         _copy2(G, Gprev)
@@ -530,21 +551,20 @@ def solve_ocp(plant, method, x0, U0, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, s
             G, G2 = G2, G
             J = Jn
         elif gn:
-            J = _gauss_newton_stages(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
-                                     pen, cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, Ws, vs,
-                                     lam, tmp, G)
+            J = _gauss_newton_stages(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, As,
+                                     Bs, y, C, rp, Jp, Ws, vs, lam, tmp, G)
         else:
-            J = _cost_and_gradient(plant, x0, U, D, p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN,
-                                   pen, cw, ud, f, Fx, Fu, X, As, Bs, y, C, rp, Jp, lam, tmp, G)
+            J = _cost_and_gradient(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, As,
+                                   Bs, y, C, rp, Jp, lam, tmp, G)
         gnorm = projected_gradient_norm(U, G, lo, hi)
         if decrease <= tol_cost * max(abs(J), 1e-300):
             # Gauss-Newton: a full model step that no longer decreases the cost is the
             # optimum; first-order methods may only have stalled
             if gn or gnorm <= tol_grad:
-                return U, STATUS_CONVERGED, it, J, gnorm
+                return OCPSolution(U, SolverStatus.CONVERGED, it, J, gnorm)
             if beta > 0.0:
                 restart = True
                 continue
-            return U, STATUS_STALLED, it, J, gnorm
-    status = STATUS_CONVERGED if gnorm <= tol_grad else STATUS_MAX_ITERATIONS
-    return U, status, it, J, gnorm
+            return OCPSolution(U, SolverStatus.STALLED, it, J, gnorm)
+    status = SolverStatus.CONVERGED if gnorm <= tol_grad else SolverStatus.MAX_ITERATIONS
+    return OCPSolution(U, status, it, J, gnorm)

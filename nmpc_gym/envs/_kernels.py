@@ -10,7 +10,8 @@ assembles the observation. ``static`` packs every float constant (layout
 first ``nu`` disturbance-noise values, then one per measured output (the env draws them
 in blocks of steps).
 
-An action with a non-finite entry is refused: nothing is computed and ``out[-1]`` is -1.
+An action with a non-finite entry is refused: nothing is computed and ``out[-1]`` is
+``StepCode.REFUSED_ACTION`` (-1; the codes: :mod:`nmpc_gym.envs.status`).
 The returned buffer ``out`` holds, in order: the new state (nx), the commanded input
 (nu), the disturbance (nu), the friction acting (nu), the tracking error (n_track), the
 reference row (n_ref), the measurement (ny), the quadratic cost, the reward and the
@@ -31,32 +32,93 @@ quadratic cost, ``out[-3]``, is ``|s|^2 + c_u |a|^2`` in either mode).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
+
+from nmpc_gym.envs.status import StepCode
 
 #: Header of the packed constants: sizes, codes and scalars (then per-input blocks).
 HEADER = ("nu", "ny", "n_track", "n_limits", "work_size", "code_lost", "code_diverged",
           "dt", "n_sub", "preview", "effort_weight", "cost_cap", "termination_penalty",
           "max_tracking_error", "nx", "reward_mode", "n_features")
 N_HEADER = len(HEADER)
+# positions of the header's entries in ``static`` (constants of the compiled code)
+_NU, _NY, _NT, _NL, _NW, _CODE_LOST, _CODE_DIV, _DT, _NSUB, _PREVIEW, _EFFORT, _CAP, \
+    _PENALTY, _MAX_ERR, _NX, _REWARD_MODE, _NF = range(N_HEADER)
+#: The step codes as the compiled code writes and reads them (see
+#: :mod:`nmpc_gym.envs.status`): plain numbers, frozen into the machine code.
+_RUNNING = int(StepCode.RUNNING)
+_REFUSED = float(StepCode.REFUSED_ACTION)
 
 
-def pack_static(nu, ny, n_track, limits, work_size, code_lost, code_diverged, dt, n_sub,
-                preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
-                u_low, u_high, noise_std, error_scale, reward_scale, state_bounds, p,
-                reward_mode=0, n_features=0) -> np.ndarray:
-    """The ``static`` array: :data:`HEADER`, then u_low (nu), u_high (nu), d_offset (nu),
-    d_slope (nu), d_std (nu) (the three disturbance blocks are set per episode by
-    :func:`episode_block`), error_scale (n_track), reward_scale (n_track; the dense
-    reward's error scale), noise_std (ny), limits (n_limits), the state bounds (nx) and
-    the plant parameters."""
-    head = [nu, ny, n_track, len(limits), work_size, code_lost, code_diverged, dt, n_sub,
-            preview, effort_weight, cost_cap, termination_penalty, max_tracking_error,
-            len(state_bounds), reward_mode, n_features]
+class EnvConstants(NamedTuple):
+    """An env's constants of the compiled step, what :func:`pack_static` packs."""
+
+    nu: int
+    """Number of inputs."""
+    ny: int
+    """Number of measured outputs."""
+    n_track: int
+    """Number of tracked outputs."""
+    limits: np.ndarray
+    """The plant's ``status`` limits (its own units and order)."""
+    work_size: int
+    """Floats of the plant's work array."""
+    code_lost: int
+    """Termination code of a lost reference (0: the env has none)."""
+    code_diverged: int
+    """Termination code of a numerical divergence."""
+    dt: float
+    """Sample time [s]."""
+    n_sub: int
+    """Integration substeps per sample."""
+    preview: int
+    """Reference rows in the observation."""
+    effort_weight: float
+    """Weight ``c_u`` of the action effort ``|a|^2`` in cost and reward."""
+    cost_cap: float
+    """The capped reward's cap (the dense reward's ``s_max``)."""
+    termination_penalty: float
+    """Reward subtracted on a termination (capped reward)."""
+    max_tracking_error: float
+    """Tracking error beyond which the reference is lost (0: never)."""
+    u_low: np.ndarray
+    """Input lower limits, shape (nu,), the plant's input units."""
+    u_high: np.ndarray
+    """Input upper limits, shape (nu,)."""
+    noise_std: np.ndarray
+    """Measurement noise standard deviations, shape (ny,), the outputs' units."""
+    error_scale: np.ndarray
+    """Tracking-error scale of the cost, shape (n_track,), the outputs' units."""
+    reward_scale: np.ndarray
+    """Tracking-error scale of the dense reward, shape (n_track,)."""
+    state_bounds: np.ndarray
+    """``|x_i|`` beyond which the state has diverged, shape (nx,)."""
+    p: np.ndarray
+    """The plant's packed params."""
+    reward_mode: int = 0
+    """0: dense and bounded reward, 1: capped cost (module docstring)."""
+    n_features: int = 0
+    """Entries of the observation's feature block."""
+
+
+def pack_static(c: EnvConstants) -> np.ndarray:
+    """The ``static`` array of the constants ``c``: :data:`HEADER`, then u_low (nu),
+    u_high (nu), d_offset (nu), d_slope (nu), d_std (nu) (the three disturbance blocks are
+    set per episode by :func:`episode_block`), error_scale (n_track), reward_scale
+    (n_track; the dense reward's error scale), noise_std (ny), limits (n_limits), the
+    state bounds (nx) and the plant parameters."""
+    if not isinstance(c, EnvConstants):
+        raise TypeError(f"pack_static takes an EnvConstants, got {type(c).__name__}")
+    head = [c.nu, c.ny, c.n_track, len(c.limits), c.work_size, c.code_lost, c.code_diverged,
+            c.dt, c.n_sub, c.preview, c.effort_weight, c.cost_cap, c.termination_penalty,
+            c.max_tracking_error, len(c.state_bounds), c.reward_mode, c.n_features]
     return np.ascontiguousarray(np.concatenate([
-        np.asarray(head, dtype=np.float64), u_low, u_high, np.zeros(3 * nu), error_scale,
-        reward_scale, noise_std, np.asarray(limits, dtype=np.float64),
-        np.asarray(state_bounds, dtype=np.float64), p,
+        np.asarray(head, dtype=np.float64), c.u_low, c.u_high, np.zeros(3 * c.nu),
+        c.error_scale, c.reward_scale, c.noise_std, np.asarray(c.limits, dtype=np.float64),
+        np.asarray(c.state_bounds, dtype=np.float64), c.p,
     ]))
 
 
@@ -140,8 +202,8 @@ def tracking_env_step(kern, x, a, z_block, z_row, k, table, static, fk, fp, scra
                       feat, mem, fstat):
     """One env step in one compiled call (see the module docstring); ``scratch`` is a
     buffer of :func:`scratch_size` floats for the intermediate values."""
-    nu, ny, preview = int(static[0]), int(static[1]), int(static[9])
-    nt, nr, nf = int(static[2]), table.shape[1], int(static[16])
+    nu, ny, preview = int(static[_NU]), int(static[_NY]), int(static[_PREVIEW])
+    nt, nr, nf = int(static[_NT]), table.shape[1], int(static[_NF])
     out = np.empty(x.shape[0] + 3 * nu + nt + nr + ny + 3)
     obs = np.empty(ny + preview * nr + nf, dtype=np.float32)
     _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, out, obs,
@@ -157,8 +219,8 @@ def tracking_env_steps_held(kern, x, a, z_block, z_row, k, table, static, fk, fp
     the table hold them). Stops after a sample that ends the episode (a nonzero code) or
     reaches step ``k_end``. Returns ``(outs, obs, done)``: the ``out`` row of each sample
     done and the last observation."""
-    nu, ny, preview = int(static[0]), int(static[1]), int(static[9])
-    nt, nr, nf = int(static[2]), table.shape[1], int(static[16])
+    nu, ny, preview = int(static[_NU]), int(static[_NY]), int(static[_PREVIEW])
+    nt, nr, nf = int(static[_NT]), table.shape[1], int(static[_NF])
     nx = x.shape[0]
     outs = np.empty((n, nx + 3 * nu + nt + nr + ny + 3))
     obs = np.empty(ny + preview * nr + nf, dtype=np.float32)
@@ -168,7 +230,7 @@ def tracking_env_steps_held(kern, x, a, z_block, z_row, k, table, static, fk, fp
         _step_into(kern, xc, a, z_block, z_row + i, k + i, table, static, fk, fp, scratch,
                    outs[i], obs, feat, mem, fstat)
         done += 1
-        if outs[i, -1] != 0.0 or k + i + 1 >= k_end:
+        if outs[i, -1] != _RUNNING or k + i + 1 >= k_end:
             break
         for j in range(nx):
             xc[j] = outs[i, j]
@@ -230,8 +292,8 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
     table (0: the next one). Only when every active env has been stepped are ``states``,
     ``z_rows`` and ``ks`` advanced (an exception leaves them as they were)."""
     n = states.shape[0]
-    nu, ny, preview = int(statics[0, 0]), int(statics[0, 1]), int(statics[0, 9])
-    nt, nr, nf = int(statics[0, 2]), tables.shape[2], int(statics[0, 16])
+    nu, ny, preview = int(statics[0, _NU]), int(statics[0, _NY]), int(statics[0, _PREVIEW])
+    nt, nr, nf = int(statics[0, _NT]), tables.shape[2], int(statics[0, _NF])
     nx = states.shape[1]
     outs = np.empty((n, nx + 3 * nu + nt + nr + ny + 3))
     obs = np.empty((n, ny + preview * nr + nf), dtype=np.float32)
@@ -266,7 +328,7 @@ def tracking_env_step_batch(kern, states, actions, z_blocks, z_rows, ks, tables,
             k = ks[i] + 1
             ks[i] = k
             rewards[i] = out[-2]  # out[-3] is the cost
-            terminated[i] = out[-1] != 0.0
+            terminated[i] = out[-1] != _RUNNING
             truncated[i] = max_steps > 0 and k >= max_steps
             spare = min(spare, z_blocks.shape[1] - z_rows[i],
                         table_lens[i] - (k + preview))
@@ -286,12 +348,13 @@ def tracking_env_reset(kern, x, ud, z, table, static, fk, fp, scratch, feat, mem
     standard-normal draws (one per output; empty: no noise is added); the feature memory
     ``mem`` (zeroed by the caller) is updated as the feature kernel does at a step, with a
     zero action."""
-    nu, ny, nt, nl, nw = int(static[0]), int(static[1]), int(static[2]), int(static[3]), \
-        int(static[4])
-    code_lost, preview, max_err = int(static[5]), int(static[9]), static[13]
+    nu, ny, nt = int(static[_NU]), int(static[_NY]), int(static[_NT])
+    nl, nw = int(static[_NL]), int(static[_NW])
+    code_lost, preview = int(static[_CODE_LOST]), int(static[_PREVIEW])
+    max_err = static[_MAX_ERR]
     nx, nr = x.shape[0], table.shape[1]
     out = np.zeros(nx + 3 * nu + nt + nr + ny + 3)
-    obs = np.zeros(ny + preview * nr + int(static[16]), dtype=np.float32)
+    obs = np.zeros(ny + preview * nr + int(static[_NF]), dtype=np.float32)
     o_ul, _, _, o_ns, o_lim = _static_offsets(nu, nt, ny)
     limits = static[o_lim : o_lim + nl]
     p = static[o_lim + nl + nx :]
@@ -304,10 +367,10 @@ def tracking_env_reset(kern, x, ud, z, table, static, fk, fp, scratch, feat, mem
         e = yt[i] - table[0, i]
         out[m + i] = e
         err2 += e * e
-    if code == 0 and code_lost > 0 and np.sqrt(err2) > max_err:
+    if code == _RUNNING and code_lost > 0 and np.sqrt(err2) > max_err:
         code = code_lost
     out[-1] = code
-    if code != 0:
+    if code != _RUNNING:
         return out, obs
     for j in range(nx):
         out[j] = x[j]
@@ -367,12 +430,13 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     The per-input and per-output constants are read from ``static`` by offset (the
     layout of :func:`pack_static`) rather than through array views: a view costs two
     atomic reference-count updates, a noticeable part of a step this short."""
-    nu, ny, nt, nl, nw = int(static[0]), int(static[1]), int(static[2]), int(static[3]), \
-        int(static[4])
-    code_lost, code_div = int(static[5]), int(static[6])
-    dt, n_sub, preview = static[7], int(static[8]), int(static[9])
-    effort, cap, penalty, max_err = static[10], static[11], static[12], static[13]
-    reward_mode = int(static[15])
+    nu, ny, nt = int(static[_NU]), int(static[_NY]), int(static[_NT])
+    nl, nw = int(static[_NL]), int(static[_NW])
+    code_lost, code_div = int(static[_CODE_LOST]), int(static[_CODE_DIV])
+    dt, n_sub, preview = static[_DT], int(static[_NSUB]), int(static[_PREVIEW])
+    effort, cap = static[_EFFORT], static[_CAP]
+    penalty, max_err = static[_PENALTY], static[_MAX_ERR]
+    reward_mode = int(static[_REWARD_MODE])
     nx = x.shape[0]
     o_ul, o_es, o_rs, o_ns, o_lim = _static_offsets(nu, nt, ny)
     limits = static[o_lim : o_lim + nl]
@@ -383,7 +447,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     nr = table.shape[1]
     for i in range(nu):
         if not np.isfinite(a[i]):  # refused: the caller raises (code -1, nothing stepped)
-            out[-1] = -1.0
+            out[-1] = _REFUSED
             return
     z = z_block[z_row]
     t = k * dt
@@ -423,7 +487,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
         s2 += s * s
         s = e / static[o_rs + i]
         r2 += s * s
-    if code == 0 and code_lost > 0 and err2 > max_err * max_err:
+    if code == _RUNNING and code_lost > 0 and err2 > max_err * max_err:
         code = code_lost
     m += nt
     for c in range(nr):
@@ -441,7 +505,7 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
             - effort * effort_sum / nu
     else:
         reward = -min(cost, cap)
-        if code != 0:
+        if code != _RUNNING:
             reward -= penalty
     out[m] = cost
     out[m + 1] = reward

@@ -78,6 +78,7 @@ from gymnasium.error import ResetNeeded
 
 from nmpc_gym._numba import bind
 from nmpc_gym.envs._kernels import (
+    EnvConstants,
     episode_block,
     no_features,
     pack_static,
@@ -88,6 +89,7 @@ from nmpc_gym.envs._kernels import (
 )
 from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
 from nmpc_gym.envs.features import FEATURE_MEMORY, feature_constants
+from nmpc_gym.envs.status import StepCode, termination_reason
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     TakagiSugenoFriction,
@@ -328,7 +330,7 @@ class TrackingEnv(gym.Env):
         spec = self.plant_spec
         n_ref = len(self.reference_columns)
         ny = spec.ny
-        reasons = spec.termination_reasons
+        reasons = spec.safety.termination_reasons
         lost = math.isfinite(self.max_tracking_error)
         code_lost = len(reasons) + 1 if lost else 0
         if lost:
@@ -342,22 +344,26 @@ class TrackingEnv(gym.Env):
             slice(nx + 2 * nu, o), slice(o, o + nt), slice(o + nt, o + nt + n_ref),
         )
         self._y_slice = slice(o + nt + n_ref, o + nt + n_ref + ny)
-        self._guess_idx = [self.reference_columns.index(c) for c in spec.state_guess_columns]
+        self._guess_idx = [self.reference_columns.index(c) for c in spec.estimation.guess_columns]
         self._y = np.zeros(ny)
         self._nz = nu + ny
         self._random_step = self.disturbance_enabled or self.measurement_noise_enabled
         self._z_block = np.zeros((NOISE_BLOCK, self._nz))
         self._z_i = NOISE_BLOCK
         self._limits = np.asarray(self._status_limits(), dtype=np.float64)
-        self._static = pack_static(
-            nu, ny, nt, self._limits, spec.work_size, code_lost, code_div, self.dt,
-            self.substeps, self.preview_steps, self.effort_weight,
-            DENSE_REWARD_RANGE if self.reward_mode == "dense" else self.cost_cap,
-            self.termination_penalty, self.max_tracking_error if lost else 0.0,
-            self.u_low, self.u_high, self._noise_std, np.asarray(self.error_scale, float),
-            self.reward_scale, np.asarray(spec.state_bounds, dtype=np.float64), self._p,
-            REWARD_MODES.index(self.reward_mode), len(self.feature_names),
-        )
+        self._static = pack_static(EnvConstants(
+            nu=nu, ny=ny, n_track=nt, limits=self._limits, work_size=spec.work_size,
+            code_lost=code_lost, code_diverged=code_div, dt=self.dt, n_sub=self.substeps,
+            preview=self.preview_steps, effort_weight=self.effort_weight,
+            cost_cap=DENSE_REWARD_RANGE if self.reward_mode == "dense" else self.cost_cap,
+            termination_penalty=self.termination_penalty,
+            max_tracking_error=self.max_tracking_error if lost else 0.0,
+            u_low=self.u_low, u_high=self.u_high, noise_std=self._noise_std,
+            error_scale=np.asarray(self.error_scale, float), reward_scale=self.reward_scale,
+            state_bounds=np.asarray(spec.safety.state_bounds, dtype=np.float64), p=self._p,
+            reward_mode=REWARD_MODES.index(self.reward_mode),
+            n_features=len(self.feature_names),
+        ))
         self._episode_block = episode_block(nu)
         self._kern = spec.kernels
         self._step_kernels: dict = {}  # bound per action dtype on first use
@@ -575,7 +581,7 @@ class TrackingEnv(gym.Env):
         self._mem[:] = 0.0
         try:
             # admissible with the input that holds the plant there
-            ud = np.ascontiguousarray(self.plant_spec.safe_input(self.params, x0),
+            ud = np.ascontiguousarray(self.plant_spec.safety.safe_input(self.params, x0),
                                       dtype=np.float64)
             args = (self._kern, x0, ud, z, table, self._static, self._fk, self._fp,
                     self._scratch, self._feat, self._mem, self._fstat)
@@ -583,8 +589,7 @@ class TrackingEnv(gym.Env):
                 self._reset_kernel = bind(tracking_env_reset, *args,
                                           label=self.plant_spec.name)
             out, obs = self._reset_kernel(*args)
-            code = int(out[-1])
-            problem = self.termination_reasons[code - 1] if code else None
+            problem = termination_reason(self.termination_reasons, out[-1])
         except (ZeroDivisionError, FloatingPointError):  # a model singularity, hit exactly
             problem = "outside the model's domain (a singular configuration)"
         except ValueError as exc:  # no input holds the plant there (the spec's safe_input)
@@ -659,18 +664,17 @@ class TrackingEnv(gym.Env):
                 self._mem[:] = mem
             out, obs = self._diverged(a, k)
         code = int(out[-1])
-        if code < 0:  # a non-finite action: nothing was stepped; raise the clear error
+        if code == StepCode.REFUSED_ACTION:  # nothing was stepped; raise the clear error
             self._z_i = zi
             self._check_action(action)
         self._k = k + 1
         self.state = out[self._slices[0]].copy()
         self._y = out[self._y_slice]
-        self._terminated = code != 0
+        self._terminated = code != StepCode.RUNNING
         return out, obs
 
     def _step_info(self, out) -> dict:
         s_x, s_u, s_d, s_f, s_e, s_r = self._slices
-        code = int(out[-1])
         return {
             "state": out[s_x],
             "reference": out[s_r],
@@ -679,7 +683,7 @@ class TrackingEnv(gym.Env):
             "tracking_error": out[s_e],
             "input": out[s_u],
             "time": self._k * self.dt,
-            "termination": self.termination_reasons[code - 1] if code else None,
+            "termination": termination_reason(self.termination_reasons, out[-1]),
             "cost": float(out[-3]),
         }
 
@@ -718,13 +722,13 @@ class TrackingEnv(gym.Env):
                 self._k = k + done
                 self.state = outs[-1, self._slices[0]].copy()
                 self._y = outs[-1, self._y_slice].copy()
-                self._terminated = outs[-1, -1] != 0.0
+                self._terminated = outs[-1, -1] != StepCode.RUNNING
         if outs is None:
             rows, obs = [], None
             for _ in range(n):
                 out, obs = self._sample(a, action)
                 rows.append(out)
-                if out[-1] != 0.0:
+                if out[-1] != StepCode.RUNNING:
                     break
             outs = np.array(rows)
         info = self._step_info(outs[-1])
@@ -746,8 +750,8 @@ class TrackingEnv(gym.Env):
         fp = self.feedforward_params
         row = self._ref_table[self._k]
         guess = row[self._guess_idx] if self._guess_idx else None
-        x0 = spec.estimate_state(fp, self._y, guess)
-        u = spec.initial_input(fp, self._ff_fk, self._ff_fp, x0, row[None, :],
+        x0 = spec.estimation.estimate_state(fp, self._y, guess)
+        u = spec.feedforward.initial_input(fp, self._ff_fk, self._ff_fp, x0, row[None, :],
                                self.reference_columns)[0]
         a_ff = input_to_action(u, self.u_low, self.u_high)
         a = np.asarray(a, dtype=np.float64)

@@ -1,4 +1,4 @@
-"""Env ids on the command lines: any registered tracking env, and short names of the shipped ones.
+"""Env ids on the command lines: any registered tracking env, and short names of the declared ones.
 
 Every program of the project that takes ``--env`` (``python -m nmpc_gym.realtime``,
 ``nmpc-gym evaluate``, ``nmpc-gym leaderboard``, ``nmpc-gym train``,
@@ -7,8 +7,10 @@ the benchmarks) resolves it with :func:`resolve_env_id`, which accepts
 - any Gymnasium id whose env is an nmpc_gym :class:`~nmpc_gym.envs.base.TrackingEnv`,
   e.g. a user plant that registers its own id when its module is imported (the programs'
   ``--import MODULE`` option, :func:`import_modules`, imports it first), and
-- for the shipped envs (``nmpc_gym.ENV_IDS``) also their short names: ``Arm-v0``,
-  ``arm``, ``crane``, ``MobileRobot-v0``, ``mobile_robot`` (the plant's name), matched
+- for the envs the plants declare (:func:`nmpc_gym.plants.registry.declared_envs`: the
+  shipped ones, ``nmpc_gym.ENV_IDS``, and any plant declared since) also their short
+  names, derived from the declarations: the id without its namespace (``Arm-v0``), without
+  its version (``Arm``) and the plant's name (``arm``, ``mobile_robot``), matched
   ignoring case and punctuation.
 
 Everything plant-specific a program needs is then read from the env's plant description
@@ -17,37 +19,16 @@ Everything plant-specific a program needs is then read from the env's plant desc
 
 from __future__ import annotations
 
-import importlib
 import re
 from collections.abc import Iterable
 
 import gymnasium as gym
 
 import nmpc_gym
+from nmpc_gym.plants.registry import import_modules
 
 __all__ = ["env_slug", "import_modules", "plant_of", "resolve_env_id", "short_name",
            "tracking_env_class", "tracking_env_ids", "add_env_arguments"]
-
-
-def import_modules(modules: Iterable[str] | None) -> None:
-    """Import each module of ``modules`` (e.g. a user plant that registers its env id).
-
-    Raises
-    ------
-    ValueError
-        If a module cannot be imported or raises while it is imported (the message
-        names it and the cause).
-    """
-    for name in modules or ():
-        if not isinstance(name, str) or not name.strip():
-            raise ValueError(f"a module to import must be a non-empty name, got {name!r}")
-        try:
-            importlib.import_module(name.strip())
-        except ImportError as exc:
-            raise ValueError(f"cannot import the module {name!r}: {exc}") from None
-        except Exception as exc:  # whatever the module raises while it is imported
-            raise ValueError(f"cannot import the module {name!r}: importing it raised "
-                             f"{type(exc).__name__}: {exc}") from None
 
 
 def _tracking_env_base() -> type:
@@ -99,24 +80,39 @@ def env_slug(env_id: str) -> str:
     return _key(short_name(env_id).split("-")[0]) or "env"
 
 
-def _shipped_aliases() -> dict[str, str]:
+def _declared_aliases() -> dict[str, str]:
+    """Short name -> env id of every env a plant declares
+    (:func:`nmpc_gym.plants.registry.declared_envs`, the shipped plants first): the id
+    without its namespace (``Arm-v0``), without its version (``Arm``) and the plant's
+    name (``arm``), as :func:`_key` normalises them."""
+    from nmpc_gym.plants.registry import declared_envs
+
     aliases: dict[str, str] = {}
-    for env_id in nmpc_gym.ENV_IDS:
-        short = short_name(env_id)
-        names = [short, short.split("-")[0]]
-        cls = tracking_env_class(env_id)
-        if cls is not None:
-            names.append(cls.plant)
-        for n in names:
-            aliases.setdefault(_key(n), env_id)
+    for plant, env in declared_envs():
+        short = short_name(env.id)
+        for n in (short, short.split("-")[0], plant):
+            aliases.setdefault(_key(n), env.id)
     return aliases
 
 
+def _short_names_text() -> str:
+    """The declared short names, for messages and help texts."""
+    from nmpc_gym.plants.registry import declared_envs
+
+    envs = declared_envs()
+    names = [plant for plant, _ in envs] + [short_name(env.id) for _, env in envs]
+    return ", ".join(names) if names else "none declared"
+
+
 def tracking_env_ids() -> tuple[str, ...]:
-    """The shipped env ids and every other registered id whose entry point is a tracking
-    env class (or a ``"module:Class"`` string naming one outside Gymnasium), e.g. user
-    plants already imported; for messages, so nothing is made here."""
-    out = list(nmpc_gym.ENV_IDS)
+    """The env ids the plants declare (the shipped ones first) and every other registered
+    id whose entry point is a tracking env class (or a ``"module:Class"`` string naming one
+    outside Gymnasium), e.g. user plants already imported; for messages, so nothing is
+    made here."""
+    from nmpc_gym.plants.registry import declared_envs
+
+    out = list(nmpc_gym.ENV_IDS) + [env.id for _, env in declared_envs()
+                                     if env.id not in nmpc_gym.ENV_IDS]
     base = _tracking_env_base()
     for env_id, spec in gym.registry.items():
         entry = spec.entry_point
@@ -154,13 +150,13 @@ def resolve_env_id(name: str, imports: Iterable[str] | None = None) -> str:
                 "(nmpc_gym.envs.base.TrackingEnv)"
             )
         return name
-    env_id = _shipped_aliases().get(_key(name))
+    env_id = _declared_aliases().get(_key(name))
     if env_id is not None:
         return env_id
     raise ValueError(
-        f"unknown env {name!r}; known: {list(tracking_env_ids())}, the short names arm, "
-        "crane, mobile_robot (Arm-v0, ...), or any registered id of an nmpc_gym tracking "
-        "env (a user plant registers its id when its module is imported: --import MODULE)"
+        f"unknown env {name!r}; known: {list(tracking_env_ids())}, the short names "
+        f"{_short_names_text()}, or any registered id of an nmpc_gym tracking env (a user "
+        "plant registers its id when its module is imported: --import MODULE)"
     )
 
 
@@ -191,8 +187,8 @@ def add_env_arguments(parser, *, many: bool = True, required: bool = False,
     :param default: the default of a single ``--env``.
     :param everywhere: the module is imported in every worker process too (help text).
     """
-    what = ("env id (any registered nmpc_gym tracking env) or short name of a shipped env "
-            "(arm, crane, mobile_robot, Arm-v0, ...)")
+    what = ("env id (any registered nmpc_gym tracking env) or short name of a declared env "
+            f"({_short_names_text()})")
     if many:
         parser.add_argument("--env", action="append", default=None, required=required,
                             help=what + "; repeatable, default: the shipped envs")

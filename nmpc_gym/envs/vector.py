@@ -14,7 +14,9 @@ an episode ends resets that sub-env and returns its reset observation, reward 0,
 ``terminated``/``truncated`` False). ``autoreset_mode="disabled"`` is supported as well
 (reset ended sub-envs with ``reset(options={"reset_mask": mask})``).
 
-Use it through Gymnasium::
+Use it through Gymnasium: it is the ``vector_entry_point`` of every env a plant declares
+(:class:`~nmpc_gym.plants.registry.PlantEnv`, ``vector=True``; the shipped envs and a
+user plant's alike, registered by ``import nmpc_gym``)::
 
     envs = gym.make_vec("nmpc_gym/Crane-v0", num_envs=16,
                         vectorization_mode="vector_entry_point")
@@ -56,7 +58,7 @@ from nmpc_gym.envs._kernels import split_out, tracking_env_step_batch
 from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
 from nmpc_gym.validation import check_int
 
-__all__ = ["ArmVectorEnv", "CraneVectorEnv", "MobileRobotVectorEnv", "TrackingVectorEnv"]
+__all__ = ["TrackingVectorEnv"]
 
 _INFO_ARRAYS = ("state", "reference", "disturbance", "friction", "tracking_error", "input")
 #: The parts of a step's ``out`` row in their order (the env's ``_slices``, the fields
@@ -91,14 +93,13 @@ def _env_class(env_class):
 
 class TrackingVectorEnv(VectorEnv):
     """``num_envs`` copies of ``env_class(**env_kwargs)`` stepped in one compiled call (see
-    the module docstring); ``max_episode_steps`` (``None`` or -1: no limit) truncates the
-    episodes as Gymnasium's ``TimeLimit`` does."""
-
-    env_class: Any = None  # set by the per-plant subclasses
+    the module docstring); ``env_class`` is a :class:`TrackingEnv` subclass or the
+    ``"module:Class"`` string naming one; ``max_episode_steps`` (``None`` or -1: no limit)
+    truncates the episodes as Gymnasium's ``TimeLimit`` does."""
 
     def __init__(
         self,
-        env_class=None,
+        env_class,
         num_envs: int = 1,
         max_episode_steps: int | None = None,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -112,7 +113,7 @@ class TrackingVectorEnv(VectorEnv):
                 or threads < 1:
             raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
         self.threads = min(int(threads), numba.config.NUMBA_NUM_THREADS)
-        cls = _env_class(env_class if env_class is not None else type(self).env_class)
+        cls = _env_class(env_class)
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
                 or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -503,21 +504,3 @@ class TrackingVectorEnv(VectorEnv):
     def close_extras(self, **kwargs) -> None:
         for env in self.envs:
             env.close()
-
-
-class ArmVectorEnv(TrackingVectorEnv):
-    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.plants.arm.env.ArmEnv`."""
-
-    env_class = "nmpc_gym.plants.arm.env:ArmEnv"
-
-
-class CraneVectorEnv(TrackingVectorEnv):
-    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.plants.crane.env.CraneEnv`."""
-
-    env_class = "nmpc_gym.plants.crane.env:CraneEnv"
-
-
-class MobileRobotVectorEnv(TrackingVectorEnv):
-    """:class:`TrackingVectorEnv` of :class:`~nmpc_gym.plants.mobile_robot.env.MobileRobotEnv`."""
-
-    env_class = "nmpc_gym.plants.mobile_robot.env:MobileRobotEnv"

@@ -7,7 +7,7 @@ runs the episode with :func:`run_episode` and returns the episode's results reco
 
 The env of a task is ``gym.make(env_id, **agent_kwargs, **scenario_kwargs)``
 (:func:`make_env`): the scenario's plant, and for a learned policy the env interface it
-was trained with (its run's :data:`nmpc_gym.agents.registry.AGENT_ENV_KWARGS`, e.g.
+was trained with (its run's :data:`nmpc_gym.agents.learned.AGENT_ENV_KWARGS`, e.g.
 ``action="residual", control_steps=10``); on a clash the scenario's value wins.
 
 Samples: with ``control_steps > 1`` one env step holds the action for several samples
@@ -240,7 +240,7 @@ def execute_task(task: EpisodeTask) -> dict[str, Any]:
         "env_kwargs": {k: v if isinstance(v, (str, int, float, bool, type(None))) else repr(v)
                        for k, v in agent_kwargs.items()},
         "plant": plant.name,
-        "error_unit": plant.tracked_units[0] if plant.tracked_units else "",
+        "error_unit": plant.tracked.units[0],
         **metrics,
     }
     return jsonable(record)

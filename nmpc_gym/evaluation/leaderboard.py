@@ -52,6 +52,11 @@ file stops at once, naming the file and the first run's pid (:mod:`nmpc_gym.eval
 Figures are drawn per plant by :func:`nmpc_gym.evaluation.plots.plot_episode` (the paper's figures
 for its plants, a generic tracking figure for any other).
 
+This module is the program's flow (parser, plan, episodes, the board, the reports); the
+board's prose (method text, gaps and findings, agent descriptions) is in
+:mod:`nmpc_gym.evaluation.board_text`, its figures (episodes, learning curves, solve-time
+histograms) in :mod:`nmpc_gym.evaluation.board_figures`.
+
 Aggregation (:func:`nmpc_gym.evaluation.metrics.aggregate`): per env, scenario and agent the
 episodes' tracking RMSE form a matrix of training seeds x episodes (one row for a policy
 that is not learned); its interquartile mean (rliable's ``aggregate_iqm``) with a 95 %
@@ -142,21 +147,15 @@ import numpy as np
 
 import nmpc_gym
 from nmpc_gym.cli import HelpFormatter, int_range
-from nmpc_gym.envs.registry import (
-    add_env_arguments,
-    env_slug,
-    import_modules,
-    plant_of,
-    resolve_env_id,
-    short_name,
-)
-from nmpc_gym.evaluation import plots, report
-from nmpc_gym.evaluation.episodes import EpisodeTask, make_env, run_episode
+from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
+from nmpc_gym.evaluation import report
+from nmpc_gym.evaluation.board_figures import _draw_figures, _Figures
+from nmpc_gym.evaluation.board_text import NMPC, ZERO, gap_summary, method_text
+from nmpc_gym.evaluation.episodes import EpisodeTask
 from nmpc_gym.evaluation.metrics import aggregate, normalised_score
 from nmpc_gym.evaluation.policies import (
     RL_AGENTS,
     agent_runs,
-    build_policy,
     missing_agent_hint,
     parse_policy_spec,
     policy_kinds_help,
@@ -167,8 +166,8 @@ from nmpc_gym.evaluation.run import add_run_arguments, make_tasks, run_tasks
 from nmpc_gym.evaluation.scenarios import SCENARIOS, get_scenario
 from nmpc_gym.jobs import check_writable_dir, make_backend, versions
 
-__all__ = ["build_board", "default_policies", "gap_summary", "learning_curve_band", "main",
-           "method_text", "quick_steps"]
+__all__ = ["build_board", "build_parser", "default_policies", "main", "parse_args",
+           "quick_steps"]
 
 DEFAULT_EPISODES = 16
 QUICK_EPISODES = 2
@@ -178,45 +177,6 @@ QUICK_BOOTSTRAP_REPS = 500
 MIN_BOOTSTRAP_REPS = 10
 #: Longest episode of a ``--quick`` run [samples].
 QUICK_MAX_STEPS = 300
-#: Points of the common timestep grid of the learning curves.
-CURVE_POINTS = 60
-#: The reference policies of the normalised score.
-ZERO, NMPC = "zero", "nmpc"
-METHOD = (
-    "Every agent runs the same seeded episodes (episode i: env.reset(seed=seed + i)); an "
-    "RL agent runs them with each of its training seeds. Tracking RMSE: RMS over an "
-    "episode's samples of dt of the Euclidean norm of info['tracking_error'] (in the unit "
-    "of the plant's tracked outputs; an agent that holds its action for several samples, "
-    "control_steps > 1, is measured on every sample, the same time grid as the NMPC). Per "
-    "env, scenario and agent the episodes' RMSE form a matrix of training seeds x episodes "
-    "(one row for a policy that is not learned); the tables give its interquartile mean "
-    "(IQM, rliable's aggregate_iqm) and mean with 95 % percentile confidence intervals "
-    "from rliable's stratified bootstrap (get_interval_estimates with task_bootstrap=True: "
-    "episodes resampled, and training seeds within each). Normalised score per env and "
-    "scenario: log(RMSE_zero / RMSE_agent) / log(RMSE_zero / RMSE_NMPC) with the RMSE IQMs "
-    "of the agent, the zero policy and NMPC+EKF (Gauss-Newton): 0 = no better than doing "
-    "nothing, 1 = NMPC+EKF, above 1 better than it, below 0 worse than doing nothing; on a "
-    "log scale because the errors span decades (its interval maps the agent's RMSE "
-    "interval, the two references held fixed). Completed: episodes that reached the time "
-    "limit, of all the agent's episodes. Ranked by terminations, then tracking-RMSE IQM. "
-    "Controllers keep their nominal models in every scenario; RL agents were trained on "
-    "the default plant, each with its own env interface (observation, action, "
-    "control_steps) and meets the scenario's plant. "
-    "Input saturation: samples with a physical input at its bound; state limit: the "
-    "plant's state constraint ({constraints}). Solve times: per-step NMPC solve (p50 "
-    "averaged over episodes, worst p99 and max); deadline misses: solves longer than the "
-    "control period (timings depend on the machine and its load)."
-)
-
-
-def method_text(env_ids: Sequence[str]) -> str:
-    """:data:`METHOD` with the state constraint of each env's plant."""
-    parts = []
-    for env_id in env_ids:
-        spec = plant_of(env_id)
-        desc = spec.constraint[2] if spec.constraint_excess is not None else "none"
-        parts.append(f"{short_name(env_id)}: {desc}")
-    return METHOD.format(constraints="; ".join(parts))
 
 
 def quick_steps(env_id: str) -> int:
@@ -291,131 +251,6 @@ def _stderr_note(message: str) -> None:
     print(f"note: {message}", file=sys.stderr, flush=True)
 
 
-def learning_curve_band(curves: Sequence[tuple[np.ndarray, np.ndarray]],
-                        points: int = CURVE_POINTS) -> dict[str, list[float]]:
-    """Mean, min and max over training seeds of their learning curves (``(timesteps,
-    mean eval return)`` each), linearly interpolated onto a common grid of ``points``
-    timesteps from the latest first to the earliest last evaluation of the seeds (the
-    range every seed covers; log-spaced when it spans more than a decade). A seed's own
-    points are not extrapolated."""
-    curves = [(np.asarray(t, dtype=float), np.asarray(v, dtype=float))
-              for t, v in curves if len(t)]
-    if not curves:
-        return {"timesteps": [], "mean": [], "min": [], "max": []}
-    lo = max(float(t[0]) for t, _ in curves)
-    hi = min(float(t[-1]) for t, _ in curves)
-    if hi <= lo:  # one evaluation each, or no overlap: the seeds' last values
-        grid = np.array([hi])
-        vals = np.array([[v[-1]] for _, v in curves])
-    else:
-        grid = (np.geomspace(lo, hi, points) if lo > 0 and hi / lo > 10
-                else np.linspace(lo, hi, points))
-        vals = np.array([np.interp(grid, t, v) for t, v in curves])
-    return {"timesteps": [float(x) for x in grid], "mean": list(map(float, vals.mean(0))),
-            "min": list(map(float, vals.min(0))), "max": list(map(float, vals.max(0)))}
-
-
-def _npz_curve(folder: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    npz = folder / "evaluations.npz"
-    if not npz.is_file():
-        return None
-    data = np.load(npz)
-    return np.asarray(data["timesteps"]), np.asarray(data["results"]).mean(axis=1)
-
-
-def _run_curve(run: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """The learning curve of an :class:`nmpc_gym.evaluation.policies.AgentRun` (``None``: none), its
-    returns per sample of dt: an env step of an agent with ``control_steps`` n reports
-    the mean reward of its n samples, so its returns are multiplied by n."""
-    if run.zoo_run is not None:
-        from nmpc_gym.agents.store import learning_curve
-
-        try:
-            curve = learning_curve(run.zoo_run)
-        except (FileNotFoundError, OSError, KeyError, ValueError):
-            return None
-    else:
-        curve = _npz_curve(run.folder)
-    if curve is None or not len(curve[0]):
-        return None
-    n = int(dict(run.env_kwargs).get("control_steps", 1))
-    return np.asarray(curve[0]), n * np.asarray(curve[1], dtype=float)
-
-
-def _run_details(spec_str: str, runs: Sequence[Any]) -> str:
-    cfgs = [dict(r.config) for r in runs]
-    spec = parse_policy_spec(spec_str)
-    budget = sorted({int(c["n_timesteps"]) for c in cfgs if c.get("n_timesteps")})
-    if not budget and runs and runs[0].zoo_run is not None:
-        budget = sorted({int(r.zoo_run.n_timesteps) for r in runs})
-    walls = [float(c["wall_time_s"]) for c in cfgs if c.get("wall_time_s") is not None]
-    seeds = [r.train_seed for r in runs if r.train_seed is not None]
-    kwargs = dict(runs[0].env_kwargs) if runs else {}
-    parts = [spec.kind.upper() + (f" ({spec.variant})" if spec.variant else ""),
-             (f"{'/'.join(map(str, budget))} env steps" if budget else "budget unknown"),
-             f"training seeds {', '.join(map(str, seeds)) if seeds else 'unknown'}"]
-    if kwargs:
-        parts.append("env " + ", ".join(f"{k}={v!r}" for k, v in kwargs.items()))
-    stacks = sorted({int(c.get("frame_stack") or 1) for c in cfgs})
-    if stacks and stacks != [1]:
-        parts.append(f"the last {'/'.join(map(str, stacks))} observations stacked")
-    if walls:
-        parts.append(f"{np.mean(walls):.0f} s training per seed")
-    return "; ".join(parts) + _hyperparameters_note(runs)
-
-
-def _hyperparameters_note(runs: Sequence[Any]) -> str:
-    """Where a reader finds what the runs were trained with: each run's own saved
-    hyperparameters (rl_zoo3's ``config.yml`` in its folder, always shipped with the run),
-    not the hyperparameter file its command named (which may have been a local copy)."""
-    files = []
-    for run in runs:
-        saved = Path(run.folder) / Path(run.model_file).stem / "config.yml"
-        if saved.is_file():
-            files.append(_display_path(saved))
-    if not files:
-        return ""
-    shown = files[0] if len(files) == 1 else f"{files[0]} (and {len(files) - 1} more seeds)"
-    return f"; hyperparameters as saved with each run: `{shown}`"
-
-
-def _display_path(path: Path) -> str:
-    """``path`` relative to the working directory where it lies below it, else as given."""
-    try:
-        return path.resolve().relative_to(Path.cwd().resolve()).as_posix()
-    except ValueError:
-        return path.as_posix()
-
-
-def _learning_curves(per_env: dict[str, list[str]], zoo: Path | None
-                     ) -> tuple[dict[str, dict[str, dict[str, Any]]], list[dict[str, str]]]:
-    """Learning curves (band over training seeds) and descriptions of the RL agents."""
-    curves: dict[str, dict[str, dict[str, Any]]] = {}
-    agents = []
-    for env_id, policies in per_env.items():
-        for spec_str in policies:
-            spec = parse_policy_spec(spec_str)
-            if not spec.is_rl:
-                continue
-            try:
-                runs = agent_runs(spec, env_id, zoo)
-            except (FileNotFoundError, RuntimeError):
-                continue
-            if not runs:
-                continue
-            agents.append({"agent": spec_str, "env": env_id,
-                           "details": _run_details(spec_str, runs)})
-            own = [(r.train_seed, c) for r in runs if (c := _run_curve(r)) is not None]
-            if not own:
-                continue
-            band = learning_curve_band([c for _, c in own])
-            band["seeds"] = [s for s, _ in own]
-            band["runs"] = [{"seed": s, "timesteps": [float(x) for x in c[0]],
-                             "mean": [float(x) for x in c[1]]} for s, c in own]
-            curves.setdefault(env_id, {})[spec_str] = band
-    return curves, agents
-
-
 _AGG_KEYS = ("return_mean", "return_mean_ci", "return_iqm", "return_iqm_ci", "episodes",
              "episodes_per_seed", "completed", "terminations", "termination_reasons",
              "training_seeds", "cost_mean", "max_error", "action_rms_mean",
@@ -473,119 +308,6 @@ def build_board(records: Sequence[dict[str, Any]], env_ids: Sequence[str],
                 e["rank"] = i
             entries += rows
     return entries
-
-
-def _is_hard(scenario: str) -> bool:
-    """The scenarios the findings discuss: plant mismatch and measurement noise."""
-    return scenario.startswith(("mismatch", "noise"))
-
-
-def gap_summary(entries: Sequence[dict[str, Any]], env_ids: Sequence[str],
-                scenarios: Sequence[str]) -> tuple[list[dict[str, Any]], list[str]]:
-    """Per env and scenario with NMPC+EKF and an RL agent: the best RL agent (rank:
-    terminations, then RMSE IQM), its RMSE against NMPC+EKF's and its score; and the
-    findings, generated from those numbers: per env whether RL closes the gap (the best RL
-    agent's RMSE IQM at or below NMPC+EKF's with every episode completed) in the default
-    scenario and under the mismatch and noise scenarios."""
-    by: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for e in entries:
-        by.setdefault((e["env"], e["scenario"]), []).append(e)
-    gaps = []
-    for env_id in env_ids:
-        for scenario in scenarios:
-            cell = by.get((env_id, scenario), [])
-            nmpc = next((e for e in cell if e["agent"] == NMPC), None)
-            rl = sorted((e for e in cell if e["kind"] == "rl"), key=lambda e: e["rank"])
-            if nmpc is None or not rl:
-                continue
-            best = rl[0]
-            ratio = best["ratio_to_nmpc"]
-            gaps.append({
-                "env": env_id, "scenario": scenario,
-                "nmpc_rmse": nmpc["tracking_rmse"], "nmpc_rmse_ci": nmpc["tracking_rmse_ci"],
-                "best_rl": best["agent"], "best_rl_label": best["label"],
-                "best_rl_rmse": best["tracking_rmse"],
-                "best_rl_rmse_ci": best["tracking_rmse_ci"],
-                "best_rl_completed": best["completed"], "best_rl_episodes": best["episodes"],
-                "ratio": ratio, "score": best["score"], "score_ci": best["score_ci"],
-                "closes_gap": bool(ratio is not None and ratio <= 1.0
-                                   and best["completed"] == best["episodes"]),
-            })
-    return gaps, _findings(gaps, env_ids)
-
-
-def _num(v: Any, digits: int = 3) -> str:
-    return "n/a" if v is None or not np.isfinite(v) else f"{v:.{digits}g}"
-
-
-def _gap_phrase(g: dict[str, Any]) -> str:
-    return (f"{g['scenario']}: {g['best_rl_label']}, RMSE IQM {_num(g['best_rl_rmse'])} "
-            f"({_num(g['ratio'])}x NMPC+EKF's {_num(g['nmpc_rmse'])}), score "
-            f"{_num(g['score'], 2)}, completed {g['best_rl_completed']}/"
-            f"{g['best_rl_episodes']}")
-
-
-def _findings(gaps: Sequence[dict[str, Any]], env_ids: Sequence[str]) -> list[str]:
-    """One statement per env (see :func:`gap_summary`), then one over all envs."""
-    out = []
-    hard_closed = hard_total = 0
-    for env_id in env_ids:
-        mine = [g for g in gaps if g["env"] == env_id]
-        if not mine:
-            continue
-        name = short_name(env_id)
-        hard = [g for g in mine if _is_hard(g["scenario"])]
-        closed = [g for g in hard if g["closes_gap"]]
-        open_ = [g for g in hard if not g["closes_gap"]]
-        hard_closed += len(closed)
-        hard_total += len(hard)
-        default = next((g for g in mine if g["scenario"] == "default"), None)
-        parts = []
-        if default is not None:
-            parts.append(f"in the default scenario the best RL agent "
-                         f"{'matches or beats' if default['closes_gap'] else 'trails'} "
-                         f"NMPC+EKF ({_gap_phrase(default)})")
-        if closed:
-            parts.append("RL closes the gap under " + "; ".join(_gap_phrase(g) for g in closed))
-        if open_:
-            parts.append("RL does not close the gap under "
-                         + "; ".join(_gap_phrase(g) for g in open_))
-        if not hard:
-            parts.append("no mismatch or noise scenario was evaluated")
-        worse = [g for g in mine if g["score"] is not None and g["score"] < 0]
-        if worse:
-            parts.append("the best RL agent tracks worse than the zero policy in "
-                         + ", ".join(g["scenario"] for g in worse))
-        out.append(f"{name}: " + "; ".join(parts) + ".")
-    if hard_total:
-        out.append(f"Over all envs, RL closes the gap to NMPC+EKF in {hard_closed} of "
-                   f"{hard_total} mismatch and noise cells (closing: the best RL agent's "
-                   "tracking-RMSE IQM at or below NMPC+EKF's, every episode completed).")
-    return out
-
-
-def _episode_figure(env_id: str, policy: str, seed: int, max_steps: int | None,
-                    zoo: Path | None = None) -> tuple[bytes, int | None]:
-    """A paper-style figure of one episode of ``policy`` (default scenario; a learned
-    policy with its lowest training seed, in its own env interface) and that seed."""
-    spec = parse_policy_spec(policy)
-    run = agent_runs(spec, env_id, zoo)[0] if spec.is_rl else None
-    env = make_env(env_id, "default", max_steps, None if run is None else dict(run.env_kwargs))
-    try:
-        pol, train_seed = build_policy(spec, env, env_id, run)
-        ep = run_episode(env, pol, seed, record_trajectory=True)
-        t = ep["trajectory"]
-        plant = env.unwrapped.plant_spec
-        label = spec.label(plant.name)
-        trained = "" if train_seed is None else f" (training seed {train_seed})"
-        fig = plots.plot_episode(
-            plant, t["time"], t["state"], t["reference"], t["input"], t["tracking_error"],
-            env.unwrapped.reference_columns,
-            title=f"{env_id}: {label}{trained}, default scenario, seed {seed}, RMS error "
-                  f"{ep['rms_error']:.3g} {plant.tracked_units[0]}")
-        return report.figure_png(fig, dpi=90), train_seed
-    finally:
-        env.close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -717,81 +439,6 @@ def _run_evaluations(args: argparse.Namespace, tasks: Sequence[EpisodeTask]
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     return records, reused
-
-
-class _Figures:
-    """The figures of the reports: PNG bytes by path (``figures/<name>.png``) and the
-    ``figures`` list of the board, in the order added."""
-
-    def __init__(self) -> None:
-        self.images: dict[str, bytes] = {}
-        self.figures: list[dict[str, str]] = []
-
-    def add(self, name: str, title: str, png: bytes) -> None:
-        path = f"figures/{name}.png"
-        self.images[path] = png
-        self.figures.append({"path": path, "title": title})
-
-
-def _add_episode_figures(out: _Figures, plan: _Plan, entries: Sequence[dict[str, Any]],
-                         seed: int, zoo: Path | None) -> None:
-    """Per env: an episode of NMPC + EKF and of the best RL agent (default scenario)."""
-    for env_id in plan.env_ids:
-        short = env_slug(env_id)
-        plant = plant_of(env_id).name
-        steps = None if plan.max_steps is None else plan.max_steps[env_id]
-        default = [e for e in entries if e["env"] == env_id and e["scenario"] == "default"]
-        shown = [p for p in ("nmpc",) if p in plan.per_env[env_id]]
-        rl = sorted((e for e in default if e["kind"] == "rl"), key=lambda e: e["rank"])
-        if rl:
-            shown.append(rl[0]["agent"])
-        for pol in shown:
-            spec = parse_policy_spec(pol)
-            label = spec.label(plant)
-            png, train_seed = _episode_figure(env_id, pol, seed, steps, zoo)
-            trained = "" if train_seed is None else f", training seed {train_seed}"
-            out.add(f"{short}_{spec.agent.replace('-', '_')}" + ("_user" if spec.path else ""),
-                    f"{env_id}: {label} (default scenario, seed {seed}{trained})", png)
-
-
-def _solver_histograms(env_ids: Sequence[str], policies: Sequence[str],
-                       entries: Sequence[dict[str, Any]]
-                       ) -> tuple[dict[str, dict[str, list[int]]], dict[str, float]]:
-    """Per env and policy label, the solve-time histogram summed over scenarios, and per
-    env the solver deadline."""
-    hist: dict[str, dict[str, list[int]]] = {}
-    deadlines: dict[str, float] = {}
-    for env_id in env_ids:
-        plant = plant_of(env_id).name
-        for pol in policies:
-            merged = [e["solver"] for e in entries
-                      if e["env"] == env_id and e["agent"] == pol and e["solver"]]
-            if merged:
-                hist.setdefault(env_id, {})[parse_policy_spec(pol).label(plant)] = list(
-                    np.sum([s["histogram"] for s in merged], axis=0))
-                deadlines[env_id] = merged[0]["deadline_s"]
-    return hist, deadlines
-
-
-def _draw_figures(args: argparse.Namespace, plan: _Plan, entries: Sequence[dict[str, Any]]
-                  ) -> tuple[_Figures, dict[str, Any], list[dict[str, str]]]:
-    """All figures, the RL learning curves and the RL agents' descriptions."""
-    out = _Figures()
-    if "default" in args.scenario:
-        out.add("scenario_gap", "Tracking error per agent and scenario",
-                report.figure_png(report.plot_scenario_gap(
-                    entries, plan.env_ids, args.scenario,
-                    [p for p in plan.policies if p not in ("random", "zero")]), dpi=90))
-    _add_episode_figures(out, plan, entries, args.seed, args.zoo)
-    curves, agents = _learning_curves(plan.per_env, args.zoo)
-    if curves:
-        out.add("learning_curves", "RL learning curves (band: min-max over training seeds)",
-                report.figure_png(report.plot_learning_curves(curves), dpi=90))
-    hist, deadlines = _solver_histograms(plan.env_ids, plan.policies, entries)
-    if hist:
-        out.add("solver_times", "NMPC solve times", report.figure_png(
-            report.plot_solver_times(hist, deadlines), dpi=90))
-    return out, curves, agents
 
 
 def _board(args: argparse.Namespace, argv: Sequence[str], plan: _Plan,

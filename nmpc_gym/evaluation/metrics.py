@@ -13,7 +13,7 @@ period):
   tracking and effort cost, whatever the reward), ``None`` when the env has none;
 - ``rms_error`` / ``max_error`` / ``final_error``: Euclidean norm of
   ``info["tracking_error"]`` (in the unit of the plant's tracked outputs,
-  ``plant_spec.tracked_units[0]``: rad for the arm, m for the crane's load and the robot),
+  ``plant_spec.tracked.units[0]``: rad for the arm, m for the crane's load and the robot),
   RMS, maximum and last value over the episode's samples; ``rms_error_components`` per
   tracked output;
 - ``effort_rms``: RMS of each physical input; ``action_rms``: RMS of the normalised
@@ -25,8 +25,8 @@ period):
     (normalised input ``|2 (u - u_low) / (u_high - u_low) - 1| >= 0.999``; for a plain
     action that is ``|a| >= 0.999``); ``max_excess`` is the largest ``|a| - 1`` the
     policy requested (the env clips it);
-  * ``state``: the state constraint of the plant's description (``PlantSpec.constraint``
-    names it, ``PlantSpec.constraint_excess`` gives the per-sample excess, > 0 violated)
+  * ``state``: the state constraint of the plant's description (``PlantSpec.report``
+    names it, its ``excess`` gives the per-sample excess, > 0 violated)
     -- arm: a joint speed above 7 rad/s (the NMPC's penalty limit; the env terminates at
     8 rad/s), excess in rad/s; crane: the pushing-rope margin
     ``(L1^2 + L2^2) / l^2 >= 0.98`` (the NMPC's penalty limit; the rope pushes at 1),
@@ -84,12 +84,12 @@ def state_excess(spec: Any, params: Any, states: np.ndarray, errors: np.ndarray
     """Per-step excess over the plant's state constraint (<= 0: satisfied; zeros for a
     plant without one), from its description ``spec`` and the true ``params``."""
     states = np.atleast_2d(np.asarray(states, dtype=np.float64))
-    if spec.constraint_excess is None:
+    if not spec.report.has_constraint:
         return np.zeros(states.shape[0])
     errors = np.atleast_2d(np.asarray(errors, dtype=np.float64))
-    excess = np.asarray(spec.constraint_excess(params, states, errors), dtype=np.float64)
+    excess = np.asarray(spec.report.excess(params, states, errors), dtype=np.float64)
     if excess.shape != (states.shape[0],):
-        raise ValueError(f"the {spec.name} plant's constraint_excess returned shape "
+        raise ValueError(f"the {spec.name} plant's report.excess returned shape "
                          f"{excess.shape} for {states.shape[0]} steps")
     return excess
 
@@ -154,7 +154,7 @@ def episode_metrics(
         sat_excess = np.max(np.abs(a), axis=1) - SATURATION_THRESHOLD
     sat = _violation(sat_excess, dt)
     sat["max_excess"] = float(max(np.max(np.abs(a)) - 1.0, 0.0))
-    cname, cunit, cdesc = spec.constraint if spec.constraint_excess is not None else ("",) * 3
+    cname, cunit, cdesc = spec.report.name, spec.report.unit, spec.report.description
     state = _violation(state_excess(spec, params, states, e), dt)
     record: dict[str, Any] = {
         "steps": steps,

@@ -16,29 +16,23 @@ from typing import Any
 
 import gymnasium as gym
 
-from nmpc_gym.agents import registry as _registry
+from nmpc_gym.agents import policy_specs as _policy_specs
 from nmpc_gym.agents import store as _store
-from nmpc_gym.agents.registry import (
-    AGENT_ENV_KWARGS,
-    NEURO_FUZZY_PLANT,
-    AgentRun,
+from nmpc_gym.agents import zoo_layout
+from nmpc_gym.agents.learned import AGENT_ENV_KWARGS, AgentRun, agent_runs, missing_agent_hint
+from nmpc_gym.agents.policy_specs import (
     PolicySpec,
-    RandomPolicy,
-    ZeroPolicy,
-    agent_runs,
     controller_fingerprint,
-    make_policy,
-    missing_agent_hint,
     model_fingerprint,
     policy_kinds_help,
     policy_unavailable,
 )
+from nmpc_gym.agents.registry import RandomPolicy, ZeroPolicy, make_policy
 from nmpc_gym.agents.registry import parse_policy as parse_policy_spec
 
 __all__ = [
     "AGENTS_ZOO",
     "AGENT_ENV_KWARGS",
-    "NEURO_FUZZY_PLANT",
     "POLICY_KINDS",
     "RL_AGENTS",
     "RL_ALGOS",
@@ -57,13 +51,13 @@ __all__ = [
 ]
 
 #: The shipped agents' store (``agents_zoo/`` of a checkout).
-AGENTS_ZOO = _store.AGENTS_ZOO
+AGENTS_ZOO = zoo_layout.AGENTS_ZOO
 #: The algorithms of the shipped agents.
 RL_ALGOS = tuple(_store.SHIPPED_ALGOS)
 #: The shipped agents' names (``ppo``, ``sac``, ``td3``, ``ppo-residual``, ...).
-RL_AGENTS = _registry.shipped_agents()
+RL_AGENTS = _policy_specs.shipped_agents()
 #: The named policy kinds at import (built-in ones; :func:`policy_kinds_help` for all).
-POLICY_KINDS = tuple(_registry.policy_kinds())
+POLICY_KINDS = tuple(_policy_specs.policy_kinds())
 
 
 def build_policy(spec: PolicySpec, env: gym.Env, env_id: str, run: AgentRun | None = None

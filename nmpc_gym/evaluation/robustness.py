@@ -6,10 +6,13 @@ agent, with 95 % bootstrap confidence bands.
         [--episodes 8] [--seed 0] [--workers 2] [--backend local|ray]
         [--results runs/robustness.jsonl] [--out reports] [--fresh] [--quick]
 
-Each sweep (:data:`nmpc_gym.evaluation.scenarios.SWEEPS`) varies one thing of the plant on top of
-the env defaults (friction, input disturbance and noise on): the crane's load mass
-0.05-0.2 kg, the arm's ``m2`` from -30 % to +50 %, the friction levels x0.5-x2 and the
-measurement noise x1-x5, on every env it applies to. The controllers keep their nominal
+Each sweep (:func:`nmpc_gym.evaluation.scenarios.sweeps`: those every plant gets and
+those the plants declare) varies one thing of the plant on top of the env defaults
+(friction, input disturbance and noise on): the friction levels x0.5-x2 and the
+measurement noise x1-x5 of every plant, and the declared ones (the crane's load mass
+0.05-0.2 kg, the arm's ``m2`` from -30 % to +50 %, a user plant's), on every env it
+applies to (default envs: the shipped ones, ``nmpc_gym.ENV_IDS``; a user plant's with
+``--import MODULE --env ID``). The controllers keep their nominal
 models (:mod:`nmpc_gym.evaluation.scenarios`), the RL agents were trained on the default plant.
 Every point runs the same seeded episodes (``seed + i``) for every agent, through the
 same code as the leaderboard (:func:`nmpc_gym.evaluation.run.make_tasks`, resumable JSON lines in
@@ -39,18 +42,19 @@ from typing import Any
 
 import numpy as np
 
+import nmpc_gym
 from nmpc_gym.cli import float_range
 from nmpc_gym.envs.registry import import_modules, plant_of, resolve_env_id
+from nmpc_gym.evaluation import scenarios
 from nmpc_gym.evaluation.metrics import aggregate
 from nmpc_gym.evaluation.policies import parse_policy_spec, policy_kinds_help, policy_unavailable
 from nmpc_gym.evaluation.records import ResultsFile
 from nmpc_gym.evaluation.run import make_tasks, run_tasks
-from nmpc_gym.evaluation.scenarios import SWEEPS, sweep_applies, sweep_scenario
+from nmpc_gym.evaluation.scenarios import sweep_applies, sweep_scenario
 from nmpc_gym.jobs import check_writable_dir, make_backend
 
 __all__ = ["DEFAULT_POLICIES", "build_points", "check_points", "main"]
 
-DEFAULT_ENVS = ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0", "nmpc_gym/MobileRobot-v0")
 DEFAULT_POLICIES = ("nmpc", "nmpc-adaptive", "baseline", "ppo-residual")
 QUICK_STEPS = 100
 
@@ -69,8 +73,8 @@ def _policies_for(env_id: str, policies: Sequence[str], zoo: str | None) -> list
     return out
 
 
-def _grid(sweep: str, quick: bool) -> tuple[float, ...]:
-    values = SWEEPS[sweep].values
+def _grid(name: str, quick: bool) -> tuple[float, ...]:
+    values = scenarios.sweep(name).values
     return (values[0], values[-1]) if quick else values
 
 
@@ -147,10 +151,10 @@ def _figure(points: Sequence[dict[str, Any]], plan: dict[str, dict[str, list]]) 
                              squeeze=False, constrained_layout=True)
     colours: dict[str, Any] = {}
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, (env_id, sweep) in zip(axes.flat, panels):
-        unit = plant_of(env_id).tracked_units[0]
-        for agent in plan[env_id][sweep][1]:
-            ps = sorted((p for p in points if p["env"] == env_id and p["sweep"] == sweep
+    for ax, (env_id, name) in zip(axes.flat, panels):
+        unit = plant_of(env_id).tracked.units[0]
+        for agent in plan[env_id][name][1]:
+            ps = sorted((p for p in points if p["env"] == env_id and p["sweep"] == name
                          and p["agent"] == agent), key=lambda p: p["value"])
             if not ps:
                 continue
@@ -164,9 +168,9 @@ def _figure(points: Sequence[dict[str, Any]], plan: dict[str, dict[str, list]]) 
             for p in ps:
                 if p["terminations"]:
                     ax.plot(p["value"], p["tracking_rmse_iqm"], "x", color=c, ms=8)
-        ax.axvline(SWEEPS[sweep].nominal, color="0.6", lw=0.8, ls=":")
+        ax.axvline(scenarios.sweep(name).nominal, color="0.6", lw=0.8, ls=":")
         ax.set_yscale("log")
-        ax.set_xlabel(SWEEPS[sweep].label)
+        ax.set_xlabel(scenarios.sweep(name).label)
         ax.set_ylabel(f"tracking RMSE IQM [{unit}]")
         ax.set_title(env_id.split("/")[-1], fontsize=10)
     for ax in list(axes.flat)[len(panels):]:
@@ -199,12 +203,12 @@ def _markdown(points: Sequence[dict[str, Any]], checks: Sequence[dict[str, Any]]
                  f"no termination, at {ok} of {len(checks)} points.")
     lines.append("")
     keys = sorted({(p["env"], p["sweep"]) for p in points})
-    for env_id, sweep in keys:
-        ps = [p for p in points if p["env"] == env_id and p["sweep"] == sweep]
+    for env_id, name in keys:
+        ps = [p for p in points if p["env"] == env_id and p["sweep"] == name]
         values = sorted({p["value"] for p in ps})
         agents = list(dict.fromkeys(p["agent"] for p in ps))
-        unit = plant_of(env_id).tracked_units[0]
-        lines += [f"## {env_id}: {SWEEPS[sweep].label}", "",
+        unit = plant_of(env_id).tracked.units[0]
+        lines += [f"## {env_id}: {scenarios.sweep(name).label}", "",
                   "| agent | " + " | ".join(f"{v:g}" for v in values) + " |",
                   "|---|" + "---|" * len(values)]
         for agent in agents:
@@ -218,7 +222,7 @@ def _markdown(points: Sequence[dict[str, Any]], checks: Sequence[dict[str, Any]]
             lines.append(f"| {agent} | " + " | ".join(cells) + " |")
         first = []
         for v in values:
-            c = next(c for c in checks if c["env"] == env_id and c["sweep"] == sweep
+            c = next(c for c in checks if c["env"] == env_id and c["sweep"] == name
                      and c["value"] == v)
             first.append("yes" if c["nmpc_first_or_within_ci"] else f"no ({c['best_agent']})")
         lines.append("| NMPC first or within CI | " + " | ".join(first) + " |")
@@ -232,8 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Tracking-RMSE IQM of NMPC, baselines and RL against the size of a "
                     "model error (robustness sweeps).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--sweep", action="append", choices=list(SWEEPS),
-                   help="sweep (repeatable; default: all)")
+    p.add_argument("--sweep", action="append",
+                   help="sweep (repeatable; default: all): friction, noise and those the "
+                        "plants declare (load, m2, a user plant's)")
     p.add_argument("--env", action="append", help="env id or short name (repeatable; "
                    "default: the shipped envs)")
     p.add_argument("--policy", action="append",
@@ -276,8 +281,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     import_modules(tuple(args.imports))
-    envs = [resolve_env_id(e) for e in (args.env or DEFAULT_ENVS)]
-    sweeps = args.sweep or list(SWEEPS)
+    try:
+        envs = [resolve_env_id(e) for e in (args.env or nmpc_gym.ENV_IDS)]
+        for name in args.sweep or ():
+            scenarios.sweep(name)  # an unknown name is an error naming the known ones
+    except ValueError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    names = args.sweep or list(scenarios.sweeps())
     policies = args.policy or list(DEFAULT_POLICIES)
     plan: dict[str, dict[str, list]] = {}
     tasks = []
@@ -285,16 +295,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     try:
         for env_id in envs:
             agents = _policies_for(env_id, policies, args.zoo) if not args.policy else policies
-            for sweep in sweeps:
-                if not sweep_applies(sweep, env_id):
+            for name in names:
+                if not sweep_applies(name, env_id):
                     continue
-                values = _grid(sweep, args.quick)
-                plan.setdefault(env_id, {})[sweep] = [list(values), agents]
-                tasks += make_tasks([env_id], [sweep_scenario(sweep, v).name for v in values],
+                values = _grid(name, args.quick)
+                plan.setdefault(env_id, {})[name] = [list(values), agents]
+                tasks += make_tasks([env_id], [sweep_scenario(name, v).name for v in values],
                                     agents, args.episodes, args.seed, steps,
                                     tuple(args.imports), args.zoo)
         if not tasks:
-            raise ValueError(f"no sweep of {sweeps} applies to the envs {envs}")
+            raise ValueError(f"no sweep of {names} applies to the envs {envs}")
         check_writable_dir(args.out, "the report folder (--out)")
         results = ResultsFile(args.results)
         with results.locked():
@@ -312,7 +322,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "episodes": args.episodes, "seed": args.seed, "quick": args.quick,
         "max_episode_steps": steps, "machine": f"{platform.machine()}, "
         f"{platform.python_version()}", "time": _dt.datetime.now(_dt.UTC)
-        .isoformat(timespec="seconds"), "sweeps": {s: list(SWEEPS[s].values) for s in sweeps},
+        .isoformat(timespec="seconds"),
+        "sweeps": {s: list(scenarios.sweep(s).values) for s in names},
     }
     report = {"schema": 1, "meta": meta, "points": points, "checks": checks}
     out = Path(args.out)

@@ -19,11 +19,12 @@ Policy specs (``--policy``, repeatable):
 
 - ``nmpc``: NMPC + EKF with its default settings (Gauss-Newton solver);
 - ``nmpc-cg``: NMPC + EKF with the paper's conjugate-gradient solver (``method="cg"``);
-- ``nmpc-nf``: NMPC + EKF whose friction model (prediction and EKF) is the shipped
-  neuro-fuzzy model identified on the arm (only for the arm's plant);
+- ``nmpc-nf``: NMPC + EKF whose friction model (prediction and EKF) is the neuro-fuzzy
+  model the plant declares (the ``neuro_fuzzy`` of its tuning: the shipped one
+  identified on the arm);
 - ``nmpc-adaptive``: NMPC + an adaptive EKF that also estimates the plant's uncertain
-  parameters (crane load mass, arm ``m2``; the spec's ``adaptive_estimator``), feeds them
-  into the prediction model, and adapts its measurement-noise covariance to the
+  parameters (crane load mass, arm ``m2``; the adaptive EKF of the plant's declared
+  tuning), feeds them into the prediction model, and adapts its measurement-noise covariance to the
   residuals; ``nmpc-pe`` (parameter estimation only) and ``nmpc-ar`` (adaptive noise
   only) are its ablations;
 - ``baseline``: the classical controller of the env's plant
@@ -153,7 +154,6 @@ from nmpc_gym.evaluation.policies import (
     policy_kinds_help,
     policy_unavailable,
 )
-from nmpc_gym.evaluation.policies import NEURO_FUZZY_PLANT as NEURO_FUZZY_PLANT
 from nmpc_gym.evaluation.policies import RL_ALGOS as RL_ALGOS
 from nmpc_gym.evaluation.records import (
     RECORD_INT_MAX,

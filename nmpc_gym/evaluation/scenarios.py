@@ -1,10 +1,11 @@
 """Named evaluation scenarios: how the plant of each env differs from its defaults.
 
 Every scenario is a set of ``gym.make`` keyword arguments per env, built from the env's
-plant description (``PlantSpec``). The controllers never
-see them: NMPC + EKF and the classical baselines keep their nominal (the paper's) model
-parameters and documented friction models, and the RL agents were trained on the default
-plant, so every scenario except ``default`` tests robustness.
+plant description (``PlantSpec``) and what the plant declares
+(:func:`~nmpc_gym.plants.registry.plant_info`). The controllers never see them: NMPC +
+EKF and the classical baselines keep their nominal (the paper's) model parameters and
+documented friction models, and the RL agents were trained on the default plant, so
+every scenario except ``default`` tests robustness.
 
 On top of the env defaults (friction, input disturbance and measurement noise on):
 
@@ -13,26 +14,25 @@ On top of the env defaults (friction, input disturbance and measurement noise on
   disturbance doubled); ``disturbance_x4``: ``disturbance_scale=4``;
 - ``noise_x3``: ``noise_scale=3`` (measurement-noise std tripled);
 - ``mismatch``: plant-parameter mismatch -- the plant's friction levels x1.5 on every
-  env (``spec.plant_friction().scaled(1.5)``), and the parameter changes of
-  :data:`MISMATCH_PARAMS` for the paper's plants: arm ``m2`` +20 % (6 kg instead of
-  5 kg), crane load mass ``m = 0.13`` kg (instead of 0.1 kg); the robot's
-  ``MobileRobotParams`` (axle length, wheel radius) do not enter its kinematics, so its
-  mismatch is the friction alone. **Any other plant** (e.g. a user plant) gets only the
-  friction change, or no change at all when its default plant friction is ``None`` or
-  has no ``scaled()`` (a Takagi-Sugeno model); add an entry to :data:`MISMATCH_PARAMS`
-  (keyed by the plant's registered name) to vary its parameters too.
+  env (``spec.plant_friction().scaled(1.5)``), and the parameter change the plant
+  declares (``mismatch=Mismatch(params, description)`` of
+  :func:`~nmpc_gym.plants.registry.register_plant`; the paper's arm: ``m2`` +20 %, the
+  crane: a load of 0.13 kg; the robot declares none, its params do not enter its
+  kinematics). A plant that declares none gets only the friction change, or no change
+  at all when its default plant friction is ``None`` or has no ``scaled()`` (a
+  Takagi-Sugeno model). :func:`mismatch_description` says what it is for an env.
 
 :func:`get_scenario` raises ``ValueError`` naming the known scenarios for a bad name.
 
-Robustness sweeps (:data:`SWEEPS`, run by :mod:`nmpc_gym.evaluation.robustness`): a scenario named
-``<sweep>@<value>`` changes one thing by ``value`` on top of the env defaults:
+Robustness sweeps (:func:`sweeps`, run by :mod:`nmpc_gym.evaluation.robustness`): a
+scenario named ``<sweep>@<value>`` changes one thing by ``value`` on top of the env
+defaults: the sweeps every plant gets
+(:data:`~nmpc_gym.plants.registry.SHARED_SWEEPS`: ``friction@f``, the plant's friction
+levels times ``f``; ``noise@f``, the measurement-noise std times ``f``) and those the
+plants declare (``sweeps=`` of ``register_plant``; the paper's ``load@m``, the crane's
+load mass [kg], and ``m2@f``, the arm's second-link mass times ``f``).
 
-- ``load@m``: the crane's load mass ``m`` [kg] (crane only; nominal 0.1);
-- ``m2@f``: the arm's second-link mass times ``f`` (arm only; nominal 5 kg);
-- ``friction@f``: the plant's friction levels times ``f`` (every env);
-- ``noise@f``: the measurement-noise std times ``f`` (``noise_scale``; every env).
-
-Any positive value is accepted (``load@0.3``); :data:`SWEEPS` holds the grids the
+Any positive value is accepted (``load@0.3``); each :class:`Sweep` holds the grid the
 robustness report runs. A sweep that does not apply to an env's plant is a
 ``ValueError`` naming the plants it applies to (:func:`sweep_applies`).
 """
@@ -41,24 +41,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 from nmpc_gym.envs.registry import plant_of
+from nmpc_gym.plants.registry import SHARED_SWEEPS, Sweep, declared_sweeps, plant_info
 
-__all__ = ["MISMATCH_PARAMS", "SCENARIOS", "SWEEPS", "Scenario", "Sweep", "get_scenario",
-           "scenario_names", "sweep_applies", "sweep_scenario"]
+__all__ = ["SCENARIOS", "Scenario", "Sweep", "get_scenario", "mismatch_description",
+           "mismatch_params", "scenario_names", "sweep", "sweep_applies", "sweep_scenario",
+           "sweeps"]
 
 #: Friction factor of the ``mismatch`` scenario.
 MISMATCH_FRICTION_FACTOR = 1.5
-
-#: The ``mismatch`` scenario's changes of the plant params, by plant name: a function of
-#: the default params (``spec.params_cls()``) giving the plant's. A plant without an
-#: entry keeps its default params (its mismatch is the friction alone).
-MISMATCH_PARAMS: dict[str, Callable[[Any], Any]] = {
-    "arm": lambda p: replace(p, m2=1.2 * p.m2),  # 6 kg instead of 5 kg
-    "crane": lambda p: replace(p, m=0.13),  # load 0.13 kg instead of 0.1 kg
-}
 
 
 @dataclass(frozen=True)
@@ -84,15 +78,29 @@ def _constant(**kwargs: Any) -> Callable[[str], dict[str, Any]]:
     return lambda env_id: dict(kwargs)
 
 
+def mismatch_params(spec: Any) -> Any:
+    """The plant params of the ``mismatch`` scenario for the plant ``spec`` (a registered
+    spec or name): its declared change of its default params, or the defaults."""
+    info = plant_info(spec)
+    default = info.spec.params_cls()
+    return default if info.mismatch is None else info.mismatch.params(default)
+
+
+def mismatch_description(env_id: str) -> str:
+    """What the ``mismatch`` scenario changes in the env ``env_id``'s plant (reports)."""
+    info = plant_info(plant_of(env_id))
+    change = "" if info.mismatch is None else f"; {info.mismatch.description}"
+    return f"friction x{MISMATCH_FRICTION_FACTOR:g}{change}"
+
+
 def _mismatch(env_id: str) -> dict[str, Any]:
     spec = plant_of(env_id)
     kwargs: dict[str, Any] = {}
     friction = spec.plant_friction()
     if friction is not None and callable(getattr(friction, "scaled", None)):
         kwargs["friction"] = friction.scaled(MISMATCH_FRICTION_FACTOR)
-    change = MISMATCH_PARAMS.get(spec.name)
-    if change is not None:
-        kwargs["params"] = change(spec.params_cls())
+    if plant_info(spec).mismatch is not None:
+        kwargs["params"] = mismatch_params(spec)
     return kwargs
 
 
@@ -107,80 +115,53 @@ SCENARIOS: dict[str, Scenario] = {
                  _constant(disturbance_scale=4.0)),
         Scenario("noise_x3", "measurement noise x3 (noise_scale=3)", _constant(noise_scale=3.0)),
         Scenario("mismatch",
-                 "plant params differ from the controllers' nominal ones: friction x1.5; "
-                 "arm m2 +20 %, crane load 0.13 kg",
+                 "plant params differ from the controllers' nominal ones: friction x1.5 "
+                 "and the parameter change each plant declares",
                  _mismatch),
     )
 }
 
 
-@dataclass(frozen=True)
-class Sweep:
-    """A one-parameter family of plant variations.
+def sweeps() -> dict[str, Sweep]:
+    """Every sweep by name: those every plant gets (``SHARED_SWEEPS``), then those the
+    registered plants declare (the shipped plants imported; a user plant once its module
+    is imported)."""
+    from nmpc_gym.plants.registry import plant_names
 
-    :param name: the family's name (``<name>@<value>`` scenarios).
-    :param label: the axis label of the reports.
-    :param values: the grid the robustness report runs (the nominal value included).
-    :param nominal: the value of the registered env.
-    :param plants: the plant names it applies to (``None``: every plant).
-    :param kwargs: ``(plant spec, value) -> gym.make keyword arguments``.
-    """
-
-    name: str
-    label: str
-    values: tuple[float, ...]
-    nominal: float
-    plants: tuple[str, ...] | None
-    kwargs: Callable[[Any, float], dict[str, Any]]
+    plant_names()  # the shipped plants' declarations
+    return {w.name: w for w in SHARED_SWEEPS + declared_sweeps()}
 
 
-def _scaled_friction(spec: Any, factor: float) -> dict[str, Any]:
-    friction = spec.plant_friction()
-    if friction is None or not callable(getattr(friction, "scaled", None)):
-        raise ValueError(f"the plant {spec.name!r} has no friction that can be scaled")
-    return {"friction": friction.scaled(factor)}
+def sweep(name: str) -> Sweep:
+    """The sweep called ``name``; ``ValueError`` naming the known ones otherwise."""
+    known = sweeps()
+    if name not in known:
+        raise ValueError(f"unknown sweep {name!r}; known sweeps: {', '.join(known)}")
+    return known[name]
 
 
-SWEEPS: dict[str, Sweep] = {
-    w.name: w
-    for w in (
-        Sweep("load", "crane load mass [kg]", (0.05, 0.075, 0.1, 0.15, 0.2), 0.1, ("crane",),
-              lambda spec, v: {"params": replace(spec.params_cls(), m=v)}),
-        Sweep("m2", "arm m2 / nominal", (0.7, 0.85, 1.0, 1.25, 1.5), 1.0, ("arm",),
-              lambda spec, v: {"params": replace(spec.params_cls(),
-                                                 m2=v * spec.params_cls().m2)}),
-        Sweep("friction", "plant friction / nominal", (0.5, 1.0, 1.5, 2.0), 1.0, None,
-              _scaled_friction),
-        Sweep("noise", "measurement noise / nominal", (1.0, 2.0, 3.0, 5.0), 1.0, None,
-              lambda spec, v: {"noise_scale": v}),
-    )
-}
+def sweep_applies(name: str, env_id: str) -> bool:
+    """Whether the sweep ``name`` (see :func:`sweeps`) varies ``env_id``'s plant."""
+    return sweep(name).applies_to(plant_of(env_id).name)
 
 
-def sweep_applies(sweep: str, env_id: str) -> bool:
-    """Whether the sweep ``sweep`` (a name of :data:`SWEEPS`) varies ``env_id``'s plant."""
-    w = SWEEPS[sweep]
-    return w.plants is None or plant_of(env_id).name in w.plants
-
-
-def sweep_scenario(sweep: str, value: float) -> Scenario:
-    """The scenario ``<sweep>@<value>``; ``ValueError`` for an unknown sweep or a value
+def sweep_scenario(name: str, value: float) -> Scenario:
+    """The scenario ``<name>@<value>``; ``ValueError`` for an unknown sweep or a value
     that is not a positive finite number."""
-    if sweep not in SWEEPS:
-        raise ValueError(f"unknown sweep {sweep!r}; known sweeps: {', '.join(SWEEPS)}")
+    w = sweep(name)
     if (not isinstance(value, (int, float)) or isinstance(value, bool)
             or not math.isfinite(value) or value <= 0):
-        raise ValueError(f"a {sweep} sweep value must be a positive number, got {value!r}")
-    w = SWEEPS[sweep]
+        raise ValueError(f"a {name} sweep value must be a positive number, got {value!r}")
     value = float(value)
 
     def kwargs(env_id: str) -> dict[str, Any]:
-        if not sweep_applies(sweep, env_id):
-            raise ValueError(f"the {sweep} sweep applies to the plants {w.plants}, not to "
-                             f"{env_id} ({plant_of(env_id).name})")
-        return w.kwargs(plant_of(env_id), value)
+        spec = plant_of(env_id)
+        if not w.applies_to(spec.name):
+            raise ValueError(f"the {name} sweep applies to the plants {w.plants}, not to "
+                             f"{env_id} ({spec.name})")
+        return w.kwargs(spec, value)
 
-    return Scenario(f"{sweep}@{value:g}", f"{w.label} = {value:g}", kwargs)
+    return Scenario(f"{name}@{value:g}", f"{w.label} = {value:g}", kwargs)
 
 
 def scenario_names() -> list[str]:
@@ -204,5 +185,5 @@ def get_scenario(name: str) -> Scenario:
     except KeyError:
         raise ValueError(
             f"unknown scenario {name!r}; known scenarios: {', '.join(SCENARIOS)}, and "
-            f"<sweep>@<value> for the sweeps {', '.join(SWEEPS)}"
+            f"<sweep>@<value> for the sweeps {', '.join(sweeps())}"
         ) from None

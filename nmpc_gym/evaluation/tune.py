@@ -6,14 +6,16 @@ on the default scenario.
 
 ``--stage weights`` (``--out`` default ``reports/tuning_weights.json``, ``--scales``
 default 0.1 0.3 1 3 10): for each env, the paper's NMPC + EKF (policy ``nmpc``) with the
-plant's state weights (``state_weight`` and ``terminal_state_weight`` of its
-``nmpc_defaults``, every NMPC variant's) multiplied by each candidate scale, on the same
+plant's state weights (``state_weight`` and ``terminal_state_weight`` of the NMPC
+settings its tuning declares, ``nmpc_gym/plants/<name>/tuning.py``, every NMPC
+variant's) multiplied by each candidate scale, on the same
 training episodes as below; the scale with the lowest IQM is reported (ties within 2 %
 go to the scale nearest 1, the shipped weights). The shipped weights are the grid's
 choice where this stage picks 1.
 
 ``--stage noise`` (the default; ``--out`` default ``reports/tuning.json``, ``--scales``
-default 1 2 4 8): for each env (default: the shipped three) and each candidate
+default 1 2 4 8): for each env (default: the shipped ones, ``nmpc_gym.ENV_IDS``) and each
+candidate
 ``initial_noise_scale`` ``k``
 (:class:`~nmpc_gym.agents.estimator_settings.EstimatorSettings`), NMPC + adaptive EKF (the
 plant's :func:`~nmpc_gym.agents.estimator_settings.adaptive_settings` with that
@@ -23,7 +25,7 @@ robustness sweeps' seeds 0-15), and the ``k`` with the lowest tracking-RMSE IQM 
 reported (ties within 2 % go to the smaller ``k``). The scenarios with mismatch and
 noise are not looked at, so the leaderboard's cells that test robustness are not tuned
 on. The chosen values are the ``initial_noise_scale`` of each plant's
-``adaptive_estimator`` in its spec; this command reproduces the choice and writes every
+adaptive EKF in its declared tuning; this command reproduces the choice and writes every
 candidate's IQM to ``--out`` (JSON). Run the weights stage first: the noise stage uses
 the shipped weights.
 """
@@ -46,7 +48,6 @@ import numpy as np
 
 __all__ = ["STAGES", "choose", "main", "run_candidate"]
 
-DEFAULT_ENVS = ("nmpc_gym/Arm-v0", "nmpc_gym/Crane-v0", "nmpc_gym/MobileRobot-v0")
 TIE = 0.02
 #: stage -> (what a scale multiplies, default candidates, default output)
 STAGES = {
@@ -159,10 +160,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         p.error("--episodes must be >= 1, --seed and --workers >= 0")
     if any(not s > 0 for s in args.scales):
         p.error(f"--scales must be positive, got {args.scales}")
+    import nmpc_gym
     from nmpc_gym.envs.registry import resolve_env_id
 
     try:
-        envs = [resolve_env_id(e) for e in (args.env or DEFAULT_ENVS)]
+        envs = [resolve_env_id(e) for e in (args.env or nmpc_gym.ENV_IDS)]
     except ValueError as exc:
         p.error(str(exc))
     _check_out(p, Path(args.out))

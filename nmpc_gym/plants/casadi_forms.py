@@ -176,7 +176,8 @@ def _crane_function() -> ca.Function:
         crane_dynamics_expressions,
         crane_symbols,
     )
-    from nmpc_gym.plants.crane.model import CRANE_PARAM_ORDER, CRANE_SPEC
+    from nmpc_gym.plants.crane.model import CRANE_SPEC
+    from nmpc_gym.plants.crane.params import CRANE_PARAM_ORDER
 
     s = crane_symbols()
     geo, A, b = crane_dynamics_expressions()
@@ -215,7 +216,7 @@ def crane() -> SymbolicPlant:
     h_f(omega))``, ``omega = (dL1 / rho1, (dL2 + dL3) / rho2)``; tracked output the load
     position (13); penalty on the pushing-rope margin ``(L1^2 + L2^2 - limit l^2) / l^2``
     beyond zero."""
-    from nmpc_gym.plants.crane.model import CRANE_PARAM_ORDER
+    from nmpc_gym.plants.crane.params import CRANE_PARAM_ORDER
 
     iL, iRHO1, iRHO2 = _index(CRANE_PARAM_ORDER, "l", "rho1", "rho2")
 

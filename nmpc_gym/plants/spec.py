@@ -1,17 +1,36 @@
 """One description of a plant, read by the simulator, the controllers, the estimator, the
 reference solver and the reports.
 
-A :class:`PlantSpec` says everything the machinery needs to know about a plant: its
-parameter dataclass, the names and units of its states, inputs, measured outputs and
-tracked outputs, its input limits, its compiled kernels (:class:`PlantKernels`: the
-dynamics *with* friction and their exact Jacobians, the tracked and the measured output
-maps, the state-constraint penalties, the simulator step, the friction acting and the
-physical-domain check), its default friction models, its safe action and the pieces of
-its *initial approximation* (the feedforward a controller computes from its own nominal
-parameters). Specs are registered by name (:func:`register_plant`) and looked up with
-:func:`get_plant`; the three plants of the paper register on import of their packages
-(:mod:`nmpc_gym.plants.arm`, ...), and a plant written outside the package registers itself the same
-way (see ``examples/pendulum.py``).
+A :class:`PlantSpec` says everything the machinery needs to know about a plant, in parts
+that are each checked when the spec is built:
+
+- its name and parameter dataclass (``params_cls``; the kernels read ``p =
+  params.as_array()`` by named index constants of the plant's module, generated from the
+  dataclass's field order);
+- its **signals** (:class:`Signals` of :class:`Signal`, a name with its unit): the states,
+  the inputs, the measured outputs (what the env's observation carries) and the tracked
+  outputs (the reference's first columns and the tracking error);
+- its input limits ``u_low``, ``u_high`` (physical units of the inputs);
+- its compiled **kernels** (:class:`PlantKernels`: the dynamics *with* friction and their
+  exact Jacobians, the tracked and the measured output maps, the state-constraint
+  penalties, the simulator step, the friction acting and the physical-domain check) with
+  the sizes of their scratch (``work_size``) and penalty (``n_penalty``) arrays; a plant
+  that gives no ``step`` gets the generic compiled RK4 step on its ``rhs``
+  (:func:`nmpc_gym.plants.kernels.rk4_step`);
+- its default plant and controller friction models;
+- its **feedforward** (:class:`Feedforward`: the *initial approximation* a controller
+  computes from its own nominal parameters), its **estimation** extension
+  (:class:`Estimation`: a state from a measurement, to start an estimator), its
+  **safety** (:class:`Safety`: the safe action, the termination reasons of ``status``,
+  the physical domain of the states) and its **report** metric (:class:`ReportMetric`:
+  the state constraint the reports count; optional).
+
+The machinery reads the parts (``spec.states.units``, ``spec.feedforward.kernel``,
+``spec.safety.termination_reasons``); the names and sizes, read everywhere, also have
+read-only shortcuts (``spec.state_names``, ``spec.nx``, ...). Specs are registered by name
+(:func:`register_plant`) and looked up with :func:`get_plant`; the three plants of the
+paper register on import of their packages (:mod:`nmpc_gym.plants.arm`, ...), and a plant
+written outside the package registers itself the same way (see ``examples/pendulum.py``).
 
 Kernel signatures (all arrays float64; ``ud = u + d`` is the input acting on the plant,
 disturbance included; ``fk, fp`` the friction model's kernel and array, see
@@ -21,6 +40,7 @@ floats the kernel may use as scratch)::
     rhs(x, ud, p, fk, fp, w, f)                 f <- dx/dt
     rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu)     f <- dx/dt, Fx <- df/dx, Fu <- df/dud
     step(x, ud, p, fk, fp, dt, n_sub) -> x_next RK4 over dt with n_sub substeps, ud held
+                                                (optional: the generic RK4 on ``rhs``)
     track(x, p, w, y, C)                        y <- g(x) (tracked output), C <- dg/dx
     measure(x, p, y, H)                         y <- h(x) (measured output), H <- dh/dx
     penalty(x, p, pen, w, r, J)                 r <- penalty residuals (cost |r|^2 / 2),
@@ -32,16 +52,13 @@ floats the kernel may use as scratch)::
                                                 status, track, measure and friction_acting
                                                 in one call (optional: the default
                                                 ``observe_parts`` calls the four kernels)
-
-Every kernel reads the parameters from ``p = params.as_array()`` by named index constants
-of the plant's module, generated from the dataclass's field order.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -51,7 +68,8 @@ from numba.core.registry import CPUDispatcher
 from nmpc_gym._numba import stable_keys
 from nmpc_gym.validation import check_int, check_numbers
 
-__all__ = ["DEFAULT", "PlantKernels", "PlantSpec", "get_plant", "measure_first_states",
+__all__ = ["DEFAULT", "Estimation", "Feedforward", "PlantKernels", "PlantSpec",
+           "ReportMetric", "Safety", "Signal", "Signals", "get_plant", "measure_first_states",
            "param_index", "plant_names", "register_plant", "track_first_states"]
 
 
@@ -109,9 +127,134 @@ def observe_parts(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
     return code
 
 
-class PlantKernels(NamedTuple):
-    """The compiled kernels of a plant (signatures in the module docstring)."""
+# --------------------------------------------------------------------------------------
+# small checks shared by the parts
+# --------------------------------------------------------------------------------------
+def _text(owner: str, value, *, empty: bool = True) -> str:
+    """``value`` if it is a string (non-empty unless ``empty``), else a TypeError or
+    ValueError naming ``owner``."""
+    if not isinstance(value, str):
+        raise TypeError(f"{owner} must be a string, got {value!r}")
+    if not empty and not value.strip():
+        raise ValueError(f"{owner} must be a non-empty string, got {value!r}")
+    return value
 
+
+def _label(owner: str, value) -> str:
+    """A name: a non-empty string without surrounding whitespace."""
+    _text(owner, value, empty=False)
+    if value != value.strip():
+        raise ValueError(f"{owner} must not start or end with whitespace, got {value!r}")
+    return value
+
+
+def _labels(owner: str, value, *, identifiers: bool = False) -> tuple[str, ...]:
+    """``value`` (a tuple or list of unique names, see :func:`_label`; Python identifiers
+    where ``identifiers``) as a tuple."""
+    if isinstance(value, str) or not isinstance(value, (tuple, list)):
+        raise TypeError(f"{owner} must be a tuple of strings, got {value!r}")
+    out = tuple(_label(f"{owner}[{i}]", v) for i, v in enumerate(value))
+    if identifiers:
+        for v in out:
+            if not v.isidentifier():
+                raise ValueError(f"{owner} must hold Python identifiers, got {v!r}")
+    if len(set(out)) != len(out):
+        dup = sorted({v for v in out if out.count(v) > 1})
+        raise ValueError(f"{owner} must not repeat a name, got {dup} more than once")
+    return out
+
+
+def _callable(owner: str, value, *, optional: bool = False):
+    if value is None and optional:
+        return None
+    if not callable(value):
+        raise TypeError(f"{owner} must be callable{' or None' if optional else ''}, "
+                        f"got {value!r}")
+    return value
+
+
+def _compiled(owner: str, value, *, optional: bool = False):
+    if value is None and optional:
+        return None
+    if not isinstance(value, CPUDispatcher):
+        raise TypeError(f"{owner} must be a numba-compiled function (numba.njit)"
+                        f"{' or None' if optional else ''}, got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------------------
+# the parts
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Signal:
+    """A named quantity of the plant with its unit, e.g. ``Signal("theta", "rad")``."""
+
+    name: str
+    """Its name: a non-empty string without surrounding whitespace (``"q1"``,
+    ``"L2+L3"``), unique within its group."""
+    unit: str
+    """Its unit (``"rad/s"``, ``"N*m"``; ``"-"`` for a dimensionless one): non-empty."""
+    description: str = ""
+    """What it is, in words (optional)."""
+
+    def __post_init__(self):
+        _label("Signal.name", self.name)
+        _text(f"Signal({self.name!r}).unit", self.unit, empty=False)
+        _text(f"Signal({self.name!r}).description", self.description)
+
+
+@dataclass(frozen=True)
+class Signals:
+    """The signals of one role (the states, the inputs, the measured or the tracked
+    outputs), in the order of the plant's arrays: ``Signals((Signal("theta", "rad"),
+    Signal("omega", "rad/s")))``. Iterates, indexes and measures (``len``) like the
+    tuple of :class:`Signal` it holds."""
+
+    signals: tuple[Signal, ...]
+    """The signals, at least one, with unique names."""
+
+    def __post_init__(self):
+        value = self.signals
+        if isinstance(value, Signal):
+            value = (value,)
+        if not isinstance(value, (tuple, list)) or not all(isinstance(s, Signal)
+                                                           for s in value):
+            raise TypeError(f"Signals needs a tuple of Signal (a name with its unit), got "
+                            f"{value!r}")
+        if not value:
+            raise ValueError("Signals needs at least one Signal")
+        object.__setattr__(self, "signals", tuple(value))
+        _labels("Signals names", self.names)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The names, in order."""
+        return tuple(s.name for s in self.signals)
+
+    @property
+    def units(self) -> tuple[str, ...]:
+        """The units, in the order of :attr:`names`."""
+        return tuple(s.unit for s in self.signals)
+
+    def index(self, name: str) -> int:
+        """The position of the signal ``name`` (a ValueError naming the known ones)."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise ValueError(f"no signal {name!r}; the signals are {list(self.names)}") \
+                from None
+
+    def __len__(self) -> int:
+        return len(self.signals)
+
+    def __iter__(self) -> Iterator[Signal]:
+        return iter(self.signals)
+
+    def __getitem__(self, i):
+        return self.signals[i]
+
+
+class _KernelFields(NamedTuple):
     rhs: Any
     rhs_jac: Any
     step: Any
@@ -120,9 +263,167 @@ class PlantKernels(NamedTuple):
     penalty: Any
     friction_acting: Any
     status: Any
-    observe: Any = observe_parts
-    """What the env computes after each step in one call (a plant may fuse the four
-    kernels to share work, e.g. the crane's kinematics); default :func:`observe_parts`."""
+    observe: Any
+
+
+class PlantKernels(_KernelFields):
+    """The compiled kernels of a plant (signatures in the module docstring), a named tuple
+    the compiled machinery takes as one argument.
+
+    Given by keyword: ``rhs``, ``rhs_jac``, ``track``, ``measure``, ``penalty``,
+    ``friction_acting`` and ``status`` are required; ``step`` is optional (``None``: the
+    spec fills in the generic compiled RK4 step on ``rhs``,
+    :func:`nmpc_gym.plants.kernels.rk4_step`), and so is ``observe`` (what the env
+    computes after each step in one call; a plant may fuse the four kernels to share work,
+    e.g. the crane's kinematics; default :func:`observe_parts`). Positional arguments are
+    taken in the field order (``rhs, rhs_jac, step, track, measure, penalty,
+    friction_acting, status, observe``)."""
+
+    __slots__ = ()
+
+    # Explicit parameters (not *args, **kwargs): numba binds this signature when compiled
+    # code rebuilds the tuple (its parallel loops do).
+    def __new__(cls, rhs=None, rhs_jac=None, step=None, track=None, measure=None,
+                penalty=None, friction_acting=None, status=None, observe=observe_parts):
+        values = dict(rhs=rhs, rhs_jac=rhs_jac, step=step, track=track, measure=measure,
+                      penalty=penalty, friction_acting=friction_acting, status=status,
+                      observe=observe)
+        missing = [n for n, v in values.items() if v is None and n not in ("step", "observe")]
+        if missing:
+            raise TypeError(f"PlantKernels needs the kernels {missing} (only step and "
+                            "observe are optional)")
+        if observe is None:
+            values["observe"] = observe_parts
+        return super().__new__(cls, **values)
+
+
+@dataclass(frozen=True)
+class Feedforward:
+    """The plant's *initial approximation*: the input a controller computes from the
+    reference with its own nominal parameters (eq. 1's ``u_r``), without the disturbance.
+    The callables get the caller's own params, so a controller's feedforward comes from
+    its nominal model and never from the plant's."""
+
+    initial_input: Callable[..., np.ndarray]
+    """``initial_input(params, fk, fp, x0, rows, columns)``: ``u_r`` (N, nu) in the
+    inputs' units for the reference ``rows`` (N, n_ref) with ``columns`` names, from
+    ``params`` and its friction model's ``fk, fp``, starting at the state ``x0``."""
+    kernel: Any = None
+    """Optional compiled form of :attr:`initial_input` for the controller's hot path
+    (one compiled set-up per sample): ``kernel(x0, rows, idx, p, fk, fp, out)`` writes
+    ``u_r`` (N, nu) into ``out`` for the reference ``rows`` (N, n_ref), ``idx`` the
+    positions of :attr:`columns` among the reference's columns, ``p`` the packed params;
+    the same numbers as :attr:`initial_input`. ``None``: the controller calls
+    :attr:`initial_input`."""
+    columns: tuple[str, ...] = ()
+    """The reference columns :attr:`kernel` reads (its ``idx``), in order."""
+    weight_on_deviation: bool = True
+    """Whether the NMPC's ``R`` weighs ``u - u_r`` (True) or ``u`` itself (eq. 1)."""
+
+    def __post_init__(self):
+        _callable("Feedforward.initial_input", self.initial_input)
+        if self.kernel is not None:
+            _compiled("Feedforward.kernel", self.kernel, optional=True)
+            stable_keys(self.kernel)
+        object.__setattr__(self, "columns", _labels("Feedforward.columns", self.columns))
+        if self.columns and self.kernel is None:
+            raise ValueError("Feedforward.columns are the reference columns its compiled "
+                             "kernel reads: give a kernel, or no columns")
+        if not isinstance(self.weight_on_deviation, bool):
+            raise TypeError(f"Feedforward.weight_on_deviation must be True or False, got "
+                            f"{self.weight_on_deviation!r}")
+
+
+@dataclass(frozen=True)
+class Estimation:
+    """How an estimator starts: a state consistent with a measurement."""
+
+    estimate_state: Callable[..., np.ndarray]
+    """``estimate_state(params, y, x_guess=None)``: a state (nx,) consistent with the
+    measurement ``y`` (ny,), the unmeasured parts from ``x_guess`` when given."""
+    guess_columns: tuple[str, ...] = ()
+    """Reference columns that give ``x_guess`` (one per state, in the states' order;
+    empty: no guess from the reference)."""
+
+    def __post_init__(self):
+        _callable("Estimation.estimate_state", self.estimate_state)
+        object.__setattr__(self, "guess_columns",
+                           _labels("Estimation.guess_columns", self.guess_columns))
+
+
+@dataclass(frozen=True)
+class Safety:
+    """What keeps the plant safe: the safe action and where the model stops being a
+    plant."""
+
+    safe_input: Callable[..., np.ndarray]
+    """``safe_input(params, x, x_hold=None)``: the input (nu,) that holds the plant
+    safely, computed from the plant's own state as a drive-level safety function would:
+    feedback that holds it at ``x_hold`` (the state where holding began; ``None``: ``x``)
+    against what disturbs it, within the input limits."""
+    termination_reasons: tuple[str, ...] = ()
+    """Reasons of the ``status`` kernel's codes 1, 2, ... (Python identifiers, unique);
+    the env appends ``"numerical_divergence"``."""
+    state_bounds: tuple[float, ...] | None = None
+    """``|x_i|`` (the states' units) beyond which a state is outside the model's physical
+    domain (the env ends the episode with ``"numerical_divergence"`` at the last state
+    inside), one per state, > 0 (``inf`` allowed); ``None``: only non-finite states are
+    (the spec fills in ``inf`` for every state)."""
+
+    def __post_init__(self):
+        _callable("Safety.safe_input", self.safe_input)
+        reasons = _labels("Safety.termination_reasons", self.termination_reasons,
+                          identifiers=True)
+        if "numerical_divergence" in reasons:
+            raise ValueError("Safety.termination_reasons must not hold "
+                             "'numerical_divergence': the env appends it")
+        object.__setattr__(self, "termination_reasons", reasons)
+        if self.state_bounds is not None:
+            object.__setattr__(self, "state_bounds", check_numbers(
+                "Safety.state_bounds", self.state_bounds, minimum=0.0,
+                exclusive_minimum=True, finite=False))
+
+
+@dataclass(frozen=True)
+class ReportMetric:
+    """The state-constraint metric of the reports (how long and how far each episode is
+    beyond the plant's state constraint) and what the NMPC penalty's limit means.
+    ``ReportMetric()``: the plant has no state constraint to report."""
+
+    name: str = ""
+    """The constraint's name in the reports (a Python identifier, ``"joint_speed"``);
+    ``""`` with no constraint."""
+    unit: str = ""
+    """The unit of its excess (``"rad/s"``; ``"-"`` for a dimensionless one)."""
+    description: str = ""
+    """The constraint in words, as the reports print it (``"|dq_j| > 7 rad/s"``)."""
+    excess: Callable[..., np.ndarray] | None = None
+    """``excess(params, states, errors) -> (n,)``: how far each step is beyond the
+    constraint, in :attr:`unit` (<= 0 inside), from the states (n, nx) and the tracking
+    errors (n, n_tracked); ``None`` with no constraint."""
+    penalty_limit_description: str = ""
+    """What the penalty's ``limit`` means, with its unit (optional)."""
+
+    def __post_init__(self):
+        _text("ReportMetric.penalty_limit_description", self.penalty_limit_description)
+        if self.excess is None:
+            if self.name or self.unit or self.description:
+                raise ValueError("ReportMetric: a constraint (name, unit, description) "
+                                 "needs its excess function; with none, leave all four "
+                                 "unset")
+            return
+        _callable("ReportMetric.excess", self.excess)
+        _label("ReportMetric.name", self.name)
+        if not self.name.isidentifier():
+            raise ValueError(f"ReportMetric.name must be a Python identifier, got "
+                             f"{self.name!r}")
+        _text("ReportMetric.unit", self.unit, empty=False)
+        _text("ReportMetric.description", self.description, empty=False)
+
+    @property
+    def has_constraint(self) -> bool:
+        """Whether the plant has a state constraint to report."""
+        return self.excess is not None
 
 
 def param_index(params_cls: type) -> dict[str, int]:
@@ -130,139 +431,124 @@ def param_index(params_cls: type) -> dict[str, int]:
     return {f.name: i for i, f in enumerate(fields(params_cls))}
 
 
-def _names(owner: str, name: str, value) -> tuple[str, ...]:
-    if isinstance(value, str) or not all(isinstance(v, str) for v in value):
-        raise TypeError(f"{owner}.{name} must be a tuple of strings, got {value!r}")
-    return tuple(value)
+def _part(owner: str, name: str, value, cls: type):
+    if not isinstance(value, cls):
+        raise TypeError(f"{owner}.{name} must be a {cls.__name__}, got "
+                        f"{type(value).__name__}")
+    return value
+
+
+def _signals(owner: str, role: str, value) -> Signals:
+    """``value`` (a :class:`Signals`, or a tuple of :class:`Signal`) as a Signals."""
+    if isinstance(value, Signals):
+        return value
+    try:
+        return Signals(value)
+    except (TypeError, ValueError) as exc:
+        raise type(exc)(f"{owner}.{role}: {exc}") from None
 
 
 @dataclass(frozen=True, eq=False)
 class PlantSpec:
-    """A plant, described once (see the module docstring).
+    """A plant, described once in parts (see the module docstring).
 
-    The callables beside the kernels work on one sample in Python (they are not on any
-    compiled hot path); ``params`` is always the caller's own params instance, so a
-    controller's feedforward comes from its nominal model and never from the plant's.
+    Required: ``name``, ``params_cls``, the signals (``states``, ``inputs``, ``outputs``,
+    ``tracked``), the input limits (``u_low``, ``u_high``), ``kernels`` with ``work_size``
+    and ``n_penalty``, the default friction (``plant_friction``, ``controller_friction``),
+    ``feedforward``, ``estimation`` and ``safety``. Optional: ``report`` (no state
+    constraint), ``symbolic`` (no CasADi form), ``description``.
     """
 
     name: str
-    """Registry name, e.g. ``"crane"``."""
+    """Registry name, e.g. ``"crane"`` (a Python identifier)."""
     params_cls: type
     """Frozen params dataclass with ``as_array()``; ``params_cls()`` are the defaults."""
-    state_names: tuple[str, ...]
-    state_units: tuple[str, ...]
-    input_names: tuple[str, ...]
-    input_units: tuple[str, ...]
-    output_names: tuple[str, ...]
-    """Measured outputs (what the env's observation carries)."""
-    output_units: tuple[str, ...]
-    tracked_names: tuple[str, ...]
-    """Tracked outputs ``g(x)``: the reference's first columns and the tracking error."""
-    tracked_units: tuple[str, ...]
+    states: Signals
+    """The states ``x`` (a :class:`Signals`, or a tuple of :class:`Signal`)."""
+    inputs: Signals
+    """The inputs ``u`` (one per actuator)."""
+    outputs: Signals
+    """The measured outputs ``h(x)`` (what the env's observation carries)."""
+    tracked: Signals
+    """The tracked outputs ``g(x)``: the reference's first columns and the tracking
+    error."""
     u_low: tuple[float, ...]
-    """Lower input limits (physical units)."""
+    """Lower input limits, one per input (the inputs' units)."""
     u_high: tuple[float, ...]
+    """Upper input limits, one per input, > :attr:`u_low`."""
     kernels: PlantKernels
+    """The compiled kernels; a missing ``step`` is filled in with the generic RK4."""
     work_size: int
     """Floats of scratch the kernels need (``w``)."""
     n_penalty: int
     """Number of penalty residuals."""
-    termination_reasons: tuple[str, ...]
-    """Reasons of ``status`` codes 1, 2, ...; the env appends ``"numerical_divergence"``."""
     plant_friction: Callable[[], Any]
     """Default friction of the simulated plant (a friction model, or None)."""
     controller_friction: Callable[[], Any]
     """Default friction model of the controllers (usually a smoother switch), or None."""
-    safe_input: Callable[..., np.ndarray]
-    """``safe_input(params, x, x_hold=None)``: the input that holds the plant safely,
-    computed from the plant's own state as a drive-level safety function would: feedback
-    that holds it at ``x_hold`` (the state where holding began; ``None``: ``x``) against
-    what disturbs it, within the input limits."""
-    initial_input: Callable[..., np.ndarray]
-    """``initial_input(params, fk, fp, x0, rows, columns)``: the initial approximation
-    ``u_r`` (N, nu) for the reference ``rows`` (N, n_ref) with ``columns`` names, from
-    ``params`` (the caller's nominal model) and its friction; without the disturbance."""
-    estimate_state: Callable[..., np.ndarray]
-    """``estimate_state(params, y, x_guess)``: a state consistent with the measurement
-    ``y`` (unmeasured parts from ``x_guess`` when given), to start an estimator."""
-    initial_input_kernel: Any = None
-    """Optional compiled form of :attr:`initial_input` for the controller's hot path
-    (one compiled set-up per sample): ``kernel(x0, rows, idx, p, fk, fp, out)`` writes
-    ``u_r`` (N, nu) into ``out`` for the reference ``rows`` (N, n_ref), ``idx`` the
-    positions of :attr:`initial_input_columns` among the reference's columns, ``p`` the
-    packed params; the same numbers as :attr:`initial_input`. ``None``: the controller
-    calls :attr:`initial_input`."""
-    initial_input_columns: tuple[str, ...] = ()
-    """The reference columns :attr:`initial_input_kernel` reads (``idx``), in order."""
-    state_bounds: tuple[float, ...] | None = None
-    """``|x_i|`` beyond which a state is outside the model's physical domain (the env ends
-    the episode with ``"numerical_divergence"`` at the last state inside); ``None``: only
-    non-finite states are."""
-    state_guess_columns: tuple[str, ...] = ()
-    """Reference columns that give ``x_guess`` for :attr:`estimate_state` (empty: none)."""
-    penalty_limit_description: str = ""
-    """What the penalty's ``limit`` means (reports)."""
-    constraint: tuple[str, str, str] = ("", "", "")
-    """(name, unit, description) of the state-constraint metric of the reports."""
-    constraint_excess: Callable[..., np.ndarray] | None = None
-    """``constraint_excess(params, states, errors) -> (n,)``: how far each step is beyond
-    the constraint (0 inside)."""
-    nmpc_defaults: Mapping[str, Any] = field(default_factory=dict)
-    """Default NMPC settings (horizon, weights, penalty) for this plant."""
-    estimator_defaults: Mapping[str, Any] = field(default_factory=dict)
-    """Default EKF settings (noise densities, initial covariance, disturbance model)."""
-    adaptive_estimator: Mapping[str, Any] = field(default_factory=dict)
-    """What the adaptive NMPC's EKF adds to ``estimator_defaults``
-    (:func:`nmpc_gym.agents.estimator_settings.adaptive_settings`): the uncertain
-    parameters it estimates (``estimated_params``, ``q_params``, ``p0_params``,
-    ``param_bounds``) and the measurement-noise adaptation (``adaptive_noise``,
-    ``noise_bounds``)."""
-    input_weight_on_deviation: bool = True
-    """Whether the NMPC's ``R`` weighs ``u - u_r`` (True) or ``u`` itself (eq. 1)."""
+    feedforward: Feedforward
+    """The initial approximation (:class:`Feedforward`)."""
+    estimation: Estimation
+    """How an estimator starts (:class:`Estimation`)."""
+    safety: Safety
+    """Safe action, termination reasons and physical domain (:class:`Safety`)."""
+    report: ReportMetric = field(default_factory=ReportMetric)
+    """The state-constraint metric of the reports (:class:`ReportMetric`; default none)."""
     symbolic: str | None = None
     """``"module:function"`` that builds the CasADi form for the reference solver."""
     description: str = ""
+    """The plant in a line, for listings and reports."""
 
     def __post_init__(self):
-        owner = f"PlantSpec({self.name!r})"
         if not isinstance(self.name, str) or not self.name.isidentifier():
             raise ValueError(f"PlantSpec.name must be an identifier, got {self.name!r}")
-        for n in ("state_names", "state_units", "input_names", "input_units",
-                  "output_names", "output_units", "tracked_names", "tracked_units",
-                  "termination_reasons", "state_guess_columns", "initial_input_columns"):
-            object.__setattr__(self, n, _names(owner, n, getattr(self, n)))
-        pairs = (("state_names", "state_units"), ("input_names", "input_units"),
-                 ("output_names", "output_units"), ("tracked_names", "tracked_units"))
-        for a, b in pairs:
-            if len(getattr(self, a)) != len(getattr(self, b)):
-                raise ValueError(f"{owner}: {a} and {b} must have the same length")
-        nu = len(self.input_names)
-        lo = np.asarray(self.u_low, dtype=np.float64)
-        hi = np.asarray(self.u_high, dtype=np.float64)
-        if lo.shape != (nu,) or hi.shape != (nu,):
-            raise ValueError(f"{owner}: u_low and u_high need {nu} entries (one per input)")
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-            raise ValueError(f"{owner}: input limits must be finite with u_high > u_low")
-        object.__setattr__(self, "u_low", tuple(float(v) for v in lo))
-        object.__setattr__(self, "u_high", tuple(float(v) for v in hi))
-        if not isinstance(self.kernels, PlantKernels):
-            raise TypeError(f"{owner}.kernels must be a PlantKernels")
+        owner = f"PlantSpec({self.name!r})"
+        if not isinstance(self.params_cls, type) or not hasattr(self.params_cls, "as_array"):
+            raise TypeError(f"{owner}.params_cls must be a class with an as_array() method, "
+                            f"got {self.params_cls!r}")
+        for role in ("states", "inputs", "outputs", "tracked"):
+            object.__setattr__(self, role, _signals(owner, role, getattr(self, role)))
+        nu = len(self.inputs)
+        lo = check_numbers(f"{owner}.u_low", self.u_low, finite=True)
+        hi = check_numbers(f"{owner}.u_high", self.u_high, finite=True)
+        if len(lo) != nu or len(hi) != nu:
+            raise ValueError(f"{owner}: u_low and u_high need {nu} entries (one per input), "
+                             f"got {len(lo)} and {len(hi)}")
+        if not all(h > v for v, h in zip(lo, hi)):
+            raise ValueError(f"{owner}: input limits must be finite with u_high > u_low, got "
+                             f"u_low={lo}, u_high={hi}")
+        object.__setattr__(self, "u_low", lo)
+        object.__setattr__(self, "u_high", hi)
         for n in ("work_size", "n_penalty"):
-            v = getattr(self, n)
-            check_int(f"{owner}.{n}", v, minimum=0)
-        if self.state_bounds is None:
-            object.__setattr__(self, "state_bounds", (math.inf,) * len(self.state_names))
-        bounds = check_numbers(f"{owner}.state_bounds", self.state_bounds,
-                               len(self.state_names), minimum=0.0, exclusive_minimum=True,
-                               finite=False)
-        object.__setattr__(self, "state_bounds", bounds)
-        if not hasattr(self.params_cls, "as_array"):
-            raise TypeError(f"{owner}.params_cls must have an as_array() method")
-        if self.initial_input_kernel is not None:
-            if not isinstance(self.initial_input_kernel, CPUDispatcher):
-                raise TypeError(f"{owner}.initial_input_kernel must be a numba-compiled "
-                                f"function or None, got {self.initial_input_kernel!r}")
-            stable_keys(self.initial_input_kernel)
+            object.__setattr__(self, n, check_int(f"{owner}.{n}", getattr(self, n),
+                                                  minimum=0))
+        kernels = _part(owner, "kernels", self.kernels, PlantKernels)
+        for n, k in zip(kernels._fields, kernels):
+            _compiled(f"{owner}.kernels.{n}", k, optional=(n == "step"))
+        if kernels.step is None:
+            from nmpc_gym.plants.kernels import rk4_step
+
+            kernels = kernels._replace(step=rk4_step(kernels.rhs, self.work_size))
+            object.__setattr__(self, "kernels", kernels)
+        for n in ("plant_friction", "controller_friction"):
+            _callable(f"{owner}.{n}", getattr(self, n))
+        _part(owner, "feedforward", self.feedforward, Feedforward)
+        _part(owner, "estimation", self.estimation, Estimation)
+        safety = _part(owner, "safety", self.safety, Safety)
+        _part(owner, "report", self.report, ReportMetric)
+        nx = len(self.states)
+        guess = self.estimation.guess_columns
+        if guess and len(guess) != nx:
+            raise ValueError(f"{owner}.estimation.guess_columns give x_guess: one column per "
+                             f"state ({nx}), got {len(guess)}")
+        if safety.state_bounds is None:
+            object.__setattr__(self, "safety", replace(safety, state_bounds=(math.inf,) * nx))
+        elif len(safety.state_bounds) != nx:
+            raise ValueError(f"{owner}.safety.state_bounds need one bound per state ({nx}), "
+                             f"got {len(safety.state_bounds)}")
+        if self.symbolic is not None:
+            _text(f"{owner}.symbolic", self.symbolic)
+        _text(f"{owner}.description", self.description)
         stable_keys(*self.kernels)
 
     def __reduce_ex__(self, protocol):
@@ -270,25 +556,58 @@ class PlantSpec:
         (:func:`get_plant`; in another process once the plant's module is imported, as
         unpickling an env of the plant does): its callables (lambdas among them) and
         compiled kernels never travel. An unregistered spec pickles field by field."""
-        if _REGISTRY.get(self.name) is self:
+        if _REGISTRY.get(self.name) is self or self._declared():
             return (get_plant, (self.name,))
         return super().__reduce_ex__(protocol)
 
+    def _declared(self) -> bool:
+        """Whether the registry's plant of this name (declared, perhaps not looked up yet)
+        is this spec."""
+        try:
+            return get_plant(self.name) is self
+        except (ValueError, TypeError, ImportError, AttributeError):
+            return False
+
+    # read-only shortcuts to the names and sizes of the signals
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """``states.names``."""
+        return self.states.names
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """``inputs.names``."""
+        return self.inputs.names
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """``outputs.names`` (the measured outputs)."""
+        return self.outputs.names
+
+    @property
+    def tracked_names(self) -> tuple[str, ...]:
+        """``tracked.names``."""
+        return self.tracked.names
+
     @property
     def nx(self) -> int:
-        return len(self.state_names)
+        """Number of states."""
+        return len(self.states)
 
     @property
     def nu(self) -> int:
-        return len(self.input_names)
+        """Number of inputs."""
+        return len(self.inputs)
 
     @property
     def ny(self) -> int:
-        return len(self.output_names)
+        """Number of measured outputs."""
+        return len(self.outputs)
 
     @property
     def n_tracked(self) -> int:
-        return len(self.tracked_names)
+        """Number of tracked outputs."""
+        return len(self.tracked)
 
     def friction_for(self, friction, role: str = "controller"):
         """Resolve a ``friction`` argument: :data:`DEFAULT` is the spec's default of
@@ -316,53 +635,39 @@ class PlantSpec:
         return params
 
 
-_REGISTRY: dict[str, PlantSpec] = {}
+#: The registered specs by name: the registry's (:mod:`nmpc_gym.plants.registry`), read
+#: here by :meth:`PlantSpec.__reduce_ex__`.
+from nmpc_gym.plants.registry import _SPECS as _REGISTRY  # noqa: E402
 
 
-def register_plant(spec: PlantSpec) -> PlantSpec:
-    """Register ``spec`` under ``spec.name`` (again with the same object is a no-op)."""
-    if not isinstance(spec, PlantSpec):
-        raise TypeError(f"register_plant needs a PlantSpec, got {type(spec).__name__}")
-    old = _REGISTRY.get(spec.name)
-    if old is not None and old is not spec:
-        raise ValueError(f"a different plant is already registered as {spec.name!r}")
-    _REGISTRY[spec.name] = spec
-    return spec
+def register_plant(spec, **offers):
+    """Declare a plant: :func:`nmpc_gym.plants.registry.register_plant` (the spec, and
+    what the plant offers: its env, baseline, figure, mismatch, sweeps, tuning,
+    training)."""
+    from nmpc_gym.plants import registry
+
+    return registry.register_plant(spec, **offers)
 
 
 def _shipped_plants() -> tuple[str, ...]:
-    """Names of the plant packages shipped in :mod:`nmpc_gym.plants`."""
-    import pkgutil
+    """Names of the plant packages shipped in :mod:`nmpc_gym.plants`
+    (:func:`nmpc_gym.plants.registry.shipped_plants`)."""
+    from nmpc_gym.plants import registry
 
-    import nmpc_gym.plants as package
-
-    return tuple(m.name for m in pkgutil.iter_modules(package.__path__) if m.ispkg)
-
-
-def _import_shipped(name: str) -> None:
-    if name in _shipped_plants():
-        import importlib
-
-        importlib.import_module(f"nmpc_gym.plants.{name}")
+    return registry.shipped_plants()
 
 
 def get_plant(name: str | PlantSpec) -> PlantSpec:
     """The registered spec ``name`` (a spec is returned as it is); a plant shipped as
-    ``nmpc_gym.plants.<name>`` is imported (and so registered) on first use."""
-    if isinstance(name, PlantSpec):
-        return name
-    if not isinstance(name, str):
-        raise TypeError(f"a plant is named by a string, got {name!r}")
-    if name not in _REGISTRY:
-        _import_shipped(name)
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"unknown plant {name!r}; registered: {sorted(plant_names())}") from None
+    ``nmpc_gym.plants.<name>`` is imported (and so registered) on first use
+    (:func:`nmpc_gym.plants.registry.get_plant`)."""
+    from nmpc_gym.plants import registry
+
+    return registry.get_plant(name)
 
 
 def plant_names() -> tuple[str, ...]:
     """Names of the registered plants (the shipped ones imported)."""
-    for name in _shipped_plants():
-        _import_shipped(name)
-    return tuple(sorted(_REGISTRY))
+    from nmpc_gym.plants import registry
+
+    return registry.plant_names()

@@ -20,7 +20,8 @@ can run on different machines.
 - :mod:`~nmpc_gym.realtime.guards`: one socket per peer (a sender is the socket a message
   arrives on), bounded frame sizes and queues, plausible sequence numbers;
 - :mod:`~nmpc_gym.realtime.deadlines`: the deadline accounting, as data;
-- :mod:`~nmpc_gym.realtime.runner`: starts the three processes and collects the figures.
+- :mod:`~nmpc_gym.realtime.runner`: starts the three processes and collects the figures
+  (:mod:`~nmpc_gym.realtime.run_report`: the report of a run).
 
 Transport: ZeroMQ PUB/SUB (pyzmq), over ipc (default) or tcp. PUB/SUB because every
 stream has two readers (measurements go to the controller and the logger, commands to the
@@ -52,7 +53,7 @@ _EXPORTS = {
     "RealtimeRun": "runner",
     "RunConfig": "runner",
     "RunLog": "logger",
-    "RunReport": "runner",
+    "RunReport": "run_report",
     "SeqWindow": "guards",
     "decode": "messages",
     "encode": "messages",

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from nmpc_gym.agents.registry import policy_kinds_help
+from nmpc_gym.agents.policy_specs import policy_kinds_help
 from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
 from nmpc_gym.jobs import LockedError

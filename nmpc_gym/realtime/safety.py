@@ -65,7 +65,7 @@ def safe_input(env, state: np.ndarray, mode: str = "hold", hold_state=None) -> n
         raise ValueError(f"state must have shape ({spec.nx},), got {x.shape}")
     if mode == "zero":
         return np.zeros(spec.nu)
-    return np.asarray(spec.safe_input(env.params, x, hold_state), dtype=np.float64)
+    return np.asarray(spec.safety.safe_input(env.params, x, hold_state), dtype=np.float64)
 
 
 def safe_action(env, state: np.ndarray, mode: str = "hold", hold_state=None) -> np.ndarray:

@@ -11,7 +11,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from nmpc_gym.agents.registry import AGENT_ENV_KWARGS, parse_policy, policy_kinds
+from nmpc_gym.agents.learned import AGENT_ENV_KWARGS
+from nmpc_gym.agents.policy_specs import policy_kinds
+from nmpc_gym.agents.registry import parse_policy
 from nmpc_gym.realtime.scheduling import Scheduling
 
 __all__ = [
@@ -82,7 +84,7 @@ def _check_env(obj: Any, owner: str) -> None:
 
 def check_env_kwargs(owner: str, value: Any) -> dict[str, Any]:
     """The ``gym.make`` keyword arguments of the env a learned policy needs
-    (:data:`~nmpc_gym.agents.registry.AGENT_ENV_KWARGS`: observation, action, preview, ...),
+    (:data:`~nmpc_gym.agents.learned.AGENT_ENV_KWARGS`: observation, action, preview, ...),
     checked: the plant process sends one measurement and applies one command per sample
     of ``dt``, so an agent that holds each action for ``control_steps`` > 1 samples is
     refused (``ValueError``) rather than run at the wrong rate."""

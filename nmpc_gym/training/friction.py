@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> dict:
         "torch_version": torch.__version__,
         "python": platform.python_version(),
         "files": {"state_dict": pt_file.name, "kernel": kernel_file.name},
-        # verified by the loaders (nmpc_gym.models.friction.load_neuro_fuzzy_friction,
+        # verified by the loaders (nmpc_gym.models.friction_files.load_neuro_fuzzy_friction,
         # NeuroFuzzyFriction.load): a corrupted or changed file is an error, not a model
         "kernel_sha256": hashlib.sha256(kernel_file.read_bytes()).hexdigest(),
         "state_dict_sha256": hashlib.sha256(pt_file.read_bytes()).hexdigest(),

@@ -38,8 +38,8 @@ same job gives the same run on either backend (seeded, single-threaded).
 
 ``--dry-run`` prints the plan: each run's status (complete, resumes at N steps, new) and
 its estimated wall time (from the completed runs of the same agent and env in the store
-when there are some, else from the speeds measured on the 2-core machine in
-:data:`STEPS_PER_S`), and the total with ``--workers`` jobs at a time.
+when there are some, else from the speeds measured on the 2-core machine that each
+plant declares, :func:`steps_per_s`), and the total with ``--workers`` jobs at a time.
 """
 
 from __future__ import annotations
@@ -57,24 +57,26 @@ from pathlib import Path
 from typing import Any
 
 from nmpc_gym.agents import store as zoo
+from nmpc_gym.agents import zoo_layout
 from nmpc_gym.cli import int_range
 from nmpc_gym.jobs import LocalBackend, RayBackend, single_thread
 
-__all__ = ["Job", "STEPS_PER_S", "estimate_s", "job_argv", "job_status", "main",
-           "plan_wall_s", "run_job", "run_jobs", "shipped_plan"]
+__all__ = ["Job", "estimate_s", "job_argv", "job_status", "main", "plan_wall_s", "run_job",
+           "run_jobs", "shipped_plan", "steps_per_s", "training_estimates"]
 
 REPO = Path(__file__).resolve().parents[2]
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
-#: The shipped envs, in plan order, and the training seeds of the shipped set.
+#: The shipped envs, in plan order (the shipped plants' declarations), and the training
+#: seeds of the shipped set.
 ENV_IDS, SEEDS = zoo.SHIPPED_ENV_IDS, zoo.SHIPPED_SEEDS
-#: Env steps per second of one job on one core of the 2-core x86_64 machine (torch 1
-#: thread, the hyperparameters of nmpc_gym/training/hyperparams/, measured with the machine
-#: shared, so on the slow side), for estimates before any run of that kind is complete.
-STEPS_PER_S: dict[tuple[str, str], float] = {
-    ("ppo", "Arm-v0"): 1400.0, ("ppo", "Crane-v0"): 650.0, ("ppo", "MobileRobot-v0"): 1200.0,
-    ("sac", "Arm-v0"): 250.0, ("sac", "Crane-v0"): 250.0, ("sac", "MobileRobot-v0"): 250.0,
-    ("td3", "Arm-v0"): 400.0, ("td3", "Crane-v0"): 300.0, ("td3", "MobileRobot-v0"): 400.0,
-}
+#: Env steps per second of a job where its plant declares no estimate for the algorithm
+#: (each plant declares its own: ``Training.steps_per_s`` of
+#: :class:`~nmpc_gym.plants.registry.Training`, measured on one core of the 2-core x86_64
+#: machine, torch 1 thread, the hyperparameters of nmpc_gym/training/hyperparams/, with
+#: the machine shared, so on the slow side).
+DEFAULT_STEPS_PER_S = 500.0
+#: The evaluation episodes' length where the plant declares none (``Training.episode_steps``).
+DEFAULT_EPISODE_STEPS = 1000
 #: The shipped set: ``(algo, variant, envs)`` in priority order (the module docstring).
 GROUPS = zoo.SHIPPED_SET
 #: Residual actions compute the reference's feedforward input in every step.
@@ -85,7 +87,27 @@ STACK_SLOWDOWN = 1.2
 #: per step), and the evaluations and episodes of a run (nmpc_gym.training.rl's defaults).
 EVAL_STEPS_PER_S = 1000.0
 N_EVALUATIONS, EVAL_EPISODES = 20, 5
-EPISODE_STEPS = {"Arm-v0": 400, "Crane-v0": 150, "MobileRobot-v0": 1000}
+
+
+def training_estimates(env_id: str):
+    """The training estimates the plant of ``env_id`` declares
+    (:class:`~nmpc_gym.plants.registry.Training`), or ``None`` (not a declared env, or
+    its plant declares none)."""
+    from nmpc_gym.plants.registry import declared_envs, declared_training
+
+    for plant, env in declared_envs():
+        if env.id == env_id:
+            return declared_training(plant)
+    return None
+
+
+def steps_per_s(algo: str, env_id: str) -> float:
+    """The declared env steps per second of ``algo`` on ``env_id`` (one job, one core),
+    :data:`DEFAULT_STEPS_PER_S` where none is declared."""
+    training = training_estimates(env_id)
+    if training is None:
+        return DEFAULT_STEPS_PER_S
+    return training.steps_per_s.get(algo, DEFAULT_STEPS_PER_S)
 
 
 @dataclass(frozen=True)
@@ -104,7 +126,7 @@ class Job:
         return zoo.agent_name(self.algo, self.variant)
 
     def folder(self, root: Path | str) -> Path:
-        return zoo.run_folder(root, self.algo, self.env_id, self.seed, self.variant)
+        return zoo_layout.run_folder(root, self.algo, self.env_id, self.seed, self.variant)
 
     def label(self) -> str:
         return f"{self.agent} {self.env_id} seed {self.seed}"
@@ -144,10 +166,10 @@ def job_status(job: Job, root: Path | str) -> tuple[str, int]:
     """``("complete", steps)``, ``("resume", steps of its last checkpoint)`` or
     ``("new", 0)``."""
     folder = job.folder(root)
-    if zoo.is_complete(folder, job.env_id):
-        record = json.loads((folder / zoo.CONFIG_JSON).read_text(encoding="utf-8"))
+    if zoo_layout.is_complete(folder, job.env_id):
+        record = json.loads((folder / zoo_layout.CONFIG_JSON).read_text(encoding="utf-8"))
         return "complete", int(record.get("num_timesteps_done", 0))
-    partial = zoo.staging_folder(folder)
+    partial = zoo_layout.staging_folder(folder)
     steps = [int(p.name.split("_")[-2]) for p in partial.glob("rl_model_*_steps.zip")
              if p.name.split("_")[-2].isdigit()] if partial.is_dir() else []
     return ("resume", max(steps)) if steps else ("new", 0)
@@ -173,13 +195,14 @@ def estimate_s(job: Job, root: Path | str, hyperparams_dir: Path = HYPERPARAMS_D
     rate = _measured_rate(job, root)
     if rate is not None:  # wall time per step of complete runs, evaluations included
         return left / rate
-    name = job.env_id.split("/")[-1]
-    rate = STEPS_PER_S.get((job.algo, name), 500.0)
+    rate = steps_per_s(job.algo, job.env_id)
     if job.variant == "residual":
         rate /= RESIDUAL_SLOWDOWN
     elif job.variant == "stack":
         rate /= STACK_SLOWDOWN
-    evals = N_EVALUATIONS * EVAL_EPISODES * EPISODE_STEPS.get(name, 1000) / EVAL_STEPS_PER_S
+    training = training_estimates(job.env_id)
+    episode = DEFAULT_EPISODE_STEPS if training is None else training.episode_steps
+    evals = N_EVALUATIONS * EVAL_EPISODES * episode / EVAL_STEPS_PER_S
     return left / rate + evals * left / max(budget, 1)
 
 
@@ -304,9 +327,9 @@ def _env_id(name: str) -> str:
 
 def _variant(text: str) -> str:
     value = "" if text == "plain" else text
-    if value not in zoo.VARIANTS:
+    if value not in zoo_layout.VARIANTS:
         raise argparse.ArgumentTypeError(f"unknown variant {text!r}; known: plain, "
-                                         f"{', '.join(v for v in zoo.VARIANTS if v)}")
+                                         f"{', '.join(v for v in zoo_layout.VARIANTS if v)}")
     return value
 
 
@@ -320,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--workers", type=_positive, default=2,
                    help="jobs at a time (local pool; CPUs of the local Ray instance)")
-    p.add_argument("-f", "--folder", type=Path, default=zoo.AGENTS_ZOO,
+    p.add_argument("-f", "--folder", type=Path, default=zoo_layout.AGENTS_ZOO,
                    help="the store to write to (default: the shipped agents_zoo/)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the plan with estimated wall times and exit")

@@ -196,13 +196,14 @@ def test_baseline_friction_vocabulary():
 
 
 def test_baseline_registry():
-    from nmpc_gym.agents.baselines import BASELINES as REGISTRY
     from nmpc_gym.agents.baselines import baseline_for
+    from nmpc_gym.plants.registry import plant_info
 
     for env_id, cls in BASELINES.items():
         env = gym.make(env_id)
         name, factory = baseline_for(env.unwrapped.plant)
         assert isinstance(name, str) and name
         assert isinstance(factory(env), cls)
-    assert baseline_for("no_such_plant") is None
-    assert set(REGISTRY) >= {"arm", "crane", "mobile_robot"}
+        assert plant_info(env.unwrapped.plant).baseline.name == name  # the declaration
+    with pytest.raises(ValueError, match="unknown plant 'no_such_plant'"):
+        baseline_for("no_such_plant")

@@ -93,14 +93,14 @@ def test_initial_input_kernel_equals_initial_input(plant):
 
     fk, fp = friction_arrays(spec.controller_friction())
     params = spec.params_cls()
-    idx = np.array([cols.index(c) for c in spec.initial_input_columns], dtype=np.int64)
+    idx = np.array([cols.index(c) for c in spec.feedforward.columns], dtype=np.int64)
     for seed in range(5):
         base.reset(seed=seed)
         rows = np.ascontiguousarray(base._reference_rows(0, 10))
         x0 = np.asarray(base.state, dtype=np.float64) + 0.01 * rng.standard_normal(spec.nx)
-        expected = spec.initial_input(params, fk, fp, x0, rows, cols)
+        expected = spec.feedforward.initial_input(params, fk, fp, x0, rows, cols)
         out = np.empty((10, spec.nu))
-        spec.initial_input_kernel(x0, rows, idx, params.as_array(), fk, fp, out)
+        spec.feedforward.kernel(x0, rows, idx, params.as_array(), fk, fp, out)
         np.testing.assert_array_equal(out, expected)
 
 
@@ -108,6 +108,8 @@ def test_spec_refuses_an_initial_input_kernel_that_is_not_compiled():
     import dataclasses
 
     spec = get_plant("arm")
-    with pytest.raises(TypeError, match="initial_input_kernel must be a numba-compiled"):
-        dataclasses.replace(spec, initial_input_kernel=lambda *a: None)
-    assert isinstance(dataclasses.replace(spec, initial_input_kernel=None), PlantSpec)
+    ff = spec.feedforward
+    with pytest.raises(TypeError, match="Feedforward.kernel must be a numba-compiled"):
+        dataclasses.replace(ff, kernel=lambda *a: None)
+    plain = dataclasses.replace(ff, kernel=None, columns=())
+    assert isinstance(dataclasses.replace(spec, feedforward=plain), PlantSpec)

@@ -26,7 +26,6 @@ from nmpc_gym.agents.ekf import ExtendedKalmanFilter, UpdateResult
 from nmpc_gym.agents.estimation import (
     DISTURBANCE_MODELS,
     EstimatorSettings,
-    crane_rest_split,
     default_settings,
     initial_estimate,
     make_augmented_model,
@@ -37,9 +36,11 @@ from nmpc_gym.models.friction import LinearFrictionParams, regressor
 from nmpc_gym.plants.arm.baseline import ComputedTorquePD
 from nmpc_gym.plants.arm.model import ArmModel, ArmParams
 from nmpc_gym.plants.crane.baseline import FlatnessFeedforward
-from nmpc_gym.plants.crane.model import CraneModel, CraneParams, crane_f
+from nmpc_gym.plants.crane.dynamics import crane_f
+from nmpc_gym.plants.crane.kinematics import crane_rest_split
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams
 from nmpc_gym.plants.mobile_robot.baseline import ReferenceFeedforward
-from nmpc_gym.plants.spec import DEFAULT, get_plant, plant_names
+from nmpc_gym.plants.spec import DEFAULT, get_plant
 from tests.helpers import (
     check_augmented_jacobians,
     random_takagi_sugeno,
@@ -276,14 +277,19 @@ def sample_points(plant):
     ]
 
 
+#: the paper's plants, with a disturbance scale each (plants that other test modules
+#: register during collection are not this test's subject)
+D_SCALE = {"arm": 1.0, "crane": 1e-4, "mobile_robot": 1e-3}
+
+
 @pytest.mark.parametrize("disturbance_model", DISTURBANCE_MODELS)
-@pytest.mark.parametrize("plant", plant_names())
+@pytest.mark.parametrize("plant", sorted(D_SCALE))
 def test_augmented_jacobians_match_finite_differences(plant, disturbance_model):
     dt = SAMPLE_TIME.get(plant, 0.01)
     settings = replace(default_settings(plant), disturbance_model=disturbance_model)
     model = make_augmented_model(plant, dt, settings=settings)
     rng = np.random.default_rng(0)
-    d_scale = {"arm": 1.0, "crane": 1e-4, "mobile_robot": 1e-3}[plant]
+    d_scale = D_SCALE[plant]
     for x, u in sample_points(plant):
         z = np.concatenate([x, d_scale * rng.normal(size=model.nd)])
         check_augmented_jacobians(model, z, u)

@@ -10,6 +10,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 import nmpc_gym
 from nmpc_gym.agents import NMPCPolicy
 from nmpc_gym.agents.estimation import default_settings
+from nmpc_gym.agents.records import SolverOptions, problem_records
 from nmpc_gym.models.friction import linear_joint_friction
 from nmpc_gym.plants.arm.baseline import ComputedTorquePD
 from nmpc_gym.plants.arm.model import ArmModel
@@ -213,18 +214,15 @@ def test_time_budget_keeps_conjugate_gradients():
     pr = recorder.recorded[5]
     assert pr["plant"] == "arm"
     plant = S.ocp_plant(pr["plant"])
-    keys = ("x0", "U0", "D", "p", "fk", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN",
-            "pen", "lo", "hi")
-    one_call = S.solve_ocp(plant, S.METHODS["cg"], *[pr[k] for k in keys], 150, 0.0,
-                           0.0, 1e-9)
-    gradient = S.solve_ocp(plant, S.METHODS["gradient"], *[pr[k] for k in keys], 150,
-                           0.0, 0.0, 1e-9)
+    records = problem_records(pr)
+    args = (plant, pr["x0"], pr["U0"], pr["D"], *records)
+    one_call = S.solve_ocp(*args, SolverOptions(S.METHODS["cg"], 150, 0.0, 0.0, 1e-9))
+    gradient = S.solve_ocp(*args, SolverOptions(S.METHODS["gradient"], 150, 0.0, 0.0, 1e-9))
     U, status, iters, cost, gnorm, dt = budget._solve(
         pr["x0"], pr["U0"], pr["D"], pr["Yd"], pr["Xd"], pr["Ur"]
     )
     assert iters == 150
-    rest = [pr[k] for k in keys[2:16]]
-    assert cost == pytest.approx(S.total_cost(plant, pr["x0"], U, *rest))
+    assert cost == pytest.approx(S.total_cost(plant, pr["x0"], U, pr["D"], *records[:3]))
     # CG does better than steepest descent here, and the budgeted solve (one iteration,
     # then the other 149 in one call: one restart of the conjugate directions) keeps most
     # of that advantage (a restart every iteration would be steepest descent, none of

@@ -9,7 +9,8 @@ import pytest
 import nmpc_gym  # noqa: F401
 from nmpc_gym.agents import NMPCPolicy
 from nmpc_gym.agents.ocp import TOL_COST_DEFAULTS, settings_for
-from nmpc_gym.agents.solver import METHODS, ocp_plant, solve_ocp, total_cost
+from nmpc_gym.agents.records import problem_records
+from nmpc_gym.agents.solver import ocp_plant, solve_ocp, total_cost
 
 
 def test_the_cost_tolerance_defaults_per_method_and_follows_it():
@@ -52,13 +53,11 @@ def test_the_default_tolerance_stays_at_the_tight_optimum():
     worst = 0.0
     for p in policy.recorded[1:]:
         plant = ocp_plant(p["plant"])
-        args = (plant, METHODS["gauss-newton"], p["x0"], p["U0"], p["D"], p["p"], p["fk"],
-                p["fp"], p["T"], p["Yd"], p["Xd"], p["Ur"], p["q"], p["s"], p["r"], p["qN"],
-                p["sN"], p["pen"], p["lo"], p["hi"])
-        U, *_ = solve_ocp(*args, st.max_iterations, st.tol_grad, st.tol_cost, st.levenberg)
-        U_tight, *_ = solve_ocp(*args, 50, st.tol_grad, 0.0, st.levenberg)
-        cost = [total_cost(plant, p["x0"], np.ascontiguousarray(V), p["D"], p["p"], p["fk"],
-                           p["fp"], p["T"], p["Yd"], p["Xd"], p["Ur"], p["q"], p["s"],
-                           p["r"], p["qN"], p["sN"], p["pen"]) for V in (U, U_tight)]
+        model, ref, weights, bounds = problem_records(p)
+        args = (plant, p["x0"], p["U0"], p["D"], model, ref, weights, bounds)
+        U, *_ = solve_ocp(*args, st.solver_options())
+        U_tight, *_ = solve_ocp(*args, st.solver_options(50)._replace(tol_cost=0.0))
+        cost = [total_cost(plant, p["x0"], np.ascontiguousarray(V), p["D"], model, ref,
+                           weights) for V in (U, U_tight)]
         worst = max(worst, (cost[0] - cost[1]) / abs(cost[1]))
     assert worst < 1e-6

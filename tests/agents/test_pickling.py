@@ -190,7 +190,7 @@ def test_an_estimator_copy_continues_bit_for_bit(env_id):
     x = env.unwrapped.state
     est.reset(np.concatenate([x, np.zeros(est.model.nd), est.model.nominal_theta()]),
               est.P0)
-    u0 = plant.safe_input(plant.params_cls(), x)
+    u0 = plant.safety.safe_input(plant.params_cls(), x)
     y0, _ = est.model.measurement(est.x)
 
     def steps(e, seed):

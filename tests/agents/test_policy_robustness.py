@@ -38,7 +38,7 @@ NORMAL_STEPS = 15
 
 
 def _neuro_fuzzy_nmpc(env):
-    from nmpc_gym.models.friction import load_shipped_neuro_fuzzy_friction
+    from nmpc_gym.models.friction_files import load_shipped_neuro_fuzzy_friction
 
     return NMPCPolicy.for_env(env, friction=load_shipped_neuro_fuzzy_friction(0.05))
 
@@ -169,7 +169,8 @@ def test_crane_zero_preview_for_one_step_keeps_the_previous_plan():
 
 
 def test_crane_feedforward_is_nan_without_a_rope_geometry():
-    from nmpc_gym.plants.crane.model import CraneParams, crane_feedforward
+    from nmpc_gym.plants.crane.feedforward import crane_feedforward
+    from nmpc_gym.plants.crane.model import CraneParams
 
     env = gym.make(ENVS["crane"])
     cols = env.unwrapped.reference_columns

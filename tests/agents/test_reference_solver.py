@@ -18,6 +18,7 @@ import pytest
 
 from nmpc_gym.agents import reference_solver as ref
 from nmpc_gym.agents.ocp import settings_for
+from nmpc_gym.agents.records import PredictionModel, SolverOptions, problem_records
 from nmpc_gym.agents.reference_solver import euler_step_function, solve_ipopt, symbolic_plant
 from nmpc_gym.agents.solver import (
     METHOD_GAUSS_NEWTON,
@@ -29,18 +30,15 @@ from nmpc_gym.agents.solver import (
     solve_ocp,
     total_cost,
 )
-from nmpc_gym.models.friction import (
-    LinearFrictionParams,
-    linear_joint_friction,
-    load_shipped_neuro_fuzzy_friction,
-    ts_joint_friction,
-)
+from nmpc_gym.models.friction import LinearFrictionParams, linear_joint_friction, ts_joint_friction
+from nmpc_gym.models.friction_files import load_shipped_neuro_fuzzy_friction
 from nmpc_gym.plants.arm.model import ArmParams, default_arm_friction
 from nmpc_gym.plants.casadi_forms import SymbolicPlant
-from nmpc_gym.plants.crane.model import CraneModel, CraneParams, default_winch_friction
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams
+from nmpc_gym.plants.crane.params import default_winch_friction
 from nmpc_gym.plants.mobile_robot.model import MobileRobotParams, default_drive_friction
-from nmpc_gym.plants.spec import PlantKernels, PlantSpec, get_plant
-from tests.linear_plant import linear_penalty, linear_rhs, linear_rhs_jac, linear_track
+from nmpc_gym.plants.spec import Estimation, Feedforward, PlantSpec, Safety, Signal, get_plant
+from tests.linear_plant import linear_kernels
 
 # ------------------------------------------------------------------ a linear test plant
 LINEAR_NX, LINEAR_NU, LINEAR_NY = 3, 2, 2
@@ -69,25 +67,23 @@ class _LinearParams:
 LINEAR_SPEC = PlantSpec(
     name="reference_test_linear",
     params_cls=_LinearParams,
-    state_names=("a", "b", "c"), state_units=("-",) * 3,
-    input_names=("u1", "u2"), input_units=("-",) * 2,
-    output_names=("a", "b", "c"), output_units=("-",) * 3,
-    tracked_names=("a", "b"), tracked_units=("-",) * 2,
+    states=tuple(Signal(n, "-") for n in ("a", "b", "c")),
+    inputs=tuple(Signal(n, "-") for n in ("u1", "u2")),
+    outputs=tuple(Signal(n, "-") for n in ("a", "b", "c")),
+    tracked=tuple(Signal(n, "-") for n in ("a", "b")),
     u_low=(-5.0, -5.0), u_high=(5.0, 5.0),
-    kernels=PlantKernels(rhs=linear_rhs, rhs_jac=linear_rhs_jac, step=None,
-                         track=linear_track, measure=None, penalty=linear_penalty,
-                         friction_acting=None, status=None),
-    work_size=1, n_penalty=1, termination_reasons=(),
+    kernels=linear_kernels(),
+    work_size=1, n_penalty=1,
     plant_friction=lambda: None, controller_friction=lambda: None,
-    safe_input=lambda params, x: np.zeros(LINEAR_NU),
-    initial_input=lambda params, fk, fp, x0, rows, columns: np.zeros((len(rows), LINEAR_NU)),
-    estimate_state=lambda params, y, x_guess=None: np.asarray(y, dtype=np.float64),
+    feedforward=Feedforward(
+        lambda params, fk, fp, x0, rows, columns: np.zeros((len(rows), LINEAR_NU))),
+    estimation=Estimation(lambda params, y, x_guess=None: np.asarray(y, dtype=np.float64)),
+    safety=Safety(lambda params, x: np.zeros(LINEAR_NU)),
     symbolic=f"{__name__}:_linear_symbolic",
 )
 
 # ------------------------------------------------------------------------------ data
 PLANTS = ("arm", "crane", "mobile_robot", LINEAR)
-COST_KEYS = ("D", "p", "fk", "fp", "T", "Yd", "Xd", "Ur", "q", "s", "r", "qN", "sN", "pen")
 
 
 def _spec(plant: str) -> str | PlantSpec:
@@ -167,7 +163,7 @@ def test_casadi_euler_step_equals_compiled_euler_step(plant: str, friction: str)
         x = _random_state(plant, rng)
         u = _random_input(plant, rng)
         d = 0.1 * _random_input(plant, rng) if plant != "crane" else rng.uniform(-1e-3, 1e-3, 2)
-        want = euler_step(ocp, x, u, d, p, linear_joint_friction, fp, T)
+        want = euler_step(ocp, x, u, d, PredictionModel(p, linear_joint_friction, fp, T))
         got = np.asarray(F(x, u, d, p, fp.ravel(), T)).ravel()
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-12 * np.abs(want).max())
 
@@ -181,7 +177,8 @@ def test_casadi_step_covers_the_robot_friction_saturation() -> None:
     ocp = ocp_plant("mobile_robot")
     x = np.array([0.1, -0.2, 0.3])
     for u in (np.array([0.01, -0.02]), np.array([-0.015, 0.03]), np.array([0.5, 0.001])):
-        want = euler_step(ocp, x, u, np.zeros(2), p, linear_joint_friction, fp, T)
+        want = euler_step(ocp, x, u, np.zeros(2),
+                          PredictionModel(p, linear_joint_friction, fp, T))
         got = np.asarray(F(x, u, np.zeros(2), p, fp.ravel(), T)).ravel()
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
 
@@ -216,7 +213,8 @@ def test_casadi_tracked_output_and_penalty_equal_the_kernels(plant: str) -> None
 def test_crane_symbols_are_in_the_kernels_parameter_order() -> None:
     """The generated crane module indexes ``p`` in the order of the sympy symbols."""
     from nmpc_gym.plants.crane.equations import PARAM_NAMES, STATE_NAMES
-    from nmpc_gym.plants.crane.model import CRANE_PARAM_ORDER, CRANE_SPEC
+    from nmpc_gym.plants.crane.model import CRANE_SPEC
+    from nmpc_gym.plants.crane.params import CRANE_PARAM_ORDER
 
     assert PARAM_NAMES == CRANE_PARAM_ORDER
     assert STATE_NAMES == CRANE_SPEC.state_names
@@ -257,7 +255,7 @@ def _problem(plant: str, seed: int, N: int = 6) -> dict:
         Ur = rng.uniform(-0.5, 0.5, (N, 2))
         U0 = Ur + rng.uniform(-0.1, 0.1, (N, 2))
     fk = linear_joint_friction
-    X = simulate(ocp, x0, Ur, np.zeros((N, 2)), p, fk, fp, T)
+    X = simulate(ocp, x0, Ur, np.zeros((N, 2)), PredictionModel(p, fk, fp, T))
     Xd = X + 0.02 * rng.standard_normal(X.shape)
     if plant == "crane":
         Xd = np.tile(CRANE_REST, (N + 1, 1))
@@ -275,16 +273,16 @@ def _problem(plant: str, seed: int, N: int = 6) -> dict:
 def _ours(problem: dict) -> tuple[np.ndarray, float, int]:
     P = problem
     U, status, _, _, _ = solve_ocp(
-        ocp_plant(P["plant"]), METHOD_GAUSS_NEWTON, P["x0"], P["U0"], P["D"], P["p"], P["fk"],
-        P["fp"], P["T"], P["Yd"], P["Xd"], P["Ur"], P["q"], P["s"], P["r"], P["qN"], P["sN"],
-        P["pen"], P["lo"], P["hi"], 200, 1e-12, 1e-15, 1e-9,
+        ocp_plant(P["plant"]), P["x0"], P["U0"], P["D"], *problem_records(P),
+        SolverOptions(METHOD_GAUSS_NEWTON, 200, 1e-12, 1e-15, 1e-9),
     )
     return U, _cost(P, U), status
 
 
 def _cost(P: dict, U: np.ndarray) -> float:
-    return float(total_cost(ocp_plant(P["plant"]), P["x0"], np.ascontiguousarray(U),
-                            *(P[k] for k in COST_KEYS)))
+    model, ref, weights, _ = problem_records(P)
+    return float(total_cost(ocp_plant(P["plant"]), P["x0"], np.ascontiguousarray(U), P["D"],
+                            model, ref, weights))
 
 
 @pytest.mark.parametrize("plant", PLANTS)
@@ -300,7 +298,7 @@ def test_gauss_newton_reaches_ipopts_optimum(plant: str) -> None:
     assert abs(J - res["cost"]) <= 1e-6 * abs(res["cost"])
     if plant in ("arm", "crane"):  # the penalties took part
         ocp = ocp_plant(plant)
-        X = simulate(ocp, P["x0"], res["U"], P["D"], P["p"], P["fk"], P["fp"], P["T"])
+        X = simulate(ocp, P["x0"], res["U"], P["D"], problem_records(P)[0])
         assert any(np.any(penalty_residuals(ocp, x, P["p"], P["pen"])[0] != 0.0) for x in X)
 
 

@@ -11,14 +11,13 @@ import numpy as np
 import pytest
 
 import nmpc_gym  # noqa: F401  (registers the envs)
-from nmpc_gym.agents import registry
+from nmpc_gym.agents import policy_specs
+from nmpc_gym.agents.policy_specs import PolicySpec, unregister_policy_kind
 from nmpc_gym.agents.registry import (
-    PolicySpec,
     make_policy,
     parse_policy,
     policy_env_kwargs,
     register_policy_kind,
-    unregister_policy_kind,
 )
 from nmpc_gym.evaluation import run as evaluate
 from nmpc_gym.evaluation.episodes import make_env, run_episode
@@ -135,7 +134,7 @@ def test_an_unknown_spec_lists_the_kinds(spec, message):
     with pytest.raises(ValueError, match=message) as info:
         parse_policy(spec)
     if "known" in message:
-        for kind in (*registry.policy_kinds(), "ALGO:PATH", "module:factory", "ppo_lstm"):
+        for kind in (*policy_specs.policy_kinds(), "ALGO:PATH", "module:factory", "ppo_lstm"):
             assert kind in str(info.value)
 
 
@@ -227,8 +226,8 @@ def test_a_registered_kind_evaluates_end_to_end(tmp_path):
     register_policy_kind("minus-half", factory, label="constant -0.5",
                          unavailable=lambda plant: None if plant.name == "arm" else "arm only")
     try:
-        assert "minus-half" in registry.policy_kinds()
-        assert "minus-half" in registry.policy_kinds_help()
+        assert "minus-half" in policy_specs.policy_kinds()
+        assert "minus-half" in policy_specs.policy_kinds_help()
         records = _evaluate(tmp_path, "minus-half")
         assert made and made[0] == "minus-half"
         for r in records:
@@ -256,7 +255,7 @@ def test_registering_checks_its_arguments():
         register_policy_kind("mine", lambda env: None)
     with pytest.raises(ValueError, match="not a registered policy kind"):
         unregister_policy_kind("nmpc")
-    assert "mine" not in registry.policy_kinds()
+    assert "mine" not in policy_specs.policy_kinds()
 
 
 # ---------------------------------------------------------------------------- real time
@@ -319,11 +318,11 @@ def test_a_shipped_agent_without_any_zoo_says_how_to_give_one(monkeypatch, tmp_p
     """An installation without the checkout's agents_zoo/ and without NMPC_GYM_ZOO: asking
     for a shipped agent names --zoo and the environment variable, not a folder that is
     not there."""
-    from nmpc_gym.agents import registry, store
+    from nmpc_gym.agents import registry, zoo_layout
 
-    monkeypatch.delenv(store.ZOO_ENV_VAR, raising=False)
-    monkeypatch.setattr(store, "AGENTS_ZOO", tmp_path / "absent")
-    assert store.default_zoo() is None
+    monkeypatch.delenv(zoo_layout.ZOO_ENV_VAR, raising=False)
+    monkeypatch.setattr(zoo_layout, "AGENTS_ZOO", tmp_path / "absent")
+    assert zoo_layout.default_zoo() is None
     env = gym.make("nmpc_gym/Crane-v0", control_steps=10)
     with pytest.raises(FileNotFoundError, match=r"no zoo of shipped agents.*--zoo PATH.*"
                                                 r"NMPC_GYM_ZOO"):

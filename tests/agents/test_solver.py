@@ -4,15 +4,20 @@ import numpy as np
 import pytest
 
 from nmpc_gym.agents import solver as S
+from nmpc_gym.agents.records import (
+    InputBounds,
+    OCPWeights,
+    PredictionModel,
+    SolverOptions,
+    Tracking,
+)
 from nmpc_gym.agents.solver import make_ocp_plant, ocp_plant
+from nmpc_gym.agents.status import SolverStatus
 from nmpc_gym.models.friction import friction_arrays, no_friction, regressor
 from nmpc_gym.plants.arm.model import ArmModel, ArmParams, default_arm_friction
-from nmpc_gym.plants.crane.model import (
-    CraneModel,
-    CraneParams,
-    crane_feedforward,
-    default_winch_friction,
-)
+from nmpc_gym.plants.crane.feedforward import crane_feedforward
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams
+from nmpc_gym.plants.crane.params import default_winch_friction
 from nmpc_gym.plants.crane.reference import CraneMove
 from nmpc_gym.plants.mobile_robot.model import MobileRobotParams, default_drive_friction
 from tests.helpers import central_difference_jacobian
@@ -28,6 +33,54 @@ ARM, CRANE, ROBOT = ocp_plant("arm"), ocp_plant("crane"), ocp_plant("mobile_robo
 #: the linear plant of the LQR tests: 3 states (all tracked), 2 inputs
 LINEAR = make_ocp_plant(linear_rhs, linear_rhs_jac, linear_track, linear_penalty, 1, 1, 3, 2, 3)
 LIN_FK, LIN_FP = no_friction(2)
+
+
+# --------------------------------------------------------------------------------------
+# the compiled functions called with a problem's data listed flat (params, friction and
+# sample time, the references, the weights; bounds and options for the solver): the
+# records built here, per call, as the controller builds them
+# --------------------------------------------------------------------------------------
+def ocp_records(p, fk, fp, T, Yd, Xd, Ur, q, s, r, qN, sN, pen):
+    """``(model, tracking, weights)`` of flat problem data."""
+    return (PredictionModel(p, fk, fp, float(T)), Tracking(Yd, Xd, Ur),
+            OCPWeights(q, s, r, qN, sN, pen))
+
+
+def total_cost(plant, x0, U, D, *data):
+    return S.total_cost(plant, x0, U, D, *ocp_records(*data))
+
+
+def cost_and_gradient(plant, x0, U, D, *data):
+    return S.cost_and_gradient(plant, x0, U, D, *ocp_records(*data))
+
+
+def gauss_newton_system(plant, x0, U, D, *data):
+    return S.gauss_newton_system(plant, x0, U, D, *ocp_records(*data))
+
+
+def gauss_newton_stages(plant, x0, U, D, *data):
+    return S.gauss_newton_stages(plant, x0, U, D, *ocp_records(*data))
+
+
+def simulate(plant, x0, U, D, p, fk, fp, T):
+    return S.simulate(plant, x0, U, D, PredictionModel(p, fk, fp, float(T)))
+
+
+def euler_step(plant, x, u, d, p, fk, fp, T):
+    return S.euler_step(plant, x, u, d, PredictionModel(p, fk, fp, float(T)))
+
+
+def euler_step_jacobians(plant, x, u, d, p, fk, fp, T):
+    return S.euler_step_jacobians(plant, x, u, d, PredictionModel(p, fk, fp, float(T)))
+
+
+def solve_ocp(plant, method, x0, U0, D, *rest):
+    """``S.solve_ocp`` of the flat data, then ``lo, hi, max_iter, tol_grad, tol_cost,
+    mu0``."""
+    data, (lo, hi, max_iter, tol_grad, tol_cost, mu0) = rest[:13], rest[13:]
+    return S.solve_ocp(plant, x0, U0, D, *ocp_records(*data), InputBounds(lo, hi),
+                       SolverOptions(int(method), int(max_iter), float(tol_grad),
+                                     float(tol_cost), float(mu0)))
 
 
 def fkp(model):
@@ -107,7 +160,7 @@ def fd_gradient(pr, h):
             step = h * max(1.0, abs(U[i, k]))
             Up[i, k] += step
             Um[i, k] -= step
-            G[i, k] = (S.total_cost(*cost_args(pr, Up)) - S.total_cost(*cost_args(pr, Um))) / (
+            G[i, k] = (total_cost(*cost_args(pr, Up)) - total_cost(*cost_args(pr, Um))) / (
                 2 * step
             )
     return G
@@ -123,16 +176,16 @@ def test_adjoint_gradient_matches_finite_differences(plant, penalty, at_bounds):
         pr["U"][::2, 0] = pr["lo"][0]
         pr["U"][1::3, 1] = pr["hi"][1]
     if penalty and plant != "mobile_robot":
-        X = S.simulate(*cost_args(pr)[:8])
+        X = simulate(*cost_args(pr)[:8])
         active = [np.any(S.penalty_residuals(pr["plant"], x, pr["p"], pr["pen"])[0]) for x in X[1:]]
         assert any(active), "the penalty must be active somewhere in this test"
-    J, G = S.cost_and_gradient(*cost_args(pr))
-    assert J == pytest.approx(S.total_cost(*cost_args(pr)), rel=1e-13)
+    J, G = cost_and_gradient(*cost_args(pr))
+    assert J == pytest.approx(total_cost(*cost_args(pr)), rel=1e-13)
     h = 1e-6 if plant != "crane" else 1e-7
     Gfd = fd_gradient(pr, h)
     np.testing.assert_allclose(G, Gfd, rtol=2e-5, atol=2e-5 * np.abs(Gfd).max())
     # the Gauss-Newton system carries the same gradient
-    Jg, g, H = S.gauss_newton_system(*cost_args(pr))
+    Jg, g, H = gauss_newton_system(*cost_args(pr))
     assert Jg == pytest.approx(J, rel=1e-12)
     np.testing.assert_allclose(g, G.ravel(), rtol=1e-9, atol=1e-12 * np.abs(G).max())
     np.testing.assert_allclose(H, H.T)
@@ -161,11 +214,11 @@ def test_riccati_step_is_the_condensed_gauss_newton_step(plant, fixed, mu):
     cost and gradient are the condensed system's."""
     rng = np.random.default_rng(21)
     pr = PROBLEMS[plant](rng, N=10)
-    J, g, H = S.gauss_newton_system(*cost_args(pr))
-    Js, G, X, As, Bs, Ws, vs = S.gauss_newton_stages(*cost_args(pr))
+    J, g, H = gauss_newton_system(*cost_args(pr))
+    Js, G, X, As, Bs, Ws, vs = gauss_newton_stages(*cost_args(pr))
     assert Js == pytest.approx(J, rel=1e-12)
     np.testing.assert_allclose(G.ravel(), g, rtol=1e-9, atol=1e-12 * np.abs(g).max())
-    np.testing.assert_allclose(X, S.simulate(*cost_args(pr)[:8]), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(X, simulate(*cost_args(pr)[:8]), rtol=1e-12, atol=1e-14)
     free = np.ones(pr["U"].shape, dtype=bool)
     if fixed == "some":
         free[::3, 0] = False
@@ -191,9 +244,9 @@ def test_riccati_step_raises_the_damping_of_a_singular_system():
     pr["r"] = np.zeros(2)
     pr["q"], pr["qN"] = np.zeros(2), np.array([1.0, 1.0])
     pr["s"], pr["sN"] = np.zeros(3), np.zeros(3)
-    J, g, H = S.gauss_newton_system(*cost_args(pr))
+    J, g, H = gauss_newton_system(*cost_args(pr))
     assert np.linalg.matrix_rank(H) < H.shape[0]
-    _, G, X, As, Bs, Ws, vs = S.gauss_newton_stages(*cost_args(pr))
+    _, G, X, As, Bs, Ws, vs = gauss_newton_stages(*cost_args(pr))
     free = np.ones(pr["U"].shape, dtype=bool)
     ok, step, predicted, mu = S.gauss_newton_step(pr["plant"], As, Bs, Ws, vs, G, pr["U"],
                                                   pr["Ur"], pr["r"], free, 0.0)
@@ -213,14 +266,14 @@ def test_arrays_of_another_plant_are_refused():
     pr = arm_problem(rng)
     args = list(cost_args(pr))
     with pytest.raises(ValueError, match="number of states"):
-        S.total_cost(ROBOT, *args[1:])
+        total_cost(ROBOT, *args[1:])
     with pytest.raises(ValueError, match="number of states"):
-        S.solve_ocp(CRANE, 2, *args[1:], pr["lo"], pr["hi"], 5, 1e-4, 1e-9, 1e-9)
+        solve_ocp(CRANE, 2, *args[1:], pr["lo"], pr["hi"], 5, 1e-4, 1e-9, 1e-9)
     wide = pr["U"][:, [0, 1, 1]].copy()
     with pytest.raises(ValueError, match="number of inputs"):
-        S.euler_step(ARM, pr["x0"], wide[0], wide[0], *args[4:8])
+        euler_step(ARM, pr["x0"], wide[0], wide[0], *args[4:8])
     with pytest.raises(ValueError, match="tracked outputs"):
-        S.gauss_newton_system(ARM, *args[1:11], np.ones(3), *args[12:])
+        gauss_newton_system(ARM, *args[1:11], np.ones(3), *args[12:])
     with pytest.raises(ValueError, match="positive integer"):
         make_ocp_plant(linear_rhs, linear_rhs_jac, linear_track, linear_penalty, 1, 1, 0, 2, 3)
 
@@ -232,12 +285,12 @@ def test_prediction_model_jacobians_match_finite_differences(plant):
     x, u, d = pr["x0"], pr["U"][0], pr["D"][0]
     args = (pr["plant"],)
     fr = (pr["p"], pr["fk"], pr["fp"], pr["T"])
-    xn, A, B = S.euler_step_jacobians(*args, x, u, d, *fr)
+    xn, A, B = euler_step_jacobians(*args, x, u, d, *fr)
     # the same step to rounding: the Jacobian kernel computes f by its own formula, and
     # code compiled in another order may round it apart by an ulp (README "Compilation")
-    np.testing.assert_allclose(xn, S.euler_step(*args, x, u, d, *fr), rtol=1e-14, atol=0)
-    fx = lambda z: S.euler_step(*args, z, u, d, *fr)  # noqa: E731
-    fu = lambda w: S.euler_step(*args, x, w, d, *fr)  # noqa: E731
+    np.testing.assert_allclose(xn, euler_step(*args, x, u, d, *fr), rtol=1e-14, atol=0)
+    fx = lambda z: euler_step(*args, z, u, d, *fr)  # noqa: E731
+    fu = lambda w: euler_step(*args, x, w, d, *fr)  # noqa: E731
     eps = 1e-7 if plant == "crane" else 1e-6
     np.testing.assert_allclose(A, central_difference_jacobian(fx, x, eps), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(B, central_difference_jacobian(fu, u, eps), rtol=1e-5, atol=1e-9)
@@ -254,13 +307,13 @@ def test_prediction_model_is_euler_on_the_plant_model():
     h = (regressor(x[2:], fr) * fr.theta()).sum(-1)
     expected = x + pr["T"] * model.f(x, u + d - h)
     np.testing.assert_allclose(
-        S.euler_step(ARM, x, u, d, pr["p"], pr["fk"], pr["fp"], pr["T"]), expected, rtol=1e-13
+        euler_step(ARM, x, u, d, pr["p"], pr["fk"], pr["fp"], pr["T"]), expected, rtol=1e-13
     )
     crane = CraneModel()
     prc = crane_problem(rng)
     x, u = prc["x0"], prc["U"][0]
     np.testing.assert_allclose(
-        S.euler_step(CRANE, x, u, np.zeros(2), prc["p"], *no_friction(2), 0.002),
+        euler_step(CRANE, x, u, np.zeros(2), prc["p"], *no_friction(2), 0.002),
         x + 0.002 * crane.f(x, u), rtol=1e-12,
     )
 
@@ -310,8 +363,8 @@ def test_linear_quadratic_problem_reaches_the_lqr_solution(method):
     iters = {"gauss-newton": 20, "cg": 2000, "gradient": 20000}[method]
     # first-order methods cannot reduce the gradient far below sqrt(machine eps) * |g0|
     tol = 1e-11 if method == "gauss-newton" else 1e-6
-    U, status, it, J, gnorm = S.solve_ocp(*args, iters, tol, 0.0, 1e-12)
-    assert S.STATUS_NAMES[status] == "converged", (it, gnorm)
+    U, status, it, J, gnorm = solve_ocp(*args, iters, tol, 0.0, 1e-12)
+    assert SolverStatus(status).label == "converged", (it, gnorm)
     tol_u = 1e-8 if method == "gauss-newton" else 1e-6
     np.testing.assert_allclose(U, U_lqr, rtol=tol_u, atol=tol_u)
     assert J == pytest.approx(J_lqr, rel=1e-10)
@@ -341,16 +394,16 @@ def test_active_bounds_give_the_projected_optimum():
     feasible perturbation."""
     x0, N, nu, lo, hi, common, rng = box_problem()
     z = np.zeros
-    U, status, it, J, gnorm = S.solve_ocp(LINEAR, 2, x0, z((N, nu)), z((N, nu)),
+    U, status, it, J, gnorm = solve_ocp(LINEAR, 2, x0, z((N, nu)), z((N, nu)),
                                           *common, lo, hi, 50, 1e-10, 0.0, 1e-12)
-    assert S.STATUS_NAMES[status] == "converged"
+    assert SolverStatus(status).label == "converged"
     active = (np.isclose(U, lo) | np.isclose(U, hi)).sum()
     assert active >= 3
-    cost = lambda V: S.total_cost(LINEAR, x0, V, z((N, nu)), *common)  # noqa: E731
+    cost = lambda V: total_cost(LINEAR, x0, V, z((N, nu)), *common)  # noqa: E731
     for _ in range(200):
         V = np.clip(U + rng.normal(scale=0.05, size=U.shape), lo, hi)
         assert cost(V) >= J - 1e-12
-    _, G = S.cost_and_gradient(LINEAR, x0, U, z((N, nu)), *common)
+    _, G = cost_and_gradient(LINEAR, x0, U, z((N, nu)), *common)
     assert S.projected_gradient_norm(U, G, lo, hi) < 1e-8
 
 
@@ -366,7 +419,7 @@ def test_methods_agree_on_the_arm():
     args = cost_args(pr)
     out = {}
     for m, iters in (("gauss-newton", 50), ("cg", 5000)):
-        U, status, it, J, gnorm = S.solve_ocp(
+        U, status, it, J, gnorm = solve_ocp(
             pr["plant"], S.METHODS[m], *args[1:], pr["lo"], pr["hi"], iters, 1e-9, 0.0, 1e-12
         )
         out[m] = J
@@ -378,9 +431,9 @@ def test_non_finite_problem_reports_failure():
     pr = robot_problem(rng)
     pr["x0"] = np.array([np.nan, 0.0, 0.0])
     args = cost_args(pr)
-    U, status, it, J, gnorm = S.solve_ocp(pr["plant"], 2, *args[1:], pr["lo"], pr["hi"], 10,
+    U, status, it, J, gnorm = solve_ocp(pr["plant"], 2, *args[1:], pr["lo"], pr["hi"], 10,
                                           1e-6, 1e-9, 1e-9)
-    assert S.STATUS_NAMES[status] == "failed"
+    assert SolverStatus(status).label == "failed"
 
 
 def _ill_conditioned_lqr():
@@ -406,9 +459,9 @@ def test_default_stopping_rules_never_call_a_stall_converged(method):
     "converged" is at the optimum; first-order methods that stop early say "stalled" or
     "max-iterations"."""
     args, J_lqr = _ill_conditioned_lqr()
-    U, status, it, J, gnorm = S.solve_ocp(LINEAR, S.METHODS[method], *args, 300,
+    U, status, it, J, gnorm = solve_ocp(LINEAR, S.METHODS[method], *args, 300,
                                           1e-4, 1e-9, 1e-9)
-    name = S.STATUS_NAMES[status]
+    name = SolverStatus(status).label
     if method == "gauss-newton":
         assert name == "converged"
         assert J == pytest.approx(J_lqr, rel=1e-9)
@@ -423,12 +476,12 @@ def test_default_stopping_rules_never_call_a_stall_converged(method):
 def test_first_order_methods_reach_the_box_optimum(method):
     x0, N, nu, lo, hi, common, rng = box_problem()
     z = np.zeros
-    U_gn, _, _, J_gn, _ = S.solve_ocp(LINEAR, 2, x0, z((N, nu)), z((N, nu)), *common,
+    U_gn, _, _, J_gn, _ = solve_ocp(LINEAR, 2, x0, z((N, nu)), z((N, nu)), *common,
                                       lo, hi, 50, 1e-12, 0.0, 1e-12)
-    U, status, it, J, gnorm = S.solve_ocp(LINEAR, S.METHODS[method], x0, z((N, nu)),
+    U, status, it, J, gnorm = solve_ocp(LINEAR, S.METHODS[method], x0, z((N, nu)),
                                           z((N, nu)), *common, lo, hi, 20000, 1e-8, 0.0,
                                           1e-12)
-    assert S.STATUS_NAMES[status] == "converged", (it, gnorm)
+    assert SolverStatus(status).label == "converged", (it, gnorm)
     assert J == pytest.approx(J_gn, rel=1e-9)
     np.testing.assert_allclose(U, U_gn, atol=1e-6)
 
@@ -472,8 +525,8 @@ def test_solver_takes_a_takagi_sugeno_friction_model():
     x, u, d = pr["x0"], pr["U"][0], pr["D"][0]
     expected = x + pr["T"] * ArmModel().f(x, u + d - takagi_sugeno_torque(ts, x[2:]))
     np.testing.assert_allclose(
-        S.euler_step(ARM, x, u, d, pr["p"], pr["fk"], pr["fp"], pr["T"]), expected, rtol=1e-13
+        euler_step(ARM, x, u, d, pr["p"], pr["fk"], pr["fp"], pr["T"]), expected, rtol=1e-13
     )
-    J, G = S.cost_and_gradient(*cost_args(pr))
+    J, G = cost_and_gradient(*cost_args(pr))
     Gfd = fd_gradient(pr, 1e-6)
     np.testing.assert_allclose(G, Gfd, rtol=2e-5, atol=2e-5 * np.abs(Gfd).max())

@@ -17,6 +17,7 @@ pytest.importorskip("stable_baselines3", reason="nmpc_gym.training.rl needs the 
 
 import gymnasium as gym  # noqa: E402
 
+from nmpc_gym.agents import agent_loading, zoo_layout  # noqa: E402
 from nmpc_gym.agents import store as zoo  # noqa: E402
 from nmpc_gym.training.rl import main  # noqa: E402
 from tests.helpers import rl_zoo3_module  # noqa: E402
@@ -47,7 +48,7 @@ def _subprocess_env() -> dict[str, str]:
 def test_agent_names_and_layout():
     assert zoo.agent_names() == ("ppo", "sac", "td3", "ppo-residual", "sac-residual",
                                  "td3-residual", "ppo-stack", "sac-stack", "td3-stack")
-    assert zoo.VARIANTS == {"": "", "residual": "residual", "stack": "stack"}
+    assert zoo_layout.VARIANTS == {"": "", "residual": "residual", "stack": "stack"}
     assert zoo.parse_agent("ppo-stack") == ("ppo", "stack")
     assert zoo.VARIANT_HYPERPARAMS["stack"] == {"frame_stack": 4}
     assert zoo.VARIANT_ENV_KWARGS["stack"] == {}
@@ -57,10 +58,10 @@ def test_agent_names_and_layout():
         zoo.parse_agent("nonsense")
     with pytest.raises(ValueError, match="variant"):
         zoo.parse_agent("ppo-other")
-    assert zoo.env_name("nmpc_gym/MobileRobot-v0") == "nmpc_gym-MobileRobot-v0"
-    assert zoo.run_folder("z", "ppo", "nmpc_gym/Crane-v0", 2, "residual") == \
+    assert zoo_layout.env_name("nmpc_gym/MobileRobot-v0") == "nmpc_gym-MobileRobot-v0"
+    assert zoo_layout.run_folder("z", "ppo", "nmpc_gym/Crane-v0", 2, "residual") == \
         Path("z/residual/ppo/nmpc_gym-Crane-v0_3")
-    assert zoo.AGENTS_ZOO == ROOT / "agents_zoo"
+    assert zoo_layout.AGENTS_ZOO == ROOT / "agents_zoo"
 
 
 def test_zoo_runs_finds_the_runs(store):
@@ -97,7 +98,7 @@ def test_incomplete_runs_are_not_listed(store, tmp_path):
 def test_load_run_predicts_and_checks_the_env(store):
     (run,) = zoo.zoo_runs("ppo", ARM, store)
     env = gym.make(ARM, **run.env_kwargs)
-    agent = zoo.load_run(run, env)
+    agent = agent_loading.load_run(run, env)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs)
     assert action.shape == env.action_space.shape and env.action_space.contains(action)
@@ -107,10 +108,10 @@ def test_load_run_predicts_and_checks_the_env(store):
     # trained on plain actions: a residual-action env (same spaces) is refused
     (res,) = zoo.zoo_runs("ppo-residual", ARM, store)
     with pytest.raises(ValueError, match="action='residual', the env has action_mode='plain'"):
-        zoo.load_run(res, env)
-    zoo.load_run(res, gym.make(ARM, **res.env_kwargs))
+        agent_loading.load_run(res, env)
+    agent_loading.load_run(res, gym.make(ARM, **res.env_kwargs))
     with pytest.raises(ValueError, match="trained on nmpc_gym/Arm-v0"):
-        zoo.load_run(run, gym.make("nmpc_gym/Crane-v0"))
+        agent_loading.load_run(run, gym.make("nmpc_gym/Crane-v0"))
 
 
 def test_learning_curve(store):
@@ -137,7 +138,7 @@ def test_a_frame_stacked_run_is_found_and_loaded(store):
     (run,) = zoo.zoo_runs("ppo-stack", ARM, store)
     assert run.variant == "stack" and run.env_kwargs == {}
     env = gym.make(ARM)
-    agent = zoo.load_run(run, env)
+    agent = agent_loading.load_run(run, env)
     assert agent.frame_stack == 4
     assert agent.model.observation_space.shape == (4 * env.observation_space.shape[0],)
     action, _ = agent.predict(env.reset(seed=0)[0], episode_start=np.array([True]))
@@ -173,7 +174,7 @@ def _by_hand_rms(folder: Path, seed: int) -> tuple[float, int]:
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     params = folder / "nmpc_gym-Crane-v0"
-    kwargs = zoo.read_yaml(params / "config.yml")["env_kwargs"]
+    kwargs = zoo_layout.read_yaml(params / "config.yml")["env_kwargs"]
     env = gym.make(CRANE, **kwargs)
     model = PPO.load(str(folder / "nmpc_gym-Crane-v0.zip"), device="cpu")
     vecnorm = VecNormalize.load(str(params / "vecnormalize.pkl"),
@@ -212,7 +213,7 @@ def test_a_run_of_rl_zoo3_train_evaluates_as_the_same_model_run_by_hand(tmp_path
     interface = {k: v for k, v in run.env_kwargs.items() if k in AGENT_ENV_KWARGS}
     for seed in (3, 4):
         env = make_env(CRANE, "default", None, interface)
-        agent = zoo.load_run(run, env)
+        agent = agent_loading.load_run(run, env)
         assert agent.env_kwargs == {"control_steps": 10} and agent.vecnormalize is not None
         metrics = run_episode(env, agent, seed)
         rms, control_steps = _by_hand_rms(folder, seed)
@@ -220,7 +221,7 @@ def test_a_run_of_rl_zoo3_train_evaluates_as_the_same_model_run_by_hand(tmp_path
         assert metrics["rms_error"] == pytest.approx(rms, rel=1e-9)
         # the same agent on the env without its control period is refused, not run
         with pytest.raises(ValueError, match="control_steps=10"):
-            zoo.load_run(run, make_env(CRANE, "default"))
+            agent_loading.load_run(run, make_env(CRANE, "default"))
     # the same through the evaluation program: the log folder as a zoo and the run folder
     # as ALGO:PATH, both with the agent's control period applied, not the env's default
     from nmpc_gym.evaluation.run import main as evaluate
@@ -238,7 +239,7 @@ def test_a_run_of_rl_zoo3_train_evaluates_as_the_same_model_run_by_hand(tmp_path
     (folder / "nmpc_gym-Crane-v0.zip").rename(folder / "rl_model_64_steps.zip")
     (folder / "rl_model_128_steps.zip").write_bytes((folder / "rl_model_64_steps.zip")
                                                     .read_bytes())
-    assert zoo.model_path(folder) == folder / "rl_model_128_steps.zip"
+    assert zoo_layout.model_path(folder) == folder / "rl_model_128_steps.zip"
     (run,) = zoo.zoo_runs("ppo", CRANE, root=root)
     assert run.model_file == folder / "rl_model_128_steps.zip"
 
@@ -252,9 +253,9 @@ def test_env_kwargs_are_read_as_rl_zoo3_enjoy_reads_them(tmp_path):
     params.mkdir()
     (params / "config.yml").write_text(yaml.safe_dump({"env_kwargs": {"control_steps": 10}}))
     (params / "args.yml").write_text(yaml.safe_dump({"env_kwargs": None, "seed": 0}))
-    assert zoo.saved_env_kwargs(params) == {"control_steps": 10}
+    assert zoo_layout.saved_env_kwargs(params) == {"control_steps": 10}
     (params / "args.yml").write_text(yaml.safe_dump({"env_kwargs": {"action": "residual"}}))
-    assert zoo.saved_env_kwargs(params) == {"action": "residual"}
+    assert zoo_layout.saved_env_kwargs(params) == {"action": "residual"}
 
 
 def _tiny_recurrent(tmp_path: Path) -> Path:
@@ -279,7 +280,7 @@ def test_a_recurrent_agent_carries_and_resets_its_lstm_state(tmp_path):
 
     path = _tiny_recurrent(tmp_path)
     env = gym.make(ARM)
-    agent = zoo.load_agent(path, algo="ppo_lstm", env=env)
+    agent = agent_loading.load_agent(path, algo="ppo_lstm", env=env)
     assert agent.recurrent
     model = RecurrentPPO.load(str(path), device="cpu")
     rng = np.random.default_rng(0)
@@ -313,19 +314,20 @@ def test_config_json_paths_stay_inside_the_agent_folder(tmp_path):
     for outside in ("../x.pkl", str(tmp_path / "x.pkl")):
         config.write_text(json.dumps({"algorithm": "ppo_lstm", "vecnormalize": outside}))
         with pytest.raises(ValueError, match="outside the agent folder"):
-            zoo.load_agent(path.parent)
+            agent_loading.load_agent(path.parent)
     config.write_text(json.dumps({"algorithm": "ppo_lstm", "model": "../model.zip"}))
     with pytest.raises(ValueError, match="outside the agent folder"):
-        zoo.load_agent(path.parent)
+        agent_loading.load_agent(path.parent)
 
 
 def test_default_zoo_and_algorithms(monkeypatch, tmp_path):
-    monkeypatch.setenv(zoo.ZOO_ENV_VAR, str(tmp_path))
-    assert zoo.default_zoo() == tmp_path
-    monkeypatch.delenv(zoo.ZOO_ENV_VAR)
-    assert zoo.default_zoo() == (zoo.AGENTS_ZOO if zoo.AGENTS_ZOO.is_dir() else None)
-    monkeypatch.setattr(zoo, "AGENTS_ZOO", tmp_path / "absent")
-    assert zoo.default_zoo() is None
+    monkeypatch.setenv(zoo_layout.ZOO_ENV_VAR, str(tmp_path))
+    assert zoo_layout.default_zoo() == tmp_path
+    monkeypatch.delenv(zoo_layout.ZOO_ENV_VAR)
+    shipped = zoo_layout.AGENTS_ZOO
+    assert zoo_layout.default_zoo() == (shipped if shipped.is_dir() else None)
+    monkeypatch.setattr(zoo_layout, "AGENTS_ZOO", tmp_path / "absent")
+    assert zoo_layout.default_zoo() is None
     with pytest.raises(FileNotFoundError, match="--zoo PATH or the environment variable"):
         zoo.zoo_runs("ppo", ARM)
     rl_zoo3_utils = rl_zoo3_module("rl_zoo3.utils")

@@ -410,7 +410,8 @@ def test_env_exposes_its_plant_description(env_id):
     np.testing.assert_array_equal(base.u_low, spec.u_low)
     np.testing.assert_array_equal(base.u_high, spec.u_high)
     assert base.reference_columns[: spec.n_tracked] == spec.tracked_names
-    assert base.termination_reasons[: len(spec.termination_reasons)] == spec.termination_reasons
+    assert base.termination_reasons[: len(spec.safety.termination_reasons)] == \
+        spec.safety.termination_reasons
     assert base.termination_reasons[-1] == "numerical_divergence"
     assert base.friction_params == spec.plant_friction()
     assert gym.make(env_id, friction=False).unwrapped.friction_params is None

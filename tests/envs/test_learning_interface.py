@@ -160,10 +160,10 @@ def test_residual_action_zero_applies_the_nominal_feedforward_not_the_true_plant
     """With a plant whose params differ from the nominal ones, action 0 of a residual env
     applies the spec's initial_input of the *nominal* params (at the state estimated from
     the measurement), with the controller's friction model, clipped to the limits."""
-    from nmpc_gym.evaluation.scenarios import MISMATCH_PARAMS
+    from nmpc_gym.evaluation.scenarios import mismatch_params
 
     spec = nmpc_gym.plants.get_plant(gym.make(env_id).unwrapped.plant)
-    true = MISMATCH_PARAMS.get(spec.name, lambda p: p)(spec.params_cls())
+    true = mismatch_params(spec)
     env = gym.make(env_id, action="residual", params=true)
     base = env.unwrapped
     assert base.action_mode == "residual" and base.feedforward_params == spec.params_cls()
@@ -171,20 +171,22 @@ def test_residual_action_zero_applies_the_nominal_feedforward_not_the_true_plant
     ff = spec.controller_friction()
     fk, fp = no_friction(spec.nu) if ff is None else friction_arrays(ff)
     cols = base.reference_columns
-    guess_idx = [cols.index(c) for c in spec.state_guess_columns]
+    guess_idx = [cols.index(c) for c in spec.estimation.guess_columns]
     for _ in range(5):
         y = np.array(base._y)
         row = base.reference.sample(base.time)[0]
-        x0 = spec.estimate_state(spec.params_cls(), y, row[guess_idx] if guess_idx else None)
-        u = spec.initial_input(spec.params_cls(), fk, fp, x0, row[None, :], cols)[0]
+        x0 = spec.estimation.estimate_state(spec.params_cls(), y,
+                                            row[guess_idx] if guess_idx else None)
+        u = spec.feedforward.initial_input(spec.params_cls(), fk, fp, x0, row[None, :], cols)[0]
         obs, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
         np.testing.assert_allclose(info["input"], np.clip(u, base.u_low, base.u_high),
                                    rtol=1e-12, atol=1e-15)
     # and a residual moves the input by half the range per unit
     y = np.array(base._y)
     row = base.reference.sample(base.time)[0]
-    x0 = spec.estimate_state(spec.params_cls(), y, row[guess_idx] if guess_idx else None)
-    u = spec.initial_input(spec.params_cls(), fk, fp, x0, row[None, :], cols)[0]
+    x0 = spec.estimation.estimate_state(spec.params_cls(), y,
+                                        row[guess_idx] if guess_idx else None)
+    u = spec.feedforward.initial_input(spec.params_cls(), fk, fp, x0, row[None, :], cols)[0]
     a = np.array([0.1, -0.05], dtype=np.float32)
     _, _, _, _, info = env.step(a)
     expect = np.clip(u + a.astype(np.float64) * (base.u_high - base.u_low) / 2,

@@ -35,6 +35,10 @@ def _load_rendering() -> ModuleType:
 
 
 rendering = _load_rendering()
+from nmpc_gym.plants.arm.drawing import draw_arm  # noqa: E402
+from nmpc_gym.plants.crane.drawing import draw_crane  # noqa: E402
+from nmpc_gym.plants.mobile_robot.drawing import draw_mobile_robot  # noqa: E402
+
 Renderer = rendering.Renderer
 BG = np.array(rendering.BACKGROUND, dtype=np.uint8)
 
@@ -194,7 +198,7 @@ def test_text_draws_pixels() -> None:
 
 def test_arm_at_zero_extends_to_the_right_only() -> None:
     r = _rgb(bounds=(-1.2, 1.2, -1.2, 1.2), size=(240, 240))
-    frame = rendering.draw_arm(r, (0.0, 0.0), 0.5, 0.5, time=1.23)
+    frame = draw_arm(r, (0.0, 0.0), 0.5, 0.5, time=1.23)
     assert frame.shape == (240, 240, 3)
     _, row0 = r.to_screen((0.0, 0.0))
     right = frame[row0, r.to_screen((0.3, 0.0))[0]]
@@ -210,23 +214,23 @@ def test_arm_at_zero_extends_to_the_right_only() -> None:
 
 def test_arm_configuration_and_ghost() -> None:
     r = _rgb(bounds=(-1.2, 1.2, -1.2, 1.2), size=(240, 240))
-    up = rendering.draw_arm(r, (math.pi / 2, 0.0), 0.5, 0.5)
+    up = draw_arm(r, (math.pi / 2, 0.0), 0.5, 0.5)
     col, row = r.to_screen((0.0, 0.7))
     assert not _is_bg(up, row, col)
     assert _is_bg(up, *r.to_screen((0.7, 0.0))[::-1])
-    ghost = rendering.draw_arm(r, (math.pi / 2, 0.0), 0.5, 0.5, q_ref=(0.0, 0.0))
+    ghost = draw_arm(r, (math.pi / 2, 0.0), 0.5, 0.5, q_ref=(0.0, 0.0))
     pixel = ghost[r.to_screen((0.7, 0.0))[1], r.to_screen((0.7, 0.0))[0]]
     assert tuple(pixel) == rendering.GREY
     with pytest.raises(ValueError):
-        rendering.draw_arm(r, (0.0, 0.0), -0.5, 0.5)
+        draw_arm(r, (0.0, 0.0), -0.5, 0.5)
     with pytest.raises(ValueError):
-        rendering.draw_arm(r, (0.0, 0.0, 0.0), 0.5, 0.5)
+        draw_arm(r, (0.0, 0.0, 0.0), 0.5, 0.5)
 
 
 def test_crane_load_is_below_pivot() -> None:
     r = _rgb(bounds=(-0.5, 2.5, -0.2, 2.0), size=(300, 220))
     load = (1.5, 0.4)
-    frame = rendering.draw_crane(
+    frame = draw_crane(
         r,
         pivot=(0.0, 0.2),
         boom_tip=(1.5, 1.6),
@@ -259,8 +263,8 @@ def test_crane_load_is_below_pivot() -> None:
 def test_crane_load_pixel_follows_load() -> None:
     r = _rgb(bounds=(-0.5, 2.5, -0.2, 2.0), size=(300, 220))
     kwargs = dict(pivot=(0.0, 0.2), boom_tip=(1.5, 1.6), point_a=(0.1, 0.5), pulley_b=(1.0, 1.2))
-    low = rendering.draw_crane(r, load=(1.5, 0.3), **kwargs)
-    high = rendering.draw_crane(r, load=(1.5, 0.9), **kwargs)
+    low = draw_crane(r, load=(1.5, 0.3), **kwargs)
+    high = draw_crane(r, load=(1.5, 0.9), **kwargs)
     c, row = r.to_screen((1.5, 0.3))
     assert tuple(low[row, c]) == rendering.LOAD_COLOR
     assert tuple(high[row, c]) != rendering.LOAD_COLOR
@@ -269,10 +273,10 @@ def test_crane_load_pixel_follows_load() -> None:
 def test_mobile_robot_frames_differ_with_pose() -> None:
     r = _rgb(bounds=(-2.0, 2.0, -2.0, 2.0), size=(200, 200))
     trail = np.array([[-1.5, -1.5], [-1.0, -1.2], [-0.5, -0.4]])
-    a = rendering.draw_mobile_robot(
+    a = draw_mobile_robot(
         r, (0.0, 0.0, 0.0), ref_pose=(1.0, 1.0, 0.5), trail=trail, ref_trail=trail + 0.2, time=2.0
     )
-    b = rendering.draw_mobile_robot(
+    b = draw_mobile_robot(
         r, (0.5, -0.5, 1.0), ref_pose=(1.0, 1.0, 0.5), trail=trail, ref_trail=trail + 0.2, time=2.0
     )
     assert a.shape == b.shape == (200, 200, 3)
@@ -286,8 +290,8 @@ def test_mobile_robot_frames_differ_with_pose() -> None:
 
 def test_mobile_robot_heading_points_forward() -> None:
     r = _rgb(bounds=(-1.0, 1.0, -1.0, 1.0), size=(200, 200))
-    east = rendering.draw_mobile_robot(r, (0.0, 0.0, 0.0), body_length=0.5)
-    north = rendering.draw_mobile_robot(r, (0.0, 0.0, math.pi / 2), body_length=0.5)
+    east = draw_mobile_robot(r, (0.0, 0.0, 0.0), body_length=0.5)
+    north = draw_mobile_robot(r, (0.0, 0.0, math.pi / 2), body_length=0.5)
     ahead_e = r.to_screen((0.25, 0.0))
     ahead_n = r.to_screen((0.0, 0.25))
     assert not _is_bg(east, ahead_e[1], ahead_e[0])
@@ -295,13 +299,13 @@ def test_mobile_robot_heading_points_forward() -> None:
     behind = r.to_screen((-0.5, 0.0))
     assert _blank(east, behind[1], behind[0])
     with pytest.raises(ValueError):
-        rendering.draw_mobile_robot(r, (0.0, 0.0))
+        draw_mobile_robot(r, (0.0, 0.0))
 
 
 def test_mobile_robot_with_set_view() -> None:
     r = _rgb(size=(160, 120))
     r.set_view((10.0, 10.0), 1.0)
-    frame = rendering.draw_mobile_robot(r, (10.0, 10.0, 0.3), trail=[(9.0, 9.5), (10.0, 10.0)])
+    frame = draw_mobile_robot(r, (10.0, 10.0, 0.3), trail=[(9.0, 9.5), (10.0, 10.0)])
     col, row = r.to_screen((10.0, 10.0))
     assert (col, row) == (80, 60)
     assert not _is_bg(frame, row, col)
@@ -309,7 +313,7 @@ def test_mobile_robot_with_set_view() -> None:
 
 def test_human_mode_headless() -> None:
     r = Renderer("human", (-1.0, 1.0, -1.0, 1.0), size=(64, 48), fps=1000, title="test")
-    assert rendering.draw_arm(r, (0.3, 0.2), 0.4, 0.4, time=0.0) is None
+    assert draw_arm(r, (0.3, 0.2), 0.4, 0.4, time=0.0) is None
     r.begin()
     r.line((-1.0, 0.0), (1.0, 0.0), (0, 0, 0))
     assert r.finish() is None
@@ -321,7 +325,7 @@ def test_human_mode_headless() -> None:
 
 def test_draw_functions_reject_non_renderer() -> None:
     with pytest.raises(TypeError):
-        rendering.draw_arm(None, (0.0, 0.0), 1.0, 1.0)
+        draw_arm(None, (0.0, 0.0), 1.0, 1.0)
 
 
 def test_missing_pygame_raises_dependency_error(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -301,18 +301,19 @@ def test_retuned_nmpc_settings_make_new_episodes(monkeypatch):
     import dataclasses
 
     from nmpc_gym.evaluation.policies import controller_fingerprint
-    from nmpc_gym.plants import spec as spec_module
 
     tasks = {t.policy: t for t in make_tasks([CRANE], ["default"],
                                               ["nmpc", "nmpc-adaptive", "zero"], episodes=1)}
     assert tasks["zero"].model is None
     fp = tasks["nmpc"].model
     assert fp.startswith("settings-") and fp != tasks["nmpc-adaptive"].model
-    crane = spec_module.get_plant("crane")
-    weights = dict(crane.nmpc_defaults)
-    weights["state_weight"] = tuple(2.0 * w for w in weights["state_weight"])
-    retuned = dataclasses.replace(crane, nmpc_defaults=weights)
-    monkeypatch.setattr(spec_module, "get_plant", lambda plant: retuned)
+    from nmpc_gym.plants import registry
+
+    info = registry.plant_info("crane")
+    nmpc = info.tuning.nmpc.replace(state_weight=tuple(2.0 * w for w in
+                                                       info.tuning.nmpc.state_weight))
+    retuned = dataclasses.replace(info, tuning=dataclasses.replace(info.tuning, nmpc=nmpc))
+    monkeypatch.setitem(registry._INFOS, "crane", retuned)
     assert controller_fingerprint(parse_policy_spec("nmpc"), "crane") != fp
     monkeypatch.undo()
     assert controller_fingerprint(parse_policy_spec("nmpc"), "crane") == fp

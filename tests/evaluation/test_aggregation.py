@@ -9,7 +9,8 @@ from scipy import stats
 
 pytest.importorskip("rliable", reason="the aggregates need rliable (the report extra)")
 
-from nmpc_gym.evaluation.leaderboard import gap_summary, learning_curve_band  # noqa: E402
+from nmpc_gym.evaluation.board_figures import learning_curve_band  # noqa: E402
+from nmpc_gym.evaluation.board_text import gap_summary  # noqa: E402
 from nmpc_gym.evaluation.metrics import (  # noqa: E402
     _bootstrap_statistics,
     aggregate,

@@ -127,9 +127,9 @@ def test_json_schema(quick_board):
     assert on_disk["gaps"] == []  # no RL agent in this board
     for e in entries:  # the plant's own units and constraint
         spec = gym.make(e["env"]).unwrapped.plant_spec
-        assert e["error_unit"] == spec.tracked_units[0]
-        assert e["state_constraint"] == spec.constraint[2]
-        assert spec.constraint[2] in on_disk["method"]
+        assert e["error_unit"] == spec.tracked.units[0]
+        assert e["state_constraint"] == spec.report.description
+        assert spec.report.description in on_disk["method"]
     assert {e["label"] for e in entries if e["agent"] == "baseline"} == {
         "computed-torque-pd", "flatness-pd", "kanayama"}
     for env in on_disk["envs"]:
@@ -225,8 +225,8 @@ def test_user_trained_agent_and_resume(tiny_zoo, tmp_path):
 
 
 def test_a_plant_registered_outside_the_package_gets_its_board(tmp_path):
-    """The example user plant: its own units, constraint and generic episode figure; no
-    baseline and no shipped RL agents in its default policies."""
+    """The example user plant: its own units, constraint and episode figure; its own
+    declared baseline, and no shipped RL agents, in its default policies."""
     import importlib.util
 
     if importlib.util.find_spec("examples") is None or \
@@ -246,12 +246,12 @@ def test_a_plant_registered_outside_the_package_gets_its_board(tmp_path):
     assert {(e["scenario"], e["agent"]) for e in board["entries"]} == {
         (s, a) for s in ("default", "mismatch") for a in ("nmpc", "zero")}
     for e in board["entries"]:
-        assert e["error_unit"] == spec.tracked_units[0]
-        assert e["state_constraint"] == spec.constraint[2]
+        assert e["error_unit"] == spec.tracked.units[0]
+        assert e["state_constraint"] == spec.report.description
         assert e["steps_mean"] <= quick_steps(env_id)
     assert (out / "figures" / "pendulum_nmpc.png").stat().st_size > 1000
     assert default_policies([env_id], tmp_path / "no_zoo", lambda m: None)[env_id] == [
-        "nmpc", "nmpc-cg", "random", "zero"]
+        "nmpc", "nmpc-cg", "baseline", "random", "zero"]
 
 
 def test_scenario_gap_legend_is_outside_the_panels():

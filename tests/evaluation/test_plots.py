@@ -9,8 +9,9 @@ import pytest
 
 pytest.importorskip("matplotlib", reason="the figures need the report extra")
 
-from nmpc_gym.evaluation.plots import PLANT_PLOTS, plot_episode, plot_tracking  # noqa: E402
-from nmpc_gym.plants.arm.model import ARM_SPEC
+from nmpc_gym.evaluation.plots import plant_plot, plot_episode, plot_tracking  # noqa: E402
+from nmpc_gym.plants.arm.model import ARM_SPEC  # noqa: E402
+from nmpc_gym.plants.arm.plots import plot_arm  # noqa: E402
 from nmpc_gym.plants.crane.model import CRANE_SPEC  # noqa: E402
 
 
@@ -32,7 +33,7 @@ def test_generic_figure_draws_outputs_references_errors_and_inputs():
         np.testing.assert_allclose(reference.get_ydata(), ref[:, j])
         np.testing.assert_allclose(axes[1, j].get_lines()[0].get_ydata(), err[:, j])
         np.testing.assert_allclose(axes[2, j].get_lines()[0].get_ydata(), u[:, j])
-        assert ARM_SPEC.input_units[j] in axes[2, j].get_ylabel()
+        assert ARM_SPEC.inputs.units[j] in axes[2, j].get_ylabel()
     with pytest.raises(ValueError, match="2 tracked outputs and 2 inputs"):
         plot_tracking(t, x, ref, u[:, :1], err, cols, spec=ARM_SPEC)
 
@@ -41,7 +42,8 @@ def test_a_plant_without_its_own_figure_gets_the_generic_one():
     t, x, ref, u, err = _arrays()
     cols = ("q1", "q2", "dq1", "dq2", "ddq1", "ddq2")
     other = dataclasses.replace(ARM_SPEC, name="user_arm")
-    assert "user_arm" not in PLANT_PLOTS
+    assert plant_plot(other) is None  # not registered: no declared figure
+    assert plant_plot(ARM_SPEC) is plot_arm  # the arm's declaration
     generic = plot_episode(other, t, x, ref, u, err, cols)
     own = plot_episode(ARM_SPEC, t, x, ref, u, err, cols)
     assert len(generic.axes) == 6 and len(own.axes) == 6

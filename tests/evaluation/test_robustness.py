@@ -6,7 +6,7 @@ import json
 import pytest
 
 from nmpc_gym.evaluation.robustness import check_points, main
-from nmpc_gym.evaluation.scenarios import SWEEPS, get_scenario, sweep_applies
+from nmpc_gym.evaluation.scenarios import get_scenario, sweep_applies, sweeps
 
 CRANE, ARM, ROBOT = "nmpc_gym/Crane-v0", "nmpc_gym/Arm-v0", "nmpc_gym/MobileRobot-v0"
 
@@ -21,7 +21,8 @@ def test_sweep_scenarios_change_one_thing():
     scaled = get_scenario("friction@2").make_kwargs(ARM)["friction"]
     assert scaled == base.scaled(2.0)
     assert get_scenario("load@0.15").name == "load@0.15"
-    for sweep in SWEEPS.values():  # every grid holds the registered env's value
+    assert {"load", "m2", "friction", "noise"} <= set(sweeps())  # declared + shared
+    for sweep in sweeps().values():  # every grid holds the registered env's value
         assert sweep.nominal in sweep.values
 
 

@@ -31,6 +31,7 @@ from nmpc_gym.evaluation.run import (
 from nmpc_gym.evaluation.scenarios import SCENARIOS, get_scenario
 from nmpc_gym.plants.arm.model import ARM_SPEC, ArmParams
 from nmpc_gym.plants.mobile_robot.model import MOBILE_ROBOT_SPEC
+from nmpc_gym.plants.spec import ReportMetric
 
 STEPS = 40
 
@@ -218,7 +219,7 @@ def test_state_constraint_metric_counts_the_steps_beyond_the_limit():
     assert set(m["effort_rms"]) == {"tau1", "tau2"}
     assert m["rms_error"] == pytest.approx(np.hypot(0.1, 0.1))
     # a plant without a state constraint has none, whatever its states
-    free = dataclasses.replace(ARM_SPEC, name="unconstrained_arm", constraint_excess=None)
+    free = dataclasses.replace(ARM_SPEC, name="unconstrained_arm", report=ReportMetric())
     c = episode_metrics(spec=free, params=ArmParams(), **common)["constraints"]["state"]
     assert c["name"] is None and c["steps"] == 0 and c["max_excess"] == 0.0
     # the robot's constraint is on the position error (0.5 m)
@@ -230,8 +231,9 @@ def test_state_constraint_metric_counts_the_steps_beyond_the_limit():
 
 
 def test_baseline_and_nmpc_nf_only_where_the_plant_has_them():
-    with pytest.raises(ValueError, match="nmpc-nf uses the shipped neuro-fuzzy friction "
-                                         "model of the 'arm' plant, not of 'crane'"):
+    with pytest.raises(ValueError, match=r"nmpc-nf needs a neuro-fuzzy friction model .* the "
+                                         r"plant 'crane' declares none \(plants declaring one: "
+                                         r"\['arm'"):
         make_tasks(["nmpc_gym/Crane-v0"], ["default"], ["nmpc-nf"], 1)
     env = make_env("nmpc_gym/Arm-v0", "default")
     policy, _ = build_policy(parse_policy_spec("nmpc-nf"), env, "nmpc_gym/Arm-v0")
@@ -276,7 +278,8 @@ def test_an_env_registered_by_an_imported_module_is_evaluated(tmp_path, monkeypa
 
 def test_a_plant_registered_outside_the_package_is_evaluated(tmp_path):
     """The example user plant (a damped pendulum with its own PlantSpec and env id):
-    evaluated with its plant's names and units; it has no classical baseline."""
+    evaluated with its plant's names and units, its own declared baseline among the
+    policies."""
     if importlib.util.find_spec("examples") is None or \
             importlib.util.find_spec("examples.pendulum") is None:
         pytest.skip("examples/pendulum.py (the user-plant example) is not there")
@@ -290,14 +293,15 @@ def test_a_plant_registered_outside_the_package_is_evaluated(tmp_path):
     assert {r["agent"] for r in records} == {"nmpc", "zero"}
     for r in records:
         assert r["env_id"] == "pendulum_example/Pendulum-v0" and r["plant"] == spec.name
-        assert r["error_unit"] == spec.tracked_units[0]
+        assert r["error_unit"] == spec.tracked.units[0]
         assert set(r["rms_error_components"]) == set(spec.tracked_names)
         assert set(r["effort_rms"]) == set(spec.input_names)
     nmpc = next(r for r in records if r["agent"] == "nmpc")
     zero = next(r for r in records if r["agent"] == "zero")
     assert nmpc["solver"] is not None and nmpc["rms_error"] < zero["rms_error"]
-    with pytest.raises(SystemExit, match="has no classical baseline"):
-        main([*argv, "--policy", "baseline"])
+    with contextlib.redirect_stdout(io.StringIO()):
+        baseline = main([*argv, "--policy", "baseline", "--out", str(tmp_path / "b.jsonl")])
+    assert [(r["agent"], r["label"]) for r in baseline] == [("baseline", "pd-gravity")]
 
 
 def test_model_for_the_wrong_env_is_a_clear_error(tiny_zoo, tmp_path):

@@ -124,3 +124,85 @@ def test_package_does_not_mention_the_example():
     for path in pkg.rglob("*.py"):
         text = path.read_text()
         assert "pendulum_example" not in text and "examples.pendulum" not in text, path
+
+
+# ------------------------------------------------------------------------ declared parts
+def test_declares_everything_the_shipped_plants_offer():
+    from nmpc_gym.plants import plant_info
+
+    info = plant_info("pendulum")
+    assert info.env.id == pendulum.ENV_ID and info.env.vector
+    assert info.baseline.name == "pd-gravity" and info.plot is pendulum.plot_pendulum
+    assert info.mismatch.params(pendulum.PendulumParams()).m == pytest.approx(1.3)
+    assert [w.name for w in info.sweeps] == ["bob_mass"]
+    assert info.tuning is pendulum.TUNING
+    env = gym.make(pendulum.ENV_ID, observation="relative")
+    assert env.unwrapped.feature_names[-1] == "a_prev1"
+
+
+def test_relative_features_follow_their_definition():
+    env = gym.make(pendulum.ENV_ID, observation="relative", measurement_noise=False)
+    obs, _ = env.reset(seed=3)
+    base = env.unwrapped
+    feats = obs[base.feature_slice]
+    names = base.feature_names
+    row = base.reference.sample(0.0)[0]
+    theta = base.state[0]
+    bound = lambda v: 10.0 * math.tanh(v / 10.0)  # noqa: E731
+    assert feats[names.index("e_theta[0]")] == pytest.approx(bound((row[0] - theta) / 0.05),
+                                                              rel=1e-5)
+    assert feats[names.index("sin_theta")] == pytest.approx(math.sin(theta), rel=1e-5)
+    assert feats[names.index("omega_d")] == pytest.approx(bound(row[1] / 5.0), rel=1e-5)
+
+
+def test_the_baseline_tracks_the_swing():
+    from nmpc_gym.agents.registry import make_policy
+
+    env = gym.make(pendulum.ENV_ID)
+    e_pd, info = _episode(env, make_policy("baseline", env), seed=2)
+    e_zero, _ = _episode(env, None, seed=2)
+    assert info["termination"] is None
+    assert np.sqrt(np.mean(e_pd[50:] ** 2)) < np.sqrt(np.mean(e_zero[50:] ** 2)) / 5
+
+
+def test_evaluates_with_the_mismatch_scenario(tmp_path):
+    from nmpc_gym.commands import main
+
+    results = tmp_path / "runs.jsonl"
+    main(["evaluate", "--import", "examples.pendulum", "--env", pendulum.ENV_ID, "--policy",
+          "nmpc", "--scenario", "mismatch", "--episodes", "2", "--workers", "0",
+          "--out", str(results), "--max-episode-steps", "60", "--no-progress"])
+    import json
+
+    records = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
+    assert len(records) == 2 and {r["scenario"] for r in records} == {"mismatch"}
+    assert all(r["env_id"] == pendulum.ENV_ID for r in records)
+
+
+def test_runs_in_a_robustness_sweep(tmp_path):
+    from nmpc_gym.evaluation.robustness import main
+
+    report = main(["--import", "examples.pendulum", "--env", "pendulum", "--sweep",
+                   "bob_mass", "--policy", "baseline", "--episodes", "1", "--quick",
+                   "--workers", "0", "--results", str(tmp_path / "r.jsonl"),
+                   "--out", str(tmp_path)])
+    values = sorted(p["value"] for p in report["points"])
+    assert values == [0.5, 2.0]  # the grid's end points (--quick)
+    assert all(p["env"] == pendulum.ENV_ID for p in report["points"])
+
+
+def test_the_native_vector_env_steps_like_the_single_envs_row_by_row():
+    n = 4
+    vec = gym.make_vec(pendulum.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
+    singles = [gym.make(pendulum.ENV_ID) for _ in range(n)]
+    obs_v, _ = vec.reset(seed=11)
+    obs_s = np.stack([e.reset(seed=11 + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(obs_v, obs_s)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        a = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        obs_v, r_v, term_v, trunc_v, _ = vec.step(a)
+        for i, e in enumerate(singles):
+            o, r, term, trunc, _ = e.step(a[i])
+            np.testing.assert_array_equal(obs_v[i], o)
+            assert (r_v[i], term_v[i], trunc_v[i]) == (r, term, trunc)

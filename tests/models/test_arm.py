@@ -186,10 +186,10 @@ def test_safe_input_is_gravity_minus_brake_within_the_limits_and_checks_x():
         x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-20.0, 20.0, 2)])
         expected = np.clip(model.gravity(x[:2]) - np.asarray(ARM_BRAKE_GAINS) * x[2:],
                            ARM_SPEC_LIMITS[0], ARM_SPEC_LIMITS[1])
-        u = spec.safe_input(params, x)
+        u = spec.safety.safe_input(params, x)
         np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-12)
         clipped += bool(np.any(np.abs(u) >= np.asarray(ARM_SPEC_LIMITS[1])))
     assert clipped > 10  # the limits were exercised
     for bad in ([0.0, 0.0, np.nan, 0.0], [0.0, 0.0, 0.0]):
         with pytest.raises(ValueError, match="4 finite numbers"):
-            spec.safe_input(params, bad)
+            spec.safety.safe_input(params, bad)

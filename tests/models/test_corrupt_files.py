@@ -18,7 +18,7 @@ import pytest
 
 import nmpc_gym
 from nmpc_gym.identification import FrictionData
-from nmpc_gym.models.friction import (
+from nmpc_gym.models.friction_files import (
     SHIPPED_NEURO_FUZZY,
     load_neuro_fuzzy_friction,
     load_shipped_neuro_fuzzy_friction,

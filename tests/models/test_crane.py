@@ -20,20 +20,17 @@ from nmpc_gym.models.friction import (
     regressor,
 )
 from nmpc_gym.plants.crane import _generated as gen
-from nmpc_gym.plants.crane.model import (
-    CRANE_PARAM_ORDER,
+from nmpc_gym.plants.crane.dynamics import (
     CRANE_STATE_REASONS,
-    CraneModel,
-    CraneParams,
     crane_f,
     crane_jacobians,
-    crane_load_position,
-    crane_load_velocity,
     crane_plant_rhs,
     crane_plant_step,
     crane_tensions,
-    default_winch_friction,
 )
+from nmpc_gym.plants.crane.kinematics import crane_load_position, crane_load_velocity
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams
+from nmpc_gym.plants.crane.params import CRANE_PARAM_ORDER, default_winch_friction
 from tests.helpers import random_takagi_sugeno, takagi_sugeno_torque
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -429,12 +426,12 @@ def test_initial_input_accepts_read_only_and_strided_inputs():
     cols = EnvLayout.from_env(e).reference_columns
     fk, fp = friction_arrays(spec.controller_friction())
     rows = np.array(e._ref_table[:10])
-    ref = spec.initial_input(CraneParams(), fk, fp, e.state, rows, cols)
+    ref = spec.feedforward.initial_input(CraneParams(), fk, fp, e.state, rows, cols)
     ro_rows, ro_fp = rows.copy(), fp.copy()
     ro_rows.setflags(write=False)
     ro_fp.setflags(write=False)
     np.testing.assert_array_equal(
-        spec.initial_input(CraneParams(), fk, ro_fp, e.state, ro_rows, cols), ref)
+        spec.feedforward.initial_input(CraneParams(), fk, ro_fp, e.state, ro_rows, cols), ref)
     strided = np.repeat(rows, 2, axis=0)[::2]
     np.testing.assert_array_equal(
-        spec.initial_input(CraneParams(), fk, fp, e.state, strided, cols), ref)
+        spec.feedforward.initial_input(CraneParams(), fk, fp, e.state, strided, cols), ref)

@@ -14,9 +14,9 @@ from nmpc_gym.models.friction import (
     friction_torque,
     friction_torque_and_derivative,
     linear_joint_friction,
-    load_shipped_neuro_fuzzy_friction,
     ts_joint_friction,
 )
+from nmpc_gym.models.friction_files import load_shipped_neuro_fuzzy_friction
 from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction, TrainingSettings, train_neuro_fuzzy
 from nmpc_gym.plants.arm.model import default_arm_friction
 from tests.helpers import takagi_sugeno_torque

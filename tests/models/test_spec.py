@@ -24,12 +24,17 @@ from nmpc_gym.models.friction import (
     regressor,
 )
 from nmpc_gym.plants.arm.model import ARM_SPEC, ArmModel
-from nmpc_gym.plants.crane.model import CRANE_SPEC, CraneModel, crane_f
+from nmpc_gym.plants.crane.dynamics import crane_f
+from nmpc_gym.plants.crane.model import CRANE_SPEC, CraneModel
 from nmpc_gym.plants.mobile_robot.model import MOBILE_ROBOT_SPEC
 from nmpc_gym.plants.spec import (
     DEFAULT,
+    Estimation,
     PlantKernels,
     PlantSpec,
+    Safety,
+    Signal,
+    Signals,
     get_plant,
     param_index,
     plant_names,
@@ -355,13 +360,13 @@ def test_status_accepts_physical_states(name):
     if name == "arm":
         fast = np.array([0.0, 0.0, 9.0, 0.0])
         code = spec.kernels.status(fast, np.zeros(2), p, fk, fp, np.array([8.0]))
-        assert spec.termination_reasons[code - 1] == "joint_speed_limit"
+        assert spec.safety.termination_reasons[code - 1] == "joint_speed_limit"
     if name == "crane":
         l_ = spec.params_cls().l
         bad = np.array([0.2, 0.3, 0.3, 0.0, 0.0, 0.0])  # L1^2 + L2^2 > l^2
         assert 0.2**2 + 0.3**2 > l_**2
         code = spec.kernels.status(bad, np.zeros(2), p, fk, fp, np.array(limits, float))
-        assert spec.termination_reasons[code - 1] == "rope_pushing"
+        assert spec.safety.termination_reasons[code - 1] == "rope_pushing"
 
 
 # --------------------------------------------------------------------------------------
@@ -378,14 +383,16 @@ def test_spec_sizes_and_names_are_consistent(name):
         len(spec.state_names), len(spec.input_names), len(spec.output_names),
         len(spec.tracked_names),
     )
-    for names, units in ((spec.state_names, spec.state_units),
-                         (spec.input_names, spec.input_units),
-                         (spec.output_names, spec.output_units),
-                         (spec.tracked_names, spec.tracked_units)):
-        assert len(names) == len(units) and len(set(names)) == len(names)
+    for group, names in ((spec.states, spec.state_names), (spec.inputs, spec.input_names),
+                         (spec.outputs, spec.output_names), (spec.tracked, spec.tracked_names)):
+        assert isinstance(group, Signals) and group.names == names
+        assert len(group.units) == len(names) and len(set(names)) == len(names)
+        assert all(isinstance(u, str) and u for u in group.units)
     assert len(spec.u_low) == len(spec.u_high) == spec.nu
     assert all(lo < hi for lo, hi in zip(spec.u_low, spec.u_high))
-    assert len(set(spec.termination_reasons)) == len(spec.termination_reasons)
+    reasons = spec.safety.termination_reasons
+    assert len(set(reasons)) == len(reasons)
+    assert len(spec.safety.state_bounds) == spec.nx
     assert isinstance(spec.kernels, PlantKernels)
     params = spec.params_cls()
     assert param_index(spec.params_cls) == {
@@ -401,12 +408,16 @@ def test_spec_sizes_and_names_are_consistent(name):
         assert model is None or model.n_joints == spec.nu
     assert spec.friction_for(None) is None
     x, _ = samples(name, n=1)[0]
-    assert np.asarray(spec.safe_input(params, x)).shape == (spec.nu,)
+    assert np.asarray(spec.safety.safe_input(params, x)).shape == (spec.nu,)
     # the documented defaults fit the plant's sizes (validated on construction)
     s = settings_for(spec)
     assert (s.nx, s.nu, s.ny) == (spec.nx, spec.nu, spec.n_tracked)
-    if spec.estimator_defaults:
-        est = make_estimator(spec, 0.01, settings=default_settings(spec))
+    try:
+        est_settings = default_settings(spec)
+    except ValueError:  # the plant declares no estimator defaults
+        est_settings = None
+    if est_settings is not None:
+        est = make_estimator(spec, 0.01, settings=est_settings)
         assert est.model.nx == spec.nx and est.dim_y == spec.ny
     assert spec.n_penalty >= 0 and spec.work_size >= 0
 
@@ -443,13 +454,22 @@ def test_get_plant_unknown_name_names_the_registered_ones():
     "change, exc, match",
     [
         (dict(name="my arm"), ValueError, "identifier"),
-        (dict(state_units=("rad",)), ValueError, "state_names and state_units"),
+        (dict(states=(Signal("q1", "rad"), Signal("q1", "rad/s"))), ValueError,
+         r"states: .*repeat a name"),
+        (dict(states=("q1", "q2")), TypeError, "Signal"),
+        (dict(safety=Safety(ARM_SPEC.safety.safe_input, state_bounds=(1.0,))), ValueError,
+         "one bound per state"),
+        (dict(estimation=Estimation(ARM_SPEC.estimation.estimate_state,
+                                    guess_columns=("q1",))), ValueError, "one column per"),
+        (dict(feedforward=None), TypeError, "Feedforward"),
         (dict(u_low=(-1.0,)), ValueError, "u_low and u_high"),
         (dict(u_high=(-300.0, 100.0)), ValueError, "u_high > u_low"),
         (dict(u_high=(math.inf, 100.0)), ValueError, "finite"),
         (dict(work_size=-1), ValueError, "work_size"),
         (dict(kernels=(1, 2)), TypeError, "PlantKernels"),
-        (dict(input_names="tau"), TypeError, "tuple of strings"),
+        (dict(inputs="tau"), TypeError, "tuple of Signal"),
+        (dict(kernels=ARM_SPEC.kernels._replace(status=None)), TypeError,
+         "kernels.status must be a numba-compiled"),
     ],
 )
 def test_plant_spec_validates_its_fields(change, exc, match):

@@ -174,14 +174,14 @@ def test_a_plant_registered_by_an_imported_module_is_accepted(tmp_path):
     x = np.array([0.4, 1.0])
     p = env.params
     np.testing.assert_allclose(safe_input(env, x), [p.m * p.g * p.l * np.sin(0.4) - 0.5])
-    with pytest.raises(ValueError, match="no classical baseline"):
-        make_policy("baseline", env)
+    # its own declared baseline (a PD with gravity compensation)
+    assert type(make_policy("baseline", env)).__name__ == "PendulumPD"
 
 
 def test_baseline_of_a_plant_without_one_is_a_clear_error():
-    pytest.importorskip("examples.pendulum")  # registers the user-plant example
-    with pytest.raises(ValueError, match="'pendulum' has no classical baseline"):
-        check_policy("baseline", "pendulum_example/Pendulum-v0")
+    pytest.importorskip("examples.cartpole")  # a user plant that declares no baseline
+    with pytest.raises(ValueError, match="'cartpole' declares no classical baseline"):
+        check_policy("baseline", "cartpole_example/CartPole-v0")
     arm = gym.make("nmpc_gym/Arm-v0")
     assert type(make_policy("baseline", arm)).__name__ == "ComputedTorquePD"
 
@@ -197,7 +197,7 @@ def test_adaptive_nmpc_is_a_realtime_policy_where_the_plant_has_one():
     assert "m" in policy.last_stats[0]["theta"]
     pytest.importorskip("examples.pendulum")  # registers the user-plant example
     pendulum = gym.make("pendulum_example/Pendulum-v0")
-    with pytest.raises(ValueError, match="no adaptive estimator"):
+    with pytest.raises(ValueError, match="'pendulum' declares none"):
         make_policy("nmpc-adaptive", pendulum)
 
 

@@ -11,14 +11,10 @@ import numpy as np
 import pytest
 
 from nmpc_gym.models.friction import no_friction
-from nmpc_gym.plants.crane.model import (
-    CraneModel,
-    CraneParams,
-    crane_f,
-    crane_feedforward,
-    crane_load_position,
-    crane_plant_step,
-)
+from nmpc_gym.plants.crane.dynamics import crane_f, crane_plant_step
+from nmpc_gym.plants.crane.feedforward import crane_feedforward
+from nmpc_gym.plants.crane.kinematics import crane_load_position
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams
 from nmpc_gym.plants.crane.reference import (
     CRANE_WORKSPACE,
     FLAT_COLUMNS,

@@ -13,17 +13,16 @@ yaml = pytest.importorskip("yaml", reason="nmpc_gym.training.rl needs the rl ext
 pytest.importorskip("stable_baselines3", reason="nmpc_gym.training.rl needs the rl extra")
 
 import nmpc_gym  # noqa: E402
+from nmpc_gym.agents import agent_loading, zoo_layout  # noqa: E402
 from nmpc_gym.agents import store as zoo  # noqa: E402
-from nmpc_gym.training.rl import (  # noqa: E402
+from nmpc_gym.training.rl import load_agent, main, resolve_env_id  # noqa: E402
+from nmpc_gym.training.rl_hyperparams import (  # noqa: E402
     MAX_CHECKPOINTS,
     MAX_EVALUATIONS,
-    AtomicCheckpoint,
-    load_agent,
     load_hyperparams,
-    main,
     plan_run,
-    resolve_env_id,
 )
+from nmpc_gym.training.rl_runs import AtomicCheckpoint  # noqa: E402
 from tests.helpers import rl_zoo3_module  # noqa: E402
 
 ARM = "nmpc_gym/Arm-v0"
@@ -133,7 +132,7 @@ def test_default_store_is_not_the_shipped_one():
 
     assert parse_args(["--algo", "ppo", "--env", "arm"]).folder == DEFAULT_FOLDER
     assert DEFAULT_FOLDER == Path("runs") / "zoo"
-    assert parse_args(["--algo", "ppo", "--env", "arm", "--ship"]).folder == zoo.AGENTS_ZOO
+    assert parse_args(["--algo", "ppo", "--env", "arm", "--ship"]).folder == zoo_layout.AGENTS_ZOO
 
 
 # ---------------------------------------------------------------- evaluation / checkpoint plan
@@ -158,7 +157,7 @@ def test_run_records_name_repository_paths_relative_to_the_root(tmp_path):
     """A run's config.json, args.yml and command name files inside the repository
     relative to its root (the shipped runs carry no directory of the training machine);
     paths elsewhere and other words are kept."""
-    from nmpc_gym.training.rl import REPO_ROOT, portable
+    from nmpc_gym.training.rl_runs import REPO_ROOT, portable
 
     assert portable(REPO_ROOT / "agents_zoo") == "agents_zoo"
     assert portable(REPO_ROOT / "nmpc_gym" / "training" / "hyperparams" / "ppo.yml") == \
@@ -221,14 +220,14 @@ def test_training_smoke_run_writes_the_zoo_layout(tmp_path, algo):
     config = main(tiny_argv(store, algo, tiny_hyperparams(tmp_path, algo), "--seed", "3"))
     folder = store / algo / "nmpc_gym-Arm-v0_4"  # exp id = seed + 1
     assert Path(config["folder"]) == folder
-    files = zoo.run_files(folder, ARM)
+    files = zoo_layout.run_files(folder, ARM)
     for key in ("model", "config_yml", "args_yml", "command", "config_json", "evaluations",
                 "progress"):
         assert files[key].is_file(), key
     assert files["vecnormalize"].is_file() == (algo != "td3")
     assert (folder / "0.monitor.csv").is_file()
     assert not list(folder.glob("rl_model_*"))  # checkpoints are removed once complete
-    assert not zoo.staging_folder(folder).exists()
+    assert not zoo_layout.staging_folder(folder).exists()
     on_disk = json.loads(files["config_json"].read_text())
     assert on_disk["complete"] is True
     assert on_disk["algorithm"] == algo and on_disk["env_id"] == ARM
@@ -237,9 +236,9 @@ def test_training_smoke_run_writes_the_zoo_layout(tmp_path, algo):
     assert on_disk["command"].startswith("nmpc-gym train --algo")
     assert on_disk["versions"]["nmpc_gym"] == nmpc_gym.__version__
     assert on_disk["wall_time_s"] == pytest.approx(config["wall_time_s"])
-    args = zoo.read_yaml(files["args_yml"])
+    args = zoo_layout.read_yaml(files["args_yml"])
     assert args["env_kwargs"] == {} and args["seed"] == 3 and args["algo"] == algo
-    assert zoo.read_yaml(files["config_yml"])["n_timesteps"] == TINY[algo]["n_timesteps"]
+    assert zoo_layout.read_yaml(files["config_yml"])["n_timesteps"] == TINY[algo]["n_timesteps"]
     agent = load_agent(folder, env=ARM)
     obs = np.zeros(agent.model.observation_space.shape, dtype=np.float32)
     action, _ = agent.predict(obs, deterministic=True)
@@ -260,7 +259,7 @@ def test_a_complete_run_is_not_overwritten_without_overwrite(tmp_path, capsys):
     assert model.read_bytes() == before
     second = main(tiny_argv(store, "td3", hp, "-n", "150", "--overwrite"))
     assert second["folder"] == first["folder"] and second["n_timesteps"] == 150
-    assert zoo.is_complete(second["folder"], ARM)
+    assert zoo_layout.is_complete(second["folder"], ARM)
     assert not list(model.parent.parent.glob(".*"))  # no partial or old folder left
 
 
@@ -285,8 +284,8 @@ def test_resume_continues_an_interrupted_run(tmp_path, monkeypatch):
         _interrupt_after_first_checkpoint(m)
         with pytest.raises(_Interrupt):
             main(argv)
-    final = zoo.run_folder(store, "sac", ARM, 0)
-    partial = zoo.staging_folder(final)
+    final = zoo_layout.run_folder(store, "sac", ARM, 0)
+    partial = zoo_layout.staging_folder(final)
     assert not final.exists()  # nothing published
     ckpt = partial / "rl_model_100_steps.zip"
     assert ckpt.is_file()
@@ -323,13 +322,13 @@ def test_a_run_stopped_while_being_published_is_published_next_time(tmp_path, mo
         m.setattr(rl, "publish", lambda partial, final: (_ for _ in ()).throw(_Interrupt()))
         with pytest.raises(_Interrupt):
             main(tiny_argv(store, "td3", hp, "-n", "100"))
-    final = zoo.run_folder(store, "td3", ARM, 0)
-    assert not final.exists() and zoo.is_complete(zoo.staging_folder(final), ARM)
+    final = zoo_layout.run_folder(store, "td3", ARM, 0)
+    assert not final.exists() and zoo_layout.is_complete(zoo_layout.staging_folder(final), ARM)
     t0 = time.perf_counter()
     config = main(tiny_argv(store, "td3", hp, "-n", "100", "--resume"))
     assert time.perf_counter() - t0 < 5  # published, not trained again
-    assert config["folder"] == str(final) and zoo.is_complete(final, ARM)
-    assert not zoo.staging_folder(final).exists()
+    assert config["folder"] == str(final) and zoo_layout.is_complete(final, ARM)
+    assert not zoo_layout.staging_folder(final).exists()
 
 
 # ---------------------------------------------------------------- frame stacking
@@ -347,7 +346,7 @@ def test_loaded_agent_stacks_like_vec_frame_stack_with_episode_starts():
     stack (oldest first, zeros before each episode's first observation)."""
     from gymnasium import spaces
 
-    from nmpc_gym.agents.store import LoadedAgent
+    from nmpc_gym.agents.agent_loading import LoadedAgent
 
     class Echo:  # an SB3-like model that returns its (stacked) observation
         observation_space = spaces.Box(-np.inf, np.inf, (6,), np.float32)
@@ -387,8 +386,8 @@ def test_a_frame_stacked_run_acts_as_sb3s_vec_frame_stack(tmp_path):
                             "--variant", "stack"))
     folder = store / "stack" / "ppo" / "nmpc_gym-Arm-v0_1"
     assert Path(config["folder"]) == folder and config["frame_stack"] == 4
-    files = zoo.run_files(folder, ARM)
-    assert zoo.read_yaml(files["config_yml"])["frame_stack"] == 4
+    files = zoo_layout.run_files(folder, ARM)
+    assert zoo_layout.read_yaml(files["config_yml"])["frame_stack"] == 4
     assert json.loads(files["config_json"].read_text())["hyperparameters"]["frame_stack"] == 4
     agent = load_agent(folder, env=ARM)
     env = gym.make(ARM)
@@ -422,16 +421,17 @@ def test_a_run_being_trained_is_locked_against_a_second_trainer(tmp_path):
     import subprocess
     import sys
 
-    from nmpc_gym.training.rl import RunExistsError, RunLock, train
     from nmpc_gym.training.rl import parse_args as parse
+    from nmpc_gym.training.rl import train
+    from nmpc_gym.training.rl_runs import RunExistsError, RunLock
 
     store = tmp_path / "zoo"
     hp = tiny_hyperparams(tmp_path, "ppo")
     args = parse(tiny_argv(store, "ppo", hp))
-    final = zoo.run_folder(store, "ppo", ARM, 0)
+    final = zoo_layout.run_folder(store, "ppo", ARM, 0)
     lock = RunLock(final)
     holds = ("import sys, time; from pathlib import Path; "
-             "from nmpc_gym.training.rl import RunLock; RunLock(Path(sys.argv[1])).acquire(); "
+             "from nmpc_gym.training.rl_runs import RunLock; RunLock(Path(sys.argv[1])).acquire(); "
              "print('held', flush=True); time.sleep(60)")
     sleeper = subprocess.Popen([sys.executable, "-c", holds, str(final)], text=True,
                                stdout=subprocess.PIPE)
@@ -445,7 +445,7 @@ def test_a_run_being_trained_is_locked_against_a_second_trainer(tmp_path):
         sleeper.wait()
     # the holder is gone: its lock is stale and taken over
     config = train(args)
-    assert Path(config["folder"]) == final and zoo.is_complete(final, ARM)
+    assert Path(config["folder"]) == final and zoo_layout.is_complete(final, ARM)
     assert not lock.path.exists()
     with RunLock(final), pytest.raises(RunExistsError, match="being trained by process"):
         RunLock(final).__enter__()
@@ -456,7 +456,7 @@ def test_rl_zoo_linear_schedules_are_rl_zoos(tmp_path):
     """``lin_<v>`` in a hyperparameter file is rl-zoo's linear schedule (compared with
     ``rl_zoo3.utils.linear_schedule`` where installed, up to rounding), and a run trains
     with it: PPO's learning rate falls to 0 at the end of the budget."""
-    from nmpc_gym.training.rl import schedule
+    from nmpc_gym.training.rl_hyperparams import schedule
 
     lr = schedule("learning_rate", "lin_0.0003")
     for progress in (1.0, 0.75, 0.5, 0.1, 0.0):
@@ -475,7 +475,7 @@ def test_rl_zoo_linear_schedules_are_rl_zoos(tmp_path):
         entry["clip_range"] = "lin_0.2"
     hp.write_text(yaml.safe_dump(table))
     config = main(tiny_argv(tmp_path / "zoo", "ppo", hp))
-    assert zoo.read_yaml(zoo.run_files(config["folder"], ARM)["config_yml"])[
+    assert zoo_layout.read_yaml(zoo_layout.run_files(config["folder"], ARM)["config_yml"])[
         "learning_rate"] == "lin_0.001"
     model = load_agent(config["folder"], env=ARM).model
     assert model.lr_schedule(1.0) == pytest.approx(0.001)
@@ -494,6 +494,36 @@ def test_any_rl_zoo3_algorithm_trains_with_a_hyperparameter_entry(tmp_path):
     config = main(tiny_argv(tmp_path / "zoo", "a2c", hp))
     assert config["algorithm"] == "a2c" and config["num_timesteps_done"] == 64
     (run,) = zoo.zoo_runs("a2c", ARM, tmp_path / "zoo")
-    agent = zoo.load_run(run, ARM)
+    agent = agent_loading.load_run(run, ARM)
     assert type(agent.model).__name__ == "A2C" and agent.vecnormalize is not None
     assert agent.model.lr_schedule(1.0) == pytest.approx(0.0007)
+
+
+def test_a_plant_declares_its_own_hyperparameter_files(tmp_path):
+    """A plant's Training(hyperparams=...) is the default file of `train` on its env; the
+    shipped envs keep the shipped files; a declared file must be an existing YAML file."""
+    import dataclasses
+
+    import examples.pendulum as pendulum
+    from nmpc_gym.plants import PlantEnv, Training, register_plant
+    from nmpc_gym.training.rl import parse_args
+    from nmpc_gym.training.rl_hyperparams import HYPERPARAMS_DIR, default_hyperparams_file
+
+    hp = tmp_path / "ppo.yml"
+    hp.write_text("hp_plant/Hp-v0:\n  n_timesteps: 64\n  policy: MlpPolicy\n")
+
+    class HpEnv(pendulum.PendulumEnv):
+        plant = "hp_plant"
+
+    register_plant(dataclasses.replace(pendulum.PENDULUM_SPEC, name="hp_plant"),
+                   env=PlantEnv("hp_plant/Hp-v0", HpEnv, max_episode_steps=20),
+                   tuning=pendulum.TUNING,
+                   training=Training(episode_steps=20, hyperparams={"ppo": hp}))
+    assert default_hyperparams_file("ppo", "hp_plant/Hp-v0") == hp
+    assert default_hyperparams_file("sac", "hp_plant/Hp-v0") == HYPERPARAMS_DIR / "sac.yml"
+    assert default_hyperparams_file("ppo", ARM) == HYPERPARAMS_DIR / "ppo.yml"
+    assert parse_args(["--algo", "ppo", "--env", "hp_plant/Hp-v0"]).env == "hp_plant/Hp-v0"
+    with pytest.raises(ValueError, match="existing .yml file"):
+        Training(episode_steps=20, hyperparams={"ppo": tmp_path / "missing.yml"})
+    with pytest.raises(TypeError, match="algorithm names to file paths"):
+        Training(episode_steps=20, hyperparams={"ppo": 3})

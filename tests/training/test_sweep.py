@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3", reason="nmpc_gym.training.rl needs the rl extra")
 
-from nmpc_gym.agents import store as zoo  # noqa: E402
+from nmpc_gym.agents import zoo_layout  # noqa: E402
 from nmpc_gym.training import sweep  # noqa: E402
 from nmpc_gym.training.sweep import Job  # noqa: E402
 from tests.training.test_rl import _interrupt_after_first_checkpoint, tiny_hyperparams_dir  # noqa: E402
@@ -92,7 +92,7 @@ def test_sweep_trains_resumes_and_then_skips(tmp_path, monkeypatch, capsys):
     assert "resumes at 100 steps" in out and "2 trained, 0 skipped, 0 failed" in out
     for job in (Job("ppo", "", ARM, 0), td3):
         assert sweep.job_status(job, root)[0] == "complete"
-        assert zoo.is_complete(job.folder(root), ARM)
+        assert zoo_layout.is_complete(job.folder(root), ARM)
     record = json.loads((td3.folder(root) / "config.json").read_text())
     assert record["resumed_from"].endswith("rl_model_100_steps.zip")
     assert record["num_timesteps_done"] == 200 and record["threads"] == 1
@@ -112,7 +112,7 @@ def test_estimates_use_the_complete_runs(tmp_path):
     job = Job("ppo", "", ARM, 0)
     folder = job.folder(tmp_path)
     fresh = sweep.estimate_s(Job("ppo", "", ARM, 1), tmp_path)
-    files = zoo.run_files(folder, ARM)
+    files = zoo_layout.run_files(folder, ARM)
     files["params"].mkdir(parents=True)
     files["model"].write_bytes(b"x")
     files["config_yml"].write_text("normalize: false\n")

@@ -508,8 +508,13 @@ def _arm_constraint_excess(params: ArmParams, states, errors) -> np.ndarray:
 
 def _build_spec():
     from nmpc_gym.plants.spec import (
+        Estimation,
+        Feedforward,
         PlantKernels,
         PlantSpec,
+        ReportMetric,
+        Safety,
+        Signal,
         measure_first_states,
         track_first_states,
     )
@@ -518,14 +523,12 @@ def _build_spec():
         name="arm",
         description="2-DOF planar robot arm, eq. (5)-(6), with joint friction (17)-(18)",
         params_cls=ArmParams,
-        state_names=ArmModel.state_names,
-        state_units=("rad", "rad", "rad/s", "rad/s"),
-        input_names=ArmModel.input_names,
-        input_units=("N*m", "N*m"),
-        output_names=ArmModel.output_names,
-        output_units=("rad", "rad"),
-        tracked_names=("q1", "q2"),
-        tracked_units=("rad", "rad"),
+        states=(Signal("q1", "rad", "joint 1 angle"), Signal("q2", "rad", "joint 2 angle"),
+                Signal("dq1", "rad/s", "joint 1 speed"), Signal("dq2", "rad/s", "joint 2 speed")),
+        inputs=(Signal("tau1", "N*m", "joint 1 motor torque"),
+                Signal("tau2", "N*m", "joint 2 motor torque")),
+        outputs=(Signal("q1", "rad", "joint 1 encoder"), Signal("q2", "rad", "joint 2 encoder")),
+        tracked=(Signal("q1", "rad"), Signal("q2", "rad")),
         u_low=ARM_SPEC_LIMITS[0],
         u_high=ARM_SPEC_LIMITS[1],
         kernels=PlantKernels(
@@ -535,42 +538,19 @@ def _build_spec():
         ),
         work_size=1,
         n_penalty=2,
-        termination_reasons=("joint_speed_limit",),
         plant_friction=default_arm_friction,
         controller_friction=lambda: default_arm_friction(0.05),
-        safe_input=_arm_safe_input,
-        initial_input=_arm_initial_input,
-        initial_input_kernel=_arm_initial_input_kernel,
-        estimate_state=_arm_estimate_state,
+        feedforward=Feedforward(_arm_initial_input, kernel=_arm_initial_input_kernel,
+                                weight_on_deviation=False),
+        estimation=Estimation(_arm_estimate_state),
         # angles of 1000 rad or speeds of 1000 rad/s are artefacts, not an arm (the env ends
         # episodes at 8 rad/s)
-        state_bounds=(1e3, 1e3, 1e3, 1e3),
-        penalty_limit_description="joint speed beyond which the NMPC pays [rad/s]",
-        constraint=("joint_speed", "rad/s", "|dq_j| > 7 rad/s (the env terminates at 8)"),
-        constraint_excess=_arm_constraint_excess,
-        input_weight_on_deviation=False,
-        # joint-velocity errors weighted 1 (the first release's 10 is scale 10 of `python -m
-        # nmpc_gym.evaluation.tune --stage weights`; the default scenario's training seeds 1000-1007
-        # are 8 % better at 1 and flat below it; reports/tuning_weights.json)
-        nmpc_defaults=dict(
-            horizon=10,
-            output_weight=(1e4, 1e4), terminal_output_weight=(1e4, 1e4),
-            state_weight=(0.0, 0.0, 1.0, 1.0), terminal_state_weight=(0.0, 0.0, 1.0, 1.0),
-            input_weight=(1e-4, 1e-4), penalty_weight=1e3, penalty_limit=7.0,
-        ),
-        estimator_defaults=dict(
-            q_state=(1e-4, 1e-4, 0.05, 0.05), q_disturbance=(1.0, 0.5),
-            q_disturbance_rate=(0.5, 0.2), r=(5e-4, 5e-4),
-            p0_state=(0.01, 0.01, 0.5, 0.5), p0_disturbance=(5.0, 2.0),
-            p0_disturbance_rate=(0.5, 0.2), n_sub=10, disturbance_model="constant",
-        ),
-        # a payload changes the second link's mass (the lumped parameter estimated), wear
-        # and temperature the joint friction (its levels scaled by one estimated factor);
-        # R adapts with a memory of about 1 / 0.02 samples = 0.5 s
-        adaptive_estimator=dict(
-            estimated_params=("m2", "friction_scale"), q_params=(0.05, 0.02),
-            p0_params=(1.5, 0.3), param_bounds=((2.0, 12.0), (0.2, 5.0)),
-            adaptive_noise=0.02, noise_bounds=(0.5, 10.0),
+        safety=Safety(_arm_safe_input, termination_reasons=("joint_speed_limit",),
+                      state_bounds=(1e3, 1e3, 1e3, 1e3)),
+        report=ReportMetric(
+            "joint_speed", "rad/s", "|dq_j| > 7 rad/s (the env terminates at 8)",
+            _arm_constraint_excess,
+            penalty_limit_description="joint speed beyond which the NMPC pays [rad/s]",
         ),
         symbolic="nmpc_gym.plants.casadi_forms:arm",
     )

@@ -8,7 +8,8 @@ import numpy as np
 
 from nmpc_gym.agents.baselines import BaselinePolicy
 from nmpc_gym.agents.layout import EnvLayout
-from nmpc_gym.plants.crane.model import CraneParams, crane_feedforward
+from nmpc_gym.plants.crane.feedforward import crane_feedforward
+from nmpc_gym.plants.crane.model import CraneParams
 from nmpc_gym.plants.spec import DEFAULT, get_plant
 
 __all__ = ["FlatnessFeedforward"]

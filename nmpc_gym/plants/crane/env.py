@@ -32,7 +32,7 @@ class CraneEnv(TrackingEnv):
     ## Dynamics
     State ``x = (L1, L2, L3, dL1, dL2, dL3)`` [m, m/s], inputs ``u = (u1, u2)`` winch
     torques [N*m]; eq. (16) with winch friction ``u_eff = u + d + h_f(omega)``
-    (:func:`~nmpc_gym.plants.crane.model.crane_plant_rhs`), RK4 with ``substeps`` (default 2)
+    (:func:`~nmpc_gym.plants.crane.dynamics.crane_plant_rhs`), RK4 with ``substeps`` (default 2)
     steps per sample ``dt = 0.002`` s (the paper's sample time).
 
     ## Action
@@ -54,7 +54,7 @@ class CraneEnv(TrackingEnv):
     planned position and acceleration and the planned rope lengths, rates and
     accelerations. No torques: they depend on the load mass and the winch inertias, and a
     controller computes them from its own nominal params
-    (:func:`~nmpc_gym.plants.crane.model.crane_feedforward`), so two plants that differ only in
+    (:func:`~nmpc_gym.plants.crane.feedforward.crane_feedforward`), so two plants that differ only in
     load mass, inertia or friction give the same observation preview.
 
     ## Reward
@@ -67,7 +67,7 @@ class CraneEnv(TrackingEnv):
 
     ## Disturbance and friction
     ``|d0| <= (1.0, 1.5) mN*m``, ``|d1| <= (0.2, 0.3) mN*m/s``, ``std(w) = (0.1, 0.1) mN*m``.
-    Friction: :func:`~nmpc_gym.plants.crane.model.default_winch_friction`.
+    Friction: :func:`~nmpc_gym.plants.crane.params.default_winch_friction`.
 
     ## Episode
     The load rests at ``start`` for ``move_start = 0.1`` s, moves to ``goal`` in

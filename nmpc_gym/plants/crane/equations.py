@@ -9,7 +9,7 @@ sympy is imported inside the functions: importing :mod:`nmpc_gym.models` (or thi
 does not need it.
 
 Symbols (:func:`crane_symbols`): the parameters in the order of ``CraneParams.as_array()``
-(:data:`PARAM_NAMES`, equal to ``nmpc_gym.plants.crane.model.CRANE_PARAM_ORDER``) and the state
+(:data:`PARAM_NAMES`, equal to ``nmpc_gym.plants.crane.params.CRANE_PARAM_ORDER``) and the state
 ``(L1, L2, L3, dL1, dL2, dL3)`` (:data:`STATE_NAMES`), all positive.
 """
 

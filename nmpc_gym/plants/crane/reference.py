@@ -31,19 +31,8 @@ import numpy as np
 from numba import njit
 
 from nmpc_gym.plants.crane._generated import gen_flat_jet_into
-from nmpc_gym.plants.crane.model import (
-    ALPHA,
-    J1,
-    J2,
-    K_,
-    L_,
-    RHO1,
-    RHO2,
-    CraneModel,
-    CraneParams,
-    G,
-    M,
-)
+from nmpc_gym.plants.crane.model import CraneModel, CraneParams
+from nmpc_gym.plants.crane.params import ALPHA, J1, J2, K_, L_, RHO1, RHO2, G, M
 from nmpc_gym.validation import check_int, check_number, check_numbers
 
 __all__ = [
@@ -365,7 +354,7 @@ class CraneMove:
                "ddx", "ddz")
     """Columns of :meth:`sample`: geometry-only quantities of the plan (independent of the
     load mass and the winch inertias; torques are computed by each controller from its own
-    params, :func:`nmpc_gym.plants.crane.model.crane_feedforward`)."""
+    params, :func:`nmpc_gym.plants.crane.feedforward.crane_feedforward`)."""
     tracking_columns = (0, 1)
     _sample_index = tuple(_COL[c] for c in columns[:11])
     check_points = 201

@@ -278,8 +278,13 @@ def _robot_constraint_excess(params, states, errors) -> np.ndarray:
 
 def _build_spec():
     from nmpc_gym.plants.spec import (
+        Estimation,
+        Feedforward,
         PlantKernels,
         PlantSpec,
+        ReportMetric,
+        Safety,
+        Signal,
         measure_first_states,
         track_first_states,
     )
@@ -288,14 +293,12 @@ def _build_spec():
         name="mobile_robot",
         description="wheeled mobile robot (unicycle kinematics), Section 4",
         params_cls=MobileRobotParams,
-        state_names=MobileRobotModel.state_names,
-        state_units=("m", "m", "rad"),
-        input_names=MobileRobotModel.input_names,
-        input_units=("m/s", "rad/s"),
-        output_names=MobileRobotModel.output_names,
-        output_units=("m", "m", "rad"),
-        tracked_names=("x", "y"),
-        tracked_units=("m", "m"),
+        states=(Signal("x", "m", "position"), Signal("y", "m", "position"),
+                Signal("theta", "rad", "heading")),
+        inputs=(Signal("v", "m/s", "commanded forward speed"),
+                Signal("omega", "rad/s", "commanded turn rate")),
+        outputs=(Signal("x", "m"), Signal("y", "m"), Signal("theta", "rad")),
+        tracked=(Signal("x", "m"), Signal("y", "m")),
         u_low=(-1.0, -2.0),
         u_high=(1.0, 2.0),
         kernels=PlantKernels(
@@ -305,36 +308,16 @@ def _build_spec():
         ),
         work_size=1,
         n_penalty=1,
-        termination_reasons=(),
         plant_friction=default_drive_friction,
         # wide enough (> F_c + F_s) that v - h_f(v) is monotonic and never saturates
         controller_friction=lambda: default_drive_friction(0.08),
-        safe_input=_robot_safe_input,
-        initial_input=_robot_initial_input,
-        initial_input_kernel=_robot_initial_input_kernel,
-        initial_input_columns=("v", "omega"),
-        estimate_state=_robot_estimate_state,
-        constraint=("position_error", "m", "position error > 0.5 m (the env ends at 1 m)"),
-        constraint_excess=_robot_constraint_excess,
-        # heading error weighted 30 (`nmpc-gym tune --stage weights` on the default
-        # scenario's training seeds 1000-1007: the first release's 1e2 is 4 % worse;
-        # reports/tuning_weights.json)
-        nmpc_defaults=dict(
-            horizon=10,
-            output_weight=(1e4, 1e4), terminal_output_weight=(1e4, 1e4),
-            state_weight=(0.0, 0.0, 30.0), terminal_state_weight=(0.0, 0.0, 30.0),
-            input_weight=(1.0, 1.0),
-        ),
-        estimator_defaults=dict(
-            q_state=(2e-3, 2e-3, 3e-3), q_disturbance=(0.005, 0.01),
-            q_disturbance_rate=(0.002, 0.004), r=(5e-3, 5e-3, 5e-3),
-            p0_state=(0.05, 0.05, 0.1), p0_disturbance=(0.05, 0.1),
-            p0_disturbance_rate=(0.005, 0.01), n_sub=1,
-            disturbance_model="constant_plus_linear",
-        ),
-        # the robot's params do not enter its kinematics: only R adapts (memory about
-        # 1 / 0.02 samples = 1 s)
-        adaptive_estimator=dict(adaptive_noise=0.02, noise_bounds=(0.5, 10.0)),
+        feedforward=Feedforward(_robot_initial_input, kernel=_robot_initial_input_kernel,
+                                columns=("v", "omega")),
+        estimation=Estimation(_robot_estimate_state),
+        safety=Safety(_robot_safe_input),
+        report=ReportMetric("position_error", "m",
+                            "position error > 0.5 m (the env ends at 1 m)",
+                            _robot_constraint_excess),
         symbolic="nmpc_gym.plants.casadi_forms:mobile_robot",
     )
 
