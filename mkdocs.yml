@@ -70,11 +70,13 @@ nav:
       - Friction identification: friction.md
       - Real-time runner: realtime.md
       - Adding a plant: adding-a-plant.md
+      - Plants from equations: equations.md
       - Project layout: layout.md
   - API reference:
+      - nmpc_gym.plants: api/plants.md
+      - nmpc_gym.plants.symbolic: api/symbolic.md
       - nmpc_gym.envs: api/envs.md
       - nmpc_gym.models: api/models.md
-      - nmpc_gym.references: api/references.md
       - nmpc_gym.agents: api/agents.md
       - nmpc_gym.agents.nmpc: api/nmpc.md
       - nmpc_gym.agents.ekf: api/ekf.md
