@@ -53,14 +53,10 @@ from nmpc_gym.agents.ocp import NMPCSettings
 from nmpc_gym.agents.tuning import PlantTuning
 from nmpc_gym.envs import DisturbanceSpec, TrackingEnv
 from nmpc_gym.models.friction import LinearFrictionParams
-from nmpc_gym.plants.registry import PlantEnv, register_plant
-from nmpc_gym.plants.spec import (
-    Estimation,
-    Feedforward,
-    PlantSpec,
-    ReportMetric,
-    Safety,
-)
+from nmpc_gym.plants.offers import PlantEnv
+from nmpc_gym.plants.parts import Estimation, Feedforward, ReportMetric, Safety
+from nmpc_gym.plants.registry import register_plant
+from nmpc_gym.plants.spec import PlantSpec
 from nmpc_gym.plants.symbolic import Bound, PlantEquations, generate_plant
 
 __all__ = ["CARTPOLE_SPEC", "CartPoleEnv", "CartPoleParams", "RestToRest",

@@ -54,25 +54,10 @@ from nmpc_gym.envs import DisturbanceSpec, TrackingEnv
 from nmpc_gym.envs.features import bound, filter_rates, previous_action
 from nmpc_gym.figures import check_arrays, column, new_figure, steps
 from nmpc_gym.models.friction import LinearFrictionParams
-from nmpc_gym.plants.registry import (
-    Baseline,
-    Mismatch,
-    PlantEnv,
-    Sweep,
-    Training,
-    register_plant,
-)
-from nmpc_gym.plants.spec import (
-    Estimation,
-    Feedforward,
-    PlantKernels,
-    PlantSpec,
-    ReportMetric,
-    Safety,
-    Signal,
-    measure_first_states,
-    track_first_states,
-)
+from nmpc_gym.plants.offers import Baseline, Mismatch, PlantEnv, Sweep, Training
+from nmpc_gym.plants.parts import Estimation, Feedforward, ReportMetric, Safety, Signal
+from nmpc_gym.plants.registry import register_plant
+from nmpc_gym.plants.spec import PlantKernels, PlantSpec, measure_first_states, track_first_states
 
 __all__ = ["PENDULUM_SPEC", "TUNING", "PendulumEnv", "PendulumPD", "PendulumParams",
            "SwingReference", "pendulum_feature_names", "pendulum_features", "plot_pendulum"]

@@ -42,7 +42,7 @@ class VectorEntryPoint:
 
 
 def _register_env(env) -> None:
-    """Register a declared env (:class:`~nmpc_gym.plants.registry.PlantEnv`) with
+    """Register a declared env (:class:`~nmpc_gym.plants.offers.PlantEnv`) with
     Gymnasium (an id registered already is left as it is)."""
     if env.id not in registry:
         register(id=env.id, entry_point=env.entry_point,

@@ -49,7 +49,7 @@ from nmpc_gym.plants.crane.equations import (  # noqa: E402  (the equations, in 
     crane_flatness_expressions,
     crane_symbols,
 )
-from nmpc_gym.plants.symbolic import numba_code  # noqa: E402  (the generator's printer)
+from nmpc_gym.plants.symbolic_codegen import numba_code  # noqa: E402  (the generator's printer)
 
 TARGET = ROOT / "nmpc_gym" / "plants" / "crane" / "_generated.py"
 COMMAND = "python scripts/generate_crane_model.py"

@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from nmpc_gym.agents.augmented import _fused_step
 from nmpc_gym.agents.ekf_kernels import estimate_unchanged, filter_continues
-from nmpc_gym.agents.estimation import _fused_step
 from nmpc_gym.agents.records import ControlSetup
 from nmpc_gym.agents.status import SetupOutcome
 
@@ -32,7 +32,7 @@ def control_setup(init_kernel, fmodel, fstate, u, y, fsettings, fwork, inputs, m
     """EKF step and OCP set-up of one sample.
 
     ``fmodel, fstate, u, y, fsettings, fwork`` are the arguments of the EKF's fused step
-    (:func:`~nmpc_gym.agents.estimation._fused_step`: the filter's model, with its own
+    (:func:`~nmpc_gym.agents.augmented._fused_step`: the filter's model, with its own
     params and friction, its estimate, the input applied last, the measurement, its
     settings and work arrays); ``init_kernel`` is the plant's compiled initial
     approximation, ``inputs`` a :class:`~nmpc_gym.agents.records.SetupInputs` (reference

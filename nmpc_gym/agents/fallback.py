@@ -6,7 +6,7 @@ measurement or reference without a rope geometry, an overflow, a failed solve), 
 a fallback and records why in ``last_fallback`` (one entry per env of the batch: ``None``
 where the law's own input was applied, else ``"<what was applied>: <why>"``). The
 fallback of last resort is :func:`safe_fallback`: the plant description's safe input
-(:attr:`~nmpc_gym.plants.spec.Safety.safe_input`, the input that holds the plant) at
+(:attr:`~nmpc_gym.plants.parts.Safety.safe_input`, the input that holds the plant) at
 the first candidate state where it is defined, else the middle of the input range.
 
 Only the numerical errors of :data:`NUMERICAL_ERRORS` lead to a fallback: any other

@@ -41,8 +41,9 @@ from dataclasses import replace
 import numpy as np
 
 from nmpc_gym._numba import bind
+from nmpc_gym.agents.augmented import FRICTION_SCALE
 from nmpc_gym.agents.control_step import control_setup
-from nmpc_gym.agents.estimation import FRICTION_SCALE, EstimatorSettings, make_estimator
+from nmpc_gym.agents.estimation import EstimatorSettings, make_estimator
 from nmpc_gym.agents.fallback import NUMERICAL_ERRORS, RAISE, safe_fallback
 from nmpc_gym.agents.layout import EnvLayout
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for

@@ -144,7 +144,7 @@ def problem_records(problem: dict) -> tuple[PredictionModel, Tracking, OCPWeight
 
 # ------------------------------------------------------------------ extended Kalman filter
 class FilterModel(NamedTuple):
-    """The EKF's augmented model (:class:`~nmpc_gym.agents.estimation.AugmentedModel`)
+    """The EKF's augmented model (:class:`~nmpc_gym.agents.augmented.AugmentedModel`)
     as the compiled fused step takes it."""
 
     rhs_jac: Any
@@ -217,7 +217,7 @@ class FilterWork(NamedTuple):
 
 class FusedStep(NamedTuple):
     """The result of the EKF's fused predict and update
-    (:func:`~nmpc_gym.agents.estimation._fused_step`)."""
+    (:func:`~nmpc_gym.agents.augmented._fused_step`)."""
 
     finite: bool
     """Whether the prediction is finite (if not, the rest is the previous estimate)."""

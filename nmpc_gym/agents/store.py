@@ -99,7 +99,7 @@ VARIANT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "": {}, "residual": {}, "stack": {"frame_stack": 4}}
 #: The groups of the shipped training set, ``(algo, variant)`` in priority order; which
 #: envs each group trains on, each plant declares (the ``zoo`` of its
-#: :class:`~nmpc_gym.plants.registry.Training`).
+#: :class:`~nmpc_gym.plants.offers.Training`).
 SHIPPED_GROUPS: tuple[tuple[str, str], ...] = (
     ("ppo", ""), ("ppo", "residual"), ("sac", ""), ("td3", ""), ("ppo", "stack"))
 SHIPPED_SEEDS = (0, 1, 2)

@@ -27,7 +27,7 @@ from nmpc_gym.agents.ocp import NMPCSettings
 __all__ = ["PlantTuning"]
 
 #: Pseudo-parameters an estimator may estimate beside the params dataclass's fields
-#: (:data:`nmpc_gym.agents.estimation.FRICTION_SCALE`).
+#: (:data:`nmpc_gym.agents.augmented.FRICTION_SCALE`).
 _PSEUDO_PARAMS = ("friction_scale",)
 
 

@@ -15,7 +15,7 @@ an episode ends resets that sub-env and returns its reset observation, reward 0,
 (reset ended sub-envs with ``reset(options={"reset_mask": mask})``).
 
 Use it through Gymnasium: it is the ``vector_entry_point`` of every env a plant declares
-(:class:`~nmpc_gym.plants.registry.PlantEnv`, ``vector=True``; the shipped envs and a
+(:class:`~nmpc_gym.plants.offers.PlantEnv`, ``vector=True``; the shipped envs and a
 user plant's alike, registered by ``import nmpc_gym``)::
 
     envs = gym.make_vec("nmpc_gym/Crane-v0", num_envs=16,

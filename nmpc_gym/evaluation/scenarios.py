@@ -27,7 +27,7 @@ On top of the env defaults (friction, input disturbance and measurement noise on
 Robustness sweeps (:func:`sweeps`, run by :mod:`nmpc_gym.evaluation.robustness`): a
 scenario named ``<sweep>@<value>`` changes one thing by ``value`` on top of the env
 defaults: the sweeps every plant gets
-(:data:`~nmpc_gym.plants.registry.SHARED_SWEEPS`: ``friction@f``, the plant's friction
+(:data:`~nmpc_gym.plants.offers.SHARED_SWEEPS`: ``friction@f``, the plant's friction
 levels times ``f``; ``noise@f``, the measurement-noise std times ``f``) and those the
 plants declare (``sweeps=`` of ``register_plant``; the paper's ``load@m``, the crane's
 load mass [kg], and ``m2@f``, the arm's second-link mass times ``f``).
@@ -45,7 +45,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from nmpc_gym.envs.registry import plant_of
-from nmpc_gym.plants.registry import SHARED_SWEEPS, Sweep, declared_sweeps, plant_info
+from nmpc_gym.plants.offers import SHARED_SWEEPS, Sweep
+from nmpc_gym.plants.registry import declared_sweeps, plant_info
 
 __all__ = ["SCENARIOS", "Scenario", "Sweep", "get_scenario", "mismatch_description",
            "mismatch_params", "scenario_names", "sweep", "sweep_applies", "sweep_scenario",

@@ -11,25 +11,21 @@ A plant written outside the package declares itself the same way
 (``examples/pendulum.py``); one installed as a separate distribution names its module
 in the entry-point group ``nmpc_gym.plants``.
 
-Importing this package is cheap: the spec's names (:class:`PlantSpec`, ...) are
-imported from :mod:`nmpc_gym.plants.spec` (numba) on first use.
+Importing this package is cheap: the spec's names (:class:`PlantSpec`, ...) and its
+parts' (:class:`Signal`, ...) are imported from :mod:`nmpc_gym.plants.spec` and
+:mod:`nmpc_gym.plants.parts` (numba) on first use.
 """
 
-from nmpc_gym.plants.registry import (
-    Baseline,
-    Mismatch,
-    PlantEnv,
-    PlantInfo,
-    Sweep,
-    Training,
-    get_plant,
-    plant_info,
-    plant_names,
-    register_plant,
-)
+import importlib
 
-_SPEC_NAMES = ("DEFAULT", "Estimation", "Feedforward", "PlantKernels", "PlantSpec",
-               "ReportMetric", "Safety", "Signal", "Signals")
+from nmpc_gym.plants.offers import Baseline, Mismatch, PlantEnv, PlantInfo, Sweep, Training
+from nmpc_gym.plants.registry import get_plant, plant_info, plant_names, register_plant
+
+#: The lazily imported names, by the module that holds them.
+_LAZY_NAMES = {
+    "spec": ("DEFAULT", "PlantKernels", "PlantSpec"),
+    "parts": ("Estimation", "Feedforward", "ReportMetric", "Safety", "Signal", "Signals"),
+}
 
 __all__ = ["DEFAULT", "Baseline", "Estimation", "Feedforward", "Mismatch", "PlantEnv",
            "PlantInfo", "PlantKernels", "PlantSpec", "ReportMetric", "Safety", "Signal",
@@ -38,9 +34,9 @@ __all__ = ["DEFAULT", "Baseline", "Estimation", "Feedforward", "Mismatch", "Plan
 
 
 def __getattr__(name: str):
-    """The names of :mod:`nmpc_gym.plants.spec`, imported on first use."""
-    if name in _SPEC_NAMES:
-        from nmpc_gym.plants import spec
-
-        return getattr(spec, name)
+    """The names of :mod:`nmpc_gym.plants.spec` and :mod:`nmpc_gym.plants.parts`,
+    imported on first use."""
+    for module, names in _LAZY_NAMES.items():
+        if name in names:
+            return getattr(importlib.import_module(f"nmpc_gym.plants.{module}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -71,7 +71,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 ENV_IDS, SEEDS = zoo.SHIPPED_ENV_IDS, zoo.SHIPPED_SEEDS
 #: Env steps per second of a job where its plant declares no estimate for the algorithm
 #: (each plant declares its own: ``Training.steps_per_s`` of
-#: :class:`~nmpc_gym.plants.registry.Training`, measured on one core of the 2-core x86_64
+#: :class:`~nmpc_gym.plants.offers.Training`, measured on one core of the 2-core x86_64
 #: machine, torch 1 thread, the hyperparameters of nmpc_gym/training/hyperparams/, with
 #: the machine shared, so on the slow side).
 DEFAULT_STEPS_PER_S = 500.0
@@ -91,7 +91,7 @@ N_EVALUATIONS, EVAL_EPISODES = 20, 5
 
 def training_estimates(env_id: str):
     """The training estimates the plant of ``env_id`` declares
-    (:class:`~nmpc_gym.plants.registry.Training`), or ``None`` (not a declared env, or
+    (:class:`~nmpc_gym.plants.offers.Training`), or ``None`` (not a declared env, or
     its plant declares none)."""
     from nmpc_gym.plants.registry import declared_envs, declared_training
 

@@ -15,8 +15,9 @@ import pytest
 import nmpc_gym  # noqa: F401  (registers the envs)
 import nmpc_gym.plants
 from nmpc_gym.agents import NMPCPolicy
+from nmpc_gym.agents.augmented import make_augmented_model
 from nmpc_gym.agents.ekf import ExtendedKalmanFilter
-from nmpc_gym.agents.estimation import make_augmented_model, make_estimator
+from nmpc_gym.agents.estimation import make_estimator
 from nmpc_gym.agents.estimator_settings import (
     DISTURBANCE_MODELS,
     EstimatorSettings,

@@ -22,16 +22,15 @@ import pytest
 from scipy.stats import chi2
 
 import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.agents.augmented import make_augmented_model
 from nmpc_gym.agents.ekf import ExtendedKalmanFilter, UpdateResult
 from nmpc_gym.agents.estimation import (
     DISTURBANCE_MODELS,
     EstimatorSettings,
     default_settings,
-    initial_estimate,
-    make_augmented_model,
     make_estimator,
-    split_estimate,
 )
+from nmpc_gym.agents.initial_estimate import initial_estimate, split_estimate
 from nmpc_gym.models.friction import LinearFrictionParams, regressor
 from nmpc_gym.plants.arm.baseline import ComputedTorquePD
 from nmpc_gym.plants.arm.model import ArmModel, ArmParams

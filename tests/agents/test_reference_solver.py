@@ -37,7 +37,8 @@ from nmpc_gym.plants.casadi_forms import SymbolicPlant
 from nmpc_gym.plants.crane.model import CraneModel, CraneParams
 from nmpc_gym.plants.crane.params import default_winch_friction
 from nmpc_gym.plants.mobile_robot.model import MobileRobotParams, default_drive_friction
-from nmpc_gym.plants.spec import Estimation, Feedforward, PlantSpec, Safety, Signal, get_plant
+from nmpc_gym.plants.parts import Estimation, Feedforward, Safety, Signal
+from nmpc_gym.plants.spec import PlantSpec, get_plant
 from tests.linear_plant import linear_kernels
 
 # ------------------------------------------------------------------ a linear test plant

@@ -31,7 +31,7 @@ from nmpc_gym.evaluation.run import (
 from nmpc_gym.evaluation.scenarios import SCENARIOS, get_scenario
 from nmpc_gym.plants.arm.model import ARM_SPEC, ArmParams
 from nmpc_gym.plants.mobile_robot.model import MOBILE_ROBOT_SPEC
-from nmpc_gym.plants.spec import ReportMetric
+from nmpc_gym.plants.parts import ReportMetric
 
 STEPS = 40
 

@@ -19,7 +19,7 @@ if str(ROOT) not in sys.path:
 pendulum = pytest.importorskip("examples.pendulum")
 
 from nmpc_gym.agents import NMPCPolicy  # noqa: E402
-from nmpc_gym.agents.estimation import make_augmented_model  # noqa: E402
+from nmpc_gym.agents.augmented import make_augmented_model  # noqa: E402
 from nmpc_gym.plants.spec import get_plant  # noqa: E402
 
 

@@ -214,7 +214,7 @@ def test_controllers_accept_the_exported_model():
     import gymnasium as gym
 
     import nmpc_gym  # noqa: F401
-    from nmpc_gym.agents.estimation import make_augmented_model
+    from nmpc_gym.agents.augmented import make_augmented_model
     from nmpc_gym.agents.nmpc import NMPCPolicy
 
     env = gym.make("nmpc_gym/Arm-v0")

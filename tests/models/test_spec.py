@@ -27,14 +27,11 @@ from nmpc_gym.plants.arm.model import ARM_SPEC, ArmModel
 from nmpc_gym.plants.crane.dynamics import crane_f
 from nmpc_gym.plants.crane.model import CRANE_SPEC, CraneModel
 from nmpc_gym.plants.mobile_robot.model import MOBILE_ROBOT_SPEC
+from nmpc_gym.plants.parts import Estimation, Safety, Signal, Signals
 from nmpc_gym.plants.spec import (
     DEFAULT,
-    Estimation,
     PlantKernels,
     PlantSpec,
-    Safety,
-    Signal,
-    Signals,
     get_plant,
     param_index,
     plant_names,

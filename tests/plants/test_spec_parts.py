@@ -15,16 +15,8 @@ import pytest
 from nmpc_gym.plants.arm.model import ARM_SPEC, ArmModel
 from nmpc_gym.plants.crane.model import CRANE_SPEC, CraneModel
 from nmpc_gym.plants.mobile_robot.model import MOBILE_ROBOT_SPEC, MobileRobotModel
-from nmpc_gym.plants.spec import (
-    Estimation,
-    Feedforward,
-    PlantSpec,
-    ReportMetric,
-    Safety,
-    Signal,
-    Signals,
-    get_plant,
-)
+from nmpc_gym.plants.parts import Estimation, Feedforward, ReportMetric, Safety, Signal, Signals
+from nmpc_gym.plants.spec import PlantSpec, get_plant
 
 
 def _safe(params, x, x_hold=None):

@@ -9,7 +9,8 @@ heavy parts are named lazily, so the import is cheap (no numba).
 """
 
 from nmpc_gym.plants.arm.scenarios import MISMATCH, SWEEPS
-from nmpc_gym.plants.registry import Baseline, PlantEnv, Training, register_plant
+from nmpc_gym.plants.offers import Baseline, PlantEnv, Training
+from nmpc_gym.plants.registry import register_plant
 
 __all__ = ["ARM_SPEC", "ArmModel", "ArmParams"]
 

@@ -507,14 +507,10 @@ def _arm_constraint_excess(params: ArmParams, states, errors) -> np.ndarray:
 
 
 def _build_spec():
+    from nmpc_gym.plants.parts import Estimation, Feedforward, ReportMetric, Safety, Signal
     from nmpc_gym.plants.spec import (
-        Estimation,
-        Feedforward,
         PlantKernels,
         PlantSpec,
-        ReportMetric,
-        Safety,
-        Signal,
         measure_first_states,
         track_first_states,
     )

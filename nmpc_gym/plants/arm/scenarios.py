@@ -3,7 +3,7 @@ sweep (declared in :mod:`nmpc_gym.plants.arm`)."""
 
 from dataclasses import replace
 
-from nmpc_gym.plants.registry import Mismatch, Sweep
+from nmpc_gym.plants.offers import Mismatch, Sweep
 
 #: ``mismatch``: the second link 20 % heavier than the controllers' nominal 5 kg.
 MISMATCH = Mismatch(lambda p: replace(p, m2=1.2 * p.m2), "arm m2 +20 % (6 kg instead of 5 kg)")

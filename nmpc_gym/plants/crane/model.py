@@ -252,15 +252,8 @@ class CraneModel:
 
 
 def _build_spec():
-    from nmpc_gym.plants.spec import (
-        Estimation,
-        Feedforward,
-        PlantKernels,
-        PlantSpec,
-        ReportMetric,
-        Safety,
-        Signal,
-    )
+    from nmpc_gym.plants.parts import Estimation, Feedforward, ReportMetric, Safety, Signal
+    from nmpc_gym.plants.spec import PlantKernels, PlantSpec
 
     return PlantSpec(
         name="crane",

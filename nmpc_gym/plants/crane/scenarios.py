@@ -3,7 +3,7 @@ sweep (declared in :mod:`nmpc_gym.plants.crane`)."""
 
 from dataclasses import replace
 
-from nmpc_gym.plants.registry import Mismatch, Sweep
+from nmpc_gym.plants.offers import Mismatch, Sweep
 
 #: ``mismatch``: a load of 0.13 kg where the controllers assume 0.1 kg.
 MISMATCH = Mismatch(lambda p: replace(p, m=0.13), "crane load 0.13 kg (instead of 0.1 kg)")

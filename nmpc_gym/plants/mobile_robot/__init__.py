@@ -10,7 +10,8 @@ axle length and wheel radius, do not enter its kinematics): it declares no param
 change and no sweep of its own.
 """
 
-from nmpc_gym.plants.registry import Baseline, PlantEnv, Training, register_plant
+from nmpc_gym.plants.offers import Baseline, PlantEnv, Training
+from nmpc_gym.plants.registry import register_plant
 
 __all__ = ["MOBILE_ROBOT_SPEC", "MobileRobotModel", "MobileRobotParams"]
 
