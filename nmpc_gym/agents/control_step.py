@@ -20,10 +20,20 @@ from numba import njit
 
 from nmpc_gym.agents.augmented import _fused_step
 from nmpc_gym.agents.ekf_kernels import estimate_unchanged, filter_continues
-from nmpc_gym.agents.records import ControlSetup
 from nmpc_gym.agents.status import SetupOutcome
 
 __all__ = ["control_setup"]
+
+
+@njit(cache=True)
+def _setup(step, outcome, x0, D, Ur, U0, Yd, Xd, Urc):
+    """The fields of a :class:`~nmpc_gym.agents.records.ControlSetup` as plain tuples
+    (the EKF's step too), the outcome as an int: what :func:`control_setup` hands to
+    Python (each NamedTuple or enum member boxed from compiled code costs about 1 us per
+    call; ``ControlSetup(FusedStep(*r[0]), *r[1:])`` names the fields)."""
+    plain_step = (step.finite, step.code, step.nis, step.z_pred, step.P_pred, step.z_new,
+                  step.P_new, step.innovation, step.H)
+    return plain_step, outcome.value, x0, D, Ur, U0, Yd, Xd, Urc
 
 
 @njit(cache=True)
@@ -42,7 +52,8 @@ def control_setup(init_kernel, fmodel, fstate, u, y, fsettings, fwork, inputs, m
     (:class:`~nmpc_gym.agents.records.PredictionModel`) and ``bounds`` the input limits
     (:class:`~nmpc_gym.agents.records.InputBounds`).
 
-    Returns a :class:`~nmpc_gym.agents.records.ControlSetup`: the EKF's step, the
+    Returns the fields of a :class:`~nmpc_gym.agents.records.ControlSetup` as plain
+    tuples (see :func:`_setup`): the EKF's step, the
     :class:`~nmpc_gym.agents.status.SetupOutcome` and the solver's ``x0, D, Ur, U0, Yd,
     Xd, Ur_cost`` (``Ur``: the initial approximation minus the disturbance; ``Ur_cost``:
     ``Ur``, or zeros where ``R`` weighs ``u`` itself).
@@ -67,7 +78,7 @@ def control_setup(init_kernel, fmodel, fstate, u, y, fsettings, fwork, inputs, m
     Urc = np.zeros((N, nu))
     if not finite or not filter_continues(code):
         # the filter raises for these (and the caller restarts it): nothing to set up
-        return ControlSetup(step, SetupOutcome.FILTER_FAILED, x0, D, Ur, U0, Yd, Xd, Urc)
+        return _setup(step, SetupOutcome.FILTER_FAILED, x0, D, Ur, U0, Yd, Xd, Urc)
     # the estimate the filter keeps: the projected update, or the prediction where the
     # measurement was rejected
     if estimate_unchanged(code):
@@ -76,7 +87,7 @@ def control_setup(init_kernel, fmodel, fstate, u, y, fsettings, fwork, inputs, m
         zk = np.minimum(np.maximum(zn, zlo), zhi)
     for i in range(zk.shape[0]):
         if not np.isfinite(zk[i]):
-            return ControlSetup(step, SetupOutcome.NONFINITE_ESTIMATE, x0, D, Ur, U0, Yd, Xd,
+            return _setup(step, SetupOutcome.NONFINITE_ESTIMATE, x0, D, Ur, U0, Yd, Xd,
                                 Urc)
     for i in range(nx):
         x0[i] = zk[i]
@@ -115,4 +126,4 @@ def control_setup(init_kernel, fmodel, fstate, u, y, fsettings, fwork, inputs, m
         for i in range(N):
             for k in range(nu):
                 Urc[i, k] = Ur[i, k]
-    return ControlSetup(step, SetupOutcome.READY, x0, D, Ur, U0, Yd, Xd, Urc)
+    return _setup(step, SetupOutcome.READY, x0, D, Ur, U0, Yd, Xd, Urc)

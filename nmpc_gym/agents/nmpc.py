@@ -356,8 +356,8 @@ class NMPCPolicy:
         if fn is None:  # specialised to the plant, without per-call dispatch
             fn = self._setup_fn = bind(control_setup, *args, label=self.spec.name)
         out = fn(*args)
-        status = est.take_step(out.step, y).status
-        if out.outcome != SetupOutcome.READY:
+        status = est.take_step(out[0], y).status
+        if out[1] != SetupOutcome.READY:
             raise FloatingPointError("non-finite estimate")
         return status, out[2:]
 

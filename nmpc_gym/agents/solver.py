@@ -409,6 +409,15 @@ def _first_order_direction(conjugate, free, G, Gprev, Dprev, Dir):
 
 
 @njit(cache=True)
+def _solution(U, status, iterations, cost, gradient_norm):
+    """The fields of an :class:`~nmpc_gym.agents.records.OCPSolution` as a plain tuple,
+    the status as an int: what :func:`solve_ocp` hands to Python (a NamedTuple or enum
+    member boxed from compiled code costs about 1 us per call, a few per cent of a
+    solve; ``OCPSolution(*result)`` names the fields)."""
+    return U, status.value, iterations, cost, gradient_norm
+
+
+@njit(cache=True)
 def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
     """Minimise the OCP from the warm start ``U0`` (N, nu), for the initial state ``x0``
     and the disturbance ``D`` (N, nu), with the prediction model ``model``
@@ -418,9 +427,10 @@ def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
     (:class:`~nmpc_gym.agents.records.InputBounds`) and the options ``opts``
     (:class:`~nmpc_gym.agents.records.SolverOptions`).
 
-    Returns an :class:`~nmpc_gym.agents.records.OCPSolution` ``(U, status, iterations,
-    cost, projected_gradient_norm)``; ``status`` is a
-    :class:`~nmpc_gym.agents.status.SolverStatus` (``TIME_BUDGET`` is set by the Python
+    Returns the fields of an :class:`~nmpc_gym.agents.records.OCPSolution` ``(U,
+    status, iterations, cost, projected_gradient_norm)`` as a plain tuple (see
+    :func:`_solution`); ``status`` is a :class:`~nmpc_gym.agents.status.SolverStatus`
+    code (``TIME_BUDGET`` is set by the Python
     caller). Converged: the projected gradient norm is below ``tol_grad``, or
     (Gauss-Newton only) an iteration decreased the cost, or the model predicts a
     decrease, by less than ``tol_cost`` relatively. A first-order method whose
@@ -474,7 +484,7 @@ def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
         J = _cost_and_gradient(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, As, Bs,
                                y, C, rp, Jp, lam, tmp, G)
     if not math.isfinite(J):
-        return OCPSolution(U, SolverStatus.FAILED, 0, J, math.inf)
+        return _solution(U, SolverStatus.FAILED, 0, J, math.inf)
     gnorm = projected_gradient_norm(U, G, lo, hi)
     alpha = 1.0
     mu = mu0
@@ -483,7 +493,7 @@ def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
     restart = True  # the next CG direction is steepest descent
     while it < max_iter:
         if gnorm <= tol_grad:
-            return OCPSolution(U, SolverStatus.CONVERGED, it, J, gnorm)
+            return _solution(U, SolverStatus.CONVERGED, it, J, gnorm)
         it += 1
         _free_set(U, G, lo, hi, free, Dir)
         beta = 0.0
@@ -492,11 +502,11 @@ def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
                 plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, scale, fidx, nf, P, Pn, pv, pvn,
                 PA, BtP, Quu, Qux, qu, z, Ks, ks, dx, dxn, Dir)
             if not ok:
-                return OCPSolution(U, SolverStatus.FAILED, it, J, gnorm)
+                return _solution(U, SolverStatus.FAILED, it, J, gnorm)
             # the Gauss-Newton model's decrease for the full step below the cost tolerance:
             # the iterate is converged (no trial evaluation needed)
             if predicted <= tol_cost * max(abs(J), 1e-300):
-                return OCPSolution(U, SolverStatus.CONVERGED, it, J, gnorm)
+                return _solution(U, SolverStatus.CONVERGED, it, J, gnorm)
             alpha0 = 1.0
         else:
             conjugate = method == METHOD_CG and not restart and (it - 1) % n != 0
@@ -535,7 +545,7 @@ def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
                 restart = True
                 continue
             status = SolverStatus.CONVERGED if gnorm <= tol_grad else SolverStatus.STALLED
-            return OCPSolution(U, status, it, J, gnorm)
+            return _solution(U, status, it, J, gnorm)
         alpha = a
         decrease = J - Jn
         _copy2(G, Gprev)
@@ -561,10 +571,10 @@ def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
             # Gauss-Newton: a full model step that no longer decreases the cost is the
             # optimum; first-order methods may only have stalled
             if gn or gnorm <= tol_grad:
-                return OCPSolution(U, SolverStatus.CONVERGED, it, J, gnorm)
+                return _solution(U, SolverStatus.CONVERGED, it, J, gnorm)
             if beta > 0.0:
                 restart = True
                 continue
-            return OCPSolution(U, SolverStatus.STALLED, it, J, gnorm)
+            return _solution(U, SolverStatus.STALLED, it, J, gnorm)
     status = SolverStatus.CONVERGED if gnorm <= tol_grad else SolverStatus.MAX_ITERATIONS
-    return OCPSolution(U, status, it, J, gnorm)
+    return _solution(U, status, it, J, gnorm)

@@ -74,7 +74,10 @@ def test_records_built_per_call_reuse_the_compiled_specialisation():
                         InputBounds(np.array([-2.0]), np.array([2.0])),
                         opts._replace(max_iter=5))
     assert len(S.solve_ocp.overloads) == n
-    assert isinstance(first, S.OCPSolution) and isinstance(again.status, SolverStatus)
+    # the fields of an OCPSolution as a plain tuple (no NamedTuple boxed per call), the
+    # status a SolverStatus code
+    first, again = S.OCPSolution(*first), S.OCPSolution(*again)
+    assert type(first.status) is int and SolverStatus(again.status) in SolverStatus
     assert first.status == SolverStatus.CONVERGED
     assert np.all(np.abs(first.U) <= 1.0)
 
