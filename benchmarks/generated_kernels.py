@@ -11,12 +11,13 @@ those of :mod:`nmpc_gym.plants.arm.model`. Three figures per set, each the best 
 - ``rhs_jac`` calls per second: a compiled loop calling the kernel ``--calls`` times at
   states that change with every call (so nothing is hoisted out of the loop);
 - RK4 steps per second: the simulator's ``step`` over the env's sample (25 ms, 5
-  substeps), in a compiled loop, ``--calls / 10`` steps;
+  substeps), in a compiled loop, ``--calls / 10`` steps (the two sets timed in turn
+  within each repeat);
 - one NMPC solve: the optimal control problems of a seeded ``nmpc_gym/Arm-v0`` episode
   (``--steps`` samples, recorded with the hand-written kernels) solved again from the
-  same warm start with each set (``solve_ocp``'s compiled entry point, Gauss-Newton, the
-  default settings); the median over the problems, and the largest difference of the
-  two solutions.
+  same warm start with each set in turn (``solve_ocp``'s compiled entry point,
+  Gauss-Newton, the default settings); the median over the problems, and the largest
+  difference of the two solutions.
 
 The ratio is generated / hand-written time (1.0: as fast). The last line is one JSON
 object with all figures. The first run compiles the generated kernels and the solver for
@@ -77,22 +78,29 @@ def _best(fn, repeats):
 
 
 def kernel_rates(kernels: dict, calls: int, repeats: int, seed: int) -> dict:
-    """Calls per second of ``rhs_jac`` and ``step`` of each kernel set."""
+    """Calls per second of ``rhs_jac`` and ``step`` of each kernel set; the sets are
+    timed alternately within each repeat (their order swapped every repeat), so that a
+    change of the machine's speed during the run falls on both."""
     rng = np.random.default_rng(seed)
     X = rng.uniform([-np.pi, -np.pi, -5, -5], [np.pi, np.pi, 5, 5], (1024, 4))
     U = rng.uniform([-150, -80], [150, 80], (1024, 2))
     fr = arm.default_arm_friction(0.05)
     fk, fp, p = fr.kernel, fr.as_array(), arm.ArmParams().as_array()
-    out = {}
     n_steps = max(calls // 10, 1)
-    for name, k in kernels.items():
+    for k in kernels.values():
         _rhs_jac_loop(k.rhs_jac, X, U, p, fk, fp, 10)  # compile / load
         _step_loop(k.step, X, U, p, fk, fp, DT, N_SUB, 10)
-        t_jac = _best(lambda k=k: _rhs_jac_loop(k.rhs_jac, X, U, p, fk, fp, calls), repeats)
-        t_step = _best(lambda k=k: _step_loop(k.step, X, U, p, fk, fp, DT, N_SUB, n_steps),
-                       repeats)
-        out[name] = {"rhs_jac_per_s": calls / t_jac, "steps_per_s": n_steps / t_step}
-    return out
+    best = {name: [np.inf, np.inf] for name in kernels}
+    names = list(kernels)
+    for r in range(repeats):
+        for name in (names if r % 2 == 0 else names[::-1]):
+            k = kernels[name]
+            best[name][0] = min(best[name][0], _best(
+                lambda k=k: _rhs_jac_loop(k.rhs_jac, X, U, p, fk, fp, calls), 1))
+            best[name][1] = min(best[name][1], _best(
+                lambda k=k: _step_loop(k.step, X, U, p, fk, fp, DT, N_SUB, n_steps), 1))
+    return {name: {"rhs_jac_per_s": calls / t_jac, "steps_per_s": n_steps / t_step}
+            for name, (t_jac, t_step) in best.items()}
 
 
 def record_problems(steps: int, seed: int) -> tuple[list[dict], object]:
@@ -111,34 +119,39 @@ def record_problems(steps: int, seed: int) -> tuple[list[dict], object]:
 
 
 def solve_times(kernels: dict, steps: int, repeats: int, seed: int) -> dict:
+    """Median and mean solve time of the recorded problems with each kernel set; each
+    problem is solved with both sets in turn (their order swapped every problem), so that
+    a change of the machine's speed during the run falls on both."""
     problems, st = record_problems(steps, seed)
     spec = arm.ARM_SPEC
     options = SolverOptions(METHODS["gauss-newton"], st.max_iterations, st.tol_grad,
                             st.tol_cost, st.levenberg)
-    out, solutions = {}, {}
-    for name, k in kernels.items():
-        plant = make_ocp_plant(k.rhs, k.rhs_jac, k.track, k.penalty, spec.work_size,
-                               max(spec.n_penalty, 1), spec.nx, spec.nu, spec.n_tracked)
-        times, sols = [], []
-        solve = None
-        for prob in problems:
-            q = {key: (np.ascontiguousarray(np.array(v, dtype=np.float64))
-                       if isinstance(v, np.ndarray) else v) for key, v in prob.items()}
-            q["T"] = float(q["T"])
-            args = (plant, q["x0"], q["U0"], q["D"], *problem_records(q), options)
-            if solve is None:
-                solve = bind(solve_ocp, *args, label=f"arm ({name})")
-                solve(*args)
+    plants = {name: make_ocp_plant(k.rhs, k.rhs_jac, k.track, k.penalty, spec.work_size,
+                                   max(spec.n_penalty, 1), spec.nx, spec.nu, spec.n_tracked)
+              for name, k in kernels.items()}
+    solvers: dict = {}
+    times = {name: [] for name in kernels}
+    solutions = {name: [] for name in kernels}
+    names = list(kernels)
+    for i, prob in enumerate(problems):
+        q = {key: (np.ascontiguousarray(np.array(v, dtype=np.float64))
+                   if isinstance(v, np.ndarray) else v) for key, v in prob.items()}
+        q["T"] = float(q["T"])
+        for name in (names if i % 2 == 0 else names[::-1]):
+            args = (plants[name], q["x0"], q["U0"], q["D"], *problem_records(q), options)
+            if name not in solvers:
+                solvers[name] = bind(solve_ocp, *args, label=f"arm ({name})")
+                solvers[name](*args)
             res = {}
 
-            def once(args=args, res=res, solve=solve):
+            def once(args=args, res=res, solve=solvers[name]):
                 res["U"] = solve(*args)[0]
 
-            times.append(_best(once, repeats))
-            sols.append(res["U"])
-        solutions[name] = sols
-        out[name] = {"solve_median_ms": float(np.median(times) * 1e3),
-                     "solve_mean_ms": float(np.mean(times) * 1e3), "problems": len(times)}
+            times[name].append(_best(once, repeats))
+            solutions[name].append(res["U"])
+    out = {name: {"solve_median_ms": float(np.median(ts) * 1e3),
+                  "solve_mean_ms": float(np.mean(ts) * 1e3), "problems": len(ts)}
+           for name, ts in times.items()}
     a, b = solutions["hand_written"], solutions["generated"]
     out["max_solution_difference"] = float(max(np.abs(x - y).max() for x, y in zip(a, b)))
     return out
