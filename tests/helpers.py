@@ -3,6 +3,20 @@
 import numpy as np
 
 
+def numpy_rk4(f, x, dt, n_sub):
+    """Classical RK4 in numpy, written out: ``n_sub`` substeps of ``dt / n_sub`` of
+    ``dx/dt = f(x)`` (the reference the compiled steps are checked against)."""
+    h = dt / n_sub
+    x = np.array(x, dtype=np.float64)
+    for _ in range(n_sub):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
 def central_difference_jacobian(fun, x, eps=1e-6):
     """d fun / d x by central differences with a relative step."""
     x = np.asarray(x, dtype=np.float64)

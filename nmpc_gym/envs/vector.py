@@ -43,7 +43,6 @@ own threads).
 from __future__ import annotations
 
 import functools
-import importlib
 from typing import Any
 
 import numba
@@ -56,6 +55,7 @@ from numba import njit, prange
 from nmpc_gym._numba import bind
 from nmpc_gym.envs._kernels import split_out, tracking_env_step_batch
 from nmpc_gym.envs.base import NOISE_BLOCK, TrackingEnv
+from nmpc_gym.plants.offers import load_target
 from nmpc_gym.validation import check_int
 
 __all__ = ["TrackingVectorEnv"]
@@ -84,8 +84,7 @@ def _fast_threading_layer() -> bool:
 
 def _env_class(env_class):
     if isinstance(env_class, str):
-        module, _, name = env_class.partition(":")
-        env_class = getattr(importlib.import_module(module), name)
+        env_class = load_target(env_class)
     if not (isinstance(env_class, type) and issubclass(env_class, TrackingEnv)):
         raise TypeError(f"env_class must be a TrackingEnv subclass, got {env_class!r}")
     return env_class

@@ -401,14 +401,6 @@ def register_plant(spec, **offers):
     return registry.register_plant(spec, **offers)
 
 
-def _shipped_plants() -> tuple[str, ...]:
-    """Names of the plant packages shipped in :mod:`nmpc_gym.plants`
-    (:func:`nmpc_gym.plants.registry.shipped_plants`)."""
-    from nmpc_gym.plants import registry
-
-    return registry.shipped_plants()
-
-
 def get_plant(name: str | PlantSpec) -> PlantSpec:
     """The registered spec ``name`` (a spec is returned as it is); a plant shipped as
     ``nmpc_gym.plants.<name>`` is imported (and so registered) on first use

@@ -10,6 +10,7 @@ import nmpc_gym
 from nmpc_gym.plants.arm.model import ArmParams
 from nmpc_gym.plants.crane.model import CraneParams
 from nmpc_gym.scaling import action_to_input
+from tests.helpers import numpy_rk4
 
 ENV_IDS = nmpc_gym.ENV_IDS
 SAMPLE_TIMES = {"nmpc_gym/Arm-v0": 0.025, "nmpc_gym/Crane-v0": 0.002,
@@ -427,7 +428,7 @@ def test_env_exposes_its_plant_description(env_id):
 
 
 def _rk4(spec, x, u, p, fk, fp, dt, n):
-    """RK4 over ``dt`` with ``n`` substeps on the spec's ``rhs`` (written out here)."""
+    """RK4 over ``dt`` with ``n`` substeps on the spec's ``rhs`` (numpy, written out)."""
     w = np.zeros(max(spec.work_size, 1))
 
     def f(z):
@@ -435,14 +436,7 @@ def _rk4(spec, x, u, p, fk, fp, dt, n):
         spec.kernels.rhs(z, u, p, fk, fp, w, out)
         return out
 
-    h = dt / n
-    for _ in range(n):
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+    return numpy_rk4(f, x, dt, n)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

@@ -37,20 +37,9 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from tests.helpers import numpy_rk4  # noqa: E402
+
 pendulum = pytest.importorskip("examples.pendulum")
-
-
-def numpy_rk4(f, x, dt, n_sub):
-    """Classical RK4 in numpy: ``n_sub`` substeps of ``dt / n_sub`` of ``dx/dt = f(x)``."""
-    h = dt / n_sub
-    x = np.array(x, dtype=np.float64)
-    for _ in range(n_sub):
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
 
 
 def pendulum_f(params, model, u):

@@ -26,7 +26,7 @@ from nmpc_gym.plants.symbolic import (  # noqa: E402
     PlantEquations,
     generate_plant,
 )
-from tests.helpers import central_difference_jacobian  # noqa: E402
+from tests.helpers import central_difference_jacobian, numpy_rk4  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 RTOL = 1e-12
@@ -261,17 +261,12 @@ def test_generated_mass_matrix_plant_matches_a_linear_solve_and_finite_differenc
         f = np.empty(6)
         g.kernels.rhs(x, u, p, fk, fp, np.zeros(1), f)
         _close(f, np.concatenate([x[3:], np.linalg.solve(M, F)]), rtol=1e-11)
-        # RK4 over one substep, written out
+        # RK4 over one substep, in numpy
         def fx(xx, u=u):
             out = np.empty(6)
             g.kernels.rhs(xx, u, p, fk, fp, np.zeros(1), out)
             return out
-        h = 0.01
-        k1 = fx(x)
-        k2 = fx(x + 0.5 * h * k1)
-        k3 = fx(x + 0.5 * h * k2)
-        k4 = fx(x + h * k3)
-        _close(g.kernels.step(x, u, p, fk, fp, h, 1), x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+        _close(g.kernels.step(x, u, p, fk, fp, 0.01, 1), numpy_rk4(fx, x, 0.01, 1))
 
 
 # ------------------------------------------------------------------ the CasADi form
