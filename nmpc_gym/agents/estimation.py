@@ -100,6 +100,7 @@ class PlantEstimator(ExtendedKalmanFilter):
                                                        np.full(model.nz, np.inf))
         self._fused_fn = None
         self._filter_model = None  # the model's record for the fused step (built on use)
+        self._filter_work = None  # its work arrays (the model's scratch, built on use)
 
     def __getstate__(self) -> dict:
         """The filter for pickling, without its compiled fused step (a cache: bound again
@@ -184,10 +185,12 @@ class PlantEstimator(ExtendedKalmanFilter):
             fm = self._filter_model = FilterModel(
                 m._rhs_jac, m._rhs, m._measure, m._p, m._fk, m._fp, m._fmask, m.dt,
                 m.n_sub, m.nx, m._order, m._pidx)
+        fw = getattr(self, "_filter_work", None)  # the model's scratch, built once
+        if fw is None or fw.w is not m._w:
+            fw = self._filter_work = FilterWork(m._w, m._y, m._Hx, m._H)
         return (fm, FilterState(np.ascontiguousarray(self._x), self._P),
                 np.ascontiguousarray(u), np.ascontiguousarray(y),
-                FilterSettings(lo, hi, self._Q, self._R, self._threshold, force),
-                FilterWork(m._w, m._y, m._Hx, m._H))
+                FilterSettings(lo, hi, self._Q, self._R, self._threshold, force), fw)
 
     def take_step(self, step: FusedStep, y) -> UpdateResult:
         """Apply the result of the fused step (:meth:`fused_args`, a
