@@ -211,6 +211,25 @@ class NMPCPolicy:
         mem = self._memory.get(i)
         return None if mem is None else mem["est"]
 
+
+    def planned_inputs(self, i: int = 0) -> np.ndarray | None:
+        """The input sequence env ``i``'s last call decided, in the plant's units, shape
+        ``(N, nu)``: row 0 is the input it returned, row k the input it plans for k samples
+        later (the solver's prediction, or the fallback plan where the solve failed). A
+        copy; None before env ``i``'s first call. A real-time plant applies rows 1, 2, ...
+        when the next command is late (:mod:`nmpc_gym.realtime`)."""
+        if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
+            raise TypeError(f"i must be an int (the env's row in the batch), got {i!r}")
+        mem = self._memory.get(int(i))
+        return None if mem is None or mem["U"] is None else np.array(mem["U"], dtype=np.float64)
+
+    def planned_actions(self, i: int = 0) -> np.ndarray | None:
+        """:meth:`planned_inputs` scaled to actions in [-1, 1] (float32, shape ``(N, nu)``)
+        the way :meth:`predict` scales row 0; None before env ``i``'s first call."""
+        U = self.planned_inputs(i)
+        if U is None:
+            return None
+        return np.clip(2.0 * (U - self._lo) / self._span - 1.0, -1.0, 1.0).astype(np.float32)
     # ------------------------------------------------------------------ per env
     def _start_estimator(self, y: np.ndarray, preview: np.ndarray, status: str):
         """A new EKF started from the measurement ``y`` (unmeasured states such as the
