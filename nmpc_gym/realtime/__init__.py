@@ -11,9 +11,14 @@ can run on different machines.
 
 - :mod:`~nmpc_gym.realtime.plant`: steps the env every ``dt / rate_scale`` wall seconds
   (absolute deadlines on the monotonic clock), publishes measurements, applies the newest
-  command (zero-order hold), holds it for ``hold_timeout`` samples when commands stop and
-  then applies a safe action (:mod:`~nmpc_gym.realtime.safety`);
-- :mod:`~nmpc_gym.realtime.controller`: runs any ``predict()`` policy on each measurement;
+  command (zero-order hold); when a command is late it applies the newest command's plan
+  row for the sample, or (no plan) holds the last command for ``hold_timeout`` samples,
+  and then a safe action (:mod:`~nmpc_gym.realtime.late`,
+  :mod:`~nmpc_gym.realtime.safety`);
+- :mod:`~nmpc_gym.realtime.controller`: runs any ``predict()`` policy on each measurement
+  and sends the policy's plan with each command (an NMPC's);
+- :mod:`~nmpc_gym.realtime.lockstep`: plant and controller in lock step without a clock
+  (the cost of injected stalls, reproducibly);
 - :mod:`~nmpc_gym.realtime.logger`: writes every message to a JSON-lines file
   (:func:`read_log` reads it), with an optional live plot;
 - :mod:`~nmpc_gym.realtime.messages`: the message schema and its checks;
@@ -46,6 +51,8 @@ _EXPORTS = {
     "DeadlineBook": "deadlines",
     "DelayedPolicy": "controller",
     "Endpoints": "settings",
+    "InputChoice": "late",
+    "LockstepResult": "lockstep",
     "LivePlot": "logger",
     "LoggerSettings": "settings",
     "MessageError": "messages",
@@ -66,6 +73,8 @@ _EXPORTS = {
     "run": "runner",
     "run_controller": "controller",
     "run_logger": "logger",
+    "periodic_pauses": "settings",
+    "run_lockstep": "lockstep",
     "run_plant": "plant",
     "safe_action": "safety",
     "safe_input": "safety",

@@ -14,7 +14,13 @@ from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, resolve_env_id
 from nmpc_gym.jobs import LockedError
 from nmpc_gym.realtime.controller import check_policy
-from nmpc_gym.realtime.settings import SAFE_MODES, Endpoints, PlantSettings
+from nmpc_gym.realtime.settings import (
+    LATE_MODES,
+    SAFE_MODES,
+    ControllerSettings,
+    Endpoints,
+    PlantSettings,
+)
 
 if TYPE_CHECKING:
     from nmpc_gym.realtime.runner import RunConfig
@@ -60,11 +66,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="samples the plant holds the last command before its safe action")
     p.add_argument("--safe-mode", choices=SAFE_MODES, default="hold",
                    help="safe action: hold (hold the load / brake / stop) or zero")
+    p.add_argument("--late", choices=LATE_MODES, default=PlantSettings.late,
+                   help="what replaces a late command: plan (the row of the newest "
+                        "command's plan for the sample, then the safe action when it runs "
+                        "out) or hold (hold the last command for --hold-timeout samples)")
+    p.add_argument("--plan-rows", type=int_range(0, 64), default=ControllerSettings.plan_rows,
+                   help="rows of the policy's plan sent with each command (fewer where "
+                        "the horizon is shorter; 0: none)")
+    p.add_argument("--pause", dest="pauses", type=_pause, action="append", default=None,
+                   metavar="SEQ:SAMPLES",
+                   help="inject a controller stall: sleep SAMPLES samples when measurement "
+                        "SEQ arrives (repeatable, increasing SEQ; for tests)")
     p.add_argument("--seed", type=int_range(0), default=0,
                    help="episode i of the run starts with env.reset(seed=seed + i)")
     p.add_argument("--extra-delay", type=float_range(0.0), default=0.0,
                    help="seconds added to every predict (a deliberately slow controller)")
-    p.add_argument("--catch-up", type=int_range(0), default=5,
+    p.add_argument("--catch-up", type=int_range(0), default=ControllerSettings.catch_up,
                    help="late measurements the controller still passes to the policy")
     p.add_argument("--transport", choices=("ipc", "tcp"), default="ipc",
                    help="transport of the local addresses used when none are given")
@@ -97,6 +114,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--role", choices=ROLES, default="all",
                    help="run all three processes or only one")
     return p
+
+
+def _pause(text: str) -> tuple[int, int]:
+    """An ``argparse`` type: ``SEQ:SAMPLES`` of an injected controller stall."""
+    seq, sep, samples = text.partition(":")
+    try:
+        pair = (int(seq), int(samples))
+    except ValueError:
+        pair = None
+    if not sep or pair is None or pair[0] < 0 or pair[1] < 1:
+        raise argparse.ArgumentTypeError(
+            f"must be SEQ:SAMPLES with SEQ >= 0 and SAMPLES >= 1 (e.g. 500:10), got {text!r}")
+    return pair
 
 
 def _cpus(text: str) -> tuple[int, ...]:
@@ -156,6 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             plant_scheduling=Scheduling(args.plant_cpus, args.realtime_priority),
             controller_scheduling=Scheduling(args.controller_cpus, args.realtime_priority),
             spin=args.spin, zoo=args.zoo, stall_timeout=args.stall_timeout,
+            late=args.late, plan_rows=args.plan_rows, pauses=tuple(args.pauses or ()),
         )
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))

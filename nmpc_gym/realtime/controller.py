@@ -8,11 +8,20 @@ for the newest one: the older ones' deadlines have passed. The older ones are st
 to ``predict`` first, in order (at most ``catch_up`` of them; their commands are not sent),
 because a policy with memory needs every sample: the NMPC's EKF predicts one sample per
 call, and skipping calls while the plant moves on makes its estimate (and the closed
-loop) diverge. Older ones beyond ``catch_up`` are *skipped*, so a controller that is too
-slow falls behind by a bounded number of samples instead of queueing up. ``predict`` gets
+loop) diverge. Older ones beyond ``catch_up`` are *skipped*, and so are those left when the catch-up
+took ``catch_up_budget`` samples of wall time, so a controller that is too slow falls
+behind by a bounded number of samples instead of queueing up. ``predict`` gets
 ``episode_start=True`` on the first measurement and whenever the plant starts a new
 episode. A ``predict`` that raises is counted and sends no command (the plant then holds
 its last command and, after the timeout, goes to its safe action).
+
+With each command the controller sends the rest of the policy's plan (``plan``: the
+actions it planned for the next samples, :attr:`ControllerSettings.plan_rows` rows at
+most) where the policy has one (``planned_actions``, as
+:class:`~nmpc_gym.agents.NMPCPolicy`); the plant applies it when the next command is late
+(:mod:`~nmpc_gym.realtime.late`). ``ControllerSettings.pauses`` injects stalls: the
+controller sleeps a number of samples when a given measurement arrives (counted in
+``injected_pauses``), for tests and benchmarks.
 
 Only the plant's socket is listened to, and a message on it that claims another sender
 (a faked controller ``end``) is rejected. A measurement whose sequence number is ahead of
@@ -59,7 +68,7 @@ from nmpc_gym.realtime.scheduling import apply_scheduling
 from nmpc_gym.realtime.settings import ControllerSettings, Endpoints, check_env_kwargs
 
 __all__ = ["DelayedPolicy", "check_policy", "load_policy_factory", "make_policy",
-           "realtime_env_kwargs", "run_controller"]
+           "plan_of", "realtime_env_kwargs", "run_controller", "split_batch"]
 
 BEACON_INTERVAL = 0.05
 
@@ -194,6 +203,40 @@ def _warm_up(policy: Any, env: gym.Env, steps: int) -> None:
         policy.reset()
 
 
+def plan_of(policy: Any, rows: int) -> list[list[float]] | None:
+    """The rows after the action of ``policy``'s last plan (``planned_actions()``: row
+    ``k`` planned ``k`` samples after the measurement it answered), at most ``rows`` of
+    them, as lists of floats in [-1, 1]; None when the policy has no plan (no
+    ``planned_actions``, or it returns None or a plan of one row) or ``rows`` is 0. A
+    :class:`DelayedPolicy` gives its inner policy's."""
+    inner = policy.policy if isinstance(policy, DelayedPolicy) else policy
+    planner = getattr(inner, "planned_actions", None)
+    if rows <= 0 or not callable(planner):
+        return None
+    plan = planner()
+    if plan is None:
+        return None
+    plan = np.asarray(plan, dtype=np.float64)
+    if plan.ndim != 2 or plan.shape[0] < 2 or not np.all(np.isfinite(plan)):
+        return None
+    return [[float(v) for v in row] for row in np.clip(plan[1:rows + 1], -1.0, 1.0)]
+
+
+def split_batch(waiting: int, catch_up: int, episode_start: bool = False
+                ) -> tuple[int, int]:
+    """Of ``waiting`` measurements in hand (the newest last), how many older ones are
+    skipped and how many passed to the policy without a command (``catch_up`` at most);
+    the newest is answered: ``(skipped, caught_up)``. When an episode starts within
+    them (``episode_start``), all older ones are skipped and the policy starts afresh at
+    the newest: no command of the new episode was applied before it (the plant applied its
+    safe action), so a policy with memory would start from inputs it did not choose
+    (the crane's NMPC after a 10-sample stall at an episode start: 29x the tracking RMSE
+    of the run without the stall when its EKF caught up, 1.0x started at the newest)."""
+    older = max(0, waiting - 1)
+    caught_up = 0 if episode_start else min(older, catch_up)
+    return older - caught_up, caught_up
+
+
 def _reason(why: str) -> str:
     """The key of a rejection reason of :class:`~nmpc_gym.realtime.guards.SeqWindow`
     (without the number, so a flood of them makes one entry)."""
@@ -228,6 +271,23 @@ class _Controller:
         self.rejected: Counter[str] = Counter()
         self.errors = 0
         self.first_error: str | None = None
+        self.pending_pauses = list(settings.pauses)
+        self.paused_s = 0.0
+        self.pauses_done = 0
+
+    def _pause(self, newest_seq: int) -> bool:
+        """Sleep for the injected pause due at ``newest_seq`` (if one is); whether it
+        slept. Pauses passed meanwhile (missed measurements) are dropped, one sleep at
+        most per call."""
+        due = [p for p in self.pending_pauses if p[0] <= newest_seq]
+        if not due or self.wall_dt is None:
+            return False
+        del self.pending_pauses[:len(due)]
+        seconds = due[-1][1] * self.wall_dt
+        time.sleep(seconds)
+        self.paused_s += seconds
+        self.pauses_done += 1
+        return True
 
     def _send(self, kind: str, **fields: Any) -> None:
         self.pub.send_multipart(encode(make_message(kind, "controller", **fields)))
@@ -289,7 +349,7 @@ class _Controller:
         last_beacon = -np.inf
         last_meas_time = t_start
         last_seq = -1
-        received = skipped = caught_up = gaps = 0
+        received = skipped = caught_up = gaps = plans = 0
         episode_start_pending = True
         compute, solve = [], []
         stopped_by = "end"
@@ -310,18 +370,24 @@ class _Controller:
             if not self.poller.poll(int(BEACON_INTERVAL * 1000)):
                 continue
             batch: list[dict[str, Any]] = []
-            for msg in self._receive():
-                kind = msg["kind"]
-                if kind == "hello":
-                    hello_seen = True
-                elif kind == "end":
-                    ended = True
-                elif kind == "measurement":
-                    received += 1
-                    if msg["seq"] <= (batch[-1]["seq"] if batch else last_seq):
-                        self.rejected["measurement out of order"] += 1
-                        continue
-                    batch.append(msg)
+            paused = False
+            while True:
+                for msg in self._receive():
+                    kind = msg["kind"]
+                    if kind == "hello":
+                        hello_seen = True
+                    elif kind == "end":
+                        ended = True
+                    elif kind == "measurement":
+                        received += 1
+                        if msg["seq"] <= (batch[-1]["seq"] if batch else last_seq):
+                            self.rejected["measurement out of order"] += 1
+                            continue
+                        batch.append(msg)
+                # an injected stall: sleep, then take what arrived meanwhile
+                if paused or ended or not batch or not self._pause(batch[-1]["seq"]):
+                    break
+                paused = True
             if not batch:
                 continue
             started = True
@@ -332,11 +398,19 @@ class _Controller:
             # the older ones' deadlines have passed: no command for them, but a policy
             # with memory (the EKF) still sees up to catch_up of them, in order
             older = batch[:-1]
-            dropped = older[: max(0, len(older) - s.catch_up)]
+            dropped = older[: split_batch(len(batch), s.catch_up,
+                                          episode_start_pending
+                                          or any(m["episode_start"] for m in batch))[0]]
             skipped += len(dropped)
             for msg in dropped:
                 episode_start_pending |= msg["episode_start"]
+            # within a time budget: a controller slower than the samples must not fall
+            # further behind by catching up (its answer would outlast the plan)
+            budget = time.monotonic() + s.catch_up_budget * (self.wall_dt or 0.0)
             for msg in older[len(dropped):]:
+                if time.monotonic() > budget:
+                    skipped += 1
+                    continue
                 if self._predict(msg, episode_start_pending or msg["episode_start"]):
                     episode_start_pending = False
                 caught_up += 1
@@ -349,9 +423,15 @@ class _Controller:
             first = stats[0] if stats and isinstance(stats[0], dict) else {}
             solve_time = first.get("solve_time")
             status = first.get("status")
+            fields: dict[str, Any] = {}
+            plan = plan_of(self.policy, s.plan_rows)
+            if plan is not None and len(plan[0]) == self.nu:
+                fields["plan"] = plan
+                plans += 1
             self._send("command", seq=newest["seq"], action=[float(a) for a in action],
                        solve_time=None if solve_time is None else float(solve_time),
-                       compute_time=float(dt), status=None if status is None else str(status))
+                       compute_time=float(dt), status=None if status is None else str(status),
+                       **fields)
             compute.append(dt)
             if solve_time is not None:
                 solve.append(float(solve_time))
@@ -360,6 +440,10 @@ class _Controller:
             "stopped_by": stopped_by,
             "measurements_received": received,
             "commands_sent": len(compute),
+            "commands_with_plan": plans,
+            "plan_rows": s.plan_rows,
+            "injected_pauses": self.pauses_done,
+            "injected_pause_s": self.paused_s,
             # caught up: received late, passed to the policy without sending a command;
             # skipped: received late, not passed to the policy (more than catch_up);
             # missing: never received (gaps in the sequence numbers)

@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from nmpc_gym.realtime._deps import require_zmq
-from nmpc_gym.realtime.messages import MAX_PAYLOAD_BYTES, SOURCES
+from nmpc_gym.realtime.messages import MAX_PAYLOAD_BYTES, MAX_PLAN_ROWS, SOURCES
 
 __all__ = ["BYTES_PER_NUMBER", "FRAME_MARGIN", "QUEUE_LIMIT", "RATE_TOLERANCE",
            "RECONNECT_INTERVAL_MS", "SEQ_SLACK", "Inbox", "SeqWindow", "frame_limit",
@@ -64,7 +64,8 @@ RATE_TOLERANCE = 0.05
 def frame_limit(env: Any) -> int:
     """The largest frame a receiver of ``env``'s run accepts [bytes]: the numbers of its
     largest message (a ``step`` record: action and input, state, reference and tracking
-    error, bounded by twice the observation's length) at :data:`BYTES_PER_NUMBER` each,
+    error, bounded by twice the observation's length; a ``command`` with a plan of
+    :data:`~nmpc_gym.realtime.messages.MAX_PLAN_ROWS` rows) at :data:`BYTES_PER_NUMBER` each,
     plus :data:`FRAME_MARGIN`, at most :data:`~nmpc_gym.realtime.messages.MAX_PAYLOAD_BYTES`.
 
     :param env: the unwrapped tracking env (its ``observation_space`` and ``plant_spec``).
@@ -74,7 +75,8 @@ def frame_limit(env: Any) -> int:
     space = getattr(env, "observation_space", None)
     if spec is None or space is None or space.shape is None:
         raise TypeError(f"frame_limit needs an unwrapped tracking env, got {type(env).__name__}")
-    numbers = 2 * int(math.prod(space.shape)) + 4 * int(spec.nu) + 2 * int(spec.nx) + 16
+    numbers = (2 * int(math.prod(space.shape)) + (4 + MAX_PLAN_ROWS) * int(spec.nu)
+               + 2 * int(spec.nx) + 16)
     return min(MAX_PAYLOAD_BYTES, FRAME_MARGIN + BYTES_PER_NUMBER * numbers)
 
 

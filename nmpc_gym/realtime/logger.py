@@ -17,7 +17,10 @@ File format (one JSON object per line, like the evaluator's ``results.jsonl``):
   connection to a peer (a frame over :func:`~nmpc_gym.realtime.guards.frame_limit`, or the
   peer went away before its ``end``);
 - the last line, the footer: ``{"kind": "footer", "complete", "reason", "messages"
-  (count per kind), "rejected", "lost" (sequence gaps the logger saw, per kind),
+  (count per kind), "samples" (of the ``step`` records logged: ``steps``,
+  ``deadline_misses``, ``applied``: the samples on command / plan / hold / safe, and
+  ``plan_rows``: how often each plan row was applied), "rejected", "lost" (sequence gaps
+  the logger saw, per kind),
   "dropped_connections" (per peer), "plant_summary", "controller_summary", "closed"}``.
   ``complete`` is true when the plant's ``end`` message arrived on the plant's socket
   (the whole run is in the file).
@@ -68,7 +71,14 @@ from nmpc_gym.realtime.guards import Inbox, SeqWindow, frame_limit, open_publish
 from nmpc_gym.realtime.live_plot import LivePlot, display_available
 from nmpc_gym.realtime.log_file import LOG_FORMAT, LOG_VERSION, LogWriter, RunLog, read_log
 from nmpc_gym.realtime.log_file import partial_path as partial_path
-from nmpc_gym.realtime.messages import SCHEMA_VERSION, MessageError, decode, encode, make_message
+from nmpc_gym.realtime.messages import (
+    APPLIED,
+    SCHEMA_VERSION,
+    MessageError,
+    decode,
+    encode,
+    make_message,
+)
 from nmpc_gym.realtime.settings import Endpoints, LoggerSettings
 
 __all__ = ["LOG_FORMAT", "LivePlot", "LogWriter", "RunLog", "display_available", "lock_log",
@@ -189,6 +199,32 @@ def _open_live_plot(settings: LoggerSettings) -> tuple[LivePlot | None, str]:
     return plot, "on"
 
 
+class _SampleCounts:
+    """What the ``step`` records logged say of the samples: how many, the deadline
+    misses, which input was applied (``applied``: command / plan / hold / safe; a record
+    without the field counts from its ``held`` / ``safe`` flags) and which plan rows."""
+
+    def __init__(self) -> None:
+        self.steps = self.misses = 0
+        self.applied: Counter[str] = Counter({a: 0 for a in APPLIED})
+        self.plan_rows: Counter[int] = Counter()
+
+    def add(self, step: dict[str, Any]) -> None:
+        self.steps += 1
+        self.misses += not step["deadline_met"]
+        applied = step.get("applied")
+        if applied is None:
+            applied = "safe" if step["safe"] else "hold" if step["held"] else "command"
+        self.applied[applied] += 1
+        if applied == "plan":
+            self.plan_rows[int(step.get("plan_row", -1))] += 1
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"steps": self.steps, "deadline_misses": self.misses,
+                "applied": dict(self.applied),
+                "plan_rows": {str(r): self.plan_rows[r] for r in sorted(self.plan_rows)}}
+
+
 class _Logger:
     """One run of the logger process: its sockets, file and live plot, and its counts.
 
@@ -217,6 +253,7 @@ class _Logger:
         self.seen_first: set[tuple[str, str]] = set()  # (kind, source) of written beacons
         self.last_seq: dict[str, int] = {}
         self.lost: Counter[str] = Counter()
+        self.samples = _SampleCounts()
         self.rejected = 0
         self.summaries: dict[str, dict[str, Any]] = {}  # of the end messages, per source
         # the start-up handshake and the end of the run
@@ -326,6 +363,8 @@ class _Logger:
         self.counts[kind] += 1
         if kind in ("measurement", "step"):
             self.on_sample(kind, msg["seq"])
+            if kind == "step":
+                self.samples.add(msg)
         elif kind == "end":
             self.on_end(source, msg["summary"])
         self.writer.write_raw(_line(frames[1], msg, logged_at))
@@ -373,7 +412,7 @@ class _Logger:
         footer = {
             "kind": "footer", "complete": "plant" in self.summaries,
             "reason": self.reason if self.reason else "logger failed",
-            "messages": dict(self.counts),
+            "messages": dict(self.counts), "samples": self.samples.as_dict(),
             "repeated_beacons": dict(self.repeats), "rejected": self.rejected,
             "lost": dict(self.lost),
             "dropped_connections": {i.peer: i.drops for i in self.inboxes},
@@ -396,6 +435,7 @@ class _Logger:
         return {
             "path": str(path), "complete": footer["complete"], "reason": footer["reason"],
             "lines": self.writer.lines, "messages": dict(self.counts),
+            "samples": footer["samples"],
             "rejected": self.rejected, "lost": dict(self.lost),
             "dropped_connections": footer["dropped_connections"], "live_plot": self.plot_state,
         }

@@ -37,15 +37,24 @@ kind             sent by       fields
 ``measurement``  plant         ``seq``, ``obs``, ``episode``, ``episode_start``,
                                ``sim_time``, ``safe``
 ``command``      controller    ``seq`` (of the measurement it answers), ``action``,
-                               ``solve_time`` (or null), ``compute_time``, ``status``
+                               ``solve_time`` (or null), ``compute_time``, ``status``;
+                               optional ``plan``
 ``step``         plant         ``seq``, ``command_seq``, ``action``, ``input``,
                                ``state``, ``reference``, ``tracking_error``,
                                ``reward``, ``deadline_met``, ``held``, ``safe``,
                                ``terminated``, ``truncated``, ``termination``,
-                               ``lateness``
+                               ``lateness``; optional ``applied``, ``plan_row``
 ``end``          plant,        ``summary`` (the sender's figures, a JSON object)
                  controller
 ===============  ============  ==================================================
+
+Optional fields (:data:`OPTIONAL_FIELDS`) are checked where present. A command's
+``plan`` is the rest of the controller's plan: row ``k - 1`` is the action (in [-1, 1]
+units of the action space) it plans ``k`` samples after the measurement ``seq``, at most
+:data:`MAX_PLAN_ROWS` rows, each as long as ``action`` (the plant applies them when the
+next command is late, :mod:`~nmpc_gym.realtime.late`). A step's ``applied`` says which
+input the plant applied in the interval (one of :data:`APPLIED`) and ``plan_row`` which
+row of the plan (``0`` for the command itself, ``-1`` for a held or safe input).
 
 :func:`decode` checks all of this and raises :class:`MessageError` on any violation; the
 receivers count such messages as rejected and carry on. Array lengths that depend on the
@@ -78,6 +87,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "APPLIED",
     "BINARY_KINDS",
     "COMMAND_HEADER",
     "FIELDS",
@@ -85,6 +95,8 @@ __all__ = [
     "KINDS",
     "MAX_DEPTH",
     "MAX_PAYLOAD_BYTES",
+    "MAX_PLAN_ROWS",
+    "OPTIONAL_FIELDS",
     "SCHEMA_VERSION",
     "SOURCES",
     "MessageError",
@@ -102,6 +114,11 @@ MAX_PAYLOAD_BYTES = 1 << 20
 #: Deepest nesting of JSON arrays and objects accepted (a message needs 3: the payload,
 #: an ``end`` summary and its percentile objects).
 MAX_DEPTH = 32
+#: Most rows of a command's ``plan`` (samples after the command's own).
+MAX_PLAN_ROWS = 64
+#: Which input the plant applied in an interval (a step's ``applied``): the newest
+#: command's action, a row of its plan, the last command held, or the safe action.
+APPLIED = ("command", "plan", "hold", "safe")
 
 
 class MessageError(ValueError):
@@ -157,6 +174,15 @@ def _object(v: Any) -> bool:
     return isinstance(v, dict)
 
 
+def _plan(v: Any) -> bool:
+    return (isinstance(v, list) and 0 < len(v) <= MAX_PLAN_ROWS and all(map(_vector, v))
+            and len({len(row) for row in v}) == 1)
+
+
+def _applied(v: Any) -> bool:
+    return isinstance(v, str) and v in APPLIED
+
+
 _CHECK_NAMES: dict[Callable[[Any], bool], str] = {
     _is_int: "an int",
     _seq: "an int in [0, 2**63)",
@@ -170,6 +196,8 @@ _CHECK_NAMES: dict[Callable[[Any], bool], str] = {
     _str: "a non-empty string",
     _str_or_null: "a string or null",
     _object: "a JSON object",
+    _plan: f"a list of 1 to {MAX_PLAN_ROWS} rows of finite numbers, all of one length",
+    _applied: f"one of {list(APPLIED)}",
 }
 
 _COMMON: dict[str, Callable[[Any], bool]] = {
@@ -195,6 +223,11 @@ FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
              "terminated": _bool, "truncated": _bool, "termination": _str_or_null,
              "lateness": _is_number},
     "end": {"summary": _object},
+}
+#: Fields a message of a kind may carry (checked where present).
+OPTIONAL_FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
+    "command": {"plan": _plan},
+    "step": {"applied": _applied, "plan_row": _signed_int},
 }
 KINDS = tuple(FIELDS)
 _SENDERS = {
@@ -242,8 +275,9 @@ BINARY_KINDS = ("measurement", "command")
 #: magic, schema, source, t_wall, t_mono, seq, episode, sim_time, episode_start, safe, n
 MEASUREMENT_HEADER = struct.Struct("<4sBB2xddQQdBB2xI")
 #: magic, schema, source, t_wall, t_mono, seq, solve_time (NaN: null), compute_time,
-#: status length (0xFFFF: null), n
-COMMAND_HEADER = struct.Struct("<4sBB2xddQddHxxI")
+#: status length (0xFFFF: null), plan rows, n; then the action, the plan's rows (each of
+#: ``n`` values) and the status
+COMMAND_HEADER = struct.Struct("<4sBB2xddQddHHI")
 _NULL_STATUS = 0xFFFF
 _MAX_STATUS = 800  # bytes: 200 characters of up to 4 UTF-8 bytes
 
@@ -258,7 +292,17 @@ def _encode_binary(m: Mapping[str, Any]) -> bytes:
             values.shape[0])
         tail = b""
     else:
-        values = np.ascontiguousarray(m["action"], dtype="<f8")
+        action = np.ascontiguousarray(m["action"], dtype="<f8")
+        plan = m.get("plan")
+        rows = 0 if plan is None else len(plan)
+        if rows:
+            grid = np.asarray(plan, dtype="<f8")
+            if grid.ndim != 2 or grid.shape[1:] != action.shape or rows > MAX_PLAN_ROWS:
+                raise ValueError(f"command plan must be 1 to {MAX_PLAN_ROWS} rows as long as "
+                                 f"the action ({action.shape[0]}), got shape {grid.shape}")
+            values = np.concatenate((action, grid.ravel()))
+        else:
+            values = action
         status = m["status"]
         tail = b"" if status is None else str(status).encode("utf-8")
         if len(tail) > _MAX_STATUS:
@@ -267,7 +311,7 @@ def _encode_binary(m: Mapping[str, Any]) -> bytes:
         head = COMMAND_HEADER.pack(
             BINARY_MAGIC, SCHEMA_VERSION, src, m["t_wall"], m["t_mono"], m["seq"],
             math.nan if solve is None else float(solve), m["compute_time"],
-            _NULL_STATUS if status is None else len(tail), values.shape[0])
+            _NULL_STATUS if status is None else len(tail), rows, action.shape[0])
     if values.ndim != 1 or not np.all(np.isfinite(values)):
         raise ValueError(f"{m['kind']} values must be a finite vector")
     return head + values.tobytes() + tail
@@ -288,16 +332,19 @@ def _decode_binary(kind: str, payload: bytes) -> dict[str, Any]:
         raise MessageError(f"unknown source code {src}")
     n = fields[-1]
     status_len = fields[8] if kind == "command" else 0
+    rows = fields[9] if kind == "command" else 0
     extra = 0 if status_len == _NULL_STATUS else status_len
     if kind == "command" and extra > _MAX_STATUS:
         raise MessageError(f"command status of {extra} bytes (at most {_MAX_STATUS})")
+    if rows > MAX_PLAN_ROWS:
+        raise MessageError(f"command plan of {rows} rows (at most {MAX_PLAN_ROWS})")
     if n == 0:
         raise MessageError(f"{kind} with an empty vector")
-    expect = header.size + 8 * n + extra
+    expect = header.size + 8 * n * (1 + rows) + extra
     if len(payload) != expect:
         raise MessageError(f"binary {kind} of {len(payload)} bytes, its header says "
                            f"{expect}")
-    values = np.frombuffer(payload, dtype="<f8", count=n, offset=header.size)
+    values = np.frombuffer(payload, dtype="<f8", count=n * (1 + rows), offset=header.size)
     if not np.all(np.isfinite(values)):
         raise MessageError(f"{kind} holds non-finite numbers")
     msg: dict[str, Any] = {"schema": schema, "kind": kind, "source": SOURCES[src],
@@ -316,8 +363,11 @@ def _decode_binary(kind: str, payload: bytes) -> dict[str, Any]:
                 status = payload[expect - extra:].decode("utf-8")
             except UnicodeDecodeError:
                 raise MessageError("command status is not UTF-8") from None
-        msg.update(action=values.tolist(), solve_time=None if math.isnan(solve) else solve,
+        msg.update(action=values[:n].tolist(),
+                   solve_time=None if math.isnan(solve) else solve,
                    compute_time=compute, status=status)
+        if rows:
+            msg["plan"] = values[n:].reshape(rows, n).tolist()
     return msg
 
 
@@ -448,7 +498,20 @@ def _decode(frames: Sequence[bytes]) -> dict[str, Any]:
                     f"{kind} field {name!r} must be {_CHECK_NAMES.get(check, 'valid')}, "
                     f"got {_short(msg[name])}"
                 )
+    _check_optional(msg)
     return msg
+
+
+def _check_optional(msg: dict[str, Any]) -> None:
+    """Check the optional fields of ``msg`` that it carries (:data:`OPTIONAL_FIELDS`)."""
+    kind = msg["kind"]
+    for name, check in OPTIONAL_FIELDS.get(kind, {}).items():
+        if name in msg and not check(msg[name]):
+            raise MessageError(f"{kind} field {name!r} must be "
+                               f"{_CHECK_NAMES.get(check, 'valid')}, got {_short(msg[name])}")
+    if kind == "command" and "plan" in msg and len(msg["plan"][0]) != len(msg["action"]):
+        raise MessageError(f"command plan rows of length {len(msg['plan'][0])}, the action's "
+                           f"is {len(msg['action'])}")
 
 
 def nesting_depth(payload: bytes) -> int:

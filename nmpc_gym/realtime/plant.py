@@ -13,12 +13,19 @@ deadlines, so a late sample does not shift the later ones):
    *unanswered* (no command for it ever arrived: the controller skipped it, or a message
    was lost).
 
-Input choice at each step: the newest command received, if it was not applied yet; else
-the last command is held for up to ``hold_timeout`` samples; after that (and before any
-command arrived) the safe action of :mod:`nmpc_gym.realtime.safety`. The ``measurement``
-and ``step`` messages say ``safe: true`` while it is applied. An episode that terminates
+Input choice at each step (:class:`~nmpc_gym.realtime.late.InputChoice`): the newest
+command received, if it was not applied yet and answers this sample; when it is late (or
+none came) and the newest command carries a plan (``late="plan"``, the default), the row
+of that plan for this sample; when there is no plan (an RL agent, or ``late="hold"``) the
+last command is held for up to ``hold_timeout`` samples; after that, when the plan ran
+out, and before any command arrived the safe action of :mod:`nmpc_gym.realtime.safety`.
+The ``measurement`` and ``step`` messages say ``safe: true`` while it is applied; the
+``step`` record's ``applied`` and ``plan_row`` say which input it was, and the summary
+counts them (``applied_inputs``, ``plan_rows_applied``). An episode that terminates
 or is truncated (the env's ``max_episode_steps``) is followed at once by the next one
-(``env.reset(seed=seed + i)``, ``episode_start: true`` in its first measurement).
+(``env.reset(seed=seed + i)``, ``episode_start: true`` in its first measurement); the
+commands of the old episode are not applied in the new one (the safe action until the
+new episode's first command arrives).
 
 Latency is measured by the plant alone (one clock): from just after publishing
 measurement ``k`` to receiving the command with ``seq = k``.
@@ -55,7 +62,8 @@ from nmpc_gym.realtime._deps import require_zmq
 from nmpc_gym.realtime._stats import percentiles_ms
 from nmpc_gym.realtime.deadlines import DeadlineBook
 from nmpc_gym.realtime.guards import Inbox, frame_limit, open_publisher
-from nmpc_gym.realtime.messages import MessageError, decode, encode, make_message
+from nmpc_gym.realtime.late import InputChoice
+from nmpc_gym.realtime.messages import APPLIED, MessageError, decode, encode, make_message
 from nmpc_gym.realtime.safety import safe_action
 from nmpc_gym.realtime.scheduling import apply_scheduling
 from nmpc_gym.realtime.settings import Endpoints, PlantSettings
@@ -108,8 +116,7 @@ class _Plant:
         self.book = DeadlineBook(n)
         self.solve_time = np.full(n, np.nan)
         self.compute_time = np.full(n, np.nan)
-        self.latest_action: np.ndarray | None = None
-        self.applied_seq = -1
+        self.choice = InputChoice(self.nu, settings.late, settings.hold_timeout)
         self.ready: dict[str, bool] = {"controller": False,
                                        "logger": endpoints.logger is None}
         self.rejected: Counter[str] = Counter()
@@ -155,6 +162,7 @@ class _Plant:
         if len(action) != self.nu:
             self.rejected[f"action of length {len(action)}, expected {self.nu}"] += 1
             return
+        plan = msg.get("plan")  # rows as long as the action: checked by decode
         what = self.book.receive(seq, now)
         if what == "unsent":
             self.rejected["command for a measurement not yet sent"] += 1
@@ -166,7 +174,7 @@ class _Plant:
         self.compute_time[seq] = msg["compute_time"]
         if what == "stale":  # an older command overtaken by a newer one: not applied
             return
-        self.latest_action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self.choice.take(seq, action, plan)
 
     def _drain(self) -> None:
         for inbox in self.inboxes:
@@ -213,7 +221,8 @@ class _Plant:
         terminations: Counter[str] = Counter()
         lateness = np.zeros(self.n + 1)
         held = safe_steps = safe_entries = 0
-        missing = 0  # consecutive steps without a new command
+        applied: Counter[str] = Counter({a: 0 for a in APPLIED})
+        plan_rows: Counter[int] = Counter()
         safe = False
         hold_state = None
         sq_error = 0.0
@@ -229,20 +238,18 @@ class _Plant:
             if k > 0:
                 j = k - 1  # the interval j -> k
                 on_time = self.book.close(j)
-                is_held = False
-                latest_seq = self.book.latest_seq
-                if self.latest_action is not None and latest_seq > self.applied_seq:
-                    action, missing, now_safe = self.latest_action, 0, False
-                    self.applied_seq = latest_seq
+                choice = self.choice.choose(j)
+                now_safe = choice.applied == "safe"
+                is_held = choice.applied == "hold"
+                if now_safe:
+                    if not safe or hold_state is None:  # entering: hold where it began
+                        hold_state = base.state.copy()
+                    action = safe_action(base, base.state, s.safe_mode, hold_state)
                 else:
-                    missing += 1
-                    now_safe = self.latest_action is None or missing > s.hold_timeout
-                    if now_safe:
-                        if not safe or hold_state is None:  # entering: hold where it began
-                            hold_state = base.state.copy()
-                        action = safe_action(base, base.state, s.safe_mode, hold_state)
-                    else:
-                        action, is_held = self.latest_action, True
+                    action = choice.action
+                applied[choice.applied] += 1
+                if choice.applied == "plan":
+                    plan_rows[choice.plan_row] += 1
                 held += is_held
                 safe_steps += now_safe
                 safe_entries += now_safe and not safe
@@ -254,19 +261,21 @@ class _Plant:
                 if terminated:
                     terminations[str(info["termination"])] += 1
                 step_record = {
-                    "seq": j, "command_seq": int(self.applied_seq) if not now_safe else -1,
+                    "seq": j, "command_seq": choice.command_seq,
                     "action": _floats(action), "input": _floats(info["input"]),
                     "state": _floats(info["state"]), "reference": _floats(info["reference"]),
                     "tracking_error": _floats(err), "reward": float(reward),
                     "deadline_met": bool(on_time), "held": is_held, "safe": now_safe,
                     "terminated": bool(terminated), "truncated": bool(truncated),
                     "termination": info["termination"], "lateness": float(lateness[k]),
+                    "applied": choice.applied, "plan_row": choice.plan_row,
                 }
                 if ended:
                     episode += 1
                     obs, info = env.reset(seed=s.seed + episode)
                     episode_start = True
                     hold_state = None  # a new episode: hold where it then is
+                    self.choice.new_episode(k)  # the old episode's commands are void
             if k < self.n:
                 self._send("measurement", seq=k, obs=np.asarray(obs, dtype=np.float64),
                            episode=episode, episode_start=episode_start, sim_time=k * self.dt,
@@ -282,6 +291,8 @@ class _Plant:
         silence = self.book.longest_silence(t0, t_last)
         summary = self._summary(lateness, held, safe_steps, safe_entries, episode,
                                 terminations, sq_error, silence)
+        summary["applied_inputs"] = dict(applied)
+        summary["plan_rows_applied"] = {str(r): plan_rows[r] for r in sorted(plan_rows)}
         self._send("end", summary=summary)
         return summary
 
@@ -322,6 +333,7 @@ class _Plant:
             "safe_steps": safe_steps,
             "safe_entries": safe_entries,
             "hold_timeout": self.s.hold_timeout,
+            "late": self.s.late,
             "safe_mode": self.s.safe_mode,
             "rms_tracking_error": math.sqrt(sq_error / n),
             "rejected_messages": int(sum(self.rejected.values())),

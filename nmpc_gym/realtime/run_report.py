@@ -98,6 +98,12 @@ class RunReport:
             "compute_time_ms": p.get("compute_time_ms"),
             "plant_lateness_ms": p.get("plant_lateness_ms"),
             "plant_overruns": p.get("plant_overruns"),
+            "late": p.get("late"),
+            "applied_inputs": p.get("applied_inputs"),
+            "plan_rows_applied": p.get("plan_rows_applied"),
+            "commands_with_plan": c.get("commands_with_plan"),
+            "injected_pauses": c.get("injected_pauses"),
+            "logged_samples": lg.get("samples"),
             "held_steps": p.get("held_steps"),
             "safe_steps": p.get("safe_steps"),
             "safe_entries": p.get("safe_entries"),
@@ -159,6 +165,7 @@ class RunReport:
             f"compute time [ms]    {ms(f['compute_time_ms'], ('p50', 'p99'))}",
             f"plant lateness [ms]  {ms(f['plant_lateness_ms'], ('p99', 'max'))}  "
             f"(overruns {f['plant_overruns']})",
+            f"applied inputs       {_applied(f)}",
             f"held / safe steps    {f['held_steps']} / {f['safe_steps']} "
             f"({f['safe_entries']} safe entries)",
             f"late measurements    {f['caught_up_measurements']} caught up, "
@@ -180,6 +187,22 @@ class RunReport:
             lines.append(f"error ({role})        {err}")
         lines += [f"warning              {w}" for w in f["warnings"]]
         return "\n".join(lines)
+
+
+def _applied(f: dict[str, Any]) -> str:
+    """Which inputs the plant applied, in a few words: ``command 1490, plan 9 (rows
+    1-9), hold 0, safe 1 (late: plan; 3 injected pauses)``."""
+    counts = f.get("applied_inputs")
+    if not counts:
+        return "n/a"
+    text = ", ".join(f"{k} {v}" for k, v in counts.items())
+    rows = [int(r) for r in (f.get("plan_rows_applied") or {})]
+    if rows:
+        text = text.replace("plan ", f"plan (rows {min(rows)}-{max(rows)}) ", 1)
+    notes = [f"late: {f.get('late')}"]
+    if f.get("injected_pauses"):
+        notes.append(f"{f['injected_pauses']} injected pause(s)")
+    return f"{text} ({'; '.join(notes)})"
 
 
 def _seconds(value: float | None) -> str:

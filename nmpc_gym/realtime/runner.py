@@ -101,6 +101,12 @@ class RunConfig:
         The store of the shipped agents (``None``: the store's default).
     stall_timeout : float
         As in :class:`~nmpc_gym.realtime.settings.PlantSettings` [s].
+    late : {"plan", "hold"}
+        As in :class:`~nmpc_gym.realtime.settings.PlantSettings`: a late command is
+        replaced by the newest command's plan, or the last command is held.
+    plan_rows, pauses :
+        As in :class:`~nmpc_gym.realtime.settings.ControllerSettings`: the plan rows sent
+        with each command, and injected controller stalls ``(seq, samples)``.
     """
 
     env_id: str
@@ -114,7 +120,7 @@ class RunConfig:
     safe_mode: str = "hold"
     seed: int = 0
     extra_delay: float = 0.0
-    catch_up: int = 5
+    catch_up: int = ControllerSettings.catch_up
     live_plot: bool = False
     startup_timeout: float = 180.0
     imports: tuple[str, ...] = ()
@@ -123,6 +129,9 @@ class RunConfig:
     spin: float = PlantSettings.spin
     zoo: Path | None = None
     stall_timeout: float = PlantSettings.stall_timeout
+    late: str = PlantSettings.late
+    plan_rows: int = ControllerSettings.plan_rows
+    pauses: tuple[tuple[int, int], ...] = ()
 
     def __post_init__(self) -> None:
         if self.log_path is not None:
@@ -150,7 +159,7 @@ class RunConfig:
         object.__setattr__(self, "env_id", plant.env_id)
         if self.zoo is not None and not isinstance(self.zoo, (str, os.PathLike)):
             raise TypeError(f"RunConfig.zoo must be a path, got {self.zoo!r}")
-        self.controller_settings()
+        object.__setattr__(self, "pauses", self.controller_settings().pauses)
         self.plant_settings()
 
     def env_kwargs(self) -> dict[str, Any]:
@@ -166,7 +175,7 @@ class RunConfig:
                              self.safe_mode, self.seed, self.startup_timeout,
                              spin=self.spin, imports=self.imports,
                              scheduling=self.plant_scheduling, env_kwargs=self.env_kwargs(),
-                             stall_timeout=self.stall_timeout)
+                             stall_timeout=self.stall_timeout, late=self.late)
 
     def controller_settings(self) -> ControllerSettings:
         """The controller's settings."""
@@ -174,7 +183,8 @@ class RunConfig:
                                   startup_timeout=self.startup_timeout, imports=self.imports,
                                   scheduling=self.controller_scheduling,
                                   env_kwargs=self.env_kwargs(),
-                                  zoo=None if self.zoo is None else str(self.zoo))
+                                  zoo=None if self.zoo is None else str(self.zoo),
+                                  plan_rows=self.plan_rows, pauses=self.pauses)
 
     def logger_settings(self, path: Path) -> LoggerSettings:
         """The logger's settings (writing to ``path``), with the run in the header."""
@@ -182,6 +192,8 @@ class RunConfig:
                 "policy": self.policy, "hold_timeout": self.hold_timeout,
                 "safe_mode": self.safe_mode, "seed": self.seed,
                 "extra_delay": self.extra_delay, "catch_up": self.catch_up,
+                "late": self.late, "plan_rows": self.plan_rows,
+                "pauses": [list(p) for p in self.pauses],
                 "imports": list(self.imports)}
         return LoggerSettings(path, self.env_id, self.live_plot,
                               startup_timeout=self.startup_timeout, metadata=meta,

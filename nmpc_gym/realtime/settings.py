@@ -14,9 +14,12 @@ from typing import Any
 from nmpc_gym.agents.learned import AGENT_ENV_KWARGS
 from nmpc_gym.agents.policy_specs import policy_kinds
 from nmpc_gym.agents.registry import parse_policy
+from nmpc_gym.realtime.late import LATE_MODES
+from nmpc_gym.realtime.messages import MAX_PLAN_ROWS
 from nmpc_gym.realtime.scheduling import Scheduling
 
 __all__ = [
+    "LATE_MODES",
     "POLICIES",
     "SAFE_MODES",
     "ControllerSettings",
@@ -24,6 +27,7 @@ __all__ = [
     "LoggerSettings",
     "PlantSettings",
     "check_env_kwargs",
+    "periodic_pauses",
 ]
 
 #: The named ``--policy`` kinds of the policy registry (:mod:`nmpc_gym.agents.registry`;
@@ -55,6 +59,48 @@ def _int(owner: str, name: str, value: Any, minimum: int) -> int:
     if value < minimum:
         raise ValueError(f"{owner}.{name} must be >= {minimum}, got {value}")
     return value
+
+
+def _pauses(owner: str, value: Any) -> tuple[tuple[int, int], ...]:
+    """``value`` as a tuple of ``(seq, samples)`` pairs, checked: ints, ``seq >= 0``,
+    ``samples >= 1``, in increasing order of ``seq``."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise TypeError(f"{owner}.pauses must be a sequence of (seq, samples) pairs, "
+                        f"got {value!r}")
+    out = []
+    for item in value:
+        if (not isinstance(item, (tuple, list)) or len(item) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) for v in item)):
+            raise TypeError(f"{owner}.pauses must hold (seq, samples) pairs of ints, "
+                            f"got {item!r}")
+        seq, samples = item
+        if seq < 0 or samples < 1:
+            raise ValueError(f"{owner}.pauses: a pause needs seq >= 0 and samples >= 1, "
+                             f"got {tuple(item)}")
+        if out and seq <= out[-1][0]:
+            raise ValueError(f"{owner}.pauses must be in increasing order of seq, got "
+                             f"{out[-1][0]} before {seq}")
+        out.append((seq, samples))
+    return tuple(out)
+
+
+def periodic_pauses(every: int, samples: int, steps: int, first: int | None = None
+                    ) -> tuple[tuple[int, int], ...]:
+    """The :attr:`ControllerSettings.pauses` of a controller that sleeps ``samples``
+    samples every ``every`` samples of a run of ``steps`` samples (the first at ``first``,
+    default ``every``).
+
+    :raises ValueError: if ``samples >= every`` (the pauses would overlap) or a count
+        is < 1.
+    """
+    for name, v in (("every", every), ("samples", samples), ("steps", steps)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+    if samples >= every:
+        raise ValueError(f"samples ({samples}) must be < every ({every}): the pauses "
+                         "would overlap")
+    start = every if first is None else first
+    return tuple((seq, samples) for seq in range(start, steps, every))
 
 
 def _imports(owner: str, value: Any) -> tuple[str, ...]:
@@ -239,9 +285,14 @@ class PlantSettings:
         Wall time per sample is ``wall_dt = env.dt / rate_scale`` (2: twice as fast as
         real time); the simulation always advances by the env's ``dt``.
     hold_timeout : int
-        Samples the plant holds the last command when no new one arrives; the next
-        sample without a new command applies the safe action (as does every sample
-        before the first command arrives).
+        Samples the plant holds the last command when no new one arrives and it has no
+        plan (or ``late="hold"``); the next sample without a new command applies the
+        safe action (as does every sample before the first command arrives).
+    late : {"plan", "hold"}
+        What replaces a late or missing command (:mod:`nmpc_gym.realtime.late`):
+        ``"plan"`` applies the row of the newest command's plan for the sample (aligned
+        to the command's own sample) and the safe action once the plan ran out;
+        ``"hold"`` holds the last command as if it had no plan.
     safe_mode : {"hold", "zero"}
         The safe action (:func:`nmpc_gym.realtime.safety.safe_input`).
     seed : int
@@ -289,9 +340,12 @@ class PlantSettings:
     scheduling: Scheduling = Scheduling()
     env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
     stall_timeout: float = 1.0
+    late: str = "plan"
 
     def __post_init__(self) -> None:
         o = "PlantSettings"
+        if self.late not in LATE_MODES:
+            raise ValueError(f"{o}.late must be one of {list(LATE_MODES)}, got {self.late!r}")
         _check_env(self, o)
         object.__setattr__(self, "env_kwargs", check_env_kwargs(o, self.env_kwargs))
         _number(o, "duration", self.duration)
@@ -328,7 +382,14 @@ class ControllerSettings:
     catch_up : int
         When several measurements wait, at most this many of the older ones are passed to
         ``predict`` (without sending their commands) before the newest one; the rest are
-        skipped (see :mod:`nmpc_gym.realtime.controller`).
+        skipped (see :mod:`nmpc_gym.realtime.controller`). The default, 20, lets the
+        NMPC's EKF see every sample of a stall of up to 20 samples (after a 10-sample
+        stall of the crane's controller 5 gave 1.7-4x the tracking RMSE of the run
+        without it, 10 and more 1.0x, :mod:`nmpc_gym.realtime.lockstep`).
+    catch_up_budget : float
+        Samples of wall time the catch-up may take; the older measurements left when it
+        is spent are skipped (so that on an overloaded machine the answer to the newest
+        still comes within the plan's horizon).
     warmup_steps : int
         ``predict`` calls on a private env before the controller reports ready (compiles
         and loads the numba code, so the first real sample is not slow).
@@ -345,12 +406,24 @@ class ControllerSettings:
         As in :class:`PlantSettings` (the controller's env is the plant's).
     zoo : str or None
         The store of the shipped agents (``None``: the store's default).
+    plan_rows : int
+        Rows of the policy's plan sent with each command, after its action (the actions
+        it planned for the next samples; at most
+        :data:`~nmpc_gym.realtime.messages.MAX_PLAN_ROWS`, fewer where the plan is
+        shorter: the crane's NMPC horizon of 10 gives 9). 0 sends none. A policy without
+        ``planned_actions`` (e.g. an RL agent) sends none.
+    pauses : tuple of (int, int)
+        Injected stalls, for tests and benchmarks: ``(seq, samples)`` makes the
+        controller sleep ``samples * wall_dt`` when measurement ``seq`` (or the first one
+        after it) arrives, before it answers; in increasing order of ``seq``
+        (:func:`periodic_pauses` builds a regular schedule).
     """
 
     env_id: str
     policy: str = "nmpc"
     extra_delay: float = 0.0
-    catch_up: int = 5
+    catch_up: int = 20
+    catch_up_budget: float = 4.0
     warmup_steps: int = 5
     startup_timeout: float = 180.0
     idle_timeout: float = 5.0
@@ -358,9 +431,15 @@ class ControllerSettings:
     scheduling: Scheduling = Scheduling()
     env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
     zoo: str | None = None
+    plan_rows: int = 32
+    pauses: tuple[tuple[int, int], ...] = ()
 
     def __post_init__(self) -> None:
         o = "ControllerSettings"
+        _int(o, "plan_rows", self.plan_rows, 0)
+        if self.plan_rows > MAX_PLAN_ROWS:
+            raise ValueError(f"{o}.plan_rows must be <= {MAX_PLAN_ROWS}, got {self.plan_rows}")
+        object.__setattr__(self, "pauses", _pauses(o, self.pauses))
         _check_env(self, o)
         if not isinstance(self.policy, str):
             raise TypeError(f"{o}.policy must be a string, got {self.policy!r}")
@@ -375,6 +454,7 @@ class ControllerSettings:
             object.__setattr__(self, "zoo", str(self.zoo))
         _number(o, "extra_delay", self.extra_delay, strict=False)
         _int(o, "catch_up", self.catch_up, 0)
+        _number(o, "catch_up_budget", self.catch_up_budget, strict=False)
         _int(o, "warmup_steps", self.warmup_steps, 0)
         _number(o, "startup_timeout", self.startup_timeout)
         _number(o, "idle_timeout", self.idle_timeout)
