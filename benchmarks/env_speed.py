@@ -35,6 +35,9 @@ import nmpc_gym
 from nmpc_gym.agents.policy_specs import policy_unavailable
 from nmpc_gym.agents.registry import make_policy
 
+#: The target: steps/s with random actions at least this multiple of Pendulum-v1's.
+TARGET = 1.0
+
 
 def tracking_actions(env_id: str, seed: int) -> np.ndarray | None:
     """The actions of the plant's classical baseline over one seeded episode (``None``
@@ -172,6 +175,11 @@ def main() -> None:
               f"{rand[env_id]:10.0f} {rand[env_id] / pend:7.2f} "
               f"{stream[env_id]:10.0f} {stream[env_id] / pend_stream:7.2f} "
               f"{resets[env_id]:9.0f}")
+    print(f"target: random actions (replayed and stream) >= {TARGET:g}x Pendulum-v1")
+    for env_id in nmpc_gym.ENV_IDS:
+        worst = min(rand[env_id] / pend, stream[env_id] / pend_stream)
+        print(f"  {env_id:26s} {'met' if worst >= TARGET else 'missed'} "
+              f"(lowest ratio {worst:.2f})")
     summary = {
         "benchmark": "env_speed",
         "steps": args.steps,
@@ -187,6 +195,7 @@ def main() -> None:
         "stream_steps_per_second": {k: round(v, 1) for k, v in stream.items()},
         "stream_ratio_to_pendulum": {k: round(v / pend_stream, 3) for k, v in stream.items()},
         "reset_seeded_us": {k: round(v, 1) for k, v in resets.items()},
+        "target_ratio": TARGET,
     }
     print(json.dumps(summary))
 

@@ -127,9 +127,18 @@ def episode_block(nu: int) -> slice:
     return slice(N_HEADER + 2 * nu, N_HEADER + 5 * nu)
 
 
-def scratch_size(nx, nu, ny, n_track, work_size) -> int:
-    """Floats of the scratch buffer :func:`tracking_env_step` works in."""
-    return nu + max(work_size, 1) + n_track * (1 + nx) + ny * (1 + nx) + nu
+def scratch_size(nx, nu, ny, n_track, work_size, n_mem) -> int:
+    """Floats of the scratch buffer :func:`tracking_env_step` works in: its intermediate
+    values (:func:`_scratch_parts`), then a copy of the ``n_mem`` floats of the feature
+    memory as it was before the step (:func:`saved_memory`)."""
+    return nu + max(work_size, 1) + n_track * (1 + nx) + ny * (1 + nx) + nu + n_mem
+
+
+def saved_memory(scratch: np.ndarray, n_mem: int) -> np.ndarray:
+    """The feature memory (``n_mem`` floats) as the last step found it, which the step
+    saved at the end of ``scratch`` before it changed anything: what an env restores
+    when the step raised (a model singularity)."""
+    return scratch[scratch.shape[0] - n_mem :]
 
 
 @njit(cache=True)
@@ -443,6 +452,9 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
     bounds = static[o_lim + nl : o_lim + nl + nx]
     p = static[o_lim + nl + nx :]
     ud, w, yt, C, ym, H, fr = _scratch_parts(scratch, nu, nw, nt, ny, nx)
+    o_mem = scratch.shape[0] - mem.shape[0]  # the memory before the step (saved_memory)
+    for i in range(mem.shape[0]):
+        scratch[o_mem + i] = mem[i]
     ref = table[k + 1]
     nr = table.shape[1]
     for i in range(nu):
@@ -471,7 +483,8 @@ def _step_into(kern, x, a, z_block, z_row, k, table, static, fk, fp, scratch, ou
         code = code_div
     if not _finite(yt):  # no output there (e.g. no crane geometry): the last physical one
         kern.track(x, p, w, yt, C)
-    out[:nx] = xn
+    for i in range(nx):  # (a loop: a slice assignment compiles numba's shape-error message)
+        out[i] = xn[i]
     m = nx + 2 * nu
     for i in range(nu):
         out[m + i] = fr[i]

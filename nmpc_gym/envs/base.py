@@ -82,6 +82,7 @@ from nmpc_gym.envs._kernels import (
     episode_block,
     no_features,
     pack_static,
+    saved_memory,
     scratch_size,
     tracking_env_reset,
     tracking_env_step,
@@ -89,6 +90,7 @@ from nmpc_gym.envs._kernels import (
 )
 from nmpc_gym.envs.disturbance import DisturbanceSpec, InputDisturbance
 from nmpc_gym.envs.features import FEATURE_MEMORY, feature_constants
+from nmpc_gym.envs.seeding import np_random as seeded_np_random
 from nmpc_gym.envs.status import StepCode, termination_reason
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
@@ -122,6 +124,11 @@ MAX_PREVIEW_EPISODES = 100
 #: Steps of standard-normal draws (disturbance noise, measurement noise) taken from
 #: ``np_random`` at once; each episode starts a new block.
 NOISE_BLOCK = 128
+_NO_OPTIONS: dict = {}
+#: The step codes as the step's ``out[-1]`` holds them (floats: compared without IntEnum).
+_RUNNING = float(StepCode.RUNNING)
+_REFUSED = float(StepCode.REFUSED_ACTION)
+_NO_DISTURBANCE: dict = {}
 
 
 class TrackingEnv(gym.Env):
@@ -149,6 +156,13 @@ class TrackingEnv(gym.Env):
     """``f(P, nu)``: the names of the feature kernel's outputs."""
     velocity_filter_tau: ClassVar[float] = 0.05
     """Time constant [s] of the features' velocity filter."""
+    reset_cache: ClassVar[bool] = False
+    """Whether ``reset(seed=s)`` without options, with the seed of the last such reset,
+    restores what that reset set (state, generator state, reference, tables, constants,
+    buffers, observation and info) instead of computing it again: the same numbers, for
+    an env whose reset is a function of the seed alone (the hooks draw from
+    ``np_random`` only and the reference objects never change; the arm's), a replay of
+    seeded episodes pays a fraction of a reset."""
     reset_rows: ClassVar[int] = 32
     """Rows of the reference a reset samples beyond the preview (the
     table grows on demand; random actions end many episodes within a few steps)."""
@@ -369,9 +383,11 @@ class TrackingEnv(gym.Env):
         self._step_kernels: dict = {}  # bound per action dtype on first use
         self._bound: dict = {}
         self._reset_kernel = None  # bound on first use
+        self._reset_snapshot = None  # the last seeded reset (reset_cache)
         self._reset_times = np.arange(self.preview_steps + self.reset_rows) * self.dt
         self._no_draws = np.zeros(0)
-        self._scratch = np.zeros(scratch_size(nx, nu, ny, nt, spec.work_size))
+        self._scratch = np.zeros(scratch_size(nx, nu, ny, nt, spec.work_size, FEATURE_MEMORY))
+        self._nx = nx
         self._w = np.zeros(max(spec.work_size, 1))
 
     # ------------------------------------------------------------------ subclass API
@@ -397,6 +413,13 @@ class TrackingEnv(gym.Env):
 
     def _check_extra_options(self, options: dict) -> None:
         """Validate plant-specific reset options (raise ValueError)."""
+
+    def _hold_input(self, x0: np.ndarray, options: dict) -> np.ndarray:
+        """The input that holds the plant at the episode's initial state ``x0`` (float64,
+        C-contiguous; the plant's ``safe_input``): the reset checks ``x0`` with it. A
+        ``ValueError`` says that no input holds the plant there."""
+        return np.ascontiguousarray(self.plant_spec.safety.safe_input(self.params, x0),
+                                    dtype=np.float64)
 
     def _draw(self):
         raise NotImplementedError
@@ -552,9 +575,14 @@ class TrackingEnv(gym.Env):
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:  # numpy integers too; floats, strings and bools are refused
-            seed = check_int("seed", seed, minimum=0)
-        opts = self._parse_options(options)
-        super().reset(seed=seed)
+            if type(seed) is not int or seed < 0:
+                seed = check_int("seed", seed, minimum=0)
+            snap = self._reset_snapshot
+            if snap is not None and options is None and snap[0] == seed and self.reset_cache:
+                return self._restore_reset(snap)
+            # what gymnasium.Env.reset(seed=seed) does, the same generator, made cheaper
+            self._np_random, self._np_random_seed = seeded_np_random(seed)
+        opts = _NO_OPTIONS if options is None else self._parse_options(options)
         # whatever fails below leaves no episode to step (the generator was reseeded)
         self.state = None
         reference = self._new_reference(opts)
@@ -569,20 +597,21 @@ class TrackingEnv(gym.Env):
         else:
             x0 = self._initial_state(reference, table[0])
         x0 = np.ascontiguousarray(x0, dtype=np.float64)
-        d = opts.get("disturbance", {})
+        d = opts.get("disturbance", _NO_DISTURBANCE)
         dist = self._disturbance
-        dist.reset(self.np_random, d.get("offset"), d.get("slope"))
-        nu = self.plant_spec.nu
-        self._static[self._episode_block] = np.concatenate([
-            dist.offset, dist.slope, dist.noise_std if dist.enabled else np.zeros(nu),
-        ])
-        z = (self.np_random.standard_normal(self.plant_spec.ny)
+        rng = self.np_random
+        dist.reset(rng, d.get("offset"), d.get("slope"))
+        b0, nu = self._episode_block.start, self.plant_spec.nu
+        static = self._static
+        static[b0 : b0 + nu] = dist.offset
+        static[b0 + nu : b0 + 2 * nu] = dist.slope
+        static[b0 + 2 * nu : b0 + 3 * nu] = dist.noise_std if dist.enabled else 0.0
+        z = (rng.standard_normal(self.plant_spec.ny)
              if self.measurement_noise_enabled else self._no_draws)
         self._mem[:] = 0.0
         try:
             # admissible with the input that holds the plant there
-            ud = np.ascontiguousarray(self.plant_spec.safety.safe_input(self.params, x0),
-                                      dtype=np.float64)
+            ud = self._hold_input(x0, opts)
             args = (self._kern, x0, ud, z, table, self._static, self._fk, self._fp,
                     self._scratch, self._feat, self._mem, self._fstat)
             if self._reset_kernel is None:  # specialised to the plant, dispatch-free
@@ -604,23 +633,66 @@ class TrackingEnv(gym.Env):
         self._terminated = False
         self._z_i = NOISE_BLOCK
         self._y = out[self._y_slice]
+        if self.reset_cache and seed is not None and options is None:
+            self._take_reset_snapshot(seed, out, obs)
         info = self._step_info(out)
         if self.render_mode == "human":
             self.render()
         return obs, info
 
+    def _take_reset_snapshot(self, seed: int, out: np.ndarray, obs: np.ndarray) -> None:
+        """Keep what the seeded reset that just ended set (see :attr:`reset_cache`)."""
+        dist = self._disturbance
+        self._reset_snapshot = (
+            seed, self._np_random.bit_generator.state, self.reference, self._ref_buf.copy(),
+            self._ref_table.shape[0], self.state.copy(), dist.offset.copy(),
+            dist.slope.copy(), self._static[self._episode_block].copy(), self._mem.copy(),
+            self._scratch.copy(), out.copy(), obs.copy(),
+        )
+
+    def _restore_reset(self, snap):
+        """``reset(seed=snap[0])`` from the snapshot of that reset: the same state,
+        generator state, tables, constants and buffers, the same observation and info."""
+        (seed, rng_state, reference, buf, rows, x0, offset, slope, block, mem, scratch, out,
+         obs) = snap
+        rng, _ = seeded_np_random(seed)
+        rng.bit_generator.state = rng_state
+        self._np_random, self._np_random_seed = rng, seed
+        dist = self._disturbance
+        dist.offset, dist.slope = offset.copy(), slope.copy()
+        self._static[self._episode_block] = block
+        self._mem[:] = mem
+        self._scratch[:] = scratch
+        self.reference = reference
+        buf = buf.copy()
+        self._ref_table, self._ref_buf = buf[:rows], buf
+        self._k = 0
+        self.state = x0.copy()
+        self._terminated = False
+        self._z_i = NOISE_BLOCK
+        out = out.copy()
+        self._y = out[self._y_slice]
+        info = self._step_info(out)
+        if self.render_mode == "human":
+            self.render()
+        return obs.copy(), info
+
     def step(self, action):
-        if self.state is None:
-            raise ResetNeeded("call reset() before step()")
-        if self._terminated:
+        if self._terminated or self.state is None:
+            if self.state is None:
+                raise ResetNeeded("call reset() before step()")
             raise ResetNeeded("the episode has terminated; call reset() before step()")
-        a = self._fast_action(action)
+        if (type(action) is np.ndarray and action.dtype in _FAST_DTYPES
+                and action.shape == self.action_space.shape and action.flags.c_contiguous):
+            a = action  # the hot path of _fast_action, inline
+        else:
+            a = self._check_action(action)
         if self.action_mode == "residual":
             a = self._residual_to_plain(a, action)
         if self.control_steps == 1:
             out, obs = self._sample(a, action)
             info = self._step_info(out)
-            terminated = info["termination"] is not None
+            terminated = self._terminated
             reward = float(out[-2])
             truncated = False
         else:
@@ -642,7 +714,9 @@ class TrackingEnv(gym.Env):
     def _sample(self, a, action):
         """One sample of ``dt`` with the action ``a`` (checked): ``(out, obs)`` of the
         compiled step (see :mod:`nmpc_gym.envs._kernels`); advances the episode."""
-        zi = self._noise_row()
+        zi = self._z_i
+        if zi == NOISE_BLOCK:
+            zi = self._noise_row()
         self._z_i = zi + 1
         k = self._k
         if k + self._lookahead > self._ref_table.shape[0]:
@@ -653,28 +727,28 @@ class TrackingEnv(gym.Env):
         step = self._step_kernels.get(a.dtype)
         if step is None:  # specialised to the plant and the action's dtype, dispatch-free
             step = self._step_kernels[a.dtype] = bind(tracking_env_step, *args,
-                                                            label=self.plant_spec.name)
-        mem = self._mem.copy() if self.feature_names else None
+                                                      label=self.plant_spec.name)
         try:
             out, obs = step(*args)
         except (ZeroDivisionError, FloatingPointError):
             # a model singularity hit exactly (e.g. a crane rope of length 0): the state
             # has left the physical domain; end the episode where it still was physical
-            if mem is not None:
-                self._mem[:] = mem
+            # (the feature memory as it was before the step: the step saved it first)
+            self._mem[:] = saved_memory(self._scratch, self._mem.shape[0])
             out, obs = self._diverged(a, k)
-        code = int(out[-1])
-        if code == StepCode.REFUSED_ACTION:  # nothing was stepped; raise the clear error
+        code = float(out[-1])
+        if code == _REFUSED:  # nothing was stepped; raise the clear error
             self._z_i = zi
             self._check_action(action)
         self._k = k + 1
-        self.state = out[self._slices[0]].copy()
+        self.state = out[: self._nx].copy()
         self._y = out[self._y_slice]
-        self._terminated = code != StepCode.RUNNING
+        self._terminated = code != _RUNNING
         return out, obs
 
     def _step_info(self, out) -> dict:
         s_x, s_u, s_d, s_f, s_e, s_r = self._slices
+        code = out[-1]
         return {
             "state": out[s_x],
             "reference": out[s_r],
@@ -683,7 +757,8 @@ class TrackingEnv(gym.Env):
             "tracking_error": out[s_e],
             "input": out[s_u],
             "time": self._k * self.dt,
-            "termination": termination_reason(self.termination_reasons, out[-1]),
+            "termination": (None if code == _RUNNING
+                            else termination_reason(self.termination_reasons, code)),
             "cost": float(out[-3]),
         }
 
@@ -787,7 +862,8 @@ class TrackingEnv(gym.Env):
         compiled entry points (bound again on first use, see :func:`nmpc_gym._numba.bind`)
         and the renderer (made again by the next ``render()``)."""
         state = self.__dict__.copy()
-        state.update(_step_kernels={}, _bound={}, _reset_kernel=None, _renderer=None)
+        state.update(_step_kernels={}, _bound={}, _reset_kernel=None, _renderer=None,
+                     _reset_snapshot=None)
         return state
 
     def render(self):

@@ -56,6 +56,8 @@ class InputDisturbance:
         self._slope_range = (tuple(-float(v) for v in spec.slope_max), spec.slope_max)
         self._ranges = tuple(np.concatenate([a, b]) for a, b in
                              zip(self._offset_range, self._slope_range))
+        # numpy's uniform is low + (high - low) * u: the span of both draws, once
+        self._span = self._ranges[1] - self._ranges[0]
 
     def reset(self, rng: np.random.Generator, offset=None, slope=None) -> None:
         """Draw d0 and d1 (or take the given ones)."""
@@ -65,7 +67,7 @@ class InputDisturbance:
             self.slope = np.zeros(n)
             return
         if offset is None and slope is None:  # both in one draw, in the same order
-            d = uniform(rng, self._ranges[0], self._ranges[1])
+            d = self._ranges[0] + self._span * rng.random(2 * n)
             self.offset, self.slope = d[:n], d[n:]
             return
         self.offset = (uniform(rng, *self._offset_range) if offset is None

@@ -31,10 +31,14 @@ run spread over numba's threads (:func:`~nmpc_gym.envs._kernels.step_envs_parall
 when it is more than 1; the default ``None`` takes numba's thread count
 (``numba.get_num_threads()``, the CPU count unless ``NUMBA_NUM_THREADS`` says otherwise)
 where numba's threading layer is OpenMP or TBB, and 1 with its ``workqueue`` fallback
-(which made the batch step slower, not faster). numba counts GNU OpenMP (its ``omp``
-layer on Linux) as not fork-safe: a process that has made a threaded vector env (which
-starts numba's threads) and then forks workers that run numba's parallel code themselves
-should make its own with ``threads=1``.
+(which made the batch step slower, not faster), and with it the env times the threaded
+and the serial batch step as it runs (the whole time from one step to the next, probing
+the mode not in use now and then, less often while it keeps losing) and uses the faster:
+on cores busy with other work the threaded step waits for its threads and was measured
+tens of times slower than the serial one, on idle cores it is the faster. numba counts
+GNU OpenMP (its ``omp`` layer on Linux) as not fork-safe: a process that has made a
+threaded vector env (which starts numba's threads) and then forks workers that run
+numba's parallel code themselves should make its own with ``threads=1``.
 Each sub-env's step is the same code on its own rows either way, so the results do not
 depend on it; pass ``threads=1`` where the cores are busy with something else (a learner's
 own threads).
@@ -43,6 +47,8 @@ own threads).
 from __future__ import annotations
 
 import functools
+import math
+import time
 from typing import Any
 
 import numba
@@ -65,6 +71,12 @@ _INFO_ARRAYS = ("state", "reference", "disturbance", "friction", "tracking_error
 #: ``_kernels.split_out`` returns)
 _OUT_PARTS = ("state", "input", "disturbance", "friction", "tracking_error", "reference")
 _FIELD = {name: j for j, name in enumerate(_OUT_PARTS)}
+#: ``threads=None``: after this many batch steps (doubling after a probe that loses, up
+#: to ``MAX_PROBE_PERIOD``), :data:`PROBE_CALLS` of them time the mode (threaded or
+#: serial) not in use, and the faster one is used from then on.
+PROBE_PERIOD = 512
+PROBE_CALLS = 1
+MAX_PROBE_PERIOD = 16384
 
 
 @njit(cache=True, parallel=True)
@@ -106,6 +118,7 @@ class TrackingVectorEnv(VectorEnv):
         **env_kwargs,
     ):
         super().__init__()
+        self._adaptive = threads is None
         if threads is None:
             threads = numba.get_num_threads() if _fast_threading_layer() else 1
         elif isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) \
@@ -178,6 +191,16 @@ class TrackingVectorEnv(VectorEnv):
         self._random = [e._random_step for e in self.envs]
         self._batch_kernels: dict = {}
         self._parallel = self.threads > 1 and n > 1
+        # threads=None: the threaded and the serial batch step (the same results) are
+        # timed now and then and the faster one is used (on busy cores the threaded
+        # one waits for its threads, and is then many times slower)
+        self._adaptive = self._adaptive and self._parallel
+        self._calls = 0
+        self._call_time = [math.inf, math.inf]  # recent time per call, serial / threaded
+        self._mode = True  # threaded
+        self._period = PROBE_PERIOD
+        self._next_probe = 2 * PROBE_CALLS + PROBE_PERIOD
+        self._last_call, self._last_parallel = 0.0, True
         # numba's thread count is set for the call only where it differs at creation
         self._set_threads = self._parallel and self.threads != numba.get_num_threads()
         self._max_steps = self.max_episode_steps or 0
@@ -388,7 +411,11 @@ class TrackingVectorEnv(VectorEnv):
             step = self._batch_kernels[a.dtype] = bind(tracking_env_step_batch, *args,
                                                              label=self.envs[0].plant_spec.name)
         mems = self._mems.copy()
-        threads = numba.get_num_threads() if self._set_threads else 0
+        parallel = self._parallel
+        if self._adaptive:
+            parallel = self._choose_parallel()
+            args = args[:-1] + (parallel,)
+        threads = numba.get_num_threads() if self._set_threads and parallel else 0
         try:
             if threads:
                 numba.set_num_threads(self.threads)
@@ -403,6 +430,38 @@ class TrackingVectorEnv(VectorEnv):
             raise ValueError(f"action must be finite, got {a[bad]} (sub-env {bad})")
         self._spare = spare
         return fields, obs, rewards, terminated, truncated
+
+    def _choose_parallel(self) -> bool:
+        """Threads or not for this batch step (``threads=None``): the mode with the
+        shorter recent time from one batch step to the next (the whole step, with what
+        runs between the calls: threads that wait for work take cores from it). Now and
+        then :data:`PROBE_CALLS` calls time the other mode (both at the start); a probe
+        that loses doubles the wait for the next one (up to :data:`MAX_PROBE_PERIOD`
+        calls), since probing a mode that the cores' load makes slow costs."""
+        now = time.perf_counter()
+        c = self._calls
+        if c:  # the time since the last call goes to that call's mode
+            i = int(self._last_parallel)
+            old = self._call_time[i]
+            dt = now - self._last_call
+            self._call_time[i] = dt if old == math.inf else 0.5 * (old + dt)
+        self._calls = c + 1
+        best = self._call_time[1] <= self._call_time[0]
+        probe = self._next_probe
+        if c < 2 * PROBE_CALLS:  # the start: each mode in turn
+            mode = c < PROBE_CALLS
+        elif probe <= c < probe + PROBE_CALLS:  # a probe of the other mode
+            mode = not self._mode
+            if c == probe:  # timed afresh
+                self._call_time[int(mode)] = math.inf
+        else:
+            if c == probe + PROBE_CALLS:  # the probe is timed: when it lost, wait longer
+                self._period = (PROBE_PERIOD if best != self._mode
+                                else min(2 * self._period, MAX_PROBE_PERIOD))
+                self._next_probe = c + self._period
+            mode = self._mode = best
+        self._last_call, self._last_parallel = now, mode
+        return mode
 
     def _step_python(self, a, active):
         """The results of ``_step_compiled``, the ``active`` sub-envs stepped by their own

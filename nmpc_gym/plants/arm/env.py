@@ -6,13 +6,19 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from nmpc_gym._numba import bind
 from nmpc_gym.envs.base import TrackingEnv
 from nmpc_gym.envs.disturbance import DisturbanceSpec
 from nmpc_gym.plants.arm.features import arm_feature_names, arm_features
-from nmpc_gym.plants.arm.model import ArmModel
+from nmpc_gym.plants.arm.model import ArmModel, _arm_safe_input_kernel
 from nmpc_gym.plants.arm.reference import ArmPath
 
 __all__ = ["ArmEnv"]
+
+#: The start offsets' bounds: ``q0 = q_d(0) + U(-0.05, 0.05)`` [rad], as ``low`` and
+#: ``high - low`` (numpy's uniform is ``low + (high - low) * u``).
+_START_LOW = -0.05
+_START_SPAN = 0.05 - (-0.05)
 
 
 class ArmEnv(TrackingEnv):
@@ -80,6 +86,9 @@ class ArmEnv(TrackingEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
     plant = "arm"
+    # the reset draws from np_random only and an ArmPath never changes: replayed seeded
+    # resets restore the first one's outcome (TrackingEnv.reset_cache)
+    reset_cache = True
     feature_kernel = staticmethod(arm_features)
     feature_names_of = staticmethod(arm_feature_names)
     velocity_filter_tau = 0.05
@@ -108,8 +117,19 @@ class ArmEnv(TrackingEnv):
         return ArmPath()
 
     def _initial_state(self, reference, row0):
-        q0 = row0[:2] + self.np_random.uniform(-0.05, 0.05, size=2)
-        return np.array([q0[0], q0[1], 0.0, 0.0])
+        # the draws and the arithmetic of np_random.uniform(-0.05, 0.05, size=2)
+        x0 = np.zeros(4)
+        x0[:2] = row0[:2] + (_START_LOW + _START_SPAN * self.np_random.random(2))
+        return x0
+
+    def _hold_input(self, x0, options):
+        # the plant's safe input (_arm_safe_input) without its checks: x0 is finite,
+        # drawn here or checked as the reset option 'state'
+        fn = self._bound.get("safe_input")
+        if fn is None:
+            fn = self._bound["safe_input"] = bind(_arm_safe_input_kernel, x0, self._p,
+                                                  label=self.plant_spec.name)
+        return fn(x0, self._p)
 
     def _status_limits(self):
         return (self.speed_limit,)

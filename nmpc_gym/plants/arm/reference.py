@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from nmpc_gym._random import uniform
+from nmpc_gym._numba import bind
 from nmpc_gym.validation import check_numbers
 
 __all__ = ["ArmPath"]
@@ -40,6 +40,10 @@ def _path_rows(t, coef, w, w2):
             out[k, 2 + j] = a * w * np.cos(ph1) + 2.0 * b * w * np.cos(ph2)
             out[k, 4 + j] = -a * w2 * s1 - 4.0 * b * w2 * s2
     return out
+
+
+#: :func:`_path_rows` bound to its one signature (on first use, see ``ArmPath.sample``).
+_rows = None
 
 
 def _pair(name: str, value) -> tuple[float, float]:
@@ -87,10 +91,17 @@ class ArmPath:
 
     def sample(self, t) -> np.ndarray:
         """Reference rows (q_d, dq_d, ddq_d) at times ``t``, shape (len(t), 6)."""
-        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-        if t.ndim != 1:
-            raise ValueError(f"t must be a number or a 1-D array of times, got shape {t.shape}")
-        return _path_rows(np.ascontiguousarray(t), self._coef, self._w, self._w2)
+        if not (type(t) is np.ndarray and t.dtype == np.float64 and t.ndim == 1
+                and t.flags.c_contiguous):  # else the times as such an array
+            t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+            if t.ndim != 1:
+                raise ValueError(
+                    f"t must be a number or a 1-D array of times, got shape {t.shape}")
+            t = np.ascontiguousarray(t)
+        global _rows
+        if _rows is None:  # the compiled rows without numba's per-call dispatch
+            _rows = bind(_path_rows, t, self._coef, self._w, self._w2, label="arm")
+        return _rows(t, self._coef, self._w, self._w2)
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> ArmPath:
@@ -98,27 +109,29 @@ class ArmPath:
         base = _DEFAULT_PATH
         # the draws of rng.uniform(0.7, 1.3, size=2), then twice rng.uniform(-pi, pi,
         # size=2), in one call
-        u = uniform(rng, _RANDOM_LOW, _RANDOM_HIGH)
-        scale, phase, phase2 = u[0:2], u[2:4], u[4:6]
-        coef = base._coef.copy()
-        coef[1] *= scale
-        coef[2] *= scale
-        coef[3] = phase
-        coef[4] = phase2
-        # finite by construction: the checks of __init__ are not needed (env resets)
+        # (numpy's uniform: low + (high - low) * u, the span computed once)
+        u = _RANDOM_LOW + _RANDOM_SPAN * rng.random(6)
+        coef = np.empty((5, 2))
+        coef[0] = base._coef[0]
+        coef[1:3] = base._coef[1:3] * u[0:2]
+        coef[3:5] = u[2:6].reshape(2, 2)
+        c = coef.tolist()
+        # finite by construction: the checks of __init__ are not needed (env resets); the
+        # period is the default path's, and so are w and w**2
         path = object.__new__(cls)
         path.__dict__.update(
-            center=base.center, amplitude=tuple(coef[1].tolist()),
-            amplitude2=tuple(coef[2].tolist()), phase=tuple(phase.tolist()),
-            phase2=tuple(phase2.tolist()), period=base.period)
-        path._cache_arrays(coef)
+            center=base.center, amplitude=tuple(c[1]), amplitude2=tuple(c[2]),
+            phase=tuple(c[3]), phase2=tuple(c[4]), period=base.period, _coef=coef,
+            _w=base._w, _w2=base._w2)
         return path
 
 
 #: Bounds of :meth:`ArmPath.random`'s draws: the amplitude scale (2), the phases (2, 2).
 _RANDOM_LOW = np.array([0.7, 0.7, -np.pi, -np.pi, -np.pi, -np.pi])
 _RANDOM_HIGH = np.array([1.3, 1.3, np.pi, np.pi, np.pi, np.pi])
+_RANDOM_SPAN = _RANDOM_HIGH - _RANDOM_LOW
 _RANDOM_LOW.setflags(write=False)
+_RANDOM_SPAN.setflags(write=False)
 _RANDOM_HIGH.setflags(write=False)
 #: The default path (the base of :meth:`ArmPath.random`).
 _DEFAULT_PATH = ArmPath()
