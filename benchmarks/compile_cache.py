@@ -1,10 +1,14 @@
 """First-call cost of the compiled code in a new process, with and without numba's disk
 cache: a process that finds the cache loads the machine code instead of compiling it.
 
-    python benchmarks/compile_cache.py [--profile ENV_ID [--top 25]]
+    python benchmarks/compile_cache.py [--serial] [--env ENV_ID ...]
+    python benchmarks/compile_cache.py --profile ENV_ID [--top 25]
 
 Runs two child processes one after the other on a fresh, private cache directory
-(``NUMBA_CACHE_DIR``): the first compiles and writes the cache, the second reads it. Each
+(``NUMBA_CACHE_DIR``): the first compiles and writes the cache, the second reads it
+(``--serial``: first a third, on another empty cache, with background compiles off,
+``NMPC_GYM_COMPILE_JOBS=1``: everything compiled in the one process, as before they
+existed; ``--env``: only these envs, each in a process of its own). Each
 child imports nmpc_gym, makes the three envs, steps each once and runs two NMPC + EKF
 control steps per env (the first starts the estimator; the second is the first that runs
 the per-sample set-up and the solver), and reports the wall time of that first use, each
@@ -34,7 +38,8 @@ import nmpc_gym
 from nmpc_gym.agents import NMPCPolicy
 t_import = time.perf_counter() - t0
 out = {"import_s": t_import}
-for env_id in nmpc_gym.ENV_IDS:
+import sys
+for env_id in (sys.argv[1:] or nmpc_gym.ENV_IDS):
     t = time.perf_counter()
     env = gym.make(env_id)
     obs, _ = env.reset(seed=0)
@@ -93,7 +98,8 @@ print(json.dumps({"wall_s": wall, "exclusive_s": dict(exclusive.most_common())})
 
 def run_profile(env_id: str, top: int) -> None:
     with tempfile.TemporaryDirectory() as cache_dir:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, NMPC_GYM_CACHE_DIR=cache_dir,
+                   NMPC_GYM_COMPILE_JOBS="1")
         proc = subprocess.run([sys.executable, "-c", PROFILE_CHILD, env_id], env=env,
                               capture_output=True, text=True, check=True)
     result = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -106,11 +112,13 @@ def run_profile(env_id: str, top: int) -> None:
     print(json.dumps({"benchmark": "compile_cache_profile", "env_id": env_id, **result}))
 
 
-def run_child(cache_dir: str) -> dict:
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+def run_child(cache_dir: str, env_ids=(), jobs: str | None = None) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, NMPC_GYM_CACHE_DIR=cache_dir)
+    if jobs is not None:
+        env["NMPC_GYM_COMPILE_JOBS"] = jobs
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True,
-                          text=True, check=True)
+    proc = subprocess.run([sys.executable, "-c", CHILD, *env_ids], env=env,
+                          capture_output=True, text=True, check=True)
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     result["process_wall_s"] = time.perf_counter() - t
     return result
@@ -122,24 +130,41 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", metavar="ENV_ID", help="compile-time profile of one env")
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--serial", action="store_true",
+                    help="also a cold run with background compiles off")
+    ap.add_argument("--env", nargs="+", default=[], metavar="ENV_ID",
+                    help="these envs, one process each (default: all in one process)")
     args = ap.parse_args()
     if args.profile:
         run_profile(args.profile, args.top)
         return
-    with tempfile.TemporaryDirectory() as cache_dir:
-        cold = run_child(cache_dir)
-        warm = run_child(cache_dir)
-    print(f"{'':28s} {'cold cache':>12s} {'warm cache':>12s}")
-    print(f"{'import nmpc_gym + agents':28s} {cold['import_s']:11.2f}s {warm['import_s']:11.2f}s")
-    for env_id in (k for k in cold if k.startswith("nmpc_gym/")):
-        for key, label in (("env_first_step_s", "first env step"),
-                           ("nmpc_first_step_s", "first NMPC step"),
-                           ("nmpc_second_step_s", "second NMPC step")):
-            print(f"{env_id.split('/')[1] + ' ' + label:28s} {cold[env_id][key]:11.2f}s "
-                  f"{warm[env_id][key]:11.2f}s")
-    print(f"{'whole process':28s} {cold['process_wall_s']:11.2f}s "
-          f"{warm['process_wall_s']:11.2f}s")
-    print(json.dumps({"benchmark": "compile_cache", "cold": cold, "warm": warm}))
+    groups = [[e] for e in args.env] or [[]]
+    results = []
+    for env_ids in groups:
+        runs = {}
+        if args.serial:
+            with tempfile.TemporaryDirectory() as cache_dir:
+                runs["cold, one process"] = run_child(cache_dir, env_ids, jobs="1")
+        with tempfile.TemporaryDirectory() as cache_dir:
+            runs["cold"] = run_child(cache_dir, env_ids)
+            runs["warm"] = run_child(cache_dir, env_ids)
+        results.append(runs)
+        names = list(runs)
+        print(f"{'':28s}" + "".join(f"{n:>20s}" for n in names))
+        first = runs[names[0]]
+        print(f"{'import nmpc_gym + agents':28s}"
+              + "".join(f"{runs[n]['import_s']:19.2f}s" for n in names))
+        for env_id in (k for k in first if k.startswith("nmpc_gym/")):
+            for key, label in (("env_first_step_s", "first env step"),
+                               ("nmpc_first_step_s", "first NMPC step"),
+                               ("nmpc_second_step_s", "second NMPC step"),
+                               ("nmpc_first_two_steps_s", "both NMPC steps")):
+                print(f"{env_id.split('/')[1] + ' ' + label:28s}"
+                      + "".join(f"{runs[n][env_id][key]:19.2f}s" for n in names))
+        print(f"{'whole process':28s}"
+              + "".join(f"{runs[n]['process_wall_s']:19.2f}s" for n in names))
+    print(json.dumps({"benchmark": "compile_cache", "cpus": os.cpu_count(),
+                      "runs": results}))
 
 
 if __name__ == "__main__":

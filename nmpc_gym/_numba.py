@@ -17,10 +17,11 @@ import os
 import sys
 import time
 
+from numba.core import types
 from numba.core.errors import NumbaError
 from numba.core.registry import CPUDispatcher
 
-__all__ = ["bind", "cache_dir", "compile_notices", "is_cached", "stable_keys"]
+__all__ = ["bind", "cache_dir", "compile_notices", "ignore_literals", "is_cached", "stable_keys"]
 
 #: Set to ``0`` to silence the notices printed when kernels are compiled (not loaded).
 NOTICE_ENV_VAR = "NMPC_GYM_COMPILE_NOTICES"
@@ -93,6 +94,30 @@ def stable_keys(*functions) -> None:
         except AssertionError:  # already set (by an earlier call, or pickled before): keep it
             pass
         todo.extend(_referenced(d.py_func))
+
+
+def ignore_literals(dispatcher):
+    """Let calls of ``dispatcher`` from compiled code with constant arguments (``fk(v, fp,
+    0)``) use the specialisation for the arguments' plain types (``int64``) instead of
+    one per constant (``Literal[int](0)``, ``Literal[int](1)``): numba types a call of a
+    compiled function with the literal types of its constant arguments and compiles a
+    specialisation for each, the same machine code under several signatures. Use it for
+    functions whose code does not depend on the values of their arguments at compile
+    time (no ``literally``, no ``literal_unroll`` over them). Returns ``dispatcher``
+    (usable as a decorator above ``@njit``)."""
+    if not isinstance(dispatcher, CPUDispatcher):
+        raise TypeError(f"ignore_literals takes a numba.njit function, got {dispatcher!r}")
+    if getattr(dispatcher, "_nmpc_gym_ignores_literals", False):
+        return dispatcher
+    typed = dispatcher.get_call_template  # the bound method of numba's Dispatcher
+
+    def get_call_template(args, kws):
+        return typed(tuple(types.unliteral(a) for a in args),
+                     {k: types.unliteral(v) for k, v in kws.items()})
+
+    dispatcher.get_call_template = get_call_template
+    dispatcher._nmpc_gym_ignores_literals = True
+    return dispatcher
 
 
 def bind(dispatcher, *args, label: str | None = None):

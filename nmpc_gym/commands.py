@@ -8,6 +8,7 @@
     nmpc-gym train-sweep  [--dry-run]
     nmpc-gym train-friction
     nmpc-gym realtime     --env crane --policy nmpc --duration 2
+    nmpc-gym compile      [--jobs 2] [ENV_ID ...]
 
 Each subcommand takes the flags of its program (``nmpc-gym SUBCOMMAND --help``); the
 programs are the ``main`` functions of :mod:`nmpc_gym.evaluation` and
@@ -52,6 +53,8 @@ COMMANDS: dict[str, Command] = {
                            ("rl",)),
     "train-friction": Command("nmpc_gym.training.friction",
                               "identify the neuro-fuzzy friction model", ("rl",)),
+    "compile": Command("nmpc_gym.evaluation.warm",
+                       "compile every plant's kernels into numba's cache (no first-use wait)"),
     "realtime": Command("nmpc_gym.realtime.__main__",
                         "plant, controller and logger as processes at the sample rate",
                         ("realtime",)),

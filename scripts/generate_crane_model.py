@@ -111,7 +111,7 @@ class _Function:
         for e in reduced:
             used |= e.free_symbols
         lines = [
-            "@njit(cache=True)",
+            "@njit(cache=True, no_cfunc_wrapper=True)",
             f"def {self.name}({self.signature}):",
             f'    """{self.doc}"""',
         ]
@@ -300,7 +300,7 @@ SYMPY_VERSION = "{sympy_version}"
 #: Allocating forms of the ``*_into`` functions (for tests and non-critical callers).
 WRAPPERS = '''
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_A_b(x, p):
     """``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).
     """
@@ -309,7 +309,7 @@ def gen_A_b(x, p):
     return w[0:9].reshape((3, 3)).copy(), w[54:57].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_flat_jet(X, Z, Xdd, Zdd, p):
     """Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``.
 
@@ -321,7 +321,7 @@ def gen_flat_jet(X, Z, Xdd, Zdd, p):
     return w[0:7].copy(), w[7:19].reshape((3, 4)).copy(), w[19:67].reshape((3, 4, 4)).copy()
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_A_b_derivatives(x, p):
     """``A``, ``b`` of eq. (16) and their derivatives at state ``x`` (6,), params ``p``.
 

@@ -22,4 +22,4 @@ if [ ! -x /usr/bin/chromium ] && command -v apt-get >/dev/null 2>&1 && [ "$(id -
         >/dev/null 2>&1 || echo "setup: could not install chromium (the report's rendering tests will be skipped)" >&2
 fi
 # compile the numba kernels once into the cache (a few seconds when they are there)
-SDL_VIDEODRIVER=dummy .venv/bin/python scripts/warm_cache.py
+SDL_VIDEODRIVER=dummy .venv/bin/nmpc-gym compile

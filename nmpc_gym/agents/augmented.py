@@ -83,7 +83,7 @@ FRICTION_SCALE = "friction_scale"
 # --------------------------------------------------------------------------------------
 # compiled models
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _param_step(theta):
     """Central-difference step of an estimated parameter: ``eps^(1/3)`` relative (about
     ``6e-6 |theta|``), so truncation and round-off error are both near ``eps^(2/3)``
@@ -91,13 +91,13 @@ def _param_step(theta):
     return 6e-6 * max(abs(theta), 1e-6)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _scaled_friction(fp, fmask, scale):
     """The friction array with its levels (``fmask``) multiplied by ``scale``."""
     return fp * (1.0 + (scale - 1.0) * fmask)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, fmask, w):
     """Continuous-time ``(dz/dt, A_a)`` of the augmented model.
 
@@ -161,7 +161,7 @@ def _augmented_rhs(rhs_jac, rhs, z, u, p, fk, fp, nx, order, pidx, fmask, w):
     return dz, Aa
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx, fmask, w):
     """Explicit Euler over ``n_sub`` substeps and the exact Jacobian of the map (the
     parameter columns to the accuracy of their central differences)."""
@@ -185,7 +185,7 @@ def _augmented_step(rhs_jac, rhs, z, u, p, fk, fp, dt, n_sub, nx, order, pidx, f
     return zc, F
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
     """``(y, H)`` of the augmented state: the plant's output at the estimated parameters,
     ``H = [dh/dx, 0, dh/dtheta]`` (the parameter columns by central differences; zero
@@ -222,7 +222,7 @@ def _augmented_measure(measure, z, p, nx, nd, pidx, y, Hx, H):
     return yout, Hout
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _fused_step(model, state, u, y, settings, work):
     """Predict (``_augmented_step``, ``_predict_kernel``, projection onto ``[lo, hi]``)
     and update (``_augmented_measure``, ``_update_kernel``) in one call: the same kernels

@@ -25,7 +25,7 @@ from nmpc_gym.agents.status import SetupOutcome
 __all__ = ["control_setup"]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _setup(step, outcome, x0, D, Ur, U0, Yd, Xd, Urc):
     """The fields of a :class:`~nmpc_gym.agents.records.ControlSetup` as plain tuples
     (the EKF's step too), the outcome as an int: what :func:`control_setup` hands to
@@ -36,7 +36,7 @@ def _setup(step, outcome, x0, D, Ur, U0, Yd, Xd, Urc):
     return plain_step, outcome.value, x0, D, Ur, U0, Yd, Xd, Urc
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def control_setup(init_kernel, fmodel, fstate, u, y, fsettings, fwork, inputs, model,
                   bounds):
     """EKF step and OCP set-up of one sample.

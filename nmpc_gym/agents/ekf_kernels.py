@@ -28,7 +28,7 @@ _COV_RTOL = 1e-9
 # --------------------------------------------------------------------------------------
 # compiled kernels
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _all_finite(a):
     for v in a.flat:
         if not np.isfinite(v):
@@ -36,7 +36,7 @@ def _all_finite(a):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _predict_kernel(x_next, P, F, Q):
     """``(F P F^T + Q`` symmetrised, whether it and ``x_next`` are finite)``."""
     Pn = F @ P @ F.T + Q
@@ -44,7 +44,7 @@ def _predict_kernel(x_next, P, F, Q):
     return Pn, _all_finite(x_next) and _all_finite(Pn)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _cholesky(S):
     """Lower Cholesky factor of a small SPD matrix; ``ok=False`` if not positive definite."""
     m = S.shape[0]
@@ -65,7 +65,7 @@ def _cholesky(S):
     return L, True
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _chol_solve(L, B):
     """``S^-1 B`` for ``S = L L^T`` (forward and back substitution), ``B`` shape (m, k)."""
     m, k = B.shape
@@ -84,7 +84,7 @@ def _chol_solve(L, B):
     return Y
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _nis(L, v):
     """``v^T S^-1 v = |L^-1 v|^2``."""
     m = v.shape[0]
@@ -99,7 +99,7 @@ def _nis(L, v):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _update_kernel(x, P, y, y_pred, H, R, threshold, force):
     """Gated Joseph-form update.
 
@@ -143,7 +143,7 @@ def _update_kernel(x, P, y, y_pred, H, R, threshold, force):
     return code, nis, xn, Pn, v
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def filter_continues(code):
     """Whether the filter goes on after an update with this
     :class:`~nmpc_gym.agents.status.UpdateCode` (the others raise)."""
@@ -151,7 +151,7 @@ def filter_continues(code):
             or code == UpdateCode.FORCED or code == UpdateCode.NONFINITE_MEASUREMENT)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def estimate_unchanged(code):
     """Whether an update with this :class:`~nmpc_gym.agents.status.UpdateCode` left the
     estimate as predicted (a rejected measurement)."""

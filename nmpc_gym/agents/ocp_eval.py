@@ -20,6 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from nmpc_gym._numba import ignore_literals
 from nmpc_gym.agents.ocp_model import (
     _check_dims,
     _copy1,
@@ -45,7 +46,8 @@ _FAST = {"reassoc", "contract", "nsz", "arcp"}
 
 
 # ------------------------------------------------------------------------- cost, gradient
-@njit(cache=True)
+@ignore_literals  # stage i from a loop and the terminal stage N: one specialisation
+@njit(cache=True, no_cfunc_wrapper=True)
 def _state_cost_terms(plant, x, i, Yd, Xd, q, s, y, rp):
     """State part of the stage cost at stage ``i`` from the tracked outputs ``y`` and the
     penalty residuals ``rp`` at ``x`` (the kernels already called)."""
@@ -61,7 +63,7 @@ def _state_cost_terms(plant, x, i, Yd, Xd, q, s, y, rp):
     return 0.5 * c
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
     """State part of the stage cost at stage ``i``."""
     plant.track(x, p, cw, y, C)
@@ -69,7 +71,7 @@ def _state_cost(plant, x, i, p, Yd, Xd, q, s, pen, cw, y, C, rp, Jp):
     return _state_cost_terms(plant, x, i, Yd, Xd, q, s, y, rp)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _state_grad_terms(plant, x, i, Yd, Xd, q, s, y, C, rp, Jp, g):
     """``g += d(state part of the stage cost)/dx`` at stage ``i`` from the outputs, their
     Jacobian and the penalties at ``x`` (the kernels already called)."""
@@ -86,7 +88,7 @@ def _state_grad_terms(plant, x, i, Yd, Xd, q, s, y, C, rp, Jp, g):
                 g[j] += Jp[k, j] * rp[k]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _total_cost(plant, x0, U, D, model, ref, wts, cw, ud, f, X, y, C, rp, Jp, x):
     """The cost along the rollout (``x``: the current state's work array); the terms are
     added in stage order: state cost, input cost, then the next stage."""
@@ -113,7 +115,7 @@ def _total_cost(plant, x0, U, D, model, ref, wts, cw, ud, f, X, y, C, rp, Jp, x)
 
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def total_cost(plant, x0, U, D, model, ref, wts):
     """``J(U)`` of the module docstring (the constant ``L_0(x_0)`` state part included)
     for the initial state ``x0``, the disturbance ``D`` (N, nu), the prediction model
@@ -130,7 +132,7 @@ def total_cost(plant, x0, U, D, model, ref, wts):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _cost_and_gradient(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, As, Bs, y, C,
                        rp, Jp, lam, tmp, G):
     p, fk, fp, T = model.p, model.fk, model.fp, model.T
@@ -179,7 +181,7 @@ def _cost_and_gradient(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, A
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def cost_and_gradient(plant, x0, U, D, model, ref, wts):
     """``(J, dJ/dU)`` by forward simulation and the costate recursion of eq. (3) (the
     arguments of :func:`total_cost`)."""
@@ -197,7 +199,7 @@ def cost_and_gradient(plant, x0, U, D, model, ref, wts):
     return c, G
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, no_cfunc_wrapper=True, fastmath=_FAST)
 def _curvature_terms(plant, x, i, Yd, Xd, wq, ws, y, C, rp, Jp, Ws, vs, iw):
     """State part of the stage cost at stage ``i`` (returned), its gradient ``vs[iw]`` in
     ``x`` and its Gauss-Newton curvature ``Ws[iw] = C^T Q C + S + Jp^T Jp`` (``Jp`` rows of
@@ -272,7 +274,7 @@ class GNSystemWork(NamedTuple):
     """A column (nx,)."""
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, no_cfunc_wrapper=True, fastmath=_FAST)
 def _gauss_newton_system(plant, x0, U, D, model, ref, wts, work, g, H):
     p, fk, fp, T = model.p, model.fk, model.fp, model.T
     Yd, Xd, Ur = ref.Yd, ref.Xd, ref.Ur
@@ -345,7 +347,7 @@ def _gauss_newton_system(plant, x0, U, D, model, ref, wts, work, g, H):
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gauss_newton_system(plant, x0, U, D, model, ref, wts):
     """``(J, g, H)``: cost, gradient and Gauss-Newton Hessian of the condensed problem in
     the flattened variables ``U.ravel()``, from forward sensitivities ``dx_i/dU`` (the
@@ -367,7 +369,7 @@ def gauss_newton_system(plant, x0, U, D, model, ref, wts):
     return c, g, H
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, no_cfunc_wrapper=True, fastmath=_FAST)
 def _gauss_newton_stages(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X, As, Bs, y, C,
                          rp, Jp, Ws, vs, lam, tmp, G):
     """The Gauss-Newton model of the problem stage by stage, for a Riccati recursion
@@ -420,7 +422,7 @@ def _gauss_newton_stages(plant, x0, U, D, model, ref, wts, cw, ud, f, Fx, Fu, X,
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gauss_newton_stages(plant, x0, U, D, model, ref, wts):
     """``(J, G, X, As, Bs, Ws, vs)``: cost, gradient, states and the stage-wise
     Gauss-Newton model (Euler Jacobians ``As``, ``Bs``; state curvatures ``Ws`` and

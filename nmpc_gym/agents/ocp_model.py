@@ -76,7 +76,7 @@ def ocp_plant(spec) -> OCPPlant:
                           max(spec.n_penalty, 1), spec.nx, spec.nu, spec.n_tracked)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _check_dims(plant, nx, nu, ny):
     """``ValueError`` unless the sizes of the arrays passed (-1: none passed) are the
     plant's (the compiled loops run over the plant's sizes, without bounds checks)."""
@@ -90,7 +90,7 @@ def _check_dims(plant, nx, nu, ny):
                          "tracked outputs")
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def _copy1(src, dst):
     """``dst[:] = src`` for 1-D arrays of equal length, as a loop: numba's broadcasting
     assignment checks shapes with an error message whose formatting code takes seconds to
@@ -99,7 +99,7 @@ def _copy1(src, dst):
         dst[i] = src[i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def _copy2(src, dst):
     """``dst[:, :] = src`` for 2-D arrays of equal shape (see :func:`_copy1`)."""
     for i in range(src.shape[0]):
@@ -107,7 +107,7 @@ def _copy2(src, dst):
             dst[i, j] = src[i, j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def _euler_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, out):
     """``out = x + T f(x, u + d)`` (eq. 4)."""
     for k in range(len(plant.u_slots)):
@@ -117,7 +117,7 @@ def _euler_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, out):
         out[i] = x[i] + T * f[i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def _euler_jac_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B):
     """Euler step into ``out`` and its Jacobians ``A = I + T Fx``, ``B = T Fu``."""
     for k in range(len(plant.u_slots)):
@@ -142,14 +142,14 @@ def _euler_jac_into(plant, x, u, d, p, fk, fp, T, cw, ud, f, Fx, Fu, out, A, B):
 # function without calls has its pairs pruned, and passing arrays to it costs none.
 # (``_euler_into`` / ``_euler_jac_into`` above are the same step for 1-D arrays, for the
 # public functions and the condensed system, where views cost nothing that matters.)
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _ud_into(plant, U, D, i, ud):
     """``ud = u_i + d_i``: the input the plant's kernels see at stage ``i``."""
     for k in range(len(plant.u_slots)):
         ud[k] = U[i, k] + D[i, k]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _euler_store(plant, X, i, T, x, f):
     """After ``f = f(x_i, ..)``: ``x <- x_i + T f`` (eq. 4), also written into ``X[i + 1]``."""
     for j in range(len(plant.x_slots)):
@@ -158,7 +158,7 @@ def _euler_store(plant, X, i, T, x, f):
         X[i + 1, j] = v
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _euler_jac_store(plant, X, i, T, x, f, Fx, Fu, As, Bs):
     """:func:`_euler_store` and the stage's Jacobians ``As[i] = I + T Fx``,
     ``Bs[i] = T Fu``."""
@@ -174,14 +174,14 @@ def _euler_jac_store(plant, X, i, T, x, f, Fx, Fu, As, Bs):
             Bs[i, r_, j] = T * Fu[r_, j]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _row_into(X, i, x):
     """``x[:] = X[i]`` (a copy, not a view)."""
     for j in range(x.shape[0]):
         x[j] = X[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def euler_step(plant, x, u, d, model):
     """Prediction model of eq. (4): ``x + T f_c(x, w(x, u + d))`` (``model``: a
     :class:`~nmpc_gym.agents.records.PredictionModel`)."""
@@ -193,7 +193,7 @@ def euler_step(plant, x, u, d, model):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def euler_step_jacobians(plant, x, u, d, model):
     """``(x_next, A, B)`` with ``A = d x_next / dx``, ``B = d x_next / du`` (exact)."""
     _check_dims(plant, x.shape[0], u.shape[0], -1)
@@ -207,7 +207,7 @@ def euler_step_jacobians(plant, x, u, d, model):
     return out, A, B
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def output_map(plant, x, p, ny):
     """Tracked output ``g(x)`` and its Jacobian ``C = dg/dx``: arm ``q``, crane the load
     position (eq. 13), robot ``(x, y)``, linear the first ``ny`` states."""
@@ -218,7 +218,7 @@ def output_map(plant, x, p, ny):
     return y, C
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def penalty_residuals(plant, x, p, pen):
     """Residuals ``r`` of the state-constraint penalties (cost ``|r|^2 / 2``) and ``dr/dx``.
 
@@ -233,7 +233,7 @@ def penalty_residuals(plant, x, p, pen):
 
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def simulate(plant, x0, U, D, model):
     """States ``X`` (N+1, nx) of the prediction model ``model`` (a
     :class:`~nmpc_gym.agents.records.PredictionModel`) under ``U`` (N, nu) and the

@@ -66,6 +66,7 @@ import math
 import numpy as np
 from numba import njit
 
+from nmpc_gym._numba import ignore_literals
 from nmpc_gym.agents.ocp_eval import (  # noqa: F401  (the public API is re-exported)
     _FAST,
     _cost_and_gradient,
@@ -111,14 +112,14 @@ MAX_BACKTRACKS = 30
 
 
 # ------------------------------------------------------------------------- optimisation
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _project_into(U, lo, hi, out):
     for i in range(U.shape[0]):
         for k in range(U.shape[1]):
             out[i, k] = min(max(U[i, k], lo[k]), hi[k])
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def projected_gradient_norm(U, G, lo, hi):
     """Norm of ``P(U - G) - U``: zero exactly at a point satisfying the KKT conditions of
     the box-constrained problem."""
@@ -130,7 +131,7 @@ def projected_gradient_norm(U, G, lo, hi):
     return math.sqrt(acc)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _free_set(U, G, lo, hi, free, Dir):
     """Mark the free variables (not on a bound the gradient pushes against) and zero the
     direction."""
@@ -145,7 +146,7 @@ def _free_set(U, G, lo, hi, free, Dir):
             Dir[i, k] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def _propagate_curvature(plant, As, Ws, i, P, PA, Pn):
     """``Pn = W_i + A_i^T P A_i`` through ``PA = P A_i`` (inner loops over contiguous rows)."""
     nx = len(plant.x_slots)
@@ -165,7 +166,7 @@ def _propagate_curvature(plant, As, Ws, i, P, PA, Pn):
                 Pn[j, k] += c * PA[l_, k]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def _times_b(plant, Bs, i, P, BtP):
     """``BtP = B_i^T P`` (``P`` symmetric)."""
     nx, nu = len(plant.x_slots), len(plant.u_slots)
@@ -179,7 +180,7 @@ def _times_b(plant, Bs, i, P, BtP):
                 BtP[k, j] += c * P[l_, j]
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, no_cfunc_wrapper=True, fastmath=_FAST)
 def _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP):
     """Largest diagonal entry of the condensed Gauss-Newton Hessian
     ``Sx^T blockdiag(Ws) Sx + R`` without forming it: ``H[(i,k),(i,k)] = r_k + b^T Pbar_{i+1}
@@ -203,7 +204,7 @@ def _hessian_scale(plant, As, Bs, Ws, r, P, Pn, PA, BtP):
     return scale
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, no_cfunc_wrapper=True, fastmath=_FAST)
 def _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, delta, P, Pn, pv, pvn, PA, BtP, Quu,
                   Qux, qu, z, Ks, ks):
     """Backward Riccati recursion of the Gauss-Newton model on the free controls (``nf[i]``
@@ -295,7 +296,7 @@ def _riccati_pass(plant, As, Bs, Ws, vs, U, Ur, r, fidx, nf, delta, P, Pn, pv, p
     return True
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, no_cfunc_wrapper=True, fastmath=_FAST)
 def _riccati_rollout(plant, As, Bs, Ws, G, r, fidx, nf, Ks, ks, dx, dxn, Dir):
     """Forward pass: the step ``Dir`` (zero on the fixed controls) and the decrease the
     undamped Gauss-Newton model predicts for it, ``-(g^T s + s^T H s / 2)``."""
@@ -331,7 +332,7 @@ def _riccati_rollout(plant, As, Bs, Ws, G, r, fidx, nf, Ks, ks, dx, dxn, Dir):
     return -lin - 0.5 * quad
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _gauss_newton_direction(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu, scale, fidx, nf, P, Pn,
                             pv, pvn, PA, BtP, Quu, Qux, qu, z, Ks, ks, dx, dxn, Dir):
     """Projected Gauss-Newton step on the free variables into ``Dir`` by the Riccati
@@ -378,7 +379,7 @@ def gauss_newton_step(plant, As, Bs, Ws, vs, G, U, Ur, r, free, mu):
     return ok, Dir, predicted, mu
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _first_order_direction(conjugate, free, G, Gprev, Dprev, Dir):
     """Steepest descent or (``conjugate``) Polak-Ribiere+ on the free components into
     ``Dir``; a direction that does not descend is replaced by steepest descent. Returns
@@ -408,7 +409,8 @@ def _first_order_direction(conjugate, free, G, Gprev, Dprev, Dir):
     return beta
 
 
-@njit(cache=True)
+@ignore_literals  # _solution(U, status, 0, ...) and (U, status, it, ...): one specialisation
+@njit(cache=True, no_cfunc_wrapper=True)
 def _solution(U, status, iterations, cost, gradient_norm):
     """The fields of an :class:`~nmpc_gym.agents.records.OCPSolution` as a plain tuple,
     the status as an int: what :func:`solve_ocp` hands to Python (a NamedTuple or enum
@@ -417,7 +419,7 @@ def _solution(U, status, iterations, cost, gradient_norm):
     return U, status.value, iterations, cost, gradient_norm
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def solve_ocp(plant, x0, U0, D, model, ref, wts, bounds, opts):
     """Minimise the OCP from the warm start ``U0`` (N, nu), for the initial state ``x0``
     and the disturbance ``D`` (N, nu), with the prediction model ``model``

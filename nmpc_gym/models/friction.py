@@ -412,10 +412,10 @@ def _ts_joint_friction_py(v, fp, j):
 
 #: Friction ``h`` and ``dh/dv`` of joint ``j`` for the Takagi-Sugeno row ``fp[j]`` (the
 #: kernel of :class:`TakagiSugenoFriction`).
-ts_joint_friction = njit(cache=True)(_ts_joint_friction_py)
+ts_joint_friction = njit(cache=True, no_cfunc_wrapper=True)(_ts_joint_friction_py)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def linear_joint_friction(v, fp, j):
     """Friction ``h`` and ``dh/dv`` of joint ``j`` at velocity ``v`` for the linear model of
     row ``fp[j]`` (eq. 17-18, exact or smooth switch); NaN for a Takagi-Sugeno row."""
@@ -452,7 +452,7 @@ def linear_joint_friction(v, fp, j):
     return -fp[j, 0] + fp[j, 1] * v - fp[j, 2] * s, fp[j, 1] - fp[j, 2] * ds
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def friction_torque_and_derivative(v, fk, fp):
     """Friction ``h(v)`` and ``dh/dv`` per joint; ``v`` shape (n,), ``fk`` the model's
     kernel and ``fp`` its array with ``n`` rows (module docstring)."""
@@ -464,13 +464,13 @@ def friction_torque_and_derivative(v, fk, fp):
     return h, dh
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def friction_torque(v, fk, fp):
     """Friction ``h(v)`` per joint (see :func:`friction_torque_and_derivative`)."""
     return friction_torque_and_derivative(v, fk, fp)[0]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def friction_rows(V, fk, fp):
     """Friction ``h(v)`` for each row of velocities ``V`` (n, n_joints)."""
     out = np.empty_like(V)
@@ -543,9 +543,13 @@ def regressor(v, params: LinearFrictionParams) -> np.ndarray:
 
 
 def _stable():
-    from nmpc_gym._numba import stable_keys
+    from nmpc_gym._numba import ignore_literals, stable_keys
 
     stable_keys(linear_joint_friction, ts_joint_friction)
+    # plants call them with the joint as a constant (fk(v, fp, 0)), the estimator in a
+    # loop: one specialisation for all
+    ignore_literals(linear_joint_friction)
+    ignore_literals(ts_joint_friction)
 
 
 _stable()

@@ -59,7 +59,7 @@ def rk4_step(rhs, work_size: int) -> CPUDispatcher:
         return known[1]
     nw = max(work_size, 1)
 
-    @njit(cache=True)
+    @njit(cache=True, no_cfunc_wrapper=True)
     def step(x, ud, p, fk, fp, dt, n_sub):
         n = x.shape[0]
         w = np.zeros(nw)

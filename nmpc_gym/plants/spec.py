@@ -103,7 +103,7 @@ class _Default:
 DEFAULT = _Default()
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def track_first_states(x, p, w, y, C):
     """A ``track`` kernel for plants whose tracked output is the first ``len(y)`` states:
     ``y = x[:len(y)]``, ``C = [I 0]``."""
@@ -113,7 +113,7 @@ def track_first_states(x, p, w, y, C):
         C[i, i] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def measure_first_states(x, p, y, H):
     """A ``measure`` kernel for plants whose sensors read the first ``len(y)`` states:
     ``y = x[:len(y)]``, ``H = [I 0]``."""
@@ -123,7 +123,7 @@ def measure_first_states(x, p, y, H):
         H[i, i] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def observe_parts(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
     """The default ``observe`` kernel: ``status``, ``track``, ``measure`` and
     ``friction_acting`` of ``kern`` at the state ``x`` after a step (``ud`` the input that

@@ -310,7 +310,8 @@ class _Generator:
 
     # ------------------------------------------------------------------ kernels
     def _header(self, name, args, doc):
-        return ["@njit(cache=True)", f"def {name}({args}):", f'    """{doc}"""']
+        return ["@njit(cache=True, no_cfunc_wrapper=True)", f"def {name}({args}):",
+                f'    """{doc}"""']
 
     def _body(self, exprs, unpack_x="x", unpack_u="ud"):
         lines, red, used = _emit_nodes(self.defs, self._calls(), exprs)

@@ -104,7 +104,7 @@ M1, M2, I1_, I2_, L1_, LC1, LC2, G = (
 )
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _alphas(p):
     m1, m2, I1, I2, l1, lc1, lc2, g = p[M1], p[M2], p[I1_], p[I2_], p[L1_], p[LC1], p[LC2], p[G]
     a1 = m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2) + I1 + I2
@@ -115,7 +115,7 @@ def _alphas(p):
     return a1, a2, a3, a4, a5
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_mass_matrix(q, p):
     """H(q) of eq. (5), shape (2, 2)."""
     a1, a2, a3, _a4, _a5 = _alphas(p)
@@ -128,7 +128,7 @@ def arm_mass_matrix(q, p):
     return H
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_bias(q, dq, p):
     """h(q, dq): Coriolis, centripetal and gravity torques of eq. (5), shape (2,)."""
     _a1, a2, _a3, a4, a5 = _alphas(p)
@@ -142,13 +142,13 @@ def arm_bias(q, dq, p):
     return h
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_inverse_dynamics(q, dq, ddq, p):
     """tau = H(q) ddq + h(q, dq) (frictionless)."""
     return arm_mass_matrix(q, p) @ ddq + arm_bias(q, dq, p)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _solve2(H, r):
     det = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
     out = np.empty(2)
@@ -157,7 +157,7 @@ def _solve2(H, r):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_f(x, u, p):
     """Frictionless continuous-time dynamics dx/dt = f(x, u), shape (4,)."""
     q = x[:2]
@@ -171,7 +171,7 @@ def arm_f(x, u, p):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_jacobians(x, u, p):
     """Exact (df/dx, df/du) of :func:`arm_f`, shapes (4, 4) and (4, 2), via eq. (7)."""
     a1, a2, a3, a4, a5 = _alphas(p)
@@ -210,17 +210,19 @@ def arm_jacobians(x, u, p):
             A[2 + i, j] = -(Hinv[i, 0] * dh[0, j] + Hinv[i, 1] * dh[1, j])
         A[2 + i, 1] -= Hinv[i, 0] * g0 + Hinv[i, 1] * g1
     B = np.zeros((4, 2))
-    B[2:, :] = Hinv
+    for i in range(2):  # B[2:, :] = Hinv (loops: a slice assignment compiles numba's
+        for j in range(2):  # shape-error message, the first use's compile time)
+            B[2 + i, j] = Hinv[i, j]
     return A, B
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_plant_rhs(x, u, p, fk, fp):
     """Plant dynamics with joint friction: H ddq + h + h_f(dq) = u (u includes d)."""
     return arm_f(x, u - friction_torque(x[2:].copy(), fk, fp), p)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fk, fp):
     """ddq of the plant with friction, in scalars (the simulator's inner loop)."""
     s2, c2 = np.sin(q2), np.cos(q2)
@@ -236,7 +238,7 @@ def arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fk, fp):
     return (a3 * r1 - h12 * r2) / det, (-h12 * r1 + h11 * r2) / det
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_plant_rhs_jacobians_into(x, u, p, fk, fp, f, Fx, Fu):
     """Plant dynamics with friction, ``f = dx/dt`` (4,), and its exact Jacobians
     ``Fx`` (4, 4), ``Fu`` (4, 2), written into the given arrays (no allocation): the
@@ -244,7 +246,7 @@ def arm_plant_rhs_jacobians_into(x, u, p, fk, fp, f, Fx, Fu):
     _arm_rhs_jac(x, u, p, fk, fp, f, f, Fx, Fu)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def arm_plant_step(x, u, p, fk, fp, dt, n_sub):
     """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold).
 
@@ -280,7 +282,7 @@ def arm_plant_step(x, u, p, fk, fp, dt, n_sub):
 # the friction model) and write their outputs entry by entry: numba keeps a
 # reference-count pair (two atomic updates) for each array argument still in use after a
 # call, and for each view, and at this size they cost as much as the arithmetic.
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _arm_rhs(x, ud, p, fk, fp, w, f):
     q1, q2, dq1, dq2, t1, t2 = x[0], x[1], x[2], x[3], ud[0], ud[1]
     a1, a2, a3, a4, a5 = _alphas(p)
@@ -289,7 +291,7 @@ def _arm_rhs(x, ud, p, fk, fp, w, f):
     f[2], f[3] = arm_plant_accel(q1, q2, dq1, dq2, t1, t2, a1, a2, a3, a4, a5, fk, fp)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _arm_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
     """Plant dynamics with friction, ``f = dx/dt`` (4,), and its exact Jacobians
     ``Fx`` (4, 4), ``Fu`` (4, 2) (``w`` is not used)."""
@@ -337,7 +339,7 @@ def _arm_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
     Fu[2, 0], Fu[2, 1], Fu[3, 0], Fu[3, 1] = i00, i01, i01, i11
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _arm_penalty(x, p, pen, w, r, J):
     """Joint speeds beyond ``pen[1]`` [rad/s], one residual per joint."""
     r[:] = 0.0
@@ -356,13 +358,13 @@ def _arm_penalty(x, p, pen, w, r, J):
             J[j, 2 + j] = sw
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _arm_friction_acting(x, ud, p, fk, fp, out):
     out[0] = fk(x[2], fp, 0)[0]
     out[1] = fk(x[3], fp, 1)[0]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _arm_status(x, ud, p, fk, fp, limits):
     """1 (joint_speed_limit) when a joint speed exceeds ``limits[0]``."""
     if max(abs(x[2]), abs(x[3])) > limits[0]:
@@ -447,7 +449,7 @@ ARM_BRAKE_GAINS = (30.0, 12.0)
 ARM_SPEC_LIMITS = ((-200.0, -100.0), (200.0, 100.0))
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _arm_safe_input_kernel(x, p):
     """:func:`_arm_safe_input` for a finite state, compiled (one call on the reset path)."""
     # gravity = the bias terms at rest (ArmModel.gravity, without building a model)
@@ -482,7 +484,7 @@ def _arm_initial_input(params: ArmParams, fk, fp, x0, rows, columns) -> np.ndarr
 _NO_COLUMNS = np.empty(0, dtype=np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _arm_initial_input_kernel(x0, rows, idx, p, fk, fp, out):
     """:func:`_arm_initial_input` compiled (the spec's ``initial_input_kernel``; reads no
     reference column)."""

@@ -15,7 +15,7 @@ from numba import njit
 SYMPY_VERSION = "1.14.0"
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_kinematics(x, p):
     """Load kinematics at state ``x`` (6,), params ``p`` (9,).
 
@@ -145,7 +145,7 @@ def gen_kinematics(x, p):
     return pos, jac, quad, ang
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_position_into(x, p, w, pos, jac):
     """Load position ``pos`` (2,) of eq. (13) and its Jacobian in the state ``jac`` (2, 6)
     (``d(x, z)/dL``, zero in the rates), written into the given arrays: the crane's
@@ -210,7 +210,7 @@ def gen_position_into(x, p, w, pos, jac):
     jac[1, 5] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_A_b_into(x, p, w):
     """Like :func:`gen_A_b`, writing into the work array ``w`` (at least 57 floats, the
     layout of :func:`gen_A_b_derivatives_into`): ``A`` at ``w[0:9]`` (C order), ``b``
@@ -361,7 +361,7 @@ def gen_A_b_into(x, p, w):
     w[56] = dL1*(t110*t115 + t112*t116) + dL2*(t112*t115 + t114*t116) - t109*t66
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_A_b_derivatives_into(x, p, w):
     """Like :func:`gen_A_b_derivatives`, writing into the work array ``w`` (at least
     57 floats, C order): ``A`` at ``w[0:9]``, ``dA`` at ``w[9:36]``, ``db_dL`` at
@@ -816,7 +816,7 @@ def gen_A_b_derivatives_into(x, p, w):
     w[53] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_flat_jet_into(X, Z, Xdd, Zdd, p, w):
     """Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``,
     written into the work array ``w`` (at least 67 floats, C order): ``val`` (7,) =
@@ -1374,7 +1374,7 @@ def gen_flat_jet_into(X, Z, Xdd, Zdd, p, w):
     w[65] = w[62]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_A_b(x, p):
     """``A`` (3, 3) and ``b`` (3,) of eq. (16) at state ``x`` (6,), params ``p`` (9,).
     """
@@ -1383,7 +1383,7 @@ def gen_A_b(x, p):
     return w[0:9].reshape((3, 3)).copy(), w[54:57].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_flat_jet(X, Z, Xdd, Zdd, p):
     """Flatness map (8) at load position (X, Z) and acceleration (Xdd, Zdd), params ``p``.
 
@@ -1395,7 +1395,7 @@ def gen_flat_jet(X, Z, Xdd, Zdd, p):
     return w[0:7].copy(), w[7:19].reshape((3, 4)).copy(), w[19:67].reshape((3, 4, 4)).copy()
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def gen_A_b_derivatives(x, p):
     """``A``, ``b`` of eq. (16) and their derivatives at state ``x`` (6,), params ``p``.
 

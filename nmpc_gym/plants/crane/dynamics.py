@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _adjugate9(a00, a01, a02, a10, a11, a12, a20, a21, a22):
     """Adjugate entries (row-major) and determinant of the 3x3 matrix ``(a_rc)``."""
     c00 = a11 * a22 - a12 * a21
@@ -56,14 +56,14 @@ def _adjugate9(a00, a01, a02, a10, a11, a12, a20, a21, a22):
     return c00, c01, c02, c10, c11, c12, c20, c21, c22, det
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _adjugate3(A):
     """Adjugate entries (row-major) and determinant of a 3x3 matrix, as scalars."""
     return _adjugate9(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1],
                       A[2, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _inv3(a):
     """Inverse of a 3x3 matrix (adjugate over determinant)."""
     c00, c01, c02, c10, c11, c12, c20, c21, c22, det = _adjugate3(a)
@@ -74,7 +74,7 @@ def _inv3(a):
     return inv
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _accelerations(a, b, u):
     """ddL = A^-1 (b - (0, u1, u2)) and A^-1."""
     ainv = _inv3(a)
@@ -87,7 +87,7 @@ def _accelerations(a, b, u):
     return ddl, ainv
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_f(x, u, p):
     """Continuous-time dynamics ``dx/dt`` of eq. (16), shape (6,) (no friction, no
     disturbance). ``x`` (6,), ``u`` (2,) motor torques, ``p`` (9,) packed parameters."""
@@ -103,7 +103,7 @@ def crane_f(x, u, p):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_jacobians(x, u, p):
     """Exact Jacobians of :func:`crane_f`: ``(dfdx (6, 6), dfdu (6, 2))`` (eq. 7)."""
     a, b, da, db_dl, db_ddl = gen_A_b_derivatives(x, p)
@@ -132,7 +132,7 @@ def crane_jacobians(x, u, p):
     return dfdx, dfdu
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_tensions(x, u, p):
     """Rope tensions ``(T1, T3)`` [N], shape (2,): ``T3 = m (-S_theta x'' + C_theta (z'' + g))``
     with the load acceleration of eq. (15) at ``ddL = f(x, u)``, ``T1 = 2 cos(gamma) T3``."""
@@ -152,7 +152,7 @@ def crane_tensions(x, u, p):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_plant_rhs(x, u, p, fk, fp):
     """Plant dynamics with winch friction: :func:`crane_f` at ``u + h(omega)``.
 
@@ -169,7 +169,7 @@ def crane_plant_rhs(x, u, p, fk, fp):
     return crane_f(x, ueff, p)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_plant_rhs_into(x, u, p, fk, fp, w, out):
     """:func:`crane_plant_rhs` written into ``out`` (6,) with the work array ``w`` (at
     least 57 floats; :func:`gen_A_b_into` writes ``A`` and ``b`` there, read back by index):
@@ -194,7 +194,7 @@ def crane_plant_rhs_into(x, u, p, fk, fp, w, out):
     out[5] = (c20 * r0 + c21 * r1 + c22 * r2) / det
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, w, f, Fx, Fu):
     """:func:`crane_plant_rhs` ``f`` (6,) and its exact Jacobians ``Fx`` (6, 6), ``Fu``
     (6, 2) (eq. 7 with the friction torque's derivative), written into the given arrays
@@ -253,7 +253,7 @@ def crane_plant_rhs_jacobians_into(x, u, p, fk, fp, w, f, Fx, Fu):
     Fu[5, 0], Fu[5, 1] = -i21, -i22
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_plant_step(x, u, p, fk, fp, dt, n_sub):
     """State after ``dt`` seconds with ``u`` held constant: classical RK4 on
     :func:`crane_plant_rhs` with ``n_sub`` equal substeps (allocation-free inner loop)."""
@@ -292,7 +292,7 @@ def crane_plant_step(x, u, p, fk, fp, dt, n_sub):
 CRANE_STATE_REASONS = ("geometry_infeasible", "rope_pushing", "rope_slack")
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_state_code(x, u, p, with_input):
     """0 if ``x`` is physical, else 1 + the index of the reason in
     :data:`CRANE_STATE_REASONS`; the slack-rope test (which needs ``u``) only runs when
@@ -324,7 +324,7 @@ CRANE_WORK = 65
 _crane_track = gen_position_into
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _crane_measure(x, p, y, H):
     """Motor encoders: ``(L1, L2 + L3, dL1, dL2 + dL3)``."""
     H[:, :] = 0.0
@@ -338,7 +338,7 @@ def _crane_measure(x, p, y, H):
     H[3, 4] = H[3, 5] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _crane_penalty(x, p, pen, w, r, J):
     """The pushing-rope margin ``(L1^2 + L2^2 - limit l^2) / l^2`` beyond zero."""
     r[0] = 0.0
@@ -355,14 +355,14 @@ def _crane_penalty(x, p, pen, w, r, J):
         J[0, 1] = sw * 2.0 * x[1] / l2
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _crane_friction_acting(x, ud, p, fk, fp, out):
     w1, w2 = winch_speeds(x, p)
     out[0] = fk(w1, fp, 0)[0]
     out[1] = fk(w2, fp, 1)[0]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _crane_check(x, ud, p, fk, fp, limits, pos):
     """The status code of :func:`_crane_status`; where the geometry exists, the load
     position is written into ``pos`` (2,), else ``pos`` is NaN."""
@@ -386,7 +386,7 @@ def _crane_check(x, ud, p, fk, fp, limits, pos):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _crane_status(x, ud, p, fk, fp, limits):
     """Codes of :data:`CRANE_STATE_REASONS` plus 4 (``load_out_of_workspace``: the load
     outside the box ``limits = (x_min, x_max, z_min, z_max)``); the slack-rope test uses
@@ -394,7 +394,7 @@ def _crane_status(x, ud, p, fk, fp, limits):
     return _crane_check(x, ud, p, fk, fp, limits, np.empty(2))
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _crane_observe(kern, x, ud, p, fk, fp, limits, w, yt, C, ym, H, fr):
     """:func:`_crane_status`, the load position, the encoders and the winch friction in one
     pass, sharing one evaluation of the kinematics (``C`` is not filled: the env does not

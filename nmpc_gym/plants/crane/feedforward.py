@@ -46,7 +46,7 @@ def crane_feedforward(params: CraneParams, rows, columns) -> np.ndarray:
     return _feedforward_rows(rows, idx, params.as_array())
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _feedforward_rows(rows, idx, p):
     """:func:`crane_feedforward` over rows; ``idx`` the columns of
     :data:`CRANE_FEEDFORWARD_COLUMNS`."""
@@ -66,7 +66,7 @@ def _feedforward_rows(rows, idx, p):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _initial_input_rows(rows, idx, p, fk, fp):
     """:func:`_crane_initial_input` in one compiled pass: the flatness torques minus the
     friction at the planned winch speeds."""
@@ -79,11 +79,14 @@ def _initial_input_rows(rows, idx, p, fk, fp):
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _crane_initial_input_kernel(x0, rows, idx, p, fk, fp, out):
     """:func:`_crane_initial_input` as the spec's ``initial_input_kernel`` (``idx``: the
     positions of :data:`CRANE_FEEDFORWARD_COLUMNS`)."""
-    out[:, :] = _initial_input_rows(rows, idx, p, fk, fp)
+    u = _initial_input_rows(rows, idx, p, fk, fp)
+    for i in range(u.shape[0]):  # (loops: a slice assignment compiles numba's shape-error
+        for j in range(u.shape[1]):  # message, a noticeable part of the first use)
+            out[i, j] = u[i, j]
 
 
 #: ``columns -> idx`` of :data:`CRANE_FEEDFORWARD_COLUMNS` and ``fk -> bound kernel``:

@@ -28,14 +28,14 @@ __all__ = [
 ]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, no_cfunc_wrapper=True, inline="always")
 def winch_speeds(x, p):
     """The winch speeds ``(dL1 / rho1, (dL2 + dL3) / rho2)`` [rad/s] as two scalars (the one
     place the rope-to-winch map is written)."""
     return x[3] / p[RHO1], (x[4] + x[5]) / p[RHO2]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_winch_velocity(x, p):
     """Winch angular velocities ``(dL1 / rho1, (dL2 + dL3) / rho2)`` [rad/s] (paying out is
     positive), shape (2,)."""
@@ -44,13 +44,13 @@ def crane_winch_velocity(x, p):
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_load_position(x, p):
     """Load position (x, z) of eq. (13) [m], shape (2,)."""
     return gen_kinematics(x, p)[0]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_load_velocity(x, p):
     """Load velocity (dx/dt, dz/dt) = d(x, z)/dL . dL [m/s], shape (2,)."""
     jac = gen_kinematics(x, p)[1]
@@ -61,14 +61,14 @@ def crane_load_velocity(x, p):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_rope_angle(x, p):
     """Rope angle theta of BC from the downward vertical [rad]: ``C - B = L3 (S_theta,
     -C_theta)``, positive when the load hangs on the +x side of the pulley."""
     return gen_kinematics(x, p)[3][0]
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_rest_lengths(load_x, load_z, p):
     """Rope lengths (L1, L2, L3) that hold the load at rest at (load_x, load_z): the flatness
     map (8) with zero acceleration. NaN where no such configuration exists (also where the
@@ -89,7 +89,7 @@ def crane_rest_lengths(load_x, load_z, p):
 _GEOMETRY_MARGIN = 1e-9
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def crane_has_rope_geometry(l1, l2, p):
     """Whether the rope lengths ``L1``, ``L2`` span the triangle A-P-B with side
     ``l = |AP|`` (both positive, strict triangle inequalities, the angles' cosines

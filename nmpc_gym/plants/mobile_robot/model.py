@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from nmpc_gym._numba import ignore_literals
 from nmpc_gym.models._validation import as_vector, astuple_fast, check_positive
 from nmpc_gym.models.friction import LinearFrictionParams, friction_rows
 
@@ -62,7 +63,7 @@ def default_drive_friction(smoothing_velocity: float = 0.005) -> LinearFrictionP
     )
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def robot_f(x, u, p):
     """Frictionless kinematics dx/dt = f_c(x, u), shape (3,)."""
     out = np.empty(3)
@@ -72,7 +73,7 @@ def robot_f(x, u, p):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def robot_jacobians(x, u, p):
     """Exact (df/dx, df/du), shapes (3, 3) and (3, 2)."""
     c = np.cos(x[2])
@@ -87,21 +88,23 @@ def robot_jacobians(x, u, p):
     return A, B
 
 
-@njit(cache=True)
+@ignore_literals  # the drive j as a constant or a variable: one specialisation
+@njit(cache=True, no_cfunc_wrapper=True)
 def robot_realised_speed(w, fk, fp, j):
     """Speed drive ``j`` realises for the command ``w``: friction can stop the drive but
     never add speed (``h`` clamped to the interval between 0 and ``w``)."""
     return robot_realised_speed_and_derivative(w, fk, fp, j)[0]
 
 
-@njit(cache=True)
+@ignore_literals  # the drive j as a constant or a variable: one specialisation
+@njit(cache=True, no_cfunc_wrapper=True)
 def robot_realised_speed_and_derivative(w, fk, fp, j):
     """:func:`robot_realised_speed` and its derivative with respect to ``w``."""
     h, dh = fk(w, fp, j)
     return _realised(w, h, dh)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _realised(w, h, dh):
     """The realised speed and its derivative for the command ``w`` and the friction ``h``,
     ``dh/dw`` there (``h`` clamped between 0 and ``w``)."""
@@ -114,7 +117,7 @@ def _realised(w, h, dh):
     return w - h, 1.0 - dh
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def robot_realised_input(u, fk, fp):
     """Speeds the drives realise for commanded ``u`` (disturbance included)."""
     out = np.empty(2)
@@ -123,7 +126,7 @@ def robot_realised_input(u, fk, fp):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def robot_plant_step(x, u, p, fk, fp, dt, n_sub):
     """One sample of the plant: RK4 with ``n_sub`` substeps, ``u`` held (zero-order hold).
 
@@ -154,7 +157,7 @@ def robot_plant_step(x, u, p, fk, fp, dt, n_sub):
 # The solver's kernels read their inputs into scalars and call the friction model directly:
 # an array argument still in use after a call costs a reference-count pair per call
 # (see nmpc_gym.agents.ocp_eval), so x and ud are done with before the calls.
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _robot_rhs(x, ud, p, fk, fp, w, f):
     u0, u1, th = ud[0], ud[1], x[2]
     v = _realised(u0, *fk(u0, fp, 0))[0]
@@ -164,7 +167,7 @@ def _robot_rhs(x, ud, p, fk, fp, w, f):
     f[2] = om
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _robot_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
     u0, u1, th = ud[0], ud[1], x[2]
     v, dv = _realised(u0, *fk(u0, fp, 0))
@@ -183,21 +186,21 @@ def _robot_rhs_jac(x, ud, p, fk, fp, w, f, Fx, Fu):
     Fu[2, 1] = dom
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _robot_penalty(x, p, pen, w, r, J):
     """No state constraint."""
     r[:] = 0.0
     J[:, :] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _robot_friction_acting(x, ud, p, fk, fp, out):
     """Speed the friction takes away, per drive."""
     out[0] = ud[0] - robot_realised_speed(ud[0], fk, fp, 0)
     out[1] = ud[1] - robot_realised_speed(ud[1], fk, fp, 1)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _robot_status(x, ud, p, fk, fp, limits):
     """The kinematic model is physical everywhere."""
     return 0
@@ -254,7 +257,7 @@ def _robot_initial_input(params: MobileRobotParams, fk, fp, x0, rows, columns) -
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, no_cfunc_wrapper=True)
 def _robot_initial_input_kernel(x0, rows, idx, p, fk, fp, out):
     """:func:`_robot_initial_input` compiled (``idx``: the positions of ``v``,
     ``omega``)."""
