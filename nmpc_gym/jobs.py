@@ -7,6 +7,8 @@ processes, optionally a fresh process per task) and :class:`RayBackend` (Ray tas
 :func:`make_backend` picks one from a command line's ``--backend`` and ``--workers``.
 :meth:`LocalBackend.run_indexed` (every backend has it) yields ``(task index, result)``
 and turns a task that died (a killed worker, a lost Ray node) into a result of its own.
+:func:`run_batched` (the batched executor) runs a function on groups of tasks
+(:func:`group_tasks`) on any backend and yields the results per task.
 
 Orphans: pool workers end when the process that started them ends, even by ``SIGKILL``
 (:func:`die_with_parent`: the Linux parent-death signal and, for other POSIX systems, a
@@ -50,8 +52,8 @@ from typing import Any, Protocol, TypeVar
 
 __all__ = ["Backend", "LocalBackend", "LockedError", "RayBackend", "RunLock", "SerialBackend",
            "TaskTimeoutError", "atomic_path", "atomic_write_bytes", "atomic_write_text",
-           "call_with_timeout", "check_writable_dir", "die_with_parent", "init_worker",
-           "make_backend", "single_thread", "versions"]
+           "call_with_timeout", "check_writable_dir", "die_with_parent", "group_tasks",
+           "init_worker", "make_backend", "run_batched", "single_thread", "versions"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -425,6 +427,96 @@ class RayBackend(_Indexed):
         finally:
             if self.shutdown:
                 ray.shutdown()
+
+
+# ---------------------------------------------------------------------------- batches
+def group_tasks(keys: Sequence[Any], max_size: int, min_groups: int = 1) -> list[list[int]]:
+    """Task indices grouped for a batched executor: tasks with the same key (not
+    ``None``) together, in groups of at most ``max_size``, each key's tasks split evenly
+    into at least ``min(min_groups, its tasks // 2)`` groups (so a pool of workers gets
+    work for each; no group of one is made for that); a task whose key is ``None`` is a
+    group of its own. Groups are in the order of their first task, and so are the tasks
+    of a group.
+
+    :raises ValueError: for ``max_size`` or ``min_groups`` below 1.
+    """
+    for name, v in (("max_size", max_size), ("min_groups", min_groups)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+    by_key: dict[Any, list[int]] = {}
+    order: list[tuple[int, Any]] = []
+    for i, key in enumerate(keys):
+        if key is None:
+            order.append((i, None))
+            continue
+        if key not in by_key:
+            by_key[key] = []
+            order.append((i, key))
+        by_key[key].append(i)
+    groups: list[list[int]] = []
+    for i, key in order:
+        if key is None:
+            groups.append([i])
+            continue
+        members = by_key[key]
+        parts = max(math.ceil(len(members) / max_size), min(min_groups, len(members) // 2), 1)
+        size, extra = divmod(len(members), parts)
+        at = 0
+        for p in range(parts):
+            take = size + (p < extra)
+            groups.append(members[at:at + take])
+            at += take
+    return groups
+
+
+def run_batched(backend: Backend, fn: Callable[[list[T]], list[R]], tasks: Sequence[T],
+                groups: Sequence[Sequence[int]],
+                on_error: Callable[[BaseException, int], R] | None = None,
+                timeout: float | None = None) -> Iterator[tuple[int, R]]:
+    """The batched executor: ``fn`` run on each group of ``tasks`` (``groups``: lists of
+    task indices covering every task once, e.g. from :func:`group_tasks`) on
+    ``backend``, one group per backend task; yields ``(task index, result)`` for every
+    task as its group finishes (``fn`` returns one result per task of its group, in its
+    order). A group that fails (or a result list of the wrong length) fails each of its
+    tasks: with ``on_error`` each yields ``on_error(exception, task index)``, else the
+    exception is raised. ``timeout`` is per task: a group of ``k`` tasks may run ``k``
+    times as long (the backend's limit is that of the largest group).
+
+    :raises ValueError: if ``groups`` does not cover each task exactly once, or the
+        backend has no ``run_indexed``.
+    """
+    seen = sorted(i for g in groups for i in g)
+    if seen != list(range(len(tasks))):
+        raise ValueError(f"groups must cover the {len(tasks)} tasks exactly once, got "
+                         f"{len(seen)} indices ({len(set(seen))} distinct)")
+    if not hasattr(backend, "run_indexed"):
+        raise ValueError(f"the batched executor needs a backend with run_indexed; "
+                         f"{type(backend).__name__} has only run")
+    timeout = _check_timeout(timeout)
+    largest = max((len(g) for g in groups), default=1)
+    batches = [[tasks[i] for i in g] for g in groups]
+
+    class _GroupFailed:
+        def __init__(self, exc: BaseException) -> None:
+            self.exc = exc
+
+    for k, out in backend.run_indexed(
+            fn, batches, on_error=lambda exc, k: _GroupFailed(exc),
+            timeout=None if timeout is None else timeout * largest):
+        members = groups[k]
+        if not isinstance(out, _GroupFailed) and (
+                not isinstance(out, list) or len(out) != len(members)):
+            got = len(out) if isinstance(out, list) else type(out).__name__
+            out = _GroupFailed(RuntimeError(
+                f"the batched function returned {got} results for a group of "
+                f"{len(members)} tasks"))
+        for j, i in enumerate(members):
+            if isinstance(out, _GroupFailed):
+                if on_error is None:
+                    raise out.exc
+                yield i, on_error(out.exc, i)
+            else:
+                yield i, out[j]
 
 
 def make_backend(name: str, workers: int, fresh_process: bool = False, **ray_kwargs: Any

@@ -35,19 +35,27 @@ raises a ``ValueError`` naming its entries (:meth:`EnvLayout.parse
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import replace
 
 import numpy as np
 
-from nmpc_gym._numba import bind
+from nmpc_gym._background import BackgroundCompile, background_enabled
+from nmpc_gym._numba import bind, compile_notices, is_cached
 from nmpc_gym.agents.augmented import FRICTION_SCALE
 from nmpc_gym.agents.control_step import control_setup
 from nmpc_gym.agents.estimation import EstimatorSettings, make_estimator
 from nmpc_gym.agents.fallback import NUMERICAL_ERRORS, RAISE, safe_fallback
 from nmpc_gym.agents.layout import EnvLayout
 from nmpc_gym.agents.ocp import NMPCSettings, settings_for
-from nmpc_gym.agents.records import InputBounds, PredictionModel, SetupInputs, Tracking
+from nmpc_gym.agents.records import (
+    FusedStep,
+    InputBounds,
+    PredictionModel,
+    SetupInputs,
+    Tracking,
+)
 from nmpc_gym.agents.solver import ocp_plant, solve_ocp
 from nmpc_gym.agents.status import SetupOutcome, SolverStatus
 from nmpc_gym.models.friction import friction_arrays, no_friction
@@ -78,7 +86,19 @@ class NMPCPolicy:
         :class:`~nmpc_gym.models.friction.TakagiSugenoFriction` (e.g. the shipped
         neuro-fuzzy model, ``load_shipped_neuro_fuzzy_friction(0.05)``).
     :param estimator: :class:`EstimatorSettings` for the EKF (default per plant).
+
+    On a batch of ``n > 1`` envs the rows whose compiled path applies run their EKF
+    steps, set-ups and solves together in one call on numba's threads
+    (:mod:`nmpc_gym.agents.batched`, compiled at the first batch), with the same
+    arithmetic as ``n`` single-env calls: each row's action and statistics are those of
+    a policy that controls that env alone (``solve_time`` aside: a batched row reports
+    the call's wall time shared among its rows). ``batched = False`` runs the rows one by
+    one.
     """
+
+    #: ``predict`` on a batch gives per row what a single-env policy gives for that env
+    #: (the evaluation runs such policies' episodes together in one vector env)
+    batch_equivalent = True
 
     def __init__(
         self,
@@ -161,10 +181,24 @@ class NMPCPolicy:
         self._span = self._hi - self._lo
         self._lo_list, self._span_list = self._lo.tolist(), self._span.tolist()
         self._solve_fn = None
+        #: the background compile of the set-up (None: not tried; False: none runs)
+        self._background = None
+        #: the batched kernel (:mod:`nmpc_gym.agents.batched`), made at the first batch
+        self._batch = None
+        self._batch_model = None  # the filter model the batched rows share
+        #: whether batches of n > 1 envs run their compiled rows in one parallel call
+        #: (the single-env path gives the same actions; tests compare the two)
+        self.batched = True
+        #: numba's threads for the batched call (None: numba's thread count, the CPU
+        #: count unless ``NUMBA_NUM_THREADS`` says otherwise); 1 where the cores are busy
+        #: with other work (the rows then run one after the other in the one call)
+        self.batch_threads: int | None = None
         self._memory: dict[int, dict] = {}
         #: time ahead of each horizon step [s], shape (N, 1)
         self._ramp = np.arange(N, dtype=np.float64)[:, None] * layout.dt
         self.last_stats: list[dict] = []
+        #: the envs (rows) of the last call that ran in the batched compiled call
+        self.last_batched: tuple[int, ...] = ()
         #: When true, every solved problem's data (:meth:`problem_data`) is appended to
         #: :attr:`recorded` (for solver benchmarks).
         self.record_problems = False
@@ -174,8 +208,16 @@ class NMPCPolicy:
         """The policy for pickling (e.g. to a process pool), without its compiled entry
         points (caches: bound again on first use); the copy continues bit for bit."""
         state = self.__dict__.copy()
-        state.update(_solve_fn=None, _setup_fn=None)
+        state.update(_solve_fn=None, _setup_fn=None, _batch=None, _batch_model=None,
+                     _background=None)
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        """Restore a pickled policy (one pickled before batches existed gets their
+        defaults)."""
+        self.__dict__.update({"_batch": None, "_batch_model": None, "batched": True,
+                              "batch_threads": None, "last_batched": ()})
+        self.__dict__.update(state)
 
     @classmethod
     def for_env(cls, env, **options) -> NMPCPolicy:
@@ -352,6 +394,24 @@ class NMPCPolicy:
         other types); raises what the EKF's step raises, and FloatingPointError for a
         non-finite estimate, as the Python path does."""
         est = mem["est"]
+        args = self._setup_args(mem, y, preview)
+        if args is None:
+            return None
+        fn = self._setup_fn
+        if fn is None:  # specialised to the plant, without per-call dispatch
+            self._await_background()
+            fn = self._setup_fn = bind(control_setup, *args, label=self.spec.name)
+        out = fn(*args)
+        status = est.take_step(out[0], y).status
+        if out[1] != SetupOutcome.READY:
+            raise FloatingPointError("non-finite estimate")
+        return status, out[2:]
+
+    def _setup_args(self, mem: dict, y: np.ndarray, preview: np.ndarray) -> tuple | None:
+        """The arguments of :func:`control_setup` for env memory ``mem`` (its estimator,
+        last input and previous solution), or None where the compiled set-up does not
+        apply (see :meth:`_compiled_setup`)."""
+        est = mem["est"]
         if self._init_kernel is None or est.model.n_params:
             return None
         eargs = est.fused_args(mem["u"], y)
@@ -370,15 +430,48 @@ class NMPCPolicy:
                              has_prev, self._ramp,
                              bool(self.spec.feedforward.weight_on_deviation),
                              bool(self.settings.disturbance_compensation))
-        args = (self._init_kernel, *eargs, inputs, self._model, self._bounds)
-        fn = self._setup_fn
-        if fn is None:  # specialised to the plant, without per-call dispatch
-            fn = self._setup_fn = bind(control_setup, *args, label=self.spec.name)
-        out = fn(*args)
-        status = est.take_step(out[0], y).status
-        if out[1] != SetupOutcome.READY:
-            raise FloatingPointError("non-finite estimate")
-        return status, out[2:]
+        return (self._init_kernel, *eargs, inputs, self._model, self._bounds)
+
+    def _start_background(self, mem: dict, y: np.ndarray, preview: np.ndarray) -> None:
+        """At an episode's first sample, where the compiled set-up (:func:`control_setup`)
+        of this plant is not in numba's cache yet: compile it in a second process
+        (:mod:`nmpc_gym._background`) while this one compiles the solver for the first
+        sample, so the two large first-use compilations run on two cores. Tried once per
+        policy; the next sample's set-up waits for it (:meth:`_await_background`)."""
+        self._background = False  # tried
+        if self._setup_fn is not None or not background_enabled():
+            return
+        probe = dict(mem, u=np.zeros(self.spec.nu))  # an input of the applied input's type
+        args = self._setup_args(probe, y, preview)
+        if args is None:
+            return
+        sig = tuple(control_setup.typeof_pyval(a) for a in args)
+        if is_cached(control_setup, sig) is not False:  # in the cache (or unknown): load it
+            return
+        label = f"{self.spec.name} control_setup"
+        try:
+            self._background = BackgroundCompile(
+                _compile_setup_in_child, self, np.array(y, dtype=np.float64),
+                np.array(preview, dtype=np.float64), label=label)
+        except (TypeError, OSError):  # not picklable, no process: compile here as usual
+            return
+        if compile_notices():
+            print(f"nmpc_gym: compiling {label} in a second process meanwhile",
+                  file=sys.stderr, flush=True)
+
+    def _await_background(self) -> None:
+        """Wait for the background compile of the set-up, if one runs (its code is then
+        loaded from the cache; where it failed, this process compiles it)."""
+        job = getattr(self, "_background", None)
+        if not job:
+            return
+        self._background = False
+        ok = job.wait()
+        if compile_notices():
+            print(f"nmpc_gym: {job.label} compiled in the second process "
+                  f"({job.seconds:.1f} s)" if ok else
+                  f"nmpc_gym: the second process did not compile {job.label} "
+                  f"({job.error}); compiling it here", file=sys.stderr, flush=True)
 
     def _python_setup(self, est, preview: np.ndarray, U_prev):
         """What :meth:`_compiled_setup` computes after the EKF step, in Python:
@@ -445,8 +538,17 @@ class NMPCPolicy:
         if start or mem is None:
             est, est_status = self._start_estimator(y, preview, "initialised")
             mem = self._memory[i] = {"est": est, "U": None, "u": None}
+            if getattr(self, "_background", None) is None:
+                self._start_background(mem, y, preview)
         else:
             est_status, setup = self._estimator_step(mem, y, preview)
+        return self._finish(mem, est_status, setup, preview)
+
+    def _finish(self, mem: dict, est_status: str, setup, preview: np.ndarray,
+                solved: tuple | None = None) -> tuple:
+        """The sample after the EKF step: the set-up (the compiled one ``setup``, or the
+        Python one where it is None), the solve (or its result ``solved`` from the batched
+        call), the fallback checks and the statistics: ``(u, stats)``."""
         est = mem["est"]
         U_prev = mem["U"]
         why = None
@@ -471,12 +573,15 @@ class NMPCPolicy:
             if self.record_problems:
                 self.recorded.append(self.problem_data(x0, U0.copy(), D, Yd, Xd, Ur_cost,
                                                        p, fp))
-            try:
-                U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd, Ur_cost,
-                                                                p, fp)
-            except (ZeroDivisionError, FloatingPointError):  # a model singularity hit exactly
-                U, status, iters, cost, gnorm, dt = (U0, SolverStatus.FAILED, 0, np.inf, np.inf,
-                                                     0.0)
+            if solved is not None:
+                U, status, iters, cost, gnorm, dt = solved
+            else:
+                try:
+                    U, status, iters, cost, gnorm, dt = self._solve(x0, U0, D, Yd, Xd,
+                                                                    Ur_cost, p, fp)
+                except (ZeroDivisionError, FloatingPointError):  # a singularity hit exactly
+                    U, status, iters, cost, gnorm, dt = (U0, SolverStatus.FAILED, 0, np.inf,
+                                                         np.inf, 0.0)
             if status == SolverStatus.FAILED or not np.isfinite(U).all():
                 why = "the solve failed"
         else:
@@ -501,6 +606,98 @@ class NMPCPolicy:
             stats["theta"] = dict(zip(est.model.estimated_params, map(float, est.theta_hat)))
         return U[0], stats
 
+    # ------------------------------------------------------------------ batches
+    def _batchable(self, mem: dict) -> bool:
+        """Whether env ``mem``'s next sample can run in the batched call: an estimator
+        without estimated parameters whose filter model is the policy's (the same params
+        and friction as every other row's: the batched call takes one), checked once per
+        estimator."""
+        est = mem["est"]
+        if mem.get("batch_est") is est:
+            return True
+        if est.model.n_params:
+            return False
+        m, ref = est.model, self._batch_model
+        if ref is None:
+            self._batch_model = ref = m
+        same = m is ref or (
+            m._rhs_jac is ref._rhs_jac and m._rhs is ref._rhs and m._measure is ref._measure
+            and m._fk is ref._fk and m.dt == ref.dt and m.n_sub == ref.n_sub
+            and m.nx == ref.nx and m._order == ref._order
+            and all(np.array_equal(a, b) for a, b in ((m._p, ref._p), (m._fp, ref._fp),
+                                                      (m._fmask, ref._fmask),
+                                                      (m._pidx, ref._pidx))))
+        if same:
+            mem["batch_est"] = est
+        return same
+
+    def _control_batch(self, y: np.ndarray, preview: np.ndarray, starts) -> dict | None:
+        """``{env index: (u, stats)}`` of the envs of a batch whose EKF step, set-up and
+        solve ran in one parallel compiled call (:mod:`nmpc_gym.agents.batched`), or None
+        where fewer than two rows qualify; the other rows take :meth:`_control`."""
+        if (not self.batched or not self.compiled_setup or self._init_kernel is None
+                or self.settings.time_budget is not None or self.record_problems):
+            return None
+        N = self.settings.horizon
+        picked, eargs, rows, prevs = [], [], [], []
+        for i in range(y.shape[0]):
+            mem = self._memory.get(i)
+            if starts[i] or mem is None or not self._batchable(mem):
+                continue
+            a = mem["est"].fused_args(mem["u"], y[i])
+            if a is None:
+                continue
+            r = preview[i][: N + 1]
+            if not (r.flags.c_contiguous and r.flags.writeable):
+                r = np.array(r, dtype=np.float64)
+            picked.append(i)
+            eargs.append(a)
+            rows.append(r)
+            prevs.append(mem["U"])
+        if len(picked) < 2:
+            return None
+        if self._batch is None:
+            from nmpc_gym.agents.batched import BatchedControl
+
+            self._batch = BatchedControl(self.spec.name)
+        try:
+            res = self._batch(self._init_kernel, eargs, rows, prevs,
+                              (self._init_idx, self._ty, self._sx, self._tx), self._ramp,
+                              bool(self.spec.feedforward.weight_on_deviation),
+                              bool(self.settings.disturbance_compensation), self._model,
+                              self._bounds, self._plant, self._weights, self._options,
+                              self.batch_threads)
+        except (SystemError, ZeroDivisionError, FloatingPointError):
+            # a row raised on one of numba's threads (e.g. a division by zero hit exactly
+            # in the solve) and the parallel region returned with the error set (numba
+            # reports it as a SystemError): every row takes the single-env path, which
+            # handles the error where it arises; the call changed no row's state
+            return None
+        out = {}
+        for k, i in enumerate(picked):
+            if not res.done(k):
+                continue  # it raised in the compiled call: the single-env path redoes it
+            out[i] = self._finish_batched(self._memory[i], res, k, y[i], preview[i])
+        return out
+
+    def _finish_batched(self, mem: dict, res, k: int, y: np.ndarray,
+                        preview: np.ndarray) -> tuple:
+        """Row ``k`` of the batched call ``res`` for the env whose memory is ``mem``: what
+        :meth:`_estimator_step` and :meth:`_control` do after the compiled call."""
+        est = mem["est"]
+        setup = solved = None
+        try:
+            with np.errstate(**RAISE):
+                est_status = est.take_step(FusedStep(*res.step(k)), y).status
+                if res.outcome(k) != SetupOutcome.READY:
+                    raise FloatingPointError("non-finite estimate")
+            setup = res.setup(k)
+            solved = res.solution(k)
+        except (ValueError, *NUMERICAL_ERRORS):
+            # the estimate left the model's domain: start the filter again
+            mem["est"], est_status = self._start_estimator(y, preview, "reinitialised")
+        return self._finish(mem, est_status, setup, preview, solved)
+
     # ------------------------------------------------------------------ SB3 API
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Actions in [-1, 1] for a batch (or a single observation), and ``state``
@@ -519,8 +716,13 @@ class NMPCPolicy:
         actions = np.empty((n, self.spec.nu), dtype=np.float32)
         stats = []
         lo, span = self._lo_list, self._span_list
+        batch = self._control_batch(y, preview, starts) if n > 1 else None
+        self.last_batched = () if batch is None else tuple(batch)
         for i in range(n):
-            u, s = self._control(i, y[i], preview[i], bool(starts[i]))
+            if batch is not None and i in batch:
+                u, s = batch[i]
+            else:
+                u, s = self._control(i, y[i], preview[i], bool(starts[i]))
             # input_to_action(u, lo, hi) (the limits were checked once, at construction),
             # in Python floats: the same operations, a fraction of numpy's per-call cost
             row = actions[i]
@@ -529,3 +731,16 @@ class NMPCPolicy:
             stats.append(s)
         self.last_stats = stats
         return (actions[0] if single else actions), state
+
+
+def _compile_setup_in_child(policy: NMPCPolicy, y: np.ndarray, preview: np.ndarray) -> None:
+    """What a background compile runs (:meth:`NMPCPolicy._start_background`): starts the
+    estimator of ``policy`` (a pickled copy) on the first sample ``y, preview`` and
+    compiles (into numba's cache) the set-up for the arguments the next sample takes."""
+    policy.reset()
+    est, _ = policy._start_estimator(y, preview, "initialised")
+    mem = {"est": est, "U": None, "u": np.zeros(policy.spec.nu)}
+    args = policy._setup_args(mem, y, preview)
+    if args is None:
+        raise ValueError("the compiled set-up does not apply to this policy")
+    bind(control_setup, *args, label=policy.spec.name)

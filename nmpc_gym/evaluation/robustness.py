@@ -3,7 +3,7 @@ agent, with 95 % bootstrap confidence bands.
 
     nmpc-gym robustness [--sweep load --sweep m2 --sweep friction --sweep noise]
         [--env ID ...] [--policy nmpc --policy nmpc-adaptive --policy baseline ...]
-        [--episodes 8] [--seed 0] [--workers 2] [--backend local|ray]
+        [--episodes 8] [--seed 0] [--workers 2] [--backend local|ray] [--batch-envs 16]
         [--results runs/robustness.jsonl] [--out reports] [--fresh] [--quick]
 
 Each sweep (:func:`nmpc_gym.evaluation.scenarios.sweeps`: those every plant gets and
@@ -16,7 +16,9 @@ applies to (default envs: the shipped ones, ``nmpc_gym.ENV_IDS``; a user plant's
 models (:mod:`nmpc_gym.evaluation.scenarios`), the RL agents were trained on the default plant.
 Every point runs the same seeded episodes (``seed + i``) for every agent, through the
 same code as the leaderboard (:func:`nmpc_gym.evaluation.run.make_tasks`, resumable JSON lines in
-``--results``; ``--fresh`` discards them).
+``--results``; ``--fresh`` discards them). An NMPC policy's episodes of one point run
+together in one vector env with batched predicts (``--batch-envs``, as in
+:mod:`nmpc_gym.evaluation.run`: the same records).
 
 Default agents: NMPC + EKF (the paper's), NMPC + adaptive EKF, the plant's classical
 baseline and the shipped ``ppo-residual`` agent (the best RL agent of every env on the
@@ -43,13 +45,13 @@ from typing import Any
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym.cli import float_range
+from nmpc_gym.cli import float_range, int_range
 from nmpc_gym.envs.registry import import_modules, plant_of, resolve_env_id
 from nmpc_gym.evaluation import scenarios
 from nmpc_gym.evaluation.metrics import aggregate
 from nmpc_gym.evaluation.policies import parse_policy_spec, policy_kinds_help, policy_unavailable
 from nmpc_gym.evaluation.records import ResultsFile
-from nmpc_gym.evaluation.run import make_tasks, run_tasks
+from nmpc_gym.evaluation.run import DEFAULT_BATCH_ENVS, make_tasks, run_tasks
 from nmpc_gym.evaluation.scenarios import sweep_applies, sweep_scenario
 from nmpc_gym.jobs import check_writable_dir, make_backend
 
@@ -261,6 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "(reported as failed, not recorded; the run ends with an error naming it)")
     p.add_argument("--quick", action="store_true",
                    help=f"2 episodes of {QUICK_STEPS} samples, grid end points only")
+    p.add_argument("--batch-envs", type=int_range(1), default=DEFAULT_BATCH_ENVS,
+                   metavar="N",
+                   help="run up to N episodes of an NMPC policy at one point that differ "
+                        "only in their seeds together in one vector env with batched "
+                        "predicts (the same records; 1: one episode at a time)")
     return p
 
 
@@ -311,7 +318,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             if args.fresh and results.path.is_file():
                 results.path.unlink()
         records = run_tasks(tasks, results, make_backend(args.backend, args.workers),
-                            progress=sys.stderr.isatty(), episode_timeout=args.episode_timeout)
+                            progress=sys.stderr.isatty(), episode_timeout=args.episode_timeout,
+                            batch_envs=args.batch_envs)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     points = build_points(records, plan)

@@ -3,7 +3,7 @@
     nmpc-gym evaluate --policy nmpc --policy ppo --policy ppo:path/to/model.zip \\
         [--env nmpc_gym/Arm-v0 ...] [--import MODULE ...] \\
         [--scenario default --scenario mismatch ...] \\
-        [--episodes 10] [--seed 0] [--workers 2] [--backend local|ray] \\
+        [--episodes 10] [--seed 0] [--workers 2] [--backend local|ray] [--batch-envs 16] \\
         [--out reports/results.jsonl] [--max-episode-steps N] [--zoo DIR]
 
 Envs (``--env``, repeatable; default: the shipped three): any registered Gymnasium id
@@ -110,6 +110,16 @@ Backends (``--backend``): ``local`` (default), a process pool of ``--workers`` p
 (the ``[ray]`` extra, part of ``[all]``; a test compares it with the pool). Episodes are independent
 and seeded, so every backend gives the same metrics (solve and wall times aside).
 
+Batches (``--batch-envs N``, default 16): the episodes of an NMPC policy that differ only
+in their seeds (same env, scenario, policy and cut) run together, up to ``N`` per backend
+task, in one native vector env with one batched ``predict`` per step
+(:func:`nmpc_gym.evaluation.episodes.execute_tasks` through the batched executor
+:func:`nmpc_gym.jobs.run_batched`; a pool of ``--workers`` gets at least that many
+groups); a test checks that their records are the single-episode ones (solve and wall
+times aside). Learned agents and baselines run one episode per task (a network on a
+batch may round differently from one row at a time). Resuming skips finished episodes
+as before; a failed group fails each of its episodes (a rerun tries them again).
+
 Modules: the policy specs and their factories are in :mod:`nmpc_gym.agents.registry` (the
 evaluation's use of it in :mod:`nmpc_gym.evaluation.policies`), one
 episode (task, env, run, record) in :mod:`nmpc_gym.evaluation.episodes`, the results file in
@@ -130,12 +140,15 @@ from typing import Any
 import gymnasium as gym
 
 import nmpc_gym
+from nmpc_gym.agents.policy_specs import NMPC_KINDS
 from nmpc_gym.agents.registry import load_policy_factory
 from nmpc_gym.cli import HelpFormatter, float_range, int_range
 from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
 from nmpc_gym.evaluation.episodes import (
     EpisodeTask,
+    batch_key,
     execute_task,
+    execute_tasks,
     make_env,
     run_episode,
     task_agent_run,
@@ -171,7 +184,9 @@ from nmpc_gym.jobs import (
     LocalBackend,
     RayBackend,
     SerialBackend,
+    group_tasks,
     make_backend,
+    run_batched,
 )
 from nmpc_gym.validation import check_int
 
@@ -180,6 +195,7 @@ __all__ = [
     "AgentRun",
     "Backend",
     "EpisodeFailedError",
+    "DEFAULT_BATCH_ENVS",
     "EpisodeTask",
     "LocalBackend",
     "PolicySpec",
@@ -198,6 +214,7 @@ __all__ = [
     "parse_policy_spec",
     "policy_unavailable",
     "episode_name",
+    "execute_tasks",
     "run_episode",
     "run_tasks",
 ]
@@ -323,12 +340,24 @@ def episode_name(task: EpisodeTask) -> str:
             f"{task.seed}{trained}")
 
 
+#: Most episodes of one (env, scenario, NMPC policy, cut) run together in one vector env.
+DEFAULT_BATCH_ENVS = 16
+
+
 def run_tasks(tasks: Sequence[EpisodeTask], results: ResultsFile | str | Path,
               backend: Backend | None = None, progress: bool = True,
               report: Callable[[str], None] | None = None,
-              episode_timeout: float | None = None) -> list[dict[str, Any]]:
+              episode_timeout: float | None = None,
+              batch_envs: int = DEFAULT_BATCH_ENVS) -> list[dict[str, Any]]:
     """Run the tasks not yet in ``results`` and append each record as it finishes;
     returns the records of ``tasks`` (old and new).
+
+    The episodes of an NMPC policy that differ only in their seeds run together, up to
+    ``batch_envs`` at a time, in one native vector env with one batched ``predict`` per
+    step (:func:`nmpc_gym.evaluation.episodes.execute_tasks`; split into at least as many
+    groups as the local backend has workers); their records are those of single
+    episodes, the wall and solve times aside. ``batch_envs=1``: every episode on its own.
+    Other policies (learned agents, baselines) run one episode per task.
 
     The results file is checked to be writable first (:meth:`ResultsFile.check_writable`),
     its lock is held throughout (:meth:`ResultsFile.locked`), and its invalid lines are
@@ -356,10 +385,12 @@ def run_tasks(tasks: Sequence[EpisodeTask], results: ResultsFile | str | Path,
     EpisodeFailedError
         If episodes failed or timed out (after every other episode ran).
     """
+    batch_envs = check_int("batch_envs", batch_envs, minimum=1)
     results = results if isinstance(results, ResultsFile) else ResultsFile(results)
     results.check_writable()
     with results.locked():
-        return _run_locked(tasks, results, backend, progress, report, episode_timeout)
+        return _run_locked(tasks, results, backend, progress, report, episode_timeout,
+                           batch_envs)
 
 
 class _Failed:
@@ -369,10 +400,29 @@ class _Failed:
         self.text = f"{type(exc).__name__}: {exc}"
 
 
-def _outcomes(backend: Backend, todo: list[EpisodeTask], timeout: float | None
-              ) -> Iterator[tuple[int, dict[str, Any] | _Failed]]:
+def _batch_group(task: EpisodeTask) -> tuple | None:
+    """The group of a task whose episodes can run batched (an NMPC policy's), or None."""
+    if parse_policy_spec(task.policy).kind not in NMPC_KINDS:
+        return None
+    key = batch_key(task)
+    try:
+        hash(key)
+    except TypeError:  # env kwargs of unhashable values: on its own
+        return None
+    return key
+
+
+def _outcomes(backend: Backend, todo: list[EpisodeTask], timeout: float | None,
+              batch_envs: int = 1) -> Iterator[tuple[int, dict[str, Any] | _Failed]]:
     """``(index in todo, record or failure)`` per task; a backend with only ``run`` (no
-    ``run_indexed``) runs without failure handling or a timeout."""
+    ``run_indexed``) runs without failure handling, a timeout or batches."""
+    if batch_envs > 1 and hasattr(backend, "run_indexed"):
+        workers = getattr(backend, "workers", 1)
+        groups = group_tasks([_batch_group(t) for t in todo], batch_envs,
+                             workers if isinstance(workers, int) and workers > 0 else 1)
+        if any(len(g) > 1 for g in groups):
+            return run_batched(backend, execute_tasks, todo, groups,
+                               on_error=lambda e, i: _Failed(e), timeout=timeout)
     if hasattr(backend, "run_indexed"):
         return backend.run_indexed(execute_task, todo, on_error=lambda e, i: _Failed(e),
                                    timeout=timeout)
@@ -385,7 +435,8 @@ def _outcomes(backend: Backend, todo: list[EpisodeTask], timeout: float | None
 
 def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Backend | None,
                 progress: bool, report: Callable[[str], None] | None,
-                episode_timeout: float | None = None) -> list[dict[str, Any]]:
+                episode_timeout: float | None = None,
+                batch_envs: int = 1) -> list[dict[str, Any]]:
     existing = {record_key(r): r for r in results.load(report, repair=True)}
     todo = [t for t in tasks if t.key not in existing]
     if len(todo) < len(tasks):
@@ -404,7 +455,7 @@ def _run_locked(tasks: Sequence[EpisodeTask], results: ResultsFile, backend: Bac
     say = _print_stderr if report is None else report
     failures: list[tuple[EpisodeTask, str]] = []
     try:
-        for i, record in _outcomes(backend, todo, episode_timeout):
+        for i, record in _outcomes(backend, todo, episode_timeout, batch_envs):
             if isinstance(record, _Failed):
                 failures.append((todo[i], record.text))
                 say(f"episode failed: {episode_name(todo[i])}: {record.text[:300]} (not "
@@ -467,6 +518,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int_range(1), default=10,
                    help="episodes per env, scenario and policy")
     add_run_arguments(p)
+    p.add_argument("--batch-envs", type=int_range(1), default=DEFAULT_BATCH_ENVS,
+                   metavar="N",
+                   help="run up to N episodes of an NMPC policy that differ only in their "
+                        "seeds together in one vector env with batched predicts (the same "
+                        "records; 1: one episode at a time)")
     p.add_argument("--out", type=Path, default=Path("reports/results.jsonl"),
                    help="results file (JSON lines; an interrupted run resumes from it)")
     p.add_argument("--max-episode-steps", type=int_range(1), default=None,
@@ -508,7 +564,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         raise SystemExit(f"error: {exc}") from None
     try:
         records = run_tasks(tasks, args.out, make_backend(args.backend, args.workers),
-                            progress=args.progress, episode_timeout=args.episode_timeout)
+                            progress=args.progress, episode_timeout=args.episode_timeout,
+                            batch_envs=args.batch_envs)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         raise SystemExit(f"error: {exc}") from None
     print(f"results: {len(records)} episodes in {Path(args.out).resolve()}", file=sys.stderr)
