@@ -67,7 +67,9 @@ def warm(env_id: str) -> tuple[str, float]:
     batch = NMPCPolicy.for_env(env)
     for k in range(3):
         actions, _ = batch.predict(obs, episode_start=np.full(2, k == 0))
-        obs, *_ = envs.step(actions)
+        # float32 actions (a policy's) and float64 ones (the evaluation's): the batch step
+        # is compiled for each
+        obs, *_ = envs.step(actions if k % 2 else np.asarray(actions, dtype=np.float64))
     envs.close()
     return env_id, time.perf_counter() - t0
 
