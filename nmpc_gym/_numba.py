@@ -36,6 +36,8 @@ def _code_digest(code, h) -> None:
     for const in code.co_consts:
         if hasattr(const, "co_code"):
             _code_digest(const, h)
+        elif isinstance(const, frozenset):  # (a set's order varies per process)
+            h.update(repr(sorted(map(repr, const))).encode())
         else:
             h.update(repr(const).encode())
 

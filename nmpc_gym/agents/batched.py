@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit, prange
 from numba.core.registry import CPUDispatcher
 
-from nmpc_gym._numba import bind
+from nmpc_gym._numba import _code_digest, bind
 from nmpc_gym.agents.control_step import control_setup
 from nmpc_gym.agents.ocp_model import OCPPlant
 from nmpc_gym.agents.records import (
@@ -56,19 +56,6 @@ from nmpc_gym.agents.status import SetupOutcome
 __all__ = ["BatchResult", "BatchedControl", "batched_kernel"]
 
 _READY = int(SetupOutcome.READY)
-
-
-def _code_digest(code, h) -> None:
-    """Feed a code object (and the code objects nested in it) into the hash ``h``."""
-    h.update(code.co_code)
-    h.update(repr(code.co_names).encode())
-    for const in code.co_consts:
-        if hasattr(const, "co_code"):
-            _code_digest(const, h)
-        elif isinstance(const, frozenset):  # (a set's order varies per process)
-            h.update(repr(sorted(map(repr, const))).encode())
-        else:
-            h.update(repr(const).encode())
 
 
 def callees_digest(*roots) -> str:

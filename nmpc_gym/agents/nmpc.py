@@ -271,7 +271,7 @@ class NMPCPolicy:
         U = self.planned_inputs(i)
         if U is None:
             return None
-        return np.clip(2.0 * (U - self._lo) / self._span - 1.0, -1.0, 1.0).astype(np.float32)
+        return np.clip(input_to_action(U, self._lo, self._hi), -1.0, 1.0).astype(np.float32)
     # ------------------------------------------------------------------ per env
     def _start_estimator(self, y: np.ndarray, preview: np.ndarray, status: str):
         """A new EKF started from the measurement ``y`` (unmeasured states such as the

@@ -98,8 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                      f"{list(nmpc_gym.ENV_IDS)}")
     t0 = time.perf_counter()
     # each env's process compiles its NMPC set-up in a second process of its own as well
-    # (nmpc_gym._background) where there are more CPUs than processes
-    env = dict(os.environ)
+    # (nmpc_gym._background)
     if args.jobs == 1 or len(args.env_ids) == 1:  # in this process
         _report(map(warm, args.env_ids))
     else:  # fresh interpreters (a forked worker would inherit this process's threads)
@@ -107,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
             _report(pool.map(warm, args.env_ids))
     print(f"nmpc-gym compile: done in {time.perf_counter() - t0:.1f} s "
-          f"(numba's cache: {env.get('NUMBA_CACHE_DIR') or 'next to the package sources'})")
+          f"(numba's cache: {os.environ.get('NUMBA_CACHE_DIR') or 'next to the package sources'})")
     return 0
 
 
