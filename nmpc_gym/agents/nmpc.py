@@ -60,7 +60,7 @@ from nmpc_gym.agents.solver import ocp_plant, solve_ocp
 from nmpc_gym.agents.status import SetupOutcome, SolverStatus
 from nmpc_gym.models.friction import friction_arrays, no_friction
 from nmpc_gym.plants.spec import DEFAULT, get_plant
-from nmpc_gym.scaling import input_to_action
+from nmpc_gym.scaling import action_to_input, input_to_action
 
 __all__ = ["NMPCPolicy"]
 
@@ -272,6 +272,36 @@ class NMPCPolicy:
         if U is None:
             return None
         return np.clip(input_to_action(U, self._lo, self._hi), -1.0, 1.0).astype(np.float32)
+    def set_applied_input(self, u, i: int = 0) -> None:
+        """Tell env ``i``'s EKF the input really applied since its last call (plant units,
+        shape ``(nu,)``): its next prediction step uses ``u`` instead of the input this
+        policy returned. For anything that changes the NMPC's action before the plant
+        gets it (a residual policy on top, a late real-time command, a saturation): without
+        it the EKF's disturbance estimate absorbs the change and the NMPC cancels it.
+        ``u`` is clipped to the input limits (the plant applies no more). Call it after
+        :meth:`predict` and before the next one; it does not change the warm start (the
+        plan)."""
+        if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
+            raise TypeError(f"i must be an int (the env's row in the batch), got {i!r}")
+        mem = self._memory.get(int(i))
+        if mem is None or mem["u"] is None:
+            raise ValueError(f"env {int(i)} has no last input to replace: call predict() "
+                             f"first")
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.spec.nu,) or not np.isfinite(u).all():
+            raise ValueError(f"the applied input must be {self.spec.nu} finite numbers "
+                             f"(plant units), got {u!r}")
+        mem["u"] = np.minimum(np.maximum(u, self._lo), self._hi)
+
+    def set_applied_action(self, action, i: int = 0) -> None:
+        """:meth:`set_applied_input` for an action in [-1, 1] (scaled with the shared
+        :func:`~nmpc_gym.scaling.action_to_input`; clipped to [-1, 1] first)."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.spec.nu,) or not np.isfinite(a).all():
+            raise ValueError(f"the applied action must be {self.spec.nu} finite numbers in "
+                             f"[-1, 1], got {action!r}")
+        self.set_applied_input(action_to_input(np.clip(a, -1.0, 1.0), self._lo, self._hi), i)
+
     # ------------------------------------------------------------------ per env
     def _start_estimator(self, y: np.ndarray, preview: np.ndarray, status: str):
         """A new EKF started from the measurement ``y`` (unmeasured states such as the
