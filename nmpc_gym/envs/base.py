@@ -93,6 +93,7 @@ from nmpc_gym.envs.features import FEATURE_MEMORY, feature_constants
 from nmpc_gym.envs.seeding import np_random as seeded_np_random
 from nmpc_gym.envs.status import StepCode, termination_reason
 from nmpc_gym.models.friction import (
+    FRICTION_MODELS,
     LinearFrictionParams,
     TakagiSugenoFriction,
     friction_arrays,
@@ -163,6 +164,11 @@ class TrackingEnv(gym.Env):
     an env whose reset is a function of the seed alone (the hooks draw from
     ``np_random`` only and the reference objects never change; the arm's), a replay of
     seeded episodes pays a fraction of a reset."""
+    #: Which plant this env is, as a label (not its parameters): ``"default"`` for the
+    #: registered plant; the evaluation sets a scenario's name where the scenario changes
+    #: the plant's dynamics. Controllers that learned a model from a plant's data (the
+    #: ``nmpc-learned`` agent) choose it by this label.
+    plant_variant: str = "default"
     reset_rows: ClassVar[int] = 32
     """Rows of the reference a reset samples beyond the preview (the
     table grows on demand; random actions end many episodes within a few steps)."""
@@ -290,7 +296,7 @@ class TrackingEnv(gym.Env):
 
     def _init_friction(self, friction) -> None:
         spec = self.plant_spec
-        if isinstance(friction, (LinearFrictionParams, TakagiSugenoFriction)):
+        if isinstance(friction, FRICTION_MODELS):
             if friction.n_joints != spec.nu:
                 raise ValueError(
                     f"friction params must have {spec.nu} joints, got {friction.n_joints}"

@@ -33,7 +33,7 @@ from nmpc_gym.envs.registry import import_modules
 from nmpc_gym.evaluation.metrics import episode_metrics
 from nmpc_gym.evaluation.policies import agent_runs, build_policy, parse_policy_spec
 from nmpc_gym.evaluation.records import jsonable
-from nmpc_gym.evaluation.scenarios import get_scenario
+from nmpc_gym.evaluation.scenarios import get_scenario, plant_variant
 
 __all__ = ["SAMPLE_KEYS", "EpisodeTask", "batch_key", "execute_task", "execute_tasks",
            "make_env", "make_vector_env", "run_episode", "run_episodes", "supports_batches",
@@ -85,7 +85,10 @@ def make_env(env_id: str, scenario: str, max_episode_steps: int | None = None,
     if max_episode_steps is not None:
         n = int(kwargs.get("control_steps", 1))
         kwargs["max_episode_steps"] = max(1, math.ceil(int(max_episode_steps) / n))
-    return gym.make(env_id, **kwargs)
+    env = gym.make(env_id, **kwargs)
+    # which plant this is (not its parameters): a model learned on it is filed by it
+    env.unwrapped.plant_variant = plant_variant(scenario, env_id)
+    return env
 
 
 def _step_samples(info: dict[str, Any]) -> dict[str, np.ndarray]:

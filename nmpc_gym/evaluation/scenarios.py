@@ -20,7 +20,13 @@ On top of the env defaults (friction, input disturbance and measurement noise on
   crane: a load of 0.13 kg; the robot declares none, its params do not enter its
   kinematics). A plant that declares none gets only the friction change, or no change
   at all when its default plant friction is ``None`` or has no ``scaled()`` (a
-  Takagi-Sugeno model). :func:`mismatch_description` says what it is for an env.
+  Takagi-Sugeno model). :func:`mismatch_description` says what it is for an env;
+- ``unmodelled``: an effect the controllers' model does not have and whose parameters the
+  adaptive EKF does not estimate, the one the plant declares
+  (``unmodelled=Unmodelled(...)`` of ``register_plant``; the shipped plants: friction of
+  another shape than eq. (17), an exponential Stribeck term and quadratic drag, see each
+  plant's ``scenarios.py``) at its size 1; a plant that declares none runs as its
+  registered env. :func:`unmodelled_description` says what it is for an env.
 
 :func:`get_scenario` raises ``ValueError`` naming the known scenarios for a bad name.
 
@@ -30,7 +36,9 @@ defaults: the sweeps every plant gets
 (:data:`~nmpc_gym.plants.offers.SHARED_SWEEPS`: ``friction@f``, the plant's friction
 levels times ``f``; ``noise@f``, the measurement-noise std times ``f``) and those the
 plants declare (``sweeps=`` of ``register_plant``; the paper's ``load@m``, the crane's
-load mass [kg], and ``m2@f``, the arm's second-link mass times ``f``).
+load mass [kg], and ``m2@f``, the arm's second-link mass times ``f``) and
+``unmodelled@s``, the declared unmodelled effect times ``s`` (``unmodelled@1`` is the
+``unmodelled`` scenario, the default plant its size 0).
 
 Any positive value is accepted (``load@0.3``); each :class:`Sweep` holds the grid the
 robustness report runs. A sweep that does not apply to an env's plant is a
@@ -49,6 +57,7 @@ from nmpc_gym.plants.offers import SHARED_SWEEPS, Sweep
 from nmpc_gym.plants.registry import declared_sweeps, plant_info
 
 __all__ = ["SCENARIOS", "Scenario", "Sweep", "get_scenario", "mismatch_description",
+           "plant_variant", "unmodelled_description",
            "mismatch_params", "scenario_names", "sweep", "sweep_applies", "sweep_scenario",
            "sweeps"]
 
@@ -94,6 +103,18 @@ def mismatch_description(env_id: str) -> str:
     return f"friction x{MISMATCH_FRICTION_FACTOR:g}{change}"
 
 
+def unmodelled_description(env_id: str) -> str:
+    """What the ``unmodelled`` scenario adds to the env ``env_id``'s plant (reports)."""
+    effect = plant_info(plant_of(env_id)).unmodelled
+    return "none declared (the registered env)" if effect is None else effect.description
+
+
+def _unmodelled(env_id: str) -> dict[str, Any]:
+    spec = plant_of(env_id)
+    effect = plant_info(spec).unmodelled
+    return {} if effect is None else {"friction": effect.friction(spec, 1.0)}
+
+
 def _mismatch(env_id: str) -> dict[str, Any]:
     spec = plant_of(env_id)
     kwargs: dict[str, Any] = {}
@@ -119,6 +140,9 @@ SCENARIOS: dict[str, Scenario] = {
                  "plant params differ from the controllers' nominal ones: friction x1.5 "
                  "and the parameter change each plant declares",
                  _mismatch),
+        Scenario("unmodelled",
+                 "an effect the controllers' model lacks (each plant's declared one: friction "
+                 "of another shape for the shipped plants)", _unmodelled),
     )
 }
 
@@ -163,6 +187,22 @@ def sweep_scenario(name: str, value: float) -> Scenario:
         return w.kwargs(spec, value)
 
     return Scenario(f"{name}@{value:g}", f"{w.label} = {value:g}", kwargs)
+
+
+#: Scenario keyword arguments that change only the disturbance and the noise, not the
+#: plant's dynamics.
+_SIGNAL_KWARGS = frozenset({"disturbance_scale", "noise_scale"})
+
+
+def plant_variant(name: str, env_id: str) -> str:
+    """Which plant the scenario ``name`` runs for ``env_id``, as a model learned from data
+    of it is filed (``nmpc-learned``): ``"default"`` where the scenario changes only the
+    disturbance or the noise (the plant's dynamics are the registered env's), else the
+    scenario's name."""
+    scenario = get_scenario(name)
+    if set(scenario.make_kwargs(env_id)) <= _SIGNAL_KWARGS:
+        return "default"
+    return "unmodelled" if scenario.name == "unmodelled@1" else scenario.name
 
 
 def scenario_names() -> list[str]:

@@ -58,13 +58,32 @@ of two models:
 
   The width of the array is ``9 + 5 R`` (the largest ``R`` of its rows).
 
+* a linear row plus a residual (:class:`ResidualFriction`): columns 0..8 the linear model
+  as above (its ``v_s > 0``), then::
+
+      column 9, 10, 11       F_e, v_e, F_q: an exponential Stribeck term and quadratic drag
+      column 12              H: hidden units of the residual network (>= 0)
+      column 13              b: the network's output bias
+      columns 14 + 3 k + 0..2  unit k = 0..H-1: (w_k, c_k, a_k)
+
+  with the model (``t`` the linear model's switch: ``tanh(v / eps)``, or ``sign(v)`` for
+  ``eps = 0``)::
+
+      h(v) = h_linear(v) + F_e t(v) exp(-|v| / v_e) + F_q v |v|
+             + b + sum_k a_k tanh(w_k v + c_k)
+
+  The width of the array is ``14 + 3 H``. The same type holds a plant friction of another
+  shape than eq. (17) (``F_e``, ``F_q``; the ``unmodelled`` scenarios) and a controller's
+  nominal model plus a learned residual network (:mod:`nmpc_gym.models.friction_residual`).
+
 Which model a row holds is decided by the model's Python type: every friction model has
-a compiled ``kernel`` ``(v, fp, j) -> (h, dh/dv)`` (:func:`linear_joint_friction` or
-:func:`ts_joint_friction`) that the compiled consumers take as an argument next to the
-array, so numba compiles each consumer once per friction model type (the linear model's
-inner loops carry no rule code). :func:`friction_arrays` returns that pair for a model,
-:func:`no_friction` the pair of "no friction model" (``None``). The linear kernel returns
-NaN for a Takagi-Sugeno row, so that a mixed-up pair cannot pass silently.
+a compiled ``kernel`` ``(v, fp, j) -> (h, dh/dv)`` (:func:`linear_joint_friction`,
+:func:`ts_joint_friction` or :func:`residual_joint_friction`) that the compiled consumers
+take as an argument next to the array, so numba compiles each consumer once per friction
+model type (the linear model's inner loops carry no rule code). :func:`friction_arrays`
+returns that pair for a model, :func:`no_friction` the pair of "no friction model"
+(``None``). The linear kernel returns NaN for a Takagi-Sugeno row, so that a mixed-up pair
+cannot pass silently.
 
 The files of an exported neuro-fuzzy model (and of the shipped one) are read, checksums
 verified, by :mod:`nmpc_gym.models.friction_files`.
@@ -351,21 +370,25 @@ class TakagiSugenoFriction:
 
     def evaluate(self, v) -> tuple[np.ndarray, np.ndarray]:
         """``h(v)`` and ``dh/dv`` through the compiled kernel; ``v`` shape (..., n_joints)."""
-        v = np.asarray(v, dtype=np.float64)
-        if v.ndim == 0 or v.shape[-1] != self.n_joints:
-            raise ValueError(
-                f"velocity must have last dimension {self.n_joints} (one per joint), "
-                f"got shape {v.shape}"
-            )
-        if not np.all(np.isfinite(v)):
-            raise ValueError("velocity must be finite")
-        fp = self.as_array()
-        flat = np.ascontiguousarray(v.reshape(-1, self.n_joints))
-        h = np.empty_like(flat)
-        dh = np.empty_like(flat)
-        for i in range(flat.shape[0]):
-            h[i], dh[i] = friction_torque_and_derivative(flat[i], ts_joint_friction, fp)
-        return h.reshape(v.shape), dh.reshape(v.shape)
+        return _evaluate(self, v)
+
+
+def _evaluate(model, v) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(v, dtype=np.float64)
+    if v.ndim == 0 or v.shape[-1] != model.n_joints:
+        raise ValueError(
+            f"velocity must have last dimension {model.n_joints} (one per joint), "
+            f"got shape {v.shape}"
+        )
+    if not np.all(np.isfinite(v)):
+        raise ValueError("velocity must be finite")
+    fp = model.as_array()
+    flat = np.ascontiguousarray(v.reshape(-1, model.n_joints))
+    h = np.empty_like(flat)
+    dh = np.empty_like(flat)
+    for i in range(flat.shape[0]):
+        h[i], dh[i] = friction_torque_and_derivative(flat[i], model.kernel, fp)
+    return h.reshape(v.shape), dh.reshape(v.shape)
 
 
 def _ts_joint_friction_py(v, fp, j):
@@ -452,6 +475,190 @@ def linear_joint_friction(v, fp, j):
     return -fp[j, 0] + fp[j, 1] * v - fp[j, 2] * s, fp[j, 1] - fp[j, 2] * ds
 
 
+#: First column of the residual network's units in a :class:`ResidualFriction` row.
+RESIDUAL_UNIT_OFFSET = 14
+
+
+def _joint_vector(name: str, value, n: int, minimum: float | None = 0.0,
+                  positive: bool = False) -> np.ndarray:
+    out = np.array(check_numbers(f"ResidualFriction.{name}", value, minimum=minimum,
+                                 exclusive_minimum=positive, finite=True), dtype=np.float64)
+    if out.shape != (n,):
+        raise ValueError(f"ResidualFriction.{name} needs one entry per joint ({n}), got "
+                         f"{out.shape[0]}")
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ResidualFriction:
+    """A linear friction model (eq. 17) plus a residual of another shape, per joint::
+
+        h(v) = h_linear(v) + F_e t(v) exp(-|v| / v_e) + F_q v |v|
+               + b + sum_k a_k tanh(w_k v + c_k)
+
+    (``t`` the linear model's switch, see the module docstring). Two uses: a plant friction
+    of another shape than eq. (17) -- an exponential Stribeck curve with its own breakaway
+    velocity and quadratic drag (:meth:`shaped`; the ``unmodelled`` scenarios) -- and a
+    controller's nominal friction plus a learned residual network of ``H`` tanh units
+    (:meth:`nmpc_gym.models.friction_residual.FrictionResidualNet.export`). Units as the
+    base's (N*m and rad/s for the arm and the crane winches, lost speed for the robot).
+    """
+
+    base: LinearFrictionParams
+    """The linear part (its smoothing velocity is also the switch of the F_e term)."""
+    exp_level: tuple[float, ...] | np.ndarray = ()
+    """F_e: level of the exponential Stribeck term, per joint (>= 0; default 0)."""
+    exp_velocity: tuple[float, ...] | np.ndarray = ()
+    """v_e: its velocity scale (> 0; default 1)."""
+    quadratic: tuple[float, ...] | np.ndarray = ()
+    """F_q: quadratic drag coefficient [torque / velocity^2] (>= 0; default 0)."""
+    weights: np.ndarray | None = None
+    """w: the network's input weights, shape (n_joints, H) (None: no network, H = 0)."""
+    offsets: np.ndarray | None = None
+    """c: the units' offsets, shape (n_joints, H)."""
+    amplitudes: np.ndarray | None = None
+    """a: the units' output weights, shape (n_joints, H)."""
+    bias: tuple[float, ...] | np.ndarray = ()
+    """b: the network's output bias per joint (default 0)."""
+
+    def __post_init__(self):
+        if not isinstance(self.base, LinearFrictionParams):
+            raise TypeError(f"ResidualFriction.base must be LinearFrictionParams, got "
+                            f"{type(self.base).__name__}")
+        n = self.base.n_joints
+        for name, default, minimum, positive in (
+                ("exp_level", 0.0, 0.0, False), ("exp_velocity", 1.0, 0.0, True),
+                ("quadratic", 0.0, 0.0, False), ("bias", 0.0, None, False)):
+            value = getattr(self, name)
+            if value is None or (not isinstance(value, np.ndarray) and len(value) == 0):
+                value = (default,) * n
+            object.__setattr__(self, name, _joint_vector(name, value, n, minimum, positive))
+        net = (self.weights, self.offsets, self.amplitudes)
+        if all(a is None for a in net):
+            net = (np.zeros((n, 0)),) * 3
+        elif any(a is None for a in net):
+            raise ValueError("ResidualFriction: give weights, offsets and amplitudes "
+                             "together (or none of them)")
+        arrays = []
+        for name, a in zip(("weights", "offsets", "amplitudes"), net):
+            arr = np.array(a, dtype=np.float64)
+            if arr.ndim != 2 or arr.shape[0] != n:
+                raise ValueError(f"ResidualFriction.{name} must have shape (n_joints={n}, H), "
+                                 f"got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"ResidualFriction.{name} must be finite")
+            arr.flags.writeable = False
+            arrays.append(arr)
+        if len({a.shape for a in arrays}) != 1:
+            raise ValueError(f"ResidualFriction: weights, offsets and amplitudes need one "
+                             f"shape, got {[a.shape for a in arrays]}")
+        for name, arr in zip(("weights", "offsets", "amplitudes"), arrays):
+            object.__setattr__(self, name, arr)
+
+    @classmethod
+    def shaped(cls, base: LinearFrictionParams, exp_level, exp_velocity, quadratic,
+               size: float = 1.0) -> ResidualFriction:
+        """``base`` plus the exponential Stribeck term and quadratic drag, both times
+        ``size`` (>= 0; 0 gives ``base``'s torque)."""
+        k = check_number("size", size, minimum=0.0, finite=True)
+        return cls(base, exp_level=tuple(k * x for x in check_numbers("exp_level", exp_level)),
+                   exp_velocity=exp_velocity,
+                   quadratic=tuple(k * x for x in check_numbers("quadratic", quadratic)))
+
+    @property
+    def n_joints(self) -> int:
+        return self.base.n_joints
+
+    @property
+    def n_hidden(self) -> int:
+        """H: units of the residual network (0: none)."""
+        return int(self.weights.shape[1])
+
+    @property
+    def kernel(self):
+        """The compiled row evaluator of this model type, :func:`residual_joint_friction`."""
+        return residual_joint_friction
+
+    def torque(self, v) -> np.ndarray:
+        """Friction torque ``h(v)`` per joint, ``v`` shape (n_joints,)."""
+        return _torque(self, v)
+
+    def evaluate(self, v) -> tuple[np.ndarray, np.ndarray]:
+        """``h(v)`` and ``dh/dv`` through the compiled kernel; ``v`` shape (..., n_joints)."""
+        return _evaluate(self, v)
+
+    def as_array(self) -> np.ndarray:
+        """The kernel array, shape (n_joints, 14 + 3 H) (layout in the module docstring)."""
+        n, H = self.n_joints, self.n_hidden
+        out = np.zeros((n, RESIDUAL_UNIT_OFFSET + 3 * H))
+        out[:, :9] = self.base.as_array()
+        out[:, 9] = self.exp_level
+        out[:, 10] = self.exp_velocity
+        out[:, 11] = self.quadratic
+        out[:, 12] = H
+        out[:, 13] = self.bias
+        units = np.stack([self.weights, self.offsets, self.amplitudes], axis=-1)
+        out[:, RESIDUAL_UNIT_OFFSET:] = units.reshape(n, 3 * H)
+        return out
+
+    def level_mask(self) -> np.ndarray:
+        """1.0 where an entry of :meth:`as_array` scales the torque linearly (the base's
+        levels, F_e, F_q, b and the units' output weights a), 0.0 elsewhere."""
+        n, H = self.n_joints, self.n_hidden
+        out = np.zeros((n, RESIDUAL_UNIT_OFFSET + 3 * H))
+        out[:, :9] = self.base.level_mask()
+        out[:, [9, 11, 13]] = 1.0
+        out[:, RESIDUAL_UNIT_OFFSET + 2::3] = 1.0
+        return out
+
+    def scaled(self, factor: float) -> ResidualFriction:
+        """A copy with every level (see :meth:`level_mask`) times ``factor`` (>= 0)."""
+        k = check_number("factor", factor, minimum=0.0, finite=True)
+        return ResidualFriction(self.base.scaled(k), k * self.exp_level, self.exp_velocity,
+                                k * self.quadratic, self.weights, self.offsets,
+                                k * self.amplitudes, k * self.bias)
+
+    def with_base(self, base: LinearFrictionParams) -> ResidualFriction:
+        """The same residual on another linear part (e.g. a controller's smoother switch)."""
+        return ResidualFriction(base, self.exp_level, self.exp_velocity, self.quadratic,
+                                self.weights, self.offsets, self.amplitudes, self.bias)
+
+
+@njit(cache=True, no_cfunc_wrapper=True)
+def residual_joint_friction(v, fp, j):
+    """Friction ``h`` and ``dh/dv`` of joint ``j`` for the :class:`ResidualFriction` row
+    ``fp[j]``: the linear model of columns 0..8 plus the residual (module docstring)."""
+    h, dh = linear_joint_friction(v, fp, j)
+    fe = fp[j, 9]
+    if fe != 0.0:
+        eps = fp[j, 8]
+        if eps > 0.0:
+            t = np.tanh(v / eps)
+            dt = (1.0 - t * t) / eps
+        else:
+            t = np.sign(v)
+            dt = 0.0
+        ve = fp[j, 10]
+        e = np.exp(-abs(v) / ve)
+        h += fe * t * e
+        # d/dv exp(-|v|/v_e) = -sign(v)/v_e e; t(0) = 0 takes the kink at v = 0 out
+        dh += fe * (dt * e - t * np.sign(v) / ve * e)
+    fq = fp[j, 11]
+    if fq != 0.0:
+        h += fq * v * abs(v)
+        dh += 2.0 * fq * abs(v)
+    h += fp[j, 13]
+    for k in range(int(fp[j, 12] + 0.5)):
+        b = 14 + 3 * k
+        w = fp[j, b]
+        a = fp[j, b + 2]
+        t = np.tanh(w * v + fp[j, b + 1])
+        h += a * t
+        dh += a * w * (1.0 - t * t)
+    return h, dh
+
+
 @njit(cache=True, no_cfunc_wrapper=True)
 def friction_torque_and_derivative(v, fk, fp):
     """Friction ``h(v)`` and ``dh/dv`` per joint; ``v`` shape (n,), ``fk`` the model's
@@ -480,15 +687,19 @@ def friction_rows(V, fk, fp):
     return out
 
 
+#: The friction model types the compiled consumers take.
+FRICTION_MODELS = (LinearFrictionParams, TakagiSugenoFriction, ResidualFriction)
+
+
 def friction_arrays(model) -> tuple:
     """``(kernel, array)`` of a friction model for the compiled consumers (for ``None``,
     "no friction model", use :func:`no_friction`)."""
     if model is None:
         raise TypeError("friction_arrays needs a model; use no_friction(n_joints) for None")
-    if not isinstance(model, (LinearFrictionParams, TakagiSugenoFriction)):
+    if not isinstance(model, FRICTION_MODELS):
         raise TypeError(
-            "a friction model must be LinearFrictionParams or TakagiSugenoFriction (or None "
-            f"for no friction model), got {type(model).__name__}"
+            "a friction model must be LinearFrictionParams, TakagiSugenoFriction or "
+            f"ResidualFriction (or None for no friction model), got {type(model).__name__}"
         )
     return model.kernel, model.as_array()
 
@@ -503,10 +714,10 @@ def check_friction_model(name: str, model, n_joints: int):
     ``TypeError``/``ValueError`` that says what is allowed."""
     if model is None:
         return None
-    if not isinstance(model, (LinearFrictionParams, TakagiSugenoFriction)):
+    if not isinstance(model, FRICTION_MODELS):
         raise TypeError(
-            f"{name} must be None (no friction model), LinearFrictionParams or "
-            f"TakagiSugenoFriction, got {type(model).__name__}"
+            f"{name} must be None (no friction model), LinearFrictionParams, "
+            f"TakagiSugenoFriction or ResidualFriction, got {type(model).__name__}"
         )
     if model.n_joints != n_joints:
         raise ValueError(f"{name} must have {n_joints} joints, got {model.n_joints}")
@@ -545,11 +756,12 @@ def regressor(v, params: LinearFrictionParams) -> np.ndarray:
 def _stable():
     from nmpc_gym._numba import ignore_literals, stable_keys
 
-    stable_keys(linear_joint_friction, ts_joint_friction)
+    stable_keys(linear_joint_friction, ts_joint_friction, residual_joint_friction)
     # plants call them with the joint as a constant (fk(v, fp, 0)), the estimator in a
     # loop: one specialisation for all
     ignore_literals(linear_joint_friction)
     ignore_literals(ts_joint_friction)
+    ignore_literals(residual_joint_friction)
 
 
 _stable()

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from nmpc_gym.plants.spec import PlantSpec
 
 __all__ = ["SHARED_SWEEPS", "Baseline", "Mismatch", "PlantEnv", "PlantInfo", "Sweep",
-           "Training", "load_target"]
+           "Training", "Unmodelled", "load_target"]
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -141,6 +141,45 @@ class Mismatch:
 
 
 @dataclass(frozen=True)
+class Unmodelled:
+    """The plant's ``unmodelled`` scenario: an effect the controllers' model does not have
+    and whose parameters the adaptive EKF does not estimate, with a size (``1``: the
+    scenario; the ``unmodelled@<size>`` sweep runs others; ``0`` is the registered plant),
+    and how the plant's friction enters its dynamics (what a learned friction correction,
+    the ``nmpc-learned`` agent, needs to turn closed-loop data into friction samples).
+
+    :param friction: ``friction(spec, size) -> friction model``: the plant's friction with
+        the effect times ``size`` (>= 0); ``size = 0`` must give the registered plant's
+        friction torque.
+    :param description: what the effect is and its size, for the reports.
+    :param friction_velocity: ``friction_velocity(X, UD, params) -> V``: the velocity each
+        friction row sees (shape ``(n, nu)``) at states ``X`` ``(n, nx)`` with inputs
+        ``UD`` ``(n, nu)`` (disturbance included); numpy in, numpy out.
+    :param friction_sign: per input, ``+1`` where the friction torque is added to the input
+        (``u + d + h``) and ``-1`` where it is subtracted (``u + d - h``).
+    """
+
+    friction: Callable[[Any, float], Any]
+    description: str
+    friction_velocity: Callable[[Any, Any, Any], Any]
+    friction_sign: tuple[float, ...]
+
+    def __post_init__(self):
+        for name in ("friction", "friction_velocity"):
+            if not callable(getattr(self, name)):
+                raise TypeError(f"Unmodelled.{name} must be a function, got "
+                                f"{getattr(self, name)!r}")
+        if not isinstance(self.description, str) or not self.description.strip():
+            raise ValueError("Unmodelled.description must say what the effect is (a "
+                             "non-empty string)")
+        sign = tuple(self.friction_sign) if isinstance(self.friction_sign, Sequence) else None
+        if not sign or any(v not in (1, -1) for v in sign):
+            raise ValueError(f"Unmodelled.friction_sign must be a tuple of +1/-1 (one per "
+                             f"input), got {self.friction_sign!r}")
+        object.__setattr__(self, "friction_sign", tuple(float(v) for v in sign))
+
+
+@dataclass(frozen=True)
 class Sweep:
     """A one-parameter family of plant variations (the robustness sweeps): the scenario
     ``<name>@<value>`` changes one thing by ``value`` on top of the env defaults.
@@ -198,12 +237,24 @@ def _scaled_friction(spec: Any, factor: float) -> dict[str, Any]:
     return {"friction": friction.scaled(factor)}
 
 
+def _unmodelled(spec: Any, size: float) -> dict[str, Any]:
+    from nmpc_gym.plants.registry import plant_info
+
+    effect = plant_info(spec).unmodelled
+    if effect is None:
+        raise ValueError(f"the plant {spec.name!r} declares no unmodelled effect "
+                         f"(register_plant(..., unmodelled=Unmodelled(...)))")
+    return {"friction": effect.friction(spec, size)}
+
+
 #: The sweeps every plant gets (no plant declares these names): its friction levels and
 #: its measurement noise times a factor.
 SHARED_SWEEPS: tuple[Sweep, ...] = (
     Sweep("friction", "plant friction / nominal", (0.5, 1.0, 1.5, 2.0), 1.0, _scaled_friction),
     Sweep("noise", "measurement noise / nominal", (1.0, 2.0, 3.0, 5.0), 1.0,
           lambda spec, v: {"noise_scale": v}),
+    Sweep("unmodelled", "unmodelled effect / the unmodelled scenario's (0: the default "
+          "plant)", (0.25, 0.5, 1.0, 1.5, 2.0), 1.0, lambda spec, v: _unmodelled(spec, v)),
 )
 
 
@@ -286,6 +337,7 @@ class PlantInfo:
         :class:`~nmpc_gym.agents.tuning.PlantTuning`), or ``None``.
     :param training: its training-plan estimates, or ``None``.
     :param module: the module that declared it.
+    :param unmodelled: its ``unmodelled`` scenario, or ``None``.
     """
 
     name: str
@@ -298,3 +350,4 @@ class PlantInfo:
     tuning: Any
     training: Training | None
     module: str | None
+    unmodelled: Unmodelled | None = None

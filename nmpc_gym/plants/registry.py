@@ -13,6 +13,7 @@ A plant says once, with :func:`register_plant`, what it offers::
                       lambda spec, v: {"params": replace(spec.params_cls(), m=v)}),),
         tuning="my_plants.boat.tuning:TUNING",              # NMPC + EKF defaults
         training=Training(episode_steps=500, steps_per_s={"ppo": 1000.0}),
+        unmodelled=Unmodelled(...),                         # the `unmodelled` scenario
     )
 
 and the machinery reads the declaration by the plant's name (:func:`plant_info`,
@@ -73,6 +74,7 @@ from nmpc_gym.plants.offers import (
     PlantInfo,
     Sweep,
     Training,
+    Unmodelled,
     _is_target,
     _lazy_or,
     load_target,
@@ -113,11 +115,12 @@ class _Declaration:
     tuning: Any = None
     training: Training | None = None
     module: str | None = None
+    unmodelled: Unmodelled | None = None
 
     def offers(self) -> tuple:
         """Everything declared beside the spec (for comparing declarations)."""
         return (self.env, self.baseline, self.plot, self.mismatch, self.sweeps, self.tuning,
-                self.training)
+                self.training, self.unmodelled)
 
 
 _DECLARATIONS: dict[str, _Declaration] = {}
@@ -153,6 +156,7 @@ def register_plant(
     sweeps: Sequence[Sweep] = (),
     tuning: Any = None,
     training: Training | None = None,
+    unmodelled: Unmodelled | None = None,
 ) -> PlantSpec | str:
     """Declare a plant: its description ``spec`` (a
     :class:`~nmpc_gym.plants.spec.PlantSpec`, or the ``"module:attribute"`` string naming
@@ -182,7 +186,8 @@ def register_plant(
                          f"needs name=<its registered name, an identifier>, got {name!r}")
     owner = f"plant {name!r}"
     for part, value, cls in (("env", env, PlantEnv), ("baseline", baseline, Baseline),
-                             ("mismatch", mismatch, Mismatch), ("training", training, Training)):
+                             ("mismatch", mismatch, Mismatch), ("training", training, Training),
+                             ("unmodelled", unmodelled, Unmodelled)):
         if value is not None and not isinstance(value, cls):
             raise TypeError(f"{owner}: {part} must be a {cls.__name__} or None, got "
                             f"{type(value).__name__}")
@@ -203,7 +208,7 @@ def register_plant(
     if len(set(names)) != len(names):
         raise ValueError(f"{owner}: sweep names must be unique, got {names}")
     decl = _Declaration(name, spec, env, baseline, plot, mismatch, tuple(own), tuning,
-                        training, _caller_module())
+                        training, _caller_module(), unmodelled)
 
     old = _DECLARATIONS.get(name)
     if old is not None:
@@ -274,6 +279,19 @@ def _check_parts(decl: _Declaration, spec: PlantSpec, resolve: bool) -> dict[str
         if not isinstance(changed, spec.params_cls):
             raise TypeError(f"{owner}: its mismatch params function must return a "
                             f"{spec.params_cls.__name__}, got {type(changed).__name__}")
+    if decl.unmodelled is not None:
+        if len(decl.unmodelled.friction_sign) != spec.nu:
+            raise ValueError(f"{owner}: its unmodelled friction_sign needs one entry per input "
+                             f"({spec.nu}), got {decl.unmodelled.friction_sign}")
+        if resolve:
+            from nmpc_gym.models.friction import check_friction_model
+
+            try:
+                model = decl.unmodelled.friction(spec, 1.0)
+            except Exception as exc:
+                raise ValueError(f"{owner}: its unmodelled friction function raised "
+                                 f"{type(exc).__name__}: {exc}") from None
+            check_friction_model(f"{owner}: its unmodelled friction", model, spec.nu)
     return parts
 
 
@@ -391,7 +409,8 @@ def plant_info(plant: PlantSpec | str) -> PlantInfo:
     spec = get_plant(plant)
     parts = _check_parts(decl, spec, resolve=True)
     info = PlantInfo(decl.name, spec, decl.env, parts["baseline"], parts["plot"],
-                     decl.mismatch, decl.sweeps, parts["tuning"], decl.training, decl.module)
+                     decl.mismatch, decl.sweeps, parts["tuning"], decl.training, decl.module,
+                     decl.unmodelled)
     _INFOS[plant] = info
     return info
 

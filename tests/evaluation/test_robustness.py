@@ -21,7 +21,7 @@ def test_sweep_scenarios_change_one_thing():
     scaled = get_scenario("friction@2").make_kwargs(ARM)["friction"]
     assert scaled == base.scaled(2.0)
     assert get_scenario("load@0.15").name == "load@0.15"
-    assert {"load", "m2", "friction", "noise"} <= set(sweeps())  # declared + shared
+    assert {"load", "m2", "friction", "noise", "unmodelled"} <= set(sweeps())  # declared + shared
     for sweep in sweeps().values():  # every grid holds the registered env's value
         assert sweep.nominal in sweep.values
 
@@ -97,9 +97,10 @@ def test_leaderboard_runs_the_sweeps_and_reports_them(tmp_path):
                          "--no-progress"])
     data = json.loads((out / "robustness.json").read_text())
     assert {p["agent"] for p in data["points"]} == {"nmpc", "zero"}
-    assert {p["sweep"] for p in data["points"]} == {"friction", "noise"}
+    # the shared sweeps (the robot declares an unmodelled effect, no sweep of its own)
+    assert {p["sweep"] for p in data["points"]} == {"friction", "noise", "unmodelled"}
     assert (tmp_path / "board" / "robustness.jsonl").is_file()
-    assert board["robustness"]["points"] == len(data["checks"]) == 4
+    assert board["robustness"]["points"] == len(data["checks"]) == 6
     assert any(f["path"] == "figures/robustness.png" for f in board["figures"])
     assert any(f.startswith("Robustness sweeps") for f in board["findings"])
     assert "figures/robustness.png" in (out / "leaderboard.md").read_text()

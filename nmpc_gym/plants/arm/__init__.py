@@ -3,12 +3,13 @@ Coulomb + viscous joint friction, encoders on both joints, a periodic joint-spac
 
 Its parts: ``model`` (params, kernels, spec), ``reference``, ``env`` (with ``features``
 and ``drawing``), ``baseline``, ``plots`` (its episode figure), ``scenarios`` (its
-mismatch and sweeps), ``tuning`` (its NMPC + EKF defaults). Importing this package
-declares the plant ``"arm"`` (:func:`~nmpc_gym.plants.registry.register_plant`); the
-heavy parts are named lazily, so the import is cheap (no numba).
+mismatch, unmodelled effect and sweeps), ``tuning`` (its NMPC + EKF defaults). Importing
+this package declares the plant ``"arm"``
+(:func:`~nmpc_gym.plants.registry.register_plant`); the heavy parts are named lazily, so
+the import is cheap (no numba).
 """
 
-from nmpc_gym.plants.arm.scenarios import MISMATCH, SWEEPS
+from nmpc_gym.plants.arm.scenarios import MISMATCH, SWEEPS, UNMODELLED
 from nmpc_gym.plants.offers import Baseline, PlantEnv, Training
 from nmpc_gym.plants.registry import register_plant
 
@@ -22,6 +23,7 @@ register_plant(
     plot="nmpc_gym.plants.arm.plots:plot_arm",
     mismatch=MISMATCH,
     sweeps=SWEEPS,
+    unmodelled=UNMODELLED,
     tuning="nmpc_gym.plants.arm.tuning:TUNING",
     training=Training(episode_steps=400, steps_per_s={"ppo": 1400.0, "sac": 250.0, "td3": 400.0},
                       zoo=("ppo", "ppo-residual", "sac", "td3", "ppo-stack")),

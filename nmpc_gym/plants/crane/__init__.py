@@ -8,7 +8,7 @@ declares the plant ``"crane"`` (:func:`~nmpc_gym.plants.registry.register_plant`
 heavy parts are named lazily, so the import is cheap (no numba).
 """
 
-from nmpc_gym.plants.crane.scenarios import MISMATCH, SWEEPS
+from nmpc_gym.plants.crane.scenarios import MISMATCH, SWEEPS, UNMODELLED
 from nmpc_gym.plants.offers import Baseline, PlantEnv, Training
 from nmpc_gym.plants.registry import register_plant
 
@@ -23,6 +23,7 @@ register_plant(
     plot="nmpc_gym.plants.crane.plots:plot_crane",
     mismatch=MISMATCH,
     sweeps=SWEEPS,
+    unmodelled=UNMODELLED,
     tuning="nmpc_gym.plants.crane.tuning:TUNING",
     training=Training(episode_steps=150, steps_per_s={"ppo": 650.0, "sac": 250.0, "td3": 300.0},
                       zoo=("ppo", "ppo-residual", "sac", "td3", "ppo-stack")),

@@ -3,13 +3,14 @@ friction, its pose measured, a reference robot to follow.
 
 Its parts: ``model`` (params, kernels, spec), ``reference``, ``env`` (with ``features``
 and ``drawing``), ``baseline``, ``plots`` (its episode figure), ``tuning`` (its NMPC +
-EKF defaults). Importing this package declares the plant ``"mobile_robot"``
-(:func:`~nmpc_gym.plants.registry.register_plant`); the heavy parts are named lazily,
-so the import is cheap (no numba). Its ``mismatch`` is the friction alone (its params,
-axle length and wheel radius, do not enter its kinematics): it declares no parameter
-change and no sweep of its own.
+EKF defaults), ``scenarios`` (its ``unmodelled`` effect). Importing this package declares
+the plant ``"mobile_robot"`` (:func:`~nmpc_gym.plants.registry.register_plant`); the heavy
+parts are named lazily, so the import is cheap (no numba). Its ``mismatch`` is the
+friction alone (its params, axle length and wheel radius, do not enter its kinematics): it
+declares no parameter change and no sweep of its own.
 """
 
+from nmpc_gym.plants.mobile_robot.scenarios import UNMODELLED
 from nmpc_gym.plants.offers import Baseline, PlantEnv, Training
 from nmpc_gym.plants.registry import register_plant
 
@@ -26,6 +27,7 @@ register_plant(
     training=Training(episode_steps=1000,
                       steps_per_s={"ppo": 1200.0, "sac": 250.0, "td3": 400.0},
                       zoo=("ppo", "ppo-residual", "sac", "td3")),
+    unmodelled=UNMODELLED,
 )
 
 

@@ -1,0 +1,147 @@
+"""The residual friction model: its compiled kernel against the formula and against torch
+(the exported network), its derivative against finite differences and autograd, the
+fit against a known residual, the JSON record round trip and the checks."""
+
+import numpy as np
+import pytest
+import torch
+
+from nmpc_gym.agents.learned_friction import model_from_record, model_to_record
+from nmpc_gym.models.friction import (
+    LinearFrictionParams,
+    ResidualFriction,
+    check_friction_model,
+    friction_arrays,
+)
+from nmpc_gym.models.friction_residual import FrictionResidualNet, fit_friction_residual
+
+BASE = LinearFrictionParams((2.0, 1.0), (1.8, 0.9), (1.5, 0.8), (1.3, 0.7), (1.0, 0.5),
+                            (0.8, 0.4), (0.1, 0.1), 2.0, 0.05)
+V = np.concatenate([np.linspace(-2.0, 2.0, 41), [-1e-3, 1e-3, 0.0]])
+GRID = np.stack([V, -0.7 * V], axis=1)
+
+
+def _random_net(seed=3, hidden=5):
+    net = FrictionResidualNet(2, hidden, velocity_scale=(0.8, 0.5), seed=seed)
+    with torch.no_grad():
+        g = torch.Generator().manual_seed(seed)
+        net.a.copy_(torch.randn(2, hidden, generator=g, dtype=torch.float64))
+    return net
+
+
+def test_shaped_kernel_is_the_formula():
+    m = ResidualFriction.shaped(BASE, (2.0, 1.0), (0.25, 0.3), (4.0, 2.0), size=1.5)
+    h, _ = m.evaluate(GRID)
+    hb, _ = ResidualFriction(BASE).evaluate(GRID)
+    t = np.tanh(GRID / BASE.smoothing_velocity)
+    extra = 1.5 * (np.array([2.0, 1.0]) * t * np.exp(-np.abs(GRID) / np.array([0.25, 0.3]))
+                   + np.array([4.0, 2.0]) * GRID * np.abs(GRID))
+    np.testing.assert_allclose(h - hb, extra, rtol=1e-12, atol=1e-12)
+    # the base part is the linear model's own kernel
+    lin = np.array([BASE.torque(row) for row in GRID])
+    np.testing.assert_allclose(hb, lin, rtol=0, atol=0)
+
+
+def test_size_zero_is_the_base_exactly():
+    m = ResidualFriction.shaped(BASE, (2.0, 1.0), (0.25, 0.3), (4.0, 2.0), size=0.0)
+    for row in GRID:
+        assert np.array_equal(m.torque(row), BASE.torque(row))
+
+
+@pytest.mark.parametrize("which", ["shaped", "network"])
+def test_derivative_against_finite_differences(which):
+    if which == "shaped":
+        m = ResidualFriction.shaped(BASE, (2.0, 1.0), (0.25, 0.3), (4.0, 2.0))
+    else:
+        m = _random_net().export(BASE)
+    v = GRID[np.abs(GRID[:, 0]) > 1e-2]  # away from the kink of |v| (t(0) = 0 there)
+    h, dh = m.evaluate(v)
+    e = 1e-6
+    fd = (m.evaluate(v + e)[0] - m.evaluate(v - e)[0]) / (2 * e)
+    np.testing.assert_allclose(dh, fd, rtol=1e-6, atol=1e-6)
+
+
+def test_exported_network_matches_torch_and_autograd():
+    net = _random_net()
+    m = net.export(BASE)
+    v = torch.tensor(GRID, dtype=torch.float64, requires_grad=True)
+    r = net(v)
+    # d r_j / d v_j: the network of joint j sees only v_j
+    (grad,) = torch.autograd.grad(r.sum(), v)
+    h, dh = m.evaluate(GRID)
+    hb, dhb = ResidualFriction(BASE).evaluate(GRID)
+    np.testing.assert_allclose(h - hb, r.detach().numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dh - dhb, grad.numpy(), rtol=1e-10, atol=1e-10)
+
+
+def test_the_residual_vanishes_at_rest():
+    m = _random_net().export(BASE)
+    base = ResidualFriction(BASE)
+    assert np.allclose(m.torque(np.zeros(2)), base.torque(np.zeros(2)), atol=1e-12)
+
+
+def test_round_trip_through_the_record_and_back_to_torch():
+    m = _random_net().export(BASE)
+    back = model_from_record(model_to_record(m))
+    np.testing.assert_array_equal(back.as_array(), m.as_array())
+    net = FrictionResidualNet.from_exported(back, velocity_scale=(0.8, 0.5))
+    np.testing.assert_allclose(net.export(BASE).as_array(), m.as_array(), rtol=1e-15)
+    with pytest.raises(ValueError, match="not a ResidualFriction record"):
+        model_from_record({"type": "other"})
+
+
+def test_level_mask_and_scaled_agree():
+    m = ResidualFriction.shaped(BASE, (2.0, 1.0), (0.25, 0.3), (4.0, 2.0))
+    net = _random_net().export(BASE)
+    for model in (m, net):
+        k = 1.7
+        fp = model.as_array() * (1 + (k - 1) * model.level_mask())
+        np.testing.assert_allclose(fp, model.scaled(k).as_array(), rtol=1e-15)
+        np.testing.assert_allclose(model.scaled(k).evaluate(GRID)[0],
+                                   k * model.evaluate(GRID)[0], rtol=1e-12, atol=1e-12)
+
+
+def test_fit_recovers_a_known_residual_with_episode_offsets():
+    rng = np.random.default_rng(0)
+    n_ep, n = 6, 400
+    Vs = rng.uniform(-1.5, 1.5, size=(n_ep * n, 2))
+    truth = ResidualFriction.shaped(BASE, (2.0, 1.0), (0.25, 0.3), (4.0, 2.0))
+    R = truth.evaluate(Vs)[0] - ResidualFriction(BASE).evaluate(Vs)[0]
+    G = np.repeat(np.arange(n_ep), n)
+    T = np.tile(np.arange(n, dtype=float), n_ep)
+    offsets = rng.uniform(-3, 3, size=(n_ep, 2))
+    drift = rng.uniform(-0.005, 0.005, size=(n_ep, 2))
+    noisy = R + offsets[G] + drift[G] * T[:, None] + 0.1 * rng.standard_normal(R.shape)
+    fit = fit_friction_residual(Vs, noisy, hidden=8, groups=G, times=T, seed=1)
+    m = fit.net.export(BASE)
+    grid = np.stack([np.linspace(-1.4, 1.4, 57)] * 2, axis=1)
+    err = m.evaluate(grid)[0] - truth.evaluate(grid)[0]
+    # r(0) = 0 (friction vanishes at rest) identifies the constant: the episodes' offsets
+    # stay in their nuisance terms
+    assert np.sqrt((err ** 2).mean(axis=0)).max() < 0.15, err
+    assert all(e < 0.2 for e in fit.validation_rmse)
+
+
+def test_checks():
+    with pytest.raises(TypeError, match="LinearFrictionParams"):
+        ResidualFriction(object())
+    with pytest.raises(ValueError, match="one entry per joint"):
+        ResidualFriction(BASE, exp_level=(1.0,))
+    with pytest.raises(ValueError, match="exp_velocity"):
+        ResidualFriction(BASE, exp_velocity=(0.0, 1.0))
+    with pytest.raises(ValueError, match="together"):
+        ResidualFriction(BASE, weights=np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        ResidualFriction(BASE, weights=np.zeros((3, 3)), offsets=np.zeros((3, 3)),
+                         amplitudes=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="hidden"):
+        FrictionResidualNet(2, 0)
+    with pytest.raises(ValueError, match="shape"):
+        fit_friction_residual(np.zeros((20, 2)), np.zeros((20, 3)))
+    with pytest.raises(ValueError, match="together"):
+        fit_friction_residual(np.zeros((20, 2)), np.zeros((20, 2)), groups=np.zeros(20, int))
+    m = ResidualFriction(BASE)
+    assert check_friction_model("f", m, 2) is m
+    assert friction_arrays(m)[0] is m.kernel
+    with pytest.raises(ValueError, match="3 joints"):
+        check_friction_model("f", m, 3)
