@@ -146,7 +146,8 @@ def test_friction_arrays_pick_the_kernel_of_the_model_type():
     assert np.all(friction_torque(np.array([2.0, -1.0, 0.3]), zk, zp) == 0.0)
     with pytest.raises(TypeError, match="no_friction"):
         friction_arrays(None)
-    with pytest.raises(TypeError, match="LinearFrictionParams, TakagiSugenoFriction or ResidualFriction"):
+    with pytest.raises(TypeError,
+                       match="LinearFrictionParams, TakagiSugenoFriction or ResidualFriction"):
         friction_arrays("linear")
     assert check_friction_model("friction", None, 2) is None
     assert check_friction_model("friction", p, 2) is p
