@@ -33,6 +33,9 @@ __all__ = ["LEARNED_FOLDER", "learned_path", "load_learned", "make_learned_polic
 
 #: The zoo's folder of learned models.
 LEARNED_FOLDER = "nmpc-learned"
+_ARRAYS = ("exp_level", "exp_velocity", "quadratic", "weights", "offsets", "amplitudes",
+           "bias")
+_RANGE = ("velocity_low", "velocity_high")
 
 
 def learned_path(env_id: str, variant: str, zoo: str | Path | None = None) -> Path:
@@ -50,10 +53,11 @@ def model_to_record(model: ResidualFriction) -> dict[str, Any]:
     """A :class:`ResidualFriction` as JSON-ready lists."""
     if not isinstance(model, ResidualFriction):
         raise TypeError(f"model must be ResidualFriction, got {type(model).__name__}")
-    return {"type": "ResidualFriction", "base": asdict(model.base),
-            **{k: np.asarray(getattr(model, k)).tolist()
-               for k in ("exp_level", "exp_velocity", "quadratic", "weights", "offsets",
-                         "amplitudes", "bias")}}
+    out = {"type": "ResidualFriction", "base": asdict(model.base),
+           **{k: np.asarray(getattr(model, k)).tolist() for k in _ARRAYS}}
+    for k in _RANGE:  # JSON has no infinity: an open end is null
+        out[k] = [None if not np.isfinite(x) else float(x) for x in getattr(model, k)]
+    return out
 
 
 def model_from_record(record: dict[str, Any]) -> ResidualFriction:
@@ -63,10 +67,10 @@ def model_from_record(record: dict[str, Any]) -> ResidualFriction:
                          "file)")
     try:
         base = LinearFrictionParams(**record["base"])
+        ends = {k: [(-np.inf if k == "velocity_low" else np.inf) if x is None else x
+                    for x in record.get(k, [None] * base.n_joints)] for k in _RANGE}
         return ResidualFriction(base, **{k: np.asarray(record[k], dtype=np.float64)
-                                         for k in ("exp_level", "exp_velocity", "quadratic",
-                                                   "weights", "offsets", "amplitudes",
-                                                   "bias")})
+                                         for k in _ARRAYS}, **ends)
     except (KeyError, TypeError) as exc:
         raise ValueError(f"a damaged ResidualFriction record: {exc}") from None
 

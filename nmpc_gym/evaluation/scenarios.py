@@ -197,12 +197,14 @@ _SIGNAL_KWARGS = frozenset({"disturbance_scale", "noise_scale"})
 def plant_variant(name: str, env_id: str) -> str:
     """Which plant the scenario ``name`` runs for ``env_id``, as a model learned from data
     of it is filed (``nmpc-learned``): ``"default"`` where the scenario changes only the
-    disturbance or the noise (the plant's dynamics are the registered env's), else the
-    scenario's name."""
+    disturbance or the noise (the plant's dynamics are the registered env's);
+    ``"unmodelled"`` for every ``unmodelled@s`` (the sweep runs the model learned at size
+    1 on plants whose effect is ``s`` times as large: a learned model when the plant
+    drifts from its data); else the scenario's name."""
     scenario = get_scenario(name)
     if set(scenario.make_kwargs(env_id)) <= _SIGNAL_KWARGS:
         return "default"
-    return "unmodelled" if scenario.name == "unmodelled@1" else scenario.name
+    return "unmodelled" if scenario.name.startswith("unmodelled@") else scenario.name
 
 
 def scenario_names() -> list[str]:

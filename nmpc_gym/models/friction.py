@@ -64,17 +64,20 @@ of two models:
       column 9, 10, 11       F_e, v_e, F_q: an exponential Stribeck term and quadratic drag
       column 12              H: hidden units of the residual network (>= 0)
       column 13              b: the network's output bias
-      columns 14 + 3 k + 0..2  unit k = 0..H-1: (w_k, c_k, a_k)
+      column 14, 15          v_lo, v_hi: the velocity range the network is evaluated on
+      columns 16 + 3 k + 0..2  unit k = 0..H-1: (w_k, c_k, a_k)
 
   with the model (``t`` the linear model's switch: ``tanh(v / eps)``, or ``sign(v)`` for
   ``eps = 0``)::
 
       h(v) = h_linear(v) + F_e t(v) exp(-|v| / v_e) + F_q v |v|
-             + b + sum_k a_k tanh(w_k v + c_k)
+             + b + sum_k a_k tanh(w_k clip(v, v_lo, v_hi) + c_k)
 
-  The width of the array is ``14 + 3 H``. The same type holds a plant friction of another
-  shape than eq. (17) (``F_e``, ``F_q``; the ``unmodelled`` scenarios) and a controller's
-  nominal model plus a learned residual network (:mod:`nmpc_gym.models.friction_residual`).
+  (outside the range of its data a learned network is held at the range's edge instead
+  of extrapolated). The width of the array is ``16 + 3 H``. The same type holds a plant
+  friction of another shape than eq. (17) (``F_e``, ``F_q``; the ``unmodelled`` scenarios)
+  and a controller's nominal model plus a learned residual network
+  (:mod:`nmpc_gym.models.friction_residual`).
 
 Which model a row holds is decided by the model's Python type: every friction model has
 a compiled ``kernel`` ``(v, fp, j) -> (h, dh/dv)`` (:func:`linear_joint_friction`,
@@ -476,13 +479,15 @@ def linear_joint_friction(v, fp, j):
 
 
 #: First column of the residual network's units in a :class:`ResidualFriction` row.
-RESIDUAL_UNIT_OFFSET = 14
+RESIDUAL_UNIT_OFFSET = 16
 
 
 def _joint_vector(name: str, value, n: int, minimum: float | None = 0.0,
-                  positive: bool = False) -> np.ndarray:
+                  positive: bool = False, finite: bool = True) -> np.ndarray:
     out = np.array(check_numbers(f"ResidualFriction.{name}", value, minimum=minimum,
-                                 exclusive_minimum=positive, finite=True), dtype=np.float64)
+                                 exclusive_minimum=positive, finite=finite), dtype=np.float64)
+    if np.any(np.isnan(out)):
+        raise ValueError(f"ResidualFriction.{name} must not be NaN")
     if out.shape != (n,):
         raise ValueError(f"ResidualFriction.{name} needs one entry per joint ({n}), got "
                          f"{out.shape[0]}")
@@ -495,7 +500,7 @@ class ResidualFriction:
     """A linear friction model (eq. 17) plus a residual of another shape, per joint::
 
         h(v) = h_linear(v) + F_e t(v) exp(-|v| / v_e) + F_q v |v|
-               + b + sum_k a_k tanh(w_k v + c_k)
+               + b + sum_k a_k tanh(w_k clip(v, v_lo, v_hi) + c_k)
 
     (``t`` the linear model's switch, see the module docstring). Two uses: a plant friction
     of another shape than eq. (17) -- an exponential Stribeck curve with its own breakaway
@@ -521,6 +526,10 @@ class ResidualFriction:
     """a: the units' output weights, shape (n_joints, H)."""
     bias: tuple[float, ...] | np.ndarray = ()
     """b: the network's output bias per joint (default 0)."""
+    velocity_low: tuple[float, ...] | np.ndarray = ()
+    """v_lo: the network sees ``max(v, v_lo)`` (default -inf: no clip)."""
+    velocity_high: tuple[float, ...] | np.ndarray = ()
+    """v_hi: the network sees ``min(v, v_hi)`` (> v_lo; default +inf)."""
 
     def __post_init__(self):
         if not isinstance(self.base, LinearFrictionParams):
@@ -529,11 +538,17 @@ class ResidualFriction:
         n = self.base.n_joints
         for name, default, minimum, positive in (
                 ("exp_level", 0.0, 0.0, False), ("exp_velocity", 1.0, 0.0, True),
-                ("quadratic", 0.0, 0.0, False), ("bias", 0.0, None, False)):
+                ("quadratic", 0.0, 0.0, False), ("bias", 0.0, None, False),
+                ("velocity_low", -np.inf, None, False), ("velocity_high", np.inf, None, False)):
             value = getattr(self, name)
             if value is None or (not isinstance(value, np.ndarray) and len(value) == 0):
                 value = (default,) * n
-            object.__setattr__(self, name, _joint_vector(name, value, n, minimum, positive))
+            finite = not name.startswith("velocity_")
+            object.__setattr__(self, name, _joint_vector(name, value, n, minimum, positive,
+                                                         finite))
+        if np.any(self.velocity_low >= self.velocity_high):
+            raise ValueError(f"ResidualFriction: velocity_low must be < velocity_high, got "
+                             f"{self.velocity_low} and {self.velocity_high}")
         net = (self.weights, self.offsets, self.amplitudes)
         if all(a is None for a in net):
             net = (np.zeros((n, 0)),) * 3
@@ -598,6 +613,8 @@ class ResidualFriction:
         out[:, 11] = self.quadratic
         out[:, 12] = H
         out[:, 13] = self.bias
+        out[:, 14] = self.velocity_low
+        out[:, 15] = self.velocity_high
         units = np.stack([self.weights, self.offsets, self.amplitudes], axis=-1)
         out[:, RESIDUAL_UNIT_OFFSET:] = units.reshape(n, 3 * H)
         return out
@@ -617,12 +634,14 @@ class ResidualFriction:
         k = check_number("factor", factor, minimum=0.0, finite=True)
         return ResidualFriction(self.base.scaled(k), k * self.exp_level, self.exp_velocity,
                                 k * self.quadratic, self.weights, self.offsets,
-                                k * self.amplitudes, k * self.bias)
+                                k * self.amplitudes, k * self.bias, self.velocity_low,
+                                self.velocity_high)
 
     def with_base(self, base: LinearFrictionParams) -> ResidualFriction:
         """The same residual on another linear part (e.g. a controller's smoother switch)."""
         return ResidualFriction(base, self.exp_level, self.exp_velocity, self.quadratic,
-                                self.weights, self.offsets, self.amplitudes, self.bias)
+                                self.weights, self.offsets, self.amplitudes, self.bias,
+                                self.velocity_low, self.velocity_high)
 
 
 @njit(cache=True, no_cfunc_wrapper=True)
@@ -649,13 +668,25 @@ def residual_joint_friction(v, fp, j):
         h += fq * v * abs(v)
         dh += 2.0 * fq * abs(v)
     h += fp[j, 13]
-    for k in range(int(fp[j, 12] + 0.5)):
-        b = 14 + 3 * k
-        w = fp[j, b]
-        a = fp[j, b + 2]
-        t = np.tanh(w * v + fp[j, b + 1])
-        h += a * t
-        dh += a * w * (1.0 - t * t)
+    n_units = int(fp[j, 12] + 0.5)
+    if n_units > 0:
+        lo = fp[j, 14]
+        hi = fp[j, 15]
+        inside = 1.0
+        vv = v
+        if v <= lo:
+            vv = lo
+            inside = 0.0
+        elif v >= hi:
+            vv = hi
+            inside = 0.0
+        for k in range(n_units):
+            b = 16 + 3 * k
+            w = fp[j, b]
+            a = fp[j, b + 2]
+            t = np.tanh(w * vv + fp[j, b + 1])
+            h += a * t
+            dh += inside * a * w * (1.0 - t * t)
     return h, dh
 
 

@@ -71,8 +71,10 @@ class FrictionResidualNet(nn.Module):
         z = v[..., :, None] / self.scale[:, None] * self.w + self.c
         return (self.a * (torch.tanh(z) - torch.tanh(self.c))).sum(-1)
 
-    def export(self, base: LinearFrictionParams) -> ResidualFriction:
-        """The controller's model ``base + r`` for the compiled kernels (no torch)."""
+    def export(self, base: LinearFrictionParams, velocity_range=None) -> ResidualFriction:
+        """The controller's model ``base + r`` for the compiled kernels (no torch);
+        ``velocity_range``: ``(low, high)`` per joint, the range of the data the network
+        was fitted on (outside it the network is held at the edge; default: no clip)."""
         if not isinstance(base, LinearFrictionParams):
             raise TypeError(f"base must be LinearFrictionParams, got {type(base).__name__}")
         if base.n_joints != self.n_joints:
@@ -80,8 +82,10 @@ class FrictionResidualNet(nn.Module):
         with torch.no_grad():
             w = (self.w / self.scale[:, None]).numpy().copy()
             bias = -(self.a * torch.tanh(self.c)).sum(-1)
+            lo, hi = ((), ()) if velocity_range is None else velocity_range
             return ResidualFriction(base, weights=w, offsets=self.c.numpy().copy(),
-                                    amplitudes=self.a.numpy().copy(), bias=bias.numpy().copy())
+                                    amplitudes=self.a.numpy().copy(), bias=bias.numpy().copy(),
+                                    velocity_low=lo, velocity_high=hi)
 
     @classmethod
     def from_exported(cls, model: ResidualFriction, velocity_scale=1.0) -> FrictionResidualNet:

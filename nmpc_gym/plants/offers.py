@@ -254,7 +254,7 @@ SHARED_SWEEPS: tuple[Sweep, ...] = (
     Sweep("noise", "measurement noise / nominal", (1.0, 2.0, 3.0, 5.0), 1.0,
           lambda spec, v: {"noise_scale": v}),
     Sweep("unmodelled", "unmodelled effect / the unmodelled scenario's (0: the default "
-          "plant)", (0.25, 0.5, 1.0, 1.5, 2.0), 1.0, lambda spec, v: _unmodelled(spec, v)),
+          "plant)", (0.5, 1.0, 2.0), 1.0, lambda spec, v: _unmodelled(spec, v)),
 )
 
 

@@ -251,7 +251,7 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
                                     iterations=st.iterations, seed=k, init=net, groups=G,
                                     times=T)
         net = fit.net
-        friction = net.export(base)
+        friction = net.export(base, (V.min(axis=0), V.max(axis=0)))
         rounds.append({
             "round": k, "env_steps": env_steps, "samples": fit.samples,
             "train_rmse": fit.train_rmse, "validation_rmse": fit.validation_rmse,

@@ -145,3 +145,22 @@ def test_checks():
     assert friction_arrays(m)[0] is m.kernel
     with pytest.raises(ValueError, match="3 joints"):
         check_friction_model("f", m, 3)
+
+
+def test_the_network_is_held_at_the_edges_of_its_velocity_range():
+    net = _random_net()
+    m = net.export(BASE, velocity_range=((-0.5, -0.2), (0.5, 0.3)))
+    base = ResidualFriction(BASE)
+    v = np.array([[0.9, -0.9], [0.5, -0.2], [1.7, 0.3], [-2.0, -1.0], [-0.5, 0.3]])
+    r = m.evaluate(v)[0] - base.evaluate(v)[0]
+    edge = np.array([[0.5, -0.2], [0.5, -0.2], [0.5, 0.3], [-0.5, -0.2], [-0.5, 0.3]])
+    with torch.no_grad():
+        expected = net(torch.tensor(edge)).numpy()
+    np.testing.assert_allclose(r, expected, rtol=1e-12, atol=1e-12)
+    # outside the range the derivative is the base's
+    out = np.array([[0.9, -0.9], [-2.0, 1.0]])
+    np.testing.assert_allclose(m.evaluate(out)[1], base.evaluate(out)[1], rtol=1e-12)
+    back = model_from_record(model_to_record(m))
+    np.testing.assert_array_equal(back.as_array(), m.as_array())
+    with pytest.raises(ValueError, match="velocity_low must be < velocity_high"):
+        net.export(BASE, velocity_range=((0.5, 0.0), (0.1, 1.0)))

@@ -93,4 +93,6 @@ def test_plant_variants_of_the_scenarios():
     assert scenario_variant("mismatch", ROBOT) == "mismatch"
     assert scenario_variant("unmodelled", ROBOT) == "unmodelled"
     assert scenario_variant("unmodelled@1", ROBOT) == "unmodelled"
-    assert scenario_variant("unmodelled@0.5", ROBOT) == "unmodelled@0.5"
+    # the sweep runs the model of size 1 on the other sizes
+    assert scenario_variant("unmodelled@0.5", ROBOT) == "unmodelled"
+    assert scenario_variant("friction@2", ROBOT) == "friction@2"
