@@ -3,6 +3,13 @@ on the default scenario.
 
     nmpc-gym tune [--stage noise|weights] [--env ID ...] [--scales ...]
         [--episodes 8] [--seed 1000] [--workers 2] [--out FILE]
+    nmpc-gym tune --stage optuna [--env ID ...] [--budget-steps 150000] [--storage URL]
+        [--study-name NAME] ...
+
+``--stage optuna``: the tuned NMPC (``nmpc-tuned``), a black-box search (Optuna's TPE)
+of factors of every NMPC weight and adaptive-EKF covariance on an env-step budget,
+distributed over processes sharing a storage; its options and output are
+:mod:`nmpc_gym.evaluation.tune_optuna`'s (``nmpc-gym tune --stage optuna --help``).
 
 ``--stage weights`` (``--out`` default ``reports/tuning_weights.json``, ``--scales``
 default 0.1 0.3 1 3 10): for each env, the paper's NMPC + EKF (policy ``nmpc``) with the
@@ -136,14 +143,45 @@ def _check_out(parser: argparse.ArgumentParser, out: Path) -> None:
         parser.error(str(exc))
 
 
+def _stage(argv: Sequence[str]) -> str | None:
+    """The ``--stage`` of ``argv`` (None where it has none or it is malformed: the full
+    parser reports that)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--stage")
+    try:
+        known, _ = pre.parse_known_args(argv)
+    except SystemExit:
+        return None
+    return known.stage
+
+
+def _without_stage(argv: Sequence[str]) -> list[str]:
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--stage":
+            skip = True
+        elif not a.startswith("--stage="):
+            out.append(a)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if _stage(argv) == "optuna":
+        from nmpc_gym.evaluation import tune_optuna
+
+        return tune_optuna.main(_without_stage(argv))
     p = argparse.ArgumentParser(prog="nmpc-gym tune", description=__doc__.split(
         "\n\n")[1], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--env", action="append", help="env id or short name (repeatable; "
                    "default: the shipped three)")
-    p.add_argument("--stage", choices=tuple(STAGES), default="noise",
-                   help="what to tune: the adaptive EKF's initial_noise_scale (noise) or "
-                   "a scale of the NMPC's state weights (weights)")
+    p.add_argument("--stage", choices=(*STAGES, "optuna"), default="noise",
+                   help="what to tune: the adaptive EKF's initial_noise_scale (noise), "
+                   "a scale of the NMPC's state weights (weights), or every NMPC weight "
+                   "and EKF covariance by Optuna on an env-step budget (optuna: its own "
+                   "options, see --stage optuna --help)")
     p.add_argument("--scales", type=float, nargs="+", default=None,
                    help="candidate scales (default: 1 2 4 8 for noise, 0.1 0.3 1 3 10 "
                    "for weights)")
@@ -179,8 +217,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                                  initializer=init_worker, initargs=(os.getpid(),)) as pool:
             rows = list(pool.map(run_candidate, tasks))
     report: dict[str, Any] = {
-        "command": "nmpc-gym tune " + " ".join(
-            argv if argv is not None else sys.argv[1:]),
+        "command": "nmpc-gym tune " + " ".join(argv),
         "stage": args.stage, "tuned": what,
         "policy": "nmpc" if args.stage == "weights" else "nmpc-adaptive",
         "scenario": "default", "seeds": [args.seed, args.seed + args.episodes - 1],
