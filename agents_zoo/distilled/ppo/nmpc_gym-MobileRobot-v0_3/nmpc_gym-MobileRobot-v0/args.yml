@@ -1,0 +1,10 @@
+algo: ppo
+device: cpu
+env: nmpc_gym/MobileRobot-v0
+env_kwargs: {}
+gym_packages:
+- nmpc_gym
+log_folder: distilled
+n_timesteps: 53906
+seed: 2
+variant: distilled
