@@ -3,10 +3,12 @@
     nmpc-gym evaluate     --env crane --policy nmpc --policy ppo --episodes 8
     nmpc-gym leaderboard  [--quick] [--robustness]
     nmpc-gym robustness   [--sweep load ...]
-    nmpc-gym tune         [--stage noise|weights]
+    nmpc-gym tune         [--stage noise|weights|optuna]
     nmpc-gym train        --algo ppo --env nmpc_gym/Arm-v0
     nmpc-gym train-sweep  [--dry-run]
     nmpc-gym train-friction
+    nmpc-gym learn        --env nmpc_gym/Arm-v0 --scenario unmodelled
+    nmpc-gym distill      --env nmpc_gym/Arm-v0 --seed 0 -f agents_zoo/distilled
     nmpc-gym realtime     --env crane --policy nmpc --duration 2
     nmpc-gym compile      [--jobs 2] [ENV_ID ...]
 
@@ -53,6 +55,11 @@ COMMANDS: dict[str, Command] = {
                            ("rl",)),
     "train-friction": Command("nmpc_gym.training.friction",
                               "identify the neuro-fuzzy friction model", ("rl",)),
+    "learn": Command("nmpc_gym.training.learned_model",
+                     "fit nmpc-learned's friction correction from closed-loop data", ("rl",)),
+    "distill": Command("nmpc_gym.training.distill",
+                       "distil NMPC + adaptive EKF into an MLP policy by DAgger (nmpc-distilled)",
+                       ("rl",)),
     "compile": Command("nmpc_gym.evaluation.warm",
                        "compile every plant's kernels into numba's cache (no first-use wait)"),
     "realtime": Command("nmpc_gym.realtime.__main__",
@@ -65,7 +72,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "torch": "rl", "stable_baselines3": "rl", "sb3_contrib": "rl", "rl_zoo3": "rl",
     "yaml": "rl", "tensorboard": "rl", "zmq": "realtime", "matplotlib": "report",
     "rich": "report", "tqdm": "report", "rliable": "report", "pandas": "report",
-    "ray": "ray", "casadi": "dev", "sympy": "dev",
+    "ray": "ray", "casadi": "dev", "sympy": "dev", "optuna": "tune",
 }
 
 

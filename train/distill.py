@@ -1,9 +1,5 @@
-"""``python -m train.distill``: distil NMPC + adaptive EKF into an MLP policy by DAgger
-(:func:`nmpc_gym.training.distill.main`)."""
+"""``python -m train.distill``: ``nmpc-gym distill`` (:mod:`nmpc_gym.training.distill`)."""
 
-import sys
+from nmpc_gym.commands import run_program
 
-from nmpc_gym.training.distill import main
-
-if __name__ == "__main__":
-    sys.exit(main())
+run_program(__name__, "distill")

@@ -711,7 +711,7 @@ def _cli_args(cfg: DAggerConfig, folder: Path | str) -> list[str]:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line of ``python -m train.distill``."""
     p = argparse.ArgumentParser(
-        prog="python -m train.distill",
+        prog="nmpc-gym distill",
         description="Distil NMPC + adaptive EKF into an MLP policy (SB3 PPO MlpPolicy) by "
                     "DAgger; writes an rl_zoo3-layout PPO run <FOLDER>/ppo/<EnvName>_<seed+1>.")
     p.add_argument("--env", required=True, help="env id, e.g. nmpc_gym/Arm-v0")
