@@ -302,6 +302,56 @@ class NMPCPolicy:
                              f"[-1, 1], got {action!r}")
         self.set_applied_input(action_to_input(np.clip(a, -1.0, 1.0), self._lo, self._hi), i)
 
+    def set_known_disturbance(self, r, i: int = 0) -> None:
+        """A known input disturbance ``r`` of env ``i`` (plant units, shape ``(nu,)``),
+        added to the EKF's disturbance estimate over the whole horizon in the next solves:
+        the NMPC plans with ``D = d_hat + r`` (``d_hat`` with its rate where the EKF has
+        one) and keeps its input limits. The EKF is not told: it keeps estimating ``d``
+        from the input applied (``r`` is a correction of the prediction model, not an
+        input: an EKF that predicted with ``u + r`` would converge to ``d - r`` and cancel
+        it). Where the limits are not active the plan moves by about ``-r``.
+
+        Call it after :meth:`predict`; it holds until it is set again and ends with env
+        ``i``'s episode (its memory is restarted at an episode start and by
+        :meth:`reset`). ``None`` or zeros clear it (the solves are then bit for bit those
+        without it)."""
+        if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
+            raise TypeError(f"i must be an int (the env's row in the batch), got {i!r}")
+        mem = self._memory.get(int(i))
+        if mem is None:
+            raise ValueError(f"env {int(i)} has no memory to hold a known disturbance: call "
+                             f"predict() first")
+        if r is None:
+            mem["r"] = None
+            return
+        r = np.asarray(r, dtype=np.float64)
+        if r.shape != (self.spec.nu,) or not np.isfinite(r).all():
+            raise ValueError(f"the known disturbance must be {self.spec.nu} finite numbers "
+                             f"(plant units), got {r!r}")
+        mem["r"] = r.copy() if np.any(r != 0.0) else None
+
+    def known_disturbance(self, i: int = 0) -> np.ndarray | None:
+        """The known input disturbance env ``i``'s next solve adds (a copy; None: none)."""
+        mem = self._memory.get(int(i))
+        r = None if mem is None else mem.get("r")
+        return None if r is None else r.copy()
+
+    def _with_known(self, r: np.ndarray, setup: tuple, U_prev) -> tuple:
+        """The set-up ``(x0, D, Ur, U0, Yd, Xd, Ur_cost)`` with the known disturbance
+        ``r`` added to ``D`` and what depends on it recomputed as the set-up computes it:
+        the initial approximation ``Ur`` (minus the disturbance), the warm start's rows
+        taken from it (all without a previous solution, the last one with it; clipped)
+        and ``Ur_cost``."""
+        x0, D, Ur, U0, Yd, Xd, Ur_cost = setup
+        D = D + r
+        Ur = Ur - r
+        U0 = np.array(U0, dtype=np.float64)
+        rows = slice(None) if U_prev is None else slice(-1, None)
+        U0[rows] = np.minimum(np.maximum(Ur[rows], self._lo), self._hi)
+        Ur_cost = (np.ascontiguousarray(Ur) if self.spec.feedforward.weight_on_deviation
+                   else np.zeros_like(Ur))
+        return x0, D, Ur, U0, Yd, Xd, Ur_cost
+
     # ------------------------------------------------------------------ per env
     def _start_estimator(self, y: np.ndarray, preview: np.ndarray, status: str):
         """A new EKF started from the measurement ``y`` (unmeasured states such as the
@@ -586,15 +636,18 @@ class NMPCPolicy:
         try:
             with np.errstate(**RAISE):
                 if setup is None:
-                    x0, D, Ur, U0, Yd, Xd, Ur_cost, p, fp = self._python_setup(
-                        est, preview, U_prev)
-                    check = (x0, D, Ur, U0)
+                    *setup, p, fp = self._python_setup(est, preview, U_prev)
+                    check = (setup[0], setup[1], setup[2], setup[3])
                 else:
-                    x0, D, Ur, U0, Yd, Xd, Ur_cost = setup
                     p, fp = self._p, self._fp
                     # x0 and D come from the estimate, whose finiteness the compiled
                     # set-up has checked: the feedforward parts are left to check
-                    check = (Ur, U0)
+                    check = (setup[2], setup[3])
+                known = mem.get("r")
+                if known is not None:  # set_known_disturbance: D + r and what uses D
+                    setup = self._with_known(known, tuple(setup), U_prev)
+                    check = (*check, setup[1], setup[2], setup[3])
+                x0, D, Ur, U0, Yd, Xd, Ur_cost = setup
             if not all(np.isfinite(a).all() for a in check):
                 why = "no problem: the initial approximation is not finite"
         except NUMERICAL_ERRORS as err:
@@ -672,8 +725,9 @@ class NMPCPolicy:
         picked, eargs, rows, prevs = [], [], [], []
         for i in range(y.shape[0]):
             mem = self._memory.get(i)
-            if starts[i] or mem is None or not self._batchable(mem):
-                continue
+            if starts[i] or mem is None or mem.get("r") is not None \
+                    or not self._batchable(mem):
+                continue  # (a known disturbance is added by the single-env path)
             a = mem["est"].fused_args(mem["u"], y[i])
             if a is None:
                 continue

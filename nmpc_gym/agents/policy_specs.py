@@ -28,6 +28,7 @@ __all__ = [
     "PolicySpec",
     "algo_names",
     "controller_fingerprint",
+    "mix_agents",
     "model_fingerprint",
     "parse_policy",
     "policy_kinds",
@@ -75,6 +76,13 @@ def shipped_agents() -> tuple[str, ...]:
     return tuple(f"{a}-{v}" if v else a for v in _SHIPPED_VARIANTS for a in _SHIPPED_ALGOS)
 
 
+def mix_agents() -> tuple[str, ...]:
+    """The store's agent names of the NMPC mixes (``("ppo-nmpc-residual-ocp",)``): the runs
+    their policy kinds load (:data:`nmpc_gym.agents.store.NMPC_MIXES`)."""
+    store = _store()
+    return tuple(store.agent_name(*pair) for pair in getattr(store, "NMPC_MIXES", {}).values())
+
+
 def _default_zoo() -> Path | None:
     root = _store("zoo_layout").default_zoo()
     return None if root is None else Path(root)
@@ -101,9 +109,17 @@ class PolicySpec:
 
     @property
     def is_rl(self) -> bool:
-        """A learned agent: a shipped one or ``ALGO:PATH``."""
+        """A learned agent: a shipped one (an NMPC mix's too) or ``ALGO:PATH``."""
         return self.kind != FACTORY_KIND and (self.path is not None or self.agent in
-                                              shipped_agents())
+                                              shipped_agents() or self.agent in mix_agents())
+
+    @property
+    def mix(self) -> str | None:
+        """The policy kind of a shipped NMPC mix (``"nmpc-residual"``: its store agent
+        ``ppo-nmpc-residual-ocp`` runs on top of an NMPC), ``None`` for any other spec."""
+        if self.path is not None or self.kind == FACTORY_KIND:
+            return None
+        return next((name for name, k in _KINDS.items() if k.agent == self.agent), None)
 
     @property
     def is_shipped(self) -> bool:
@@ -139,6 +155,8 @@ class PolicySpec:
         its classical baseline)."""
         if self.is_factory:
             return str(self.path)
+        if self.mix is not None:
+            return str(_KINDS[self.mix].label)
         if self.is_rl:
             return (self.kind.upper() + (f" ({self.variant})" if self.variant else "")
                     + ("" if self.path is None else f" ({self.path})"))
@@ -159,6 +177,9 @@ class PolicyKind:
         a plant (``None``: it can; no function: every plant).
     :param learned: whether it is a shipped agent with trained runs (:func:`agent_runs`).
     :param builtin: whether it is one of this package's kinds (not registered by a user).
+    :param agent: the store's agent whose runs a learned kind loads where it is not the
+        kind's name (an NMPC mix: ``nmpc-residual`` loads ``ppo-nmpc-residual-ocp``,
+        :data:`nmpc_gym.agents.store.NMPC_MIXES`); ``None``: the kind's name.
     """
 
     name: str
@@ -167,6 +188,7 @@ class PolicyKind:
     unavailable: Callable[[Any], str | None] | None = None
     learned: bool = False
     builtin: bool = True
+    agent: str | None = None
 
 
 # ---------------------------------------------------------------------------- built-ins
@@ -278,7 +300,17 @@ def _builtin_kinds() -> dict[str, PolicyKind]:
         algo, _, variant = name.partition("-")
         label = algo.upper() + (f" ({variant})" if variant else "")
         kinds[name] = PolicyKind(name, label, _factory("learned", "_learned"), learned=True)
+    # the NMPC mixes: a learned agent on top of NMPC + adaptive EKF (every shipped
+    # training seed, as the agents above)
+    for name, (algo, variant) in _store().NMPC_MIXES.items():
+        kinds[name] = PolicyKind(name, _MIX_LABELS.get(name, name),
+                                 _factory("registry", "_nmpc_mix"), _no_adaptive(name),
+                                 learned=True, agent=_store().agent_name(algo, variant))
     return kinds
+
+
+#: The report labels of the NMPC mixes.
+_MIX_LABELS = {"nmpc-residual": "NMPC+adaptive EKF + PPO residual"}
 
 
 _KINDS: dict[str, PolicyKind] = _builtin_kinds()
@@ -393,8 +425,8 @@ def parse_policy(spec: str) -> PolicySpec:
     if name not in _KINDS:
         hint = f" ({name} needs a model: {name}:PATH)" if _is_algo(name) else ""
         raise ValueError(f"unknown policy {text!r}{hint}; {_known()}")
-    if _KINDS[name].learned:
-        algo, _, variant = name.partition("-")
+    if _KINDS[name].learned:  # the store's agent: algo-variant
+        algo, _, variant = (_KINDS[name].agent or name).partition("-")
         return PolicySpec(text, algo, None, variant)
     return PolicySpec(text, name)
 
@@ -413,7 +445,10 @@ def policy_unavailable(spec: str | PolicySpec, plant: Any) -> str | None:
     from nmpc_gym.plants.spec import get_plant
 
     spec = _as_spec(spec)
-    kind = None if spec.is_rl or spec.is_factory else _KINDS.get(spec.kind)
+    if spec.mix is not None:
+        kind = _KINDS[spec.mix]
+    else:
+        kind = None if spec.is_rl or spec.is_factory else _KINDS.get(spec.kind)
     if kind is None or kind.unavailable is None:
         return None
     return kind.unavailable(get_plant(plant))

@@ -13,12 +13,18 @@ real-time runner and the benchmarks all make their policies here. A *spec* is on
 - a shipped agent of the zoo: ``ppo``, ``sac``, ``td3`` and their variants
   ``ppo-residual``, ``ppo-stack``, ... (every training seed of it,
   :func:`agent_runs`);
+- a shipped mix of NMPC and RL: ``nmpc-residual`` (a PPO residual over NMPC + adaptive
+  EKF, :class:`~nmpc_gym.agents.residual_nmpc.NMPCResidualPolicy`; every training seed of
+  the store's runs of the shipped mode, ``ppo-nmpc-residual-ocp``,
+  :data:`nmpc_gym.agents.store.NMPC_MIXES`);
 - ``ALGO:PATH``: a model trained with stable-baselines3, sb3-contrib (or SBX, where
   installed) by the algorithm ``ALGO`` under rl_zoo3's name (``a2c``, ``ddpg``, ``ppo``,
   ``sac``, ``td3``, ``tqc``, ``trpo``, ``ars``, ``crossq``, ``ppo_lstm``, ...:
   ``nmpc_gym.agents.store.ALGO_NAMES``); ``PATH`` is the model zip or its run folder
   (its ``vecnormalize.pkl`` and ``config.json`` are used). A recurrent policy's state is
-  carried from step to step and reset at each episode's start;
+  carried from step to step and reset at each episode's start. A run trained on top of
+  the NMPC (its ``config.yml`` names the ``env_wrapper``
+  :class:`~nmpc_gym.agents.residual_nmpc.NMPCResidualWrapper`) is loaded as its mix;
 - ``module:factory``: ``factory(env)`` from the importable ``module`` returns any object
   with a callable ``predict(obs, state, episode_start, deterministic)``;
 - a kind registered with :func:`register_policy_kind` (register it in a module that the
@@ -129,6 +135,46 @@ def _nmpc(env: Any, spec: PolicySpec) -> Any:
     return NMPCPolicy.for_env(env)
 
 
+def _nmpc_mix(env: Any, spec: PolicySpec, run: AgentRun | None = None,
+              zoo: str | Path | None = None) -> Any:
+    """The NMPC mix of ``spec`` (``nmpc-residual``, or ``ALGO:PATH`` of a run trained on
+    the wrapper) for the plain env ``env``: its NMPC and the trained model of ``run``
+    (default: the first of :func:`agent_runs`), the wrapper's settings read from the run."""
+    from nmpc_gym.agents.learned import _check_agent_env, _env_id
+    from nmpc_gym.agents.residual_nmpc import NMPCResidualPolicy
+
+    env_id = _env_id(env)
+    if run is None:
+        run = _first_run(spec, env_id, zoo)
+    _check_agent_env(spec, run, env, env_id)
+    source = run.zoo_run if run.zoo_run is not None else run.folder
+    try:
+        return NMPCResidualPolicy.from_run(env, source)
+    except (FileNotFoundError, ValueError, RuntimeError, ImportError):
+        raise
+    except Exception as exc:  # a damaged model or statistics file
+        raise ValueError(f"agent {spec.spec!r} (seed {run.train_seed}) at {run.folder} could "
+                         f"not be loaded ({type(exc).__name__}: {exc}); retrain it with "
+                         f"`nmpc-gym train --algo {spec.kind} --variant "
+                         f"{spec.variant or 'nmpc-residual'} --env {env_id}`") from None
+
+
+def _trained_on_nmpc(spec: PolicySpec) -> bool:
+    """Whether the model of ``ALGO:PATH`` was trained on top of the NMPC (its run's
+    ``config.yml`` names the residual wrapper)."""
+    if spec.path is None or not Path(spec.path).is_dir():
+        return False
+    from nmpc_gym.agents import agent_loading, zoo_layout
+    from nmpc_gym.agents.residual_nmpc import residual_settings
+
+    try:
+        params = agent_loading.agent_info(spec.path).params
+        residual_settings(zoo_layout._read_mapping(params / "config.yml"))
+    except (OSError, ValueError, TypeError):
+        return False
+    return True
+
+
 def _baseline(env: Any, spec: PolicySpec) -> Any:
     return _info(env.unwrapped.plant_spec).baseline.factory(env)
 
@@ -220,6 +266,8 @@ def make_policy(spec: str | PolicySpec, env: Any, *, zoo: str | Path | None = No
         why = policy_unavailable(spec, plant)
         if why is not None:
             raise ValueError(f"policy {spec.spec!r}: {why}")
+    if spec.mix is not None or (spec.is_rl and _trained_on_nmpc(spec)):
+        return _nmpc_mix(env, spec, run, zoo)
     if spec.is_rl:
         return _learned(env, spec, run, zoo)
     if spec.is_factory:

@@ -26,7 +26,12 @@ says it is complete; a run of ``rl_zoo3.train`` once it has a model. Agents trai
 other env arguments than the plain ones (a *variant*: the residual-action agents,
 ``gym.make(..., action="residual")``, the frame-stacked ``frame_stack: 4`` ones) live in a
 subfolder of the same layout (:data:`VARIANTS`; agent names ``ppo-residual``,
-``ppo-stack``).
+``ppo-stack``). The agents on top of an NMPC (``nmpc-residual``: a residual over NMPC +
+adaptive EKF, trained with rl_zoo3's ``env_wrapper``
+:class:`~nmpc_gym.agents.residual_nmpc.NMPCResidualWrapper`) live in their variants'
+subfolders too (:data:`~nmpc_gym.agents.zoo_layout.NMPC_VARIANTS`, agent names
+``ppo-nmpc-residual``, ``ppo-nmpc-residual-ocp``); they are policy kinds of their own
+(:data:`NMPC_MIXES`), not plain agents of :func:`agent_names`.
 
 **Trust.** Model zips and ``vecnormalize.pkl`` are pickles: loading one runs the code it
 names. Load agent folders only from sources you trust. The file names a ``config.json``
@@ -48,6 +53,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from nmpc_gym.agents.zoo_layout import (
+    NMPC_VARIANTS,
     VARIANTS,
     _read_json,
     _read_mapping,
@@ -65,6 +71,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "ALGO_NAMES",  # noqa: F822 - computed on first use (module __getattr__)
+    "NMPC_MIXES",
     "RL_EXTRA",
     "SHIPPED_ALGOS",
     "SHIPPED_ENV_IDS",
@@ -97,6 +104,20 @@ VARIANT_ENV_KWARGS: dict[str, dict[str, Any]] = {
 #: the normalised observations, oldest first, zeros before the episode's first).
 VARIANT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "": {}, "residual": {}, "stack": {"frame_stack": 4}}
+#: The residual agents over NMPC + adaptive EKF (:mod:`nmpc_gym.agents.residual_nmpc`):
+#: rl_zoo3's ``env_wrapper`` runs the NMPC under the agent, in mode ``"action"`` (the
+#: residual added to the NMPC's action) or ``"ocp"`` (a known disturbance in its problem).
+_RESIDUAL_WRAPPER = "nmpc_gym.agents.residual_nmpc.NMPCResidualWrapper"
+for _variant, _mode in (("nmpc-residual", "action"), ("nmpc-residual-ocp", "ocp")):
+    VARIANT_ENV_KWARGS[_variant] = {}
+    VARIANT_HYPERPARAMS[_variant] = {"env_wrapper": [{_RESIDUAL_WRAPPER: {
+        "mode": _mode, "scale": 0.1, "estimator": "adaptive"}}]}
+del _variant, _mode
+#: The mixes of NMPC and RL the store holds: policy kind -> ``(algo, variant)`` of its runs
+#: (variants of :data:`~nmpc_gym.agents.zoo_layout.NMPC_VARIANTS`). The ``nmpc-residual``
+#: kind is the shipped mode's variant: mode ``"ocp"`` (on the arm's board episodes it came
+#: closer to ``nmpc-adaptive`` than mode ``"action"``; docs/mixed.md).
+NMPC_MIXES: dict[str, tuple[str, str]] = {"nmpc-residual": ("ppo", "nmpc-residual-ocp")}
 #: The groups of the shipped training set, ``(algo, variant)`` in priority order; which
 #: envs each group trains on, each plant declares (the ``zoo`` of its
 #: :class:`~nmpc_gym.plants.offers.Training`).
@@ -264,9 +285,10 @@ def parse_agent(agent: str) -> tuple[str, str]:
     if not _known_algo(algo):
         raise ValueError(f"unknown agent {agent!r}: the algorithm must be one of rl_zoo3's "
                          f"{sorted(_algo_table())} (shipped agents: {list(agent_names())})")
-    if variant not in VARIANTS:
+    if variant not in VARIANTS and variant not in NMPC_VARIANTS:
         raise ValueError(f"unknown agent {agent!r}: the variant must be one of "
-                         f"{[v for v in VARIANTS if v]} or none (agents: {list(agent_names())})")
+                         f"{[v for v in (*VARIANTS, *NMPC_VARIANTS) if v]} or none (agents: "
+                         f"{list(agent_names())}; on top of the NMPC: {list(NMPC_MIXES)})")
     return algo, variant
 
 

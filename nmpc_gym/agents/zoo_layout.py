@@ -21,6 +21,7 @@ import numpy as np
 __all__ = [
     "AGENTS_ZOO",
     "CONFIG_JSON",
+    "NMPC_VARIANTS",
     "VARIANTS",
     "ZOO_ENV_VAR",
     "default_zoo",
@@ -44,6 +45,11 @@ AGENTS_ZOO = Path(__file__).resolve().parents[2] / "agents_zoo"
 ZOO_ENV_VAR = "NMPC_GYM_ZOO"
 #: Agent-name suffix -> subfolder of the store holding that variant ("" = the plain agents).
 VARIANTS: dict[str, str] = {"": "", "residual": "residual", "stack": "stack"}
+#: The variants whose agents act on top of an NMPC (an env wrapper runs the NMPC: the
+#: policy kinds of :data:`nmpc_gym.agents.store.NMPC_MIXES`, not plain agents of the
+#: env): agent-name suffix -> subfolder, as :data:`VARIANTS`.
+NMPC_VARIANTS: dict[str, str] = {"nmpc-residual": "nmpc-residual",
+                                 "nmpc-residual-ocp": "nmpc-residual/ocp"}
 #: The project's record of a run, written last: a run of ``nmpc-gym train`` without it
 #: is not complete.
 CONFIG_JSON = "config.json"
@@ -90,10 +96,11 @@ def env_name(env_id: str) -> str:
 
 
 def _variant_root(root: Path | str, variant: str) -> Path:
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}; known: {list(VARIANTS)}")
+    folders = {**VARIANTS, **NMPC_VARIANTS}
+    if variant not in folders:
+        raise ValueError(f"unknown variant {variant!r}; known: {list(folders)}")
     root = Path(root)
-    return root / VARIANTS[variant] if VARIANTS[variant] else root
+    return root / folders[variant] if folders[variant] else root
 
 
 def run_folder(root: Path | str, algo: str, env_id: str, seed: int, variant: str = "") -> Path:

@@ -246,10 +246,10 @@ def _device(text: str) -> str:
 
 def _variant(text: str) -> str:
     value = "" if text in ("", "plain") else text
-    if value not in zoo_layout.VARIANTS:
+    known = (*zoo_layout.VARIANTS, *zoo_layout.NMPC_VARIANTS)
+    if value not in known:
         raise argparse.ArgumentTypeError(
-            f"unknown variant {text!r}; known: plain, "
-            f"{', '.join(v for v in zoo_layout.VARIANTS if v)}")
+            f"unknown variant {text!r}; known: plain, {', '.join(v for v in known if v)}")
     return value
 
 
@@ -261,8 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0,
                    help="training seed (rl_zoo3 exp id seed + 1)")
     p.add_argument("--variant", type=_variant, default="",
-                   help="plain (default) or residual (action='residual', stored under "
-                        "<folder>/residual)")
+                   help="plain (default), residual (action='residual', stored under "
+                        "<folder>/residual), stack, or nmpc-residual / nmpc-residual-ocp (a "
+                        "residual over NMPC + adaptive EKF, stored under <folder>/<variant>)")
     p.add_argument("-n", "--n-timesteps", type=_int_at_least(1, "--n-timesteps"),
                    default=None, help="budget in env steps (default: the hyperparameter file's)")
     p.add_argument("--hyperparams", "--conf-file", dest="hyperparams", type=Path, default=None,
@@ -426,9 +427,11 @@ def _train(args: Args, argv: Sequence[str] | None, env_id: str) -> dict[str, Any
 
     # ---- envs: training (monitored, normalised) and evaluation (seeded apart)
     train_seed = args.seed + (int(meta.get("num_timesteps", 0)) if resuming else 0)
-    venv = make_vec_env(env_id, n_envs, train_seed, partial, append=resuming, **env_kwargs)
+    venv = make_vec_env(env_id, n_envs, train_seed, partial, append=resuming,
+                        wrapper=prepared.env_wrapper, **env_kwargs)
     eval_seed = args.seed + EVAL_SEED_OFFSET
-    eval_env = make_vec_env(env_id, 1, eval_seed, None, **env_kwargs)
+    eval_env = make_vec_env(env_id, 1, eval_seed, None, wrapper=prepared.env_wrapper,
+                            **env_kwargs)
     modes = _env_modes(venv)
     normalize = prepared.normalize  # rl_zoo3's normalize_kwargs (gamma the algorithm's)
     if normalize is not None:

@@ -88,6 +88,9 @@ class Hyperparams:
     frame_stack: int
     env_kwargs: dict[str, Any]
     """``gym.make`` arguments: the file's ``env_kwargs``, the variant's, then the run's."""
+    env_wrapper: Callable[[Any], Any] | None = None
+    """rl_zoo3's ``env_wrapper`` (``env -> wrapped env``, applied over the monitored env
+    as rl_zoo3 applies it), ``None``: none (the ``nmpc-residual`` variants set one)."""
 
 
 def _manager(algo: str, env_id: str, path: Path, custom: dict[str, Any] | None = None,
@@ -154,15 +157,19 @@ def prepare_hyperparams(algo: str, env_id: str, path: Path | str | None = None,
             schedule(key, raw[key])
     kwargs, env_wrapper, callbacks, vec_env_wrapper = _quiet(
         manager._preprocess_hyperparams, copy.deepcopy(raw))
-    if env_wrapper is not None or vec_env_wrapper is not None or callbacks:
-        raise ValueError(f"{path}: env_wrapper, vec_env_wrapper and callback are not "
-                         "supported by nmpc-gym train (a loaded agent could not rebuild "
-                         "them); train such a run with python -m rl_zoo3.train")
+    if vec_env_wrapper is not None or callbacks:
+        raise ValueError(f"{path}: vec_env_wrapper and callback are not supported by "
+                         "nmpc-gym train (a loaded agent could not rebuild them); train such "
+                         "a run with python -m rl_zoo3.train")
+    if env_wrapper is not None and "env_wrapper" not in store.VARIANT_HYPERPARAMS[variant]:
+        raise ValueError(f"{path}: env_wrapper is only supported as a variant's (a loaded "
+                         "agent rebuilds it from its policy kind: --variant nmpc-residual); "
+                         "train other wrappers with python -m rl_zoo3.train")
     return Hyperparams(kwargs=kwargs, saved=saved, n_timesteps=int(manager.n_timesteps),
                        n_envs=int(manager.n_envs),
                        normalize=dict(manager.normalize_kwargs) if manager.normalize else None,
                        frame_stack=frame_stack({"frame_stack": manager.frame_stack}),
-                       env_kwargs=dict(manager.env_kwargs or {}))
+                       env_kwargs=dict(manager.env_kwargs or {}), env_wrapper=env_wrapper)
 
 
 def load_hyperparams(algo: str, env_id: str, path: Path | None = None,

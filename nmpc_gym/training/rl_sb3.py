@@ -45,13 +45,18 @@ class DropInfo(gym.Wrapper):
 
 
 def make_env(env_id: str, seed: int, monitor_file: Path | None = None,
-             append: bool = False, **env_kwargs: Any) -> Callable[[], gym.Env]:
-    """A thunk building one (monitored) env; the vec env seeds its first reset."""
+             append: bool = False, wrapper: Callable[[gym.Env], gym.Env] | None = None,
+             **env_kwargs: Any) -> Callable[[], gym.Env]:
+    """A thunk building one (monitored) env, wrapped by ``wrapper`` (rl_zoo3's
+    ``env_wrapper``) over the monitor as rl_zoo3 wraps it; the vec env seeds its first
+    reset."""
 
     def thunk() -> gym.Env:
         env = DropInfo(gym.make(env_id, **env_kwargs))
         env = Monitor(env, None if monitor_file is None else str(monitor_file),
                       override_existing=not append)
+        if wrapper is not None:
+            env = wrapper(env)
         env.action_space.seed(seed)
         return env
 
@@ -59,12 +64,14 @@ def make_env(env_id: str, seed: int, monitor_file: Path | None = None,
 
 
 def make_vec_env(env_id: str, n_envs: int, seed: int, monitor_dir: Path | None,
-                 append: bool = False, **env_kwargs: Any) -> VecEnv:
+                 append: bool = False, wrapper: Callable[[gym.Env], gym.Env] | None = None,
+                 **env_kwargs: Any) -> VecEnv:
     """``n_envs`` envs in a ``DummyVecEnv`` (env ``i`` seeded with ``seed + i``; monitor
-    files ``<monitor_dir>/<i>.monitor.csv`` as rl_zoo3 names them)."""
+    files ``<monitor_dir>/<i>.monitor.csv`` as rl_zoo3 names them; ``wrapper``: see
+    :func:`make_env`)."""
     thunks = [
         make_env(env_id, seed + i, None if monitor_dir is None else monitor_dir / str(i),
-                 append, **env_kwargs)
+                 append, wrapper, **env_kwargs)
         for i in range(n_envs)
     ]
     venv = DummyVecEnv(thunks)
