@@ -66,6 +66,7 @@ nav:
       - Evaluation: evaluation.md
       - Results and the leaderboard: results.md
       - RL agents and training: training.md
+      - "Mixed hard and soft: NMPC and learning": mixed.md
       - Speed and compilation: speed.md
       - Friction identification: friction.md
       - Real-time runner: realtime.md

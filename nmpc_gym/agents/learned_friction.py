@@ -28,8 +28,8 @@ import numpy as np
 from nmpc_gym.agents.zoo_layout import default_zoo, env_name
 from nmpc_gym.models.friction import LinearFrictionParams, ResidualFriction
 
-__all__ = ["LEARNED_FOLDER", "learned_path", "load_learned", "make_learned_policy",
-           "model_from_record", "model_to_record", "plant_variant"]
+__all__ = ["LEARNED_FOLDER", "learned_files", "learned_kind", "learned_path", "load_learned",
+           "make_learned_policy", "model_from_record", "model_to_record", "plant_variant"]
 
 #: The zoo's folder of learned models.
 LEARNED_FOLDER = "nmpc-learned"
@@ -117,3 +117,19 @@ def make_learned_policy(env: Any, zoo: str | Path | None = None, round: int | No
     spec = env.unwrapped.plant_spec
     est = adaptive_settings(spec, parameters=True, noise=True)
     return NMPCPolicy.for_env(env, estimator=est, friction=model)
+
+
+def learned_files(plant: Any, zoo: str | Path | None = None) -> list[Path]:
+    """The learned-model files of the plant's env in the zoo (sorted; [] where none)."""
+    from nmpc_gym.plants.registry import plant_info
+
+    info = plant_info(plant)
+    root = Path(zoo) if zoo is not None else default_zoo()
+    if info.env is None or root is None:
+        return []
+    return sorted((root / LEARNED_FOLDER / env_name(info.env.id)).glob("*.json"))
+
+
+def learned_kind(env: Any, spec: Any) -> Any:
+    """``factory(env, spec)`` of the policy kind ``nmpc-learned``."""
+    return make_learned_policy(env)

@@ -201,7 +201,7 @@ ADAPTIVE_NMPC = {
     "nmpc-ar": ("NMPC+EKF (adaptive noise)", False, True),
 }
 #: The NMPC + EKF policy kinds (built by :class:`~nmpc_gym.agents.NMPCPolicy`).
-NMPC_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC)
+NMPC_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC, "nmpc-learned", "nmpc-tuned")
 
 
 def _info(plant: Any) -> Any:
@@ -303,14 +303,51 @@ def _builtin_kinds() -> dict[str, PolicyKind]:
     # the NMPC mixes: a learned agent on top of NMPC + adaptive EKF (every shipped
     # training seed, as the agents above)
     for name, (algo, variant) in _store().NMPC_MIXES.items():
+        standalone = name in _store().STANDALONE_MIXES
         kinds[name] = PolicyKind(name, _MIX_LABELS.get(name, name),
-                                 _factory("registry", "_nmpc_mix"), _no_adaptive(name),
+                                 _factory("learned", "_learned") if standalone else
+                                 _factory("registry", "_nmpc_mix"),
+                                 None if standalone else _no_adaptive(name),
                                  learned=True, agent=_store().agent_name(algo, variant))
+    # a learned friction model inside NMPC + adaptive EKF, and NMPC + adaptive EKF tuned by
+    # a black-box search: NMPC policies (batched in the evaluation)
+    kinds["nmpc-learned"] = PolicyKind(
+        "nmpc-learned", "NMPC+adaptive EKF + learned friction",
+        _factory("learned_friction", "learned_kind"), _no_learned)
+    kinds["nmpc-tuned"] = PolicyKind(
+        "nmpc-tuned", "NMPC+adaptive EKF (tuned)", _factory("tuned", "tuned_kind"),
+        _no_tuned)
     return kinds
 
 
 #: The report labels of the NMPC mixes.
-_MIX_LABELS = {"nmpc-residual": "NMPC+adaptive EKF + PPO residual"}
+_MIX_LABELS = {"nmpc-residual": "NMPC+adaptive EKF + PPO residual",
+               "nmpc-distilled": "NMPC+adaptive EKF distilled (DAgger MLP)"}
+
+
+def _no_learned(plant: Any) -> str | None:
+    why = _no_adaptive("nmpc-learned")(plant)
+    if why is not None:
+        return why
+    if _info(plant).unmodelled is None:
+        return (f"nmpc-learned needs to know how the plant's friction enters (the "
+                f"friction_velocity and friction_sign of register_plant(..., unmodelled="
+                f"Unmodelled(...))); the plant {plant.name!r} declares none")
+    from nmpc_gym.agents.learned_friction import learned_files
+
+    if not learned_files(plant):
+        return (f"no model learned on the plant {plant.name!r} in the agent zoo (make one "
+                f"with `nmpc-gym learn --env ENV --scenario default`)")
+    return None
+
+
+def _no_tuned(plant: Any) -> str | None:
+    why = _no_adaptive("nmpc-tuned")(plant)
+    if why is not None:
+        return why
+    from nmpc_gym.agents.tuned import unavailable_reason
+
+    return unavailable_reason(plant)
 
 
 _KINDS: dict[str, PolicyKind] = _builtin_kinds()
@@ -477,6 +514,12 @@ def controller_fingerprint(spec: str | PolicySpec, plant: Any) -> str | None:
     if spec.kind != "nmpc-nf":
         settings.pop("neuro_fuzzy", None)
     parts = {"kind": spec.kind, **settings, "params": repr(p.params_cls())}
+    if spec.kind in ("nmpc-learned", "nmpc-tuned"):  # their files: a refit reruns episodes
+        from nmpc_gym.agents import learned_friction, tuned
+
+        files = (learned_friction.learned_files(p) if spec.kind == "nmpc-learned"
+                 else tuned.tuned_files(p))
+        parts["files"] = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files}
     text = json.dumps(parts, sort_keys=True, default=repr)
     return "settings-" + hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -175,6 +175,10 @@ def _trained_on_nmpc(spec: PolicySpec) -> bool:
     return True
 
 
+def _store_module() -> Any:
+    return importlib.import_module("nmpc_gym.agents.store")
+
+
 def _baseline(env: Any, spec: PolicySpec) -> Any:
     return _info(env.unwrapped.plant_spec).baseline.factory(env)
 
@@ -266,7 +270,8 @@ def make_policy(spec: str | PolicySpec, env: Any, *, zoo: str | Path | None = No
         why = policy_unavailable(spec, plant)
         if why is not None:
             raise ValueError(f"policy {spec.spec!r}: {why}")
-    if spec.mix is not None or (spec.is_rl and _trained_on_nmpc(spec)):
+    standalone = spec.mix is not None and spec.mix in _store_module().STANDALONE_MIXES
+    if (spec.mix is not None and not standalone) or (spec.is_rl and _trained_on_nmpc(spec)):
         return _nmpc_mix(env, spec, run, zoo)
     if spec.is_rl:
         return _learned(env, spec, run, zoo)

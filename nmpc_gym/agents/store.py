@@ -72,6 +72,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "ALGO_NAMES",  # noqa: F822 - computed on first use (module __getattr__)
     "NMPC_MIXES",
+    "STANDALONE_MIXES",
     "RL_EXTRA",
     "SHIPPED_ALGOS",
     "SHIPPED_ENV_IDS",
@@ -117,7 +118,14 @@ del _variant, _mode
 #: (variants of :data:`~nmpc_gym.agents.zoo_layout.NMPC_VARIANTS`). The ``nmpc-residual``
 #: kind is the shipped mode's variant: mode ``"ocp"`` (on the arm's board episodes it came
 #: closer to ``nmpc-adaptive`` than mode ``"action"``; docs/mixed.md).
-NMPC_MIXES: dict[str, tuple[str, str]] = {"nmpc-residual": ("ppo", "nmpc-residual-ocp")}
+NMPC_MIXES: dict[str, tuple[str, str]] = {"nmpc-residual": ("ppo", "nmpc-residual-ocp"),
+                                          "nmpc-distilled": ("ppo", "distilled")}
+#: The distilled NMPC (:mod:`nmpc_gym.training.distill`): a plain PPO-layout MLP policy of
+#: the env (no NMPC under it), trained by DAgger from NMPC + adaptive EKF.
+VARIANT_ENV_KWARGS["distilled"] = {}
+VARIANT_HYPERPARAMS["distilled"] = {}
+#: The mixes whose runs act on the env alone (loaded as plain agents).
+STANDALONE_MIXES = frozenset({"nmpc-distilled"})
 #: The groups of the shipped training set, ``(algo, variant)`` in priority order; which
 #: envs each group trains on, each plant declares (the ``zoo`` of its
 #: :class:`~nmpc_gym.plants.offers.Training`).

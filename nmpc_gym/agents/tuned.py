@@ -25,7 +25,7 @@ from typing import Any
 __all__ = ["EKF_FACTORS", "FORMAT", "NMPC_FACTORS", "TUNE_COMMAND", "TUNED_DIR",
            "TUNED_FILE", "apply_factors", "factor_names", "load_tuned", "make_tuned_policy",
            "settings_record", "tuned_files", "tuned_path", "tuned_settings",
-           "unavailable_reason"]
+           "tuned_kind", "unavailable_reason"]
 
 #: The ``format`` of a tuned file.
 FORMAT = "nmpc-tuned/1"
@@ -259,3 +259,8 @@ def make_tuned_policy(env: Any, zoo: str | Path | None = None, *,
     plant = EnvLayout.from_env(env).plant
     nmpc, est = tuned_settings(env_id, plant, zoo)
     return NMPCPolicy.for_env(env, settings=nmpc, estimator=est)
+
+
+def tuned_kind(env: Any, spec: Any) -> Any:
+    """``factory(env, spec)`` of the policy kind ``nmpc-tuned``."""
+    return make_tuned_policy(env)

@@ -49,7 +49,8 @@ VARIANTS: dict[str, str] = {"": "", "residual": "residual", "stack": "stack"}
 #: policy kinds of :data:`nmpc_gym.agents.store.NMPC_MIXES`, not plain agents of the
 #: env): agent-name suffix -> subfolder, as :data:`VARIANTS`.
 NMPC_VARIANTS: dict[str, str] = {"nmpc-residual": "nmpc-residual",
-                                 "nmpc-residual-ocp": "nmpc-residual/ocp"}
+                                 "nmpc-residual-ocp": "nmpc-residual/ocp",
+                                 "distilled": "distilled"}
 #: The project's record of a run, written last: a run of ``nmpc-gym train`` without it
 #: is not complete.
 CONFIG_JSON = "config.json"

@@ -187,6 +187,28 @@ def _solver_histograms(env_ids: Sequence[str], policies: Sequence[str],
     return hist, deadlines
 
 
+def _add_mixed_figures(out: _Figures, args: argparse.Namespace, plan: _Plan,
+                       entries: Sequence[dict[str, Any]]) -> None:
+    """The mixes' figures (:mod:`nmpc_gym.evaluation.mixed_figures`): data efficiency on
+    the ``unmodelled`` scenario, RMSE against compute per step on the ``default`` one
+    (not with ``--quick``: it times an episode of every policy)."""
+    from nmpc_gym.evaluation import mixed_figures as mixed
+
+    pairs = [(env_id, a) for env_id in plan.env_ids for a in plan.per_env[env_id]
+             if a not in ("random", "zero")]
+    if "unmodelled" in args.scenario:
+        steps = {(env_id, a): mixed.data_steps(a, env_id, args.zoo) for env_id, a in pairs}
+        out.add("data_efficiency", "Data efficiency: tracking error on the unmodelled scenario "
+                "against the env steps each learned part used",
+                report.figure_png(mixed.plot_data_efficiency(entries, plan.env_ids, steps),
+                                  dpi=90))
+    if "default" in args.scenario and not getattr(args, "quick", False):
+        compute = {(env_id, a): mixed.compute_per_step(env_id, a, args.seed, zoo=args.zoo)
+                   for env_id, a in pairs}
+        out.add("compute", "Tracking error against compute per step (default scenario)",
+                report.figure_png(mixed.plot_compute(entries, plan.env_ids, compute), dpi=90))
+
+
 def _draw_figures(args: argparse.Namespace, plan: _Plan, entries: Sequence[dict[str, Any]]
                   ) -> tuple[_Figures, dict[str, Any], list[dict[str, str]]]:
     """All figures, the RL learning curves and the RL agents' descriptions."""
@@ -196,6 +218,7 @@ def _draw_figures(args: argparse.Namespace, plan: _Plan, entries: Sequence[dict[
                 report.figure_png(report.plot_scenario_gap(
                     entries, plan.env_ids, args.scenario,
                     [p for p in plan.policies if p not in ("random", "zero")]), dpi=90))
+    _add_mixed_figures(out, args, plan, entries)
     _add_episode_figures(out, plan, entries, args.seed, args.zoo)
     curves, agents = _learning_curves(plan.per_env, args.zoo)
     if curves:

@@ -16,10 +16,14 @@ import numpy as np
 from nmpc_gym.envs.registry import plant_of, short_name
 from nmpc_gym.evaluation.policies import parse_policy_spec
 
-__all__ = ["METHOD", "NMPC", "ZERO", "gap_summary", "method_text"]
+__all__ = ["ADAPTIVE", "METHOD", "MIX_AGENTS", "NMPC", "ZERO", "gap_summary", "method_text",
+           "mix_summary"]
 
 #: The reference policies of the normalised score.
 ZERO, NMPC = "zero", "nmpc"
+#: The reference of the mixes of NMPC and learning, and the mixes (docs/mixed.md).
+ADAPTIVE = "nmpc-adaptive"
+MIX_AGENTS = ("nmpc-learned", "nmpc-tuned", "nmpc-residual", "nmpc-distilled")
 METHOD = (
     "Every agent runs the same seeded episodes (episode i: env.reset(seed=seed + i)); an "
     "RL agent runs them with each of its training seeds. Tracking RMSE: RMS over an "
@@ -189,3 +193,70 @@ def _findings(gaps: Sequence[dict[str, Any]], env_ids: Sequence[str]) -> list[st
                    f"{hard_total} mismatch and noise cells (closing: the best RL agent's "
                    "tracking-RMSE IQM at or below NMPC+EKF's, every episode completed).")
     return out
+
+
+def _per_seed(records: Sequence[dict[str, Any]], env_id: str, scenario: str, agent: str
+              ) -> dict[int, float]:
+    """Episode seed -> RMS tracking error (the mean over training seeds of a learned
+    agent's)."""
+    by: dict[int, list[float]] = {}
+    for r in records:
+        if r["env_id"] == env_id and r["scenario"] == scenario and r["agent"] == agent:
+            by.setdefault(int(r["seed"]), []).append(float(r["rms_error"]))
+    return {k: float(np.mean(v)) for k, v in by.items()}
+
+
+def mix_summary(records: Sequence[dict[str, Any]], entries: Sequence[dict[str, Any]],
+                env_ids: Sequence[str], scenarios: Sequence[str]
+                ) -> tuple[list[dict[str, Any]], list[str]]:
+    """Per env, scenario and mix of :data:`MIX_AGENTS` on the board: its RMSE IQM against
+    NMPC + adaptive EKF's (:data:`ADAPTIVE`), both intervals, and in how many episodes it
+    is better (the same seeds; a learned mix's episode error averaged over its training
+    seeds); and the findings: per env, the best mix on the ``unmodelled`` and ``default``
+    scenarios against NMPC + adaptive EKF."""
+    by = {(e["env"], e["scenario"], e["agent"]): e for e in entries}
+    rows = []
+    for env_id in env_ids:
+        for scenario in scenarios:
+            ref = by.get((env_id, scenario, ADAPTIVE))
+            if ref is None:
+                continue
+            ref_ep = _per_seed(records, env_id, scenario, ADAPTIVE)
+            for agent in MIX_AGENTS:
+                e = by.get((env_id, scenario, agent))
+                if e is None:
+                    continue
+                ep = _per_seed(records, env_id, scenario, agent)
+                common = sorted(set(ep) & set(ref_ep))
+                better = sum(ep[k] < ref_ep[k] for k in common)
+                rows.append({
+                    "env": env_id, "scenario": scenario, "agent": agent, "label": e["label"],
+                    "rmse": e["tracking_rmse"], "rmse_ci": e["tracking_rmse_ci"],
+                    "adaptive_rmse": ref["tracking_rmse"],
+                    "adaptive_rmse_ci": ref["tracking_rmse_ci"],
+                    "ratio": (None if not ref["tracking_rmse"] or e["tracking_rmse"] is None
+                              else e["tracking_rmse"] / ref["tracking_rmse"]),
+                    "better_episodes": int(better), "episodes": len(common),
+                    "completed": e["completed"], "agent_episodes": e["episodes"],
+                })
+    findings = []
+    for env_id in env_ids:
+        short = short_name(env_id)
+        for scenario in ("unmodelled", "default"):
+            cell = [r for r in rows if r["env"] == env_id and r["scenario"] == scenario
+                    and r["rmse"] is not None]
+            if not cell:
+                continue
+            best = min(cell, key=lambda r: r["rmse"])
+            lo, hi = best["adaptive_rmse_ci"]
+            beats = best["rmse"] < best["adaptive_rmse"] and \
+                2 * best["better_episodes"] > best["episodes"]
+            within = lo is not None and hi is not None and lo <= best["rmse"] <= hi
+            verdict = ("beats it (IQM below, better in most episodes)" if beats
+                       else "is within its interval" if within else "does not beat it")
+            findings.append(
+                f"{short}, {scenario}: the best mix, {best['label']}, has RMSE IQM "
+                f"{_num(best['rmse'])} against NMPC+adaptive EKF's {_num(best['adaptive_rmse'])} "
+                f"[{_num(lo)}, {_num(hi)}], better in {best['better_episodes']} of "
+                f"{best['episodes']} episodes: it {verdict}.")
+    return rows, findings

@@ -91,7 +91,7 @@ JSON schema (``leaderboard.json``), ``schema_version`` 2 (1: one training seed p
       "scenario_descriptions": {name: str},
       "entries": [                         # one per env, scenario and agent
         {"env", "scenario", "agent" (policy spec), "label", "kind" ("nmpc" | "classical"
-         | "rl" | "reference"), "rank", "training_seeds" ([int]; [] if not learned),
+         | "rl" | "mix" | "reference"), "rank", "training_seeds" ([int]; [] if not learned),
          "episodes" (all episodes, every training seed), "episodes_per_seed",
          "completed", "terminations", "termination_reasons", "error_unit",
          "tracking_rmse", "tracking_rmse_ci",            # IQM over training seeds x
@@ -114,6 +114,10 @@ JSON schema (``leaderboard.json``), ``schema_version`` 2 (1: one training seed p
          "best_rl_rmse", "best_rl_rmse_ci", "best_rl_completed", "best_rl_episodes",
          "ratio" (best RL RMSE / NMPC's), "score", "score_ci", "closes_gap" (bool)}
       ],
+      "mixes": [                           # per env, scenario and mix of NMPC and
+        {"env", "scenario", "agent", "label",  # learning: against NMPC + adaptive EKF
+         "rmse", "rmse_ci", "adaptive_rmse", "adaptive_rmse_ci", "ratio",
+         "better_episodes", "episodes", "completed", "agent_episodes"}, ...],
       "findings": [str],                   # the generated statements of the report
       "figures": [{"path": "figures/....png", "title"}],
       "agents": [{"agent", "env", "details"}],
@@ -150,7 +154,7 @@ from nmpc_gym.cli import HelpFormatter, int_range
 from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
 from nmpc_gym.evaluation import report
 from nmpc_gym.evaluation.board_figures import _draw_figures, _Figures
-from nmpc_gym.evaluation.board_text import NMPC, ZERO, gap_summary, method_text
+from nmpc_gym.evaluation.board_text import NMPC, ZERO, gap_summary, method_text, mix_summary
 from nmpc_gym.evaluation.episodes import EpisodeTask
 from nmpc_gym.evaluation.metrics import aggregate, normalised_score
 from nmpc_gym.evaluation.policies import (
@@ -188,6 +192,8 @@ def quick_steps(env_id: str) -> int:
 
 def _kind(spec: str) -> str:
     parsed = parse_policy_spec(spec)
+    if parsed.mix is not None or parsed.kind in ("nmpc-learned", "nmpc-tuned"):
+        return "mix"
     if parsed.is_rl:
         return "rl"
     if parsed.kind.startswith("nmpc"):
@@ -228,8 +234,10 @@ def default_policies(env_ids: Sequence[str], zoo: Path | None = None,
                      note: Callable[[str], None] | None = None) -> dict[str, list[str]]:
     """Per env: nmpc, nmpc-cg, nmpc-adaptive (where the plant
     has an adaptive estimator), baseline (if its plant has one), every RL agent shipped
-    for it in the zoo (``zoo``, default ``agents_zoo/``), random, zero. What is left out
-    is said through ``note`` (default: stderr)."""
+    for it in the zoo (``zoo``, default ``agents_zoo/``), the mixes of NMPC and learning
+    that are there for it (:data:`MIXES`: ``nmpc-learned``, ``nmpc-tuned``,
+    ``nmpc-residual``, ``nmpc-distilled``), random, zero. What is left out is said
+    through ``note`` (default: stderr)."""
     if note is None:
         note = _stderr_note
     out = {}
@@ -243,8 +251,34 @@ def default_policies(env_ids: Sequence[str], zoo: Path | None = None,
             policies.append("baseline")
         else:
             note(f"{env_id}: {why}; no baseline")
-        out[env_id] = [*policies, *_shipped(env_id, zoo, note), "random", "zero"]
+        out[env_id] = [*policies, *_shipped(env_id, zoo, note), *_mixes(env_id, zoo, note),
+                       "random", "zero"]
     return out
+
+
+#: The mixes of NMPC and learning on the board (docs/mixed.md), where the zoo has them.
+MIXES = ("nmpc-learned", "nmpc-tuned", "nmpc-residual", "nmpc-distilled")
+
+
+def _mixes(env_id: str, zoo: Path | None, note: Callable[[str], None]) -> list[str]:
+    """The mixes of :data:`MIXES` available for ``env_id`` (a learned one: with a run in
+    the zoo); what is left out is noted."""
+    found = []
+    plant = plant_of(env_id)
+    for name in MIXES:
+        spec = parse_policy_spec(name)
+        why = policy_unavailable(spec, plant)
+        if why is None and spec.is_rl:
+            try:
+                if not agent_runs(spec, env_id, zoo):
+                    why = missing_agent_hint(spec, env_id, zoo)
+            except RuntimeError as exc:
+                why = str(exc)
+        if why is None:
+            found.append(name)
+        else:
+            note(f"{env_id}: {name} left out ({why})")
+    return found
 
 
 def _stderr_note(message: str) -> None:
@@ -565,6 +599,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     figures, curves, agents = _draw_figures(args, plan, entries)
     robust = _robustness_summary(args.out, figures)
     board = _board(args, argv, plan, entries, figures, curves, agents, reused, start)
+    board["mixes"], mix_findings = mix_summary(records, entries, plan.env_ids, args.scenario)
+    board["findings"] += mix_findings
+    board = jsonable(board)
     if robust is not None:
         board["robustness"] = robust
         board["findings"].append(robust["finding"])

@@ -294,6 +294,23 @@ def gap_rows(board: Mapping[str, Any]) -> list[list[str]]:
     return rows
 
 
+def mix_rows(board: Mapping[str, Any]) -> list[list[str]]:
+    """Per env, scenario and mix of NMPC and learning: its RMSE against NMPC + adaptive
+    EKF's and the episodes where it is better."""
+    return [[m["env"].split("/")[-1], m["scenario"], m["label"], _ci(m["rmse"], m["rmse_ci"]),
+             _ci(m["adaptive_rmse"], m["adaptive_rmse_ci"]),
+             "n/a" if m["ratio"] is None else f"{m['ratio']:.3g}x",
+             f"{m['better_episodes']}/{m['episodes']}",
+             f"{m['completed']}/{m['agent_episodes']}"] for m in board.get("mixes", [])]
+
+
+MIX_HEADER = ("env", "scenario", "mix", "its RMSE IQM", "NMPC+adaptive EKF RMSE IQM",
+              "ratio", "episodes better", "completed")
+MIX_TEXT = ("The mixes of NMPC and learning (docs/mixed.md) against NMPC + adaptive EKF on "
+            "the same episodes; 'episodes better': episodes (seeds) where the mix's RMS "
+            "error, averaged over its training seeds, is below NMPC + adaptive EKF's.")
+
+
 GAP_HEADER = ("env", "scenario", "NMPC+EKF RMSE IQM", "best RL agent", "its RMSE IQM",
               "its completed", "its RMSE / NMPC+EKF's", "its score [95% CI]",
               "closes the gap")
@@ -348,6 +365,10 @@ def render_markdown(board: Mapping[str, Any]) -> str:
         *[f"- {f}" for f in board.get("findings", [])],
         "",
     ]
+    mixes = mix_rows(board)
+    if mixes:
+        lines += ["## Mixes of NMPC and learning against NMPC + adaptive EKF", "", MIX_TEXT,
+                  "", *_md_table(MIX_HEADER, mixes), ""]
     for env, scenario, entries in _grouped(board):
         unit = entries[0]["error_unit"]
         sc = board["scenario_descriptions"][scenario]
@@ -410,6 +431,10 @@ def render_html(board: Mapping[str, Any], images: Mapping[str, bytes]) -> str:
               table(GAP_HEADER, gaps) if gaps else f"<p>{e(NO_RL_TEXT)}</p>",
               "<ul>" + "".join(f"<li>{e(f)}</li>" for f in board.get("findings", []))
               + "</ul>"]
+    mixes = mix_rows(board)
+    if mixes:
+        parts += ["<h2>Mixes of NMPC and learning against NMPC + adaptive EKF</h2>",
+                  f"<p>{e(MIX_TEXT)}</p>", table(MIX_HEADER, mixes)]
     for env, scenario, entries in _grouped(board):
         parts += [f"<h2>{e(env)} — {e(scenario)} (errors in {e(entries[0]['error_unit'])})</h2>",
                   f"<p>Scenario: {e(board['scenario_descriptions'][scenario])}.</p>",

@@ -58,6 +58,10 @@ from nmpc_gym.jobs import check_writable_dir, make_backend
 __all__ = ["DEFAULT_POLICIES", "build_points", "check_points", "main"]
 
 DEFAULT_POLICIES = ("nmpc", "nmpc-adaptive", "baseline", "ppo-residual")
+#: The policies a sweep runs beside :data:`DEFAULT_POLICIES` (where they are available):
+#: the mixes of NMPC and learning on the unmodelled effect's sweep.
+SWEEP_POLICIES = {"unmodelled": ("nmpc-learned", "nmpc-tuned", "nmpc-residual",
+                                 "nmpc-distilled")}
 QUICK_STEPS = 100
 
 
@@ -306,9 +310,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 if not sweep_applies(name, env_id):
                     continue
                 values = _grid(name, args.quick)
-                plan.setdefault(env_id, {})[name] = [list(values), agents]
+                extra = [] if args.policy else _policies_for(
+                    env_id, SWEEP_POLICIES.get(name, ()), args.zoo)
+                plan.setdefault(env_id, {})[name] = [list(values), [*agents, *extra]]
                 tasks += make_tasks([env_id], [sweep_scenario(name, v).name for v in values],
-                                    agents, args.episodes, args.seed, steps,
+                                    [*agents, *extra], args.episodes, args.seed, steps,
                                     tuple(args.imports), args.zoo)
         if not tasks:
             raise ValueError(f"no sweep of {names} applies to the envs {envs}")

@@ -1,0 +1,184 @@
+"""The board's figures of the mixes (learned parts inside and on top of the NMPC):
+
+- **data efficiency** (:func:`plot_data_efficiency`): per env, each agent's tracking RMSE
+  on the ``unmodelled`` scenario against the env steps of data or interaction its learned
+  part used (:func:`data_steps`: an RL agent's training steps, ``nmpc-learned``'s
+  collection, ``nmpc-residual``'s training, ``nmpc-tuned``'s search, ``nmpc-distilled``'s
+  DAgger data; the plain NMPC variants use none and sit at the left edge);
+- **compute** (:func:`plot_compute`): per env, tracking RMSE on the ``default`` scenario
+  against the policy's compute per step (:func:`compute_per_step`: the median wall time of
+  ``predict()`` over one episode, one env, on this machine).
+
+Both read the board's entries (IQM and 95 % CI over the board's seeds) and are drawn by
+:mod:`nmpc_gym.evaluation.board_figures` where the board has the scenarios they need.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nmpc_gym.evaluation.report import figure_class
+
+__all__ = ["compute_per_step", "data_steps", "plot_compute", "plot_data_efficiency"]
+
+#: x position of "no data" on the log axis of the data-efficiency figure.
+_NO_DATA = 1e2
+
+
+def _config_steps(config: Mapping[str, Any]) -> float | None:
+    for key in ("env_steps", "num_timesteps_done", "n_timesteps"):
+        value = config.get(key)
+        if isinstance(value, (int, float)) and value > 0:
+            return float(value)
+    return None
+
+
+def data_steps(agent: str, env_id: str, zoo: str | Path | None = None) -> float | None:
+    """Env steps of data or interaction the learned part of ``agent`` used on ``env_id``
+    (mean over its training seeds), 0 for a policy that learned nothing, None where it is
+    not known (then it is left out of the figure)."""
+    from nmpc_gym.evaluation.policies import agent_runs, parse_policy_spec
+
+    spec = parse_policy_spec(agent)
+    if spec.kind == "nmpc-learned":
+        from nmpc_gym.agents.learned_friction import load_learned
+
+        try:
+            return float(load_learned(env_id, "unmodelled", zoo)[1]["env_steps"])
+        except (FileNotFoundError, ValueError, KeyError):
+            return None
+    if spec.kind == "nmpc-tuned":
+        from nmpc_gym.agents.tuned import load_tuned
+
+        try:
+            return float(load_tuned(env_id, zoo)["steps_used"])
+        except (FileNotFoundError, ValueError, KeyError):
+            return None
+    if spec.is_rl or spec.kind in ("nmpc-residual", "nmpc-distilled"):
+        try:
+            runs = agent_runs(spec, env_id, zoo)
+        except (FileNotFoundError, ValueError, RuntimeError):
+            return None
+        steps = [s for s in (_config_steps(r.config) for r in runs) if s is not None]
+        return float(np.mean(steps)) if steps else None
+    if spec.kind.startswith("nmpc") or spec.kind == "baseline":
+        return 0.0
+    return None
+
+
+def compute_per_step(env_id: str, policy: str, seed: int = 0, max_steps: int | None = 300,
+                     zoo: str | Path | None = None) -> float | None:
+    """Median wall time [s] of one ``predict()`` call over one episode (default scenario,
+    ``seed``, at most ``max_steps`` samples, one env, after one warm-up episode's first
+    sample); None where the policy cannot be built."""
+    from nmpc_gym.evaluation.episodes import make_env
+    from nmpc_gym.evaluation.policies import agent_runs, build_policy, parse_policy_spec
+
+    spec = parse_policy_spec(policy)
+    run = None
+    try:
+        if spec.is_rl:
+            runs = agent_runs(spec, env_id, zoo)
+            if not runs:
+                return None
+            run = runs[0]
+        env = make_env(env_id, "default", max_steps,
+                       None if run is None else dict(run.env_kwargs))
+        pol, _ = build_policy(spec, env, env_id, run)
+    except (FileNotFoundError, ValueError, RuntimeError):
+        return None
+    try:
+        obs, _ = env.reset(seed=seed)
+        pol.predict(obs, episode_start=np.array([True]))  # first-use work out of the timing
+        obs, _ = env.reset(seed=seed)
+        times, start, done = [], True, False
+        while not done:
+            t0 = time.perf_counter()
+            action, _ = pol.predict(obs, episode_start=np.array([start]))
+            times.append(time.perf_counter() - t0)
+            start = False
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+        return float(np.median(times))
+    finally:
+        env.close()
+
+
+def _panels(n: int):
+    fig = figure_class()(figsize=(4.6 * max(n, 1), 4.2), layout="constrained")
+    return fig, fig.subplots(1, max(n, 1), squeeze=False)[0]
+
+
+def _scatter(ax, points: Sequence[tuple[str, float, Mapping[str, Any]]], colors) -> None:
+    for (agent, x, e), color in zip(points, colors):
+        v = e["tracking_rmse"]
+        lo, hi = e["tracking_rmse_ci"]
+        ax.errorbar([x], [v], yerr=[[v - lo], [hi - v]], fmt="o", color=color, capsize=3,
+                    label=agent)
+        ax.annotate(agent, (x, v), textcoords="offset points", xytext=(4, 3),
+                    fontsize="x-small")
+
+
+def _colors(n: int):
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab20"]
+    return [cmap(i % 20) for i in range(n)]
+
+
+def plot_data_efficiency(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
+                         steps: Mapping[tuple[str, str], float | None]):
+    """RMSE IQM (95 % CI) on the ``unmodelled`` scenario against the env steps of data
+    (``steps[(env, agent)]``; 0 is drawn at the left edge as "none"), one panel per env."""
+    fig, axes = _panels(len(env_ids))
+    for ax, env_id in zip(axes, env_ids):
+        pts = []
+        for e in entries:
+            if e["env"] != env_id or e["scenario"] != "unmodelled" or e["tracking_rmse"] is None:
+                continue
+            s = steps.get((env_id, e["agent"]))
+            if s is None or e["agent"] in ("random", "zero"):
+                continue
+            pts.append((e["agent"], s if s > 0 else _NO_DATA, e))
+        _scatter(ax, pts, _colors(len(pts)))
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.axvline(_NO_DATA * 2, color="0.8", lw=0.8)
+        ax.set_xlabel("env steps of data / interaction (left edge: none)")
+        unit = next((e["error_unit"] for e in entries if e["env"] == env_id), "")
+        ax.set_ylabel(f"tracking RMSE IQM, unmodelled [{unit}]")
+        ax.set_title(env_id.split("/")[-1])
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("Data efficiency on the unmodelled scenario (IQM, 95 % CI)")
+    return fig
+
+
+def plot_compute(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
+                 compute: Mapping[tuple[str, str], float | None]):
+    """RMSE IQM (95 % CI) on the ``default`` scenario against compute per step
+    (``compute[(env, agent)]`` [s]), one panel per env."""
+    fig, axes = _panels(len(env_ids))
+    for ax, env_id in zip(axes, env_ids):
+        pts = []
+        for e in entries:
+            if e["env"] != env_id or e["scenario"] != "default" or e["tracking_rmse"] is None:
+                continue
+            c = compute.get((env_id, e["agent"]))
+            if c is None or e["agent"] in ("random", "zero"):
+                continue
+            pts.append((e["agent"], 1e3 * c, e))
+        _scatter(ax, pts, _colors(len(pts)))
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("compute per step [ms] (median predict(), one env)")
+        unit = next((e["error_unit"] for e in entries if e["env"] == env_id), "")
+        ax.set_ylabel(f"tracking RMSE IQM, default [{unit}]")
+        ax.set_title(env_id.split("/")[-1])
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("Tracking error against compute per step (IQM, 95 % CI)")
+    return fig
