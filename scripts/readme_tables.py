@@ -3,14 +3,17 @@
 
     python scripts/readme_tables.py [reports/leaderboard.json] [--write README.md]
 
-Prints (Markdown) the default-scenario table (every agent, ranked as on the board) and
-the every-scenario table (the NMPC variants, the baseline and the best RL agent per
-cell, and which agent is first), then one line per shipped RL agent with its ratio to
-the zero policy on the default scenario (the ">= 5x zero" check).
+Prints (Markdown) the default-scenario table (every agent, ranked as on the board), the
+every-scenario table (the NMPC variants, the baseline and the best RL agent per cell, and
+which agent is first) and the mixes' table (each mix of NMPC and learning against NMPC +
+adaptive EKF on the ``unmodelled`` and ``default`` scenarios), then one line per shipped
+RL agent with its ratio to the zero policy on the default scenario (the ">= 5x zero"
+check).
 
-``--write FILE`` replaces the two tables in ``FILE`` (the README's "Headline results")
+``--write FILE`` replaces the three tables in ``FILE`` (the README's "Headline results")
 between the marker comments ``<!-- --8<-- [start:default-table] -->`` /
-``<!-- --8<-- [end:default-table] -->`` and the same with ``scenario-table``, instead of
+``<!-- --8<-- [end:default-table] -->`` and the same with ``scenario-table`` and
+``mix-table``, instead of
 printing them (the markers are also the snippet sections that the documentation site's
 results page includes, so the site shows the same tables).
 """
@@ -71,6 +74,20 @@ def scenario_table(board: dict) -> str:
     return "\n".join(rows)
 
 
+def mix_table(board: dict) -> str:
+    """The mixes against NMPC + adaptive EKF: RMSE IQM with intervals and the episodes
+    where each mix is better, on the ``unmodelled`` and ``default`` scenarios."""
+    rows = ["| env | scenario | mix | tracking-RMSE IQM [95 % CI] | nmpc-adaptive | "
+            "/ nmpc-adaptive | episodes better |", "|---|---|---|---|---|---|---|"]
+    for scenario in ("unmodelled", "default"):
+        for m in (x for x in board.get("mixes", []) if x["scenario"] == scenario):
+            rows.append(f"| {m['env'].split('/')[-1]} | {scenario} | {m['agent']} | "
+                        f"{_g(m['rmse'])} {_ci(m['rmse_ci'])} | {_g(m['adaptive_rmse'])} "
+                        f"{_ci(m['adaptive_rmse_ci'])} | {_g(m['ratio'])} | "
+                        f"{m['better_episodes']}/{m['episodes']} |")
+    return "\n".join(rows)
+
+
 def zero_ratios(board: dict) -> str:
     """One line per shipped RL agent: its RMSE ratio to the zero policy (default scenario)."""
     entries = board["entries"]
@@ -109,11 +126,13 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     board = json.loads(args.board.read_text(encoding="utf-8"))
     if args.write is None:
-        print(default_table(board), scenario_table(board), zero_ratios(board), sep="\n\n")
+        print(default_table(board), scenario_table(board), mix_table(board), zero_ratios(board),
+              sep="\n\n")
         return
     text = args.write.read_text(encoding="utf-8")
     text = replace_between_markers(text, "default-table", default_table(board))
     text = replace_between_markers(text, "scenario-table", scenario_table(board))
+    text = replace_between_markers(text, "mix-table", mix_table(board))
     args.write.write_text(text, encoding="utf-8")
 
 

@@ -253,7 +253,6 @@ class NMPCPolicy:
         mem = self._memory.get(i)
         return None if mem is None else mem["est"]
 
-
     def planned_inputs(self, i: int = 0) -> np.ndarray | None:
         """The input sequence env ``i``'s last call decided, in the plant's units, shape
         ``(N, nu)``: row 0 is the input it returned, row k the input it plans for k samples
@@ -272,6 +271,7 @@ class NMPCPolicy:
         if U is None:
             return None
         return np.clip(input_to_action(U, self._lo, self._hi), -1.0, 1.0).astype(np.float32)
+
     def set_applied_input(self, u, i: int = 0) -> None:
         """Tell env ``i``'s EKF the input really applied since its last call (plant units,
         shape ``(nu,)``): its next prediction step uses ``u`` instead of the input this

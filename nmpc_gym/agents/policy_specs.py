@@ -336,8 +336,9 @@ def _no_learned(plant: Any) -> str | None:
     from nmpc_gym.agents.learned_friction import learned_files
 
     if not learned_files(plant):
-        return (f"no model learned on the plant {plant.name!r} in the agent zoo (make one "
-                f"with `nmpc-gym learn --env ENV --scenario default`)")
+        return (f"no model learned on the plant {plant.name!r} in the agent zoo (make them "
+                f"with `nmpc-gym learn --env ENV --scenario default --scenario unmodelled "
+                f"...`, one per scenario that changes the plant)")
     return None
 
 
@@ -509,7 +510,7 @@ def controller_fingerprint(spec: str | PolicySpec, plant: Any) -> str | None:
     p = get_plant(plant)
     tuning = _tuning(p)
     settings = {} if tuning is None else tuning.fingerprint()
-    if spec.kind not in ADAPTIVE_NMPC:
+    if spec.kind not in (*ADAPTIVE_NMPC, "nmpc-learned", "nmpc-tuned"):
         settings.pop("adaptive", None)
     if spec.kind != "nmpc-nf":
         settings.pop("neuro_fuzzy", None)
@@ -519,7 +520,8 @@ def controller_fingerprint(spec: str | PolicySpec, plant: Any) -> str | None:
 
         files = (learned_friction.learned_files(p) if spec.kind == "nmpc-learned"
                  else tuned.tuned_files(p))
-        parts["files"] = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files}
+        parts["files"] = {f"{f.parent.name}/{f.name}": hashlib.sha256(f.read_bytes()).hexdigest()
+                          for f in files}
     text = json.dumps(parts, sort_keys=True, default=repr)
     return "settings-" + hashlib.sha256(text.encode()).hexdigest()[:16]
 

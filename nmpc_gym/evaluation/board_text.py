@@ -202,8 +202,15 @@ def _per_seed(records: Sequence[dict[str, Any]], env_id: str, scenario: str, age
     by: dict[int, list[float]] = {}
     for r in records:
         if r["env_id"] == env_id and r["scenario"] == scenario and r["agent"] == agent:
-            by.setdefault(int(r["seed"]), []).append(float(r["rms_error"]))
+            value = r.get("rms_error")
+            # a diverged episode (no finite error) counts as worse than any finite one
+            by.setdefault(int(r["seed"]), []).append(
+                float(value) if value is not None and np.isfinite(value) else np.inf)
     return {k: float(np.mean(v)) for k, v in by.items()}
+
+
+def _finite(x: Any) -> bool:
+    return x is not None and bool(np.isfinite(x))
 
 
 def mix_summary(records: Sequence[dict[str, Any]], entries: Sequence[dict[str, Any]],
@@ -234,8 +241,9 @@ def mix_summary(records: Sequence[dict[str, Any]], entries: Sequence[dict[str, A
                     "rmse": e["tracking_rmse"], "rmse_ci": e["tracking_rmse_ci"],
                     "adaptive_rmse": ref["tracking_rmse"],
                     "adaptive_rmse_ci": ref["tracking_rmse_ci"],
-                    "ratio": (None if not ref["tracking_rmse"] or e["tracking_rmse"] is None
-                              else e["tracking_rmse"] / ref["tracking_rmse"]),
+                    "ratio": (e["tracking_rmse"] / ref["tracking_rmse"]
+                              if _finite(e["tracking_rmse"]) and _finite(ref["tracking_rmse"])
+                              and ref["tracking_rmse"] > 0 else None),
                     "better_episodes": int(better), "episodes": len(common),
                     "completed": e["completed"], "agent_episodes": e["episodes"],
                 })
@@ -244,7 +252,7 @@ def mix_summary(records: Sequence[dict[str, Any]], entries: Sequence[dict[str, A
         short = short_name(env_id)
         for scenario in ("unmodelled", "default"):
             cell = [r for r in rows if r["env"] == env_id and r["scenario"] == scenario
-                    and r["rmse"] is not None]
+                    and _finite(r["rmse"]) and _finite(r["adaptive_rmse"])]
             if not cell:
                 continue
             best = min(cell, key=lambda r: r["rmse"])

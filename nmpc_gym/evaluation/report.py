@@ -308,7 +308,12 @@ MIX_HEADER = ("env", "scenario", "mix", "its RMSE IQM", "NMPC+adaptive EKF RMSE 
               "ratio", "episodes better", "completed")
 MIX_TEXT = ("The mixes of NMPC and learning (docs/mixed.md) against NMPC + adaptive EKF on "
             "the same episodes; 'episodes better': episodes (seeds) where the mix's RMS "
-            "error, averaged over its training seeds, is below NMPC + adaptive EKF's.")
+            "error, averaged over its training seeds, is below NMPC + adaptive EKF's. "
+            "nmpc-learned runs the model learned from data of each scenario's plant (the "
+            "default plant's where a scenario changes only disturbance or noise; the "
+            "unmodelled sweep the size-1 model); nmpc-residual, nmpc-tuned and "
+            "nmpc-distilled were trained or tuned on the default plant only, as the RL "
+            "agents.")
 
 
 GAP_HEADER = ("env", "scenario", "NMPC+EKF RMSE IQM", "best RL agent", "its RMSE IQM",

@@ -48,6 +48,7 @@ import nmpc_gym
 from nmpc_gym.cli import float_range, int_range
 from nmpc_gym.envs.registry import import_modules, plant_of, resolve_env_id
 from nmpc_gym.evaluation import scenarios
+from nmpc_gym.evaluation.board_text import MIX_AGENTS
 from nmpc_gym.evaluation.metrics import aggregate
 from nmpc_gym.evaluation.policies import parse_policy_spec, policy_kinds_help, policy_unavailable
 from nmpc_gym.evaluation.records import ResultsFile
@@ -105,7 +106,9 @@ def build_points(records: Sequence[dict[str, Any]], plan: dict[str, dict[str, li
                         "env": env_id, "sweep": sweep, "value": float(value),
                         "scenario": scenario, "agent": agent,
                         "label": parse_policy_spec(agent).label(plant_of(env_id).name),
-                        "nmpc": parse_policy_spec(agent).kind.startswith("nmpc"),
+                        # the plain NMPC + EKF variants (not the mixes with learning)
+                        "nmpc": parse_policy_spec(agent).kind.startswith("nmpc")
+                        and agent not in MIX_AGENTS,
                         "tracking_rmse_iqm": agg["tracking_rmse_iqm"],
                         "tracking_rmse_iqm_ci": agg["tracking_rmse_iqm_ci"],
                         "episodes": agg["episodes"], "completed": agg["completed"],

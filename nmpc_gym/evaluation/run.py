@@ -275,6 +275,13 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
             runs[spec.spec] = list(found)
         for scenario in scenarios:
             for spec in specs:
+                why = _scenario_unavailable(spec, env_id, scenario)
+                if why is not None:
+                    if missing is None:
+                        raise FileNotFoundError(f"policy {spec.spec!r} on {env_id}, "
+                                                f"{scenario}: {why}")
+                    missing(f"{env_id}, {scenario}: {spec.spec} left out ({why})")
+                    continue
                 for run in runs[spec.spec]:
                     extra = dict(model=controller_fingerprint(spec, plant)) if run is None \
                         else dict(train_seed=run.train_seed, model=run.fingerprint,
@@ -283,6 +290,22 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
                         tasks.append(EpisodeTask(env_id, scenario, spec.spec, seed + i, steps,
                                                  imports, **extra))
     return tasks
+
+
+def _scenario_unavailable(spec: Any, env_id: str, scenario: str) -> str | None:
+    """Why ``spec`` cannot run ``scenario`` on ``env_id`` although it can control the
+    plant: ``nmpc-learned`` without a model learned on the scenario's plant variant."""
+    if spec.kind != "nmpc-learned":
+        return None
+    from nmpc_gym.agents.learned_friction import learned_path
+    from nmpc_gym.evaluation.scenarios import plant_variant
+
+    variant = plant_variant(scenario, env_id)
+    path = learned_path(env_id, variant)
+    if path.is_file():
+        return None
+    return (f"no model learned on its {variant!r} plant ({path} is missing: `nmpc-gym learn "
+            f"--env {env_id} --scenario {variant}`)")
 
 
 def _episode_steps(task: EpisodeTask) -> int:

@@ -541,6 +541,9 @@ class ResidualFriction:
                 ("quadratic", 0.0, 0.0, False), ("bias", 0.0, None, False),
                 ("velocity_low", -np.inf, None, False), ("velocity_high", np.inf, None, False)):
             value = getattr(self, name)
+            if not isinstance(value, (np.ndarray, tuple, list)) and value is not None:
+                raise TypeError(f"ResidualFriction.{name} must be a sequence of one number per "
+                                f"joint ({n}), got {value!r}")
             if value is None or (not isinstance(value, np.ndarray) and len(value) == 0):
                 value = (default,) * n
             finite = not name.startswith("velocity_")
@@ -604,7 +607,7 @@ class ResidualFriction:
         return _evaluate(self, v)
 
     def as_array(self) -> np.ndarray:
-        """The kernel array, shape (n_joints, 14 + 3 H) (layout in the module docstring)."""
+        """The kernel array, shape (n_joints, 16 + 3 H) (layout in the module docstring)."""
         n, H = self.n_joints, self.n_hidden
         out = np.zeros((n, RESIDUAL_UNIT_OFFSET + 3 * H))
         out[:, :9] = self.base.as_array()

@@ -191,6 +191,9 @@ class Sweep:
     :param kwargs: ``kwargs(plant spec, value) -> gym.make keyword arguments``.
     :param plants: the plant names it applies to (``None``: every plant). A sweep a
         plant declares applies to that plant (the registry fills it in).
+    :param requires: the part of a plant's declaration the sweep needs (an attribute of
+        :class:`PlantInfo`, e.g. ``"unmodelled"``): it applies only to plants that declare
+        it (``None``: no such condition).
     """
 
     name: str
@@ -199,6 +202,7 @@ class Sweep:
     nominal: float
     kwargs: Callable[[Any, float], dict[str, Any]]
     plants: tuple[str, ...] | None = None
+    requires: str | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -227,7 +231,13 @@ class Sweep:
 
     def applies_to(self, plant: str) -> bool:
         """Whether the sweep varies the plant named ``plant``."""
-        return self.plants is None or plant in self.plants
+        if self.plants is not None and plant not in self.plants:
+            return False
+        if self.requires is None:
+            return True
+        from nmpc_gym.plants.registry import plant_info
+
+        return getattr(plant_info(plant), self.requires, None) is not None
 
 
 def _scaled_friction(spec: Any, factor: float) -> dict[str, Any]:
@@ -254,7 +264,8 @@ SHARED_SWEEPS: tuple[Sweep, ...] = (
     Sweep("noise", "measurement noise / nominal", (1.0, 2.0, 3.0, 5.0), 1.0,
           lambda spec, v: {"noise_scale": v}),
     Sweep("unmodelled", "unmodelled effect / the unmodelled scenario's (0: the default "
-          "plant)", (0.5, 1.0, 2.0), 1.0, lambda spec, v: _unmodelled(spec, v)),
+          "plant)", (0.5, 1.0, 2.0), 1.0, lambda spec, v: _unmodelled(spec, v),
+          requires="unmodelled"),
 )
 
 

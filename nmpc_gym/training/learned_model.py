@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import json
 import platform
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -251,7 +252,11 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
                                     iterations=st.iterations, seed=k, init=net, groups=G,
                                     times=T)
         net = fit.net
-        friction = net.export(base, (V.min(axis=0), V.max(axis=0)))
+        # the data's velocity range, 0 included (friction vanishes at rest: r(0) = 0)
+        lo = np.minimum(V.min(axis=0), 0.0)
+        hi = np.maximum(V.max(axis=0), 0.0)
+        hi = np.where(hi > lo, hi, lo + 1e-9)
+        friction = net.export(base, (lo, hi))
         rounds.append({
             "round": k, "env_steps": env_steps, "samples": fit.samples,
             "train_rmse": fit.train_rmse, "validation_rmse": fit.validation_rmse,
@@ -311,14 +316,21 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=d.episodes, help="episodes per round")
     p.add_argument("--hidden", type=int, default=d.hidden)
     p.add_argument("--seed", type=int, default=d.seed, help="first data seed (>= 16)")
-    p.add_argument("--lag", default="auto")
+    p.add_argument("--lag", default="auto", help='"auto" or samples >= 0')
+    p.add_argument("--disturbance-speed", type=float, default=d.disturbance_speed,
+                   help="the data-collecting EKF's disturbance densities times this")
+    p.add_argument("--warmup", type=int, default=d.warmup,
+                   help="samples left out at each episode's start")
     p.add_argument("--zoo", type=Path, default=None,
                    help=f"output zoo (default: the agent zoo, {AGENTS_ZOO.name}/)")
     args = p.parse_args(argv)
     try:
+        if args.lag != "auto" and not args.lag.isdigit():
+            raise ValueError(f"--lag must be \"auto\" or an int >= 0, got {args.lag!r}")
         st = LearningSettings(rounds=args.rounds, episodes=args.episodes, hidden=args.hidden,
                               seed=args.seed,
-                              lag=args.lag if args.lag == "auto" else int(args.lag))
+                              lag=args.lag if args.lag == "auto" else int(args.lag),
+                              disturbance_speed=args.disturbance_speed, warmup=args.warmup)
         for s in args.scenario or ["unmodelled"]:
             get_scenario(s)
     except (TypeError, ValueError) as exc:
@@ -327,6 +339,8 @@ def main(argv=None) -> int:
     for env_id in args.env:
         for scenario in args.scenario or ["unmodelled"]:
             record = learn(env_id, scenario, st)
+            record["command"] = "nmpc-gym learn " + " ".join(
+                sys.argv[1:] if argv is None else argv)
             path = save_record(record, zoo)
             print(f"wrote {path} ({record['env_steps']} env steps, "
                   f"{record['wall_time_s']:.0f} s)")
