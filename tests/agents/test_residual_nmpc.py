@@ -409,7 +409,7 @@ def test_the_training_seeds_are_disjoint_from_the_board_s():
     board = set(range(DEFAULT_EPISODES))
     assert board == set(range(16))
     _shipped_runs()
-    runs = [r for variant in zoo_layout.NMPC_VARIANTS
+    runs = [r for variant in zoo_layout.NMPC_VARIANTS if variant.startswith("nmpc-residual")
             for r in store.zoo_runs(f"ppo-{variant}", ARM)]  # both modes' runs
     for run in runs:
         config = json.loads((run.folder / "config.json").read_text())

@@ -29,12 +29,12 @@ from nmpc_gym.training.learned_model import (
 )
 
 ROBOT = "nmpc_gym/MobileRobot-v0"
-STEPS = 400
+STEPS = 500
 
 
 @pytest.fixture(scope="module")
 def record():
-    st = LearningSettings(rounds=2, episodes=3, max_episode_steps=STEPS, seed=4000)
+    st = LearningSettings(rounds=2, episodes=4, max_episode_steps=STEPS, seed=4000)
     return learn(ROBOT, "unmodelled", st, progress=False)
 
 
@@ -53,12 +53,12 @@ def test_the_learned_residual_is_near_the_plants_true_one(record):
     size = np.sqrt((true_r ** 2).mean(axis=0))
     # the nominal model's error is the residual itself: learning must remove most of it
     assert np.all(err < 0.5 * size), (err, size)
-    assert first["env_steps"] == 3 * STEPS and record["env_steps"] == 6 * STEPS
+    assert first["env_steps"] == 4 * STEPS and record["env_steps"] == 8 * STEPS
 
 
 def test_data_seeds_are_not_board_seeds(record):
     assert not set(record["data_seeds"]) & set(BOARD_SEEDS)
-    assert record["data_seeds"] == list(range(4000, 4006))
+    assert record["data_seeds"] == list(range(4000, 4008))
     with pytest.raises(ValueError, match="overlap the board"):
         LearningSettings(seed=10)
     with pytest.raises(ValueError, match="board seed"):
