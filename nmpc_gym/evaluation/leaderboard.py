@@ -577,10 +577,17 @@ def _robustness_summary(out: Path, figures: _Figures) -> dict[str, Any] | None:
             "points": len(checks), "nmpc_first_or_within_ci": ok,
             "nmpc_terminations": ended, "nmpc_terminations_by_agent": per_agent,
             "finding": (
-                f"Robustness sweeps ({len(checks)} points of crane load, arm m2, friction "
-                f"and noise; robustness.md): an NMPC + EKF variant is first or within the "
+                f"Robustness sweeps ({len(checks)} points of {_sweep_names(data)}; "
+                f"robustness.md): an NMPC + EKF variant is first or within the "
                 f"best agent's 95 % interval with no termination at {ok} of {len(checks)} "
                 f"points; episodes ended early by the NMPC variants: {ended_text}.")}
+
+
+def _sweep_names(data: dict[str, Any]) -> str:
+    """The sweeps of a robustness report in words (``load, m2, friction, noise and
+    unmodelled``)."""
+    names = list(data["meta"].get("sweeps") or dict.fromkeys(p["sweep"] for p in data["points"]))
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def _check_outputs(args: argparse.Namespace) -> None:

@@ -131,30 +131,42 @@ def _colors(n: int):
     return [cmap(i % 20) for i in range(n)]
 
 
-def plot_data_efficiency(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
-                         steps: Mapping[tuple[str, str], float | None]):
-    """RMSE IQM (95 % CI) on the ``unmodelled`` scenario against the env steps of data
-    (``steps[(env, agent)]``; 0 is drawn at the left edge as "none"), one panel per env."""
+def _plot(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str], scenario: str,
+          x_of: Mapping[tuple[str, str], float | None], x_map, xlabel: str, title: str):
+    """RMSE IQM (95 % CI) of ``scenario`` against ``x_map(x_of[(env, agent)])`` (agents
+    without an x left out), log-log, one panel per env."""
     fig, axes = _panels(len(env_ids))
     for ax, env_id in zip(axes, env_ids):
         pts = []
         for e in entries:
-            if e["env"] != env_id or e["scenario"] != "unmodelled" or e["tracking_rmse"] is None:
+            if e["env"] != env_id or e["scenario"] != scenario or e["tracking_rmse"] is None:
                 continue
-            s = steps.get((env_id, e["agent"]))
-            if s is None or e["agent"] in ("random", "zero"):
+            x = x_of.get((env_id, e["agent"]))
+            if x is None or e["agent"] in ("random", "zero"):
                 continue
-            pts.append((e["agent"], s if s > 0 else _NO_DATA, e))
+            pts.append((e["agent"], x_map(x), e))
         _scatter(ax, pts, _colors(len(pts)))
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.axvline(_NO_DATA * 2, color="0.8", lw=0.8)
-        ax.set_xlabel("env steps of data / interaction (left edge: none)")
+        ax.set_xlabel(xlabel)
         unit = next((e["error_unit"] for e in entries if e["env"] == env_id), "")
-        ax.set_ylabel(f"tracking RMSE IQM, unmodelled [{unit}]")
+        ax.set_ylabel(f"tracking RMSE IQM, {scenario} [{unit}]")
         ax.set_title(env_id.split("/")[-1])
         ax.grid(True, alpha=0.3)
-    fig.suptitle("Data efficiency on the unmodelled scenario (IQM, 95 % CI)")
+    fig.suptitle(title)
+    return fig, axes
+
+
+def plot_data_efficiency(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
+                         steps: Mapping[tuple[str, str], float | None]):
+    """RMSE IQM (95 % CI) on the ``unmodelled`` scenario against the env steps of data
+    (``steps[(env, agent)]``; 0 is drawn at the left edge as "none"), one panel per env."""
+    fig, axes = _plot(entries, env_ids, "unmodelled", steps,
+                      lambda s: s if s > 0 else _NO_DATA,
+                      "env steps of data / interaction (left edge: none)",
+                      "Data efficiency on the unmodelled scenario (IQM, 95 % CI)")
+    for ax in axes:
+        ax.axvline(_NO_DATA * 2, color="0.8", lw=0.8)
     return fig
 
 
@@ -162,23 +174,7 @@ def plot_compute(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
                  compute: Mapping[tuple[str, str], float | None]):
     """RMSE IQM (95 % CI) on the ``default`` scenario against compute per step
     (``compute[(env, agent)]`` [s]), one panel per env."""
-    fig, axes = _panels(len(env_ids))
-    for ax, env_id in zip(axes, env_ids):
-        pts = []
-        for e in entries:
-            if e["env"] != env_id or e["scenario"] != "default" or e["tracking_rmse"] is None:
-                continue
-            c = compute.get((env_id, e["agent"]))
-            if c is None or e["agent"] in ("random", "zero"):
-                continue
-            pts.append((e["agent"], 1e3 * c, e))
-        _scatter(ax, pts, _colors(len(pts)))
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("compute per step [ms] (median predict(), one env)")
-        unit = next((e["error_unit"] for e in entries if e["env"] == env_id), "")
-        ax.set_ylabel(f"tracking RMSE IQM, default [{unit}]")
-        ax.set_title(env_id.split("/")[-1])
-        ax.grid(True, alpha=0.3)
-    fig.suptitle("Tracking error against compute per step (IQM, 95 % CI)")
+    fig, _ = _plot(entries, env_ids, "default", compute, lambda c: 1e3 * c,
+                   "compute per step [ms] (median predict(), one env)",
+                   "Tracking error against compute per step (IQM, 95 % CI)")
     return fig

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from nmpc_gym.plants.spec import PlantSpec
 
 __all__ = ["SHARED_SWEEPS", "Baseline", "Mismatch", "PlantEnv", "PlantInfo", "Sweep",
-           "Training", "Unmodelled", "load_target"]
+           "Training", "Unmodelled", "load_target", "shaped_friction"]
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -138,6 +138,19 @@ class Mismatch:
         if not isinstance(self.description, str) or not self.description.strip():
             raise ValueError("Mismatch.description must say what changes (a non-empty "
                              "string)")
+
+
+def shaped_friction(exp_level, exp_velocity, quadratic) -> Callable[[Any, float], Any]:
+    """``friction(spec, size)`` for :class:`Unmodelled`: the plant's default friction plus
+    an exponential Stribeck term (levels ``exp_level``, velocity scales ``exp_velocity``)
+    and quadratic drag (``quadratic``), both times ``size``
+    (:meth:`nmpc_gym.models.friction.ResidualFriction.shaped`; one entry per input)."""
+    def friction(spec: Any, size: float) -> Any:
+        from nmpc_gym.models.friction import ResidualFriction
+
+        return ResidualFriction.shaped(spec.plant_friction(), exp_level, exp_velocity,
+                                       quadratic, size)
+    return friction
 
 
 @dataclass(frozen=True)

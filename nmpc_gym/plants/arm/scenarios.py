@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from nmpc_gym.plants.offers import Mismatch, Sweep, Unmodelled
+from nmpc_gym.plants.offers import Mismatch, Sweep, Unmodelled, shaped_friction
 
 #: ``mismatch``: the second link 20 % heavier than the controllers' nominal 5 kg.
 MISMATCH = Mismatch(lambda p: replace(p, m2=1.2 * p.m2), "arm m2 +20 % (6 kg instead of 5 kg)")
@@ -15,15 +15,6 @@ SWEEPS = (
     Sweep("m2", "arm m2 / nominal", (0.7, 0.85, 1.0, 1.25, 1.5), 1.0,
           lambda spec, v: {"params": replace(spec.params_cls(), m2=v * spec.params_cls().m2)}),
 )
-
-
-def _shaped(exp_level, exp_velocity, quadratic):
-    def friction(spec, size):
-        from nmpc_gym.models.friction import ResidualFriction
-
-        return ResidualFriction.shaped(spec.plant_friction(), exp_level, exp_velocity,
-                                       quadratic, size)
-    return friction
 
 
 def _joint_velocity(X, UD, params):
@@ -39,7 +30,7 @@ def _joint_velocity(X, UD, params):
 #: term; the adaptive EKF estimates one common scale of the model's levels, which cannot
 #: bend its shape.
 UNMODELLED = Unmodelled(
-    _shaped((2.0, 1.0), (0.25, 0.25), (4.0, 2.0)),
+    shaped_friction((2.0, 1.0), (0.25, 0.25), (4.0, 2.0)),
     "arm joint friction of another shape: + exponential Stribeck term (2.0 / 1.0 N*m, "
     "v_e 0.25 rad/s) + quadratic drag (4.0 / 2.0 N*m s^2/rad^2)",
     _joint_velocity, (-1, -1))

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from nmpc_gym.plants.offers import Mismatch, Sweep, Unmodelled
+from nmpc_gym.plants.offers import Mismatch, Sweep, Unmodelled, shaped_friction
 
 #: ``mismatch``: a load of 0.13 kg where the controllers assume 0.1 kg.
 MISMATCH = Mismatch(lambda p: replace(p, m=0.13), "crane load 0.13 kg (instead of 0.1 kg)")
@@ -15,15 +15,6 @@ SWEEPS = (
     Sweep("load", "crane load mass [kg]", (0.05, 0.075, 0.1, 0.15, 0.2), 0.1,
           lambda spec, v: {"params": replace(spec.params_cls(), m=v)}),
 )
-
-
-def _shaped(exp_level, exp_velocity, quadratic):
-    def friction(spec, size):
-        from nmpc_gym.models.friction import ResidualFriction
-
-        return ResidualFriction.shaped(spec.plant_friction(), exp_level, exp_velocity,
-                                       quadratic, size)
-    return friction
 
 
 def _winch_velocity(X, UD, params):
@@ -39,7 +30,7 @@ def _winch_velocity(X, UD, params):
 #: plant's linear friction. The controllers' model has neither; the adaptive EKF estimates
 #: the load mass only.
 UNMODELLED = Unmodelled(
-    _shaped((4e-4, 8e-4), (1.0, 3.0), (3e-4, 1e-5)),
+    shaped_friction((4e-4, 8e-4), (1.0, 3.0), (3e-4, 1e-5)),
     "crane winch friction of another shape: + exponential Stribeck term (0.4 / 0.8 mN*m, "
     "v_e 1 / 3 rad/s) + quadratic drag (0.3 / 0.01 mN*m s^2/rad^2)",
     _winch_velocity, (1, 1))

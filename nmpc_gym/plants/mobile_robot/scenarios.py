@@ -3,16 +3,7 @@ its ``mismatch`` is the friction change every plant gets)."""
 
 import numpy as np
 
-from nmpc_gym.plants.offers import Unmodelled
-
-
-def _shaped(exp_level, exp_velocity, quadratic):
-    def friction(spec, size):
-        from nmpc_gym.models.friction import ResidualFriction
-
-        return ResidualFriction.shaped(spec.plant_friction(), exp_level, exp_velocity,
-                                       quadratic, size)
-    return friction
+from nmpc_gym.plants.offers import Unmodelled, shaped_friction
 
 
 def _drive_command(X, UD, params):
@@ -27,7 +18,7 @@ def _drive_command(X, UD, params):
 #: there) on top of the plant's linear friction. The controllers' model has neither; the
 #: adaptive EKF estimates no parameter of the robot.
 UNMODELLED = Unmodelled(
-    _shaped((0.03, 0.05), (0.2, 0.2), (0.1, 0.15)),
+    shaped_friction((0.03, 0.05), (0.2, 0.2), (0.1, 0.15)),
     "robot drive friction of another shape: + exponential Stribeck term (0.03 m/s / "
     "0.05 rad/s, v_e 0.2) + quadratic drag (0.1 s/m / 0.15 s/rad)",
     _drive_command, (-1, -1))
