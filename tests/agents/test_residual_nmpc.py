@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import nmpc_gym  # noqa: F401  (registers the envs)
+import nmpc_gym  # registers the envs
 from nmpc_gym.agents import NMPCPolicy, store, zoo_layout
 from nmpc_gym.agents.registry import make_policy, parse_policy
 from nmpc_gym.agents.residual_nmpc import (
@@ -394,12 +394,13 @@ def test_the_kind_loads_every_shipped_training_seed():
     assert isinstance(user, NMPCResidualPolicy)
 
 
-def test_an_env_without_a_shipped_residual_agent_says_so():
+def test_an_env_without_a_shipped_residual_agent_says_so(tmp_path):
     env = gym.make("nmpc_gym/MobileRobot-v0")
+    (tmp_path / "zoo").mkdir()
     with pytest.raises(FileNotFoundError,
                        match=r"no shipped ppo-nmpc-residual-ocp agent for "
                              r"nmpc_gym/MobileRobot-v0.*--variant nmpc-residual-ocp"):
-        make_policy("nmpc-residual", env, zoo=zoo_layout.AGENTS_ZOO)
+        make_policy("nmpc-residual", env, zoo=tmp_path / "zoo")
 
 
 def test_the_training_seeds_are_disjoint_from_the_board_s():
@@ -410,7 +411,8 @@ def test_the_training_seeds_are_disjoint_from_the_board_s():
     assert board == set(range(16))
     _shipped_runs()
     runs = [r for variant in zoo_layout.NMPC_VARIANTS if variant.startswith("nmpc-residual")
-            for r in store.zoo_runs(f"ppo-{variant}", ARM)]  # both modes' runs
+            for env_id in nmpc_gym.ENV_IDS
+            for r in store.zoo_runs(f"ppo-{variant}", env_id)]  # both modes', every env
     for run in runs:
         config = json.loads((run.folder / "config.json").read_text())
         seed, n_envs = int(config["seed"]), int(config["n_envs"])

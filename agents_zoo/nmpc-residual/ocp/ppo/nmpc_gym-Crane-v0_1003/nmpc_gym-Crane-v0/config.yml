@@ -1,0 +1,21 @@
+batch_size: 128
+clip_range: 0.2
+ent_coef: 0.0
+env_kwargs: {}
+env_wrapper:
+- nmpc_gym.agents.residual_nmpc.NMPCResidualWrapper:
+    estimator: adaptive
+    mode: ocp
+    scale: 0.1
+gae_lambda: 0.95
+gamma: 0.995
+learning_rate: 0.0003
+max_grad_norm: 0.5
+n_envs: 4
+n_epochs: 10
+n_steps: 512
+n_timesteps: 80000
+normalize: '{''norm_obs'': True, ''norm_reward'': True}'
+policy: MlpPolicy
+policy_kwargs: dict(log_std_init=-1.0, net_arch=dict(pi=[64, 64], vf=[64, 64]))
+vf_coef: 0.5
