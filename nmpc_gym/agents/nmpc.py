@@ -259,9 +259,7 @@ class NMPCPolicy:
         later (the solver's prediction, or the fallback plan where the solve failed). A
         copy; None before env ``i``'s first call. A real-time plant applies rows 1, 2, ...
         when the next command is late (:mod:`nmpc_gym.realtime`)."""
-        if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
-            raise TypeError(f"i must be an int (the env's row in the batch), got {i!r}")
-        mem = self._memory.get(int(i))
+        mem = self._memory.get(_row(i))
         return None if mem is None or mem["U"] is None else np.array(mem["U"], dtype=np.float64)
 
     def planned_actions(self, i: int = 0) -> np.ndarray | None:
@@ -272,6 +270,14 @@ class NMPCPolicy:
             return None
         return np.clip(input_to_action(U, self._lo, self._hi), -1.0, 1.0).astype(np.float32)
 
+    def _per_input(self, what: str, value, unit: str) -> np.ndarray:
+        """``value`` as ``nu`` finite float64 numbers, else a ValueError naming ``what``."""
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != (self.spec.nu,) or not np.isfinite(arr).all():
+            raise ValueError(f"{what} must be {self.spec.nu} finite numbers {unit}, got "
+                             f"{value!r}")
+        return arr
+
     def set_applied_input(self, u, i: int = 0) -> None:
         """Tell env ``i``'s EKF the input really applied since its last call (plant units,
         shape ``(nu,)``): its next prediction step uses ``u`` instead of the input this
@@ -281,25 +287,18 @@ class NMPCPolicy:
         ``u`` is clipped to the input limits (the plant applies no more). Call it after
         :meth:`predict` and before the next one; it does not change the warm start (the
         plan)."""
-        if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
-            raise TypeError(f"i must be an int (the env's row in the batch), got {i!r}")
-        mem = self._memory.get(int(i))
+        i = _row(i)
+        mem = self._memory.get(i)
         if mem is None or mem["u"] is None:
-            raise ValueError(f"env {int(i)} has no last input to replace: call predict() "
+            raise ValueError(f"env {i} has no last input to replace: call predict() "
                              f"first")
-        u = np.asarray(u, dtype=np.float64)
-        if u.shape != (self.spec.nu,) or not np.isfinite(u).all():
-            raise ValueError(f"the applied input must be {self.spec.nu} finite numbers "
-                             f"(plant units), got {u!r}")
+        u = self._per_input("the applied input", u, "(plant units)")
         mem["u"] = np.minimum(np.maximum(u, self._lo), self._hi)
 
     def set_applied_action(self, action, i: int = 0) -> None:
         """:meth:`set_applied_input` for an action in [-1, 1] (scaled with the shared
         :func:`~nmpc_gym.scaling.action_to_input`; clipped to [-1, 1] first)."""
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.spec.nu,) or not np.isfinite(a).all():
-            raise ValueError(f"the applied action must be {self.spec.nu} finite numbers in "
-                             f"[-1, 1], got {action!r}")
+        a = self._per_input("the applied action", action, "in [-1, 1]")
         self.set_applied_input(action_to_input(np.clip(a, -1.0, 1.0), self._lo, self._hi), i)
 
     def set_known_disturbance(self, r, i: int = 0) -> None:
@@ -315,19 +314,15 @@ class NMPCPolicy:
         ``i``'s episode (its memory is restarted at an episode start and by
         :meth:`reset`). ``None`` or zeros clear it (the solves are then bit for bit those
         without it)."""
-        if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
-            raise TypeError(f"i must be an int (the env's row in the batch), got {i!r}")
-        mem = self._memory.get(int(i))
+        i = _row(i)
+        mem = self._memory.get(i)
         if mem is None:
-            raise ValueError(f"env {int(i)} has no memory to hold a known disturbance: call "
+            raise ValueError(f"env {i} has no memory to hold a known disturbance: call "
                              f"predict() first")
         if r is None:
             mem["r"] = None
             return
-        r = np.asarray(r, dtype=np.float64)
-        if r.shape != (self.spec.nu,) or not np.isfinite(r).all():
-            raise ValueError(f"the known disturbance must be {self.spec.nu} finite numbers "
-                             f"(plant units), got {r!r}")
+        r = self._per_input("the known disturbance", r, "(plant units)")
         mem["r"] = r.copy() if np.any(r != 0.0) else None
 
     def known_disturbance(self, i: int = 0) -> np.ndarray | None:
@@ -815,6 +810,13 @@ class NMPCPolicy:
             stats.append(s)
         self.last_stats = stats
         return (actions[0] if single else actions), state
+
+
+def _row(i) -> int:
+    """The env row ``i`` of a batch as an int; TypeError for anything else."""
+    if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
+        raise TypeError(f"i must be an int (the env's row in the batch), got {i!r}")
+    return int(i)
 
 
 def _compile_setup_in_child(policy: NMPCPolicy, y: np.ndarray, preview: np.ndarray) -> None:
