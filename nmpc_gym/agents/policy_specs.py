@@ -37,6 +37,7 @@ __all__ = [
     "register_policy_kind",
     "shipped_agents",
     "unregister_policy_kind",
+    "variant_unavailable",
 ]
 
 #: The :attr:`PolicySpec.kind` of a ``module:factory`` spec (no registered name has a
@@ -180,6 +181,10 @@ class PolicyKind:
     :param agent: the store's agent whose runs a learned kind loads where it is not the
         kind's name (an NMPC mix: ``nmpc-residual`` loads ``ppo-nmpc-residual-ocp``,
         :data:`nmpc_gym.agents.store.NMPC_MIXES`); ``None``: the kind's name.
+    :param variant_unavailable: ``variant_unavailable(env_id, plant_variant) -> str |
+        None``: why the kind cannot run a plant variant of the env although it can
+        control the plant (``nmpc-learned`` without a model learned on it); ``None``:
+        every variant.
     """
 
     name: str
@@ -189,6 +194,7 @@ class PolicyKind:
     learned: bool = False
     builtin: bool = True
     agent: str | None = None
+    variant_unavailable: Callable[[str, str], str | None] | None = None
 
 
 # ---------------------------------------------------------------------------- built-ins
@@ -313,7 +319,8 @@ def _builtin_kinds() -> dict[str, PolicyKind]:
     # a black-box search: NMPC policies (batched in the evaluation)
     kinds["nmpc-learned"] = PolicyKind(
         "nmpc-learned", "NMPC+adaptive EKF + learned friction",
-        _factory("learned_friction", "learned_kind"), _no_learned)
+        _factory("learned_friction", "learned_kind"), _no_learned,
+        variant_unavailable=_no_learned_variant)
     kinds["nmpc-tuned"] = PolicyKind(
         "nmpc-tuned", "NMPC+adaptive EKF (tuned)", _factory("tuned", "tuned_kind"),
         _no_tuned)
@@ -340,6 +347,16 @@ def _no_learned(plant: Any) -> str | None:
                 f"with `nmpc-gym learn --env ENV --scenario default --scenario unmodelled "
                 f"...`, one per scenario that changes the plant)")
     return None
+
+
+def _no_learned_variant(env_id: str, variant: str) -> str | None:
+    from nmpc_gym.agents.learned_friction import learned_path
+
+    path = learned_path(env_id, variant)
+    if path.is_file():
+        return None
+    return (f"no model learned on its {variant!r} plant ({path} is missing: `nmpc-gym learn "
+            f"--env {env_id} --scenario {variant}`)")
 
 
 def _no_tuned(plant: Any) -> str | None:
@@ -475,6 +492,16 @@ def _as_spec(spec: str | PolicySpec) -> PolicySpec:
     if not isinstance(spec, str):
         raise TypeError(f"a policy spec is a string or a PolicySpec, got {spec!r}")
     return parse_policy(spec)
+
+
+def variant_unavailable(spec: str | PolicySpec, env_id: str, variant: str) -> str | None:
+    """Why the policy of ``spec`` cannot run the plant variant ``variant`` of ``env_id``
+    (:attr:`PolicyKind.variant_unavailable`), or None."""
+    spec = _as_spec(spec)
+    kind = None if spec.is_rl or spec.is_factory else _KINDS.get(spec.kind)
+    if kind is None or kind.variant_unavailable is None:
+        return None
+    return kind.variant_unavailable(env_id, variant)
 
 
 def policy_unavailable(spec: str | PolicySpec, plant: Any) -> str | None:

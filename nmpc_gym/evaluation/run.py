@@ -294,18 +294,12 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
 
 def _scenario_unavailable(spec: Any, env_id: str, scenario: str) -> str | None:
     """Why ``spec`` cannot run ``scenario`` on ``env_id`` although it can control the
-    plant: ``nmpc-learned`` without a model learned on the scenario's plant variant."""
-    if spec.kind != "nmpc-learned":
-        return None
-    from nmpc_gym.agents.learned_friction import learned_path
+    plant (its kind's :func:`~nmpc_gym.agents.policy_specs.variant_unavailable` for the
+    scenario's plant variant)."""
+    from nmpc_gym.agents.policy_specs import variant_unavailable
     from nmpc_gym.evaluation.scenarios import plant_variant
 
-    variant = plant_variant(scenario, env_id)
-    path = learned_path(env_id, variant)
-    if path.is_file():
-        return None
-    return (f"no model learned on its {variant!r} plant ({path} is missing: `nmpc-gym learn "
-            f"--env {env_id} --scenario {variant}`)")
+    return variant_unavailable(spec, env_id, plant_variant(scenario, env_id))
 
 
 def _episode_steps(task: EpisodeTask) -> int:
