@@ -228,7 +228,7 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
     seeds = st.data_seeds()
     friction = base
     net = None
-    data: list[dict] = []
+    parts: list[tuple] = []  # each episode's samples (the lag is fixed after round 0)
     rounds: list[dict] = []
     env_steps = 0
     lag = st.lag
@@ -237,13 +237,11 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
         got = collect(env_id, scenario, friction, seeds[k * st.episodes:(k + 1) * st.episodes],
                       st.max_episode_steps, st.disturbance_speed)
         env_steps += got["env_steps"]
-        for ep in got["episodes"]:
-            data.append({**ep, "friction": friction})
         if lag == "auto":
             lag, lag_scores = _choose_lag(spec, params, friction, base, got["episodes"],
                                           st.warmup, st.hidden)
-        parts = [samples_from_episodes(spec, params, ep["friction"], base, [ep], lag, st.warmup)
-                 for ep in data]
+        parts += [samples_from_episodes(spec, params, friction, base, [ep], lag, st.warmup)
+                  for ep in got["episodes"]]
         V = np.concatenate([p[0] for p in parts])
         R = np.concatenate([p[1] for p in parts])
         G = np.concatenate([np.full(p[0].shape[0], i) for i, p in enumerate(parts)])
