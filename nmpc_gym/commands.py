@@ -56,7 +56,8 @@ COMMANDS: dict[str, Command] = {
     "train-friction": Command("nmpc_gym.training.friction",
                               "identify the neuro-fuzzy friction model", ("rl",)),
     "learn": Command("nmpc_gym.training.learned_model",
-                     "fit nmpc-learned's friction correction from closed-loop data", ("rl",)),
+                     "fit the friction model of nmpc-learned (a residual network) or "
+                     "nmpc-learned-nf (neuro-fuzzy) from closed-loop data", ("rl",)),
     "distill": Command("nmpc_gym.training.distill",
                        "distil NMPC + adaptive EKF into an MLP policy by DAgger (nmpc-distilled)",
                        ("rl",)),

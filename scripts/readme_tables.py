@@ -75,16 +75,25 @@ def scenario_table(board: dict) -> str:
 
 
 def mix_table(board: dict) -> str:
-    """The mixes against NMPC + adaptive EKF: RMSE IQM with intervals and the episodes
-    where each mix is better, on the ``unmodelled`` and ``default`` scenarios."""
-    rows = ["| env | scenario | mix | tracking-RMSE IQM [95 % CI] | nmpc-adaptive | "
-            "/ nmpc-adaptive | episodes better |", "|---|---|---|---|---|---|---|"]
-    for scenario in ("unmodelled", "default"):
-        for m in (x for x in board.get("mixes", []) if x["scenario"] == scenario):
-            rows.append(f"| {m['env'].split('/')[-1]} | {scenario} | {m['agent']} | "
-                        f"{_g(m['rmse'])} {_ci(m['rmse_ci'])} | {_g(m['adaptive_rmse'])} "
-                        f"{_ci(m['adaptive_rmse_ci'])} | {_g(m['ratio'])} | "
-                        f"{m['better_episodes']}/{m['episodes']} |")
+    """The mixes against NMPC + adaptive EKF, one row per env and mix: on the
+    ``unmodelled`` and the ``default`` scenario its RMSE IQM with interval, NMPC + adaptive
+    EKF's, and the episodes where the mix is better."""
+    head = ("mix IQM [95 % CI]", "nmpc-adaptive", "better")
+    rows = ["| env | mix | " + " | ".join(f"unmodelled: {h}" for h in head) + " | "
+            + " | ".join(f"default: {h}" for h in head) + " |", "|---|---|" + "---|" * 6]
+    mixes = board.get("mixes", [])
+    cell = {(m["env"], m["agent"], m["scenario"]): m for m in mixes}
+
+    def part(m) -> str:
+        if m is None:
+            return "- | - | -"
+        return (f"{_g(m['rmse'])} {_ci(m['rmse_ci'])} | {_g(m['adaptive_rmse'])} "
+                f"{_ci(m['adaptive_rmse_ci'])} | {m['better_episodes']}/{m['episodes']}")
+
+    for env, agent in dict.fromkeys((m["env"], m["agent"]) for m in mixes):
+        rows.append(f"| {env.split('/')[-1]} | {agent} | "
+                    f"{part(cell.get((env, agent, 'unmodelled')))} | "
+                    f"{part(cell.get((env, agent, 'default')))} |")
     return "\n".join(rows)
 
 

@@ -207,7 +207,11 @@ ADAPTIVE_NMPC = {
     "nmpc-ar": ("NMPC+EKF (adaptive noise)", False, True),
 }
 #: The NMPC + EKF policy kinds (built by :class:`~nmpc_gym.agents.NMPCPolicy`).
-NMPC_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC, "nmpc-learned", "nmpc-tuned")
+#: The NMPC + adaptive EKF with a friction model learned from closed-loop data, by form
+#: (:mod:`nmpc_gym.agents.learned_friction`: a residual network, a neuro-fuzzy model).
+LEARNED_MODEL_KINDS = ("nmpc-learned", "nmpc-learned-nf")
+NMPC_KINDS = ("nmpc", "nmpc-cg", "nmpc-nf", *ADAPTIVE_NMPC, *LEARNED_MODEL_KINDS,
+              "nmpc-tuned")
 
 
 def _info(plant: Any) -> Any:
@@ -317,10 +321,11 @@ def _builtin_kinds() -> dict[str, PolicyKind]:
                                  learned=True, agent=_store().agent_name(algo, variant))
     # a learned friction model inside NMPC + adaptive EKF, and NMPC + adaptive EKF tuned by
     # a black-box search: NMPC policies (batched in the evaluation)
-    kinds["nmpc-learned"] = PolicyKind(
-        "nmpc-learned", "NMPC+adaptive EKF + learned friction",
-        _factory("learned_friction", "learned_kind"), _no_learned,
-        variant_unavailable=_no_learned_variant)
+    for name, label in zip(LEARNED_MODEL_KINDS, ("NMPC+adaptive EKF + learned friction",
+                                                 "NMPC+adaptive EKF + learned neuro-fuzzy "
+                                                 "friction")):
+        kinds[name] = PolicyKind(name, label, _factory("learned_friction", "learned_kind"),
+                                 _no_learned(name), variant_unavailable=_no_learned_variant(name))
     kinds["nmpc-tuned"] = PolicyKind(
         "nmpc-tuned", "NMPC+adaptive EKF (tuned)", _factory("tuned", "tuned_kind"),
         _no_tuned)
@@ -332,31 +337,38 @@ _MIX_LABELS = {"nmpc-residual": "NMPC+adaptive EKF + PPO residual",
                "nmpc-distilled": "NMPC+adaptive EKF distilled (DAgger MLP)"}
 
 
-def _no_learned(plant: Any) -> str | None:
-    why = _no_adaptive("nmpc-learned")(plant)
-    if why is not None:
-        return why
-    if _info(plant).unmodelled is None:
-        return (f"nmpc-learned needs to know how the plant's friction enters (the "
-                f"friction_velocity and friction_sign of register_plant(..., unmodelled="
-                f"Unmodelled(...))); the plant {plant.name!r} declares none")
-    from nmpc_gym.agents.learned_friction import learned_files
+def _no_learned(kind: str) -> Callable[[Any], str | None]:
+    def why_not(plant: Any) -> str | None:
+        why = _no_adaptive(kind)(plant)
+        if why is not None:
+            return why
+        if _info(plant).unmodelled is None:
+            return (f"{kind} needs to know how the plant's friction enters (the "
+                    f"friction_velocity and friction_sign of register_plant(..., unmodelled="
+                    f"Unmodelled(...))); the plant {plant.name!r} declares none")
+        from nmpc_gym.agents.learned_friction import learn_command, learned_files
 
-    if not learned_files(plant):
-        return (f"no model learned on the plant {plant.name!r} in the agent zoo (make them "
-                f"with `nmpc-gym learn --env ENV --scenario default --scenario unmodelled "
-                f"...`, one per scenario that changes the plant)")
-    return None
-
-
-def _no_learned_variant(env_id: str, variant: str) -> str | None:
-    from nmpc_gym.agents.learned_friction import learned_path
-
-    path = learned_path(env_id, variant)
-    if path.is_file():
+        if not learned_files(plant, kind=kind):
+            cmd = learn_command("ENV", "default", kind).replace(
+                "--scenario default", "--scenario default --scenario unmodelled ...")
+            return (f"no {kind} model learned on the plant {plant.name!r} in the agent zoo "
+                    f"(make them with `{cmd}`, one per scenario that changes the plant)")
         return None
-    return (f"no model learned on its {variant!r} plant ({path} is missing: `nmpc-gym learn "
-            f"--env {env_id} --scenario {variant}`)")
+
+    return why_not
+
+
+def _no_learned_variant(kind: str) -> Callable[[str, str], str | None]:
+    def why_not(env_id: str, variant: str) -> str | None:
+        from nmpc_gym.agents.learned_friction import learn_command, learned_path
+
+        path = learned_path(env_id, variant, kind=kind)
+        if path.is_file():
+            return None
+        return (f"no {kind} model learned on its {variant!r} plant ({path} is missing: "
+                f"`{learn_command(env_id, variant, kind)}`)")
+
+    return why_not
 
 
 def _no_tuned(plant: Any) -> str | None:
@@ -537,16 +549,16 @@ def controller_fingerprint(spec: str | PolicySpec, plant: Any) -> str | None:
     p = get_plant(plant)
     tuning = _tuning(p)
     settings = {} if tuning is None else tuning.fingerprint()
-    if spec.kind not in (*ADAPTIVE_NMPC, "nmpc-learned", "nmpc-tuned"):
+    if spec.kind not in (*ADAPTIVE_NMPC, *LEARNED_MODEL_KINDS, "nmpc-tuned"):
         settings.pop("adaptive", None)
     if spec.kind != "nmpc-nf":
         settings.pop("neuro_fuzzy", None)
     parts = {"kind": spec.kind, **settings, "params": repr(p.params_cls())}
-    if spec.kind in ("nmpc-learned", "nmpc-tuned"):  # their files: a refit reruns episodes
+    if spec.kind in (*LEARNED_MODEL_KINDS, "nmpc-tuned"):  # their files: a refit reruns
         from nmpc_gym.agents import learned_friction, tuned
 
-        files = (learned_friction.learned_files(p) if spec.kind == "nmpc-learned"
-                 else tuned.tuned_files(p))
+        files = (learned_friction.learned_files(p, kind=spec.kind)
+                 if spec.kind in LEARNED_MODEL_KINDS else tuned.tuned_files(p))
         parts["files"] = {f"{f.parent.name}/{f.name}": hashlib.sha256(f.read_bytes()).hexdigest()
                           for f in files}
     text = json.dumps(parts, sort_keys=True, default=repr)

@@ -23,7 +23,8 @@ __all__ = ["ADAPTIVE", "METHOD", "MIX_AGENTS", "NMPC", "ZERO", "gap_summary", "m
 ZERO, NMPC = "zero", "nmpc"
 #: The reference of the mixes of NMPC and learning, and the mixes (docs/mixed.md).
 ADAPTIVE = "nmpc-adaptive"
-MIX_AGENTS = ("nmpc-learned", "nmpc-tuned", "nmpc-residual", "nmpc-distilled")
+MIX_AGENTS = ("nmpc-learned", "nmpc-learned-nf", "nmpc-tuned", "nmpc-residual",
+              "nmpc-distilled")
 METHOD = (
     "Every agent runs the same seeded episodes (episode i: env.reset(seed=seed + i)); an "
     "RL agent runs them with each of its training seeds. Tracking RMSE: RMS over an "

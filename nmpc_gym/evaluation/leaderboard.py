@@ -192,7 +192,8 @@ def quick_steps(env_id: str) -> int:
 
 def _kind(spec: str) -> str:
     parsed = parse_policy_spec(spec)
-    if parsed.mix is not None or parsed.kind in ("nmpc-learned", "nmpc-tuned"):
+    if parsed.mix is not None or parsed.kind in ("nmpc-learned", "nmpc-learned-nf",
+                                                 "nmpc-tuned"):
         return "mix"
     if parsed.is_rl:
         return "rl"
@@ -235,9 +236,9 @@ def default_policies(env_ids: Sequence[str], zoo: Path | None = None,
     """Per env: nmpc, nmpc-cg, nmpc-adaptive (where the plant
     has an adaptive estimator), baseline (if its plant has one), every RL agent shipped
     for it in the zoo (``zoo``, default ``agents_zoo/``), the mixes of NMPC and learning
-    that are there for it (:data:`MIXES`: ``nmpc-learned``, ``nmpc-tuned``,
-    ``nmpc-residual``, ``nmpc-distilled``), random, zero. What is left out is said
-    through ``note`` (default: stderr)."""
+    that are there for it (:data:`MIXES`: ``nmpc-learned``, ``nmpc-learned-nf``,
+    ``nmpc-tuned``, ``nmpc-residual``, ``nmpc-distilled``), random, zero. What is left out
+    is said through ``note`` (default: stderr)."""
     if note is None:
         note = _stderr_note
     out = {}
@@ -257,7 +258,8 @@ def default_policies(env_ids: Sequence[str], zoo: Path | None = None,
 
 
 #: The mixes of NMPC and learning on the board (docs/mixed.md), where the zoo has them.
-MIXES = ("nmpc-learned", "nmpc-tuned", "nmpc-residual", "nmpc-distilled")
+MIXES = ("nmpc-learned", "nmpc-learned-nf", "nmpc-tuned", "nmpc-residual",
+         "nmpc-distilled")
 
 
 def _mixes(env_id: str, zoo: Path | None, note: Callable[[str], None]) -> list[str]:

@@ -45,11 +45,12 @@ def data_steps(agent: str, env_id: str, zoo: str | Path | None = None) -> float 
     from nmpc_gym.evaluation.policies import agent_runs, parse_policy_spec
 
     spec = parse_policy_spec(agent)
-    if spec.kind == "nmpc-learned":
+    if spec.kind in ("nmpc-learned", "nmpc-learned-nf"):
         from nmpc_gym.agents.learned_friction import load_learned
 
         try:
-            return float(load_learned(env_id, "unmodelled", zoo)[1]["env_steps"])
+            return float(load_learned(env_id, "unmodelled", zoo, kind=spec.kind)[1]
+                         ["env_steps"])
         except (FileNotFoundError, ValueError, KeyError):
             return None
     if spec.kind == "nmpc-tuned":

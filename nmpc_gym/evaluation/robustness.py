@@ -61,8 +61,8 @@ __all__ = ["DEFAULT_POLICIES", "build_points", "check_points", "main"]
 DEFAULT_POLICIES = ("nmpc", "nmpc-adaptive", "baseline", "ppo-residual")
 #: The policies a sweep runs beside :data:`DEFAULT_POLICIES` (where they are available):
 #: the mixes of NMPC and learning on the unmodelled effect's sweep.
-SWEEP_POLICIES = {"unmodelled": ("nmpc-learned", "nmpc-tuned", "nmpc-residual",
-                                 "nmpc-distilled")}
+SWEEP_POLICIES = {"unmodelled": ("nmpc-learned", "nmpc-learned-nf", "nmpc-tuned",
+                                 "nmpc-residual", "nmpc-distilled")}
 QUICK_STEPS = 100
 
 

@@ -18,6 +18,8 @@ torch), which the compiled NMPC and EKF evaluate with its exact derivative ``dh/
 linear model misses) by full-batch L-BFGS on a weight-decayed mean squared error, with a
 held-out share of the samples for reporting; a fit can start from a previous network
 (``init``, the rounds of :mod:`nmpc_gym.training.learned_model`).
+:func:`fit_neuro_fuzzy_friction` fits the other learned form, a neuro-fuzzy model of the
+whole friction, to the same kind of samples in the same way.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ from torch import nn
 from nmpc_gym.models.friction import LinearFrictionParams, ResidualFriction
 from nmpc_gym.validation import check_int, check_number
 
-__all__ = ["FrictionResidualNet", "ResidualFit", "fit_friction_residual"]
+__all__ = ["FrictionResidualNet", "ResidualFit", "fit_friction_residual",
+           "fit_neuro_fuzzy_friction"]
 
 
 class FrictionResidualNet(nn.Module):
@@ -112,10 +115,12 @@ class FrictionResidualNet(nn.Module):
 
 @dataclass(frozen=True)
 class ResidualFit:
-    """A fitted residual: the network, its training and held-out RMS errors per joint
-    [torque units] and the RMS of the targets (what the residual explains)."""
+    """A fitted model (:class:`FrictionResidualNet`, or the
+    :class:`~nmpc_gym.models.neuro_fuzzy.NeuroFuzzyFriction` of
+    :func:`fit_neuro_fuzzy_friction`), its training and held-out RMS errors per joint
+    [torque units] and the RMS of the targets (what the model explains)."""
 
-    net: FrictionResidualNet
+    net: nn.Module
     train_rmse: tuple[float, ...]
     validation_rmse: tuple[float, ...]
     target_rms: tuple[float, ...]
@@ -130,6 +135,20 @@ def _samples(name: str, value, n: int | None = None) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite")
     return arr
+
+
+def _groups(V, groups, times):
+    if (groups is None) != (times is None):
+        raise ValueError("give groups and times together (or neither)")
+    if groups is None:
+        return None, None
+    G = np.asarray(groups)
+    T = np.asarray(times, dtype=np.float64)
+    if G.shape != (V.shape[0],) or T.shape != (V.shape[0],) or \
+            not np.issubdtype(G.dtype, np.integer) or not np.all(np.isfinite(T)):
+        raise ValueError(f"groups (ints) and times (finite) need one entry per sample "
+                         f"({V.shape[0]})")
+    return np.unique(G, return_inverse=True)[1], T
 
 
 def fit_friction_residual(velocities, targets, *, hidden: int = 8, weight_decay: float = 1e-4,
@@ -151,25 +170,10 @@ def fit_friction_residual(velocities, targets, *, hidden: int = 8, weight_decay:
     """
     V = _samples("velocities", velocities)
     R = _samples("targets", targets, V.shape)
-    G = T = None
-    if (groups is None) != (times is None):
-        raise ValueError("give groups and times together (or neither)")
-    if groups is not None:
-        G = np.asarray(groups)
-        T = np.asarray(times, dtype=np.float64)
-        if G.shape != (V.shape[0],) or T.shape != (V.shape[0],) or \
-                not np.issubdtype(G.dtype, np.integer) or not np.all(np.isfinite(T)):
-            raise ValueError(f"groups (ints) and times (finite) need one entry per sample "
-                             f"({V.shape[0]})")
-        _, G = np.unique(G, return_inverse=True)
+    G, T = _groups(V, groups, times)
     H = check_int("hidden", hidden, minimum=1)
     wd = check_number("weight_decay", weight_decay, minimum=0.0, finite=True)
-    iters = check_int("iterations", iterations, minimum=1)
-    share = check_number("validation", validation, minimum=0.0, maximum=0.9, finite=True)
-    rng = np.random.default_rng(check_int("seed", seed, minimum=0))
-    held = rng.random(V.shape[0]) < share
-    if (~held).sum() < 10:
-        raise ValueError("too few training samples after the validation split")
+    seed = check_int("seed", seed, minimum=0)
     if init is not None:
         if not isinstance(init, FrictionResidualNet) or init.n_joints != V.shape[1]:
             raise TypeError(f"init must be a FrictionResidualNet of {V.shape[1]} joints, got "
@@ -178,6 +182,109 @@ def fit_friction_residual(velocities, targets, *, hidden: int = 8, weight_decay:
     else:
         std = V.std(axis=0)
         net = FrictionResidualNet(V.shape[1], H, np.where(std > 0, std, 1.0), seed)
+    return _fit(net, net, lambda sp: wd * (net.a ** 2).sum() / V.shape[1], V, R, G, T,
+                iterations, validation, seed)
+
+
+def fit_neuro_fuzzy_friction(velocities, targets, *, rules: int = 6,
+                             tanh_velocity: float = 0.01, weight_decay: float = 1e-6,
+                             iterations: int = 300, validation: float = 0.2, seed: int = 0,
+                             init=None, groups=None, times=None, prior=None,
+                             prior_weight: float = 0.1) -> ResidualFit:
+    """Fit a neuro-fuzzy (Takagi-Sugeno) model of the **whole** friction ``h(v)`` to the
+    samples ``(velocities, targets)`` (targets: the friction torque, not a residual),
+    with the per-group offset and drift of :func:`fit_friction_residual` beside it.
+
+    The model is held at ``h(0) = 0`` during the fit (its output minus its value at rest:
+    a constant is the groups' offsets' to carry) and the fitted model is returned in that
+    form (its rules' offsets ``a_r`` shifted by ``-h(0)``, exact since the normalised
+    firing strengths sum to 1). ``init``: a
+    :class:`~nmpc_gym.models.neuro_fuzzy.NeuroFuzzyFriction` to start from (the rounds),
+    else :meth:`~nmpc_gym.models.neuro_fuzzy.NeuroFuzzyFriction.from_data` with ``rules``
+    per joint and the Coulomb regressor's width ``tanh_velocity``. ``weight_decay``: on
+    the consequents (in units of each joint's target spread).
+
+    ``prior``: a friction model (``evaluate(V) -> (h, dh)``, e.g. the nominal one) whose
+    shape the model is pulled to **outside** the data's velocity range, where the data say
+    nothing (a Takagi-Sugeno model extrapolates its outermost rules linearly, and a rule
+    fitted on one side of zero only says nothing of the other): from the edge of the data's
+    range the model should change as the prior does, ``h(v) - h(v_edge) = h_prior(v) -
+    h_prior(v_edge)`` (so the learned correction is held at its value at the edge, as the
+    residual network's is). :data:`PRIOR_POINTS` velocities per joint over ``+-`` twice
+    the data's largest speed, those outside the data's 0.5-99.5 % quantile range (widened
+    by a tenth of it) kept, ``v_edge`` the range's end on their side; their squared error
+    (in units of the spread) weighted by ``prior_weight`` beside the data's. None: no pull.
+    """
+    from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction
+
+    V = _samples("velocities", velocities)
+    R = _samples("targets", targets, V.shape)
+    G, T = _groups(V, groups, times)
+    wd = check_number("weight_decay", weight_decay, minimum=0.0, finite=True)
+    seed = check_int("seed", seed, minimum=0)
+    if init is not None:
+        if not isinstance(init, NeuroFuzzyFriction) or init.n_joints != V.shape[1]:
+            raise TypeError(f"init must be a NeuroFuzzyFriction of {V.shape[1]} joints, got "
+                            f"{init!r}")
+        nf = init
+    else:
+        check_int("rules", rules, minimum=2)
+        nf = NeuroFuzzyFriction.from_data(list(V.T), list(R.T), n_rules=rules,
+                                          tanh_velocity=tanh_velocity)
+    rest = torch.zeros(1, V.shape[1], dtype=torch.float64)
+
+    def forward(v):
+        return nf(v) - nf(rest)
+
+    def penalty(sp):
+        return wd * ((nf.consequents / sp[:, None, None]) ** 2).mean()
+
+    anchors = None if prior is None else _prior_anchors(V, prior)
+    w_prior = check_number("prior_weight", prior_weight, minimum=0.0, finite=True)
+
+    def loss_extra(sp):
+        if anchors is None:
+            return penalty(sp)
+        va, v_edge, dh, mask = anchors
+        e = (forward(va) - forward(v_edge) - dh) / sp
+        return penalty(sp) + w_prior * ((e ** 2) * mask).sum() / mask.sum()
+
+    fit = _fit(nf, forward, loss_extra, V, R, G, T, iterations, validation, seed)
+    with torch.no_grad():  # fold h(0) = 0 into the rules
+        nf.consequents[:, :, 0] -= nf(rest)[0][:, None]
+    return fit
+
+
+#: Velocities per joint where :func:`fit_neuro_fuzzy_friction`'s prior is evaluated.
+PRIOR_POINTS = 64
+
+
+def _prior_anchors(V, prior):
+    """``(velocities, their data edges, prior's change from the edge, mask)``: the points
+    outside the data's range (mask 1) and the edge of the range on their side, per joint
+    (torch tensors, shape (PRIOR_POINTS, n_joints))."""
+    lo, hi = np.quantile(V, 0.005, axis=0), np.quantile(V, 0.995, axis=0)
+    pad = 0.1 * (hi - lo)
+    span = 2.0 * np.maximum(np.abs(V).max(axis=0), 1e-9)
+    grid = np.linspace(-1.0, 1.0, PRIOR_POINTS)[:, None] * span
+    mask = ((grid < lo - pad) | (grid > hi + pad)).astype(np.float64)
+    if not mask.any():
+        mask[[0, -1]] = 1.0
+    edge = np.where(grid < 0.5 * (lo + hi), lo, hi)
+    dh = (np.asarray(prior.evaluate(grid)[0], dtype=np.float64)
+          - np.asarray(prior.evaluate(edge)[0], dtype=np.float64))
+    return tuple(torch.as_tensor(x) for x in (grid, edge, dh, mask))
+
+
+def _fit(module, forward, penalty, V, R, G, T, iterations, validation, seed) -> ResidualFit:
+    """Full-batch L-BFGS of ``forward`` (``module``'s parameters and the groups' offsets
+    and drifts) on the standardised squared error plus ``penalty(spread)``."""
+    iters = check_int("iterations", iterations, minimum=1)
+    share = check_number("validation", validation, minimum=0.0, maximum=0.9, finite=True)
+    rng = np.random.default_rng(seed)
+    held = rng.random(V.shape[0]) < share
+    if (~held).sum() < 10:
+        raise ValueError("too few training samples after the validation split")
     spread = R[~held].std(axis=0)
     spread = np.where(spread > 0, spread, 1.0)
     sp = torch.as_tensor(spread)
@@ -195,15 +302,15 @@ def fit_friction_residual(velocities, targets, *, hidden: int = 8, weight_decay:
 
     v_tr = torch.as_tensor(V[~held])
     r_tr = torch.as_tensor(R[~held] / spread)
-    params = list(net.parameters()) + ([nuisance] if n_groups else [])
+    params = list(module.parameters()) + ([nuisance] if n_groups else [])
     opt = torch.optim.LBFGS(params, lr=1.0, max_iter=iters,
                             line_search_fn="strong_wolfe", tolerance_grad=1e-10,
                             tolerance_change=1e-14, history_size=50)
 
     def closure():
         opt.zero_grad()
-        e = net(v_tr) / sp + nuisance_at(~held) - r_tr
-        loss = (e ** 2).mean() + wd * (net.a ** 2).sum() / V.shape[1]
+        e = forward(v_tr) / sp + nuisance_at(~held) - r_tr
+        loss = (e ** 2).mean() + penalty(sp)
         loss.backward()
         return loss
 
@@ -213,11 +320,11 @@ def fit_friction_residual(velocities, targets, *, hidden: int = 8, weight_decay:
         if not mask.any():
             return (float("nan"),) * V.shape[1]
         with torch.no_grad():
-            fit = net(torch.as_tensor(V[mask])).numpy()
+            fit = forward(torch.as_tensor(V[mask])).numpy()
             if G is not None:
                 fit = fit + nuisance_at(mask).numpy() * spread
         e = fit - R[mask]
         return tuple(float(x) for x in np.sqrt((e ** 2).mean(axis=0)))
 
-    return ResidualFit(net, rmse(~held), rmse(held),
+    return ResidualFit(module, rmse(~held), rmse(held),
                        tuple(float(x) for x in np.sqrt((R ** 2).mean(axis=0))), int(V.shape[0]))

@@ -1,7 +1,8 @@
 """Learning the NMPC's model from closed-loop data: the ``nmpc-learned`` agent's model.
 
     nmpc-gym learn --env nmpc_gym/Arm-v0 --scenario unmodelled [--rounds 3]
-        [--episodes 6] [--hidden 8] [--seed 3000] [--zoo agents_zoo]
+        [--episodes 6] [--model mlp|neuro-fuzzy] [--hidden 8] [--rules 6] [--seed 3000]
+        [--zoo agents_zoo]
 
 The controllers' friction model is the paper's linear one (eq. 17); where the plant's
 friction has another shape (the ``unmodelled`` scenarios), the EKF's input-disturbance
@@ -20,11 +21,23 @@ averages out over episodes; ``v`` from the EKF's estimate, the plant's declared
 the held-out samples best).
 
 The rounds (:func:`learn`): round 0 collects ``episodes`` episodes with the NMPC + EKF of
-the nominal model; each round fits :class:`~nmpc_gym.models.friction_residual.
-FrictionResidualNet` to all samples so far (warm-started from the last round), exports it
-into the controller's model (``h_nominal + r``, a
-:class:`~nmpc_gym.models.friction.ResidualFriction` the compiled NMPC and EKF evaluate with
-its exact derivative), and collects the next round with that controller. Every env step of
+the nominal model; each round fits the model to all samples so far (warm-started from the
+last round), exports it into the controller's model, and collects the next round with that
+controller. Two model forms (``model``):
+
+- ``"mlp"`` (agent ``nmpc-learned``): :class:`~nmpc_gym.models.friction_residual.
+  FrictionResidualNet`, a residual on the nominal model, exported as ``h_nominal + r``, a
+  :class:`~nmpc_gym.models.friction.ResidualFriction`;
+- ``"neuro-fuzzy"`` (agent ``nmpc-learned-nf``): the paper's section-6 proposal, a
+  Takagi-Sugeno model (:class:`~nmpc_gym.models.neuro_fuzzy.NeuroFuzzyFriction`, ``rules``
+  per joint, its Coulomb regressor as wide as the nominal model's smooth switch) of the
+  whole friction, fitted to ``h_nominal(v) + target`` (outside the data's range it is
+  pulled to the nominal model's shape) and exported as a
+  :class:`~nmpc_gym.models.friction.TakagiSugenoFriction`; it replaces the nominal model.
+  Its rounds' ``target_rms`` is that of the whole friction (the residual network's: of
+  the residual); the errors mean the same for both.
+
+The compiled NMPC and EKF evaluate either with its exact derivative. Every env step of
 the collection counts (``env_steps``); the data episodes use seeds ``seed + i`` (default
 from 3000, disjoint from the board's 0-15, the tuning's 1000-1015 and the RL evaluation's
 10000); the first ``warmup`` samples of each episode (the EKF's transient) are not used.
@@ -47,7 +60,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from nmpc_gym.agents.learned_friction import learned_path, model_to_record
+from nmpc_gym.agents.learned_friction import LEARNED_KINDS, learned_path, model_to_record
 from nmpc_gym.evaluation.scenarios import get_scenario
 from nmpc_gym.models.friction import LinearFrictionParams, ResidualFriction
 from nmpc_gym.validation import check_int, check_number
@@ -68,8 +81,15 @@ class LearningSettings:
     """Collect-and-fit rounds (>= 1)."""
     episodes: int = 6
     """Episodes collected per round (>= 1)."""
+    model: str = "mlp"
+    """The model form: ``"mlp"`` (a residual network, agent ``nmpc-learned``) or
+    ``"neuro-fuzzy"`` (a Takagi-Sugeno model of the whole friction, ``nmpc-learned-nf``)."""
     hidden: int = 8
-    """Tanh units per joint of the residual network."""
+    """Tanh units per joint of the residual network (``model="mlp"``)."""
+    rules: int = 6
+    """Rules per joint of the neuro-fuzzy model (``model="neuro-fuzzy"``; even, >= 2). 6:
+    on the unmodelled robot (development seeds 5000-5007, not the board's) 4 rules tracked
+    to 3.54 mm, 6 to 3.41 mm (the residual network 3.38)."""
     lag: int | str = "auto"
     """Samples between a velocity and the disturbance estimate paired with it, or "auto"."""
     seed: int = 3000
@@ -77,7 +97,8 @@ class LearningSettings:
     warmup: int = 20
     """Samples at each episode's start left out (the EKF's transient)."""
     weight_decay: float = 1e-4
-    """Weight decay of the fit (on the output weights)."""
+    """Weight decay of the residual network's fit (on its output weights; the neuro-fuzzy
+    fit keeps :func:`~nmpc_gym.models.friction_residual.fit_neuro_fuzzy_friction`'s)."""
     iterations: int = 300
     """L-BFGS iterations per fit."""
     max_episode_steps: int | None = None
@@ -92,6 +113,12 @@ class LearningSettings:
         check_int("rounds", self.rounds, minimum=1)
         check_int("episodes", self.episodes, minimum=1)
         check_int("hidden", self.hidden, minimum=1)
+        check_int("rules", self.rules, minimum=2)
+        if self.rules % 2:
+            raise ValueError(f"rules must be even (half for each direction), got {self.rules}")
+        if self.model not in LEARNED_KINDS:
+            raise ValueError(f"model must be one of {sorted(LEARNED_KINDS)}, got "
+                             f"{self.model!r}")
         check_int("warmup", self.warmup, minimum=0)
         check_int("seed", self.seed, minimum=0)
         check_number("disturbance_speed", self.disturbance_speed, minimum=0.0,
@@ -103,6 +130,11 @@ class LearningSettings:
             raise ValueError(f"data seeds {self.seed}..{last - 1} overlap the board's episode "
                              f"seeds {BOARD_SEEDS.start}..{BOARD_SEEDS.stop - 1}: choose "
                              f"seed >= {BOARD_SEEDS.stop}")
+
+    @property
+    def kind(self) -> str:
+        """The agent (and zoo folder) of the model form."""
+        return LEARNED_KINDS[self.model]
 
     def data_seeds(self) -> list[int]:
         """Every episode seed the collection uses, round by round."""
@@ -190,9 +222,16 @@ def samples_from_episodes(spec, params, friction, base: LinearFrictionParams, ep
 
 def _residual_torque(friction, base, V) -> np.ndarray:
     """``h_model(v) - h_nominal(v)`` per row of ``V``."""
-    if not isinstance(friction, ResidualFriction):
+    if friction is base:
         return np.zeros_like(V)
-    return friction.evaluate(V)[0] - ResidualFriction(base).evaluate(V)[0]
+    return _nominal_torque(friction, V) - _nominal_torque(base, V)
+
+
+def _nominal_torque(model, V) -> np.ndarray:
+    """``h(v)`` of a friction model per row of ``V`` (a linear one through the kernel)."""
+    if isinstance(model, LinearFrictionParams):
+        model = ResidualFriction(model)
+    return model.evaluate(V)[0]
 
 
 def _choose_lag(spec, params, friction, base, episodes, warmup, hidden) -> tuple[int, dict]:
@@ -212,7 +251,7 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
           progress: bool = True) -> dict[str, Any]:
     """Collect, fit and repeat (module docstring); returns the record that
     :func:`save_record` writes (``"rounds"``: each round's model, data and fit)."""
-    from nmpc_gym.models.friction_residual import fit_friction_residual
+    from nmpc_gym.models.friction_residual import fit_friction_residual, fit_neuro_fuzzy_friction
 
     st = settings or LearningSettings()
     t0 = time.perf_counter()
@@ -246,15 +285,23 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
         R = np.concatenate([p[1] for p in parts])
         G = np.concatenate([np.full(p[0].shape[0], i) for i, p in enumerate(parts)])
         T = np.concatenate([p[3] for p in parts])
-        fit = fit_friction_residual(V, R, hidden=st.hidden, weight_decay=st.weight_decay,
-                                    iterations=st.iterations, seed=k, init=net, groups=G,
-                                    times=T)
-        net = fit.net
-        # the data's velocity range, 0 included (friction vanishes at rest: r(0) = 0)
-        lo = np.minimum(V.min(axis=0), 0.0)
-        hi = np.maximum(V.max(axis=0), 0.0)
-        hi = np.where(hi > lo, hi, lo + 1e-9)
-        friction = net.export(base, (lo, hi))
+        if st.model == "neuro-fuzzy":  # the whole friction: nominal + the residual target
+            fit = fit_neuro_fuzzy_friction(
+                V, _nominal_torque(base, V) + R, rules=st.rules,
+                tanh_velocity=base.smoothing_velocity or 0.01, iterations=st.iterations,
+                seed=k, init=net, groups=G, times=T, prior=ResidualFriction(base))
+            net = fit.net
+            friction = net.export()
+        else:
+            fit = fit_friction_residual(V, R, hidden=st.hidden, weight_decay=st.weight_decay,
+                                        iterations=st.iterations, seed=k, init=net, groups=G,
+                                        times=T)
+            net = fit.net
+            # the data's velocity range, 0 included (friction vanishes at rest: r(0) = 0)
+            lo = np.minimum(V.min(axis=0), 0.0)
+            hi = np.maximum(V.max(axis=0), 0.0)
+            hi = np.where(hi > lo, hi, lo + 1e-9)
+            friction = net.export(base, (lo, hi))
         rounds.append({
             "round": k, "env_steps": env_steps, "samples": fit.samples,
             "train_rmse": fit.train_rmse, "validation_rmse": fit.validation_rmse,
@@ -262,14 +309,14 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
             "model": model_to_record(friction),
         })
         if progress:
-            print(f"nmpc-learned {env_id} {scenario}: round {k + 1}/{st.rounds}, "
+            print(f"{st.kind} {env_id} {scenario}: round {k + 1}/{st.rounds}, "
                   f"{env_steps} env steps, {fit.samples} samples, held-out RMSE "
                   f"{', '.join(f'{e:.3g}' for e in fit.validation_rmse)} of target RMS "
                   f"{', '.join(f'{s:.3g}' for s in fit.target_rms)}", flush=True)
     import nmpc_gym
 
     return {
-        "format": 1, "kind": "nmpc-learned", "env_id": env_id, "scenario": scenario,
+        "format": 1, "kind": st.kind, "env_id": env_id, "scenario": scenario,
         "settings": asdict(st), "lag": int(lag), "lag_scores": lag_scores,
         "env_steps": env_steps, "data_seeds": seeds, "rounds": rounds,
         "model": rounds[-1]["model"], "wall_time_s": time.perf_counter() - t0,
@@ -281,7 +328,7 @@ def learn(env_id: str, scenario: str = "unmodelled", settings: LearningSettings 
 
 def save_record(record: dict[str, Any], zoo: str | Path) -> Path:
     """Write ``record`` to its :func:`learned_path` under ``zoo`` (atomically)."""
-    path = learned_path(record["env_id"], record["scenario"], zoo)
+    path = learned_path(record["env_id"], record["scenario"], zoo, record["kind"])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=1, default=_json_default) + "\n")
@@ -304,15 +351,21 @@ def main(argv=None) -> int:
     from nmpc_gym.agents.zoo_layout import AGENTS_ZOO, default_zoo
 
     p = argparse.ArgumentParser(prog="nmpc-gym learn", description=(
-        "Fit the nmpc-learned agent's friction correction from closed-loop NMPC + EKF "
-        "episodes of a scenario's plant (data seeds disjoint from the board's)."))
+        "Fit the nmpc-learned agents' friction model from closed-loop NMPC + EKF "
+        "episodes of a scenario's plant (data seeds disjoint from the board's): a residual "
+        "network (--model mlp, agent nmpc-learned) or a neuro-fuzzy model of the whole "
+        "friction (--model neuro-fuzzy, agent nmpc-learned-nf)."))
     p.add_argument("--env", action="append", required=True, help="env id (repeatable)")
     p.add_argument("--scenario", action="append", default=None,
                    help="scenario (repeatable; default unmodelled)")
     d = LearningSettings()
     p.add_argument("--rounds", type=int, default=d.rounds)
     p.add_argument("--episodes", type=int, default=d.episodes, help="episodes per round")
-    p.add_argument("--hidden", type=int, default=d.hidden)
+    p.add_argument("--model", choices=sorted(LEARNED_KINDS), default=d.model,
+                   help="model form (default mlp)")
+    p.add_argument("--hidden", type=int, default=d.hidden, help="tanh units per joint (mlp)")
+    p.add_argument("--rules", type=int, default=d.rules,
+                   help="rules per joint (neuro-fuzzy; even)")
     p.add_argument("--seed", type=int, default=d.seed, help="first data seed (>= 16)")
     p.add_argument("--lag", default="auto", help='"auto" or samples >= 0')
     p.add_argument("--disturbance-speed", type=float, default=d.disturbance_speed,
@@ -325,7 +378,8 @@ def main(argv=None) -> int:
     try:
         if args.lag != "auto" and not args.lag.isdigit():
             raise ValueError(f"--lag must be \"auto\" or an int >= 0, got {args.lag!r}")
-        st = LearningSettings(rounds=args.rounds, episodes=args.episodes, hidden=args.hidden,
+        st = LearningSettings(rounds=args.rounds, episodes=args.episodes, model=args.model,
+                              hidden=args.hidden, rules=args.rules,
                               seed=args.seed,
                               lag=args.lag if args.lag == "auto" else int(args.lag),
                               disturbance_speed=args.disturbance_speed, warmup=args.warmup)

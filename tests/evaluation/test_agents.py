@@ -185,7 +185,8 @@ def test_a_missing_agent_is_an_error_or_a_note(tiny_zoo, tmp_path):
     rl = [n for n in notes if "left out (" not in n]
     assert sorted(n.split()[2] for n in rl) == ["ppo-stack", "sac", "td3"]
     mixes = [n.split()[1] for n in notes if "left out (" in n]
-    assert mixes == ["nmpc-learned", "nmpc-tuned", "nmpc-residual", "nmpc-distilled"]
+    assert mixes == ["nmpc-learned", "nmpc-learned-nf", "nmpc-tuned", "nmpc-residual",
+                     "nmpc-distilled"]
     empty = default_policies([CRANE], tmp_path / "no_zoo", lambda m: None)
     assert empty[CRANE] == ["nmpc", "nmpc-cg", "nmpc-adaptive", "baseline", "random",
                             "zero"]

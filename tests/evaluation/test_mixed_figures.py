@@ -20,6 +20,9 @@ def test_data_steps_of_each_kind():
     assert mixed.data_steps("random", ARM) is None
     learned = json.loads(learned_path(ARM, "unmodelled").read_text())
     assert mixed.data_steps("nmpc-learned", ARM) == learned["env_steps"] > 0
+    nf = json.loads(learned_path(ARM, "unmodelled", kind="nmpc-learned-nf").read_text())
+    assert nf["kind"] == "nmpc-learned-nf"
+    assert mixed.data_steps("nmpc-learned-nf", ARM) == nf["env_steps"] > 0
     tuned = json.loads(tuned_path(ARM).read_text())
     assert mixed.data_steps("nmpc-tuned", ARM) == tuned["steps_used"] > 0
     runs = agent_runs(parse_policy_spec("ppo"), ARM)

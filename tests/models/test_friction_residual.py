@@ -10,10 +10,16 @@ from nmpc_gym.agents.learned_friction import model_from_record, model_to_record
 from nmpc_gym.models.friction import (
     LinearFrictionParams,
     ResidualFriction,
+    TakagiSugenoFriction,
     check_friction_model,
     friction_arrays,
 )
-from nmpc_gym.models.friction_residual import FrictionResidualNet, fit_friction_residual
+from nmpc_gym.models.friction_residual import (
+    FrictionResidualNet,
+    fit_friction_residual,
+    fit_neuro_fuzzy_friction,
+)
+from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction
 
 BASE = LinearFrictionParams((2.0, 1.0), (1.8, 0.9), (1.5, 0.8), (1.3, 0.7), (1.0, 0.5),
                             (0.8, 0.4), (0.1, 0.1), 2.0, 0.05)
@@ -86,7 +92,7 @@ def test_round_trip_through_the_record_and_back_to_torch():
     np.testing.assert_array_equal(back.as_array(), m.as_array())
     net = FrictionResidualNet.from_exported(back, velocity_scale=(0.8, 0.5))
     np.testing.assert_allclose(net.export(BASE).as_array(), m.as_array(), rtol=1e-15)
-    with pytest.raises(ValueError, match="not a ResidualFriction record"):
+    with pytest.raises(ValueError, match="not a ResidualFriction or TakagiSugenoFriction"):
         model_from_record({"type": "other"})
 
 
@@ -120,6 +126,80 @@ def test_fit_recovers_a_known_residual_with_episode_offsets():
     # stay in their nuisance terms
     assert np.sqrt((err ** 2).mean(axis=0)).max() < 0.15, err
     assert all(e < 0.2 for e in fit.validation_rmse)
+
+
+def test_neuro_fuzzy_fit_recovers_a_whole_friction_with_episode_offsets():
+    # the other learned form: a Takagi-Sugeno model of the whole friction, fitted to the
+    # same kind of samples (offsets and drifts per episode beside it)
+    rng = np.random.default_rng(1)
+    n_ep, n = 6, 400
+    Vs = rng.uniform(-1.5, 1.5, size=(n_ep * n, 2))
+    truth = ResidualFriction.shaped(BASE, (1.0, 0.5), (0.25, 0.3), (1.0, 0.5))
+    H = truth.evaluate(Vs)[0]
+    G = np.repeat(np.arange(n_ep), n)
+    T = np.tile(np.arange(n, dtype=float), n_ep)
+    offsets = rng.uniform(-3, 3, size=(n_ep, 2))
+    drift = rng.uniform(-0.005, 0.005, size=(n_ep, 2))
+    noisy = H + offsets[G] + drift[G] * T[:, None] + 0.1 * rng.standard_normal(H.shape)
+    fit = fit_neuro_fuzzy_friction(Vs, noisy, rules=4, tanh_velocity=BASE.smoothing_velocity,
+                                   groups=G, times=T, seed=1)
+    assert isinstance(fit.net, NeuroFuzzyFriction)
+    m = fit.net.export()
+    grid = np.stack([np.linspace(-1.4, 1.4, 57)] * 2, axis=1)
+    err = m.evaluate(grid)[0] - truth.evaluate(grid)[0]
+    size = np.sqrt((truth.evaluate(grid)[0] ** 2).mean(axis=0))
+    # the nominal linear model's error on this law, for scale
+    nominal = ResidualFriction(BASE).evaluate(grid)[0] - truth.evaluate(grid)[0]
+    rms = np.sqrt((err ** 2).mean(axis=0))
+    assert np.all(rms < 0.2) and np.all(rms < 0.08 * size), (rms, size)
+    assert np.all(rms < 0.4 * np.sqrt((nominal ** 2).mean(axis=0))), nominal
+    # held at rest: h(0) = 0 exactly in the returned rules, the torch module and the export
+    np.testing.assert_allclose(m.evaluate(np.zeros((1, 2)))[0], 0.0, atol=1e-12)
+    with torch.no_grad():
+        np.testing.assert_allclose(fit.net(torch.zeros(1, 2, dtype=torch.float64)).numpy(),
+                                   0.0, atol=1e-12)
+    # the record round trip keeps the model exactly
+    back = model_from_record(model_to_record(m))
+    assert isinstance(back, TakagiSugenoFriction)
+    np.testing.assert_array_equal(back.as_array(), m.as_array())
+    with pytest.raises(ValueError, match="damaged TakagiSugenoFriction"):
+        model_from_record({"type": "TakagiSugenoFriction", "centres": [[0.0]]})
+    # a warm start continues from the given model
+    again = fit_neuro_fuzzy_friction(Vs, noisy, init=fit.net, groups=G, times=T,
+                                     iterations=5)
+    assert again.net is fit.net
+    with pytest.raises(TypeError, match="NeuroFuzzyFriction of 2 joints"):
+        fit_neuro_fuzzy_friction(Vs, noisy, init=_random_net())
+
+
+def test_neuro_fuzzy_prior_holds_the_model_where_the_data_say_nothing():
+    # one-sided data (a drive that only moves forward): without a prior the rules of the
+    # other side are free; with the nominal model as prior the fit stays near it there
+    # (and friction opposes the motion), while the data region is still fitted
+    rng = np.random.default_rng(2)
+    n_ep, n = 4, 300
+    Vs = rng.uniform(0.2, 0.8, size=(n_ep * n, 2))
+    truth = ResidualFriction.shaped(BASE, (1.0, 0.5), (0.25, 0.3), (1.0, 0.5))
+    H = truth.evaluate(Vs)[0] + 0.05 * rng.standard_normal(Vs.shape)
+    G = np.repeat(np.arange(n_ep), n)
+    T = np.tile(np.arange(n, dtype=float), n_ep)
+    nominal = ResidualFriction(BASE)
+    fit = fit_neuro_fuzzy_friction(Vs, H, rules=6, tanh_velocity=BASE.smoothing_velocity,
+                                   groups=G, times=T, prior=nominal)
+    m = fit.net.export()
+    inside = np.stack([np.linspace(0.25, 0.75, 21)] * 2, axis=1)
+    err_in = m.evaluate(inside)[0] - truth.evaluate(inside)[0]
+    # on one side of zero a constant level is the episodes' offsets' as much as the
+    # model's (not identified by these data): the shape is
+    err_in -= err_in.mean(axis=0)
+    assert np.sqrt((err_in ** 2).mean(axis=0)).max() < 0.03
+    # outside, the model changes from the data's edge as the prior does
+    outside = np.stack([np.linspace(-1.5, -0.3, 25)] * 2, axis=1)
+    edge = np.quantile(Vs, 0.005, axis=0)[None, :]
+    h_out = m.evaluate(outside)[0] - m.evaluate(edge)[0]
+    want = nominal.evaluate(outside)[0] - nominal.evaluate(edge)[0]
+    assert np.all(m.evaluate(outside)[0] < 0)
+    np.testing.assert_allclose(h_out, want, atol=0.15 * np.abs(want).max())
 
 
 def test_checks():

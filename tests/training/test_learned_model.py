@@ -1,7 +1,9 @@
-"""nmpc-learned's data and fit: closed-loop data of the unmodelled robot give a friction
-residual near the plant's true one (the scenario's declared law), the env steps are
-counted, the data seeds stay off the board's, the file round-trips through the loader and
-the policy factory picks the model of the env's plant variant."""
+"""nmpc-learned's data and fit, for both model forms (a residual network, a neuro-fuzzy
+model of the whole friction): closed-loop data of the unmodelled robot give a friction
+model whose correction of the nominal one is near the plant's true one (the scenario's
+declared law), the env steps are counted, the data seeds stay off the board's, the file
+round-trips through the loader and the policy factory picks the model of the env's plant
+variant."""
 
 import json
 
@@ -11,6 +13,7 @@ import pytest
 
 import nmpc_gym  # noqa: F401  (registers the envs)
 from nmpc_gym.agents.learned_friction import (
+    LEARNED_KINDS,
     learned_path,
     load_learned,
     make_learned_policy,
@@ -19,7 +22,7 @@ from nmpc_gym.agents.learned_friction import (
 from nmpc_gym.evaluation.episodes import make_env
 from nmpc_gym.evaluation.scenarios import get_scenario
 from nmpc_gym.evaluation.scenarios import plant_variant as scenario_variant
-from nmpc_gym.models.friction import ResidualFriction
+from nmpc_gym.models.friction import ResidualFriction, TakagiSugenoFriction
 from nmpc_gym.training.learned_model import (
     BOARD_SEEDS,
     LearningSettings,
@@ -32,9 +35,10 @@ ROBOT = "nmpc_gym/MobileRobot-v0"
 STEPS = 500
 
 
-@pytest.fixture(scope="module")
-def record():
-    st = LearningSettings(rounds=2, episodes=4, max_episode_steps=STEPS, seed=4000)
+@pytest.fixture(scope="module", params=sorted(LEARNED_KINDS))
+def record(request):
+    st = LearningSettings(rounds=2, episodes=4, max_episode_steps=STEPS, seed=4000,
+                          model=request.param)
     return learn(ROBOT, "unmodelled", st, progress=False)
 
 
@@ -52,7 +56,10 @@ def test_the_learned_residual_is_near_the_plants_true_one(record):
     err = np.sqrt(((learned - true_r) ** 2).mean(axis=0))
     size = np.sqrt((true_r ** 2).mean(axis=0))
     # the nominal model's error is the residual itself: learning must remove most of it
-    assert np.all(err < 0.5 * size), (err, size)
+    # (the neuro-fuzzy form, 4 rules, on these 4,000 steps: about 3/4 on the v drive and
+    # half on the omega drive)
+    share = 0.5 if record["kind"] == "nmpc-learned" else 0.6
+    assert np.all(err < share * size), (err, size)
     assert first["env_steps"] == 4 * STEPS and record["env_steps"] == 8 * STEPS
 
 
@@ -66,24 +73,51 @@ def test_data_seeds_are_not_board_seeds(record):
 
 
 def test_file_round_trip_and_the_policy_picks_its_plant(record, tmp_path):
+    kind = record["kind"]
+    form = {v: k for k, v in LEARNED_KINDS.items()}[kind]
     path = save_record(record, tmp_path)
-    assert path == learned_path(ROBOT, "unmodelled", tmp_path)
-    model, back = load_learned(ROBOT, "unmodelled", tmp_path)
+    assert path == learned_path(ROBOT, "unmodelled", tmp_path, kind)
+    assert path.parent.parent.name == kind
+    model, back = load_learned(ROBOT, "unmodelled", tmp_path, kind=kind)
+    assert isinstance(model, TakagiSugenoFriction if form == "neuro-fuzzy"
+                      else ResidualFriction)
     assert back["env_steps"] == record["env_steps"]
     np.testing.assert_array_equal(
-        model.as_array(), load_learned(ROBOT, "unmodelled", tmp_path, round=1)[0].as_array())
-    assert json.loads(path.read_text())["kind"] == "nmpc-learned"
+        model.as_array(),
+        load_learned(ROBOT, "unmodelled", tmp_path, round=1, kind=kind)[0].as_array())
+    assert json.loads(path.read_text())["kind"] == kind
+    # the other form's file is not there
+    other = next(v for v in LEARNED_KINDS.values() if v != kind)
+    with pytest.raises(FileNotFoundError, match="nmpc-gym learn"):
+        load_learned(ROBOT, "unmodelled", tmp_path, kind=other)
     env = make_env(ROBOT, "unmodelled")
     assert plant_variant(env) == "unmodelled"
-    policy = make_learned_policy(env, zoo=tmp_path)
+    policy = make_learned_policy(env, zoo=tmp_path, kind=kind)
     np.testing.assert_array_equal(policy.friction.as_array(), model.as_array())
     # a scenario that changes only the noise runs the default plant: its model is missing
     noisy = make_env(ROBOT, "noise_x3")
     assert plant_variant(noisy) == "default"
-    with pytest.raises(FileNotFoundError, match="nmpc-gym learn"):
-        make_learned_policy(noisy, zoo=tmp_path)
+    hint = "nmpc-gym learn" + (" .* --model neuro-fuzzy" if form == "neuro-fuzzy" else "")
+    with pytest.raises(FileNotFoundError, match=hint):
+        make_learned_policy(noisy, zoo=tmp_path, kind=kind)
     with pytest.raises(ValueError, match="round must be"):
-        load_learned(ROBOT, "unmodelled", tmp_path, round=5)
+        load_learned(ROBOT, "unmodelled", tmp_path, round=5, kind=kind)
+
+
+def test_the_learned_model_vanishes_at_rest(record):
+    from nmpc_gym.agents.learned_friction import model_from_record
+
+    model = model_from_record(record["model"])
+    np.testing.assert_allclose(model.evaluate(np.zeros((1, 2)))[0], 0.0, atol=1e-12)
+
+
+def test_settings_check_the_model_form():
+    assert LearningSettings(model="neuro-fuzzy").kind == "nmpc-learned-nf"
+    assert LearningSettings().kind == "nmpc-learned"
+    with pytest.raises(ValueError, match="model must be one of"):
+        LearningSettings(model="gp")
+    with pytest.raises(ValueError, match="rules must be even"):
+        LearningSettings(model="neuro-fuzzy", rules=5)
 
 
 def test_plant_variants_of_the_scenarios():
