@@ -150,6 +150,7 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
+from nmpc_gym.agents.policy_specs import LEARNED_MODEL_KINDS
 from nmpc_gym.cli import HelpFormatter, int_range
 from nmpc_gym.envs.registry import add_env_arguments, import_modules, plant_of, resolve_env_id
 from nmpc_gym.evaluation import report
@@ -192,8 +193,7 @@ def quick_steps(env_id: str) -> int:
 
 def _kind(spec: str) -> str:
     parsed = parse_policy_spec(spec)
-    if parsed.mix is not None or parsed.kind in ("nmpc-learned", "nmpc-learned-nf",
-                                                 "nmpc-tuned"):
+    if parsed.mix is not None or parsed.kind in (*LEARNED_MODEL_KINDS, "nmpc-tuned"):
         return "mix"
     if parsed.is_rl:
         return "rl"

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from nmpc_gym.agents.policy_specs import LEARNED_MODEL_KINDS
 from nmpc_gym.evaluation.report import figure_class
 
 __all__ = ["compute_per_step", "data_steps", "plot_compute", "plot_data_efficiency"]
@@ -45,7 +46,7 @@ def data_steps(agent: str, env_id: str, zoo: str | Path | None = None) -> float 
     from nmpc_gym.evaluation.policies import agent_runs, parse_policy_spec
 
     spec = parse_policy_spec(agent)
-    if spec.kind in ("nmpc-learned", "nmpc-learned-nf"):
+    if spec.kind in LEARNED_MODEL_KINDS:
         from nmpc_gym.agents.learned_friction import load_learned
 
         try:

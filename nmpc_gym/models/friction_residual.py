@@ -137,6 +137,15 @@ def _samples(name: str, value, n: int | None = None) -> np.ndarray:
     return arr
 
 
+def _inputs(velocities, targets, groups, times, weight_decay, seed):
+    """The checked samples, groups, times, weight decay and seed of a fit."""
+    V = _samples("velocities", velocities)
+    R = _samples("targets", targets, V.shape)
+    G, T = _groups(V, groups, times)
+    wd = check_number("weight_decay", weight_decay, minimum=0.0, finite=True)
+    return V, R, G, T, wd, check_int("seed", seed, minimum=0)
+
+
 def _groups(V, groups, times):
     if (groups is None) != (times is None):
         raise ValueError("give groups and times together (or neither)")
@@ -168,12 +177,8 @@ def fit_friction_residual(velocities, targets, *, hidden: int = 8, weight_decay:
     episode's input disturbance), fitted beside the network and not part of it; the
     reported errors are those with them removed.
     """
-    V = _samples("velocities", velocities)
-    R = _samples("targets", targets, V.shape)
-    G, T = _groups(V, groups, times)
+    V, R, G, T, wd, seed = _inputs(velocities, targets, groups, times, weight_decay, seed)
     H = check_int("hidden", hidden, minimum=1)
-    wd = check_number("weight_decay", weight_decay, minimum=0.0, finite=True)
-    seed = check_int("seed", seed, minimum=0)
     if init is not None:
         if not isinstance(init, FrictionResidualNet) or init.n_joints != V.shape[1]:
             raise TypeError(f"init must be a FrictionResidualNet of {V.shape[1]} joints, got "
@@ -217,11 +222,7 @@ def fit_neuro_fuzzy_friction(velocities, targets, *, rules: int = 6,
     """
     from nmpc_gym.models.neuro_fuzzy import NeuroFuzzyFriction
 
-    V = _samples("velocities", velocities)
-    R = _samples("targets", targets, V.shape)
-    G, T = _groups(V, groups, times)
-    wd = check_number("weight_decay", weight_decay, minimum=0.0, finite=True)
-    seed = check_int("seed", seed, minimum=0)
+    V, R, G, T, wd, seed = _inputs(velocities, targets, groups, times, weight_decay, seed)
     if init is not None:
         if not isinstance(init, NeuroFuzzyFriction) or init.n_joints != V.shape[1]:
             raise TypeError(f"init must be a NeuroFuzzyFriction of {V.shape[1]} joints, got "
