@@ -172,6 +172,6 @@ def learned_files(plant: Any, zoo: str | Path | None = None,
     return sorted((root / _check_kind(kind) / env_name(info.env.id)).glob("*.json"))
 
 
-def learned_kind(env: Any, spec: Any) -> Any:
-    """``factory(env, spec)`` of the policy kinds of :data:`LEARNED_KINDS`."""
-    return make_learned_policy(env, kind=spec.kind)
+def learned_kind(env: Any, spec: Any, zoo: str | Path | None = None) -> Any:
+    """``factory(env, spec, zoo=...)`` of the policy kinds of :data:`LEARNED_KINDS`."""
+    return make_learned_policy(env, zoo, kind=spec.kind)

@@ -185,6 +185,10 @@ class PolicyKind:
         None``: why the kind cannot run a plant variant of the env although it can
         control the plant (``nmpc-learned`` without a model learned on it); ``None``:
         every variant.
+    :param zoo_files: whether the kind reads files of the agent zoo (a learned friction
+        model, tuned settings): its ``factory``, ``unavailable`` and
+        ``variant_unavailable`` then take the zoo as the keyword ``zoo`` (``None``: the
+        default zoo), and its files are part of its controller fingerprint.
     """
 
     name: str
@@ -195,6 +199,7 @@ class PolicyKind:
     builtin: bool = True
     agent: str | None = None
     variant_unavailable: Callable[[str, str], str | None] | None = None
+    zoo_files: bool = False
 
 
 # ---------------------------------------------------------------------------- built-ins
@@ -285,8 +290,9 @@ def _factory(module: str, name: str) -> Callable[[Any, PolicySpec], Any]:
     :mod:`nmpc_gym.agents.learned`), imported when a policy is made: those modules stand
     on this one, and parsing a spec needs none of them."""
 
-    def factory(env: Any, spec: PolicySpec) -> Any:
-        return getattr(importlib.import_module(f"nmpc_gym.agents.{module}"), name)(env, spec)
+    def factory(env: Any, spec: PolicySpec, **kwargs: Any) -> Any:
+        return getattr(importlib.import_module(f"nmpc_gym.agents.{module}"), name)(
+            env, spec, **kwargs)
 
     factory.__name__ = factory.__qualname__ = name
     return factory
@@ -325,10 +331,11 @@ def _builtin_kinds() -> dict[str, PolicyKind]:
                                                  "NMPC+adaptive EKF + learned neuro-fuzzy "
                                                  "friction")):
         kinds[name] = PolicyKind(name, label, _factory("learned_friction", "learned_kind"),
-                                 _no_learned(name), variant_unavailable=_no_learned_variant(name))
+                                 _no_learned(name), variant_unavailable=_no_learned_variant(name),
+                                 zoo_files=True)
     kinds["nmpc-tuned"] = PolicyKind(
         "nmpc-tuned", "NMPC+adaptive EKF (tuned)", _factory("tuned", "tuned_kind"),
-        _no_tuned)
+        _no_tuned, zoo_files=True)
     return kinds
 
 
@@ -338,7 +345,7 @@ _MIX_LABELS = {"nmpc-residual": "NMPC+adaptive EKF + PPO residual",
 
 
 def _no_learned(kind: str) -> Callable[[Any], str | None]:
-    def why_not(plant: Any) -> str | None:
+    def why_not(plant: Any, zoo: str | Path | None = None) -> str | None:
         why = _no_adaptive(kind)(plant)
         if why is not None:
             return why
@@ -348,7 +355,7 @@ def _no_learned(kind: str) -> Callable[[Any], str | None]:
                     f"Unmodelled(...))); the plant {plant.name!r} declares none")
         from nmpc_gym.agents.learned_friction import learn_command, learned_files
 
-        if not learned_files(plant, kind=kind):
+        if not learned_files(plant, zoo, kind=kind):
             cmd = learn_command("ENV", "default", kind).replace(
                 "--scenario default", "--scenario default --scenario unmodelled ...")
             return (f"no {kind} model learned on the plant {plant.name!r} in the agent zoo "
@@ -359,10 +366,10 @@ def _no_learned(kind: str) -> Callable[[Any], str | None]:
 
 
 def _no_learned_variant(kind: str) -> Callable[[str, str], str | None]:
-    def why_not(env_id: str, variant: str) -> str | None:
+    def why_not(env_id: str, variant: str, zoo: str | Path | None = None) -> str | None:
         from nmpc_gym.agents.learned_friction import learn_command, learned_path
 
-        path = learned_path(env_id, variant, kind=kind)
+        path = learned_path(env_id, variant, zoo, kind=kind)
         if path.is_file():
             return None
         return (f"no {kind} model learned on its {variant!r} plant ({path} is missing: "
@@ -371,13 +378,13 @@ def _no_learned_variant(kind: str) -> Callable[[str, str], str | None]:
     return why_not
 
 
-def _no_tuned(plant: Any) -> str | None:
+def _no_tuned(plant: Any, zoo: str | Path | None = None) -> str | None:
     why = _no_adaptive("nmpc-tuned")(plant)
     if why is not None:
         return why
     from nmpc_gym.agents.tuned import unavailable_reason
 
-    return unavailable_reason(plant)
+    return unavailable_reason(plant, zoo)
 
 
 _KINDS: dict[str, PolicyKind] = _builtin_kinds()
@@ -506,19 +513,29 @@ def _as_spec(spec: str | PolicySpec) -> PolicySpec:
     return parse_policy(spec)
 
 
-def variant_unavailable(spec: str | PolicySpec, env_id: str, variant: str) -> str | None:
+def _zoo_kw(kind: PolicyKind, zoo: str | Path | None) -> dict[str, Any]:
+    """``{"zoo": zoo}`` for a kind that reads the zoo's files, else nothing (a user's
+    kind is called as registered)."""
+    return {"zoo": zoo} if kind.zoo_files else {}
+
+
+def variant_unavailable(spec: str | PolicySpec, env_id: str, variant: str,
+                        zoo: str | Path | None = None) -> str | None:
     """Why the policy of ``spec`` cannot run the plant variant ``variant`` of ``env_id``
-    (:attr:`PolicyKind.variant_unavailable`), or None."""
+    (:attr:`PolicyKind.variant_unavailable`; ``zoo``: where a kind that reads the zoo's
+    files looks, default the default zoo), or None."""
     spec = _as_spec(spec)
     kind = None if spec.is_rl or spec.is_factory else _KINDS.get(spec.kind)
     if kind is None or kind.variant_unavailable is None:
         return None
-    return kind.variant_unavailable(env_id, variant)
+    return kind.variant_unavailable(env_id, variant, **_zoo_kw(kind, zoo))
 
 
-def policy_unavailable(spec: str | PolicySpec, plant: Any) -> str | None:
+def policy_unavailable(spec: str | PolicySpec, plant: Any, zoo: str | Path | None = None
+                       ) -> str | None:
     """Why the policy of ``spec`` cannot control ``plant`` (a plant name or spec), or
-    ``None`` when it can (learned models are checked when they are loaded)."""
+    ``None`` when it can (learned models are checked when they are loaded; ``zoo``: where
+    a kind that reads the zoo's files looks, default the default zoo)."""
     from nmpc_gym.plants.spec import get_plant
 
     spec = _as_spec(spec)
@@ -528,17 +545,20 @@ def policy_unavailable(spec: str | PolicySpec, plant: Any) -> str | None:
         kind = None if spec.is_rl or spec.is_factory else _KINDS.get(spec.kind)
     if kind is None or kind.unavailable is None:
         return None
-    return kind.unavailable(get_plant(plant))
+    return kind.unavailable(get_plant(plant), **_zoo_kw(kind, zoo))
 
 
-def controller_fingerprint(spec: str | PolicySpec, plant: Any) -> str | None:
+def controller_fingerprint(spec: str | PolicySpec, plant: Any, zoo: str | Path | None = None
+                           ) -> str | None:
     """``"settings-<16 hex digits>"``: a hash of what an NMPC variant of ``spec`` builds
     itself from (the policy kind, the plant's declared tuning: its NMPC and EKF settings,
     the adaptive EKF of the adaptive variants, and the nominal parameters), ``None`` for
     other policies. It is an episode's ``model`` (as a learned policy's model fingerprint
     is), so that retuned weights or covariances make
     the episodes run again instead of being reused from a results file; code changes are
-    not tracked (start a new results file for those)."""
+    not tracked (start a new results file for those). The kinds that read the zoo's files
+    (``zoo``, default the default zoo) hash those files too, so that a refit or another
+    zoo reruns them."""
     spec = _as_spec(spec)
     if spec.kind not in NMPC_KINDS or spec.path is not None:
         return None
@@ -557,8 +577,8 @@ def controller_fingerprint(spec: str | PolicySpec, plant: Any) -> str | None:
     if spec.kind in (*LEARNED_MODEL_KINDS, "nmpc-tuned"):  # their files: a refit reruns
         from nmpc_gym.agents import learned_friction, tuned
 
-        files = (learned_friction.learned_files(p, kind=spec.kind)
-                 if spec.kind in LEARNED_MODEL_KINDS else tuned.tuned_files(p))
+        files = (learned_friction.learned_files(p, zoo, kind=spec.kind)
+                 if spec.kind in LEARNED_MODEL_KINDS else tuned.tuned_files(p, zoo))
         parts["files"] = {f"{f.parent.name}/{f.name}": hashlib.sha256(f.read_bytes()).hexdigest()
                           for f in files}
     text = json.dumps(parts, sort_keys=True, default=repr)

@@ -267,7 +267,7 @@ def make_policy(spec: str | PolicySpec, env: Any, *, zoo: str | Path | None = No
                         f"{type(env).__name__}")
     plant = getattr(env.unwrapped, "plant_spec", None)
     if plant is not None:
-        why = policy_unavailable(spec, plant)
+        why = policy_unavailable(spec, plant, zoo)
         if why is not None:
             raise ValueError(f"policy {spec.spec!r}: {why}")
     standalone = spec.mix is not None and spec.mix in _store_module().STANDALONE_MIXES
@@ -277,7 +277,9 @@ def make_policy(spec: str | PolicySpec, env: Any, *, zoo: str | Path | None = No
         return _learned(env, spec, run, zoo)
     if spec.is_factory:
         return _checked(load_policy_factory(str(spec.path))(env), repr(spec.spec))
-    return _checked(_KINDS[spec.kind].factory(env, spec), f"policy kind {spec.kind!r}")
+    kind = _KINDS[spec.kind]
+    made = kind.factory(env, spec, zoo=zoo) if kind.zoo_files else kind.factory(env, spec)
+    return _checked(made, f"policy kind {spec.kind!r}")
 
 
 def _plant_of_env(env_id: str) -> Any:

@@ -261,6 +261,6 @@ def make_tuned_policy(env: Any, zoo: str | Path | None = None, *,
     return NMPCPolicy.for_env(env, settings=nmpc, estimator=est)
 
 
-def tuned_kind(env: Any, spec: Any) -> Any:
-    """``factory(env, spec)`` of the policy kind ``nmpc-tuned``."""
-    return make_tuned_policy(env)
+def tuned_kind(env: Any, spec: Any, zoo: str | Path | None = None) -> Any:
+    """``factory(env, spec, zoo=...)`` of the policy kind ``nmpc-tuned``."""
+    return make_tuned_policy(env, zoo)

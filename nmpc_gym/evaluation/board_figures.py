@@ -117,7 +117,7 @@ def _episode_figure(env_id: str, policy: str, seed: int, max_steps: int | None,
     run = agent_runs(spec, env_id, zoo)[0] if spec.is_rl else None
     env = make_env(env_id, "default", max_steps, None if run is None else dict(run.env_kwargs))
     try:
-        pol, train_seed = build_policy(spec, env, env_id, run)
+        pol, train_seed = build_policy(spec, env, env_id, run, zoo)
         ep = run_episode(env, pol, seed, record_trajectory=True)
         t = ep["trajectory"]
         plant = env.unwrapped.plant_spec

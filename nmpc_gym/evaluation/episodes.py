@@ -334,7 +334,7 @@ def _task_policy(task: EpisodeTask) -> tuple[Any, Any, int | None, tuple, Any]:
     pol_key = (*env_key, task.policy, task.train_seed, task.model)
     if pol_key not in _POLICY_CACHE:
         run = task_agent_run(task) if spec.is_rl else None
-        built = build_policy(spec, env, task.env_id, run)
+        built = build_policy(spec, env, task.env_id, run, task.zoo)
         if hasattr(built[0], "last_stats"):
             # warm-up: the first solve of a process loads the compiled code; not timed
             obs, _ = env.reset(seed=task.seed)

@@ -264,20 +264,12 @@ MIXES = ("nmpc-learned", "nmpc-learned-nf", "nmpc-tuned", "nmpc-residual",
 
 def _mixes(env_id: str, zoo: Path | None, note: Callable[[str], None]) -> list[str]:
     """The mixes of :data:`MIXES` available for ``env_id`` (a learned one: with a run in
-    the zoo); what is left out is noted."""
-    from nmpc_gym.agents.zoo_layout import default_zoo
-
+    the zoo, the others: with their files there); what is left out is noted."""
     found = []
     plant = plant_of(env_id)
-    own_zoo = zoo is None or (default_zoo() is not None
-                              and Path(zoo).resolve() == default_zoo().resolve())
     for name in MIXES:
         spec = parse_policy_spec(name)
-        if not spec.is_rl and not own_zoo:  # their files are read from the default zoo
-            note(f"{env_id}: {name} left out (it reads its files from the default agent "
-                 f"zoo, NMPC_GYM_ZOO, not --zoo {zoo})")
-            continue
-        why = policy_unavailable(spec, plant)
+        why = policy_unavailable(spec, plant, zoo)
         if why is None and spec.is_rl:
             try:
                 if not agent_runs(spec, env_id, zoo):

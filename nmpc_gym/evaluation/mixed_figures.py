@@ -91,7 +91,7 @@ def compute_per_step(env_id: str, policy: str, seed: int = 0, max_steps: int | N
             run = runs[0]
         env = make_env(env_id, "default", max_steps,
                        None if run is None else dict(run.env_kwargs))
-        pol, _ = build_policy(spec, env, env_id, run)
+        pol, _ = build_policy(spec, env, env_id, run, zoo)
     except (FileNotFoundError, ValueError, RuntimeError):
         return None
     try:

@@ -12,6 +12,7 @@ evaluation env, with the scenario's plant (:mod:`nmpc_gym.evaluation.episodes`).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -60,29 +61,32 @@ RL_AGENTS = _policy_specs.shipped_agents()
 POLICY_KINDS = tuple(_policy_specs.policy_kinds())
 
 
-def build_policy(spec: PolicySpec, env: gym.Env, env_id: str, run: AgentRun | None = None
-                 ) -> tuple[Any, int | None]:
+def build_policy(spec: PolicySpec, env: gym.Env, env_id: str, run: AgentRun | None = None,
+                 zoo: str | Path | None = None) -> tuple[Any, int | None]:
     """The policy of ``spec`` for ``env`` and its training seed (learned agents; else
     ``None``).
 
     ``run``: the trained model of a learned spec (one of :func:`agent_runs`); default: the
     first one (the lowest training seed of a shipped agent, the model of ``ALGO:PATH``).
+    ``zoo``: the agent zoo of shipped agents and of the kinds that read its files
+    (``nmpc-learned``, ``nmpc-tuned``; default: the default zoo).
     The env must have the run's env kwargs (``ValueError`` naming them otherwise).
 
     Raises ``ValueError`` for a policy the env's plant has none of (``baseline``,
     ``nmpc-nf``) and for a model trained on another env or with other spaces,
     ``FileNotFoundError`` for a missing model and ``RuntimeError`` when the RL extra is
     not installed."""
-    why = policy_unavailable(spec, env.unwrapped.plant_spec)
+    why = policy_unavailable(spec, env.unwrapped.plant_spec, zoo)
     if why is not None:
         raise ValueError(f"policy {spec.spec!r} on {env_id}: {why}")
     if spec.is_rl and run is None:
-        runs = agent_runs(spec, env_id)
+        runs = agent_runs(spec, env_id, zoo)
         if not runs:
-            raise FileNotFoundError(f"policy {spec.spec!r}: {missing_agent_hint(spec, env_id)}")
+            raise FileNotFoundError(f"policy {spec.spec!r}: "
+                                    f"{missing_agent_hint(spec, env_id, zoo)}")
         run = runs[0]
     try:
-        policy = make_policy(spec, env, run=run)
+        policy = make_policy(spec, env, run=run, zoo=zoo)
     except ImportError as exc:
         raise RuntimeError(f"the RL agents need the rl extra: {_store.RL_EXTRA} ({exc})"
                            ) from None

@@ -72,7 +72,7 @@ def _policies_for(env_id: str, policies: Sequence[str], zoo: str | None) -> list
     out = []
     for p in policies:
         spec = parse_policy_spec(p)
-        if policy_unavailable(spec, plant_of(env_id)) is not None:
+        if policy_unavailable(spec, plant_of(env_id), zoo) is not None:
             continue
         if spec.is_shipped and not agent_runs(spec, env_id, zoo):
             continue

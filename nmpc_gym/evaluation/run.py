@@ -256,7 +256,7 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
     for env_id in dict.fromkeys(map(resolve_env_id, env_ids)):  # "crane" = its id: once
         plant = plant_of(env_id)
         for spec in specs:
-            why = policy_unavailable(spec, plant)
+            why = policy_unavailable(spec, plant, zoo_root)
             if why is not None:
                 raise ValueError(f"policy {spec.spec!r} on {env_id}: {why}")
         steps = (max_episode_steps.get(env_id) if isinstance(max_episode_steps, dict)
@@ -275,7 +275,7 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
             runs[spec.spec] = list(found)
         for scenario in scenarios:
             for spec in specs:
-                why = _scenario_unavailable(spec, env_id, scenario)
+                why = _scenario_unavailable(spec, env_id, scenario, zoo_root)
                 if why is not None:
                     if missing is None:
                         raise FileNotFoundError(f"policy {spec.spec!r} on {env_id}, "
@@ -283,7 +283,8 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
                     missing(f"{env_id}, {scenario}: {spec.spec} left out ({why})")
                     continue
                 for run in runs[spec.spec]:
-                    extra = dict(model=controller_fingerprint(spec, plant)) if run is None \
+                    extra = dict(model=controller_fingerprint(spec, plant, zoo_root),
+                                 zoo=zoo_root) if run is None \
                         else dict(train_seed=run.train_seed, model=run.fingerprint,
                                   env_kwargs=run.env_kwargs, zoo=zoo_root)
                     for i in range(episodes):
@@ -292,14 +293,15 @@ def make_tasks(env_ids: Iterable[str], scenarios: Iterable[str], policies: Itera
     return tasks
 
 
-def _scenario_unavailable(spec: Any, env_id: str, scenario: str) -> str | None:
+def _scenario_unavailable(spec: Any, env_id: str, scenario: str, zoo: str | None = None
+                          ) -> str | None:
     """Why ``spec`` cannot run ``scenario`` on ``env_id`` although it can control the
     plant (its kind's :func:`~nmpc_gym.agents.policy_specs.variant_unavailable` for the
     scenario's plant variant)."""
     from nmpc_gym.agents.policy_specs import variant_unavailable
     from nmpc_gym.evaluation.scenarios import plant_variant
 
-    return variant_unavailable(spec, env_id, plant_variant(scenario, env_id))
+    return variant_unavailable(spec, env_id, plant_variant(scenario, env_id), zoo)
 
 
 def _episode_steps(task: EpisodeTask) -> int:
