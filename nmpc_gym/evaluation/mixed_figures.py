@@ -116,14 +116,79 @@ def _panels(n: int):
     return fig, fig.subplots(1, max(n, 1), squeeze=False)[0]
 
 
-def _scatter(ax, points: Sequence[tuple[str, float, Mapping[str, Any]]], colors) -> None:
+#: The labels' font size and their offset from the point [pt].
+_LABEL_SIZE = "x-small"
+_LABEL_OFFSET = (4.0, 3.0)
+
+
+def _scatter(ax, points: Sequence[tuple[str, float, Mapping[str, Any]]], colors
+             ) -> list[tuple[str, float, float]]:
+    """Each point with its 95 % CI; returns ``(agent, x, y)`` of each for its label."""
+    out = []
     for (agent, x, e), color in zip(points, colors):
         v = e["tracking_rmse"]
         lo, hi = e["tracking_rmse_ci"]
         ax.errorbar([x], [v], yerr=[[v - lo], [hi - v]], fmt="o", color=color, capsize=3,
                     label=agent)
-        ax.annotate(agent, (x, v), textcoords="offset points", xytext=(4, 3),
-                    fontsize="x-small")
+        out.append((agent, x, v))
+    return out
+
+
+def _label_offsets(boxes: Sequence[tuple[float, float, float]], height: float
+                   ) -> list[float]:
+    """Upward shifts that keep labels apart: ``boxes`` are each label's ``(left, right,
+    bottom)`` in points at its default place, ``height`` a label's height; a label that
+    overlaps one placed below it (their horizontal extents meet and their bottoms are
+    less than ``height`` apart) moves up just above it, the lowest labels first."""
+    order = sorted(range(len(boxes)), key=lambda i: (boxes[i][2], boxes[i][0]))
+    placed: list[tuple[float, float, float]] = []
+    shift = [0.0] * len(boxes)
+    for i in order:
+        left, right, bottom = boxes[i]
+        moved = True
+        while moved:
+            moved = False
+            for pl, pr, pb in placed:
+                if left < pr and pl < right and pb - height < bottom < pb + height:
+                    bottom = pb + height
+                    moved = True
+        shift[i] = bottom - boxes[i][2]
+        placed.append((left, right, bottom))
+    return shift
+
+
+def _label(ax, labels: Sequence[tuple[str, float, float]]) -> None:
+    """The agents' names beside their points (after the figure's layout is done): right
+    of the point, or left of it where the name would leave the axes; moved up where they
+    would overlap, with a thin line to the point when moved."""
+    if not labels:
+        return
+    from matplotlib.font_manager import FontProperties
+
+    size = FontProperties(size=_LABEL_SIZE).get_size_in_points()
+    to_pt = 72.0 / ax.figure.dpi
+    width = 0.62 * size  # a character's mean width [pt], generous
+    height = 1.25 * size
+    right_edge = ax.bbox.x1 * to_pt
+    boxes, sides = [], []
+    for agent, x, y in labels:
+        px, py = ax.transData.transform((x, y)) * to_pt
+        w = width * len(agent)
+        left_side = px + _LABEL_OFFSET[0] + w > right_edge
+        left = px - _LABEL_OFFSET[0] - w if left_side else px + _LABEL_OFFSET[0]
+        boxes.append((left, left + w, py + _LABEL_OFFSET[1]))
+        sides.append(left_side)
+    for (agent, x, y), up, left_side in zip(labels, _label_offsets(boxes, height), sides):
+        # from the label's lower corner next to the point: the line passes beside the
+        # labels below
+        corner = (1, 0) if left_side else (0, 0)
+        arrow = dict(arrowprops=dict(arrowstyle="-", lw=0.4, color="0.5", relpos=corner,
+                                     shrinkA=0, shrinkB=2)) if up > 0 else {}
+        dx = -_LABEL_OFFSET[0] if left_side else _LABEL_OFFSET[0]
+        text = ax.annotate(agent, (x, y), textcoords="offset points",
+                           xytext=(dx, _LABEL_OFFSET[1] + up), fontsize=_LABEL_SIZE,
+                           va="bottom", ha="right" if left_side else "left", **arrow)
+        text.set_in_layout(False)  # the layout was made for the points: keep it
 
 
 def _colors(n: int):
@@ -138,6 +203,7 @@ def _plot(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str], scenario
     """RMSE IQM (95 % CI) of ``scenario`` against ``x_map(x_of[(env, agent)])`` (agents
     without an x left out), log-log, one panel per env."""
     fig, axes = _panels(len(env_ids))
+    labels = []
     for ax, env_id in zip(axes, env_ids):
         pts = []
         for e in entries:
@@ -147,7 +213,7 @@ def _plot(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str], scenario
             if x is None or e["agent"] in ("random", "zero"):
                 continue
             pts.append((e["agent"], x_map(x), e))
-        _scatter(ax, pts, _colors(len(pts)))
+        labels.append(_scatter(ax, pts, _colors(len(pts))))
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel(xlabel)
@@ -156,6 +222,10 @@ def _plot(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str], scenario
         ax.set_title(env_id.split("/")[-1])
         ax.grid(True, alpha=0.3)
     fig.suptitle(title)
+    fig.draw_without_rendering()  # the layout, so that the labels are placed in it
+    for ax, found in zip(axes, labels):
+        ax.set_autoscale_on(False)  # the labels do not move the axes
+        _label(ax, found)
     return fig, axes
 
 

@@ -53,3 +53,50 @@ def test_the_figures_draw_the_points_they_are_given():
     (ax,) = fig.axes
     xs = sorted(c.lines[0].get_xdata()[0] for c in ax.containers)
     assert xs == pytest.approx([0.2, 0.5])  # milliseconds
+
+
+def test_label_offsets_keep_every_pair_apart():
+    rng = np.random.default_rng(0)
+    height = 7.0
+    boxes = []
+    for _ in range(40):
+        left, bottom = rng.uniform(0, 60), rng.uniform(0, 40)
+        boxes.append((left, left + rng.uniform(10, 50), bottom))
+    shift = mixed._label_offsets(boxes, height)
+    assert min(shift) >= 0.0
+    placed = [(lo, hi, b + s) for (lo, hi, b), s in zip(boxes, shift)]
+    for i, (l1, r1, b1) in enumerate(placed):
+        for l2, r2, b2 in placed[i + 1:]:
+            assert not (l1 < r2 and l2 < r1 and abs(b1 - b2) < height - 1e-9)
+    # labels that overlap nothing stay where they are
+    assert mixed._label_offsets([(0, 10, 0), (20, 30, 0), (0, 10, 50)], height) == [0, 0, 0]
+
+
+def _overlapping_labels(entries, steps):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    fig = mixed.plot_data_efficiency(entries, [ARM], steps)
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    (ax,) = fig.axes
+    texts = {t.get_text(): t for t in ax.texts}
+    assert set(texts) == {e["agent"] for e in entries}
+    for e in entries:  # each label points at its own point
+        assert texts[e["agent"]].xy == (steps[(ARM, e["agent"])], e["tracking_rmse"])
+    # the texts' own boxes (an annotation's extent includes its line to the point)
+    boxes = {k: Text.get_window_extent(t, renderer) for k, t in texts.items()}
+    return [(a, b) for a in boxes for b in boxes if a < b and boxes[a].overlaps(boxes[b])]
+
+
+def test_the_drawn_labels_of_points_at_one_place_do_not_overlap(monkeypatch):
+    agents = ("nmpc-learned", "nmpc-learned-nf", "nmpc-distilled", "nmpc-residual", "ppo")
+    entries = [_entry(ARM, "unmodelled", a, r)
+               for a, r in zip(agents, (3.3e-3, 3.4e-3, 5.8e-3, 5.9e-3, 0.2))]
+    steps = {(ARM, "nmpc-learned"): 7200.0, (ARM, "nmpc-learned-nf"): 7200.0,
+             (ARM, "nmpc-distilled"): 4e4, (ARM, "nmpc-residual"): 6e4, (ARM, "ppo"): 1e6}
+    assert _overlapping_labels(entries, steps) == []
+    # without the placement, the labels at their default offsets do overlap
+    monkeypatch.setattr(mixed, "_label_offsets", lambda boxes, height: [0.0] * len(boxes))
+    assert set(_overlapping_labels(entries, steps)) == {
+        ("nmpc-learned", "nmpc-learned-nf"), ("nmpc-distilled", "nmpc-residual")}
