@@ -3,7 +3,7 @@ on the default scenario.
 
     nmpc-gym tune [--stage noise|weights] [--env ID ...] [--scales ...]
         [--episodes 8] [--seed 1000] [--workers 2] [--out FILE]
-    nmpc-gym tune --stage optuna [--env ID ...] [--budget-steps 150000] [--storage URL]
+    nmpc-gym tune --stage optuna [--env ID ...] [--budget-steps 1000000] [--storage URL]
         [--study-name NAME] ...
 
 ``--stage optuna``: the tuned NMPC (``nmpc-tuned``), a black-box search (Optuna's TPE)

@@ -1,7 +1,7 @@
 """Black-box tuning of the NMPC's weights and the adaptive EKF's covariances with Optuna, on
 a budget of env steps (the tuned NMPC, ``nmpc-tuned``).
 
-    nmpc-gym tune --stage optuna [--env ID ...] [--budget-steps 150000] [--episodes 4]
+    nmpc-gym tune --stage optuna [--env ID ...] [--budget-steps 1000000] [--episodes 4]
         [--seed 1000] [--storage URL] [--study-name NAME] [--zoo DIR] ...
 
 For each env, an Optuna study (TPE sampler, seeded) searches log-uniform factors in
@@ -25,8 +25,8 @@ episode length) fit into ``--budget-steps`` less the steps counted over the whol
 every process's (finished trials by their ``env_steps``; running ones of a lower number,
 and finished ones without a count, e.g. killed, by their planned steps); so the study
 stops at the budget and never runs past it. The shipped RL agents trained on 1,000,000
-env steps each; ``--budget-steps`` is at most that (the default, 150,000, is a fraction
-of it, which only handicaps the NMPC side).
+env steps each; ``--budget-steps`` is at most that and by default equal to it (a
+smaller budget only handicaps the NMPC side).
 
 Distributed and resumable: ``--storage`` names the study's storage, an Optuna RDB URL
 (``sqlite:///study.db``, ``postgresql://...``: heartbeats fail a killed process's
@@ -68,7 +68,7 @@ __all__ = ["BOARD_SEEDS", "MAX_BUDGET_STEPS", "TRAINING_SEED_MIN", "TrialRunner"
 
 #: The shipped RL agents' training budget [env steps]: the search's budget is at most it.
 MAX_BUDGET_STEPS = 1_000_000
-DEFAULT_BUDGET_STEPS = 150_000
+DEFAULT_BUDGET_STEPS = MAX_BUDGET_STEPS
 #: The project's training seeds start here.
 TRAINING_SEED_MIN = 1000
 #: A trial's penalty per early-ended episode fraction: ``IQM (1 + PENALTY k / n)``.
