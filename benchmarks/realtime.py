@@ -30,7 +30,8 @@ the samples on command / plan / hold / safe, the tracking RMSE and the terminati
 
 With ``--lockstep`` the same stalls are (also) run in lock step (plant and controller in one
 process, no clock, :mod:`nmpc_gym.realtime.lockstep`): the cost of the stalls alone,
-independent of the machine.
+independent of the machine, each stalled run with the policy told the applied inputs (as
+the controller process does) and not told (``tell_applied=False``).
 """
 
 from __future__ import annotations
@@ -236,9 +237,9 @@ def lockstep_table(args: argparse.Namespace) -> list[dict[str, Any]]:
 
     print(f"\nlock step (no clock), {args.duration:g} s of simulated time, pauses of "
           f"{args.pause_samples} samples every {args.pause_every:g} s")
-    print("| env | stalls | late | command / plan / hold / safe | tracking RMSE [mm] "
-          "| RMSE / without pauses | terminations |\n|---|---|---|---|---|---|---|",
-          flush=True)
+    print("| env | stalls | late | applied input told | command / plan / hold / safe "
+          "| tracking RMSE [mm, mrad] | RMSE / without pauses | terminations |\n"
+          "|---|---|---|---|---|---|---|---|", flush=True)
     out = []
     for env_id in args.envs:
         dt = env_dt(env_id)
@@ -249,17 +250,22 @@ def lockstep_table(args: argparse.Namespace) -> list[dict[str, Any]]:
             for stalls, p in (("none", ()),
                               (f"pause {args.pause_samples} / {args.pause_every:g} s",
                                periodic_pauses(every, args.pause_samples, steps))):
-                r = base if not p and late == "plan" else run_lockstep(
-                    env_id, steps, policy=args.policy, pauses=p, late=late)
-                c = r.counts
-                ratio = r.rms_tracking_error / base.rms_tracking_error
-                print(f"| {env_slug(env_id)} | {stalls} | {late} | {c['command']} / "
-                      f"{c['plan']} / {c['hold']} / {c['safe']} "
-                      f"| {1e3 * r.rms_tracking_error:.4f} | {ratio:.2f} "
-                      f"| {sum(r.terminations.values())} |", flush=True)
-                out.append({"env_id": env_id, "stalls": stalls, "late": late,
-                            "counts": c, "rms_tracking_error": r.rms_tracking_error,
-                            "rms_ratio": ratio, "terminations": r.terminations})
+                # without stalls the plant applies the policy's answers: nothing to tell
+                for tell in (True, False) if p else (True,):
+                    r = base if not p and late == "plan" else run_lockstep(
+                        env_id, steps, policy=args.policy, pauses=p, late=late,
+                        tell_applied=tell)
+                    c = r.counts
+                    ratio = r.rms_tracking_error / base.rms_tracking_error
+                    told = f"yes ({r.applied_told})" if tell else "no"
+                    print(f"| {env_slug(env_id)} | {stalls} | {late} | {told} "
+                          f"| {c['command']} / {c['plan']} / {c['hold']} / {c['safe']} "
+                          f"| {1e3 * r.rms_tracking_error:.4f} | {ratio:.2f} "
+                          f"| {sum(r.terminations.values())} |", flush=True)
+                    out.append({"env_id": env_id, "stalls": stalls, "late": late,
+                                "tell_applied": tell, "applied_told": r.applied_told,
+                                "counts": c, "rms_tracking_error": r.rms_tracking_error,
+                                "rms_ratio": ratio, "terminations": r.terminations})
     return out
 
 

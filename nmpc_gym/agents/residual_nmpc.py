@@ -322,6 +322,14 @@ class NMPCResidualPolicy:
         """The NMPC's fallbacks of the last call (see :mod:`nmpc_gym.agents.fallback`)."""
         return self.nmpc.last_fallback
 
+    def set_applied_action(self, action: Any, i: int = 0) -> None:
+        """Tell row ``i``'s NMPC the action the plant really got since the last call
+        (in [-1, 1]), where it was not this policy's answer (a real-time plant's plan row,
+        held or safe input): as :meth:`NMPCPolicy.set_applied_action
+        <nmpc_gym.agents.nmpc.NMPCPolicy.set_applied_action>`, which in either mode is
+        told what the plant got."""
+        self.nmpc.set_applied_action(action, i)
+
     def reset(self) -> None:
         """Forget every row's NMPC memory (and the agent's, where it keeps any)."""
         self.nmpc.reset()

@@ -19,7 +19,14 @@ With each command the controller sends the rest of the policy's plan (``plan``: 
 actions it planned for the next samples, :attr:`ControllerSettings.plan_rows` rows at
 most) where the policy has one (``planned_actions``, as
 :class:`~nmpc_gym.agents.NMPCPolicy`); the plant applies it when the next command is late
-(:mod:`~nmpc_gym.realtime.late`). ``ControllerSettings.pauses`` injects stalls: the
+(:mod:`~nmpc_gym.realtime.late`). Each measurement says which action the plant applied
+in the interval before it (``applied_action``); where that is not what the policy
+answered for the measurement before (a plan row, a held or safe input, a late command)
+and the policy can be told (``set_applied_action``, as
+:class:`~nmpc_gym.agents.NMPCPolicy`'s), the controller tells it before its next
+``predict`` (:func:`tell_applied`, counted in ``applied_inputs_told``): otherwise the
+EKF predicts with an input that never drove the plant, its disturbance estimate absorbs
+the difference and the NMPC then fights it. ``ControllerSettings.pauses`` injects stalls: the
 controller sleeps a number of samples when a given measurement arrives (counted in
 ``injected_pauses``), for tests and benchmarks.
 
@@ -222,6 +229,25 @@ def plan_of(policy: Any, rows: int) -> list[list[float]] | None:
     return [[float(v) for v in row] for row in np.clip(plan[1:rows + 1], -1.0, 1.0)]
 
 
+def tell_applied(policy: Any, answered: Any, applied: Any) -> bool:
+    """Tell ``policy`` the action ``applied`` that drove the plant in the interval after
+    the measurement it answered with ``answered`` (both in [-1, 1] units), where the two
+    differ as the env gets them (float32) and the policy (or a :class:`DelayedPolicy`'s
+    inner one) has ``set_applied_action``; whether it was told. Call it after the
+    ``predict`` that answered and before the next one."""
+    inner = policy.policy if isinstance(policy, DelayedPolicy) else policy
+    setter = getattr(inner, "set_applied_action", None)
+    if not callable(setter):
+        return False
+    applied = np.asarray(applied, dtype=np.float64).reshape(-1)
+    answered = np.asarray(answered, dtype=np.float64).reshape(-1)
+    if applied.shape == answered.shape and np.array_equal(applied.astype(np.float32),
+                                                          answered.astype(np.float32)):
+        return False
+    setter(applied)
+    return True
+
+
 def split_batch(waiting: int, catch_up: int, episode_start: bool = False
                 ) -> tuple[int, int]:
     """Of ``waiting`` measurements in hand (the newest last), how many older ones are
@@ -274,6 +300,10 @@ class _Controller:
         self.pending_pauses = list(settings.pauses)
         self.paused_s = 0.0
         self.pauses_done = 0
+        #: ``(seq, action)`` of the last measurement the policy answered (None: none, or
+        #: its predict raised): what the applied action of the next one is compared with
+        self.answered: tuple[int, np.ndarray] | None = None
+        self.applied_told = 0
 
     def _pause(self, newest_seq: int) -> bool:
         """Sleep for the injected pause due at ``newest_seq`` (if one is); whether it
@@ -308,6 +338,11 @@ class _Controller:
                 self.rejected[f"observation of length {len(msg['obs'])}, "
                               f"expected {self.obs_dim}"] += 1
                 continue
+            if msg["kind"] == "measurement" and len(msg.get("applied_action", ())) not in (
+                    0, self.nu):
+                self.rejected[f"applied action of length {len(msg['applied_action'])}, "
+                              f"expected {self.nu}"] += 1
+                continue
             if msg["kind"] == "hello" and (msg["env_id"] != self.s.env_id
                                            or msg["obs_dim"] != self.obs_dim):
                 self.rejected[f"hello for {msg['env_id']!r}, not {self.s.env_id!r}"] += 1
@@ -327,7 +362,12 @@ class _Controller:
         the policy raised (counted)."""
         obs = np.asarray(msg["obs"], dtype=np.float32)
         t0 = time.perf_counter()
+        answered, self.answered = self.answered, None
         try:
+            applied = msg.get("applied_action")
+            if (not episode_start and applied is not None and answered is not None
+                    and answered[0] == msg["seq"] - 1):
+                self.applied_told += tell_applied(self.policy, answered[1], applied)
             state = None if episode_start else self.state
             action, self.state = self.policy.predict(
                 obs, state=state, episode_start=np.array([episode_start]), deterministic=True)
@@ -339,6 +379,7 @@ class _Controller:
             if self.first_error is None:
                 self.first_error = traceback.format_exc(limit=3)
             return None
+        self.answered = (int(msg["seq"]), action)
         return action, time.perf_counter() - t0
 
     def run(self) -> dict[str, Any]:
@@ -452,6 +493,9 @@ class _Controller:
             "missing_measurements": gaps,
             "policy_errors": self.errors,
             "first_policy_error": self.first_error,
+            # the plant applied another action than the policy's answer and the policy
+            # was told (tell_applied)
+            "applied_inputs_told": self.applied_told,
             "compute_time_ms": percentiles_ms(compute),
             "solve_time_ms": percentiles_ms(solve),
             "rejected_messages": int(sum(self.rejected.values())),

@@ -9,7 +9,10 @@ controller is paused: a pause ``(p, n)`` (as :attr:`ControllerSettings.pauses
 ``p .. p+n-1`` unanswered; at ``p+n`` the controller takes the measurements that waited
 as the controller process does (:func:`~nmpc_gym.realtime.controller.split_batch`: the
 oldest skipped, up to ``catch_up`` passed to the policy without a command, the newest
-answered, with its plan, :func:`~nmpc_gym.realtime.controller.plan_of`). The plant chooses
+answered, with its plan, :func:`~nmpc_gym.realtime.controller.plan_of`; before each
+``predict`` the policy is told the action applied since the measurement it answered
+last where that was another, :func:`~nmpc_gym.realtime.controller.tell_applied`, as the
+controller process does, unless ``tell_applied=False``). The plant chooses
 each input with the plant process's :class:`~nmpc_gym.realtime.late.InputChoice` and
 applies the same safe action. Nothing depends on the machine's timing, so the cost of a
 stall (tracking error, terminations) is reproducible: the tests and the benchmark compare
@@ -28,6 +31,7 @@ import numpy as np
 
 import nmpc_gym  # noqa: F401  (registers the envs)
 from nmpc_gym.realtime.controller import make_policy, plan_of, split_batch
+from nmpc_gym.realtime.controller import tell_applied as tell
 from nmpc_gym.realtime.late import InputChoice
 from nmpc_gym.realtime.messages import APPLIED
 from nmpc_gym.realtime.safety import safe_action
@@ -63,6 +67,8 @@ class LockstepResult:
         ``|e|`` per sample.
     unanswered : int
         Measurements the controller sent no command for.
+    applied_told : int
+        Times the policy was told an applied action other than its answer.
     """
 
     steps: int
@@ -74,6 +80,7 @@ class LockstepResult:
     actions: np.ndarray
     tracking_error: np.ndarray
     unanswered: int
+    applied_told: int = 0
     counts: dict[str, int] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -85,7 +92,8 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
                  pauses=(), late: str = "plan", hold_timeout: int = PlantSettings.hold_timeout,
                  catch_up: int = ControllerSettings.catch_up,
                  plan_rows: int = ControllerSettings.plan_rows, safe_mode: str = "hold",
-                 seed: int = 0, env_kwargs: dict[str, Any] | None = None) -> LockstepResult:
+                 seed: int = 0, env_kwargs: dict[str, Any] | None = None,
+                 tell_applied: bool = True) -> LockstepResult:
     """Run plant and controller in lock step (see the module docstring).
 
     Parameters
@@ -107,6 +115,9 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
         As in :class:`~nmpc_gym.realtime.settings.ControllerSettings`.
     env_kwargs : dict, optional
         ``gym.make`` keyword arguments of both envs.
+    tell_applied : bool
+        Tell the policy the action applied where it was not its answer (the controller
+        process always does); ``False`` for the comparison.
 
     Returns
     -------
@@ -134,7 +145,9 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
     choice = InputChoice(nu, late, hold_timeout)
     pending = list(ctrl_s.pauses)
     paused_until: int | None = None
-    waiting: list[tuple[np.ndarray, bool]] = []
+    waiting: list[tuple[np.ndarray, bool, int]] = []
+    answered: tuple[int, np.ndarray] | None = None  # (seq, action) of the last predict
+    told = 0
     state: Any = None
     start_pending = True
     obs, _ = env.reset(seed=seed)
@@ -148,15 +161,19 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
     errors = np.zeros(steps)
     unanswered = 0
 
-    def predict(o: np.ndarray, start: bool) -> np.ndarray:
-        nonlocal state
+    def predict(o: np.ndarray, start: bool, seq: int) -> np.ndarray:
+        nonlocal state, answered, told
+        if tell_applied and not start and answered is not None and answered[0] == seq - 1:
+            told += tell(pol, answered[1], actions[seq - 1])
         a, state = pol.predict(np.asarray(o, dtype=np.float32),
                                state=None if start else state,
                                episode_start=np.array([start]), deterministic=True)
-        return np.asarray(a, dtype=np.float64).reshape(-1)
+        a = np.asarray(a, dtype=np.float64).reshape(-1)
+        answered = (seq, a)
+        return a
 
     for j in range(steps):
-        waiting.append((np.asarray(obs).copy(), episode_start))
+        waiting.append((np.asarray(obs).copy(), episode_start, j))
         episode_start = False
         if paused_until is None and pending and pending[0][0] <= j:
             due = [p for p in pending if p[0] <= j]
@@ -165,14 +182,14 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
         if paused_until is None or j >= paused_until:
             paused_until = None
             skipped, _ = split_batch(len(waiting), ctrl_s.catch_up,
-                                     start_pending or any(st for _, st in waiting))
-            for _, start in waiting[:skipped]:
+                                     start_pending or any(st for _, st, _ in waiting))
+            for _, start, _ in waiting[:skipped]:
                 start_pending |= start
-            for o, start in waiting[skipped:-1]:
-                predict(o, start_pending or start)
+            for o, start, q in waiting[skipped:-1]:
+                predict(o, start_pending or start, q)
                 start_pending = False
-            o, start = waiting[-1]
-            action = predict(o, start_pending or start)
+            o, start, q = waiting[-1]
+            action = predict(o, start_pending or start, q)
             start_pending = False
             choice.take(j, action, plan_of(pol, ctrl_s.plan_rows))
             unanswered += len(waiting) - 1
@@ -186,7 +203,7 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
             a = c.action
         safe = c.applied == "safe"
         applied.append(c.applied)
-        rows[j], actions[j] = c.plan_row, a
+        rows[j], actions[j] = c.plan_row, np.asarray(a, dtype=np.float32)
         obs, _, terminated, truncated, info = env.step(a.astype(np.float32))
         errors[j] = float(np.linalg.norm(info["tracking_error"]))
         if terminated:
@@ -202,4 +219,5 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
     return LockstepResult(
         steps=steps, rms_tracking_error=math.sqrt(float(np.mean(errors ** 2))),
         terminations=dict(terminations), episodes=episode + 1, applied=tuple(applied),
-        plan_row=rows, actions=actions, tracking_error=errors, unanswered=unanswered)
+        plan_row=rows, actions=actions, tracking_error=errors, unanswered=unanswered,
+        applied_told=told)

@@ -35,7 +35,7 @@ kind             sent by       fields
 ``ready``        controller,   ``env_id`` (repeated until the first measurement)
                  logger
 ``measurement``  plant         ``seq``, ``obs``, ``episode``, ``episode_start``,
-                               ``sim_time``, ``safe``
+                               ``sim_time``, ``safe``; optional ``applied_action``
 ``command``      controller    ``seq`` (of the measurement it answers), ``action``,
                                ``solve_time`` (or null), ``compute_time``, ``status``;
                                optional ``plan``
@@ -54,7 +54,12 @@ units of the action space) it plans ``k`` samples after the measurement ``seq``,
 :data:`MAX_PLAN_ROWS` rows, each as long as ``action`` (the plant applies them when the
 next command is late, :mod:`~nmpc_gym.realtime.late`). A step's ``applied`` says which
 input the plant applied in the interval (one of :data:`APPLIED`) and ``plan_row`` which
-row of the plan (``0`` for the command itself, ``-1`` for a held or safe input).
+row of the plan (``0`` for the command itself, ``-1`` for a held or safe input). A
+measurement's ``applied_action`` is the action the plant applied in the interval before
+it (``seq - 1 -> seq``, in [-1, 1] units, as the env got it), absent in an episode's
+first measurement: the controller tells a policy with memory what really drove the plant
+when it was not the policy's own answer (a plan row, a held or safe input, a late
+command; :func:`~nmpc_gym.realtime.controller.tell_applied`).
 
 :func:`decode` checks all of this and raises :class:`MessageError` on any violation; the
 receivers count such messages as rejected and carry on. Array lengths that depend on the
@@ -226,6 +231,7 @@ FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
 }
 #: Fields a message of a kind may carry (checked where present).
 OPTIONAL_FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
+    "measurement": {"applied_action": _vector},
     "command": {"plan": _plan},
     "step": {"applied": _applied, "plan_row": _signed_int},
 }
@@ -272,13 +278,16 @@ def make_message(kind: str, source: str, **fields: Any) -> dict[str, Any]:
 BINARY_MAGIC = b"NMB1"
 #: The kinds sent as binary records.
 BINARY_KINDS = ("measurement", "command")
-#: magic, schema, source, t_wall, t_mono, seq, episode, sim_time, episode_start, safe, n
-MEASUREMENT_HEADER = struct.Struct("<4sBB2xddQQdBB2xI")
+#: magic, schema, source, t_wall, t_mono, seq, episode, sim_time, episode_start, safe,
+#: m (the applied action's length, 0: none), n; then the observation's ``n`` values and
+#: the applied action's ``m``
+MEASUREMENT_HEADER = struct.Struct("<4sBB2xddQQdBBHI")
 #: magic, schema, source, t_wall, t_mono, seq, solve_time (NaN: null), compute_time,
 #: status length (0xFFFF: null), plan rows, n; then the action, the plan's rows (each of
 #: ``n`` values) and the status
 COMMAND_HEADER = struct.Struct("<4sBB2xddQddHHI")
 _NULL_STATUS = 0xFFFF
+_MAX_APPLIED = 0xFFFF  # the applied action's length field (an env checks its own nu)
 _MAX_STATUS = 800  # bytes: 200 characters of up to 4 UTF-8 bytes
 
 
@@ -286,10 +295,18 @@ def _encode_binary(m: Mapping[str, Any]) -> bytes:
     src = SOURCES.index(m["source"])
     if m["kind"] == "measurement":
         values = np.ascontiguousarray(m["obs"], dtype="<f8")
+        n = values.shape[0] if values.ndim == 1 else 0
+        applied = m.get("applied_action")
+        if applied is not None:
+            applied = np.ascontiguousarray(applied, dtype="<f8")
+            if applied.ndim != 1 or not 0 < applied.shape[0] <= _MAX_APPLIED:
+                raise ValueError(f"measurement applied_action must be 1 to {_MAX_APPLIED} "
+                                 f"numbers, got shape {applied.shape}")
+            values = np.concatenate((values, applied))
         head = MEASUREMENT_HEADER.pack(
             BINARY_MAGIC, SCHEMA_VERSION, src, m["t_wall"], m["t_mono"], m["seq"],
             m["episode"], m["sim_time"], bool(m["episode_start"]), bool(m["safe"]),
-            values.shape[0])
+            0 if applied is None else applied.shape[0], n)
         tail = b""
     else:
         action = np.ascontiguousarray(m["action"], dtype="<f8")
@@ -333,6 +350,7 @@ def _decode_binary(kind: str, payload: bytes) -> dict[str, Any]:
     n = fields[-1]
     status_len = fields[8] if kind == "command" else 0
     rows = fields[9] if kind == "command" else 0
+    applied_len = fields[10] if kind == "measurement" else 0
     extra = 0 if status_len == _NULL_STATUS else status_len
     if kind == "command" and extra > _MAX_STATUS:
         raise MessageError(f"command status of {extra} bytes (at most {_MAX_STATUS})")
@@ -340,11 +358,12 @@ def _decode_binary(kind: str, payload: bytes) -> dict[str, Any]:
         raise MessageError(f"command plan of {rows} rows (at most {MAX_PLAN_ROWS})")
     if n == 0:
         raise MessageError(f"{kind} with an empty vector")
-    expect = header.size + 8 * n * (1 + rows) + extra
+    expect = header.size + 8 * (n * (1 + rows) + applied_len) + extra
     if len(payload) != expect:
         raise MessageError(f"binary {kind} of {len(payload)} bytes, its header says "
                            f"{expect}")
-    values = np.frombuffer(payload, dtype="<f8", count=n * (1 + rows), offset=header.size)
+    values = np.frombuffer(payload, dtype="<f8", count=n * (1 + rows) + applied_len,
+                           offset=header.size)
     if not np.all(np.isfinite(values)):
         raise MessageError(f"{kind} holds non-finite numbers")
     msg: dict[str, Any] = {"schema": schema, "kind": kind, "source": SOURCES[src],
@@ -353,8 +372,10 @@ def _decode_binary(kind: str, payload: bytes) -> dict[str, Any]:
         episode, sim_time, start, safe = fields[6:10]
         if start > 1 or safe > 1:
             raise MessageError("measurement flags must be 0 or 1")
-        msg.update(obs=values.tolist(), episode=episode, episode_start=bool(start),
+        msg.update(obs=values[:n].tolist(), episode=episode, episode_start=bool(start),
                    sim_time=sim_time, safe=bool(safe))
+        if applied_len:
+            msg["applied_action"] = values[n:].tolist()
     else:
         solve, compute = fields[6], fields[7]
         status = None

@@ -19,7 +19,10 @@ none came) and the newest command carries a plan (``late="plan"``, the default),
 of that plan for this sample; when there is no plan (an RL agent, or ``late="hold"``) the
 last command is held for up to ``hold_timeout`` samples; after that, when the plan ran
 out, and before any command arrived the safe action of :mod:`nmpc_gym.realtime.safety`.
-The ``measurement`` and ``step`` messages say ``safe: true`` while it is applied; the
+Each measurement after an episode's first carries the action applied in the interval
+before it (``applied_action``, as the env got it), so that the controller can tell its
+policy's estimator what really drove the plant. The ``measurement`` and ``step`` messages
+say ``safe: true`` while it is applied; the
 ``step`` record's ``applied`` and ``plan_row`` say which input it was, and the summary
 counts them (``applied_inputs``, ``plan_rows_applied``). An episode that terminates
 or is truncated (the env's ``max_episode_steps``) is followed at once by the next one
@@ -277,9 +280,12 @@ class _Plant:
                     hold_state = None  # a new episode: hold where it then is
                     self.choice.new_episode(k)  # the old episode's commands are void
             if k < self.n:
+                # the action that drove the plant to this measurement (as the env got it)
+                extra = {} if k == 0 or episode_start else {
+                    "applied_action": np.asarray(action, dtype=np.float32).astype(np.float64)}
                 self._send("measurement", seq=k, obs=np.asarray(obs, dtype=np.float64),
                            episode=episode, episode_start=episode_start, sim_time=k * self.dt,
-                           safe=safe)
+                           safe=safe, **extra)
                 self.book.publish(k, time.monotonic())
                 episode_start = False
             if k > 0:

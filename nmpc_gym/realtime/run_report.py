@@ -114,6 +114,7 @@ class RunReport:
             "controller_stalled": p.get("controller_stalled"),
             "caught_up_measurements": c.get("caught_up_measurements"),
             "skipped_measurements": c.get("skipped_measurements"),
+            "applied_inputs_told": c.get("applied_inputs_told"),
             "lost_messages": {
                 "measurements_to_controller": c.get("missing_measurements"),
                 "to_logger": None if self.logger is None else sum(lg.get("lost", {}).values()),
@@ -169,7 +170,8 @@ class RunReport:
             f"held / safe steps    {f['held_steps']} / {f['safe_steps']} "
             f"({f['safe_entries']} safe entries)",
             f"late measurements    {f['caught_up_measurements']} caught up, "
-            f"{f['skipped_measurements']} skipped (controller)",
+            f"{f['skipped_measurements']} skipped (controller); applied inputs told to "
+            f"the policy {f['applied_inputs_told']}",
             f"lost messages        {lost['measurements_to_controller']} to the controller, "
             f"{lost['to_logger']} to the logger",
             f"rejected messages    plant {rej['plant']}, controller {rej['controller']}, "

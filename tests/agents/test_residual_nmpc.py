@@ -323,6 +323,28 @@ def test_the_policy_pair_reproduces_the_wrapper_s_episode(mode):
     assert np.abs(np.array(wrapped) - np.array(actions)).max() > 1e-3
 
 
+def test_the_policy_tells_its_nmpc_the_action_the_plant_got():
+    """What a real-time plant reports (a plan row, a held input) reaches the NMPC's EKF:
+    the next action is the one of an NMPC told the same directly, not the untold one."""
+    def pair():
+        env = _plain()
+        policy = NMPCResidualPolicy(NMPCResidualWrapper(env).nmpc, _ElementwiseAgent())
+        obs, _ = env.reset(seed=1010)
+        policy.predict(obs, episode_start=np.array([True]))
+        obs, *_ = env.step(np.array([0.3, -0.7], dtype=np.float32))
+        return policy, obs
+
+    told, obs = pair()
+    told.set_applied_action(np.array([0.3, -0.7]))
+    direct, _ = pair()
+    direct.nmpc.set_applied_action(np.array([0.3, -0.7]))
+    untold, _ = pair()
+    actions = [p.predict(obs, episode_start=np.array([False]))[0]
+               for p in (told, direct, untold)]
+    np.testing.assert_array_equal(actions[0], actions[1])
+    assert np.abs(actions[0] - actions[2]).max() > 1e-6
+
+
 def test_the_policy_runs_rows_of_a_batch_as_separate_episodes():
     steps, seeds = 40, (1008, 1009)
     envs = [_plain() for _ in seeds]
