@@ -714,7 +714,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         prog="nmpc-gym distill",
         description="Distil NMPC + adaptive EKF into an MLP policy (SB3 PPO MlpPolicy) by "
                     "DAgger; writes an rl_zoo3-layout PPO run <FOLDER>/ppo/<EnvName>_<seed+1>.")
-    p.add_argument("--env", required=True, help="env id, e.g. nmpc_gym/Arm-v0")
+    p.add_argument("--env", required=True,
+                   help="env id or short name, e.g. nmpc_gym/Arm-v0 or arm")
     p.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")
     p.add_argument("--rounds", type=int, default=5,
                    help="DAgger rounds, round 0 driven by the expert (default: 5)")
@@ -746,7 +747,9 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(max(int(args.threads), 1))
     try:
-        cfg = DAggerConfig(args.env, seed=args.seed, rounds=args.rounds,
+        from nmpc_gym.envs.registry import resolve_env_id
+
+        cfg = DAggerConfig(resolve_env_id(args.env), seed=args.seed, rounds=args.rounds,
                            episodes_per_round=args.episodes_per_round, beta=args.beta,
                            max_env_steps=args.max_env_steps, episode_steps=args.episode_steps,
                            epochs=args.epochs, patience=args.patience)

@@ -355,7 +355,8 @@ def main(argv=None) -> int:
         "episodes of a scenario's plant (data seeds disjoint from the board's): a residual "
         "network (--model mlp, agent nmpc-learned) or a neuro-fuzzy model of the whole "
         "friction (--model neuro-fuzzy, agent nmpc-learned-nf)."))
-    p.add_argument("--env", action="append", required=True, help="env id (repeatable)")
+    p.add_argument("--env", action="append", required=True,
+                   help="env id or short name (repeatable)")
     p.add_argument("--scenario", action="append", default=None,
                    help="scenario (repeatable; default unmodelled)")
     d = LearningSettings()
@@ -385,10 +386,13 @@ def main(argv=None) -> int:
                               disturbance_speed=args.disturbance_speed, warmup=args.warmup)
         for s in args.scenario or ["unmodelled"]:
             get_scenario(s)
+        from nmpc_gym.envs.registry import resolve_env_id
+
+        env_ids = list(dict.fromkeys(resolve_env_id(e) for e in args.env))
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
     zoo = args.zoo or default_zoo() or AGENTS_ZOO
-    for env_id in args.env:
+    for env_id in env_ids:
         for scenario in args.scenario or ["unmodelled"]:
             record = learn(env_id, scenario, st)
             record["command"] = "nmpc-gym learn " + " ".join(

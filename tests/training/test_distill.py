@@ -311,6 +311,16 @@ def test_bad_calls_are_refused(tmp_path):
     assert distill.main(["--env", "nmpc_gym/Nope-v0", "-f", str(tmp_path), "--quiet"]) == 2
 
 
+def test_the_command_takes_a_short_env_name(tmp_path, monkeypatch, capsys):
+    seen = []
+    monkeypatch.setattr(distill, "train_distilled",
+                        lambda cfg, folder, **kw: seen.append(cfg.env_id) or {})
+    distill.main(["--env", "arm", "-f", str(tmp_path), "--quiet"])
+    assert seen == [ARM]
+    assert distill.main(["--env", "nosuch", "-f", str(tmp_path), "--quiet"]) == 2
+    assert "unknown env 'nosuch'" in capsys.readouterr().err
+
+
 def test_missing_seed_names_the_seeds_there(run):
     env = gym.make(ARM)
     with pytest.raises(FileNotFoundError, match=r"training seeds there: \[1\]"):

@@ -130,3 +130,26 @@ def test_plant_variants_of_the_scenarios():
     # the sweep runs the model of size 1 on the other sizes
     assert scenario_variant("unmodelled@0.5", ROBOT) == "unmodelled"
     assert scenario_variant("friction@2", ROBOT) == "friction@2"
+
+
+def test_the_command_takes_short_env_names_and_refuses_unknown_ones(monkeypatch, tmp_path,
+                                                                    capsys):
+    from nmpc_gym.training import learned_model
+
+    calls = []
+
+    def fake_learn(env_id, scenario, settings):
+        calls.append((env_id, scenario))
+        return {"env_steps": 0, "wall_time_s": 0.0}
+
+    monkeypatch.setattr(learned_model, "learn", fake_learn)
+    monkeypatch.setattr(learned_model, "save_record", lambda record, zoo: tmp_path / "x.json")
+    assert learned_model.main(["--env", "mobile_robot", "--env", ROBOT,
+                               "--scenario", "unmodelled@2", "--zoo", str(tmp_path)]) == 0
+    assert calls == [(ROBOT, "unmodelled@2")]  # one env, given twice
+    for argv, message in ((["--env", "nosuch"], "unknown env 'nosuch'"),
+                          (["--env", "arm", "--scenario", "nope"], "nope")):
+        with pytest.raises(SystemExit):
+            learned_model.main(argv)
+        assert message in capsys.readouterr().err
+    assert len(calls) == 1
