@@ -188,7 +188,8 @@ class PolicyKind:
     :param zoo_files: whether the kind reads files of the agent zoo (a learned friction
         model, tuned settings): its ``factory``, ``unavailable`` and
         ``variant_unavailable`` then take the zoo as the keyword ``zoo`` (``None``: the
-        default zoo), and its files are part of its controller fingerprint.
+        default zoo). The built-in ones' files (``nmpc-learned``, ``nmpc-learned-nf``,
+        ``nmpc-tuned``) are part of their controller fingerprint.
     """
 
     name: str
@@ -198,7 +199,7 @@ class PolicyKind:
     learned: bool = False
     builtin: bool = True
     agent: str | None = None
-    variant_unavailable: Callable[[str, str], str | None] | None = None
+    variant_unavailable: Callable[..., str | None] | None = None
     zoo_files: bool = False
 
 

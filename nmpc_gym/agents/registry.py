@@ -316,7 +316,7 @@ def check_policy(spec: str | PolicySpec, env_id: str, *, zoo: str | Path | None 
     :raises FileNotFoundError: for a learned agent without a model.
     """
     spec = _as_spec(spec)
-    why = policy_unavailable(spec, _plant_of_env(env_id))
+    why = policy_unavailable(spec, _plant_of_env(env_id), zoo)
     if why is not None:
         raise ValueError(f"policy {spec.spec!r} on {env_id}: {why}")
     if spec.is_factory:

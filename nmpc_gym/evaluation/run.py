@@ -509,8 +509,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", default="local", choices=("local", "ray"),
                    help="where the episodes run")
     p.add_argument("--zoo", type=Path, default=None,
-                   help="folder of the shipped RL agents (rl-baselines3-zoo layout; "
-                        "default: agents_zoo/ of the repository)")
+                   help="folder of the shipped agents (rl-baselines3-zoo layout), the "
+                        "tuned and learned-friction files too (default: agents_zoo/ of "
+                        "the repository)")
     p.add_argument("--episode-timeout", type=float_range(0.0, low_open=True), default=None,
                    metavar="SECONDS",
                    help="stop an episode that runs longer than this (no limit by default); "

@@ -50,8 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "trained with control_steps > 1 is refused: the plant applies a "
                         "command every sample)")
     p.add_argument("--zoo", type=Path, default=None,
-                   help="folder of the shipped RL agents (rl-baselines3-zoo layout; "
-                        "default: the store's)")
+                   help="folder of the shipped agents (rl-baselines3-zoo layout), the "
+                        "tuned and learned-friction files too (default: the store's)")
     p.add_argument("--duration", type=float_range(0.0, low_open=True), default=10.0,
                    help="wall-clock seconds of the run")
     p.add_argument("--rate-scale", type=float_range(0.0, low_open=True), default=1.0,

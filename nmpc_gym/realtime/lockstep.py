@@ -93,7 +93,7 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
                  catch_up: int = ControllerSettings.catch_up,
                  plan_rows: int = ControllerSettings.plan_rows, safe_mode: str = "hold",
                  seed: int = 0, env_kwargs: dict[str, Any] | None = None,
-                 tell_applied: bool = True) -> LockstepResult:
+                 tell_applied: bool = True, zoo: str | None = None) -> LockstepResult:
     """Run plant and controller in lock step (see the module docstring).
 
     Parameters
@@ -118,6 +118,8 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
     tell_applied : bool
         Tell the policy the action applied where it was not its answer (the controller
         process always does); ``False`` for the comparison.
+    zoo : str, optional
+        The agent zoo a policy spec reads (shipped agents, tuned and learned files).
 
     Returns
     -------
@@ -139,7 +141,7 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
     base = env.unwrapped
     nu = int(base.plant_spec.nu)
     ctrl_env = gym.make(plant_s.env_id, **kwargs)
-    pol = make_policy(policy, ctrl_env) if isinstance(policy, str) else policy
+    pol = make_policy(policy, ctrl_env, zoo) if isinstance(policy, str) else policy
     if not callable(getattr(pol, "predict", None)):
         raise TypeError(f"policy must be a spec or have predict, got {type(pol).__name__}")
     choice = InputChoice(nu, late, hold_timeout)

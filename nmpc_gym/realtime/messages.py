@@ -9,8 +9,9 @@ fixed little-endian binary records (:data:`BINARY_KINDS`; encoding a crane measu
 this way costs a few microseconds instead of about 0.1 ms of JSON), the rest as JSON. A
 binary payload is a header (:data:`MEASUREMENT_HEADER`, :data:`COMMAND_HEADER`: the magic
 ``b"NMB1"``, the schema version, the source, the common and the kind's scalar fields,
-the array length ``n``) followed by ``n`` float64 values (and, for a command, the UTF-8
-status). :func:`decode` checks its length exactly, the magic, the version, the source
+the array lengths) followed by the float64 values (a measurement's observation and its
+applied action, a command's action and its plan's rows) and, for a command, the UTF-8
+status. :func:`decode` checks its length exactly, the magic, the version, the source
 and every value as it checks a JSON payload, and returns the same dict; a JSON payload of
 these kinds is accepted too (the log and tests write them).
 
@@ -111,7 +112,10 @@ __all__ = [
     "nesting_depth",
 ]
 
-#: Version of the message schema; bumped on any incompatible change.
+#: Version of the message schema; bumped on any change that makes a message of an older
+#: version unreadable. (A measurement's ``applied_action`` was added within version 1: a
+#: record without it is the same bytes as before, one with it is refused by a decoder
+#: older than it, so run the plant and the controller from the same version.)
 SCHEMA_VERSION = 1
 SOURCES = ("plant", "controller", "logger")
 #: Largest payload accepted [bytes] (a crane measurement is about 2.5 kB).

@@ -116,3 +116,17 @@ def test_the_board_takes_the_mixes_the_given_zoo_has(tmp_path):
     assert "nmpc-tuned" in policies
     assert "nmpc-learned" not in policies and "nmpc-learned-nf" not in policies
     assert any("nmpc-learned left out (no nmpc-learned model learned" in n for n in notes)
+
+
+def test_the_real_time_check_and_lock_step_read_the_given_zoo(tmp_path):
+    from nmpc_gym.agents.registry import check_policy
+    from nmpc_gym.realtime.lockstep import run_lockstep
+
+    check_policy("nmpc-tuned", ARM)  # the shipped zoo has it
+    with pytest.raises(ValueError, match="no tuned NMPC"):
+        check_policy("nmpc-tuned", ARM, zoo=tmp_path)
+    with pytest.raises(ValueError, match="no tuned NMPC"):
+        run_lockstep(ARM, 3, policy="nmpc-tuned", zoo=str(tmp_path))
+    _tuned_zoo(tmp_path, 1.0)
+    check_policy("nmpc-tuned", ARM, zoo=tmp_path)
+    assert run_lockstep(ARM, 3, policy="nmpc-tuned", zoo=str(tmp_path)).steps == 3
