@@ -17,11 +17,12 @@ WORK=${1:-$(mktemp -d)}
 mkdir -p "$WORK"
 PY=.venv/bin/python
 DEPS=$("$PY" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
-"$PY" -m venv "$WORK/venv"
+"$PY" -m venv --clear "$WORK/venv"  # a WORKDIR used before: its old install must go
 SITE=$("$WORK/venv/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
 echo "$DEPS" > "$SITE/_nmpc_gym_deps.pth"
+rm -rf "$WORK/dist"
 "$PY" -m pip wheel --quiet --no-deps --wheel-dir "$WORK/dist" "$ROOT"
-"$WORK/venv/bin/python" -m pip install --quiet --no-deps "$WORK"/dist/nmpc_gym-*.whl
+"$WORK/venv/bin/python" -m pip install --quiet --no-deps --force-reinstall "$WORK"/dist/nmpc_gym-*.whl
 cd "$WORK"
 export SDL_VIDEODRIVER=dummy MPLBACKEND=Agg
 NG="$WORK/venv/bin/nmpc-gym"
@@ -42,6 +43,13 @@ if "$NG" evaluate --env crane --policy ppo --episodes 1 --out none.jsonl 2>err.t
     echo "a shipped agent without a zoo should have been refused" >&2; exit 1
 fi
 grep -q -- "--zoo" err.txt || { cat err.txt >&2; echo "the refusal should name --zoo" >&2; exit 1; }
+# the mixes that read the zoo's files (tuned settings, learned friction) read the given one
+"$NG" evaluate --env crane --policy nmpc-tuned --policy nmpc-learned --zoo "$ROOT/agents_zoo" \
+    --scenario unmodelled --episodes 1 --out mixes.jsonl
+if "$NG" evaluate --env crane --policy nmpc-tuned --episodes 1 --out none.jsonl 2>err.txt; then
+    echo "nmpc-tuned without a zoo should have been refused" >&2; exit 1
+fi
+grep -q "nmpc-gym tune" err.txt || { cat err.txt >&2; echo "the refusal should name the command" >&2; exit 1; }
 "$NG" leaderboard --quick --out reports
 test -s reports/leaderboard.html && test -s reports/leaderboard.json
 echo "check_install: all passed in $WORK"
