@@ -15,6 +15,7 @@ Both read the board's entries (IQM and 95 % CI over the board's seeds) and are d
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -134,23 +135,37 @@ def _scatter(ax, points: Sequence[tuple[str, float, Mapping[str, Any]]], colors
     return out
 
 
-def _label_offsets(boxes: Sequence[tuple[float, float, float]], height: float
-                   ) -> list[float]:
-    """Upward shifts that keep labels apart: ``boxes`` are each label's ``(left, right,
+def _label_offsets(boxes: Sequence[tuple[float, float, float]], height: float,
+                   top: float = math.inf) -> list[float]:
+    """Vertical shifts that keep labels apart: ``boxes`` are each label's ``(left, right,
     bottom)`` in points at its default place, ``height`` a label's height; a label that
     overlaps one placed below it (their horizontal extents meet and their bottoms are
-    less than ``height`` apart) moves up just above it, the lowest labels first."""
-    order = sorted(range(len(boxes)), key=lambda i: (boxes[i][2], boxes[i][0]))
+    less than ``height`` apart) moves up just above it, the lowest labels first. Where
+    that would take a label above ``top`` (the axes' upper edge), they are placed
+    downwards instead: each at most at ``top - height``, below the ones placed above it,
+    the highest first."""
+    up = _stack(boxes, height, +1.0, math.inf)
+    if all(b[2] + s + height <= top for b, s in zip(boxes, up)):
+        return up
+    return _stack(boxes, height, -1.0, top - height)
+
+
+def _stack(boxes: Sequence[tuple[float, float, float]], height: float, direction: float,
+           limit: float) -> list[float]:
+    """:func:`_label_offsets`' placement in one ``direction`` (+1 up from the lowest, -1
+    down from the highest), each bottom at most ``limit``."""
+    order = sorted(range(len(boxes)), key=lambda i: (direction * boxes[i][2], boxes[i][0]))
     placed: list[tuple[float, float, float]] = []
     shift = [0.0] * len(boxes)
     for i in order:
         left, right, bottom = boxes[i]
+        bottom = min(bottom, limit)
         moved = True
         while moved:
             moved = False
             for pl, pr, pb in placed:
                 if left < pr and pl < right and pb - height < bottom < pb + height:
-                    bottom = pb + height
+                    bottom = pb + direction * height
                     moved = True
         shift[i] = bottom - boxes[i][2]
         placed.append((left, right, bottom))
@@ -160,7 +175,8 @@ def _label_offsets(boxes: Sequence[tuple[float, float, float]], height: float
 def _label(ax, labels: Sequence[tuple[str, float, float]]) -> None:
     """The agents' names beside their points (after the figure's layout is done): right
     of the point, or left of it where the name would leave the axes; moved up where they
-    would overlap, with a thin line to the point when moved."""
+    would overlap (down, where that would leave the axes at the top), with a thin line to
+    the point when moved."""
     if not labels:
         return
     from matplotlib.font_manager import FontProperties
@@ -178,12 +194,14 @@ def _label(ax, labels: Sequence[tuple[str, float, float]]) -> None:
         left = px - _LABEL_OFFSET[0] - w if left_side else px + _LABEL_OFFSET[0]
         boxes.append((left, left + w, py + _LABEL_OFFSET[1]))
         sides.append(left_side)
-    for (agent, x, y), up, left_side in zip(labels, _label_offsets(boxes, height), sides):
-        # from the label's lower corner next to the point: the line passes beside the
-        # labels below
-        corner = (1, 0) if left_side else (0, 0)
+    top_edge = ax.bbox.y1 * to_pt
+    for (agent, x, y), up, left_side in zip(labels, _label_offsets(boxes, height, top_edge),
+                                            sides):
+        # from the label's corner next to the point (lower for a label moved up, upper
+        # for one moved down): the line passes beside the labels between
+        corner = (1.0 if left_side else 0.0, 0.0 if up > 0 else 1.0)
         arrow = dict(arrowprops=dict(arrowstyle="-", lw=0.4, color="0.5", relpos=corner,
-                                     shrinkA=0, shrinkB=2)) if up > 0 else {}
+                                     shrinkA=0, shrinkB=2)) if up != 0 else {}
         dx = -_LABEL_OFFSET[0] if left_side else _LABEL_OFFSET[0]
         text = ax.annotate(agent, (x, y), textcoords="offset points",
                            xytext=(dx, _LABEL_OFFSET[1] + up), fontsize=_LABEL_SIZE,
@@ -246,7 +264,15 @@ def plot_compute(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
                  compute: Mapping[tuple[str, str], float | None]):
     """RMSE IQM (95 % CI) on the ``default`` scenario against compute per step
     (``compute[(env, agent)]`` [s]), one panel per env."""
-    fig, _ = _plot(entries, env_ids, "default", compute, lambda c: 1e3 * c,
-                   "compute per step [ms] (median predict(), one env)",
-                   "Tracking error against compute per step (IQM, 95 % CI)")
+    from matplotlib.ticker import FuncFormatter, LogLocator
+
+    fig, axes = _plot(entries, env_ids, "default", compute, lambda c: 1e3 * c,
+                      "compute per step [ms] (median predict(), one env)",
+                      "Tracking error against compute per step (IQM, 95 % CI)")
+    plain = FuncFormatter(lambda v, _: f"{v:g}")
+    for ax in axes:  # a range of less than a decade: plain numbers at 1, 2 and 5
+        ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_minor_locator(LogLocator(base=10, subs=tuple(range(2, 10))))
+        ax.xaxis.set_major_formatter(plain)
+        ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
     return fig

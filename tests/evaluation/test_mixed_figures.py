@@ -70,6 +70,15 @@ def test_label_offsets_keep_every_pair_apart():
             assert not (l1 < r2 and l2 < r1 and abs(b1 - b2) < height - 1e-9)
     # labels that overlap nothing stay where they are
     assert mixed._label_offsets([(0, 10, 0), (20, 30, 0), (0, 10, 50)], height) == [0, 0, 0]
+    # under a top edge: placed downwards from it, still apart, none above it
+    top = 45.0
+    shift = mixed._label_offsets(boxes, height, top)
+    placed = [(lo, hi, b + s) for (lo, hi, b), s in zip(boxes, shift)]
+    assert max(b for _, _, b in placed) + height <= top + 1e-9
+    for i, (l1, r1, b1) in enumerate(placed):
+        for l2, r2, b2 in placed[i + 1:]:
+            assert not (l1 < r2 and l2 < r1 and abs(b1 - b2) < height - 1e-9)
+    assert mixed._label_offsets([(0, 10, 0), (0, 10, 3)], height, top) == [0.0, height - 3]
 
 
 def _overlapping_labels(entries, steps):
@@ -89,6 +98,24 @@ def _overlapping_labels(entries, steps):
     return [(a, b) for a in boxes for b in boxes if a < b and boxes[a].overlaps(boxes[b])]
 
 
+def test_labels_of_points_at_the_top_stay_inside_the_axes():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    agents = ("nmpc", "nmpc-adaptive", "nmpc-cg", "baseline", "nmpc-learned")
+    entries = [_entry(ARM, "unmodelled", a, r)
+               for a, r in zip(agents, (1e-3, 0.2, 0.205, 0.21, 0.215))]
+    steps = {(ARM, a): 0.0 for a in agents[:4]} | {(ARM, "nmpc-learned"): 7200.0}
+    fig = mixed.plot_data_efficiency(entries, [ARM], steps)
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    (ax,) = fig.axes
+    boxes = [Text.get_window_extent(t, renderer) for t in ax.texts]
+    assert len(boxes) == 5
+    assert all(b.y1 <= ax.bbox.y1 + 0.5 for b in boxes), [b.y1 for b in boxes]
+    assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+
+
 def test_the_drawn_labels_of_points_at_one_place_do_not_overlap(monkeypatch):
     agents = ("nmpc-learned", "nmpc-learned-nf", "nmpc-distilled", "nmpc-residual", "ppo")
     entries = [_entry(ARM, "unmodelled", a, r)
@@ -97,6 +124,6 @@ def test_the_drawn_labels_of_points_at_one_place_do_not_overlap(monkeypatch):
              (ARM, "nmpc-distilled"): 4e4, (ARM, "nmpc-residual"): 6e4, (ARM, "ppo"): 1e6}
     assert _overlapping_labels(entries, steps) == []
     # without the placement, the labels at their default offsets do overlap
-    monkeypatch.setattr(mixed, "_label_offsets", lambda boxes, height: [0.0] * len(boxes))
+    monkeypatch.setattr(mixed, "_label_offsets", lambda boxes, *_: [0.0] * len(boxes))
     assert set(_overlapping_labels(entries, steps)) == {
         ("nmpc-learned", "nmpc-learned-nf"), ("nmpc-distilled", "nmpc-residual")}
