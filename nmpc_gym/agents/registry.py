@@ -65,6 +65,7 @@ from nmpc_gym.agents.policy_specs import (  # noqa: F401
     _info,
     _known,
     _tuning,
+    _zoo_kw,
     parse_policy,
     policy_unavailable,
     register_policy_kind,
@@ -278,8 +279,7 @@ def make_policy(spec: str | PolicySpec, env: Any, *, zoo: str | Path | None = No
     if spec.is_factory:
         return _checked(load_policy_factory(str(spec.path))(env), repr(spec.spec))
     kind = _KINDS[spec.kind]
-    made = kind.factory(env, spec, zoo=zoo) if kind.zoo_files else kind.factory(env, spec)
-    return _checked(made, f"policy kind {spec.kind!r}")
+    return _checked(kind.factory(env, spec, **_zoo_kw(kind, zoo)), f"policy kind {spec.kind!r}")
 
 
 def _plant_of_env(env_id: str) -> Any:

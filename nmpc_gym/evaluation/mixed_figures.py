@@ -264,7 +264,7 @@ def plot_compute(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
                  compute: Mapping[tuple[str, str], float | None]):
     """RMSE IQM (95 % CI) on the ``default`` scenario against compute per step
     (``compute[(env, agent)]`` [s]), one panel per env."""
-    from matplotlib.ticker import FuncFormatter, LogLocator
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     fig, axes = _plot(entries, env_ids, "default", compute, lambda c: 1e3 * c,
                       "compute per step [ms] (median predict(), one env)",
@@ -274,5 +274,5 @@ def plot_compute(entries: Sequence[Mapping[str, Any]], env_ids: Sequence[str],
         ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
         ax.xaxis.set_minor_locator(LogLocator(base=10, subs=tuple(range(2, 10))))
         ax.xaxis.set_major_formatter(plain)
-        ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+        ax.xaxis.set_minor_formatter(NullFormatter())
     return fig

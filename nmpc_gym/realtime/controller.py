@@ -229,20 +229,25 @@ def plan_of(policy: Any, rows: int) -> list[list[float]] | None:
     return [[float(v) for v in row] for row in np.clip(plan[1:rows + 1], -1.0, 1.0)]
 
 
-def tell_applied(policy: Any, answered: Any, applied: Any) -> bool:
-    """Tell ``policy`` the action ``applied`` that drove the plant in the interval after
-    the measurement it answered with ``answered`` (both in [-1, 1] units), where the two
-    differ as the env gets them (float32) and the policy (or a :class:`DelayedPolicy`'s
-    inner one) has ``set_applied_action``; whether it was told. Call it after the
-    ``predict`` that answered and before the next one."""
+def tell_applied(policy: Any, answered: tuple[int, Any] | None, seq: int,
+                 applied: Any) -> bool:
+    """Before ``policy`` predicts for measurement ``seq`` (not an episode's first): tell
+    it the action ``applied`` that drove the plant in the interval ``seq - 1 -> seq``
+    where ``answered``, the ``(seq, action)`` of the policy's last answer, was for
+    ``seq - 1`` and its action is another as the env gets it (float32; both in [-1, 1]
+    units), and the policy (or a :class:`DelayedPolicy`'s inner one) has
+    ``set_applied_action``; whether it was told. Nothing is told without an answer for
+    ``seq - 1`` (a skipped measurement, a ``predict`` that raised) or an ``applied``."""
+    if answered is None or applied is None or answered[0] != seq - 1:
+        return False
     inner = policy.policy if isinstance(policy, DelayedPolicy) else policy
     setter = getattr(inner, "set_applied_action", None)
     if not callable(setter):
         return False
     applied = np.asarray(applied, dtype=np.float64).reshape(-1)
-    answered = np.asarray(answered, dtype=np.float64).reshape(-1)
-    if applied.shape == answered.shape and np.array_equal(applied.astype(np.float32),
-                                                          answered.astype(np.float32)):
+    action = np.asarray(answered[1], dtype=np.float64).reshape(-1)
+    if applied.shape == action.shape and np.array_equal(applied.astype(np.float32),
+                                                        action.astype(np.float32)):
         return False
     setter(applied)
     return True
@@ -364,10 +369,9 @@ class _Controller:
         t0 = time.perf_counter()
         answered, self.answered = self.answered, None
         try:
-            applied = msg.get("applied_action")
-            if (not episode_start and applied is not None and answered is not None
-                    and answered[0] == msg["seq"] - 1):
-                self.applied_told += tell_applied(self.policy, answered[1], applied)
+            if not episode_start:
+                self.applied_told += tell_applied(self.policy, answered, msg["seq"],
+                                                  msg.get("applied_action"))
             state = None if episode_start else self.state
             action, self.state = self.policy.predict(
                 obs, state=state, episode_start=np.array([episode_start]), deterministic=True)

@@ -165,8 +165,8 @@ def run_lockstep(env_id: str, steps: int, *, policy: str | Any = "nmpc",
 
     def predict(o: np.ndarray, start: bool, seq: int) -> np.ndarray:
         nonlocal state, answered, told
-        if tell_applied and not start and answered is not None and answered[0] == seq - 1:
-            told += tell(pol, answered[1], actions[seq - 1])
+        if tell_applied and not start and seq > 0:
+            told += tell(pol, answered, seq, actions[seq - 1])
         a, state = pol.predict(np.asarray(o, dtype=np.float32),
                                state=None if start else state,
                                episode_start=np.array([start]), deterministic=True)

@@ -257,7 +257,8 @@ class _Plant:
                 safe_steps += now_safe
                 safe_entries += now_safe and not safe
                 safe = now_safe
-                obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
+                applied_action = action.astype(np.float32)  # as the env gets it
+                obs, reward, terminated, truncated, info = env.step(applied_action)
                 err = np.asarray(info["tracking_error"], dtype=np.float64)
                 sq_error += float(err @ err)
                 ended = terminated or truncated
@@ -282,7 +283,7 @@ class _Plant:
             if k < self.n:
                 # the action that drove the plant to this measurement (as the env got it)
                 extra = {} if k == 0 or episode_start else {
-                    "applied_action": np.asarray(action, dtype=np.float32).astype(np.float64)}
+                    "applied_action": applied_action.astype(np.float64)}
                 self._send("measurement", seq=k, obs=np.asarray(obs, dtype=np.float64),
                            episode=episode, episode_start=episode_start, sim_time=k * self.dt,
                            safe=safe, **extra)

@@ -86,13 +86,18 @@ class _Recorder:
 
 def test_the_policy_is_told_only_another_action_than_its_answer():
     pol = _Recorder()
-    assert not tell_applied(pol, [0.5, -0.25], np.float32([0.5, -0.25]))
+    assert not tell_applied(pol, (6, [0.5, -0.25]), 7, np.float32([0.5, -0.25]))
     # the same action as the env gets it (float32): not another one
-    assert not tell_applied(pol, [0.1, 0.2], np.float32([0.1, 0.2]).astype(np.float64))
-    assert tell_applied(pol, [0.5, -0.25], [0.5, 0.0])
-    assert tell_applied(DelayedPolicy(pol, 0.0), [0.5, -0.25], [0.4, -0.25])
+    assert not tell_applied(pol, (6, [0.1, 0.2]), 7, np.float32([0.1, 0.2]).astype(np.float64))
+    assert tell_applied(pol, (6, [0.5, -0.25]), 7, [0.5, 0.0])
+    assert tell_applied(DelayedPolicy(pol, 0.0), (6, [0.5, -0.25]), 7, [0.4, -0.25])
     assert [t.tolist() for t in pol.told] == [[0.5, 0.0], [0.4, -0.25]]
-    assert not tell_applied(object(), [0.5], [0.0])  # a policy that cannot be told
+    assert not tell_applied(object(), (6, [0.5]), 7, [0.0])  # a policy that cannot be told
+    # no answer for the sample before (skipped, or predict raised), or nothing applied
+    assert not tell_applied(pol, (5, [0.5, -0.25]), 7, [0.5, 0.0])
+    assert not tell_applied(pol, None, 7, [0.5, 0.0])
+    assert not tell_applied(pol, (6, [0.5, -0.25]), 7, None)
+    assert len(pol.told) == 2
 
 
 def test_the_nmpc_is_told_the_plan_rows_of_a_stall_in_lock_step():
